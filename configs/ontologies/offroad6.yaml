@@ -1,0 +1,12 @@
+# The evaluation ontology of Atha et al. (the paper's 6 classes). The list order is the value
+# written in label PNGs; 255 is "unlabelled / ignore" everywhere (DESIGN section 2).
+name: offroad6
+description: Off-road evaluation ontology of the paper (6 classes)
+ignore_index: 255
+classes:
+  - {name: ground,     color: [150, 110, 60]}   # trails, dirt, mud: traversable terrain
+  - {name: grass,      color: [120, 220, 60]}   # traversable low vegetation
+  - {name: vegetation, color: [20, 100, 20]}    # bushes, trees, trunks: not traversable
+  - {name: obstacle,   color: [230, 30, 30]}    # rocks, logs, objects: hazards
+  - {name: water,      color: [30, 110, 255]}   # puddles, creeks
+  - {name: sky,        color: [150, 200, 255]}

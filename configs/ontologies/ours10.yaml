@@ -1,0 +1,16 @@
+# The paper's full labelling ontology (10 classes); remapped to offroad6 for evaluation by
+# configs/remaps/ours10.yaml. The list order is the value written in label PNGs.
+name: ours10
+description: Full labelling ontology of the paper (10 classes)
+ignore_index: 255
+classes:
+  - {name: ground,          color: [150, 110, 60]}
+  - {name: trail,           color: [200, 170, 120]}
+  - {name: grass,           color: [120, 220, 60]}
+  - {name: dry_vegetation,  color: [190, 170, 60]}
+  - {name: lush_vegetation, color: [20, 100, 20]}
+  - {name: trunk,           color: [100, 60, 30]}
+  - {name: log,             color: [160, 80, 40]}
+  - {name: obstacle,        color: [230, 30, 30]}   # rocks and other obstacles
+  - {name: water,           color: [30, 110, 255]}
+  - {name: sky,             color: [150, 200, 255]}

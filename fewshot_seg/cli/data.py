@@ -1,0 +1,94 @@
+"""`fewshot remap`, `fewshot stats`: source datasets into dataset folders, and their table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.progress import progress_bar
+from fewshot_seg.errors import FewshotError
+
+
+def remap(
+    remap_name: str = typer.Argument(
+        ...,
+        metavar="{yamaha,rellis,ours10}",
+        help="Remap table (configs/remaps/) or its YAML path.",
+    ),
+    src: Path = typer.Argument(..., help="Source root (or an ours10 dataset folder)."),
+    dst: Path = typer.Argument(..., help="Dataset folder to write."),
+    crop_bottom: int = typer.Option(0, help="Rows removed from the bottom of image and label."),
+    resize: str | None = typer.Option(None, metavar="WxH", help="Resize (labels nearest)."),
+    sample: int | None = typer.Option(None, help="Keep a random subset of N samples."),
+    seed: int = typer.Option(0, help="Seed of --sample."),
+    protocol: str | None = typer.Option(
+        None, help="Preset of the remap config, e.g. paper-test (the paper's test set)."
+    ),
+    list_file: Path | None = typer.Option(
+        None, "--list", help="Release split list: lines of '<image> <label>' relative to SRC."
+    ),
+    split: str | None = typer.Option(None, help="Split for samples the layout gives none."),
+    keep_split: list[str] = typer.Option([], help="Keep only samples of this split (repeatable)."),
+    biome: str | None = typer.Option(None, help="Biome column (default: the remap config's)."),
+    workers: int = typer.Option(0, help="Processes (0 = every core)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
+    """Remap YCOR / RELLIS-3D / ours10 labels to the paper's 6 classes (a dataset folder)."""
+    from fewshot_seg.data.remap import RemapOptions, protocol_options, remap_dataset
+    from fewshot_seg.ontology import load_remap
+
+    table = load_remap(remap_name)
+    options = RemapOptions(
+        crop_bottom=crop_bottom,
+        resize=parse_size(resize, "--resize"),
+        sample=sample,
+        seed=seed,
+        keep_splits=tuple(keep_split),
+        split=split,
+        biome=biome,
+        workers=workers,
+    )
+    if sample is not None and sample <= 0:
+        raise FewshotError("--sample", "must be a positive number")
+    if protocol:
+        options = protocol_options(table, protocol, options)
+    with progress_bar("remap") as advance:
+        count = remap_dataset(table, src, dst, options, list_file, overwrite, advance)
+    echo_written(f"{dst} ({count} samples, {table.target.name})")
+
+
+def stats(
+    datasets: list[Path] = typer.Argument(..., help="One or more dataset folders."),
+    by: str = typer.Option("biome", help="Rows per biome, source or split."),
+    out: Path | None = typer.Option(None, help="Also write the table (.md or .csv)."),
+    workers: int = typer.Option(0, help="Processes (0 = every core)."),
+) -> None:
+    """The dataset composition table: images, % labelled, % of labelled pixels per class."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from fewshot_seg.data.stats import dataset_stats, write_table
+
+    if out is not None and out.suffix not in (".md", ".csv"):
+        raise FewshotError(out, "--out must end in .md or .csv")
+    table = dataset_stats(datasets, by=by, workers=workers)
+    view = Table(title="Dataset composition (% of labelled pixels per class)")
+    view.add_column(by)
+    for column in table.columns:
+        view.add_column(column.removesuffix("_pct"), justify="right")
+    for name, row in table.iterrows():
+        cells = [str(int(row["images"]))] + [
+            "–" if v != v else f"{v:.1f}" for v in row.drop("images").astype(float)
+        ]
+        view.add_row(str(name), *cells)
+    Console().print(view)
+    if out is not None:
+        write_table(table, out)
+        echo_written(out)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("remap")(remap)
+    app.command("stats")(stats)

@@ -1,0 +1,69 @@
+"""Entry point of `fewshot`: the Typer app, the global --debug flag and error reporting.
+
+Bad input raises :class:`~fewshot_seg.errors.FewshotError` anywhere in the library; here it
+becomes exit code 2 and one line ``error: <path>: <what is wrong>`` on stderr (DESIGN section
+10). ``--debug`` lets the traceback through instead.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from fewshot_seg.cli import data, demo, evaluate, labels, mapping, synth, train
+from fewshot_seg.errors import FewshotError
+
+app = typer.Typer(
+    name="fewshot",
+    help="Few-shot semantic learning and 3D semantic mapping for off-road driving.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+_state = {"debug": False}
+
+
+@app.callback()
+def _global(
+    debug: bool = typer.Option(
+        False, "--debug", help="Show tracebacks instead of one-line errors."
+    ),
+) -> None:
+    _state["debug"] = debug
+
+
+# Registration order is the order of `fewshot --help`: the pipeline from labels to maps.
+for module in (labels, data, train, evaluate, mapping):
+    module.register(app)
+app.add_typer(
+    synth.app, name="synth", help="Generate a synthetic multi-biome world with ground truth."
+)
+demo.register(app)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI; used by the `fewshot` console script and `python -m fewshot_seg`."""
+    args = sys.argv[1:] if argv is None else argv
+    _state["debug"] = "--debug" in args
+    try:
+        app(args=args, prog_name="fewshot")
+    except FewshotError as exc:
+        if _state["debug"]:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as exc:  # a bug, not bad input: still one line unless --debug
+        if _state["debug"]:
+            raise
+        print(
+            f"error: internal error: {type(exc).__name__}: {exc} "
+            "(rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
+        sys.exit(1)

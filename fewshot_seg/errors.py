@@ -1,0 +1,35 @@
+"""The one error type for bad input (DESIGN section 10).
+
+Library code raises :class:`FewshotError` with the offending path and a short reason; the CLI
+turns it into exit code 2 and a single ``error: <path>: <what is wrong>`` line.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+class FewshotError(Exception):
+    """Bad input: a missing or corrupt file, a wrong shape, an unknown label value, bad YAML.
+
+    Args:
+        path: the file or folder at fault (or a command / option name when no file is).
+        message: what is wrong with it, one line, no trailing period needed.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], message: str) -> None:
+        # Passing both to Exception keeps the error picklable, so it survives a trip back
+        # from a worker process of a process pool.
+        super().__init__(str(path), message)
+        self.path = str(path)
+        self.message = " ".join(str(message).split())
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}"
+
+
+class NotImplementedYet(FewshotError):
+    """A command whose issue has not landed: it says so instead of faking a result."""
+
+    def __init__(self, command: str, issue: str) -> None:
+        super().__init__(f"fewshot {command}", f"not implemented yet ({issue})")
