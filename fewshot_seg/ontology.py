@@ -39,6 +39,8 @@ class Ontology:
         ids: (C,) int64 raw value of each class in label files. For the project's own
             ontologies this is ``arange(C)``; for source datasets their raw id / palette index.
         path: the YAML file it was read from, for error messages.
+        ignore_index: the label value meaning "unlabelled" (255 for the project's own
+            ontologies; None for raw source ontologies, where every value is a class).
     """
 
     name: str
@@ -47,6 +49,7 @@ class Ontology:
     ids: np.ndarray
     path: str = ""
     description: str = ""
+    ignore_index: int | None = None
 
     def __len__(self) -> int:
         return len(self.classes)
@@ -87,6 +90,7 @@ class Ontology:
         """The YAML-ready form, as written into checkpoints and dataset folders."""
         return {
             "name": self.name,
+            **({"ignore_index": self.ignore_index} if self.ignore_index is not None else {}),
             "classes": [
                 {"id": int(i), "name": n, "color": [int(v) for v in c]}
                 for i, n, c in zip(self.ids, self.classes, self.colors, strict=True)
@@ -129,7 +133,16 @@ def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") 
         ids=np.asarray(ids, dtype=np.int64),
         path=str(path),
         description=str(data.get("description", "")),
+        ignore_index=_ignore_index(data.get("ignore_index"), where),
     )
+
+
+def _ignore_index(value: Any, where: str) -> int | None:
+    if value is None:
+        return None
+    if value != IGNORE_INDEX:
+        raise FewshotError(where, f"ignore_index must be {IGNORE_INDEX} (or absent)")
+    return IGNORE_INDEX
 
 
 def load_ontology(name_or_path: str | os.PathLike[str]) -> Ontology:
@@ -170,20 +183,32 @@ class Remap:
         Raises:
             FewshotError: a value is in no row of the table (the error lists the values).
         """
-        if raw.dtype == np.uint8 and self.lut.shape[0] >= 256:
-            mapped = self.lut[raw]
+        if raw.dtype == np.uint8 and raw.ndim == 2:
+            # cv2.LUT is a table lookup an order of magnitude faster than numpy fancy
+            # indexing; a second table marks the values that are in some row.
+            import cv2
+
+            values_lut, known_lut = self._uint8_tables()
+            mapped = cv2.LUT(raw, values_lut)
+            if cv2.countNonZero(cv2.LUT(raw, known_lut)) == raw.size:
+                return mapped
+            unknown = self.lut[raw] < 0
         else:
-            raw = np.asarray(raw, dtype=np.int64)
-            in_range = (raw >= 0) & (raw < self.lut.shape[0])
-            mapped = np.where(in_range, self.lut[np.clip(raw, 0, self.lut.shape[0] - 1)], -1)
-        unknown = mapped < 0
-        if unknown.any():
-            values = ", ".join(str(v) for v in np.unique(np.asarray(raw)[unknown])[:20])
-            raise FewshotError(
-                where or self.path,
-                f"raw label values in no row of remap {self.name}: {values}",
-            )
-        return mapped.astype(np.uint8)
+            values = np.asarray(raw, dtype=np.int64)
+            in_range = (values >= 0) & (values < self.lut.shape[0])
+            mapped = np.where(in_range, self.lut[np.clip(values, 0, self.lut.shape[0] - 1)], -1)
+            unknown = mapped < 0
+            if not unknown.any():
+                return mapped.astype(np.uint8)
+        found = ", ".join(str(v) for v in np.unique(np.asarray(raw)[unknown])[:20])
+        raise FewshotError(
+            where or self.path, f"raw label values in no row of remap {self.name}: {found}"
+        )
+
+    def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value."""
+        head = self.lut[:256]
+        return np.where(head < 0, 0, head).astype(np.uint8), (head >= 0).astype(np.uint8)
 
 
 def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Remap:
@@ -199,6 +224,8 @@ def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> 
         raise FewshotError(where, "'mapping' must map target classes to lists of source classes")
     size = max(256, int(source.ids.max()) + 1)
     lut = np.full(size, _UNKNOWN, dtype=np.int16)
+    if source.ignore_index is not None:
+        lut[source.ignore_index] = IGNORE_INDEX  # unlabelled stays unlabelled
     seen: dict[str, str] = {}
     for target_name, source_names in mapping.items():
         if normalise_class_name(target_name) == "ignore":

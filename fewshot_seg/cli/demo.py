@@ -1,16 +1,27 @@
-"""`fewshot demo`: the whole pipeline on the built-in synthetic world."""
+"""`fewshot demo`: the whole pipeline on generated data, with a report."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, not_landed
+from fewshot_seg.cli.common import echo_written
 
 
-def demo(ctx: typer.Context) -> None:
-    """Run the whole pipeline on a synthetic world and write runs/demo/report.md."""
-    not_landed("demo", "issue #7")
+def demo(
+    out: Path = typer.Option(Path("runs/demo"), help="Output folder (replaced)."),
+    seed: int = typer.Option(0, help="Seed of every generated piece."),
+) -> None:
+    """Run the pipeline end to end on generated data; writes OUT/report.md."""
+    from rich.console import Console
+
+    from fewshot_seg.demo import run_demo
+
+    console = Console(stderr=True)
+    report = run_demo(out, seed=seed, step=lambda text: console.print(f"[bold]demo:[/] {text}"))
+    echo_written(report)
 
 
 def register(app: typer.Typer) -> None:
-    app.command("demo", context_settings=STUB_SETTINGS)(demo)
+    app.command("demo")(demo)

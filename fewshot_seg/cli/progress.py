@@ -26,7 +26,10 @@ def progress_bar(description: str) -> Iterator[Callable[[int, int], None]]:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
+    console = Console(stderr=True)
+    # Drawn only on a terminal: in logs and pipes a bar is noise, and stderr must stay the
+    # one error line when a command fails.
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task(description, total=None)
 
         def advance(done: int, total: int) -> None:

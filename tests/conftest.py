@@ -1,0 +1,100 @@
+"""Shared test helpers: the real data in ../shared (skipping when absent) and a CLI runner."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("FEWSHOT_SHARED", REPO.parent / "shared"))
+
+
+def shared_path(*parts: str) -> Path:
+    """A path under ../shared, or skip the test when it is absent (as on a user's machine)."""
+    path = SHARED.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"shared data absent: {path}")
+    return path
+
+
+@pytest.fixture
+def ycor_root() -> Path:
+    """The full YCOR v0 release: ``{train,valid}/iid*/{rgb.jpg,labels.png}``."""
+    return shared_path("datasets", "ycor", "yamaha_v0")
+
+
+@pytest.fixture
+def rellis_example() -> Path:
+    """The 4-frame RELLIS-3D image example (pylon_camera_node + label ids)."""
+    return shared_path("datasets", "rellis3d", "image_example")
+
+
+@pytest.fixture
+def rellis_frame() -> Path:
+    """The synchronised RELLIS-3D frame 000104 (scan, image, label, calibration)."""
+    return shared_path("datasets", "rellis3d", "sync_frame_000104")
+
+
+@pytest.fixture
+def segmenter_fixture() -> Path:
+    """A miniature original Segmenter release with reference inputs and logits."""
+    return shared_path("fixtures", "segmenter_original")
+
+
+@pytest.fixture(scope="session")
+def ycor_remapped(tmp_path_factory) -> tuple[Path, Path]:
+    """(YCOR root, its train split remapped to offroad6), made once per test session."""
+    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+
+    root = shared_path("datasets", "ycor", "yamaha_v0")
+    dst = tmp_path_factory.mktemp("ycor") / "offroad6"
+    remap_dataset("yamaha", root, dst, RemapOptions(keep_splits=("train",)))
+    return root, dst
+
+
+@dataclass
+class CliResult:
+    code: int
+    stdout: str
+    stderr: str
+
+
+def run_cli(*args: str | os.PathLike[str]) -> CliResult:
+    """Run ``fewshot ARGS`` in this process through the real entry point (error handling
+    included) and return its exit code and output."""
+    from fewshot_seg.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main([str(a) for a in args])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return CliResult(code, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture
+def cli():
+    """The :func:`run_cli` helper as a fixture."""
+    return run_cli
+
+
+def assert_one_line_error(result: CliResult, *fragments: str) -> None:
+    """Exit 2 with exactly one ``error: <path>: <what>`` line naming every fragment."""
+    assert result.code == 2, (result.code, result.stdout, result.stderr)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: "), lines[0]
+    assert "Traceback" not in result.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+
+
+sys.path.insert(0, str(REPO / "tests"))

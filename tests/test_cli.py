@@ -1,0 +1,81 @@
+"""The CLI skeleton: every command listed, stubs honest, errors one line, --debug traces."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from conftest import REPO, assert_one_line_error
+
+COMMANDS = [
+    "ingest", "sparsify", "remap", "stats", "train", "eval",
+    "predict", "map", "map-eval", "synth", "demo",
+]  # fmt: skip
+
+
+def test_help_lists_every_command_with_a_one_line_help(cli):
+    result = cli("--help")
+    assert result.code == 0
+    listed = {}
+    section = result.stdout.split("Commands:")[1]
+    for line in section.splitlines():
+        parts = line.split(None, 1)
+        if len(parts) == 2:
+            listed[parts[0]] = parts[1]
+    for command in COMMANDS:
+        assert command in listed, command
+        assert listed[command].strip(), command
+
+
+def stub_commands() -> list[list[str]]:
+    """Every command still registered as a not-landed stub (top level and sub-apps)."""
+    from fewshot_seg.cli.common import STUB_SETTINGS
+    from fewshot_seg.cli.main import app
+
+    found = [[c.name] for c in app.registered_commands if c.context_settings is STUB_SETTINGS]
+    for group in app.registered_groups:
+        for command in group.typer_instance.registered_commands:
+            if command.context_settings is STUB_SETTINGS:
+                found.append([group.name, command.name])
+    return found
+
+
+def test_commands_not_landed_say_so_with_exit_2(cli):
+    for words in stub_commands():
+        result = cli(*words, "some-arg", "--some-option", "1")
+        assert_one_line_error(result, f"fewshot {' '.join(words)}", "not implemented yet")
+
+
+def test_not_landed_message():
+    import pytest
+
+    from fewshot_seg.cli.common import not_landed
+    from fewshot_seg.errors import FewshotError
+
+    with pytest.raises(FewshotError) as info:
+        not_landed("train", "issue #4")
+    assert str(info.value) == "fewshot train: not implemented yet (issue #4)"
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    missing = tmp_path / "nothing"
+    plain = subprocess.run(
+        [sys.executable, "-m", "fewshot_seg", "stats", str(missing)],
+        capture_output=True, text=True, cwd=REPO,
+    )  # fmt: skip
+    assert plain.returncode == 2
+    assert plain.stderr.strip() == f"error: {missing}: no such dataset folder"
+    debug = subprocess.run(
+        [sys.executable, "-m", "fewshot_seg", "--debug", "stats", str(missing)],
+        capture_output=True, text=True, cwd=REPO,
+    )  # fmt: skip
+    assert debug.returncode != 0
+    assert "Traceback" in debug.stderr and "FewshotError" in debug.stderr
+
+
+def test_console_script_is_installed():
+    from pathlib import Path
+
+    script = Path(sys.executable).parent / "fewshot"
+    result = subprocess.run([str(script), "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "remap" in result.stdout

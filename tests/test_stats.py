@@ -1,0 +1,93 @@
+"""`fewshot stats`: the composition table against counts made independently in the test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import assert_one_line_error
+from PIL import Image
+from test_remap import YAMAHA_LUT, palette_indices
+
+from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.data.images import write_rgb
+
+CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
+
+
+def write_dataset(root, labels: dict[str, tuple[np.ndarray, str]], ontology="offroad6"):
+    with DatasetWriter(root, DatasetInfo(root.name, ontology, source=root.name)) as writer:
+        for sample_id, (label, biome) in labels.items():
+            write_rgb(
+                writer.root / f"images/{sample_id}.png", np.zeros(label.shape + (3,), np.uint8)
+            )
+            writer.add(
+                id=sample_id,
+                image=f"images/{sample_id}.png",
+                label=writer.write_label(sample_id, label),
+                biome=biome,
+                split="train",
+            )
+    return root
+
+
+def test_hand_computed_composition(cli, tmp_path):
+    # desert: 2 images of 10 pixels; 4 + 2 labelled (ground x3, obstacle x3). forest: 1 image,
+    # 5 labelled of 10 (sky x5).
+    a = np.array([[0, 0, 3, 3, 255], [255, 255, 255, 255, 255]], np.uint8)
+    b = np.array([[0, 3, 255, 255, 255], [255, 255, 255, 255, 255]], np.uint8)
+    c = np.array([[5, 5, 5, 5, 5], [255, 255, 255, 255, 255]], np.uint8)
+    root = write_dataset(
+        tmp_path / "d", {"a": (a, "desert"), "b": (b, "desert"), "c": (c, "forest")}
+    )
+    out = tmp_path / "table.csv"
+    result = cli("stats", root, "--out", out)
+    assert result.code == 0, result.stderr
+    assert "desert" in result.stdout and "Total" in result.stdout
+    table = pd.read_csv(out, index_col=0)
+    assert list(table.index) == ["desert", "forest", "Total"]
+    assert table.loc["desert", "images"] == 2 and table.loc["Total", "images"] == 3
+    assert table.loc["desert", "labelled_pct"] == pytest.approx(30.0)
+    assert table.loc["desert", "ground_pct"] == pytest.approx(50.0)
+    assert table.loc["desert", "obstacle_pct"] == pytest.approx(50.0)
+    assert table.loc["forest", "sky_pct"] == pytest.approx(100.0)
+    assert table.loc["Total", "labelled_pct"] == pytest.approx(100 * 11 / 30)
+    assert table.loc["Total", "sky_pct"] == pytest.approx(100 * 5 / 11)
+    md = tmp_path / "table.md"
+    assert cli("stats", root, "--by", "split", "--out", md).code == 0
+    text = md.read_text()
+    assert text.startswith("| split | images | labelled_pct |")
+    assert "| train | 3 | 36.7 |" in text
+
+
+def test_stats_errors(cli, tmp_path):
+    good = write_dataset(tmp_path / "g", {"a": (np.zeros((2, 2), np.uint8), "x")})
+    other = write_dataset(tmp_path / "o", {"a": (np.zeros((2, 2), np.uint8), "x")}, "ours10")
+    assert_one_line_error(cli("stats", good, other), "ontology ours10 differs")
+    assert_one_line_error(cli("stats", good, "--out", tmp_path / "t.txt"), "t.txt", ".md or .csv")
+    assert_one_line_error(cli("stats", good, "--by", "colour"), "--by")
+    assert_one_line_error(cli("stats", tmp_path / "missing"), "missing", "no such dataset")
+    bad = good / "labels" / "a.png"
+    Image.fromarray(np.full((2, 2), 7, np.uint8)).save(bad)
+    assert_one_line_error(cli("stats", good), "a.png", "7")
+
+
+def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
+    """Per-class pixel shares of the remapped YCOR train split, recounted from the raw
+    palette PNGs with the test's own copy of the remap table."""
+    root, dst = ycor_remapped
+    counts = np.zeros(256, dtype=np.int64)
+    pixels = 0
+    for path in sorted((root / "train").glob("iid*/labels.png")):
+        raw = palette_indices(path)
+        counts += np.bincount(YAMAHA_LUT[raw].astype(np.int64).ravel() % 256, minlength=256)
+        pixels += raw.size
+    labelled = counts[:6].sum()
+    out = tmp_path / "t.csv"
+    assert cli("stats", dst, "--out", out).code == 0
+    total = pd.read_csv(out, index_col=0).loc["Total"]
+    assert total["images"] == 931
+    assert total["labelled_pct"] == pytest.approx(100 * labelled / pixels, abs=1e-3)
+    for index, name in enumerate(CLASSES):
+        assert total[f"{name}_pct"] == pytest.approx(100 * counts[index] / labelled, abs=1e-3)
+
