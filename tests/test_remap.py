@@ -259,3 +259,37 @@ def test_real_rellis_split_list(cli, rellis_example, tmp_path):
     dataset = read_dataset(tmp_path / "o")
     assert list(dataset.manifest["id"]) == frames
     assert set(dataset.manifest["split"]) == {"test"}
+
+
+def test_rellis_release_layout_generated(cli, tmp_path):
+    """The release layout Rellis-3D/<seq>/pylon_camera_node{,_label_id}/ with 16-bit-free
+    8-bit id PNGs; ids are frame stems, unique across sequences."""
+    rng = np.random.default_rng(2)
+    root = tmp_path / "Rellis-3D"
+    ids = np.array(sorted(RELLIS_TABLE))
+    expected = {}
+    for seq in ("00000", "00003"):
+        for frame in range(2):
+            stem = f"frame{frame:06d}-158162{seq[-1]}{frame}_000"
+            (root / seq / "pylon_camera_node").mkdir(parents=True, exist_ok=True)
+            (root / seq / "pylon_camera_node_label_id").mkdir(exist_ok=True)
+            raw = ids[rng.integers(0, len(ids), size=(30, 40))].astype(np.uint8)
+            Image.fromarray(raw, mode="L").save(
+                root / seq / "pylon_camera_node_label_id" / f"{stem}.png"
+            )
+            Image.fromarray(np.zeros((30, 40, 3), np.uint8)).save(
+                root / seq / "pylon_camera_node" / f"{stem}.jpg"
+            )
+            expected[stem] = RELLIS_LUT[raw]
+    result = cli("remap", "rellis", root, tmp_path / "out", "--protocol", "paper-test")
+    assert result.code == 0, result.stderr
+    dataset = read_dataset(tmp_path / "out")
+    assert sorted(dataset.manifest["id"]) == sorted(expected)
+    for sample in dataset.samples():
+        label = dataset.read_label(sample)
+        assert label.shape == (600, 960)
+        reference = np.asarray(
+            Image.fromarray(expected[sample.id]).resize((960, 600), Image.NEAREST)
+        )
+        assert (label == reference).mean() >= 0.98
+        assert sample.source_label.startswith(("00000/", "00003/"))

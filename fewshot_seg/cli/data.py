@@ -35,7 +35,10 @@ def remap(
     workers: int = typer.Option(0, help="Processes (0 = every core)."),
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
-    """Remap YCOR / RELLIS-3D / ours10 labels to the paper's 6 classes (a dataset folder)."""
+    """Remap YCOR / RELLIS-3D / ours10 labels to the 6 classes.
+
+    Writes a dataset folder in offroad6 by the remap table of configs/remaps/NAME.yaml.
+    """
     from fewshot_seg.data.remap import RemapOptions, protocol_options, remap_dataset
     from fewshot_seg.ontology import load_remap
 
@@ -65,7 +68,10 @@ def stats(
     out: Path | None = typer.Option(None, help="Also write the table (.md or .csv)."),
     workers: int = typer.Option(0, help="Processes (0 = every core)."),
 ) -> None:
-    """The dataset composition table: images, % labelled, % of labelled pixels per class."""
+    """The dataset composition table (per biome and total).
+
+    Images, % of pixels labelled and % of labelled pixels in each class.
+    """
     from rich.console import Console
     from rich.table import Table
 

@@ -13,7 +13,10 @@ def demo(
     out: Path = typer.Option(Path("runs/demo"), help="Output folder (replaced)."),
     seed: int = typer.Option(0, help="Seed of every generated piece."),
 ) -> None:
-    """Run the pipeline end to end on generated data; writes OUT/report.md."""
+    """Run the pipeline end to end on generated data.
+
+    Writes OUT/report.md with every table and figure.
+    """
     from rich.console import Console
 
     from fewshot_seg.demo import run_demo
