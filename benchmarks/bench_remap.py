@@ -18,14 +18,14 @@ import shutil
 import statistics
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from fewshot_seg.data.images import write_label
-from fewshot_seg.data.remap import RemapOptions, default_workers, remap_dataset
+from fewshot_seg.data.remap import RemapOptions, remap_dataset
+from fewshot_seg.parallel import default_workers, process_pool
 
 REPO = Path(__file__).resolve().parents[1]
 YCOR = REPO.parent / "shared" / "datasets" / "ycor" / "yamaha_v0"
@@ -47,7 +47,7 @@ def reference(source: Path, scratch: Path, workers: int) -> float:
         out.mkdir(parents=True)
         jobs.append((str(path), str(path.parent / "rgb.jpg"), str(out)))
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers) as pool:
         list(pool.map(_reference_one, jobs, chunksize=max(1, min(16, len(jobs) // (workers * 8)))))
     return time.perf_counter() - start
 

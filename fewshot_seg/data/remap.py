@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import shutil
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from fewshot_seg.data.images import image_size, read_label, read_rgb, write_labe
 from fewshot_seg.data.sources import SourcePair, find_pairs, pairs_from_dataset
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import Remap, load_remap
+from fewshot_seg.parallel import parallel_map
 
 ProgressCallback = Callable[[int, int], None]
 """Called as ``progress(done, total)`` after each sample."""
@@ -160,14 +160,6 @@ def _remap_one(pair: SourcePair) -> dict[str, str]:
     }
 
 
-def default_workers() -> int:
-    """Processes to use: the cores this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def map_samples(
     pairs: list[SourcePair],
     remap: Remap,
@@ -176,28 +168,14 @@ def map_samples(
     progress: ProgressCallback | None = None,
 ) -> Iterator[dict[str, str]]:
     """Remap every pair into ``root``, yielding manifest rows in input order."""
-    workers = options.workers or default_workers()
     total = len(pairs)
-    if workers <= 1 or total <= 1:
-        _init_worker(remap, options, str(root))
-        results: Iterator[dict[str, str]] = map(_remap_one, pairs)
-        for done, row in enumerate(results, 1):
-            if progress:
-                progress(done, total)
-            yield row
-        return
-    chunk = max(1, min(16, total // (workers * 8)))
-    with ProcessPoolExecutor(
-        max_workers=workers, initializer=_init_worker, initargs=(remap, options, str(root))
-    ) as pool:
-        try:
-            for done, row in enumerate(pool.map(_remap_one, pairs, chunksize=chunk), 1):
-                if progress:
-                    progress(done, total)
-                yield row
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    rows = parallel_map(
+        _remap_one, pairs, options.workers, _init_worker, (remap, options, str(root))
+    )
+    for done, row in enumerate(rows, 1):
+        if progress:
+            progress(done, total)
+        yield row
 
 
 def remap_dataset(

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from fewshot_seg.data.dataset import Dataset, check_label_values, read_dataset
 from fewshot_seg.data.images import read_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.parallel import parallel_map
 
 GROUPINGS = ("biome", "source", "split")
 
@@ -40,16 +40,9 @@ def label_counts(dataset: Dataset, workers: int = 0) -> pd.DataFrame:
         ``pixels`` (H*W) and one int64 column per class of the ontology (labelled pixels of
         that class). Unlabelled pixels are ``pixels`` minus the class columns.
     """
-    from fewshot_seg.data.remap import default_workers
-
     samples = [s for s in dataset.samples() if s.label is not None]
     jobs = [(str(s.label), dataset.ontology.num_classes) for s in samples]
-    workers = workers or default_workers()
-    if workers > 1 and len(jobs) > 8:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            rows = list(pool.map(_count_one, jobs, chunksize=max(1, len(jobs) // (workers * 8))))
-    else:
-        rows = [_count_one(job) for job in jobs]
+    rows = list(parallel_map(_count_one, jobs, workers if len(jobs) > 8 else 1))
     columns = ["pixels", *dataset.ontology.classes]
     counts = np.asarray(rows, dtype=np.int64).reshape(len(rows), len(columns))
     frame = pd.DataFrame(counts, columns=columns)
