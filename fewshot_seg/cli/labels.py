@@ -2,23 +2,88 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, not_landed
+from fewshot_seg.cli.common import echo_written
+from fewshot_seg.cli.progress import progress_bar
 
-ISSUE = "issue #3: sparse coarse label ingestion"
+FORMAT_HELP = "cvat-xml, cvat-mask, coco, labelme, label-studio or masks."
 
 
-def ingest(ctx: typer.Context) -> None:
+def ingest(
+    fmt: str = typer.Argument(..., metavar="FORMAT", help=FORMAT_HELP),
+    export: Path = typer.Argument(
+        ..., metavar="EXPORT", help="The export: file, zip, or folder of JSON / PNG."
+    ),
+    dst: Path = typer.Argument(..., metavar="DST", help="Dataset folder to write."),
+    images: Path = typer.Option(..., "--images", help="Folder holding the labelled images."),
+    ontology: str = typer.Option(..., "--ontology", help="Ontology name or YAML path."),
+    label_map: Path | None = typer.Option(
+        None, "--label-map", help="YAML: export label name -> ontology class or 'ignore'."
+    ),
+    biome: str = typer.Option("", "--biome", help="Biome column of every sample."),
+    stroke_width: float = typer.Option(
+        5.0, "--stroke-width", help="Width of lines and points (scribbles), pixels."
+    ),
+    background: str = typer.Option(
+        "ignore", "--background", help="cvat-mask: 'ignore' (255) or the class it becomes."
+    ),
+    colors: Path | None = typer.Option(
+        None, "--colors", help="masks: colour table YAML (default: the ontology's colours)."
+    ),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
     """Ingest sparse coarse labels from CVAT, COCO, LabelMe, Label Studio or mask PNGs."""
-    not_landed("ingest", ISSUE)
+    from fewshot_seg.labels.ingest import IngestOptions, ingest_export
+
+    options = IngestOptions(
+        label_map=label_map,
+        biome=biome,
+        stroke_width=stroke_width,
+        background=background,
+        colours=colors,
+        overwrite=overwrite,
+    )
+    with progress_bar("ingest") as advance:
+        count = ingest_export(fmt, export, dst, images, ontology, options, advance)
+    echo_written(f"{dst} ({count} samples)")
 
 
-def sparsify(ctx: typer.Context) -> None:
+def sparsify(
+    dense: Path = typer.Argument(..., metavar="DENSE", help="Dense dataset folder."),
+    dst: Path = typer.Argument(..., metavar="DST", help="Sparse dataset folder to write."),
+    max_labeled: float = typer.Option(0.30, help="Most share of each image's pixels labelled."),
+    margin: int = typer.Option(2, help="No label within this many pixels of a class boundary."),
+    seed: int = typer.Option(0, help="Seed of the brush placement."),
+    workers: int = typer.Option(0, help="Processes (0 = every core)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
     """Turn dense labels into sparse coarse ones by the paper's labelling rules."""
-    not_landed("sparsify", ISSUE)
+    from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
+
+    options = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
+    with progress_bar("sparsify") as advance:
+        count = sparsify_dataset(dense, dst, options, overwrite, advance)
+    echo_written(f"{dst} ({count} samples)")
+
+
+def show(
+    dataset: Path = typer.Argument(..., metavar="DATASET", help="Dataset folder."),
+    out: Path = typer.Option(..., "--out", help="Folder to write the overlays into."),
+    n: int = typer.Option(16, "--n", help="Number of samples (spread over the manifest)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
+    """Overlay PNGs (label colours over the image) and one contact sheet, to check by eye."""
+    from fewshot_seg.labels.show import show_dataset
+
+    with progress_bar("show") as advance:
+        count = show_dataset(dataset, out, n, overwrite, advance)
+    echo_written(f"{out} ({count} overlays, contact_sheet.png)")
 
 
 def register(app: typer.Typer) -> None:
-    app.command("ingest", context_settings=STUB_SETTINGS)(ingest)
-    app.command("sparsify", context_settings=STUB_SETTINGS)(sparsify)
+    app.command("ingest")(ingest)
+    app.command("sparsify")(sparsify)
+    app.command("show")(show)

@@ -1,0 +1,192 @@
+"""`fewshot ingest`: a labelling-tool export -> a dataset folder (DESIGN section 4).
+
+The export is read by :mod:`label_tools`; each labelled image is looked up under the images
+folder (by its path in the export, then by file name, then by name without extension), copied
+into the dataset unchanged and its class-index mask written as ``labels/<id>.png``. Any bad
+input (unknown label names, missing images, a size mismatch, a malformed export) ends the
+ingest with one :class:`~fewshot_seg.errors.FewshotError` and nothing written.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.data.images import image_size, write_label
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.ontology import load_ontology
+from label_tools import FORMATS, load_class_map, read_export
+from label_tools.label_studio import UPLOAD_PREFIX
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """Options of :func:`ingest_export`.
+
+    Attributes:
+        label_map: YAML mapping export names to ontology classes or ``ignore``.
+        biome: the ``biome`` column of every sample.
+        stroke_width: thickness of lines and points, in pixels.
+        background: ``cvat-mask`` only: ``ignore`` (255) or the class background becomes.
+        colours: ``masks`` only: colour table YAML (default: the ontology's colours).
+        overwrite: replace an existing destination.
+    """
+
+    label_map: str | os.PathLike[str] | None = None
+    biome: str = ""
+    stroke_width: float = 5.0
+    background: str = "ignore"
+    colours: str | os.PathLike[str] | None = None
+    overwrite: bool = False
+
+
+class ImageIndex:
+    """Every image file under a folder, found by relative path, name, or name sans suffix."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FewshotError(self.root, "no such images folder")
+        self.by_key: dict[str, list[Path]] = {}
+        for path in sorted(self.root.rglob("*")):
+            if path.suffix.lower() not in IMAGE_SUFFIXES or not path.is_file():
+                continue
+            rel = PurePosixPath(path.relative_to(self.root).as_posix())
+            for key in {str(rel), rel.name, str(rel.with_suffix("")), rel.stem}:
+                self.by_key.setdefault(key, []).append(path)
+
+    def find(self, name: str) -> Path | None:
+        """The image an export calls ``name``; None when absent.
+
+        Raises:
+            FewshotError: the name matches several files.
+        """
+        rel = PurePosixPath(name.replace("\\", "/").lstrip("/"))
+        candidates = [str(rel), rel.name, str(rel.with_suffix("")), rel.stem]
+        stripped = UPLOAD_PREFIX.match(rel.name)  # Label Studio's upload prefix
+        if stripped:
+            candidates += [stripped.group(1), PurePosixPath(stripped.group(1)).stem]
+        for key in candidates:
+            found = self.by_key.get(key)
+            if found:
+                unique = sorted(set(found))
+                if len(unique) > 1:
+                    listed = ", ".join(str(p.relative_to(self.root)) for p in unique[:3])
+                    raise FewshotError(self.root, f"image {name!r} is ambiguous: {listed}")
+                return unique[0]
+        return None
+
+    def sample_id(self, path: Path) -> str:
+        """A manifest id from the image's path under the folder (sub-folders joined by __)."""
+        rel = path.relative_to(self.root).with_suffix("").as_posix().replace("/", "__")
+        return re.sub(r"[^A-Za-z0-9._-]", "_", rel)
+
+
+def _write_sample(root: Path, label_rel: str, label: np.ndarray, image: Path, image_rel: str):
+    write_label(root / label_rel, label)
+    shutil.copyfile(image, root / image_rel)
+
+
+def ingest_export(
+    fmt: str,
+    export: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    images: str | os.PathLike[str],
+    ontology: str | os.PathLike[str],
+    options: IngestOptions = IngestOptions(),
+    progress: ProgressCallback | None = None,
+) -> int:
+    """Ingest a labelling-tool export into a dataset folder.
+
+    Args:
+        fmt: one of :data:`label_tools.FORMATS`.
+        export: the export file or folder (zips are read in place).
+        dst: the dataset folder to write.
+        images: the folder holding the labelled images.
+        ontology: ontology name or YAML path; label values are its class indices.
+        options: label map, biome, stroke width, background, colour table, overwrite.
+        progress: called as ``progress(done, total)`` (total 0: unknown).
+
+    Returns:
+        The number of samples written.
+
+    Raises:
+        FewshotError: unknown format, label names or images, malformed export, image and
+            label sizes that differ. ``dst`` is then left as it was.
+    """
+    if fmt not in FORMATS:
+        raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")
+    if not Path(export).exists():
+        raise FewshotError(export, "no such file or folder")
+    onto = load_ontology(ontology)
+    classes = load_class_map(onto, options.label_map)
+    index = ImageIndex(images)
+    bare_name = not str(ontology).endswith((".yaml", ".yml")) and os.sep not in str(ontology)
+    extra: dict = {"ingest": {"format": fmt, "export": Path(export).name}}
+    if fmt in ("cvat-xml", "labelme", "label-studio"):
+        extra["ingest"]["stroke_width"] = options.stroke_width
+    if not bare_name:
+        # A YAML given by path may not exist where the dataset is read: keep it inline.
+        extra["ontology_classes"] = onto.to_dict()["classes"]
+    info = DatasetInfo(
+        name=Path(dst).name, ontology=onto.name, source=fmt, biome=options.biome, extra=extra
+    )
+    reader = read_export(
+        fmt, export, classes, options.stroke_width, options.background, options.colours
+    )
+    missing: list[str] = []
+    seen: dict[str, str] = {}
+    with (
+        DatasetWriter(dst, info, overwrite=options.overwrite) as writer,
+        ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool,
+    ):
+        pending: list[Future] = []
+        for name, label in reader:
+            image = index.find(name)
+            if image is None:
+                missing.append(name)
+                continue
+            if missing:
+                continue  # the ingest fails anyway; keep reading only to name them all
+            width, height = image_size(image)
+            if label.shape != (height, width):
+                raise FewshotError(
+                    export,
+                    f"image {name}: labels are {label.shape[1]}x{label.shape[0]} but "
+                    f"{image} is {width}x{height}",
+                )
+            sample_id = index.sample_id(image)
+            if sample_id in seen:
+                raise FewshotError(
+                    export,
+                    f"{seen[sample_id]!r} and {name!r} both become sample {sample_id!r} "
+                    "(the same image twice, or images differing only in extension)",
+                )
+            seen[sample_id] = name
+            label_rel = writer.label_relpath(sample_id)
+            image_rel = writer.image_relpath(sample_id, image.suffix)
+            pending.append(
+                pool.submit(_write_sample, writer.root, label_rel, label, image, image_rel)
+            )
+            writer.add(id=sample_id, image=image_rel, label=label_rel, source=fmt)
+            if progress:
+                progress(len(seen), 0)
+        if missing:
+            listed = ", ".join(missing[:5]) + (f" (+{len(missing) - 5} more)" * (len(missing) > 5))
+            raise FewshotError(export, f"images not found under {images}: {listed}")
+        if not seen:
+            raise FewshotError(export, "no labelled images in the export")
+        for future in pending:
+            future.result()
+    return len(seen)

@@ -1,0 +1,207 @@
+"""COCO instance / stuff segmentation JSON.
+
+``segmentation`` is either polygons (a list of rings ``[x0, y0, x1, y1, ...]`` whose union is
+the object; a 4-number ring is a 2-point polygon, not a box) or RLE with uncompressed
+(``counts`` a list, column-major, zeros first) or compressed (``counts`` a string) counts.
+Decoding is pycocotools' own, so it equals pycocotools by construction. Annotations without a
+segmentation fall back to their ``bbox`` (x, y, w, h). Annotations are painted in file order
+(later wins): COCO has no z-order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Iterator
+from typing import IO, Any
+
+import numpy as np
+
+# pycocotools' C module itself: the public pycocotools.mask only offers frPyObjects, which
+# takes any first ring of 4 numbers for a box; frPoly / frUncompressedRLE say what is meant.
+from pycocotools import _mask as coco_mask
+
+from fewshot_seg.errors import FewshotError
+from label_tools import raster
+from label_tools.archive import open_export
+from label_tools.names import ClassMap
+
+
+def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
+    """Parse a JSON file (or an open ``handle`` to it, ``path`` naming it in errors); a
+    missing or malformed file is a :class:`FewshotError`."""
+    try:
+        if handle is not None:
+            return json.load(handle)
+        with open(path, "rb") as file:
+            return json.load(file)
+    except FileNotFoundError:
+        raise FewshotError(path, "no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FewshotError(path, f"malformed JSON: {exc}") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise FewshotError(path, f"cannot read: {exc}") from None
+
+
+def compressed_counts(text: bytes) -> np.ndarray:
+    """The run lengths of a compressed COCO RLE string (pycocotools' ``rleFrString``).
+
+    Each number is 5-bit groups, low first, as characters ``48 + group`` with 0x20 marking
+    "more follows" and 0x10 in the last group the sign; from the third number on, each is a
+    difference to the number two places before.
+
+    Returns:
+        (K,) int64 run lengths.
+
+    Raises:
+        ValueError: characters outside '0'..'o' or a number cut off at the end.
+    """
+    c = np.frombuffer(text, dtype=np.uint8).astype(np.int64) - 48
+    if c.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if ((c < 0) | (c > 63)).any():
+        raise ValueError("compressed RLE counts contain characters outside '0'..'o'")
+    last = (c & 0x20) == 0
+    if not last[-1]:
+        raise ValueError("compressed RLE counts end inside a number")
+    starts = np.flatnonzero(np.concatenate([[True], last[:-1]]))
+    group = np.cumsum(np.concatenate([[0], last[:-1].astype(np.int64)]))
+    k = np.arange(c.size) - starts[group]
+    if k.max() > 10:
+        raise ValueError("compressed RLE count too long")
+    values = np.add.reduceat((c & 0x1F) << (5 * k), starts)
+    ends = np.flatnonzero(last)
+    negative = (c[ends] & 0x10) != 0
+    values[negative] -= np.left_shift(1, 5 * (k[ends][negative] + 1))
+    counts = values.copy()
+    counts[2::2] = np.cumsum(values[2::2])
+    if values.size > 3:
+        counts[3::2] = values[1] + np.cumsum(values[3::2])
+    return counts
+
+
+def segmentation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
+    """Decode one COCO ``segmentation`` into an (height, width) bool mask, as pycocotools does.
+
+    Raises:
+        ValueError: a segmentation that is neither polygons nor RLE of this image's size.
+    """
+    rle = segmentation_rle(segmentation, height, width)
+    if rle is None:
+        return np.zeros((height, width), dtype=bool)
+    return raster.decode_rles([rle])[:, :, 0].astype(bool)
+
+
+def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
+    """One COCO ``segmentation`` as a pycocotools RLE object (None: covers nothing).
+
+    Raises:
+        ValueError: a segmentation that is neither polygons nor RLE of this image's size.
+    """
+    if isinstance(segmentation, list):
+        rings = []
+        for ring in segmentation:
+            if not isinstance(ring, list) or not all(isinstance(v, int | float) for v in ring):
+                raise ValueError("polygon rings must be lists of numbers")
+            if len(ring) % 2:
+                raise ValueError(f"polygon ring of odd length {len(ring)}")
+            rings.append(np.asarray(ring, dtype=np.double))
+        return raster.polygon_rle(rings, height, width)
+    if isinstance(segmentation, dict) and "counts" in segmentation:
+        size = segmentation.get("size")
+        if list(size or []) != [height, width]:
+            raise ValueError(f"RLE size {size} is not the image's [{height}, {width}]")
+        counts = segmentation["counts"]
+        if isinstance(counts, list):
+            if not all(isinstance(v, int) and v >= 0 for v in counts):
+                raise ValueError("uncompressed RLE counts must be non-negative integers")
+            if sum(counts) != height * width:
+                raise ValueError(f"RLE counts sum to {sum(counts)}, not {height * width}")
+            return coco_mask.frUncompressedRLE([{"size": size, "counts": counts}], height, width)[0]
+        elif isinstance(counts, str | bytes):
+            text = counts.encode("latin-1", "replace") if isinstance(counts, str) else counts
+            # Checked before pycocotools sees them: its decoder writes one pixel per count
+            # without a bound, so counts that do not sum to H*W must never reach it.
+            runs = compressed_counts(text)
+            if (runs < 0).any() or (runs >= 2**32).any() or int(runs.sum()) != height * width:
+                raise ValueError(
+                    f"RLE counts sum to {int(runs.sum())}, not {height}x{width}={height * width}"
+                )
+            return {"size": [height, width], "counts": text}
+        raise ValueError("RLE counts must be a list or a string")
+    raise ValueError("segmentation must be a list of polygons or an RLE object")
+
+
+def _pick_json(names: list[str]) -> list[str]:
+    jsons = [n for n in names if n.lower().endswith(".json")]
+    # CVAT's "COCO 1.0" zip: annotations/instances_default.json (+ person_keypoints_*).
+    instances = [n for n in jsons if n.rsplit("/", 1)[-1].startswith("instances")]
+    return instances if len(jsons) > 1 and instances else jsons
+
+
+def read_coco(
+    export: str | os.PathLike[str], classes: ClassMap
+) -> Iterator[tuple[str, np.ndarray]]:
+    """Read a COCO JSON export.
+
+    Args:
+        export: the JSON file, or a zip holding it (CVAT's COCO download, read in place).
+        classes: category names -> class indices.
+
+    Yields:
+        (``file_name`` of the image, (H, W) uint8 class-index mask), one per image entry.
+
+    Raises:
+        FewshotError: malformed JSON or structure, annotations of unknown images or
+            categories, unknown label names (naming the file).
+    """
+    with open_export(export, _pick_json, "COCO JSON") as (handle, path):
+        data = read_json(path, handle)
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise FewshotError(path, "not a COCO export (no 'images' list)")
+    categories: dict[Any, int] = {}
+    for category in data.get("categories") or []:
+        try:
+            categories[category["id"]] = classes.index(str(category["name"]), path)
+        except (KeyError, TypeError):
+            raise FewshotError(path, "categories need 'id' and 'name'") from None
+    by_image: dict[Any, list[dict[str, Any]]] = {}
+    for number, annotation in enumerate(data.get("annotations") or []):
+        if not isinstance(annotation, dict) or "image_id" not in annotation:
+            raise FewshotError(path, f"annotation {number} has no image_id")
+        by_image.setdefault(annotation["image_id"], []).append(annotation)
+    known = set()
+    for image in data["images"]:
+        try:
+            image_id, name = image["id"], str(image["file_name"])
+            height, width = int(image["height"]), int(image["width"])
+        except (KeyError, TypeError, ValueError):
+            raise FewshotError(path, "images need id, file_name, width and height") from None
+        if height <= 0 or width <= 0:
+            raise FewshotError(path, f"image {name}: size {width}x{height} is not positive")
+        known.add(image_id)
+        canvas = raster.blank_canvas(height, width)
+        for annotation in by_image.get(image_id, []):
+            where = f"image {name}: annotation {annotation.get('id')}"
+            category = annotation.get("category_id")
+            if category not in categories:
+                raise FewshotError(path, f"{where}: unknown category_id {category!r}")
+            try:
+                segmentation = annotation.get("segmentation")
+                if segmentation:
+                    rle = segmentation_rle(segmentation, height, width)
+                elif annotation.get("bbox"):
+                    x, y, w, h = (float(v) for v in annotation["bbox"])
+                    corners = raster.rotated_box_polygon(x, y, x + w, y + h)
+                    rle = raster.polygon_rle([corners], height, width)
+                else:
+                    continue
+            except (ValueError, TypeError) as exc:
+                raise FewshotError(path, f"{where}: {exc}") from None
+            raster.paint_rle(canvas, rle, categories[category])
+        yield name, canvas
+    unknown = sorted(str(k) for k in set(by_image) - known)
+    if unknown:
+        raise FewshotError(path, f"annotations of unknown image ids: {', '.join(unknown[:5])}")

@@ -1,0 +1,181 @@
+"""Mask PNGs: one label image per photo, named after it (``frame_0001.png`` for
+``frame_0001.jpg``).
+
+* Index PNGs (8-bit grey or palette): pixel values are ontology class indices, 255
+  unlabelled; or, with a colour table, the values the table lists.
+* Colour PNGs (RGB / RGBA): each colour is matched exactly to the colour table, by default
+  the ontology's display colours.
+
+The colour table YAML maps label names (matched like any export name, ``--label-map``
+included) to an ``[r, g, b]`` colour or an index value; ``ignore`` lists colours that mean
+unlabelled::
+
+    Rock: [255, 0, 0]
+    Grass: 7
+    ignore: [[0, 0, 0], [255, 255, 255]]   # several colours (or index values: [0, 254])
+
+A list of exactly three numbers is always one colour.
+
+JPEG masks are refused: lossy compression invents colours at every edge.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from fewshot_seg.configs import read_yaml_mapping
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.ontology import IGNORE_INDEX, normalise_class_name
+from label_tools.names import IGNORE_NAME, ClassMap
+
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_MASK_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+class ColourTable:
+    """Colour codes (24-bit RGB) and index values -> class indices (255 = unlabelled)."""
+
+    def __init__(self, colours: dict[int, int], indices: dict[int, int]) -> None:
+        self.colours = colours
+        self.indices = indices
+
+
+def default_colour_table(classes: ClassMap) -> ColourTable:
+    """The ontology's own display colours; index PNGs hold class indices directly."""
+    colours = {
+        (int(r) << 16) | (int(g) << 8) | int(b): i
+        for i, (r, g, b) in enumerate(classes.ontology.colors)
+    }
+    return ColourTable(colours, {})
+
+
+def load_colour_table(path: str | os.PathLike[str], classes: ClassMap) -> ColourTable:
+    """Read a colour table YAML (see the module docstring).
+
+    Raises:
+        FewshotError: a malformed entry, a colour or index given twice, an unknown name.
+    """
+    data = read_yaml_mapping(path)
+    colours: dict[int, int] = {}
+    indices: dict[int, int] = {}
+    for name, spec in data.items():
+        value = (
+            IGNORE_INDEX
+            if normalise_class_name(str(name)) == IGNORE_NAME
+            else classes.index(str(name), path)
+        )
+        # A list of three numbers is one colour; other lists give several colours / indices.
+        is_colour = isinstance(spec, list) and len(spec) == 3 and not isinstance(spec[0], list)
+        specs = spec if isinstance(spec, list) and not is_colour else [spec]
+        for entry in specs:
+            if isinstance(entry, int) and not isinstance(entry, bool) and 0 <= entry <= 255:
+                table, key = indices, entry
+            elif (
+                isinstance(entry, list)
+                and len(entry) == 3
+                and all(isinstance(v, int) and 0 <= v <= 255 for v in entry)
+            ):
+                table, key = colours, (entry[0] << 16) | (entry[1] << 8) | entry[2]
+            else:
+                raise FewshotError(path, f"{name}: expected [r, g, b] or an index 0..255")
+            if key in table and table[key] != value:
+                raise FewshotError(path, f"{name}: {entry} is already given to another class")
+            table[key] = value
+    return ColourTable(colours, indices)
+
+
+def mask_files(export: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
+    """(root, mask files): the export folder's PNG / JPEG files, or the one file."""
+    root = Path(export)
+    if root.is_file():
+        return root.parent, [root]
+    if not root.is_dir():
+        raise FewshotError(root, "no such file or folder")
+    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in _MASK_SUFFIXES)
+    if not files:
+        raise FewshotError(root, "no mask PNGs")
+    return root, files
+
+
+def _lookup(keys: np.ndarray, table: dict[int, int], path: Path, what: str) -> np.ndarray:
+    codes = np.array(sorted(table), dtype=np.int64)
+    values = np.array([table[c] for c in codes], dtype=np.uint8)
+    if codes.size == 0:
+        raise FewshotError(path, f"{what} mask but the colour table lists no {what}s")
+    position = np.clip(np.searchsorted(codes, keys), 0, len(codes) - 1)
+    matched = codes[position] == keys
+    if not matched.all():
+        bad = np.unique(keys[~matched])[:6]
+        if what == "colour":
+            listed = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
+        else:
+            listed = ", ".join(str(v) for v in bad)
+        raise FewshotError(path, f"{what}s not in the colour table: {listed}")
+    return values[position]
+
+
+def decode_mask(path: Path, classes: ClassMap, table: ColourTable) -> np.ndarray:
+    """One mask file -> (H, W) uint8 class indices (255 unlabelled)."""
+    with open(path, "rb") as handle:
+        head = handle.read(3)
+    if path.suffix.lower() in (".jpg", ".jpeg") or head == _JPEG_MAGIC:
+        raise FewshotError(path, "JPEG masks are refused (compression invents colours); use PNG")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            mode = im.mode
+            if mode == "LA":  # grey + alpha: the grey values are the indices
+                im, mode = im.convert("L"), "L"
+            array = np.asarray(im)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise FewshotError(path, f"not a readable PNG: {exc}") from None
+    if mode in ("L", "P") and array.ndim == 2:
+        if table.indices:
+            return _lookup(array.astype(np.int64), table.indices, path, "index")
+        bad = (array >= classes.ontology.num_classes) & (array != IGNORE_INDEX)
+        if bad.any():
+            values = ", ".join(str(v) for v in np.unique(array[bad])[:8])
+            raise FewshotError(
+                path,
+                f"index values {values} are not classes 0..{classes.ontology.num_classes - 1} "
+                "or 255 (give a colour table for other values)",
+            )
+        return array.astype(np.uint8)
+    if array.ndim == 3 and array.shape[2] in (3, 4):
+        rgb = array[:, :, :3].astype(np.int64)
+        keys = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
+        if array.shape[2] == 3:
+            return _lookup(keys, table.colours, path, "colour")
+        painted = array[:, :, 3] != 0  # fully transparent = unpainted, whatever its RGB
+        out = np.full(keys.shape, IGNORE_INDEX, dtype=np.uint8)
+        out[painted] = _lookup(keys[painted], table.colours, path, "colour")
+        return out
+    raise FewshotError(path, f"unsupported mask mode {mode} (expected L, P, RGB or RGBA)")
+
+
+def read_masks(
+    export: str | os.PathLike[str],
+    classes: ClassMap,
+    colours: str | os.PathLike[str] | None = None,
+) -> Iterator[tuple[str, np.ndarray]]:
+    """Read a folder of mask PNGs (or one PNG).
+
+    Args:
+        export: the folder or file.
+        classes: label names -> class indices (for the colour table's names).
+        colours: the colour table YAML; None uses the ontology's display colours.
+
+    Yields:
+        (mask path relative to the folder, without suffix, (H, W) uint8 class indices).
+    """
+    table = (
+        default_colour_table(classes) if colours is None else load_colour_table(colours, classes)
+    )
+    root, files = mask_files(export)
+    for path in files:
+        yield path.relative_to(root).with_suffix("").as_posix(), decode_mask(path, classes, table)

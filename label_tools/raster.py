@@ -1,0 +1,207 @@
+"""Rasterisation shared by the readers: polygons, boxes, ellipses, strokes and run lengths.
+
+Coordinates are in pixels with the convention of CVAT's own mask export (pycocotools):
+integer coordinates are pixel *corners*, so the polygon (2,2)-(6,2)-(6,6)-(2,6) covers
+exactly the 4x4 pixels whose centres are 2.5..5.5. Everything drawn is clipped to the canvas:
+a shape past the image border is cut there, never an error.
+
+Every canvas is an (H, W) uint8 class-index map that starts at 255 (unlabelled); shapes are
+painted into it in order, later shapes winning (:func:`paint`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+# pycocotools' C module itself: the public pycocotools.mask only offers frPyObjects, which
+# takes any first ring of 4 numbers for a box; frPoly / frUncompressedRLE say what is meant.
+from pycocotools import _mask as coco_mask
+
+from fewshot_seg.ontology import IGNORE_INDEX
+
+# cv2 takes fixed-point coordinates with this many fractional bits: sub-pixel strokes.
+_SHIFT = 4
+_ONE = 1 << _SHIFT
+
+
+def blank_canvas(height: int, width: int) -> np.ndarray:
+    """(height, width) uint8 canvas, every pixel 255 (unlabelled)."""
+    return np.full((int(height), int(width)), IGNORE_INDEX, dtype=np.uint8)
+
+
+def paint(canvas: np.ndarray, mask: np.ndarray, value: int) -> None:
+    """Set ``canvas[mask] = value`` in place; ``mask`` is (H, W) bool/uint8 of the canvas size."""
+    canvas[mask.astype(bool, copy=False)] = value
+
+
+def decode_rles(rles: list[dict]) -> np.ndarray:
+    """pycocotools' decode of RLE objects -> (H, W, N) uint8 (Fortran-ordered)."""
+    with warnings.catch_warnings():
+        # pycocotools 2.0.x builds its output through numpy's legacy __array__ protocol,
+        # which numpy 2 flags on every call; the decoded values are unaffected.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return coco_mask.decode(rles)
+
+
+def polygon_rle(rings: Sequence[np.ndarray], height: int, width: int) -> dict | None:
+    """The union of polygon rings as one pycocotools RLE object, None when it is empty.
+
+    Args:
+        rings: each a flat (2N,) or (N, 2) float array of x, y in pixels (corner convention).
+            Rings with fewer than 3 points cover nothing (a 4-number list is a 2-point
+            polygon, not a box).
+        height, width: canvas size in pixels.
+    """
+    flat = [np.ascontiguousarray(r, dtype=np.double).reshape(-1) for r in rings]
+    flat = [r for r in flat if r.size >= 6 and np.isfinite(r).all()]
+    if not flat:
+        return None
+    # frPoly directly (not mask.frPyObjects): frPyObjects takes a first ring of 4 numbers
+    # for a bounding box.
+    rles = coco_mask.frPoly(flat, height, width)
+    return coco_mask.merge(rles, 0) if len(rles) > 1 else rles[0]
+
+
+def paint_rle(canvas: np.ndarray, rle: dict | None, value: int) -> None:
+    """Paint a pycocotools RLE object (of the canvas size) into ``canvas`` in place.
+
+    The mask is decoded whole, as pycocotools does, but written only inside its bounding
+    box: for the small shapes of real labels that is most of the cost saved.
+    """
+    if rle is None:
+        return
+    x, y, w, h = (int(v) for v in coco_mask.toBbox([rle])[0])
+    if w == 0 or h == 0:
+        return
+    mask = decode_rles([rle])[y : y + h, x : x + w, 0].view(bool)
+    canvas[y : y + h, x : x + w][mask] = value
+
+
+def polygon_mask(rings: Sequence[np.ndarray], height: int, width: int) -> np.ndarray:
+    """Union of polygon rings, rasterised exactly as pycocotools (and so CVAT) does.
+
+    Args:
+        rings: as for :func:`polygon_rle`.
+        height, width: canvas size in pixels.
+
+    Returns:
+        (height, width) bool mask.
+    """
+    rle = polygon_rle(rings, height, width)
+    if rle is None:
+        return np.zeros((height, width), dtype=bool)
+    return decode_rles([rle])[:, :, 0].astype(bool)
+
+
+def rotated_box_polygon(
+    xtl: float, ytl: float, xbr: float, ybr: float, rotation_deg: float = 0.0
+) -> np.ndarray:
+    """(4, 2) float corners of a box rotated clockwise (image axes, y down) about its centre."""
+    corners = np.array([[xtl, ytl], [xbr, ytl], [xbr, ybr], [xtl, ybr]], dtype=np.float64)
+    if rotation_deg:
+        centre = corners.mean(axis=0)
+        t = np.deg2rad(rotation_deg)
+        # With y pointing down this matrix turns clockwise on screen, as CVAT's rotation does.
+        rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        corners = (corners - centre) @ rot.T + centre
+    return corners
+
+
+def ellipse_polygon(
+    cx: float, cy: float, rx: float, ry: float, rotation_deg: float = 0.0
+) -> np.ndarray:
+    """(N, 2) float polygon approximating an ellipse finely enough that no pixel changes
+    (vertex spacing under half a pixel); rotation clockwise in degrees as in CVAT."""
+    n = int(np.clip(np.ceil(2 * np.pi * max(rx, ry, 1.0) / 0.5), 32, 20000))
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    pts = np.stack([rx * np.cos(a), ry * np.sin(a)], axis=1)
+    if rotation_deg:
+        t = np.deg2rad(rotation_deg)
+        pts = pts @ np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]]).T
+    return pts + np.array([cx, cy])
+
+
+def _fixed(points: np.ndarray) -> np.ndarray:
+    # Corner convention -> cv2's centre convention (pixel i spans [i, i+1), centre i + 0.5).
+    return np.round((np.asarray(points, dtype=np.float64) - 0.5) * _ONE).astype(np.int32)
+
+
+def stroke_mask(
+    points: np.ndarray, width_px: float, height: int, width: int, closed: bool = False
+) -> np.ndarray:
+    """A scribble: a polyline drawn ``width_px`` pixels thick (round joins and caps).
+
+    Args:
+        points: (N, 2) float x, y in pixels (corner convention); N = 1 gives a dot.
+        width_px: stroke thickness in pixels (>= 1).
+        height, width: canvas size.
+        closed: also join the last point to the first.
+
+    Returns:
+        (height, width) bool mask.
+    """
+    out = np.zeros((height, width), dtype=np.uint8)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        return out.astype(bool)
+    thickness = max(1, int(round(width_px)))
+    fixed = _fixed(pts)
+    if len(pts) == 1 or thickness > 1:
+        # Discs at the vertices give the round caps and joins a brush leaves.
+        radius = max(0, int(round((width_px / 2.0 - 0.5) * _ONE)))
+        for x, y in fixed:
+            cv2.circle(out, (int(x), int(y)), radius, 1, -1, cv2.LINE_8, _SHIFT)
+    if len(pts) > 1:
+        cv2.polylines(out, [fixed.reshape(-1, 1, 2)], closed, 1, thickness, cv2.LINE_8, _SHIFT)
+    return out.astype(bool)
+
+
+def points_mask(points: np.ndarray, width_px: float, height: int, width: int) -> np.ndarray:
+    """Separate dots of diameter ``width_px`` at (N, 2) x, y points: (height, width) bool."""
+    out = np.zeros((height, width), dtype=np.uint8)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    radius = max(0, int(round((width_px / 2.0 - 0.5) * _ONE)))
+    for x, y in _fixed(pts[np.isfinite(pts).all(axis=1)]):
+        cv2.circle(out, (int(x), int(y)), radius, 1, -1, cv2.LINE_8, _SHIFT)
+    return out.astype(bool)
+
+
+def runs_to_mask(counts: np.ndarray, height: int, width: int, order: str = "C") -> np.ndarray:
+    """Decode alternating run lengths (the first run counts zeros) into a mask.
+
+    Args:
+        counts: (K,) non-negative int run lengths summing to height * width.
+        height, width: the mask's size.
+        order: "C" for row-major runs (CVAT), "F" for column-major (COCO).
+
+    Returns:
+        (height, width) bool mask.
+
+    Raises:
+        ValueError: negative runs or a total other than height * width.
+    """
+    counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+    if (counts < 0).any() or int(counts.sum()) != height * width:
+        raise ValueError(
+            f"run lengths sum to {int(counts.sum())}, expected {height}x{width}={height * width}"
+        )
+    values = (np.arange(counts.size) % 2).astype(bool)
+    flat = np.repeat(values, counts)
+    return flat.reshape((height, width), order=order)
+
+
+def paste_box(canvas: np.ndarray, box_mask: np.ndarray, left: int, top: int, value: int) -> None:
+    """Paint a (h, w) bool mask whose top-left pixel is (left, top) into ``canvas``, clipped."""
+    height, width = canvas.shape
+    h, w = box_mask.shape
+    x0, y0 = max(0, left), max(0, top)
+    x1, y1 = min(width, left + w), min(height, top + h)
+    if x0 >= x1 or y0 >= y1:
+        return
+    sub = box_mask[y0 - top : y1 - top, x0 - left : x1 - left]
+    canvas[y0:y1, x0:x1][sub] = value

@@ -1,0 +1,220 @@
+"""CVAT for images / video 1.1 XML: hand-written exports against independent geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from skimage.measure import points_in_poly
+
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.ontology import load_ontology
+from label_tools import load_class_map, read_cvat_xml
+from label_tools.raster import ellipse_polygon, rotated_box_polygon
+
+H, W = 60, 80
+OFFROAD6 = load_ontology("offroad6")
+
+
+def centres_inside(vertices: np.ndarray, height: int = H, width: int = W) -> np.ndarray:
+    """(H, W) bool: pixel centres (x + 0.5, y + 0.5) inside the polygon."""
+    yy, xx = np.mgrid[0:height, 0:width]
+    pts = np.stack([xx.ravel() + 0.5, yy.ravel() + 0.5], axis=1)
+    return points_in_poly(pts, vertices).reshape(height, width)
+
+
+def far_from_border(inside: np.ndarray, px: int = 2) -> np.ndarray:
+    """Pixels at least ``px`` pixels from the shape's border (inside-ness constant nearby)."""
+    size = 2 * px + 1
+    return ndimage.minimum_filter(inside, size) == ndimage.maximum_filter(inside, size)
+
+
+def cvat_xml(body: str, width: int = W, height: int = H, name: str = "a.jpg") -> str:
+    return (
+        '<?xml version="1.0" encoding="utf-8"?>\n<annotations><version>1.1</version>'
+        "<meta><task><labels><label><name>Rock</name></label></labels></task></meta>"
+        f'<image id="0" name="{name}" width="{width}" height="{height}">{body}</image>'
+        "</annotations>"
+    )
+
+
+def read_one(tmp_path, xml: str, stroke: float = 5.0, label_map: dict | None = None):
+    path = tmp_path / "annotations.xml"
+    path.write_text(xml)
+    map_path = None
+    if label_map:
+        map_path = tmp_path / "map.yaml"
+        map_path.write_text("\n".join(f"{k}: {v}" for k, v in label_map.items()))
+    classes = load_class_map(OFFROAD6, map_path)
+    items = list(read_cvat_xml(path, classes, stroke))
+    assert len(items) == 1
+    return items[0]
+
+
+def test_polygon_matches_geometry_and_clips_past_border(tmp_path):
+    # A triangle running past the right and bottom border: clipped, not wrapped around.
+    vertices = np.array([[10.3, 5.7], [95.0, 20.2], [40.6, 75.0]])
+    points = ";".join(f"{x},{y}" for x, y in vertices)
+    name, label = read_one(tmp_path, cvat_xml(f'<polygon label="grass" points="{points}"/>'))
+    assert name == "a.jpg" and label.shape == (H, W) and label.dtype == np.uint8
+    inside = centres_inside(vertices)
+    far = far_from_border(inside)
+    expected = np.where(inside, 1, 255)
+    assert far.sum() > 0.8 * H * W
+    np.testing.assert_array_equal(label[far], expected[far])
+    assert set(np.unique(label)) == {1, 255}
+    # Wrapping would put labels in the first columns (column-major RLE overflow).
+    assert (label[:, :5] == 255).all()
+
+
+def test_integer_polygon_covers_pixel_corners_exactly(tmp_path):
+    xml = cvat_xml('<polygon label="water" points="2,3;12,3;12,9;2,9"/>')
+    _, label = read_one(tmp_path, xml)
+    expected = np.full((H, W), 255, np.uint8)
+    expected[3:9, 2:12] = 4
+    np.testing.assert_array_equal(label, expected)
+
+
+def test_z_order_then_document_order(tmp_path):
+    body = (
+        '<box label="sky" xtl="0" ytl="0" xbr="40" ybr="40" z_order="2"/>'
+        '<box label="grass" xtl="20" ytl="20" xbr="60" ybr="60" z_order="1"/>'
+        '<box label="ground" xtl="30" ytl="0" xbr="50" ybr="10" z_order="2"/>'
+        '<box label="water" xtl="10" ytl="10" xbr="15" ybr="15" z_order="0"/>'
+    )
+    _, label = read_one(tmp_path, cvat_xml(body))
+    assert label[25, 25] == 5  # sky (z 2) over grass (z 1) although grass comes later
+    assert label[45, 45] == 1  # grass alone
+    assert label[5, 35] == 0  # same z as sky: the later one (ground) wins
+    assert label[12, 12] == 5  # water (z 0) is painted first and covered by sky
+    assert label[55, 5] == 255
+
+
+def test_rotated_box_and_ellipse(tmp_path):
+    body = (
+        '<box label="obstacle" xtl="10" ytl="10" xbr="50" ybr="30" rotation="30"/>'
+        '<ellipse label="water" cx="60" cy="40" rx="12" ry="6" rotation="45"/>'
+    )
+    _, label = read_one(tmp_path, cvat_xml(body))
+    box = centres_inside(rotated_box_polygon(10, 10, 50, 30, 30))
+    ell = centres_inside(ellipse_polygon(60, 40, 12, 6, 45))
+    assert not (box & ell).any()
+    expected = np.full((H, W), 255, np.uint8)
+    expected[box], expected[ell] = 3, 4
+    far = far_from_border(box) & far_from_border(ell)
+    np.testing.assert_array_equal(label[far], expected[far])
+    # Rotation is clockwise on screen (y down): the box's top-right corner moves down.
+    corners = rotated_box_polygon(10, 10, 50, 30, 30)
+    assert corners[1, 1] > 10 and corners[0, 1] < 10
+
+
+def row_major_runs(box: np.ndarray) -> list[int]:
+    """CVAT's mask RLE of a box, written here: alternating runs, the first counting zeros."""
+    flat = box.ravel().astype(np.int8)
+    change = np.flatnonzero(np.diff(flat)) + 1
+    runs = np.diff(np.concatenate([[0], change, [flat.size]])).tolist()
+    return [0, *runs] if flat[0] else runs
+
+
+@pytest.mark.parametrize("first_pixel", [False, True])
+def test_mask_rle_with_leading_zero_run(tmp_path, first_pixel):
+    box = np.zeros((4, 6), bool)
+    box[1, 2:5] = True
+    box[2:4, 0] = True
+    box[3, 5] = True
+    box[0, 0] = first_pixel
+    runs = row_major_runs(box)
+    # Either a real run of zeros first, or a zero-length one when the box starts labelled.
+    assert (runs[0] == 0) == first_pixel
+    rle = ", ".join(str(v) for v in runs)
+    body = (
+        '<box label="grass" xtl="70" ytl="5" xbr="80" ybr="20" z_order="0"/>'
+        f'<mask label="sky" rle="{rle}" left="77" top="10" width="6" height="4" z_order="1"/>'
+    )
+    _, label = read_one(tmp_path, cvat_xml(body))
+    expected = np.full((H, W), 255, np.uint8)
+    expected[5:20, 70:80] = 1
+    expected[10:14, 77:80][box[:, :3]] = 5  # clipped at the right border; zeros leave grass
+    np.testing.assert_array_equal(label, expected)
+
+
+def test_scribbles_are_stroked(tmp_path):
+    body = (
+        '<polyline label="ground" points="10.5,20.5;60.5,20.5"/>'
+        '<points label="sky" points="30.5,45.5;50.5,45.5"/><tag label="grass"/>'
+    )
+    _, label = read_one(tmp_path, cvat_xml(body), stroke=5)
+    yy, xx = np.mgrid[0:H, 0:W] + 0.5
+    # The line: pixels within 2 px of it are labelled, none beyond 3.5 px.
+    dist_line = np.hypot(np.clip(xx, 10.5, 60.5) - xx, yy - 20.5)
+    assert (label[dist_line <= 2.0] == 0).all()
+    assert (label[dist_line > 3.5] != 0).all()
+    for cx in (30.5, 50.5):
+        dist = np.hypot(xx - cx, yy - 45.5)
+        assert (label[dist <= 2.0] == 5).all()
+    assert ((label == 5).sum()) < 2 * 30  # two dots of ~5 px diameter, not a line
+    assert (label[np.hypot(xx - 40.5, yy - 45.5) < 3] == 255).all()
+    # A wider stroke labels more.
+    _, wide = read_one(tmp_path, cvat_xml(body), stroke=9)
+    assert (wide == 0).sum() > (label == 0).sum() * 1.5
+
+
+def test_label_names_are_normalised_and_mapped(tmp_path):
+    body = (
+        '<box label="High Vegetation" xtl="0" ytl="0" xbr="10" ybr="10"/>'
+        '<box label="Person" xtl="5" ytl="5" xbr="20" ybr="20"/>'
+    )
+    _, label = read_one(
+        tmp_path, cvat_xml(body), label_map={"high-vegetation": "vegetation", "Person": "ignore"}
+    )
+    assert label[2, 2] == 2
+    assert label[7, 7] == 255 and label[15, 15] == 255  # ignore paints unlabelled
+
+
+def test_video_tracks_skip_outside(tmp_path):
+    xml = (
+        "<annotations><version>1.1</version><meta><task><original_size><width>40</width>"
+        "<height>30</height></original_size></task></meta>"
+        '<track id="0" label="obstacle">'
+        '<box frame="0" outside="0" xtl="0" ytl="0" xbr="10" ybr="10" z_order="0"/>'
+        '<box frame="1" outside="1" xtl="0" ytl="0" xbr="10" ybr="10" z_order="0"/>'
+        '<box frame="2" outside="0" xtl="20" ytl="10" xbr="30" ybr="20" z_order="0"/>'
+        "</track>"
+        '<track id="1" label="sky"><polygon frame="1" outside="0" points="0,0;40,0;40,5;0,5"'
+        ' z_order="0"/></track></annotations>'
+    )
+    path = tmp_path / "video.xml"
+    path.write_text(xml)
+    items = dict(read_cvat_xml(path, load_class_map(OFFROAD6)))
+    assert sorted(items) == ["frame_000000", "frame_000001", "frame_000002"]
+    assert (items["frame_000000"][:10, :10] == 3).all()
+    assert not (items["frame_000001"] == 3).any()  # outside="1": the object left the view
+    assert (items["frame_000001"][:5] == 5).all()
+    assert (items["frame_000002"][10:20, 20:30] == 3).all()
+    assert items["frame_000002"].shape == (30, 40)
+
+
+@pytest.mark.parametrize(
+    ("body", "fragment"),
+    [
+        ('<box label="Rock" xtl="0" ytl="0" xbr="5" ybr="5"/>', "'Rock'"),
+        ('<polygon label="grass" points="1,2;3"/>', "malformed points"),
+        ('<box label="grass" xtl="0" ytl="0" xbr="5"/>', "ybr"),
+        ('<mask label="grass" rle="1, 2" left="0" top="0" width="2" height="2"/>', "sum to 3"),
+    ],
+)
+def test_bad_shapes_raise(tmp_path, body, fragment):
+    with pytest.raises(FewshotError) as info:
+        read_one(tmp_path, cvat_xml(body))
+    assert fragment in str(info.value)
+    assert "annotations.xml" in str(info.value)
+
+
+def test_malformed_xml(tmp_path):
+    path = tmp_path / "annotations.xml"
+    path.write_text(cvat_xml('<box label="grass"')[:-20])
+    with pytest.raises(FewshotError, match="malformed XML"):
+        list(read_cvat_xml(path, load_class_map(OFFROAD6)))
+    path.write_text("<coco/>")
+    with pytest.raises(FewshotError, match="not a CVAT XML export"):
+        list(read_cvat_xml(path, load_class_map(OFFROAD6)))
