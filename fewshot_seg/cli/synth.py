@@ -2,22 +2,65 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, not_landed
-
-ISSUE = "issue #7: synthetic multi-biome world"
+from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.progress import progress_bar
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
+_BIOMES = "desert|grassland|chaparral|forest"
 
-@app.command("dataset", context_settings=STUB_SETTINGS)
-def dataset(ctx: typer.Context) -> None:
+
+@app.command("dataset")
+def dataset(
+    out: Path = typer.Argument(
+        ..., metavar="OUT", help="Folder to create (dense/, dense6/, sparse/, sparse6/ inside)."
+    ),
+    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
+    images: int = typer.Option(..., "--images", help="Number of rendered views."),
+    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
+    size: str = typer.Option("320x240", "--size", metavar="WxH", help="Image size."),
+    sparse: bool = typer.Option(True, help="Also write the sparse coarse label folders."),
+    workers: int = typer.Option(0, help="Processes for sparsify / remap (0 = every core)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
+) -> None:
     """Render a synthetic biome into dense and sparse dataset folders."""
-    not_landed("synth dataset", ISSUE)
+    from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
+
+    options = DatasetOptions(size=parse_size(size, "--size"), sparse=sparse, workers=workers)
+    with progress_bar(f"synth {biome}") as advance:
+        written = write_synth_dataset(out, biome, images, seed, options, overwrite, advance)
+    echo_written(f"{out} ({', '.join(f'{k}: {v}' for k, v in written.items())} samples)")
 
 
-@app.command("log", context_settings=STUB_SETTINGS)
-def log(ctx: typer.Context) -> None:
+@app.command("log")
+def log(
+    out: Path = typer.Argument(..., metavar="OUT", help="Log folder to create."),
+    scenario: str = typer.Option(
+        "drive", "--scenario", metavar="drive|popup|overhang|water", help="What happens."
+    ),
+    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
+    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
+    size: str = typer.Option("320x240", "--size", metavar="WxH", help="Camera image size."),
+    rate: float = typer.Option(5.0, "--rate", help="Scans (and camera frames) per second."),
+    azimuth_steps: int = typer.Option(900, help="LiDAR firings per revolution."),
+    voxel_size: float = typer.Option(0.2, help="Ground-truth voxel edge (m)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
+) -> None:
     """Simulate a drive (LiDAR, cameras, poses, semantics) as a log folder."""
-    not_landed("synth log", ISSUE)
+    from fewshot_seg.synth.log import LogOptions, write_synth_log
+
+    options = LogOptions(
+        size=parse_size(size, "--size"),
+        rate_hz=rate,
+        azimuth_steps=azimuth_steps,
+        voxel_size=voxel_size,
+    )
+    with progress_bar(f"synth {scenario}") as advance:
+        meta = write_synth_log(out, scenario, biome, seed, options, overwrite, advance)
+    echo_written(
+        f"{out} ({meta['scans']} scans, {meta['gt_voxels']['voxels']} ground-truth voxels)"
+    )

@@ -1,0 +1,194 @@
+"""`fewshot synth dataset`: camera renders of a biome with dense and sparse ground truth.
+
+```
+OUT/
+  dense/    # ours10 dataset folder: every pixel labelled (the renderer's ground truth)
+  dense6/   # the same in offroad6 (remapped by configs/remaps/ours10.yaml)
+  sparse/   # ours10, sparse coarse labels by the sparsify rules (fewshot sparsify)
+  sparse6/  # sparse remapped to offroad6 (the same pixels labelled)
+```
+Views are taken along and beside the trail of a few worlds of the biome (a new world every
+``views_per_world`` images), looking roughly along the trail or across it. Splits are
+assigned by position: 70% train, 10% val, 20% test.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.synth.biomes import get_biome
+from fewshot_seg.synth.camera import PinholeCamera, render
+from fewshot_seg.synth.noise import stream
+from fewshot_seg.synth.world import World, generate_world
+
+_R_VEHICLE_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class DatasetOptions:
+    """Options of :func:`write_synth_dataset`.
+
+    Attributes:
+        size: (width, height) of the images.
+        hfov_deg: horizontal field of view.
+        views_per_world: images per generated world.
+        sparse: also write the sparse folders (needs :mod:`fewshot_seg.labels.sparsify`).
+        workers: processes for sparsify / remap (0 = every core).
+    """
+
+    size: tuple[int, int] = (320, 240)
+    hfov_deg: float = 90.0
+    views_per_world: int = 10
+    sparse: bool = True
+    workers: int = 0
+
+
+def _inside_object(world: World, point: np.ndarray, margin: float = 0.4) -> bool:
+    """Whether ``point`` (3,) is within ``margin`` m of an object's bounding volume."""
+    d = np.linalg.norm(world.ell_centre - point, axis=1)
+    if (d < world.ell_radius + margin).any():
+        return True
+    dxy = np.linalg.norm(world.cyl_base[:, :2] - point[:2], axis=1)
+    return bool((dxy < world.cyl_radius + margin).any())
+
+
+def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
+    """(4, 4) T_world_camera of a random view: on or beside the trail, about 1.2-2 m up,
+    looking along the trail (either way) or across it, pitched slightly down; never inside
+    a bush, canopy or trunk (up to 20 draws, then on the trail centre)."""
+    for _ in range(20):
+        T = _draw_view(world, rng)
+        if not _inside_object(world, T[:3, 3]):
+            return T
+    return _draw_view(world, rng, on_trail=True)
+
+
+def _draw_view(world: World, rng: np.random.Generator, on_trail: bool = False) -> np.ndarray:
+    x_min, x_max, _, _ = world.extent
+    x = float(rng.uniform(x_min + 25.0, x_max - 25.0))
+    trail = world.trail
+    heading = float(trail.heading(np.array([x]))[0])
+    if on_trail:
+        lateral = 0.0
+    elif rng.random() < 0.75:
+        lateral = float(rng.uniform(-0.4, 0.4)) * trail.width
+    else:
+        lateral = float(rng.choice([-1, 1]) * rng.uniform(trail.width / 2 + 1, 10.0))
+    yaw = heading + rng.normal(0, 0.3) + (np.pi if rng.random() < 0.3 else 0.0)
+    if rng.random() < 0.15:
+        yaw += rng.choice([-1, 1]) * np.pi / 2
+    y = float(trail.centre_y(np.array([x]))[0]) + lateral
+    z = float(world.surface_height(np.array([x]), np.array([y]))[0]) + rng.uniform(1.2, 2.0)
+    pitch = np.radians(rng.normal(6.0, 3.0))
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    R_yaw = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    R_pitch = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    T = np.eye(4)
+    T[:3, :3] = R_yaw @ R_pitch @ _R_VEHICLE_CAMERA0
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def split_of(index: int, total: int) -> str:
+    """70 / 10 / 20 train / val / test, interleaved so each split spans every world."""
+    slot = index % 10
+    return "train" if slot < 7 else ("val" if slot == 7 else "test")
+
+
+def write_synth_dataset(
+    out: str | os.PathLike[str],
+    biome: str,
+    images: int,
+    seed: int,
+    options: DatasetOptions = DatasetOptions(),
+    overwrite: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, int]:
+    """Render ``images`` views of a biome into the dataset folders under ``out`` (atomically).
+
+    Args:
+        out: folder to create; receives ``dense``, ``dense6`` and (with ``options.sparse``)
+            ``sparse`` and ``sparse6``.
+        biome: the biome preset.
+        images: number of views.
+        seed: everything is a function of it.
+        options: image size, field of view, sparse folders.
+        overwrite: replace an existing ``out``.
+        progress: called as ``progress(images done, images)``.
+
+    Returns:
+        Samples written per folder name.
+
+    Raises:
+        FewshotError: unknown biome, non-positive count or size, ``out`` exists.
+    """
+    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+    from fewshot_seg.data.images import write_rgb
+
+    preset = get_biome(biome)
+    if images < 1:
+        raise FewshotError("--images", "must be at least 1")
+    width, height = options.size
+    if width < 16 or height < 16:
+        raise FewshotError("--size", "images need at least 16x16 pixels")
+    camera = PinholeCamera.from_fov(width, height, options.hfov_deg)
+    written: dict[str, int] = {}
+    with atomic_directory(out, overwrite) as root:
+        info = DatasetInfo(
+            name=f"synth_{preset.name}",
+            ontology="ours10",
+            source="fewshot synth",
+            licence="generated",
+            biome=preset.name,
+            extra={
+                "synth": {"seed": int(seed), "size": [width, height], "hfov_deg": options.hfov_deg}
+            },
+        )
+        world = None
+        with DatasetWriter(root / "dense", info) as writer:
+            for i in range(images):
+                if i % options.views_per_world == 0:
+                    world = generate_world(preset, _world_seed(seed, i // options.views_per_world))
+                rng = stream(seed, f"dataset/{preset.name}/view", i)
+                view = render(world, camera, random_view(world, rng), rng)
+                sample = f"{preset.name}_{seed}_{i:05d}"
+                image = writer.image_relpath(sample, ".jpg")
+                write_rgb(writer.root / image, view.rgb)
+                label = writer.write_label(sample, view.label)
+                writer.add(
+                    id=sample, image=image, label=label, split=split_of(i, images), source="synth"
+                )
+                if progress is not None:
+                    progress(i + 1, images)
+        written["dense"] = images
+        written["dense6"] = _remap(root / "dense", root / "dense6", options.workers)
+        if options.sparse:
+            written["sparse"] = _sparsify(root / "dense", root / "sparse", seed, options.workers)
+            written["sparse6"] = _remap(root / "sparse", root / "sparse6", options.workers)
+    return written
+
+
+def _world_seed(seed: int, index: int) -> int:
+    return int(stream(seed, "dataset/world", index).integers(0, 2**31 - 1))
+
+
+def _remap(src: Path, dst: Path, workers: int) -> int:
+    """ours10 dataset folder -> offroad6, by the project's remap (the same code as `fewshot
+    remap ours10`)."""
+    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+
+    return remap_dataset("ours10", src, dst, RemapOptions(workers=workers))
+
+
+def _sparsify(src: Path, dst: Path, seed: int, workers: int) -> int:
+    """Sparse coarse labels by the sparsify rules (the same code as `fewshot sparsify`)."""
+    from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
+
+    return sparsify_dataset(src, dst, SparsifyOptions(seed=seed, workers=workers))

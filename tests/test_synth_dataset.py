@@ -1,0 +1,124 @@
+"""`fewshot synth dataset`: dense ours10 / offroad6 folders, sparse folders by the sparsify
+rules, determinism, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import assert_one_line_error
+
+from fewshot_seg.data.dataset import read_dataset
+
+
+def digest(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def synth_dataset(tmp_path_factory) -> Path:
+    from conftest import run_cli
+
+    out = tmp_path_factory.mktemp("synth") / "grassland"
+    result = run_cli(
+        "synth",
+        "dataset",
+        out,
+        "--biome",
+        "grassland",
+        "--images",
+        "20",
+        "--seed",
+        "1",
+        "--size",
+        "96x64",
+        "--workers",
+        "1",
+    )
+    assert result.code == 0, result.stderr
+    assert "dense: 20" in result.stdout
+    return out
+
+
+def test_dense_folders_in_both_ontologies(synth_dataset):
+    from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6
+
+    dense = read_dataset(synth_dataset / "dense")
+    dense6 = read_dataset(synth_dataset / "dense6")
+    assert dense.info.ontology == "ours10" and dense6.info.ontology == "offroad6"
+    assert len(dense) == len(dense6) == 20
+    assert set(dense.manifest["biome"]) == {"grassland"}
+    assert set(dense.manifest["split"]) == {"train", "val", "test"}
+    classes = set()
+    for a, b in zip(dense.samples(), dense6.samples(), strict=True):
+        label = dense.read_label(a)
+        assert label.shape == (64, 96)
+        assert (label != 255).all()  # dense: every pixel labelled
+        np.testing.assert_array_equal(dense6.read_label(b), ours10_to_offroad6(label))
+        classes |= set(np.unique(label).tolist())
+    # A grassland drive shows at least trail or ground, grass, vegetation and sky.
+    assert {2, 9} <= classes and len(classes) >= 5
+
+
+def test_sparse_folders_follow_the_sparsify_rules(synth_dataset):
+    dense = read_dataset(synth_dataset / "dense")
+    sparse = read_dataset(synth_dataset / "sparse")
+    sparse6 = read_dataset(synth_dataset / "sparse6")
+    assert sparse.info.ontology == "ours10" and sparse6.info.ontology == "offroad6"
+    for d, s, s6 in zip(dense.samples(), sparse.samples(), sparse6.samples(), strict=True):
+        full, coarse, coarse6 = dense.read_label(d), sparse.read_label(s), sparse6.read_label(s6)
+        labelled = coarse != 255
+        assert 0 < labelled.mean() <= 0.30 + 1e-9
+        np.testing.assert_array_equal(coarse[labelled], full[labelled])  # a subset of dense
+        np.testing.assert_array_equal(coarse6 != 255, labelled)
+
+
+def test_same_seed_same_bytes(tmp_path, cli):
+    args = ["--biome", "desert", "--images", "3", "--size", "64x48", "--no-sparse"]
+    assert cli("synth", "dataset", tmp_path / "a", "--seed", "7", *args).code == 0
+    assert cli("synth", "dataset", tmp_path / "b", "--seed", "7", *args).code == 0
+    assert cli("synth", "dataset", tmp_path / "c", "--seed", "8", *args).code == 0
+    a, b, c = digest(tmp_path / "a"), digest(tmp_path / "b"), digest(tmp_path / "c")
+    assert a == b
+    assert not (tmp_path / "a" / "sparse").exists()
+    images = [k for k in a if k.startswith("dense/images/")]
+    assert images and all(a[k] != c[k.replace("_7_", "_8_")] for k in images)
+
+
+def test_biomes_look_different(tmp_path, cli):
+    from fewshot_seg.data.images import read_rgb
+
+    means = {}
+    for biome in ("desert", "forest"):
+        out = tmp_path / biome
+        args = ["--biome", biome, "--images", "4", "--size", "64x48", "--no-sparse"]
+        assert cli("synth", "dataset", out, *args).code == 0
+        ds = read_dataset(out / "dense")
+        pixels = []
+        for s in ds.samples():
+            rgb, label = read_rgb(s.image), ds.read_label(s)
+            pixels.append(rgb[label != 9])  # not sky
+        means[biome] = np.concatenate(pixels).mean(0)
+    # Desert sand is bright and warm, forest floor dark and green: a domain shift.
+    assert means["desert"].mean() > means["forest"].mean() + 30
+
+
+def test_bad_input_is_one_line(tmp_path, cli):
+    result = cli("synth", "dataset", tmp_path / "x", "--biome", "tundra", "--images", "2")
+    assert_one_line_error(result, "--biome", "tundra")
+    result = cli("synth", "dataset", tmp_path / "x", "--biome", "forest", "--images", "0")
+    assert_one_line_error(result, "--images")
+    result = cli(
+        "synth", "dataset", tmp_path / "x", "--biome", "forest", "--images", "2", "--size", "8x8"
+    )
+    assert_one_line_error(result, "--size")
+    (tmp_path / "exists").mkdir()
+    result = cli("synth", "dataset", tmp_path / "exists", "--biome", "forest", "--images", "1")
+    assert_one_line_error(result, "exists", "already exists")
+    assert not (tmp_path / "x").exists()
