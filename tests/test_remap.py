@@ -193,6 +193,7 @@ def test_remap_ours10_dataset_folder(cli, tmp_path):
             )
     assert cli("remap", "ours10", src, tmp_path / "six").code == 0
     six = read_dataset(tmp_path / "six")
+    assert six.info.biome == "desert"  # dataset.yaml inherits the source folder's biome
     lut = table_lut(OURS10_TABLE)
     for sample in six.samples():
         np.testing.assert_array_equal(six.read_label(sample), lut[labels[sample.id]])

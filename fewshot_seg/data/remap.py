@@ -209,18 +209,25 @@ def remap_dataset(
         remap = load_remap(remap)
     layout = remap.config.get("layout") or {}
     kind = layout.get("kind", "paired_files")
+    defaults = {k: str(remap.config.get(k) or "") for k in ("biome", "licence", "dataset_source")}
     if kind == "dataset_folder":
         if list_file is not None:
             raise FewshotError(list_file, "--list applies to paired-file sources only")
-        pairs = pairs_from_dataset(src, remap.source.name)
+        pairs, source_info = pairs_from_dataset(src, remap.source.name)
+        # A remapped dataset folder keeps what its dataset.yaml says about itself.
+        defaults = {
+            "biome": source_info.biome or defaults["biome"],
+            "licence": source_info.licence or defaults["licence"],
+            "dataset_source": source_info.source or defaults["dataset_source"],
+        }
     elif kind == "paired_files":
         pairs = find_pairs(layout, src, remap.path, list_file)
     else:
         raise FewshotError(remap.path, f"unknown layout kind {kind!r}")
     if options.crop_bottom < 0:
         raise FewshotError("--crop-bottom", "must be >= 0")
-    options = replace(options, biome=options.biome or str(remap.config.get("biome") or ""))
-    source_name = str(remap.config.get("dataset_source") or remap.source.name)
+    options = replace(options, biome=options.biome or defaults["biome"])
+    source_name = defaults["dataset_source"] or remap.source.name
     pairs = [p if p.source else replace(p, source=source_name) for p in pairs]
     pairs = select_pairs(pairs, options)
     if not pairs:
@@ -229,7 +236,7 @@ def remap_dataset(
         name=Path(dst).name,
         ontology=remap.target.name,
         source=source_name,
-        licence=str(remap.config.get("licence") or ""),
+        licence=defaults["licence"],
         biome=options.biome or "",
         extra={"remap": remap.name},
     )

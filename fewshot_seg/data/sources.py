@@ -24,9 +24,12 @@ import os
 import posixpath
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fewshot_seg.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.data.dataset import DatasetInfo
 
 _LIST_SPLITS = ("train", "val", "test")
 
@@ -164,8 +167,11 @@ def find_pairs(
     return pairs
 
 
-def pairs_from_dataset(src: str | os.PathLike[str], ontology_name: str) -> list[SourcePair]:
-    """The samples of a dataset folder in ontology ``ontology_name`` (``dataset_folder``)."""
+def pairs_from_dataset(
+    src: str | os.PathLike[str], ontology_name: str
+) -> tuple[list[SourcePair], DatasetInfo]:
+    """The samples of a dataset folder in ontology ``ontology_name`` (``dataset_folder``),
+    and its ``dataset.yaml`` (whose biome, source and licence the output inherits)."""
     from fewshot_seg.data.dataset import read_dataset
 
     dataset = read_dataset(src)
@@ -176,7 +182,7 @@ def pairs_from_dataset(src: str | os.PathLike[str], ontology_name: str) -> list[
         )
     if len(dataset) == 0:
         raise FewshotError(Path(src) / "manifest.csv", "empty source: no samples")
-    return [
+    pairs = [
         SourcePair(
             id=s.id,
             image=s.image,
@@ -188,3 +194,4 @@ def pairs_from_dataset(src: str | os.PathLike[str], ontology_name: str) -> list[
         )
         for s in dataset.samples()
     ]
+    return pairs, dataset.info
