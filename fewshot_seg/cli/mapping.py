@@ -1,15 +1,87 @@
-"""`fewshot map`, `fewshot map-eval`: LiDAR + camera logs into a semantic voxel map."""
+"""`fewshot map`, `fewshot convert-log`, `fewshot map-eval`: robot logs into semantic voxel
+maps."""
 
 from __future__ import annotations
 
+import contextlib
+from pathlib import Path
+
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, not_landed
+from fewshot_seg.cli.common import STUB_SETTINGS, echo_written, not_landed
+
+convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
 
-def map_log(ctx: typer.Context) -> None:
+def map_log(
+    log: Path = typer.Argument(..., help="Log folder (log.yaml, poses.csv, lidar/, camera/)."),
+    out: Path = typer.Option(..., "--out", help="Map folder to write."),
+    voxel_size: float = typer.Option(0.2, help="Voxel edge (m)."),
+    fusion: str = typer.Option(
+        "range",
+        metavar="range|bayes|vote|average",
+        help="Semantic fusion: the paper's range-based fusion or a baseline.",
+    ),
+    checkpoint: Path | None = typer.Option(
+        None, help="Segment the camera images with this model (when the log has no semantics/)."
+    ),
+    window: float = typer.Option(
+        100.0, help="Voxels farther than this from the vehicle (m) are flushed to disk."
+    ),
+    max_dt: float = typer.Option(0.05, help="Largest scan-to-image time gap (s)."),
+    device: str | None = typer.Option(None, help="Torch device for --checkpoint."),
+    rerun: Path | None = typer.Option(
+        None, help="Also write a Rerun recording (FILE.rrd) of the map (needs rerun-sdk)."
+    ),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
     """Fuse a robot log into a semantic voxel map with range-based fusion."""
-    not_landed("map", "issue #6: the mapping stage")
+    from fewshot_seg.mapping.run import MapOptions, build_map
+
+    options = MapOptions(
+        voxel_size=voxel_size,
+        fusion=fusion,
+        window=window,
+        max_dt=max_dt,
+        checkpoint=checkpoint,
+        device=device,
+        rerun=rerun,
+    )
+    with _map_progress() as report:
+        summary = build_map(log, out, options, overwrite=overwrite, progress=report)
+    echo_written(
+        f"{out} ({summary.voxels} voxels, {summary.semantic_voxels} with semantics, "
+        f"{summary.scans_fused} scans, {summary.real_time_factor:.1f}x real time)"
+    )
+
+
+@contextlib.contextmanager
+def _map_progress():
+    """A rich bar on stderr (terminals only) with scans/s and the real-time factor."""
+    import time
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    console = Console(stderr=True)
+    columns = (
+        TextColumn("[bold]map"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+    )
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+        task = bar.add_task("map", total=None, rate="")
+        start = time.perf_counter()
+
+        def report(done: int, total: int, summary) -> None:
+            wall = max(time.perf_counter() - start, 1e-9)
+            rate = f"{done / wall:.1f} scans/s"
+            if summary.log_duration_s > 0 and total:
+                rate += f", {summary.log_duration_s * done / total / wall:.1f}x real time"
+            bar.update(task, completed=done, total=total, rate=rate)
+
+        yield report
 
 
 def map_eval(ctx: typer.Context) -> None:
@@ -17,6 +89,43 @@ def map_eval(ctx: typer.Context) -> None:
     not_landed("map-eval", "issue #7: synthetic world and map evaluation")
 
 
+@convert_app.command("bag")
+def convert_bag(
+    paths: list[Path] = typer.Argument(
+        ..., metavar="BAG... DST", help="ROS 1 .bag / ROS 2 bag folders, then the log."
+    ),
+    topics: Path = typer.Option(
+        ..., "--topics", help="YAML naming the topics (see configs/mapping/topics_example.yaml)."
+    ),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
+    """Convert ROS 1 / ROS 2 bags (rosbags) into a log folder."""
+    from fewshot_seg.errors import FewshotError
+    from fewshot_seg.mapping.logs.bag import convert_bags
+
+    if len(paths) < 2:
+        raise FewshotError("convert-log bag", "give one or more bags and then DST")
+    summary = convert_bags(paths[:-1], paths[-1], topics, overwrite=overwrite)
+    echo_written(f"{paths[-1]} ({summary})")
+
+
+@convert_app.command("rellis")
+def convert_rellis(
+    seq: Path = typer.Argument(..., help="A RELLIS-3D sequence folder (e.g. Rellis-3D/00000)."),
+    dst: Path = typer.Argument(..., help="Log folder to write."),
+    labels_as_semantics: bool = typer.Option(
+        False, help="Write the image labels (remapped to offroad6) as semantics/ (one-hot)."
+    ),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
+    """Convert a RELLIS-3D sequence into a log folder."""
+    from fewshot_seg.mapping.logs.rellis import convert_rellis as convert
+
+    count = convert(seq, dst, labels_as_semantics=labels_as_semantics, overwrite=overwrite)
+    echo_written(f"{dst} ({count} scans)")
+
+
 def register(app: typer.Typer) -> None:
-    app.command("map", context_settings=STUB_SETTINGS)(map_log)
+    app.command("map")(map_log)
     app.command("map-eval", context_settings=STUB_SETTINGS)(map_eval)
+    app.add_typer(convert_app, name="convert-log", help="Convert ROS bags / RELLIS-3D into logs.")

@@ -1,0 +1,256 @@
+"""Writing the semantic voxel map folder (DESIGN section 9).
+
+``voxels.parquet`` (ix, iy, iz int32; x, y, z float32 voxel centres; hits uint32; range
+float32, NaN without semantics; class int16, -1 without semantics; conf_<class> float32),
+``map.ply`` (binary little-endian voxel centres coloured by class, with a ``class``
+property; CloudCompare and Open3D read it) and ``bev.png`` (top view by class, with a legend).
+Every file is written through a temporary sibling and renamed.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from fewshot_seg.atomic import atomic_path, atomic_write_bytes
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.ontology import Ontology
+
+UNSEEN_COLOR = np.array([128, 128, 128], dtype=np.uint8)  # voxels without semantics
+
+
+def voxel_table(
+    index: np.ndarray,
+    hits: np.ndarray,
+    rng: np.ndarray,
+    cls: np.ndarray,
+    probs: np.ndarray,
+    voxel_size: float,
+    ontology: Ontology,
+) -> pa.Table:
+    """The ``voxels.parquet`` table.
+
+    Args:
+        index: (V, 3) int voxel indices (ix, iy, iz).
+        hits: (V,) uint32; rng: (V,) float32 (NaN without semantics); cls: (V,) int16 (-1
+            without semantics); probs: (V, C) float32 confidences (NaN without semantics).
+        voxel_size: voxel edge (m).
+        ontology: names the ``conf_<class>`` columns.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    centres = ((index + 0.5) * voxel_size).astype(np.float32)
+    columns: dict[str, np.ndarray] = {
+        "ix": index[:, 0].astype(np.int32),
+        "iy": index[:, 1].astype(np.int32),
+        "iz": index[:, 2].astype(np.int32),
+        "x": centres[:, 0],
+        "y": centres[:, 1],
+        "z": centres[:, 2],
+        "hits": np.asarray(hits, dtype=np.uint32),
+        "range": np.asarray(rng, dtype=np.float32),
+        "class": np.asarray(cls, dtype=np.int16),
+    }
+    for c, name in enumerate(ontology.classes):
+        columns[f"conf_{name}"] = np.ascontiguousarray(probs[:, c], dtype=np.float32)
+    return pa.table(columns)
+
+
+def write_parquet(table: pa.Table, path: str | os.PathLike[str]) -> None:
+    """Write a Parquet file atomically (zstd)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def class_colors(cls: np.ndarray, ontology: Ontology) -> np.ndarray:
+    """(V, 3) uint8 display colour per voxel class; grey for -1 (no semantics)."""
+    lut = np.vstack([ontology.colors, UNSEEN_COLOR[None]])
+    return lut[np.where(cls >= 0, cls, len(ontology.colors))]
+
+
+def write_ply(
+    path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
+) -> None:
+    """Binary little-endian PLY of voxel centres: x y z float, red green blue uchar, class
+    short (-1 = no semantics)."""
+    centres = np.asarray(centres, dtype=np.float32)
+    colors = class_colors(cls, ontology)
+    vertex = np.empty(
+        len(centres),
+        dtype=[
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            ("class", "<i2"),
+        ],
+    )
+    vertex["x"], vertex["y"], vertex["z"] = centres.T
+    vertex["red"], vertex["green"], vertex["blue"] = colors.T
+    vertex["class"] = cls
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment fewshot-seg semantic voxel map, ontology {ontology.name}, "
+        f"classes {' '.join(ontology.classes)}\n"
+        f"element vertex {len(vertex)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        "property short class\nend_header\n"
+    )
+    atomic_write_bytes(path, header.encode("ascii") + vertex.tobytes())
+
+
+def read_ply_vertices(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read back a PLY written by :func:`write_ply` (structured array of vertices)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    dtype = [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("red", "u1"),
+        ("green", "u1"),
+        ("blue", "u1"),
+        ("class", "<i2"),
+    ]
+    return np.frombuffer(data[end:], dtype=dtype)
+
+
+def bev_image(
+    index: np.ndarray, cls: np.ndarray, ontology: Ontology, max_pixels: int = 2048
+) -> np.ndarray:
+    """Top view by class: per (ix, iy) column the class of its highest semantic voxel.
+
+    Args:
+        index: (V, 3) int voxel indices; cls: (V,) int16 classes (-1 = none).
+        max_pixels: the longer side is downsampled to at most this many pixels.
+
+    Returns:
+        (H, W, 3) uint8 RGB, x to the right and y up (north up); columns with geometry but no
+        semantics are grey, empty columns white.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    if len(index) == 0:
+        return np.full((64, 64, 3), 255, dtype=np.uint8)
+    step = max(1, int(np.ceil((index[:, :2].max(0) - index[:, :2].min(0) + 1).max() / max_pixels)))
+    cell = (index[:, :2] - index[:, :2].min(0)) // step
+    width, height = (cell.max(0) + 1).tolist()
+    # Draw low voxels first so the highest of each column is the one left (semantic voxels
+    # after geometry-only ones at the same height).
+    order = np.lexsort((cls >= 0, index[:, 2]))
+    image = np.full((height, width, 3), 255, dtype=np.uint8)
+    colors = class_colors(cls, ontology)
+    image[height - 1 - cell[order, 1], cell[order, 0]] = colors[order]
+    return image
+
+
+def write_bev(
+    path: str | os.PathLike[str], index: np.ndarray, cls: np.ndarray, ontology: Ontology
+) -> None:
+    """``bev.png``: the top view with a legend of class colours and names on its right."""
+    from PIL import Image, ImageDraw
+
+    top = bev_image(index, cls, ontology)
+    scale = max(1, 256 // max(top.shape[:2]))  # tiny maps are enlarged to stay legible
+    view = Image.fromarray(top).resize((top.shape[1] * scale, top.shape[0] * scale), Image.NEAREST)
+    entries = [
+        (name, tuple(int(v) for v in c))
+        for name, c in zip(ontology.classes, ontology.colors, strict=True)
+    ]
+    entries.append(("geometry only", tuple(int(v) for v in UNSEEN_COLOR)))
+    legend_w, row_h = 150, 18
+    canvas = Image.new(
+        "RGB", (view.width + legend_w, max(view.height, row_h * len(entries) + 8)), (255, 255, 255)
+    )
+    canvas.paste(view, (0, 0))
+    draw = ImageDraw.Draw(canvas)
+    for i, (name, color) in enumerate(entries):
+        x0, y0 = view.width + 8, 4 + i * row_h
+        draw.rectangle([x0, y0, x0 + 12, y0 + 12], fill=color, outline=(0, 0, 0))
+        draw.text((x0 + 18, y0), name, fill=(0, 0, 0))
+    with atomic_path(path) as tmp:
+        canvas.save(tmp, format="PNG")
+
+
+def draw_points(
+    image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 1
+) -> np.ndarray:
+    """Points drawn over an image (a figure of a projection).
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        uv: (N, 2) float pixel coordinates (u right, v down).
+        colors: (N, 3) uint8 RGB per point.
+        radius: half-size (pixels) of the square drawn per point.
+
+    Returns:
+        a new (H, W, 3) uint8 image.
+    """
+    out = image.copy()
+    height, width = out.shape[:2]
+    centre = np.round(uv).astype(np.int64)
+    for du in range(-radius, radius + 1):
+        for dv in range(-radius, radius + 1):
+            u = np.clip(centre[:, 0] + du, 0, width - 1)
+            v = np.clip(centre[:, 1] + dv, 0, height - 1)
+            out[v, u] = colors
+    return out
+
+
+def range_colors(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """(N, 3) uint8 colours of values on OpenCV's turbo colour map (near red, far blue)."""
+    import cv2
+
+    scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-9), 0, 1)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)
+    return lut[(255 * (1 - scaled)).astype(np.int64), 0, ::-1]
+
+
+def write_rerun(
+    path: str | os.PathLike[str],
+    centres: np.ndarray,
+    cls: np.ndarray,
+    ontology: Ontology,
+    voxel_size: float,
+) -> None:
+    """A Rerun recording (``.rrd``) of the voxel centres with class ids, names and colours.
+
+    Raises:
+        FewshotError: rerun-sdk is not installed.
+    """
+    try:
+        import rerun as rr
+    except ImportError:
+        raise FewshotError("--rerun", "needs rerun-sdk (pip install rerun-sdk)") from None
+    recording = rr.RecordingStream("fewshot_map")
+    with atomic_path(path) as tmp:
+        recording.save(tmp)
+        recording.log(
+            "map",
+            rr.AnnotationContext(
+                [
+                    (i, name, tuple(int(v) for v in color))
+                    for i, (name, color) in enumerate(
+                        zip(ontology.classes, ontology.colors, strict=True)
+                    )
+                ]
+            ),
+            static=True,
+        )
+        recording.log(
+            "map/voxels",
+            rr.Points3D(
+                np.asarray(centres, np.float32),
+                colors=class_colors(cls, ontology),
+                class_ids=np.asarray(cls, np.int32),
+                radii=voxel_size / 2,
+            ),
+            static=True,
+        )
+        recording.flush()
+        recording.disconnect()

@@ -1,0 +1,116 @@
+"""Voxel keys and the open-addressing hash table behind the sparse voxel map.
+
+Why numba: a hashed voxel map needs a hash table, and numpy has none. The numpy alternatives
+cost O(map size) per scan (a sorted key array needs every per-voxel array shifted to insert:
+35 ms to insert 30k voxels into a 1M-voxel map on this machine) or several full sorts per scan;
+torch has no hash map either. Compiled with numba, one pass over the points does the voxel
+key, the table look-up and the fusion update with O(points) work and no temporary arrays.
+
+A voxel key packs (ix, iy, iz) = floor(world / voxel_size), each offset by 2**20 into 21 bits,
+into one non-negative int64: +-2**20 voxels per axis is +-210 km at 0.2 m voxels. The table
+holds int32 row numbers into the voxel arrays (-1 = empty) and is probed linearly from a
+Fibonacci hash reduced to the table size by a multiply-shift, so its size need not be a power
+of two (that keeps the memory per voxel low).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+AXIS_BITS = 21
+AXIS_OFFSET = 1 << (AXIS_BITS - 1)
+AXIS_MASK = (1 << AXIS_BITS) - 1
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def pack_keys(index: np.ndarray) -> np.ndarray:
+    """(N, 3) int voxel indices -> (N,) int64 keys (indices must be within +-2**20)."""
+    index = np.asarray(index, dtype=np.int64) + AXIS_OFFSET
+    return (index[:, 0] << (2 * AXIS_BITS)) | (index[:, 1] << AXIS_BITS) | index[:, 2]
+
+
+def unpack_keys(keys: np.ndarray) -> np.ndarray:
+    """(N,) int64 keys -> (N, 3) int64 voxel indices (ix, iy, iz)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    out = np.empty((len(keys), 3), dtype=np.int64)
+    out[:, 0] = (keys >> (2 * AXIS_BITS)) & AXIS_MASK
+    out[:, 1] = (keys >> AXIS_BITS) & AXIS_MASK
+    out[:, 2] = keys & AXIS_MASK
+    return out - AXIS_OFFSET
+
+
+@numba.njit(cache=True, inline="always")
+def voxel_key(x: float, y: float, z: float, inv_size: float) -> int:
+    """Key of the voxel holding point (x, y, z); -1 when outside the key range or NaN."""
+    fx = np.floor(x * inv_size)
+    fy = np.floor(y * inv_size)
+    fz = np.floor(z * inv_size)
+    lim = AXIS_OFFSET
+    # Written so that NaN fails every comparison and is rejected.
+    if not (-lim <= fx < lim and -lim <= fy < lim and -lim <= fz < lim):
+        return -1
+    ix = np.int64(fx) + lim
+    iy = np.int64(fy) + lim
+    iz = np.int64(fz) + lim
+    return (ix << (2 * AXIS_BITS)) | (iy << AXIS_BITS) | iz
+
+
+@numba.njit(cache=True, inline="always")
+def home_slot(key: int, table_size: int) -> int:
+    h = (np.uint64(key) * _GOLDEN) >> np.uint64(32)
+    return np.int64((h * np.uint64(table_size)) >> np.uint64(32))
+
+
+@numba.njit(cache=True, inline="always")
+def find_slot(key: int, keys: np.ndarray, table: np.ndarray) -> tuple[int, int]:
+    """(table position, row) of ``key``; row is -1 (and the position empty) when absent."""
+    size = table.shape[0]
+    pos = home_slot(key, size)
+    while True:
+        row = table[pos]
+        if row < 0 or keys[row] == key:
+            return pos, row
+        pos += 1
+        if pos == size:
+            pos = 0
+
+
+@numba.njit(cache=True)
+def rebuild_table(keys: np.ndarray, n: int, table: np.ndarray) -> None:
+    """Fill an empty (all -1) ``table`` with rows 0..n-1 of ``keys`` (unique int64)."""
+    size = table.shape[0]
+    for row in range(n):
+        pos = home_slot(keys[row], size)
+        while table[pos] >= 0:
+            pos += 1
+            if pos == size:
+                pos = 0
+        table[pos] = row
+
+
+@numba.njit(cache=True)
+def lookup_rows(keys: np.ndarray, table: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Row of each query key in the map, -1 where absent. (M,) int64 -> (M,) int64."""
+    out = np.empty(queries.shape[0], dtype=np.int64)
+    for i in range(queries.shape[0]):
+        out[i] = find_slot(queries[i], keys, table)[1]
+    return out
+
+
+@numba.njit(cache=True)
+def far_mask(
+    keys: np.ndarray, n: int, voxel_size: float, position: np.ndarray, radius: float
+) -> np.ndarray:
+    """(n,) bool: whether each voxel's centre is farther than ``radius`` (m) from ``position``
+    (3,), computed without (n, 3) temporaries."""
+    out = np.empty(n, dtype=np.bool_)
+    r2 = radius * radius
+    for i in range(n):
+        key = keys[i]
+        x = (((key >> (2 * AXIS_BITS)) & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size
+        y = (((key >> AXIS_BITS) & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size
+        z = ((key & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size
+        dx, dy, dz = x - position[0], y - position[1], z - position[2]
+        out[i] = dx * dx + dy * dy + dz * dz > r2
+    return out

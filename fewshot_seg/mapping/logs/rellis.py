@@ -1,0 +1,190 @@
+"""RELLIS-3D sequence folder -> log folder (`fewshot convert-log rellis SEQ DST`).
+
+Reads a sequence of the release (``Rellis-3D/<seq>/``):
+
+- ``os1_cloud_node_kitti_bin/<frame>.bin``: Ouster OS1 scans, float32 x, y, z, intensity;
+- ``pylon_camera_node/frame<frame>-<sec>_<ms>.jpg``: the camera images, stamped in the name;
+- ``pylon_camera_node_label_id/*.png`` (optional): raw label ids, for ``labels_as_semantics``;
+- ``poses.txt``: one KITTI 3x4 row-major [R|t] per scan (row = frame number), the LiDAR's pose;
+- ``camera_info.txt`` ("fx fy cx cy") and ``transforms.yaml`` (from the release's calibration
+  archives), whose ``os1_cloud_node-pylon_camera_node`` transform is the camera's pose in the
+  LiDAR frame: the RELLIS tools invert it to project, so it is ``T_vehicle_camera`` here with
+  the vehicle frame = the OS1 frame.
+
+Lens distortion is in no data file: it comes from ``configs/mapping/rellis.yaml``. A scan's
+stamp is the stamp of the image with its frame number (the image is about 21 ms earlier, well
+within ``max_dt``); frames without an image get a stamp from a straight-line fit of stamp
+against frame number.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from fewshot_seg.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.mapping.geometry import (
+    CameraModel,
+    check_rigid,
+    quaternion_from_transform,
+    transform_from_quaternion,
+)
+from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter, read_scan
+
+_IMAGE_NAME = re.compile(r"^frame(\d+)-(\d+)_(\d+)$")
+
+
+def image_stamp(name: str) -> tuple[int, int] | None:
+    """(frame number, stamp ns) of ``frame000104-1581624663_149``; None for other names."""
+    match = _IMAGE_NAME.match(name)
+    if match is None:
+        return None
+    frame, sec, frac = match.groups()
+    return int(frame), int(sec) * 10**9 + int(frac.ljust(9, "0")[:9])
+
+
+def read_camera_info(path: Path) -> np.ndarray:
+    """``camera_info.txt`` -> (3, 3) K."""
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except FileNotFoundError:
+        raise FewshotError(path, "no such file") from None
+    except ValueError:
+        raise FewshotError(path, "expected four numbers: fx fy cx cy") from None
+    if values.shape != (4,) or not np.isfinite(values).all() or (values[:2] <= 0).any():
+        raise FewshotError(path, "expected four numbers: fx fy cx cy (fx, fy > 0)")
+    fx, fy, cx, cy = values
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+def read_rellis_transform(path: Path, key: str) -> np.ndarray:
+    """The 4x4 transform ``key`` of a RELLIS ``transforms.yaml`` (q: w x y z, t: x y z)."""
+    data = read_yaml_mapping(path)
+    entry = data.get(key)
+    try:
+        q, t = entry["q"], entry["t"]
+        quat = np.array([q["x"], q["y"], q["z"], q["w"]], dtype=np.float64)
+        trans = np.array([t["x"], t["y"], t["z"]], dtype=np.float64)
+    except (TypeError, KeyError, ValueError):
+        raise FewshotError(
+            path, f"expected '{key}' with q: {{w, x, y, z}} and t: {{x, y, z}}"
+        ) from None
+    if not np.isfinite(quat).all() or not np.isfinite(trans).all() or np.linalg.norm(quat) < 1e-6:
+        raise FewshotError(path, f"'{key}': non-finite or zero quaternion")
+    return transform_from_quaternion(quat / np.linalg.norm(quat), trans)
+
+
+def read_kitti_poses(path: Path) -> np.ndarray:
+    """``poses.txt`` -> (N, 4, 4) float64, one per line."""
+    try:
+        rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except FileNotFoundError:
+        raise FewshotError(path, "no such file") from None
+    except ValueError as exc:
+        raise FewshotError(path, f"not KITTI poses (12 numbers a line): {exc}") from None
+    if rows.shape[1] != 12:
+        raise FewshotError(path, f"expected 12 numbers a line, got {rows.shape[1]}")
+    out = np.tile(np.eye(4), (len(rows), 1, 1))
+    out[:, :3, :] = rows.reshape(-1, 3, 4)
+    for i, T in enumerate(out):
+        check_rigid(T, path, f"pose on line {i + 1}")
+    return out
+
+
+def label_semantics(label_ids: np.ndarray, remap, where: Path) -> np.ndarray:
+    """(C, H, W) float16 one-hot probabilities of a raw label image; NaN where ignored."""
+    target = remap.apply(label_ids, where)
+    num = len(remap.target)
+    probs = (np.arange(num)[:, None, None] == target[None]).astype(np.float16)
+    probs[:, target == 255] = np.nan
+    return probs
+
+
+def convert_rellis(
+    seq: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    labels_as_semantics: bool = False,
+    config: str | os.PathLike[str] = "rellis",
+    overwrite: bool = False,
+) -> int:
+    """Convert a RELLIS-3D sequence folder into a log folder; returns the scans written.
+
+    Raises:
+        FewshotError: a missing folder or file, bad calibration, malformed poses.
+    """
+    from fewshot_seg.data.images import image_size, read_label
+    from fewshot_seg.ontology import load_remap
+
+    seq = Path(seq)
+    if not seq.is_dir():
+        raise FewshotError(seq, "no such sequence folder")
+    cfg_path = resolve_config("mapping", config)
+    cfg = read_yaml_mapping(cfg_path)
+    scans_dir = seq / "os1_cloud_node_kitti_bin"
+    images_dir = seq / "pylon_camera_node"
+    for folder in (scans_dir, images_dir):
+        if not folder.is_dir():
+            raise FewshotError(folder, "no such folder")
+    scans = {int(p.stem): p for p in scans_dir.glob("*.bin") if p.stem.isdigit()}
+    if not scans:
+        raise FewshotError(scans_dir, "no scans (<frame>.bin)")
+    images: dict[int, tuple[int, Path]] = {}
+    for p in images_dir.iterdir():
+        parsed = image_stamp(p.stem)
+        if parsed is not None and p.suffix.lower() in (".jpg", ".png"):
+            images[parsed[0]] = (parsed[1], p)
+    if not images:
+        raise FewshotError(images_dir, "no images named frame<frame>-<sec>_<ms>.jpg")
+    K = read_camera_info(seq / "camera_info.txt")
+    T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg["transform_key"])
+    poses = read_kitti_poses(seq / "poses.txt")
+    if max(scans) >= len(poses):
+        raise FewshotError(
+            seq / "poses.txt", f"{len(poses)} poses, but there is a scan numbered {max(scans)}"
+        )
+    frames = np.array(sorted(images))
+    stamps = np.array([images[f][0] for f in frames], dtype=np.int64)
+    if len(frames) >= 2:
+        slope, intercept = np.polyfit(frames, (stamps - stamps[0]) * 1e-9, 1)
+    else:
+        slope, intercept = 0.1, 0.0  # one frame: RELLIS scans at 10 Hz
+
+    def scan_stamp(frame: int) -> int:
+        if frame in images:
+            return images[frame][0]
+        return int(stamps[0] + round((slope * frame + intercept) * 1e9))
+
+    first = frames[0]
+    width, height = image_size(images[first][1])
+    camera_name, lidar_name = cfg.get("camera", "pylon_camera_node"), cfg.get("lidar", "os1")
+    camera = CameraModel(
+        camera_name, width, height, K, np.asarray(cfg["dist"], float), T_lidar_camera
+    )
+    remap = load_remap(cfg.get("remap", "rellis")) if labels_as_semantics else None
+    label_dir = seq / "pylon_camera_node_label_id"
+    if labels_as_semantics and not label_dir.is_dir():
+        raise FewshotError(label_dir, "no such folder (needed by --labels-as-semantics)")
+    with LogWriter(dst, overwrite=overwrite) as log:
+        log.calibration = LogCalibration(
+            cfg.get("ontology", "offroad6"), {camera_name: camera}, {lidar_name: np.eye(4)}
+        )
+        for frame, path in sorted(scans.items()):
+            stamp = scan_stamp(frame)
+            log.write_scan(lidar_name, stamp, read_scan(path))
+            T = poses[frame]
+            log.add_pose(stamp, T[:3, 3], quaternion_from_transform(T))
+        for _, (stamp, path) in sorted(images.items()):
+            log.write_image_bytes(camera_name, stamp, path.read_bytes(), path.suffix.lower())
+            if remap is not None:
+                label_path = label_dir / f"{path.stem}.png"
+                if label_path.is_file():
+                    log.write_semantics(
+                        camera_name,
+                        stamp,
+                        label_semantics(read_label(label_path), remap, label_path),
+                    )
+    return len(scans)

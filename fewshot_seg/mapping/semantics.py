@@ -1,0 +1,123 @@
+"""Per-camera class probabilities: precomputed ``semantics/`` files or a model.
+
+Both sources answer ``nearest(camera, stamp)`` (the frame to use for a scan, within
+``max_dt``) and ``get(camera, stamp)`` -> (C, H, W) float probabilities, NaN where there is
+no measurement. Each keeps the last frame per camera, because consecutive scans of several
+lidars use the same camera frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.mapping.logs.folder import LogFolder, SensorStream, read_semantics
+
+
+class _CachedSource:
+    def __init__(self, streams: dict[str, SensorStream], max_dt_ns: int) -> None:
+        self.streams = streams
+        self.max_dt_ns = int(max_dt_ns)
+        self._cache: dict[str, tuple[int, np.ndarray]] = {}
+        self.frames_used: set[tuple[str, int]] = set()
+
+    def cameras(self) -> list[str]:
+        return list(self.streams)
+
+    def nearest(self, camera: str, stamp: int) -> int | None:
+        stream = self.streams.get(camera)
+        return None if stream is None else stream.nearest(stamp, self.max_dt_ns)
+
+    def prefetch(self, requests: list[tuple[str, int]]) -> None:
+        """Make ``get`` cheap for these (camera, stamp) pairs (batched for a model)."""
+
+    def get(self, camera: str, stamp: int) -> np.ndarray:
+        cached = self._cache.get(camera)
+        if cached is not None and cached[0] == stamp:
+            return cached[1]
+        probs = self._load([(camera, stamp)])[0]
+        self._cache[camera] = (stamp, probs)
+        self.frames_used.add((camera, stamp))
+        return probs
+
+    def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
+        raise NotImplementedError
+
+
+class PrecomputedSemantics(_CachedSource):
+    """``semantics/<camera>/<stamp>.npy`` files of a log."""
+
+    def __init__(self, log: LogFolder, num_classes: int, max_dt_ns: int) -> None:
+        super().__init__(log.semantics, max_dt_ns)
+        self.num_classes = num_classes
+
+    def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
+        return [
+            read_semantics(self.streams[camera].files[stamp], self.num_classes)
+            for camera, stamp in requests
+        ]
+
+
+class ModelSemantics(_CachedSource):
+    """Segment the log's camera images with a checkpoint (``fewshot_seg.model.load_model``).
+
+    Images are normalised with mean = std = 0.5, batched over the cameras of a scan (one
+    batch per image size) and run in half precision on a GPU when there is one; the output is
+    the softmax over classes, (C, H, W) float16.
+    """
+
+    def __init__(
+        self,
+        log: LogFolder,
+        checkpoint: Path,
+        num_classes: int,
+        max_dt_ns: int,
+        device: str | None = None,
+    ) -> None:
+        import torch
+
+        from fewshot_seg.model import load_model
+
+        super().__init__(log.cameras, max_dt_ns)
+        self.num_classes = num_classes
+        self.checkpoint = Path(checkpoint)
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.half = self.device.type == "cuda"
+        model = load_model(self.checkpoint).eval().to(self.device)
+        self.model = model.half() if self.half else model
+
+    def prefetch(self, requests: list[tuple[str, int]]) -> None:
+        todo = [(c, s) for c, s in requests if self._cache.get(c, (None,))[0] != s]
+        if len(todo) > 1:
+            for (camera, stamp), probs in zip(todo, self._load(todo), strict=True):
+                self._cache[camera] = (stamp, probs)
+                self.frames_used.add((camera, stamp))
+
+    def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
+        import torch
+
+        from fewshot_seg.data.images import read_rgb
+
+        images = [read_rgb(self.streams[c].files[s]) for c, s in requests]
+        out: list[np.ndarray | None] = [None] * len(images)
+        by_size: dict[tuple[int, int], list[int]] = {}
+        for i, image in enumerate(images):
+            by_size.setdefault(image.shape[:2], []).append(i)
+        dtype = torch.float16 if self.half else torch.float32
+        for members in by_size.values():
+            batch = torch.from_numpy(np.stack([images[i] for i in members])).to(self.device)
+            x = (batch.permute(0, 3, 1, 2).to(dtype) / 255.0 - 0.5) / 0.5
+            with torch.inference_mode():
+                logits = self.model(x)
+            if logits.ndim != 4 or logits.shape[1] != self.num_classes:
+                raise FewshotError(
+                    self.checkpoint,
+                    f"model gives {tuple(logits.shape)} logits; the log's ontology has "
+                    f"{self.num_classes} classes",
+                )
+            probs = torch.softmax(logits.float(), dim=1).to(torch.float16).cpu().numpy()
+            for k, i in enumerate(members):
+                out[i] = probs[k]
+        return out  # type: ignore[return-value]

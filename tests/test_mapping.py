@@ -1,0 +1,367 @@
+"""`fewshot map` on generated logs: geometry, semantics, output contract, bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+from conftest import assert_one_line_error, run_cli
+
+from fewshot_seg.mapping.export import read_ply_vertices
+from fewshot_seg.mapping.geometry import (
+    CameraModel,
+    PoseTrack,
+    invert_transform,
+    make_transform,
+    project_points,
+)
+from fewshot_seg.mapping.testing import OBSTACLE, WATER, Scene, write_synthetic_log
+
+VOXEL = 0.2
+
+
+@pytest.fixture(scope="module")
+def two_sensor_log(tmp_path_factory) -> Path:
+    """Two lidars, two cameras (front, left), stereo, a moving and turning vehicle."""
+    root = tmp_path_factory.mktemp("logs")
+    return write_synthetic_log(
+        root / "log", scans=6, lidars=("top", "side"), cameras=("front", "left"), stereo=True
+    )
+
+
+@pytest.fixture(scope="module")
+def two_sensor_map(two_sensor_log: Path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("maps") / "map"
+    result = run_cli("map", two_sensor_log, "--out", out)
+    assert result.code == 0, result.stderr
+    assert f"wrote {out}" in result.stdout
+    return out
+
+
+def voxels(path: Path) -> pd.DataFrame:
+    return pd.read_parquet(path / "voxels.parquet")
+
+
+def test_voxels_parquet_contract(two_sensor_map: Path) -> None:
+    schema = pq.read_schema(two_sensor_map / "voxels.parquet")
+    want = {
+        "ix": "int32",
+        "iy": "int32",
+        "iz": "int32",
+        "x": "float",
+        "y": "float",
+        "z": "float",
+        "hits": "uint32",
+        "range": "float",
+        "class": "int16",
+    }
+    for name in ("ground", "grass", "vegetation", "obstacle", "water", "sky"):
+        want[f"conf_{name}"] = "float"
+    assert {f.name: str(f.type) for f in schema} == want
+    df = voxels(two_sensor_map)
+    np.testing.assert_allclose(df["x"], (df["ix"] + 0.5) * VOXEL, atol=1e-5)
+    assert (df["hits"] > 0).all()
+    assert df[["ix", "iy", "iz"]].duplicated().sum() == 0
+    unseen = df["class"] == -1
+    assert df.loc[unseen, "range"].isna().all() and df.loc[~unseen, "range"].notna().all()
+    conf = df.filter(like="conf_").to_numpy()
+    assert np.isnan(conf[unseen.to_numpy()]).all()
+    np.testing.assert_array_equal(np.argmax(conf[~unseen.to_numpy()], 1), df.loc[~unseen, "class"])
+
+
+def test_map_classes_agree_with_the_world(two_sensor_map: Path) -> None:
+    df = voxels(two_sensor_map)
+    truth = Scene().voxel_classes(df[["x", "y", "z"]].to_numpy(float), VOXEL)
+    seen = (df["class"] >= 0).to_numpy() & (truth >= 0)
+    assert seen.sum() > 1000
+    assert (df["class"].to_numpy()[seen] == truth[seen]).mean() > 0.9
+    box = truth == OBSTACLE
+    # 80x60 pixels: a pixel spans ~15 cm at the box, so its edges bleed into sky and grass.
+    assert (df["class"].to_numpy()[box & seen] == OBSTACLE).mean() > 0.8
+
+
+def test_points_no_camera_sees_keep_geometry(two_sensor_map: Path) -> None:
+    df = voxels(two_sensor_map)
+    # Cameras look ahead and to the left: the ground behind the vehicle has no semantics.
+    behind = df[(df["x"] < -3) & (df["y"].abs() < 3) & (df["z"].abs() < 0.2)]
+    assert len(behind) > 100
+    assert (behind["class"] == -1).all() and (behind["hits"] > 0).all()
+
+
+def test_stereo_water_lies_on_the_fitted_plane(two_sensor_map: Path) -> None:
+    meta = yaml.safe_load((two_sensor_map / "map.yaml").read_text())
+    plane = meta["water_plane"]
+    assert plane is not None and plane["inliers"] > 50
+    np.testing.assert_allclose(plane["normal"], [0, 0, 1], atol=0.01)
+    assert abs(plane["offset"]) < 0.02
+    df = voxels(two_sensor_map)
+    water = df[df["class"] == WATER]
+    assert len(water) > 20
+    # On the surface (the voxel above or below z = 0), never at the LiDAR's mirror image
+    # 0.5 m below it, and within the puddle's extent.
+    assert water["iz"].isin([-1, 0]).all()
+    scene = Scene()
+    assert water["x"].between(scene.water_min[0] - VOXEL, scene.water_max[0] + VOXEL).all()
+    assert meta["points"]["dropped_water_lidar"] > 0
+
+
+def test_map_yaml_ply_and_bev(two_sensor_map: Path) -> None:
+    meta = yaml.safe_load((two_sensor_map / "map.yaml").read_text())
+    assert meta["voxel_size"] == VOXEL and meta["fusion"] == "range"
+    assert meta["ontology"] == "offroad6"
+    assert meta["frames"]["per_lidar"] == {"top": 6, "side": 6}
+    assert meta["frames"]["camera_frames"] == 12
+    df = voxels(two_sensor_map)
+    assert meta["voxels"] == len(df)
+    vertices = read_ply_vertices(two_sensor_map / "map.ply")
+    assert len(vertices) == len(df)
+    np.testing.assert_array_equal(vertices["class"], df["class"])
+    from PIL import Image
+
+    with Image.open(two_sensor_map / "bev.png") as im:
+        assert im.mode == "RGB" and im.width > 150
+    o3d = pytest.importorskip("open3d")
+    cloud = o3d.io.read_point_cloud(str(two_sensor_map / "map.ply"))
+    assert len(cloud.points) == len(df) and cloud.has_colors()
+
+
+def test_pose_interpolation_slerp() -> None:
+    quats = np.array([[0, 0, 0, 1.0], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)]])
+    track = PoseTrack(np.array([0, 10**9]), np.array([[0, 0, 0], [2.0, 4, 0]]), quats)
+    mid = track.at(5 * 10**8)
+    np.testing.assert_allclose(mid[:3, 3], [1, 2, 0])
+    yaw = np.arctan2(mid[1, 0], mid[0, 0])
+    assert yaw == pytest.approx(np.pi / 4)
+    assert not track.covers(2 * 10**9)
+
+
+def test_scans_use_interpolated_poses(two_sensor_log: Path) -> None:
+    from fewshot_seg.mapping.logs import LogFolder
+    from fewshot_seg.mapping.testing import vehicle_pose
+
+    log = LogFolder(two_sensor_log)
+    scans = list(log.iter_scans())
+    assert [s.lidar for s in scans[:2]] == ["top", "side"]
+    assert not set(s.stamp for s in scans) & set(log.poses.stamps.tolist())
+    t0 = scans[0].stamp
+    for scan in scans:
+        want = vehicle_pose((scan.stamp - t0) * 1e-9, 2.0, 0.1)
+        got = log.poses.at(scan.stamp)
+        np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=1e-3)
+        np.testing.assert_allclose(got[:3, :3], want[:3, :3], atol=1e-6)
+        # The nearest pose alone would be 0.1 m off: interpolation is doing the work.
+        nearest = log.poses.stamps[np.argmin(np.abs(log.poses.stamps - scan.stamp))]
+        assert np.linalg.norm(log.poses.at(nearest)[:3, 3] - want[:3, 3]) > 0.05
+
+
+def test_projection_drops_points_behind_and_far_outside() -> None:
+    camera = CameraModel(
+        "c",
+        100,
+        80,
+        np.array([[50.0, 0, 50], [0, 50, 40], [0, 0, 1]]),
+        np.array([-0.3, 0.1, 0, 0, 0]),
+        np.eye(4),
+    )
+    points = np.array([[0, 0, 5.0], [0, 0, -5.0], [40, 0, 1.0], [0.5, 0.3, 2.0]])
+    index, uv = project_points(points, camera)
+    # Behind the camera and far outside the view (where the distortion polynomial would
+    # fold the point back into the image) are both rejected.
+    assert index.tolist() == [0, 3]
+    np.testing.assert_allclose(uv[0], [50, 40])
+
+
+def test_window_flush_gives_the_same_map(two_sensor_log: Path, tmp_path: Path) -> None:
+    full, windowed = tmp_path / "full", tmp_path / "windowed"
+    assert run_cli("map", two_sensor_log, "--out", full, "--window", "0").code == 0
+    assert run_cli("map", two_sensor_log, "--out", windowed, "--window", "8").code == 0
+    meta = yaml.safe_load((windowed / "map.yaml").read_text())
+    assert meta["tiles_flushed"] > 0
+    pd.testing.assert_frame_equal(voxels(full), voxels(windowed))
+    assert not list(windowed.glob(".tiles*"))
+
+
+@pytest.mark.parametrize("method", ["bayes", "vote", "average"])
+def test_baseline_fusion_runs(two_sensor_log: Path, tmp_path: Path, method: str) -> None:
+    out = tmp_path / method
+    result = run_cli("map", two_sensor_log, "--out", out, "--fusion", method)
+    assert result.code == 0, result.stderr
+    df = voxels(out)
+    seen = df["class"] >= 0
+    np.testing.assert_allclose(df.loc[seen].filter(like="conf_").sum(axis=1), 1, atol=1e-4)
+    assert yaml.safe_load((out / "map.yaml").read_text())["fusion"] == method
+
+
+def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
+    model_mod = pytest.importorskip("fewshot_seg.model")
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    config = model_mod.SegmenterConfig(
+        encoder="vit_tiny_patch16_224",
+        n_cls=6,
+        image_size=(48, 80),
+        encoder_kwargs={"embed_dim": 32, "depth": 1, "num_heads": 1, "patch_size": 16},
+        decoder_layers=1,
+        decoder_heads=1,
+    )
+    model = model_mod.build_model(config)
+    ckpt = model_mod.save_checkpoint(model, tmp_path / "tiny.safetensors")
+    log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
+    out = tmp_path / "map"
+    result = run_cli("map", log, "--out", out, "--checkpoint", ckpt)
+    assert result.code == 0, result.stderr
+    meta = yaml.safe_load((out / "map.yaml").read_text())
+    assert meta["semantics"] == str(ckpt) and meta["frames"]["camera_frames"] == 2
+    assert meta["semantic_voxels"] > 0
+
+
+# Bad input (DESIGN section 10): exit 2, one line naming the file, nothing left behind.
+
+
+@pytest.fixture
+def small_log(tmp_path: Path) -> Path:
+    return write_synthetic_log(tmp_path / "log", scans=2, images=False)
+
+
+def _assert_bad(log: Path, out: Path, *fragments: str, extra: tuple[str, ...] = ()) -> None:
+    result = run_cli("map", log, "--out", out, *extra)
+    assert_one_line_error(result, *fragments)
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.tmp")]
+
+
+def test_bad_truncated_scan(small_log: Path, tmp_path: Path) -> None:
+    scan = sorted((small_log / "lidar" / "top").iterdir())[1]
+    scan.write_bytes(scan.read_bytes()[:-6])
+    _assert_bad(small_log, tmp_path / "out", str(scan), "truncated")
+
+
+def test_bad_camera_without_k(small_log: Path, tmp_path: Path) -> None:
+    data = yaml.safe_load((small_log / "log.yaml").read_text())
+    del data["cameras"]["front"]["K"]
+    (small_log / "log.yaml").write_text(yaml.safe_dump(data))
+    _assert_bad(small_log, tmp_path / "out", "log.yaml", "front", "K")
+
+
+def test_bad_nan_pose(small_log: Path, tmp_path: Path) -> None:
+    poses = pd.read_csv(small_log / "poses.csv")
+    poses.loc[1, "qx"] = np.nan
+    poses.to_csv(small_log / "poses.csv", index=False)
+    _assert_bad(small_log, tmp_path / "out", "poses.csv", "non-finite")
+
+
+def test_bad_malformed_yaml(small_log: Path, tmp_path: Path) -> None:
+    (small_log / "log.yaml").write_text("cameras: [front\n  K: {")
+    _assert_bad(small_log, tmp_path / "out", "log.yaml", "malformed YAML")
+
+
+@pytest.mark.parametrize("missing", ["lidar", "poses.csv", "lidar/top"])
+def test_bad_missing_parts(small_log: Path, tmp_path: Path, missing: str) -> None:
+    target = small_log / missing
+    shutil.rmtree(target) if target.is_dir() else target.unlink()
+    _assert_bad(small_log, tmp_path / "out", missing)
+
+
+def test_bad_semantics_shape(small_log: Path, tmp_path: Path) -> None:
+    sem = sorted((small_log / "semantics" / "front").iterdir())[0]
+    np.save(sem, np.zeros((3, 4, 4), np.float16))
+    _assert_bad(small_log, tmp_path / "out", str(sem), "C=6")
+
+
+def test_bad_options(small_log: Path, tmp_path: Path) -> None:
+    _assert_bad(small_log, tmp_path / "out", "--fusion", "median", extra=("--fusion", "median"))
+    _assert_bad(small_log, tmp_path / "out", "--voxel-size", extra=("--voxel-size", "0"))
+    _assert_bad(tmp_path / "nope", tmp_path / "out", "nope", "no such log folder")
+
+
+def test_bad_transform(small_log: Path, tmp_path: Path) -> None:
+    data = yaml.safe_load((small_log / "log.yaml").read_text())
+    data["lidars"]["top"]["T_vehicle_lidar"] = (2 * np.eye(4)).tolist()
+    (small_log / "log.yaml").write_text(yaml.safe_dump(data))
+    _assert_bad(small_log, tmp_path / "out", "log.yaml", "rigid")
+
+
+def test_inverse_of_camera_pose_projects() -> None:
+    T = make_transform(np.eye(3), [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(invert_transform(T) @ T, np.eye(4), atol=1e-12)
+
+
+def test_compiled_projection_matches_opencv() -> None:
+    from fewshot_seg.mapping.geometry import pixel_indices, project_to_pixels
+
+    rng = np.random.default_rng(0)
+    camera = CameraModel(
+        "c",
+        640,
+        400,
+        np.array([[500.0, 0, 320], [0, 500, 200], [0, 0, 1]]),
+        np.array([-0.13, -0.03, 0.002, 0.0008, 0.01]),
+        np.eye(4),
+    )
+    points = rng.uniform([-20, -10, -5], [20, 10, 30], (20000, 3))
+    T = make_transform(np.eye(3), [0.3, -0.2, 0.1])
+    index, uv = project_points(points @ T[:3, :3].T + T[:3, 3], camera)
+    rows, cols = pixel_indices(uv, 320, 200, 0.5, 0.5)  # semantics at half size
+    got = project_to_pixels(points, T, camera, (320, 200))
+    assert len(index) > 1000
+    np.testing.assert_array_equal(got[0], index)
+    np.testing.assert_array_equal(got[1], rows)
+    np.testing.assert_array_equal(got[2], cols)
+
+
+def test_first_camera_wins_and_nan_falls_through(tmp_path: Path) -> None:
+    # Two cameras on the same mount: "front" (true classes) and "twin" (all vegetation,
+    # a class absent from the world). Where front measures, it wins; where its semantics
+    # are NaN (its left half), the twin's measurement is used.
+    log = write_synthetic_log(tmp_path / "log", scans=2, cameras=("front", "twin"), images=False)
+    data = yaml.safe_load((log / "log.yaml").read_text())
+    data["cameras"]["twin"] = data["cameras"]["front"]
+    (log / "log.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    for path in (log / "semantics" / "twin").iterdir():
+        sem = np.full((6, 60, 80), 0.02, np.float16)
+        sem[2] = 0.9
+        np.save(path, sem)
+    assert run_cli("map", log, "--out", tmp_path / "a").code == 0
+    first = voxels(tmp_path / "a")
+    assert (first["class"] >= 0).sum() > 100 and not (first["class"] == 2).any()
+    for path in (log / "semantics" / "front").iterdir():
+        sem = np.load(path)
+        sem[:, :, :40] = np.nan
+        np.save(path, sem)
+    assert run_cli("map", log, "--out", tmp_path / "b").code == 0
+    second = voxels(tmp_path / "b")
+    vegetation = second["class"] == 2
+    assert vegetation.sum() > 50 and (second["class"] >= 0).sum() > vegetation.sum()
+    # Front's left half sees the +y side of the vehicle.
+    assert (second.loc[vegetation, "y"] > -0.5).mean() > 0.95
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32])
+def test_sample_semantics_reads_float16_bits_exactly(dtype) -> None:
+    from fewshot_seg.mapping.geometry import sample_semantics
+
+    rng = np.random.default_rng(0)
+    sem = rng.random((6, 5, 7)).astype(dtype)
+    sem[2, 1, 1] = np.nan
+    sem[0, 0, 0], sem[1, 0, 0], sem[3, 4, 6] = -0.0, 6e-8, 1e-5  # signed zero, subnormals
+    index = np.arange(35)
+    rows, cols = index // 7, index % 7
+    probs = np.zeros((40, 6), np.float32)
+    measured = np.zeros(40, bool)
+    sample_semantics(sem, index, rows, cols, probs, measured)
+    np.testing.assert_array_equal(probs[:35], sem[:, rows, cols].T.astype(np.float32))
+    assert measured.sum() == 34 and not measured[8] and (probs[35:] == 0).all()
+
+
+def test_rerun_recording(small_log: Path, tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "map.rrd"
+    result = run_cli("map", small_log, "--out", tmp_path / "map", "--rerun", rrd)
+    assert result.code == 0, result.stderr
+    assert rrd.stat().st_size > 1000
+    assert rrd.read_bytes()[:4] == b"RRF2"  # Rerun's file header

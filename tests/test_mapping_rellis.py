@@ -1,0 +1,158 @@
+"""The real RELLIS-3D frame 000104: LiDAR projected with the release's calibration lands on
+the image labels the way a correct calibration does, and clearly better than wrong ones."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from conftest import run_cli
+from scipy.spatial.transform import Rotation
+
+from fewshot_seg.mapping.geometry import (
+    apply_transform,
+    invert_transform,
+    make_transform,
+    pixel_indices,
+    project_points,
+)
+
+SKY, PERSON = 7, 17  # RELLIS-3D raw ids
+FIGURE = Path(os.environ.get("FEWSHOT_FIGURES", "/tmp/mapping_figures")) / "rellis_projection.png"
+
+
+def make_sequence(frame: Path, root: Path) -> Path:
+    """A one-frame RELLIS-3D sequence folder (links to the shared files, never copies)."""
+    seq = root / "00004"
+    layout = {
+        "os1_cloud_node_kitti_bin": "000104.bin",
+        "pylon_camera_node": "frame000104-1581624663_149.jpg",
+        "pylon_camera_node_label_id": "frame000104-1581624663_149.png",
+    }
+    for folder, name in layout.items():
+        (seq / folder).mkdir(parents=True)
+        (seq / folder / name).symlink_to(frame / name)
+    for name in ("camera_info.txt", "transforms.yaml"):
+        (seq / name).symlink_to(frame / name)
+    # KITTI poses, one line per scan from 000000: the frame's own pose is the origin.
+    np.savetxt(seq / "poses.txt", np.tile(np.eye(4)[:3].ravel(), (105, 1)))
+    return seq
+
+
+@pytest.fixture(scope="module")
+def rellis_log(tmp_path_factory) -> Path:
+    from conftest import shared_path
+
+    frame = shared_path("datasets", "rellis3d", "sync_frame_000104")
+    root = tmp_path_factory.mktemp("rellis")
+    seq = make_sequence(frame, root)
+    result = run_cli("convert-log", "rellis", seq, root / "log", "--labels-as-semantics")
+    assert result.code == 0, result.stderr
+    return root / "log"
+
+
+def projection_stats(log: Path, T_camera_lidar: np.ndarray) -> dict:
+    """Where the scan's points land on the label image, for one LiDAR-to-camera transform."""
+    from fewshot_seg.data.images import read_label
+    from fewshot_seg.mapping.logs import LogFolder, read_scan
+
+    folder = LogFolder(log)
+    camera = folder.calibration.cameras["pylon_camera_node"]
+    scan = next(folder.iter_scans())
+    points = read_scan(scan.path)[:, :3]
+    points = points[np.abs(points).sum(axis=1) > 0]
+    index, uv = project_points(apply_transform(T_camera_lidar, points), camera)
+    rows, cols = pixel_indices(uv, camera.width, camera.height, 1, 1)
+    label = read_label(rellis_label_path())[rows, cols]
+    rng = np.linalg.norm(points[index], axis=1)
+    person = rng[label == PERSON]
+    return {
+        "points": len(index),
+        "sky": float((label == SKY).mean()),
+        # The person stands ~10.6 m away in front of a far background: with a correct
+        # calibration the points on its pixels are at one range.
+        "person_at_one_range": float((np.abs(person - np.median(person)) < 1.0).mean())
+        if len(person)
+        else 0.0,
+        "uv": uv,
+        "range": rng,
+    }
+
+
+def rellis_label_path() -> Path:
+    from conftest import shared_path
+
+    return shared_path(
+        "datasets", "rellis3d", "sync_frame_000104", "frame000104-1581624663_149.png"
+    )
+
+
+def turned(T: np.ndarray, axis: str, degrees: float) -> np.ndarray:
+    return (
+        make_transform(Rotation.from_euler(axis, degrees, degrees=True).as_matrix(), [0, 0, 0]) @ T
+    )
+
+
+def test_projection_agrees_like_a_correct_calibration(rellis_log: Path) -> None:
+    from fewshot_seg.mapping.logs import read_calibration
+
+    T_vehicle_camera = (
+        read_calibration(rellis_log / "log.yaml").cameras["pylon_camera_node"].T_vehicle_camera
+    )
+    correct = invert_transform(T_vehicle_camera)  # what the RELLIS tools do
+    good = projection_stats(rellis_log, correct)
+    assert good["points"] > 5000
+    # LiDAR has no returns from the sky: almost nothing may land on sky pixels ...
+    assert good["sky"] < 0.01
+    assert good["person_at_one_range"] > 0.7
+    wrong = {
+        "not inverted": T_vehicle_camera,
+        "2 deg yaw": turned(correct, "y", 2.0),
+        "2 deg pitch": turned(correct, "x", 2.0),
+    }
+    for name, T in wrong.items():
+        bad = projection_stats(rellis_log, T)
+        # ... while a wrong calibration puts several times more there, or smears the
+        # person over the background.
+        assert bad["sky"] > 3 * good["sky"] or (
+            bad["person_at_one_range"] < good["person_at_one_range"] - 0.15
+        ), name
+    write_figure(rellis_log, good, projection_stats(rellis_log, wrong["2 deg yaw"]))
+
+
+def write_figure(log: Path, good: dict, bad: dict) -> None:
+    """Points coloured by range over the image: the real calibration above, 2 degrees of
+    yaw error below."""
+    import cv2
+
+    from fewshot_seg.data.images import read_rgb, write_rgb
+    from fewshot_seg.mapping.export import draw_points, range_colors
+
+    image = read_rgb(next((log / "camera" / "pylon_camera_node").iterdir()))
+    panels = []
+    for stats, title in ((good, "release calibration (inverted)"), (bad, "2 deg yaw error")):
+        panel = draw_points(image, stats["uv"], range_colors(stats["range"], 2, 40), radius=2)
+        panel = cv2.resize(panel, (960, 600), interpolation=cv2.INTER_AREA)
+        cv2.putText(panel, title, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2)
+        panels.append(panel)
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    write_rgb(FIGURE, np.vstack(panels))
+
+
+def test_rellis_map_with_label_semantics(rellis_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "map"
+    result = run_cli("map", rellis_log, "--out", out, "--voxel-size", "0.2")
+    assert result.code == 0, result.stderr
+    df = pd.read_parquet(out / "voxels.parquet")
+    meta = yaml.safe_load((out / "map.yaml").read_text())
+    assert meta["frames"]["camera_frames"] == 1
+    seen = df[df["class"] >= 0]
+    assert len(seen) > 1000
+    assert (seen["class"] == 5).mean() < 0.01  # offroad6 sky
+    # The person (offroad6 obstacle, with the fence and objects) stands 10.6 m away.
+    obstacle = seen[seen["class"] == 3]
+    assert obstacle["range"].between(9.6, 11.6).sum() > 20
