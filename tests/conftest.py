@@ -58,6 +58,22 @@ def ycor_remapped(tmp_path_factory) -> tuple[Path, Path]:
     return root, dst
 
 
+#: Options of `fewshot synth log` that keep a generated log small enough for tests.
+SYNTH_SMALL = ["--size", "128x96", "--azimuth-steps", "450"]
+
+
+@pytest.fixture(scope="session")
+def popup_log(tmp_path_factory) -> Path:
+    """A small synthetic `popup` log (rock behind a bush, then a reverse), made once."""
+    out = tmp_path_factory.mktemp("popup") / "log"
+    result = run_cli(
+        "synth", "log", out, "--scenario", "popup", "--biome", "chaparral",
+        "--seed", "0", "--rate", "2.5", *SYNTH_SMALL,
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    return out
+
+
 @dataclass
 class CliResult:
     code: int

@@ -12,9 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import SYNTH_SMALL as SMALL
 from conftest import assert_one_line_error
-
-SMALL = ["--size", "128x96", "--azimuth-steps", "450"]
 
 
 def tree_digest(root: Path) -> dict[str, str]:
@@ -23,29 +22,6 @@ def tree_digest(root: Path) -> dict[str, str]:
         for p in sorted(root.rglob("*"))
         if p.is_file()
     }
-
-
-@pytest.fixture(scope="module")
-def popup_log(tmp_path_factory) -> Path:
-    from conftest import run_cli
-
-    out = tmp_path_factory.mktemp("popup") / "log"
-    result = run_cli(
-        "synth",
-        "log",
-        out,
-        "--scenario",
-        "popup",
-        "--biome",
-        "chaparral",
-        "--seed",
-        "0",
-        "--rate",
-        "2.5",
-        *SMALL,
-    )
-    assert result.code == 0, result.stderr
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, echo_written, not_landed
+from fewshot_seg.cli.common import echo_written
+from fewshot_seg.errors import FewshotError
 
 convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
@@ -84,9 +85,28 @@ def _map_progress():
         yield report
 
 
-def map_eval(ctx: typer.Context) -> None:
-    """Score a voxel map against a synthetic log's ground-truth voxels."""
-    not_landed("map-eval", "issue #7: synthetic world and map evaluation")
+def map_eval(
+    map_dir: Path = typer.Argument(..., metavar="MAP", help="Map folder from fewshot map."),
+    log: Path = typer.Argument(..., help="The synthetic log it was made from (fewshot synth log)."),
+    out: Path = typer.Option(..., "--out", help="Folder for map_metrics.json / .md."),
+    compare: list[str] = typer.Option(
+        [], help="Fusion methods to rebuild and compare (default: the other of range / bayes)."
+    ),
+    no_compare: bool = typer.Option(False, help="Score the given map only."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
+    """Score a voxel map against a synthetic log's ground truth."""
+    from fewshot_seg.mapping.fusion import FUSION_METHODS
+    from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
+
+    for method in compare:
+        if method not in FUSION_METHODS:
+            raise FewshotError("--compare", f"unknown fusion {method!r}")
+    chosen = () if no_compare else (tuple(compare) if compare else None)
+    scores = evaluate_map(map_dir, log, chosen)
+    write_map_eval(scores, out, map_dir, log, overwrite=overwrite)
+    typer.echo(scores_markdown(scores), nl=False)
+    echo_written(out)
 
 
 @convert_app.command("bag")
@@ -127,5 +147,5 @@ def convert_rellis(
 
 def register(app: typer.Typer) -> None:
     app.command("map")(map_log)
-    app.command("map-eval", context_settings=STUB_SETTINGS)(map_eval)
+    app.command("map-eval")(map_eval)
     app.add_typer(convert_app, name="convert-log", help="Convert ROS bags / RELLIS-3D into logs.")

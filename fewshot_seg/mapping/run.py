@@ -217,6 +217,7 @@ def build_map(
     options: MapOptions = MapOptions(),
     overwrite: bool = False,
     progress: Callable[[int, int, MapSummary], None] | None = None,
+    observer: Callable[[int, int, VoxelMap], None] | None = None,
 ) -> MapSummary:
     """Fuse a log folder into a semantic voxel map folder (``out``), written atomically.
 
@@ -226,6 +227,8 @@ def build_map(
         options: voxel size, fusion rule, window, max_dt, checkpoint.
         overwrite: replace an existing ``out``.
         progress: called as ``progress(scans done, scans total, summary)`` after each scan.
+        observer: called as ``observer(scan index, stamp_ns, voxel map)`` after each scan is
+            fused (before any window flush), to follow voxels over time (``map-eval``).
 
     Raises:
         FewshotError: bad input (missing / corrupt files, bad calibration, bad options).
@@ -271,6 +274,8 @@ def build_map(
             summary.scans_fused += 1
             summary.points_fused += len(world) - skipped
             summary.per_lidar[scan.lidar] += 1
+            if observer is not None:
+                observer(done - 1, scan.stamp, vmap)
             if vmap.nbytes > summary.peak_map_bytes:
                 summary.peak_map_bytes, summary.peak_map_voxels = vmap.nbytes, len(vmap)
             # Flush when the vehicle has moved a tenth of the window since the last check.

@@ -19,7 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from fewshot_seg.mapping import fusion
-from fewshot_seg.mapping.hashing import far_mask, rebuild_table, unpack_keys
+from fewshot_seg.mapping.hashing import (
+    far_mask,
+    lookup_rows,
+    pack_keys,
+    rebuild_table,
+    unpack_keys,
+)
 
 _GROWTH = 1.125  # array growth factor: little slack per voxel, amortised O(1) appends
 _MAX_LOAD = 0.75  # hash table load that triggers a rebuild ...
@@ -180,6 +186,24 @@ class VoxelMap:
             self._conf[:n].copy(),
             self._count[:n].copy() if self.method == "average" else None,
         )
+
+    def classes_of(self, index: np.ndarray) -> np.ndarray:
+        """Current argmax class of some voxels.
+
+        Args:
+            index: (M, 3) int voxel indices (ix, iy, iz).
+
+        Returns:
+            (M,) int16 class, -1 where the voxel is absent or has no semantics yet.
+        """
+        queries = pack_keys(np.asarray(index, dtype=np.int64).reshape(-1, 3))
+        rows = lookup_rows(self._keys[: self.n], self._table, queries)
+        found = rows >= 0
+        out = np.full(len(queries), -1, dtype=np.int16)
+        if found.any():
+            hit = rows[found]
+            out[found] = fusion.finalize(self.method, self._rng[hit], self._conf[hit])[1]
+        return out
 
     def centres(self) -> np.ndarray:
         """(V, 3) float64 voxel centres (m)."""

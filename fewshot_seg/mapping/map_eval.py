@@ -1,0 +1,359 @@
+"""`fewshot map-eval`: a semantic voxel map scored against a synthetic log's ground truth.
+
+The paper could rate its maps only by eye; a log from ``fewshot synth log`` carries the true
+class of every occupied voxel (``gt_voxels.parquet``) and, for the ``popup`` scenario, the
+hazard and the scans of its close view and of the reverse (``scenario.yaml``). Scores:
+
+- **voxel IoU** per class and mIoU (percent) over the ground-truth voxels that the map
+  holds with a class. Voxels no camera ever saw cannot get one whatever the fusion does, so
+  they are reported as ``coverage`` (the share of ground-truth voxels the map classes)
+  rather than counted as errors; map voxels with no ground-truth counterpart (geometry
+  noise) are counted separately.
+- **hazard response** (popup): scans from the hazard's first close view until at least half
+  of its close-seen voxels are *obstacle* in the map; ``None`` when that never happens.
+- **reverse degradation** (popup): of the voxels correctly classed just before the reverse,
+  the share that no longer are at the end of the log.
+
+The two time-dependent scores need the map as it was scan by scan, so the log is replayed
+through :func:`~fewshot_seg.mapping.run.build_map` with an observer; the same replay gives
+the maps of the fusion methods compared with the one evaluated (``range`` vs ``bayes``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.configs import read_yaml_mapping
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.mapping.hashing import pack_keys
+from fewshot_seg.ontology import load_ontology
+
+#: A hazard counts as marked when this share of its close-seen voxels is obstacle.
+HAZARD_MARKED_SHARE = 0.5
+
+
+@dataclass
+class MapScore:
+    """The scores of one map (one fusion method) against the ground truth.
+
+    Attributes:
+        method: the fusion rule of the map.
+        iou: per class name, IoU in percent over the classed ground-truth voxels (None for an
+            empty union).
+        miou: mean of the non-None IoUs (percent).
+        gt_voxels: ground-truth voxels scored.
+        coverage: share of them the map holds with a class.
+        unmatched_map_voxels: map voxels with a class but no ground-truth voxel.
+        hazard_response_frames: see the module docstring (None: never, or no hazard).
+        hazard_obstacle_fraction: share of the close-seen hazard voxels that are obstacle in
+            the final map (None without a hazard).
+        reverse_degraded_fraction: see the module docstring (None without a reverse).
+    """
+
+    method: str
+    iou: dict[str, float | None]
+    miou: float | None
+    gt_voxels: int
+    coverage: float
+    unmatched_map_voxels: int
+    hazard_response_frames: int | None = None
+    hazard_obstacle_fraction: float | None = None
+    reverse_degraded_fraction: float | None = None
+
+
+@dataclass
+class _Replay:
+    """What the observer records while the log is replayed."""
+
+    hazard_index: np.ndarray  # (H, 3) close-seen hazard voxels
+    snapshot_scan: int | None  # scan whose map is kept for the reverse score
+    gt_index: np.ndarray  # (G, 3)
+    hazard_classes: dict[int, np.ndarray] = field(default_factory=dict)  # scan -> (H,) int16
+    snapshot: np.ndarray | None = None  # (G,) int16 classes at snapshot_scan
+
+    def __call__(self, scan: int, stamp_ns: int, vmap) -> None:
+        if len(self.hazard_index):
+            self.hazard_classes[scan] = vmap.classes_of(self.hazard_index)
+        if scan == self.snapshot_scan:
+            self.snapshot = vmap.classes_of(self.gt_index)
+
+
+def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Class of each query voxel in a map given as arrays.
+
+    Args:
+        map_index: (V, 3) int voxel indices of the map; map_class: (V,) int class.
+        query: (Q, 3) int voxel indices.
+
+    Returns:
+        (Q,) int16 class, -1 where the map has no such voxel.
+    """
+    keys = pack_keys(map_index)
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    q = pack_keys(query)
+    pos = np.clip(np.searchsorted(sorted_keys, q), 0, max(len(keys) - 1, 0))
+    found = (sorted_keys[pos] == q) if len(keys) else np.zeros(len(q), bool)
+    out = np.full(len(q), -1, dtype=np.int16)
+    out[found] = np.asarray(map_class)[order][pos[found]]
+    return out
+
+
+def voxel_iou(
+    pred: np.ndarray, truth: np.ndarray, num_classes: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-class IoU over ground-truth voxels.
+
+    Args:
+        pred: (G,) int predicted class of each ground-truth voxel (-1 = none / missing).
+        truth: (G,) int true class (0..C-1).
+        num_classes: C.
+
+    Returns:
+        ``(iou, union)``: (C,) float64 IoU in percent (NaN where the union is empty) and
+        (C,) int64 union sizes.
+    """
+    pred = np.asarray(pred, dtype=np.int64)
+    truth = np.asarray(truth, dtype=np.int64)
+    tp = np.bincount(truth[pred == truth], minlength=num_classes)[:num_classes]
+    true_count = np.bincount(truth, minlength=num_classes)[:num_classes]
+    assigned = pred >= 0
+    pred_count = np.bincount(pred[assigned], minlength=num_classes)[:num_classes]
+    union = true_count + pred_count - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, 100.0 * tp / union, np.nan)
+    return iou, union
+
+
+def _read_map(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:
+    meta = read_yaml_mapping(path / "map.yaml")
+    parquet = path / "voxels.parquet"
+    if not parquet.is_file():
+        raise FewshotError(parquet, "no such file (not a map folder from fewshot map)")
+    try:
+        voxels = pd.read_parquet(parquet, columns=["ix", "iy", "iz", "class"])
+    except Exception as exc:  # pyarrow raises several types for corrupt files
+        raise FewshotError(parquet, f"not a readable voxel table: {exc}") from None
+    return meta, voxels
+
+
+def _read_truth(log: Path) -> tuple[dict[str, Any], pd.DataFrame]:
+    scenario_path = log / "scenario.yaml"
+    gt_path = log / "gt_voxels.parquet"
+    if not gt_path.is_file():
+        raise FewshotError(gt_path, "no such file: map-eval needs a log from fewshot synth log")
+    scenario = read_yaml_mapping(scenario_path) if scenario_path.is_file() else {}
+    try:
+        truth = pd.read_parquet(gt_path, columns=["ix", "iy", "iz", "class"])
+    except Exception as exc:
+        raise FewshotError(gt_path, f"not a readable voxel table: {exc}") from None
+    return scenario, truth[truth["class"] >= 0]
+
+
+def _score(
+    method: str,
+    map_voxels: pd.DataFrame,
+    truth: pd.DataFrame,
+    classes: tuple[str, ...],
+    replay: _Replay | None,
+    first_close: int | None,
+) -> MapScore:
+    gt_index = truth[["ix", "iy", "iz"]].to_numpy(np.int64)
+    gt_class = truth["class"].to_numpy(np.int64)
+    classed = map_voxels[map_voxels["class"] >= 0]
+    map_index = classed[["ix", "iy", "iz"]].to_numpy(np.int64)
+    map_class = classed["class"].to_numpy(np.int64)
+    pred = classes_at(map_index, map_class, gt_index)
+    observed = pred >= 0
+    iou, _ = voxel_iou(pred[observed], gt_class[observed], len(classes))
+    valid = ~np.isnan(iou)
+    in_truth = classes_at(gt_index, np.zeros(len(gt_index), np.int16), map_index) >= 0
+    score = MapScore(
+        method=method,
+        iou={
+            n: (None if np.isnan(v) else round(float(v), 3))
+            for n, v in zip(classes, iou, strict=True)
+        },
+        miou=round(float(iou[valid].mean()), 3) if valid.any() else None,
+        gt_voxels=int(len(gt_index)),
+        coverage=round(float(observed.mean()), 4) if len(pred) else 0.0,
+        unmatched_map_voxels=int((~in_truth).sum()),
+    )
+    if replay is None:
+        return score
+    obstacle = classes.index("obstacle") if "obstacle" in classes else -1
+    if len(replay.hazard_index) and obstacle >= 0 and first_close is not None:
+        # (scans, H); a scan that was not fused (no pose) keeps the previous scan's map.
+        history = np.full((max(replay.hazard_classes) + 1, len(replay.hazard_index)), -1)
+        for scan in range(len(history)):
+            history[scan] = replay.hazard_classes.get(scan, history[scan - 1] if scan else -1)
+        share = (history == obstacle).mean(axis=1)
+        marked = np.flatnonzero(share[first_close:] >= HAZARD_MARKED_SHARE)
+        score.hazard_response_frames = int(marked[0]) if len(marked) else None
+        final = classes_at(map_index, map_class, replay.hazard_index)
+        score.hazard_obstacle_fraction = round(float((final == obstacle).mean()), 4)
+    if replay.snapshot is not None:
+        correct_before = replay.snapshot == gt_class
+        if correct_before.any():
+            lost = correct_before & (pred != gt_class)
+            score.reverse_degraded_fraction = round(float(lost.sum() / correct_before.sum()), 5)
+    return score
+
+
+def _replay(
+    log: Path,
+    meta: dict[str, Any],
+    method: str,
+    scenario: dict[str, Any],
+    truth: pd.DataFrame,
+    keep_map: bool,
+) -> tuple[_Replay, pd.DataFrame | None]:
+    """Rebuild the map of ``log`` with ``method`` while recording the hazard and the
+    pre-reverse snapshot; returns the recorder and (if ``keep_map``) the final voxels."""
+    from fewshot_seg.mapping.run import MapOptions, build_map
+
+    hazard = scenario.get("hazard") or {}
+    close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
+    reverse = (scenario.get("events") or {}).get("reverse_scan")
+    recorder = _Replay(
+        hazard_index=close[:, :3].reshape(-1, 3),
+        snapshot_scan=int(reverse["index"]) - 1 if reverse else None,
+        gt_index=truth[["ix", "iy", "iz"]].to_numpy(np.int64),
+    )
+    semantics = meta.get("semantics")
+    checkpoint = None if semantics in (None, "semantics/") else Path(str(semantics))
+    options = MapOptions(
+        voxel_size=float(meta["voxel_size"]),
+        fusion=method,
+        window=0.0,  # keep every voxel in memory so the observer can see all of them
+        max_dt=float(meta.get("max_dt", 0.05)),
+        checkpoint=checkpoint,
+    )
+    with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
+        out = Path(tmp) / "map"
+        build_map(log, out, options, observer=recorder)
+        voxels = _read_map(out)[1] if keep_map else None
+    return recorder, voxels
+
+
+def evaluate_map(
+    map_path: str | os.PathLike[str],
+    log_path: str | os.PathLike[str],
+    compare: tuple[str, ...] | None = None,
+) -> list[MapScore]:
+    """Score a map folder and, rebuilt from the same log, the maps of other fusion methods.
+
+    Args:
+        map_path: a folder written by ``fewshot map``.
+        log_path: the synthetic log it was made from (with ``gt_voxels.parquet``).
+        compare: other fusion methods to rebuild and score; None = the other of
+            ``range`` / ``bayes``; ``()`` = none.
+
+    Returns:
+        The map's score first, then one per compared method.
+
+    Raises:
+        FewshotError: not a map folder, not a synthetic log, mismatched voxel sizes or
+            ontologies.
+    """
+    map_path, log_path = Path(map_path), Path(log_path)
+    if not map_path.is_dir():
+        raise FewshotError(map_path, "no such map folder")
+    if not log_path.is_dir():
+        raise FewshotError(log_path, "no such log folder")
+    meta, map_voxels = _read_map(map_path)
+    scenario, truth = _read_truth(log_path)
+    gt_size = (scenario.get("gt_voxels") or {}).get("voxel_size")
+    if gt_size is not None and abs(float(gt_size) - float(meta["voxel_size"])) > 1e-9:
+        raise FewshotError(
+            map_path / "map.yaml",
+            f"voxel size {meta['voxel_size']} differs from the ground truth's {gt_size}",
+        )
+    ontology = load_ontology(str(meta.get("ontology", "offroad6")))
+    if scenario.get("ontology") and scenario["ontology"] != ontology.name:
+        raise FewshotError(
+            map_path / "map.yaml",
+            f"ontology {ontology.name} differs from the ground truth's {scenario['ontology']}",
+        )
+    method = str(meta.get("fusion", "range"))
+    if compare is None:
+        compare = tuple(m for m in ("range", "bayes") if m != method)
+    timed = bool(scenario.get("hazard") or (scenario.get("events") or {}).get("reverse_scan"))
+    first = (scenario.get("events") or {}).get("first_close_scan")
+    first_close = int(first["index"]) if first else None
+    scores = []
+    replay = _replay(log_path, meta, method, scenario, truth, False)[0] if timed else None
+    scores.append(_score(method, map_voxels, truth, ontology.classes, replay, first_close))
+    for other in compare:
+        replay, voxels = _replay(log_path, meta, other, scenario, truth, True)
+        assert voxels is not None
+        scores.append(
+            _score(other, voxels, truth, ontology.classes, replay if timed else None, first_close)
+        )
+    return scores
+
+
+def _cell(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def scores_markdown(scores: list[MapScore]) -> str:
+    """The map table: one row per fusion method."""
+    classes = list(scores[0].iou)
+    header = ["fusion", *classes, "mIoU", "coverage %", "hazard response (scans)",
+              "hazard obstacle %", "degraded after reverse %"]  # fmt: skip
+    lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
+    for s in scores:
+        hazard = s.hazard_obstacle_fraction
+        degraded = s.reverse_degraded_fraction
+        row = [
+            s.method,
+            *(_cell(s.iou[c]) for c in classes),
+            _cell(s.miou),
+            _cell(100 * s.coverage),
+            _cell(s.hazard_response_frames),
+            _cell(None if hazard is None else 100 * hazard),
+            _cell(None if degraded is None else 100 * degraded, 2),
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_map_eval(
+    scores: list[MapScore],
+    out: str | os.PathLike[str],
+    map_path: str | os.PathLike[str],
+    log_path: str | os.PathLike[str],
+    overwrite: bool = False,
+) -> Path:
+    """Write ``map_metrics.json`` (the evaluated map's scores at the top level, every method
+    under ``methods``) and ``map_metrics.md`` into the folder ``out``, atomically."""
+    first = asdict(scores[0])
+    document = {
+        "map": str(Path(map_path).resolve()),
+        "log": str(Path(log_path).resolve()),
+        **{k: first[k] for k in first if k != "method"},
+        "fusion": scores[0].method,
+        "hazard_marked_share": HAZARD_MARKED_SHARE,
+        "methods": {s.method: asdict(s) for s in scores},
+    }
+    with atomic_directory(out, overwrite=overwrite) as tmp:
+        (tmp / "map_metrics.json").write_text(json.dumps(document, indent=2) + "\n")
+        (tmp / "map_metrics.md").write_text(
+            "Voxel IoU (%) against the synthetic ground truth; hazard response and reverse "
+            "degradation from a scan-by-scan replay of the log.\n\n" + scores_markdown(scores)
+        )
+    return Path(out)

@@ -1,0 +1,106 @@
+"""`fewshot map-eval`: voxel IoU against ground truth, hazard response, reverse degradation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from conftest import assert_one_line_error
+
+from fewshot_seg.mapping.map_eval import classes_at, voxel_iou
+
+
+def test_voxel_iou_by_hand():
+    truth = np.array([0, 0, 0, 1, 1, 2])
+    pred = np.array([0, 0, 1, 1, 2, 2])
+    iou, union = voxel_iou(pred, truth, 4)
+    # class 0: tp 2, union 3; class 1: tp 1, union 3; class 2: tp 1, union 2; class 3: empty.
+    np.testing.assert_allclose(iou[:3], [200 / 3, 100 / 3, 50])
+    assert np.isnan(iou[3]) and union[3] == 0
+
+
+def test_classes_at_finds_voxels_by_index():
+    index = np.array([[0, 0, 0], [5, -3, 2], [-1, 7, 9]])
+    cls = np.array([3, 1, 4])
+    query = np.array([[-1, 7, 9], [1, 1, 1], [5, -3, 2]])
+    np.testing.assert_array_equal(classes_at(index, cls, query), [4, -1, 1])
+
+
+@pytest.fixture(scope="module")
+def popup_eval(popup_log, tmp_path_factory):
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("map_eval")
+    result = run_cli("map", popup_log, "--out", root / "map", "--fusion", "range")
+    assert result.code == 0, result.stderr
+    result = run_cli("map-eval", root / "map", popup_log, "--out", root / "eval")
+    assert result.code == 0, result.stderr
+    return root, json.loads((root / "eval" / "map_metrics.json").read_text())
+
+
+def test_popup_range_fusion_beats_bayes(popup_eval):
+    """The paper's claim, measured: range fusion marks the popped-up rock within one scan of
+    the close view and keeps (almost) every correct voxel through the reverse; the Bayesian
+    baseline is worse on at least one of the two."""
+    root, metrics = popup_eval
+    range_, bayes = metrics["methods"]["range"], metrics["methods"]["bayes"]
+    assert range_["hazard_response_frames"] is not None
+    assert range_["hazard_response_frames"] <= 1
+    assert range_["reverse_degraded_fraction"] <= 0.01
+    bayes_response = bayes["hazard_response_frames"]
+    slower = bayes_response is None or bayes_response > range_["hazard_response_frames"]
+    assert slower or bayes["reverse_degraded_fraction"] > range_["reverse_degraded_fraction"]
+
+
+def test_metrics_file_and_table(popup_eval):
+    root, metrics = popup_eval
+    assert metrics["fusion"] == "range"
+    assert set(metrics["iou"]) == {"ground", "grass", "vegetation", "obstacle", "water", "sky"}
+    values = [v for v in metrics["iou"].values() if v is not None]
+    assert metrics["miou"] == pytest.approx(np.mean(values), abs=1e-3)
+    assert 0 < metrics["coverage"] <= 1 and metrics["gt_voxels"] > 0
+    # The top level is the evaluated map's own score.
+    assert metrics["miou"] == metrics["methods"]["range"]["miou"]
+    table = (root / "eval" / "map_metrics.md").read_text()
+    assert "| range |" in table and "| bayes |" in table
+
+
+def test_a_perfect_map_scores_100(popup_log, tmp_path):
+    """Writing the ground truth itself as the map gives IoU 100 on every class present."""
+    import pandas as pd
+
+    gt = pd.read_parquet(popup_log / "gt_voxels.parquet")
+    gt = gt[gt["class"] >= 0]
+    folder = tmp_path / "map"
+    folder.mkdir()
+    gt[["ix", "iy", "iz", "class"]].to_parquet(folder / "voxels.parquet")
+    (folder / "map.yaml").write_text(yaml.safe_dump({"voxel_size": 0.2, "fusion": "range"}))
+    from fewshot_seg.mapping.map_eval import evaluate_map
+
+    (score,) = evaluate_map(folder, popup_log, compare=())
+    present = set(gt["class"].unique())
+    classes = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
+    for index, name in enumerate(classes):
+        assert score.iou[name] == (100.0 if index in present else None)
+    assert score.coverage == 1.0 and score.unmatched_map_voxels == 0
+
+
+def test_bad_inputs(cli, popup_eval, popup_log, tmp_path):
+    root, _ = popup_eval
+    not_synthetic = tmp_path / "log"
+    not_synthetic.mkdir()
+    result = cli("map-eval", root / "map", not_synthetic, "--out", tmp_path / "o")
+    assert_one_line_error(result, "gt_voxels.parquet")
+    assert_one_line_error(
+        cli("map-eval", tmp_path / "nomap", not_synthetic, "--out", tmp_path / "o"), "no such map"
+    )
+    meta = yaml.safe_load((root / "map" / "map.yaml").read_text())
+    wrong = tmp_path / "wrong"
+    wrong.mkdir()
+    (wrong / "voxels.parquet").write_bytes((root / "map" / "voxels.parquet").read_bytes())
+    (wrong / "map.yaml").write_text(yaml.safe_dump({**meta, "voxel_size": 0.5}))
+    result = cli("map-eval", wrong, popup_log, "--out", tmp_path / "o")
+    assert_one_line_error(result, "voxel size 0.5")
+    assert not (tmp_path / "o").exists()
