@@ -188,9 +188,12 @@ class Remap:
             # indexing; a second table marks the values that are in some row.
             import cv2
 
-            values_lut, known_lut = self._uint8_tables()
+            values_lut, known_lut, bound = self._uint8_tables()
             mapped = cv2.LUT(raw, values_lut)
-            if cv2.countNonZero(cv2.LUT(raw, known_lut)) == raw.size:
+            # Known ids 0..bound-1 (YCOR's palette): a max is cheaper than a second lookup.
+            if bound and int(raw.max()) < bound:
+                return mapped
+            if not bound and cv2.countNonZero(cv2.LUT(raw, known_lut)) == raw.size:
                 return mapped
             unknown = self.lut[raw] < 0
         else:
@@ -205,10 +208,14 @@ class Remap:
             where or self.path, f"raw label values in no row of remap {self.name}: {found}"
         )
 
-    def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value."""
+    def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value, and
+        K when exactly the raw values 0..K-1 are in a row (else 0)."""
         head = self.lut[:256]
-        return np.where(head < 0, 0, head).astype(np.uint8), (head >= 0).astype(np.uint8)
+        known = head >= 0
+        count = int(known.sum())
+        bound = count if known[:count].all() and count < 256 else 0
+        return np.where(known, head, 0).astype(np.uint8), known.astype(np.uint8), bound
 
 
 def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Remap:

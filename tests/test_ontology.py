@@ -97,3 +97,15 @@ def test_bad_ontology_yaml_is_a_one_line_error(tmp_path):
     bad.write_text("classes: [ {name: a\n")
     with pytest.raises(FewshotError, match="malformed YAML"):
         load_ontology(bad)
+
+
+@pytest.mark.parametrize("name,unknown", [("yamaha", 9), ("rellis", 2), ("rellis", 255)])
+def test_every_fast_path_rejects_unknown_values(name, unknown):
+    """YCOR's ids are 0..8 (checked by a max); RELLIS-3D's have gaps (a second table)."""
+    remap = load_remap(name)
+    raw = np.zeros((40, 50), dtype=np.uint8)
+    raw[17, 23] = unknown
+    with pytest.raises(FewshotError, match=f": {unknown}$"):
+        remap.apply(raw, "x.png")
+    raw[17, 23] = 0
+    assert remap.apply(raw, "x.png").shape == (40, 50)

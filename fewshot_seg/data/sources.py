@@ -162,8 +162,8 @@ def find_pairs(
         seen[pair.id] = pair.source_label
         if not pair.image.is_file():
             raise FewshotError(pair.image, f"no such image for label {pair.source_label}")
-        if pair.label is not None and not pair.label.is_file():
-            raise FewshotError(pair.label, "no such label file")
+        if list_file is not None and pair.label is not None and not pair.label.is_file():
+            raise FewshotError(pair.label, "no such label file")  # globbed ones exist
     return pairs
 
 
