@@ -1,0 +1,30 @@
+# Training of the paper's appendix (DESIGN section 6): Segmenter ViT-S/16 fine-tuned with
+# SGD, batch 16, 110 epochs, polynomial decay per iteration.
+model: segmenter_vit_s16
+epochs: 110
+batch_size: 16          # effective batch: micro-batch x accumulate x processes
+accumulate: 1           # gradient accumulation (e.g. 4 to reach 16 with 4 per step)
+optimizer:
+  lr: 0.001
+  momentum: 0.9
+  weight_decay: 0.0
+schedule:
+  power: 0.9
+  min_lr: 1.0e-5
+augment:
+  scale: [1440, 900]    # (width, height) the image is rescaled to fit, keeping its aspect
+  ratio_range: [0.5, 2.0]
+  crop: [512, 512]      # (width, height)
+  crop_prob: 0.5
+  flip_prob: 0.5
+loss:
+  class_weights: median_frequency   # or none, or a list / a {class: weight} mapping
+validation:
+  threshold: 0.5
+  scale: null           # (width, height) to resize validation images to; null = as stored
+in_biome_val_fraction: 0.2
+workers: 4
+cache_mb: 1024          # decoded training samples kept in memory, per process
+seed: 0
+device: auto            # auto = cuda, then mps, then cpu
+amp: auto               # mixed precision on CUDA

@@ -1,0 +1,191 @@
+"""Saving and loading Segmenter checkpoints (DESIGN section 5).
+
+This project's checkpoint is ``NAME.safetensors`` (the weights; the model config and ontology
+also in its metadata, so the file alone loads) plus ``NAME.yaml`` beside it (the same config
+and ontology for people to read). :func:`load_model` also imports, by format detection:
+
+- an original Segmenter release: ``checkpoint.pth`` with ``variant.yml`` beside it (or the
+  folder holding both);
+- an mmsegmentation Segmenter checkpoint (``.pth`` with ``backbone.*`` / ``decode_head.*``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from fewshot_seg.atomic import atomic_path, atomic_write_text
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.model.segmenter import Segmenter, SegmenterConfig
+from fewshot_seg.model.weights import (
+    config_from_mmseg,
+    config_from_variant,
+    convert_mmseg_state_dict,
+    convert_original_state_dict,
+    is_mmseg_state_dict,
+    load_segmenter_state,
+    read_state_file,
+    read_variant,
+    unwrap_state_dict,
+)
+from fewshot_seg.ontology import Ontology, ontology_from_dict
+
+FORMAT = "fewshot-seg-checkpoint/1"
+
+
+def checkpoint_document(model: Segmenter, ontology: Ontology | None) -> dict[str, Any]:
+    """The YAML / metadata mapping of a checkpoint: format, model config, ontology."""
+    return {
+        "format": FORMAT,
+        "model": model.config.to_dict(),
+        "ontology": ontology.to_dict() if ontology is not None else None,
+    }
+
+
+def save_checkpoint(
+    model: torch.nn.Module,
+    path: str | os.PathLike[str],
+    ontology: Ontology | None = None,
+) -> Path:
+    """Write ``path`` (.safetensors) and the YAML beside it, each atomically.
+
+    Args:
+        model: a :class:`Segmenter`, possibly wrapped (DDP's ``.module`` is unwrapped).
+        path: destination ending in ``.safetensors``.
+        ontology: the classes the logits index; defaults to ``model.ontology``.
+
+    Returns:
+        the safetensors path. The bytes depend only on the weights and config, so two runs
+        that end with the same weights write identical files.
+    """
+    from safetensors.torch import save_file
+
+    model = getattr(model, "module", model)
+    if not isinstance(model, Segmenter):
+        raise TypeError("save_checkpoint expects a Segmenter")
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise FewshotError(path, "a checkpoint path must end in .safetensors")
+    ontology = ontology if ontology is not None else model.ontology
+    document = checkpoint_document(model, ontology)
+    tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"fewshot": json.dumps(document, sort_keys=True)})
+    atomic_write_text(path.with_suffix(".yaml"), yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def read_checkpoint_document(path: Path) -> dict[str, Any]:
+    """The config mapping of a checkpoint of this project (metadata, else the YAML beside)."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = handle.metadata() or {}
+    except Exception as exc:  # safetensors raises its own error types for corrupt headers
+        raise FewshotError(path, f"not a readable safetensors file: {exc}") from None
+    if "fewshot" in metadata:
+        try:
+            return json.loads(metadata["fewshot"])
+        except json.JSONDecodeError:
+            raise FewshotError(path, "corrupt checkpoint metadata") from None
+    beside = path.with_suffix(".yaml")
+    if beside.is_file():
+        from fewshot_seg.configs import read_yaml_mapping
+
+        return read_yaml_mapping(beside)
+    raise FewshotError(path, f"no model config: neither in its metadata nor in {beside.name}")
+
+
+def _load_ours(path: Path) -> Segmenter:
+    from safetensors.torch import load_file
+
+    document = read_checkpoint_document(path)
+    if not isinstance(document.get("model"), dict):
+        raise FewshotError(path, "checkpoint config has no 'model' mapping")
+    model = Segmenter(SegmenterConfig.from_dict(document["model"], str(path)))
+    try:
+        state = load_file(str(path))
+    except Exception as exc:
+        raise FewshotError(path, f"not a readable safetensors file: {exc}") from None
+    load_segmenter_state(model, state, path)
+    if isinstance(document.get("ontology"), dict):
+        model.ontology = ontology_from_dict(document["ontology"], path)
+    return model
+
+
+def _load_original(checkpoint: Path, variant_path: Path) -> Segmenter:
+    variant = read_variant(variant_path)
+    config = config_from_variant(variant, str(variant_path))
+    state = convert_original_state_dict(unwrap_state_dict(read_state_file(checkpoint)))
+    model = Segmenter(config)
+    load_segmenter_state(model, state, checkpoint)
+    return model
+
+
+def _load_mmseg(path: Path, data: dict[str, Any], state: dict[str, torch.Tensor]) -> Segmenter:
+    meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
+    model = Segmenter(config_from_mmseg(state, meta, str(path)))
+    load_segmenter_state(model, convert_mmseg_state_dict(state), path)
+    classes = (meta.get("dataset_meta") or {}).get("classes") or meta.get("CLASSES")
+    if classes and len(classes) == model.n_cls:
+        model.ontology = ontology_from_dict(
+            {"name": path.stem, "classes": [{"name": str(c)} for c in classes]}, path
+        )
+    return model
+
+
+def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Segmenter:
+    """Load a Segmenter in eval mode from any supported checkpoint.
+
+    Args:
+        path: a ``.safetensors`` of this project, a run folder (its best checkpoint), an
+            original release's ``checkpoint.pth`` (``variant.yml`` beside it) or its folder,
+            or an mmsegmentation Segmenter ``.pth``.
+        device: where to put the model.
+
+    Returns:
+        the model; ``model.ontology`` is the checkpoint's :class:`Ontology` where it names one.
+
+    Raises:
+        FewshotError: missing or unreadable file, unknown format, weights that do not fit.
+    """
+    path = Path(path)
+    if path.is_dir():
+        candidates = [
+            path / "checkpoint.pth",
+            path / "checkpoints" / "best.safetensors",
+            path / "checkpoints" / "last.safetensors",
+            path / "best.safetensors",
+            path / "last.safetensors",
+        ]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            raise FewshotError(path, "no checkpoint in this folder")
+        path = found
+    if not path.is_file():
+        raise FewshotError(path, "no such checkpoint")
+    if path.suffix == ".safetensors":
+        model = _load_ours(path)
+    elif path.suffix in (".pth", ".pt", ".bin"):
+        variant = path.parent / "variant.yml"
+        data = read_state_file(path)
+        state = unwrap_state_dict(data)
+        if variant.is_file() and not is_mmseg_state_dict(state):
+            model = _load_original(path, variant)
+        elif is_mmseg_state_dict(state):
+            model = _load_mmseg(path, data, state)
+        else:
+            raise FewshotError(
+                path,
+                "unknown checkpoint layout: expected an original Segmenter release (variant.yml "
+                "beside it) or an mmsegmentation Segmenter (backbone.*, decode_head.*)",
+            )
+    else:
+        raise FewshotError(path, "unknown checkpoint format (expected .safetensors or .pth)")
+    return model.to(device).eval()

@@ -1,0 +1,363 @@
+"""Segmenter: a timm ViT encoder and the mask transformer decoder (Strudel et al., ICCV 2021).
+
+Faithful to the original release (rstrudel/segmenter) so that its checkpoints import with
+identical logits (DESIGN section 5):
+
+- inputs are zero-padded on the right / bottom to a multiple of the patch size, and the
+  logits are cropped back afterwards;
+- the encoder is any timm Vision Transformer; its position embeddings are resized bilinearly
+  (``align_corners=False``) when the patch grid differs from the one it was built for;
+- the decoder projects the patch tokens (``proj_dec``), appends ``n_cls`` learned class
+  embeddings after them, runs pre-norm transformer blocks and a LayerNorm, projects patches
+  and classes with bias-free matrices (``proj_patch``, ``proj_classes``), L2-normalises both,
+  takes their dot products as masks and normalises the masks over the class axis
+  (``mask_norm``); the masks are upsampled bilinearly to the padded input size;
+- every LayerNorm has eps 1e-5 (``torch.nn.LayerNorm``'s default, which the original uses;
+  timm's ViTs default to 1e-6).
+
+Weights (pretrained encoders, checkpoint import, saving) live in :mod:`fewshot_seg.model.weights`
+and :mod:`fewshot_seg.model.io`; this module is the architecture only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fewshot_seg.errors import FewshotError
+
+VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
+"""Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
+
+IMAGENET_MEAN_STD = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
+"""Input normalisation of DeiT backbones (the original release's ``normalization: deit``)."""
+
+
+@dataclass
+class SegmenterConfig:
+    """Everything needed to build a :class:`Segmenter` (the ``model:`` part of a checkpoint YAML).
+
+    Attributes:
+        encoder: a timm ViT name, e.g. ``vit_small_patch16_384.augreg_in21k_ft_in1k``.
+        n_cls: number of output classes.
+        image_size: (height, width) in pixels the position embeddings are built for.
+        encoder_kwargs: overrides passed to ``timm.create_model`` (``embed_dim``, ``depth``,
+            ``num_heads``, ``patch_size``, ``mlp_ratio``): a custom ViT without a timm name.
+        dropout: encoder dropout after adding the position embeddings.
+        drop_path_rate: encoder stochastic depth (linearly increasing over blocks).
+        decoder_layers: mask transformer blocks (2 in the paper's model).
+        decoder_heads: attention heads of the decoder; None = width / 64 as in the original.
+        decoder_mlp_ratio: hidden width of the decoder MLPs relative to the width.
+        decoder_dropout: dropout inside the decoder blocks (0.1 in the original).
+        decoder_drop_path_rate: decoder stochastic depth.
+        encoder_norm_eps, decoder_norm_eps: LayerNorm eps (1e-5 in the original; the
+            mmsegmentation port uses 1e-6 in its encoder).
+        pos_embed_interpolation: ``bilinear`` (original) or ``bicubic`` (mmsegmentation).
+        mean, std: per-channel input normalisation of RGB in [0, 1].
+    """
+
+    encoder: str
+    n_cls: int
+    image_size: tuple[int, int] = (512, 512)
+    encoder_kwargs: dict[str, Any] = field(default_factory=dict)
+    dropout: float = 0.0
+    drop_path_rate: float = 0.1
+    decoder_layers: int = 2
+    decoder_heads: int | None = None
+    decoder_mlp_ratio: float = 4.0
+    decoder_dropout: float = 0.1
+    decoder_drop_path_rate: float = 0.0
+    encoder_norm_eps: float = 1e-5
+    decoder_norm_eps: float = 1e-5
+    pos_embed_interpolation: str = "bilinear"
+    mean: tuple[float, float, float] = VIT_MEAN_STD[0]
+    std: tuple[float, float, float] = VIT_MEAN_STD[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain YAML-ready values (tuples as lists)."""
+        data = dataclasses.asdict(self)
+        for key in ("image_size", "mean", "std"):
+            data[key] = [v for v in data[key]]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "model config") -> SegmenterConfig:
+        """Build from a mapping; unknown keys and wrong types are a :class:`FewshotError`."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise FewshotError(
+                where,
+                f"unknown model keys: {', '.join(unknown)} (known: {', '.join(sorted(known))})",
+            )
+        for key in ("encoder", "n_cls"):
+            if key not in data:
+                raise FewshotError(where, f"missing model key {key!r}")
+        values = dict(data)
+        try:
+            values["encoder"] = str(values["encoder"])
+            values["n_cls"] = int(values["n_cls"])
+            if "image_size" in values:
+                size = values["image_size"]
+                size = [size, size] if isinstance(size, int) else list(size)
+                if len(size) != 2:
+                    raise ValueError("image_size needs (height, width)")
+                values["image_size"] = (int(size[0]), int(size[1]))
+            for key in ("mean", "std"):
+                if key in values:
+                    triple = tuple(float(v) for v in values[key])
+                    if len(triple) != 3:
+                        raise ValueError(f"{key} needs three values")
+                    values[key] = triple
+            values["encoder_kwargs"] = dict(values.get("encoder_kwargs") or {})
+        except (TypeError, ValueError) as exc:
+            raise FewshotError(where, f"bad model config: {exc}") from None
+        if values["n_cls"] < 1:
+            raise FewshotError(where, "n_cls must be >= 1")
+        if values.get("pos_embed_interpolation", "bilinear") not in ("bilinear", "bicubic"):
+            raise FewshotError(where, "pos_embed_interpolation must be bilinear or bicubic")
+        return cls(**values)
+
+
+def _layer_norm(eps: float) -> partial[nn.LayerNorm]:
+    return partial(nn.LayerNorm, eps=eps)
+
+
+def _init_weights(module: nn.Module) -> None:
+    """The original decoder's initialisation: truncated normal linears, unit LayerNorms."""
+    if isinstance(module, nn.Linear):
+        nn.init.trunc_normal_(module.weight, std=0.02)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.LayerNorm):
+        nn.init.ones_(module.weight)
+        nn.init.zeros_(module.bias)
+
+
+class MaskTransformer(nn.Module):
+    """The Segmenter decoder: class embeddings attend jointly with the patch tokens.
+
+    Parameter names follow the original release (``proj_dec``, ``cls_emb``, ``blocks``,
+    ``decoder_norm``, ``proj_patch``, ``proj_classes``, ``mask_norm``) so its state dict
+    loads without renaming.
+    """
+
+    def __init__(
+        self,
+        n_cls: int,
+        d_encoder: int,
+        d_model: int,
+        n_layers: int,
+        n_heads: int,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.1,
+        drop_path_rate: float = 0.0,
+        norm_eps: float = 1e-5,
+    ) -> None:
+        from timm.models.vision_transformer import Block
+
+        super().__init__()
+        self.n_cls = n_cls
+        self.d_model = d_model
+        drop_paths = torch.linspace(0, drop_path_rate, n_layers).tolist() if n_layers else []
+        # timm's Block is the original's Block (pre-norm attention + GELU MLP, same names).
+        self.blocks = nn.ModuleList(
+            Block(
+                d_model,
+                n_heads,
+                mlp_ratio=mlp_ratio,
+                qkv_bias=True,
+                proj_drop=dropout,
+                attn_drop=dropout,
+                drop_path=drop_paths[i],
+                norm_layer=_layer_norm(norm_eps),
+            )
+            for i in range(n_layers)
+        )
+        self.cls_emb = nn.Parameter(torch.randn(1, n_cls, d_model))
+        self.proj_dec = nn.Linear(d_encoder, d_model)
+        scale = d_model**-0.5
+        # Plain matrices applied as ``x @ P`` (not nn.Linear, which would be ``x @ W.T``).
+        self.proj_patch = nn.Parameter(scale * torch.randn(d_model, d_model))
+        self.proj_classes = nn.Parameter(scale * torch.randn(d_model, d_model))
+        self.decoder_norm = nn.LayerNorm(d_model, eps=norm_eps)
+        self.mask_norm = nn.LayerNorm(n_cls, eps=norm_eps)
+        self.apply(_init_weights)
+        nn.init.trunc_normal_(self.cls_emb, std=0.02)
+
+    def forward(self, patches: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+        """Class masks on the patch grid.
+
+        Args:
+            patches: (B, gh * gw, d_encoder) encoder patch tokens (prefix tokens removed).
+            grid: (gh, gw) patch grid.
+
+        Returns:
+            (B, n_cls, gh, gw) mask logits (after mask_norm).
+        """
+        x = self.proj_dec(patches)
+        x = torch.cat((x, self.cls_emb.expand(x.shape[0], -1, -1)), dim=1)
+        for block in self.blocks:
+            x = block(x)
+        x = self.decoder_norm(x)
+        feats, classes = x[:, : -self.n_cls], x[:, -self.n_cls :]
+        feats = feats @ self.proj_patch
+        classes = classes @ self.proj_classes
+        feats = feats / feats.norm(dim=-1, keepdim=True)
+        classes = classes / classes.norm(dim=-1, keepdim=True)
+        masks = self.mask_norm(feats @ classes.transpose(1, 2))  # (B, gh*gw, n_cls)
+        return masks.transpose(1, 2).reshape(x.shape[0], self.n_cls, grid[0], grid[1])
+
+
+def resize_pos_embed(
+    grid_embed: torch.Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int], mode: str
+) -> torch.Tensor:
+    """Resample grid position embeddings to another patch grid.
+
+    Args:
+        grid_embed: (1, old_h * old_w, D) embeddings of the grid tokens (no prefix tokens).
+        old_grid, new_grid: (rows, columns) of patches.
+        mode: ``bilinear`` (original Segmenter) or ``bicubic``; ``align_corners=False``.
+
+    Returns:
+        (1, new_h * new_w, D).
+    """
+    if tuple(old_grid) == tuple(new_grid):
+        return grid_embed
+    dim = grid_embed.shape[-1]
+    image = grid_embed.reshape(1, old_grid[0], old_grid[1], dim).permute(0, 3, 1, 2)
+    image = F.interpolate(image, size=new_grid, mode=mode, align_corners=False)
+    return image.permute(0, 2, 3, 1).reshape(1, new_grid[0] * new_grid[1], dim)
+
+
+class Segmenter(nn.Module):
+    """Segmenter = timm ViT encoder + :class:`MaskTransformer`.
+
+    ``model(x)`` takes (B, 3, H, W) normalised float images of any H, W and returns logits
+    (B, n_cls, H, W). Build one with :func:`build_model`.
+    """
+
+    def __init__(self, config: SegmenterConfig) -> None:
+        import timm
+
+        super().__init__()
+        self.config = config
+        try:
+            self.encoder = timm.create_model(
+                config.encoder,
+                pretrained=False,
+                num_classes=0,
+                global_pool="",
+                img_size=tuple(config.image_size),
+                drop_rate=0.0,
+                pos_drop_rate=config.dropout,
+                drop_path_rate=config.drop_path_rate,
+                norm_layer=_layer_norm(config.encoder_norm_eps),
+                **config.encoder_kwargs,
+            )
+        except (RuntimeError, TypeError, ValueError, AssertionError) as exc:
+            raise FewshotError(
+                config.encoder, f"cannot build this timm ViT encoder: {exc}"
+            ) from None
+        if not hasattr(self.encoder, "patch_embed") or not hasattr(self.encoder, "blocks"):
+            raise FewshotError(config.encoder, "not a timm Vision Transformer")
+        self.patch_size = tuple(self.encoder.patch_embed.patch_size)
+        self.grid_size = tuple(self.encoder.patch_embed.grid_size)
+        width = int(self.encoder.embed_dim)
+        heads = config.decoder_heads or max(1, width // 64)
+        self.decoder = MaskTransformer(
+            n_cls=config.n_cls,
+            d_encoder=width,
+            d_model=width,
+            n_layers=config.decoder_layers,
+            n_heads=heads,
+            mlp_ratio=config.decoder_mlp_ratio,
+            dropout=config.decoder_dropout,
+            drop_path_rate=config.decoder_drop_path_rate,
+            norm_eps=config.decoder_norm_eps,
+        )
+        self.ontology = None  # set by the loaders when the checkpoint names one
+
+    @property
+    def n_cls(self) -> int:
+        return self.config.n_cls
+
+    def _prefix_tokens(self, batch: int) -> list[torch.Tensor]:
+        # timm's order: class token, distillation token (DeiT), register tokens.
+        vit = self.encoder
+        tokens = []
+        for name in ("cls_token", "dist_token", "reg_token"):
+            token = getattr(vit, name, None)
+            if token is not None:
+                tokens.append(token.expand(batch, -1, -1))
+        return tokens
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
+        """Encoder patch tokens of a padded batch.
+
+        Args:
+            x: (B, 3, H, W) with H, W multiples of the patch size.
+
+        Returns:
+            tokens (B, gh * gw, D) without prefix tokens, and the grid (gh, gw).
+        """
+        vit = self.encoder
+        grid = (x.shape[2] // self.patch_size[0], x.shape[3] // self.patch_size[1])
+        tokens = vit.patch_embed.proj(x).flatten(2).transpose(1, 2)
+        tokens = vit.patch_embed.norm(tokens)
+        prefix = self._prefix_tokens(x.shape[0])
+        n_prefix = int(getattr(vit, "num_prefix_tokens", len(prefix)))
+        pos = vit.pos_embed
+        if pos is not None:
+            embedded_prefix = 0 if getattr(vit, "no_embed_class", False) else n_prefix
+            pos_grid = resize_pos_embed(
+                pos[:, embedded_prefix:],
+                self.grid_size,
+                grid,
+                self.config.pos_embed_interpolation,
+            )
+            if embedded_prefix:
+                tokens = torch.cat(prefix + [tokens], dim=1)
+                tokens = tokens + torch.cat((pos[:, :embedded_prefix], pos_grid), dim=1)
+            else:
+                tokens = torch.cat(prefix + [tokens + pos_grid], dim=1)
+        else:
+            tokens = torch.cat(prefix + [tokens], dim=1)
+        tokens = vit.pos_drop(tokens)
+        tokens = vit.norm_pre(tokens)
+        for block in vit.blocks:
+            tokens = block(tokens)
+        tokens = vit.norm(tokens)
+        return tokens[:, n_prefix:], grid
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Logits of a batch.
+
+        Args:
+            x: (B, 3, H, W) float images, normalised with ``config.mean`` / ``config.std``.
+
+        Returns:
+            (B, n_cls, H, W) logits.
+        """
+        height, width = x.shape[2], x.shape[3]
+        pad_h = (-height) % self.patch_size[0]
+        pad_w = (-width) % self.patch_size[1]
+        if pad_h or pad_w:
+            x = F.pad(x, (0, pad_w, 0, pad_h), value=0.0)
+        tokens, grid = self.encode(x)
+        masks = self.decoder(tokens, grid)
+        masks = F.interpolate(masks, size=x.shape[2:], mode="bilinear", align_corners=False)
+        return masks[:, :, :height, :width]
+
+
+def build_model(config: SegmenterConfig | dict[str, Any]) -> Segmenter:
+    """Build a randomly initialised :class:`Segmenter` (no pretrained weights loaded)."""
+    if isinstance(config, dict):
+        config = SegmenterConfig.from_dict(config)
+    return Segmenter(config)

@@ -1,0 +1,268 @@
+"""Training data: reading, augmentation (resize, crop, flip), seeded sampling, batching.
+
+Augmentation follows mmsegmentation's pipeline of the paper's appendix: random rescale to a
+target scale times a ratio (aspect kept), random crop (with a probability), horizontal flip.
+Labels are resized with nearest neighbour, and every pixel that padding adds is 255 (ignored),
+so augmentation never invents labels.
+
+Every random choice comes from a generator seeded by (seed, epoch, sample index): a sample's
+augmentation does not depend on which worker or process loads it, so a resumed run repeats
+an interrupted one exactly. The sampler therefore yields ``(epoch, index)`` keys.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from fewshot_seg.data.dataset import check_label_values
+from fewshot_seg.data.images import read_label, read_rgb
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.train.config import AugmentConfig
+
+
+def rescale(
+    image: np.ndarray, label: np.ndarray, scale: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resize so the image fits ``scale`` = (width, height) keeping its aspect (mmcv rescale).
+
+    Args:
+        image: (H, W, 3) uint8.
+        label: (H, W) uint8.
+        scale: target (long, short) edges in pixels, given as (width, height).
+
+    Returns:
+        the resized image (bilinear) and label (nearest neighbour).
+    """
+    height, width = label.shape
+    long_edge, short_edge = max(scale), min(scale)
+    factor = min(long_edge / max(height, width), short_edge / min(height, width))
+    size = (max(1, int(width * factor + 0.5)), max(1, int(height * factor + 0.5)))
+    if size == (width, height):
+        return image, label
+    image = cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
+    label = cv2.resize(label, size, interpolation=cv2.INTER_NEAREST)
+    return image, label
+
+
+def random_crop(
+    image: np.ndarray, label: np.ndarray, crop: tuple[int, int], rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """A random (width, height) ``crop``; a smaller image is padded (image 0, label 255)."""
+    crop_w, crop_h = crop
+    height, width = label.shape
+    pad_h, pad_w = max(0, crop_h - height), max(0, crop_w - width)
+    if pad_h or pad_w:
+        image = np.pad(image, ((0, pad_h), (0, pad_w), (0, 0)))
+        label = np.pad(label, ((0, pad_h), (0, pad_w)), constant_values=IGNORE_INDEX)
+        height, width = label.shape
+    top = int(rng.integers(0, height - crop_h + 1))
+    left = int(rng.integers(0, width - crop_w + 1))
+    return (
+        image[top : top + crop_h, left : left + crop_w],
+        label[top : top + crop_h, left : left + crop_w],
+    )
+
+
+def augment(
+    image: np.ndarray, label: np.ndarray, config: AugmentConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The training augmentation of one sample (shapes as in :func:`rescale`)."""
+    if config.scale is not None:
+        ratio = rng.uniform(*config.ratio_range)
+        image, label = rescale(image, label, (config.scale[0] * ratio, config.scale[1] * ratio))
+    if config.crop is not None and rng.random() < config.crop_prob:
+        image, label = random_crop(image, label, config.crop, rng)
+    if rng.random() < config.flip_prob:
+        image, label = image[:, ::-1], label[:, ::-1]
+    return np.ascontiguousarray(image), np.ascontiguousarray(label)
+
+
+def _read_index_png(path: Path) -> np.ndarray:
+    """A label PNG's values: OpenCV for the usual 8-bit grey PNG (about 4x faster than PIL,
+    this runs once per sample and epoch), the foundation reader for everything else
+    (palette PNGs, whose indices OpenCV would turn into colours)."""
+    label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.suffix == ".png" else None
+    if label is not None and label.ndim == 2 and label.dtype == np.uint8:
+        return label
+    return read_label(path)
+
+
+class SegmentationSamples(torch.utils.data.Dataset):
+    """Image / label pairs, augmented per (epoch, index) key.
+
+    Args:
+        images, labels: paths of the RGB images and label PNGs, one pair per sample.
+        num_classes: label values must be < num_classes or 255.
+        augment: the training augmentation, or None (validation).
+        seed: the run's seed.
+        scale: for validation, (width, height) to resize to (None: as stored).
+        cache_bytes: keep up to this many bytes of decoded samples in memory (per process:
+            each DataLoader worker has its own). Few-shot training sets are small and seen
+            for ~100 epochs, so decoding them once removes most of the loading cost.
+
+    ``dataset[(epoch, index)]`` is ``(image (H, W, 3) uint8, label (H, W) uint8)``: channels
+    last as decoded, so that :func:`pad_collate` copies contiguous rows (a per-sample copy of
+    a channels-first view is ~50x slower).
+    """
+
+    def __init__(
+        self,
+        images: Sequence[Path],
+        labels: Sequence[Path],
+        num_classes: int,
+        augment: AugmentConfig | None = None,
+        seed: int = 0,
+        scale: tuple[int, int] | None = None,
+        cache_bytes: int = 0,
+    ) -> None:
+        if len(images) != len(labels):
+            raise ValueError("one label per image")
+        self.images = [Path(p) for p in images]
+        self.labels = [Path(p) for p in labels]
+        self.num_classes = num_classes
+        self.augment = augment
+        self.seed = seed
+        self.scale = scale
+        self.cache_bytes = cache_bytes
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._cached = 0
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The stored (H, W, 3) uint8 image and (H, W) uint8 label of a sample (read-only:
+        they may be the cached arrays; augmentation makes new ones)."""
+        cached = self._cache.get(index)
+        if cached is not None:
+            return cached
+        image = read_rgb(self.images[index])
+        label = _read_index_png(self.labels[index])
+        if label.dtype != np.uint8:
+            raise FewshotError(self.labels[index], "label PNG must be 8-bit")
+        if label.shape != image.shape[:2]:
+            raise FewshotError(
+                self.labels[index],
+                f"label is {label.shape[1]}x{label.shape[0]}, its image "
+                f"{image.shape[1]}x{image.shape[0]}",
+            )
+        check_label_values(label, self.num_classes, self.labels[index])
+        size = image.nbytes + label.nbytes
+        if self._cached + size <= self.cache_bytes:
+            self._cache[index] = (image, label)
+            self._cached += size
+        return image, label
+
+    def __getitem__(self, key: tuple[int, int] | int) -> tuple[torch.Tensor, torch.Tensor]:
+        epoch, index = key if isinstance(key, tuple) else (0, key)
+        image, label = self.load(index)
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, epoch, index])
+            image, label = augment(image, label, self.augment, rng)
+        elif self.scale is not None:
+            image = cv2.resize(image, self.scale, interpolation=cv2.INTER_LINEAR)
+            label = cv2.resize(label, self.scale, interpolation=cv2.INTER_NEAREST)
+        # Never hand out the cached arrays themselves: a consumer may write into the tensor.
+        if image is self._cache.get(index, (None,))[0] or not image.flags.writeable:
+            image = image.copy()
+        if label is self._cache.get(index, (None, None))[1] or not label.flags.writeable:
+            label = label.copy()
+        return torch.from_numpy(image), torch.from_numpy(label)
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """Shuffled ``(epoch, index)`` keys, sharded over processes like DistributedSampler.
+
+    The order of an epoch depends only on (seed, epoch); with several processes the
+    permutation is padded by repeating its start to a multiple of ``world_size`` and
+    process ``rank`` takes every ``world_size``-th index, so all shards have one length.
+    """
+
+    def __init__(
+        self, size: int, seed: int = 0, rank: int = 0, world_size: int = 1, shuffle: bool = True
+    ) -> None:
+        self.size = size
+        self.seed = seed
+        self.rank = rank
+        self.world_size = world_size
+        self.shuffle = shuffle
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return math.ceil(self.size / self.world_size)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        if self.shuffle:
+            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+            order = torch.randperm(self.size, generator=generator).tolist()
+        else:
+            order = list(range(self.size))
+        total = len(self) * self.world_size
+        order += order[: total - len(order)] if total > len(order) else []
+        while len(order) < total:  # fewer samples than processes
+            order += order[: total - len(order)]
+        for index in order[self.rank : total : self.world_size]:
+            yield (self.epoch, index)
+
+
+def pad_collate(
+    batch: list[tuple[torch.Tensor, torch.Tensor]],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Stack samples of different sizes, padding to the largest.
+
+    Args:
+        batch: (image (H, W, 3) uint8, label (H, W) uint8) pairs.
+
+    Returns:
+        images (B, 3, H, W) uint8 (padding 0), labels (B, H, W) uint8 (padding 255) and
+        sizes (B, 2) int64 (height, width) of each sample's real extent: the padding is set
+        to 0 after normalisation, as the original pads normalised images with zeros.
+    """
+    height = max(label.shape[0] for _, label in batch)
+    width = max(label.shape[1] for _, label in batch)
+    images = torch.zeros((len(batch), height, width, 3), dtype=torch.uint8)
+    labels = torch.full((len(batch), height, width), IGNORE_INDEX, dtype=torch.uint8)
+    sizes = torch.zeros((len(batch), 2), dtype=torch.int64)
+    for i, (image, label) in enumerate(batch):
+        h, w = label.shape
+        images[i, :h, :w] = image
+        labels[i, :h, :w] = label
+        sizes[i, 0], sizes[i, 1] = h, w
+    # One transpose of the whole batch (cheap) instead of one per sample (slow).
+    return images.permute(0, 3, 1, 2).contiguous(), labels, sizes
+
+
+def normalise_batch(
+    images: torch.Tensor,
+    sizes: torch.Tensor,
+    mean: Sequence[float],
+    std: Sequence[float],
+) -> torch.Tensor:
+    """(B, 3, H, W) uint8 -> float32 ``(x / 255 - mean) / std``, padding set to 0.
+
+    Done on the training device, so that workers move uint8 (4x less than float).
+    """
+    mean_t = torch.tensor(mean, device=images.device, dtype=torch.float32).view(1, 3, 1, 1)
+    std_t = torch.tensor(std, device=images.device, dtype=torch.float32).view(1, 3, 1, 1)
+    x = (images.float() / 255.0 - mean_t) / std_t
+    height, width = x.shape[2], x.shape[3]
+    rows = torch.arange(height, device=x.device).view(1, height, 1)
+    cols = torch.arange(width, device=x.device).view(1, 1, width)
+    sizes = sizes.to(x.device)
+    inside = (rows < sizes[:, 0].view(-1, 1, 1)) & (cols < sizes[:, 1].view(-1, 1, 1))
+    return x * inside.unsqueeze(1)
+
+
+def worker_init(_: int) -> None:
+    """DataLoader workers: one OpenCV thread each (the workers are the parallelism)."""
+    cv2.setNumThreads(1)

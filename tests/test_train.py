@@ -1,0 +1,246 @@
+"""`fewshot train`: the tiny model learns, sparse labels train, the run folder, exact resume
+(epoch cap and SIGKILL), config overrides and bad input."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from conftest import REPO, assert_one_line_error
+from safetensors.torch import load_file
+from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
+
+from fewshot_seg.data.dataset import read_dataset
+from fewshot_seg.data.images import read_label
+from fewshot_seg.evaluate import ConfusionMatrix
+from fewshot_seg.model import load_model
+from fewshot_seg.train import compose, load_train_config, train_run
+
+# Dropout and drop-path on: resume must also restore the RNG streams they draw from.
+STOCHASTIC = ["model.decoder_dropout=0.1", "model.drop_path_rate=0.1", "workers=0"]
+
+
+def constant_predictor_miou(dataset_root, split: str = "val") -> float:
+    """mIoU (no threshold) of predicting the most frequent training class everywhere."""
+    dataset = read_dataset(dataset_root)
+    counts = np.zeros(6, dtype=np.int64)
+    for s in dataset.samples("train"):
+        counts += np.bincount(read_label(s.label).ravel(), minlength=256)[:6]
+    best = int(counts.argmax())
+    matrix = ConfusionMatrix(6, threshold=0.0)
+    for s in dataset.samples(split):
+        label = torch.from_numpy(read_label(s.label).astype(np.int64))
+        matrix.update_predictions(torch.full_like(label, best), label)
+    return matrix.miou()
+
+
+def test_tiny_training_learns_and_writes_the_run_folder(tmp_path):
+    data = make_color_dataset(tmp_path / "toy", n=32, splits=("train", "train", "train", "val"))
+    config = load_train_config("tiny", ["epochs=6", "workers=0"])
+    result = train_run(tmp_path / "run", config, compose([data]))
+    run = tmp_path / "run"
+    for name in ("config.yaml", "composition.csv", "class_weights.json", "metrics.csv"):
+        assert (run / name).is_file(), name
+    for name in ("last.safetensors", "last.yaml", "best.safetensors", "state.pt"):
+        assert (run / "checkpoints" / name).is_file(), name
+    metrics = pd.read_csv(run / "metrics.csv")
+    assert metrics["epoch"].tolist() == list(range(1, 7))
+    assert {"iterations", "lr", "train_loss", "val_miou", "iou_sky", "seconds"} <= set(metrics)
+    assert metrics["train_loss"].iloc[-1] < 0.8 * metrics["train_loss"].iloc[0]
+    assert metrics["lr"].is_monotonic_decreasing
+    assert metrics["val_miou"].max() > constant_predictor_miou(data) + 20
+    assert result.best_miou == pytest.approx(metrics["val_miou"].max(), abs=1e-3)
+    # best.safetensors holds the best epoch's weights and loads as a model of the ontology.
+    model = load_model(run / "checkpoints" / "best.safetensors")
+    assert model.ontology.classes == read_dataset(data).ontology.classes
+    # The resolved config is itself a valid config.
+    again = load_train_config(run / "config.yaml")
+    assert again.epochs == 6 and again.model["encoder_kwargs"]["embed_dim"] == 64
+
+
+def test_sparse_labels_train_without_nans(tmp_path):
+    data = make_color_dataset(tmp_path / "sparse", n=16, sparsity=0.7)
+    config = load_train_config("tiny", ["epochs=2", "workers=0"])
+    result = train_run(tmp_path / "run", config, compose([data]))
+    assert all(math.isfinite(r["train_loss"]) for r in result.metrics)
+    assert all(torch.isfinite(v).all() for v in result.state_dict.values())
+    assert result.metrics[-1]["val_miou"] is None  # no val split: no val mIoU, best = last
+
+
+def _same_tensors(a, b) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _metrics_without_time(run) -> pd.DataFrame:
+    return pd.read_csv(run / "metrics.csv").drop(columns=["seconds"])
+
+
+def test_resume_after_an_epoch_cap_is_bit_identical(tmp_path):
+    data = make_color_dataset(tmp_path / "toy", n=16, splits=("train", "train", "val"))
+    config = load_train_config("tiny", ["epochs=3", *STOCHASTIC])
+    train_run(tmp_path / "full", config, compose([data]))
+    capped = train_run(tmp_path / "part", config, compose([data]), stop_after_epoch=1)
+    assert capped.epochs_done == 1
+    resumed = train_run(tmp_path / "part", resume=True)
+    assert resumed.epochs_done == 3
+    full_bytes = (tmp_path / "full/checkpoints/last.safetensors").read_bytes()
+    assert (tmp_path / "part/checkpoints/last.safetensors").read_bytes() == full_bytes
+    pd.testing.assert_frame_equal(
+        _metrics_without_time(tmp_path / "part"), _metrics_without_time(tmp_path / "full")
+    )
+
+
+def _children(pid: int) -> list[int]:
+    path = f"/proc/{pid}/task/{pid}/children"
+    try:
+        with open(path) as handle:
+            return [int(p) for p in handle.read().split()]
+    except OSError:
+        return []
+
+
+def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
+    data = make_color_dataset(tmp_path / "toy", n=24, splits=("train", "train", "val"))
+    args = ["train", "tiny", "--data", str(data), "--epochs", "5"]
+    sets = ["--set", "workers=1", "--set", "model.decoder_dropout=0.1"]
+    threads = str(torch.get_num_threads())
+    env = dict(os.environ, OMP_NUM_THREADS=threads, PYTHONPATH=str(REPO))
+    run = tmp_path / "killed"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "fewshot_seg", *args, "--out", str(run), *sets],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    state = run / "checkpoints" / "state.pt"
+    deadline = time.monotonic() + 120
+    while not state.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    children = _children(process.pid)  # DataLoader workers would outlive their killed parent
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    for pid in children:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    assert state.exists(), process.stderr.read().decode()
+    done_before = len(pd.read_csv(run / "metrics.csv"))
+    result = cli("train", "tiny", "--out", run, "--resume")
+    assert result.code == 0, result.stderr
+    assert cli(*args, "--out", tmp_path / "whole", *sets).code == 0
+    # Killed mid-epoch or between files: no duplicate rows, the same weights to the bit.
+    metrics = _metrics_without_time(run)
+    assert metrics["epoch"].tolist() == [1, 2, 3, 4, 5]
+    assert 1 <= done_before < 5  # the kill interrupted the run
+    pd.testing.assert_frame_equal(metrics, _metrics_without_time(tmp_path / "whole"))
+    assert _same_tensors(
+        load_file(run / "checkpoints/last.safetensors"),
+        load_file(tmp_path / "whole/checkpoints/last.safetensors"),
+    )
+
+
+def test_in_biome_composition_through_the_cli(tmp_path, cli):
+    out = make_color_dataset(tmp_path / "out", n=8)
+    inside = make_color_dataset(tmp_path / "in", n=20, seed=2)
+    result = cli(
+        "train", "tiny", "--data", out, "--in-biome", inside, "--shots", "10",
+        "--out", tmp_path / "run", "--epochs", "1", "--set", "workers=0", "--set", "seed=5",
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    assert "wrote" in result.stdout
+    composition = pd.read_csv(tmp_path / "run" / "composition.csv")
+    assert (composition["origin"] == "in_biome").sum() == 10
+    assert ((composition["origin"] == "in_biome") & (composition["role"] == "val")).sum() == 2
+    assert (composition["origin"] == "out_of_biome").sum() == 8
+    assert load_train_config(tmp_path / "run" / "config.yaml").seed == 5
+
+
+def test_config_overrides_and_explicit_class_weights(tmp_path):
+    config = load_train_config(
+        "paper", ["optimizer.lr=0.01", "augment.crop=null", "model.pretrained=false"]
+    )
+    assert config.optimizer.lr == 0.01 and config.augment.crop is None
+    assert config.batch_size == 16 and config.epochs == 110 and config.schedule.power == 0.9
+    assert config.augment.scale == (1440, 900) and config.augment.crop_prob == 0.5
+    assert config.model["encoder"] == "vit_small_patch16_384.augreg_in21k_ft_in1k"
+    swapped = load_train_config("paper", ["model=segmenter_tiny"])
+    assert swapped.model["encoder_kwargs"]["embed_dim"] == 64 and swapped.pretrained is False
+    data = make_color_dataset(tmp_path / "toy", n=8)
+    config = load_train_config(
+        "tiny", ["epochs=1", "workers=0", "loss.class_weights={sky: 3.0, water: 0.5}"]
+    )
+    train_run(tmp_path / "run", config, compose([data]))
+    import json
+
+    weights = json.loads((tmp_path / "run" / "class_weights.json").read_text())["weights"]
+    assert weights == {
+        "ground": 1,
+        "grass": 1,
+        "vegetation": 1,
+        "obstacle": 1,
+        "water": 0.5,
+        "sky": 3,
+    }
+
+
+def test_bad_input_exits_2(tmp_path, cli):
+    data = make_color_dataset(tmp_path / "toy", n=4)
+    run = tmp_path / "run"
+    base = ["train", "tiny", "--data", data, "--epochs", "1", "--set", "workers=0"]
+    assert_one_line_error(cli(*base, "--out", run, "--set", "optimizer.lrr=1"), "--set", "lrr")
+    assert_one_line_error(cli(*base, "--out", run, "--set", "epochs=-1"), "epochs")
+    assert_one_line_error(cli(*base, "--out", run, "--set", "nonsense"), "--set")
+    assert_one_line_error(
+        cli("train", "nosuchconfig", "--data", data, "--out", run), "nosuchconfig"
+    )
+    assert_one_line_error(cli("train", "tiny", "--data", tmp_path / "nope", "--out", run), "nope")
+    assert_one_line_error(cli("train", "tiny", "--out", run), "--data")
+    assert_one_line_error(cli(*base, "--out", run, "--shots", "3"), "--in-biome")
+    assert_one_line_error(
+        cli(*base, "--out", run, "--in-biome", data, "--shots", "50"), "50", "4 labelled"
+    )
+    assert_one_line_error(cli("train", "tiny", "--out", run, "--resume"), "nothing to resume")
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("model: segmenter_tiny\nepochs: [1\n")
+    assert_one_line_error(cli("train", bad_yaml, "--data", data, "--out", run), "bad.yaml")
+    assert not run.exists()  # nothing was written by the failed commands
+    assert_one_line_error(
+        cli(*base, "--out", run, "--set", "model.pretrained=missing.npz"), "missing.npz"
+    )
+    assert cli(*base, "--out", tmp_path / "ok").code == 0
+    assert_one_line_error(cli(*base, "--out", tmp_path / "ok"), "already exists", "--resume")
+
+
+def test_gradient_accumulation_matches_the_full_batch(tmp_path):
+    """batch 8 as 2 x 4 accumulated equals batch 8 in one step (dense, equal-size crops)."""
+    data = make_color_dataset(tmp_path / "toy", n=16)
+    fixed = ["epochs=2", "workers=0", "augment.scale=null", "augment.crop=null"]
+    fixed += ["augment.flip_prob=0.0", "loss.class_weights=none"]
+    one = train_run(tmp_path / "one", load_train_config("tiny", fixed), compose([data]))
+    two = train_run(
+        tmp_path / "two", load_train_config("tiny", [*fixed, "accumulate=2"]), compose([data])
+    )
+    assert one.metrics[-1]["iterations"] == two.metrics[-1]["iterations"] == 4
+    for key, value in one.state_dict.items():
+        assert torch.allclose(value, two.state_dict[key], atol=1e-5), key
+    with pytest.raises(Exception, match="divisible"):
+        train_run(tmp_path / "three", load_train_config("tiny", [*fixed, "accumulate=3"]),
+                  compose([data]))  # fmt: skip
+
+
+def test_unknown_encoder_is_a_one_line_error(tmp_path, cli):
+    data = make_color_dataset(tmp_path / "toy", n=4)
+    result = cli(
+        "train", "tiny", "--data", data, "--out", tmp_path / "run",
+        "--set", "model.encoder=no_such_vit",
+    )  # fmt: skip
+    assert_one_line_error(result, "no_such_vit")
+    assert not (tmp_path / "run").exists()

@@ -1,0 +1,217 @@
+"""Training data: generated colour-coded datasets (used by the other training tests),
+augmentation that keeps 255 where it adds pixels, seeded sampling, class weights, the loss."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.data.images import write_rgb
+from fewshot_seg.ontology import IGNORE_INDEX, load_ontology
+
+PALETTE = load_ontology("offroad6").colors  # (6, 3): the class colours make classes learnable
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """The tiny models of these tests run fastest on one thread (the CI machine has 2 cores,
+    shared); restored afterwards for other tests."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def make_color_dataset(
+    root: Path,
+    n: int = 24,
+    size: int = 32,
+    seed: int = 0,
+    sparsity: float = 0.0,
+    splits: tuple[str, ...] = ("train",),
+    classes: int = 6,
+) -> Path:
+    """A dataset folder of ``n`` images in which each class has its own colour (plus noise).
+
+    Each image is a few axis-aligned bands of random classes; ``sparsity`` is the share of
+    label pixels set to 255. ``splits`` are cycled over the samples.
+    """
+    rng = np.random.default_rng(seed)
+    with DatasetWriter(root, DatasetInfo(name=root.name, ontology="offroad6", biome="toy")) as w:
+        for i in range(n):
+            label = np.zeros((size, size), dtype=np.uint8)
+            cuts = np.sort(rng.choice(np.arange(4, size - 4), size=2, replace=False))
+            bands = rng.choice(classes, size=3, replace=False)
+            for band, (lo, hi) in zip(
+                bands, zip([0, *cuts], [*cuts, size], strict=True), strict=True
+            ):
+                if rng.random() < 0.5:
+                    label[lo:hi, :] = band
+                else:
+                    label[:, lo:hi] = band
+            image = PALETTE[label].astype(np.int16) + rng.integers(-20, 21, (size, size, 3))
+            image = np.clip(image, 0, 255).astype(np.uint8)
+            if sparsity:
+                label[rng.random((size, size)) < sparsity] = IGNORE_INDEX
+            sid = f"s{i:03d}"
+            rel = w.image_relpath(sid, ".png")
+            write_rgb(w.root / rel, image)
+            w.add(id=sid, image=rel, label=w.write_label(sid, label), split=splits[i % len(splits)])
+    return root
+
+
+# --------------------------------------------------------------------------- augmentation
+
+
+def test_crop_padding_and_resize_keep_labels_honest():
+    from fewshot_seg.train.config import AugmentConfig
+    from fewshot_seg.train.data import augment, random_crop, rescale
+
+    image = np.full((10, 12, 3), 200, dtype=np.uint8)
+    label = np.tile(np.arange(4, dtype=np.uint8), (10, 3))
+    out_image, out_label = random_crop(image, label, (16, 14), np.random.default_rng(0))
+    assert out_label.shape == (14, 16) and out_image.shape == (14, 16, 3)
+    # Padding adds 255 labels and black pixels, nothing else.
+    assert (out_label == IGNORE_INDEX).sum() == 16 * 14 - 10 * 12
+    assert ((out_label == IGNORE_INDEX) == (out_image[..., 0] == 0)).all()
+    big_image, big_label = rescale(image, label, (36, 30))  # fits 36x30 keeping the aspect
+    assert big_label.shape == (30, 36)
+    assert set(np.unique(big_label)) <= set(range(4))  # nearest neighbour: no new values
+    config = AugmentConfig(scale=(24, 20), ratio_range=(0.5, 2.0), crop=(8, 8), crop_prob=1.0)
+    first = augment(image, label, config, np.random.default_rng([0, 1, 2]))
+    again = augment(image, label, config, np.random.default_rng([0, 1, 2]))
+    assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+    assert first[1].shape == (8, 8)
+
+
+def test_samples_are_seeded_per_epoch_and_index(tmp_path):
+    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.train.config import AugmentConfig
+    from fewshot_seg.train.data import SegmentationSamples
+
+    dataset = read_dataset(make_color_dataset(tmp_path / "d", n=3))
+    samples = dataset.samples()
+    config = AugmentConfig(scale=(32, 32), ratio_range=(0.5, 2.0), crop=(16, 16), crop_prob=1.0)
+    data = SegmentationSamples(
+        [s.image for s in samples], [s.label for s in samples], 6, augment=config, seed=7
+    )
+    a, b = data[(3, 1)], data[(3, 1)]
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert a[0].dtype == torch.uint8 and a[0].shape == (16, 16, 3) and a[1].shape == (16, 16)
+    differs = [not torch.equal(data[(e, 1)][0], a[0]) for e in range(4, 8)]
+    assert any(differs)
+
+
+def test_epoch_sampler_shards_cover_every_sample():
+    from fewshot_seg.train.data import EpochSampler
+
+    shards = [EpochSampler(7, seed=1, rank=r, world_size=2) for r in range(2)]
+    for s in shards:
+        s.set_epoch(4)
+    keys = [list(s) for s in shards]
+    assert len(keys[0]) == len(keys[1]) == 4
+    assert {i for k in keys for _, i in k} == set(range(7))
+    assert all(e == 4 for k in keys for e, _ in k)
+    again = EpochSampler(7, seed=1, rank=0, world_size=2)
+    again.set_epoch(4)
+    assert list(again) == keys[0]
+    again.set_epoch(5)
+    assert list(again) != keys[0]
+
+
+def test_pad_collate_and_normalise():
+    from fewshot_seg.train.data import normalise_batch, pad_collate
+
+    a = (torch.full((4, 5, 3), 255, dtype=torch.uint8), torch.zeros((4, 5), dtype=torch.uint8))
+    b = (torch.full((6, 3, 3), 255, dtype=torch.uint8), torch.ones((6, 3), dtype=torch.uint8))
+    images, labels, sizes = pad_collate([a, b])
+    assert images.shape == (2, 3, 6, 5) and labels.shape == (2, 6, 5) and images.is_contiguous()
+    assert (labels[0, 4:] == IGNORE_INDEX).all() and (labels[1, :, 3:] == IGNORE_INDEX).all()
+    x = normalise_batch(images, sizes, (0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
+    assert torch.allclose(x[0, :, :4, :5], torch.ones(3, 4, 5))  # (1 - 0.5) / 0.5
+    assert (x[0, :, 4:] == 0).all() and (x[1, :, :, 3:] == 0).all()  # padding is 0
+
+
+# --------------------------------------------------------------------------- weights, loss
+
+
+def test_median_frequency_weights_hand_computed(tmp_path):
+    from fewshot_seg.data.images import write_label
+    from fewshot_seg.train.class_weights import label_statistics, median_frequency_weights
+
+    # image 1: 6 px class 0, 2 px class 1, 8 px 255; image 2: 4 px class 1, 4 px class 2
+    one = np.array([[0] * 6 + [1] * 2 + [255] * 8], dtype=np.uint8)
+    two = np.array([[1] * 4 + [2] * 4], dtype=np.uint8)
+    write_label(tmp_path / "1.png", one)
+    write_label(tmp_path / "2.png", two)
+    counts, presence = label_statistics([tmp_path / "1.png", tmp_path / "2.png"], 4)
+    assert counts.tolist() == [6, 6, 4, 0]
+    assert presence.tolist() == [8, 16, 8, 0]  # labelled pixels only, 255 is not counted
+    # freq = [6/8, 6/16, 4/8] = [0.75, 0.375, 0.5]; median 0.5
+    weights = median_frequency_weights(counts, presence)
+    np.testing.assert_allclose(weights, [0.5 / 0.75, 0.5 / 0.375, 1.0, 0.0])
+
+
+def test_loss_averages_over_labelled_pixels_only():
+    from fewshot_seg.train.loss import weighted_cross_entropy
+
+    generator = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 4, 6, 6, generator=generator)
+    dense = torch.randint(0, 4, (2, 6, 6), generator=generator)
+    sparse = dense.clone()
+    sparse[:, :, 2:] = IGNORE_INDEX  # two thirds unlabelled
+    weights = torch.tensor([1.0, 2.0, 0.5, 3.0])
+    picked = logits.permute(0, 2, 3, 1)[:, :, :2].reshape(-1, 4)
+    labels = dense[:, :, :2].reshape(-1)
+    per_pixel = -torch.log_softmax(picked, 1)[torch.arange(len(labels)), labels]
+    expected = (weights[labels] * per_pixel).sum() / len(labels)
+    assert torch.allclose(weighted_cross_entropy(logits, sparse, weights), expected)
+    # Densities differ, the scale of the loss does not shrink with sparsity.
+    unweighted = weighted_cross_entropy(logits, sparse, None)
+    assert torch.allclose(unweighted, per_pixel.mean())
+    empty = torch.full_like(dense, IGNORE_INDEX)
+    logits.requires_grad_(True)
+    zero = weighted_cross_entropy(logits, empty, weights)
+    zero.backward()
+    assert zero.item() == 0.0 and torch.isfinite(logits.grad).all()
+
+
+# --------------------------------------------------------------------------- composition
+
+
+def test_in_biome_shots_split_80_20_with_a_seed(tmp_path):
+    from fewshot_seg.train.composition import compose
+
+    out = make_color_dataset(tmp_path / "out", n=6, splits=("train", "val"))
+    inside = make_color_dataset(tmp_path / "in", n=30, seed=1)
+    comp = compose([out], in_biome=inside, shots=10, seed=3)
+    in_train = [i for i in comp.of_role("train") if i.origin == "in_biome"]
+    in_val = [i for i in comp.of_role("val") if i.origin == "in_biome"]
+    assert len(in_train) == 8 and len(in_val) == 2
+    assert len([i for i in comp.of_role("train") if i.origin == "out_of_biome"]) == 3
+    assert all(i.origin == "in_biome" for i in comp.of_role("val"))  # selection by in-biome val
+    again = compose([out], in_biome=inside, shots=10, seed=3)
+    assert [i.sample.id for i in again.items] == [i.sample.id for i in comp.items]
+    other = compose([out], in_biome=inside, shots=10, seed=4)
+    assert {i.sample.id for i in other.items} != {i.sample.id for i in comp.items}
+    assert "role,origin,dataset,id,image,label,biome" in comp.to_csv().splitlines()[0]
+
+
+def test_palette_label_pngs_read_as_indices(tmp_path):
+    from PIL import Image
+
+    from fewshot_seg.train.data import _read_index_png
+
+    values = np.array([[0, 1], [2, 255]], dtype=np.uint8)
+    image = Image.fromarray(values, mode="P")
+    image.putpalette([200, 0, 0, 0, 200, 0, 0, 0, 200] + [7, 7, 7] * 253)
+    image.save(tmp_path / "p.png")
+    assert np.array_equal(_read_index_png(tmp_path / "p.png"), values)
+    from fewshot_seg.data.images import write_label
+
+    write_label(tmp_path / "l.png", values)
+    assert np.array_equal(_read_index_png(tmp_path / "l.png"), values)
