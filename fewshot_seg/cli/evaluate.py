@@ -1,24 +1,174 @@
-"""`fewshot eval`, `fewshot predict`: the paper's mIoU at 0.5 confidence, and inference."""
+"""`fewshot eval`, `fewshot predict`, `fewshot experiment`, `fewshot export`: the paper's mIoU
+at 0.5 confidence, inference, the Table-1 grid, and ONNX export."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from fewshot_seg.cli.common import STUB_SETTINGS, not_landed
+from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.progress import progress_bar
+from fewshot_seg.errors import FewshotError
 
-ISSUE = "issue #5: evaluation and prediction"
-
-
-def evaluate(ctx: typer.Context) -> None:
-    """Score a checkpoint or saved probabilities: mIoU with the 0.5 confidence rule."""
-    not_landed("eval", ISSUE)
+MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
 
 
-def predict(ctx: typer.Context) -> None:
+def _inference_options(
+    mode: str, window: int, stride: int, scale: str | None, batch: int, device: str
+):
+    from fewshot_seg.evaluate.inference import InferenceOptions
+
+    options = InferenceOptions(
+        mode=mode,
+        window=window,
+        stride=stride,
+        scale=parse_size(scale, "--scale"),
+        batch=batch,
+        device=device,
+    )
+    options.check()
+    return options
+
+
+def evaluate(
+    paths: list[Path] = typer.Argument(
+        ..., metavar="[CHECKPOINT] DATASET", help="A checkpoint and the dataset folder."
+    ),
+    out: Path = typer.Option(..., "--out", help="Report folder to write."),
+    predictions: Path | None = typer.Option(
+        None, "--predictions", help="Folder of <id>.npy float (C,H,W) probabilities (no model)."
+    ),
+    threshold: float = typer.Option(0.5, help="Confidence rule: argmax counts only at p >= this."),
+    split: str = typer.Option("test", help="Manifest split to score ('all' for every sample)."),
+    mode: str = typer.Option("whole", help=MODE_HELP),
+    window: int = typer.Option(512, help="Sliding window side, pixels."),
+    stride: int = typer.Option(480, help="Sliding window stride, pixels."),
+    scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
+    batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
+    samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
+    device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
+    """Score a checkpoint or saved probabilities: mIoU with the 0.5 confidence rule.
+
+    Writes metrics.json, per_class.csv, table.md, per_image.csv, confusion.png, samples/.
+    """
+    from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
+
+    if predictions is not None:
+        if len(paths) != 1:
+            raise FewshotError("fewshot eval", "with --predictions give only DATASET")
+        checkpoint, dataset = None, paths[0]
+    else:
+        if len(paths) != 2:
+            raise FewshotError(
+                "fewshot eval", "give CHECKPOINT DATASET, or --predictions DIR DATASET"
+            )
+        checkpoint, dataset = paths
+    options = EvalOptions(
+        threshold=threshold,
+        split=split,
+        inference=_inference_options(mode, window, stride, scale, batch, device),
+        samples=samples,
+        overwrite=overwrite,
+    )
+    with progress_bar("eval") as advance:
+        result = evaluate_dataset(dataset, out, checkpoint, predictions, options, advance)
+    miou = result.metrics["miou"]
+    typer.echo(
+        f"mIoU {'–' if miou is None else f'{miou:.2f}'} % at threshold {threshold:g} "
+        f"({result.metrics['pixels']} labelled pixels, "
+        f"{100 * result.metrics['unassigned_fraction']:.1f}% unassigned)"
+    )
+    echo_written(out)
+
+
+def predict(
+    checkpoint: Path = typer.Argument(..., help="Model checkpoint."),
+    inputs: list[Path] = typer.Argument(..., metavar="INPUT...", help="Images or folders."),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    save_probs: bool = typer.Option(False, "--save-probs", help="Also write float16 <name>.npy."),
+    overlay: bool = typer.Option(False, "--overlay", help="Also write <name>_overlay.png."),
+    threshold: float = typer.Option(0.5, help="Pixels below this probability are written 255."),
+    batch: int = typer.Option(1, "--batch", help="Images (or windows) per forward pass."),
+    mode: str = typer.Option("whole", help=MODE_HELP),
+    window: int = typer.Option(512, help="Sliding window side, pixels."),
+    stride: int = typer.Option(480, help="Sliding window stride, pixels."),
+    scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
+    device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps (half on CUDA)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
     """Segment images with a checkpoint: class PNGs, probabilities, overlays."""
-    not_landed("predict", ISSUE)
+    from fewshot_seg.evaluate.predict import PredictOptions
+    from fewshot_seg.evaluate.predict import predict as run_predict
+
+    options = PredictOptions(
+        threshold=threshold,
+        save_probs=save_probs,
+        overlay=overlay,
+        inference=_inference_options(mode, window, stride, scale, batch, device),
+        overwrite=overwrite,
+    )
+    with progress_bar("predict") as advance:
+        count = run_predict(checkpoint, inputs, out, options, advance)
+    echo_written(f"{out} ({count} images)")
+
+
+def experiment(
+    config: Path = typer.Argument(..., help="Experiment YAML (configs/experiments/) or name."),
+    out: Path = typer.Option(..., "--out", help="Experiment folder (runs/, table1.md, ...)."),
+    data_root: Path = typer.Option(
+        Path("."), "--data-root", help="Folder the config's relative dataset paths start from."
+    ),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Only list the runs of the grid."),
+) -> None:
+    """Run a grid of train + eval runs and write the paper's Table 1 and an mIoU plot.
+
+    Finished runs are kept: rerunning the command continues an interrupted grid.
+    """
+    from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
+
+    spec = load_experiment(config, data_root, check_data=not dry_run)
+    if dry_run:
+        for run in spec.runs():
+            typer.echo(run.name)
+        return
+    console_step = _stderr_step()
+    result = run_experiment(spec, out, step=console_step)
+    typer.echo(result.table_markdown, nl=False)
+    echo_written(result.table_path)
+
+
+def _stderr_step():
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    return lambda text: console.print(f"[bold]experiment:[/] {text}")
+
+
+def export(
+    checkpoint: Path = typer.Argument(..., help="Model checkpoint."),
+    onnx: Path = typer.Option(..., "--onnx", help="ONNX file to write (dynamic batch, H, W)."),
+    opset: int = typer.Option(17, help="ONNX opset version."),
+    check: bool = typer.Option(True, help="Compare with onnxruntime when it is installed."),
+) -> None:
+    """Export a checkpoint to ONNX (dynamic height/width), checked against onnxruntime."""
+    from fewshot_seg.evaluate.export import export_onnx
+
+    result = export_onnx(checkpoint, onnx, opset=opset, check=check)
+    if result.max_abs_diff is not None:
+        typer.echo(
+            f"onnxruntime matches torch: max |logit difference| {result.max_abs_diff:.2e} "
+            f"on {', '.join(result.checked)}"
+        )
+    elif check:
+        typer.echo("onnxruntime not installed: not checked (pip install onnxruntime)")
+    echo_written(onnx)
 
 
 def register(app: typer.Typer) -> None:
-    app.command("eval", context_settings=STUB_SETTINGS)(evaluate)
-    app.command("predict", context_settings=STUB_SETTINGS)(predict)
+    app.command("eval")(evaluate)
+    app.command("predict")(predict)
+    app.command("experiment")(experiment)
+    app.command("export")(export)

@@ -1,0 +1,240 @@
+"""`fewshot eval`: score a checkpoint, or saved probabilities, on a dataset's split with the
+paper's rule (DESIGN section 7), streaming over the images.
+
+Each image's (C, C + 1) confusion is computed once; it gives the per-image row and is added
+to the test-set total, so only one image's probabilities are in memory at a time.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.data.dataset import Dataset, Sample, read_dataset
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
+from fewshot_seg.evaluate.metric import ConfusionMatrix
+from fewshot_seg.ontology import Ontology
+
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """What ``fewshot eval`` does besides the source of predictions.
+
+    Attributes:
+        threshold: the confidence rule (0.5; 0 = plain argmax).
+        split: manifest split to score (``test``); None or ``all`` scores every sample.
+        inference: how a checkpoint is run (ignored for saved predictions).
+        samples: number of qualitative pictures written to ``samples/``.
+        overwrite: replace an existing output folder.
+        workers: reader threads.
+    """
+
+    threshold: float = 0.5
+    split: str | None = "test"
+    inference: InferenceOptions = field(default_factory=InferenceOptions)
+    samples: int = 8
+    overwrite: bool = False
+    workers: int = 2
+
+
+@dataclass
+class EvalResult:
+    """What an evaluation produced (also written to the output folder)."""
+
+    out: Path
+    matrix: ConfusionMatrix
+    ontology: Ontology
+    metrics: dict[str, Any]
+    per_image: list[dict[str, Any]]
+
+
+def _check_threshold(threshold: float) -> None:
+    if not 0.0 <= threshold <= 1.0:
+        raise FewshotError("--threshold", f"must be within 0..1, got {threshold}")
+
+
+def select_samples(dataset: Dataset, split: str | None) -> list[Sample]:
+    """The labelled samples of ``split`` (all labelled samples for None / ``all``)."""
+    chosen = None if split in (None, "", "all") else split
+    samples = [s for s in dataset.samples(chosen) if s.label is not None]
+    if not samples:
+        known = sorted({s for s in dataset.manifest["split"] if s})
+        where = f"split {chosen!r}" if chosen else "the dataset"
+        raise FewshotError(
+            dataset.root / "manifest.csv",
+            f"no labelled samples in {where} (splits: {', '.join(known) or 'none'}; "
+            "use --split all for every sample)",
+        )
+    return samples
+
+
+def check_model_ontology(model: torch.nn.Module, ontology: Ontology, where: Path) -> None:
+    """The checkpoint must predict the dataset's classes, in the same order."""
+    n_cls = int(getattr(model, "n_cls", ontology.num_classes))
+    if n_cls != ontology.num_classes:
+        raise FewshotError(
+            where,
+            f"model has {n_cls} classes, dataset ontology {ontology.name} has "
+            f"{ontology.num_classes}",
+        )
+    own = getattr(model, "ontology", None)
+    if own is not None and tuple(own.classes) != tuple(ontology.classes):
+        raise FewshotError(
+            where,
+            f"model classes ({', '.join(own.classes)}) differ from the dataset's "
+            f"({', '.join(ontology.classes)})",
+        )
+
+
+def read_probabilities(path: Path, num_classes: int, size: tuple[int, int]) -> np.ndarray:
+    """Saved probabilities of one image, checked.
+
+    Args:
+        path: ``<id>.npy`` holding float (C, H, W).
+        num_classes: C of the ontology.
+        size: (H, W) of the label.
+
+    Returns:
+        (C, H, W) float32 (memory-mapped where the file allows).
+    """
+    if not path.is_file():
+        raise FewshotError(path, "no such file (expected one <id>.npy per test sample)")
+    try:
+        probs = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise FewshotError(path, f"not a readable .npy array: {exc}") from None
+    if not np.issubdtype(probs.dtype, np.floating):
+        raise FewshotError(path, f"probabilities must be float, got {probs.dtype}")
+    expected = (num_classes, *size)
+    if probs.shape != expected:
+        raise FewshotError(
+            path, f"shape {tuple(probs.shape)}, expected (C, H, W) = {expected} (label size)"
+        )
+    return np.array(probs, dtype=np.float32)  # a writable copy of one image, off the mmap
+
+
+def _stream_saved(
+    samples: list[Sample], dataset: Dataset, folder: Path, workers: int
+) -> Iterator[tuple[Sample, np.ndarray, torch.Tensor]]:
+    if not folder.is_dir():
+        raise FewshotError(folder, "no such predictions folder")
+    c = dataset.ontology.num_classes
+
+    def load(sample: Sample) -> tuple[Sample, np.ndarray, torch.Tensor]:
+        label = dataset.read_label(sample)
+        probs = read_probabilities(folder / f"{sample.id}.npy", c, label.shape)
+        return sample, label, torch.from_numpy(probs)
+
+    yield from prefetch(load, samples, workers)
+
+
+def _stream_model(
+    samples: list[Sample], dataset: Dataset, checkpoint: Path, options: EvalOptions
+) -> Iterator[tuple[Sample, np.ndarray, torch.Tensor]]:
+    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.model import load_model
+
+    model = load_model(checkpoint)
+    check_model_ontology(model, dataset.ontology, checkpoint)
+    predictor = Predictor(model, options.inference)
+    labels: dict[str, np.ndarray] = {}
+
+    def read(sample: Sample) -> np.ndarray:
+        rgb = read_rgb(sample.image)
+        label = dataset.read_label(sample)
+        if label.shape != rgb.shape[:2]:
+            raise FewshotError(
+                sample.label,
+                f"label is {label.shape[1]}x{label.shape[0]}, its image "
+                f"{rgb.shape[1]}x{rgb.shape[0]}",
+            )
+        labels[sample.id] = label
+        return rgb
+
+    for sample, probs in predictor.stream(samples, read, options.workers):
+        yield sample, labels.pop(sample.id), probs
+
+
+def evaluate_dataset(
+    dataset_path: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    checkpoint: str | os.PathLike[str] | None = None,
+    predictions: str | os.PathLike[str] | None = None,
+    options: EvalOptions | None = None,
+    progress: ProgressCallback | None = None,
+) -> EvalResult:
+    """Score a checkpoint or saved probabilities and write the report folder ``out``.
+
+    Args:
+        dataset_path: the dataset folder (labels in its ontology).
+        out: the report folder: ``metrics.json``, ``per_class.csv``, ``table.md``,
+            ``per_image.csv``, ``confusion.png``, ``samples/`` (see :mod:`.report`).
+        checkpoint: a model checkpoint (anything :func:`fewshot_seg.model.load_model` reads).
+        predictions: or a folder of ``<id>.npy`` float (C, H, W) probabilities.
+        options: threshold, split, inference mode, number of qualitative samples.
+        progress: ``progress(done, total)`` after every image.
+
+    Raises:
+        FewshotError: neither or both sources, bad dataset, missing or misshaped
+            predictions, a model of other classes, an existing ``out``.
+    """
+    from fewshot_seg.evaluate import report
+
+    options = options or EvalOptions()
+    _check_threshold(options.threshold)
+    if options.samples < 0:
+        raise FewshotError("--samples", f"must be >= 0, got {options.samples}")
+    if (checkpoint is None) == (predictions is None):
+        raise FewshotError("fewshot eval", "give a CHECKPOINT or --predictions DIR (one of them)")
+    options.inference.check()
+    dataset = read_dataset(dataset_path)
+    samples = select_samples(dataset, options.split)
+    ontology = dataset.ontology
+    out = Path(out)
+    if out.exists() and not options.overwrite:
+        raise FewshotError(out, "already exists (use --overwrite)")
+    if checkpoint is not None:
+        stream = _stream_model(samples, dataset, Path(checkpoint), options)
+    else:
+        stream = _stream_saved(samples, dataset, Path(predictions), options.workers)
+
+    c = ontology.num_classes
+    total = ConfusionMatrix(c, threshold=options.threshold)
+    pictured = set(report.spread_indices(len(samples), options.samples))
+    rows: list[dict[str, Any]] = []
+    with atomic_directory(out, overwrite=options.overwrite) as tmp:
+        for done, (sample, label, probs) in enumerate(stream, start=1):
+            target = torch.tensor(label, device=probs.device)  # a copy: PIL arrays are read-only
+            image_matrix = ConfusionMatrix(c, options.threshold, device=probs.device)
+            image_matrix.update(probs[None], target[None])
+            total.merge(image_matrix)
+            rows.append(report.per_image_row(sample.id, image_matrix, ontology))
+            if done - 1 in pictured:
+                from fewshot_seg.data.images import read_rgb
+                from fewshot_seg.evaluate.metric import threshold_predictions
+
+                pred = threshold_predictions(probs[None], options.threshold)[0]
+                report.write_sample(
+                    tmp / "samples" / f"{sample.id}.png",
+                    read_rgb(sample.image),
+                    label,
+                    pred.cpu().numpy(),
+                    ontology,
+                    options.threshold,
+                )
+            if progress is not None:
+                progress(done, len(samples))
+        metrics = total.to_dict(ontology.classes, ontology.name)
+        counts = report.training_counts(Path(checkpoint)) if checkpoint is not None else None
+        report.write_report(tmp, total, ontology, rows, counts)
+    return EvalResult(out=out, matrix=total, ontology=ontology, metrics=metrics, per_image=rows)

@@ -1,0 +1,249 @@
+"""Inference of a Segmenter on whole images: whole-image or sliding-window, optional rescale,
+batching of same-sized images, half precision on a GPU (mmsegmentation's test modes).
+
+Images are decoded in worker threads while the model runs (decoding and torch both release
+the GIL), so the pipeline costs little more than the bare forward passes.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import contextlib
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from fewshot_seg.errors import FewshotError
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+MODES = ("whole", "slide")
+
+
+@dataclass(frozen=True)
+class InferenceOptions:
+    """How a model is run on an image.
+
+    Attributes:
+        mode: ``whole`` (one forward of the whole image) or ``slide`` (windows, averaged).
+        window: side of the square sliding window, pixels (after ``scale``).
+        stride: step between windows, pixels (``stride < window`` overlaps them).
+        scale: (width, height) the image is resized to before inference (bilinear); the
+            logits are resized back to the image's size. None: as stored.
+        batch: images (whole mode) or windows (slide mode) per forward pass.
+        device: ``auto`` (cuda, then mps, then cpu) or a torch device name.
+        half: float16 autocast; None = on CUDA only.
+    """
+
+    mode: str = "whole"
+    window: int = 512
+    stride: int = 480
+    scale: tuple[int, int] | None = None
+    batch: int = 1
+    device: str = "auto"
+    half: bool | None = None
+
+    def check(self) -> None:
+        """Raise :class:`FewshotError` naming the bad option."""
+        if self.mode not in MODES:
+            raise FewshotError("--mode", f"must be whole or slide, got {self.mode!r}")
+        if self.window < 1:
+            raise FewshotError("--window", f"must be >= 1, got {self.window}")
+        if not 1 <= self.stride:
+            raise FewshotError("--stride", f"must be >= 1, got {self.stride}")
+        if self.stride > self.window:
+            raise FewshotError("--stride", f"{self.stride} > --window {self.window} leaves gaps")
+        if self.batch < 1:
+            raise FewshotError("--batch", f"must be >= 1, got {self.batch}")
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """The device ``auto`` picks (cuda, mps, cpu) or the named one, as training does."""
+    from fewshot_seg.train.loop import select_device
+
+    return select_device(name)
+
+
+def window_boxes(height: int, width: int, window: int, stride: int) -> list[tuple[int, int]]:
+    """Top-left corners of mmsegmentation's sliding windows over an image.
+
+    Windows start every ``stride`` pixels; the last one in each direction is shifted back so
+    it ends on the border, and an image smaller than the window is one window.
+
+    Returns:
+        (top, left) per window; each window is ``min(window, height) x min(window, width)``.
+    """
+    rows = max(height - window + stride - 1, 0) // stride + 1
+    cols = max(width - window + stride - 1, 0) // stride + 1
+    boxes = []
+    for r in range(rows):
+        for c in range(cols):
+            bottom, right = min(r * stride + window, height), min(c * stride + window, width)
+            boxes.append((max(bottom - window, 0), max(right - window, 0)))
+    return boxes
+
+
+class Predictor:
+    """Runs a model on RGB images and gives class probabilities.
+
+    Args:
+        model: a Segmenter (``model.config.mean`` / ``std`` give the normalisation).
+        options: see :class:`InferenceOptions`.
+    """
+
+    def __init__(self, model: torch.nn.Module, options: InferenceOptions | None = None) -> None:
+        self.options = options or InferenceOptions()
+        self.options.check()
+        self.device = resolve_device(self.options.device)
+        self.model = model.to(self.device).eval()
+        config = getattr(model, "config", None)
+        mean = getattr(config, "mean", (0.5, 0.5, 0.5))
+        std = getattr(config, "std", (0.5, 0.5, 0.5))
+        # Normalisation folded into one multiply-add on uint8 input: x * a + b.
+        self._scale = (1.0 / (255.0 * torch.tensor(std, dtype=torch.float32))).view(1, 3, 1, 1)
+        self._shift = (-torch.tensor(mean) / torch.tensor(std)).float().view(1, 3, 1, 1)
+        self._scale, self._shift = self._scale.to(self.device), self._shift.to(self.device)
+        half = self.options.half
+        self.half = (self.device.type == "cuda") if half is None else bool(half)
+
+    # ---------------------------------------------------------------- single steps
+
+    def prepare(self, rgb: np.ndarray) -> torch.Tensor:
+        """(H, W, 3) uint8 RGB -> (3, H', W') uint8 tensor, resized to ``scale`` if set.
+
+        Runs in reader threads; normalisation happens on the device in :meth:`logits`.
+        """
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"expected (H, W, 3) uint8 RGB, got {rgb.shape} {rgb.dtype}")
+        if self.options.scale is not None and (rgb.shape[1], rgb.shape[0]) != self.options.scale:
+            rgb = cv2.resize(rgb, self.options.scale, interpolation=cv2.INTER_LINEAR)
+        return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
+
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+        if not self.half:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=torch.float16)
+
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        with self._autocast():
+            return self.model(x).float()
+
+    @torch.inference_mode()
+    def logits(self, images: torch.Tensor, size: tuple[int, int] | None = None) -> torch.Tensor:
+        """Logits of a batch of same-sized prepared images.
+
+        Args:
+            images: (B, 3, H', W') uint8 from :meth:`prepare` (any device).
+            size: (height, width) to resize the logits to (the original image size when
+                ``scale`` resized it); None keeps (H', W').
+
+        Returns:
+            (B, C, height, width) float32 logits on the device.
+        """
+        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
+        if self.options.mode == "whole":
+            out = self._forward(x)
+        else:
+            out = self._slide(x)
+        if size is not None and tuple(out.shape[2:]) != tuple(size):
+            out = F.interpolate(out, size=size, mode="bilinear", align_corners=False)
+        return out
+
+    def _slide(self, x: torch.Tensor) -> torch.Tensor:
+        """mmsegmentation's slide inference: logits averaged over overlapping windows."""
+        batch, _, height, width = x.shape
+        window, stride = self.options.window, self.options.stride
+        boxes = window_boxes(height, width, window, stride)
+        win_h, win_w = min(window, height), min(window, width)
+        total: torch.Tensor | None = None
+        count = torch.zeros((1, 1, height, width), device=x.device)
+        crops = [(b, top, left) for b in range(batch) for top, left in boxes]
+        for start in range(0, len(crops), self.options.batch):
+            chunk = crops[start : start + self.options.batch]
+            tiles = torch.stack([x[b, :, y : y + win_h, z : z + win_w] for b, y, z in chunk])
+            out = self._forward(tiles)
+            if total is None:
+                total = torch.zeros((batch, out.shape[1], height, width), device=x.device)
+            for (b, y, z), tile in zip(chunk, out, strict=True):
+                total[b, :, y : y + win_h, z : z + win_w] += tile
+        for y, z in boxes:
+            count[:, :, y : y + win_h, z : z + win_w] += 1
+        assert total is not None
+        return total / count
+
+    def probabilities(
+        self, images: torch.Tensor, size: tuple[int, int] | None = None
+    ) -> torch.Tensor:
+        """Softmax of :meth:`logits`: (B, C, height, width) float32 on the device."""
+        return torch.softmax(self.logits(images, size), dim=1)
+
+    # ---------------------------------------------------------------- streams
+
+    def stream(
+        self,
+        items: Iterable[T],
+        read: Callable[[T], np.ndarray],
+        workers: int = 2,
+    ) -> Iterator[tuple[T, torch.Tensor]]:
+        """Probabilities of a stream of images, in order, batching same-sized neighbours.
+
+        Args:
+            items: anything ``read`` turns into an (H, W, 3) uint8 RGB image (paths, ...).
+            read: the reader, run in ``workers`` threads ahead of the model.
+            workers: reader threads.
+
+        Yields:
+            (item, (C, H, W) float32 probabilities on the device at the image's own size).
+        """
+        batch = self.options.batch if self.options.mode == "whole" else 1
+
+        def load(item: T) -> tuple[T, torch.Tensor, tuple[int, int]]:
+            rgb = read(item)
+            return item, self.prepare(rgb), (rgb.shape[0], rgb.shape[1])
+
+        pending: list[tuple[T, torch.Tensor, tuple[int, int]]] = []
+
+        def flush() -> Iterator[tuple[T, torch.Tensor]]:
+            probs = self.probabilities(torch.stack([p[1] for p in pending]), pending[0][2])
+            for (item, _, _), p in zip(pending, probs, strict=True):
+                yield item, p
+            pending.clear()
+
+        for loaded in prefetch(load, items, workers):
+            if pending and (loaded[2] != pending[0][2] or loaded[1].shape != pending[0][1].shape):
+                yield from flush()
+            pending.append(loaded)
+            if len(pending) == batch:
+                yield from flush()
+        if pending:
+            yield from flush()
+
+
+def prefetch(
+    function: Callable[[T], R], items: Iterable[T], workers: int = 2, depth: int | None = None
+) -> Iterator[R]:
+    """``map(function, items)`` in ``workers`` threads, in order, at most ``depth`` ahead.
+
+    Bounded look-ahead keeps memory flat on long streams (a test set never sits in memory).
+    With ``workers`` 0 it is a plain in-thread ``map``.
+    """
+    if workers <= 0:
+        yield from map(function, items)
+        return
+    depth = depth or 2 * workers
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        queue: collections.deque[concurrent.futures.Future[R]] = collections.deque()
+        iterator = iter(items)
+        for item in iterator:
+            queue.append(pool.submit(function, item))
+            if len(queue) >= depth:
+                yield queue.popleft().result()
+        while queue:
+            yield queue.popleft().result()

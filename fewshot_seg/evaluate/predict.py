@@ -1,0 +1,196 @@
+"""`fewshot predict`: segment images with a checkpoint.
+
+For each input image ``<name>``, the output folder gets:
+
+- ``<name>.png``: 8-bit class indices with the confidence rule applied (255 where the
+  argmax probability is below the threshold: "no class"), the same format as label PNGs;
+- ``<name>.npy`` (``--save-probs``): float16 (C, H, W) softmax probabilities, the input of
+  ``fewshot eval --predictions`` and of the mapping stage;
+- ``<name>_overlay.png`` (``--overlay``): class colours over the image, unassigned pixels
+  hatched magenta.
+
+Folders given as inputs are searched recursively; their images keep their relative paths.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
+from fewshot_seg.evaluate.metric import threshold_predictions
+from fewshot_seg.ontology import IGNORE_INDEX
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+ProgressCallback = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class PredictOptions:
+    """Attributes:
+    threshold: the confidence rule (pixels below it are written as 255).
+    save_probs: also write float16 probabilities.
+    overlay: also write overlay pictures.
+    inference: how the model is run (batch, mode, scale, device, half).
+    overwrite: replace an existing output folder.
+    workers: reader and writer threads.
+    """
+
+    threshold: float = 0.5
+    save_probs: bool = False
+    overlay: bool = False
+    inference: InferenceOptions = field(default_factory=InferenceOptions)
+    overwrite: bool = False
+    workers: int = 2
+
+
+def collect_images(inputs: Iterable[str | os.PathLike[str]]) -> list[tuple[Path, str]]:
+    """(image path, output name without suffix) for every input image.
+
+    Files keep their stem; images found in a folder keep their path relative to it (sorted),
+    so two folders with the same file names need distinct outputs: a clash is an error.
+    """
+    found: list[tuple[Path, str]] = []
+    for raw in inputs:
+        path = Path(raw)
+        if path.is_dir():
+            images = sorted(
+                p for p in path.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+            )
+            if not images:
+                raise FewshotError(path, "no images in this folder")
+            found += [(p, p.relative_to(path).with_suffix("").as_posix()) for p in images]
+        elif path.is_file():
+            if path.suffix.lower() not in IMAGE_SUFFIXES:
+                raise FewshotError(path, f"not an image file ({', '.join(IMAGE_SUFFIXES)})")
+            found.append((path, path.stem))
+        else:
+            raise FewshotError(path, "no such file or folder")
+    seen: dict[str, Path] = {}
+    for image, name in found:
+        if name in seen:
+            raise FewshotError(image, f"gives the same output name {name!r} as {seen[name]}")
+        seen[name] = image
+    return found
+
+
+def class_map(probs: torch.Tensor, threshold: float) -> np.ndarray:
+    """(C, H, W) probabilities -> (H, W) uint8 class indices, 255 below ``threshold``."""
+    pred = threshold_predictions(probs[None], threshold)[0]
+    pred = torch.where(pred >= probs.shape[0], IGNORE_INDEX, pred)
+    return pred.to(torch.uint8).cpu().numpy()
+
+
+def predict(
+    checkpoint: str | os.PathLike[str],
+    inputs: Iterable[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    options: PredictOptions | None = None,
+    progress: ProgressCallback | None = None,
+) -> int:
+    """Segment images with a checkpoint and write the output folder ``out``.
+
+    Args:
+        checkpoint: anything :func:`fewshot_seg.model.load_model` reads.
+        inputs, out, options, progress: as in :func:`predict_images`.
+
+    Returns:
+        the number of images segmented.
+    """
+    from fewshot_seg.model import load_model
+
+    options = options or PredictOptions()
+    _check(options)
+    images = collect_images(inputs)
+    _check_out(Path(out), options)
+    model = load_model(checkpoint)
+    if options.overlay and getattr(model, "ontology", None) is None:
+        raise FewshotError(checkpoint, "the checkpoint names no ontology: no overlay colours")
+    return predict_images(model, images, out, options, progress)
+
+
+def _check(options: PredictOptions) -> None:
+    if not 0.0 <= options.threshold <= 1.0:
+        raise FewshotError("--threshold", f"must be within 0..1, got {options.threshold}")
+    options.inference.check()
+
+
+def _check_out(out: Path, options: PredictOptions) -> None:
+    if out.exists() and not options.overwrite:
+        raise FewshotError(out, "already exists (use --overwrite)")
+
+
+def predict_images(
+    model: torch.nn.Module,
+    images: list[tuple[Path, str]],
+    out: str | os.PathLike[str],
+    options: PredictOptions | None = None,
+    progress: ProgressCallback | None = None,
+) -> int:
+    """Segment images with a loaded model and write the output folder ``out``.
+
+    Args:
+        model: a Segmenter (``model.ontology`` gives the overlay colours).
+        images: (image path, output name) pairs, as :func:`collect_images` gives them.
+        out: the output folder, written atomically (see the module docstring).
+        options: threshold, outputs, inference.
+        progress: ``progress(done, total)`` after every image.
+
+    Returns:
+        the number of images segmented.
+
+    Raises:
+        FewshotError: unreadable images, an existing ``out`` without ``overwrite``.
+    """
+    from fewshot_seg.data.images import read_rgb, write_label, write_rgb
+    from fewshot_seg.evaluate.report import prediction_picture
+
+    options = options or PredictOptions()
+    _check(options)
+    out = Path(out)
+    _check_out(out, options)
+    ontology = getattr(model, "ontology", None)
+    if options.overlay and ontology is None:
+        raise FewshotError(out, "the model names no ontology: no overlay colours")
+    predictor = Predictor(model, options.inference)
+    rgbs: dict[str, np.ndarray] = {}
+
+    def read(item: tuple[Path, str]) -> np.ndarray:
+        rgb = read_rgb(item[0])
+        if options.overlay:
+            rgbs[item[1]] = rgb
+        return rgb
+
+    with atomic_directory(out, overwrite=options.overwrite) as tmp:
+
+        def write(job: tuple[str, np.ndarray, np.ndarray | None, np.ndarray | None]) -> None:
+            name, pred, probs, rgb = job
+            target = tmp / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            write_label(target.with_name(target.name + ".png"), pred)
+            if probs is not None:
+                np.save(target.with_name(target.name + ".npy"), probs)
+            if rgb is not None:
+                picture = prediction_picture(rgb, pred, ontology)
+                write_rgb(target.with_name(target.name + "_overlay.png"), picture)
+
+        def jobs():
+            for (_, name), probs in predictor.stream(images, read, options.workers):
+                pred = class_map(probs, options.threshold)
+                saved = probs.half().cpu().numpy() if options.save_probs else None
+                yield name, pred, saved, rgbs.pop(name, None)
+
+        # Encoding and writing run in threads too, overlapping the next forward passes.
+        done = 0
+        for _ in prefetch(write, jobs(), options.workers):
+            done += 1
+            if progress is not None:
+                progress(done, len(images))
+    return done

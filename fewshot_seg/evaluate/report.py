@@ -1,0 +1,390 @@
+"""The report folder of ``fewshot eval``::
+
+    OUT/
+      metrics.json     # DESIGN section 7, exactly: ontology, threshold, classes, iou, miou,
+                       #   pixels, unassigned_fraction
+      per_class.csv    # class, iou, tp, fp, fn, labelled / predicted / unassigned pixels
+      table.md         # the paper's Table 1 layout (one row)
+      per_image.csv    # id, pixels, miou, accuracy, unassigned_fraction, iou_<class>
+      confusion.png    # row-normalised confusion with an "unassigned" column, class names
+      samples/<id>.png # image | ground truth | prediction | errors, with a legend
+
+Figures use matplotlib when it is installed (confusion.png) and fall back to PIL; the
+qualitative samples are drawn with OpenCV, which is always there.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from fewshot_seg.data.images import write_rgb
+from fewshot_seg.evaluate.metric import ConfusionMatrix
+from fewshot_seg.ontology import IGNORE_INDEX, Ontology
+
+UNASSIGNED_COLOR = (255, 0, 255)
+"""Magenta hatching marks pixels below the confidence threshold in every picture."""
+
+TABLE1_KEYS = ("Out-of-biome samples", "In-biome samples")
+
+
+def spread_indices(total: int, count: int) -> list[int]:
+    """``count`` indices spread evenly over ``range(total)`` (all of them if fewer)."""
+    if total <= 0 or count <= 0:
+        return []
+    if count >= total:
+        return list(range(total))
+    return sorted({int(round(v)) for v in np.linspace(0, total - 1, count)})
+
+
+def format_percent(value: float | None) -> str:
+    """One decimal, ``–`` for a null (empty union) or NaN."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.1f}"
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def per_image_row(sample_id: str, matrix: ConfusionMatrix, ontology: Ontology) -> dict[str, Any]:
+    """One ``per_image.csv`` row from the image's own confusion (IoU in percent, NaN empty)."""
+    m = matrix.matrix.cpu().numpy()
+    pixels = int(m.sum())
+    tp = np.diag(m[:, : ontology.num_classes]).sum()
+    miou = matrix.miou()
+    row: dict[str, Any] = {
+        "id": sample_id,
+        "pixels": pixels,
+        "miou": miou,
+        "accuracy": 100.0 * tp / pixels if pixels else float("nan"),
+        "unassigned_fraction": matrix.unassigned_fraction(),
+    }
+    for name, value in zip(ontology.classes, matrix.iou(), strict=True):
+        row[f"iou_{name}"] = value
+    return row
+
+
+def per_class_frame(matrix: ConfusionMatrix, ontology: Ontology) -> pd.DataFrame:
+    """``per_class.csv``: IoU (percent, empty for a null) and the counts behind it."""
+    m = matrix.matrix.cpu().numpy().astype(np.int64)
+    c = ontology.num_classes
+    tp = np.diag(m[:, :c])
+    return pd.DataFrame(
+        {
+            "class": list(ontology.classes),
+            "iou": matrix.iou(),
+            "tp": tp,
+            "fp": m[:, :c].sum(axis=0) - tp,
+            "fn": m.sum(axis=1) - tp,
+            "labelled_pixels": m.sum(axis=1),
+            "predicted_pixels": m[:, :c].sum(axis=0),
+            "unassigned_pixels": m[:, c],
+        }
+    )
+
+
+def table1_markdown(
+    rows: Sequence[dict[str, str]], classes: Sequence[str], caption: str = ""
+) -> str:
+    """The paper's Table 1: one row per (out-of-biome, in-biome) composition.
+
+    Args:
+        rows: mappings with the two :data:`TABLE1_KEYS`, one cell per class name and
+            ``mIoU``, every value already formatted.
+        classes: the column order.
+        caption: a line printed under the table.
+    """
+    header = [*TABLE1_KEYS, *classes, "mIoU"]
+    lines = [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---:" for _ in header) + "|",
+    ]
+    for row in rows:
+        lines.append("| " + " | ".join(str(row.get(k, "–")) for k in header) + " |")
+    if caption:
+        lines += ["", caption]
+    return "\n".join(lines) + "\n"
+
+
+def training_counts(checkpoint: Path) -> tuple[int, int] | None:
+    """(out-of-biome training samples, in-biome samples) from the run folder of a checkpoint.
+
+    The run's ``composition.csv`` sits in the run folder, above ``checkpoints/``. In-biome
+    samples are the N shots (their train and val parts), as the paper counts them.
+    """
+    candidates = [checkpoint, checkpoint.parent, checkpoint.parent.parent]
+    for folder in candidates:
+        path = folder / "composition.csv"
+        if path.is_file():
+            try:
+                frame = pd.read_csv(path, dtype=str, keep_default_na=False)
+                out_of_biome = int(
+                    ((frame["origin"] == "out_of_biome") & (frame["role"] == "train")).sum()
+                )
+                return out_of_biome, int((frame["origin"] == "in_biome").sum())
+            except (KeyError, pd.errors.ParserError, pd.errors.EmptyDataError):
+                return None
+    return None
+
+
+def _csv(frame: pd.DataFrame) -> str:
+    buffer = io.StringIO()
+    frame.to_csv(buffer, index=False, float_format="%.4f")
+    return buffer.getvalue()
+
+
+def write_report(
+    folder: Path,
+    matrix: ConfusionMatrix,
+    ontology: Ontology,
+    per_image: list[dict[str, Any]],
+    counts: tuple[int, int] | None = None,
+) -> None:
+    """Write every file of the report folder except ``samples/`` into ``folder``.
+
+    ``folder`` is the temporary folder of an atomic directory, so plain writes are safe.
+    """
+    metrics = matrix.to_dict(ontology.classes, ontology.name)
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
+    columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]
+    columns += [f"iou_{c}" for c in ontology.classes]
+    (folder / "per_image.csv").write_text(_csv(pd.DataFrame(per_image, columns=columns)), "utf-8")
+    row = {
+        TABLE1_KEYS[0]: "–" if counts is None else str(counts[0]),
+        TABLE1_KEYS[1]: "–" if counts is None else str(counts[1]),
+        "mIoU": format_percent(metrics["miou"]),
+        **{name: format_percent(metrics["iou"][name]) for name in ontology.classes},
+    }
+    caption = (
+        f"IoU (%) on {metrics['pixels']} labelled pixels; a pixel counts as a class only at "
+        f"softmax probability >= {matrix.threshold:g} "
+        f"({100 * metrics['unassigned_fraction']:.1f}% of labelled pixels unassigned)."
+    )
+    (folder / "table.md").write_text(table1_markdown([row], ontology.classes, caption), "utf-8")
+    write_confusion_png(folder / "confusion.png", matrix, ontology)
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def row_normalised(matrix: ConfusionMatrix) -> np.ndarray:
+    """(C, C + 1) float64: each true class's row as shares of its labelled pixels (0 empty)."""
+    m = matrix.matrix.cpu().numpy().astype(np.float64)
+    sums = m.sum(axis=1, keepdims=True)
+    return np.divide(m, sums, out=np.zeros_like(m), where=sums > 0)
+
+
+def write_confusion_png(path: Path, matrix: ConfusionMatrix, ontology: Ontology) -> str:
+    """Draw the row-normalised confusion; returns the library used (matplotlib or PIL)."""
+    shares = row_normalised(matrix)
+    columns = [*ontology.classes, "unassigned"]
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        _confusion_pil(path, shares, list(ontology.classes), columns)
+        return "PIL"
+    _confusion_matplotlib(path, shares, list(ontology.classes), columns, matrix.threshold)
+    return "matplotlib"
+
+
+def _confusion_matplotlib(
+    path: Path, shares: np.ndarray, rows: list[str], columns: list[str], threshold: float
+) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    size = 1.0 + 0.75 * len(columns)
+    figure = Figure(figsize=(size + 1.5, size), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    image = axes.imshow(100 * shares, cmap="Blues", vmin=0, vmax=100)
+    axes.set_xticks(range(len(columns)), columns, rotation=45, ha="right")
+    axes.set_yticks(range(len(rows)), rows)
+    axes.set_xlabel(f"predicted (p >= {threshold:g})")
+    axes.set_ylabel("ground truth")
+    axes.set_title("confusion, % of each true class")
+    for (r, c), value in np.ndenumerate(shares):
+        colour = "white" if value > 0.6 else "black"
+        axes.text(c, r, f"{100 * value:.1f}", ha="center", va="center", color=colour, fontsize=8)
+    figure.colorbar(image, ax=axes, fraction=0.046, pad=0.04)
+    figure.tight_layout()
+    figure.savefig(path, format="png")
+
+
+def _confusion_pil(path: Path, shares: np.ndarray, rows: list[str], columns: list[str]) -> None:
+    from PIL import Image, ImageDraw
+
+    cell, left, top = 56, 110, 110
+    image = Image.new(
+        "RGB", (left + cell * len(columns) + 10, top + cell * len(rows) + 10), "white"
+    )
+    draw = ImageDraw.Draw(image)
+    for c, name in enumerate(columns):
+        draw.text((left + c * cell + 2, top - 14 - 12 * (c % 2)), name[:10], fill="black")
+    for r, name in enumerate(rows):
+        draw.text((4, top + r * cell + cell // 2 - 5), name[:16], fill="black")
+        for c in range(len(columns)):
+            value = float(shares[r, c])
+            shade = int(255 - 200 * value)
+            box = (
+                left + c * cell,
+                top + r * cell,
+                left + (c + 1) * cell - 1,
+                top + (r + 1) * cell - 1,
+            )
+            draw.rectangle(box, fill=(shade, shade, 255), outline="gray")
+            draw.text(
+                (box[0] + 8, box[1] + cell // 2 - 5),
+                f"{100 * value:.1f}",
+                fill="white" if value > 0.6 else "black",
+            )
+    image.save(path, format="PNG")
+
+
+def hatch_mask(height: int, width: int, period: int = 6) -> np.ndarray:
+    """(H, W) bool diagonal stripes, the pattern of unassigned pixels."""
+    yy, xx = np.mgrid[0:height, 0:width]
+    return ((yy + xx) // (period // 2)) % 2 == 0
+
+
+def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) -> np.ndarray:
+    """Prediction colours over the image, unassigned pixels hatched magenta.
+
+    Args:
+        rgb: (H, W, 3) uint8 image.
+        pred: (H, W) integer class indices; C (or 255) where below the threshold.
+        ontology: class colours.
+
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    from fewshot_seg.labels.show import overlay
+
+    c = ontology.num_classes
+    unassigned = (pred < 0) | (pred >= c)
+    assigned = np.where(unassigned, IGNORE_INDEX, pred).astype(np.uint8)
+    out = overlay(rgb, assigned, ontology)
+    hatch = hatch_mask(*pred.shape)
+    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & ~hatch] = (out[unassigned & ~hatch] // 3).astype(np.uint8)
+    return out
+
+
+def error_picture(label: np.ndarray, pred: np.ndarray, num_classes: int) -> np.ndarray:
+    """Green correct, red wrong class, magenta hatched unassigned, grey unlabelled."""
+    out = np.full((*label.shape, 3), 128, dtype=np.uint8)
+    labelled = label != IGNORE_INDEX
+    unassigned = labelled & ((pred < 0) | (pred >= num_classes))
+    correct = labelled & (pred == label)
+    wrong = labelled & ~correct & ~unassigned
+    out[correct] = (40, 180, 40)
+    out[wrong] = (220, 30, 30)
+    hatch = hatch_mask(*label.shape)
+    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & ~hatch] = 0
+    return out
+
+
+def _caption(panel: np.ndarray, text: str) -> np.ndarray:
+    bar = np.full((22, panel.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(bar, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([bar, panel], axis=0)
+
+
+def legend(ontology: Ontology, width: int) -> np.ndarray:
+    """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled"."""
+    entries: list[tuple[str, Any]] = [
+        (n, tuple(int(v) for v in c))
+        for n, c in zip(ontology.classes, ontology.colors, strict=True)
+    ]
+    entries += [("unassigned (below threshold)", "hatch"), ("unlabelled: clear / grey", "clear")]
+    item_w, row_h, swatch = 230, 22, 14
+    per_row = max(1, width // item_w)
+    rows = math.ceil(len(entries) / per_row)
+    strip = np.full((rows * row_h + 6, width, 3), 255, dtype=np.uint8)
+    for i, (name, colour) in enumerate(entries):
+        x, y = 6 + (i % per_row) * item_w, 4 + (i // per_row) * row_h
+        if colour == "hatch":
+            patch = np.zeros((swatch, swatch, 3), dtype=np.uint8)
+            patch[hatch_mask(swatch, swatch)] = UNASSIGNED_COLOR
+            strip[y : y + swatch, x : x + swatch] = patch
+        elif colour == "clear":
+            strip[y : y + swatch, x : x + swatch] = 128
+        else:
+            cv2.rectangle(strip, (x, y), (x + swatch, y + swatch), colour, -1)
+        cv2.rectangle(strip, (x, y), (x + swatch, y + swatch), (0, 0, 0), 1)
+        cv2.putText(
+            strip,
+            name,
+            (x + swatch + 5, y + 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
+    return strip
+
+
+def sample_picture(
+    rgb: np.ndarray,
+    label: np.ndarray,
+    pred: np.ndarray,
+    ontology: Ontology,
+    threshold: float,
+    panel_width: int = 640,
+) -> np.ndarray:
+    """The qualitative picture of one test image: a 2 x 2 grid and a legend.
+
+    Panels: image; ground truth over it (unlabelled left clear); prediction at the
+    threshold over it (unassigned hatched magenta); errors (green right, red wrong,
+    magenta unassigned, grey unlabelled).
+
+    Args:
+        rgb: (H, W, 3) uint8; label: (H, W) uint8 (255 unlabelled); pred: (H, W) integers
+        (C or 255 unassigned).
+    """
+    from fewshot_seg.labels.show import overlay
+
+    height, width = label.shape
+    size = (panel_width, max(1, round(height * panel_width / width)))
+    # Shrink first (image by area, classes by nearest neighbour), then draw: class colours
+    # stay exact and the hatching of unassigned pixels stays crisp at the panel's size.
+    if size != (width, height):
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        label = cv2.resize(label, size, interpolation=cv2.INTER_NEAREST)
+        pred = cv2.resize(pred.astype(np.int32), size, interpolation=cv2.INTER_NEAREST)
+    panels = [
+        (rgb, "image"),
+        (overlay(rgb, label, ontology), "ground truth"),
+        (prediction_picture(rgb, pred, ontology), f"prediction (p >= {threshold:g})"),
+        (error_picture(label, pred, ontology.num_classes), "errors: green right, red wrong class"),
+    ]
+    tiles = [_caption(picture, text) for picture, text in panels]
+    grid = np.concatenate(
+        [np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0
+    )
+    return np.concatenate([grid, legend(ontology, grid.shape[1])], axis=0)
+
+
+def write_sample(
+    path: Path,
+    rgb: np.ndarray,
+    label: np.ndarray,
+    pred: np.ndarray,
+    ontology: Ontology,
+    threshold: float,
+) -> None:
+    """Write :func:`sample_picture` as a PNG (the parent folder is created)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_rgb(path, sample_picture(rgb, label, pred, ontology, threshold))

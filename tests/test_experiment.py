@@ -1,0 +1,186 @@
+"""`fewshot experiment`: a tiny grid of train + eval runs, Table 1 with mean and spread over
+seeds, the mIoU plot, continuing an interrupted grid, the shipped configs, bad configs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from conftest import assert_one_line_error, run_cli
+from test_evaluate_support import make_dataset
+
+from fewshot_seg.evaluate.experiment import load_experiment
+
+
+def write_config(path: Path, **changes) -> Path:
+    document = {
+        "name": "tiny_grid",
+        "train": "tiny",
+        "set": [
+            "epochs=1",
+            "batch_size=2",
+            "device=cpu",
+            "augment.scale=[32, 32]",
+            "augment.crop=[24, 24]",
+        ],
+        "datasets": {"in": "in_biome", "out": "out_of_biome", "test": "test"},
+        "settings": [
+            {"name": "few", "out_of_biome": [], "in_biome": "in", "shots": [2, 4], "test": "test"},
+            {
+                "name": "mixed",
+                "out_of_biome": ["out"],
+                "in_biome": "in",
+                "shots": [0, 2],
+                "test": "test",
+            },
+        ],
+        "seeds": [0, 1],
+        "eval": {"threshold": 0.5, "samples": 1},
+        "caption": "Tiny model from scratch.",
+    }
+    document.update(changes)
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+@pytest.fixture
+def grid(tmp_path):
+    make_dataset(tmp_path / "data" / "in_biome", count=6, split="train", seed=1)
+    make_dataset(tmp_path / "data" / "out_of_biome", count=3, split="train", seed=2)
+    make_dataset(tmp_path / "data" / "test", count=2, split="test", seed=3)
+    return write_config(tmp_path / "grid.yaml"), tmp_path / "data"
+
+
+def test_tiny_grid_writes_table1_plot_and_continues(tmp_path, grid):
+    config, data = grid
+    out = tmp_path / "exp"
+    result = run_cli("experiment", config, "--data-root", data, "--out", out)
+    assert result.code == 0, result.stderr
+    results = pd.read_csv(out / "results.csv")
+    assert len(results) == 8  # 2 settings x 2 shots x 2 seeds
+    assert set(results["seed"]) == {0, 1}
+    for row in results.itertuples():
+        run = out / "runs" / f"{row.setting}_n{row.in_biome}_seed{row.seed}"
+        metrics = json.loads((run / "eval" / "metrics.json").read_text())
+        assert metrics["miou"] == pytest.approx(row.miou, abs=1e-4)
+        composition = pd.read_csv(run / "composition.csv")
+        assert (composition["origin"] == "in_biome").sum() == row.in_biome
+        assert row.out_of_biome == (3 if row.setting == "mixed" else 0)
+    table = pd.read_csv(out / "table1.csv")
+    assert len(table) == 4
+    for row in table.itertuples():
+        runs = results[(results["setting"] == row.setting) & (results["in_biome"] == row.in_biome)]
+        assert row.miou_mean == pytest.approx(runs["miou"].mean(), abs=1e-3)
+        assert row.miou_sd == pytest.approx(np.std(runs["miou"], ddof=1), abs=1e-3)
+    markdown = (out / "table1.md").read_text()
+    assert "| Out-of-biome samples | In-biome samples | ground |" in markdown
+    assert "| 3 (out) | 0 |" in markdown and "| 0 (none) | 4 |" in markdown
+    assert " ± " in markdown and "Tiny model from scratch." in markdown
+    assert (out / "miou_vs_shots.png").stat().st_size > 0
+    assert result.stdout.startswith("# tiny_grid: Table 1")
+
+    # Rerunning continues: finished runs are neither retrained nor re-evaluated.
+    stamp = (out / "runs" / "few_n2_seed0" / "checkpoints" / "last.safetensors").stat().st_mtime_ns
+    again = run_cli("experiment", config, "--data-root", data, "--out", out)
+    assert again.code == 0, again.stderr
+    after = (out / "runs" / "few_n2_seed0" / "checkpoints" / "last.safetensors").stat()
+    assert after.st_mtime_ns == stamp
+    assert pd.read_csv(out / "results.csv").equals(results)
+
+
+def test_dry_run_lists_the_grid(tmp_path, grid):
+    config, data = grid
+    result = run_cli(
+        "experiment", config, "--data-root", data, "--out", tmp_path / "x", "--dry-run"
+    )
+    assert result.code == 0, result.stderr
+    assert result.stdout.split() == [
+        f"{s}_n{n}_seed{seed}"
+        for s, shots in (("few", (2, 4)), ("mixed", (0, 2)))
+        for n in shots
+        for seed in (0, 1)
+    ]
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("name", ["ycor_cpu", "table1_yamaha", "table1_rellis"])
+def test_shipped_experiment_configs_resolve(name):
+    experiment = load_experiment(name, check_data=False)
+    runs = list(experiment.runs())
+    assert runs and len({r.name for r in runs}) == len(runs)
+    if name == "ycor_cpu":
+        assert sorted({r.shots for r in runs}) == [10, 25, 50]
+        assert sorted({r.seed for r in runs}) == [0, 1]
+    else:
+        assert sorted({r.shots for r in runs}) == [0, 10, 25, 50]
+
+
+def test_bad_experiment_configs_are_one_line_errors(tmp_path, grid):
+    config, data = grid
+    out = tmp_path / "exp"
+    cases = [
+        (
+            {"settings": [{"name": "a", "in_biome": "nope", "shots": [2], "test": "test"}]},
+            ["'nope' is not in datasets"],
+        ),
+        ({"seeds": []}, ["seeds must be a non-empty list"]),
+        ({"surprise": 1}, ["unknown experiment keys: surprise"]),
+        ({"set": ["epochs=1", "seed=3"]}, ["seed is given per run"]),
+        ({"set": ["no_such_key=1"]}, ["no_such_key"]),
+        ({"eval": {"mode": "tiles"}}, ["eval", "mode"]),
+        (
+            {"settings": [{"name": "a", "in_biome": "in", "shots": [0], "test": "test"}]},
+            ["shots 0 needs out_of_biome"],
+        ),
+    ]
+    for changes, fragments in cases:
+        path = write_config(tmp_path / "bad.yaml", **changes)
+        assert_one_line_error(
+            run_cli("experiment", path, "--data-root", data, "--out", out), *fragments
+        )
+    result = run_cli("experiment", config, "--data-root", tmp_path / "elsewhere", "--out", out)
+    assert_one_line_error(result, "elsewhere", "is not a dataset folder")
+    assert not out.exists()
+
+
+def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
+    """The shipped ycor_cpu experiment, shrunk to one seed, 2 shots and 1 epoch, on a few
+    real YCOR images prepared as its header says (remap, sparsify, paper-test remap)."""
+    import dataclasses
+
+    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.evaluate.experiment import run_experiment
+    from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
+
+    data = tmp_path / "data"
+    remap_dataset(
+        "yamaha",
+        ycor_root,
+        data / "ycor_train",
+        RemapOptions(sample=3, keep_splits=("train",), crop_bottom=32, workers=1),
+    )
+    sparsify_dataset(data / "ycor_train", data / "ycor_train_sparse", SparsifyOptions(workers=1))
+    remap_dataset(
+        "yamaha",
+        ycor_root,
+        data / "ycor_test",
+        RemapOptions(sample=2, keep_splits=("test",), crop_bottom=32, workers=1),
+    )
+
+    experiment = load_experiment("ycor_cpu", data_root=tmp_path)
+    setting = dataclasses.replace(experiment.settings[0], shots=(2,))
+    experiment = dataclasses.replace(
+        experiment, settings=[setting], seeds=[0], overrides=[*experiment.overrides, "epochs=1"]
+    )
+    result = run_experiment(experiment, tmp_path / "exp")
+    assert len(result.results) == 1
+    metrics = json.loads(
+        (tmp_path / "exp" / "runs" / "ycor_n2_seed0" / "eval" / "metrics.json").read_text()
+    )
+    assert metrics["pixels"] > 0.5 * 2 * 1024 * 512  # the dense test labels, not the sparse
+    assert "| 0 (none) | 2 |" in result.table_markdown
+    assert "trained from scratch" in result.table_markdown
