@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from fewshot_seg.cli.common import echo_written
+from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
 
 convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
@@ -58,21 +59,10 @@ def map_log(
 
 @contextlib.contextmanager
 def _map_progress():
-    """A rich bar on stderr (terminals only) with scans/s and the real-time factor."""
+    """The progress bar of `fewshot map`, with scans/s and the real-time factor."""
     import time
 
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
-    console = Console(stderr=True)
-    columns = (
-        TextColumn("[bold]map"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]}"),
-    )
-    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
-        task = bar.add_task("map", total=None, rate="")
+    with progress_bar("map") as advance:
         start = time.perf_counter()
 
         def report(done: int, total: int, summary) -> None:
@@ -80,7 +70,7 @@ def _map_progress():
             rate = f"{done / wall:.1f} scans/s"
             if summary.log_duration_s > 0 and total:
                 rate += f", {summary.log_duration_s * done / total / wall:.1f}x real time"
-            bar.update(task, completed=done, total=total, rate=rate)
+            advance(done, total, rate)
 
         yield report
 

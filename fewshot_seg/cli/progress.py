@@ -17,22 +17,26 @@ from rich.progress import (
 
 
 @contextlib.contextmanager
-def progress_bar(description: str) -> Iterator[Callable[[int, int], None]]:
-    """Yield a ``progress(done, total)`` callback that drives one rich progress bar."""
+def progress_bar(description: str) -> Iterator[Callable[..., None]]:
+    """Yield a ``progress(done, total, status="")`` callback that drives one rich bar.
+
+    ``status`` is free text shown after the bar (e.g. "12.3 scans/s, 4.1x real time").
+    """
     columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
+        TextColumn("{task.fields[status]}"),
     )
     console = Console(stderr=True)
     # Drawn only on a terminal: in logs and pipes a bar is noise, and stderr must stay the
     # one error line when a command fails.
     with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
-        task = bar.add_task(description, total=None)
+        task = bar.add_task(description, total=None, status="")
 
-        def advance(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
+        def advance(done: int, total: int, status: str = "") -> None:
+            bar.update(task, completed=done, total=total, status=status)
 
         yield advance

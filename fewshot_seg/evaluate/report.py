@@ -28,6 +28,7 @@ import pandas as pd
 
 from fewshot_seg.data.images import write_rgb
 from fewshot_seg.evaluate.metric import ConfusionMatrix
+from fewshot_seg.figures import SWATCH, class_swatches, legend_strip
 from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 
 UNASSIGNED_COLOR = (255, 0, 255)
@@ -303,37 +304,15 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
 
 def legend(ontology: Ontology, width: int) -> np.ndarray:
     """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled"."""
-    entries: list[tuple[str, Any]] = [
-        (n, tuple(int(v) for v in c))
-        for n, c in zip(ontology.classes, ontology.colors, strict=True)
+    hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
+    hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOR
+    grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
+    entries = [
+        *class_swatches(ontology),
+        ("unassigned (below threshold)", hatched),
+        ("unlabelled: clear / grey", grey),
     ]
-    entries += [("unassigned (below threshold)", "hatch"), ("unlabelled: clear / grey", "clear")]
-    item_w, row_h, swatch = 230, 22, 14
-    per_row = max(1, width // item_w)
-    rows = math.ceil(len(entries) / per_row)
-    strip = np.full((rows * row_h + 6, width, 3), 255, dtype=np.uint8)
-    for i, (name, colour) in enumerate(entries):
-        x, y = 6 + (i % per_row) * item_w, 4 + (i // per_row) * row_h
-        if colour == "hatch":
-            patch = np.zeros((swatch, swatch, 3), dtype=np.uint8)
-            patch[hatch_mask(swatch, swatch)] = UNASSIGNED_COLOR
-            strip[y : y + swatch, x : x + swatch] = patch
-        elif colour == "clear":
-            strip[y : y + swatch, x : x + swatch] = 128
-        else:
-            cv2.rectangle(strip, (x, y), (x + swatch, y + swatch), colour, -1)
-        cv2.rectangle(strip, (x, y), (x + swatch, y + swatch), (0, 0, 0), 1)
-        cv2.putText(
-            strip,
-            name,
-            (x + swatch + 5, y + 12),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
-            (0, 0, 0),
-            1,
-            cv2.LINE_AA,
-        )
-    return strip
+    return legend_strip(entries, width, item_width=230)
 
 
 def sample_picture(

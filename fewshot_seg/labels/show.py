@@ -20,6 +20,7 @@ from fewshot_seg.atomic import atomic_directory
 from fewshot_seg.data.dataset import read_dataset
 from fewshot_seg.data.images import read_rgb, write_rgb
 from fewshot_seg.errors import FewshotError
+from fewshot_seg.figures import class_swatches, legend_strip
 from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 
 ProgressCallback = Callable[[int, int], None]
@@ -52,28 +53,6 @@ def overlay(rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float
     edge &= labelled
     out[edge] = colours[label[edge]]
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
-
-
-def _legend(ontology: Ontology, width: int) -> np.ndarray:
-    row_h, swatch = 22, 14
-    per_row = max(1, width // 170)
-    rows = math.ceil(ontology.num_classes / per_row)
-    sheet = np.full((rows * row_h + 6, width, 3), 255, dtype=np.uint8)
-    for i, (name, colour) in enumerate(zip(ontology.classes, ontology.colors, strict=True)):
-        x, y = 6 + (i % per_row) * 170, 4 + (i // per_row) * row_h
-        cv2.rectangle(sheet, (x, y), (x + swatch, y + swatch), tuple(int(v) for v in colour), -1)
-        cv2.rectangle(sheet, (x, y), (x + swatch, y + swatch), (0, 0, 0), 1)
-        cv2.putText(
-            sheet,
-            name,
-            (x + swatch + 5, y + 12),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
-            (0, 0, 0),
-            1,
-            cv2.LINE_AA,
-        )
-    return sheet
 
 
 def contact_sheet(
@@ -109,7 +88,7 @@ def contact_sheet(
             1,
             cv2.LINE_AA,
         )
-    return np.concatenate([sheet, _legend(ontology, sheet.shape[1])], axis=0)
+    return np.concatenate([sheet, legend_strip(class_swatches(ontology), sheet.shape[1])], axis=0)
 
 
 def show_dataset(
