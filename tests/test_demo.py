@@ -1,21 +1,51 @@
-"""`fewshot demo`: runs end to end and writes a report holding what it ran."""
+"""`fewshot demo`: the whole pipeline, small, end to end; and its report."""
 
 from __future__ import annotations
 
+import json
+import re
+
+import pandas as pd
+import pytest
 from conftest import assert_one_line_error
 
-from fewshot_seg.data.dataset import read_dataset
 
+@pytest.fixture(scope="module")
+def small_demo(tmp_path_factory):
+    from conftest import run_cli
 
-def test_demo_runs_and_reports(cli, tmp_path):
-    out = tmp_path / "demo"
-    result = cli("demo", "--out", out)
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    result = run_cli(
+        "demo", "--out", out, "--images", "30", "--epochs", "8", "--shots", "10", "--size", "128x96"
+    )
     assert result.code == 0, result.stderr
-    report = (out / "report.md").read_text()
-    assert "| Total | 32 |" in report
-    assert len(read_dataset(out / "datasets" / "train")) == 24
-    # Rerunning replaces the demo's own folder.
-    assert cli("demo", "--out", out).code == 0
+    return out
+
+
+def test_demo_report_holds_every_table_and_picture(small_demo):
+    report = (small_demo / "report.md").read_text()
+    for heading in ("## Datasets", "## Segmentation", "## Semantic voxel map", "## Time"):
+        assert heading in report
+    assert "| range |" in report and "| bayes |" in report
+    for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report):
+        assert (small_demo / link).is_file(), link
+    pictures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert any("confusion.png" in p for p in pictures)
+    assert any("bev.png" in p for p in pictures)
+    assert any("samples/" in p for p in pictures)
+    assert any("miou_vs_shots.png" in p for p in pictures)
+
+
+def test_few_shot_improves_the_new_biome(small_demo):
+    """The paper's few-shot gain, small: 10 in-biome samples raise the new biome's mIoU,
+    and the trained model beats predicting nothing (every IoU 0)."""
+    results = pd.read_csv(small_demo / "experiment" / "results.csv")
+    zero = results[results["in_biome"] == 0]["miou"].item()
+    few = results[results["in_biome"] == 10]["miou"].item()
+    assert few > zero
+    assert few > 10.0
+    metrics = json.loads((small_demo / "maps" / "eval" / "map_metrics.json").read_text())
+    assert set(metrics["methods"]) == {"range", "bayes"}
 
 
 def test_demo_never_replaces_a_user_folder(cli, tmp_path):

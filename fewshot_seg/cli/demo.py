@@ -1,4 +1,4 @@
-"""`fewshot demo`: the whole pipeline on generated data, with a report."""
+"""`fewshot demo`: the whole pipeline on the built-in synthetic world, with a report."""
 
 from __future__ import annotations
 
@@ -6,23 +6,51 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.cli.common import echo_written
+from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.demo import DemoOptions
+
+_DEFAULTS = DemoOptions()
 
 
 def demo(
-    out: Path = typer.Option(Path("runs/demo"), help="Output folder (replaced)."),
-    seed: int = typer.Option(0, help="Seed of every generated piece."),
+    out: Path = typer.Option(
+        Path("runs/demo"), help="Output folder (an earlier demo's is replaced)."
+    ),
+    images: int = typer.Option(_DEFAULTS.images, min=10, help="Images rendered per biome."),
+    size: str = typer.Option(
+        "x".join(map(str, _DEFAULTS.size)), metavar="WxH", help="Image and camera size."
+    ),
+    epochs: int = typer.Option(_DEFAULTS.epochs, min=1, help="Training epochs of each run."),
+    shots: list[int] = typer.Option(
+        list(_DEFAULTS.shots), help="In-biome samples of a few-shot run (repeatable)."
+    ),
+    seed: int = typer.Option(_DEFAULTS.seed, help="Seed of every generated piece and of training."),
 ) -> None:
-    """Run the pipeline end to end on generated data.
+    """Run the whole pipeline on a synthetic world.
 
-    Writes OUT/report.md with every table and figure.
+    Writes OUT/report.md with the segmentation and map tables and their pictures.
     """
     from rich.console import Console
 
+    from fewshot_seg.cli.progress import progress_bar
     from fewshot_seg.demo import run_demo
 
     console = Console(stderr=True)
-    report = run_demo(out, seed=seed, step=lambda text: console.print(f"[bold]demo:[/] {text}"))
+    options = DemoOptions(
+        images=images,
+        size=parse_size(size, "--size"),
+        epochs=epochs,
+        shots=tuple(shots),
+        seed=seed,
+    )
+    with progress_bar("demo") as advance:
+
+        def step(stage: int, stages: int, text: str) -> None:
+            advance(stage - 1, stages, text)
+            if not console.is_terminal:  # logs get one line per stage instead of a bar
+                console.print(f"demo [{stage}/{stages}]: {text}", highlight=False)
+
+        report = run_demo(out, options, step=step)
     echo_written(report)
 
 
