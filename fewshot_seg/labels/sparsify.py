@@ -175,6 +175,9 @@ def sparsify_label(
         plans.append([c, region, ys[ranked], xs[ranked], radius, 0, 0])
 
     used = 0
+    # The first discs share the budget evenly, so a tiny budget cannot be spent on the first
+    # classes before the last ones get their guaranteed label.
+    first_share = max(1, budget // max(1, len(plans)))
 
     def paint(plan: list, first: bool) -> bool:
         """Paint the plan's next seed; False when the class is done."""
@@ -193,7 +196,9 @@ def sparsify_label(
                 brush = disc(r)[y0 - y + r : y1 - y + r, x0 - x + r : x1 - x + r].astype(bool)
                 new = brush & region[y0:y1, x0:x1] & (sparse[y0:y1, x0:x1] == IGNORE_INDEX)
                 count = int(new.sum())
-                fits = used + count <= budget and (first or done + count <= quota[c])
+                fits = used + count <= budget and (
+                    count <= first_share if first else done + count <= quota[c]
+                )
                 if fits or r == 0 or not first:
                     break
                 r //= 2  # the guaranteed first disc shrinks until it fits the budget
