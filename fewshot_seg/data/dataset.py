@@ -204,8 +204,9 @@ class DatasetWriter:
 
     Example:
         >>> with DatasetWriter("out", DatasetInfo("toy", "offroad6")) as w:  # doctest: +SKIP
-        ...     w.write_label("a", label)
-        ...     w.add(id="a", image=w.copy_image("a", "a.jpg"), label="labels/a.png")
+        ...     image = w.image_relpath("a", ".jpg")
+        ...     shutil.copyfile("photo.jpg", w.root / image)
+        ...     w.add(id="a", image=image, label=w.write_label("a", label))
     """
 
     def __init__(
