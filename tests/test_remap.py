@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_one_line_error
+from conftest import assert_one_line_error, tree_digest
 from PIL import Image
 from test_ontology import RELLIS_TABLE, YAMAHA_TABLE
 
@@ -30,14 +29,6 @@ def palette_indices(path: Path) -> np.ndarray:
     im = Image.open(path)
     assert im.mode == "P"
     return np.asarray(im)
-
-
-def tree_digest(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 def no_leftovers(dst: Path) -> bool:

@@ -90,4 +90,3 @@ def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
     assert total["labelled_pct"] == pytest.approx(100 * labelled / pixels, abs=1e-3)
     for index, name in enumerate(CLASSES):
         assert total[f"{name}_pct"] == pytest.approx(100 * counts[index] / labelled, abs=1e-3)
-

@@ -3,22 +3,13 @@ rules, determinism, bad input."""
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_one_line_error
+from conftest import assert_one_line_error, tree_digest
 
 from fewshot_seg.data.dataset import read_dataset
-
-
-def digest(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +75,7 @@ def test_same_seed_same_bytes(tmp_path, cli):
     assert cli("synth", "dataset", tmp_path / "a", "--seed", "7", *args).code == 0
     assert cli("synth", "dataset", tmp_path / "b", "--seed", "7", *args).code == 0
     assert cli("synth", "dataset", tmp_path / "c", "--seed", "8", *args).code == 0
-    a, b, c = digest(tmp_path / "a"), digest(tmp_path / "b"), digest(tmp_path / "c")
+    a, b, c = tree_digest(tmp_path / "a"), tree_digest(tmp_path / "b"), tree_digest(tmp_path / "c")
     assert a == b
     assert not (tmp_path / "a" / "sparse").exists()
     images = [k for k in a if k.startswith("dense/images/")]

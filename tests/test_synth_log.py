@@ -3,7 +3,6 @@ determinism, and that the popup scenario separates range from Bayesian fusion.""
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 from pathlib import Path
@@ -13,15 +12,7 @@ import pandas as pd
 import pytest
 import yaml
 from conftest import SYNTH_SMALL as SMALL
-from conftest import assert_one_line_error
-
-
-def tree_digest(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
+from conftest import assert_one_line_error, tree_digest
 
 
 @pytest.fixture(scope="module")
