@@ -50,7 +50,9 @@ def evaluate(
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
-    """Score a checkpoint or saved probabilities: mIoU with the 0.5 confidence rule.
+    """Score a model or saved probabilities: mIoU at p >= 0.5.
+
+    The paper's rule: argmax counts only at probability >= the threshold.
 
     Writes metrics.json, per_class.csv, table.md, per_image.csv, confusion.png, samples/.
     """
@@ -99,7 +101,7 @@ def predict(
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps (half on CUDA)."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
-    """Segment images with a checkpoint: class PNGs, probabilities, overlays."""
+    """Segment images: class PNGs, probabilities, overlays."""
     from fewshot_seg.evaluate.predict import PredictOptions
     from fewshot_seg.evaluate.predict import predict as run_predict
 
@@ -123,7 +125,9 @@ def experiment(
     ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Only list the runs of the grid."),
 ) -> None:
-    """Run a grid of train + eval runs and write the paper's Table 1 and an mIoU plot.
+    """Train + eval a grid of runs: the paper's Table 1.
+
+    Writes Table 1 (Markdown, CSV) and a plot of mIoU against shots.
 
     Finished runs are kept: rerunning the command continues an interrupted grid.
     """
@@ -153,7 +157,10 @@ def export(
     opset: int = typer.Option(17, help="ONNX opset version."),
     check: bool = typer.Option(True, help="Compare with onnxruntime when it is installed."),
 ) -> None:
-    """Export a checkpoint to ONNX (dynamic height/width), checked against onnxruntime."""
+    """Export a checkpoint to ONNX (dynamic height/width).
+
+    Checked against onnxruntime where installed.
+    """
     from fewshot_seg.evaluate.export import export_onnx
 
     result = export_onnx(checkpoint, onnx, opset=opset, check=check)

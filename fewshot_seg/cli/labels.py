@@ -35,7 +35,10 @@ def ingest(
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
-    """Ingest sparse coarse labels from CVAT, COCO, LabelMe, Label Studio or mask PNGs."""
+    """Ingest labels from CVAT, COCO, LabelMe, Label Studio, PNGs.
+
+    Writes a dataset folder whose unlabelled pixels are 255.
+    """
     from fewshot_seg.labels.ingest import IngestOptions, ingest_export
 
     options = IngestOptions(
@@ -60,7 +63,7 @@ def sparsify(
     workers: int = typer.Option(0, help="Processes (0 = every core)."),
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
-    """Turn dense labels into sparse coarse ones by the paper's labelling rules."""
+    """Dense labels to sparse coarse ones (the paper's rules)."""
     from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
 
     options = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
@@ -75,7 +78,7 @@ def show(
     n: int = typer.Option(16, "--n", help="Number of samples (spread over the manifest)."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
-    """Overlay PNGs (label colours over the image) and one contact sheet, to check by eye."""
+    """Label overlays and a contact sheet, to check by eye."""
     from fewshot_seg.labels.show import show_dataset
 
     with progress_bar("show") as advance:

@@ -37,7 +37,10 @@ def map_log(
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
-    """Fuse a robot log into a semantic voxel map with range-based fusion."""
+    """Fuse a robot log into a semantic voxel map.
+
+    The paper's range-based fusion (the closest measurement wins) or a baseline.
+    """
     from fewshot_seg.mapping.run import MapOptions, build_map
 
     options = MapOptions(

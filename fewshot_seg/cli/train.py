@@ -85,7 +85,10 @@ def train(
         None, "--shots", min=1, metavar="N", help="N in-biome samples."
     ),
 ) -> None:
-    """Fine-tune Segmenter on sparse labels (few-shot compositions, torchrun multi-GPU)."""
+    """Fine-tune Segmenter on sparse labels.
+
+    Few-shot compositions, exact resume, multi-GPU through torchrun.
+    """
     from fewshot_seg.train import compose, load_train_config, train_run
 
     if resume:
