@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fewshot_seg.devices import select_device
 from fewshot_seg.errors import FewshotError
 
 T = TypeVar("T")
@@ -64,13 +65,6 @@ class InferenceOptions:
             raise FewshotError("--batch", f"must be >= 1, got {self.batch}")
 
 
-def resolve_device(name: str = "auto") -> torch.device:
-    """The device ``auto`` picks (cuda, mps, cpu) or the named one, as training does."""
-    from fewshot_seg.train.loop import select_device
-
-    return select_device(name)
-
-
 def window_boxes(height: int, width: int, window: int, stride: int) -> list[tuple[int, int]]:
     """Top-left corners of mmsegmentation's sliding windows over an image.
 
@@ -101,7 +95,7 @@ class Predictor:
     def __init__(self, model: torch.nn.Module, options: InferenceOptions | None = None) -> None:
         self.options = options or InferenceOptions()
         self.options.check()
-        self.device = resolve_device(self.options.device)
+        self.device = select_device(self.options.device)
         self.model = model.to(self.device).eval()
         config = getattr(model, "config", None)
         mean = getattr(config, "mean", (0.5, 0.5, 0.5))

@@ -76,14 +76,14 @@ class ModelSemantics(_CachedSource):
         max_dt_ns: int,
         device: str | None = None,
     ) -> None:
-        import torch
-
+        # Imported here: mapping precomputed semantics needs no torch.
+        from fewshot_seg.devices import select_device
         from fewshot_seg.model import load_model
 
         super().__init__(log.cameras, max_dt_ns)
         self.num_classes = num_classes
         self.checkpoint = Path(checkpoint)
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = select_device(device or "auto")
         self.half = self.device.type == "cuda"
         model = load_model(self.checkpoint).eval().to(self.device)
         self.model = model.half() if self.half else model

@@ -28,6 +28,7 @@ import torch
 import torch.distributed as dist
 
 from fewshot_seg.atomic import atomic_write_text
+from fewshot_seg.devices import select_device
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.metric import ConfusionMatrix
 from fewshot_seg.model.io import read_checkpoint_document, save_checkpoint
@@ -66,23 +67,6 @@ class TrainResult:
 
 
 # ----------------------------------------------------------------------------- environment
-
-
-def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
-    """``auto``: CUDA (this process's GPU), then Apple MPS, then CPU; or an explicit name."""
-    if name != "auto":
-        try:
-            device = torch.device(name)
-        except RuntimeError:
-            raise FewshotError("device", f"unknown device {name!r}") from None
-        if device.type == "cuda" and not torch.cuda.is_available():
-            raise FewshotError("device", "cuda requested but no CUDA device is available")
-        return device
-    if torch.cuda.is_available():
-        return torch.device("cuda", local_rank % torch.cuda.device_count())
-    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-        return torch.device("mps")
-    return torch.device("cpu")
 
 
 @dataclass
