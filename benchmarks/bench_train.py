@@ -22,10 +22,11 @@ import torch
 
 from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.data.images import write_rgb
+from fewshot_seg.devices import select_device
 from fewshot_seg.ontology import load_ontology
 from fewshot_seg.train import compose, load_train_config
 from fewshot_seg.train.data import normalise_batch, pad_collate
-from fewshot_seg.train.loop import Distributed, Trainer, select_device
+from fewshot_seg.train.loop import Distributed, Trainer
 from fewshot_seg.train.loss import weighted_cross_entropy
 from fewshot_seg.train.run_folder import RunFolder
 
