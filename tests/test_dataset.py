@@ -110,3 +110,13 @@ def test_label_values_outside_the_ontology_are_refused(tmp_path):
     dataset = read_dataset(root)
     with pytest.raises(FewshotError, match="a.png: label values 6"):
         dataset.read_label(dataset.samples()[0])
+
+
+def test_read_pair_refuses_a_label_of_another_size(tmp_path):
+    root = make(tmp_path / "ds")
+    dataset = read_dataset(root)
+    rgb, label = dataset.read_pair(dataset.samples()[0])
+    assert rgb.shape == (4, 5, 3) and label.shape == (4, 5)
+    write_rgb(root / "images" / "b.png", np.zeros((4, 6, 3), np.uint8))
+    with pytest.raises(FewshotError, match=r"b.png: label is 5x4, its image 6x4"):
+        dataset.read_pair(dataset.samples()[1])

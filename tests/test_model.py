@@ -66,6 +66,19 @@ def test_original_release_folder_and_variant(segmenter_fixture):
     assert len(model.decoder.blocks) == variant["net_kwargs"]["decoder"]["n_layers"]
 
 
+def mmseg_block_key(rest: str) -> str:
+    """A block parameter's name after ``blocks.N.``: ours -> mmsegmentation's."""
+    return (
+        rest.replace("norm1.", "ln1.")
+        .replace("norm2.", "ln2.")
+        .replace("attn.qkv.weight", "attn.attn.in_proj_weight")
+        .replace("attn.qkv.bias", "attn.attn.in_proj_bias")
+        .replace("attn.proj.", "attn.attn.out_proj.")
+        .replace("mlp.fc1.", "ffn.layers.0.0.")
+        .replace("mlp.fc2.", "ffn.layers.1.")
+    )
+
+
 def _to_mmseg(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Our names -> mmsegmentation's, written out independently of the importer."""
     out = {}
@@ -73,16 +86,7 @@ def _to_mmseg(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         parts = key.split(".")
         if parts[0] == "encoder":
             if parts[1] == "blocks":
-                rest = ".".join(parts[3:])
-                rest = (
-                    rest.replace("norm1.", "ln1.")
-                    .replace("norm2.", "ln2.")
-                    .replace("attn.qkv.weight", "attn.attn.in_proj_weight")
-                    .replace("attn.qkv.bias", "attn.attn.in_proj_bias")
-                    .replace("attn.proj.", "attn.attn.out_proj.")
-                    .replace("mlp.fc1.", "ffn.layers.0.0.")
-                    .replace("mlp.fc2.", "ffn.layers.1.")
-                )
+                rest = mmseg_block_key(".".join(parts[3:]))
                 out[f"backbone.layers.{parts[2]}.{rest}"] = value
             elif parts[1] == "patch_embed":
                 out[f"backbone.patch_embed.projection.{parts[-1]}"] = value
@@ -93,16 +97,7 @@ def _to_mmseg(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         else:
             name = parts[1]
             if name == "blocks":
-                rest = ".".join(parts[3:])
-                rest = (
-                    rest.replace("norm1.", "ln1.")
-                    .replace("norm2.", "ln2.")
-                    .replace("attn.qkv.weight", "attn.attn.in_proj_weight")
-                    .replace("attn.qkv.bias", "attn.attn.in_proj_bias")
-                    .replace("attn.proj.", "attn.attn.out_proj.")
-                    .replace("mlp.fc1.", "ffn.layers.0.0.")
-                    .replace("mlp.fc2.", "ffn.layers.1.")
-                )
+                rest = mmseg_block_key(".".join(parts[3:]))
                 out[f"decode_head.layers.{parts[2]}.{rest}"] = value
             elif name == "proj_dec":
                 out[f"decode_head.dec_proj.{parts[-1]}"] = value

@@ -119,6 +119,27 @@ class Dataset:
         check_label_values(label, self.ontology.num_classes, sample.label)
         return label
 
+    def read_pair(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) uint8 RGB image and (H, W) uint8 label of a sample, of equal size."""
+        from fewshot_seg.data.images import read_rgb
+
+        rgb = read_rgb(sample.image)
+        label = self.read_label(sample)
+        check_label_fits_image(label, rgb, sample.label or sample.image)
+        return rgb, label
+
+
+def check_label_fits_image(
+    label: np.ndarray, image: np.ndarray, where: str | os.PathLike[str]
+) -> None:
+    """Raise unless the (H, W) label and the (H, W, 3) image have the same size."""
+    if label.shape != image.shape[:2]:
+        raise FewshotError(
+            where,
+            f"label is {label.shape[1]}x{label.shape[0]}, its image "
+            f"{image.shape[1]}x{image.shape[0]}",
+        )
+
 
 def check_label_values(label: np.ndarray, num_classes: int, where: str | os.PathLike[str]) -> None:
     """Raise unless every value is a class index (< num_classes) or 255."""

@@ -141,7 +141,6 @@ def _stream_saved(
 def _stream_model(
     samples: list[Sample], dataset: Dataset, checkpoint: Path, options: EvalOptions
 ) -> Iterator[tuple[Sample, np.ndarray, torch.Tensor]]:
-    from fewshot_seg.data.images import read_rgb
     from fewshot_seg.model import load_model
 
     model = load_model(checkpoint)
@@ -150,14 +149,7 @@ def _stream_model(
     labels: dict[str, np.ndarray] = {}
 
     def read(sample: Sample) -> np.ndarray:
-        rgb = read_rgb(sample.image)
-        label = dataset.read_label(sample)
-        if label.shape != rgb.shape[:2]:
-            raise FewshotError(
-                sample.label,
-                f"label is {label.shape[1]}x{label.shape[0]}, its image "
-                f"{rgb.shape[1]}x{rgb.shape[0]}",
-            )
+        rgb, label = dataset.read_pair(sample)
         labels[sample.id] = label
         return rgb
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from fewshot_seg.atomic import atomic_directory
 from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_rgb, write_rgb
+from fewshot_seg.data.images import write_rgb
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.figures import class_swatches, legend_strip
 from fewshot_seg.ontology import IGNORE_INDEX, Ontology
@@ -119,14 +119,7 @@ def show_dataset(
     with atomic_directory(out, overwrite=overwrite) as root:
         for done, i in enumerate(picks, 1):
             sample = samples[int(i)]
-            rgb = read_rgb(sample.image)
-            label = data.read_label(sample)
-            if label.shape != rgb.shape[:2]:
-                raise FewshotError(
-                    sample.label,
-                    f"label is {label.shape[1]}x{label.shape[0]} but its image "
-                    f"{sample.image.name} is {rgb.shape[1]}x{rgb.shape[0]}",
-                )
+            rgb, label = data.read_pair(sample)
             picture = overlay(rgb, label, data.ontology)
             write_rgb(Path(root) / f"{sample.id}.png", picture)
             share = float((label != IGNORE_INDEX).mean()) * 100

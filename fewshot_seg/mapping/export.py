@@ -71,6 +71,20 @@ def class_colors(cls: np.ndarray, ontology: Ontology) -> np.ndarray:
     return lut[np.where(cls >= 0, cls, len(ontology.colors))]
 
 
+# One vertex of map.ply: the voxel centre, its class colour and its class index.
+_PLY_VERTEX = np.dtype(
+    [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("red", "u1"),
+        ("green", "u1"),
+        ("blue", "u1"),
+        ("class", "<i2"),
+    ]
+)
+
+
 def write_ply(
     path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
 ) -> None:
@@ -78,18 +92,7 @@ def write_ply(
     short (-1 = no semantics)."""
     centres = np.asarray(centres, dtype=np.float32)
     colors = class_colors(cls, ontology)
-    vertex = np.empty(
-        len(centres),
-        dtype=[
-            ("x", "<f4"),
-            ("y", "<f4"),
-            ("z", "<f4"),
-            ("red", "u1"),
-            ("green", "u1"),
-            ("blue", "u1"),
-            ("class", "<i2"),
-        ],
-    )
+    vertex = np.empty(len(centres), dtype=_PLY_VERTEX)
     vertex["x"], vertex["y"], vertex["z"] = centres.T
     vertex["red"], vertex["green"], vertex["blue"] = colors.T
     vertex["class"] = cls
@@ -109,16 +112,7 @@ def read_ply_vertices(path: str | os.PathLike[str]) -> np.ndarray:
     """Read back a PLY written by :func:`write_ply` (structured array of vertices)."""
     data = Path(path).read_bytes()
     end = data.index(b"end_header\n") + len(b"end_header\n")
-    dtype = [
-        ("x", "<f4"),
-        ("y", "<f4"),
-        ("z", "<f4"),
-        ("red", "u1"),
-        ("green", "u1"),
-        ("blue", "u1"),
-        ("class", "<i2"),
-    ]
-    return np.frombuffer(data[end:], dtype=dtype)
+    return np.frombuffer(data[end:], dtype=_PLY_VERTEX)
 
 
 def bev_image(

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import torch
 
-from fewshot_seg.data.dataset import check_label_values
+from fewshot_seg.data.dataset import check_label_fits_image, check_label_values
 from fewshot_seg.data.images import read_label, read_rgb
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import IGNORE_INDEX
@@ -147,12 +147,7 @@ class SegmentationSamples(torch.utils.data.Dataset):
         label = _read_index_png(self.labels[index])
         if label.dtype != np.uint8:
             raise FewshotError(self.labels[index], "label PNG must be 8-bit")
-        if label.shape != image.shape[:2]:
-            raise FewshotError(
-                self.labels[index],
-                f"label is {label.shape[1]}x{label.shape[0]}, its image "
-                f"{image.shape[1]}x{image.shape[0]}",
-            )
+        check_label_fits_image(label, image, self.labels[index])
         check_label_values(label, self.num_classes, self.labels[index])
         size = image.nbytes + label.nbytes
         if self._cached + size <= self.cache_bytes:
