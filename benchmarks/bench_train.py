@@ -1,7 +1,13 @@
 """Training throughput: the full step (reading, augmentation, batching, normalisation, forward,
 backward, SGD) against a bare forward + backward + SGD step of the same model on a pre-made
 batch, in the same run. The ratio says how much of the step the data pipeline costs
-(DataLoader workers should hide it: target >= 0.90).
+(target >= 0.90). The loader runs as training configures it (``workers: auto``: on a CPU
+whose cores the step's threads use, that is loading in the training process); without
+--quick, 2 DataLoader workers are measured as well.
+
+The full epoch and the bare steps alternate, one round each at a time; the reported ratio is
+the median over rounds of full / bare, so that the load of other processes, which comes and
+goes on a shared machine, affects both sides of each ratio alike.
 
     python benchmarks/bench_train.py [--quick] [--device cpu|cuda]
 
@@ -13,8 +19,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,15 +57,26 @@ def write_dataset(root: Path, n: int, size: int) -> Path:
     return root
 
 
+@dataclass
+class Measured:
+    """Images/s per round of the full epoch and of as many bare steps, and of the loader."""
+
+    full: list[float]
+    bare: list[float]
+    data_only: float
+    workers: int
+
+    @property
+    def ratio(self) -> float:
+        """Median over rounds of full / bare (each pair measured back to back)."""
+        return statistics.median(f / b for f, b in zip(self.full, self.bare, strict=True))
+
+
 def measure(
     config_name: str, overrides: list[str], n: int, size: int, device: str, rounds: int
-) -> tuple[float, float, float]:
-    """(full, bare, data-pipeline-only) images/s of one config on a generated dataset.
-
-    The two are measured in alternation, ``rounds`` times each (one epoch of the full loop,
-    then as many bare steps), and the best of each is kept: on a shared machine the load of
-    other processes comes and goes, and interleaving exposes both to the same conditions.
-    """
+) -> Measured:
+    """Full and bare images/s of one config on a generated dataset, ``rounds`` times each in
+    alternation (one epoch of the full loop, then as many bare steps)."""
     with tempfile.TemporaryDirectory() as tmp:
         data = write_dataset(Path(tmp) / "data", n, size)
         config = load_train_config(config_name, overrides)
@@ -113,12 +132,12 @@ def measure(
                 bare_step()
             sync()
             bare.append(steps * trainer.micro_batch / (time.perf_counter() - started))
-        return max(full), max(bare), data_only
+        return Measured(full, bare, data_only, trainer.workers)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="tiny model only, a few seconds")
+    parser.add_argument("--quick", action="store_true", help="tiny model only, about a minute")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")
     args = parser.parse_args()
@@ -131,7 +150,6 @@ def main() -> None:
     overrides = [
         "epochs=100",  # the schedule's length; the benchmark runs a few epochs of it
         "batch_size=8",
-        "workers=2",
         f"augment.scale=[{size},{size}]",
         "augment.ratio_range=[0.75,1.25]",
         f"augment.crop=[{crop},{crop}]",
@@ -139,30 +157,35 @@ def main() -> None:
         f"device={args.device}",
     ]
     n = 32 if args.quick else 128
-    full, bare, data = measure(
-        "tiny", overrides, n, size, args.device, rounds=5 if args.quick else 8
-    )
+    rounds = 15 if args.quick else 8
+    tiny = measure("tiny", overrides + ["workers=auto"], n, size, args.device, rounds)
     result = {
         "name": "train",
         "model": "segmenter_tiny",
         "crop": crop,
         "batch": 8,
-        "workers": 2,
+        "workers": tiny.workers,
         "torch_threads": torch.get_num_threads(),
         "device": str(select_device(args.device)),
-        "images_per_s": round(full, 2),
-        "bare_images_per_s": round(bare, 2),
-        "data_pipeline_images_per_s": round(data, 2),
-        "ratio_vs_bare_step": round(full / bare, 3),
+        "rounds": rounds,
+        "images_per_s": round(statistics.median(tiny.full), 2),
+        "bare_images_per_s": round(statistics.median(tiny.bare), 2),
+        "data_pipeline_images_per_s": round(tiny.data_only, 2),
+        "ratio_vs_bare_step": round(tiny.ratio, 3),
+        "ratio_best_vs_best": round(max(tiny.full) / max(tiny.bare), 3),
     }
     print(
-        f"tiny: full step {full:.1f} img/s, bare step {bare:.1f} img/s, ratio {full / bare:.3f}"
-        f" (data pipeline alone {data:.1f} img/s)"
+        f"tiny, {tiny.workers} workers: full step {result['images_per_s']} img/s, bare step"
+        f" {result['bare_images_per_s']} img/s, ratio {tiny.ratio:.3f}"
+        f" (data pipeline alone {tiny.data_only:.1f} img/s)"
     )
     if not args.quick:
+        two = measure("tiny", overrides + ["workers=2"], n, size, args.device, rounds)
+        result["ratio_vs_bare_step_2_workers"] = round(two.ratio, 3)
+        print(f"tiny, 2 workers: ratio {two.ratio:.3f}")
         vit = [
             "batch_size=2",
-            "workers=2",
+            "workers=auto",
             "augment.scale=[640,640]",
             "augment.ratio_range=[0.9,1.1]",
             "augment.crop=[512,512]",
@@ -170,10 +193,10 @@ def main() -> None:
             "model.pretrained=false",
             f"device={args.device}",
         ]
-        vit_full, vit_bare, _ = measure("paper", vit, 4, 600, args.device, rounds=1)
-        result["vit_s16_512_images_per_s"] = round(vit_full, 3)
-        result["vit_s16_512_bare_images_per_s"] = round(vit_bare, 3)
-        print(f"ViT-S/16 512x512: full {vit_full:.2f} img/s, bare {vit_bare:.2f} img/s")
+        big = measure("paper", vit, 4, 600, args.device, rounds=1)
+        result["vit_s16_512_images_per_s"] = round(big.full[0], 3)
+        result["vit_s16_512_bare_images_per_s"] = round(big.bare[0], 3)
+        print(f"ViT-S/16 512x512: full {big.full[0]:.2f} img/s, bare {big.bare[0]:.2f} img/s")
     print(json.dumps(result))
 
 

@@ -129,11 +129,36 @@ def test_pad_collate_and_normalise():
     a = (torch.full((4, 5, 3), 255, dtype=torch.uint8), torch.zeros((4, 5), dtype=torch.uint8))
     b = (torch.full((6, 3, 3), 255, dtype=torch.uint8), torch.ones((6, 3), dtype=torch.uint8))
     images, labels, sizes = pad_collate([a, b])
-    assert images.shape == (2, 3, 6, 5) and labels.shape == (2, 6, 5) and images.is_contiguous()
+    assert images.shape == (2, 3, 6, 5) and labels.shape == (2, 6, 5)
+    assert sizes.tolist() == [[4, 5], [6, 3]]
     assert (labels[0, 4:] == IGNORE_INDEX).all() and (labels[1, :, 3:] == IGNORE_INDEX).all()
     x = normalise_batch(images, sizes, (0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
+    assert x.is_contiguous() and x.dtype == torch.float32
     assert torch.allclose(x[0, :, :4, :5], torch.ones(3, 4, 5))  # (1 - 0.5) / 0.5
     assert (x[0, :, 4:] == 0).all() and (x[1, :, :, 3:] == 0).all()  # padding is 0
+
+
+def test_pad_collate_same_size_keeps_channels_and_pixels():
+    from fewshot_seg.train.data import normalise_batch, pad_collate
+
+    rng = np.random.default_rng(0)
+    pairs = [
+        (
+            torch.from_numpy(rng.integers(0, 256, (7, 9, 3), dtype=np.uint8)),
+            torch.from_numpy(rng.integers(0, 6, (7, 9), dtype=np.uint8)),
+        )
+        for _ in range(3)
+    ]
+    images, labels, sizes = pad_collate(pairs)
+    assert images.shape == (3, 3, 7, 9) and sizes.tolist() == [[7, 9]] * 3
+    for i, (image, label) in enumerate(pairs):
+        assert torch.equal(images[i], image.permute(2, 0, 1))
+        assert torch.equal(labels[i], label)
+    mean, std = (0.2, 0.4, 0.6), (0.1, 0.2, 0.3)
+    x = normalise_batch(images, sizes, mean, std)
+    expected = torch.stack([image.permute(2, 0, 1).float() / 255 for image, _ in pairs])
+    expected = (expected - torch.tensor(mean).view(1, 3, 1, 1)) / torch.tensor(std).view(1, 3, 1, 1)
+    assert x.is_contiguous() and torch.allclose(x, expected, atol=1e-5)
 
 
 # --------------------------------------------------------------------------- weights, loss
@@ -215,3 +240,29 @@ def test_palette_label_pngs_read_as_indices(tmp_path):
 
     write_label(tmp_path / "l.png", values)
     assert np.array_equal(_read_index_png(tmp_path / "l.png"), values)
+
+
+def test_resolve_workers_uses_the_cores_the_step_leaves_free(monkeypatch):
+    from fewshot_seg.train.data import resolve_workers
+
+    cpu, gpu = torch.device("cpu"), torch.device("cuda", 0)
+    monkeypatch.setattr("os.sched_getaffinity", lambda _: set(range(8)), raising=False)
+    monkeypatch.delenv("LOCAL_WORLD_SIZE", raising=False)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 8)
+    assert resolve_workers("auto", cpu) == 0  # the step's threads take every core
+    assert resolve_workers(3, cpu) == 3  # a number is kept as given
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 6)
+    assert resolve_workers("auto", cpu) == 2
+    assert resolve_workers("auto", gpu) == 7
+    monkeypatch.setenv("LOCAL_WORLD_SIZE", "4")  # 4 processes share the 8 cores
+    assert resolve_workers("auto", gpu) == 1
+
+
+def test_bad_workers_setting_is_a_config_error():
+    from fewshot_seg.errors import FewshotError
+    from fewshot_seg.train import load_train_config
+
+    assert load_train_config("paper").workers == "auto"
+    for bad in ("workers=some", "workers=-1", "workers=1.5"):
+        with pytest.raises(FewshotError, match="workers"):
+            load_train_config("tiny", [bad])

@@ -23,7 +23,7 @@ validation:
   threshold: 0.5
   scale: null           # (width, height) to resize validation images to; null = as stored
 in_biome_val_fraction: 0.2
-workers: 4
+workers: auto           # DataLoader workers; auto = the cores the step leaves free
 cache_mb: 1024          # decoded training samples kept in memory, per process
 seed: 0
 device: auto            # auto = cuda, then mps, then cpu

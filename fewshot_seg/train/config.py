@@ -82,6 +82,14 @@ def _class_weights(value: Any) -> Any:
     raise ValueError("expected median_frequency, none, a list of weights or {class: weight}")
 
 
+def _workers(value: Any) -> int | str:
+    if value == "auto":
+        return "auto"
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError("expected auto or a number of DataLoader workers >= 0")
+    return value
+
+
 def _conv(function) -> Any:
     return {"conv": function}
 
@@ -143,7 +151,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     in_biome_val_fraction: float = field(default=0.2, metadata=_conv(_probability))
-    workers: int = field(default=4, metadata=_conv(lambda v: int(_non_negative(v))))
+    workers: int | str = field(default="auto", metadata=_conv(_workers))
     cache_mb: int = field(default=1024, metadata=_conv(lambda v: int(_non_negative(v))))
     seed: int = field(default=0, metadata=_conv(int))
     device: str = field(default="auto", metadata=_conv(str))

@@ -13,6 +13,7 @@ an interrupted one exactly. The sampler therefore yields ``(epoch, index)`` keys
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -222,19 +223,24 @@ def pad_collate(
         images (B, 3, H, W) uint8 (padding 0), labels (B, H, W) uint8 (padding 255) and
         sizes (B, 2) int64 (height, width) of each sample's real extent: the padding is set
         to 0 after normalisation, as the original pads normalised images with zeros.
+        ``images`` is a channels-first *view* of channels-last memory: the one transposing
+        copy is left to :func:`normalise_batch`, which makes it while converting to float.
     """
     height = max(label.shape[0] for _, label in batch)
     width = max(label.shape[1] for _, label in batch)
-    images = torch.zeros((len(batch), height, width, 3), dtype=torch.uint8)
-    labels = torch.full((len(batch), height, width), IGNORE_INDEX, dtype=torch.uint8)
-    sizes = torch.zeros((len(batch), 2), dtype=torch.int64)
-    for i, (image, label) in enumerate(batch):
-        h, w = label.shape
-        images[i, :h, :w] = image
-        labels[i, :h, :w] = label
-        sizes[i, 0], sizes[i, 1] = h, w
-    # One transpose of the whole batch (cheap) instead of one per sample (slow).
-    return images.permute(0, 3, 1, 2).contiguous(), labels, sizes
+    sizes = torch.tensor([label.shape for _, label in batch], dtype=torch.int64).view(-1, 2)
+    if bool((sizes == torch.tensor([height, width])).all()):
+        # Fixed-size crops (the usual training case): one stack, no padding.
+        images = torch.stack([image for image, _ in batch])
+        labels = torch.stack([label for _, label in batch])
+    else:
+        images = torch.zeros((len(batch), height, width, 3), dtype=torch.uint8)
+        labels = torch.full((len(batch), height, width), IGNORE_INDEX, dtype=torch.uint8)
+        for i, (image, label) in enumerate(batch):
+            h, w = label.shape
+            images[i, :h, :w] = image
+            labels[i, :h, :w] = label
+    return images.permute(0, 3, 1, 2), labels, sizes
 
 
 def normalise_batch(
@@ -243,19 +249,46 @@ def normalise_batch(
     mean: Sequence[float],
     std: Sequence[float],
 ) -> torch.Tensor:
-    """(B, 3, H, W) uint8 -> float32 ``(x / 255 - mean) / std``, padding set to 0.
+    """(B, 3, H, W) uint8 -> contiguous float32 ``(x / 255 - mean) / std``, padding set to 0.
 
-    Done on the training device, so that workers move uint8 (4x less than float).
+    Done on the training device, so that workers move uint8 (4x less than float). One
+    converting copy and one fused multiply-add per batch: on a CPU this runs in the step's
+    own thread, where every millisecond is a millisecond less of training.
     """
-    mean_t = torch.tensor(mean, device=images.device, dtype=torch.float32).view(1, 3, 1, 1)
-    std_t = torch.tensor(std, device=images.device, dtype=torch.float32).view(1, 3, 1, 1)
-    x = (images.float() / 255.0 - mean_t) / std_t
-    height, width = x.shape[2], x.shape[3]
-    rows = torch.arange(height, device=x.device).view(1, height, 1)
-    cols = torch.arange(width, device=x.device).view(1, 1, width)
+    batch, _, height, width = images.shape
+    x = torch.empty((batch, 3, height, width), dtype=torch.float32, device=images.device)
+    x.copy_(images)
+    std_t = torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1)
+    mean_t = torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1)
+    scale = (1.0 / (255.0 * std_t)).to(x.device)
+    offset = (-mean_t / std_t).to(x.device)
+    x.mul_(scale).add_(offset)
     sizes = sizes.to(x.device)
-    inside = (rows < sizes[:, 0].view(-1, 1, 1)) & (cols < sizes[:, 1].view(-1, 1, 1))
-    return x * inside.unsqueeze(1)
+    if bool((sizes[:, 0] < height).any() or (sizes[:, 1] < width).any()):
+        rows = torch.arange(height, device=x.device).view(1, height, 1)
+        cols = torch.arange(width, device=x.device).view(1, 1, width)
+        inside = (rows < sizes[:, 0].view(-1, 1, 1)) & (cols < sizes[:, 1].view(-1, 1, 1))
+        x.mul_(inside.unsqueeze(1))
+    return x
+
+
+def resolve_workers(setting: int | str, device: torch.device) -> int:
+    """The number of DataLoader workers for ``workers: auto`` (an int is kept as given).
+
+    Workers only speed training up when they run on cores the step leaves free. On a CPU the
+    step's own threads (``torch.get_num_threads()``) take the cores: workers there compete
+    with the forward/backward pass, and on a machine with no spare core loading in the
+    training process is faster (``benchmarks/bench_train.py`` measures both). With an
+    accelerator the process mostly waits for the device, so all cores but one are spare.
+    Under torchrun the cores are shared by the ``LOCAL_WORLD_SIZE`` processes of a node.
+    """
+    if setting != "auto":
+        return int(setting)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    per_process = max(1, (cores or 1) // int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    if device.type == "cpu":
+        return max(0, min(4, per_process - torch.get_num_threads()))
+    return max(0, min(8, per_process - 1))
 
 
 def worker_init(_: int) -> None:

@@ -47,6 +47,7 @@ from fewshot_seg.train.data import (
     SegmentationSamples,
     normalise_batch,
     pad_collate,
+    resolve_workers,
     worker_init,
 )
 from fewshot_seg.train.loss import weighted_cross_entropy
@@ -307,6 +308,7 @@ class Trainer:
         self.steps_per_epoch = math.ceil(micro_steps / config.accumulate)
         self.total_steps = self.steps_per_epoch * config.epochs
         self._prefetched: tuple[int, Any] | None = None
+        self.workers = resolve_workers(config.workers, device)
         self.start_epoch, self.iteration = 0, 0
         self.best_miou: float | None = None
         self.rows: list[dict[str, Any]] = []
@@ -366,7 +368,7 @@ class Trainer:
     # -------------------------------------------------------------- loop
 
     def loader(self) -> torch.utils.data.DataLoader:
-        workers = self.config.workers
+        workers = self.workers
         return torch.utils.data.DataLoader(
             self.train_set,
             batch_size=self.micro_batch,
