@@ -92,6 +92,23 @@ def popup_log(tmp_path_factory) -> Path:
     return out
 
 
+SURVEY_BIOMES = ("desert", "forest")  # (seen, novel)
+
+
+@pytest.fixture(scope="session")
+def survey_log(tmp_path_factory) -> Path:
+    """A small synthetic `survey` log, made once: two desert popups (a reverse each, an
+    intervention in the first) then a forest drive (the novel segment)."""
+    out = tmp_path_factory.mktemp("survey") / "log"
+    seen, novel = SURVEY_BIOMES
+    result = run_cli(
+        "synth", "log", out, "--scenario", "survey", "--biome", seen, "--novel-biome", novel,
+        "--seed", "0", "--rate", "2.5", *SYNTH_SMALL,
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    return out
+
+
 @dataclass
 class CliResult:
     code: int

@@ -222,8 +222,14 @@ def write_bag(log_path: Path, bag: Path, ros1: bool) -> Path:
                     b.info(stamp, f"{name}_optical", cam),
                 )
             )
-    messages.sort(key=lambda m: m[2])
-    if ros1:
+    return write_messages(bag, messages, b)
+
+
+def write_messages(bag: Path, messages: list[tuple], b: BagBuilder) -> Path:
+    """Write (topic, msgtype, stamp_ns, msg) messages, in time order, as a ROS 1 bag or a
+    ROS 2 bag folder (as ``b`` was built for)."""
+    messages = sorted(messages, key=lambda m: m[2])
+    if b.ros1:
         from rosbags.rosbag1 import Writer
 
         writer = Writer(bag)
@@ -236,8 +242,8 @@ def write_bag(log_path: Path, bag: Path, ros1: bool) -> Path:
         for topic, msgtype, stamp, msg in messages:
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, msgtype, typestore=b.ts)
-            data = b.ts.serialize_ros1(msg, msgtype) if ros1 else b.ts.serialize_cdr(msg, msgtype)
-            writer.write(connections[topic], stamp, data)
+            serialize = b.ts.serialize_ros1 if b.ros1 else b.ts.serialize_cdr
+            writer.write(connections[topic], stamp, serialize(msg, msgtype))
     return bag
 
 

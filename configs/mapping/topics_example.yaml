@@ -14,3 +14,12 @@ cameras:
   front:
     image: /camera/front/image_raw         # sensor_msgs/Image or CompressedImage
     info: /camera/front/camera_info        # sensor_msgs/CameraInfo (K, plumb_bob D)
+# Optional: events, each written to events/<name>.csv (a stamp_ns column) of the log.
+# Every message on the topic is an event at its header stamp (the bag's receive time when the
+# message has no header); a std_msgs/Bool counts only on its rising edges (data true after
+# false, or first message true), so a flag published at a rate gives one event per take-over.
+# `fewshot select LOG` reads events/interventions.csv as the `intervention` signal. A named
+# topic must be in the bags, so this stays commented out until your bags have it.
+# events:
+#   interventions: {topic: /autonomy/intervention}   # e.g. std_msgs/Bool "autonomy disengaged"
+#   estops: {topic: /estop}                          # any message type

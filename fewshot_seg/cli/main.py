@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from fewshot_seg.cli import data, demo, evaluate, labels, mapping, synth, train
+from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
 from fewshot_seg.errors import FewshotError
 
 app = typer.Typer(
@@ -36,7 +36,7 @@ def _global(
 
 
 # Registration order is the order of `fewshot --help`: the pipeline from labels to maps.
-for module in (labels, data, train, evaluate, mapping):
+for module in (labels, data, train, evaluate, mapping, select):
     module.register(app)
 app.add_typer(
     synth.app, name="synth", help="Generate a synthetic multi-biome world with ground truth."

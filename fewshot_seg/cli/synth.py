@@ -8,6 +8,7 @@ import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
+from fewshot_seg.errors import FewshotError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
@@ -40,9 +41,18 @@ def dataset(
 def log(
     out: Path = typer.Argument(..., metavar="OUT", help="Log folder to create."),
     scenario: str = typer.Option(
-        "drive", "--scenario", metavar="drive|popup|overhang|water", help="What happens."
+        "drive",
+        "--scenario",
+        metavar="drive|popup|overhang|water|survey",
+        help="What happens (survey: two popups in --biome, then a drive in --novel-biome).",
     ),
     biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
+    novel_biome: str | None = typer.Option(
+        None,
+        "--novel-biome",
+        metavar=_BIOMES,
+        help="survey only: the biome of its last segment (one the checkpoint never saw).",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
     size: str = typer.Option("320x240", "--size", metavar="WxH", help="Camera image size."),
     rate: float = typer.Option(5.0, "--rate", help="Scans (and camera frames) per second."),
@@ -59,6 +69,20 @@ def log(
         azimuth_steps=azimuth_steps,
         voxel_size=voxel_size,
     )
+    if scenario == "survey":
+        from fewshot_seg.synth.survey import write_survey_log
+
+        if novel_biome is None:
+            raise FewshotError("--novel-biome", "--scenario survey needs a novel biome")
+        with progress_bar("synth survey") as advance:
+            meta = write_survey_log(out, biome, novel_biome, seed, options, overwrite, advance)
+        echo_written(
+            f"{out} ({meta['scans']} scans, {len(meta['segments'])} segments, "
+            f"{len(meta['reverses'])} reverses, {len(meta['interventions'])} interventions)"
+        )
+        return
+    if novel_biome is not None:
+        raise FewshotError("--novel-biome", "only for --scenario survey")
     with progress_bar(f"synth {scenario}") as advance:
         meta = write_synth_log(out, scenario, biome, seed, options, overwrite, advance)
     echo_written(

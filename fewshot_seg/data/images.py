@@ -109,16 +109,20 @@ def colors_to_ids(
     return ids.astype(np.uint8 if ids.max() < 256 else np.uint16)
 
 
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)
+
+
 def read_rgb(path: str | os.PathLike[str]) -> np.ndarray:
     """An image as (H, W, 3) uint8 RGB."""
     if not Path(path).is_file():
         raise FewshotError(path, "no such file")
     data = np.fromfile(path, dtype=np.uint8)
     with warnings.catch_warnings():
-        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if bgr is None:
+        # OpenCV >= 4.10 decodes straight to RGB (one pass less); older ones give BGR.
+        rgb = cv2.imdecode(data, _IMREAD_RGB or cv2.IMREAD_COLOR) if data.size else None
+    if rgb is None:
         raise FewshotError(path, "not a readable image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return rgb if _IMREAD_RGB else cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB)
 
 
 def encode_label_png(label: np.ndarray) -> bytes:

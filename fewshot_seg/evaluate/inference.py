@@ -150,6 +150,30 @@ class Predictor:
             out = F.interpolate(out, size=size, mode="bilinear", align_corners=False)
         return out
 
+    @torch.inference_mode()
+    def logits_and_embeddings(
+        self, images: torch.Tensor, size: tuple[int, int] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`logits` and the model's (B, D) image embeddings from the same forward pass
+        (``Segmenter.forward_with_embedding``; whole-image mode only: a sliding window has
+        one embedding per window)."""
+        if self.options.mode != "whole":
+            raise FewshotError("--mode", "image embeddings need whole-image inference")
+        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
+        with self._autocast():
+            out, embedding = self.model.forward_with_embedding(x)
+        out = out.float()
+        if size is not None and tuple(out.shape[2:]) != tuple(size):
+            out = F.interpolate(out, size=size, mode="bilinear", align_corners=False)
+        return out, embedding.float()
+
+    @torch.inference_mode()
+    def embeddings(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, D) image embeddings from the encoder alone (``Segmenter.embed``)."""
+        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
+        with self._autocast():
+            return self.model.embed(x).float()
+
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
         """mmsegmentation's slide inference: logits averaged over overlapping windows."""
         batch, _, height, width = x.shape

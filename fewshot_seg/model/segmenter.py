@@ -345,6 +345,21 @@ class Segmenter(nn.Module):
         Returns:
             (B, n_cls, H, W) logits.
         """
+        return self.forward_with_embedding(x)[0]
+
+    def forward_with_embedding(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits and an image embedding from one pass.
+
+        The embedding is the mean of the encoder's patch tokens (after its final norm): what
+        the decoder sees, so images the model finds alike lie close (``fewshot select`` ranks
+        frames unlike the training images by it).
+
+        Args:
+            x: (B, 3, H, W) float images, normalised with ``config.mean`` / ``config.std``.
+
+        Returns:
+            (B, n_cls, H, W) logits and (B, D) float embeddings.
+        """
         height, width = x.shape[2], x.shape[3]
         pad_h = (-height) % self.patch_size[0]
         pad_w = (-width) % self.patch_size[1]
@@ -353,7 +368,15 @@ class Segmenter(nn.Module):
         tokens, grid = self.encode(x)
         masks = self.decoder(tokens, grid)
         masks = F.interpolate(masks, size=x.shape[2:], mode="bilinear", align_corners=False)
-        return masks[:, :, :height, :width]
+        return masks[:, :, :height, :width], tokens.mean(dim=1)
+
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """The (B, D) embedding of :meth:`forward_with_embedding`, from the encoder alone."""
+        pad_h = (-x.shape[2]) % self.patch_size[0]
+        pad_w = (-x.shape[3]) % self.patch_size[1]
+        if pad_h or pad_w:
+            x = F.pad(x, (0, pad_w, 0, pad_h), value=0.0)
+        return self.encode(x)[0].mean(dim=1)
 
 
 def build_model(config: SegmenterConfig | dict[str, Any]) -> Segmenter:

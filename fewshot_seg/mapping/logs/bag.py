@@ -14,6 +14,10 @@ YAML names what to read (see ``configs/mapping/topics_example.yaml``):
   messages' ``frame_id``; a lidar or camera entry may instead give ``T_vehicle_<kind>``.
 - ``pose: {odometry: TOPIC}`` (nav_msgs/Odometry) or ``pose: {tf: TOPIC, parent: odom}``
   (the ``parent -> vehicle_frame`` transforms on /tf): the vehicle pose.
+- ``events: {name: {topic}}`` (optional): every message on the topic is an event at its header
+  stamp (the bag's receive time for a message without a header); a std_msgs/Bool counts only
+  on its rising edges (``data`` true after false or nothing), as an autonomy-disengaged flag
+  is published at a rate. Written to ``events/<name>.csv`` (e.g. ``interventions``).
 """
 
 from __future__ import annotations
@@ -35,11 +39,12 @@ from fewshot_seg.mapping.geometry import (
     quaternion_from_transform,
     transform_from_quaternion,
 )
-from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter
+from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter, check_event_name
 
 # sensor_msgs/PointField datatype -> numpy type.
 POINT_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 IMAGE_CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
+BOOL_TYPE = "std_msgs/msg/Bool"
 
 
 def stamp_ns(header: Any) -> int:
@@ -167,6 +172,7 @@ class TopicsConfig:
     cameras: dict[str, dict]
     pose: dict
     tf_static: str = "/tf_static"
+    events: dict[str, str] = field(default_factory=dict)  # event name -> topic
     path: str = ""
     topics: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (kind, name)
 
@@ -212,7 +218,29 @@ def read_topics(path: str | os.PathLike[str]) -> TopicsConfig:
     else:
         cfg.topics[pose["tf"]] = ("tf", "")
     cfg.topics.setdefault(cfg.tf_static, ("tf_static", ""))
+    events = data.get("events") or {}
+    if not isinstance(events, dict):
+        raise FewshotError(where, "'events' must map names to {topic: ...}")
+    for name, entry in events.items():
+        check_event_name(str(name), where)
+        if not isinstance(entry, dict) or not isinstance(entry.get("topic"), str):
+            raise FewshotError(where, f"event {name}: needs 'topic'")
+        if entry["topic"] in cfg.topics:
+            kind, other = cfg.topics[entry["topic"]]
+            raise FewshotError(
+                where, f"event {name}: topic {entry['topic']} is already the {kind} {other}".strip()
+            )
+        cfg.topics[entry["topic"]] = ("event", str(name))
+        cfg.events[str(name)] = entry["topic"]
     return cfg
+
+
+def event_stamp(msg: Any, received_ns: int) -> int:
+    """When an event message happened: its header stamp, else the bag's receive time (ns)."""
+    header = getattr(msg, "header", None)
+    if header is not None and hasattr(header, "stamp"):
+        return stamp_ns(header)
+    return int(received_ns)
 
 
 def convert_bags(
@@ -254,8 +282,10 @@ def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: 
     sensors = {("lidar", n): _Sensor() for n in cfg.lidars}
     sensors.update({("camera", n): _Sensor() for n in cfg.cameras})
     poses: list[tuple[int, np.ndarray, str]] = []
+    events: dict[str, list[int]] = {name: [] for name in cfg.events}
+    flag: dict[str, bool] = {}  # last value of each Bool event topic (rising edges)
     with LogWriter(dst, overwrite=overwrite) as log:
-        for connection, _, raw in reader.messages(connections=connections):
+        for connection, received, raw in reader.messages(connections=connections):
             kind, name = cfg.topics[connection.topic]
             try:
                 msg = reader.deserialize(raw, connection.msgtype)
@@ -303,6 +333,13 @@ def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: 
                     if sensor.info is None:
                         sensor.info = camera_info(msg, cfg.path, name)
                         sensor.frame_id = sensor.frame_id or msg.header.frame_id
+                elif kind == "event":
+                    if connection.msgtype == BOOL_TYPE:
+                        value, before = bool(msg.data), flag.get(name, False)
+                        flag[name] = value
+                        if not value or before:
+                            continue
+                    events[name].append(event_stamp(msg, received))
             except (ValueError, AttributeError) as exc:
                 raise FewshotError(bags[0], f"{connection.topic}: {exc}") from None
         log.calibration = _calibration(cfg, tree, sensors)
@@ -316,9 +353,17 @@ def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: 
                     )
                 T = T @ T_child_vehicle
             log.add_pose(stamp, T[:3, 3], quaternion_from_transform(T))
+        for name, stamps in events.items():
+            if any(stamp < 0 for stamp in stamps):
+                raise FewshotError(bags[0], f"{cfg.events[name]}: a message stamped before 1970")
+            # Written even when empty: the log then says "none happened", not "not recorded".
+            log.write_events(name, np.array(stamps, dtype=np.int64))
     scans = sum(s.count for (k, _), s in sensors.items() if k == "lidar")
     images = sum(s.count for (k, _), s in sensors.items() if k == "camera")
-    return f"{scans} scans, {images} images, {len(poses)} poses"
+    summary = f"{scans} scans, {images} images, {len(poses)} poses"
+    for name, stamps in events.items():
+        summary += f", {len(set(stamps))} {name}"
+    return summary
 
 
 def _calibration(cfg: TopicsConfig, tree: FrameTree, sensors: dict) -> LogCalibration:

@@ -8,6 +8,8 @@ LOG/
   camera/<name>/<stamp_ns>.jpg|png  # RGB image
   semantics/<name>/<stamp_ns>.npy   # optional (C, H, W) class probabilities, NaN = none
   stereo/<name>/<stamp_ns>.npy      # optional float32 N x 3 points in the camera frame
+  events/<name>.csv                 # optional: stamp_ns (int64 ns) of each event, e.g.
+                                    #   interventions.csv (a safety driver's take-overs)
 ```
 The reader lists stamps from file names only; scans, images and semantics are read when
 asked for, so memory stays bounded however long the drive.
@@ -16,6 +18,7 @@ asked for, so memory stays bounded however long the drive.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +34,10 @@ from fewshot_seg.mapping.geometry import CameraModel, PoseTrack, check_rigid
 
 POSE_COLUMNS = ("stamp_ns", "x", "y", "z", "qx", "qy", "qz", "qw")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+EVENTS_FOLDER = "events"
+#: Event names are file names (``events/<name>.csv``): no separators, no dots.
+_EVENT_NAME = re.compile(r"[A-Za-z0-9_-]+")
+_INT64_MAX = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True)
@@ -167,6 +174,76 @@ def read_poses(path: str | os.PathLike[str]) -> PoseTrack:
     return PoseTrack(stamps, values[:, :3], values[:, 3:] / norms[order, None])
 
 
+def check_event_name(name: str, where: str | os.PathLike[str]) -> str:
+    """``name`` if it can be an event file name (letters, digits, ``_``, ``-``).
+
+    Raises:
+        FewshotError: anything else (a path separator, a dot, an empty name), naming ``where``.
+    """
+    if not isinstance(name, str) or not _EVENT_NAME.fullmatch(name):
+        raise FewshotError(where, f"event name {name!r}: use letters, digits, '_' or '-'")
+    return name
+
+
+def read_events(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read an events CSV: a ``stamp_ns`` column (more columns allowed, and ignored).
+
+    Used for a log's ``events/<name>.csv`` and for a user's own file (``--interventions``).
+
+    Returns:
+        (N,) int64 stamps (ns), sorted, duplicates removed; empty for a header-only file.
+
+    Raises:
+        FewshotError: no such file, not a CSV, no ``stamp_ns`` column, an empty, non-integer,
+            negative or out-of-range stamp (the message names the row).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FewshotError(path, "no such file")
+    try:
+        # Read as text: a float parse would round 19-digit nanosecond stamps silently.
+        table = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise FewshotError(path, "empty file: expected a 'stamp_ns' column") from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise FewshotError(path, f"not a readable CSV: {exc}") from None
+    table.columns = [str(c).strip() for c in table.columns]
+    if "stamp_ns" not in table.columns:
+        raise FewshotError(path, "no 'stamp_ns' column")
+    text = table["stamp_ns"].str.strip()
+    digits = text.str.fullmatch(r"[0-9]+")
+    if not digits.all():
+        row = int(np.flatnonzero(~digits.to_numpy())[0])
+        value = text.iloc[row]
+        what = "negative" if value.startswith("-") and value[1:].isdigit() else "not an integer"
+        raise FewshotError(path, f"row {row + 2}: stamp_ns {value!r} is {what} (int64 ns)")
+    # Python ints: exact for any length, so an out-of-range stamp is caught, not wrapped.
+    values = [int(v) for v in text]
+    if values and max(values) > _INT64_MAX:
+        row = int(np.argmax(np.array([v > _INT64_MAX for v in values])))
+        raise FewshotError(path, f"row {row + 2}: stamp_ns {text.iloc[row]} exceeds int64")
+    return np.unique(np.array(values, dtype=np.int64))
+
+
+def write_events(path: str | os.PathLike[str], stamps: np.ndarray) -> None:
+    """Write an events CSV (``stamp_ns`` column, sorted, unique) atomically.
+
+    Args:
+        path: the file (``events/<name>.csv`` of a log).
+        stamps: (N,) integer stamps (ns), >= 0.
+
+    Raises:
+        ValueError: a negative or non-integer stamp (a writer's bug, not user input).
+    """
+    stamps = np.asarray(stamps)
+    if stamps.size and (stamps.dtype.kind not in "iu" or stamps.min() < 0):
+        raise ValueError("event stamps must be non-negative integers (ns)")
+    values = np.unique(stamps.astype(np.int64))
+    text = "stamp_ns\n" + "".join(f"{int(v)}\n" for v in values)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, text)
+
+
 def _stamps(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
     """Files ``<stamp_ns><suffix>`` in a folder, by stamp (other files are ignored)."""
     out: dict[int, Path] = {}
@@ -267,6 +344,27 @@ class LogFolder:
             return 0.0
         all_stamps = np.concatenate(stamps)
         return float(all_stamps.max() - all_stamps.min()) * 1e-9
+
+    def event_names(self) -> list[str]:
+        """Names of the ``events/<name>.csv`` files of the log, sorted."""
+        folder = self.root / EVENTS_FOLDER
+        if not folder.is_dir():
+            return []
+        return sorted(p.stem for p in folder.glob("*.csv") if _EVENT_NAME.fullmatch(p.stem))
+
+    def events(self, name: str) -> np.ndarray:
+        """Stamps of the log's ``events/<name>.csv`` (e.g. ``interventions``).
+
+        Returns:
+            (N,) int64 stamps (ns), sorted and unique; empty when the log has no such file.
+
+        Raises:
+            FewshotError: a malformed events file (see :func:`read_events`), a bad name.
+        """
+        path = self.root / EVENTS_FOLDER / f"{check_event_name(name, self.root)}.csv"
+        if not path.exists():
+            return np.empty(0, dtype=np.int64)
+        return read_events(path)
 
     def semantics_path(self, camera: str, stamp: int) -> Path:
         return self.semantics[camera].files[stamp]
@@ -401,3 +499,7 @@ class LogWriter:
     def write_stereo(self, camera: str, stamp: int, points: np.ndarray) -> None:
         """Write (N, 3) float32 stereo points in the camera frame."""
         np.save(self._file("stereo", camera, stamp, ".npy"), np.asarray(points, np.float32))
+
+    def write_events(self, name: str, stamps: np.ndarray) -> None:
+        """Write ``events/<name>.csv``: (N,) int64 stamps (ns) of the events, any order."""
+        write_events(self.root / EVENTS_FOLDER / f"{check_event_name(name, self.dst)}.csv", stamps)

@@ -1,0 +1,34 @@
+# `fewshot select` scoring (fewshot select SOURCE ... --config THIS.yaml).
+#
+# score = sum over signals of weight x scaled signal. reverse and intervention are already in
+# [0, 1] (1 at the event, 0.5 at the start of the window before it, 0 elsewhere). The others
+# are scaled within the drive: 0 at the drive's median, 1 at its 99th percentile (clipped),
+# so a frame scores for being unusual for this drive, and a signal that barely varies (no
+# obstacles anywhere) cannot outweigh the events.
+weights:
+  # The events weigh most: the autonomy or a person said "this moment mattered", and a frame
+  # of a new biome scores on novelty, uncertainty and entropy at once.
+  reverse: 2.0          # the vehicle backed up under autonomy: what made it hesitate
+  intervention: 2.0     # a human took over
+  uncertainty: 0.5      # share of pixels below the 0.5 confidence rule
+  entropy: 0.25         # mean per-pixel entropy / ln C
+  rarity: 0.5           # share of pixels confidently predicted as a minority class
+  novelty: 1.0          # distance to the nearest training image (needs --against)
+# Greedy k-center diversity: each pick maximises score + diversity x (embedding distance to
+# the nearest earlier pick / the largest such distance). 0 = by score alone.
+diversity: 0.5
+# Frames this close to a pick (embedding distance, in units of the drive's spread: the
+# median distance of its frames to their mean) are the same view seen again (backing out
+# over the own track, a second lap) and are not picked.
+duplicate_distance: 0.05
+windows:
+  reverse_s: 3.0        # frames this long before a reverse count
+  intervention_s: 3.0   # frames this long before an intervention count
+reverse:
+  speed_mps: -0.2       # velocity along the heading below this is reversing ...
+  min_duration_s: 0.5   # ... for at least this long
+rarity_classes: [obstacle, water]
+threshold: 0.5          # the paper's confidence rule
+preannotation:
+  epsilon_px: 2.0       # polygon simplification (cv2.approxPolyDP), pixels
+  min_area_px: 64       # regions smaller than this are dropped

@@ -1,0 +1,64 @@
+"""`fewshot select`: mine a drive for the frames worth labelling next."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.progress import progress_bar
+
+
+def select(
+    source: Path = typer.Argument(..., help="A log folder, or a folder of images."),
+    checkpoint: Path = typer.Option(..., "--checkpoint", help="Model checkpoint."),
+    out: Path = typer.Option(..., "--out", help="Output folder."),
+    budget: int = typer.Option(..., "--budget", help="Number of frames to pick."),
+    camera: str | None = typer.Option(None, help="Log camera (default: the first)."),
+    interventions: Path | None = typer.Option(
+        None, "--interventions", help="CSV with a stamp_ns column of human interventions."
+    ),
+    min_gap: float = typer.Option(2.0, "--min-gap", help="Seconds between any two picks."),
+    against: Path | None = typer.Option(
+        None, "--against", help="Dataset of the training images (for novelty)."
+    ),
+    config: str = typer.Option(
+        "default", "--config", help="Scoring YAML (configs/select/) or name."
+    ),
+    scale: str | None = typer.Option(None, metavar="WxH", help="Resize frames for inference."),
+    batch: int = typer.Option(4, "--batch", help="Frames per forward pass."),
+    device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
+    overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+) -> None:
+    """Pick the frames to label next: reverses, interventions, doubt, novelty.
+
+    Writes the picks with CVAT and LabelMe pre-annotations, selection.csv and preview.png.
+    """
+    from fewshot_seg.select.ranking import load_select_config
+    from fewshot_seg.select.run import SelectOptions, select_frames
+
+    options = SelectOptions(
+        budget=budget,
+        camera=camera,
+        interventions=interventions,
+        min_gap_s=min_gap,
+        against=against,
+        scale=parse_size(scale, "--scale"),
+        batch=batch,
+        device=device,
+    )
+    settings = load_select_config(config)
+    with progress_bar("select") as advance:
+
+        def step(stage: str, done: int, total: int) -> None:
+            advance(done, total, stage)
+
+        selection = select_frames(source, checkpoint, out, options, settings, overwrite, step)
+    reasons = selection["reason"].value_counts()
+    summary = ", ".join(f"{count} {reason}" for reason, count in reasons.items())
+    echo_written(f"{out} ({len(selection)} frames: {summary})")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("select")(select)

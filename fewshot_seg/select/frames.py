@@ -1,0 +1,104 @@
+"""What ``fewshot select`` reads: the frames of one camera of a log, or a folder of images.
+
+A log folder (DESIGN section 8) gives stamps, the pose track (for reverses) and the
+``events/interventions.csv`` it may hold; a folder of images gives only the images, with
+stamps when every file is named by an integer nanosecond stamp (as log cameras are).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.mapping.geometry import PoseTrack
+
+
+@dataclass(frozen=True)
+class FrameSource:
+    """The frames to rank.
+
+    Attributes:
+        root: the log folder or image folder.
+        kind: ``log`` or ``images``.
+        paths: (F) image files, in time order for a log.
+        names: (F) output file names (with suffix), unique.
+        stamps: (F,) int64 ns, or None when the frames have no time.
+        camera: the log camera (None for an image folder).
+        poses: the vehicle's pose track (None for an image folder).
+        interventions: (I,) int64 ns stamps of human interventions the log holds.
+    """
+
+    root: Path
+    kind: str
+    paths: list[Path]
+    names: list[str]
+    stamps: np.ndarray | None
+    camera: str | None = None
+    poses: PoseTrack | None = None
+    interventions: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+
+def is_log_folder(path: Path) -> bool:
+    """Whether ``path`` looks like a log folder (it has ``log.yaml``)."""
+    return (path / "log.yaml").is_file()
+
+
+def read_source(source: str | os.PathLike[str], camera: str | None = None) -> FrameSource:
+    """Open a log folder (one camera's frames) or a folder of images.
+
+    Args:
+        source: the folder.
+        camera: the log camera to rank (default: the first in ``log.yaml``); not allowed for an
+            image folder.
+
+    Raises:
+        FewshotError: no such folder, an unknown camera, a camera without frames, a folder
+            without images.
+    """
+    root = Path(source)
+    if not root.is_dir():
+        raise FewshotError(root, "no such folder (expected a log folder or a folder of images)")
+    if is_log_folder(root):
+        return _read_log(root, camera)
+    if camera is not None:
+        raise FewshotError(root, "--camera needs a log folder (this one has no log.yaml)")
+    from fewshot_seg.evaluate.predict import collect_images
+
+    found = collect_images([root])
+    paths = [path for path, _ in found]
+    names = [name.replace("/", "__") + path.suffix.lower() for path, name in found]
+    stems = [path.stem for path in paths]
+    stamps = None
+    if all(stem.isdigit() for stem in stems):
+        stamps = np.array([int(stem) for stem in stems], dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        paths, names = [paths[i] for i in order], [names[i] for i in order]
+        stamps = stamps[order]
+    return FrameSource(root, "images", paths, names, stamps)
+
+
+def _read_log(root: Path, camera: str | None) -> FrameSource:
+    from fewshot_seg.mapping.logs.folder import LogFolder
+
+    log = LogFolder(root)
+    cameras = list(log.cameras)
+    if not cameras:
+        raise FewshotError(root / "log.yaml", "the log has no cameras to select frames from")
+    name = camera or cameras[0]
+    if name not in log.cameras:
+        raise FewshotError(root, f"no camera {name!r} (the log has: {', '.join(cameras)})")
+    stream = log.cameras[name]
+    stamps = np.asarray(sorted(int(s) for s in stream.stamps), dtype=np.int64)
+    if len(stamps) == 0:
+        raise FewshotError(root / "camera" / name, "no images for this camera")
+    paths = [stream.files[int(s)] for s in stamps]
+    names = [f"{name}_{int(s)}{p.suffix.lower()}" for s, p in zip(stamps, paths, strict=True)]
+    events = log.events("interventions") if hasattr(log, "events") else None
+    return FrameSource(root, "log", paths, names, stamps, name, log.poses, events)
