@@ -131,7 +131,7 @@ def main() -> None:
         model.ontology = ontology
         checkpoint = save_checkpoint(model, root / "model.safetensors", ontology)
         options = SelectOptions(
-            budget=20, min_gap_s=2.0, against=seen, batch=args.batch, device=str(device)
+            budget=20, min_gap_s=2.0, against=(seen,), batch=args.batch, device=str(device)
         )
         # Warm-up on a short log of its own: kernels chosen, allocator and caches primed.
         select_frames(write_log(root / "warm_log", 24), checkpoint, root / "warm", options)

@@ -9,6 +9,9 @@
    appears on approach, then the vehicle reverses. Its images are segmented by the few-shot
    model and fused into voxel maps with range-based and Bayesian fusion (``fewshot map``),
    which are scored against the ground truth (``fewshot map-eval``).
+4. The frames of that drive worth labelling next (``fewshot select``), chosen for the
+   zero-shot model (the one that has never seen the biome) against its training images,
+   with CVAT / LabelMe pre-annotations: what closes the loop drive -> label -> retrain.
 
 Everything goes under one folder with a ``report.md`` that holds the tables and links the
 pictures. A folder that is not an earlier demo's is never replaced.
@@ -143,11 +146,12 @@ def run_demo(
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
     from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
     from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.select.run import SelectOptions, select_frames
     from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
     from fewshot_seg.synth.log import LogOptions, write_synth_log
 
     out = Path(out)
-    stages = len(BIOMES) + 1 + 1 + 3
+    stages = len(BIOMES) + 1 + 1 + 3 + 1
     done = [0]
 
     def say(text: str, advance: bool = True) -> None:
@@ -264,6 +268,36 @@ def run_demo(
         + "\n"
         + _figure("Top view, range fusion", out / "maps" / "range" / "bev.png", out)
         + _figure("Top view, Bayesian fusion", out / "maps" / "bayes" / "bev.png", out),
+    )
+    # 4. What to label next ----------------------------------------------------------------
+    say("choosing the frames of the drive to label next (fewshot select)")
+    zero_shot = zero_shot_run / "checkpoints" / "best.safetensors"
+    selection = select_frames(
+        recorded,
+        zero_shot,
+        out / "select",
+        SelectOptions(
+            budget=6,
+            min_gap_s=2.0,
+            against=tuple(out / datasets[f"{b}_sparse"] for b in BIOMES[:2]),
+        ),
+    )
+    t = lap("frame selection", t)
+    rows = "".join(
+        f"| {int(r['rank'])} | {r['frame']} | {r['reason']} | {r['why']} | {r['score']:.2f} |\n"
+        for _, r in selection.iterrows()
+    )
+    report.add(
+        "What to label next (`fewshot select`)",
+        f"The frames of the popup drive worth labelling, for the zero-shot model "
+        f"(`{zero_shot.relative_to(out)}`, trained on {BIOMES[0]} and {BIOMES[1]} only), "
+        "scored by the reverse, uncertainty, entropy, rarity and novelty against its training "
+        "images, at least 2 s apart. `select/annotations.xml` (CVAT 1.1) and "
+        "`select/images/*.json` (LabelMe) hold its confident prediction as polygons, ready "
+        "to correct.\n\n| rank | frame | reason | why | score |\n|---:|---|---|---|---:|\n"
+        + rows
+        + "\n"
+        + _figure("The picks and their pre-annotations", out / "select" / "preview.png", out),
     )
     timings.append(("total", time.perf_counter() - started))
     report.add(

@@ -24,7 +24,8 @@ def small_demo(tmp_path_factory):
 
 def test_demo_report_holds_every_table_and_picture(small_demo):
     report = (small_demo / "report.md").read_text()
-    for heading in ("## Datasets", "## Segmentation", "## Semantic voxel map", "## Time"):
+    headings = ("## Datasets", "## Segmentation", "## Semantic voxel map", "## What to label")
+    for heading in (*headings, "## Time"):
         assert heading in report
     assert "| range |" in report and "| bayes |" in report
     for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report):
@@ -34,6 +35,19 @@ def test_demo_report_holds_every_table_and_picture(small_demo):
     assert any("bev.png" in p for p in pictures)
     assert any("samples/" in p for p in pictures)
     assert any("miou_vs_shots.png" in p for p in pictures)
+    assert any(p.endswith("select/preview.png") for p in pictures)
+
+
+def test_demo_selects_frames_to_label_before_the_reverse(small_demo):
+    import yaml
+
+    picks = pd.read_csv(small_demo / "select" / "selection.csv")
+    assert 1 <= len(picks) <= 6 and (small_demo / "select" / "annotations.xml").is_file()
+    meta = yaml.safe_load((small_demo / "select" / "select.yaml").read_text())
+    assert len(meta["reverses_ns"]) == 1  # the popup drive backs out once
+    reverse = meta["reverses_ns"][0]
+    before = picks["stamp_ns"].between(reverse - 3_000_000_000, reverse)
+    assert (picks.loc[before, "reason"] == "reverse").any()
 
 
 def test_few_shot_improves_the_new_biome(small_demo):

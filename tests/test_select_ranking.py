@@ -181,3 +181,18 @@ def test_default_config_file_matches_the_defaults(tmp_path):
         custom.write_text(bad + "\n")
         with pytest.raises(FewshotError):
             load_select_config(custom)
+
+
+def test_frames_are_batched_by_size_in_order_across_chunks(monkeypatch):
+    from pathlib import Path
+
+    from fewshot_seg.select import run
+
+    sizes = [(2, 2)] * 5 + [(3, 3)] * 3 + [(2, 2)] * 2
+    monkeypatch.setattr(run, "_read_prepared", lambda _, path: torch.zeros(sizes[int(path.name)]))
+    for workers in (0, 2):
+        out = list(run._batches(None, [Path(str(i)) for i in range(10)], 4, workers, chunk=6))
+        assert [i for indices, _ in out for i in indices] == list(range(10))
+        for indices, images in out:
+            assert len(indices) == len(images) <= 4
+            assert all(sizes[i] == tuple(images.shape[1:]) for i in indices)

@@ -20,8 +20,8 @@ def select(
         None, "--interventions", help="CSV with a stamp_ns column of human interventions."
     ),
     min_gap: float = typer.Option(2.0, "--min-gap", help="Seconds between any two picks."),
-    against: Path | None = typer.Option(
-        None, "--against", help="Dataset of the training images (for novelty)."
+    against: list[Path] = typer.Option(
+        [], "--against", help="Dataset of the training images, for novelty (repeatable)."
     ),
     config: str = typer.Option(
         "default", "--config", help="Scoring YAML (configs/select/) or name."
@@ -43,7 +43,7 @@ def select(
         camera=camera,
         interventions=interventions,
         min_gap_s=min_gap,
-        against=against,
+        against=tuple(against),
         scale=parse_size(scale, "--scale"),
         batch=batch,
         device=device,

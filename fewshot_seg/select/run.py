@@ -47,7 +47,7 @@ class SelectOptions:
         camera: the log camera (default: the first).
         interventions: a CSV with a ``stamp_ns`` column (added to the log's own events).
         min_gap_s: seconds between any two picks.
-        against: a dataset folder of training images, for novelty.
+        against: dataset folders of the training images, for novelty (empty: no novelty).
         scale: (width, height) the frames are resized to for inference; None = as stored.
         batch: frames per forward pass.
         device: ``auto`` or a torch device name.
@@ -58,7 +58,7 @@ class SelectOptions:
     camera: str | None = None
     interventions: Path | None = None
     min_gap_s: float = 2.0
-    against: Path | None = None
+    against: tuple[Path, ...] = ()
     scale: tuple[int, int] | None = None
     batch: int = 4
     device: str = "auto"
@@ -84,24 +84,41 @@ def _read_prepared(predictor, path: Path) -> torch.Tensor:
     return predictor.prepare(read_rgb(path))
 
 
-def _batches(predictor, paths: list[Path], batch: int, workers: int):
-    """(indices, (B, 3, H, W) uint8) batches of same-sized prepared frames, read ahead in
-    threads (decoding overlaps the forward pass)."""
-    from fewshot_seg.evaluate.inference import prefetch
+#: Frames decoded per chunk. Decoding a chunk at once (in parallel threads) and then running
+#: its forward passes measured 3% over the bare forward on the tiny model, against 13-21%
+#: when each batch's decoding was interleaved with (or overlapped) the forward passes: on a
+#: CPU the model's threads have every core, and decoding between them costs them more than
+#: the decoding itself.
+READ_CHUNK = 32
 
-    pending: list[tuple[int, torch.Tensor]] = []
-    indexed = list(enumerate(paths))
-    loaded = prefetch(lambda item: (item[0], _read_prepared(predictor, item[1])), indexed, workers)
-    for index, image in loaded:
-        if pending and image.shape != pending[0][1].shape:
-            yield [i for i, _ in pending], torch.stack([t for _, t in pending])
-            pending.clear()
-        pending.append((index, image))
-        if len(pending) == batch:
-            yield [i for i, _ in pending], torch.stack([t for _, t in pending])
-            pending.clear()
-    if pending:
-        yield [i for i, _ in pending], torch.stack([t for _, t in pending])
+
+def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int = READ_CHUNK):
+    """(indices, (B, 3, H, W) uint8) batches of same-sized prepared frames, decoded
+    ``chunk`` frames at a time in ``workers`` threads (memory stays at one chunk)."""
+    import concurrent.futures
+
+    def batches_of(indices: list[int], images: list[torch.Tensor]):
+        # Consecutive frames of one size form a batch (a log camera's frames all do).
+        group: list[int] = []  # positions in this chunk
+        for j, image in enumerate(images):
+            if group and (image.shape != images[group[0]].shape or len(group) == batch):
+                yield [indices[k] for k in group], torch.stack([images[k] for k in group])
+                group = []
+            group.append(j)
+        if group:
+            yield [indices[k] for k in group], torch.stack([images[k] for k in group])
+
+    def read(path: Path) -> torch.Tensor:
+        return _read_prepared(predictor, path)
+
+    with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
+        for start in range(0, len(paths), chunk):
+            indices = list(range(start, min(start + chunk, len(paths))))
+            if workers > 0:
+                images = list(pool.map(read, [paths[i] for i in indices]))
+            else:
+                images = [read(paths[i]) for i in indices]
+            yield from batches_of(indices, images)
 
 
 def frame_signals(
@@ -268,8 +285,13 @@ def select_frames(
         table["intervention"] = window_before(
             source.stamps, interventions, config.intervention_window_s
         )
-    if options.against is not None:
-        reference = training_embeddings(predictor, options.against, options.workers, options.batch)
+    if options.against:
+        reference = np.concatenate(
+            [
+                training_embeddings(predictor, dataset, options.workers, options.batch)
+                for dataset in options.against
+            ]
+        )
         table["novelty"] = novelty(result.embeddings, reference)
     score, reasons = combined_score(table, config.weights)
     table["score"] = score
@@ -310,7 +332,7 @@ def select_frames(
             "picked": len(picks),
             "frames": len(source),
             "min_gap_s": options.min_gap_s,
-            "against": None if options.against is None else str(options.against),
+            "against": [str(dataset) for dataset in options.against],
             "scale": None if options.scale is None else list(options.scale),
             "reverses_ns": [int(s) for s in reverses],
             "interventions_ns": [] if interventions is None else [int(s) for s in interventions],
