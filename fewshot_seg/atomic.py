@@ -57,6 +57,18 @@ def atomic_write_text(dst: str | os.PathLike[str], text: str) -> None:
     atomic_write_bytes(dst, text.encode("utf-8"))
 
 
+def check_destination(dst: str | os.PathLike[str], overwrite: bool = False) -> None:
+    """Refuse an output folder :func:`atomic_directory` would refuse, before any work.
+
+    Raises:
+        FewshotError: ``dst`` exists (and ``overwrite`` is false) or is a file.
+    """
+    dst = Path(dst)
+    if dst.exists() and (not overwrite or not dst.is_dir()):
+        what = "is a file" if not dst.is_dir() else "already exists (use --overwrite)"
+        raise FewshotError(dst, what)
+
+
 @contextlib.contextmanager
 def atomic_directory(dst: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``dst``; on success rename it to ``dst``.
@@ -70,9 +82,7 @@ def atomic_directory(dst: str | os.PathLike[str], overwrite: bool = False) -> It
         FewshotError: ``dst`` exists (and ``overwrite`` is false) or is a file.
     """
     dst = Path(dst)
-    if dst.exists() and (not overwrite or not dst.is_dir()):
-        what = "is a file" if not dst.is_dir() else "already exists (use --overwrite)"
-        raise FewshotError(dst, what)
+    check_destination(dst, overwrite)
     tmp = _temp_sibling(dst, directory=True)
     try:
         yield tmp

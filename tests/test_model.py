@@ -173,6 +173,18 @@ def test_output_shape_and_padding_crop():
     assert logits.shape == (1, 5, 21, 35)
 
 
+def test_embedding_is_the_mean_patch_token_of_the_same_pass():
+    model = randomised(build_model(tiny_config())).eval()
+    x = torch.randn(2, 3, 21, 35)  # needs padding to the patch size
+    with torch.no_grad():
+        logits, embedding = model.forward_with_embedding(x)
+        tokens, _ = model.encode(torch.nn.functional.pad(x, (0, 5, 0, 3)))
+        assert torch.equal(logits, model(x))
+        assert torch.allclose(embedding, tokens.mean(dim=1), atol=1e-6)
+        assert torch.allclose(model.embed(x), embedding, atol=1e-6)
+    assert embedding.shape == (2, tokens.shape[2])
+
+
 def _vit_state(seed: int = 3) -> tuple[torch.nn.Module, dict[str, torch.Tensor]]:
     source = randomised(build_model(tiny_config()), seed)
     return source, {

@@ -177,7 +177,23 @@ def test_default_config_file_matches_the_defaults(tmp_path):
     config = load_select_config(custom)
     assert config.weights["novelty"] == 3.0 and config.weights["reverse"] == 2.0
     assert config.diversity == 0.0
-    for bad in ("weights: {speed: 1}", "diversity: -1", "windows: 3", "threshold: 2"):
+    custom.write_text("reverse: {speed_mps: -0.5}\npreannotation: {min_area_px: 10}\n")
+    config = load_select_config(custom)
+    assert config.reverse.speed_mps == -0.5 and config.reverse.min_duration_s == 0.5
+    assert config.preannotation.min_area_px == 10 and config.preannotation.epsilon_px == 2.0
+    bad_configs = (
+        "weights: {speed: 1}",
+        "weights: {novelty: -1}",
+        "diversity: -1",
+        "diversity: yes",
+        "windows: 3",
+        "windows: {before_s: 3}",
+        "threshold: 2",
+        "reverse: {speed_mps: 0.3}",
+        "rarity_classes: obstacle",
+        "colour: red",
+    )
+    for bad in bad_configs:
         custom.write_text(bad + "\n")
         with pytest.raises(FewshotError):
             load_select_config(custom)

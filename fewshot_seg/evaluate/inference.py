@@ -129,6 +129,16 @@ class Predictor:
         with self._autocast():
             return self.model(x).float()
 
+    def _normalise(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) uint8 (any device) -> normalised float32 on the device."""
+        return images.to(self.device, non_blocking=True).float() * self._scale + self._shift
+
+    @staticmethod
+    def _resize(logits: torch.Tensor, size: tuple[int, int] | None) -> torch.Tensor:
+        if size is not None and tuple(logits.shape[2:]) != tuple(size):
+            logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
+        return logits
+
     @torch.inference_mode()
     def logits(self, images: torch.Tensor, size: tuple[int, int] | None = None) -> torch.Tensor:
         """Logits of a batch of same-sized prepared images.
@@ -141,14 +151,9 @@ class Predictor:
         Returns:
             (B, C, height, width) float32 logits on the device.
         """
-        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
-        if self.options.mode == "whole":
-            out = self._forward(x)
-        else:
-            out = self._slide(x)
-        if size is not None and tuple(out.shape[2:]) != tuple(size):
-            out = F.interpolate(out, size=size, mode="bilinear", align_corners=False)
-        return out
+        x = self._normalise(images)
+        out = self._forward(x) if self.options.mode == "whole" else self._slide(x)
+        return self._resize(out, size)
 
     @torch.inference_mode()
     def logits_and_embeddings(
@@ -159,20 +164,15 @@ class Predictor:
         one embedding per window)."""
         if self.options.mode != "whole":
             raise FewshotError("--mode", "image embeddings need whole-image inference")
-        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
         with self._autocast():
-            out, embedding = self.model.forward_with_embedding(x)
-        out = out.float()
-        if size is not None and tuple(out.shape[2:]) != tuple(size):
-            out = F.interpolate(out, size=size, mode="bilinear", align_corners=False)
-        return out, embedding.float()
+            out, embedding = self.model.forward_with_embedding(self._normalise(images))
+        return self._resize(out.float(), size), embedding.float()
 
     @torch.inference_mode()
     def embeddings(self, images: torch.Tensor) -> torch.Tensor:
         """(B, D) image embeddings from the encoder alone (``Segmenter.embed``)."""
-        x = images.to(self.device, non_blocking=True).float() * self._scale + self._shift
         with self._autocast():
-            return self.model.embed(x).float()
+            return self.model.embed(self._normalise(images)).float()
 
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
         """mmsegmentation's slide inference: logits averaged over overlapping windows."""

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.atomic import atomic_directory, check_destination
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.evaluate.metric import threshold_predictions
@@ -109,7 +109,7 @@ def predict(
     options = options or PredictOptions()
     _check(options)
     images = collect_images(inputs)
-    _check_out(Path(out), options)
+    check_destination(out, options.overwrite)
     model = load_model(checkpoint)
     if options.overlay and getattr(model, "ontology", None) is None:
         raise FewshotError(checkpoint, "the checkpoint names no ontology: no overlay colours")
@@ -120,11 +120,6 @@ def _check(options: PredictOptions) -> None:
     if not 0.0 <= options.threshold <= 1.0:
         raise FewshotError("--threshold", f"must be within 0..1, got {options.threshold}")
     options.inference.check()
-
-
-def _check_out(out: Path, options: PredictOptions) -> None:
-    if out.exists() and not options.overwrite:
-        raise FewshotError(out, "already exists (use --overwrite)")
 
 
 def predict_images(
@@ -155,7 +150,7 @@ def predict_images(
     options = options or PredictOptions()
     _check(options)
     out = Path(out)
-    _check_out(out, options)
+    check_destination(out, options.overwrite)
     ontology = getattr(model, "ontology", None)
     if options.overlay and ontology is None:
         raise FewshotError(out, "the model names no ontology: no overlay colours")

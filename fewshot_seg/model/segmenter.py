@@ -345,7 +345,7 @@ class Segmenter(nn.Module):
         Returns:
             (B, n_cls, H, W) logits.
         """
-        return self.forward_with_embedding(x)[0]
+        return self._logits_and_tokens(x)[0]
 
     def forward_with_embedding(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits and an image embedding from one pass.
@@ -360,23 +360,28 @@ class Segmenter(nn.Module):
         Returns:
             (B, n_cls, H, W) logits and (B, D) float embeddings.
         """
-        height, width = x.shape[2], x.shape[3]
-        pad_h = (-height) % self.patch_size[0]
-        pad_w = (-width) % self.patch_size[1]
-        if pad_h or pad_w:
-            x = F.pad(x, (0, pad_w, 0, pad_h), value=0.0)
-        tokens, grid = self.encode(x)
-        masks = self.decoder(tokens, grid)
-        masks = F.interpolate(masks, size=x.shape[2:], mode="bilinear", align_corners=False)
-        return masks[:, :, :height, :width], tokens.mean(dim=1)
+        logits, tokens = self._logits_and_tokens(x)
+        return logits, tokens.mean(dim=1)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """The (B, D) embedding of :meth:`forward_with_embedding`, from the encoder alone."""
+        return self.encode(self._pad_to_patch(x))[0].mean(dim=1)
+
+    def _pad_to_patch(self, x: torch.Tensor) -> torch.Tensor:
+        """Zero-pad the bottom and right of (B, 3, H, W) to multiples of the patch size."""
         pad_h = (-x.shape[2]) % self.patch_size[0]
         pad_w = (-x.shape[3]) % self.patch_size[1]
-        if pad_h or pad_w:
-            x = F.pad(x, (0, pad_w, 0, pad_h), value=0.0)
-        return self.encode(x)[0].mean(dim=1)
+        return F.pad(x, (0, pad_w, 0, pad_h), value=0.0) if pad_h or pad_w else x
+
+    def _logits_and_tokens(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n_cls, H, W) logits cropped back to the input size, and the (B, N, D) patch
+        tokens of the padded input."""
+        height, width = x.shape[2], x.shape[3]
+        x = self._pad_to_patch(x)
+        tokens, grid = self.encode(x)
+        masks = self.decoder(tokens, grid)
+        masks = F.interpolate(masks, size=x.shape[2:], mode="bilinear", align_corners=False)
+        return masks[:, :, :height, :width], tokens
 
 
 def build_model(config: SegmenterConfig | dict[str, Any]) -> Segmenter:

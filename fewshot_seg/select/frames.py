@@ -29,7 +29,8 @@ class FrameSource:
         stamps: (F,) int64 ns, or None when the frames have no time.
         camera: the log camera (None for an image folder).
         poses: the vehicle's pose track (None for an image folder).
-        interventions: (I,) int64 ns stamps of human interventions the log holds.
+        interventions: (I,) int64 ns stamps of the log's ``events/interventions.csv`` (empty
+            when it has none); None for an image folder.
     """
 
     root: Path
@@ -100,5 +101,6 @@ def _read_log(root: Path, camera: str | None) -> FrameSource:
         raise FewshotError(root / "camera" / name, "no images for this camera")
     paths = [stream.files[int(s)] for s in stamps]
     names = [f"{name}_{int(s)}{p.suffix.lower()}" for s, p in zip(stamps, paths, strict=True)]
-    events = log.events("interventions") if hasattr(log, "events") else None
-    return FrameSource(root, "log", paths, names, stamps, name, log.poses, events)
+    return FrameSource(
+        root, "log", paths, names, stamps, name, log.poses, log.events("interventions")
+    )

@@ -110,8 +110,8 @@ def write_selection(
         polygons = preannotate.confident_polygons(
             classes,
             ontology.num_classes,
-            epsilon_px=config.epsilon_px,
-            min_area_px=config.min_area_px,
+            epsilon_px=config.preannotation.epsilon_px,
+            min_area_px=config.preannotation.min_area_px,
         )
         annotated.append(preannotate.PreannotatedImage(name, width, height, polygons))
         preannotate.write_labelme_json(

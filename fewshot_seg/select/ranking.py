@@ -10,6 +10,7 @@ the same puddle taken on different days.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,76 +19,100 @@ import numpy as np
 import pandas as pd
 import torch
 
-from fewshot_seg.configs import read_yaml_mapping, resolve_config
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.configs import build_config, converter, read_yaml_mapping, resolve_config
 
 #: The signals in the order of the selection table's columns.
 SIGNALS = ("reverse", "intervention", "uncertainty", "entropy", "rarity", "novelty")
 #: Signals already in [0, 1] with 0 meaning "nothing happened"; the others are scaled within
 #: the drive (:func:`scale_within_drive`).
 EVENT_SIGNALS = ("reverse", "intervention")
+#: The weights of ``configs/select/default.yaml`` (a test keeps the two equal).
+DEFAULT_WEIGHTS = {
+    "reverse": 2.0,
+    "intervention": 2.0,
+    "uncertainty": 0.5,
+    "entropy": 0.25,
+    "rarity": 0.5,
+    "novelty": 1.0,
+}
+
+
+def _number(low: float = 0.0, high: float = np.inf):
+    """A converter accepting a YAML number (not a boolean) in [low, high]."""
+
+    def check(value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError("expected a number")
+        if not low <= value <= high:
+            raise ValueError(f"expected a number in [{low}, {high}]")
+        return float(value)
+
+    return check
+
+
+def _weights(value: Any) -> dict[str, float]:
+    """``{signal: weight}``; signals left out keep their default weight."""
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a mapping of signal -> weight ({', '.join(SIGNALS)})")
+    unknown = sorted(set(value) - set(SIGNALS))
+    if unknown:
+        raise ValueError(f"unknown signals {', '.join(map(str, unknown))}")
+    return {**DEFAULT_WEIGHTS, **{name: _number()(w) for name, w in value.items()}}
+
+
+def _class_names(value: Any) -> tuple[str, ...]:
+    if not isinstance(value, list) or not all(isinstance(c, str) for c in value):
+        raise ValueError("expected a list of class names")
+    return tuple(value)
+
+
+@dataclass(frozen=True)
+class Windows:
+    """How long before an event its frames count (s)."""
+
+    reverse_s: float = field(default=3.0, metadata=converter(_number()))
+    intervention_s: float = field(default=3.0, metadata=converter(_number()))
+
+
+@dataclass(frozen=True)
+class ReverseRule:
+    """Velocity along the heading below ``speed_mps`` for ``min_duration_s`` is a reverse."""
+
+    speed_mps: float = field(default=-0.2, metadata=converter(_number(-np.inf, 0.0)))
+    min_duration_s: float = field(default=0.5, metadata=converter(_number()))
+
+
+@dataclass(frozen=True)
+class Preannotation:
+    """Polygon simplification (pixels) and the smallest region kept (pixels)."""
+
+    epsilon_px: float = field(default=2.0, metadata=converter(_number()))
+    min_area_px: float = field(default=64.0, metadata=converter(_number()))
 
 
 @dataclass(frozen=True)
 class SelectConfig:
-    """``configs/select/default.yaml`` (see it for the meaning of each key)."""
+    """``configs/select/default.yaml`` (see it for the meaning of each key); the sections
+    of the file are the nested dataclasses."""
 
     weights: dict[str, float] = field(
-        default_factory=lambda: {
-            "reverse": 2.0,
-            "intervention": 2.0,
-            "uncertainty": 0.5,
-            "entropy": 0.25,
-            "rarity": 0.5,
-            "novelty": 1.0,
-        }
+        default_factory=lambda: dict(DEFAULT_WEIGHTS), metadata=converter(_weights)
     )
-    diversity: float = 0.5
-    duplicate_distance: float = 0.05
-    reverse_window_s: float = 3.0
-    intervention_window_s: float = 3.0
-    reverse_speed_mps: float = -0.2
-    reverse_min_duration_s: float = 0.5
-    rarity_classes: tuple[str, ...] = ("obstacle", "water")
-    threshold: float = 0.5
-    epsilon_px: float = 2.0
-    min_area_px: float = 64.0
+    diversity: float = field(default=0.5, metadata=converter(_number()))
+    duplicate_distance: float = field(default=0.05, metadata=converter(_number()))
+    windows: Windows = field(default_factory=Windows)
+    reverse: ReverseRule = field(default_factory=ReverseRule)
+    rarity_classes: tuple[str, ...] = field(
+        default=("obstacle", "water"), metadata=converter(_class_names)
+    )
+    threshold: float = field(default=0.5, metadata=converter(_number(0.0, 1.0)))
+    preannotation: Preannotation = field(default_factory=Preannotation)
 
     def to_dict(self) -> dict[str, Any]:
         """The YAML form (as the config file is laid out)."""
-        return {
-            "weights": dict(self.weights),
-            "diversity": self.diversity,
-            "duplicate_distance": self.duplicate_distance,
-            "windows": {
-                "reverse_s": self.reverse_window_s,
-                "intervention_s": self.intervention_window_s,
-            },
-            "reverse": {
-                "speed_mps": self.reverse_speed_mps,
-                "min_duration_s": self.reverse_min_duration_s,
-            },
-            "rarity_classes": list(self.rarity_classes),
-            "threshold": self.threshold,
-            "preannotation": {"epsilon_px": self.epsilon_px, "min_area_px": self.min_area_px},
-        }
-
-
-def _number(data: dict, key: str, where: str, low: float = 0.0, high: float = np.inf) -> float:
-    value = data[key]
-    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
-        raise FewshotError(where, f"{key} must be a number in [{low}, {high}], got {value!r}")
-    return float(value)
-
-
-def _section(data: dict, key: str, known: set[str], where: str) -> dict:
-    section = data.get(key, {})
-    if not isinstance(section, dict):
-        raise FewshotError(where, f"'{key}' must be a mapping")
-    unknown = sorted(set(section) - known)
-    if unknown:
-        raise FewshotError(where, f"unknown keys in '{key}': {', '.join(unknown)}")
-    return section
+        data = dataclasses.asdict(self)
+        data["rarity_classes"] = list(self.rarity_classes)
+        return data
 
 
 def load_select_config(name_or_path: str | os.PathLike[str] = "default") -> SelectConfig:
@@ -98,47 +123,7 @@ def load_select_config(name_or_path: str | os.PathLike[str] = "default") -> Sele
         FewshotError: bad YAML, unknown keys or signals, out-of-range numbers.
     """
     path = resolve_config("select", str(name_or_path))
-    where = str(path)
-    data = read_yaml_mapping(path)
-    known = {"weights", "diversity", "duplicate_distance", "windows", "reverse"}
-    known |= {"rarity_classes", "threshold"}
-    unknown = sorted(set(data) - known - {"preannotation"})
-    if unknown:
-        raise FewshotError(where, f"unknown keys: {', '.join(unknown)}")
-    base = SelectConfig()
-    values: dict[str, Any] = {}
-    weights = dict(base.weights)
-    given = _section(data, "weights", set(SIGNALS), where)
-    for key in given:
-        weights[key] = _number(given, key, where)
-    values["weights"] = weights
-    if "diversity" in data:
-        values["diversity"] = _number(data, "diversity", where)
-    if "duplicate_distance" in data:
-        values["duplicate_distance"] = _number(data, "duplicate_distance", where)
-    windows = _section(data, "windows", {"reverse_s", "intervention_s"}, where)
-    if "reverse_s" in windows:
-        values["reverse_window_s"] = _number(windows, "reverse_s", where)
-    if "intervention_s" in windows:
-        values["intervention_window_s"] = _number(windows, "intervention_s", where)
-    reverse = _section(data, "reverse", {"speed_mps", "min_duration_s"}, where)
-    if "speed_mps" in reverse:
-        values["reverse_speed_mps"] = _number(reverse, "speed_mps", where, -np.inf, 0.0)
-    if "min_duration_s" in reverse:
-        values["reverse_min_duration_s"] = _number(reverse, "min_duration_s", where)
-    if "rarity_classes" in data:
-        classes = data["rarity_classes"]
-        if not isinstance(classes, list) or not all(isinstance(c, str) for c in classes):
-            raise FewshotError(where, "rarity_classes must be a list of class names")
-        values["rarity_classes"] = tuple(classes)
-    if "threshold" in data:
-        values["threshold"] = _number(data, "threshold", where, 0.0, 1.0)
-    pre = _section(data, "preannotation", {"epsilon_px", "min_area_px"}, where)
-    if "epsilon_px" in pre:
-        values["epsilon_px"] = _number(pre, "epsilon_px", where)
-    if "min_area_px" in pre:
-        values["min_area_px"] = _number(pre, "min_area_px", where)
-    return SelectConfig(**values)
+    return build_config(SelectConfig, read_yaml_mapping(path), str(path))
 
 
 def scale_within_drive(values: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ import pandas as pd
 import torch
 import yaml
 
+from fewshot_seg.atomic import atomic_directory, check_destination
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.select.frames import FrameSource, read_source
 from fewshot_seg.select.novelty import novelty
@@ -96,6 +97,7 @@ def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int 
     """(indices, (B, 3, H, W) uint8) batches of same-sized prepared frames, decoded
     ``chunk`` frames at a time in ``workers`` threads (memory stays at one chunk)."""
     import concurrent.futures
+    import functools
 
     def batches_of(indices: list[int], images: list[torch.Tensor]):
         # Consecutive frames of one size form a batch (a log camera's frames all do).
@@ -108,8 +110,7 @@ def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int 
         if group:
             yield [indices[k] for k in group], torch.stack([images[k] for k in group])
 
-    def read(path: Path) -> torch.Tensor:
-        return _read_prepared(predictor, path)
+    read = functools.partial(_read_prepared, predictor)
 
     with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
         for start in range(0, len(paths), chunk):
@@ -180,7 +181,7 @@ def training_embeddings(
 def why(reason: str, row: pd.Series, config: SelectConfig) -> str:
     """A short human reason for a pick, e.g. ``reverse in 1.2 s`` or ``novelty 0.31``."""
     if reason in ("reverse", "intervention"):
-        window = config.reverse_window_s if reason == "reverse" else config.intervention_window_s
+        window = config.windows.reverse_s if reason == "reverse" else config.windows.intervention_s
         # window_before's value is 1 - 0.5 dt / window: invert it for the time to the event.
         dt = 2.0 * (1.0 - row[reason]) * window
         return f"{reason} in {dt:.1f} s" if dt >= 0.05 else f"at the {reason}"
@@ -248,8 +249,7 @@ def select_frames(
     config = config or load_select_config("default")
     _check_options(options)
     out = Path(out)
-    if out.exists() and not overwrite:
-        raise FewshotError(out, "already exists (use --overwrite)")
+    check_destination(out, overwrite)
     source = read_source(source_path, options.camera)
     interventions = source.interventions
     if options.interventions is not None:
@@ -278,12 +278,12 @@ def select_frames(
     reverses = np.zeros(0, np.int64)
     if source.poses is not None and source.stamps is not None:
         reverses = reverse_events(
-            source.poses, config.reverse_speed_mps, config.reverse_min_duration_s
+            source.poses, config.reverse.speed_mps, config.reverse.min_duration_s
         )
-        table["reverse"] = window_before(source.stamps, reverses, config.reverse_window_s)
+        table["reverse"] = window_before(source.stamps, reverses, config.windows.reverse_s)
     if interventions is not None and source.stamps is not None:
         table["intervention"] = window_before(
-            source.stamps, interventions, config.intervention_window_s
+            source.stamps, interventions, config.windows.intervention_s
         )
     if options.against:
         reference = np.concatenate(
@@ -307,16 +307,12 @@ def select_frames(
     )
     selection = table.iloc[picks].copy()
     selection.insert(0, "rank", np.arange(1, len(picks) + 1))
-    # A pick that the score alone would not have made (the diversity term chose it) says so.
+    # A pick whose every signal is 0 was made by the diversity term alone, and says so.
     selection["reason"] = [r if r else "diversity" for r in selection["reason"]]
-    selection["why"] = [
-        why(r, row, config)
-        for r, (_, row) in zip(selection["reason"], selection.iterrows(), strict=True)
-    ]
+    selection["why"] = [why(row["reason"], row, config) for _, row in selection.iterrows()]
     table["picked"] = False
     table.loc[table.index[picks], "picked"] = True
 
-    from fewshot_seg.atomic import atomic_directory
     from fewshot_seg.select.outputs import write_selection
 
     with atomic_directory(out, overwrite) as root:

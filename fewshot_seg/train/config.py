@@ -18,6 +18,10 @@ from typing import Any
 
 import yaml
 
+from fewshot_seg.configs import build_config as _build
+from fewshot_seg.configs import converter as _conv
+from fewshot_seg.configs import non_negative as _non_negative
+from fewshot_seg.configs import probability as _probability
 from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.model.segmenter import SegmenterConfig
@@ -41,24 +45,10 @@ def _range(value: Any) -> tuple[float, float]:
     return (items[0], items[1])
 
 
-def _probability(value: Any) -> float:
-    value = float(value)
-    if not 0.0 <= value <= 1.0:
-        raise ValueError("expected a probability in [0, 1]")
-    return value
-
-
 def _positive_int(value: Any) -> int:
     if isinstance(value, bool) or int(value) != value or int(value) < 1:
         raise ValueError("expected a positive integer")
     return int(value)
-
-
-def _non_negative(value: Any) -> float:
-    value = float(value)
-    if value < 0:
-        raise ValueError("expected a number >= 0")
-    return value
 
 
 def _choice(*options: str):
@@ -88,10 +78,6 @@ def _workers(value: Any) -> int | str:
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ValueError("expected auto or a number of DataLoader workers >= 0")
     return value
-
-
-def _conv(function) -> Any:
-    return {"conv": function}
 
 
 @dataclass
@@ -180,32 +166,6 @@ class TrainConfig:
             return value
 
         return plain(dataclasses.asdict(self))
-
-
-def _build(cls: type, data: dict[str, Any], where: str, prefix: str = "") -> Any:
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        keys = ", ".join(prefix + k for k in unknown)
-        raise FewshotError(where, f"unknown config keys: {keys}")
-    values: dict[str, Any] = {}
-    for name, spec in names.items():
-        if name not in data:
-            continue
-        value = data[name]
-        factory = spec.default_factory
-        if factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory):
-            if not isinstance(value, dict):
-                raise FewshotError(where, f"{prefix}{name} must be a mapping")
-            values[name] = _build(factory, value, where, f"{prefix}{name}.")
-        elif "conv" in spec.metadata:
-            try:
-                values[name] = spec.metadata["conv"](value)
-            except (TypeError, ValueError) as exc:
-                raise FewshotError(where, f"{prefix}{name}: {exc} (got {value!r})") from None
-        else:
-            values[name] = value
-    return cls(**values)
 
 
 def _model_mapping(value: Any, where: str) -> dict[str, Any]:
