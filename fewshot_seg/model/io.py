@@ -1,12 +1,17 @@
-"""Saving and loading Segmenter checkpoints (DESIGN section 5).
+"""Saving and loading Segmenter checkpoints.
 
 This project's checkpoint is ``NAME.safetensors`` (the weights; the model config and ontology
 also in its metadata, so the file alone loads) plus ``NAME.yaml`` beside it (the same config
-and ontology for people to read). :func:`load_model` also imports, by format detection:
+and ontology for people to read). :func:`load_model` also imports, by layout detection, one
+module per origin:
 
 - an original Segmenter release: ``checkpoint.pth`` with ``variant.yml`` beside it (or the
-  folder holding both);
-- an mmsegmentation Segmenter checkpoint (``.pth`` with ``backbone.*`` / ``decode_head.*``).
+  folder holding both): :mod:`fewshot_seg.model.import_original`;
+- an mmsegmentation Segmenter ``.pth`` (``backbone.*`` / ``decode_head.*``; plain or the
+  Runner's own ``iter_N.pth``): :mod:`fewshot_seg.model.import_mmseg`.
+
+The loaded model's ``config.origin`` says which; it decides its inference rules, and a
+checkpoint saved from it keeps them.
 """
 
 from __future__ import annotations
@@ -21,16 +26,13 @@ import yaml
 
 from fewshot_seg.atomic import atomic_path, atomic_write_text
 from fewshot_seg.errors import FewshotError
+from fewshot_seg.model.import_mmseg import is_mmseg_state_dict, load_mmseg
+from fewshot_seg.model.import_original import load_original
 from fewshot_seg.model.segmenter import Segmenter, SegmenterConfig
 from fewshot_seg.model.weights import (
-    config_from_mmseg,
-    config_from_variant,
-    convert_mmseg_state_dict,
-    convert_original_state_dict,
-    is_mmseg_state_dict,
+    SUPPORTED_LAYOUTS,
     load_segmenter_state,
     read_state_file,
-    read_variant,
     unwrap_state_dict,
 )
 from fewshot_seg.ontology import Ontology, ontology_from_dict
@@ -119,27 +121,6 @@ def _load_ours(path: Path) -> Segmenter:
     return model
 
 
-def _load_original(checkpoint: Path, variant_path: Path) -> Segmenter:
-    variant = read_variant(variant_path)
-    config = config_from_variant(variant, str(variant_path))
-    state = convert_original_state_dict(unwrap_state_dict(read_state_file(checkpoint)))
-    model = Segmenter(config)
-    load_segmenter_state(model, state, checkpoint)
-    return model
-
-
-def _load_mmseg(path: Path, data: dict[str, Any], state: dict[str, torch.Tensor]) -> Segmenter:
-    meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
-    model = Segmenter(config_from_mmseg(state, meta, str(path)))
-    load_segmenter_state(model, convert_mmseg_state_dict(state), path)
-    classes = (meta.get("dataset_meta") or {}).get("classes") or meta.get("CLASSES")
-    if classes and len(classes) == model.n_cls:
-        model.ontology = ontology_from_dict(
-            {"name": path.stem, "classes": [{"name": str(c)} for c in classes]}, path
-        )
-    return model
-
-
 def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Segmenter:
     """Load a Segmenter in eval mode from any supported checkpoint.
 
@@ -176,16 +157,27 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
         variant = path.parent / "variant.yml"
         data = read_state_file(path)
         state = unwrap_state_dict(data)
-        if variant.is_file() and not is_mmseg_state_dict(state):
-            model = _load_original(path, variant)
-        elif is_mmseg_state_dict(state):
-            model = _load_mmseg(path, data, state)
+        if is_mmseg_state_dict(state):
+            model = load_mmseg(path, data, state)
+        elif variant.is_file():
+            model = load_original(path, variant, data)
         else:
-            raise FewshotError(
-                path,
-                "unknown checkpoint layout: expected an original Segmenter release (variant.yml "
-                "beside it) or an mmsegmentation Segmenter (backbone.*, decode_head.*)",
-            )
+            raise FewshotError(path, _unknown_layout(data, state))
     else:
-        raise FewshotError(path, "unknown checkpoint format (expected .safetensors or .pth)")
+        raise FewshotError(
+            path, f"unknown checkpoint format (expected .safetensors or .pth; {SUPPORTED_LAYOUTS})"
+        )
     return model.to(device).eval()
+
+
+def _unknown_layout(data: dict[str, Any], state: dict[str, torch.Tensor]) -> str:
+    """Why a readable .pth is no supported checkpoint, naming what it holds."""
+    keys = sorted(state) or sorted(str(k) for k in data)
+    shown = ", ".join(keys[:4]) + (", ..." if len(keys) > 4 else "")
+    if not state:
+        what = f"no tensors (top-level keys: {shown or 'none'})"
+    elif any(k.startswith("backbone.") for k in state):
+        what = f"backbone.* without decode_head.cls_emb: not Segmenter's mask head ({shown})"
+    else:
+        what = f"{len(state)} tensors ({shown}) and no variant.yml beside it"
+    return f"unknown checkpoint layout: {what}; supported: {SUPPORTED_LAYOUTS}"

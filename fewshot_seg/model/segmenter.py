@@ -15,6 +15,12 @@ identical logits (DESIGN section 5):
 - every LayerNorm has eps 1e-5 (``torch.nn.LayerNorm``'s default, which the original uses;
   timm's ViTs default to 1e-6).
 
+A checkpoint imported from mmsegmentation keeps mmseg's own rules instead (its
+``SegmenterConfig.origin`` is ``mmseg``, see :data:`ORIGINS`): the masks of a padded input are
+resized straight to the input size (mmseg's ``decode_head.predict``), and the position
+embeddings are resized only when the token count differs from the training grid's (mmseg's
+``VisionTransformer._pos_embeding``).
+
 Weights (pretrained encoders, checkpoint import, saving) live in :mod:`fewshot_seg.model.weights`
 and :mod:`fewshot_seg.model.io`; this module is the architecture only.
 """
@@ -38,6 +44,17 @@ VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 IMAGENET_MEAN_STD = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
 """Input normalisation of DeiT backbones (the original release's ``normalization: deit``)."""
 
+ORIGINS = {
+    "fewshot-seg": "trained by this project (the original release's inference rules)",
+    "segmenter": "the original Segmenter release (rstrudel/segmenter)",
+    "mmseg": "mmsegmentation's Segmenter (0.x or 1.x)",
+}
+"""Where a model's weights come from: it decides the rules its logits follow.
+
+``fewshot-seg`` and ``segmenter`` pad the input to the patch size, upsample the masks to the
+padded size and crop; ``mmseg`` resizes the masks straight to the input size and keeps the
+position embeddings of a grid with as many tokens as the training grid."""
+
 
 @dataclass
 class SegmenterConfig:
@@ -60,6 +77,12 @@ class SegmenterConfig:
             mmsegmentation port uses 1e-6 in its encoder).
         pos_embed_interpolation: ``bilinear`` (original) or ``bicubic`` (mmsegmentation).
         mean, std: per-channel input normalisation of RGB in [0, 1].
+        origin: a key of :data:`ORIGINS`: whose inference rules the logits follow.
+        slide_window, slide_stride: (height, width) pixels of the checkpoint's own sliding-
+            window inference (mmseg's ``test_cfg``): what ``--mode slide`` uses unless told
+            otherwise; None: not stored.
+        decoder_width: width of the decoder (mmseg's ``decode_head.embed_dims``); None: the
+            encoder's width, as in the original.
     """
 
     encoder: str
@@ -78,12 +101,17 @@ class SegmenterConfig:
     pos_embed_interpolation: str = "bilinear"
     mean: tuple[float, float, float] = VIT_MEAN_STD[0]
     std: tuple[float, float, float] = VIT_MEAN_STD[1]
+    origin: str = "fewshot-seg"
+    slide_window: tuple[int, int] | None = None
+    slide_stride: tuple[int, int] | None = None
+    decoder_width: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML-ready values (tuples as lists)."""
         data = dataclasses.asdict(self)
-        for key in ("image_size", "mean", "std"):
-            data[key] = [v for v in data[key]]
+        for key in ("image_size", "mean", "std", "slide_window", "slide_stride"):
+            if data[key] is not None:
+                data[key] = [v for v in data[key]]
         return data
 
     @classmethod
@@ -103,12 +131,13 @@ class SegmenterConfig:
         try:
             values["encoder"] = str(values["encoder"])
             values["n_cls"] = int(values["n_cls"])
-            if "image_size" in values:
-                size = values["image_size"]
-                size = [size, size] if isinstance(size, int) else list(size)
-                if len(size) != 2:
-                    raise ValueError("image_size needs (height, width)")
-                values["image_size"] = (int(size[0]), int(size[1]))
+            for key in ("image_size", "slide_window", "slide_stride"):
+                if values.get(key) is not None:
+                    size = values[key]
+                    size = [size, size] if isinstance(size, int) else list(size)
+                    if len(size) != 2:
+                        raise ValueError(f"{key} needs (height, width)")
+                    values[key] = (int(size[0]), int(size[1]))
             for key in ("mean", "std"):
                 if key in values:
                     triple = tuple(float(v) for v in values[key])
@@ -122,6 +151,8 @@ class SegmenterConfig:
             raise FewshotError(where, "n_cls must be >= 1")
         if values.get("pos_embed_interpolation", "bilinear") not in ("bilinear", "bicubic"):
             raise FewshotError(where, "pos_embed_interpolation must be bilinear or bicubic")
+        if values.get("origin", "fewshot-seg") not in ORIGINS:
+            raise FewshotError(where, f"origin must be one of {', '.join(ORIGINS)}")
         return cls(**values)
 
 
@@ -270,11 +301,12 @@ class Segmenter(nn.Module):
         self.patch_size = tuple(self.encoder.patch_embed.patch_size)
         self.grid_size = tuple(self.encoder.patch_embed.grid_size)
         width = int(self.encoder.embed_dim)
-        heads = config.decoder_heads or max(1, width // 64)
+        decoder_width = config.decoder_width or width
+        heads = config.decoder_heads or max(1, decoder_width // 64)
         self.decoder = MaskTransformer(
             n_cls=config.n_cls,
             d_encoder=width,
-            d_model=width,
+            d_model=decoder_width,
             n_layers=config.decoder_layers,
             n_heads=heads,
             mlp_ratio=config.decoder_mlp_ratio,
@@ -316,12 +348,14 @@ class Segmenter(nn.Module):
         pos = vit.pos_embed
         if pos is not None:
             embedded_prefix = 0 if getattr(vit, "no_embed_class", False) else n_prefix
-            pos_grid = resize_pos_embed(
-                pos[:, embedded_prefix:],
-                self.grid_size,
-                grid,
-                self.config.pos_embed_interpolation,
-            )
+            pos_grid = pos[:, embedded_prefix:]
+            # mmseg resizes only when the token count differs (a 2x8 grid of a 4x4 model
+            # keeps the 4x4 embeddings, flattened): its checkpoints give its logits.
+            same_count = grid[0] * grid[1] == pos_grid.shape[1]
+            if not (self.config.origin == "mmseg" and same_count):
+                pos_grid = resize_pos_embed(
+                    pos_grid, self.grid_size, grid, self.config.pos_embed_interpolation
+                )
             if embedded_prefix:
                 tokens = torch.cat(prefix + [tokens], dim=1)
                 tokens = tokens + torch.cat((pos[:, :embedded_prefix], pos_grid), dim=1)
@@ -373,15 +407,33 @@ class Segmenter(nn.Module):
         pad_w = (-x.shape[3]) % self.patch_size[1]
         return F.pad(x, (0, pad_w, 0, pad_h), value=0.0) if pad_h or pad_w else x
 
+    def upsample_masks(
+        self, masks: torch.Tensor, padded: tuple[int, int], size: tuple[int, int]
+    ) -> torch.Tensor:
+        """Patch-grid masks -> pixel logits, by the rule of the checkpoint's origin.
+
+        Args:
+            masks: (B, n_cls, gh, gw) decoder output for an input padded to ``padded``.
+            padded: (height, width) of the padded input, multiples of the patch size.
+            size: (height, width) of the input before padding.
+
+        Returns:
+            (B, n_cls, *size): bilinear (``align_corners=False``) to the padded size then
+            cropped (original release, this project), or straight to ``size`` (mmseg).
+        """
+        if self.config.origin == "mmseg":
+            return F.interpolate(masks, size=size, mode="bilinear", align_corners=False)
+        masks = F.interpolate(masks, size=padded, mode="bilinear", align_corners=False)
+        return masks[:, :, : size[0], : size[1]]
+
     def _logits_and_tokens(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, n_cls, H, W) logits cropped back to the input size, and the (B, N, D) patch
-        tokens of the padded input."""
-        height, width = x.shape[2], x.shape[3]
+        """(B, n_cls, H, W) logits at the input size, and the (B, N, D) patch tokens of the
+        padded input."""
+        size = (x.shape[2], x.shape[3])
         x = self._pad_to_patch(x)
         tokens, grid = self.encode(x)
-        masks = self.decoder(tokens, grid)
-        masks = F.interpolate(masks, size=x.shape[2:], mode="bilinear", align_corners=False)
-        return masks[:, :, :height, :width], tokens
+        masks = self.upsample_masks(self.decoder(tokens, grid), (x.shape[2], x.shape[3]), size)
+        return masks, tokens
 
 
 def build_model(config: SegmenterConfig | dict[str, Any]) -> Segmenter:
