@@ -1,5 +1,5 @@
-"""Segmenter: the original release's logits, mmsegmentation key mapping, our checkpoints,
-pretrained encoder files, bad checkpoints."""
+"""Segmenter: the original release's logits, our checkpoints, pretrained encoder files, bad
+checkpoints (mmsegmentation's are in test_model_mmseg.py, unsafe files in test_model_pth.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from test_train_data import one_torch_thread  # noqa: F401
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.model import SegmenterConfig, build_model, load_model, save_checkpoint
 from fewshot_seg.model import weights as weights_module
-from fewshot_seg.model.weights import load_pretrained_encoder, read_variant
+from fewshot_seg.model.import_original import read_variant
+from fewshot_seg.model.weights import load_pretrained_encoder
 from fewshot_seg.ontology import load_ontology
 
 CASES = ["native_48x48", "resized_80x64", "padded_50x70"]
@@ -61,89 +62,10 @@ def test_original_release_folder_and_variant(segmenter_fixture):
     assert variant["net_kwargs"]["image_size"] == (48, 48)
     model = load_model(segmenter_fixture)  # the folder works as well as the file
     assert not model.training
+    assert model.config.origin == "segmenter"
     assert model.n_cls == variant["net_kwargs"]["n_cls"]
     assert len(model.encoder.blocks) == variant["net_kwargs"]["n_layers"]
     assert len(model.decoder.blocks) == variant["net_kwargs"]["decoder"]["n_layers"]
-
-
-def mmseg_block_key(rest: str) -> str:
-    """A block parameter's name after ``blocks.N.``: ours -> mmsegmentation's."""
-    return (
-        rest.replace("norm1.", "ln1.")
-        .replace("norm2.", "ln2.")
-        .replace("attn.qkv.weight", "attn.attn.in_proj_weight")
-        .replace("attn.qkv.bias", "attn.attn.in_proj_bias")
-        .replace("attn.proj.", "attn.attn.out_proj.")
-        .replace("mlp.fc1.", "ffn.layers.0.0.")
-        .replace("mlp.fc2.", "ffn.layers.1.")
-    )
-
-
-def _to_mmseg(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Our names -> mmsegmentation's, written out independently of the importer."""
-    out = {}
-    for key, value in state.items():
-        parts = key.split(".")
-        if parts[0] == "encoder":
-            if parts[1] == "blocks":
-                rest = mmseg_block_key(".".join(parts[3:]))
-                out[f"backbone.layers.{parts[2]}.{rest}"] = value
-            elif parts[1] == "patch_embed":
-                out[f"backbone.patch_embed.projection.{parts[-1]}"] = value
-            elif parts[1] == "norm":
-                out[f"backbone.ln1.{parts[-1]}"] = value
-            else:
-                out[f"backbone.{parts[1]}"] = value
-        else:
-            name = parts[1]
-            if name == "blocks":
-                rest = mmseg_block_key(".".join(parts[3:]))
-                out[f"decode_head.layers.{parts[2]}.{rest}"] = value
-            elif name == "proj_dec":
-                out[f"decode_head.dec_proj.{parts[-1]}"] = value
-            elif name == "proj_patch":
-                out["decode_head.patch_proj.weight"] = value.t().contiguous()  # nn.Linear
-            elif name == "proj_classes":
-                out["decode_head.classes_proj.weight"] = value.t().contiguous()
-            else:
-                out["decode_head." + ".".join(parts[1:])] = value
-    out["decode_head.conv_seg.weight"] = torch.zeros(5, 64, 1, 1)  # unused by the mask head
-    return out
-
-
-# What mmseg stores in meta["cfg"]: heads are not in the tensor shapes.
-MMSEG_CFG = """model = dict(
-    type='EncoderDecoder',
-    backbone=dict(
-        type='VisionTransformer', img_size=(32, 32), patch_size=8, embed_dims=64,
-        num_layers=2, num_heads=2, norm_cfg=dict(type='LN', eps=1e-06), final_norm=True),
-    decode_head=dict(
-        type='SegmenterMaskTransformerHead', in_channels=64, num_layers=2, num_heads=2,
-        embed_dims=64, num_classes=5, loss_decode=dict(type='CrossEntropyLoss', num_heads=9)))
-"""
-
-
-def test_mmseg_checkpoint_imports_with_equal_logits(tmp_path):
-    config = tiny_config(encoder_norm_eps=1e-6, pos_embed_interpolation="bicubic", decoder_heads=2)
-    ours = randomised(build_model(config))
-    path = tmp_path / "segmenter_mmseg.pth"
-    classes = ["a", "b", "c", "d", "e"]
-    torch.save(
-        {
-            "state_dict": _to_mmseg(ours.state_dict()),
-            "meta": {"dataset_meta": {"classes": classes}, "cfg": MMSEG_CFG},
-        },
-        path,
-    )
-    imported = load_model(path)
-    assert imported.config.encoder_norm_eps == 1e-6
-    assert imported.config.pos_embed_interpolation == "bicubic"
-    assert imported.config.image_size == (32, 32)
-    assert imported.ontology is not None and list(imported.ontology.classes) == classes
-    for size in [(32, 32), (48, 40), (29, 37)]:  # native, resized, padded
-        x = torch.randn(2, 3, *size, generator=torch.Generator().manual_seed(1))
-        with torch.no_grad():
-            assert torch.allclose(imported(x), ours(x), atol=1e-5)
 
 
 def test_checkpoint_roundtrip_keeps_logits_and_ontology(tmp_path):
@@ -314,17 +236,17 @@ class NotATensor:
 
 def test_bad_checkpoints_are_one_line_errors(tmp_path, cli):
     garbage = tmp_path / "garbage.pth"
-    garbage.write_bytes(b"not a checkpoint")
-    with pytest.raises(FewshotError, match="weights_only"):
+    garbage.write_bytes(b"\x01\x02not a checkpoint\x00")
+    with pytest.raises(FewshotError, match="unknown binary format"):
         load_model(garbage)
 
     unsafe = tmp_path / "unsafe.pth"
     torch.save({"model": NotATensor()}, unsafe)  # a full unpickle would run arbitrary code
-    with pytest.raises(FewshotError, match="weights_only"):
+    with pytest.raises(FewshotError, match="refused: its pickle calls test_model.NotATensor"):
         load_model(unsafe)
     plain = tmp_path / "plain.pth"
     torch.save({"weight": torch.zeros(2)}, plain)
-    with pytest.raises(FewshotError, match="unknown checkpoint layout"):
+    with pytest.raises(FewshotError, match=r"unknown checkpoint layout: 1 tensors \(weight\)"):
         load_model(plain)
     with pytest.raises(FewshotError, match="no such checkpoint"):
         load_model(tmp_path / "missing.safetensors")

@@ -12,10 +12,12 @@ from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
 
 MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
+WINDOW_HELP = "Sliding window side, pixels [default: the checkpoint's mmseg test crop, else 512]."
+STRIDE_HELP = "Sliding window stride, pixels [default: the checkpoint's, else 480]."
 
 
 def _inference_options(
-    mode: str, window: int, stride: int, scale: str | None, batch: int, device: str
+    mode: str, window: int | None, stride: int | None, scale: str | None, batch: int, device: str
 ):
     from fewshot_seg.evaluate.inference import InferenceOptions
 
@@ -42,8 +44,8 @@ def evaluate(
     threshold: float = typer.Option(0.5, help="Confidence rule: argmax counts only at p >= this."),
     split: str = typer.Option("test", help="Manifest split to score ('all' for every sample)."),
     mode: str = typer.Option("whole", help=MODE_HELP),
-    window: int = typer.Option(512, help="Sliding window side, pixels."),
-    stride: int = typer.Option(480, help="Sliding window stride, pixels."),
+    window: int | None = typer.Option(None, help=WINDOW_HELP),
+    stride: int | None = typer.Option(None, help=STRIDE_HELP),
     scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
     batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
     samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
@@ -95,8 +97,8 @@ def predict(
     threshold: float = typer.Option(0.5, help="Pixels below this probability are written 255."),
     batch: int = typer.Option(1, "--batch", help="Images (or windows) per forward pass."),
     mode: str = typer.Option("whole", help=MODE_HELP),
-    window: int = typer.Option(512, help="Sliding window side, pixels."),
-    stride: int = typer.Option(480, help="Sliding window stride, pixels."),
+    window: int | None = typer.Option(None, help=WINDOW_HELP),
+    stride: int | None = typer.Option(None, help=STRIDE_HELP),
     scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps (half on CUDA)."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
@@ -171,6 +173,8 @@ def export(
         )
     elif check:
         typer.echo("onnxruntime not installed: not checked (pip install onnxruntime)")
+    for note in result.notes:
+        typer.echo(f"note: {note}", err=True)
     echo_written(onnx)
 
 

@@ -6,8 +6,14 @@ whether to pad and whether to resize position embeddings, which a trace would fr
 the example size; the exported wrapper therefore pads every input to the patch size itself
 (a pad of 0 is a no-op) and the example has a patch grid other than the model's native one,
 so the traced graph resizes the embeddings for every size (a resize to the same grid is the
-identity). The result is checked against onnxruntime, where installed, on sizes that need
-padding and on the native grid.
+identity). The masks are brought to the input size by the rule of the checkpoint's origin
+(``Segmenter.upsample_masks``: pad-and-crop, or straight to H x W for an mmseg checkpoint);
+the origin is in the graph's metadata. The result is checked against onnxruntime, where
+installed, on sizes that need padding and on the native grid.
+
+One mmseg rule cannot be traced: mmseg keeps the position embeddings of a grid with as many
+patches as the training grid but another shape (a 2 x 8 grid of a 4 x 4 model). The graph
+resizes them there; :attr:`ExportResult.notes` says so for an mmseg checkpoint.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +47,10 @@ class PaddedSegmenter(torch.nn.Module):
         height, width = x.shape[2], x.shape[3]
         pad_h = (self.patch[0] - height % self.patch[0]) % self.patch[0]
         pad_w = (self.patch[1] - width % self.patch[1]) % self.patch[1]
-        logits = self.model(F.pad(x, (0, pad_w, 0, pad_h)))
-        return logits[:, :, :height, :width]
+        padded = F.pad(x, (0, pad_w, 0, pad_h))
+        tokens, grid = self.model.encode(padded)
+        masks = self.model.decoder(tokens, grid)
+        return self.model.upsample_masks(masks, (padded.shape[2], padded.shape[3]), (height, width))
 
 
 @dataclass
@@ -51,6 +59,7 @@ class ExportResult:
 
     path: Path
     checked: dict[str, float]
+    notes: list[str] = field(default_factory=list)
 
     @property
     def max_abs_diff(self) -> float | None:
@@ -127,6 +136,7 @@ def export_onnx(
             "classes": json.dumps(list(ontology.classes) if ontology is not None else []),
             "mean": json.dumps(list(model.config.mean)),
             "std": json.dumps(list(model.config.std)),
+            "origin": model.config.origin,
             "input": "float32 (B, 3, H, W): RGB / 255, minus mean, over std",
             "output": "float32 (B, C, H, W) logits; softmax over C, then the 0.5 rule",
         }
@@ -135,7 +145,15 @@ def export_onnx(
             entry.key, entry.value = key, value
         onnx.save(graph, str(tmp))
         checked = _check_with_onnxruntime(model, tmp) if check else {}
-    return ExportResult(dst, checked)
+    notes = []
+    if model.config.origin == "mmseg":
+        grid = "x".join(str(g) for g in model.grid_size)
+        notes.append(
+            f"mmseg checkpoint: on a patch grid of as many patches as its {grid} training "
+            "grid but another shape, the graph resizes the position embeddings where mmseg "
+            "(and torch here) keeps them"
+        )
+    return ExportResult(dst, checked, notes)
 
 
 def _check_with_onnxruntime(model: torch.nn.Module, path: Path) -> dict[str, float]:

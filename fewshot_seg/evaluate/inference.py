@@ -27,6 +27,11 @@ R = TypeVar("R")
 
 MODES = ("whole", "slide")
 
+DEFAULT_WINDOW = (512, 512)
+DEFAULT_STRIDE = (480, 480)
+"""Sliding window and stride of mmseg's Segmenter configs: used when neither the options
+nor the checkpoint (``SegmenterConfig.slide_window`` / ``slide_stride``) give them."""
+
 
 @dataclass(frozen=True)
 class InferenceOptions:
@@ -34,8 +39,10 @@ class InferenceOptions:
 
     Attributes:
         mode: ``whole`` (one forward of the whole image) or ``slide`` (windows, averaged).
-        window: side of the square sliding window, pixels (after ``scale``).
-        stride: step between windows, pixels (``stride < window`` overlaps them).
+        window: side of the square sliding window, pixels (after ``scale``); None: the
+            checkpoint's own (an mmseg ``test_cfg.crop_size``), else 512.
+        stride: step between windows, pixels (``stride < window`` overlaps them); None: the
+            checkpoint's own when the window is too, else 480 (at most the window).
         scale: (width, height) the image is resized to before inference (bilinear); the
             logits are resized back to the image's size. None: as stored.
         batch: images (whole mode) or windows (slide mode) per forward pass.
@@ -44,8 +51,8 @@ class InferenceOptions:
     """
 
     mode: str = "whole"
-    window: int = 512
-    stride: int = 480
+    window: int | None = None
+    stride: int | None = None
     scale: tuple[int, int] | None = None
     batch: int = 1
     device: str = "auto"
@@ -55,32 +62,70 @@ class InferenceOptions:
         """Raise :class:`FewshotError` naming the bad option."""
         if self.mode not in MODES:
             raise FewshotError("--mode", f"must be whole or slide, got {self.mode!r}")
-        if self.window < 1:
+        if self.window is not None and self.window < 1:
             raise FewshotError("--window", f"must be >= 1, got {self.window}")
-        if not 1 <= self.stride:
+        if self.stride is not None and self.stride < 1:
             raise FewshotError("--stride", f"must be >= 1, got {self.stride}")
-        if self.stride > self.window:
+        if self.window is not None and self.stride is not None and self.stride > self.window:
             raise FewshotError("--stride", f"{self.stride} > --window {self.window} leaves gaps")
         if self.batch < 1:
             raise FewshotError("--batch", f"must be >= 1, got {self.batch}")
 
 
-def window_boxes(height: int, width: int, window: int, stride: int) -> list[tuple[int, int]]:
+def _pair(value: int | tuple[int, int]) -> tuple[int, int]:
+    return (value, value) if isinstance(value, int) else (int(value[0]), int(value[1]))
+
+
+def slide_settings(
+    options: InferenceOptions, config: Any
+) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The (height, width) window and stride of slide mode, pixels.
+
+    The options' own, else the checkpoint's (``config.slide_window`` / ``slide_stride``, from
+    an mmseg ``test_cfg``), else :data:`DEFAULT_WINDOW` / :data:`DEFAULT_STRIDE`.
+
+    Raises:
+        FewshotError: a stride larger than the window (it would leave gaps).
+    """
+    stored = getattr(config, "slide_window", None)
+    stored_stride = getattr(config, "slide_stride", None)
+    if options.window is not None:
+        window = _pair(options.window)
+        stride_default = tuple(min(s, w) for s, w in zip(DEFAULT_STRIDE, window, strict=True))
+    elif stored is not None:
+        window, stride_default = _pair(stored), _pair(stored_stride or stored)
+    else:
+        window, stride_default = DEFAULT_WINDOW, DEFAULT_STRIDE
+    stride = _pair(options.stride) if options.stride is not None else stride_default
+    if stride[0] > window[0] or stride[1] > window[1]:
+        raise FewshotError("--stride", f"{stride} > window {window} leaves gaps")
+    return window, (int(stride[0]), int(stride[1]))
+
+
+def window_boxes(
+    height: int, width: int, window: int | tuple[int, int], stride: int | tuple[int, int]
+) -> list[tuple[int, int]]:
     """Top-left corners of mmsegmentation's sliding windows over an image.
 
     Windows start every ``stride`` pixels; the last one in each direction is shifted back so
-    it ends on the border, and an image smaller than the window is one window.
+    it ends on the border, and an image smaller than the window is one window
+    (``EncoderDecoder.slide_inference``).
+
+    Args:
+        height, width: the image, pixels.
+        window, stride: a side, or (height, width), pixels.
 
     Returns:
-        (top, left) per window; each window is ``min(window, height) x min(window, width)``.
+        (top, left) per window; each window is ``min(win_h, height) x min(win_w, width)``.
     """
-    rows = max(height - window + stride - 1, 0) // stride + 1
-    cols = max(width - window + stride - 1, 0) // stride + 1
+    (win_h, win_w), (step_h, step_w) = _pair(window), _pair(stride)
+    rows = max(height - win_h + step_h - 1, 0) // step_h + 1
+    cols = max(width - win_w + step_w - 1, 0) // step_w + 1
     boxes = []
     for r in range(rows):
         for c in range(cols):
-            bottom, right = min(r * stride + window, height), min(c * stride + window, width)
-            boxes.append((max(bottom - window, 0), max(right - window, 0)))
+            bottom, right = min(r * step_h + win_h, height), min(c * step_w + win_w, width)
+            boxes.append((max(bottom - win_h, 0), max(right - win_w, 0)))
     return boxes
 
 
@@ -106,6 +151,7 @@ class Predictor:
         self._scale, self._shift = self._scale.to(self.device), self._shift.to(self.device)
         half = self.options.half
         self.half = (self.device.type == "cuda") if half is None else bool(half)
+        self.window, self.stride = slide_settings(self.options, config)
 
     # ---------------------------------------------------------------- single steps
 
@@ -177,9 +223,8 @@ class Predictor:
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
         """mmsegmentation's slide inference: logits averaged over overlapping windows."""
         batch, _, height, width = x.shape
-        window, stride = self.options.window, self.options.stride
-        boxes = window_boxes(height, width, window, stride)
-        win_h, win_w = min(window, height), min(window, width)
+        boxes = window_boxes(height, width, self.window, self.stride)
+        win_h, win_w = min(self.window[0], height), min(self.window[1], width)
         total: torch.Tensor | None = None
         count = torch.zeros((1, 1, height, width), device=x.device)
         crops = [(b, top, left) for b in range(batch) for top, left in boxes]

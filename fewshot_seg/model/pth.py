@@ -161,7 +161,7 @@ def read_pth(path: str | os.PathLike[str], supported: str) -> dict[str, Any]:
         try:
             names = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
         except Exception as exc:  # a damaged pickle: torch's own message says where
-            raise FewshotError(path, f"damaged torch archive: {_first_line(exc)}") from None
+            raise FewshotError(path, f"damaged torch archive: {_torch_reason(exc)}") from None
         _refuse_code(path, names, supported)
         stand_ins = {n: _placeholder(n) for n in names}
     # A legacy (non-zip) pickle cannot be listed statically: torch's unpickler stops at the
@@ -174,7 +174,7 @@ def read_pth(path: str | os.PathLike[str], supported: str) -> dict[str, Any]:
         except Exception as exc:  # pickle / zip errors of all kinds: the file is the problem
             found = re.search(r"GLOBAL ([\w.]+)", str(exc))
             if found is None or found.group(1) in stand_ins:
-                raise FewshotError(path, _unloadable(path, exc)) from None
+                raise FewshotError(path, _unloadable(path, exc, supported)) from None
             _refuse_code(path, [found.group(1)], supported)
             stand_ins[found.group(1)] = _placeholder(found.group(1))
     else:
@@ -196,18 +196,60 @@ def _refuse_code(path: Path, names: list[str], supported: str) -> None:
         )
 
 
-def _unloadable(path: Path, exc: BaseException) -> str:
+def _unloadable(path: Path, exc: BaseException, supported: str) -> str:
     """What the file is, and torch's words where the file looks like a torch checkpoint."""
     description = describe_file(path)
+    if description == _PICKLE:
+        code = [n for n in _pickle_globals(path) if not n.startswith(_TORCH_OWN) and not _inert(n)]
+        if code:
+            return (
+                f"refused: its pickle calls {', '.join(code[:3])}: code, not checkpoint data "
+                f"(nothing was run; supported: {supported})"
+            )
     if description in (_TORCH_ARCHIVE, _PICKLE, _UNKNOWN):
-        return f"{description} ({_first_line(exc)})"
+        return f"{description} ({_torch_reason(exc)})"
     return description
+
+
+_TORCH_OWN = ("torch.", "collections.")
+
+
+def _pickle_globals(path: Path, limit: int = 1 << 20) -> list[str]:
+    """The globals the first pickle of a file names, read statically (``pickletools``: no
+    object is built). ``STACK_GLOBAL`` takes its names from the strings pushed before it."""
+    import pickletools
+
+    try:
+        data = path.read_bytes()[:limit]
+    except OSError:
+        return []
+    names, strings, memo = [], [], {}
+    try:
+        for op, arg, _ in pickletools.genops(data):
+            if op.name == "GLOBAL":
+                names.append(str(arg).replace(" ", "."))
+            elif isinstance(arg, str) and "UNICODE" in op.name:
+                strings.append(arg)
+            elif op.name == "MEMOIZE" and strings:
+                memo[len(memo)] = strings[-1]
+            elif op.name in ("BINGET", "LONG_BINGET", "GET") and arg in memo:
+                strings.append(memo[arg])
+            elif op.name == "STACK_GLOBAL" and len(strings) >= 2:
+                names.append(f"{strings[-2]}.{strings[-1]}")
+    except (ValueError, EOFError):  # a damaged or cut pickle: what was read so far
+        pass
+    return list(dict.fromkeys(names))
+
+
+def _torch_reason(exc: BaseException) -> str:
+    """torch's reason, without the advice to load with weights_only=False."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    for index, line in enumerate(lines):
+        if line.startswith("WeightsUnpickler error:"):
+            rest = line.removeprefix("WeightsUnpickler error:").strip()
+            return rest or (lines[index + 1] if index + 1 < len(lines) else line)
+    return lines[0] if lines else type(exc).__name__
 
 
 def _inert(name: str) -> bool:
     return name in INERT_GLOBALS or name.startswith(INERT_NAMESPACES)
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
