@@ -200,6 +200,13 @@ def test_pretrained_from_hugging_face_cache(tmp_path, monkeypatch):
     model = build_model(tiny_config(encoder=name))
     load_pretrained_encoder(model, True)
     assert torch.equal(model.encoder.cls_token, state["cls_token"])
+    # The cache repository folder, or its snapshot, given as the pretrained path.
+    for folder in (repo, repo / "snapshots" / "abc123"):
+        model = build_model(tiny_config())
+        load_pretrained_encoder(model, str(folder))
+        assert torch.equal(model.encoder.cls_token, state["cls_token"])
+    with pytest.raises(FewshotError, match="no weights in this folder"):
+        load_pretrained_encoder(build_model(tiny_config()), str(tmp_path))
 
 
 def test_pretrained_offline_without_file_says_where_to_put_it(tmp_path, monkeypatch):

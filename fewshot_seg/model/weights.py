@@ -98,7 +98,9 @@ def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLi
         pretrained: False (keep the random initialisation), True (timm's weights for
             ``model.config.encoder``, downloaded by timm), or a path to a ``.npz`` (timm's
             JAX format), ``.safetensors`` or ``.pth`` file of a timm-named ViT state dict (a
-            ``encoder.`` / ``backbone.`` prefix and mmseg names are accepted).
+            ``encoder.`` / ``backbone.`` prefix and mmseg names are accepted), or a
+            downloaded Hugging Face model folder holding one (a snapshot or a cache
+            repository ``models--timm--NAME``).
 
     Raises:
         FewshotError: unreadable or unfitting file; weights unreachable offline (the message
@@ -110,6 +112,8 @@ def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLi
         _load_from_timm(model)
         return
     path = Path(pretrained)
+    if path.is_dir():
+        path = _weights_in_folder(path)
     if not path.is_file():
         raise FewshotError(path, "no such pretrained weights file")
     if path.suffix == ".npz":
@@ -172,6 +176,26 @@ HUB_CACHE_DIR: str | None = None
 """Hugging Face cache to look in (None: huggingface_hub's default, ``$HF_HUB_CACHE``)."""
 
 _HUB_FILES = ("model.safetensors", "pytorch_model.bin", "open_clip_pytorch_model.bin")
+
+
+def _weights_in_folder(folder: Path) -> Path:
+    """The weights file of a downloaded Hugging Face model folder: a snapshot (the files
+    themselves) or a cache repository (``models--timm--NAME``: ``refs/main`` names the
+    snapshot)."""
+    places = [folder]
+    ref = folder / "refs" / "main"
+    if ref.is_file():
+        places.append(folder / "snapshots" / ref.read_text(encoding="utf-8").strip())
+    places += sorted((folder / "snapshots").glob("*")) if (folder / "snapshots").is_dir() else []
+    for place in places:
+        for filename in _HUB_FILES:
+            if (place / filename).is_file():
+                return place / filename
+    raise FewshotError(
+        folder,
+        f"no weights in this folder (looked for {', '.join(_HUB_FILES)}, also under "
+        "snapshots/ of a Hugging Face cache repository)",
+    )
 
 
 def _hub_id(name: str) -> str | None:
