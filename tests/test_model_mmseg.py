@@ -76,6 +76,16 @@ def test_mmseg_slide_inference_matches(name):
         assert_matches(logits, reference(name)["slide"])
 
 
+def test_slide_options_override_the_checkpoint():
+    model = loaded("plain_mmseg122")
+    predictor = Predictor(model, InferenceOptions(mode="slide", window=32))
+    assert (predictor.window, predictor.stride) == ((32, 32), (32, 32))
+    predictor = Predictor(model, InferenceOptions(mode="slide", stride=16))
+    assert (predictor.window, predictor.stride) == ((40, 40), (16, 16))
+    with pytest.raises(FewshotError, match="--stride"):
+        Predictor(model, InferenceOptions(mode="slide", stride=48))  # past its 40 px crop
+
+
 def test_config_text_gives_what_the_shapes_do_not():
     model = loaded("plain_mmseg122")
     config = model.config

@@ -66,8 +66,11 @@ class InferenceOptions:
             raise FewshotError("--window", f"must be >= 1, got {self.window}")
         if self.stride is not None and self.stride < 1:
             raise FewshotError("--stride", f"must be >= 1, got {self.stride}")
-        if self.window is not None and self.stride is not None and self.stride > self.window:
-            raise FewshotError("--stride", f"{self.stride} > --window {self.window} leaves gaps")
+        # Without --window the checkpoint's may apply (checked by slide_settings); a stride
+        # past the default window needs --window said too.
+        window = self.window if self.window is not None else DEFAULT_WINDOW[0]
+        if self.stride is not None and self.stride > window:
+            raise FewshotError("--stride", f"{self.stride} > --window {window} leaves gaps")
         if self.batch < 1:
             raise FewshotError("--batch", f"must be >= 1, got {self.batch}")
 
