@@ -39,6 +39,7 @@ def _malicious(tmp_path, kind: str):
     return path, marker
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # the raw pickle's
 @pytest.mark.parametrize("kind", ["zip", "legacy", "raw_pickle"])
 def test_code_in_a_pickle_is_refused_and_never_runs(tmp_path, kind):
     path, marker = _malicious(tmp_path, kind)
@@ -60,6 +61,13 @@ def test_the_payload_would_run_under_a_full_unpickle(tmp_path):
     assert marker.exists()
 
 
+def test_a_whole_pickled_model_says_to_save_its_state_dict(tmp_path):
+    path = tmp_path / "whole.pth"
+    torch.save(torch.nn.Conv2d(3, 4, 1), path)
+    result = run_cli("export", path, "--onnx", tmp_path / "m.onnx")
+    assert_one_line_error(result, "whole.pth", "torch.nn.modules.conv.Conv2d", "state_dict()")
+
+
 def _safetensors_bytes() -> bytes:
     header = b'{"w":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}'
     return struct.pack("<Q", len(header)) + header + b"\x00" * 4
@@ -78,6 +86,8 @@ def _zip_of(path, names) -> None:
         (b"version https://git-lfs.github.com/spec/v1\noid sha256:ab\n", "Git LFS pointer"),
         (b"<!DOCTYPE html><html><body>404</body></html>", "an HTML page"),
         (b"", "an empty file"),
+        (b"\x00" * 257 + b"ustar" + b"\x00" * 250, "a tar archive"),
+        (b"\x1f\x8b\x08\x00" + b"\x00" * 8, "a gzip file"),
         (b"\x89HDF\r\n\x1a\n" + b"\x00" * 8, "an HDF5 file"),
         (b"\x93NUMPY\x01\x00" + b"\x00" * 8, "a NumPy .npy array"),
         (_safetensors_bytes(), "a safetensors file: name it .safetensors"),
@@ -95,7 +105,7 @@ def test_a_file_that_is_no_checkpoint_says_what_it_is(tmp_path, content, fragmen
         path.write_bytes(content)
     before = path.read_bytes()
     result = run_cli("export", path, "--onnx", tmp_path / "m.onnx")
-    assert_one_line_error(result, "model.pth", fragment)
+    assert_one_line_error(result, "model.pth", fragment, "supported: this project's")
     assert path.read_bytes() == before  # inputs are never modified
 
 

@@ -92,7 +92,7 @@ def describe_file(path: Path) -> str:
         return "a NumPy .npy array, not a checkpoint"
     if head.startswith(b"\x1f\x8b"):
         return "a gzip file: decompress it first"
-    if len(head) > 512 - 250 and head[257:262] == b"ustar":
+    if head[257:262] == b"ustar":
         return "a tar archive: extract it first"
     if len(head) >= 9:
         (header_length,) = struct.unpack("<Q", head[:8])
@@ -188,6 +188,13 @@ def read_pth(path: str | os.PathLike[str], supported: str) -> dict[str, Any]:
 
 def _refuse_code(path: Path, names: list[str], supported: str) -> None:
     refused = [n for n in names if not _inert(n)]
+    if any(n.startswith("torch.nn.modules.") for n in refused):
+        raise FewshotError(
+            path,
+            f"refused: a whole pickled model ({refused[0]}, torch.save(model)): load it where "
+            "its code is and save model.state_dict() instead (nothing was run; supported: "
+            f"{supported})",
+        )
     if refused:
         raise FewshotError(
             path,
@@ -207,8 +214,8 @@ def _unloadable(path: Path, exc: BaseException, supported: str) -> str:
                 f"(nothing was run; supported: {supported})"
             )
     if description in (_TORCH_ARCHIVE, _PICKLE, _UNKNOWN):
-        return f"{description} ({_torch_reason(exc)})"
-    return description
+        description = f"{description} ({_torch_reason(exc)})"
+    return f"{description}; supported: {supported}"
 
 
 _TORCH_OWN = ("torch.", "collections.")
