@@ -19,13 +19,16 @@ from label_tools.cvat_mask import read_cvat_mask_zip
 from label_tools.label_studio import read_label_studio
 from label_tools.labelme import read_labelme
 from label_tools.masks import read_masks
+from label_tools.label_studio import ImageSize
 from label_tools.names import ClassMap, load_class_map
+from label_tools.report import ReadReport
 
 FORMATS = ("cvat-xml", "cvat-mask", "coco", "labelme", "label-studio", "masks")
 
 __all__ = [
     "FORMATS",
     "ClassMap",
+    "ReadReport",
     "load_class_map",
     "read_coco",
     "read_cvat_mask_zip",
@@ -44,6 +47,8 @@ def read_export(
     stroke_width: float = 5.0,
     background: str = "ignore",
     colours: str | os.PathLike[str] | None = None,
+    report: ReadReport | None = None,
+    image_size: ImageSize | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read an export of format ``fmt`` (one of :data:`FORMATS`).
 
@@ -54,22 +59,27 @@ def read_export(
         stroke_width: line and point thickness in pixels (CVAT, LabelMe, Label Studio).
         background: for ``cvat-mask``: ``ignore`` or the class its background becomes.
         colours: for ``masks``: a colour table YAML (default: the ontology's colours).
+        report: counts what was read, skipped and not written, and says whether unknown
+            elements are skipped (default: a strict :class:`ReadReport`).
+        image_size: for ``label-studio``: image path -> (height, width) of its file, for
+            results without their image's size.
 
     Yields:
         (image name, (H, W) uint8 class-index mask, 255 = unlabelled).
     """
     if stroke_width <= 0:
         raise FewshotError("--stroke-width", "must be positive")
+    report = ReadReport() if report is None else report
     if fmt == "cvat-xml":
-        return read_cvat_xml(export, classes, stroke_width)
+        return read_cvat_xml(export, classes, stroke_width, report)
     if fmt == "cvat-mask":
-        return read_cvat_mask_zip(export, classes, background)
+        return read_cvat_mask_zip(export, classes, background, report)
     if fmt == "coco":
-        return read_coco(export, classes)
+        return read_coco(export, classes, report)
     if fmt == "labelme":
-        return read_labelme(export, classes, stroke_width)
+        return read_labelme(export, classes, stroke_width, report)
     if fmt == "label-studio":
-        return read_label_studio(export, classes, stroke_width)
+        return read_label_studio(export, classes, stroke_width, report, image_size)
     if fmt == "masks":
-        return read_masks(export, classes, colours)
+        return read_masks(export, classes, colours, report)
     raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")

@@ -5,7 +5,7 @@ the object; a 4-number ring is a 2-point polygon, not a box) or RLE with uncompr
 (``counts`` a list, column-major, zeros first) or compressed (``counts`` a string) counts.
 Decoding is pycocotools' own, so it equals pycocotools by construction. Annotations without a
 segmentation fall back to their ``bbox`` (x, y, w, h). Annotations are painted in file order
-(later wins): COCO has no z-order.
+(later wins): COCO has no z-order. Only categories that annotations use need a class.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap
+from label_tools.report import ReadReport
 
 
 def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
@@ -142,31 +143,40 @@ def _pick_json(names: list[str]) -> list[str]:
 
 
 def read_coco(
-    export: str | os.PathLike[str], classes: ClassMap
+    export: str | os.PathLike[str], classes: ClassMap, report: ReadReport | None = None
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read a COCO JSON export.
+
+    Only the categories that annotations use need a class (through their name or the label
+    map): exporters list every category of a project, used or not, as pycocotools and
+    datumaro accept.
 
     Args:
         export: the JSON file, or a zip holding it (CVAT's COCO download, read in place).
         classes: category names -> class indices.
+        report: counts annotations read (``polygon``, ``rle``, ``bbox``); an annotation of
+            an unknown category or image, or with neither segmentation nor bbox, is an
+            unknown element (see :class:`~label_tools.report.ReadReport`).
 
     Yields:
         (``file_name`` of the image, (H, W) uint8 class-index mask), one per image entry.
 
     Raises:
-        FewshotError: malformed JSON or structure, annotations of unknown images or
-            categories, unknown label names (naming the file).
+        FewshotError: malformed JSON or structure, unknown elements (without
+            ``skip_unknown``), unknown label names of used categories (naming the file).
     """
+    report = ReadReport() if report is None else report
     with open_export(export, _pick_json, "COCO JSON") as (handle, path):
         data = read_json(path, handle)
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise FewshotError(path, "not a COCO export (no 'images' list)")
-    categories: dict[Any, int] = {}
+    names: dict[Any, str] = {}
     for category in data.get("categories") or []:
         try:
-            categories[category["id"]] = classes.index(str(category["name"]), path)
+            names[category["id"]] = str(category["name"])
         except (KeyError, TypeError):
             raise FewshotError(path, "categories need 'id' and 'name'") from None
+    categories: dict[Any, int] = {}  # resolved when first used
     by_image: dict[Any, list[dict[str, Any]]] = {}
     for number, annotation in enumerate(data.get("annotations") or []):
         if not isinstance(annotation, dict) or "image_id" not in annotation:
@@ -186,22 +196,35 @@ def read_coco(
         for annotation in by_image.get(image_id, []):
             where = f"image {name}: annotation {annotation.get('id')}"
             category = annotation.get("category_id")
+            if category not in names:
+                report.unknown(path, f"{where}: unknown category_id {category!r}", "category_id")
+                continue
             if category not in categories:
-                raise FewshotError(path, f"{where}: unknown category_id {category!r}")
+                categories[category] = classes.index(names[category], path)
             try:
                 segmentation = annotation.get("segmentation")
                 if segmentation:
                     rle = segmentation_rle(segmentation, height, width)
+                    kind = "polygon" if isinstance(segmentation, list) else "rle"
                 elif annotation.get("bbox"):
                     x, y, w, h = (float(v) for v in annotation["bbox"])
                     corners = raster.rotated_box_polygon(x, y, x + w, y + h)
                     rle = raster.polygon_rle([corners], height, width)
+                    kind = "bbox"
                 else:
+                    report.unknown(
+                        path, f"{where}: annotation without segmentation or bbox", "no geometry"
+                    )
                     continue
             except (ValueError, TypeError) as exc:
                 raise FewshotError(path, f"{where}: {exc}") from None
             raster.paint_rle(canvas, rle, categories[category])
+            report.read[kind] += 1
         yield name, canvas
-    unknown = sorted(str(k) for k in set(by_image) - known)
-    if unknown:
-        raise FewshotError(path, f"annotations of unknown image ids: {', '.join(unknown[:5])}")
+    for image_id in sorted(set(by_image) - known, key=str):
+        for annotation in by_image[image_id]:
+            report.unknown(
+                path,
+                f"annotation {annotation.get('id')} of unknown image id {image_id!r}",
+                "annotation of an unknown image",
+            )

@@ -1,15 +1,22 @@
-"""CVAT for images 1.1 / CVAT for video 1.1 XML exports.
+"""CVAT for images 1.1 / CVAT for video 1.1 XML exports, of a task or a project.
 
 Shapes read: ``<polygon>``, ``<polyline>`` and ``<points>`` (scribbles, stroked), ``<box>``
 (with ``rotation``, degrees clockwise about its centre), ``<ellipse>`` and ``<mask>`` (CVAT's
 RLE: row-major runs over the ``left/top/width/height`` box, alternating 0/1, the first run
-counting zeros). ``<tag>`` carries no pixels and is ignored, as are ``<skeleton>`` and
-``<cuboid>`` (keypoint and 3D annotations, not regions). In video exports each ``<track>``
-contributes its shape of every frame, except those with ``outside="1"`` (the object has left
-the view); frame ``f`` is named ``frame_{f:06d}`` as in CVAT's own frame export.
+counting zeros). ``<tag>`` carries no pixels: it is counted, nothing more. Any other element
+(``<skeleton>``, ``<cuboid>``, a tag of a newer CVAT) is unknown: an error naming it and the
+image, or skipped and counted with ``ReadReport.skip_unknown``. In video exports each
+``<track>`` contributes its shape of every frame, except those with ``outside="1"`` (the
+object has left the view; a frame where every track is outside is not written, and counted);
+frame ``f`` is named ``frame_{f:06d}`` as in CVAT's own frame export.
+
+A project export gives each ``<image>`` a ``subset`` (``Train``, ``Validation``, ...) and
+stores it at ``images/<subset>/<name>``; the same name may occur in several subsets, so such
+an image is yielded as ``<subset>/<name>``.
 
 Within an image, shapes are painted by ascending ``z_order``, then document order (later
-wins), as CVAT draws them.
+wins), as CVAT draws them. Shapes sharing a ``group_id`` are painted with the label of the
+group's largest member, as CVAT's mask export does.
 """
 
 from __future__ import annotations
@@ -24,13 +31,20 @@ from typing import IO, Any
 
 import numpy as np
 
+# pycocotools' C module: the pixel area of an RLE object without decoding it.
+from pycocotools import _mask as coco_mask
+
 from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap
+from label_tools.report import ReadReport
 
 SHAPES = ("polygon", "polyline", "points", "box", "ellipse", "mask")
-IGNORED = ("tag", "skeleton", "cuboid", "attribute")
+# Read and counted, but they carry no pixels: image-level tags.
+NO_PIXELS = ("tag",)
+# Children of <annotations> besides images and tracks.
+TOP_LEVEL = ("version", "meta")
 
 
 @dataclass(frozen=True)
@@ -137,6 +151,21 @@ def shape_mask(
     raise ValueError(f"{where}: unsupported shape <{kind}>")
 
 
+def _group(attrs: dict[str, str], path: str, where: str) -> int:
+    text = attrs.get("group_id", "0") or "0"
+    try:
+        return int(text)
+    except ValueError:
+        raise FewshotError(path, f"{where}: group_id {text!r} is not an integer") from None
+
+
+def _area(mask: Any, offset: Any) -> int:
+    """Pixels a rasterised shape covers (on the canvas; a <mask> box may reach past it)."""
+    if offset == "rle":
+        return 0 if mask is None else int(coco_mask.area([mask])[0])
+    return int(np.count_nonzero(mask))
+
+
 def render_shapes(
     shapes: list[_Shape],
     height: int,
@@ -146,18 +175,50 @@ def render_shapes(
     path: str,
     image: str,
 ) -> np.ndarray:
-    """Paint shapes by ascending z_order, then document order, onto a 255 canvas."""
+    """Paint shapes by ascending z_order, then document order, onto a 255 canvas.
+
+    Shapes sharing a non-zero ``group_id`` are one object: each is painted where it is in
+    the order, but all with the label of the group's largest member (by pixels covered; the
+    first of equals), as CVAT's mask export (datumaro's ``find_group_leader``) does.
+    """
     canvas = raster.blank_canvas(height, width)
-    for shape in sorted(shapes, key=lambda s: (s.z_order, s.position)):
+    # Members of groups are rasterised once up front (their areas pick the label) and kept.
+    rasters: dict[int, tuple[Any, Any]] = {}
+
+    def rasterise(shape: _Shape) -> tuple[Any, Any]:
+        cached = rasters.pop(shape.position, None)
+        if cached is not None:
+            return cached
+        where = f"image {image}: <{shape.kind}>"
+        try:
+            return shape_mask(shape.kind, shape.attrs, height, width, stroke_width, where)
+        except ValueError as exc:
+            raise FewshotError(path, str(exc)) from None
+
+    labels: dict[int, str] = {}
+    groups: dict[int, list[_Shape]] = {}
+    for shape in shapes:
         where = f"image {image}: <{shape.kind}>"
         label = shape.attrs.get("label")
         if label is None:
             raise FewshotError(path, f"{where} has no label")
-        value = classes.index(label, path)
-        try:
-            mask, offset = shape_mask(shape.kind, shape.attrs, height, width, stroke_width, where)
-        except ValueError as exc:
-            raise FewshotError(path, str(exc)) from None
+        labels[shape.position] = label
+        group = _group(shape.attrs, path, where)
+        if group:
+            groups.setdefault(group, []).append(shape)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        areas = []
+        for shape in members:
+            rasters[shape.position] = rasterise(shape)
+            areas.append(_area(*rasters[shape.position]))
+        leader = members[int(np.argmax(areas))]  # argmax: the first of equal areas
+        for shape in members:
+            labels[shape.position] = labels[leader.position]
+    for shape in sorted(shapes, key=lambda s: (s.z_order, s.position)):
+        value = classes.index(labels[shape.position], path)
+        mask, offset = rasterise(shape)
         if offset is None:
             raster.paint(canvas, mask, value)
         elif offset == "rle":
@@ -185,25 +246,33 @@ def _image_size(attrs: dict[str, str], path: str, where: str) -> tuple[int, int]
 
 
 def read_cvat_xml(
-    export: str | os.PathLike[str], classes: ClassMap, stroke_width: float = 5.0
+    export: str | os.PathLike[str],
+    classes: ClassMap,
+    stroke_width: float = 5.0,
+    report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
-    """Read a CVAT for images / for video 1.1 XML export.
+    """Read a CVAT for images / for video 1.1 XML export (a task's or a project's).
 
     Args:
         export: the ``annotations.xml`` file, or the zip CVAT downloads it in (read in
             place).
         classes: label names -> class indices.
         stroke_width: thickness of polylines and diameter of points, in pixels.
+        report: counts shapes read and unknown elements skipped; its ``skip_unknown``
+            decides whether an unknown element is an error (default: a strict one).
 
     Yields:
         (image name, (H, W) uint8 class-index mask, 255 where unlabelled), in export order.
+        An image of a project export's subset is named ``<subset>/<name>`` (where CVAT
+        stores it, under ``images/``), and ``report.subsets`` maps that name to the subset.
 
     Raises:
         FewshotError: missing or malformed XML, a shape with a bad attribute, an unknown
-            label name (each naming the file).
+            label name, an unknown element without ``skip_unknown`` (each naming the file).
     """
+    report = ReadReport() if report is None else report
     with open_export(export, _pick_xml, "annotations.xml") as (handle, path):
-        yield from _read_xml(handle, path, classes, stroke_width)
+        yield from _read_xml(handle, path, classes, stroke_width, report)
 
 
 def _pick_xml(names: list[str]) -> list[str]:
@@ -211,10 +280,30 @@ def _pick_xml(names: list[str]) -> list[str]:
     return named or [n for n in names if n.lower().endswith(".xml")]
 
 
+def _image_shapes(
+    element: ET.Element, name: str, path: str, report: ReadReport, position: int
+) -> list[_Shape]:
+    """The shapes of one ``<image>``, counted; unknown children raise or are skipped."""
+    shapes = []
+    for child in element:
+        tag = child.tag
+        if tag in SHAPES:
+            attrs = dict(child.attrib)
+            shapes.append(_Shape(tag, attrs, _z_order(attrs, path, name), position))
+            position += 1
+            report.read[tag] += 1
+        elif tag in NO_PIXELS:
+            report.read[tag] += 1
+        else:
+            report.unknown(path, f"image {name}: unknown element <{tag}>", f"<{tag}>")
+    return shapes
+
+
 def _read_xml(
-    handle: IO[bytes], path: str, classes: ClassMap, stroke_width: float
+    handle: IO[bytes], path: str, classes: ClassMap, stroke_width: float, report: ReadReport
 ) -> Iterator[tuple[str, np.ndarray]]:
     tracks: dict[int, list[_Shape]] = {}
+    outside_frames: set[int] = set()
     video_size: tuple[int, int] | None = None
     position = 0
     stack: list[str] = []
@@ -227,51 +316,73 @@ def _read_xml(
                 continue
             stack.pop()
             tag = element.tag
-            if tag == "image" and stack == ["annotations"]:
+            if stack != ["annotations"]:
+                if tag == "original_size" and video_size is None:
+                    sizes = {c.tag: (c.text or "").strip() for c in element}
+                    video_size = _image_size(sizes, path, "<original_size>")
+                continue
+            if tag == "image":
                 name = element.get("name")
                 if not name:
                     raise FewshotError(path, f"<image id={element.get('id')!r}> has no name")
                 size = _image_size(dict(element.attrib), path, f"image {name}")
-                shapes = []
-                for child in element:
-                    if child.tag in SHAPES:
-                        attrs = dict(child.attrib)
-                        shapes.append(
-                            _Shape(child.tag, attrs, _z_order(attrs, path, name), position)
-                        )
-                        position += 1
-                    elif child.tag not in IGNORED:
-                        raise FewshotError(path, f"image {name}: unknown element <{child.tag}>")
+                shapes = _image_shapes(element, name, path, report, position)
+                position += len(shapes)
+                subset = element.get("subset")
+                if subset:  # a project export: images/<subset>/<name>
+                    name = f"{subset}/{name}"
+                    report.subsets[name] = subset
                 yield name, render_shapes(shapes, *size, classes, stroke_width, path, name)
-                element.clear()
-            elif tag == "track" and stack == ["annotations"]:
-                label = element.get("label")
-                for child in element:
-                    if child.tag not in SHAPES:
-                        continue
-                    attrs = dict(child.attrib)
-                    if attrs.get("outside", "0") == "1":
-                        continue
-                    if label is not None:
-                        attrs.setdefault("label", label)
-                    try:
-                        frame = _int(attrs, "frame", f"<track id={element.get('id')!r}>")
-                    except ValueError as exc:
-                        raise FewshotError(path, str(exc)) from None
-                    shape = _Shape(child.tag, attrs, _z_order(attrs, path, "track"), position)
-                    tracks.setdefault(frame, []).append(shape)
-                    position += 1
-                element.clear()
-            elif tag == "original_size" and video_size is None:
-                sizes = {c.tag: (c.text or "").strip() for c in element}
-                video_size = _image_size(sizes, path, "<original_size>")
+            elif tag == "track":
+                position = _track_shapes(element, path, report, tracks, outside_frames, position)
+            elif tag == "tag":  # a video frame's tag: no pixels
+                report.read[tag] += 1
+            elif tag not in TOP_LEVEL:
+                report.unknown(path, f"unknown element <{tag}> in <annotations>", f"<{tag}>")
+            element.clear()
     except ET.ParseError as exc:
         raise FewshotError(path, f"malformed XML: {exc}") from None
     except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise FewshotError(path, f"cannot read: {exc}") from None
+    outside_frames -= set(tracks)
+    if outside_frames:
+        report.unwritten["video frames with every track outside"] += len(outside_frames)
     if tracks:
         if video_size is None:
             raise FewshotError(path, "video export without <meta><task><original_size>")
         for frame in sorted(tracks):
             name = f"frame_{frame:06d}"
             yield name, render_shapes(tracks[frame], *video_size, classes, stroke_width, path, name)
+
+
+def _track_shapes(
+    element: ET.Element,
+    path: str,
+    report: ReadReport,
+    tracks: dict[int, list[_Shape]],
+    outside_frames: set[int],
+    position: int,
+) -> int:
+    """Add a ``<track>``'s shapes to ``tracks`` by frame (frames where it is outside to
+    ``outside_frames``); returns the next document position."""
+    where = f"<track id={element.get('id')!r}>"
+    track_attrs = {k: v for k, v in element.attrib.items() if k in ("label", "group_id")}
+    for child in element:
+        if child.tag not in SHAPES:
+            report.unknown(path, f"{where}: unknown element <{child.tag}>", f"<{child.tag}>")
+            continue
+        attrs = dict(child.attrib)
+        try:
+            frame = _int(attrs, "frame", where)
+        except ValueError as exc:
+            raise FewshotError(path, str(exc)) from None
+        if attrs.get("outside", "0") == "1":  # the object has left the view
+            outside_frames.add(frame)
+            continue
+        for key, value in track_attrs.items():
+            attrs.setdefault(key, value)
+        shape = _Shape(child.tag, attrs, _z_order(attrs, path, where), position)
+        tracks.setdefault(frame, []).append(shape)
+        report.read[child.tag] += 1
+        position += 1
+    return position

@@ -25,7 +25,9 @@ import numpy as np
 
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import IGNORE_INDEX, normalise_class_name
+from label_tools.masks import lookup_codes
 from label_tools.names import ClassMap
+from label_tools.report import ReadReport
 
 BACKGROUND = "background"
 
@@ -54,6 +56,7 @@ def read_cvat_mask_zip(
     export: str | os.PathLike[str],
     classes: ClassMap,
     background: str = "ignore",
+    report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read a CVAT Segmentation mask 1.1 zip.
 
@@ -61,6 +64,8 @@ def read_cvat_mask_zip(
         export: the zip file.
         classes: label names -> class indices.
         background: ``ignore`` (background pixels become 255) or an ontology class name.
+        report: counts the PNGs read; a colour in no line of ``labelmap.txt`` is an unknown
+            element (see :class:`~label_tools.report.ReadReport`).
 
     Yields:
         (image name without extension, relative to SegmentationClass/, (H, W) uint8
@@ -68,8 +73,9 @@ def read_cvat_mask_zip(
 
     Raises:
         FewshotError: not a zip, no labelmap.txt, undecodable PNGs, colours not in the label
-            map, unknown label names.
+            map (without ``skip_unknown``), unknown label names.
     """
+    report = ReadReport() if report is None else report
     path = str(export)
     if not Path(path).is_file():
         raise FewshotError(path, "no such file")
@@ -92,7 +98,7 @@ def read_cvat_mask_zip(
         prefix = labelmap[0][: -len("labelmap.txt")]
         where = f"{path}:{labelmap[0]}"
         colours = parse_labelmap(archive.read(labelmap[0]).decode("utf-8", "replace"), where)
-        # 24-bit colour code -> class index; colours outside the label map stay -1 (error).
+        # 24-bit colour code -> class index.
         lut = {}
         for name, (r, g, b) in colours.items():
             code = (r << 16) | (g << 8) | b
@@ -114,10 +120,8 @@ def read_cvat_mask_zip(
                 | (bgr[..., 1].astype(np.int64) << 8)
                 | bgr[..., 0]
             )
-            position = np.clip(np.searchsorted(codes, code), 0, len(codes) - 1)
-            matched = codes[position] == code
-            if not matched.all():
-                bad = np.unique(code[~matched])[:5]
-                listed = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
-                raise FewshotError(f"{path}:{member}", f"colours not in labelmap.txt: {listed}")
-            yield member[len(folder) : -len(".png")], values[position]
+            label = lookup_codes(
+                code, codes, values, report, f"{path}:{member}", "colour", "labelmap.txt"
+            )
+            report.read["mask PNG"] += 1
+            yield member[len(folder) : -len(".png")], label

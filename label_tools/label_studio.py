@@ -1,11 +1,22 @@
 """Label Studio JSON export (the full "JSON" format: a list of tasks).
 
-Results read, from each task's latest annotation that was not cancelled:
-``brushlabels`` (Label Studio's brush RLE, decoding to an RGBA W*H*4 array whose alpha
-channel is the mask, threshold 128), ``polygonlabels`` (points in percent of the image
-size), ``rectanglelabels`` (x, y, width, height in percent, ``rotation`` degrees clockwise
-about the top-left corner) and ``keypointlabels`` (dots of ``stroke_width``). Other result
-types (choices, text) carry no pixels. Results are painted in order, later winning.
+From each task the latest annotation that was not cancelled is read. A region is either one
+``<kind>labels`` result (``rectanglelabels``, ``ellipselabels``, ``polygonlabels``,
+``keypointlabels``, ``brushlabels``: a ``<RectangleLabels>``-style control) or a tool result
+(``rectangle``, ``ellipse``, ``polygon``, ``keypoint``, ``brush``, ``magicwand``) joined by
+its ``id`` to the ``labels`` result of a ``<Labels>`` control. Geometry, all in percent of
+the image size: ``brush`` / ``magicwand`` Label Studio's RLE of an RGBA W*H*4 array whose
+alpha is the mask (labelled where alpha >= :data:`BRUSH_ALPHA`); ``polygon`` points;
+``rectangle`` x, y, width, height, ``rotation`` degrees clockwise about the top-left corner;
+``ellipse`` centre x, y, radiusX, radiusY, ``rotation`` degrees clockwise about the centre;
+``keypoint`` a dot of ``stroke_width``. Regions are painted in order, later winning.
+
+``data.image`` may be a list (a multi-image task): each entry is an image of its own and a
+result belongs to entry ``item_index``. Results without ``original_width`` /
+``original_height`` (older exports) take the size of the image file, when the caller can
+find it. Classification results (choices, text, ...) carry no pixels and are counted only;
+any other result type, a tool region without a label, or a ``labels`` result without a
+region is an unknown element (see :class:`~label_tools.report.ReadReport`).
 """
 
 from __future__ import annotations
@@ -13,7 +24,8 @@ from __future__ import annotations
 import os
 import re
 import urllib.parse
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,13 +34,24 @@ from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.coco import read_json
 from label_tools.names import ClassMap
+from label_tools.report import ReadReport
 
-_LABEL_KEYS = {
-    "brushlabels": "brushlabels",
-    "polygonlabels": "polygonlabels",
-    "rectanglelabels": "rectanglelabels",
-    "keypointlabels": "keypointlabels",
+# A region drawn with a <XLabels> control: one result of type "xlabels", labels inside.
+LABELLED = {
+    "rectanglelabels": "rectangle",
+    "ellipselabels": "ellipse",
+    "polygonlabels": "polygon",
+    "keypointlabels": "keypoint",
+    "brushlabels": "brush",
 }
+# A region drawn with a tool tag and labelled by a <Labels> control: a result of the tool's
+# type and a "labels" result with the same id.
+TOOLS = ("rectangle", "ellipse", "polygon", "keypoint", "brush", "magicwand")
+# Results that carry no pixels (whole-image or per-region classifications): counted only.
+NO_PIXELS = ("choices", "textarea", "rating", "taxonomy", "number", "datetime", "relation")
+# Alpha at or above which a pixel of a brush (or magic wand) mask is labelled: Label Studio
+# draws brush strokes anti-aliased, and its own converter thresholds at the middle.
+BRUSH_ALPHA = 128
 # Label Studio prefixes uploaded files with 8 hex digits and a dash.
 UPLOAD_PREFIX = re.compile(r"^[0-9a-f]{8}-(.+)$")
 
@@ -94,15 +117,20 @@ def decode_brush_rle(rle: list[int] | bytes, length: int) -> np.ndarray:
     return out
 
 
-def task_image_name(task: dict[str, Any]) -> str:
-    """The image of a task: its ``data.image`` URL reduced to a file path."""
+def task_image_names(task: dict[str, Any]) -> list[str]:
+    """The images of a task: its ``data.image`` URL(s) reduced to file paths, in order."""
     data = task.get("data") or {}
     url = data.get("image")
     if url is None:
         strings = [v for v in data.values() if isinstance(v, str)]
         url = strings[0] if len(strings) == 1 else None
-    if not isinstance(url, str) or not url:
+    urls = url if isinstance(url, list) else [url]
+    if not urls or not all(isinstance(u, str) and u for u in urls):
         raise ValueError("task has no data.image")
+    return [_url_path(u) for u in urls]
+
+
+def _url_path(url: str) -> str:
     parsed = urllib.parse.urlparse(url)
     query = urllib.parse.parse_qs(parsed.query)
     if "d" in query:  # local storage: /data/local-files/?d=folder/name.jpg
@@ -110,43 +138,154 @@ def task_image_name(task: dict[str, Any]) -> str:
     return urllib.parse.unquote(parsed.path).lstrip("/")
 
 
-def _result_mask(result: dict[str, Any], height: int, width: int, stroke: float) -> np.ndarray:
-    kind = result["type"]
-    value = result.get("value") or {}
-    if kind == "brushlabels":
+def region_mask(
+    kind: str, value: dict[str, Any], height: int, width: int, stroke: float
+) -> np.ndarray:
+    """Rasterise one region's geometry.
+
+    Args:
+        kind: one of :data:`TOOLS`.
+        value: the result's ``value`` (percent coordinates; brush RLE).
+        height, width: the image size in pixels.
+        stroke: keypoint diameter in pixels.
+
+    Returns:
+        (height, width) bool mask.
+
+    Raises:
+        KeyError, TypeError, ValueError: missing or malformed geometry.
+    """
+    if kind in ("brush", "magicwand"):
         if value.get("format", "rle") != "rle" or "rle" not in value:
-            raise ValueError("brush result without rle")
+            raise ValueError(f"{kind} result without rle")
         rgba = decode_brush_rle(value["rle"], width * height * 4).reshape(height, width, 4)
-        return rgba[:, :, 3] >= 128
+        return rgba[:, :, 3] >= BRUSH_ALPHA
     scale = np.array([width / 100.0, height / 100.0])
-    if kind == "polygonlabels":
+    if kind == "polygon":
         points = np.asarray(value["points"], dtype=np.float64).reshape(-1, 2) * scale
         return raster.polygon_mask([points], height, width)
-    if kind == "rectanglelabels":
+    if kind == "rectangle":
         x, y = float(value["x"]) * scale[0], float(value["y"]) * scale[1]
         w, h = float(value["width"]) * scale[0], float(value["height"]) * scale[1]
         corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float64)
         t = np.deg2rad(float(value.get("rotation", 0.0) or 0.0))
         corners = corners @ np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]]).T
         return raster.polygon_mask([corners + [x, y]], height, width)
-    if kind == "keypointlabels":
+    if kind == "ellipse":
+        poly = raster.ellipse_polygon(
+            float(value["x"]) * scale[0],
+            float(value["y"]) * scale[1],
+            float(value["radiusX"]) * scale[0],
+            float(value["radiusY"]) * scale[1],
+            float(value.get("rotation", 0.0) or 0.0),
+        )
+        return raster.polygon_mask([poly], height, width)
+    if kind == "keypoint":
         point = np.array([[float(value["x"]), float(value["y"])]]) * scale
         return raster.points_mask(point, stroke, height, width)
-    raise ValueError(f"unsupported result type {kind!r}")
+    raise ValueError(f"unsupported region kind {kind!r}")
+
+
+@dataclass
+class _Region:
+    """One region of an annotation: its geometry result and its labels, joined by id."""
+
+    key: str
+    geometry: dict[str, Any] | None = None
+    kind: str = ""
+    labels: list[Any] | None = None
+
+
+def _regions(results: list[Any], path: str, where: str, report: ReadReport) -> list[_Region]:
+    """Join an annotation's results into regions by ``id``, in order of first appearance;
+    count the results without pixels, report the unknown ones."""
+    regions: dict[str, _Region] = {}
+    for number, result in enumerate(results):
+        if not isinstance(result, dict):
+            raise FewshotError(path, f"{where}: result {number} is not an object")
+        kind = result.get("type")
+        key = str(result.get("id", f"#{number}"))
+        r_where = f"{where}: result {key}"
+        if kind in NO_PIXELS:
+            report.read[kind] += 1
+            continue
+        if kind not in LABELLED and kind not in TOOLS and kind != "labels":
+            report.unknown(path, f"{r_where}: unknown result type {kind!r}", f"type {kind}")
+            continue
+        region = regions.setdefault(key, _Region(key))
+        value = result.get("value")
+        if not isinstance(value, dict):
+            raise FewshotError(path, f"{r_where}: no value")
+        if kind in LABELLED or kind == "labels":
+            labels = value.get(kind)
+            if not isinstance(labels, list) or not labels:
+                raise FewshotError(path, f"{r_where}: no label")
+            region.labels = labels
+        if kind in LABELLED or kind in TOOLS:
+            if region.geometry is not None:
+                raise FewshotError(path, f"{r_where}: a second geometry for region {key}")
+            region.geometry, region.kind = result, LABELLED.get(kind, kind)
+    kept = []
+    for region in regions.values():
+        r_where = f"{where}: result {region.key}"
+        if region.geometry is None:
+            report.unknown(path, f"{r_where}: a labels result without a region", "labels alone")
+        elif region.labels is None:
+            report.unknown(
+                path,
+                f"{r_where}: a {region.kind} region without a label",
+                f"{region.kind} unlabelled",
+            )
+        else:
+            kept.append(region)
+    return kept
+
+
+# image path -> (height, width) of its file, None when it cannot be found.
+ImageSize = Callable[[str], tuple[int, int] | None]
+
+
+def _region_size(
+    result: dict[str, Any], name: str, image_size: ImageSize | None
+) -> tuple[int, int]:
+    if "original_height" in result and "original_width" in result:
+        return int(result["original_height"]), int(result["original_width"])
+    size = image_size(name) if image_size is not None else None
+    if size is None:
+        raise ValueError(
+            "missing 'original_width' / 'original_height' (and no image file to "
+            "take the size from: give --images)"
+        )
+    return size
 
 
 def read_label_studio(
-    export: str | os.PathLike[str], classes: ClassMap, stroke_width: float = 5.0
+    export: str | os.PathLike[str],
+    classes: ClassMap,
+    stroke_width: float = 5.0,
+    report: ReadReport | None = None,
+    image_size: ImageSize | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read a Label Studio JSON export.
 
+    Args:
+        export: the JSON file.
+        classes: label names -> class indices.
+        stroke_width: keypoint diameter in pixels.
+        report: counts regions read by kind and results without pixels by type; unknown
+            results and unlabelled regions raise or are skipped (see the module docstring).
+        image_size: image path (as yielded) -> (height, width) of the image file or None,
+            for results without ``original_width`` / ``original_height``.
+
     Yields:
-        (the task's image path from its URL, (H, W) uint8 class-index mask), for every task
-        with a usable annotation.
+        (the image path from its URL, (H, W) uint8 class-index mask), for every image of a
+        task whose annotation has at least one region.
 
     Raises:
-        FewshotError: malformed JSON or results, unknown label names (naming the file).
+        FewshotError: malformed JSON or results, unknown label names, unknown elements
+            without ``skip_unknown`` (naming the file).
     """
+    report = ReadReport() if report is None else report
     path = str(export)
     tasks = read_json(path)
     if isinstance(tasks, dict):
@@ -163,32 +302,36 @@ def read_label_studio(
             if isinstance(a, dict) and not a.get("was_cancelled")
         ]
         try:
-            name = task_image_name(task)
+            names = task_image_names(task)
         except ValueError as exc:
             raise FewshotError(path, f"{where}: {exc}") from None
         if not annotations:
+            report.unwritten["images without an annotation"] += len(names)
             continue
-        results = [
-            r
-            for r in annotations[-1].get("result") or []
-            if isinstance(r, dict) and r.get("type") in _LABEL_KEYS
-        ]
-        canvas = None
-        for r_number, result in enumerate(results):
-            r_where = f"{where} ({name}): result {result.get('id', r_number)}"
+        results = annotations[-1].get("result") or []
+        regions = _regions(results, path, f"{where} ({', '.join(names)})", report)
+        canvases: dict[int, np.ndarray] = {}
+        for region in regions:
+            result = region.geometry
+            assert result is not None
+            r_where = f"{where}: result {region.key}"
             try:
-                height, width = int(result["original_height"]), int(result["original_width"])
-                labels = result["value"][_LABEL_KEYS[result["type"]]]
-                if not isinstance(labels, list) or not labels:
-                    raise ValueError("no label")
+                item = int(result.get("item_index") or 0)
+                if not 0 <= item < len(names):
+                    raise ValueError(f"item_index {item} but the task has {len(names)} images")
+                r_where = f"{where} ({names[item]}): result {region.key}"
+                height, width = _region_size(result, names[item], image_size)
+                canvas = canvases.get(item)
                 if canvas is None:
-                    canvas = raster.blank_canvas(height, width)
+                    canvas = canvases[item] = raster.blank_canvas(height, width)
                 if canvas.shape != (height, width):
-                    raise ValueError("original size differs from the task's other results")
-                mask = _result_mask(result, height, width, stroke_width)
+                    raise ValueError("original size differs from the image's other results")
+                mask = region_mask(region.kind, result["value"], height, width, stroke_width)
             except (KeyError, TypeError, ValueError) as exc:
                 detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
                 raise FewshotError(path, f"{r_where}: {detail}") from None
-            raster.paint(canvas, mask, classes.index(str(labels[0]), path))
-        if canvas is not None:
-            yield name, canvas
+            raster.paint(canvas, mask, classes.index(str(region.labels[0]), path))
+            report.read[region.kind] += 1
+        report.unwritten["images without a region"] += len(names) - len(canvases)
+        for item in sorted(canvases):
+            yield names[item], canvases[item]

@@ -25,6 +25,7 @@ from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.coco import read_json
 from label_tools.names import ClassMap
+from label_tools.report import ReadReport
 
 
 def json_files(export: str | os.PathLike[str]) -> list[Path]:
@@ -115,10 +116,26 @@ def _draw(
     return canvas
 
 
+SHAPE_TYPES = (
+    "polygon", "rectangle", "oriented_rectangle", "circle", "line", "linestrip", "point",
+    "points", "mask",
+)  # fmt: skip
+
+
 def render_labelme(
-    document: dict, classes: ClassMap, stroke_width: float, path: str
+    document: dict,
+    classes: ClassMap,
+    stroke_width: float,
+    path: str,
+    report: ReadReport | None = None,
 ) -> tuple[str, np.ndarray]:
-    """One parsed LabelMe document -> (image name, (H, W) uint8 class-index mask)."""
+    """One parsed LabelMe document -> (image name, (H, W) uint8 class-index mask).
+
+    A ``shape_type`` outside :data:`SHAPE_TYPES` is an unknown element of ``report``.
+    ``group_id`` needs nothing: labelme's own ``shapes_to_label`` gives every shape its own
+    label's class and uses groups only for instance ids.
+    """
+    report = ReadReport() if report is None else report
     try:
         height, width = int(document["imageHeight"]), int(document["imageWidth"])
         name = image_path_name(str(document["imagePath"]))
@@ -134,7 +151,12 @@ def render_labelme(
     for number, shape in enumerate(shapes):
         if not isinstance(shape, dict) or "label" not in shape:
             raise FewshotError(path, f"shape {number} has no label")
+        kind = shape.get("shape_type") or "polygon"
+        if kind not in SHAPE_TYPES:
+            report.unknown(path, f"shape {number}: unknown shape_type {kind!r}", str(kind))
+            continue
         value = classes.index(str(shape["label"]), path)
+        report.read[kind] += 1
         try:
             updated = _draw(canvas, draw, shape, value, stroke_width, f"shape {number}")
         except ValueError as exc:
@@ -145,9 +167,13 @@ def render_labelme(
 
 
 def read_labelme(
-    export: str | os.PathLike[str], classes: ClassMap, stroke_width: float = 5.0
+    export: str | os.PathLike[str],
+    classes: ClassMap,
+    stroke_width: float = 5.0,
+    report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
-    """Read LabelMe JSON files (a folder of them, or one).
+    """Read LabelMe JSON files (a folder of them, or one); ``report`` counts the shapes by
+    ``shape_type`` (see :func:`render_labelme`).
 
     Yields:
         (``imagePath`` as a POSIX path, (H, W) uint8 class-index mask), per file in name order.
@@ -155,8 +181,9 @@ def read_labelme(
     Raises:
         FewshotError: malformed JSON, missing fields, bad shapes, unknown label names.
     """
+    report = ReadReport() if report is None else report
     for path in json_files(export):
         document = read_json(path)
         if not isinstance(document, dict):
             raise FewshotError(path, "not a LabelMe file (top level is not an object)")
-        yield render_labelme(document, classes, stroke_width, str(path))
+        yield render_labelme(document, classes, stroke_width, str(path), report)

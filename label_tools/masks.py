@@ -32,6 +32,7 @@ from fewshot_seg.configs import read_yaml_mapping
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import IGNORE_INDEX, normalise_class_name
 from label_tools.names import IGNORE_NAME, ClassMap
+from label_tools.report import ReadReport
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _MASK_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -102,25 +103,61 @@ def mask_files(export: str | os.PathLike[str]) -> tuple[Path, list[Path]]:
     return root, files
 
 
-def _lookup(keys: np.ndarray, table: dict[int, int], path: Path, what: str) -> np.ndarray:
-    codes = np.array(sorted(table), dtype=np.int64)
-    values = np.array([table[c] for c in codes], dtype=np.uint8)
+def _describe(value: int, what: str) -> str:
+    return f"({value >> 16},{(value >> 8) & 255},{value & 255})" if what == "colour" else str(value)
+
+
+def lookup_codes(
+    keys: np.ndarray,
+    codes: np.ndarray,
+    values: np.ndarray,
+    report: ReadReport,
+    path: str | os.PathLike[str],
+    what: str,
+    table: str,
+) -> np.ndarray:
+    """Class indices of pixel codes (24-bit colours or index values) through a sorted table.
+
+    Args:
+        keys: (...) int64 codes of the pixels.
+        codes: (K,) sorted int64 codes of the table; values: (K,) uint8 their class indices.
+        report: a code in no entry is an unknown element (an error naming the code and
+            ``path``, or with ``skip_unknown`` its pixels 255 and the code counted).
+        path: the mask file (named in errors); what: ``colour`` or ``index``; table: the
+            table's name in messages.
+
+    Returns:
+        (...) uint8 class indices.
+    """
     if codes.size == 0:
-        raise FewshotError(path, f"{what} mask but the colour table lists no {what}s")
+        raise FewshotError(path, f"{what} mask but the {table} lists no {what}s")
     position = np.clip(np.searchsorted(codes, keys), 0, len(codes) - 1)
     matched = codes[position] == keys
+    out = values[position]
     if not matched.all():
-        bad = np.unique(keys[~matched])[:6]
-        if what == "colour":
-            listed = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
-        else:
-            listed = ", ".join(str(v) for v in bad)
-        raise FewshotError(path, f"{what}s not in the colour table: {listed}")
-    return values[position]
+        for value in np.unique(keys[~matched]):
+            described = _describe(int(value), what)
+            report.unknown(
+                path, f"{what} {described} not in the {table}", f"{what} not in the {table}"
+            )
+        out[~matched] = IGNORE_INDEX
+    return out
 
 
-def decode_mask(path: Path, classes: ClassMap, table: ColourTable) -> np.ndarray:
-    """One mask file -> (H, W) uint8 class indices (255 unlabelled)."""
+def _lookup(
+    keys: np.ndarray, table: dict[int, int], path: Path, what: str, report: ReadReport
+) -> np.ndarray:
+    codes = np.array(sorted(table), dtype=np.int64)
+    values = np.array([table[c] for c in codes], dtype=np.uint8)
+    return lookup_codes(keys, codes, values, report, path, what, "colour table")
+
+
+def decode_mask(
+    path: Path, classes: ClassMap, table: ColourTable, report: ReadReport | None = None
+) -> np.ndarray:
+    """One mask file -> (H, W) uint8 class indices (255 unlabelled); values in no table
+    entry are unknown elements of ``report``."""
+    report = ReadReport() if report is None else report
     with open(path, "rb") as handle:
         head = handle.read(3)
     if path.suffix.lower() in (".jpg", ".jpeg") or head == _JPEG_MAGIC:
@@ -136,7 +173,7 @@ def decode_mask(path: Path, classes: ClassMap, table: ColourTable) -> np.ndarray
         raise FewshotError(path, f"not a readable PNG: {exc}") from None
     if mode in ("L", "P") and array.ndim == 2:
         if table.indices:
-            return _lookup(array.astype(np.int64), table.indices, path, "index")
+            return _lookup(array.astype(np.int64), table.indices, path, "index", report)
         bad = (array >= classes.ontology.num_classes) & (array != IGNORE_INDEX)
         if bad.any():
             values = ", ".join(str(v) for v in np.unique(array[bad])[:8])
@@ -150,10 +187,10 @@ def decode_mask(path: Path, classes: ClassMap, table: ColourTable) -> np.ndarray
         rgb = array[:, :, :3].astype(np.int64)
         keys = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
         if array.shape[2] == 3:
-            return _lookup(keys, table.colours, path, "colour")
+            return _lookup(keys, table.colours, path, "colour", report)
         painted = array[:, :, 3] != 0  # fully transparent = unpainted, whatever its RGB
         out = np.full(keys.shape, IGNORE_INDEX, dtype=np.uint8)
-        out[painted] = _lookup(keys[painted], table.colours, path, "colour")
+        out[painted] = _lookup(keys[painted], table.colours, path, "colour", report)
         return out
     raise FewshotError(path, f"unsupported mask mode {mode} (expected L, P, RGB or RGBA)")
 
@@ -162,6 +199,7 @@ def read_masks(
     export: str | os.PathLike[str],
     classes: ClassMap,
     colours: str | os.PathLike[str] | None = None,
+    report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read a folder of mask PNGs (or one PNG).
 
@@ -169,6 +207,8 @@ def read_masks(
         export: the folder or file.
         classes: label names -> class indices (for the colour table's names).
         colours: the colour table YAML; None uses the ontology's display colours.
+        report: counts the masks read; a colour or index value in no table entry is an
+            unknown element (see :class:`~label_tools.report.ReadReport`).
 
     Yields:
         (mask path relative to the folder, without suffix, (H, W) uint8 class indices).
@@ -176,6 +216,9 @@ def read_masks(
     table = (
         default_colour_table(classes) if colours is None else load_colour_table(colours, classes)
     )
+    report = ReadReport() if report is None else report
     root, files = mask_files(export)
     for path in files:
-        yield path.relative_to(root).with_suffix("").as_posix(), decode_mask(path, classes, table)
+        label = decode_mask(path, classes, table, report)
+        report.read["mask PNG"] += 1
+        yield path.relative_to(root).with_suffix("").as_posix(), label

@@ -148,8 +148,15 @@ def test_bad_annotations(tmp_path, annotation, fragment):
     assert fragment in str(info.value) and "coco.json" in str(info.value)
 
 
-def test_unknown_category_name_and_malformed_json(tmp_path):
-    path = export(tmp_path, [], categories=[{"id": 1, "name": "Dinosaur"}])
+def test_unknown_category_name_when_used_and_malformed_json(tmp_path):
+    categories = [{"id": 1, "name": "Dinosaur"}, {"id": 2, "name": "Unicorn"}, {"id": 3, "name": "sky"}]
+    used = [{"id": 1, "image_id": 7, "category_id": 3, "bbox": [0, 0, 4, 4]}]
+    # Unused categories need no class (exporters list every category of a project) ...
+    [(_, label)] = list(read_coco(export(tmp_path, used, categories=categories), CLASSES))
+    assert (label[:4, :4] == 5).all()
+    # ... a used one does.
+    used.append({"id": 2, "image_id": 7, "category_id": 1, "bbox": [0, 0, 4, 4]})
+    path = export(tmp_path, used, categories=categories)
     with pytest.raises(FewshotError, match="'Dinosaur' is no class of offroad6"):
         list(read_coco(path, CLASSES))
     path.write_text('{"images": [')

@@ -114,7 +114,7 @@ def test_folder_of_files_in_name_order(tmp_path):
     [
         ([("grass", "circle", [[1, 1]], {})], "needs 2 points"),
         ([("grass", "polygon", [[1, 1], [2, 2]], {})], "more than 2 points"),
-        ([("grass", "cuboid", [[1, 1]], {})], "unsupported shape_type"),
+        ([("grass", "cuboid", [[1, 1]], {})], "unknown shape_type"),
         ([("tree house", "point", [[1, 1]], {})], "'tree house'"),
     ],
 )

@@ -43,7 +43,7 @@ def test_colour_png_default_and_table(tmp_path):
     rgb = colours[INDEX]
     (tmp_path / "a.png").write_bytes(png_bytes(rgb))
     # Black (unlabelled here) is no ontology colour: the default table refuses it ...
-    with pytest.raises(FewshotError, match=r"colours not in the colour table: \(0,0,0\)"):
+    with pytest.raises(FewshotError, match=r"colour \(0,0,0\) not in the colour table"):
         list(read_masks(tmp_path, CLASSES))
     # ... and a colour table gives it (and the class colours) a meaning.
     table = tmp_path.parent / "colours.yaml"
@@ -137,7 +137,7 @@ def test_cvat_mask_zip_errors(tmp_path):
     cvat_mask_zip(path, LABELMAP, {"a": rgb})
     map_yaml = tmp_path / "m.yaml"
     map_yaml.write_text("rock: obstacle\n")
-    with pytest.raises(FewshotError, match=r"colours not in labelmap.txt: \(9,9,9\)"):
+    with pytest.raises(FewshotError, match=r"colour \(9,9,9\) not in labelmap.txt"):
         list(read_cvat_mask_zip(path, load_class_map(OFFROAD6, map_yaml)))
     with pytest.raises(FewshotError, match="'Rock' is no class"):
         list(read_cvat_mask_zip(path, CLASSES))

@@ -33,11 +33,24 @@ def ingest(
     colors: Path | None = typer.Option(
         None, "--colors", help="masks: colour table YAML (default: the ontology's colours)."
     ),
+    skip_unknown: bool = typer.Option(
+        False,
+        "--skip-unknown",
+        help="Skip export elements no reader understands (counted in the summary) "
+        "instead of failing.",
+    ),
+    split: list[str] = typer.Option(
+        [],
+        "--split",
+        help="SPLIT (train, val, test) for every sample, or SUBSET=SPLIT for one CVAT "
+        "project subset; repeatable.",
+    ),
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
     """Ingest labels from CVAT, COCO, LabelMe, Label Studio, PNGs.
 
-    Writes a dataset folder whose unlabelled pixels are 255.
+    Writes a dataset folder whose unlabelled pixels are 255, and prints one summary line:
+    images written, shapes read and elements skipped, per kind.
     """
     from fewshot_seg.labels.ingest import IngestOptions, ingest_export
 
@@ -48,10 +61,12 @@ def ingest(
         background=background,
         colours=colors,
         overwrite=overwrite,
+        skip_unknown=skip_unknown,
+        splits=tuple(split),
     )
     with progress_bar("ingest") as advance:
-        count = ingest_export(fmt, export, dst, images, ontology, options, advance)
-    echo_written(f"{dst} ({count} samples)")
+        summary = ingest_export(fmt, export, dst, images, ontology, options, advance)
+    echo_written(f"{dst}: {summary.line()}")
 
 
 def sparsify(

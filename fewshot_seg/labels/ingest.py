@@ -1,10 +1,13 @@
-"""`fewshot ingest`: a labelling-tool export -> a dataset folder (DESIGN section 4).
+"""`fewshot ingest`: a labelling-tool export -> a dataset folder (docs/labels.md).
 
 The export is read by :mod:`label_tools`; each labelled image is looked up under the images
 folder (by its path in the export, then by file name, then by name without extension), copied
-into the dataset unchanged and its class-index mask written as ``labels/<id>.png``. Any bad
-input (unknown label names, missing images, a size mismatch, a malformed export) ends the
-ingest with one :class:`~fewshot_seg.errors.FewshotError` and nothing written.
+into the dataset unchanged and its class-index mask written as ``labels/<id>.png``. Images of
+a CVAT project's subsets are ``<subset>/<name>``: their ids keep the subset and their split
+comes from it. Any bad input (unknown label names, missing images, a size mismatch, a
+malformed export, an element no reader understands unless skipped) ends the ingest with one
+:class:`~fewshot_seg.errors.FewshotError` and nothing written; otherwise an
+:class:`IngestSummary` says what was written, read and skipped.
 """
 
 from __future__ import annotations
@@ -19,15 +22,26 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter
 from fewshot_seg.data.images import image_size, write_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import load_ontology
-from label_tools import FORMATS, load_class_map, read_export
+from label_tools import FORMATS, ReadReport, load_class_map, read_export
 from label_tools.label_studio import UPLOAD_PREFIX
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 ProgressCallback = Callable[[int, int], None]
+# CVAT project subsets -> manifest splits, matched case-insensitively; other subsets get no
+# split (the subset stays in the sample id and in dataset.yaml) unless --split maps them.
+SUBSET_SPLITS = {
+    "train": "train",
+    "training": "train",
+    "val": "val",
+    "valid": "val",
+    "validation": "val",
+    "test": "test",
+    "testing": "test",
+}
 
 
 @dataclass(frozen=True)
@@ -41,6 +55,10 @@ class IngestOptions:
         background: ``cvat-mask`` only: ``ignore`` (255) or the class background becomes.
         colours: ``masks`` only: colour table YAML (default: the ontology's colours).
         overwrite: replace an existing destination.
+        skip_unknown: skip (and count) export elements no reader understands, instead of
+            failing.
+        splits: ``SPLIT`` (every sample's split) or ``SUBSET=SPLIT`` (the split of one CVAT
+            subset) entries, overriding :data:`SUBSET_SPLITS`.
     """
 
     label_map: str | os.PathLike[str] | None = None
@@ -49,6 +67,64 @@ class IngestOptions:
     background: str = "ignore"
     colours: str | os.PathLike[str] | None = None
     overwrite: bool = False
+    skip_unknown: bool = False
+    splits: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class IngestSummary:
+    """What an ingest wrote and read.
+
+    Attributes:
+        images: samples written.
+        report: the reader's counts (read, skipped, not written, per kind).
+        splits: samples per split (``""``: none).
+    """
+
+    images: int
+    report: ReadReport
+    splits: dict[str, int]
+
+    def line(self) -> str:
+        """One line: images written (by split), then what was read and skipped."""
+        by_split = ", ".join(f"{k or 'no split'} {n}" for k, n in sorted(self.splits.items()))
+        return f"{self.images} images ({by_split}); {self.report.summary()}"
+
+
+def parse_splits(entries: tuple[str, ...]) -> tuple[str | None, dict[str, str]]:
+    """``--split`` entries -> (the split of every sample or None, {subset: split}).
+
+    Raises:
+        FewshotError: a split outside train, val, test; two global splits.
+    """
+    every: str | None = None
+    by_subset: dict[str, str] = {}
+    for entry in entries:
+        subset, _, split = entry.rpartition("=")
+        if split not in SPLITS or not split:
+            raise FewshotError("--split", f"{entry!r}: the split must be train, val or test")
+        if not _:
+            if every is not None and every != split:
+                raise FewshotError("--split", f"given twice: {every!r} and {split!r}")
+            every = split
+        else:
+            by_subset[subset] = split
+    return every, by_subset
+
+
+def subset_split(subset: str, every: str | None, by_subset: dict[str, str]) -> str:
+    """The manifest split of a CVAT subset (``""`` for an image of no subset)."""
+    if every is not None:
+        return every
+    if subset in by_subset:
+        return by_subset[subset]
+    return SUBSET_SPLITS.get(subset.lower(), "")
+
+
+def flat_id(rel: str) -> str:
+    """A manifest id from a relative path without extension: sub-folders joined by ``__``,
+    other characters than letters, digits and ``._-`` replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", rel.replace("/", "__"))
 
 
 class ImageIndex:
@@ -89,8 +165,15 @@ class ImageIndex:
 
     def sample_id(self, path: Path) -> str:
         """A manifest id from the image's path under the folder (sub-folders joined by __)."""
-        rel = path.relative_to(self.root).with_suffix("").as_posix().replace("/", "__")
-        return re.sub(r"[^A-Za-z0-9._-]", "_", rel)
+        return flat_id(path.relative_to(self.root).with_suffix("").as_posix())
+
+    def size(self, name: str) -> tuple[int, int] | None:
+        """(height, width) of the image an export calls ``name``; None when absent."""
+        path = self.find(name)
+        if path is None:
+            return None
+        width, height = image_size(path)
+        return height, width
 
 
 def _write_sample(root: Path, label_rel: str, label: np.ndarray, image: Path, image_rel: str):
@@ -106,7 +189,7 @@ def ingest_export(
     ontology: str | os.PathLike[str],
     options: IngestOptions = IngestOptions(),
     progress: ProgressCallback | None = None,
-) -> int:
+) -> IngestSummary:
     """Ingest a labelling-tool export into a dataset folder.
 
     Args:
@@ -115,20 +198,23 @@ def ingest_export(
         dst: the dataset folder to write.
         images: the folder holding the labelled images.
         ontology: ontology name or YAML path; label values are its class indices.
-        options: label map, biome, stroke width, background, colour table, overwrite.
+        options: label map, biome, stroke width, background, colour table, overwrite,
+            skipping unknown elements, splits.
         progress: called as ``progress(done, total)`` (total 0: unknown).
 
     Returns:
-        The number of samples written.
+        The samples written and the reader's counts.
 
     Raises:
-        FewshotError: unknown format, label names or images, malformed export, image and
-            label sizes that differ. ``dst`` is then left as it was.
+        FewshotError: unknown format, label names or images, malformed export, unknown
+            elements (without ``skip_unknown``), image and label sizes that differ. ``dst``
+            is then left as it was.
     """
     if fmt not in FORMATS:
         raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")
     if not Path(export).exists():
         raise FewshotError(export, "no such file or folder")
+    every, by_subset = parse_splits(options.splits)
     onto = load_ontology(ontology)
     classes = load_class_map(onto, options.label_map)
     index = ImageIndex(images)
@@ -142,11 +228,22 @@ def ingest_export(
     info = DatasetInfo(
         name=Path(dst).name, ontology=onto.name, source=fmt, biome=options.biome, extra=extra
     )
+    report = ReadReport(skip_unknown=options.skip_unknown)
     reader = read_export(
-        fmt, export, classes, options.stroke_width, options.background, options.colours
+        fmt,
+        export,
+        classes,
+        options.stroke_width,
+        options.background,
+        options.colours,
+        report,
+        index.size,
     )
     missing: list[str] = []
     seen: dict[str, str] = {}
+    claimed: dict[Path, str] = {}
+    splits: dict[str, int] = {}
+    subsets: dict[str, str] = {}
     with (
         DatasetWriter(dst, info, overwrite=options.overwrite) as writer,
         ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool,
@@ -166,27 +263,43 @@ def ingest_export(
                     f"image {name}: labels are {label.shape[1]}x{label.shape[0]} but "
                     f"{image} is {width}x{height}",
                 )
-            sample_id = index.sample_id(image)
+            subset = report.subsets.get(name)
+            if subset is None:
+                sample_id, split = index.sample_id(image), every or ""
+            else:  # <subset>/<name>: unique across subsets wherever the file was found
+                sample_id = flat_id(str(PurePosixPath(name).with_suffix("")))
+                split = subsets[subset] = subset_split(subset, every, by_subset)
             if sample_id in seen:
                 raise FewshotError(
                     export,
                     f"{seen[sample_id]!r} and {name!r} both become sample {sample_id!r} "
                     "(the same image twice, or images differing only in extension)",
                 )
+            if image in claimed:
+                raise FewshotError(
+                    export,
+                    f"{claimed[image]!r} and {name!r} are both the image "
+                    f"{image.relative_to(index.root)} (give --images the folder that holds "
+                    "the subsets' folders)",
+                )
+            claimed[image] = name
             seen[sample_id] = name
             label_rel = writer.label_relpath(sample_id)
             image_rel = writer.image_relpath(sample_id, image.suffix)
             pending.append(
                 pool.submit(_write_sample, writer.root, label_rel, label, image, image_rel)
             )
-            writer.add(id=sample_id, image=image_rel, label=label_rel, source=fmt)
+            writer.add(id=sample_id, image=image_rel, label=label_rel, source=fmt, split=split)
+            splits[split] = splits.get(split, 0) + 1
             if progress:
                 progress(len(seen), 0)
         if missing:
             listed = ", ".join(missing[:5]) + (f" (+{len(missing) - 5} more)" * (len(missing) > 5))
             raise FewshotError(export, f"images not found under {images}: {listed}")
         if not seen:
-            raise FewshotError(export, "no labelled images in the export")
+            raise FewshotError(export, f"no labelled images in the export ({report.summary()})")
+        if subsets:
+            extra["ingest"]["subsets"] = dict(sorted(subsets.items()))
         for future in pending:
             future.result()
-    return len(seen)
+    return IngestSummary(len(seen), report, splits)
