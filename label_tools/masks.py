@@ -130,7 +130,7 @@ def lookup_codes(
         (...) uint8 class indices.
     """
     if codes.size == 0:
-        raise FewshotError(path, f"{what} mask but the {table} lists no {what}s")
+        raise FewshotError(path, f"{what} mask but {table} lists no {what}s")
     position = np.clip(np.searchsorted(codes, keys), 0, len(codes) - 1)
     matched = codes[position] == keys
     out = values[position]
@@ -138,7 +138,7 @@ def lookup_codes(
         for value in np.unique(keys[~matched]):
             described = _describe(int(value), what)
             report.unknown(
-                path, f"{what} {described} not in the {table}", f"{what} not in the {table}"
+                path, f"{what} {described} not in {table}", f"{what} not in {table}"
             )
         out[~matched] = IGNORE_INDEX
     return out
@@ -149,7 +149,7 @@ def _lookup(
 ) -> np.ndarray:
     codes = np.array(sorted(table), dtype=np.int64)
     values = np.array([table[c] for c in codes], dtype=np.uint8)
-    return lookup_codes(keys, codes, values, report, path, what, "colour table")
+    return lookup_codes(keys, codes, values, report, path, what, "the colour table")
 
 
 def decode_mask(

@@ -149,7 +149,11 @@ def test_bad_annotations(tmp_path, annotation, fragment):
 
 
 def test_unknown_category_name_when_used_and_malformed_json(tmp_path):
-    categories = [{"id": 1, "name": "Dinosaur"}, {"id": 2, "name": "Unicorn"}, {"id": 3, "name": "sky"}]
+    categories = [
+        {"id": 1, "name": "Dinosaur"},
+        {"id": 2, "name": "Unicorn"},
+        {"id": 3, "name": "sky"},
+    ]
     used = [{"id": 1, "image_id": 7, "category_id": 3, "bbox": [0, 0, 4, 4]}]
     # Unused categories need no class (exporters list every category of a project) ...
     [(_, label)] = list(read_coco(export(tmp_path, used, categories=categories), CLASSES))

@@ -86,9 +86,13 @@ class IngestSummary:
     splits: dict[str, int]
 
     def line(self) -> str:
-        """One line: images written (by split), then what was read and skipped."""
-        by_split = ", ".join(f"{k or 'no split'} {n}" for k, n in sorted(self.splits.items()))
-        return f"{self.images} images ({by_split}); {self.report.summary()}"
+        """One line: images written (by split, if any has one), then what was read and
+        skipped."""
+        text = f"{self.images} images"
+        if set(self.splits) != {""}:
+            listed = ", ".join(f"{k or 'no split'} {n}" for k, n in sorted(self.splits.items()))
+            text += f" ({listed})"
+        return f"{text}; {self.report.summary()}"
 
 
 def parse_splits(entries: tuple[str, ...]) -> tuple[str | None, dict[str, str]]:
