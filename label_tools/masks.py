@@ -176,12 +176,15 @@ def decode_mask(
             return _lookup(array.astype(np.int64), table.indices, path, "index", report)
         bad = (array >= classes.ontology.num_classes) & (array != IGNORE_INDEX)
         if bad.any():
-            values = ", ".join(str(v) for v in np.unique(array[bad])[:8])
-            raise FewshotError(
-                path,
-                f"index values {values} are not classes 0..{classes.ontology.num_classes - 1} "
-                "or 255 (give a colour table for other values)",
-            )
+            last = classes.ontology.num_classes - 1
+            for value in np.unique(array[bad]):
+                report.unknown(
+                    path,
+                    f"index {value} is no class 0..{last} nor 255 (give a colour table for "
+                    "other values)",
+                    "index not a class",
+                )
+            array = np.where(bad, IGNORE_INDEX, array)
         return array.astype(np.uint8)
     if array.ndim == 3 and array.shape[2] in (3, 4):
         rgb = array[:, :, :3].astype(np.int64)

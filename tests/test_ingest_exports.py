@@ -306,3 +306,145 @@ def test_coco_with_unused_categories_needs_only_used_ones_mapped(tmp_path, cli, 
             expected[mask_api.decode(rle).astype(bool)] = class_of(names[annotation["category_id"]])
         [sample] = [s for s in data.samples() if s.id == f"images__{Path(image['file_name']).stem}"]
         np.testing.assert_array_equal(data.read_label(sample), expected)
+
+
+# --- Nothing lost silently: per reader, an unknown element fails, or is skipped and counted --
+
+
+def _png(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(array).save(path)
+
+
+def unknown_export(fmt: str, folder: Path) -> tuple[Path, str]:
+    """An export of ``fmt`` for the image a.png (8x6) holding one known region (sky over the
+    top two rows) and one element the reader does not understand; returns (export, the
+    summary's skipped kind)."""
+    sky = [[0, 0], [8, 0], [8, 2], [0, 2]]
+    if fmt == "cvat-xml":
+        path = folder / "annotations.xml"
+        path.write_text(
+            '<annotations><version>1.1</version><image id="0" name="a.png" width="8" '
+            'height="6"><polygon label="sky" points="0,0;8,0;8,2;0,2" z_order="0"/>'
+            '<skeleton label="person" z_order="0"><points label="head" points="3,3"/>'
+            "</skeleton></image></annotations>"
+        )
+        return path, "<skeleton> 1"
+    if fmt == "cvat-mask":
+        import zipfile
+
+        rgb = np.zeros((6, 8, 3), np.uint8)
+        rgb[:2] = [0, 0, 255]
+        rgb[4:, :3] = [9, 9, 9]  # in no line of labelmap.txt
+        _png(folder / "a_mask.png", rgb)
+        path = folder / "masks.zip"
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr(
+                "labelmap.txt",
+                "# label:color_rgb:parts:actions\nbackground:0,0,0::\nsky:0,0,255::\n",
+            )
+            archive.write(folder / "a_mask.png", "SegmentationClass/a.png")
+        return path, "colour not in labelmap.txt 1"
+    if fmt == "coco":
+        path = folder / "coco.json"
+        coco = {
+            "images": [{"id": 1, "file_name": "a.png", "width": 8, "height": 6}],
+            "categories": [{"id": 1, "name": "sky"}],
+            "annotations": [
+                {"id": 1, "image_id": 1, "category_id": 1, "segmentation": [sum(sky, [])]},
+                {"id": 2, "image_id": 1, "category_id": 1, "keypoints": [3, 3, 2]},
+            ],
+        }
+        path.write_text(json.dumps(coco))
+        return path, "no geometry 1"
+    if fmt == "labelme":
+        path = folder / "a.json"
+        shapes = [
+            {"label": "sky", "points": [[0, 0], [7.9, 1.9]], "shape_type": "rectangle"},
+            {"label": "grass", "points": [[1, 1], [2, 2]], "shape_type": "cuboid"},
+        ]
+        path.write_text(
+            json.dumps({"shapes": shapes, "imagePath": "a.png", "imageHeight": 6, "imageWidth": 8})
+        )
+        return path, "cuboid 1"
+    if fmt == "label-studio":
+        path = folder / "export.json"
+        size = {"original_width": 8, "original_height": 6}
+        box = {"x": 0, "y": 0, "width": 100, "height": 100 / 3, "rotation": 0}
+        results = [
+            {
+                "id": "r1",
+                "type": "rectanglelabels",
+                **size,
+                "value": {**box, "rectanglelabels": ["sky"]},
+            },
+            {"id": "v1", "type": "videorectangle", **size, "value": {"sequence": []}},
+        ]
+        path.write_text(
+            json.dumps(
+                [{"id": 4, "data": {"image": "a.png"}, "annotations": [{"result": results}]}]
+            )
+        )
+        return path, "type videorectangle 1"
+    assert fmt == "masks"
+    index = np.full((6, 8), 255, np.uint8)
+    index[:2] = 5
+    index[5, 0] = 77  # no class of offroad6, no table entry
+    _png(folder / "masks" / "a.png", index)
+    return folder / "masks", "index not a class 1"
+
+
+@pytest.mark.parametrize(
+    "fmt", ["cvat-xml", "cvat-mask", "coco", "labelme", "label-studio", "masks"]
+)
+def test_unknown_element_fails_or_is_skipped_and_counted(tmp_path, cli, fmt):
+    images = tmp_path / "images"
+    _png(images / "a.png", np.zeros((6, 8, 3), np.uint8))
+    export, skipped = unknown_export(fmt, tmp_path)
+    strict = ingest(cli, fmt, export, tmp_path / "strict", images)
+    naming = {
+        "cvat-xml": "image a.png: unknown element <skeleton>",
+        "cvat-mask": "SegmentationClass/a.png: colour (9,9,9) not in labelmap.txt",
+        "coco": "image a.png: annotation 2: annotation without segmentation or bbox",
+        "labelme": "shape 1: unknown shape_type 'cuboid'",
+        "label-studio": "task 4 (a.png): result v1: unknown result type 'videorectangle'",
+        "masks": "a.png: index 77 is no class 0..5 nor 255",
+    }[fmt]
+    assert_one_line_error(strict, naming, "--skip-unknown")
+    assert not (tmp_path / "strict").exists()
+    dst = tmp_path / "skipped"
+    result = ingest(cli, fmt, export, dst, images, "--skip-unknown")
+    assert result.code == 0, result.stderr
+    [line] = result.stdout.strip().splitlines()
+    assert line.startswith(f"wrote {dst}: 1 images; read: ") and line.endswith(
+        f"skipped: {skipped}"
+    )
+    data = read_dataset(dst)
+    label = data.read_label(data.samples()[0])
+    # The known region is kept; the skipped element painted nothing.
+    expected = np.full((6, 8), 255, np.uint8)
+    expected[:2] = 5
+    np.testing.assert_array_equal(label, expected)
+
+
+def test_label_studio_regions_without_label_or_geometry(tmp_path):
+    size = {"original_width": 8, "original_height": 6}
+    box = {"x": 0, "y": 0, "width": 50, "height": 50, "rotation": 0}
+    results = [
+        {"id": "a", "type": "rectangle", **size, "value": box},  # drawn, never labelled
+        {"id": "b", "type": "labels", **size, "value": {"start": 0, "end": 4, "labels": ["sky"]}},
+        {"id": "c", "type": "rectangle", **size, "value": box},
+        {"id": "c", "type": "labels", **size, "value": {**box, "labels": ["water"]}},
+    ]
+    path = tmp_path / "export.json"
+    path.write_text(
+        json.dumps([{"id": 9, "data": {"image": "a.png"}, "annotations": [{"result": results}]}])
+    )
+    classes = load_class_map(OFFROAD6)
+    with pytest.raises(FewshotError, match="result a: a rectangle region without a label"):
+        list(read_label_studio(path, classes))
+    report = ReadReport(skip_unknown=True)
+    [(_, label)] = list(read_label_studio(path, classes, report=report))
+    assert (label[:3, :4] == 4).all() and (label[3:] == 255).all()
+    assert report.skipped == {"rectangle unlabelled": 1, "labels alone": 1}
+    assert report.read == {"rectangle": 1}

@@ -90,7 +90,7 @@ def test_jpeg_and_bad_values_refused(tmp_path):
         list(read_masks(tmp_path, CLASSES))
     (tmp_path / "a.jpg").unlink()
     (tmp_path / "b.png").write_bytes(png_bytes(np.array([[0, 9]], np.uint8)))
-    with pytest.raises(FewshotError, match="index values 9 are not classes"):
+    with pytest.raises(FewshotError, match="index 9 is no class 0..5 nor 255"):
         list(read_masks(tmp_path, CLASSES))
     # A JPEG wearing a .png name is still a JPEG.
     Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "b.png", format="JPEG")
