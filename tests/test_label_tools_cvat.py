@@ -9,7 +9,7 @@ from skimage.measure import points_in_poly
 
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import load_ontology
-from label_tools import load_class_map, read_cvat_xml
+from label_tools import ReadReport, load_class_map, read_cvat_xml
 from label_tools.raster import ellipse_polygon, rotated_box_polygon
 
 H, W = 60, 80
@@ -218,3 +218,86 @@ def test_malformed_xml(tmp_path):
     path.write_text("<coco/>")
     with pytest.raises(FewshotError, match="not a CVAT XML export"):
         list(read_cvat_xml(path, load_class_map(OFFROAD6)))
+
+
+def test_video_frames_with_every_track_outside_are_counted(tmp_path):
+    xml = (
+        "<annotations><version>1.1</version><meta><task><original_size><width>40</width>"
+        "<height>30</height></original_size></task></meta>"
+        '<track id="0" label="obstacle" group_id="0">'
+        '<box frame="0" outside="0" xtl="0" ytl="0" xbr="10" ybr="10" z_order="0"/>'
+        '<box frame="1" outside="1" xtl="0" ytl="0" xbr="10" ybr="10" z_order="0"/>'
+        '<box frame="4" outside="1" xtl="0" ytl="0" xbr="10" ybr="10" z_order="0"/></track>'
+        '<track id="1" label="sky"><polygon frame="0" outside="0" points="0,0;40,0;40,5;0,5"'
+        ' z_order="0"/><polygon frame="1" outside="1" points="0,0;40,0;40,5;0,5" z_order="0"/>'
+        '</track><tag frame="0" label="sunny" source="manual"/></annotations>'
+    )
+    path = tmp_path / "video.xml"
+    path.write_text(xml)
+    report = ReadReport()
+    items = dict(read_cvat_xml(path, load_class_map(OFFROAD6), report=report))
+    assert sorted(items) == ["frame_000000"]  # frames 1 and 4: every track outside
+    assert report.unwritten == {"video frames with every track outside": 2}
+    assert report.read == {"box": 1, "polygon": 1, "tag": 1}
+    assert "not written: video frames with every track outside 2" in report.summary()
+
+
+def test_group_takes_its_largest_members_label(tmp_path):
+    body = (
+        # Group 3: a small rock part (z 1) and a large grass part (z 0): one grass object,
+        # each part still painted at its own z_order.
+        '<box label="obstacle" xtl="30" ytl="30" xbr="36" ybr="36" group_id="3" z_order="1"/>'
+        '<box label="water" xtl="0" ytl="25" xbr="80" ybr="40" z_order="0"/>'
+        '<box label="grass" xtl="0" ytl="0" xbr="40" ybr="20" group_id="3" z_order="0"/>'
+        # Group 5: equal areas, the first member's label wins.
+        '<box label="sky" xtl="50" ytl="0" xbr="60" ybr="10" group_id="5"/>'
+        '<box label="ground" xtl="65" ytl="0" xbr="75" ybr="10" group_id="5"/>'
+        # A group of one keeps its label.
+        '<box label="water" xtl="50" ytl="50" xbr="60" ybr="60" group_id="9"/>'
+    )
+    _, label = read_one(tmp_path, cvat_xml(body))
+    expected = np.full((H, W), 255, np.uint8)
+    expected[25:40, :] = 4
+    expected[0:20, 0:40] = 1
+    expected[30:36, 30:36] = 1  # above the water (z 1), with the group's label
+    expected[0:10, 50:60] = 5
+    expected[0:10, 65:75] = 5
+    expected[50:60, 50:60] = 4
+    np.testing.assert_array_equal(label, expected)
+    with pytest.raises(FewshotError, match="group_id 'x' is not an integer"):
+        read_one(
+            tmp_path, cvat_xml('<box label="sky" xtl="0" ytl="0" xbr="4" ybr="4" group_id="x"/>')
+        )
+
+
+@pytest.mark.parametrize(
+    ("xml", "fragment", "kind"),
+    [
+        (
+            cvat_xml('<cuboid label="grass" z_order="0"/>'),
+            "image a.jpg: unknown element <cuboid>",
+            "<cuboid>",
+        ),
+        (
+            cvat_xml("").replace("</annotations>", '<polygon label="sky"/></annotations>'),
+            "unknown element <polygon> in <annotations>",
+            "<polygon>",
+        ),
+        (
+            "<annotations><meta><task><original_size><width>4</width><height>3</height>"
+            '</original_size></task></meta><track id="2" label="grass"><skeleton frame="0" '
+            'outside="0"/></track></annotations>',
+            "<track id='2'>: unknown element <skeleton>",
+            "<skeleton>",
+        ),
+    ],
+)
+def test_unknown_elements(tmp_path, xml, fragment, kind):
+    path = tmp_path / "annotations.xml"
+    path.write_text(xml)
+    with pytest.raises(FewshotError, match="--skip-unknown") as info:
+        list(read_cvat_xml(path, load_class_map(OFFROAD6)))
+    assert fragment in str(info.value) and "annotations.xml" in str(info.value)
+    report = ReadReport(skip_unknown=True)
+    list(read_cvat_xml(path, load_class_map(OFFROAD6), report=report))
+    assert report.skipped == {kind: 1}
