@@ -2,9 +2,11 @@
 annotations (polygons + compressed RLEs) into class-index canvases, as a ratio to
 pycocotools decoding the same shapes into full-image masks in the same run.
 
-The reference is the bare decode (what any reader must at least do); the readers add XML /
-JSON parsing, CVAT's row-major RLE, label lookup and painting by z-order. A ratio near 1
-means the readers cost little more than the decoding itself.
+The reference is pycocotools' bare decode of every shape into a full-image mask; the readers
+add XML / JSON parsing, CVAT's row-major RLE, checking COCO's counts, label lookup, counting
+and painting by z-order, but paint each shape's runs only over the columns it spans
+(``label_tools.raster.paint_runs``) instead of decoding the whole image. A ratio under 1
+means reading an export costs less than decoding its shapes with pycocotools.
 
     python benchmarks/bench_ingest.py [--shapes 1000] [--repeats 3]
 

@@ -16,10 +16,9 @@ from fewshot_seg.errors import FewshotError
 from label_tools.coco import read_coco
 from label_tools.cvat import read_cvat_xml
 from label_tools.cvat_mask import read_cvat_mask_zip
-from label_tools.label_studio import read_label_studio
+from label_tools.label_studio import ImageSize, read_label_studio
 from label_tools.labelme import read_labelme
 from label_tools.masks import read_masks
-from label_tools.label_studio import ImageSize
 from label_tools.names import ClassMap, load_class_map
 from label_tools.report import ReadReport
 

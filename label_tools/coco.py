@@ -3,7 +3,9 @@
 ``segmentation`` is either polygons (a list of rings ``[x0, y0, x1, y1, ...]`` whose union is
 the object; a 4-number ring is a 2-point polygon, not a box) or RLE with uncompressed
 (``counts`` a list, column-major, zeros first) or compressed (``counts`` a string) counts.
-Decoding is pycocotools' own, so it equals pycocotools by construction. Annotations without a
+Polygons are rasterised by pycocotools itself, so they equal pycocotools by construction; RLE
+counts are checked and painted run by run (:func:`label_tools.raster.paint_runs`), which
+equals pycocotools' decode (tested) without decoding the whole image. Annotations without a
 segmentation fall back to their ``bbox`` (x, y, w, h). Annotations are painted in file order
 (later wins): COCO has no z-order. Only categories that annotations use need a class.
 """
@@ -19,15 +21,14 @@ from typing import IO, Any
 
 import numpy as np
 
-# pycocotools' C module itself: the public pycocotools.mask only offers frPyObjects, which
-# takes any first ring of 4 numbers for a box; frPoly / frUncompressedRLE say what is meant.
-from pycocotools import _mask as coco_mask
-
 from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap
+from label_tools.raster import compressed_counts
 from label_tools.report import ReadReport
+
+__all__ = ["compressed_counts", "read_coco", "read_json", "segmentation_mask", "segmentation_rle"]
 
 
 def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
@@ -46,57 +47,21 @@ def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> 
         raise FewshotError(path, f"cannot read: {exc}") from None
 
 
-def compressed_counts(text: bytes) -> np.ndarray:
-    """The run lengths of a compressed COCO RLE string (pycocotools' ``rleFrString``).
-
-    Each number is 5-bit groups, low first, as characters ``48 + group`` with 0x20 marking
-    "more follows" and 0x10 in the last group the sign; from the third number on, each is a
-    difference to the number two places before.
-
-    Returns:
-        (K,) int64 run lengths.
-
-    Raises:
-        ValueError: characters outside '0'..'o' or a number cut off at the end.
-    """
-    c = np.frombuffer(text, dtype=np.uint8).astype(np.int64) - 48
-    if c.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    if ((c < 0) | (c > 63)).any():
-        raise ValueError("compressed RLE counts contain characters outside '0'..'o'")
-    last = (c & 0x20) == 0
-    if not last[-1]:
-        raise ValueError("compressed RLE counts end inside a number")
-    starts = np.flatnonzero(np.concatenate([[True], last[:-1]]))
-    group = np.cumsum(np.concatenate([[0], last[:-1].astype(np.int64)]))
-    k = np.arange(c.size) - starts[group]
-    if k.max() > 10:
-        raise ValueError("compressed RLE count too long")
-    values = np.add.reduceat((c & 0x1F) << (5 * k), starts)
-    ends = np.flatnonzero(last)
-    negative = (c[ends] & 0x10) != 0
-    values[negative] -= np.left_shift(1, 5 * (k[ends][negative] + 1))
-    counts = values.copy()
-    counts[2::2] = np.cumsum(values[2::2])
-    if values.size > 3:
-        counts[3::2] = values[1] + np.cumsum(values[3::2])
-    return counts
-
-
 def segmentation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
     """Decode one COCO ``segmentation`` into an (height, width) bool mask, as pycocotools does.
 
     Raises:
         ValueError: a segmentation that is neither polygons nor RLE of this image's size.
     """
-    rle = segmentation_rle(segmentation, height, width)
-    if rle is None:
-        return np.zeros((height, width), dtype=bool)
-    return raster.decode_rles([rle])[:, :, 0].astype(bool)
+    mask = np.zeros((height, width), dtype=np.uint8)
+    raster.paint_rle(mask, segmentation_rle(segmentation, height, width), 1)
+    return mask.view(bool)
 
 
 def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
-    """One COCO ``segmentation`` as a pycocotools RLE object (None: covers nothing).
+    """One COCO ``segmentation`` as an RLE object (None: covers nothing): pycocotools' own
+    for polygons; for RLE segmentations ``{"size", "counts"}`` with the counts checked and
+    parsed into an int64 array (painted by :func:`label_tools.raster.paint_rle`).
 
     Raises:
         ValueError: a segmentation that is neither polygons nor RLE of this image's size.
@@ -120,7 +85,7 @@ def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
                 raise ValueError("uncompressed RLE counts must be non-negative integers")
             if sum(counts) != height * width:
                 raise ValueError(f"RLE counts sum to {sum(counts)}, not {height * width}")
-            return coco_mask.frUncompressedRLE([{"size": size, "counts": counts}], height, width)[0]
+            return {"size": [height, width], "counts": np.asarray(counts, dtype=np.int64)}
         elif isinstance(counts, str | bytes):
             text = counts.encode("latin-1", "replace") if isinstance(counts, str) else counts
             # Checked before pycocotools sees them: its decoder writes one pixel per count
@@ -130,7 +95,7 @@ def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
                 raise ValueError(
                     f"RLE counts sum to {int(runs.sum())}, not {height}x{width}={height * width}"
                 )
-            return {"size": [height, width], "counts": text}
+            return {"size": [height, width], "counts": runs}
         raise ValueError("RLE counts must be a list or a string")
     raise ValueError("segmentation must be a list of polygons or an RLE object")
 

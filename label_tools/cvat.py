@@ -93,8 +93,12 @@ def _points(attrs: dict[str, str], where: str) -> np.ndarray:
 
 def decode_cvat_rle(rle: str, width: int, height: int) -> np.ndarray:
     """CVAT's mask RLE (``"r0, r1, ..."``, row-major, zeros first) -> (height, width) bool."""
+    fields = rle.split(",")
+    if fields and not fields[-1].strip():
+        fields.pop()  # a trailing comma
     try:
-        counts = np.array([int(v) for v in rle.replace(" ", "").split(",") if v], np.int64)
+        # numpy parses the decimal strings itself (spaces allowed): no Python loop per run.
+        counts = np.array(fields, dtype=np.int64)
     except ValueError:
         raise ValueError(f"malformed rle {rle[:60]!r}") from None
     return raster.runs_to_mask(counts, height, width, order="C")

@@ -11,7 +11,6 @@ painted into it in order, later shapes winning (:func:`paint`).
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 
 import cv2
@@ -38,15 +37,6 @@ def paint(canvas: np.ndarray, mask: np.ndarray, value: int) -> None:
     canvas[mask.astype(bool, copy=False)] = value
 
 
-def decode_rles(rles: list[dict]) -> np.ndarray:
-    """pycocotools' decode of RLE objects -> (H, W, N) uint8 (Fortran-ordered)."""
-    with warnings.catch_warnings():
-        # pycocotools 2.0.x builds its output through numpy's legacy __array__ protocol,
-        # which numpy 2 flags on every call; the decoded values are unaffected.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        return coco_mask.decode(rles)
-
-
 def polygon_rle(rings: Sequence[np.ndarray], height: int, width: int) -> dict | None:
     """The union of polygon rings as one pycocotools RLE object, None when it is empty.
 
@@ -66,19 +56,83 @@ def polygon_rle(rings: Sequence[np.ndarray], height: int, width: int) -> dict | 
     return coco_mask.merge(rles, 0) if len(rles) > 1 else rles[0]
 
 
-def paint_rle(canvas: np.ndarray, rle: dict | None, value: int) -> None:
-    """Paint a pycocotools RLE object (of the canvas size) into ``canvas`` in place.
+def compressed_counts(text: bytes) -> np.ndarray:
+    """The run lengths of a compressed COCO RLE string (pycocotools' ``rleFrString``).
 
-    The mask is decoded whole, as pycocotools does, but written only inside its bounding
-    box: for the small shapes of real labels that is most of the cost saved.
+    Each number is 5-bit groups, low first, as characters ``48 + group`` with 0x20 marking
+    "more follows" and 0x10 in the last group the sign; from the third number on, each is a
+    difference to the number two places before.
+
+    Returns:
+        (K,) int64 run lengths.
+
+    Raises:
+        ValueError: characters outside '0'..'o' or a number cut off at the end.
     """
-    if rle is None:
+    c = np.frombuffer(text, dtype=np.uint8).astype(np.int64) - 48
+    if c.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if ((c < 0) | (c > 63)).any():
+        raise ValueError("compressed RLE counts contain characters outside '0'..'o'")
+    last = (c & 0x20) == 0
+    if not last[-1]:
+        raise ValueError("compressed RLE counts end inside a number")
+    starts = np.flatnonzero(np.concatenate([[True], last[:-1]]))
+    group = np.cumsum(np.concatenate([[0], last[:-1].astype(np.int64)]))
+    k = np.arange(c.size) - starts[group]
+    if k.max() > 10:
+        raise ValueError("compressed RLE count too long")
+    values = np.add.reduceat((c & 0x1F) << (5 * k), starts)
+    ends = np.flatnonzero(last)
+    negative = (c[ends] & 0x10) != 0
+    values[negative] -= np.left_shift(1, 5 * (k[ends][negative] + 1))
+    counts = values.copy()
+    counts[2::2] = np.cumsum(values[2::2])
+    if values.size > 3:
+        counts[3::2] = values[1] + np.cumsum(values[3::2])
+    return counts
+
+
+def rle_runs(rle: dict) -> np.ndarray:
+    """The column-major run lengths of an RLE object: (K,) int64, zeros first.
+
+    ``counts`` may be pycocotools' compressed string (bytes or str) or the runs themselves
+    (a list or array).
+    """
+    counts = rle["counts"]
+    if isinstance(counts, str):
+        counts = counts.encode("ascii")
+    if isinstance(counts, bytes):
+        return compressed_counts(counts)
+    return np.asarray(counts, dtype=np.int64)
+
+
+def paint_runs(canvas: np.ndarray, runs: np.ndarray, value: int) -> None:
+    """Paint column-major run lengths (zeros first, summing to H*W) into ``canvas`` in place.
+
+    Only the columns between the first and the last labelled pixel are expanded, so a small
+    shape costs its own width, not the image's: pycocotools' decode would fill all H*W
+    pixels for each shape.
+    """
+    height = canvas.shape[0]
+    runs = np.asarray(runs, dtype=np.int64)
+    ones = np.flatnonzero(runs[1::2]) * 2 + 1  # the non-empty runs of ones
+    if ones.size == 0:
         return
-    x, y, w, h = (int(v) for v in coco_mask.toBbox([rle])[0])
-    if w == 0 or h == 0:
-        return
-    mask = decode_rles([rle])[y : y + h, x : x + w, 0].view(bool)
-    canvas[y : y + h, x : x + w][mask] = value
+    ends = np.cumsum(runs)
+    starts = ends - runs
+    x0 = int(starts[ones[0]]) // height
+    x1 = (int(ends[ones[-1]]) - 1) // height + 1
+    base, size = x0 * height, (x1 - x0) * height
+    lengths = np.clip(ends - base, 0, size) - np.clip(starts - base, 0, size)
+    flat = np.repeat((np.arange(runs.size) % 2).astype(bool), lengths)
+    canvas[:, x0:x1][flat.reshape(x1 - x0, height).T] = value
+
+
+def paint_rle(canvas: np.ndarray, rle: dict | None, value: int) -> None:
+    """Paint an RLE object of the canvas size (None: nothing) into ``canvas`` in place."""
+    if rle is not None:
+        paint_runs(canvas, rle_runs(rle), value)
 
 
 def polygon_mask(rings: Sequence[np.ndarray], height: int, width: int) -> np.ndarray:
@@ -91,10 +145,9 @@ def polygon_mask(rings: Sequence[np.ndarray], height: int, width: int) -> np.nda
     Returns:
         (height, width) bool mask.
     """
-    rle = polygon_rle(rings, height, width)
-    if rle is None:
-        return np.zeros((height, width), dtype=bool)
-    return decode_rles([rle])[:, :, 0].astype(bool)
+    mask = np.zeros((height, width), dtype=np.uint8)
+    paint_rle(mask, polygon_rle(rings, height, width), 1)
+    return mask.view(bool)
 
 
 def rotated_box_polygon(

@@ -9,7 +9,7 @@ import pytest
 
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import load_ontology
-from label_tools import load_class_map, read_coco
+from label_tools import load_class_map, raster, read_coco
 from label_tools.coco import compressed_counts
 
 mask_api = pytest.importorskip("pycocotools.mask")
@@ -166,3 +166,29 @@ def test_unknown_category_name_when_used_and_malformed_json(tmp_path):
     path.write_text('{"images": [')
     with pytest.raises(FewshotError, match="malformed JSON"):
         list(read_coco(path, CLASSES))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_paint_runs_equals_pycocotools_decode(seed):
+    # Windowed painting of run lengths against pycocotools' decode of the whole image:
+    # blobs, scattered pixels, the first and last pixel, whole columns, nothing at all.
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((H, W), np.uint8)
+    if seed == 1:
+        mask[0, 0] = mask[-1, -1] = 1
+    elif seed == 2:
+        mask[:, 7:9] = 1
+    elif seed > 2:
+        mask = blob(seed)
+        mask[rng.random((H, W)) < 0.01 * seed] = 1
+    rle = mask_api.encode(np.asfortranarray(mask))
+    canvas = np.full((H, W), 255, np.uint8)
+    canvas[::3] = 2  # painting leaves unlabelled pixels of the shape as they were
+    expected = canvas.copy()
+    expected[mask_api.decode(rle).astype(bool)] = 4
+    raster.paint_rle(canvas, rle, 4)
+    np.testing.assert_array_equal(canvas, expected)
+    counts = {"counts": uncompressed_rle(mask)}
+    again = np.full((H, W), 255, np.uint8)
+    raster.paint_rle(again, counts, 4)
+    np.testing.assert_array_equal(again == 4, mask.astype(bool))
