@@ -2,7 +2,9 @@
 ``(image name, (H, W) uint8 class-index mask)`` pairs, 255 where nothing is labelled.
 
 One module per format (CVAT XML, CVAT mask zip, COCO, LabelMe, Label Studio, mask PNGs);
-:func:`read_export` picks one by the format names of ``fewshot ingest``.
+:func:`read_export` picks one by the format names of ``fewshot ingest``. Every reader counts
+what it reads into a :class:`ReadReport`, and an element it does not understand is an error
+or, with ``ReadReport.skip_unknown``, skipped and counted: nothing is lost silently.
 """
 
 from __future__ import annotations

@@ -164,7 +164,7 @@ def _group(attrs: dict[str, str], path: str, where: str) -> int:
 
 
 def _area(mask: Any, offset: Any) -> int:
-    """Pixels a rasterised shape covers (on the canvas; a <mask> box may reach past it)."""
+    """Pixels a rasterised shape covers (a <mask>: its whole box, as datumaro counts it)."""
     if offset == "rle":
         return 0 if mask is None else int(coco_mask.area([mask])[0])
     return int(np.count_nonzero(mask))

@@ -137,9 +137,7 @@ def lookup_codes(
     if not matched.all():
         for value in np.unique(keys[~matched]):
             described = _describe(int(value), what)
-            report.unknown(
-                path, f"{what} {described} not in {table}", f"{what} not in {table}"
-            )
+            report.unknown(path, f"{what} {described} not in {table}", f"{what} not in {table}")
         out[~matched] = IGNORE_INDEX
     return out
 
