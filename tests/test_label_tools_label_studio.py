@@ -157,3 +157,31 @@ def test_malformed_json(tmp_path):
     path.write_text("[{")
     with pytest.raises(FewshotError, match="malformed JSON"):
         list(read_label_studio(path, CLASSES))
+
+
+def test_tool_region_joined_to_its_labels_by_id(tmp_path):
+    # A <Brush> + <Labels> config: the brush result and the labels result share an id; a
+    # task holding only such a region is labelled (it used to vanish).
+    mask = brush_mask(3)
+    rle = {"format": "rle", "rle": encode_brush_rle(rgba_values(mask))}
+    size = {"original_width": W, "original_height": H}
+    results = [
+        {"id": "b1", "type": "brush", "from_name": "brush", **size, "value": rle},
+        {
+            "id": "b1",
+            "type": "labels",
+            "from_name": "label",
+            **size,
+            "value": {**rle, "labels": ["water"]},
+        },
+    ]
+    [(_, label)] = list(read_label_studio(write(tmp_path, [task(results)]), CLASSES))
+    np.testing.assert_array_equal(label, np.where(mask, 4, 255))
+
+
+def test_list_image_item_index_out_of_range(tmp_path):
+    box = {"x": 0, "y": 0, "width": 50, "height": 50, "rotation": 0}
+    bad = {**result("rectanglelabels", box, ["sky"]), "item_index": 2}
+    tasks = [task([bad], image=["a.png", "b.png"])]
+    with pytest.raises(FewshotError, match="item_index 2 but the task has 2 images"):
+        list(read_label_studio(write(tmp_path, tasks), CLASSES))
