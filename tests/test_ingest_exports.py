@@ -151,6 +151,38 @@ def test_cvat_project_export_with_subsets_sharing_names(tmp_path, cli, label_map
     assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == before
 
 
+def datumaro_class_mask(folder: Path, stem: str) -> np.ndarray:
+    """datumaro's Segmentation mask export of one image -> (H, W) uint8 offroad6 classes,
+    255 for its background (what CVAT's mask export calls unlabelled)."""
+    colours = {}
+    for line in (folder / "labelmap.txt").read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, rgb = line.split(":")[:2]
+            colours[tuple(int(v) for v in rgb.split(","))] = name
+    rgb = np.asarray(Image.open(folder / "SegmentationClass" / f"{stem}.png").convert("RGB"))
+    out = np.full(rgb.shape[:2], 255, np.uint8)
+    for colour, name in colours.items():
+        if name != "background":
+            out[(rgb == colour).all(axis=2)] = class_of(name)
+    return out
+
+
+def test_cvat_project_agrees_with_datumaros_mask_export(tmp_path, cli, label_map):
+    # datumaro (CVAT's export library) painted each image through CVAT's mask-export
+    # pipeline: group leaders, z-order, rotated boxes and <mask> RLE as CVAT does them.
+    root = FIXTURES / "cvat_project"
+    dst = tmp_path / "out"
+    result = ingest(
+        cli, "cvat-xml", root / "annotations.xml", dst, root / "images", "--label-map", label_map
+    )
+    assert result.code == 0, result.stderr
+    data = read_dataset(dst)
+    for sample in data.samples():
+        subset, stem = sample.id.split("__")
+        theirs = datumaro_class_mask(root / "datumaro" / subset, stem)
+        np.testing.assert_array_equal(data.read_label(sample), theirs, err_msg=sample.id)
+
+
 def test_cvat_subsets_split_override_and_images_of_one_subset(tmp_path, cli, label_map):
     root = FIXTURES / "cvat_project"
     export = root / "annotations.xml"
