@@ -253,8 +253,8 @@ def _region_size(
     size = image_size(name) if image_size is not None else None
     if size is None:
         raise ValueError(
-            "missing 'original_width' / 'original_height' (and no image file to "
-            "take the size from: give --images)"
+            "missing 'original_width' / 'original_height', and no image file found under "
+            "--images to take the size from"
         )
     return size
 

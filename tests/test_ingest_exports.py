@@ -303,7 +303,7 @@ def test_label_studio_without_size_nor_image_file(tmp_path, label_map):
     path = tmp_path / "export.json"
     path.write_text(json.dumps(tasks[2:]))
     classes = load_class_map(OFFROAD6, label_map)
-    with pytest.raises(FewshotError, match="original_width.*give --images"):
+    with pytest.raises(FewshotError, match="original_width.*no image file found"):
         list(read_label_studio(path, classes, report=ReadReport()))
     [(name, label)] = list(read_label_studio(path, classes, image_size=lambda name: (4, 6)))
     assert name.endswith("old.png") and label.shape == (4, 6)
