@@ -3,9 +3,11 @@
 ``segmentation`` is either polygons (a list of rings ``[x0, y0, x1, y1, ...]`` whose union is
 the object; a 4-number ring is a 2-point polygon, not a box) or RLE with uncompressed
 (``counts`` a list, column-major, zeros first) or compressed (``counts`` a string) counts.
-Decoding is pycocotools' own, so it equals pycocotools by construction. Annotations without a
+Polygons are rasterised by pycocotools itself, so they equal pycocotools by construction; RLE
+counts are checked and painted run by run (:func:`label_tools.raster.paint_runs`), which
+equals pycocotools' decode (tested) without decoding the whole image. Annotations without a
 segmentation fall back to their ``bbox`` (x, y, w, h). Annotations are painted in file order
-(later wins): COCO has no z-order.
+(later wins): COCO has no z-order. Only categories that annotations use need a class.
 """
 
 from __future__ import annotations
@@ -19,14 +21,14 @@ from typing import IO, Any
 
 import numpy as np
 
-# pycocotools' C module itself: the public pycocotools.mask only offers frPyObjects, which
-# takes any first ring of 4 numbers for a box; frPoly / frUncompressedRLE say what is meant.
-from pycocotools import _mask as coco_mask
-
 from fewshot_seg.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap
+from label_tools.raster import compressed_counts
+from label_tools.report import ReadReport
+
+__all__ = ["compressed_counts", "read_coco", "read_json", "segmentation_mask", "segmentation_rle"]
 
 
 def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
@@ -45,57 +47,21 @@ def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> 
         raise FewshotError(path, f"cannot read: {exc}") from None
 
 
-def compressed_counts(text: bytes) -> np.ndarray:
-    """The run lengths of a compressed COCO RLE string (pycocotools' ``rleFrString``).
-
-    Each number is 5-bit groups, low first, as characters ``48 + group`` with 0x20 marking
-    "more follows" and 0x10 in the last group the sign; from the third number on, each is a
-    difference to the number two places before.
-
-    Returns:
-        (K,) int64 run lengths.
-
-    Raises:
-        ValueError: characters outside '0'..'o' or a number cut off at the end.
-    """
-    c = np.frombuffer(text, dtype=np.uint8).astype(np.int64) - 48
-    if c.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    if ((c < 0) | (c > 63)).any():
-        raise ValueError("compressed RLE counts contain characters outside '0'..'o'")
-    last = (c & 0x20) == 0
-    if not last[-1]:
-        raise ValueError("compressed RLE counts end inside a number")
-    starts = np.flatnonzero(np.concatenate([[True], last[:-1]]))
-    group = np.cumsum(np.concatenate([[0], last[:-1].astype(np.int64)]))
-    k = np.arange(c.size) - starts[group]
-    if k.max() > 10:
-        raise ValueError("compressed RLE count too long")
-    values = np.add.reduceat((c & 0x1F) << (5 * k), starts)
-    ends = np.flatnonzero(last)
-    negative = (c[ends] & 0x10) != 0
-    values[negative] -= np.left_shift(1, 5 * (k[ends][negative] + 1))
-    counts = values.copy()
-    counts[2::2] = np.cumsum(values[2::2])
-    if values.size > 3:
-        counts[3::2] = values[1] + np.cumsum(values[3::2])
-    return counts
-
-
 def segmentation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
     """Decode one COCO ``segmentation`` into an (height, width) bool mask, as pycocotools does.
 
     Raises:
         ValueError: a segmentation that is neither polygons nor RLE of this image's size.
     """
-    rle = segmentation_rle(segmentation, height, width)
-    if rle is None:
-        return np.zeros((height, width), dtype=bool)
-    return raster.decode_rles([rle])[:, :, 0].astype(bool)
+    mask = np.zeros((height, width), dtype=np.uint8)
+    raster.paint_rle(mask, segmentation_rle(segmentation, height, width), 1)
+    return mask.view(bool)
 
 
 def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
-    """One COCO ``segmentation`` as a pycocotools RLE object (None: covers nothing).
+    """One COCO ``segmentation`` as an RLE object (None: covers nothing): pycocotools' own
+    for polygons; for RLE segmentations ``{"size", "counts"}`` with the counts checked and
+    parsed into an int64 array (painted by :func:`label_tools.raster.paint_rle`).
 
     Raises:
         ValueError: a segmentation that is neither polygons nor RLE of this image's size.
@@ -119,7 +85,7 @@ def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
                 raise ValueError("uncompressed RLE counts must be non-negative integers")
             if sum(counts) != height * width:
                 raise ValueError(f"RLE counts sum to {sum(counts)}, not {height * width}")
-            return coco_mask.frUncompressedRLE([{"size": size, "counts": counts}], height, width)[0]
+            return {"size": [height, width], "counts": np.asarray(counts, dtype=np.int64)}
         elif isinstance(counts, str | bytes):
             text = counts.encode("latin-1", "replace") if isinstance(counts, str) else counts
             # Checked before pycocotools sees them: its decoder writes one pixel per count
@@ -129,7 +95,7 @@ def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
                 raise ValueError(
                     f"RLE counts sum to {int(runs.sum())}, not {height}x{width}={height * width}"
                 )
-            return {"size": [height, width], "counts": text}
+            return {"size": [height, width], "counts": runs}
         raise ValueError("RLE counts must be a list or a string")
     raise ValueError("segmentation must be a list of polygons or an RLE object")
 
@@ -142,31 +108,40 @@ def _pick_json(names: list[str]) -> list[str]:
 
 
 def read_coco(
-    export: str | os.PathLike[str], classes: ClassMap
+    export: str | os.PathLike[str], classes: ClassMap, report: ReadReport | None = None
 ) -> Iterator[tuple[str, np.ndarray]]:
     """Read a COCO JSON export.
+
+    Only the categories that annotations use need a class (through their name or the label
+    map): exporters list every category of a project, used or not, as pycocotools and
+    datumaro accept.
 
     Args:
         export: the JSON file, or a zip holding it (CVAT's COCO download, read in place).
         classes: category names -> class indices.
+        report: counts annotations read (``polygon``, ``rle``, ``bbox``); an annotation of
+            an unknown category or image, or with neither segmentation nor bbox, is an
+            unknown element (see :class:`~label_tools.report.ReadReport`).
 
     Yields:
         (``file_name`` of the image, (H, W) uint8 class-index mask), one per image entry.
 
     Raises:
-        FewshotError: malformed JSON or structure, annotations of unknown images or
-            categories, unknown label names (naming the file).
+        FewshotError: malformed JSON or structure, unknown elements (without
+            ``skip_unknown``), unknown label names of used categories (naming the file).
     """
+    report = ReadReport() if report is None else report
     with open_export(export, _pick_json, "COCO JSON") as (handle, path):
         data = read_json(path, handle)
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         raise FewshotError(path, "not a COCO export (no 'images' list)")
-    categories: dict[Any, int] = {}
+    names: dict[Any, str] = {}
     for category in data.get("categories") or []:
         try:
-            categories[category["id"]] = classes.index(str(category["name"]), path)
+            names[category["id"]] = str(category["name"])
         except (KeyError, TypeError):
             raise FewshotError(path, "categories need 'id' and 'name'") from None
+    categories: dict[Any, int] = {}  # resolved when first used
     by_image: dict[Any, list[dict[str, Any]]] = {}
     for number, annotation in enumerate(data.get("annotations") or []):
         if not isinstance(annotation, dict) or "image_id" not in annotation:
@@ -186,22 +161,35 @@ def read_coco(
         for annotation in by_image.get(image_id, []):
             where = f"image {name}: annotation {annotation.get('id')}"
             category = annotation.get("category_id")
+            if category not in names:
+                report.unknown(path, f"{where}: unknown category_id {category!r}", "category_id")
+                continue
             if category not in categories:
-                raise FewshotError(path, f"{where}: unknown category_id {category!r}")
+                categories[category] = classes.index(names[category], path)
             try:
                 segmentation = annotation.get("segmentation")
                 if segmentation:
                     rle = segmentation_rle(segmentation, height, width)
+                    kind = "polygon" if isinstance(segmentation, list) else "rle"
                 elif annotation.get("bbox"):
                     x, y, w, h = (float(v) for v in annotation["bbox"])
                     corners = raster.rotated_box_polygon(x, y, x + w, y + h)
                     rle = raster.polygon_rle([corners], height, width)
+                    kind = "bbox"
                 else:
+                    report.unknown(
+                        path, f"{where}: annotation without segmentation or bbox", "no geometry"
+                    )
                     continue
             except (ValueError, TypeError) as exc:
                 raise FewshotError(path, f"{where}: {exc}") from None
             raster.paint_rle(canvas, rle, categories[category])
+            report.read[kind] += 1
         yield name, canvas
-    unknown = sorted(str(k) for k in set(by_image) - known)
-    if unknown:
-        raise FewshotError(path, f"annotations of unknown image ids: {', '.join(unknown[:5])}")
+    for image_id in sorted(set(by_image) - known, key=str):
+        for annotation in by_image[image_id]:
+            report.unknown(
+                path,
+                f"annotation {annotation.get('id')} of unknown image id {image_id!r}",
+                "annotation of an unknown image",
+            )
