@@ -8,3 +8,6 @@ dist: [-0.134313, -0.025905, 0.002181, 0.00084, 0.0]
 transform_key: os1_cloud_node-pylon_camera_node
 ontology: offroad6
 remap: rellis   # for --labels-as-semantics: RELLIS ids -> offroad6, ignore -> NaN
+# The ids of os1_cloud_node_semantickitti_label_id/*.label (copied to lidar_labels/) are
+# RELLIS ids, remapped to `ontology` by the same table as the image labels.
+lidar_labels: {ontology: rellis, remap: rellis}

@@ -10,6 +10,8 @@ LOG/
   stereo/<name>/<stamp_ns>.npy      # optional float32 N x 3 points in the camera frame
   events/<name>.csv                 # optional: stamp_ns (int64 ns) of each event, e.g.
                                     #   interventions.csv (a safety driver's take-overs)
+  lidar_labels/<name>/<stamp_ns>.label  # optional: uint32 per scan point (SemanticKITTI
+                                    #   encoding), ontology named in log.yaml (point_labels)
 ```
 The reader lists stamps from file names only; scans, images and semantics are read when
 asked for, so memory stays bounded however long the drive.
@@ -31,6 +33,12 @@ from fewshot_seg.atomic import atomic_directory, atomic_write_text
 from fewshot_seg.configs import read_yaml_mapping
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import CameraModel, PoseTrack, check_rigid
+from fewshot_seg.mapping.logs.point_labels import (
+    LABEL_SUFFIX,
+    LIDAR_LABELS_FOLDER,
+    PointLabelSpec,
+    parse_label_spec,
+)
 
 POSE_COLUMNS = ("stamp_ns", "x", "y", "z", "qx", "qy", "qz", "qw")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -48,11 +56,13 @@ class LogCalibration:
         ontology: ontology name or path (``offroad6``).
         cameras: camera name -> :class:`CameraModel`, in the file's order.
         lidars: lidar name -> (4, 4) float64 ``T_vehicle_lidar``.
+        lidar_labels: the ontology (and remap) of ``lidar_labels/``; None without labels.
     """
 
     ontology: str
     cameras: dict[str, CameraModel] = field(default_factory=dict)
     lidars: dict[str, np.ndarray] = field(default_factory=dict)
+    lidar_labels: PointLabelSpec | None = None
 
     def to_dict(self) -> dict:
         """The YAML form of ``log.yaml``."""
@@ -76,6 +86,7 @@ class LogCalibration:
             "lidars": {
                 name: {"T_vehicle_lidar": np.asarray(T).tolist()} for name, T in self.lidars.items()
             },
+            **({"lidar_labels": self.lidar_labels.to_dict()} if self.lidar_labels else {}),
         }
 
 
@@ -134,7 +145,8 @@ def read_calibration(path: str | os.PathLike[str]) -> LogCalibration:
         lidars[str(name)] = check_rigid(
             entry["T_vehicle_lidar"], where, f"lidar {name}: T_vehicle_lidar"
         )
-    return LogCalibration(ontology, cameras, lidars)
+    labels = parse_label_spec(data.get("lidar_labels"), where)
+    return LogCalibration(ontology, cameras, lidars, labels)
 
 
 def read_poses(path: str | os.PathLike[str]) -> PoseTrack:
@@ -318,6 +330,19 @@ class LogFolder:
             stereo = self.root / "stereo" / name
             if stereo.is_dir():
                 self.stereo[name] = SensorStream(_stamps(stereo, (".npy",)))
+        self.lidar_labels: dict[str, SensorStream] = {}
+        labels_root = self.root / LIDAR_LABELS_FOLDER
+        if labels_root.is_dir():
+            if self.calibration.lidar_labels is None:
+                raise FewshotError(
+                    self.root / "log.yaml",
+                    f"{LIDAR_LABELS_FOLDER}/ is present but no 'lidar_labels: {{ontology: ...}}' "
+                    "names the ontology of its ids",
+                )
+            for entry in sorted(labels_root.iterdir()):
+                if entry.name not in self.calibration.lidars:
+                    raise FewshotError(entry, f"no lidar {entry.name!r} in log.yaml")
+                self.lidar_labels[entry.name] = SensorStream(_stamps(entry, (LABEL_SUFFIX,)))
 
     @property
     def has_semantics(self) -> bool:
@@ -499,6 +524,10 @@ class LogWriter:
     def write_stereo(self, camera: str, stamp: int, points: np.ndarray) -> None:
         """Write (N, 3) float32 stereo points in the camera frame."""
         np.save(self._file("stereo", camera, stamp, ".npy"), np.asarray(points, np.float32))
+
+    def write_point_labels(self, lidar: str, stamp: int, data: bytes) -> None:
+        """Write a scan's ``.label`` file (uint32 per point, SemanticKITTI encoding) unchanged."""
+        self._file(LIDAR_LABELS_FOLDER, lidar, stamp, LABEL_SUFFIX).write_bytes(data)
 
     def write_events(self, name: str, stamps: np.ndarray) -> None:
         """Write ``events/<name>.csv``: (N,) int64 stamps (ns) of the events, any order."""

@@ -1,15 +1,25 @@
-"""RELLIS-3D sequence folder -> log folder (`fewshot convert-log rellis SEQ DST`).
+"""RELLIS-3D sequence or frame folder -> log folder (`fewshot convert-log rellis SEQ DST`).
 
 Reads a sequence of the release (``Rellis-3D/<seq>/``):
 
 - ``os1_cloud_node_kitti_bin/<frame>.bin``: Ouster OS1 scans, float32 x, y, z, intensity;
+- ``os1_cloud_node_semantickitti_label_id/<frame>.label`` (optional): the scans' point labels
+  (uint32 a point, low 16 bits the RELLIS id), copied to ``lidar_labels/``;
 - ``pylon_camera_node/frame<frame>-<sec>_<ms>.jpg``: the camera images, stamped in the name;
 - ``pylon_camera_node_label_id/*.png`` (optional): raw label ids, for ``labels_as_semantics``;
 - ``poses.txt``: one KITTI 3x4 row-major [R|t] per scan (row = frame number), the LiDAR's pose;
+  a file with exactly one row per scan present (a cut-out) is read in frame order instead;
+- ``calib.txt`` (optional, SemanticKITTI layout): with a ``Tr:`` row, poses are composed as
+  the SemanticKITTI tools do, ``Tr^-1 · pose · Tr`` (a no-op for the identity);
 - ``camera_info.txt`` ("fx fy cx cy") and ``transforms.yaml`` (from the release's calibration
   archives), whose ``os1_cloud_node-pylon_camera_node`` transform is the camera's pose in the
   LiDAR frame: the RELLIS tools invert it to project, so it is ``T_vehicle_camera`` here with
   the vehicle frame = the OS1 frame.
+
+or a single synchronised frame as ``utils/example`` of the release ships it: the files
+``<frame>.bin``, ``frame<frame>-<stamp>.jpg`` (and its label ``.png``), ``<frame>.label``,
+``camera_info.txt`` and ``transforms.yaml`` side by side; without ``poses.txt`` its pose is
+the identity (the map is in the scan's own frame).
 
 Lens distortion is in no data file: it comes from ``configs/mapping/rellis.yaml``. A scan's
 stamp is the stamp of the image with its frame number (the image is about 21 ms earlier, well
@@ -21,6 +31,7 @@ from __future__ import annotations
 
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +40,17 @@ from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import (
     CameraModel,
-    check_rigid,
     quaternion_from_transform,
     transform_from_quaternion,
 )
 from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter, read_scan
+from fewshot_seg.mapping.logs.kitti import (
+    copy_point_labels,
+    lidar_poses,
+    read_kitti_calib,
+    read_kitti_poses,
+)
+from fewshot_seg.mapping.logs.point_labels import label_remap, parse_label_spec
 
 _IMAGE_NAME = re.compile(r"^frame(\d+)-(\d+)_(\d+)$")
 
@@ -78,23 +95,6 @@ def read_rellis_transform(path: Path, key: str) -> np.ndarray:
     return transform_from_quaternion(quat / np.linalg.norm(quat), trans)
 
 
-def read_kitti_poses(path: Path) -> np.ndarray:
-    """``poses.txt`` -> (N, 4, 4) float64, one per line."""
-    try:
-        rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file") from None
-    except ValueError as exc:
-        raise FewshotError(path, f"not KITTI poses (12 numbers a line): {exc}") from None
-    if rows.shape[1] != 12:
-        raise FewshotError(path, f"expected 12 numbers a line, got {rows.shape[1]}")
-    out = np.tile(np.eye(4), (len(rows), 1, 1))
-    out[:, :3, :] = rows.reshape(-1, 3, 4)
-    for i, T in enumerate(out):
-        check_rigid(T, path, f"pose on line {i + 1}")
-    return out
-
-
 def label_semantics(label_ids: np.ndarray, remap, where: Path) -> np.ndarray:
     """(C, H, W) float16 one-hot probabilities of a raw label image; NaN where ignored."""
     target = remap.apply(label_ids, where)
@@ -104,6 +104,92 @@ def label_semantics(label_ids: np.ndarray, remap, where: Path) -> np.ndarray:
     return probs
 
 
+@dataclass(frozen=True)
+class RellisLayout:
+    """Where the files of a RELLIS-3D sequence (or single frame) folder are.
+
+    Attributes:
+        scans: frame -> ``.bin`` scan.
+        images: frame -> (stamp ns, image).
+        image_labels: folder of the image label ``.png`` files (same stem as the image).
+        point_labels: frame -> ``.label`` file.
+        single_frame: the flat layout of one synchronised frame.
+    """
+
+    scans: dict[int, Path]
+    images: dict[int, tuple[int, Path]]
+    image_labels: Path
+    point_labels: dict[int, Path]
+    single_frame: bool
+
+
+def _numbered(folder: Path, suffix: str) -> dict[int, Path]:
+    if not folder.is_dir():
+        return {}
+    return {int(p.stem): p for p in folder.glob(f"*{suffix}") if p.stem.isdigit()}
+
+
+def find_layout(seq: Path) -> RellisLayout:
+    """The release layout (sub-folders) or the flat layout of one synchronised frame.
+
+    Raises:
+        FewshotError: no scans or no images in either layout.
+    """
+    scans_dir = seq / "os1_cloud_node_kitti_bin"
+    single = not scans_dir.is_dir()
+    if single and not _numbered(seq, ".bin"):
+        raise FewshotError(
+            scans_dir, "no such folder (and no <frame>.bin of a single synchronised frame)"
+        )
+    scans = _numbered(seq if single else scans_dir, ".bin")
+    if not scans:
+        raise FewshotError(scans_dir, "no scans (<frame>.bin)")
+    images_dir = seq if single else seq / "pylon_camera_node"
+    if not images_dir.is_dir():
+        raise FewshotError(images_dir, "no such folder")
+    suffixes = (".jpg",) if single else (".jpg", ".png")  # flat: the .png is the label
+    images: dict[int, tuple[int, Path]] = {}
+    for p in images_dir.iterdir():
+        parsed = image_stamp(p.stem)
+        if parsed is not None and p.suffix.lower() in suffixes:
+            images[parsed[0]] = (parsed[1], p)
+    if not images:
+        raise FewshotError(images_dir, "no images named frame<frame>-<sec>_<ms>.jpg")
+    labels_dir = seq / "os1_cloud_node_semantickitti_label_id"
+    point_labels = _numbered(labels_dir, ".label") or (_numbered(seq, ".label") if single else {})
+    image_labels = seq if single else seq / "pylon_camera_node_label_id"
+    return RellisLayout(scans, images, image_labels, point_labels, single)
+
+
+def scan_poses(seq: Path, layout: RellisLayout) -> dict[int, np.ndarray]:
+    """Frame -> (4, 4) LiDAR pose from ``poses.txt`` (and ``calib.txt``'s ``Tr``).
+
+    Row = frame number when the file has a row for the highest frame; a file with exactly one
+    row per scan present is read in frame order; a single frame without ``poses.txt`` is at
+    the identity.
+
+    Raises:
+        FewshotError: no ``poses.txt`` for a sequence, or a row count that fits neither rule.
+    """
+    frames = sorted(layout.scans)
+    path = seq / "poses.txt"
+    if not path.is_file() and layout.single_frame and len(frames) == 1:
+        return {frames[0]: np.eye(4)}
+    poses = read_kitti_poses(path)
+    calib_path = seq / "calib.txt"
+    if calib_path.is_file():
+        poses = lidar_poses(poses, read_kitti_calib(calib_path), calib_path)
+    if len(poses) > frames[-1]:
+        return {f: poses[f] for f in frames}
+    if len(poses) == len(frames):
+        return dict(zip(frames, poses, strict=True))
+    raise FewshotError(
+        path,
+        f"{len(poses)} poses: neither one a frame up to the scan numbered {frames[-1]} nor "
+        f"one for each of the {len(frames)} scans",
+    )
+
+
 def convert_rellis(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
@@ -111,47 +197,32 @@ def convert_rellis(
     config: str | os.PathLike[str] = "rellis",
     overwrite: bool = False,
 ) -> int:
-    """Convert a RELLIS-3D sequence folder into a log folder; returns the scans written.
+    """Convert a RELLIS-3D sequence (or single frame) folder into a log folder; returns the
+    scans written.
 
     Raises:
-        FewshotError: a missing folder or file, bad calibration, malformed poses.
+        FewshotError: a missing folder or file, bad calibration, malformed poses, point
+            labels that do not match their scans.
     """
     from fewshot_seg.data.images import image_size, read_label
-    from fewshot_seg.ontology import load_remap
+    from fewshot_seg.ontology import load_ontology, load_remap
 
     seq = Path(seq)
     if not seq.is_dir():
         raise FewshotError(seq, "no such sequence folder")
     cfg_path = resolve_config("mapping", config)
     cfg = read_yaml_mapping(cfg_path)
-    scans_dir = seq / "os1_cloud_node_kitti_bin"
-    images_dir = seq / "pylon_camera_node"
-    for folder in (scans_dir, images_dir):
-        if not folder.is_dir():
-            raise FewshotError(folder, "no such folder")
-    scans = {int(p.stem): p for p in scans_dir.glob("*.bin") if p.stem.isdigit()}
-    if not scans:
-        raise FewshotError(scans_dir, "no scans (<frame>.bin)")
-    images: dict[int, tuple[int, Path]] = {}
-    for p in images_dir.iterdir():
-        parsed = image_stamp(p.stem)
-        if parsed is not None and p.suffix.lower() in (".jpg", ".png"):
-            images[parsed[0]] = (parsed[1], p)
-    if not images:
-        raise FewshotError(images_dir, "no images named frame<frame>-<sec>_<ms>.jpg")
+    layout = find_layout(seq)
+    scans, images = layout.scans, layout.images
     K = read_camera_info(seq / "camera_info.txt")
     T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg["transform_key"])
-    poses = read_kitti_poses(seq / "poses.txt")
-    if max(scans) >= len(poses):
-        raise FewshotError(
-            seq / "poses.txt", f"{len(poses)} poses, but there is a scan numbered {max(scans)}"
-        )
+    poses = scan_poses(seq, layout)
     frames = np.array(sorted(images))
     stamps = np.array([images[f][0] for f in frames], dtype=np.int64)
     if len(frames) >= 2:
         slope, intercept = np.polyfit(frames, (stamps - stamps[0]) * 1e-9, 1)
     else:
-        slope, intercept = 0.1, 0.0  # one frame: RELLIS scans at 10 Hz
+        slope, intercept = 0.1, -0.1 * frames[0]  # one frame: RELLIS scans at 10 Hz
 
     def scan_stamp(frame: int) -> int:
         if frame in images:
@@ -164,13 +235,21 @@ def convert_rellis(
     camera = CameraModel(
         camera_name, width, height, K, np.asarray(cfg["dist"], float), T_lidar_camera
     )
+    ontology = load_ontology(str(cfg.get("ontology", "offroad6")))
     remap = load_remap(cfg.get("remap", "rellis")) if labels_as_semantics else None
-    label_dir = seq / "pylon_camera_node_label_id"
+    label_dir = layout.image_labels
     if labels_as_semantics and not label_dir.is_dir():
         raise FewshotError(label_dir, "no such folder (needed by --labels-as-semantics)")
+    spec = parse_label_spec(cfg.get("lidar_labels"), cfg_path) if layout.point_labels else None
+    if layout.point_labels and spec is None:
+        raise FewshotError(
+            cfg_path, "the sequence has point labels, but no 'lidar_labels: {ontology: ...}' "
+            "names the ontology of their ids",
+        )  # fmt: skip
+    point_remap = label_remap(spec, ontology, cfg_path) if spec is not None else None
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
-            cfg.get("ontology", "offroad6"), {camera_name: camera}, {lidar_name: np.eye(4)}
+            ontology.name, {camera_name: camera}, {lidar_name: np.eye(4)}, spec
         )
         for frame, path in sorted(scans.items()):
             stamp = scan_stamp(frame)
@@ -187,4 +266,6 @@ def convert_rellis(
                         stamp,
                         label_semantics(read_label(label_path), remap, label_path),
                     )
+        if point_remap is not None:
+            copy_point_labels(log, lidar_name, layout.point_labels, scans, scan_stamp, point_remap)
     return len(scans)
