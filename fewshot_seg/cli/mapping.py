@@ -80,25 +80,44 @@ def _map_progress():
 
 def map_eval(
     map_dir: Path = typer.Argument(..., metavar="MAP", help="Map folder from fewshot map."),
-    log: Path = typer.Argument(..., help="The synthetic log it was made from (fewshot synth log)."),
+    log: Path = typer.Argument(
+        ..., help="The log it was made from: a synthetic log, or one with lidar_labels/."
+    ),
     out: Path = typer.Option(..., "--out", help="Folder for map_metrics.json / .md."),
+    truth: str = typer.Option(
+        "auto",
+        metavar="auto|voxels|lidar-labels",
+        help="The synthetic ground-truth voxels, or the log's labelled LiDAR scans "
+        "(auto: the synthetic truth when the log has it).",
+    ),
     compare: list[str] = typer.Option(
-        [], help="Fusion methods to rebuild and compare (default: the other of range / bayes)."
+        [],
+        help="Fusion methods to rebuild and compare, repeated or comma-separated "
+        "(default: the other of range / bayes).",
     ),
     no_compare: bool = typer.Option(False, help="Score the given map only."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
-    """Score a voxel map against a synthetic log's ground truth."""
+    """Score a voxel map against a log's ground truth (synthetic voxels or LiDAR labels)."""
+    from fewshot_seg.atomic import check_destination
     from fewshot_seg.mapping.fusion import FUSION_METHODS
-    from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
+    from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
+    from fewshot_seg.mapping.map_eval_lidar import LidarScore, lidar_markdown
 
-    for method in compare:
+    methods = [m.strip() for item in compare for m in item.split(",") if m.strip()]
+    for method in methods:
         if method not in FUSION_METHODS:
             raise FewshotError("--compare", f"unknown fusion {method!r}")
-    chosen = () if no_compare else (tuple(compare) if compare else None)
-    scores = evaluate_map(map_dir, log, chosen)
+    check_destination(out, overwrite)
+    chosen = () if no_compare else (tuple(dict.fromkeys(methods)) if methods else None)
+    scores = evaluate_map(map_dir, log, chosen, truth=truth)
     write_map_eval(scores, out, map_dir, log, overwrite=overwrite)
-    typer.echo(scores_markdown(scores), nl=False)
+    if isinstance(scores[0], LidarScore):
+        typer.echo(lidar_markdown(scores), nl=False)
+    else:
+        from fewshot_seg.mapping.map_eval import scores_markdown
+
+        typer.echo(scores_markdown(scores), nl=False)
     echo_written(out)
 
 
@@ -124,21 +143,45 @@ def convert_bag(
 
 @convert_app.command("rellis")
 def convert_rellis(
-    seq: Path = typer.Argument(..., help="A RELLIS-3D sequence folder (e.g. Rellis-3D/00000)."),
+    seq: Path = typer.Argument(
+        ...,
+        help="A RELLIS-3D sequence folder (e.g. Rellis-3D/00000) or a single synchronised "
+        "frame folder (<frame>.bin, frame<frame>-<stamp>.jpg, camera_info.txt, ...).",
+    ),
     dst: Path = typer.Argument(..., help="Log folder to write."),
     labels_as_semantics: bool = typer.Option(
         False, help="Write the image labels (remapped to offroad6) as semantics/ (one-hot)."
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
-    """Convert a RELLIS-3D sequence into a log folder."""
+    """Convert a RELLIS-3D sequence or frame into a log folder (with its point labels)."""
     from fewshot_seg.mapping.logs.rellis import convert_rellis as convert
 
     count = convert(seq, dst, labels_as_semantics=labels_as_semantics, overwrite=overwrite)
     echo_written(f"{dst} ({count} scans)")
 
 
+@convert_app.command("kitti")
+def convert_kitti(
+    seq: Path = typer.Argument(
+        ..., help="A SemanticKITTI-style sequence folder (velodyne/, labels/, image_2/, ...)."
+    ),
+    dst: Path = typer.Argument(..., help="Log folder to write."),
+    config: str = typer.Option(
+        "kitti",
+        help="YAML of what the format does not state: camera, ontology, lidar_labels "
+        "(a name in configs/mapping/ or a path).",
+    ),
+    overwrite: bool = typer.Option(False, help="Replace an existing DST."),
+) -> None:
+    """Convert a SemanticKITTI-style sequence into a log folder (with its point labels)."""
+    from fewshot_seg.mapping.logs.kitti import convert_kitti as convert
+
+    count = convert(seq, dst, config=config, overwrite=overwrite)
+    echo_written(f"{dst} ({count} scans)")
+
+
 def register(app: typer.Typer) -> None:
     app.command("map")(map_log)
     app.command("map-eval")(map_eval)
-    app.add_typer(convert_app, name="convert-log", help="Convert ROS bags / RELLIS-3D into logs.")
+    app.add_typer(convert_app, name="convert-log", help="Convert ROS bags / RELLIS-3D / SemanticKITTI-style sequences into logs.")

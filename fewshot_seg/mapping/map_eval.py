@@ -1,4 +1,7 @@
-"""`fewshot map-eval`: a semantic voxel map scored against a synthetic log's ground truth.
+"""`fewshot map-eval`: a semantic voxel map scored against a log's ground truth.
+
+Two kinds of truth (``--truth``): the synthetic world's voxels (this module) or a real log's
+labelled LiDAR scans (:mod:`fewshot_seg.mapping.map_eval_lidar`).
 
 The paper could rate its maps only by eye; a log from ``fewshot synth log`` carries the true
 class of every occupied voxel (``gt_voxels.parquet``) and, for the ``popup`` scenario, the
@@ -209,26 +212,29 @@ def _score(
     return score
 
 
-def _replay(
-    log: Path,
-    meta: dict[str, Any],
-    method: str,
-    scenario: dict[str, Any],
-    truth: pd.DataFrame,
-    keep_map: bool,
-) -> tuple[_Replay, pd.DataFrame | None]:
-    """Rebuild the map of ``log`` with ``method`` while recording the hazard and the
-    pre-reverse snapshot; returns the recorder and (if ``keep_map``) the final voxels."""
+def semantics_source(log, meta: dict[str, Any], num_classes: int):
+    """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``:
+    the log's ``semantics/``, the checkpoint it names, or None."""
+    from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
+
+    semantics = meta.get("semantics")
+    max_dt_ns = int(round(float(meta.get("max_dt", 0.05)) * 1e9))
+    if semantics in (None, ""):
+        return None
+    if semantics == "semantics/":
+        return PrecomputedSemantics(log, num_classes, max_dt_ns)
+    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns)
+
+
+def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
+    """Rebuild the map of ``log`` with the settings of ``meta`` (its ``map.yaml``) but the
+    fusion ``method``; returns its voxels (``ix, iy, iz, class``).
+
+    ``observer`` is passed to :func:`~fewshot_seg.mapping.run.build_map` (called after each
+    scan with the map so far).
+    """
     from fewshot_seg.mapping.run import MapOptions, build_map
 
-    hazard = scenario.get("hazard") or {}
-    close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
-    reverse = (scenario.get("events") or {}).get("reverse_scan")
-    recorder = _Replay(
-        hazard_index=close[:, :3].reshape(-1, 3),
-        snapshot_scan=int(reverse["index"]) - 1 if reverse else None,
-        gt_index=truth[["ix", "iy", "iz"]].to_numpy(np.int64),
-    )
     semantics = meta.get("semantics")
     checkpoint = None if semantics in (None, "semantics/") else Path(str(semantics))
     options = MapOptions(
@@ -240,38 +246,79 @@ def _replay(
     )
     with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
         out = Path(tmp) / "map"
-        build_map(log, out, options, observer=recorder)
-        voxels = _read_map(out)[1] if keep_map else None
-    return recorder, voxels
+        build_map(log, out, options, observer=observer)
+        return _read_map(out)[1]
+
+
+def _replay(
+    log: Path,
+    meta: dict[str, Any],
+    method: str,
+    scenario: dict[str, Any],
+    truth: pd.DataFrame,
+) -> tuple[_Replay, pd.DataFrame]:
+    """Rebuild the map of ``log`` with ``method`` while recording the hazard and the
+    pre-reverse snapshot; returns the recorder and the final voxels."""
+    hazard = scenario.get("hazard") or {}
+    close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
+    reverse = (scenario.get("events") or {}).get("reverse_scan")
+    recorder = _Replay(
+        hazard_index=close[:, :3].reshape(-1, 3),
+        snapshot_scan=int(reverse["index"]) - 1 if reverse else None,
+        gt_index=truth[["ix", "iy", "iz"]].to_numpy(np.int64),
+    )
+    return recorder, rebuild_map(log, meta, method, observer=recorder)
+
+
+TRUTHS = ("auto", "voxels", "lidar-labels")
 
 
 def evaluate_map(
     map_path: str | os.PathLike[str],
     log_path: str | os.PathLike[str],
     compare: tuple[str, ...] | None = None,
-) -> list[MapScore]:
+    truth: str = "auto",
+) -> list:
     """Score a map folder and, rebuilt from the same log, the maps of other fusion methods.
 
     Args:
         map_path: a folder written by ``fewshot map``.
-        log_path: the synthetic log it was made from (with ``gt_voxels.parquet``).
+        log_path: the log it was made from: a synthetic log (``gt_voxels.parquet``) or a
+            log with labelled LiDAR scans (``lidar_labels/``).
         compare: other fusion methods to rebuild and score; None = the other of
             ``range`` / ``bayes``; ``()`` = none.
+        truth: ``voxels`` (the synthetic ground truth), ``lidar-labels`` or ``auto`` (the
+            synthetic truth when the log has it, else the LiDAR labels).
 
     Returns:
-        The map's score first, then one per compared method.
+        The map's score first, then one per compared method: :class:`MapScore` for
+        ``voxels``, :class:`~fewshot_seg.mapping.map_eval_lidar.LidarScore` otherwise.
 
     Raises:
-        FewshotError: not a map folder, not a synthetic log, mismatched voxel sizes or
-            ontologies.
+        FewshotError: not a map folder, no truth of the kind asked for, mismatched voxel
+            sizes or ontologies, bad label files.
     """
     map_path, log_path = Path(map_path), Path(log_path)
+    if truth not in TRUTHS:
+        raise FewshotError("--truth", f"unknown {truth!r} (known: {', '.join(TRUTHS)})")
     if not map_path.is_dir():
         raise FewshotError(map_path, "no such map folder")
     if not log_path.is_dir():
         raise FewshotError(log_path, "no such log folder")
     meta, map_voxels = _read_map(map_path)
-    scenario, truth = _read_truth(log_path)
+    if truth == "auto":
+        has_voxels = (log_path / "gt_voxels.parquet").is_file()
+        truth = "voxels" if has_voxels or not (log_path / "lidar_labels").is_dir() else "lidar-labels"
+    method = str(meta.get("fusion", "range"))
+    if compare is None:
+        compare = tuple(m for m in ("range", "bayes") if m != method)
+    if truth == "lidar-labels":
+        from fewshot_seg.mapping.map_eval_lidar import evaluate_lidar
+
+        ontology = load_ontology(str(meta.get("ontology", "offroad6")))
+        return evaluate_lidar(map_path, log_path, meta, map_voxels, ontology, compare)
+    scenario, truth_voxels = _read_truth(log_path)
+    truth = truth_voxels
     gt_size = (scenario.get("gt_voxels") or {}).get("voxel_size")
     if gt_size is not None and abs(float(gt_size) - float(meta["voxel_size"])) > 1e-9:
         raise FewshotError(
@@ -284,18 +331,14 @@ def evaluate_map(
             map_path / "map.yaml",
             f"ontology {ontology.name} differs from the ground truth's {scenario['ontology']}",
         )
-    method = str(meta.get("fusion", "range"))
-    if compare is None:
-        compare = tuple(m for m in ("range", "bayes") if m != method)
     timed = bool(scenario.get("hazard") or (scenario.get("events") or {}).get("reverse_scan"))
     first = (scenario.get("events") or {}).get("first_close_scan")
     first_close = int(first["index"]) if first else None
     scores = []
-    replay = _replay(log_path, meta, method, scenario, truth, False)[0] if timed else None
+    replay = _replay(log_path, meta, method, scenario, truth)[0] if timed else None
     scores.append(_score(method, map_voxels, truth, ontology.classes, replay, first_close))
     for other in compare:
-        replay, voxels = _replay(log_path, meta, other, scenario, truth, True)
-        assert voxels is not None
+        replay, voxels = _replay(log_path, meta, other, scenario, truth)
         scores.append(
             _score(other, voxels, truth, ontology.classes, replay if timed else None, first_close)
         )
@@ -333,27 +376,39 @@ def scores_markdown(scores: list[MapScore]) -> str:
 
 
 def write_map_eval(
-    scores: list[MapScore],
+    scores: list,
     out: str | os.PathLike[str],
     map_path: str | os.PathLike[str],
     log_path: str | os.PathLike[str],
     overwrite: bool = False,
 ) -> Path:
     """Write ``map_metrics.json`` (the evaluated map's scores at the top level, every method
-    under ``methods``) and ``map_metrics.md`` into the folder ``out``, atomically."""
+    under ``methods``) and ``map_metrics.md`` into the folder ``out``, atomically.
+
+    ``scores``: :class:`MapScore` (synthetic truth) or ``LidarScore`` (LiDAR labels), as
+    :func:`evaluate_map` returns them.
+    """
+    from fewshot_seg.mapping.map_eval_lidar import LidarScore, lidar_markdown
+
     first = asdict(scores[0])
+    lidar = isinstance(scores[0], LidarScore)
     document = {
         "map": str(Path(map_path).resolve()),
         "log": str(Path(log_path).resolve()),
+        **({} if lidar else {"truth": "voxels"}),
         **{k: first[k] for k in first if k != "method"},
         "fusion": scores[0].method,
-        "hazard_marked_share": HAZARD_MARKED_SHARE,
+        **({} if lidar else {"hazard_marked_share": HAZARD_MARKED_SHARE}),
         "methods": {s.method: asdict(s) for s in scores},
     }
-    with atomic_directory(out, overwrite=overwrite) as tmp:
-        (tmp / "map_metrics.json").write_text(json.dumps(document, indent=2) + "\n")
-        (tmp / "map_metrics.md").write_text(
+    if lidar:
+        table = lidar_markdown(scores)
+    else:
+        table = (
             "Voxel IoU (%) against the synthetic ground truth; hazard response and reverse "
             "degradation from a scan-by-scan replay of the log.\n\n" + scores_markdown(scores)
         )
+    with atomic_directory(out, overwrite=overwrite) as tmp:
+        (tmp / "map_metrics.json").write_text(json.dumps(document, indent=2) + "\n")
+        (tmp / "map_metrics.md").write_text(table)
     return Path(out)
