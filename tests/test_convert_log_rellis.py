@@ -104,3 +104,90 @@ def test_convert_rellis_missing_folder(tmp_path: Path) -> None:
     assert_one_line_error(
         run_cli("convert-log", "rellis", tmp_path / "none", tmp_path / "log"), "none"
     )
+
+
+def _frame_folder(sequence: Path, root: Path, frame: int = 2) -> Path:
+    """The flat layout of one synchronised frame (RELLIS-3D utils/example), from ``sequence``."""
+    flat = root / f"sync_frame_{frame:06d}"
+    flat.mkdir()
+    stem = f"frame{frame:06d}-{STAMPS[frame]}"
+    for src in (
+        sequence / "os1_cloud_node_kitti_bin" / f"{frame:06d}.bin",
+        sequence / "pylon_camera_node" / f"{stem}.jpg",
+        sequence / "pylon_camera_node_label_id" / f"{stem}.png",
+        sequence / "camera_info.txt",
+        sequence / "transforms.yaml",
+    ):
+        (flat / src.name).write_bytes(src.read_bytes())
+    return flat
+
+
+def test_single_synchronised_frame(sequence: Path, tmp_path: Path) -> None:
+    """The release's one-frame example converts as it is: no sequence, no poses.txt."""
+    flat = _frame_folder(sequence, tmp_path)
+    labels = np.arange(100, dtype=np.uint32) % 2 * 3 | (5 << 16)  # void / grass, instance 5
+    labels.tofile(flat / "000002.label")
+    dst = tmp_path / "log"
+    result = run_cli("convert-log", "rellis", flat, dst, "--labels-as-semantics")
+    assert result.code == 0, result.stderr
+    log = LogFolder(dst)
+    (scan,) = log.iter_scans()
+    assert scan.stamp == 1581624652_949_000_000
+    poses = pd.read_csv(dst / "poses.csv")
+    assert poses[["x", "y", "z", "qx", "qy", "qz"]].abs().to_numpy().max() == 0  # identity
+    assert len(list((dst / "semantics" / "pylon_camera_node").iterdir())) == 1
+    (stream,) = log.lidar_labels.values()
+    assert stream.files[scan.stamp].read_bytes() == labels.tobytes()
+    assert log.calibration.lidar_labels.remap == "rellis"
+
+
+def test_poses_with_one_row_a_scan(sequence: Path, tmp_path: Path) -> None:
+    """A poses.txt cut to the frames present (here frames 1 and 2) is read in frame order;
+    one that fits neither rule is refused."""
+    (sequence / "os1_cloud_node_kitti_bin" / "000000.bin").unlink()
+    rows = np.tile(np.eye(4)[:3].ravel(), (2, 1))
+    rows[:, 3] = [5.0, 6.0]
+    np.savetxt(sequence / "poses.txt", rows)
+    dst = tmp_path / "log"
+    assert run_cli("convert-log", "rellis", sequence, dst).code == 0
+    assert pd.read_csv(dst / "poses.csv")["x"].tolist() == [5.0, 6.0]
+    np.savetxt(sequence / "poses.txt", rows[:1])
+    result = run_cli("convert-log", "rellis", sequence, tmp_path / "log2")
+    assert_one_line_error(result, "poses.txt", "1 poses", "2 scans")
+    assert not (tmp_path / "log2").exists()
+
+
+def test_calib_tr_composes_the_poses(sequence: Path, tmp_path: Path) -> None:
+    """calib.txt's Tr is applied as the SemanticKITTI tools do: Tr^-1 · pose · Tr."""
+    tr = np.array([[0, -1, 0, 0.5], [0, 0, -1, 0], [1, 0, 0, -0.2]], dtype=float)
+    (sequence / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: "
+                                        + " ".join(map(str, tr.ravel())) + "\n")  # fmt: skip
+    dst = tmp_path / "log"
+    assert run_cli("convert-log", "rellis", sequence, dst).code == 0
+    T = np.vstack([tr, [0, 0, 0, 1]])
+    pose = np.eye(4)
+    pose[0, 3] = 2.0  # frame 2 of the fixture: x = 2 in camera-0 axes
+    expected = np.linalg.inv(T) @ pose @ T
+    row = pd.read_csv(dst / "poses.csv").iloc[2]
+    np.testing.assert_allclose(row[["x", "y", "z"]].to_numpy(float), expected[:3, 3], atol=1e-9)
+
+
+@pytest.mark.parametrize("broken", ["count", "id", "orphan"])
+def test_bad_point_labels_are_refused(sequence: Path, tmp_path: Path, broken: str) -> None:
+    folder = sequence / "os1_cloud_node_semantickitti_label_id"
+    folder.mkdir()
+    for frame in range(3):
+        np.full(100, 3, dtype=np.uint32).tofile(folder / f"{frame:06d}.label")
+    bad = folder / "000001.label"
+    fragment = {"count": "99 labels, but its scan", "id": "in no row of remap rellis: 2",
+                "orphan": "no scan of frame 7"}[broken]  # fmt: skip
+    if broken == "count":
+        np.full(99, 3, dtype=np.uint32).tofile(bad)
+    elif broken == "id":
+        np.r_[np.full(99, 3), 2].astype(np.uint32).tofile(bad)
+    else:
+        bad = folder / "000007.label"
+        np.full(100, 3, dtype=np.uint32).tofile(bad)
+    dst = tmp_path / "log"
+    assert_one_line_error(run_cli("convert-log", "rellis", sequence, dst), str(bad), fragment)
+    assert not dst.exists()

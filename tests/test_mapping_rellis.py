@@ -1,5 +1,6 @@
 """The real RELLIS-3D frame 000104: LiDAR projected with the release's calibration lands on
-the image labels the way a correct calibration does, and clearly better than wrong ones."""
+the image labels the way a correct calibration does, and clearly better than wrong ones; the
+frame with generated point labels goes through convert-log, map and map-eval."""
 
 from __future__ import annotations
 
@@ -25,32 +26,14 @@ SKY, PERSON = 7, 17  # RELLIS-3D raw ids
 FIGURE = Path(os.environ.get("FEWSHOT_FIGURES", "/tmp/mapping_figures")) / "rellis_projection.png"
 
 
-def make_sequence(frame: Path, root: Path) -> Path:
-    """A one-frame RELLIS-3D sequence folder (links to the shared files, never copies)."""
-    seq = root / "00004"
-    layout = {
-        "os1_cloud_node_kitti_bin": "000104.bin",
-        "pylon_camera_node": "frame000104-1581624663_149.jpg",
-        "pylon_camera_node_label_id": "frame000104-1581624663_149.png",
-    }
-    for folder, name in layout.items():
-        (seq / folder).mkdir(parents=True)
-        (seq / folder / name).symlink_to(frame / name)
-    for name in ("camera_info.txt", "transforms.yaml"):
-        (seq / name).symlink_to(frame / name)
-    # KITTI poses, one line per scan from 000000: the frame's own pose is the origin.
-    np.savetxt(seq / "poses.txt", np.tile(np.eye(4)[:3].ravel(), (105, 1)))
-    return seq
-
-
 @pytest.fixture(scope="module")
 def rellis_log(tmp_path_factory) -> Path:
+    """The release's synchronised frame, converted as it is (no sequence, no poses.txt)."""
     from conftest import shared_path
 
     frame = shared_path("datasets", "rellis3d", "sync_frame_000104")
     root = tmp_path_factory.mktemp("rellis")
-    seq = make_sequence(frame, root)
-    result = run_cli("convert-log", "rellis", seq, root / "log", "--labels-as-semantics")
+    result = run_cli("convert-log", "rellis", frame, root / "log", "--labels-as-semantics")
     assert result.code == 0, result.stderr
     return root / "log"
 
@@ -156,3 +139,51 @@ def test_rellis_map_with_label_semantics(rellis_log: Path, tmp_path: Path) -> No
     # The person (offroad6 obstacle, with the fence and objects) stands 10.6 m away.
     obstacle = seen[seen["class"] == 3]
     assert obstacle["range"].between(9.6, 11.6).sum() > 20
+
+
+def generated_point_labels(frame: Path, log: Path) -> np.ndarray:
+    """(N,) uint32 SemanticKITTI-encoded labels for the frame's scan: the RELLIS id of the
+    image label under each point (with the release calibration), void elsewhere. The real
+    label file of this frame is not shared; this one stands in for it."""
+    from fewshot_seg.data.images import read_label
+    from fewshot_seg.mapping.logs import read_calibration, read_scan
+
+    camera = read_calibration(log / "log.yaml").cameras["pylon_camera_node"]
+    scan = read_scan(frame / "000104.bin")
+    valid = np.abs(scan[:, :3]).sum(axis=1) > 0
+    index, uv = project_points(
+        apply_transform(invert_transform(camera.T_vehicle_camera), scan[valid, :3]), camera
+    )
+    rows, cols = pixel_indices(uv, camera.width, camera.height, 1, 1)
+    labels = np.zeros(len(scan), dtype=np.uint32)
+    labels[np.flatnonzero(valid)[index]] = read_label(rellis_label_path())[rows, cols]
+    return labels | (np.uint32(1) << 16)  # an instance id in the high bits, to be ignored
+
+
+def test_rellis_frame_with_point_labels_end_to_end(rellis_log: Path, tmp_path: Path) -> None:
+    from conftest import shared_path
+
+    frame = shared_path("datasets", "rellis3d", "sync_frame_000104")
+    flat = tmp_path / "sync_frame_000104"
+    flat.mkdir()
+    for path in frame.iterdir():  # links, never copies, of the shared files
+        (flat / path.name).symlink_to(path)
+    generated_point_labels(frame, rellis_log).tofile(flat / "000104.label")
+    log = tmp_path / "log"
+    result = run_cli("convert-log", "rellis", flat, log, "--labels-as-semantics")
+    assert result.code == 0, result.stderr
+    result = run_cli("map", log, "--out", tmp_path / "map", "--voxel-size", "0.2")
+    assert result.code == 0, result.stderr
+    out = tmp_path / "eval"
+    result = run_cli("map-eval", tmp_path / "map", log, "--out", out, "--compare", "bayes")
+    assert result.code == 0, result.stderr
+    import json
+
+    metrics = json.loads((out / "map_metrics.json").read_text())
+    assert metrics["truth"] == "lidar-labels" and set(metrics["methods"]) == {"range", "bayes"}
+    # Labels and semantics come from the same image: points disagree only where a voxel
+    # holds points of several classes (edges, the person against the background).
+    assert metrics["points_compared"] > 5000
+    assert 0.9 < metrics["point_agreement"] < 1.0
+    assert metrics["by_boundary_distance"]["1"]["point_agreement"] < metrics["point_agreement"]
+    assert metrics["iou"]["vegetation"] > 80 and metrics["coverage"] > 0.1

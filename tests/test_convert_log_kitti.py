@@ -1,0 +1,80 @@
+"""`fewshot convert-log kitti` on a generated SemanticKITTI-layout sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import assert_one_line_error, run_cli
+from lidar_label_logs import (
+    CAM2_OFFSET,
+    SCANS,
+    T0_NS,
+    T_CAM0_LIDAR,
+    lidar_pose,
+    write_kitti_sequence,
+)
+
+from fewshot_seg.mapping.geometry import invert_transform, transform_from_quaternion
+from fewshot_seg.mapping.logs import LogFolder
+
+
+@pytest.fixture
+def kitti(tmp_path: Path) -> tuple[Path, Path]:
+    return write_kitti_sequence(tmp_path / "src")
+
+
+def test_convert_kitti_sequence(kitti: tuple[Path, Path], tmp_path: Path) -> None:
+    seq, config = kitti
+    dst = tmp_path / "log"
+    result = run_cli("convert-log", "kitti", seq, dst, "--config", config)
+    assert result.code == 0, result.stderr
+    log = LogFolder(dst)
+    camera = log.calibration.cameras["image_2"]
+    assert (camera.width, camera.height) == (640, 400) and not camera.dist.any()
+    # The camera sits at Tr^-1 · (camera-0 offset): its centre in the LiDAR frame.
+    centre = invert_transform(T_CAM0_LIDAR)[:3, :3] @ -CAM2_OFFSET + invert_transform(
+        T_CAM0_LIDAR
+    )[:3, 3]
+    np.testing.assert_allclose(camera.T_vehicle_camera[:3, 3], centre, atol=1e-9)
+    stamps = [s.stamp for s in log.iter_scans()]
+    assert stamps == [T0_NS + k * 100_000_000 for k in range(SCANS)]
+    # LiDAR poses relative to the first scan, from camera-0 poses: Tr^-1 · pose · Tr.
+    poses = pd.read_csv(dst / "poses.csv")
+    last = poses.iloc[-1]
+    T = transform_from_quaternion(last[["qx", "qy", "qz", "qw"]].to_numpy(float),
+                                  last[["x", "y", "z"]].to_numpy(float))  # fmt: skip
+    expected = invert_transform(lidar_pose(0)) @ lidar_pose(SCANS - 1)
+    np.testing.assert_allclose(T, expected, atol=1e-9)
+    (stream,) = log.lidar_labels.values()
+    assert len(stream) == SCANS
+
+
+@pytest.mark.parametrize("broken", ["count", "id", "unnamed", "calib", "times"])
+def test_convert_kitti_bad_input(kitti: tuple[Path, Path], tmp_path: Path, broken: str) -> None:
+    seq, config = kitti
+    label = seq / "labels" / "000001.label"
+    where, fragment = str(label), ""
+    if broken == "count":
+        label.write_bytes(label.read_bytes()[:-4])
+        fragment = "labels, but its scan 000001.bin has"
+    elif broken == "id":
+        ids = np.fromfile(label, "<u4")
+        ids[5] = 2  # RELLIS has no class 2
+        ids.tofile(label)
+        fragment = "in no row of remap rellis: 2"
+    elif broken == "unnamed":
+        config.write_text("camera: {folder: image_2}\n")
+        where, fragment = str(config), "names the ontology"
+    elif broken == "calib":
+        (seq / "calib.txt").write_text("P2: 1 2 3\n")
+        where, fragment = "calib.txt", "line 1"
+    else:
+        (seq / "times.txt").write_text("0.0\n0.1\n")
+        where, fragment = "times.txt", "2 times"
+    dst = tmp_path / "log"
+    result = run_cli("convert-log", "kitti", seq, dst, "--config", config)
+    assert_one_line_error(result, where, fragment)
+    assert not dst.exists()
