@@ -35,9 +35,10 @@ def test_convert_kitti_sequence(kitti: tuple[Path, Path], tmp_path: Path) -> Non
     camera = log.calibration.cameras["image_2"]
     assert (camera.width, camera.height) == (640, 400) and not camera.dist.any()
     # The camera sits at Tr^-1 · (camera-0 offset): its centre in the LiDAR frame.
-    centre = invert_transform(T_CAM0_LIDAR)[:3, :3] @ -CAM2_OFFSET + invert_transform(
-        T_CAM0_LIDAR
-    )[:3, 3]
+    centre = (
+        invert_transform(T_CAM0_LIDAR)[:3, :3] @ -CAM2_OFFSET
+        + invert_transform(T_CAM0_LIDAR)[:3, 3]
+    )
     np.testing.assert_allclose(camera.T_vehicle_camera[:3, 3], centre, atol=1e-9)
     stamps = [s.stamp for s in log.iter_scans()]
     assert stamps == [T0_NS + k * 100_000_000 for k in range(SCANS)]

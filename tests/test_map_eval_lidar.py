@@ -107,7 +107,9 @@ def test_a_turned_camera_scores_less_and_worse_far(labelled_log: Path, tmp_path:
 
 
 def test_compare_scores_other_fusions_side_by_side(labelled_log: Path, tmp_path: Path) -> None:
-    metrics = _map_and_eval(labelled_log, tmp_path, "--compare", "bayes,vote", "--compare", "average")
+    metrics = _map_and_eval(
+        labelled_log, tmp_path, "--compare", "bayes,vote", "--compare", "average"
+    )
     assert list(metrics["methods"]) == ["range", "bayes", "vote", "average"]
     for name, method in metrics["methods"].items():
         # Every point of a voxel has one class: every fusion agrees perfectly.
@@ -155,7 +157,9 @@ def test_no_labels_and_unknown_truth(labelled_log: Path, tmp_path: Path) -> None
     bare = tmp_path / "bare"
     shutil.copytree(labelled_log, bare)
     shutil.rmtree(bare / "lidar_labels")
-    result = run_cli("map-eval", tmp_path / "map", bare, "--out", tmp_path / "o", "--truth", "lidar-labels")
+    result = run_cli(
+        "map-eval", tmp_path / "map", bare, "--out", tmp_path / "o", "--truth", "lidar-labels"
+    )
     assert_one_line_error(result, "lidar_labels", "no labelled scans")
     result = run_cli("map-eval", tmp_path / "map", bare, "--out", tmp_path / "o", "--truth", "gt")
     assert_one_line_error(result, "--truth", "unknown 'gt'")

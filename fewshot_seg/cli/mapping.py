@@ -184,4 +184,8 @@ def convert_kitti(
 def register(app: typer.Typer) -> None:
     app.command("map")(map_log)
     app.command("map-eval")(map_eval)
-    app.add_typer(convert_app, name="convert-log", help="Convert ROS bags / RELLIS-3D / SemanticKITTI-style sequences into logs.")
+    app.add_typer(
+        convert_app,
+        name="convert-log",
+        help="Convert ROS bags / RELLIS-3D / SemanticKITTI-style sequences into logs.",
+    )

@@ -308,7 +308,9 @@ def evaluate_map(
     meta, map_voxels = _read_map(map_path)
     if truth == "auto":
         has_voxels = (log_path / "gt_voxels.parquet").is_file()
-        truth = "voxels" if has_voxels or not (log_path / "lidar_labels").is_dir() else "lidar-labels"
+        truth = (
+            "voxels" if has_voxels or not (log_path / "lidar_labels").is_dir() else "lidar-labels"
+        )
     method = str(meta.get("fusion", "range"))
     if compare is None:
         compare = tuple(m for m in ("range", "bayes") if m != method)

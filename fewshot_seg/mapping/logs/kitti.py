@@ -43,18 +43,23 @@ from fewshot_seg.mapping.logs.point_labels import (
 _FRAME = re.compile(r"^\d+$")
 
 
+def _load_numbers(path: Path, ndmin: int, expected: str) -> np.ndarray:
+    """``np.loadtxt`` of a text file of numbers; failures name the file and ``expected``."""
+    try:
+        return np.loadtxt(path, dtype=np.float64, ndmin=ndmin)
+    except FileNotFoundError:
+        raise FewshotError(path, f"no such file ({expected})") from None
+    except ValueError as exc:
+        raise FewshotError(path, f"expected {expected}: {exc}") from None
+
+
 def read_kitti_poses(path: Path) -> np.ndarray:
     """``poses.txt`` -> (N, 4, 4) float64, one per line.
 
     Raises:
         FewshotError: no such file, not 12 numbers a line, a non-rigid pose.
     """
-    try:
-        rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file") from None
-    except ValueError as exc:
-        raise FewshotError(path, f"not KITTI poses (12 numbers a line): {exc}") from None
+    rows = _load_numbers(path, 2, "KITTI poses, 12 numbers a line")
     if rows.shape[1] != 12:
         raise FewshotError(path, f"expected 12 numbers a line, got {rows.shape[1]}")
     out = np.tile(np.eye(4), (len(rows), 1, 1))
@@ -152,12 +157,7 @@ def copy_point_labels(
 
 
 def _read_times(path: Path, count: int) -> np.ndarray:
-    try:
-        times = np.loadtxt(path, dtype=np.float64, ndmin=1)
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file (one time in seconds a frame)") from None
-    except ValueError as exc:
-        raise FewshotError(path, f"not one number a line: {exc}") from None
+    times = _load_numbers(path, 1, "one time (s) a line")
     if times.ndim != 1 or len(times) < count or not np.isfinite(times).all():
         raise FewshotError(path, f"{times.size} times, but the sequence has {count} frames")
     if (np.diff(times) <= 0).any():
