@@ -56,7 +56,7 @@ def test_popup_range_fusion_beats_bayes(popup_eval):
 
 def test_metrics_file_and_table(popup_eval):
     root, metrics = popup_eval
-    assert metrics["fusion"] == "range"
+    assert metrics["fusion"] == "range" and metrics["truth"] == "voxels"
     assert set(metrics["iou"]) == {"ground", "grass", "vegetation", "obstacle", "water", "sky"}
     values = [v for v in metrics["iou"].values() if v is not None]
     assert metrics["miou"] == pytest.approx(np.mean(values), abs=1e-3)

@@ -92,10 +92,11 @@ def map_eval(
     ),
     compare: list[str] = typer.Option(
         [],
+        metavar="FUSION[,FUSION...]",
         help="Fusion methods to rebuild and compare, repeated or comma-separated "
         "(default: the other of range / bayes).",
     ),
-    no_compare: bool = typer.Option(False, help="Score the given map only."),
+    no_compare: bool = typer.Option(False, "--no-compare", help="Score the given map only."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
     """Score a voxel map against a log's ground truth (synthetic voxels or LiDAR labels)."""

@@ -212,20 +212,6 @@ def _score(
     return score
 
 
-def semantics_source(log, meta: dict[str, Any], num_classes: int):
-    """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``:
-    the log's ``semantics/``, the checkpoint it names, or None."""
-    from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
-
-    semantics = meta.get("semantics")
-    max_dt_ns = int(round(float(meta.get("max_dt", 0.05)) * 1e9))
-    if semantics in (None, ""):
-        return None
-    if semantics == "semantics/":
-        return PrecomputedSemantics(log, num_classes, max_dt_ns)
-    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns)
-
-
 def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
     """Rebuild the map of ``log`` with the settings of ``meta`` (its ``map.yaml``) but the
     fusion ``method``; returns its voxels (``ix, iy, iz, class``).

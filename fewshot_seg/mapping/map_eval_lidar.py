@@ -38,6 +38,7 @@ from fewshot_seg.mapping.geometry import scan_to_world
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
 from fewshot_seg.mapping.logs.folder import read_scan
 from fewshot_seg.mapping.logs.point_labels import label_remap, read_point_labels
+from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 
 #: Range bands (m from the vehicle origin at the scan): lower edge, name.
@@ -86,6 +87,18 @@ class LidarScore:
     by_range: dict[str, dict[str, Any]] = field(default_factory=dict)
     by_boundary_distance: dict[str, dict[str, Any]] = field(default_factory=dict)
     truth: str = "lidar-labels"
+
+
+def semantics_source(log, meta: dict[str, Any], num_classes: int):
+    """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``:
+    the log's ``semantics/``, the checkpoint it names, or None."""
+    semantics = meta.get("semantics")
+    max_dt_ns = int(round(float(meta.get("max_dt", 0.05)) * 1e9))
+    if semantics in (None, ""):
+        return None
+    if semantics == "semantics/":
+        return PrecomputedSemantics(log, num_classes, max_dt_ns)
+    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns)
 
 
 def _valid_rows(scan: np.ndarray) -> np.ndarray:
@@ -290,7 +303,7 @@ def evaluate_lidar(
     """Score a map and the maps of ``compare`` (rebuilt from the log) against the log's
     labelled LiDAR points (see the module docstring)."""
     from fewshot_seg.mapping.logs import LogFolder
-    from fewshot_seg.mapping.map_eval import rebuild_map, semantics_source
+    from fewshot_seg.mapping.map_eval import rebuild_map
 
     log = LogFolder(log_path)
     if log.calibration.ontology != ontology.name:
