@@ -90,6 +90,7 @@ def test_perfect_semantics_agree_with_every_point(labelled_log: Path, tmp_path: 
     assert metrics["iou"]["water"] is None and metrics["miou"] == 100.0
     assert metrics["water_points_excluded"] > 100
     assert metrics["unlabelled_points"] > 100
+    assert metrics["labelled_scans"] == SCANS and metrics["labelled_scans_without_pose"] == 0
     # One camera looking ahead: most of the 360-degree scans get no class.
     assert 0.1 < metrics["coverage"] < 0.5
 
@@ -126,19 +127,29 @@ def _first_label(log: Path) -> Path:
 def test_bad_label_files_exit_2_and_write_nothing(labelled_log: Path, tmp_path: Path) -> None:
     result = run_cli("map", labelled_log, "--out", tmp_path / "map", "--voxel-size", str(VOXEL))
     assert result.code == 0, result.stderr
+
+    def orphan(label: Path) -> Path:
+        extra = label.with_name(f"{int(label.stem) + 1}.label")
+        extra.write_bytes(label.read_bytes())
+        return extra
+
     cases = {
-        "count": lambda p: p.write_bytes(p.read_bytes()[:-8]),
-        "id": lambda p: p.write_bytes(np.r_[np.fromfile(p, "<u4")[:-1], 2].astype("<u4").tobytes()),
+        "count": (lambda p: p.write_bytes(p.read_bytes()[:-8]), "labels, but its scan has"),
+        "id": (
+            lambda p: p.write_bytes(np.r_[np.fromfile(p, "<u4")[:-1], 2].astype("<u4").tobytes()),
+            "in no row of remap rellis: 2",
+        ),
+        "orphan": (orphan, "no scan of lidar"),
     }
-    fragments = {"count": "labels, but its scan has", "id": "in no row of remap rellis: 2"}
-    for name, damage in cases.items():
+    for name, (damage, fragment) in cases.items():
         bad = tmp_path / f"log_{name}"
         shutil.copytree(labelled_log, bad)
         label = _first_label(bad)
-        damage(label)
+        named = damage(label)
+        named = named if isinstance(named, Path) else label  # orphan: the new file
         out = tmp_path / f"eval_{name}"
         result = run_cli("map-eval", tmp_path / "map", bad, "--out", out, "--no-compare")
-        assert_one_line_error(result, str(label), fragments[name])
+        assert_one_line_error(result, str(named), fragment)
         assert not out.exists()
     unnamed = tmp_path / "log_unnamed"
     shutil.copytree(labelled_log, unnamed)

@@ -38,6 +38,7 @@ from fewshot_seg.mapping.geometry import scan_to_world
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
 from fewshot_seg.mapping.logs.folder import read_scan
 from fewshot_seg.mapping.logs.point_labels import label_remap, read_point_labels
+from fewshot_seg.mapping.run import _Projector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 
@@ -60,7 +61,9 @@ class LabelledPoints:
         labelled: labelled points read (water-camera points included).
         unlabelled: points whose id the remap ignores.
         water_excluded: labelled points left out because their camera class is water.
-        scans: scans with a label file.
+        scans: scans with a label file, scored.
+        scans_without_pose: scans with a label file outside the pose track (not scored, as
+            the map does not fuse them).
     """
 
     table: pd.DataFrame
@@ -68,6 +71,7 @@ class LabelledPoints:
     unlabelled: int = 0
     water_excluded: int = 0
     scans: int = 0
+    scans_without_pose: int = 0
 
 
 @dataclass
@@ -84,6 +88,8 @@ class LidarScore:
     truth_voxels: int
     labelled_points: int
     unlabelled_points: int
+    labelled_scans: int
+    labelled_scans_without_pose: int
     by_range: dict[str, dict[str, Any]] = field(default_factory=dict)
     by_boundary_distance: dict[str, dict[str, Any]] = field(default_factory=dict)
     truth: str = "lidar-labels"
@@ -125,15 +131,18 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
         FewshotError: no labelled scans, a label file whose count differs from its scan's,
             an id in no row of the remap, labels whose ontology is not named.
     """
-    # run imports torch-free modules only, but is heavy: imported when scoring.
-    from fewshot_seg.mapping.run import _Projector
-
     where = log.root / "log.yaml"
     if not log.lidar_labels:
         raise FewshotError(
             log.root / "lidar_labels",
             "no labelled scans: --truth lidar-labels needs lidar_labels/<lidar>/<stamp>.label",
         )
+    for lidar, stream in log.lidar_labels.items():
+        orphans = np.setdiff1d(stream.stamps, log.scans[lidar].stamps)
+        if len(orphans):
+            raise FewshotError(
+                stream.files[int(orphans[0])], f"no scan of lidar {lidar} with this stamp"
+            )
     remap = label_remap(log.calibration.lidar_labels, ontology, where)
     water = ontology.classes.index("water") if "water" in ontology.classes else -1
     projector = _Projector(log, source, len(ontology)) if source is not None else None
@@ -147,7 +156,8 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
         if stream is None or scan_ref.stamp not in stream.files:
             continue
         if not log.poses.covers(scan_ref.stamp):
-            continue  # the map skips it too
+            out.scans_without_pose += 1  # the map skips it too
+            continue
         scan = read_scan(scan_ref.path)
         path = stream.files[scan_ref.stamp]
         labels = remap.apply(read_point_labels(path, len(scan)), path)
@@ -287,6 +297,8 @@ def score_lidar(
         truth_voxels=int(len(t_keys)),
         labelled_points=points.labelled,
         unlabelled_points=points.unlabelled,
+        labelled_scans=points.scans,
+        labelled_scans_without_pose=points.scans_without_pose,
         by_range=bands(g_band, RANGE_BANDS),
         by_boundary_distance=bands(g_dist_band, BOUNDARY_BANDS),
     )

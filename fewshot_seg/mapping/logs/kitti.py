@@ -116,7 +116,7 @@ def camera_from_projection(
         FewshotError: ``P``'s left 3x3 block is not an intrinsic matrix.
     """
     K = P[:, :3]
-    if not (np.allclose(K[1, 0], 0) and np.allclose(K[2], [0, 0, 1]) and K[0, 0] > 0 < K[1, 1]):
+    if not (np.allclose(K[1, 0], 0) and np.allclose(K[2], [0, 0, 1]) and min(K[0, 0], K[1, 1]) > 0):
         raise FewshotError(where, f"{key}: the left 3x3 block is not [[fx,s,cx],[0,fy,cy],[0,0,1]]")
     T_cam_cam0 = np.eye(4)
     T_cam_cam0[:3, 3] = np.linalg.solve(K, P[:, 3])
