@@ -79,3 +79,60 @@ def test_convert_kitti_bad_input(kitti: tuple[Path, Path], tmp_path: Path, broke
     result = run_cli("convert-log", "kitti", seq, dst, "--config", config)
     assert_one_line_error(result, where, fragment)
     assert not dst.exists()
+
+
+FIXTURE = Path(__file__).parent / "fixtures" / "kitti_pykitti"
+
+
+def test_calibration_and_poses_as_pykitti_reads_them(tmp_path: Path) -> None:
+    """A KITTI-style calib.txt / poses.txt / times.txt (fixture made by pykitti 0.3.1, the
+    peer reader of the layout): the camera, its pose and the scan poses agree with pykitti's
+    reading, and a LiDAR point lands on the pixel of the KITTI definition, P2 · Tr · X."""
+    import json
+    import shutil
+
+    from fewshot_seg.data.images import write_rgb
+    from fewshot_seg.mapping.geometry import project_points
+
+    expected = json.loads((FIXTURE / "expected.json").read_text())
+    seq = tmp_path / "00"
+    for name in ("velodyne", "image_2"):
+        (seq / name).mkdir(parents=True)
+    for name in ("calib.txt", "times.txt", "poses.txt"):
+        shutil.copy(FIXTURE / name, seq / name)
+    points = np.array([[12.0, 1.5, -0.8, 0.2], [30.0, -4.0, 1.0, 0.1]], dtype=np.float32)
+    for frame in range(3):
+        points.tofile(seq / "velodyne" / f"{frame:06d}.bin")
+        write_rgb(seq / "image_2" / f"{frame:06d}.png", np.zeros((376, 1241, 3), np.uint8))
+    config = tmp_path / "kitti.yaml"
+    config.write_text("camera: {folder: image_2}\nontology: offroad6\n")
+    dst = tmp_path / "log"
+    result = run_cli("convert-log", "kitti", seq, dst, "--config", config)
+    assert result.code == 0, result.stderr
+    log = LogFolder(dst)
+    camera = log.calibration.cameras["image_2"]
+    np.testing.assert_allclose(camera.K, expected["K_cam2"])
+    T_velo_cam2 = np.linalg.inv(np.array(expected["T_cam2_velo"]))
+    np.testing.assert_allclose(camera.T_vehicle_camera[:3, :3], T_velo_cam2[:3, :3], atol=1e-9)
+    # pykitti takes camera 2's offset as P2[0, 3] / fx alone; the exact K^-1 p differs by
+    # the P2[2, 3] term, a few millimetres.
+    np.testing.assert_allclose(camera.T_vehicle_camera[:3, 3], T_velo_cam2[:3, 3], atol=5e-3)
+    P2 = np.array([float(v) for v in (seq / "calib.txt").read_text().splitlines()[2].split()[1:]])
+    Tr = np.array(expected["T_cam0_velo"])
+    homogeneous = P2.reshape(3, 4) @ Tr @ np.c_[points[:, :3], np.ones(2)].T
+    index, uv = project_points(
+        (invert_transform(camera.T_vehicle_camera) @ np.c_[points[:, :3], np.ones(2)].T).T[:, :3],
+        camera,
+    )
+    np.testing.assert_allclose(uv, (homogeneous[:2] / homogeneous[2]).T[index], atol=1e-3)
+    # Scan poses: the LiDAR's, relative to the first scan, from pykitti's T_w_cam0.
+    poses = [np.array(p) for p in expected["poses"]]
+    table = pd.read_csv(dst / "poses.csv")
+    for k, row in table.iterrows():
+        T = transform_from_quaternion(
+            row[["qx", "qy", "qz", "qw"]].to_numpy(float), row[["x", "y", "z"]].to_numpy(float)
+        )
+        want = np.linalg.inv(poses[0] @ Tr) @ poses[k] @ Tr
+        np.testing.assert_allclose(T, want, atol=1e-6)
+    stamps = [s.stamp for s in log.iter_scans()]
+    assert stamps == [round(t * 1e9) for t in expected["timestamps"]]
