@@ -1,4 +1,5 @@
-"""Robot logs: the log folder (DESIGN section 8) and converters into it (ROS bags, RELLIS-3D)."""
+"""Robot logs: the log folder and converters into it (ROS bags, RELLIS-3D, SemanticKITTI-style
+sequences)."""
 
 from fewshot_seg.mapping.logs.folder import (
     LogCalibration,
@@ -11,6 +12,7 @@ from fewshot_seg.mapping.logs.folder import (
     read_semantics,
     read_stereo,
 )
+from fewshot_seg.mapping.logs.point_labels import read_point_labels
 
 __all__ = [
     "LogCalibration",
@@ -18,6 +20,7 @@ __all__ = [
     "LogWriter",
     "ScanRef",
     "read_calibration",
+    "read_point_labels",
     "read_poses",
     "read_scan",
     "read_semantics",
