@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
@@ -79,6 +80,8 @@ def stats(
 
     if out is not None and out.suffix not in (".md", ".csv"):
         raise FewshotError(out, "--out must end in .md or .csv")
+    if out is not None:
+        refuse_output_inside_inputs(out, datasets)
     table = dataset_stats(datasets, by=by, workers=workers)
     view = Table(title="Dataset composition (% of labelled pixels per class)")
     view.add_column(by)

@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.data.images import image_size, read_label, read_rgb, write_label, write_rgb
 from fewshot_seg.data.sources import SourcePair, find_pairs, pairs_from_dataset
@@ -207,6 +208,7 @@ def remap_dataset(
     """
     if not isinstance(remap, Remap):
         remap = load_remap(remap)
+    refuse_output_inside_inputs(dst, [src, list_file])
     layout = remap.config.get("layout") or {}
     kind = layout.get("kind", "paired_files")
     defaults = {k: str(remap.config.get(k) or "") for k in ("biome", "licence", "dataset_source")}

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory, check_destination
+from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.data.dataset import Dataset, Sample, read_dataset
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
@@ -193,6 +193,7 @@ def evaluate_dataset(
     samples = select_samples(dataset, options.split)
     ontology = dataset.ontology
     out = Path(out)
+    refuse_output_inside_inputs(out, [dataset_path, checkpoint, predictions])
     check_destination(out, options.overwrite)
     if checkpoint is not None:
         stream = _stream_model(samples, dataset, Path(checkpoint), options)

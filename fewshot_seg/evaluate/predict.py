@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory, check_destination
+from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.evaluate.metric import threshold_predictions
@@ -108,6 +108,7 @@ def predict(
 
     options = options or PredictOptions()
     _check(options)
+    refuse_output_inside_inputs(out, [checkpoint, *inputs])
     images = collect_images(inputs)
     check_destination(out, options.overwrite)
     model = load_model(checkpoint)

@@ -19,6 +19,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.data.images import image_size, write_label
 from fewshot_seg.errors import FewshotError
@@ -129,6 +130,7 @@ def ingest_export(
         raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")
     if not Path(export).exists():
         raise FewshotError(export, "no such file or folder")
+    refuse_output_inside_inputs(dst, [export, images, options.label_map, options.colours])
     onto = load_ontology(ontology)
     classes = load_class_map(onto, options.label_map)
     index = ImageIndex(images)

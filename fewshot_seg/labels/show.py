@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.data.dataset import read_dataset
 from fewshot_seg.data.images import write_rgb
 from fewshot_seg.errors import FewshotError
@@ -110,6 +110,7 @@ def show_dataset(
     """
     if n < 1:
         raise FewshotError("--n", f"must be >= 1, got {n}")
+    refuse_output_inside_inputs(out, [dataset])
     data = read_dataset(dataset)
     samples = [s for s in data.samples() if s.label is not None]
     if not samples:

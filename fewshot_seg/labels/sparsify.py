@@ -35,6 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
 from fewshot_seg.data.images import read_label, write_label
 from fewshot_seg.errors import FewshotError
@@ -262,6 +263,7 @@ def sparsify_dataset(
         FewshotError: a bad option, an unreadable dataset or label.
     """
     options.check()
+    refuse_output_inside_inputs(dst, [dense])
     dataset = read_dataset(dense)
     samples = [s for s in dataset.samples() if s.label is not None]
     if not samples:

@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
-from fewshot_seg.atomic import atomic_directory, atomic_write_text
+from fewshot_seg.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping import export, fusion
 from fewshot_seg.mapping.geometry import (
@@ -234,6 +234,9 @@ def build_map(
         FewshotError: bad input (missing / corrupt files, bad calibration, bad options).
     """
     _check_options(options)
+    for output in (out, options.rerun):
+        if output is not None:
+            refuse_output_inside_inputs(output, [log_path, options.checkpoint])
     started = time.perf_counter()
     log = LogFolder(log_path)
     ontology: Ontology = load_ontology(log.calibration.ontology)

@@ -29,7 +29,7 @@ import pandas as pd
 import torch
 import yaml
 
-from fewshot_seg.atomic import atomic_directory, check_destination
+from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.select.frames import FrameSource, read_source
 from fewshot_seg.select.novelty import novelty
@@ -249,6 +249,9 @@ def select_frames(
     config = config or load_select_config("default")
     _check_options(options)
     out = Path(out)
+    refuse_output_inside_inputs(
+        out, [source_path, checkpoint, options.interventions, *options.against]
+    )
     check_destination(out, overwrite)
     source = read_source(source_path, options.camera)
     interventions = source.interventions
