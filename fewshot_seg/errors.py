@@ -33,3 +33,28 @@ class NotImplementedYet(FewshotError):
 
     def __init__(self, command: str, issue: str) -> None:
         super().__init__(f"fewshot {command}", f"not implemented yet ({issue})")
+
+
+class Terminated(BaseException):
+    """SIGINT, SIGTERM or SIGHUP arrived: unwind (temporaries removed, workers stopped) and
+    exit with 128 + the signal's number.
+
+    A :class:`BaseException` like :class:`KeyboardInterrupt`, so ``except Exception`` never
+    swallows it, but not a subclass of it: Typer would turn that into a silent exit 130.
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    def __str__(self) -> str:
+        import signal
+
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:
+            return f"signal {self.signum}"

@@ -1,21 +1,41 @@
-"""Process pools for per-file work (decode, transform, encode), in one place.
+"""Process pools for per-file work (decode, transform, encode), and how they stop, in one place.
 
 Forking a parent that has already started torch's thread pools can deadlock the child, so a
 pool made after torch is imported uses the ``spawn`` start method; otherwise ``fork``, which
 starts workers without re-importing anything.
+
+Stopping: a command stopped by SIGINT, SIGTERM or SIGHUP (:func:`install_stop_handlers`, done
+by the CLI) first kills its pool workers, so that none keeps writing into a temporary folder
+that is being removed, then unwinds (the atomic writers remove their temporaries) and exits
+128 + the signal. Workers ignore SIGINT and die on SIGTERM / SIGHUP (the parent alone
+decides), and on Linux they are killed when their parent dies, even by SIGKILL: no orphan
+keeps running.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
+import signal
 import sys
+import weakref
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
+from fewshot_seg.errors import Terminated
+
 T = TypeVar("T")
 R = TypeVar("R")
+
+#: The signals a command stops on: Ctrl-C, `kill` / `docker stop` / a scheduler, a dropped
+#: terminal or SSH session.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+_live_pools: weakref.WeakSet[ProcessPoolExecutor] = weakref.WeakSet()
+_main_pid = os.getpid()
+_stopping = False
 
 
 def default_workers() -> int:
@@ -26,19 +46,95 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGKILL to this worker when its parent dies."""
+    if sys.platform != "linux":
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def _worker_start(initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> None:
+    # A forked worker inherits the parent's Python handlers: a worker raising on SIGTERM
+    # would report it as a task's error. The parent stops the workers itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    _die_with_parent()
+    if initializer is not None:
+        initializer(*initargs)
+
+
 def process_pool(
     workers: int,
     initializer: Callable[..., None] | None = None,
     initargs: tuple[Any, ...] = (),
 ) -> ProcessPoolExecutor:
-    """A ProcessPoolExecutor with a start method that is safe for this parent process."""
+    """A ProcessPoolExecutor with a start method that is safe for this parent process, whose
+    workers :func:`stop_workers` (and a stop signal) kill."""
     method = "spawn" if "torch" in sys.modules or sys.platform != "linux" else "fork"
-    return ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context(method),
-        initializer=initializer,
-        initargs=initargs,
+        initializer=_worker_start,
+        initargs=(initializer, initargs),
     )
+    _live_pools.add(pool)
+    return pool
+
+
+def stop_workers(pool: ProcessPoolExecutor | None = None) -> None:
+    """Kill the worker processes of ``pool`` (default: of every live pool) and wait for them.
+
+    ProcessPoolExecutor has no public way to stop a running task before Python 3.14
+    (``terminate_workers``): its processes are terminated directly.
+    """
+    pools = [pool] if pool is not None else list(_live_pools)
+    for each in pools:
+        processes = list((getattr(each, "_processes", None) or {}).values())
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.terminate()
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.join(timeout=10)
+        each.shutdown(wait=False, cancel_futures=True)
+        _live_pools.discard(each)
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    global _stopping
+    if os.getpid() != _main_pid:  # a forked child not yet in _worker_start
+        os._exit(128 + signum)
+    if _stopping:  # a second signal must not interrupt the clean-up of the first
+        return
+    _stopping = True
+    stop_workers()
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While inside, SIGINT, SIGTERM and SIGHUP raise :class:`~fewshot_seg.errors.Terminated`
+    in the main thread after killing the pool workers (see the module docstring); the
+    previous handlers are restored on the way out."""
+    global _main_pid, _stopping
+    _main_pid, _stopping = os.getpid(), False
+    previous = {}
+    for signum in STOP_SIGNALS:
+        # A command started with SIGHUP ignored (nohup) keeps ignoring it.
+        if signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN:
+            continue
+        with contextlib.suppress(ValueError):  # not the main thread: handlers stay as they are
+            previous[signum] = signal.signal(signum, _on_stop_signal)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def parallel_map(
@@ -51,8 +147,9 @@ def parallel_map(
     """``map(function, items)`` over a process pool, results in input order.
 
     With one worker (or one item) it runs in this process, which keeps tests and debugging
-    simple. ``function`` and ``items`` must be picklable. Pending work is cancelled when the
-    consumer stops early or an item raises.
+    simple. ``function`` and ``items`` must be picklable. When the consumer stops early or
+    an item raises, the workers are killed (not waited for): the output they would write is
+    being discarded.
     """
     items = list(items)
     workers = workers or default_workers()
@@ -63,7 +160,13 @@ def parallel_map(
         return
     chunk = max(1, min(16, len(items) // (workers * 8)))
     pool = process_pool(workers, initializer, initargs)
+    finished = False
     try:
         yield from pool.map(function, items, chunksize=chunk)
+        finished = True
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if finished:
+            pool.shutdown(wait=True)
+            _live_pools.discard(pool)
+        else:
+            stop_workers(pool)

@@ -6,13 +6,20 @@ Each promise of the README's "What is guaranteed" section names its test here.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 import yaml
-from conftest import assert_one_line_error, run_cli, tree_digest
+from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_checkpoint, make_dataset
 
+from fewshot_seg import atomic
 from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.data.toy import write_toy_yamaha
 from fewshot_seg.errors import FewshotError
@@ -148,3 +155,138 @@ def test_refuse_output_inside_inputs_names_each_relation(tmp_path):
     # Siblings, and names that only share a prefix, are fine.
     refuse_output_inside_inputs(tmp_path / "data-eval", [data])
     refuse_output_inside_inputs(tmp_path / "eval", [data, None])
+
+
+# --- Promise 2: a stopped command leaves no temporaries and no processes ----------------------
+
+
+def _children(pid: int) -> set[int]:
+    """Pids of the live processes whose parent is ``pid`` (from /proc, Linux)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid:
+                found.add(int(stat.parent.name))
+    return found
+
+
+def _running(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie (already dead, waiting to be reaped)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def _temporaries(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if ".tmp-" in p.name)
+
+
+def _stop_mid_run(args: list, out: Path, signum: int, group: bool, started) -> tuple[int, str]:
+    """Run ``fewshot ARGS`` in a subprocess, send ``signum`` once ``started(temporary)`` says
+    it is mid-run (to its whole process group when ``group``, as a dropped SSH session does;
+    else to it alone, as ``docker stop`` does); check that no temporary and no process of it
+    is left; return its exit code and stderr."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    command = [sys.executable, "-m", "fewshot_seg", *map(str, args)]
+    proc = subprocess.Popen(
+        command, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    workers: set[int] = set()
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            temps = _temporaries(out.parent)
+            if temps and started(temps[0]):
+                workers = _children(proc.pid)
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None, "the command ended before it could be stopped"
+        if group:
+            os.killpg(proc.pid, signum)
+        else:
+            os.kill(proc.pid, signum)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert _temporaries(out.parent) == []
+    assert not out.exists()
+    deadline = time.monotonic() + 10
+    while any(map(_running, workers)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if _running(pid)], "worker processes left running"
+    return proc.returncode, stderr
+
+
+@pytest.fixture(scope="module")
+def big_release(tmp_path_factory) -> Path:
+    """A YCOR-like release large enough that remap runs for a second or more."""
+    root = tmp_path_factory.mktemp("big")
+    return write_toy_yamaha(root / "yamaha_v0", train=120, valid=0, size=(320, 240), seed=0)
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory) -> Path:
+    """A log long enough that `fewshot map` runs for a second or more."""
+    root = tmp_path_factory.mktemp("long")
+    return write_synthetic_log(root / "log", scans=150, lidar_shape=(720, 32))
+
+
+def _labels_written(temporary: Path) -> bool:
+    return any((temporary / "labels").glob("*.png"))
+
+
+@pytest.mark.parametrize(
+    ("signum", "group"), [(signal.SIGTERM, False), (signal.SIGHUP, True), (signal.SIGINT, True)]
+)
+def test_remap_stopped_by_a_signal_leaves_no_temporary_and_no_worker(
+    big_release, tmp_path, signum, group
+):
+    """Promise 2 for remap and its process pool (2 workers)."""
+    out = tmp_path / "out" / "ycor"
+    out.parent.mkdir()
+    args = ["remap", "yamaha", big_release, out, "--workers", "2"]
+    code, stderr = _stop_mid_run(args, out, signum, group, _labels_written)
+    assert code == 128 + signum, stderr
+    assert stderr.strip().splitlines() == [f"error: stopped by {signal.Signals(signum).name}"]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum):
+    """Promise 2 for map (a second after its temporary folder appears)."""
+    out = tmp_path / "out" / "map"
+    out.parent.mkdir()
+    first_seen: list[float] = []
+
+    def started(temporary: Path) -> bool:
+        first_seen.append(time.monotonic())
+        return time.monotonic() - first_seen[0] > 0.5
+
+    code, stderr = _stop_mid_run(["map", long_log, "--out", out], out, signum, False, started)
+    assert code == 128 + signum, stderr
+
+
+def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, tmp_path):
+    """Promise 2 after SIGKILL: the temporaries of a dead pid (this host) are removed by the
+    next run writing the same output; those of a live process or another host are kept."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    out = tmp_path / "sparse"
+    host = atomic._HOST
+    stale_dir = tmp_path / f".sparse.tmp-{dead.pid}@{host}-abc123"
+    stale_file = tmp_path / f".sparse.tmp-{dead.pid}@{host}-def456.csv"
+    alive = tmp_path / f".sparse.tmp-{os.getppid()}@{host}-ghi789"
+    remote = tmp_path / f".sparse.tmp-{dead.pid}@elsewhere.example-jkl012"
+    other_output = tmp_path / f".other.tmp-{dead.pid}@{host}-mno345"
+    for folder in (stale_dir, alive, remote, other_output):
+        (folder / "labels").mkdir(parents=True)
+        (folder / "labels" / "a.png").write_bytes(b"x" * 1000)
+    stale_file.write_text("partial")
+    result = run_cli("sparsify", inputs["dataset"], out)
+    assert result.code == 0, result.stderr
+    assert not stale_dir.exists() and not stale_file.exists()
+    assert alive.exists() and remote.exists() and other_output.exists()

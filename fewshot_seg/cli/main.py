@@ -7,12 +7,14 @@ becomes exit code 2 and one line ``error: <path>: <what is wrong>`` on stderr (D
 
 from __future__ import annotations
 
+import os
 import sys
 
 import typer
 
 from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.errors import FewshotError, Terminated
+from fewshot_seg.parallel import stop_on_signals
 
 app = typer.Typer(
     name="fewshot",
@@ -48,6 +50,11 @@ def main(argv: list[str] | None = None) -> None:
     """Run the CLI; used by the `fewshot` console script and `python -m fewshot_seg`."""
     args = sys.argv[1:] if argv is None else argv
     _state["debug"] = "--debug" in args
+    with stop_on_signals():
+        _run(args)
+
+
+def _run(args: list[str]) -> None:
     try:
         app(args=args, prog_name="fewshot")
     except FewshotError as exc:
@@ -55,9 +62,8 @@ def main(argv: list[str] | None = None) -> None:
             raise
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        sys.exit(130)
+    except Terminated as stop:
+        _report_stop(f"error: stopped by {stop}", stop.exit_code)
     except Exception as exc:  # a bug, not bad input: still one line unless --debug
         if _state["debug"]:
             raise
@@ -67,3 +73,18 @@ def main(argv: list[str] | None = None) -> None:
             file=sys.stderr,
         )
         sys.exit(1)
+
+
+def _report_stop(line: str, code: int) -> None:
+    """Say why the command stopped and exit ``code`` (128 + the signal).
+
+    After SIGHUP the terminal may be gone: writing to it must not turn the exit code into
+    Python's 120 (a failed flush at exit), so the streams go to /dev/null when it fails.
+    """
+    try:
+        print(line, file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 (lives until exit)
+    sys.exit(code)

@@ -258,10 +258,15 @@ def prefetch(
     depth = depth or 2 * workers
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
         queue: collections.deque[concurrent.futures.Future[R]] = collections.deque()
-        iterator = iter(items)
-        for item in iterator:
-            queue.append(pool.submit(function, item))
-            if len(queue) >= depth:
+        try:
+            for item in items:
+                queue.append(pool.submit(function, item))
+                if len(queue) >= depth:
+                    yield queue.popleft().result()
+            while queue:
                 yield queue.popleft().result()
-        while queue:
-            yield queue.popleft().result()
+        finally:
+            # Stopped early (an error, a signal): work not started is dropped, so nothing
+            # is written into an output being discarded after the running items.
+            for future in queue:
+                future.cancel()
