@@ -290,3 +290,63 @@ def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, 
     assert result.code == 0, result.stderr
     assert not stale_dir.exists() and not stale_file.exists()
     assert alive.exists() and remote.exists() and other_output.exists()
+
+
+# --- Promise 3: outputs get the permissions of the umask, as a plain mkdir / open gives --------
+
+
+@contextlib.contextmanager
+def _umask(mask: int):
+    previous = os.umask(mask)
+    try:
+        yield
+    finally:
+        os.umask(previous)
+
+
+def _modes(root: Path) -> dict[str, set[str]]:
+    """{"dirs": {modes}, "files": {modes}} of ``root`` and everything under it, as octal."""
+    paths = [root, *root.rglob("*")] if root.is_dir() else [root]
+    modes: dict[str, set[str]] = {"dirs": set(), "files": set()}
+    for path in paths:
+        modes["dirs" if path.is_dir() else "files"].add(oct(path.stat().st_mode & 0o777))
+    return modes
+
+
+@pytest.mark.parametrize(
+    ("mask", "folder", "file"), [(0o022, "0o755", "0o644"), (0o027, "0o750", "0o640")]
+)
+def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask, folder, file):
+    """Promise 3: datasets, predictions, maps, reports and tables are 0644 / 0755 under umask
+    022 (0640 / 0750 under 027), not the 0600 / 0700 of mkstemp / mkdtemp."""
+    i = inputs
+    commands = {
+        "remap": ["remap", "yamaha", i["release"], tmp_path / "remap"],
+        "sparsify": ["sparsify", i["dataset"], tmp_path / "sparse"],
+        "eval": ["eval", i["checkpoint"], i["dataset"], "--out", tmp_path / "eval"],
+        "predict": [
+            "predict",
+            i["checkpoint"],
+            i["images"],
+            "--out",
+            tmp_path / "pred",
+            "--save-probs",
+            "--overlay",
+        ],  # fmt: skip
+        "map": ["map", i["log"], "--out", tmp_path / "map"],
+        "stats": ["stats", i["dataset"], "--out", tmp_path / "composition.csv"],
+        "show": ["show", i["dataset"], "--out", tmp_path / "show"],
+        "export": ["export", i["checkpoint"], "--onnx", tmp_path / "model.onnx", "--no-check"],
+    }
+    if mask != 0o022:  # one of each writer (a dataset, a map, a single file) is enough here
+        commands = {k: v for k, v in commands.items() if k in ("remap", "map", "stats")}
+    with _umask(mask):
+        for name, args in commands.items():
+            result = run_cli(*args)
+            assert result.code == 0, (name, result.stderr)
+    outputs = sorted(tmp_path.iterdir())
+    assert len(outputs) == len(commands)
+    for output in outputs:
+        modes = _modes(output)
+        assert modes["files"] == {file}, (output, modes)
+        assert modes["dirs"] <= {folder}, (output, modes)
