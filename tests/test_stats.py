@@ -90,3 +90,32 @@ def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
     assert total["labelled_pct"] == pytest.approx(100 * labelled / pixels, abs=1e-3)
     for index, name in enumerate(CLASSES):
         assert total[f"{name}_pct"] == pytest.approx(100 * counts[index] / labelled, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", ["a.png", "a.jpg"])
+def test_a_jpeg_label_is_refused_whatever_its_extension(cli, tmp_path, name):
+    """Issue 18 item 5: values that stay in range (0 and 3 only) do not make a lossy JPEG a
+    label: stats and eval both refuse it, naming JPEG."""
+    from test_evaluate_support import make_checkpoint
+
+    label = np.zeros((32, 32), np.uint8)
+    label[8:24, 8:24] = 3
+    root = write_dataset(tmp_path / "d", {"a": (label, "desert")})
+    manifest = root / "manifest.csv"
+    manifest.write_text(manifest.read_text().replace("labels/a.png", f"labels/{name}"))
+    (root / "labels" / "a.png").unlink()
+    Image.fromarray(label).save(root / "labels" / name, format="JPEG", quality=90)
+    decoded = np.asarray(Image.open(root / "labels" / name))
+    assert decoded.max() < 6  # in range: only the signature tells it from a PNG
+    assert_one_line_error(cli("stats", root), name, "JPEG", "not a lossless PNG")
+    manifest.write_text(manifest.read_text().replace(",train,", ",test,"))
+    checkpoint = make_checkpoint(tmp_path / "model.safetensors")
+    result = cli("eval", checkpoint, root, "--out", tmp_path / "eval")
+    assert_one_line_error(result, name, "JPEG")
+
+
+def test_stats_refuses_a_label_of_another_size_than_its_image(cli, tmp_path):
+    """Issue 18 item 5: stats checks label / image sizes as train and eval do."""
+    root = write_dataset(tmp_path / "d", {"a": (np.zeros((4, 5), np.uint8), "x")})
+    write_rgb(root / "images" / "a.png", np.zeros((4, 6, 3), np.uint8))
+    assert_one_line_error(cli("stats", root), "a.png", "label is 5x4, its image 6x4")

@@ -130,14 +130,20 @@ class Dataset:
 
 
 def check_label_fits_image(
-    label: np.ndarray, image: np.ndarray, where: str | os.PathLike[str]
+    label: np.ndarray | tuple[int, int],
+    image: np.ndarray | tuple[int, int],
+    where: str | os.PathLike[str],
 ) -> None:
-    """Raise unless the (H, W) label and the (H, W, 3) image have the same size."""
-    if label.shape != image.shape[:2]:
+    """Raise unless the (H, W) label and the (H, W, 3) image have the same size.
+
+    Either may be given as its (height, width) instead of its pixels.
+    """
+    label_hw = label.shape[:2] if isinstance(label, np.ndarray) else tuple(label)
+    image_hw = image.shape[:2] if isinstance(image, np.ndarray) else tuple(image)
+    if label_hw != image_hw:
         raise FewshotError(
             where,
-            f"label is {label.shape[1]}x{label.shape[0]}, its image "
-            f"{image.shape[1]}x{image.shape[0]}",
+            f"label is {label_hw[1]}x{label_hw[0]}, its image {image_hw[1]}x{image_hw[0]}",
         )
 
 

@@ -50,7 +50,7 @@ def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -
 
     Args:
         path: an index PNG (mode L or P: pixel values are ids / palette indices), a 16-bit
-            PNG, or an RGB(A) colour PNG.
+            PNG, or an RGB(A) colour PNG; any other format (JPEG above all) is refused.
         ontology: for colour PNGs, the ontology whose ``colors`` identify the classes; each
             colour is matched exactly and replaced by that class's ``ids`` value.
 
@@ -58,11 +58,20 @@ def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -
         (H, W) uint8 (uint16 for 16-bit PNGs) raw values.
 
     Raises:
-        FewshotError: missing or undecodable file, a colour PNG without ontology, or a
+        FewshotError: missing, undecodable or non-PNG file, a colour PNG without ontology, or a
             colour that is no class's colour.
     """
     try:
         with Image.open(path) as im:
+            # Pillow names the format from the file's signature, whatever its extension: a
+            # JPEG's lossy compression shifts class values at every edge, silently while
+            # they stay in range.
+            if im.format != "PNG":
+                raise FewshotError(
+                    path,
+                    f"label is a {im.format or 'non-PNG'} file, not a lossless PNG "
+                    "(re-export the labels as PNG)",
+                )
             im.load()
             mode = im.mode
             if mode in ("P", "L"):

@@ -13,8 +13,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.data.dataset import Dataset, check_label_values, read_dataset
-from fewshot_seg.data.images import read_label
+from fewshot_seg.data.dataset import (
+    Dataset,
+    check_label_fits_image,
+    check_label_values,
+    read_dataset,
+)
+from fewshot_seg.data.images import image_size, read_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import IGNORE_INDEX
 from fewshot_seg.parallel import parallel_map
@@ -22,12 +27,15 @@ from fewshot_seg.parallel import parallel_map
 GROUPINGS = ("biome", "source", "split")
 
 
-def _count_one(job: tuple[str, int]) -> np.ndarray:
-    path, num_classes = job
+def _count_one(job: tuple[str, str, int]) -> np.ndarray:
+    path, image, num_classes = job
     label = read_label(path)
     if label.dtype != np.uint8:
         raise FewshotError(path, "label PNG must be 8-bit")
     check_label_values(label, num_classes, path)
+    # The image's header is enough to check its size, as train and eval do with the pixels.
+    width, height = image_size(image)
+    check_label_fits_image(label, (height, width), path)
     counts = np.bincount(label.ravel(), minlength=256)
     return np.concatenate([[label.size], counts[:num_classes]])
 
@@ -41,7 +49,7 @@ def label_counts(dataset: Dataset, workers: int = 0) -> pd.DataFrame:
         that class). Unlabelled pixels are ``pixels`` minus the class columns.
     """
     samples = [s for s in dataset.samples() if s.label is not None]
-    jobs = [(str(s.label), dataset.ontology.num_classes) for s in samples]
+    jobs = [(str(s.label), str(s.image), dataset.ontology.num_classes) for s in samples]
     rows = list(parallel_map(_count_one, jobs, workers if len(jobs) > 8 else 1))
     columns = ["pixels", *dataset.ontology.classes]
     counts = np.asarray(rows, dtype=np.int64).reshape(len(rows), len(columns))
