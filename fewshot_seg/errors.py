@@ -58,3 +58,17 @@ class Terminated(BaseException):
             return signal.Signals(self.signum).name
         except ValueError:
             return f"signal {self.signum}"
+
+
+class FewshotWarning(UserWarning):
+    """Input that works but is probably not what the user meant (many scans skipped, ...).
+
+    The CLI prints it as one line ``warning: <path>: <what>`` on stderr.
+    """
+
+
+def warn(path: str | os.PathLike[str], message: str) -> None:
+    """Issue a :class:`FewshotWarning` about ``path``, in the format of :class:`FewshotError`."""
+    import warnings
+
+    warnings.warn(FewshotWarning(f"{path}: {' '.join(str(message).split())}"), stacklevel=2)

@@ -197,7 +197,7 @@ def test_baseline_fusion_runs(two_sensor_log: Path, tmp_path: Path, method: str)
     assert yaml.safe_load((out / "map.yaml").read_text())["fusion"] == method
 
 
-def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
+def _tiny_checkpoint(path: Path) -> Path:
     model_mod = pytest.importorskip("fewshot_seg.model")
     torch = pytest.importorskip("torch")
     torch.manual_seed(0)
@@ -209,8 +209,11 @@ def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
         decoder_layers=1,
         decoder_heads=1,
     )
-    model = model_mod.build_model(config)
-    ckpt = model_mod.save_checkpoint(model, tmp_path / "tiny.safetensors")
+    return model_mod.save_checkpoint(model_mod.build_model(config), path)
+
+
+def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
     log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
     out = tmp_path / "map"
     result = run_cli("map", log, "--out", out, "--checkpoint", ckpt)
@@ -218,6 +221,98 @@ def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
     meta = yaml.safe_load((out / "map.yaml").read_text())
     assert meta["semantics"] == str(ckpt) and meta["frames"]["camera_frames"] == 2
     assert meta["semantic_voxels"] > 0
+    assert meta["semantics_source"] == "model"
+
+
+def test_checkpoint_is_used_even_when_the_log_has_semantics(tmp_path: Path) -> None:
+    """Issue 18 item 6: --checkpoint is no longer silently ignored on a log with semantics/:
+    the map is the one of the same log without semantics/, and map.yaml and the summary line
+    say so; --semantics log keeps the log's and refuses the contradicting checkpoint."""
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
+    with_sem = write_synthetic_log(tmp_path / "with", scans=2)
+    without = write_synthetic_log(tmp_path / "without", scans=2, semantics=False)
+    maps = {}
+    for name, log in (("with", with_sem), ("without", without)):
+        maps[name] = tmp_path / f"map_{name}"
+        result = run_cli("map", log, "--out", maps[name], "--checkpoint", ckpt)
+        assert result.code == 0, result.stderr
+        assert f"semantics from the model {ckpt}" in result.stdout
+    pd.testing.assert_frame_equal(voxels(maps["with"]), voxels(maps["without"]))
+    meta = yaml.safe_load((maps["with"] / "map.yaml").read_text())
+    assert meta["semantics_source"] == "model" and meta["semantics"] == str(ckpt)
+    from_log = tmp_path / "map_log"
+    result = run_cli("map", with_sem, "--out", from_log, "--semantics", "log")
+    assert result.code == 0 and "semantics from the log's semantics/" in result.stdout
+    assert yaml.safe_load((from_log / "map.yaml").read_text())["semantics"] == "semantics/"
+    assert not voxels(from_log).equals(voxels(maps["with"]))
+    bad = [
+        (with_sem, ["--semantics", "log", "--checkpoint", ckpt], ["--semantics", "conflicts"]),
+        (with_sem, ["--semantics", "model"], ["--semantics", "needs --checkpoint"]),
+        (without, ["--semantics", "log"], ["semantics", "no such folder"]),
+        (with_sem, ["--semantics", "best"], ["--semantics", "unknown"]),
+        (with_sem, ["--scale", "40x30"], ["--scale", "give a checkpoint"]),
+    ]
+    for log, extra, fragments in bad:
+        _assert_bad(log, tmp_path / "refused", *fragments, extra=tuple(map(str, extra)))
+
+
+def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
+    """`map --scale WxH` as eval / predict: the model sees the resized image, and the
+    probabilities are projected at their own size (recorded in map.yaml)."""
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
+    log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
+    full, small = tmp_path / "full", tmp_path / "small"
+    assert run_cli("map", log, "--out", full, "--checkpoint", ckpt).code == 0
+    result = run_cli("map", log, "--out", small, "--checkpoint", ckpt, "--scale", "32x16")
+    assert result.code == 0, result.stderr
+    assert yaml.safe_load((small / "map.yaml").read_text())["scale"] == [32, 16]
+    assert not voxels(full).equals(voxels(small))
+    from fewshot_seg.mapping.logs.folder import LogFolder
+    from fewshot_seg.mapping.semantics import ModelSemantics
+
+    folder = LogFolder(log)
+    stamp = int(folder.cameras["front"].stamps[0])
+    for scale, shape in [(None, (6, 60, 80)), ((32, 16), (6, 16, 32))]:
+        source = ModelSemantics(folder, ckpt, 6, 10**8, "cpu", scale)
+        assert source._load([("front", stamp)])[0].shape == shape
+
+
+def _shift_poses(log: Path, change) -> None:
+    poses = pd.read_csv(log / "poses.csv")
+    poses["stamp_ns"] = change(poses["stamp_ns"])
+    poses.to_csv(log / "poses.csv", index=False)
+
+
+def test_a_map_of_no_scan_is_refused_with_the_stamps(small_log: Path, tmp_path: Path) -> None:
+    """Issue 18 item 7: poses stamped in milliseconds put every scan outside the pose track:
+    exit 2 with the first / last stamps of both (it used to write an empty map and exit 0)."""
+    _shift_poses(small_log, lambda s: s // 10**6)
+    scans = sorted(int(p.stem) for p in (small_log / "lidar" / "top").iterdir())
+    poses = pd.read_csv(small_log / "poses.csv")["stamp_ns"]
+    _assert_bad(
+        small_log, tmp_path / "out", "poses.csv", "no scan lies within the pose track",
+        f"scans {scans[0]}..{scans[-1]} ns", f"poses {poses.min()}..{poses.max()} ns",
+        "look like milliseconds",
+    )  # fmt: skip
+
+
+def test_many_scans_outside_the_pose_track_warn(tmp_path: Path) -> None:
+    """Issue 18 item 7: over 10 % of scans skipped is a one-line warning (the map is made)."""
+    log = write_synthetic_log(tmp_path / "log", scans=6, images=False)
+    scans = sorted(int(p.stem) for p in (log / "lidar" / "top").iterdir())
+    poses = pd.read_csv(log / "poses.csv")
+    keep = poses["stamp_ns"] <= (scans[3] + scans[4]) // 2  # the track ends after scan 3
+    poses[keep].to_csv(log / "poses.csv", index=False)  # scans 4 and 5 are off it
+    result = run_cli("map", log, "--out", tmp_path / "map")
+    assert result.code == 0, result.stderr
+    assert result.stderr.splitlines() == [
+        line for line in result.stderr.splitlines() if line.startswith("warning: ")
+    ]
+    assert "2 of 6 scans (33%) lie outside the pose track" in result.stderr
+    meta = yaml.safe_load((tmp_path / "map" / "map.yaml").read_text())
+    assert meta["frames"]["scans_without_pose"] == 2 and meta["frames"]["scans_fused"] == 4
+    quiet = write_synthetic_log(tmp_path / "quiet", scans=6, images=False)
+    assert "warning" not in run_cli("map", quiet, "--out", tmp_path / "quiet_map").stderr
 
 
 # Bad input (DESIGN section 10): exit 2, one line naming the file, nothing left behind.

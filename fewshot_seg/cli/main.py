@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 import typer
 
 from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
-from fewshot_seg.errors import FewshotError, Terminated
+from fewshot_seg.errors import FewshotError, FewshotWarning, Terminated
 from fewshot_seg.parallel import stop_on_signals
 
 app = typer.Typer(
@@ -50,8 +51,18 @@ def main(argv: list[str] | None = None) -> None:
     """Run the CLI; used by the `fewshot` console script and `python -m fewshot_seg`."""
     args = sys.argv[1:] if argv is None else argv
     _state["debug"] = "--debug" in args
-    with stop_on_signals():
+    with stop_on_signals(), warnings.catch_warnings():
+        warnings.simplefilter("always", FewshotWarning)
+        warnings.showwarning = _show_warning
         _run(args)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A FewshotWarning is one ``warning: <path>: <what>`` line; others keep Python's form."""
+    if issubclass(category, FewshotWarning):
+        print(f"warning: {message}", file=sys.stderr)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
 
 
 def _run(args: list[str]) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.cli.common import echo_written
+from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
 
@@ -25,7 +25,18 @@ def map_log(
         help="Semantic fusion: the paper's range-based fusion or a baseline.",
     ),
     checkpoint: Path | None = typer.Option(
-        None, help="Segment the camera images with this model (when the log has no semantics/)."
+        None,
+        help="Segment the camera images with this model (used even when the log has "
+        "semantics/, unless --semantics log).",
+    ),
+    semantics: str = typer.Option(
+        "auto",
+        metavar="auto|log|model",
+        help="Class probabilities from the model (auto: when --checkpoint is given) or the "
+        "log's semantics/.",
+    ),
+    scale: str | None = typer.Option(
+        None, metavar="WxH", help="Resize the images for --checkpoint (as eval / predict)."
     ),
     window: float = typer.Option(
         100.0, help="Voxels farther than this from the vehicle (m) are flushed to disk."
@@ -49,14 +60,18 @@ def map_log(
         window=window,
         max_dt=max_dt,
         checkpoint=checkpoint,
+        semantics=semantics,
+        scale=parse_size(scale, "--scale"),
         device=device,
         rerun=rerun,
     )
     with _map_progress() as report:
         summary = build_map(log, out, options, overwrite=overwrite, progress=report)
+    source = {"log": "the log's semantics/", "model": f"the model {checkpoint}", None: "none"}
     echo_written(
-        f"{out} ({summary.voxels} voxels, {summary.semantic_voxels} with semantics, "
-        f"{summary.scans_fused} scans, {summary.real_time_factor:.1f}x real time)"
+        f"{out} ({summary.voxels} voxels, {summary.semantic_voxels} with semantics from "
+        f"{source[summary.semantics]}, {summary.scans_fused} scans, "
+        f"{summary.real_time_factor:.1f}x real time)"
     )
 
 

@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 import yaml
 
 from fewshot_seg.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.errors import FewshotError, warn
 from fewshot_seg.mapping import export, fusion
 from fewshot_seg.mapping.geometry import (
     apply_transform,
@@ -49,7 +49,11 @@ class MapOptions:
         fusion: ``range`` (the paper's) or a baseline: ``bayes``, ``vote``, ``average``.
         window: voxels farther than this from the vehicle (m) are flushed to disk; 0 = never.
         max_dt: largest gap (s) between a scan and the camera frame it uses.
-        checkpoint: model checkpoint to segment images when the log has no ``semantics/``.
+        checkpoint: model checkpoint to segment the camera images with.
+        semantics: where the class probabilities come from: ``auto`` (the model when a
+            checkpoint is given, else the log's ``semantics/`` when it has one), ``log`` or
+            ``model``. A choice that contradicts the other options is an error.
+        scale: (width, height) the images are resized to for the model (None: as they are).
         water_threshold: RANSAC inlier distance (m) of the stereo water plane.
         device: torch device for ``checkpoint`` (default: cuda when available).
         rerun: also write the map as a Rerun recording (``.rrd``) here (needs rerun-sdk).
@@ -60,6 +64,8 @@ class MapOptions:
     window: float = 100.0
     max_dt: float = 0.05
     checkpoint: Path | None = None
+    semantics: str = "auto"
+    scale: tuple[int, int] | None = None
     water_threshold: float = 0.05
     device: str | None = None
     rerun: Path | None = None
@@ -71,6 +77,7 @@ class MapSummary:
 
     voxels: int = 0
     semantic_voxels: int = 0
+    semantics: str | None = None
     scans_fused: int = 0
     scans_without_pose: int = 0
     points_fused: int = 0
@@ -91,6 +98,73 @@ class MapSummary:
         return self.log_duration_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+#: The choices of ``--semantics``.
+SEMANTICS_SOURCES = ("auto", "log", "model")
+
+#: Above this share of scans outside the pose track, `fewshot map` warns.
+SKIPPED_SCANS_WARNING = 0.10
+
+
+def semantics_source(log: LogFolder, options: MapOptions) -> str | None:
+    """Where the map's class probabilities come from: ``log``, ``model`` or None (geometry).
+
+    ``auto`` uses the model whenever a checkpoint is given (the user asked for it, even when
+    the log has ``semantics/``), else the log's semantics when it has them.
+
+    Raises:
+        FewshotError: ``log`` with a checkpoint (it would be ignored) or without
+            ``semantics/``; ``model`` without a checkpoint.
+    """
+    if options.semantics == "log":
+        if options.checkpoint is not None:
+            raise FewshotError(
+                "--semantics",
+                f"log conflicts with --checkpoint {options.checkpoint} (the model would be "
+                "ignored): give one of them, or --semantics model",
+            )
+        if not log.has_semantics:
+            raise FewshotError(log.root / "semantics", "no such folder (--semantics log)")
+        return "log"
+    if options.semantics == "model" or options.checkpoint is not None:
+        if options.checkpoint is None:
+            raise FewshotError("--semantics", "model needs --checkpoint CKPT")
+        return "model"
+    return "log" if log.has_semantics else None
+
+
+def _check_pose_coverage(log: LogFolder) -> int:
+    """Refuse a log whose scans all lie outside the pose track; warn when many do.
+
+    Returns:
+        the number of scans outside the track (they are skipped).
+    """
+    streams = [s.stamps for s in log.scans.values() if len(s)]
+    if not streams:
+        raise FewshotError(log.root / "lidar", "no scans (lidar/<name>/<stamp_ns>.bin)")
+    scans = np.concatenate(streams)
+    first, last = int(log.poses.stamps[0]), int(log.poses.stamps[-1])
+    outside = int(((scans < first) | (scans > last)).sum())
+    span = f"scans {int(scans.min())}..{int(scans.max())} ns, poses {first}..{last} ns"
+    if outside == len(scans):
+        hint = ""
+        ratio = int(scans.min()) / max(last, 1)
+        if ratio > 300:  # the scans' stamps are ~1e3, 1e6 or 1e9 times the poses'
+            unit = {3: "microseconds", 6: "milliseconds", 9: "seconds"}[
+                min((3, 6, 9), key=lambda e: abs(np.log10(ratio) - e))
+            ]
+            hint = f" (the pose stamps look like {unit}: poses.csv needs nanoseconds)"
+        raise FewshotError(
+            log.root / "poses.csv", f"no scan lies within the pose track: {span}{hint}"
+        )
+    if outside > SKIPPED_SCANS_WARNING * len(scans):
+        warn(
+            log.root / "poses.csv",
+            f"{outside} of {len(scans)} scans ({100 * outside / len(scans):.0f}%) lie outside "
+            f"the pose track and are skipped: {span}",
+        )
+    return outside
+
+
 def _check_options(options: MapOptions) -> None:
     if not options.voxel_size > 0:
         raise FewshotError("--voxel-size", "must be a positive number of metres")
@@ -102,6 +176,12 @@ def _check_options(options: MapOptions) -> None:
         raise FewshotError("--window", "must be >= 0 (0 = keep everything in memory)")
     if options.max_dt < 0:
         raise FewshotError("--max-dt", "must be >= 0")
+    if options.semantics not in SEMANTICS_SOURCES:
+        raise FewshotError(
+            "--semantics", f"unknown {options.semantics!r} (known: {', '.join(SEMANTICS_SOURCES)})"
+        )
+    if options.scale is not None and options.checkpoint is None:
+        raise FewshotError("--scale", "resizes the images for --checkpoint: give a checkpoint")
     if options.rerun is not None:
         try:
             import rerun  # noqa: F401
@@ -242,15 +322,19 @@ def build_map(
     ontology: Ontology = load_ontology(log.calibration.ontology)
     num_classes = len(ontology)
     max_dt_ns = int(round(options.max_dt * 1e9))
-    if log.has_semantics:
+    chosen = semantics_source(log, options)
+    _check_pose_coverage(log)
+    if chosen == "log":
         source = PrecomputedSemantics(log, num_classes, max_dt_ns)
-    elif options.checkpoint is not None:
-        source = ModelSemantics(log, options.checkpoint, num_classes, max_dt_ns, options.device)
+    elif chosen == "model":
+        source = ModelSemantics(
+            log, options.checkpoint, num_classes, max_dt_ns, options.device, options.scale
+        )
     else:
         source = None
     projector = _Projector(log, source, num_classes) if source is not None else None
     water = ontology.classes.index("water") if "water" in ontology.classes else -1
-    summary = MapSummary(log_duration_s=log.duration_s())
+    summary = MapSummary(log_duration_s=log.duration_s(), semantics=chosen)
     summary.per_lidar = {name: 0 for name in log.calibration.lidars}
     vmap = VoxelMap(options.voxel_size, num_classes, options.fusion)
     total = log.num_scans()
@@ -357,9 +441,12 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
         "window": options.window,
         "max_dt": options.max_dt,
         "log": str(Path(log.root).resolve()),
-        "semantics": "semantics/"
-        if log.has_semantics
-        else (str(options.checkpoint) if options.checkpoint else None),
+        # The log's folder or the checkpoint (map-eval rebuilds the map from this).
+        "semantics": {"log": "semantics/", "model": str(options.checkpoint), None: None}[
+            s.semantics
+        ],
+        "semantics_source": s.semantics,
+        "scale": list(options.scale) if options.scale else None,
         "frames": {
             "scans_fused": s.scans_fused,
             "scans_without_pose": s.scans_without_pose,

@@ -63,8 +63,8 @@ class PrecomputedSemantics(_CachedSource):
 class ModelSemantics(_CachedSource):
     """Segment the log's camera images with a checkpoint (``fewshot_seg.model.load_model``).
 
-    Images are normalised with mean = std = 0.5, batched over the cameras of a scan (one
-    batch per image size) and run in half precision on a GPU when there is one; the output is
+    Images are normalised with mean = std = 0.5, resized to ``scale`` (width, height) when
+    given, batched over the cameras of a scan (one batch per image size) and run in half precision on a GPU when there is one; the output is
     the softmax over classes, (C, H, W) float16.
     """
 
@@ -75,6 +75,7 @@ class ModelSemantics(_CachedSource):
         num_classes: int,
         max_dt_ns: int,
         device: str | None = None,
+        scale: tuple[int, int] | None = None,
     ) -> None:
         # Imported here: mapping precomputed semantics needs no torch.
         from fewshot_seg.devices import select_device
@@ -85,6 +86,8 @@ class ModelSemantics(_CachedSource):
         self.checkpoint = Path(checkpoint)
         self.device = select_device(device or "auto")
         self.half = self.device.type == "cuda"
+        # Probabilities stay at the model's size: projection scales pixel coordinates.
+        self.scale = scale
         model = load_model(self.checkpoint).eval().to(self.device)
         self.model = model.half() if self.half else model
 
@@ -109,6 +112,11 @@ class ModelSemantics(_CachedSource):
         for members in by_size.values():
             batch = torch.from_numpy(np.stack([images[i] for i in members])).to(self.device)
             x = (batch.permute(0, 3, 1, 2).to(dtype) / 255.0 - 0.5) / 0.5
+            if self.scale is not None:
+                width, height = self.scale
+                x = torch.nn.functional.interpolate(
+                    x, size=(height, width), mode="bilinear", align_corners=False
+                )
             with torch.inference_mode():
                 logits = self.model(x)
             if logits.ndim != 4 or logits.shape[1] != self.num_classes:
