@@ -64,8 +64,9 @@ class ModelSemantics(_CachedSource):
     """Segment the log's camera images with a checkpoint (``fewshot_seg.model.load_model``).
 
     Images are normalised with mean = std = 0.5, resized to ``scale`` (width, height) when
-    given, batched over the cameras of a scan (one batch per image size) and run in half precision on a GPU when there is one; the output is
-    the softmax over classes, (C, H, W) float16.
+    given, batched over the cameras of a scan (one batch per image size) and run in half
+    precision on a GPU when there is one; the output is the softmax over classes, (C, H, W)
+    float16 at the model's input size (projection scales pixel coordinates).
     """
 
     def __init__(
