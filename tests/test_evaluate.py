@@ -428,3 +428,27 @@ def test_sliding_windows_cover_the_image_and_stitch_exactly():
         pointwise, InferenceOptions(mode="slide", window=16, stride=10, batch=4, device="cpu")
     ).logits(image[None])
     torch.testing.assert_close(slide, whole, rtol=1e-5, atol=1e-5)
+
+
+def test_limit_scores_only_the_first_n_samples(tmp_path):
+    """`eval --limit N`: the first N samples of the split, no more (the per-image table says
+    which); the same N images scored alone give the same metrics."""
+    import pandas as pd
+
+    data = make_dataset(tmp_path / "data", count=4)
+    checkpoint = make_checkpoint(tmp_path / "model.safetensors")
+    result = run_cli("eval", checkpoint, data, "--out", tmp_path / "two", "--limit", "2")
+    assert result.code == 0, result.stderr
+    assert "(2 samples, " in result.stdout
+    per_image = pd.read_csv(tmp_path / "two" / "per_image.csv")
+    assert list(per_image["id"]) == ["img00", "img01"]
+    alone = make_dataset(tmp_path / "alone", count=2)  # the same seed: the same two images
+    assert run_cli("eval", checkpoint, alone, "--out", tmp_path / "ref").code == 0
+    two = json.loads((tmp_path / "two" / "metrics.json").read_text())
+    ref = json.loads((tmp_path / "ref" / "metrics.json").read_text())
+    assert two == ref
+    assert_one_line_error(
+        run_cli("eval", checkpoint, data, "--out", tmp_path / "zero", "--limit", "0"),
+        "--limit",
+        "must be >= 1",
+    )

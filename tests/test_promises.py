@@ -350,3 +350,75 @@ def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask,
         modes = _modes(output)
         assert modes["files"] == {file}, (output, modes)
         assert modes["dirs"] <= {folder}, (output, modes)
+
+
+# --- Issue 18 item 8: progress readable off a terminal ------------------------------------------
+
+
+def test_plain_progress_prints_a_line_per_tenth_only_for_long_commands():
+    """Off a terminal: nothing during the first PLAIN_AFTER_S, then a line each tenth of the
+    work (or each PLAIN_EVERY_S when slow), with rate, ETA and status, and a closing line."""
+    import io
+
+    from fewshot_seg.cli import progress
+
+    now = [0.0]
+    quick = io.StringIO()
+    bar = progress.PlainProgress("remap", quick, lambda: now[0])
+    for done in range(1, 51):
+        now[0] = done * 0.05  # 50 items in 2.5 s
+        bar(done, 50)
+    bar.finish()
+    assert quick.getvalue() == ""
+
+    now[0] = 0.0
+    long = io.StringIO()
+    bar = progress.PlainProgress("eval", long, lambda: now[0])
+    for done in range(1, 101):
+        now[0] = done * 0.5  # 100 items in 50 s
+        bar(done, 100, "mIoU 40.0")
+    bar.finish()
+    lines = long.getvalue().splitlines()
+    # First line at 5 s (item 10), then items 20, 30, ..., 90, and the closing one.
+    assert lines[0] == "eval: 10/100 (10%), 2.0/s, elapsed 0:05, ETA 0:45, mIoU 40.0"
+    assert [line.split()[1] for line in lines] == [f"{k}0/100" for k in range(1, 10)] + ["100/100"]
+    assert lines[-1] == "eval: 100/100 (100%), 2.0/s, elapsed 0:50, mIoU 40.0"
+
+    now[0] = 0.0
+    slow = io.StringIO()
+    bar = progress.PlainProgress("map", slow, lambda: now[0])
+    for done in range(1, 5):
+        now[0] = done * 70.0  # a tenth of 1000 items takes hours: a line per minute
+        bar(done, 1000)
+    assert len(slow.getvalue().splitlines()) == 4
+
+
+def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
+    inputs, tmp_path, monkeypatch
+):
+    """Through the real CLI (stderr is not a terminal here): plain lines per command, eval's
+    with its running mIoU, experiment's with the time since its start."""
+    from fewshot_seg.cli import progress
+
+    monkeypatch.setattr(progress, "PLAIN_AFTER_S", 0.0)
+    i = inputs
+    runs = {
+        "eval": ["eval", i["checkpoint"], i["dataset"], "--out", tmp_path / "eval"],
+        "map": ["map", i["log"], "--out", tmp_path / "map"],
+        "remap": ["remap", "yamaha", i["release"], tmp_path / "remap", "--workers", "1"],
+    }
+    for name, args in runs.items():
+        result = run_cli(*args)
+        assert result.code == 0, result.stderr
+        lines = result.stderr.splitlines()
+        assert lines and all(line.startswith(f"{name}: ") for line in lines), lines
+        assert "(100%)" in lines[-1] and "/s, elapsed " in lines[-1]
+        if name == "eval":
+            assert "mIoU " in lines[-1]
+    result = run_cli(
+        "experiment", i["config"], "--data-root", i["data_root"], "--out", tmp_path / "exp"
+    )
+    assert result.code == 0, result.stderr
+    steps = [line for line in result.stderr.splitlines() if line.startswith("experiment [")]
+    assert any(": few_n2_seed0: training" in line for line in steps), result.stderr
+    assert any(": few_n2_seed0: mIoU" in line for line in steps), result.stderr

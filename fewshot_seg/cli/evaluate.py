@@ -48,6 +48,9 @@ def evaluate(
     scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
     batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
     samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
+    limit: int | None = typer.Option(
+        None, "--limit", metavar="N", help="Score only the first N samples of the split."
+    ),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
@@ -74,6 +77,7 @@ def evaluate(
         split=split,
         inference=_inference_options(mode, window, stride, scale, batch, device),
         samples=samples,
+        limit=limit,
         overwrite=overwrite,
     )
     with progress_bar("eval") as advance:
@@ -81,7 +85,7 @@ def evaluate(
     miou = result.metrics["miou"]
     typer.echo(
         f"mIoU {'–' if miou is None else f'{miou:.2f}'} % at threshold {threshold:g} "
-        f"({result.metrics['pixels']} labelled pixels, "
+        f"({len(result.per_image)} samples, {result.metrics['pixels']} labelled pixels, "
         f"{100 * result.metrics['unassigned_fraction']:.1f}% unassigned)"
     )
     echo_written(out)
@@ -147,10 +151,21 @@ def experiment(
 
 
 def _stderr_step():
-    from rich.console import Console
+    """One plain line per step of the grid, with the time since the start: readable in a
+    log file (nohup, SLURM) as on a terminal."""
+    import time
 
-    console = Console(stderr=True)
-    return lambda text: console.print(f"[bold]experiment:[/] {text}")
+    from rich.console import Console
+    from rich.markup import escape
+
+    from fewshot_seg.cli.progress import clock_text
+
+    console = Console(stderr=True, highlight=False)
+    start = time.monotonic()
+    return lambda text: console.print(
+        f"[bold]experiment[/] {escape(f'[{clock_text(time.monotonic() - start)}]')}: "
+        + escape(text)
+    )
 
 
 def export(

@@ -1,9 +1,21 @@
-"""Rich progress bars for long commands (on stderr, so stdout stays clean)."""
+"""Progress of long commands, on stderr (stdout stays the command's result).
+
+On a terminal: a rich bar. Elsewhere (nohup, CI, SLURM, a pipe), where a redrawn bar is noise
+or invisible until the end, a command that has run for :data:`PLAIN_AFTER_S` prints plain
+lines: one each time another tenth of the work is done or :data:`PLAIN_EVERY_S` have passed,
+and one at the end. Quick commands print none, so the stderr of a command that fails early
+is still its one ``error:`` line; a long one that fails ends with that line.
+
+A line reads ``eval: 40/145 (28%), 3.1/s, elapsed 0:13, ETA 0:34, mIoU 41.2``.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import sys
+import time
 from collections.abc import Callable, Iterator
+from typing import TextIO
 
 from rich.console import Console
 from rich.progress import (
@@ -15,13 +27,93 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+#: Off a terminal, no line before the command has run this long (s).
+PLAIN_AFTER_S = 5.0
+#: Off a terminal, a line at least this often (s) while the work goes on.
+PLAIN_EVERY_S = 60.0
+
+
+def clock_text(seconds: float) -> str:
+    """``m:ss`` (or ``h:mm:ss``) of a duration in seconds."""
+    minutes, secs = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
+
+
+class PlainProgress:
+    """The ``progress(done, total, status="")`` callback of a command off a terminal.
+
+    Args:
+        description: the command, the start of every line.
+        stream: where lines go (default: ``sys.stderr`` at each line).
+        clock: seconds, monotonic (a parameter so tests can drive time).
+    """
+
+    def __init__(
+        self,
+        description: str,
+        stream: TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.description = description
+        self.stream = stream
+        self.clock = clock
+        self.start = clock()
+        self.last_line = -float("inf")
+        self.last_tenth = -1
+        self.printed = 0
+        self.state: tuple[int, int | None, str] = (0, None, "")
+
+    def __call__(self, done: int, total: int | None, status: str = "") -> None:
+        self.state = (done, total, status)
+        now = self.clock()
+        if now - self.start < PLAIN_AFTER_S:
+            return
+        tenth = (10 * done // total) if total else -1
+        if tenth > self.last_tenth or now - self.last_line >= PLAIN_EVERY_S:
+            if total and done >= total:
+                return  # the last line is the one at the end (:meth:`finish`)
+            self._line(now)
+            self.last_tenth = max(self.last_tenth, tenth)
+
+    def finish(self) -> None:
+        """The closing line, when any line was printed (a long command)."""
+        if self.printed and self.state[0]:
+            self._line(self.clock())
+
+    def text(self, now: float) -> str:
+        """The text of a progress line at time ``now``."""
+        done, total, status = self.state
+        elapsed = max(now - self.start, 1e-9)
+        parts = [f"{done}/{total} ({100 * done / total:.0f}%)" if total else f"{done}"]
+        parts.append(f"{done / elapsed:.1f}/s")
+        parts.append(f"elapsed {clock_text(elapsed)}")
+        if total and 0 < done < total:
+            parts.append(f"ETA {clock_text(elapsed * (total - done) / done)}")
+        if status:
+            parts.append(status)
+        return f"{self.description}: " + ", ".join(parts)
+
+    def _line(self, now: float) -> None:
+        stream = self.stream or sys.stderr
+        print(self.text(now), file=stream, flush=True)
+        self.last_line = now
+        self.printed += 1
+
 
 @contextlib.contextmanager
 def progress_bar(description: str) -> Iterator[Callable[..., None]]:
-    """Yield a ``progress(done, total, status="")`` callback that drives one rich bar.
+    """Yield a ``progress(done, total, status="")`` callback: a rich bar on a terminal,
+    :class:`PlainProgress` lines elsewhere.
 
     ``status`` is free text shown after the bar (e.g. "12.3 scans/s, 4.1x real time").
     """
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        plain = PlainProgress(description)
+        yield plain
+        plain.finish()
+        return
     columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -30,10 +122,7 @@ def progress_bar(description: str) -> Iterator[Callable[..., None]]:
         TimeRemainingColumn(),
         TextColumn("{task.fields[status]}"),
     )
-    console = Console(stderr=True)
-    # Drawn only on a terminal: in logs and pipes a bar is noise, and stderr must stay the
-    # one error line when a command fails.
-    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+    with Progress(*columns, console=console) as bar:
         task = bar.add_task(description, total=None, status="")
 
         def advance(done: int, total: int, status: str = "") -> None:

@@ -23,7 +23,8 @@ from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.evaluate.metric import ConfusionMatrix
 from fewshot_seg.ontology import Ontology
 
-ProgressCallback = Callable[[int, int], None]
+#: ``progress(done, total, status)``: status is the running mIoU ("mIoU 41.2").
+ProgressCallback = Callable[[int, int, str], None]
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class EvalOptions:
         split: manifest split to score (``test``); None or ``all`` scores every sample.
         inference: how a checkpoint is run (ignored for saved predictions).
         samples: number of qualitative pictures written to ``samples/``.
+        limit: score only the first ``limit`` samples of the split (None: all of them).
         overwrite: replace an existing output folder.
         workers: reader threads.
     """
@@ -43,6 +45,7 @@ class EvalOptions:
     split: str | None = "test"
     inference: InferenceOptions = field(default_factory=InferenceOptions)
     samples: int = 8
+    limit: int | None = None
     overwrite: bool = False
     workers: int = 2
 
@@ -186,11 +189,13 @@ def evaluate_dataset(
     _check_threshold(options.threshold)
     if options.samples < 0:
         raise FewshotError("--samples", f"must be >= 0, got {options.samples}")
+    if options.limit is not None and options.limit < 1:
+        raise FewshotError("--limit", f"must be >= 1, got {options.limit}")
     if (checkpoint is None) == (predictions is None):
         raise FewshotError("fewshot eval", "give a CHECKPOINT or --predictions DIR (one of them)")
     options.inference.check()
     dataset = read_dataset(dataset_path)
-    samples = select_samples(dataset, options.split)
+    samples = select_samples(dataset, options.split)[: options.limit]
     ontology = dataset.ontology
     out = Path(out)
     refuse_output_inside_inputs(out, [dataset_path, checkpoint, predictions])
@@ -225,7 +230,8 @@ def evaluate_dataset(
                     options.threshold,
                 )
             if progress is not None:
-                progress(done, len(samples))
+                miou = total.miou()
+                progress(done, len(samples), "" if miou != miou else f"mIoU {miou:.1f}")
         metrics = total.to_dict(ontology.classes, ontology.name)
         counts = report.training_counts(Path(checkpoint)) if checkpoint is not None else None
         report.write_report(tmp, total, ontology, rows, counts)
