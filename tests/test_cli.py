@@ -79,3 +79,28 @@ def test_console_script_is_installed():
     script = Path(sys.executable).parent / "fewshot"
     result = subprocess.run([str(script), "--help"], capture_output=True, text=True)
     assert result.returncode == 0 and "remap" in result.stdout
+
+
+def _all_commands() -> list[list[str]]:
+    from fewshot_seg.cli.main import app
+
+    found = [[c.name] for c in app.registered_commands]
+    for group in app.registered_groups:
+        found += [[group.name, c.name] for c in group.typer_instance.registered_commands]
+    return found
+
+
+def test_usage_lines_name_arguments_plainly(cli):
+    """Issue 18: usage lines read 'REMAP SRC DST', not '{{yamaha,rellis,ours10}} {src} {dst}';
+    a flag that is already negative has no '--no-no-' twin."""
+    usages = {}
+    for words in _all_commands():
+        result = cli(*words, "--help")
+        assert result.code == 0, words
+        usages[" ".join(words)] = result.stdout.splitlines()[0]
+        assert "{" not in result.stdout.splitlines()[0], (words, usages)
+        assert "--no-no-" not in result.stdout, words
+    assert usages["remap"] == "Usage: fewshot remap [OPTIONS] REMAP SRC DST"
+    assert usages["stats"] == "Usage: fewshot stats [OPTIONS] DATASETS..."
+    assert usages["eval"] == "Usage: fewshot eval [OPTIONS] [CHECKPOINT] DATASET"
+    assert usages["convert-log bag"] == "Usage: fewshot convert-log bag [OPTIONS] BAG... DST"

@@ -119,3 +119,23 @@ def test_stats_refuses_a_label_of_another_size_than_its_image(cli, tmp_path):
     root = write_dataset(tmp_path / "d", {"a": (np.zeros((4, 5), np.uint8), "x")})
     write_rgb(root / "images" / "a.png", np.zeros((4, 6, 3), np.uint8))
     assert_one_line_error(cli("stats", root), "a.png", "label is 5x4, its image 6x4")
+
+
+def test_the_printed_table_fits_80_columns_uncut_with_ours10(cli, tmp_path):
+    """Issue 18: ten classes used to be cut to 'gr…' at 80 columns. Short headers, a legend
+    of the full names, and every value printed whole (the file keeps the full names)."""
+    rng = np.random.default_rng(0)
+    labels = {f"s{i}": (rng.integers(0, 10, (6, 7)).astype(np.uint8), "desert") for i in range(3)}
+    root = write_dataset(tmp_path / "d", labels, ontology="ours10")
+    out = tmp_path / "table.csv"
+    result = cli("stats", root, "--out", out)
+    assert result.code == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    assert "…" not in result.stdout
+    assert "l.veg = lush_vegetation" in " ".join(lines)
+    table = pd.read_csv(out, index_col=0)
+    assert "lush_vegetation_pct" in table.columns
+    total = next(line for line in lines if line.split()[:1] == ["Total"]).split()
+    expected = [f"{v:.1f}" for v in table.loc["Total"].drop("images")]
+    assert total == ["Total", "3", *expected]

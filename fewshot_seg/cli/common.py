@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import click
 import typer
+import typer.core
 
 from fewshot_seg.errors import FewshotError, NotImplementedYet
 
@@ -31,3 +33,34 @@ def parse_size(text: str | None, option: str) -> tuple[int, int] | None:
 def echo_written(path: object) -> None:
     """The one line a successful command prints about its output."""
     typer.echo(f"wrote {path}")
+
+
+class UsageCommand(typer.core.TyperCommand):
+    """A command whose usage line names arguments as click and man pages do.
+
+    This Typer wraps every required argument in braces (``{src}``, and ``{{a,b}}`` around a
+    metavar that has its own): a usage line reads ``fewshot remap [OPTIONS] REMAP SRC DST``
+    instead, ``[NAME]`` for an optional argument and ``NAME...`` for a repeated one.
+    """
+
+    def collect_usage_pieces(self, ctx: click.Context) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if param.param_type_name != "argument":  # Typer's are no click.Argument
+                pieces.extend(param.get_usage_pieces(ctx))
+                continue
+            name = param.metavar or (param.name or "").upper()
+            if param.nargs != 1 and not param.metavar:
+                name += "..."
+            pieces.append(name if param.required or param.metavar else f"[{name}]")
+        return pieces
+
+
+def use_plain_usage(app: typer.Typer) -> None:
+    """Give every command of ``app`` and of its sub-apps :class:`UsageCommand` usage lines."""
+    for info in app.registered_commands:
+        if info.cls in (None, typer.core.TyperCommand):
+            info.cls = UsageCommand
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            use_plain_usage(group.typer_instance)

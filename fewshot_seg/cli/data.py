@@ -15,8 +15,8 @@ from fewshot_seg.errors import FewshotError
 def remap(
     remap_name: str = typer.Argument(
         ...,
-        metavar="{yamaha,rellis,ours10}",
-        help="Remap table (configs/remaps/) or its YAML path.",
+        metavar="REMAP",
+        help="Remap table: yamaha, rellis, ours10 (configs/remaps/) or a YAML path.",
     ),
     src: Path = typer.Argument(..., help="Source root (or an ours10 dataset folder)."),
     dst: Path = typer.Argument(..., help="Dataset folder to write."),
@@ -73,26 +73,42 @@ def stats(
 
     Images, % of pixels labelled and % of labelled pixels in each class.
     """
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
-    from fewshot_seg.data.stats import dataset_stats, write_table
+    from fewshot_seg.data.stats import dataset_stats, short_names, write_table
 
     if out is not None and out.suffix not in (".md", ".csv"):
         raise FewshotError(out, "--out must end in .md or .csv")
     if out is not None:
         refuse_output_inside_inputs(out, datasets)
     table = dataset_stats(datasets, by=by, workers=workers)
-    view = Table(title="Dataset composition (% of labelled pixels per class)")
-    view.add_column(by)
-    for column in table.columns:
-        view.add_column(column.removesuffix("_pct"), justify="right")
+    # Short headers and no borders, so that even ours10's 10 classes fit in 80 columns
+    # uncut; the full names are in the legend and the --out file.
+    names = [c.removesuffix("_pct") for c in table.columns]
+    headers = ["imgs", "lab%", *short_names(names[2:])]  # images, labelled, the classes
+    view = Table(
+        title="Dataset composition (% of labelled pixels per class)",
+        box=box.SIMPLE_HEAD,
+        padding=(0, 0),
+    )
+    view.add_column(by, no_wrap=True)
+    for header in headers:
+        view.add_column(header, justify="right", no_wrap=True)
     for name, row in table.iterrows():
         cells = [str(int(row["images"]))] + [
             "–" if v != v else f"{v:.1f}" for v in row.drop("images").astype(float)
         ]
         view.add_row(str(name), *cells)
-    Console().print(view)
+    console = Console()
+    # Never cut a value: a table wider than the terminal wraps instead.
+    needed = Console(width=10_000).measure(view).maximum
+    console.width = max(console.width, needed)
+    console.print(view)
+    legend = [f"{h} = {n}" for h, n in zip(headers, names, strict=True) if h != n]
+    if legend:
+        console.print("(" + ", ".join(legend) + ")", highlight=False, soft_wrap=False)
     if out is not None:
         write_table(table, out)
         echo_written(out)

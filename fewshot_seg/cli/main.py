@@ -14,6 +14,7 @@ import warnings
 import typer
 
 from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
+from fewshot_seg.cli.common import use_plain_usage
 from fewshot_seg.errors import FewshotError, FewshotWarning, Terminated
 from fewshot_seg.parallel import stop_on_signals
 
@@ -45,6 +46,7 @@ app.add_typer(
     synth.app, name="synth", help="Generate a synthetic multi-biome world with ground truth."
 )
 demo.register(app)
+use_plain_usage(app)
 
 
 def main(argv: list[str] | None = None) -> None:

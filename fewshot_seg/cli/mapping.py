@@ -100,7 +100,7 @@ def map_eval(
     compare: list[str] = typer.Option(
         [], help="Fusion methods to rebuild and compare (default: the other of range / bayes)."
     ),
-    no_compare: bool = typer.Option(False, help="Score the given map only."),
+    no_compare: bool = typer.Option(False, "--no-compare", help="Score the given map only."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
     """Score a voxel map against a synthetic log's ground truth."""

@@ -138,6 +138,27 @@ def to_markdown(table: pd.DataFrame, digits: int = 1) -> str:
     return "\n".join(lines) + "\n"
 
 
+def short_names(names: Sequence[str], width: int = 5) -> list[str]:
+    """Column headers of at most ``width`` characters for a terminal, unique, in order.
+
+    A name that fits is kept; ``lush_vegetation`` becomes ``l.veg``, ``obstacle`` ``obst.``.
+    A clash falls back to the name's first letters and its position (``gr2``).
+    """
+    out: list[str] = []
+    for position, name in enumerate(names):
+        words = [w for w in name.replace("-", "_").split("_") if w]
+        if len(name) <= width:
+            short = name
+        elif len(words) > 1:
+            short = f"{words[0][0]}.{words[-1][: width - 2]}"
+        else:
+            short = name[: width - 1] + "."
+        if short in out:
+            short = f"{name[: width - len(str(position))]}{position}"
+        out.append(short)
+    return out
+
+
 def write_table(table: pd.DataFrame, path: str | os.PathLike[str]) -> None:
     """Write the table atomically as Markdown (``.md``) or CSV (``.csv``)."""
     from fewshot_seg.atomic import atomic_write_text
