@@ -285,3 +285,21 @@ def test_rellis_release_layout_generated(cli, tmp_path):
         )
         assert (label == reference).mean() >= 0.98
         assert sample.source_label.startswith(("00000/", "00003/"))
+
+
+def test_spaces_and_accents_in_source_names_give_plain_ids(cli, toy_source, tmp_path):
+    """Issue 18: a release folder named 'iid000001 Sète' was refused ('not a plain file
+    name'); the id is made plain and the manifest keeps the original name in source_label."""
+    folder = next((toy_source / "train").iterdir())
+    renamed = folder.with_name(f"{folder.name} Sète été")
+    folder.rename(renamed)
+    dst = tmp_path / "out"
+    result = cli("remap", "yamaha", toy_source, dst)
+    assert result.code == 0, result.stderr
+    dataset = read_dataset(dst)
+    row = dataset.manifest[dataset.manifest["source_label"].str.contains("Sète")]
+    assert list(row["id"]) == [f"train_{folder.name}_Sete_ete"]
+    assert list(row["source_label"]) == [f"train/{renamed.name}/labels.png"]
+    sample = next(s for s in dataset.samples() if s.id == row["id"].iloc[0])
+    raw = palette_indices(renamed / "labels.png")
+    np.testing.assert_array_equal(dataset.read_label(sample), YAMAHA_LUT[raw])

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,18 @@ from fewshot_seg.ontology import IGNORE_INDEX, Ontology, load_ontology, ontology
 MANIFEST_COLUMNS = ["id", "image", "label", "biome", "source", "split", "source_label"]
 SPLITS = ("train", "val", "test", "")
 _ID_PATTERN = re.compile(r"^[A-Za-z0-9._-]+$")
+
+
+def plain_id(name: str) -> str:
+    """A sample id usable as a file name everywhere, from a source file's name.
+
+    Accents are dropped (``Sète`` -> ``Sete``) and any other character outside
+    ``A-Z a-z 0-9 . _ -`` (spaces, slashes, ...) becomes ``_``. The original name stays in
+    the manifest (``source_label``); two names that meet are an error of the caller.
+    """
+    ascii_name = unicodedata.normalize("NFKD", name).encode("ascii", "ignore").decode("ascii")
+    plain = re.sub(r"[^A-Za-z0-9._-]", "_", ascii_name).strip(".")
+    return plain or "sample"
 
 
 @dataclass

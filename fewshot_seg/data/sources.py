@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING, Any
 
+from fewshot_seg.data.dataset import plain_id
 from fewshot_seg.errors import FewshotError
 
 if TYPE_CHECKING:
@@ -79,7 +80,9 @@ def _pair_from_label(
     fields = _fields(rel_label)
     if image_rel is None:
         image_rel = posixpath.normpath(_render(str(layout["image"]), fields, where))
-    sample_id = _render(str(layout.get("id", "{stem}")), fields, where)
+    # Spaces and accents in a release's file names are common: the id is made plain, the
+    # original name stays in source_label.
+    sample_id = plain_id(_render(str(layout.get("id", "{stem}")), fields, where))
     split = ""
     if "split_key" in layout:
         key = _render(str(layout["split_key"]), fields, where)

@@ -10,7 +10,6 @@ ingest with one :class:`~fewshot_seg.errors.FewshotError` and nothing written.
 from __future__ import annotations
 
 import os
-import re
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -20,7 +19,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, plain_id
 from fewshot_seg.data.images import image_size, write_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import load_ontology
@@ -90,8 +89,7 @@ class ImageIndex:
 
     def sample_id(self, path: Path) -> str:
         """A manifest id from the image's path under the folder (sub-folders joined by __)."""
-        rel = path.relative_to(self.root).with_suffix("").as_posix().replace("/", "__")
-        return re.sub(r"[^A-Za-z0-9._-]", "_", rel)
+        return plain_id(path.relative_to(self.root).with_suffix("").as_posix().replace("/", "__"))
 
 
 def _write_sample(root: Path, label_rel: str, label: np.ndarray, image: Path, image_rel: str):
