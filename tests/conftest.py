@@ -20,6 +20,10 @@ if os.environ.get("CI"):
     settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Progress lines depend on the machine's speed (a slow run prints them before its error
+# line): the suite turns them off, and tests/test_promises.py checks them explicitly.
+os.environ.setdefault("FEWSHOT_PROGRESS", "none")
 SHARED = Path(os.environ.get("FEWSHOT_SHARED", REPO.parent / "shared"))
 
 

@@ -12,6 +12,7 @@ from conftest import assert_one_line_error, run_cli
 from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.data.images import read_label, read_rgb, write_rgb
+from fewshot_seg.ontology import load_ontology
 
 
 def model_probabilities(checkpoint, image_path) -> np.ndarray:
@@ -60,8 +61,13 @@ def test_predict_writes_thresholded_classes_probs_and_overlays(tmp_path, setup):
         assert (classes[~confident & margin] == 255).all()
         assert (classes[confident & margin] == expected.argmax(0)[confident & margin]).all()
         assert ((~confident).any() and confident.any()) or i > 0
-        overlay = read_rgb(out / f"img{i:02d}_overlay.png")
-        assert overlay.shape == (*classes.shape, 3)
+        picture = read_rgb(out / f"img{i:02d}_overlay.png")
+        # The overlay, pixel for pixel on the image, then the class legend under it.
+        height, width = classes.shape
+        assert picture.shape[0] > height and picture.shape[1] >= width
+        overlay, legend = picture[:height, :width], picture[height:]
+        for colour in load_ontology("offroad6").colors:  # a swatch of every class
+            assert (legend == colour).all(-1).sum() >= 100, colour
         # Unassigned pixels are magenta or darkened, never left as the image.
         magenta = (overlay == (255, 0, 255)).all(-1)
         assert magenta[classes == 255].mean() > 0.3

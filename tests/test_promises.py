@@ -400,6 +400,7 @@ def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     with its running mIoU, experiment's with the time since its start."""
     from fewshot_seg.cli import progress
 
+    monkeypatch.setenv("FEWSHOT_PROGRESS", "auto")  # the default: plain lines off a terminal
     monkeypatch.setattr(progress, "PLAIN_AFTER_S", 0.0)
     i = inputs
     runs = {
@@ -422,3 +423,21 @@ def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     steps = [line for line in result.stderr.splitlines() if line.startswith("experiment [")]
     assert any(": few_n2_seed0: training" in line for line in steps), result.stderr
     assert any(": few_n2_seed0: mIoU" in line for line in steps), result.stderr
+
+
+def test_fewshot_progress_chooses_the_progress_output(inputs, tmp_path, monkeypatch):
+    """FEWSHOT_PROGRESS=none silences progress; an unknown value is a one-line error."""
+    from fewshot_seg.cli import progress
+
+    monkeypatch.setattr(progress, "PLAIN_AFTER_S", 0.0)
+    args = ["stats", inputs["dataset"]]
+    monkeypatch.setenv("FEWSHOT_PROGRESS", "plain")
+    result = run_cli("sparsify", inputs["dataset"], tmp_path / "a", "--workers", "1")
+    assert result.code == 0 and "sparsify: 2/2 (100%)" in result.stderr.splitlines()[-1]
+    monkeypatch.setenv("FEWSHOT_PROGRESS", "none")
+    result = run_cli("sparsify", inputs["dataset"], tmp_path / "b", "--workers", "1")
+    assert result.code == 0 and result.stderr == ""
+    monkeypatch.setenv("FEWSHOT_PROGRESS", "loud")
+    result = run_cli("sparsify", inputs["dataset"], tmp_path / "c")
+    assert_one_line_error(result, "FEWSHOT_PROGRESS", "auto, bar, plain, none")
+    assert run_cli(*args).code == 0  # stats draws no progress: unaffected

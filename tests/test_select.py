@@ -13,6 +13,8 @@ import pytest
 import yaml
 from conftest import SURVEY_BIOMES, assert_one_line_error, run_cli
 
+from fewshot_seg.ontology import load_ontology
+
 WINDOW_S = 3.0  # configs/select/default.yaml: windows
 SCAN_NS = 400_000_000  # the survey's 2.5 Hz
 SECOND = 1_000_000_000
@@ -132,6 +134,14 @@ def test_outputs(selection, survey_log):
 
     preview = read_rgb(selection / "preview.png")
     assert preview.shape[1] == 5 * 256 and preview.shape[0] > 2 * 96 * 2  # 2 rows of 5
+    from fewshot_seg.select.outputs import outline_legend
+
+    # The legend of the outline colours closes the sheet: a swatch per class, and unsure.
+    ontology = load_ontology("offroad6")
+    legend = outline_legend(ontology, preview.shape[1])
+    np.testing.assert_array_equal(preview[-legend.shape[0] :], legend)
+    for colour in [*ontology.colors, (255, 0, 255)]:
+        assert (legend == colour).all(-1).sum() >= 100, colour
 
 
 def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):

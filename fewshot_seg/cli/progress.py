@@ -7,11 +7,16 @@ and one at the end. Quick commands print none, so the stderr of a command that f
 is still its one ``error:`` line; a long one that fails ends with that line.
 
 A line reads ``eval: 40/145 (28%), 3.1/s, elapsed 0:13, ETA 0:34, mIoU 41.2``.
+
+The environment variable ``FEWSHOT_PROGRESS`` overrides the choice: ``auto`` (the default,
+as above), ``bar``, ``plain`` or ``none`` (the test suite uses ``none``: lines that depend
+on the machine's speed would make its stderr checks flaky).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +31,11 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+
+from fewshot_seg.errors import FewshotError
+
+#: The values of the ``FEWSHOT_PROGRESS`` environment variable.
+PROGRESS_MODES = ("auto", "bar", "plain", "none")
 
 #: Off a terminal, no line before the command has run this long (s).
 PLAIN_AFTER_S = 5.0
@@ -108,8 +118,16 @@ def progress_bar(description: str) -> Iterator[Callable[..., None]]:
 
     ``status`` is free text shown after the bar (e.g. "12.3 scans/s, 4.1x real time").
     """
+    mode = os.environ.get("FEWSHOT_PROGRESS", "auto").strip().lower() or "auto"
+    if mode not in PROGRESS_MODES:
+        raise FewshotError("FEWSHOT_PROGRESS", f"expected one of {', '.join(PROGRESS_MODES)}")
     console = Console(stderr=True)
-    if not console.is_terminal:
+    if mode == "auto":
+        mode = "bar" if console.is_terminal else "plain"
+    if mode == "none":
+        yield lambda done, total, status="": None
+        return
+    if mode == "plain":
         plain = PlainProgress(description)
         yield plain
         plain.finish()

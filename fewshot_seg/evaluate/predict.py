@@ -146,7 +146,7 @@ def predict_images(
         FewshotError: unreadable images, an existing ``out`` without ``overwrite``.
     """
     from fewshot_seg.data.images import read_rgb, write_label, write_rgb
-    from fewshot_seg.evaluate.report import prediction_picture
+    from fewshot_seg.evaluate.report import overlay_with_legend, prediction_picture
 
     options = options or PredictOptions()
     _check(options)
@@ -174,7 +174,7 @@ def predict_images(
             if probs is not None:
                 np.save(target.with_name(target.name + ".npy"), probs)
             if rgb is not None:
-                picture = prediction_picture(rgb, pred, ontology)
+                picture = overlay_with_legend(prediction_picture(rgb, pred, ontology), ontology)
                 write_rgb(target.with_name(target.name + "_overlay.png"), picture)
 
         def jobs():

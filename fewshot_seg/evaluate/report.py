@@ -302,17 +302,34 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, panel], axis=0)
 
 
-def legend(ontology: Ontology, width: int) -> np.ndarray:
-    """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled"."""
+def legend(ontology: Ontology, width: int, unlabelled: bool = True) -> np.ndarray:
+    """A strip of swatches: every class, "unassigned" (hatched) and, where a picture shows
+    ground truth, "unlabelled"."""
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
     hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
-    entries = [
-        *class_swatches(ontology),
-        ("unassigned (below threshold)", hatched),
-        ("unlabelled: clear / grey", grey),
-    ]
+    entries = [*class_swatches(ontology), ("unassigned (below threshold)", hatched)]
+    if unlabelled:
+        entries.append(("unlabelled: clear / grey", grey))
     return legend_strip(entries, width, item_width=230)
+
+
+#: The narrowest legend under an overlay (two entries a row), pixels.
+MIN_LEGEND_WIDTH = 460
+
+
+def overlay_with_legend(picture: np.ndarray, ontology: Ontology) -> np.ndarray:
+    """A prediction overlay (H, W, 3) with the class legend under it.
+
+    The top-left (H, W) block is the overlay itself, pixel for pixel on the image; a narrow
+    image is padded white on its right so that the legend stays readable.
+    """
+    height, width = picture.shape[:2]
+    strip = legend(ontology, max(width, MIN_LEGEND_WIDTH), unlabelled=False)
+    canvas = np.full((height + strip.shape[0], strip.shape[1], 3), 255, dtype=np.uint8)
+    canvas[:height, :width] = picture
+    canvas[height:] = strip
+    return canvas
 
 
 def sample_picture(

@@ -11,7 +11,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.ontology import Ontology
+from fewshot_seg.figures import SWATCH, class_swatches, legend_strip
+from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.select.frames import FrameSource
 from fewshot_seg.select.ranking import SelectConfig
 
@@ -73,6 +74,12 @@ def _where(source: FrameSource, index: int, row: pd.Series) -> str:
     return f"{name if len(name) <= 24 else '...' + name[-21:]}, score {row['score']:.2f}"
 
 
+def outline_legend(ontology: Ontology, width: int) -> np.ndarray:
+    """The legend of the preview's outlines: a swatch per class and the unsure regions."""
+    unsure = np.broadcast_to(_outline_colour(IGNORE_INDEX, ontology), (SWATCH, SWATCH, 3))
+    return legend_strip([*class_swatches(ontology), ("unsure (below threshold)", unsure)], width)
+
+
 def _outline_colour(class_index: int, ontology: Ontology) -> np.ndarray:
     """The class colour; magenta for "unsure" (255) regions, as the evaluation draws them."""
     if class_index < ontology.num_classes:
@@ -125,4 +132,7 @@ def write_selection(
     preannotate.write_cvat_xml(root / "annotations.xml", annotated, ontology)
     selection.to_csv(root / "selection.csv", index=False, float_format="%.6g")
     table.to_parquet(root / "signals.parquet", index=False)
-    write_rgb(root / "preview.png", contact_sheet(thumbs, captions, outlines))
+    sheet = contact_sheet(thumbs, captions, outlines)
+    write_rgb(
+        root / "preview.png", np.concatenate([sheet, outline_legend(ontology, sheet.shape[1])])
+    )
