@@ -460,3 +460,41 @@ def test_rerun_recording(small_log: Path, tmp_path: Path) -> None:
     assert result.code == 0, result.stderr
     assert rrd.stat().st_size > 1000
     assert rrd.read_bytes()[:4] == b"RRF2"  # Rerun's file header
+
+
+def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -> None:
+    """Issue 18: bev.png places the vehicle track where the poses are (the same grid as the
+    voxels), and its scale bar and ticks are 1 / 2 / 5 x 10^k metres."""
+    from PIL import Image
+
+    from fewshot_seg.mapping import export
+    from fewshot_seg.ontology import load_ontology
+
+    ontology = load_ontology("offroad6")
+    voxel = 0.5
+    ix, iy = np.meshgrid(np.arange(-40, 60), np.arange(-20, 30), indexing="ij")
+    index = np.stack([ix.ravel(), iy.ravel(), np.zeros(ix.size, int)], axis=1)
+    cls = np.where(index[:, 0] < 0, 0, 1).astype(np.int16)  # ground west of x = 0, grass east
+    track = np.array([[-15.0, -5.0], [0.0, 0.0], [20.0, 10.0]])
+    path = tmp_path / "bev.png"
+    export.write_bev(path, index, cls, ontology, voxel, track)
+    picture = np.asarray(Image.open(path).convert("RGB"))
+    grid = export.bev_grid(index, voxel)
+    zoom = max(1, 256 // max(grid.height, grid.width))
+    view = picture[20 : 20 + grid.height * zoom, 56 : 56 + grid.width * zoom]
+    # The view is the top view; the voxel at world (x, y) is at grid.to_pixels((x, y)).
+    col, row = (grid.to_pixels(np.array([[-10.0, 5.0]]))[0] * zoom).astype(int)
+    assert tuple(view[row, col]) == tuple(ontology.colors[0])
+    col, row = (grid.to_pixels(np.array([[10.0, -8.0]]))[0] * zoom).astype(int)
+    assert tuple(view[row, col]) == tuple(ontology.colors[1])
+    # The track passes through every pose (black), and the start has its circle.
+    for x, y in [(0.0, 0.0), (10.0, 5.0), (-7.5, -2.5)]:
+        col, row = np.round(grid.to_pixels(np.array([[x, y]]))[0] * zoom).astype(int)
+        patch = view[row - 1 : row + 2, col - 1 : col + 2]
+        assert (patch == export.TRACK_COLOR).all(-1).any(), (x, y)
+    assert [export.nice_length(v) for v in (0.7, 1.0, 3.9, 12.5, 99.0)] == [
+        0.5, 1.0, 2.0, 10.0, 50.0,
+    ]  # fmt: skip
+    # Below the view: the ticks' labels and the scale bar (a black bar).
+    below = picture[20 + grid.height * zoom + 20 :, 56:]
+    assert (below == 0).all(-1).sum(axis=1).max() >= 40

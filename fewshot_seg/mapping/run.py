@@ -418,7 +418,9 @@ def build_map(
         )
         centres = (index + 0.5) * options.voxel_size
         export.write_ply(tmp / "map.ply", centres, cls, ontology)
-        export.write_bev(tmp / "bev.png", index, cls, ontology)
+        export.write_bev(
+            tmp / "bev.png", index, cls, ontology, options.voxel_size, log.poses.translations
+        )
         if options.rerun is not None:
             export.write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
         summary.voxels = len(keys)
