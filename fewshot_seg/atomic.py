@@ -31,6 +31,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from fewshot_seg.errors import FewshotError
+from fewshot_seg.parallel import stop_signals_held
 
 _HOST = re.sub(r"[^A-Za-z0-9.]", "_", socket.gethostname()) or "host"
 
@@ -193,9 +194,21 @@ def atomic_directory(dst: str | os.PathLike[str], overwrite: bool = False) -> It
         if dst.exists():
             old = _temp_sibling(dst, directory=True)
             old.rmdir()
-            os.replace(dst, old)
-            os.replace(tmp, dst)
-            shutil.rmtree(old, ignore_errors=True)
+            # A stop signal between the two renames would leave no output at all (and the
+            # old one under a temporary's name): it waits until both are done.
+            swapped = False
+            try:
+                with stop_signals_held():
+                    os.replace(dst, old)
+                    try:
+                        os.replace(tmp, dst)
+                    except BaseException:
+                        os.replace(old, dst)  # the old output back in place
+                        raise
+                    swapped = True
+            finally:
+                if swapped:  # also when the held signal is raised on the way out
+                    shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, dst)
     except BaseException:

@@ -36,6 +36,8 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _live_pools: weakref.WeakSet[ProcessPoolExecutor] = weakref.WeakSet()
 _main_pid = os.getpid()
 _stopping = False
+_held: list[int] = []  # stop signals that arrived inside stop_signals_held()
+_hold_depth = 0
 
 
 def default_workers() -> int:
@@ -111,9 +113,28 @@ def _on_stop_signal(signum: int, frame: object) -> None:
         os._exit(128 + signum)
     if _stopping:  # a second signal must not interrupt the clean-up of the first
         return
+    if _hold_depth:
+        _held.append(signum)
+        return
     _stopping = True
     stop_workers()
     raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Hold a stop signal back until the block is done (a few renames that must not be
+    parted), then act on it. A signal mask would not do: another thread may take it."""
+    global _hold_depth
+    _hold_depth += 1
+    try:
+        yield
+    finally:
+        _hold_depth -= 1
+        if not _hold_depth and _held:
+            signum = _held[0]
+            _held.clear()
+            _on_stop_signal(signum, None)
 
 
 @contextlib.contextmanager
@@ -123,6 +144,7 @@ def stop_on_signals() -> Iterator[None]:
     previous handlers are restored on the way out."""
     global _main_pid, _stopping
     _main_pid, _stopping = os.getpid(), False
+    _held.clear()
     previous = {}
     for signum in STOP_SIGNALS:
         # A command started with SIGHUP ignored (nohup) keeps ignoring it.
@@ -148,8 +170,8 @@ def parallel_map(
 
     With one worker (or one item) it runs in this process, which keeps tests and debugging
     simple. ``function`` and ``items`` must be picklable. When the consumer stops early or
-    an item raises, the workers are killed (not waited for): the output they would write is
-    being discarded.
+    an item raises, pending work is cancelled and the running items are waited for (so no
+    worker writes into an output being removed); on a stop signal the workers are killed.
     """
     items = list(items)
     workers = workers or default_workers()
@@ -160,13 +182,15 @@ def parallel_map(
         return
     chunk = max(1, min(16, len(items) // (workers * 8)))
     pool = process_pool(workers, initializer, initargs)
-    finished = False
+    finished = False  # all results consumed
     try:
         yield from pool.map(function, items, chunksize=chunk)
         finished = True
     finally:
-        if finished:
-            pool.shutdown(wait=True)
-            _live_pools.discard(pool)
-        else:
+        if _stopping:
             stop_workers(pool)
+        else:
+            # Python 3.11 reports cancelled futures of a pool whose workers were killed as a
+            # thread's traceback (fixed in 3.12): an error only cancels and waits.
+            pool.shutdown(wait=True, cancel_futures=not finished)
+            _live_pools.discard(pool)

@@ -257,17 +257,18 @@ def test_remap_stopped_by_a_signal_leaves_no_temporary_and_no_worker(
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum):
-    """Promise 2 for map (a second after its temporary folder appears)."""
+    """Promise 2 for map: stopped once it has flushed its first tile (a 2 m window makes it
+    flush as the vehicle moves), with most of the log still to fuse."""
     out = tmp_path / "out" / "map"
     out.parent.mkdir()
-    first_seen: list[float] = []
 
     def started(temporary: Path) -> bool:
-        first_seen.append(time.monotonic())
-        return time.monotonic() - first_seen[0] > 0.5
+        return any((temporary / ".tiles").glob("tile_*.parquet"))
 
-    code, stderr = _stop_mid_run(["map", long_log, "--out", out], out, signum, False, started)
+    args = ["map", long_log, "--out", out, "--window", "2"]
+    code, stderr = _stop_mid_run(args, out, signum, False, started)
     assert code == 128 + signum, stderr
+    assert stderr.strip().splitlines() == [f"error: stopped by {signal.Signals(signum).name}"]
 
 
 def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, tmp_path):
@@ -441,3 +442,31 @@ def test_fewshot_progress_chooses_the_progress_output(inputs, tmp_path, monkeypa
     result = run_cli("sparsify", inputs["dataset"], tmp_path / "c")
     assert_one_line_error(result, "FEWSHOT_PROGRESS", "auto, bar, plain, none")
     assert run_cli(*args).code == 0  # stats draws no progress: unaffected
+
+
+def test_a_signal_during_the_overwrite_swap_waits_for_both_renames(tmp_path, monkeypatch):
+    """Promise 3 under a signal: SIGTERM arriving between moving the old output aside and
+    renaming the new one into place is held until both are done: the new output is there
+    (never neither, with the old one under a temporary's name for the next run to delete)."""
+    from fewshot_seg.errors import Terminated
+    from fewshot_seg.parallel import stop_on_signals
+
+    dst = tmp_path / "out"
+    with atomic.atomic_directory(dst) as tmp:
+        (tmp / "v").write_text("old")
+    real_replace = os.replace
+    calls = []
+
+    def replace(src, target):
+        real_replace(src, target)
+        calls.append(target)
+        if len(calls) == 1:  # the old output has just been moved aside
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    with stop_on_signals(), pytest.raises(Terminated):
+        with atomic.atomic_directory(dst, overwrite=True) as tmp:
+            (tmp / "v").write_text("new")
+    assert len(calls) == 2
+    assert (dst / "v").read_text() == "new"
+    assert _temporaries(tmp_path) == []
