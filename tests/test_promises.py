@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
@@ -21,6 +22,7 @@ from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg import atomic
 from fewshot_seg.atomic import refuse_output_inside_inputs
+from fewshot_seg.data.images import write_label
 from fewshot_seg.data.toy import write_toy_yamaha
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.testing import write_synthetic_log
@@ -49,7 +51,11 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
             }
         )
     )
+    masks = root / "exports" / "masks"  # a `masks` export of the dataset's first image
+    masks.mkdir(parents=True)
+    write_label(masks / "img00.png", np.zeros((40, 56), np.uint8))
     return {
+        "masks": masks,
         "dataset": dataset,
         "data_root": root / "data",
         "images": dataset / "images",
@@ -83,6 +89,17 @@ def _commands(i: dict[str, Path], out: Path | str) -> dict[str, list]:
         "experiment": ["experiment", i["config"], "--data-root", i["data_root"], "--out", out],
         "show": ["show", i["dataset"], "--out", out, "--overwrite"],
         "stats": ["stats", i["dataset"], "--out", out],
+        "ingest": [
+            "ingest",
+            "masks",
+            i["masks"],
+            out,
+            "--images",
+            i["images"],
+            "--ontology",
+            "offroad6",
+            "--overwrite",
+        ],  # fmt: skip
     }
 
 
@@ -107,6 +124,8 @@ COLLISIONS = [
     ("experiment", "dataset", "inside"),
     ("show", "dataset", "is"),
     ("stats", "dataset", "inside"),
+    ("ingest", "images", "is"),
+    ("ingest", "masks", "contains"),
 ]
 
 
