@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
@@ -49,6 +50,9 @@ def evaluate(
     scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
     batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
     samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
+    limit: int | None = typer.Option(
+        None, "--limit", metavar="N", help="Score only the first N samples of the split."
+    ),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
@@ -75,6 +79,7 @@ def evaluate(
         split=split,
         inference=_inference_options(mode, window, stride, scale, batch, device),
         samples=samples,
+        limit=limit,
         overwrite=overwrite,
     )
     with progress_bar("eval") as advance:
@@ -82,7 +87,7 @@ def evaluate(
     miou = result.metrics["miou"]
     typer.echo(
         f"mIoU {'–' if miou is None else f'{miou:.2f}'} % at threshold {threshold:g} "
-        f"({result.metrics['pixels']} labelled pixels, "
+        f"({len(result.per_image)} samples, {result.metrics['pixels']} labelled pixels, "
         f"{100 * result.metrics['unassigned_fraction']:.1f}% unassigned)"
     )
     echo_written(out)
@@ -136,6 +141,7 @@ def experiment(
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
 
     spec = load_experiment(config, data_root, check_data=not dry_run)
+    refuse_output_inside_inputs(out, [spec.path, *spec.datasets.values()])
     if dry_run:
         for run in spec.runs():
             typer.echo(run.name)
@@ -147,10 +153,21 @@ def experiment(
 
 
 def _stderr_step():
-    from rich.console import Console
+    """One plain line per step of the grid, with the time since the start: readable in a
+    log file (nohup, SLURM) as on a terminal."""
+    import time
 
-    console = Console(stderr=True)
-    return lambda text: console.print(f"[bold]experiment:[/] {text}")
+    from rich.console import Console
+    from rich.markup import escape
+
+    from fewshot_seg.cli.progress import clock_text
+
+    console = Console(stderr=True, highlight=False)
+    start = time.monotonic()
+    return lambda text: console.print(
+        f"[bold]experiment[/] {escape(f'[{clock_text(time.monotonic() - start)}]')}: "
+        + escape(text)
+    )
 
 
 def export(

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,18 @@ from fewshot_seg.ontology import IGNORE_INDEX, Ontology, load_ontology, ontology
 MANIFEST_COLUMNS = ["id", "image", "label", "biome", "source", "split", "source_label"]
 SPLITS = ("train", "val", "test", "")
 _ID_PATTERN = re.compile(r"^[A-Za-z0-9._-]+$")
+
+
+def plain_id(name: str) -> str:
+    """A sample id usable as a file name everywhere, from a source file's name.
+
+    Accents are dropped (``Sète`` -> ``Sete``) and any other character outside
+    ``A-Z a-z 0-9 . _ -`` (spaces, slashes, ...) becomes ``_``. The original name stays in
+    the manifest (``source_label``); two names that meet are an error of the caller.
+    """
+    ascii_name = unicodedata.normalize("NFKD", name).encode("ascii", "ignore").decode("ascii")
+    plain = re.sub(r"[^A-Za-z0-9._-]", "_", ascii_name).strip(".")
+    return plain or "sample"
 
 
 @dataclass
@@ -130,14 +143,20 @@ class Dataset:
 
 
 def check_label_fits_image(
-    label: np.ndarray, image: np.ndarray, where: str | os.PathLike[str]
+    label: np.ndarray | tuple[int, int],
+    image: np.ndarray | tuple[int, int],
+    where: str | os.PathLike[str],
 ) -> None:
-    """Raise unless the (H, W) label and the (H, W, 3) image have the same size."""
-    if label.shape != image.shape[:2]:
+    """Raise unless the (H, W) label and the (H, W, 3) image have the same size.
+
+    Either may be given as its (height, width) instead of its pixels.
+    """
+    label_hw = label.shape[:2] if isinstance(label, np.ndarray) else tuple(label)
+    image_hw = image.shape[:2] if isinstance(image, np.ndarray) else tuple(image)
+    if label_hw != image_hw:
         raise FewshotError(
             where,
-            f"label is {label.shape[1]}x{label.shape[0]}, its image "
-            f"{image.shape[1]}x{image.shape[0]}",
+            f"label is {label_hw[1]}x{label_hw[0]}, its image {image_hw[1]}x{image_hw[0]}",
         )
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory, check_destination
+from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.evaluate.metric import threshold_predictions
@@ -108,6 +108,7 @@ def predict(
 
     options = options or PredictOptions()
     _check(options)
+    refuse_output_inside_inputs(out, [checkpoint, *inputs])
     images = collect_images(inputs)
     check_destination(out, options.overwrite)
     model = load_model(checkpoint)
@@ -145,7 +146,7 @@ def predict_images(
         FewshotError: unreadable images, an existing ``out`` without ``overwrite``.
     """
     from fewshot_seg.data.images import read_rgb, write_label, write_rgb
-    from fewshot_seg.evaluate.report import prediction_picture
+    from fewshot_seg.evaluate.report import overlay_with_legend, prediction_picture
 
     options = options or PredictOptions()
     _check(options)
@@ -173,7 +174,7 @@ def predict_images(
             if probs is not None:
                 np.save(target.with_name(target.name + ".npy"), probs)
             if rgb is not None:
-                picture = prediction_picture(rgb, pred, ontology)
+                picture = overlay_with_legend(prediction_picture(rgb, pred, ontology), ontology)
                 write_rgb(target.with_name(target.name + "_overlay.png"), picture)
 
         def jobs():

@@ -13,7 +13,6 @@ malformed export, an element no reader understands unless skipped) ends the inge
 from __future__ import annotations
 
 import os
-import re
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -22,7 +21,8 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter
+from fewshot_seg.atomic import refuse_output_inside_inputs
+from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter, plain_id
 from fewshot_seg.data.images import image_size, write_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import load_ontology
@@ -127,8 +127,9 @@ def subset_split(subset: str, every: str | None, by_subset: dict[str, str]) -> s
 
 def flat_id(rel: str) -> str:
     """A manifest id from a relative path without extension: sub-folders joined by ``__``,
-    other characters than letters, digits and ``._-`` replaced by ``_``."""
-    return re.sub(r"[^A-Za-z0-9._-]", "_", rel.replace("/", "__"))
+    then :func:`~fewshot_seg.data.dataset.plain_id` (accents dropped, other characters than
+    letters, digits and ``._-`` replaced by ``_``)."""
+    return plain_id(rel.replace("/", "__"))
 
 
 class ImageIndex:
@@ -218,6 +219,7 @@ def ingest_export(
         raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")
     if not Path(export).exists():
         raise FewshotError(export, "no such file or folder")
+    refuse_output_inside_inputs(dst, [export, images, options.label_map, options.colours])
     every, by_subset = parse_splits(options.splits)
     onto = load_ontology(ontology)
     classes = load_class_map(onto, options.label_map)
