@@ -54,13 +54,17 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
     masks = root / "exports" / "masks"  # a `masks` export of the dataset's first image
     masks.mkdir(parents=True)
     write_label(masks / "img00.png", np.zeros((40, 56), np.uint8))
+    log = write_synthetic_log(root / "log", scans=2)
+    map_dir = root / "map"
+    assert run_cli("map", log, "--out", map_dir).code == 0
     return {
+        "map": map_dir,
         "masks": masks,
         "dataset": dataset,
         "data_root": root / "data",
         "images": dataset / "images",
         "checkpoint": make_checkpoint(root / "run" / "checkpoints" / "best.safetensors"),
-        "log": write_synthetic_log(root / "log", scans=2),
+        "log": log,
         "release": write_toy_yamaha(root / "yamaha_v0", train=2, valid=1, size=(32, 24)),
         "config": config,
     }
@@ -87,6 +91,8 @@ def _commands(i: dict[str, Path], out: Path | str) -> dict[str, list]:
             "--overwrite",
         ],  # fmt: skip
         "experiment": ["experiment", i["config"], "--data-root", i["data_root"], "--out", out],
+        "map-eval": ["map-eval", i["map"], i["log"], "--out", out, "--overwrite"],
+        "convert-log": ["convert-log", "bag", i["log"], out, "--topics", i["config"]],
         "show": ["show", i["dataset"], "--out", out, "--overwrite"],
         "stats": ["stats", i["dataset"], "--out", out],
         "ingest": [
@@ -122,6 +128,10 @@ COLLISIONS = [
     ("select", "checkpoint", "contains"),
     ("experiment", "data_root", "is"),
     ("experiment", "dataset", "inside"),
+    ("map-eval", "log", "inside"),
+    ("map-eval", "map", "is"),
+    ("map-eval", "map", "contains"),
+    ("convert-log", "log", "inside"),
     ("show", "dataset", "is"),
     ("stats", "dataset", "inside"),
     ("ingest", "images", "is"),
@@ -158,6 +168,27 @@ def test_an_output_reaching_an_input_through_a_symlink_is_refused(inputs, tmp_pa
     parent.symlink_to(inputs[target].parent, target_is_directory=True)
     result = run_cli(*_commands(inputs, parent / inputs[target].name / "sub")[command])
     assert_one_line_error(result, "the output lies inside the input")
+
+
+def test_map_eval_writes_inside_its_map_only_a_new_or_earlier_evaluation(popup_log, tmp_path):
+    """``--out MAP/eval`` is the documented place for a map's scores; any other existing
+    folder inside the map is refused, so ``--overwrite`` cannot delete a part of the map."""
+    map_dir = tmp_path / "map"
+    assert run_cli("map", popup_log, "--out", map_dir).code == 0
+    (map_dir / "keep").mkdir()
+    (map_dir / "keep" / "notes.txt").write_text("mine")
+    before = tree_digest(map_dir)
+    result = run_cli("map-eval", map_dir, popup_log, "--out", map_dir / "keep", "--overwrite")
+    assert_one_line_error(result, "is not an earlier evaluation")
+    assert tree_digest(map_dir) == before
+    for _ in range(2):  # a new evaluation, then its replacement
+        result = run_cli(
+            "map-eval", map_dir, popup_log, "--out", map_dir / "eval", "--overwrite",
+            "--no-compare",
+        )  # fmt: skip
+        assert result.code == 0, result.stderr
+    assert (map_dir / "eval" / "map_metrics.json").is_file()
+    assert (map_dir / "keep" / "notes.txt").read_text() == "mine"
 
 
 def test_refuse_output_inside_inputs_names_each_relation(tmp_path):

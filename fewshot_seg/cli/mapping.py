@@ -117,13 +117,18 @@ def map_eval(
     """Score a voxel map against a log's ground truth (synthetic voxels or LiDAR labels)."""
     from fewshot_seg.atomic import check_destination
     from fewshot_seg.mapping.fusion import FUSION_METHODS
-    from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
+    from fewshot_seg.mapping.map_eval import (
+        evaluate_map,
+        refuse_eval_output_over_inputs,
+        write_map_eval,
+    )
     from fewshot_seg.mapping.map_eval_lidar import LidarScore, lidar_markdown
 
     methods = [m.strip() for item in compare for m in item.split(",") if m.strip()]
     for method in methods:
         if method not in FUSION_METHODS:
             raise FewshotError("--compare", f"unknown fusion {method!r}")
+    refuse_eval_output_over_inputs(out, map_dir, log)
     check_destination(out, overwrite)
     chosen = () if no_compare else (tuple(dict.fromkeys(methods)) if methods else None)
     scores = evaluate_map(map_dir, log, chosen, truth=truth)

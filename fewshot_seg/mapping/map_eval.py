@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.atomic import atomic_directory
+from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.configs import read_yaml_mapping
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.hashing import pack_keys
@@ -361,6 +361,31 @@ def scores_markdown(scores: list[MapScore]) -> str:
         ]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
+
+
+def refuse_eval_output_over_inputs(
+    out: str | os.PathLike[str], map_path: str | os.PathLike[str], log_path: str | os.PathLike[str]
+) -> None:
+    """Refuse an ``--out`` that would touch the map or the log it scores.
+
+    The log is an input like any other (nothing may be written inside it). The map folder is
+    one too, but its ``eval/`` sub-folder is where users keep its scores (``--out MAP/eval``):
+    a folder inside the map is accepted while it does not exist yet or holds an earlier
+    ``map_metrics.json``, so ``--overwrite`` can only ever replace an earlier evaluation.
+
+    Raises:
+        FewshotError: naming ``out`` and the input it would touch.
+    """
+    refuse_output_inside_inputs(out, [log_path])
+    target, source = Path(out).resolve(), Path(map_path).resolve()
+    if not target.is_relative_to(source) or target == source:
+        refuse_output_inside_inputs(out, [map_path])
+        return
+    if target.exists() and not (target / "map_metrics.json").is_file():
+        raise FewshotError(
+            out, f"lies inside the input map {map_path} and is not an earlier evaluation "
+            "(no map_metrics.json): choose another output",
+        )  # fmt: skip
 
 
 def write_map_eval(

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.configs import read_yaml_mapping
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import (
@@ -257,10 +258,11 @@ def convert_bags(
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
 
-    cfg = read_topics(topics)
     for bag in bags:
         if not Path(bag).exists():
             raise FewshotError(bag, "no such bag")
+    refuse_output_inside_inputs(dst, [*bags, topics])
+    cfg = read_topics(topics)
     try:
         reader = AnyReader([Path(b) for b in bags])
         reader.open()

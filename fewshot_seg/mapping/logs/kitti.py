@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import CameraModel, check_rigid, quaternion_from_transform
@@ -190,6 +191,7 @@ def convert_kitti(
     if not seq.is_dir():
         raise FewshotError(seq, "no such sequence folder")
     cfg_path = resolve_config("mapping", config)
+    refuse_output_inside_inputs(dst, [seq, cfg_path])
     cfg = read_yaml_mapping(cfg_path)
     cam_cfg = cfg.get("camera") or {}
     if not isinstance(cam_cfg, dict):

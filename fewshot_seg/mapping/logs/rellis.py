@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import (
@@ -211,6 +212,7 @@ def convert_rellis(
     if not seq.is_dir():
         raise FewshotError(seq, "no such sequence folder")
     cfg_path = resolve_config("mapping", config)
+    refuse_output_inside_inputs(dst, [seq, cfg_path])
     cfg = read_yaml_mapping(cfg_path)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
