@@ -6,6 +6,7 @@ Multi-GPU / multi-node: ``torchrun --nproc_per_node N -m fewshot_seg train ...``
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -13,30 +14,70 @@ from typing import Any
 import typer
 
 from fewshot_seg.cli.common import echo_written
+from fewshot_seg.errors import FewshotError
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}:{rest // 60:02d}:{rest % 60:02d}"
+
+
+def _miou(value: float | None) -> str:
+    return "-" if value is None or value != value else f"{value:.2f}"
+
+
+def epoch_line(event: dict[str, Any]) -> str:
+    """The plain line printed per epoch off a terminal (nohup, CI, SLURM logs)."""
+    return (
+        f"epoch {event['epoch']}/{event['epochs']}  loss {event['train_loss']:.4f}  "
+        f"lr {event['lr']:.2e}  val mIoU {_miou(event['val_miou'])}  "
+        f"{event['images_per_s']:.1f} img/s  ETA {_duration(event['eta_s'])}"
+    )
 
 
 @contextlib.contextmanager
-def _training_bar() -> Iterator[Callable[[dict[str, Any]], None] | None]:
-    """A rich bar over the whole run: epoch, loss, lr, images/s, ETA (only on a terminal;
-    elsewhere None, so the loop does not even read the loss per step)."""
+def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
+    """On a terminal, a rich bar over the whole run (epoch, loss, lr, images/s, last val
+    mIoU, ETA); elsewhere one plain line per epoch on stderr. Notices and warnings are
+    printed either way. Off a terminal step events are ignored, so the loop's loss tensor
+    is never read per step (reading it would sync a GPU)."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     console = Console(stderr=True)
+
+    def message(event: dict[str, Any]) -> bool:
+        if event.get("kind") in ("notice", "warning"):
+            prefix = "warning: " if event["kind"] == "warning" else ""
+            console.print(f"{prefix}{event['text']}", markup=False, highlight=False)
+            return True
+        return False
+
     if not console.is_terminal:
-        yield None
+
+        def plain(event: dict[str, Any]) -> None:
+            if not message(event) and event.get("kind") == "epoch":
+                print(epoch_line(event), file=sys.stderr, flush=True)
+
+        yield plain
         return
     columns = (
         TextColumn("[bold]epoch {task.fields[epoch]}"),
         BarColumn(),
         TextColumn("loss {task.fields[loss]:.4f}  lr {task.fields[lr]:.2e}"),
+        TextColumn("val mIoU {task.fields[miou]}"),
         TextColumn("{task.fields[ips]:.1f} img/s"),
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console) as bar:
-        task = bar.add_task("train", total=None, epoch="-", loss=0.0, lr=0.0, ips=0.0)
+        task = bar.add_task("train", total=None, epoch="-", loss=0.0, lr=0.0, ips=0.0, miou="-")
 
         def update(event: dict[str, Any]) -> None:
+            if message(event):
+                return
+            if event.get("kind") == "epoch":
+                bar.update(task, miou=_miou(event["val_miou"]))
             if event.get("kind") != "step":
                 return
             done = (event["epoch"] - 1) * event["steps"] + event["step"]
@@ -45,7 +86,7 @@ def _training_bar() -> Iterator[Callable[[dict[str, Any]], None] | None]:
                 completed=done,
                 total=event["steps"] * event["epochs"],
                 epoch=f"{event['epoch']}/{event['epochs']}",
-                loss=event["loss"],
+                loss=float(event["loss"]),
                 lr=event["lr"],
                 ips=event["images_per_s"],
             )
@@ -67,7 +108,13 @@ def train(
         None, "--epochs", min=1, metavar="N", help="Override the epochs."
     ),
     resume: bool = typer.Option(
-        False, "--resume", help="Continue the run in --out from its last epoch."
+        False,
+        "--resume",
+        help="Continue the run in --out from its last state; a run with no state yet (or "
+        "no folder) starts from the beginning, so a requeued job can repeat its command.",
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing run folder (not one being trained)."
     ),
     overrides: list[str] = typer.Option(
         [],
@@ -90,12 +137,17 @@ def train(
     Few-shot compositions, exact resume, multi-GPU through torchrun.
     """
     from fewshot_seg.train import compose, load_train_config, train_run
+    from fewshot_seg.train.preemption import Preempted
+    from fewshot_seg.train.run_folder import RunFolder
 
-    if resume:
-        # The run folder's own config and composition make the continuation exact.
-        with _training_bar() as progress:
-            result = train_run(out, resume=True, epochs=epochs, progress=progress)
-    else:
+    resolved = composition = None
+    # With --resume the run folder's own config and composition make the continuation exact;
+    # the command's CONFIG and data start the run when there is no folder yet.
+    if resume and not RunFolder(out).config.is_file() and not data and in_biome is None:
+        raise FewshotError(
+            out, "nothing to resume: no run here (give the run's CONFIG and --data to start it)"
+        )
+    if not (resume and RunFolder(out).config.is_file()):
         resolved = load_train_config(config, overrides)
         composition = compose(
             [str(d) for d in data],
@@ -104,10 +156,20 @@ def train(
             seed=resolved.seed,
             val_fraction=resolved.in_biome_val_fraction,
         )
-        with _training_bar() as progress:
+    try:
+        with _training_progress() as progress:
             result = train_run(
-                out, config=resolved, composition=composition, epochs=epochs, progress=progress
+                out,
+                config=resolved,
+                composition=composition,
+                resume=resume,
+                epochs=epochs,
+                progress=progress,
+                overwrite=overwrite,
             )
+    except Preempted as stopped:
+        print(f"stopped: {stopped}", file=sys.stderr)
+        raise typer.Exit(stopped.exit_code) from None
     import torch.distributed as dist
 
     if not dist.is_initialized() or dist.get_rank() == 0:

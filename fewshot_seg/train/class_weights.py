@@ -16,24 +16,45 @@ from typing import Any
 
 import numpy as np
 
-from fewshot_seg.data.images import read_label
+from fewshot_seg.data.dataset import check_label_fits_image, check_label_values
+from fewshot_seg.data.images import image_size, read_label
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import Ontology
 
 
 def label_statistics(
-    label_paths: Sequence[Path], num_classes: int
+    label_paths: Sequence[Path],
+    num_classes: int,
+    image_paths: Sequence[Path] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Labelled-pixel counts of the training labels.
+    """Labelled-pixel counts of the training labels, each label checked as it is read.
+
+    Args:
+        label_paths: the label PNGs.
+        num_classes: values must be < num_classes or 255.
+        image_paths: the images of the labels, in the same order: each label must have its
+            image's size (read from the image header, the pixels are not decoded).
 
     Returns:
         counts: (C,) int64 pixels of each class over all labels.
         presence: (C,) int64 labelled pixels of the images in which each class occurs.
+
+    Raises:
+        FewshotError: an unreadable or non 8-bit label, a value that is no class, a label
+            whose size is not its image's.
     """
     counts = np.zeros(num_classes, dtype=np.int64)
     presence = np.zeros(num_classes, dtype=np.int64)
-    for path in label_paths:
-        per_image = np.bincount(read_label(path).ravel(), minlength=256)[:num_classes]
+    for position, path in enumerate(label_paths):
+        label = read_label(path)
+        if label.dtype != np.uint8:
+            raise FewshotError(path, "label PNG must be 8-bit")
+        check_label_values(label, num_classes, path)
+        if image_paths is not None:
+            width, height = image_size(image_paths[position])
+            # A zero-copy stand-in of the image's shape: the header is all that is read.
+            check_label_fits_image(label, np.broadcast_to(np.uint8(0), (height, width, 3)), path)
+        per_image = np.bincount(label.ravel(), minlength=256)[:num_classes]
         counts += per_image
         presence += (per_image > 0) * per_image.sum()
     return counts, presence

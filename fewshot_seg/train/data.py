@@ -179,6 +179,8 @@ class EpochSampler(torch.utils.data.Sampler):
     The order of an epoch depends only on (seed, epoch); with several processes the
     permutation is padded by repeating its start to a multiple of ``world_size`` and
     process ``rank`` takes every ``world_size``-th index, so all shards have one length.
+    ``set_epoch(epoch, start)`` skips the first ``start`` keys of the shard (a run resumed
+    mid-epoch); ``len`` stays the shard's full length.
     """
 
     def __init__(
@@ -190,9 +192,11 @@ class EpochSampler(torch.utils.data.Sampler):
         self.world_size = world_size
         self.shuffle = shuffle
         self.epoch = 0
+        self.start = 0
 
-    def set_epoch(self, epoch: int) -> None:
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
         self.epoch = epoch
+        self.start = start
 
     def __len__(self) -> int:
         return math.ceil(self.size / self.world_size)
@@ -207,7 +211,7 @@ class EpochSampler(torch.utils.data.Sampler):
         order += order[: total - len(order)] if total > len(order) else []
         while len(order) < total:  # fewer samples than processes
             order += order[: total - len(order)]
-        for index in order[self.rank : total : self.world_size]:
+        for index in order[self.rank : total : self.world_size][self.start :]:
             yield (self.epoch, index)
 
 

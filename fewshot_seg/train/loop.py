@@ -17,24 +17,27 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import random
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import torch
 import torch.distributed as dist
+import yaml
 
-from fewshot_seg.atomic import atomic_write_text
 from fewshot_seg.devices import select_device
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.metric import ConfusionMatrix
 from fewshot_seg.model.io import read_checkpoint_document, save_checkpoint
 from fewshot_seg.model.segmenter import Segmenter
 from fewshot_seg.model.weights import load_pretrained_encoder
-from fewshot_seg.ontology import Ontology, ontology_from_dict
+from fewshot_seg.ontology import IGNORE_INDEX, Ontology, ontology_from_dict
 from fewshot_seg.train.class_weights import (
     class_weights_json,
     label_statistics,
@@ -51,7 +54,8 @@ from fewshot_seg.train.data import (
     worker_init,
 )
 from fewshot_seg.train.loss import weighted_cross_entropy
-from fewshot_seg.train.run_folder import RunFolder
+from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
+from fewshot_seg.train.run_folder import RunFolder, refuse_output_inside_inputs
 
 ProgressCallback = Callable[[dict[str, Any]], None]
 
@@ -160,7 +164,14 @@ def _autocast(device: torch.device, dtype: torch.dtype | None):
 
 
 def _rng_state(device: torch.device) -> dict[str, Any]:
-    state: dict[str, Any] = {"torch": torch.get_rng_state()}
+    """This process's RNG states: torch (dropout, drop-path), CUDA, Python and numpy (in
+    tensors and plain values, which ``torch.load(weights_only=True)`` reads back)."""
+    kind, keys, position, has_gauss, gauss = np.random.get_state()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "python": random.getstate(),
+        "numpy": [kind, torch.from_numpy(keys.astype(np.int64)), position, has_gauss, gauss],
+    }
     if device.type == "cuda":
         state["cuda"] = torch.cuda.get_rng_state(device)
     return state
@@ -168,6 +179,12 @@ def _rng_state(device: torch.device) -> dict[str, Any]:
 
 def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
     torch.set_rng_state(state["torch"])
+    if "python" in state:
+        version, internal, gauss = state["python"]
+        random.setstate((version, tuple(internal), gauss))
+    if "numpy" in state:
+        kind, keys, position, has_gauss, gauss = state["numpy"]
+        np.random.set_state((kind, keys.numpy().astype(np.uint32), position, has_gauss, gauss))
     if device.type == "cuda" and "cuda" in state:
         torch.cuda.set_rng_state(state["cuda"], device)
 
@@ -185,6 +202,32 @@ def _ontology_of_run(run: RunFolder) -> Ontology:
     return ontology_from_dict(document["ontology"], run.last)
 
 
+def _check_scale(config: TrainConfig, images: list[Path]) -> str | None:
+    """A warning when ``augment.scale`` shrinks the training images more than 4x (a tiny
+    config on real images trains on thumbnails), from up to 16 image headers."""
+    from fewshot_seg.data.images import image_size
+
+    if config.augment.scale is None or not images:
+        return None
+    picked = images[:: max(1, len(images) // 16)][:16]
+    sizes = np.array([image_size(p) for p in picked], dtype=np.float64)  # (N, 2) w, h
+    width, height = np.median(sizes, axis=0)
+    long_edge, short_edge = max(config.augment.scale), min(config.augment.scale)
+    factor = min(long_edge / max(width, height), short_edge / min(width, height))
+    if factor >= 0.25:
+        return None
+    to = f"{round(width * factor)}x{round(height * factor)}"
+    return (
+        f"augment.scale {list(config.augment.scale)} shrinks the {width:.0f}x{height:.0f} "
+        f"training images {1 / factor:.0f}x (to about {to}); for real images on a CPU use "
+        "the 'cpu' config, or --set augment.scale=[W, H] near the image size"
+    )
+
+
+def _inputs_of(composition: Composition) -> list[str]:
+    return sorted({item.dataset for item in composition.items})
+
+
 def train_run(
     out: str | os.PathLike[str],
     config: TrainConfig | None = None,
@@ -193,47 +236,99 @@ def train_run(
     epochs: int | None = None,
     stop_after_epoch: int | None = None,
     progress: ProgressCallback | None = None,
+    overwrite: bool = False,
 ) -> TrainResult:
     """Train (or resume) a run into the folder ``out``.
 
     Args:
         out: the run folder (see :mod:`fewshot_seg.train.run_folder`).
-        config, composition: what to train on; with ``resume`` both come from the run folder.
-        resume: continue from ``checkpoints/state.pt``.
+        config, composition: what to train on. With ``resume`` and a run folder they come
+            from the folder (and may be None); without a folder ``resume`` starts the run
+            from them, so that a requeued job can always pass the same arguments.
+        resume: continue from ``checkpoints/state.pt``; a run folder without a state yet
+            (killed in its first epoch) starts again from the beginning.
         epochs: override the config's number of epochs (the schedule follows it).
         stop_after_epoch: return after this many epochs without changing the schedule, as a
             run stopped there would (the run can be resumed).
-        progress: called on rank 0 after every optimizer step and epoch with a dict
-            (``epoch``, ``epochs``, ``step``, ``steps``, ``loss``, ``lr``, ``images_per_s``).
+        progress: called on rank 0 with event dicts: ``kind`` "step" (``epoch``, ``epochs``,
+            ``step``, ``steps``, ``loss`` (a 0-d tensor: reading it syncs a GPU), ``lr``,
+            ``images_per_s``), "epoch" (``epoch``, ``epochs``, ``train_loss``, ``val_miou``,
+            ``lr``, ``images_per_s``, ``eta_s``), "notice" and "warning" (``text``).
+        overwrite: replace an existing run folder (refused while another process trains it).
 
     Raises:
-        FewshotError: existing run folder without ``resume``, nothing to resume, bad data.
+        FewshotError: existing run folder without ``resume`` / ``overwrite``, nothing to
+            resume, bad data, an output inside an input.
+        Preempted: SIGTERM / SIGINT / SIGUSR1 / SIGUSR2 stopped the run; its mid-epoch state
+            is written.
     """
     run = RunFolder(out)
-    if resume:
-        if not run.state.is_file():
-            raise FewshotError(run.state, "nothing to resume: no training state in this run")
+    emit = _emitter(progress)
+    existing = resume and run.config.is_file()
+    if resume and overwrite:
+        raise FewshotError("--overwrite", "cannot be combined with --resume")
+    if existing:
         # The weights come from the state: a pretrained file need not exist any more.
-        config = load_train_config(run.config, check_files=False)
-        ontology = _ontology_of_run(run)
-        composition = run.read_composition(ontology)
+        restore = run.state.is_file()
+        config = load_train_config(run.config, check_files=not restore)
+        composition = run.read_composition(_ontology_of_run(run) if restore else _run_ontology(run))
     elif config is None or composition is None:
+        if resume:
+            raise FewshotError(run.state, "nothing to resume: no training state in this run")
         raise ValueError("a new run needs a config and a composition")
+    else:
+        restore = False
+    refuse_output_inside_inputs(run.root, _inputs_of(composition))
+    if not existing:
+        run.check_new(overwrite)
     if epochs is not None:
         config.epochs = int(epochs)
-    if not resume and run.root.exists() and (not run.root.is_dir() or any(run.root.iterdir())):
-        raise FewshotError(run.root, "already exists (use --resume to continue that run)")
     env, device = init_distributed(config.device)
     # Everything that can fail on bad input (data, weights) happens before the first write.
-    trainer = Trainer(config, composition, run, env, device, resume, progress)
-    if not resume:
+    trainer = Trainer(config, composition, run, env, device, restore, progress)
+    if env.main:
+        warning = _check_scale(config, trainer.train_set.images)
+        if warning:
+            emit(kind="warning", text=warning)
+        if resume and not restore:
+            where = "no run folder yet" if not existing else "no training state yet"
+            emit(kind="notice", text=f"{run.root}: {where}: starting from the beginning")
+    with contextlib.ExitStack() as stack:
         env.barrier()
         if env.main:
-            run.create()
-            run.write_config(config.to_dict())
-            atomic_write_text(run.composition, composition.to_csv())
+            if existing:
+                stack.enter_context(run.locked())
+            else:
+                files = {
+                    run.config.name: yaml.safe_dump(config.to_dict(), sort_keys=False),
+                    run.composition.name: composition.to_csv(),
+                    run.class_weights.name: trainer.class_weights_json(),
+                }
+                stack.enter_context(run.create(files, overwrite=overwrite))
+            kill_point_for_tests("created")
         env.barrier()
-    return trainer.fit(stop_after_epoch)
+        stop = stack.enter_context(StopRequests())
+        return trainer.fit(stop_after_epoch, stop)
+
+
+def _emitter(progress: ProgressCallback | None) -> Callable[..., None]:
+    def emit(**event: Any) -> None:
+        if progress is not None:
+            progress(event)
+        elif event.get("kind") == "warning":
+            warnings.warn(event["text"], stacklevel=3)
+
+    return emit
+
+
+def _run_ontology(run: RunFolder) -> Ontology:
+    """The ontology of a run that has no checkpoint yet: that of its first dataset."""
+    from fewshot_seg.data.dataset import read_dataset
+
+    frame = pd.read_csv(run.composition, dtype=str, keep_default_na=False)
+    if frame.empty or "dataset" not in frame.columns:
+        raise FewshotError(run.composition, "no samples")
+    return read_dataset(frame["dataset"].iloc[0]).ontology
 
 
 class Trainer:
@@ -279,7 +374,10 @@ class Trainer:
             n_cls,
             scale=config.validation.scale,
         )
-        counts, presence = label_statistics(self.train_set.labels, n_cls)
+        # Every label is read and checked here, before the run folder exists: a bad label
+        # fails the start, not epoch 3 (and leaves nothing behind).
+        counts, presence = label_statistics(self.train_set.labels, n_cls, self.train_set.images)
+        label_statistics(self.val_set.labels, n_cls, self.val_set.images)
         self.class_counts = counts
         weights = resolve_class_weights(config.loss.class_weights, self.ontology, counts, presence)
         self.class_weights = weights
@@ -310,6 +408,12 @@ class Trainer:
         self._prefetched: tuple[int, Any] | None = None
         self.workers = resolve_workers(config.workers, device)
         self.start_epoch, self.iteration = 0, 0
+        # Where a mid-epoch state left the epoch ``start_epoch``: optimizer steps and
+        # micro-batches done, the loss summed so far.
+        self.resume_step, self.resume_micro = 0, 0
+        self.resume_loss = torch.zeros((), dtype=torch.float64)
+        self.stop: StopRequests | None = None
+        self.last_images_per_s = 0.0
         self.best_miou: float | None = None
         self.rows: list[dict[str, Any]] = []
         if resume:
@@ -335,27 +439,64 @@ class Trainer:
             self.scaler.load_state_dict(state["scaler"])
         self.start_epoch = int(state["epoch"])
         self.iteration = int(state["iteration"])
+        self.resume_step = int(state.get("step_in_epoch", 0))
+        self.resume_micro = int(state.get("micro_in_epoch", 0))
+        sums = state.get("loss_sum") or [0.0] * len(state["rng"])
+        if len(sums) == self.env.world_size:
+            self.resume_loss = torch.tensor(float(sums[self.env.rank]), dtype=torch.float64)
         best = state.get("best_miou")
         self.best_miou = None if best is None else float(best)
         rng = state["rng"]
         if len(rng) == self.env.world_size:
             _set_rng_state(rng[self.env.rank], self.device)
         else:  # a different number of processes cannot repeat the old streams anyway
+            if self.resume_step:
+                raise FewshotError(
+                    self.run.state,
+                    f"stopped mid-epoch by {len(rng)} processes: resume it with as many",
+                )
             torch.manual_seed(self.config.seed * 1_000 + self.env.rank + self.start_epoch)
         self.rows = self.run.read_metrics(self.start_epoch)
 
+    def class_weights_json(self) -> str:
+        """``class_weights.json`` of this run."""
+        return class_weights_json(
+            self.class_weights, self.ontology, self.class_counts, self.config.loss.class_weights
+        )
+
     def _save(self, epoch: int, improved: bool) -> None:
+        """The end of an epoch: metrics row, checkpoints, then the state (the commit)."""
         rng = _gather(_rng_state(self.device), self.env)
         if not self.env.main:
             return
         self.run.write_metrics(self.rows, self.columns)
+        kill_point_for_tests("metrics")
         if improved:
             save_checkpoint(self.model, self.run.best, self.ontology)
         save_checkpoint(self.model, self.run.last, self.ontology)
+        kill_point_for_tests("checkpoint")
+        self._write_state(epoch, rng)
+        kill_point_for_tests("state")
+
+    def _write_state(
+        self,
+        epoch: int,
+        rng: list[Any],
+        step: int = 0,
+        micro: int = 0,
+        loss_sum: list[float] | None = None,
+    ) -> None:
+        """``state.pt``: after ``epoch`` complete epochs and ``step`` optimizer steps
+        (``micro`` micro-batches, the sampler position ``micro x micro_batch``) of the next;
+        ``rng`` and ``loss_sum`` (the epoch's loss so far) hold one entry per process."""
         self.run.save_state(
             {
                 "epoch": epoch,
                 "iteration": self.iteration,
+                "step_in_epoch": step,
+                "micro_in_epoch": micro,
+                "sampler_position": micro * self.micro_batch,
+                "loss_sum": loss_sum or [],
                 "best_miou": self.best_miou,
                 "model": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
                 "optimizer": self.optimizer.state_dict(),
@@ -364,6 +505,30 @@ class Trainer:
                 "world_size": self.env.world_size,
             }
         )
+
+    def _stop_requested(self) -> bool:
+        """Whether a signal asked the run to stop (on any process: all stop together)."""
+        asked = self.stop is not None and self.stop.signum is not None
+        if not self.env.enabled:
+            return asked
+        flag = torch.tensor([self.stop.signum if asked else 0], device=self.device)
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        if flag.item() and self.stop is not None and self.stop.signum is None:
+            self.stop.signum = int(flag.item())  # another rank's signal
+        return bool(flag.item())
+
+    def _preempt(self, epoch: int, step: int, micro: int, loss_sum: torch.Tensor) -> None:
+        """Write the mid-epoch state and stop (every process, at the same iteration)."""
+        assert self.stop is not None and self.stop.signum is not None
+        rng = _gather(_rng_state(self.device), self.env)
+        sums = _gather(float(loss_sum), self.env)
+        if self.env.main:
+            self._write_state(epoch, rng, step, micro, sums)
+        self.env.barrier()
+        if self.env.main:
+            self._emit(kind="notice", text=f"stopped at iteration {self.iteration}; state saved")
+            self.stop.chain()
+        raise Preempted(self.stop.signum, str(self.run.root))
 
     # -------------------------------------------------------------- loop
 
@@ -393,23 +558,35 @@ class Trainer:
             self.progress(event)
 
     def train_epoch(self, loader, epoch: int) -> float:
-        """One epoch; returns the mean training loss over all processes."""
+        """One epoch (or the rest of one a mid-epoch state stopped); returns the mean
+        training loss over all processes.
+
+        Raises:
+            Preempted: a stop signal arrived; the state after the current step is written.
+        """
+        # A mid-epoch state of this epoch: continue after its last optimizer step.
+        micro, step_in_epoch = 0, 0
+        loss_sum = torch.zeros((), dtype=torch.float64, device=self.device)
+        if epoch == self.start_epoch and self.resume_micro:
+            micro, step_in_epoch = self.resume_micro, self.resume_step
+            loss_sum += self.resume_loss.to(self.device)
+            self.resume_micro, self.resume_step = 0, 0
+            self._prefetched = None
         if self._prefetched is not None and self._prefetched[0] == epoch:
             batches = self._prefetched[1]
         else:
-            self.sampler.set_epoch(epoch)
+            # The epoch's order is a pure function of (seed, epoch, dataset); the position
+            # skips what the stopped run had trained on, without loading it.
+            self.sampler.set_epoch(epoch, start=micro * self.micro_batch)
             batches = iter(loader)
         self._prefetched = None
         self.net.train()
         config = self.config
-        loss_sum = torch.zeros((), dtype=torch.float64, device=self.device)
-        micro = 0
         images = 0
         started = time.perf_counter()
         total_micro = math.ceil(len(self.sampler) / self.micro_batch)
-        step_in_epoch = 0
         self.optimizer.zero_grad(set_to_none=True)
-        for _ in range(total_micro):
+        while micro < total_micro:
             batch_images, batch_labels, sizes = next(batches)
             if micro + 1 == total_micro and epoch + 1 < config.epochs:
                 # The last batch is in hand: start the workers on the next epoch now, so
@@ -423,13 +600,17 @@ class Trainer:
             x = batch_images.to(self.device, non_blocking=True)
             x = normalise_batch(x, sizes, self.model.config.mean, self.model.config.std)
             y = batch_labels.to(self.device, non_blocking=True).long()
+            labelled, counted = self._global_labelled(y)
             sync = (
                 contextlib.nullcontext() if boundary or not self.env.enabled else self.net.no_sync()  # type: ignore[operator]
             )
             with sync:
                 with _autocast(self.device, self.amp_dtype):
                     logits = self.net(x)
-                loss = weighted_cross_entropy(logits, y, self.weights)
+                if counted is not None:
+                    counted.wait()
+                    labelled = labelled / self.env.world_size
+                loss = weighted_cross_entropy(logits, y, self.weights, labelled)
                 self.scaler.scale(loss / config.accumulate).backward()
             loss_sum += loss.detach().double()
             images += x.shape[0] * self.env.world_size
@@ -456,23 +637,39 @@ class Trainer:
                         epochs=config.epochs,
                         step=step_in_epoch,
                         steps=self.steps_per_epoch,
-                        loss=float(loss.detach()),
+                        loss=loss.detach(),
                         lr=lr,
                         images_per_s=images / max(elapsed, 1e-9),
                     )
+                kill_point_for_tests("step", self.env.rank)
+                if self._stop_requested():
+                    self._preempt(epoch, step_in_epoch, micro, loss_sum)
         if self.env.enabled:
             dist.all_reduce(loss_sum)
+        self.last_images_per_s = images / max(time.perf_counter() - started, 1e-9)
         return float(loss_sum) / max(micro * self.env.world_size, 1)
 
-    def fit(self, stop_after_epoch: int | None) -> TrainResult:
+    def _global_labelled(self, y: torch.Tensor) -> tuple[torch.Tensor | None, Any]:
+        """The labelled pixels of the global micro-batch (summed over processes once the
+        returned work is waited for), to normalise the loss by ``count / processes``
+        (None on one process: the batch's own count).
+
+        DDP averages gradients over processes, so each process divides its loss sum by
+        ``global labelled / processes``: the result is the sum over the global batch divided
+        by its labelled pixels, as one process with the whole batch computes. (A mean of
+        per-process means would weigh a process with fewer labelled pixels more.) The count
+        is summed asynchronously while the forward pass runs.
+        """
+        if not self.env.enabled:
+            return None, None
+        count = (y != IGNORE_INDEX).sum().to(torch.float32)
+        return count, dist.all_reduce(count, async_op=True)
+
+    def fit(self, stop_after_epoch: int | None, stop: StopRequests | None = None) -> TrainResult:
+        """The epoch loop from the restored position; ``stop`` records stop signals."""
         config, env = self.config, self.env
-        if env.main and not self.resume:
-            atomic_write_text(
-                self.run.class_weights,
-                class_weights_json(
-                    self.class_weights, self.ontology, self.class_counts, config.loss.class_weights
-                ),
-            )
+        self.stop = stop
+        session_started, session_epochs = time.perf_counter(), 0
         writer = self._tensorboard()
         loader = self.loader()
         val_indices = list(range(env.rank, len(self.val_set), env.world_size))
@@ -516,6 +713,9 @@ class Trainer:
             self.rows.append(row)
             self._save(epoch + 1, improved)
             env.barrier()
+            if self._stop_requested():  # a signal during validation: the epoch is saved
+                self._emit(kind="notice", text=f"stopped after epoch {epoch + 1}; state saved")
+                raise Preempted(self.stop.signum, str(self.run.root))  # type: ignore[union-attr]
             epochs_done = epoch + 1
             if writer is not None:
                 writer.add_scalar("train/loss", train_loss, epoch + 1)
@@ -523,7 +723,15 @@ class Trainer:
                 if has_val:
                     writer.add_scalar("val/miou", miou, epoch + 1)
                 writer.flush()
-            self._emit(kind="epoch", **{k: row[k] for k in ("epoch", "train_loss", "val_miou")})
+            session_epochs += 1
+            per_epoch = (time.perf_counter() - session_started) / session_epochs
+            self._emit(
+                kind="epoch",
+                epochs=config.epochs,
+                images_per_s=self.last_images_per_s,
+                eta_s=per_epoch * (config.epochs - epoch - 1),
+                **{k: row[k] for k in ("epoch", "train_loss", "val_miou", "lr")},
+            )
         if writer is not None:
             writer.close()
         return TrainResult(

@@ -9,7 +9,10 @@ from fewshot_seg.ontology import IGNORE_INDEX
 
 
 def weighted_cross_entropy(
-    logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None,
+    labelled: torch.Tensor | float | None = None,
 ) -> torch.Tensor:
     """``sum_i w[y_i] * CE_i / (number of labelled pixels)``.
 
@@ -24,9 +27,13 @@ def weighted_cross_entropy(
         logits: (B, C, H, W) float.
         target: (B, H, W) int64 class indices, 255 = unlabelled.
         weights: (C,) float class weights, or None for 1.
+        labelled: the number to divide by (default: the labelled pixels of ``target``). Under
+            DDP the training loop gives the global batch's count divided by the processes,
+            so that the averaged gradients are those of the global batch.
     """
-    labelled = (target != IGNORE_INDEX).sum()
+    if labelled is None:
+        labelled = (target != IGNORE_INDEX).sum()
     total = F.cross_entropy(
         logits.float(), target, weight=weights, ignore_index=IGNORE_INDEX, reduction="sum"
     )
-    return total / labelled.clamp_min(1)
+    return total / torch.as_tensor(labelled, device=total.device).clamp_min(1)

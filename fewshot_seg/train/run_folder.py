@@ -11,16 +11,25 @@ RUN/
     best.safetensors/.yaml # the best by validation mIoU
     state.pt               # weights, optimizer, scheduler position, RNG states, epoch
   tensorboard/             # event files, when tensorboard is installed
+  train.lock               # pid and host of the process training it (locked while it runs)
 ```
 
-Every file is written atomically. ``state.pt`` is written last at the end of an epoch: it is
-the commit point a resumed run starts from, and rows of ``metrics.csv`` after its epoch
-are dropped on resume, so a run killed at any moment resumes without duplicate rows.
+The folder is created whole (config, composition, class weights, ``checkpoints/``, the lock)
+in a temporary sibling and renamed into place, after the data has been checked: a failed
+start leaves no folder. Every file is written atomically. ``state.pt`` is written last at
+the end of an epoch, or mid-epoch when a signal stops the run: it is the commit point a
+resumed run starts from, and rows of ``metrics.csv`` after its epoch are dropped on resume,
+so a run killed at any moment resumes without duplicate rows.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import io
+import os
+import socket
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +37,7 @@ import pandas as pd
 import torch
 import yaml
 
-from fewshot_seg.atomic import atomic_path, atomic_write_text
+from fewshot_seg.atomic import atomic_directory, atomic_path, atomic_write_text
 from fewshot_seg.data.dataset import Sample
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.ontology import Ontology
@@ -51,11 +60,60 @@ class RunFolder:
     state = property(lambda self: self.checkpoints / "state.pt")
     tensorboard = property(lambda self: self.root / "tensorboard")
 
-    def create(self) -> None:
-        """Make the folder for a new run; an existing non-empty one is an error."""
-        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
-            raise FewshotError(self.root, "already exists (use --resume to continue that run)")
-        self.checkpoints.mkdir(parents=True, exist_ok=True)
+    lock = property(lambda self: self.root / "train.lock")
+
+    def check_new(self, overwrite: bool) -> None:
+        """Refuse to start a new run over an existing one (unless ``overwrite``), and to
+        overwrite a run another live process trains."""
+        if not self.root.exists():
+            return
+        if not self.root.is_dir():
+            raise FewshotError(self.root, "is a file")
+        if not any(self.root.iterdir()):
+            return
+        if not overwrite:
+            raise FewshotError(
+                self.root,
+                "already exists (use --resume to continue that run, --overwrite to replace it)",
+            )
+        # Probe the old run's lock: a live trainer holds it.
+        with self.locked():
+            pass
+
+    @contextlib.contextmanager
+    def create(self, files: dict[str, str], overwrite: bool = False) -> Iterator[None]:
+        """Create the run folder whole and hold its lock while the caller trains.
+
+        Args:
+            files: file name -> text of the files a new run starts with (``config.yaml``,
+                ``composition.csv``, ``class_weights.json``).
+            overwrite: replace an existing run (refused while another process trains it).
+        """
+        self.check_new(overwrite)
+        replace = self.root.exists()
+        with contextlib.ExitStack() as stack:
+            if replace:  # keep the old run locked until the new one has replaced it
+                stack.enter_context(self.locked())
+            with atomic_directory(self.root, overwrite=replace) as tmp:
+                for name, text in files.items():
+                    (tmp / name).write_text(text, encoding="utf-8")
+                (tmp / "checkpoints").mkdir()
+                handle = _lock_file(tmp / self.lock.name, self.root)
+            stack.close()
+            try:
+                yield
+            finally:
+                handle.close()
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold ``train.lock`` (an exclusive ``flock``; the kernel drops it when the process
+        dies, even by SIGKILL, so a killed run never leaves a stale lock)."""
+        handle = _lock_file(self.lock, self.root)
+        try:
+            yield
+        finally:
+            handle.close()
 
     def write_config(self, document: dict[str, Any]) -> None:
         atomic_write_text(self.config, yaml.safe_dump(document, sort_keys=False))
@@ -111,3 +169,40 @@ class RunFolder:
             for r in frame.itertuples(index=False)
         ]
         return Composition(ontology=ontology, items=items)
+
+
+def _lock_file(path: Path, run: Path):
+    """Open and ``flock`` ``path``, writing this process's pid and host into it."""
+    handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - held for the run's lifetime
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise FewshotError(run, f"is being trained by another process ({holder})") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+    handle.flush()
+    return handle
+
+
+def refuse_output_inside_inputs(
+    out: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]]
+) -> None:
+    """Refuse an output that is, contains or lies inside one of the inputs (resolved through
+    symlinks): writing it, or replacing it with ``--overwrite``, would destroy an input.
+
+    Raises:
+        FewshotError: naming the output and the input it overlaps.
+    """
+    target = Path(out).resolve()
+    for given in inputs:
+        source = Path(given).resolve()
+        if target == source:
+            raise FewshotError(out, f"is the input {given}: choose another output")
+        if source in target.parents:
+            raise FewshotError(out, f"lies inside the input {given}: choose another output")
+        if target in source.parents:
+            raise FewshotError(out, f"contains the input {given}: choose another output")
