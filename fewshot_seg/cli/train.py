@@ -50,7 +50,7 @@ def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
     def message(event: dict[str, Any]) -> bool:
         if event.get("kind") in ("notice", "warning"):
             prefix = "warning: " if event["kind"] == "warning" else ""
-            console.print(f"{prefix}{event['text']}", markup=False, highlight=False)
+            console.print(f"{prefix}{event['text']}", markup=False, highlight=False, soft_wrap=True)
             return True
         return False
 

@@ -198,8 +198,17 @@ def _gather(value: Any, env: Distributed) -> list[Any]:
 
 
 def _ontology_of_run(run: RunFolder) -> Ontology:
-    document = read_checkpoint_document(run.last)
-    return ontology_from_dict(document["ontology"], run.last)
+    """The run's ontology: its checkpoint's, or (stopped in its first epoch, no checkpoint
+    yet) that of its first dataset."""
+    if run.last.is_file():
+        document = read_checkpoint_document(run.last)
+        return ontology_from_dict(document["ontology"], run.last)
+    from fewshot_seg.data.dataset import read_dataset
+
+    frame = pd.read_csv(run.composition, dtype=str, keep_default_na=False)
+    if frame.empty or "dataset" not in frame.columns:
+        raise FewshotError(run.composition, "no samples")
+    return read_dataset(frame["dataset"].iloc[0]).ontology
 
 
 def _check_scale(config: TrainConfig, images: list[Path]) -> str | None:
@@ -271,7 +280,7 @@ def train_run(
         # The weights come from the state: a pretrained file need not exist any more.
         restore = run.state.is_file()
         config = load_train_config(run.config, check_files=not restore)
-        composition = run.read_composition(_ontology_of_run(run) if restore else _run_ontology(run))
+        composition = run.read_composition(_ontology_of_run(run))
     elif config is None or composition is None:
         if resume:
             raise FewshotError(run.state, "nothing to resume: no training state in this run")
@@ -319,16 +328,6 @@ def _emitter(progress: ProgressCallback | None) -> Callable[..., None]:
             warnings.warn(event["text"], stacklevel=3)
 
     return emit
-
-
-def _run_ontology(run: RunFolder) -> Ontology:
-    """The ontology of a run that has no checkpoint yet: that of its first dataset."""
-    from fewshot_seg.data.dataset import read_dataset
-
-    frame = pd.read_csv(run.composition, dtype=str, keep_default_na=False)
-    if frame.empty or "dataset" not in frame.columns:
-        raise FewshotError(run.composition, "no samples")
-    return read_dataset(frame["dataset"].iloc[0]).ontology
 
 
 class Trainer:
@@ -487,7 +486,8 @@ class Trainer:
         loss_sum: list[float] | None = None,
     ) -> None:
         """``state.pt``: after ``epoch`` complete epochs and ``step`` optimizer steps
-        (``micro`` micro-batches, the sampler position ``micro x micro_batch``) of the next;
+        (``micro`` micro-batches; the sampler position is the keys of the shard consumed)
+        of the next;
         ``rng`` and ``loss_sum`` (the epoch's loss so far) hold one entry per process."""
         self.run.save_state(
             {
@@ -495,7 +495,7 @@ class Trainer:
                 "iteration": self.iteration,
                 "step_in_epoch": step,
                 "micro_in_epoch": micro,
-                "sampler_position": micro * self.micro_batch,
+                "sampler_position": min(micro * self.micro_batch, len(self.sampler)),
                 "loss_sum": loss_sum or [],
                 "best_miou": self.best_miou,
                 "model": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},

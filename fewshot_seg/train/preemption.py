@@ -84,22 +84,26 @@ class StopRequests:
 
 
 def kill_point_for_tests(point: str, rank: int = 0) -> None:
-    """Tests only: SIGKILL this process at a named point of the run.
+    """Tests only: SIGKILL (or another signal) this process at a named point of the run.
 
-    ``FEWSHOT_TEST_KILL=point:N[:rank]`` kills the process the N-th time it reaches
-    ``point`` (on that rank; any rank when omitted), on the first attempt of an elastic
-    group only (``TORCHELASTIC_RESTART_COUNT`` 0), so that a restarted group can finish.
-    A real SIGKILL: nothing of the process's own clean-up runs.
+    ``FEWSHOT_TEST_KILL=point:N[:rank[:SIGNAL]]`` sends the signal (default KILL) to this
+    process the N-th time it reaches ``point`` (on that rank; ``*`` or omitted: any rank),
+    on the first attempt of an elastic group only (``TORCHELASTIC_RESTART_COUNT`` 0), so
+    that a restarted group can finish. A real ``os.kill``: with SIGKILL nothing of the
+    process's own clean-up runs. Points: ``created`` (the run folder is in place),
+    ``step`` (after an optimizer step), ``metrics`` (the epoch's row is written),
+    ``checkpoint`` (``last.safetensors`` is written), ``state`` (``state.pt`` is written).
     """
     spec = os.environ.get("FEWSHOT_TEST_KILL")
     if not spec or os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") != "0":
         return
     parts = spec.split(":")
-    if parts[0] != point or (len(parts) > 2 and int(parts[2]) != rank):
+    if parts[0] != point or (len(parts) > 2 and parts[2] not in ("*", str(rank))):
         return
     _KILL_COUNTS[point] = _KILL_COUNTS.get(point, 0) + 1
     if _KILL_COUNTS[point] == int(parts[1]):
-        os.kill(os.getpid(), signal.SIGKILL)
+        name = parts[3] if len(parts) > 3 else "KILL"
+        os.kill(os.getpid(), getattr(signal, f"SIG{name}"))
 
 
 _KILL_COUNTS: dict[str, int] = {}
