@@ -1,14 +1,19 @@
-"""Two CPU processes with the gloo backend: DDP keeps the ranks' weights equal and only
-rank 0 writes the run folder."""
+"""Two CPU processes with the gloo backend: DDP keeps the ranks' weights equal, only rank 0
+writes the run folder, 2 x 4 images train as 1 x 8, and an elastic torchrun group whose
+worker dies resumes the run."""
 
 from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 
+import numpy as np
 import pandas as pd
 import torch
 import torch.multiprocessing as mp
+from conftest import REPO
 from safetensors.torch import load_file
 from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
@@ -66,3 +71,97 @@ def test_two_gloo_processes_agree(tmp_path):
     torch.manual_seed(0)
     initial = Segmenter(load_train_config("tiny").segmenter_config(6)).state_dict()
     assert not torch.equal(initial["decoder.cls_emb"], saved["decoder.cls_emb"])
+
+
+# ----------------------------------------------------------------------------- the same training
+
+FIXED = ["epochs=2", "workers=0", "batch_size=8", "augment.scale=null", "augment.crop=null"]
+FIXED += ["augment.flip_prob=0.0"]
+
+
+def _uneven_sparse_dataset(root):
+    """16 images whose labelled share goes from 95 % to 5 %: the two processes' halves of
+    a batch have very different numbers of labelled pixels."""
+    from fewshot_seg.data.images import read_label, write_label
+
+    data = make_color_dataset(root, n=16)
+    rng = np.random.default_rng(7)
+    for i, path in enumerate(sorted((data / "labels").glob("*.png"))):
+        label = read_label(path).copy()
+        label[rng.random(label.shape) > 0.95 - 0.06 * i] = 255
+        write_label(path, label)
+    return data
+
+
+def _fixed_worker(rank: int, world: int, port: int, data: str, run: str, out: str) -> None:
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world),
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
+    )  # fmt: skip
+    torch.set_num_threads(1)
+    import torch.distributed as dist
+
+    from fewshot_seg.train import compose, load_train_config, train_run
+
+    result = train_run(run, load_train_config("tiny", FIXED), compose([data]))
+    torch.save(result.state_dict, os.path.join(out, f"fixed{rank}.pt"))
+    dist.destroy_process_group()
+
+
+def test_two_processes_of_4_train_as_one_of_8(tmp_path):
+    """The loss is normalised by the labelled pixels of the global batch: 2 x 4 images on
+    two processes give the weights of 8 images on one (a mean of the processes' means
+    would weigh the sparsely labelled half more and drift away)."""
+    from fewshot_seg.train import compose, load_train_config, train_run
+
+    data = _uneven_sparse_dataset(tmp_path / "toy")
+    one = train_run(tmp_path / "one", load_train_config("tiny", FIXED), compose([data]))
+    assert one.metrics[-1]["iterations"] == 4
+    mp.spawn(
+        _fixed_worker,
+        args=(2, _free_port(), str(data), str(tmp_path / "two"), str(tmp_path)),
+        nprocs=2,
+        join=True,
+    )
+    two = torch.load(tmp_path / "fixed0.pt", weights_only=True)
+    for key, value in one.state_dict.items():
+        assert torch.allclose(value, two[key], atol=2e-6, rtol=1e-5), key
+    losses = pd.read_csv(tmp_path / "two" / "metrics.csv")["train_loss"]
+    assert np.allclose(losses, [r["train_loss"] for r in one.metrics], rtol=1e-5)
+
+
+# ----------------------------------------------------------------------------- elastic
+
+
+def _torchrun(data, run, restarts: int, kill: str | None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
+    env.pop("FEWSHOT_TEST_KILL", None)
+    if kill:
+        env["FEWSHOT_TEST_KILL"] = kill
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+        "--max-restarts", str(restarts), "-m", "fewshot_seg",
+        "train", "tiny", "--data", str(data), "--out", str(run), "--epochs", "3",
+        "--set", "workers=0", "--set", "model.decoder_dropout=0.1", "--resume",
+    ]  # fmt: skip
+    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=400)
+
+
+def test_elastic_restart_after_a_worker_dies_resumes_the_run(tmp_path):
+    """torchrun --max-restarts 1: rank 1 is SIGKILLed in epoch 2; the restarted group
+    resumes from the state of epoch 1 and ends with the weights of an uninterrupted
+    2-process run."""
+    splits = ("train", "train", "train", "train", "val")
+    data = make_color_dataset(tmp_path / "toy", n=20, splits=splits)
+    whole = _torchrun(data, tmp_path / "whole", 0, None)
+    assert whole.returncode == 0, whole.stderr[-3000:]
+    killed = _torchrun(data, tmp_path / "elastic", 1, "step:3:1")
+    assert killed.returncode == 0, killed.stderr[-3000:]
+    assert "SIGKILL" in killed.stderr or "Signals.SIGKILL" in killed.stderr or "-9" in killed.stderr
+    metrics = pd.read_csv(tmp_path / "elastic" / "metrics.csv").drop(columns=["seconds"])
+    reference = pd.read_csv(tmp_path / "whole" / "metrics.csv").drop(columns=["seconds"])
+    assert metrics["epoch"].tolist() == [1, 2, 3]
+    pd.testing.assert_frame_equal(metrics, reference)
+    a = load_file(tmp_path / "elastic" / "checkpoints" / "last.safetensors")
+    b = load_file(tmp_path / "whole" / "checkpoints" / "last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)

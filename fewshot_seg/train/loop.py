@@ -103,7 +103,15 @@ def init_distributed(device_name: str) -> tuple[Distributed, torch.device]:
     device = select_device(device_name, local_rank)
     if not dist.is_initialized():
         backend = "nccl" if device.type == "cuda" else "gloo"
-        dist.init_process_group(backend=backend, rank=rank, world_size=world)
+        restart = os.environ.get("TORCHELASTIC_RESTART_COUNT")
+        if restart is None:
+            dist.init_process_group(backend=backend, rank=rank, world_size=world)
+        else:
+            # A restarted elastic group meets in torchrun's store, which still holds the
+            # dead group's addresses under the default keys: each attempt gets its own.
+            store, _, _ = next(dist.rendezvous("env://", rank=rank, world_size=world))
+            store = dist.PrefixStore(f"fewshot_seg/attempt_{restart}", store)
+            dist.init_process_group(backend=backend, store=store, rank=rank, world_size=world)
     if device.type == "cuda":
         torch.cuda.set_device(device)
     return Distributed(rank, world, local_rank), device
