@@ -78,7 +78,9 @@ def test_tiny_grid_writes_table1_plot_and_continues(tmp_path, grid):
         assert row.miou_sd == pytest.approx(np.std(runs["miou"], ddof=1), abs=1e-3)
     markdown = (out / "table1.md").read_text()
     assert "| Out-of-biome samples | In-biome samples | ground |" in markdown
-    assert "| 3 (out) | 0 |" in markdown and "| 0 (none) | 4 |" in markdown
+    # The N shots and what trained on them: the 80/20 split's train part.
+    assert "| 3 (out) | 0 |" in markdown and "| 0 (none) | 4 (3 train + 1 val) |" in markdown
+    assert (results["in_biome_trained"] == results["in_biome"].map({0: 0, 2: 1, 4: 3})).all()
     assert " ± " in markdown and "Tiny model from scratch." in markdown
     assert (out / "miou_vs_shots.png").stat().st_size > 0
     assert result.stdout.startswith("# tiny_grid: Table 1")
@@ -182,5 +184,5 @@ def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
         (tmp_path / "exp" / "runs" / "ycor_n2_seed0" / "eval" / "metrics.json").read_text()
     )
     assert metrics["pixels"] > 0.5 * 2 * 1024 * 512  # the dense test labels, not the sparse
-    assert "| 0 (none) | 2 |" in result.table_markdown
+    assert "| 0 (none) | 2 (1 train + 1 val) |" in result.table_markdown
     assert "trained from scratch" in result.table_markdown

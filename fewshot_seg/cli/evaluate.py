@@ -118,30 +118,101 @@ def predict(
 
 
 def experiment(
-    config: Path = typer.Argument(..., help="Experiment YAML (configs/experiments/) or name."),
-    out: Path = typer.Option(..., "--out", help="Experiment folder (runs/, table1.md, ...)."),
+    config: Path | None = typer.Argument(
+        None, help="Experiment YAML (configs/experiments/) or name."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Experiment folder (runs/, table1.md, ...)."
+    ),
     data_root: Path = typer.Option(
         Path("."), "--data-root", help="Folder the config's relative dataset paths start from."
     ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Only list the runs of the grid."),
+    status: Path | None = typer.Option(
+        None,
+        "--status",
+        metavar="DIR",
+        help="Print which runs of the grid in DIR are done, "
+        "running, failed (with the last error line) or pending, and exit.",
+    ),
+    launcher: str = typer.Option(
+        "local",
+        "--launcher",
+        help="local (here, one run after another) or submitit "
+        "(one cluster job per run, pip install 'fewshot-seg[slurm]').",
+    ),
+    slurm_partition: str | None = typer.Option(
+        None, "--slurm-partition", help="SLURM partition of the jobs (submitit)."
+    ),
+    gpus_per_run: int = typer.Option(
+        1, "--gpus-per-run", min=0, help="GPUs per run (submitit; >1 trains with DDP over them)."
+    ),
+    time_min: int = typer.Option(
+        240,
+        "--time-min",
+        min=1,
+        help="Time limit of each job in minutes (submitit; a pre-empted job is requeued).",
+    ),
+    array_parallelism: int = typer.Option(
+        16, "--array-parallelism", min=1, help="Jobs of the grid running at once (submitit)."
+    ),
+    submitit_cluster: str | None = typer.Option(
+        None,
+        "--submitit-cluster",
+        help="slurm, or local (jobs as subprocesses of this "
+        "machine); default: slurm where sbatch exists, else local.",
+    ),
 ) -> None:
     """Train + eval a grid of runs: the paper's Table 1.
 
     Writes Table 1 (Markdown, CSV) and a plot of mIoU against shots.
 
-    Finished runs are kept: rerunning the command continues an interrupted grid.
+    Finished runs are kept and interrupted ones resumed: rerunning the command continues
+    an interrupted grid.
     """
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
+    from fewshot_seg.evaluate.launch import LaunchOptions, grid_status
 
+    if status is not None:
+        saved = status / "experiment.yaml"
+        if not saved.is_file():
+            raise FewshotError(status, "not an experiment folder (no experiment.yaml)")
+        for row in grid_status(load_experiment(saved, check_data=False), status):
+            typer.echo(_status_line(row))
+        return
+    if config is None:
+        raise FewshotError("CONFIG", "missing: the experiment YAML or name")
     spec = load_experiment(config, data_root, check_data=not dry_run)
     if dry_run:
         for run in spec.runs():
             typer.echo(run.name)
         return
+    if out is None:
+        raise FewshotError("--out", "missing: the experiment folder")
+    launch = LaunchOptions(
+        launcher=launcher,
+        cluster=submitit_cluster,
+        partition=slurm_partition,
+        gpus_per_run=gpus_per_run,
+        time_min=time_min,
+        array_parallelism=array_parallelism,
+    )
     console_step = _stderr_step()
-    result = run_experiment(spec, out, step=console_step)
+    result = run_experiment(spec, out, step=console_step, launch=launch)
     typer.echo(result.table_markdown, nl=False)
     echo_written(result.table_path)
+
+
+def _status_line(row: dict) -> str:
+    """One line of ``--status``: run, state, then mIoU, where it runs, or the last error."""
+    detail = row.get("error") or ""
+    if row["state"] == "done" and "miou" in row:
+        detail = f"mIoU {row['miou']:.1f}"
+    elif row["state"] == "running":
+        detail = f"pid {row.get('pid')} on {row.get('host')}"
+    if row.get("job") and row["state"] != "done":
+        detail = f"job {row['job']}" + (f", {detail}" if detail else "")
+    return f"{row['run']:<32} {row['state']:<8} {detail}".rstrip()
 
 
 def _stderr_step():

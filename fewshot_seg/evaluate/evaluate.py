@@ -226,6 +226,7 @@ def evaluate_dataset(
             if progress is not None:
                 progress(done, len(samples))
         metrics = total.to_dict(ontology.classes, ontology.name)
-        counts = report.training_counts(Path(checkpoint)) if checkpoint is not None else None
+        biomes = {sample.biome for sample in samples}
+        counts = report.training_counts(Path(checkpoint), biomes) if checkpoint else None
         report.write_report(tmp, total, ontology, rows, counts)
     return EvalResult(out=out, matrix=total, ontology=ontology, metrics=metrics, per_image=rows)

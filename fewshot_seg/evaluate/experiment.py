@@ -38,7 +38,6 @@ import io
 import json
 import math
 import os
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +51,7 @@ from fewshot_seg.atomic import atomic_path, atomic_write_text
 from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions
+from fewshot_seg.evaluate.launch import LaunchOptions
 
 StepCallback = Callable[[str], None]
 
@@ -266,74 +266,106 @@ class ExperimentResult:
     plot_path: Path | None
 
 
-def _train_one(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallback) -> None:
+def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallback) -> None:
+    """Train one cell into ``run``, resuming what an interrupted attempt left there."""
     from fewshot_seg.train import compose, load_train_config, train_run
 
-    state = run / "checkpoints" / "state.pt"
-    if state.is_file():
-        step(f"{spec.name}: resuming training")
-        train_run(run, resume=True)
-        return
-    config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
-    config = load_train_config(experiment.train, config_overrides)
-    setting = spec.setting
-    composition = compose(
-        [experiment.datasets[n] for n in setting.out_of_biome],
-        in_biome=experiment.datasets[setting.in_biome] if spec.shots > 0 else None,
-        shots=spec.shots if spec.shots > 0 else None,
-        seed=spec.seed,
-        val_fraction=config.in_biome_val_fraction,
-    )
-    if run.exists():  # a run killed before its first epoch ended: start it again
-        import shutil
-
-        shutil.rmtree(run)
-    step(f"{spec.name}: training ({len(composition.of_role('train'))} train samples)")
-    train_run(run, config=config, composition=composition)
+    config = composition = None
+    if (run / "config.yaml").is_file():
+        state = (run / "checkpoints" / "state.pt").is_file()
+        step(f"{spec.name}: {'resuming training' if state else 'restarting training'}")
+    else:
+        config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
+        config = load_train_config(experiment.train, config_overrides)
+        setting = spec.setting
+        composition = compose(
+            [experiment.datasets[n] for n in setting.out_of_biome],
+            in_biome=experiment.datasets[setting.in_biome] if spec.shots > 0 else None,
+            shots=spec.shots if spec.shots > 0 else None,
+            seed=spec.seed,
+            val_fraction=config.in_biome_val_fraction,
+        )
+        step(f"{spec.name}: training ({len(composition.of_role('train'))} train samples)")
+    train_run(run, config=config, composition=composition, resume=True)
 
 
-def _checkpoint_of(run: Path, which: str) -> Path:
+def checkpoint_of(run: Path, which: str) -> Path:
+    """The run's ``best`` (when it has one) or ``last`` checkpoint."""
     best, last = run / "checkpoints" / "best.safetensors", run / "checkpoints" / "last.safetensors"
     if which == "best" and best.is_file():
         return best
     return last
 
 
+def experiment_inputs(experiment: Experiment) -> list[Path]:
+    """What a grid reads: its config and the datasets its settings use."""
+    used = {n for s in experiment.settings for n in (*s.out_of_biome, s.in_biome, s.test) if n}
+    return [experiment.path, *(experiment.datasets[n] for n in sorted(used))]
+
+
 def run_experiment(
     experiment: Experiment,
     out: str | os.PathLike[str],
     step: StepCallback | None = None,
+    launch: LaunchOptions | None = None,
 ) -> ExperimentResult:
     """Train and evaluate every cell of the grid, then write the tables and the plot.
 
     Args:
         experiment: from :func:`load_experiment`.
-        out: the experiment folder (created; finished runs in it are reused).
+        out: the experiment folder (created; finished runs in it are reused, interrupted
+            ones resumed).
         step: called with a line of text as each run starts and ends.
+        launch: where the cells run (default: here, one after another).
+
+    Raises:
+        FewshotError: an ``out`` that is, contains or lies inside an input; with the
+            submitit launcher, runs that failed (the others are kept: rerun to continue).
     """
-    from fewshot_seg.evaluate.evaluate import evaluate_dataset
+    from fewshot_seg.evaluate.launch import run_cell, submit_cells
+    from fewshot_seg.train.run_folder import refuse_output_inside_inputs
 
     step = step or (lambda text: None)
+    launch = launch or LaunchOptions()
+    launch.check()
     out = Path(out)
+    refuse_output_inside_inputs(out, experiment_inputs(experiment))
+    _eval_options(experiment)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "experiment.yaml", yaml.safe_dump(experiment.document, sort_keys=False))
-    options = _eval_options(experiment)
+    todo = [s for s in experiment.runs() if not _done(out, s)]
+    if launch.launcher == "local":
+        for spec in todo:
+            run_cell(experiment, spec, out, step)
+            step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")
+    elif todo:
+        failures = submit_cells(experiment, todo, out, launch, step)
+        if failures:
+            first = f"{failures[0][0]}: {failures[0][1]}"
+            raise FewshotError(
+                out,
+                f"{len(failures)} of {len(todo)} runs did not finish (first: {first}); "
+                f"see fewshot experiment --status {out}, rerun the command to continue them",
+            )
+    return gather_tables(experiment, out)
+
+
+def _done(out: Path, spec: RunSpec) -> bool:
+    return (out / "runs" / spec.name / "eval" / "metrics.json").is_file()
+
+
+def _metrics(out: Path, spec: RunSpec) -> dict[str, Any]:
+    path = out / "runs" / spec.name / "eval" / "metrics.json"
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def gather_tables(experiment: Experiment, out: Path) -> ExperimentResult:
+    """``results.csv``, Table 1 and the plot from the finished runs of the grid."""
     rows = []
     for spec in experiment.runs():
         run = out / "runs" / spec.name
-        report = run / "eval"
+        metrics = _metrics(out, spec)
         timing = run / "seconds.json"
-        if not (report / "metrics.json").is_file():
-            started = time.perf_counter()
-            _train_one(experiment, spec, run, step)
-            trained = time.perf_counter()
-            test = experiment.datasets[spec.setting.test]
-            evaluate_dataset(
-                test, report, _checkpoint_of(run, experiment.checkpoint), None, options
-            )
-            seconds = {"train": trained - started, "eval": time.perf_counter() - trained}
-            atomic_write_text(timing, json.dumps(seconds))
-        metrics = json.loads((report / "metrics.json").read_text(encoding="utf-8"))
         seconds = json.loads(timing.read_text()) if timing.is_file() else {}
         counts = _composition_counts(run)
         rows.append(
@@ -342,6 +374,7 @@ def run_experiment(
                 "test": spec.setting.test,
                 "out_of_biome": counts[0],
                 "in_biome": spec.shots,
+                "in_biome_trained": counts[1],
                 "seed": spec.seed,
                 "miou": metrics["miou"],
                 **{f"iou_{c}": metrics["iou"][c] for c in metrics["classes"]},
@@ -350,7 +383,6 @@ def run_experiment(
                 "eval_seconds": seconds.get("eval"),
             }
         )
-        step(f"{spec.name}: mIoU {_fmt(metrics['miou'])}")
     classes = list(metrics["classes"])
     results = pd.DataFrame(rows)
     _write_csv(out / "results.csv", results)
@@ -390,6 +422,7 @@ def summarise(results: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
     groups = results.groupby(["setting", "test", "in_biome"], sort=False)
     table = groups.agg(
         out_of_biome=("out_of_biome", "first"),
+        in_biome_trained=("in_biome_trained", "first"),
         seeds=("seed", "count"),
         **{f"{m}_mean": (m, "mean") for m in metrics},
         **{
@@ -398,6 +431,12 @@ def summarise(results: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
         },
     )
     return table.reset_index()
+
+
+def _in_biome_cell(shots: int, trained: int) -> str:
+    """The N shots and what they became: ``50 (40 train + 10 val)``."""
+    shots, trained = int(shots), int(trained)
+    return str(shots) if shots == 0 else f"{shots} ({trained} train + {shots - trained} val)"
 
 
 def _cell(mean: float, sd: float) -> str:
@@ -420,7 +459,7 @@ def table1_document(experiment: Experiment, table: pd.DataFrame, classes: list[s
             rows.append(
                 {
                     TABLE1_KEYS[0]: f"{record['out_of_biome']} ({source})",
-                    TABLE1_KEYS[1]: str(record["in_biome"]),
+                    TABLE1_KEYS[1]: _in_biome_cell(record["in_biome"], record["in_biome_trained"]),
                     "mIoU": _cell(record["miou_mean"], record["miou_sd"]),
                     **{c: _cell(record[f"iou_{c}_mean"], record[f"iou_{c}_sd"]) for c in classes},
                 }

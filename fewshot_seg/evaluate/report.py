@@ -116,11 +116,16 @@ def table1_markdown(
     return "\n".join(lines) + "\n"
 
 
-def training_counts(checkpoint: Path) -> tuple[int, int] | None:
-    """(out-of-biome training samples, in-biome samples) from the run folder of a checkpoint.
+def training_counts(
+    checkpoint: Path, test_biomes: set[str] | None = None
+) -> tuple[int, int] | None:
+    """(out-of-biome, in-biome) samples trained on, from the run folder of a checkpoint.
 
-    The run's ``composition.csv`` sits in the run folder, above ``checkpoints/``. In-biome
-    samples are the N shots (their train and val parts), as the paper counts them.
+    The run's ``composition.csv`` sits in the run folder, above ``checkpoints/``. Only the
+    samples the model was trained on count: of N in-biome shots split 80/20, the 80 % (the
+    validation share only picked the checkpoint). With ``test_biomes`` (the biomes of the
+    samples scored), in-biome samples of another biome count 0: on that test set they are
+    not in-biome. Samples without a biome (either side) are taken as in-biome.
     """
     candidates = [checkpoint, checkpoint.parent, checkpoint.parent.parent]
     for folder in candidates:
@@ -128,10 +133,14 @@ def training_counts(checkpoint: Path) -> tuple[int, int] | None:
         if path.is_file():
             try:
                 frame = pd.read_csv(path, dtype=str, keep_default_na=False)
-                out_of_biome = int(
-                    ((frame["origin"] == "out_of_biome") & (frame["role"] == "train")).sum()
-                )
-                return out_of_biome, int((frame["origin"] == "in_biome").sum())
+                trained = frame[frame["role"] == "train"]
+                out_of_biome = int((trained["origin"] == "out_of_biome").sum())
+                in_biome = trained[trained["origin"] == "in_biome"]
+                if test_biomes and "" not in test_biomes:
+                    in_biome = in_biome[
+                        in_biome["biome"].isin(test_biomes) | (in_biome["biome"] == "")
+                    ]
+                return out_of_biome, len(in_biome)
             except (KeyError, pd.errors.ParserError, pd.errors.EmptyDataError):
                 return None
     return None

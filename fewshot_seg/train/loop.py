@@ -322,7 +322,7 @@ def train_run(
                     run.class_weights.name: trainer.class_weights_json(),
                 }
                 stack.enter_context(run.create(files, overwrite=overwrite))
-            kill_point_for_tests("created")
+            kill_point_for_tests("created", run=run.root)
         env.barrier()
         stop = stack.enter_context(StopRequests())
         return trainer.fit(stop_after_epoch, stop)
@@ -477,13 +477,13 @@ class Trainer:
         if not self.env.main:
             return
         self.run.write_metrics(self.rows, self.columns)
-        kill_point_for_tests("metrics")
+        kill_point_for_tests("metrics", run=self.run.root)
         if improved:
             save_checkpoint(self.model, self.run.best, self.ontology)
         save_checkpoint(self.model, self.run.last, self.ontology)
-        kill_point_for_tests("checkpoint")
+        kill_point_for_tests("checkpoint", run=self.run.root)
         self._write_state(epoch, rng)
-        kill_point_for_tests("state")
+        kill_point_for_tests("state", run=self.run.root)
 
     def _write_state(
         self,
@@ -649,7 +649,7 @@ class Trainer:
                         lr=lr,
                         images_per_s=images / max(elapsed, 1e-9),
                     )
-                kill_point_for_tests("step", self.env.rank)
+                kill_point_for_tests("step", self.env.rank, self.run.root)
                 if self._stop_requested():
                     self._preempt(epoch, step_in_epoch, micro, loss_sum)
         if self.env.enabled:

@@ -83,7 +83,7 @@ class StopRequests:
             previous(self.signum, None)
 
 
-def kill_point_for_tests(point: str, rank: int = 0) -> None:
+def kill_point_for_tests(point: str, rank: int = 0, run: os.PathLike[str] | None = None) -> None:
     """Tests only: SIGKILL (or another signal) this process at a named point of the run.
 
     ``FEWSHOT_TEST_KILL=point:N[:rank[:SIGNAL]]`` sends the signal (default KILL) to this
@@ -93,9 +93,13 @@ def kill_point_for_tests(point: str, rank: int = 0) -> None:
     process's own clean-up runs. Points: ``created`` (the run folder is in place),
     ``step`` (after an optimizer step), ``metrics`` (the epoch's row is written),
     ``checkpoint`` (``last.safetensors`` is written), ``state`` (``state.pt`` is written).
+    ``FEWSHOT_TEST_KILL_RUN=NAME`` limits it to the run folder named NAME (one run of a grid).
     """
     spec = os.environ.get("FEWSHOT_TEST_KILL")
     if not spec or os.environ.get("TORCHELASTIC_RESTART_COUNT", "0") != "0":
+        return
+    only = os.environ.get("FEWSHOT_TEST_KILL_RUN")
+    if only and (run is None or os.path.basename(os.fspath(run)) != only):
         return
     parts = spec.split(":")
     if parts[0] != point or (len(parts) > 2 and parts[2] not in ("*", str(rank))):
