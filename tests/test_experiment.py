@@ -1,16 +1,22 @@
 """`fewshot experiment`: a tiny grid of train + eval runs, Table 1 with mean and spread over
-seeds, the mIoU plot, continuing an interrupted grid, the shipped configs, bad configs."""
+seeds, the mIoU plot, continuing an interrupted grid (a run killed mid-training resumes, in
+this process and as submitit jobs), --status, the shipped configs, bad configs."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 import yaml
-from conftest import assert_one_line_error, run_cli
+from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_dataset
 
 from fewshot_seg.evaluate.experiment import load_experiment
@@ -186,3 +192,90 @@ def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
     assert metrics["pixels"] > 0.5 * 2 * 1024 * 512  # the dense test labels, not the sparse
     assert "| 0 (none) | 2 (1 train + 1 val) |" in result.table_markdown
     assert "trained from scratch" in result.table_markdown
+
+
+# ----------------------------------------------------------------------------- surviving grids
+
+
+def _small_grid(tmp_path, grid):
+    """One setting, 2 shots, seeds 0 and 1, 3 epochs of 1 step: two runs."""
+    _, data = grid
+    config = write_config(
+        tmp_path / "small.yaml",
+        settings=[{"name": "few", "in_biome": "in", "shots": [2], "test": "test"}],
+        set=["epochs=3", "batch_size=2", "device=cpu", "workers=0", "augment.scale=[32, 32]",
+             "augment.crop=[24, 24]"],
+    )  # fmt: skip
+    return config, data
+
+
+def _status(out) -> dict[str, str]:
+    result = run_cli("experiment", "--status", out)
+    assert result.code == 0, result.stderr
+    return {line.split()[0]: line for line in result.stdout.splitlines()}
+
+
+def test_local_grid_resumes_a_run_killed_mid_training(tmp_path, grid):
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    command = [sys.executable, "-m", "fewshot_seg", "experiment", str(config), "--data-root",
+               str(data), "--out", str(out)]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1",
+               FEWSHOT_TEST_KILL="step:2", FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
+    killed = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    run = out / "runs" / "few_n2_seed0"
+    assert torch.load(run / "checkpoints/state.pt", weights_only=True)["epoch"] == 1
+    status = _status(out)
+    assert "failed" in status["few_n2_seed0"] and "killed" in status["few_n2_seed0"]
+    assert status["few_n2_seed1"].split()[1] == "pending"
+    again = run_cli("experiment", config, "--data-root", data, "--out", out)
+    assert again.code == 0, again.stderr
+    assert "few_n2_seed0: resuming training" in again.stderr
+    assert pd.read_csv(run / "metrics.csv")["epoch"].tolist() == [1, 2, 3]
+    assert all(line.split()[1] == "done" for line in _status(out).values())
+
+
+def test_submitit_local_cluster_grid_with_a_killed_run(tmp_path, grid, monkeypatch):
+    """Each run is a submitit job (real subprocesses of submitit's local cluster); one is
+    SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
+    command continues it from its state while the finished run is kept."""
+    pytest.importorskip("submitit")
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    args = ["experiment", config, "--data-root", data, "--out", out, "--launcher", "submitit",
+            "--submitit-cluster", "local", "--gpus-per-run", "0", "--time-min", "10"]  # fmt: skip
+    monkeypatch.setenv("PYTHONPATH", str(REPO))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setenv("FEWSHOT_TEST_KILL", "step:2")
+    monkeypatch.setenv("FEWSHOT_TEST_KILL_RUN", "few_n2_seed1")
+    first = run_cli(*args)
+    assert first.code == 2, first.stderr
+    last = first.stderr.splitlines()[-1]  # after the progress lines, one error line
+    assert last.startswith("error: ") and "1 of 2 runs did not finish" in last
+    assert "few_n2_seed1" in last and "--status" in last and "Traceback" not in first.stderr
+    status = _status(out)
+    assert status["few_n2_seed0"].split()[1] == "done"
+    assert status["few_n2_seed1"].split()[1] == "failed" and "job" in status["few_n2_seed1"]
+    assert not (out / "table1.md").exists()  # the tables wait for every run
+    kept = (out / "runs/few_n2_seed0/checkpoints/last.safetensors").stat().st_mtime_ns
+    monkeypatch.delenv("FEWSHOT_TEST_KILL")
+    second = run_cli(*args)
+    assert second.code == 0, second.stderr
+    assert (out / "runs/few_n2_seed0/checkpoints/last.safetensors").stat().st_mtime_ns == kept
+    logs = "".join(p.read_text() for p in (out / "submitit").rglob("*_log.out"))
+    assert "few_n2_seed1: resuming training" in logs
+    metrics = pd.read_csv(out / "runs/few_n2_seed1/metrics.csv")
+    assert metrics["epoch"].tolist() == [1, 2, 3]
+    assert len(pd.read_csv(out / "results.csv")) == 2
+    assert all(line.split()[1] == "done" for line in _status(out).values())
+
+
+def test_out_inside_an_input_is_refused(tmp_path, grid):
+    config, data = grid
+    before = tree_digest(data)
+    for out in (data / "in_biome", data / "test" / "exp", data):
+        result = run_cli("experiment", config, "--data-root", data, "--out", out)
+        assert_one_line_error(result, str(out), "input")
+    assert tree_digest(data) == before
+    assert_one_line_error(run_cli("experiment", "--status", tmp_path), "not an experiment")
