@@ -214,3 +214,22 @@ def test_a_tiny_scale_on_large_images_warns(tmp_path, cli):
     quiet = cli("train", "tiny", "--data", data, "--out", tmp_path / "run2", "--epochs", "1",
                 "--set", "workers=0", "--set", "augment.scale=[64, 32]")  # fmt: skip
     assert quiet.code == 0 and "warning" not in quiet.stderr
+
+
+def test_cpu_config_is_sized_for_real_images(tmp_path):
+    """`cpu` holds the ycor_cpu settings and trains 1024x512 images without the warning
+    that the tiny config's 32x32 scale gives them."""
+    from fewshot_seg.evaluate.experiment import load_experiment
+    from fewshot_seg.train import load_train_config
+    from fewshot_seg.train.loop import _check_scale
+
+    cpu = load_train_config("cpu")
+    assert cpu.augment.scale == (256, 128) and cpu.augment.crop == (128, 128)
+    assert (cpu.batch_size, cpu.epochs, cpu.optimizer.lr) == (4, 200, 0.02)
+    assert cpu.validation.scale == (256, 128) and cpu.model["encoder_kwargs"]["embed_dim"] == 64
+    assert load_experiment("ycor_cpu", check_data=False).train == "cpu"
+    image = tmp_path / "frame.png"
+    write_rgb(image, np.zeros((512, 1024, 3), dtype=np.uint8))
+    assert _check_scale(cpu, [image]) is None
+    warning = _check_scale(load_train_config("tiny"), [image])
+    assert warning is not None and "1024x512 training images 32x (to about 32x16)" in warning

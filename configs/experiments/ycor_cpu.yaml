@@ -1,6 +1,7 @@
 # The paper's few-shot protocol on YCOR, sized for a 2-core CPU (about 30 minutes): the tiny
-# Segmenter (configs/models/segmenter_tiny.yaml) trained FROM SCRATCH (no pretrained weights
-# can be downloaded here) on 10 / 25 / 50 sparsified YCOR train images (80/20 train/val),
+# Segmenter (configs/models/segmenter_tiny.yaml) trained FROM SCRATCH with configs/train/cpu.yaml
+# (no pretrained weights can be downloaded here) on 10 / 25 / 50 sparsified YCOR train images
+# (80/20 train/val),
 # 2 seeds, tested on the paper's YCOR test set (the 145 `valid` images, bottom 32 rows
 # cropped) at the 0.5 confidence rule. Its numbers show the pipeline, not the paper's model.
 #
@@ -11,19 +12,7 @@
 #   fewshot remap yamaha ../shared/datasets/ycor/yamaha_v0 data/ycor_test --protocol paper-test
 #   fewshot experiment ycor_cpu --data-root . --out runs/ycor_cpu
 name: ycor_cpu
-train: tiny
-set:
-  # 1024x512 images trained at a quarter of their size: 64x32 patches of 8 px would be too
-  # slow for this CPU; 128x128 crops of the 256x128 rescale, 2 workers.
-  - epochs=200
-  - batch_size=4
-  - optimizer.lr=0.02
-  - augment.scale=[256, 128]
-  - augment.ratio_range=[0.75, 1.5]
-  - augment.crop=[128, 128]
-  - augment.crop_prob=1.0
-  - validation.scale=[256, 128]
-  - workers=0
+train: cpu                # configs/train/cpu.yaml: 256x128 rescale, 128x128 crops, batch 4
 datasets:
   ycor_train: data/ycor_train_sparse
   ycor_test: data/ycor_test

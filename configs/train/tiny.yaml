@@ -1,4 +1,6 @@
 # The tiny model on small images: what tests and the demo train on a CPU in seconds.
+# For real camera images (1024x512 and up) on a CPU use `cpu` (configs/train/cpu.yaml):
+# this config's 32x32 scale would shrink them 32x (training warns about it).
 model: segmenter_tiny
 epochs: 4
 batch_size: 8
