@@ -279,3 +279,40 @@ def test_out_inside_an_input_is_refused(tmp_path, grid):
         assert_one_line_error(result, str(out), "input")
     assert tree_digest(data) == before
     assert_one_line_error(run_cli("experiment", "--status", tmp_path), "not an experiment")
+
+
+def _table_counts(report) -> list[str]:
+    """The (out-of-biome, in-biome) cells of a report's table.md row."""
+    rows = [line for line in (report / "table.md").read_text().splitlines() if line[:1] == "|"]
+    return [cell.strip() for cell in rows[2].split("|")[1:3]]  # after header and rule
+
+
+def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
+    """table.md's In-biome samples: the 80 % of the N shots that were trained on, and 0 on a
+    test set of another biome."""
+    from test_train_data import make_color_dataset
+
+    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
+    from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
+    from fewshot_seg.train import compose, load_train_config, train_run
+
+    inside = make_color_dataset(tmp_path / "in", n=12, splits=("train", "train", "test"))
+    outside = make_color_dataset(tmp_path / "out", n=6)
+    composition = compose([outside], in_biome=inside, shots=5, seed=0)  # 4 train + 1 val
+    run = tmp_path / "run"
+    train_run(run, load_train_config("tiny", ["epochs=1", "workers=0"]), composition)
+    checkpoint = run / "checkpoints" / "last.safetensors"
+    evaluate_dataset(inside, tmp_path / "same", checkpoint, None, EvalOptions(samples=0))
+    assert _table_counts(tmp_path / "same") == ["6", "4"]
+    # The same images as a dataset of another biome: the model saw none of that biome.
+    dataset = read_dataset(inside)
+    with DatasetWriter(tmp_path / "desert", DatasetInfo("desert", "offroad6", biome="desert")) as w:
+        for sample in dataset.samples("test"):
+            rel = w.image_relpath(sample.id, ".png")
+            (w.root / rel).parent.mkdir(parents=True, exist_ok=True)
+            (w.root / rel).write_bytes(sample.image.read_bytes())
+            label = w.write_label(sample.id, dataset.read_label(sample))
+            w.add(id=sample.id, image=rel, label=label, split="test")
+    evaluate_dataset(tmp_path / "desert", tmp_path / "other", checkpoint, None,
+                     EvalOptions(samples=0))  # fmt: skip
+    assert _table_counts(tmp_path / "other") == ["6", "0"]
