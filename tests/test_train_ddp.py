@@ -165,3 +165,61 @@ def test_elastic_restart_after_a_worker_dies_resumes_the_run(tmp_path):
     a = load_file(tmp_path / "elastic" / "checkpoints" / "last.safetensors")
     b = load_file(tmp_path / "whole" / "checkpoints" / "last.safetensors")
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ----------------------------------------------------------------------------- pre-emption
+
+
+def _preempt_worker(rank: int, world: int, port: int, data: str, run: str, out: str,
+                    kill: str, resume: bool) -> None:  # fmt: skip
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world),
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), FEWSHOT_TEST_KILL=kill,
+    )  # fmt: skip
+    torch.set_num_threads(1)
+    import json
+
+    import torch.distributed as dist
+
+    from fewshot_seg.train import compose, load_train_config, train_run
+    from fewshot_seg.train.preemption import Preempted
+
+    config = load_train_config("tiny", ["epochs=3", "workers=0", "model.decoder_dropout=0.1"])
+    outcome: dict = {}
+    try:
+        if resume:
+            train_run(run, resume=True)
+        else:
+            train_run(run, config, compose([data]))
+        outcome["finished"] = True
+    except Preempted as stopped:
+        outcome["signum"] = stopped.signum
+    with open(os.path.join(out, f"outcome{rank}.json"), "w") as handle:
+        json.dump(outcome, handle)
+    dist.destroy_process_group()
+
+
+def test_a_signal_to_one_rank_stops_every_rank_at_the_same_iteration(tmp_path):
+    """SIGTERM reaches rank 1 only (after its 3rd step, mid-epoch 2): both ranks stop
+    there, rank 0 writes the mid-epoch state, and 2 processes resuming it end with the
+    weights of an uninterrupted 2-process run."""
+    import json
+
+    data = make_color_dataset(tmp_path / "toy", n=20, splits=("train",) * 4 + ("val",))
+    runs = {name: str(tmp_path / name) for name in ("whole", "stopped")}
+    spawn = lambda run, kill, resume: mp.spawn(  # noqa: E731
+        _preempt_worker, nprocs=2, join=True,
+        args=(2, _free_port(), str(data), run, str(tmp_path), kill, resume),
+    )  # fmt: skip
+    spawn(runs["whole"], "", False)
+    spawn(runs["stopped"], "step:3:1:TERM", False)
+    outcomes = [json.loads((tmp_path / f"outcome{r}.json").read_text()) for r in range(2)]
+    assert outcomes == [{"signum": 15}, {"signum": 15}]
+    state = torch.load(tmp_path / "stopped/checkpoints/state.pt", weights_only=True)
+    assert (state["epoch"], state["iteration"], state["step_in_epoch"]) == (1, 3, 1)
+    assert len(state["rng"]) == len(state["loss_sum"]) == 2
+    spawn(runs["stopped"], "", True)
+    a = load_file(tmp_path / "stopped/checkpoints/last.safetensors")
+    b = load_file(tmp_path / "whole/checkpoints/last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert pd.read_csv(tmp_path / "stopped/metrics.csv")["epoch"].tolist() == [1, 2, 3]
