@@ -233,3 +233,14 @@ def test_cpu_config_is_sized_for_real_images(tmp_path):
     assert _check_scale(cpu, [image]) is None
     warning = _check_scale(load_train_config("tiny"), [image])
     assert warning is not None and "1024x512 training images 32x (to about 32x16)" in warning
+
+
+def test_the_terminal_bar_shows_the_last_val_miou(tmp_path, reference, cli, monkeypatch):
+    data, _ = reference
+    monkeypatch.setenv("TTY_COMPATIBLE", "1")  # rich draws its bar as on a terminal
+    monkeypatch.setenv("TTY_INTERACTIVE", "1")
+    result = cli(*_args(data, tmp_path / "run"))
+    assert result.code == 0, result.stderr
+    last = pd.read_csv(tmp_path / "run" / "metrics.csv")["val_miou"].iloc[-1]
+    assert f"val mIoU {last:.2f}" in result.stderr and "img/s" in result.stderr
+    assert "epoch 1/3  loss" not in result.stderr  # the bar, not the plain lines
