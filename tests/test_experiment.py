@@ -316,3 +316,23 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     evaluate_dataset(tmp_path / "desert", tmp_path / "other", checkpoint, None,
                      EvalOptions(samples=0))  # fmt: skip
     assert _table_counts(tmp_path / "other") == ["6", "0"]
+
+
+def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
+    """Rerunning the command while an earlier job still runs a cell: that cell is not run a
+    second time, the others are, and the tables wait for it."""
+    from fewshot_seg.evaluate.launch import CellStatus
+
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    args = ["experiment", config, "--data-root", data, "--out", out]
+    with CellStatus(out, "few_n2_seed1").running():  # a live process holds the cell
+        busy = run_cli(*args)
+        assert busy.code == 2 and "1 runs are being run by another process" in busy.stderr
+        assert "few_n2_seed1" in busy.stderr.splitlines()[-1]
+        assert "running" in _status(out)["few_n2_seed1"]
+        assert not (out / "runs" / "few_n2_seed1").exists()
+        assert (out / "runs" / "few_n2_seed0" / "eval" / "metrics.json").is_file()
+    done = run_cli(*args)
+    assert done.code == 0, done.stderr
+    assert len(pd.read_csv(out / "results.csv")) == 2

@@ -322,7 +322,7 @@ def run_experiment(
         FewshotError: an ``out`` that is, contains or lies inside an input; with the
             submitit launcher, runs that failed (the others are kept: rerun to continue).
     """
-    from fewshot_seg.evaluate.launch import run_cell, submit_cells
+    from fewshot_seg.evaluate.launch import CellStatus, run_cell, submit_cells
     from fewshot_seg.train.run_folder import refuse_output_inside_inputs
 
     step = step or (lambda text: None)
@@ -334,6 +334,9 @@ def run_experiment(
     (out / "runs").mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "experiment.yaml", yaml.safe_dump(experiment.document, sort_keys=False))
     todo = [s for s in experiment.runs() if not _done(out, s)]
+    # A run that a live process (an earlier command's job) is running is left to it.
+    elsewhere = [s.name for s in todo if CellStatus(out, s.name).held()]
+    todo = [s for s in todo if s.name not in elsewhere]
     if launch.launcher == "local":
         for spec in todo:
             run_cell(experiment, spec, out, step)
@@ -347,6 +350,12 @@ def run_experiment(
                 f"{len(failures)} of {len(todo)} runs did not finish (first: {first}); "
                 f"see fewshot experiment --status {out}, rerun the command to continue them",
             )
+    if elsewhere:
+        raise FewshotError(
+            out,
+            f"{len(elsewhere)} runs are being run by another process ({', '.join(elsewhere)}); "
+            "rerun the command when they have finished to gather the tables",
+        )
     return gather_tables(experiment, out)
 
 

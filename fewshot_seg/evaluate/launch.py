@@ -87,6 +87,7 @@ class CellStatus:
         self.name = name
         self.path = Path(out) / "status" / f"{name}.json"
         self.lock = self.path.with_suffix(".lock")
+        self.job = self.path.with_suffix(".job")  # the id of its last submitted job
 
     def write(self, state: str, **fields: Any) -> None:
         document = {"run": self.name, "state": state, "time": time.time(), **fields}
@@ -100,12 +101,15 @@ class CellStatus:
             document = json.loads(self.path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):
             return {"run": self.name, "state": "unknown"}
-        if document.get("state") == "running" and not self._held():
+        if document.get("state") == "running" and not self.held():
             document["state"] = "failed"
             document["error"] = "the process stopped without an error (killed?)"
+        if not document.get("job") and self.job.is_file():
+            document["job"] = self.job.read_text(encoding="utf-8").strip()
         return document
 
-    def _held(self) -> bool:
+    def held(self) -> bool:
+        """Whether a live process holds the cell's lock (it is running now)."""
         if not self.lock.is_file():
             return False
         with open(self.lock, "a+", encoding="utf-8") as handle:
@@ -177,11 +181,12 @@ def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallbac
     from fewshot_seg.evaluate.experiment import _eval_options, checkpoint_of, train_cell
 
     run = out / "runs" / spec.name
+    if not _is_main_process():  # another task of a multi-GPU job: rank 0 keeps the status
+        train_cell(experiment, spec, run, step)
+        return
     with CellStatus(out, spec.name).running():
         started = time.perf_counter()
         train_cell(experiment, spec, run, step)
-        if not _is_main_process():
-            return
         trained = time.perf_counter()
         test = experiment.datasets[spec.setting.test]
         options = _eval_options(experiment)
@@ -250,10 +255,12 @@ def submit_cells(
     if options.partition:
         parameters["slurm_partition"] = options.partition
     executor.update_parameters(**parameters)
+    for spec in specs:  # before submitting: a job that starts at once then says running
+        CellStatus(out, spec.name).write("queued")
     with executor.batch():
         jobs = [executor.submit(GridJob(), experiment, s.name, str(out)) for s in specs]
     for spec, job in zip(specs, jobs, strict=True):
-        CellStatus(out, spec.name).write("queued", job=str(job.job_id))
+        atomic_write_text(CellStatus(out, spec.name).job, f"{job.job_id}\n")
         step(f"{spec.name}: job {job.job_id}")
     failures = []
     for spec, job in zip(specs, jobs, strict=True):

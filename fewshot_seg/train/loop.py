@@ -429,6 +429,11 @@ class Trainer:
         if not resume:
             torch.manual_seed(config.seed * 1_000 + env.rank)
         self.net: torch.nn.Module = self.model
+        # Stop requests are agreed on over a CPU (gloo) group: reading the flag back from an
+        # NCCL all-reduce would make the host wait for the GPU after every step.
+        self._control_group = (
+            dist.new_group(backend="gloo") if env.enabled and device.type == "cuda" else None
+        )
         if env.enabled:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[device.index] if device.type == "cuda" else None
@@ -519,8 +524,8 @@ class Trainer:
         asked = self.stop is not None and self.stop.signum is not None
         if not self.env.enabled:
             return asked
-        flag = torch.tensor([self.stop.signum if asked else 0], device=self.device)
-        dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+        flag = torch.tensor([self.stop.signum if asked else 0])
+        dist.all_reduce(flag, op=dist.ReduceOp.MAX, group=self._control_group)
         if flag.item() and self.stop is not None and self.stop.signum is None:
             self.stop.signum = int(flag.item())  # another rank's signal
         return bool(flag.item())
