@@ -215,19 +215,24 @@ def _status(out) -> dict[str, str]:
     return {line.split()[0]: line for line in result.stdout.splitlines()}
 
 
-def test_local_grid_resumes_a_run_killed_mid_training(tmp_path, grid):
+@pytest.mark.parametrize(("kill", "code", "state"), [("step:2", -signal.SIGKILL, "failed"),
+                                                  ("step:2:*:TERM", 143, "stopped")])  # fmt: skip
+def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, code, state):
     config, data = _small_grid(tmp_path, grid)
     out = tmp_path / "exp"
     command = [sys.executable, "-m", "fewshot_seg", "experiment", str(config), "--data-root",
                str(data), "--out", str(out)]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1",
-               FEWSHOT_TEST_KILL="step:2", FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
+               FEWSHOT_TEST_KILL=kill, FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
     killed = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
-    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert killed.returncode == code, killed.stderr
     run = out / "runs" / "few_n2_seed0"
-    assert torch.load(run / "checkpoints/state.pt", weights_only=True)["epoch"] == 1
+    saved = torch.load(run / "checkpoints/state.pt", weights_only=True)
+    # SIGKILL: back to the state of epoch 1; SIGTERM: a state after step 2 (the 2nd epoch's).
+    assert (saved["epoch"], saved["iteration"]) == ((1, 1) if code < 0 else (1, 2))
     status = _status(out)
-    assert "failed" in status["few_n2_seed0"] and "killed" in status["few_n2_seed0"]
+    assert status["few_n2_seed0"].split()[1] == state
+    assert ("killed" if code < 0 else "SIGTERM") in status["few_n2_seed0"]
     assert status["few_n2_seed1"].split()[1] == "pending"
     again = run_cli("experiment", config, "--data-root", data, "--out", out)
     assert again.code == 0, again.stderr

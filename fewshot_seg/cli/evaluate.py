@@ -3,6 +3,7 @@ at 0.5 confidence, inference, the Table-1 grid, and ONNX export."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import typer
@@ -197,8 +198,14 @@ def experiment(
         time_min=time_min,
         array_parallelism=array_parallelism,
     )
+    from fewshot_seg.train.preemption import Preempted
+
     console_step = _stderr_step()
-    result = run_experiment(spec, out, step=console_step, launch=launch)
+    try:
+        result = run_experiment(spec, out, step=console_step, launch=launch)
+    except Preempted as stopped:  # the run's state is saved: rerunning continues the grid
+        print(f"stopped: {stopped}", file=sys.stderr)
+        raise typer.Exit(stopped.exit_code) from None
     typer.echo(result.table_markdown, nl=False)
     echo_written(result.table_path)
 
