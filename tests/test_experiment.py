@@ -1,16 +1,22 @@
 """`fewshot experiment`: a tiny grid of train + eval runs, Table 1 with mean and spread over
-seeds, the mIoU plot, continuing an interrupted grid, the shipped configs, bad configs."""
+seeds, the mIoU plot, continuing an interrupted grid (a run killed mid-training resumes, in
+this process and as submitit jobs), --status, the shipped configs, bad configs."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 import yaml
-from conftest import assert_one_line_error, run_cli
+from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_dataset
 
 from fewshot_seg.evaluate.experiment import load_experiment
@@ -78,7 +84,9 @@ def test_tiny_grid_writes_table1_plot_and_continues(tmp_path, grid):
         assert row.miou_sd == pytest.approx(np.std(runs["miou"], ddof=1), abs=1e-3)
     markdown = (out / "table1.md").read_text()
     assert "| Out-of-biome samples | In-biome samples | ground |" in markdown
-    assert "| 3 (out) | 0 |" in markdown and "| 0 (none) | 4 |" in markdown
+    # The N shots and what trained on them: the 80/20 split's train part.
+    assert "| 3 (out) | 0 |" in markdown and "| 0 (none) | 4 (3 train + 1 val) |" in markdown
+    assert (results["in_biome_trained"] == results["in_biome"].map({0: 0, 2: 1, 4: 3})).all()
     assert " ± " in markdown and "Tiny model from scratch." in markdown
     assert (out / "miou_vs_shots.png").stat().st_size > 0
     assert result.stdout.startswith("# tiny_grid: Table 1")
@@ -182,5 +190,154 @@ def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
         (tmp_path / "exp" / "runs" / "ycor_n2_seed0" / "eval" / "metrics.json").read_text()
     )
     assert metrics["pixels"] > 0.5 * 2 * 1024 * 512  # the dense test labels, not the sparse
-    assert "| 0 (none) | 2 |" in result.table_markdown
+    assert "| 0 (none) | 2 (1 train + 1 val) |" in result.table_markdown
     assert "trained from scratch" in result.table_markdown
+
+
+# ----------------------------------------------------------------------------- surviving grids
+
+
+def _small_grid(tmp_path, grid):
+    """One setting, 2 shots, seeds 0 and 1, 3 epochs of 1 step: two runs."""
+    _, data = grid
+    config = write_config(
+        tmp_path / "small.yaml",
+        settings=[{"name": "few", "in_biome": "in", "shots": [2], "test": "test"}],
+        set=["epochs=3", "batch_size=2", "device=cpu", "workers=0", "augment.scale=[32, 32]",
+             "augment.crop=[24, 24]"],
+    )  # fmt: skip
+    return config, data
+
+
+def _status(out) -> dict[str, str]:
+    result = run_cli("experiment", "--status", out)
+    assert result.code == 0, result.stderr
+    return {line.split()[0]: line for line in result.stdout.splitlines()}
+
+
+@pytest.mark.parametrize(("kill", "code", "state"), [("step:2", -signal.SIGKILL, "failed"),
+                                                  ("step:2:*:TERM", 143, "stopped")])  # fmt: skip
+def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, code, state):
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    command = [sys.executable, "-m", "fewshot_seg", "experiment", str(config), "--data-root",
+               str(data), "--out", str(out)]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1",
+               FEWSHOT_TEST_KILL=kill, FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
+    killed = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert killed.returncode == code, killed.stderr
+    run = out / "runs" / "few_n2_seed0"
+    saved = torch.load(run / "checkpoints/state.pt", weights_only=True)
+    # SIGKILL: back to the state of epoch 1; SIGTERM: a state after step 2 (the 2nd epoch's).
+    assert (saved["epoch"], saved["iteration"]) == ((1, 1) if code < 0 else (1, 2))
+    status = _status(out)
+    assert status["few_n2_seed0"].split()[1] == state
+    assert ("killed" if code < 0 else "SIGTERM") in status["few_n2_seed0"]
+    assert status["few_n2_seed1"].split()[1] == "pending"
+    again = run_cli("experiment", config, "--data-root", data, "--out", out)
+    assert again.code == 0, again.stderr
+    assert "few_n2_seed0: resuming training" in again.stderr
+    assert pd.read_csv(run / "metrics.csv")["epoch"].tolist() == [1, 2, 3]
+    assert all(line.split()[1] == "done" for line in _status(out).values())
+
+
+def test_submitit_local_cluster_grid_with_a_killed_run(tmp_path, grid, monkeypatch):
+    """Each run is a submitit job (real subprocesses of submitit's local cluster); one is
+    SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
+    command continues it from its state while the finished run is kept."""
+    pytest.importorskip("submitit")
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    args = ["experiment", config, "--data-root", data, "--out", out, "--launcher", "submitit",
+            "--submitit-cluster", "local", "--gpus-per-run", "0", "--time-min", "10"]  # fmt: skip
+    monkeypatch.setenv("PYTHONPATH", str(REPO))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setenv("FEWSHOT_TEST_KILL", "step:2")
+    monkeypatch.setenv("FEWSHOT_TEST_KILL_RUN", "few_n2_seed1")
+    first = run_cli(*args)
+    assert first.code == 2, first.stderr
+    last = first.stderr.splitlines()[-1]  # after the progress lines, one error line
+    assert last.startswith("error: ") and "1 of 2 runs did not finish" in last
+    assert "few_n2_seed1" in last and "--status" in last and "Traceback" not in first.stderr
+    status = _status(out)
+    assert status["few_n2_seed0"].split()[1] == "done"
+    assert status["few_n2_seed1"].split()[1] == "failed" and "job" in status["few_n2_seed1"]
+    assert not (out / "table1.md").exists()  # the tables wait for every run
+    kept = (out / "runs/few_n2_seed0/checkpoints/last.safetensors").stat().st_mtime_ns
+    monkeypatch.delenv("FEWSHOT_TEST_KILL")
+    second = run_cli(*args)
+    assert second.code == 0, second.stderr
+    assert (out / "runs/few_n2_seed0/checkpoints/last.safetensors").stat().st_mtime_ns == kept
+    logs = "".join(p.read_text() for p in (out / "submitit").rglob("*_log.out"))
+    assert "few_n2_seed1: resuming training" in logs
+    metrics = pd.read_csv(out / "runs/few_n2_seed1/metrics.csv")
+    assert metrics["epoch"].tolist() == [1, 2, 3]
+    assert len(pd.read_csv(out / "results.csv")) == 2
+    assert all(line.split()[1] == "done" for line in _status(out).values())
+
+
+def test_out_inside_an_input_is_refused(tmp_path, grid):
+    config, data = grid
+    before = tree_digest(data)
+    for out in (data / "in_biome", data / "test" / "exp", data):
+        result = run_cli("experiment", config, "--data-root", data, "--out", out)
+        assert_one_line_error(result, str(out), "input")
+    assert tree_digest(data) == before
+    assert_one_line_error(run_cli("experiment", "--status", tmp_path), "not an experiment")
+
+
+def _table_counts(report) -> list[str]:
+    """The (out-of-biome, in-biome) cells of a report's table.md row."""
+    rows = [line for line in (report / "table.md").read_text().splitlines() if line[:1] == "|"]
+    return [cell.strip() for cell in rows[2].split("|")[1:3]]  # after header and rule
+
+
+def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
+    """table.md's In-biome samples: the 80 % of the N shots that were trained on, and 0 on a
+    test set of another biome."""
+    from test_train_data import make_color_dataset
+
+    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
+    from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
+    from fewshot_seg.train import compose, load_train_config, train_run
+
+    inside = make_color_dataset(tmp_path / "in", n=12, splits=("train", "train", "test"))
+    outside = make_color_dataset(tmp_path / "out", n=6)
+    composition = compose([outside], in_biome=inside, shots=5, seed=0)  # 4 train + 1 val
+    run = tmp_path / "run"
+    train_run(run, load_train_config("tiny", ["epochs=1", "workers=0"]), composition)
+    checkpoint = run / "checkpoints" / "last.safetensors"
+    evaluate_dataset(inside, tmp_path / "same", checkpoint, None, EvalOptions(samples=0))
+    assert _table_counts(tmp_path / "same") == ["6", "4"]
+    # The same images as a dataset of another biome: the model saw none of that biome.
+    dataset = read_dataset(inside)
+    with DatasetWriter(tmp_path / "desert", DatasetInfo("desert", "offroad6", biome="desert")) as w:
+        for sample in dataset.samples("test"):
+            rel = w.image_relpath(sample.id, ".png")
+            (w.root / rel).parent.mkdir(parents=True, exist_ok=True)
+            (w.root / rel).write_bytes(sample.image.read_bytes())
+            label = w.write_label(sample.id, dataset.read_label(sample))
+            w.add(id=sample.id, image=rel, label=label, split="test")
+    evaluate_dataset(tmp_path / "desert", tmp_path / "other", checkpoint, None,
+                     EvalOptions(samples=0))  # fmt: skip
+    assert _table_counts(tmp_path / "other") == ["6", "0"]
+
+
+def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
+    """Rerunning the command while an earlier job still runs a cell: that cell is not run a
+    second time, the others are, and the tables wait for it."""
+    from fewshot_seg.evaluate.launch import CellStatus
+
+    config, data = _small_grid(tmp_path, grid)
+    out = tmp_path / "exp"
+    args = ["experiment", config, "--data-root", data, "--out", out]
+    with CellStatus(out, "few_n2_seed1").running():  # a live process holds the cell
+        busy = run_cli(*args)
+        assert busy.code == 2 and "1 runs are being run by another process" in busy.stderr
+        assert "few_n2_seed1" in busy.stderr.splitlines()[-1]
+        assert "running" in _status(out)["few_n2_seed1"]
+        assert not (out / "runs" / "few_n2_seed1").exists()
+        assert (out / "runs" / "few_n2_seed0" / "eval" / "metrics.json").is_file()
+    done = run_cli(*args)
+    assert done.code == 0, done.stderr
+    assert len(pd.read_csv(out / "results.csv")) == 2
