@@ -8,7 +8,6 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.errors import FewshotError
@@ -191,7 +190,6 @@ def experiment(
     if config is None:
         raise FewshotError("CONFIG", "missing: the experiment YAML or name")
     spec = load_experiment(config, data_root, check_data=not dry_run)
-    refuse_output_inside_inputs(out, [spec.path, *spec.datasets.values()])
     if dry_run:
         for run in spec.runs():
             typer.echo(run.name)

@@ -322,8 +322,8 @@ def run_experiment(
         FewshotError: an ``out`` that is, contains or lies inside an input; with the
             submitit launcher, runs that failed (the others are kept: rerun to continue).
     """
+    from fewshot_seg.atomic import refuse_output_inside_inputs
     from fewshot_seg.evaluate.launch import CellStatus, run_cell, submit_cells
-    from fewshot_seg.train.run_folder import refuse_output_inside_inputs
 
     step = step or (lambda text: None)
     launch = launch or LaunchOptions()

@@ -31,6 +31,7 @@ import torch
 import torch.distributed as dist
 import yaml
 
+from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.devices import select_device
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.evaluate.metric import ConfusionMatrix
@@ -55,7 +56,7 @@ from fewshot_seg.train.data import (
 )
 from fewshot_seg.train.loss import weighted_cross_entropy
 from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
-from fewshot_seg.train.run_folder import RunFolder, refuse_output_inside_inputs
+from fewshot_seg.train.run_folder import RunFolder
 
 ProgressCallback = Callable[[dict[str, Any]], None]
 

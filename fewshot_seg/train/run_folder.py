@@ -29,7 +29,7 @@ import fcntl
 import io
 import os
 import socket
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -186,23 +186,3 @@ def _lock_file(path: Path, run: Path):
     handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
     handle.flush()
     return handle
-
-
-def refuse_output_inside_inputs(
-    out: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str]]
-) -> None:
-    """Refuse an output that is, contains or lies inside one of the inputs (resolved through
-    symlinks): writing it, or replacing it with ``--overwrite``, would destroy an input.
-
-    Raises:
-        FewshotError: naming the output and the input it overlaps.
-    """
-    target = Path(out).resolve()
-    for given in inputs:
-        source = Path(given).resolve()
-        if target == source:
-            raise FewshotError(out, f"is the input {given}: choose another output")
-        if source in target.parents:
-            raise FewshotError(out, f"lies inside the input {given}: choose another output")
-        if target in source.parents:
-            raise FewshotError(out, f"contains the input {given}: choose another output")
