@@ -99,6 +99,7 @@ def test_sigkill_anywhere_then_resume_is_bit_identical(tmp_path, reference, cli,
         ("step:3:*:TERM", signal.SIGTERM, 1),  # mid-epoch 2: a mid-epoch state
         ("step:2:*:USR1", signal.SIGUSR1, 2),  # SLURM's warning at the last step of epoch 1
         ("metrics:2:*:INT", signal.SIGINT, 0),  # while epoch 2 is being saved
+        ("step:3:*:HUP", signal.SIGHUP, 1),  # the SSH session dropped mid-epoch 2
     ],
 )
 def test_preemption_signal_saves_a_mid_epoch_state(tmp_path, reference, cli, kill, signum,
@@ -110,7 +111,7 @@ def test_preemption_signal_saves_a_mid_epoch_state(tmp_path, reference, cli, kil
     assert "state saved" in stopped.stderr and "Traceback" not in stopped.stderr
     state = torch.load(run / "checkpoints/state.pt", weights_only=True)
     assert state["step_in_epoch"] == step_in_epoch
-    done = {"step:3:*:TERM": (1, 3), "step:2:*:USR1": (0, 2), "metrics:2:*:INT": (2, 4)}[kill]
+    done = {"step:2:*:USR1": (0, 2), "metrics:2:*:INT": (2, 4)}.get(kill, (1, 3))
     assert (state["epoch"], state["iteration"]) == done
     assert state["sampler_position"] == (8 if step_in_epoch == 1 else 12 * (step_in_epoch > 0))
     resumed = cli(*_args(data, run, "--resume"))

@@ -1,5 +1,6 @@
-"""Stopping a run cleanly on a signal: SIGTERM, SIGINT, SIGUSR1 (SLURM's ``--signal=USR1@90``
-warning) and SIGUSR2 (submitit's pre-emption signal).
+"""Stopping a run cleanly on a signal: SIGTERM, SIGINT, SIGHUP (a dropped SSH session; left
+ignored under ``nohup``), SIGUSR1 (SLURM's ``--signal=USR1@90`` warning) and SIGUSR2
+(submitit's pre-emption signal).
 
 The handler only records the signal; the training loop looks at the record after each
 optimizer step (a Python attribute read, nothing per step on a single process), writes a
@@ -22,7 +23,7 @@ from typing import Any
 
 STOP_SIGNALS = tuple(
     getattr(signal, name)
-    for name in ("SIGTERM", "SIGINT", "SIGUSR1", "SIGUSR2")
+    for name in ("SIGTERM", "SIGINT", "SIGHUP", "SIGUSR1", "SIGUSR2")
     if hasattr(signal, name)
 )
 
@@ -59,6 +60,8 @@ class StopRequests:
     def __enter__(self) -> StopRequests:
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
+                if signal.getsignal(signum) is signal.SIG_IGN and signum != signal.SIGINT:
+                    continue  # ignored on purpose (nohup's SIGHUP): keep it ignored
                 self._previous[signum] = signal.signal(signum, self._record)
         return self
 
