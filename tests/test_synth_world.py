@@ -93,8 +93,14 @@ def test_generated_world_is_deterministic_and_seed_dependent():
     assert (d > a.trail.width / 2).all()
 
 
-def test_biomes_differ_in_colour_statistics():
-    tables = {name: biome.albedo_table() for name, biome in BIOMES.items()}
+@pytest.mark.parametrize(
+    "family",
+    [("desert", "grassland", "forest"), ("mojave", "paso_robles", "san_diego", "chaparral")],
+)
+def test_biomes_differ_in_colour_statistics(family):
+    # Within a family of presets (the first three; the paper's four) each biome is a domain
+    # shift for the others; across families a desert may look like the Mojave on purpose.
+    tables = {name: BIOMES[name].albedo_table() for name in family}
     names = list(tables)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
@@ -107,7 +113,8 @@ def test_biomes_differ_in_colour_statistics():
 def test_render_is_vectorised_fast_enough_and_deterministic():
     import time
 
-    world = generate_world(get_biome("chaparral"), 0)
+    # The densest vegetation (chaparral's water returns little LiDAR: fewer points).
+    world = generate_world(get_biome("san_diego"), 0)
     camera = PinholeCamera.from_fov(320, 240, 90)
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]

@@ -12,7 +12,7 @@ from fewshot_seg.errors import FewshotError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
-_BIOMES = "desert|grassland|chaparral|forest"
+_BIOMES = "mojave|paso_robles|san_diego|chaparral|desert|grassland|forest"
 
 
 @app.command("dataset")

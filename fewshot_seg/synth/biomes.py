@@ -58,6 +58,20 @@ class Biome:
         sky_zenith, sky_horizon: sky colours (RGB).
         haze: distance (m) at which half the colour is the horizon colour.
         sun_elevation: sun elevation (degrees).
+        rock_size: (min, max) mean semi-axis of the random rocks (m).
+        fences: fence lines (man-made obstacles: posts and rails) per 100 m^2.
+        creeks: creeks (winding water channels across the world) per 100 m of world length.
+        creek_width: (min, max) creek width (m).
+        flood: share of the off-trail terrain under standing water (the low ground).
+        view_pitch: (mean, sd) downward pitch of the dataset's views (degrees).
+        object_jitter: per-object colour variation (0..1): each object's brightness and hue
+            shift by up to this share, so two rocks of one biome do not look alike.
+        light_jitter: per-view variation of the light (0..1): white balance, sun elevation
+            and exposure change by up to this share between views.
+        water_reflect: (min, max) share of the mirrored sky in the colour of water; it
+            varies smoothly over a water body (still water mirrors, rippled water less).
+        water_mud: (0..1) how far the water's colour is pulled towards the ground's where it
+            is turbid (muddy puddles, flooded ground); varies smoothly over the water.
     """
 
     name: str
@@ -77,6 +91,16 @@ class Biome:
     sky_horizon: tuple[int, int, int] = (190, 210, 235)
     haze: float = 120.0
     sun_elevation: float = 50.0
+    rock_size: tuple[float, float] = (0.25, 0.9)
+    fences: float = 0.0
+    creeks: float = 0.0
+    creek_width: tuple[float, float] = (1.5, 4.0)
+    flood: float = 0.0
+    view_pitch: tuple[float, float] = (6.0, 3.0)
+    object_jitter: float = 0.0
+    light_jitter: float = 0.0
+    water_reflect: tuple[float, float] = (0.4, 0.4)
+    water_mud: float = 0.0
 
     def albedo_table(self) -> np.ndarray:
         """(10, 3) float32 mean colour per ours10 class (0..1)."""
@@ -159,34 +183,6 @@ BIOMES: dict[str, Biome] = {
         sky_horizon=(185, 210, 240),
         haze=140.0,
     ),
-    "chaparral": Biome(
-        name="chaparral",
-        appearance=_looks(
-            ground=A((160, 130, 95), 0.15, 0.8, (5, 0, -10)),
-            trail=A((190, 165, 130), 0.10, 1.5),
-            grass=A((185, 165, 95), 0.25, 2.5, (-10, 10, 0)),
-            dry=A((120, 120, 80), 0.35, 3.0, (15, 5, -5)),
-            lush=A((70, 95, 55), 0.30, 3.0),
-            trunk=A((85, 70, 55), 0.20, 3.0),
-            log=A((130, 105, 80), 0.20, 2.0),
-            rock=A((150, 145, 135), 0.25, 1.2, (-5, -5, 5)),
-            water=A((80, 105, 115), 0.10, 0.4),
-        ),
-        bushes=3.0,
-        trees=0.2,
-        rocks=0.6,
-        logs=0.05,
-        puddles=0.5,
-        grass_cover=0.45,
-        lush_share=0.4,
-        relief=2.0,
-        trail_width=2.8,
-        bush_size=(0.6, 1.5),
-        sky_zenith=(100, 150, 220),
-        sky_horizon=(210, 210, 215),
-        haze=110.0,
-        sun_elevation=55,
-    ),
     "forest": Biome(
         name="forest",
         appearance=_looks(
@@ -216,6 +212,165 @@ BIOMES: dict[str, Biome] = {
         sun_elevation=40,
     ),
 }
+
+#: The paper's Table 2: % of the labelled pixels in each offroad6 class, per biome.
+PAPER_COMPOSITION: dict[str, dict[str, float]] = {
+    "mojave": dict(ground=55.8, grass=0.0, vegetation=7.5, obstacle=8.4, water=0.0, sky=28.3),
+    "paso_robles": dict(ground=20.5, grass=42.4, vegetation=25.6, obstacle=1.7, water=0.0, sky=9.7),
+    "san_diego": dict(ground=20.2, grass=32.4, vegetation=44.3, obstacle=0.3, water=0.9, sky=1.9),
+    "chaparral": dict(ground=43.6, grass=5.1, vegetation=12.0, obstacle=6.4, water=30.4, sky=2.6),
+}
+
+# The four biomes of the paper's Table 2, tuned so that `fewshot sparsify` labels about the
+# paper's shares of each class (docs/synth.md has the measured table). Every one varies the
+# light between views and the colour between objects, and its obstacles and water come in
+# several kinds, so that no class is separable by colour alone.
+PAPER_BIOMES: dict[str, Biome] = {
+    # Mojave desert: open sand and gravel under a big sky, creosote shrubs, many boulders
+    # (some varnished dark, some as pale as the sand), ranch fences; no grass, no water.
+    "mojave": Biome(
+        name="mojave",
+        appearance=_looks(
+            ground=A((196, 168, 128), 0.18, 0.6, (12, 6, -10)),
+            trail=A((214, 192, 156), 0.10, 1.5, (6, 4, 0)),
+            grass=A((170, 160, 100), 0.25, 3.0),
+            dry=A((120, 118, 78), 0.35, 2.5, (25, 15, 0)),
+            lush=A((92, 108, 62), 0.30, 2.5),
+            trunk=A((105, 85, 62), 0.20, 3.0),
+            log=A((150, 124, 96), 0.25, 2.0),
+            rock=A((150, 112, 86), 0.35, 1.0, (35, 25, 15)),
+            water=A((90, 110, 120), 0.10, 0.4),
+        ),
+        bushes=2.2,
+        trees=0.0,
+        rocks=4.5,
+        logs=0.02,
+        puddles=0.0,
+        grass_cover=0.0,
+        lush_share=0.1,
+        relief=2.5,
+        trail_width=3.5,
+        bush_size=(0.5, 1.4),
+        sky_zenith=(105, 155, 225),
+        sky_horizon=(222, 218, 208),
+        haze=170.0,
+        sun_elevation=60,
+        rock_size=(0.35, 1.3),
+        fences=0.02,
+        view_pitch=(19.0, 3.0),
+        object_jitter=0.35,
+        light_jitter=0.6,
+    ),
+    # Paso Robles grassland: rolling golden grass, oaks and shrubs, few rocks, ranch fences.
+    "paso_robles": Biome(
+        name="paso_robles",
+        appearance=_looks(
+            ground=A((172, 136, 88), 0.18, 0.8, (8, 4, -6)),
+            trail=A((198, 166, 118), 0.10, 1.5),
+            grass=A((204, 170, 88), 0.30, 2.5, (-25, 15, 0)),
+            dry=A((148, 128, 70), 0.30, 2.5, (15, 10, 0)),
+            lush=A((72, 100, 42), 0.30, 2.0, (10, 10, 0)),
+            trunk=A((98, 74, 50), 0.20, 3.0),
+            log=A((142, 108, 74), 0.20, 2.0),
+            rock=A((162, 148, 126), 0.30, 1.2, (10, 5, 0)),
+            water=A((80, 100, 110), 0.10, 0.4),
+        ),
+        bushes=5.5,
+        trees=0.8,
+        rocks=1.8,
+        logs=0.03,
+        puddles=0.0,
+        grass_cover=0.97,
+        lush_share=0.5,
+        relief=3.0,
+        trail_width=1.5,
+        sky_zenith=(85, 140, 225),
+        sky_horizon=(195, 212, 235),
+        haze=140.0,
+        sun_elevation=50,
+        fences=0.02,
+        view_pitch=(26.0, 4.0),
+        object_jitter=0.3,
+        light_jitter=0.6,
+    ),
+    # San Diego grassland: tall grass and dense coastal sage scrub that close the view, a
+    # few small rocks and puddles.
+    "san_diego": Biome(
+        name="san_diego",
+        appearance=_looks(
+            ground=A((118, 98, 78), 0.18, 0.8, (6, 4, -4)),
+            trail=A((150, 130, 104), 0.10, 1.5),
+            grass=A((138, 150, 78), 0.30, 2.5, (30, 10, 0)),
+            dry=A((100, 104, 70), 0.35, 3.0, (20, 10, 0)),
+            lush=A((56, 96, 52), 0.30, 2.5, (10, 15, 5)),
+            trunk=A((70, 58, 46), 0.20, 3.0),
+            log=A((100, 82, 62), 0.20, 2.0),
+            rock=A((112, 110, 104), 0.25, 1.2),
+            water=A((70, 86, 90), 0.10, 0.4),
+        ),
+        bushes=15.0,
+        trees=0.3,
+        rocks=1.5,
+        logs=0.02,
+        puddles=4.0,
+        grass_cover=0.95,
+        lush_share=0.5,
+        relief=3.0,
+        trail_width=1.0,
+        bush_size=(0.8, 1.8),
+        sky_zenith=(110, 150, 210),
+        sky_horizon=(205, 210, 215),
+        haze=100.0,
+        sun_elevation=45,
+        rock_size=(0.2, 0.5),
+        view_pitch=(36.0, 5.0),
+        object_jitter=0.3,
+        light_jitter=0.6,
+        water_mud=0.5,
+        water_reflect=(0.2, 0.6),
+    ),
+    # Southern California chaparral: creeks, streams and flooded ground in a shrub-covered
+    # canyon, boulders and logs along the banks, fences; the view looks down into it.
+    "chaparral": Biome(
+        name="chaparral",
+        appearance=_looks(
+            ground=A((150, 128, 100), 0.20, 0.8, (10, 4, -10)),
+            trail=A((176, 154, 124), 0.12, 1.5, (6, 4, 0)),
+            grass=A((170, 156, 96), 0.25, 2.5, (-10, 10, 0)),
+            dry=A((116, 114, 80), 0.35, 3.0, (15, 5, -5)),
+            lush=A((70, 94, 58), 0.30, 3.0, (5, 10, 0)),
+            trunk=A((84, 70, 56), 0.20, 3.0),
+            log=A((122, 100, 78), 0.25, 2.0, (10, 5, 0)),
+            rock=A((140, 134, 124), 0.35, 1.2, (20, 12, 4)),
+            water=A((92, 104, 104), 0.15, 0.4, (10, 8, 0)),
+        ),
+        bushes=3.0,
+        trees=0.15,
+        rocks=4.0,
+        logs=0.15,
+        puddles=1.0,
+        grass_cover=0.12,
+        lush_share=0.4,
+        relief=3.0,
+        trail_width=2.8,
+        bush_size=(0.6, 1.5),
+        sky_zenith=(100, 150, 220),
+        sky_horizon=(210, 210, 215),
+        haze=110.0,
+        sun_elevation=55,
+        rock_size=(0.3, 1.0),
+        fences=0.02,
+        creeks=3.5,
+        creek_width=(2.0, 6.0),
+        flood=0.22,
+        view_pitch=(36.0, 5.0),
+        object_jitter=0.35,
+        light_jitter=0.6,
+        water_mud=0.6,
+        water_reflect=(0.15, 0.7),
+    ),
+}
+BIOMES.update(PAPER_BIOMES)
 
 
 def get_biome(name: str) -> Biome:

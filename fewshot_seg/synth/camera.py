@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fewshot_seg.synth.biomes import NUM_OURS10, SKY, WATER, Biome
+from fewshot_seg.synth.biomes import GROUND, NUM_OURS10, SKY, WATER, Biome
 from fewshot_seg.synth.noise import solid_texture
 from fewshot_seg.synth.raycast import RayHits, cast_rays
 from fewshot_seg.synth.world import World
@@ -24,6 +24,8 @@ _TEXTURE_WAVES = np.random.default_rng(7).normal(size=(4, 4))
 _TEXTURE_WAVES[:, :3] /= np.linalg.norm(_TEXTURE_WAVES[:, :3], axis=1, keepdims=True)
 _DETAIL_WAVES = np.random.default_rng(11).normal(size=(3, 4))
 _DETAIL_WAVES[:, :3] /= np.linalg.norm(_DETAIL_WAVES[:, :3], axis=1, keepdims=True)
+# Per-object colour variation, indexed by object id: (brightness, r, g, b) in [-1, 1].
+_OBJECT_JITTER = np.random.default_rng(13).uniform(-1, 1, size=(4096, 4)).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -80,11 +82,44 @@ class Render:
     distance: np.ndarray
 
 
+@dataclass(frozen=True)
+class Light:
+    """The light of one view.
+
+    Attributes:
+        exposure: scales the final colour.
+        white_balance: (3,) per-channel gain (a warm or cold cast).
+        sun_elevation: degrees; None = the biome's.
+    """
+
+    exposure: float = 1.0
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    sun_elevation: float | None = None
+
+
+def sky_colour(dirs_world: np.ndarray, biome: Biome) -> np.ndarray:
+    """(N, 3) float32 sky RGB (0..1) along (N, 3) unit directions: a horizon-to-zenith
+    gradient with soft clouds fading towards the horizon."""
+    horizon = np.asarray(biome.sky_horizon, np.float32) / 255.0
+    zenith = np.asarray(biome.sky_zenith, np.float32) / 255.0
+    up = np.clip(dirs_world[:, 2], 0, 1) ** 0.6
+    sky = horizon * (1 - up[:, None]) + zenith * up[:, None]
+    clouds = solid_texture(dirs_world * 0.35, _TEXTURE_WAVES[:2])
+    return sky + (0.12 * up * np.clip(clouds, 0, 1))[:, None]
+
+
 def shade(
-    world: World, hits: RayHits, dirs_world: np.ndarray, biome: Biome, exposure: float = 1.0
+    world: World,
+    hits: RayHits,
+    dirs_world: np.ndarray,
+    biome: Biome,
+    exposure: float = 1.0,
+    light: Light | None = None,
 ) -> np.ndarray:
     """(N, 3) float32 RGB (0..1) of (N,) hits seen along (N, 3) ``dirs_world``; the sky
-    gradient where nothing is hit. ``exposure`` scales the result (per-frame jitter)."""
+    gradient where nothing is hit. ``exposure`` scales the result (per-frame jitter);
+    ``light`` (when given) replaces it with a full per-view light."""
+    light = light or Light(exposure=exposure)
     albedo = biome.albedo_table()
     contrast = np.zeros(NUM_OURS10, np.float32)
     freq = np.ones(NUM_OURS10, np.float32)
@@ -104,26 +139,40 @@ def shade(
         large[terrain] = world.terrain_shade(pts[terrain, 0], pts[terrain, 1])
     colour = albedo[cls] * (1 + contrast[cls][:, None] * (tex + 0.5 * large)[:, None])
     colour += tint[cls] * tex[:, None]
-    el = np.radians(biome.sun_elevation)
+    water = cls == WATER
+    if biome.object_jitter > 0:
+        obj = hits.obj >= 0
+        jitter = _OBJECT_JITTER[hits.obj[obj] % len(_OBJECT_JITTER)] * biome.object_jitter
+        colour[obj] *= (1 + jitter[:, :1]) * (1 + 0.5 * jitter[:, 1:])
+    # Smooth fields over water bodies (the same point always gets the same value): how
+    # turbid the water is, and how much of the sky it mirrors.
+    wpts = pts[water] * 0.12
+    if biome.water_mud > 0 and water.any():
+        mud = biome.water_mud * np.clip(0.5 + 0.7 * solid_texture(wpts, _DETAIL_WAVES[:2]), 0, 1)
+        ground = albedo[GROUND] * (1 + contrast[GROUND] * tex[water])[:, None]
+        colour[water] = colour[water] * (1 - mud[:, None]) + ground * mud[:, None]
+    el = np.radians(biome.sun_elevation if light.sun_elevation is None else light.sun_elevation)
     sun = np.array([np.cos(el) * 0.6, np.cos(el) * 0.8, np.sin(el)], np.float32)
     lambert = np.clip(hits.normal @ sun, 0, 1)
-    light = 0.45 + 0.65 * lambert
-    colour = colour * light[:, None]
+    irradiance = 0.45 + 0.65 * lambert
+    colour = colour * irradiance[:, None]
     horizon = np.asarray(biome.sky_horizon, np.float32) / 255.0
-    zenith = np.asarray(biome.sky_zenith, np.float32) / 255.0
-    # Water mirrors the sky as much as it shows its own colour.
-    water = cls == WATER
-    colour[water] = 0.6 * colour[water] + 0.4 * horizon
+    # Water mirrors the sky (along the reflected ray) as much as it shows its own colour.
+    if water.any():
+        low, high = biome.water_reflect
+        reflect = low + (high - low) * np.clip(
+            0.5 + 0.7 * solid_texture(wpts, _TEXTURE_WAVES[:2]), 0, 1
+        )
+        mirrored = dirs_world[water] * np.array([1, 1, -1], np.float32)
+        sky_seen = sky_colour(mirrored, biome)
+        colour[water] = colour[water] * (1 - reflect[:, None]) + sky_seen * reflect[:, None]
     haze = 1 - 0.5 ** (np.where(hit, hits.t, 0) / biome.haze)
     colour = colour * (1 - haze[:, None]) + horizon * haze[:, None]
-    up = np.clip(dirs_world[:, 2], 0, 1) ** 0.6
-    sky = horizon * (1 - up[:, None]) + zenith * up[:, None]
-    # Soft clouds: low-frequency texture on the sky dome, fading towards the horizon.
-    clouds = solid_texture(dirs_world * 0.35, _TEXTURE_WAVES[:2])
-    sky = sky + (0.12 * up * np.clip(clouds, 0, 1))[:, None]
+    sky = sky_colour(dirs_world, biome)
     colour[~hit] = sky[~hit]
     colour[cls == SKY] = sky[cls == SKY]
-    return np.clip(colour * exposure, 0, 1)
+    gain = light.exposure * np.asarray(light.white_balance, np.float32)
+    return np.clip(colour * gain, 0, 1)
 
 
 def render(
@@ -154,7 +203,19 @@ def render(
     view = (np.asarray(T_world_camera[:3, 2], np.float64), half_angle)
     hits = cast_rays(world, T_world_camera[:3, 3], dirs, max_range, view=view)
     exposure = float(rng.uniform(0.85, 1.15))
-    colour = shade(world, hits, dirs, world.biome, exposure)
+    biome = world.biome
+    light = Light(exposure=exposure)
+    if biome.light_jitter > 0:
+        # Time of day and weather: a warm or cold cast, a higher or lower sun, more or less
+        # light, so that one class's colour wanders between views.
+        j = biome.light_jitter
+        cast = rng.uniform(-1, 1)
+        light = Light(
+            exposure=exposure * float(1 + 0.5 * j * rng.uniform(-1, 1)),
+            white_balance=(1 + 0.25 * j * cast, 1.0, 1 - 0.25 * j * cast),
+            sun_elevation=float(np.clip(biome.sun_elevation + 30 * j * rng.uniform(-1, 1), 10, 85)),
+        )
+    colour = shade(world, hits, dirs, biome, light=light)
     shape = (camera.height, camera.width)
     rgb = colour.reshape(*shape, 3) * 255 + rng.normal(0, 2.5, (*shape, 3))
     rgb = np.clip(rgb, 0, 255).astype(np.uint8)

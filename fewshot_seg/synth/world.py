@@ -236,6 +236,13 @@ class World:
 
     def add_trunks(self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray) -> np.ndarray:
         """Add (K,) vertical trunks standing on the terrain at (K, 2) x, y; returns ids."""
+        return self.add_cylinders(base_xy, radius, height, TRUNK, "trunk")
+
+    def add_cylinders(
+        self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray, cls: int, kind: str
+    ) -> np.ndarray:
+        """Add (K,) vertical solid cylinders (trunks, fence posts) of ours10 class ``cls``
+        standing on the terrain at (K, 2) x, y, radius and height in m; returns their ids."""
         base_xy = np.atleast_2d(np.asarray(base_xy, np.float64))
         k = len(base_xy)
         z = self.ground_height(base_xy[:, 0], base_xy[:, 1]).astype(np.float64) - 0.2
@@ -243,12 +250,12 @@ class World:
         self.cyl_base = np.concatenate([self.cyl_base, np.c_[base_xy, z]])
         self.cyl_radius = np.concatenate([self.cyl_radius, np.broadcast_to(radius, (k,))])
         self.cyl_height = np.concatenate([self.cyl_height, np.broadcast_to(height, (k,)) + 0.2])
-        self.cyl_cls = np.concatenate([self.cyl_cls, np.full(k, TRUNK, np.uint8)])
+        self.cyl_cls = np.concatenate([self.cyl_cls, np.full(k, cls, np.uint8)])
         self.cyl_id = np.concatenate([self.cyl_id, ids])
         for i, oid in enumerate(ids):
             self.objects[int(oid)] = {
-                "kind": "trunk",
-                "class": TRUNK,
+                "kind": kind,
+                "class": int(cls),
                 "centre": [round(float(v), 3) for v in (*base_xy[i], z[i])],
             }
         return ids
@@ -447,7 +454,9 @@ def generate_world(
         )
     rocks = scatter(biome.rocks, 0.5)
     if len(rocks):
-        rr = rng.uniform(0.25, 0.9, len(rocks))[:, None] * rng.uniform(0.7, 1.3, (len(rocks), 3))
+        rr = rng.uniform(*biome.rock_size, len(rocks))[:, None] * rng.uniform(
+            0.7, 1.3, (len(rocks), 3)
+        )
         rr[:, 2] *= 0.7
         z = world.ground_height(rocks[:, 0], rocks[:, 1])
         world.add_ellipsoids(
@@ -471,4 +480,88 @@ def generate_world(
             0.0,
             "log",
         )
+    # The paper biomes' water bodies and man-made obstacles draw from streams of their own,
+    # so the older presets (which have none) keep their exact worlds.
+    if biome.creeks > 0 or biome.flood > 0:
+        _add_water_bodies(world, stream(seed, "world/water"), gx, gy, density)
+    if biome.fences > 0:
+        _add_fences(world, stream(seed, "world/fences"), area * density, clear)
     return world
+
+
+def _add_water_bodies(
+    world: World, rng: np.random.Generator, gx: np.ndarray, gy: np.ndarray, density: float
+) -> None:
+    """Creeks (winding channels at any angle to the trail) and flooded low ground.
+
+    Args:
+        world: the world to carve (its biome gives the rates).
+        rng: the stream of the water bodies.
+        gx, gy: (R, C) float32 x and y (m) of the grid nodes.
+        density: multiplies the number of creeks.
+    """
+    biome = world.biome
+    x_min, x_max, y_min, y_max = world.extent
+    # A fixed number per length (not a Poisson count): the water share of a biome should
+    # not swing from world to world.
+    n_creeks = int(round(biome.creeks * (x_max - x_min) / 100.0 * density))
+    mask = np.zeros(gx.shape, np.float32)
+    for _ in range(n_creeks):  # a few creeks per world: a loop over channels, not pixels
+        angle = rng.uniform(-1.2, 1.2)  # radians from the y axis: the creek crosses the trail
+        cx = rng.uniform(x_min + 10, x_max - 10)
+        cy = float(world.trail.centre_y(np.array([cx]))[0])
+        along = (gx - cx) * np.sin(angle) + (gy - cy) * np.cos(angle)
+        across = (gx - cx) * np.cos(angle) - (gy - cy) * np.sin(angle)
+        meander = rng.uniform(1.0, 4.0) * np.sin(2 * np.pi * along / rng.uniform(15, 40))
+        half = rng.uniform(*biome.creek_width) / 2
+        d = np.abs(across - meander) / half
+        mask = np.maximum(mask, np.clip(1.3 - d, 0, 1))
+    if n_creeks:
+        world.carve_water(mask, 0.6, 0.15)
+    if biome.flood > 0:
+        # Standing water over the lowest share ``flood`` of a smooth field: flooded flats
+        # that may reach over the trail (a water crossing).
+        low = fractal_noise(rng, gx.shape, cell=8.0 / world.res, octaves=3)
+        cut = np.quantile(low, biome.flood)
+        flooded = np.clip((cut - low) * 4.0 + 0.5, 0, 1).astype(np.float32)
+        world.carve_water(flooded, 0.3, 0.1)
+
+
+def _add_fences(
+    world: World, rng: np.random.Generator, area: float, clear: list[tuple[float, float, float]]
+) -> None:
+    """Fence lines beside the trail (man-made obstacles): posts every 2-3 m joined by two
+    rails, all of class obstacle.
+
+    Args:
+        world: the world (its biome gives the rate of fence lines per 100 m^2).
+        rng: the stream of the fences.
+        area: the world's area in 100 m^2, times the density.
+        clear: (x, y, radius) discs kept free (scenario set pieces).
+    """
+    trail = world.trail
+    x_min, x_max, _, _ = world.extent
+    for _ in range(rng.poisson(world.biome.fences * area)):  # a few fence lines per world
+        start = rng.uniform(x_min + 5, x_max - 25)
+        spacing = rng.uniform(2.0, 3.0)
+        px = start + spacing * np.arange(int(rng.integers(3, 9)))
+        side = rng.choice([-1.0, 1.0])
+        offset = side * (trail.width / 2 + rng.uniform(0.8, 4.0))
+        py = trail.centre_y(px) + offset / np.cos(trail.heading(px))
+        if any(((px - cx) ** 2 + (py - cy) ** 2 < cr * cr).any() for cx, cy, cr in clear):
+            continue
+        height = rng.uniform(0.9, 1.5)
+        world.add_cylinders(np.c_[px, py], rng.uniform(0.06, 0.12), height, OBSTACLE, "post")
+        mid_x, mid_y = (px[1:] + px[:-1]) / 2, (py[1:] + py[:-1]) / 2
+        yaw = np.arctan2(py[1:] - py[:-1], px[1:] - px[:-1])
+        half = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) / 2
+        ground = world.ground_height(mid_x, mid_y)
+        for level in (0.45, 0.85):
+            world.add_ellipsoids(
+                np.c_[mid_x, mid_y, ground + level * height],
+                np.c_[half, np.full_like(half, 0.05), np.full_like(half, 0.06)],
+                yaw,
+                OBSTACLE,
+                0.0,
+                "rail",
+            )

@@ -1,0 +1,90 @@
+"""The paper's four biomes (Table 2): composition of the sparse labels, kinds of obstacle
+and water, appearance that varies between objects and views."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fewshot_seg.synth.biomes import (
+    LOG,
+    OBSTACLE,
+    PAPER_BIOMES,
+    PAPER_COMPOSITION,
+    WATER,
+    get_biome,
+)
+
+#: docs/synth.md states each biome within 5 points of its Table 2 row over 100+ images at
+#: 160x120 (measured there). The test renders 30 images per biome at 128x96, so the share
+#: of a class wanders more from image to image: bound 8 points.
+BOUND = 8.0
+
+
+@pytest.fixture(scope="module")
+def paper_biome_datasets(tmp_path_factory):
+    from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
+
+    root = tmp_path_factory.mktemp("paper_biomes")
+    for name in PAPER_BIOMES:
+        write_synth_dataset(root / name, name, 30, 3, DatasetOptions(size=(128, 96), workers=1))
+    return root
+
+
+def test_the_four_paper_biomes_are_presets():
+    assert set(PAPER_BIOMES) == {"mojave", "paso_robles", "san_diego", "chaparral"}
+    assert set(PAPER_COMPOSITION) == set(PAPER_BIOMES)
+    for name in PAPER_BIOMES:
+        assert get_biome(name).name == name
+
+
+def test_sparse_composition_matches_table_2(paper_biome_datasets):
+    from fewshot_seg.data.stats import dataset_stats
+
+    table = dataset_stats([paper_biome_datasets / b / "sparse6" for b in PAPER_BIOMES])
+    for biome, row in PAPER_COMPOSITION.items():
+        assert table.loc[biome, "images"] == 30
+        assert table.loc[biome, "labelled_pct"] < 30.5  # sparse: under 30% of the pixels
+        for cls, share in row.items():
+            measured = table.loc[biome, f"{cls}_pct"]
+            assert abs(measured - share) <= BOUND, (biome, cls, measured, share)
+    # The hazards are common where the paper has them: chaparral is the water biome,
+    # Mojave and chaparral the obstacle biomes.
+    assert table.loc["chaparral", "water_pct"] > 20
+    assert table.loc["mojave", "obstacle_pct"] > 4 and table.loc["chaparral", "obstacle_pct"] > 3
+
+
+def test_chaparral_has_several_kinds_of_obstacle_and_water():
+    from fewshot_seg.synth.world import generate_world
+
+    world = generate_world(get_biome("chaparral"), 1)
+    kinds = {o["kind"] for o in world.objects.values() if o["class"] in (OBSTACLE, LOG)}
+    assert {"rock", "log", "post", "rail"} <= kinds
+    wet = np.isfinite(world.water) & (world.water > world.height)
+    x, y = world.grid_xy()
+    on_trail = world.trail.distance(x, y) < world.trail.width / 2
+    # Creeks and flooded flats cover a real share of the land, on and off the trail
+    # (puddles alone would be a few square metres on the trail).
+    assert 0.1 < wet.mean() < 0.6
+    assert wet[on_trail].any() and wet[~on_trail].mean() > 0.1
+
+
+def test_objects_and_water_vary_in_colour(paper_biome_datasets):
+    """Two rocks of one biome differ in colour, and water spans from ground-like turbid
+    brown to sky-bright: neither is one colour a per-pixel classifier could threshold."""
+    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.data.images import read_rgb
+
+    data = read_dataset(paper_biome_datasets / "chaparral" / "dense")
+    colours: dict[int, list[np.ndarray]] = {OBSTACLE: [], WATER: []}
+    for sample in data.samples():
+        rgb = read_rgb(data.root / sample.image).astype(np.float32)
+        label = data.read_label(sample)
+        for cls in colours:
+            if (label == cls).sum() > 50:
+                colours[cls].append(rgb[label == cls].mean(axis=0))
+    for cls, means in colours.items():
+        means = np.array(means)
+        assert len(means) >= 5, cls
+        # The spread of the mean colour between images is tens of grey levels.
+        assert means.mean(axis=1).std() > 8, (cls, means.mean(axis=1).std())
