@@ -1,24 +1,30 @@
 """`fewshot demo` / `make demo`: the whole pipeline on the built-in synthetic world.
 
-1. Synthetic datasets for three biomes (``fewshot synth dataset``): two are the
-   out-of-biome training data, the third is the new biome the vehicle drives into.
-2. The paper's few-shot experiment (``fewshot experiment``): the tiny Segmenter trained on
-   the two biomes' sparse labels and evaluated zero-shot on the third, then retrained with
-   10 sparse in-biome samples added and evaluated again (mIoU at the 0.5 confidence rule).
-3. A ``popup`` drive in the third biome (``fewshot synth log``): a rock hidden behind a bush
-   appears on approach, then the vehicle reverses. Its images are segmented by the few-shot
-   model and fused into voxel maps with range-based and Bayesian fusion (``fewshot map``),
-   which are scored against the ground truth (``fewshot map-eval``).
+1. Synthetic datasets of the paper's four biomes (``fewshot synth dataset``): Mojave, Paso
+   Robles and San Diego are the out-of-biome training data; Southern California chaparral,
+   the one with both hazards (creeks, flooded ground, boulders, logs, fences), is the new
+   biome the vehicle drives into.
+2. The paper's few-shot experiment (``fewshot experiment``), twice: a Segmenter trained on
+   the three biomes' sparse labels and evaluated zero-shot on chaparral; then, from its
+   encoder, runs with 10 and 25 sparse in-biome samples added to the out-of-biome set (the
+   same day's fine-tuning). mIoU at the 0.5 confidence rule on chaparral's test split, beside
+   a colour-only baseline (:mod:`fewshot_seg.colour_baseline`) fitted on the same labels.
+3. A ``popup`` drive in chaparral (``fewshot synth log``): a rock hidden behind a bush
+   appears on approach, then the vehicle reverses. Its images are segmented by the 25-shot
+   model itself and fused into voxel maps with range-based and Bayesian fusion (``fewshot
+   map``), scored against the ground truth (``fewshot map-eval``). The same drive is also
+   fused from the log's simulated segmenter (the fusion rules' own behaviour).
 4. The frames of that drive worth labelling next (``fewshot select``), chosen for the
-   zero-shot model (the one that has never seen the biome) against its training images,
-   with CVAT / LabelMe pre-annotations: what closes the loop drive -> label -> retrain.
+   zero-shot model against its training images, with CVAT / LabelMe pre-annotations.
 
-Everything goes under one folder with a ``report.md`` that holds the tables and links the
-pictures. A folder that is not an earlier demo's is never replaced.
+Everything goes under one folder with ``report.md`` (tables and pictures) and
+``summary.json`` (the figures, docs/synth.md gives the schema). A folder that is not an
+earlier demo's is never replaced.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -34,27 +40,38 @@ from fewshot_seg.errors import FewshotError
 Step = Callable[[int, int, str], None]
 """Called as ``step(stage, stages, text)``: stage ``stage`` of ``stages`` is running."""
 
-#: (out-of-biome, out-of-biome, new biome)
-BIOMES = ("desert", "grassland", "forest")
+#: The out-of-biome training biomes and the new biome (the paper's Table 2 biomes).
+OUT_OF_BIOME = ("mojave", "paso_robles", "san_diego")
+NEW_BIOME = "chaparral"
+BIOMES = (*OUT_OF_BIOME, NEW_BIOME)
 
 
 @dataclass(frozen=True)
 class DemoOptions:
-    """Sizes of the demo; the defaults run in about five minutes on a 2-core CPU.
+    """Sizes and recipe of the demo; the defaults are what ``make demo`` runs.
 
     Attributes:
         images: images generated per biome (70/10/20 train/val/test).
         size: (width, height) of the images and of the log's camera.
-        epochs: training epochs of each run.
+        epochs: training epochs of the zero-shot (out-of-biome) run.
+        finetune_epochs: training epochs of each few-shot run, which starts from the
+            zero-shot run's encoder.
         shots: in-biome samples of the few-shot run(s); 0 (zero-shot) always runs.
         seed: seed of every generated piece and of training.
+        threads: torch CPU threads; 0 = the faster of 1 and every core, timed at the start
+            (on a loaded machine one thread can be several times faster than two).
+        overrides: extra ``--set key=value`` for every training run (recipe experiments,
+            e.g. ``sampling.mode=uniform``).
     """
 
     images: int = 120
     size: tuple[int, int] = (160, 120)
-    epochs: int = 40
+    epochs: int = 25
+    finetune_epochs: int = 12
     shots: tuple[int, ...] = (10, 25)
     seed: int = 0
+    threads: int = 0
+    overrides: tuple[str, ...] = ()
 
 
 @dataclass
@@ -73,48 +90,53 @@ class DemoReport:
         return "\n".join(parts)
 
 
-def _experiment_yaml(options: DemoOptions, datasets: dict[str, str]) -> dict:
-    a, b, new = BIOMES
+def _experiment_yaml(
+    options: DemoOptions,
+    datasets: dict[str, str],
+    shots: list[int],
+    epochs: int,
+    pretrained: Path | None,
+) -> dict:
+    """One ``fewshot experiment`` grid of the demo: the out-of-biome set plus ``shots``
+    in-biome samples, tested on the new biome; ``pretrained``: the encoder to start from."""
     width, height = options.size
     crop = min(96, height)
+    overrides = [
+        f"epochs={epochs}",
+        f"augment.scale=[{width}, {height}]",
+        f"augment.crop=[{crop}, {crop}]",
+        *options.overrides,
+    ]
+    if pretrained is not None:
+        overrides.append(f"model.pretrained={pretrained.resolve()}")
     return {
         "name": "demo",
-        "train": "tiny",
-        "set": [
-            f"epochs={options.epochs}",
-            "batch_size=8",
-            "optimizer.lr=0.05",
-            f"augment.scale=[{width}, {height}]",
-            "augment.ratio_range=[0.75, 1.5]",
-            f"augment.crop=[{crop}, {crop}]",
-            "augment.crop_prob=1.0",
-            "validation.scale=null",
-            "workers=0",
-        ],
+        "train": "demo_cpu",
+        "set": overrides,
         "datasets": datasets,
         "settings": [
             {
                 "name": _setting_name(),
-                "out_of_biome": [f"{a}_sparse", f"{b}_sparse"],
-                "in_biome": f"{new}_sparse",
-                "shots": [0, *options.shots],
-                "test": f"{new}_test",
+                "out_of_biome": [f"{b}_sparse" for b in OUT_OF_BIOME],
+                "in_biome": f"{NEW_BIOME}_sparse",
+                "shots": shots,
+                "test": f"{NEW_BIOME}_test",
             }
         ],
         "seeds": [options.seed],
         "checkpoint": "best",
         "eval": {"threshold": 0.5, "split": "test", "mode": "whole", "samples": 4},
         "caption": (
-            "Tiny Segmenter trained from scratch on this CPU on synthetic biomes (no "
-            "pretrained weights are downloaded); mIoU (%) at the paper's 0.5 confidence rule "
-            f"on the {new} test split (dense labels)."
+            "Segmenter (configs/train/demo_cpu.yaml) trained from scratch on this CPU on "
+            "synthetic biomes (no pretrained weights are downloaded); the few-shot runs start "
+            "from the zero-shot run's encoder. mIoU (%) at the paper's 0.5 confidence rule on "
+            f"the {NEW_BIOME} test split (dense labels)."
         ),
     }
 
 
 def _setting_name() -> str:
-    a, b, new = BIOMES
-    return f"{new}_from_{a}_{b}"
+    return f"{NEW_BIOME}_from_{'_'.join(OUT_OF_BIOME)}"
 
 
 def _copy_without_semantics(log: Path, dst: Path) -> Path:
@@ -127,6 +149,115 @@ def _copy_without_semantics(log: Path, dst: Path) -> Path:
     return dst
 
 
+def choose_threads(requested: int = 0) -> int:
+    """The torch CPU threads to train with: ``requested`` if > 0, else the faster of one
+    thread and every core on a few steps of a small model.
+
+    OpenMP's worker threads spin while they wait for each other; on a machine whose cores
+    other programs also use, a descheduled thread stalls the rest, and two threads can be
+    several times slower than one. Timing both (about a second) is more reliable than
+    guessing from the load average.
+    """
+    import torch
+
+    if requested > 0:
+        return requested
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if not cores or cores <= 1:
+        return 1
+    layer = torch.nn.TransformerEncoderLayer(64, 2, 256, batch_first=True)
+    x = torch.randn(8, 144, 64)
+    seconds = {}
+    for threads in (1, cores):
+        torch.set_num_threads(threads)
+        layer(x).sum().backward()  # warm-up
+        start = time.perf_counter()
+        for _ in range(5):
+            layer(x).sum().backward()
+        seconds[threads] = time.perf_counter() - start
+    return min(seconds, key=seconds.get)
+
+
+def _composition_summary(table) -> dict[str, dict[str, float]]:
+    """The ``composition`` section of summary.json from a ``fewshot stats`` table."""
+    out = {}
+    for biome, row in table.drop(index="Total").iterrows():
+        entry = {"images": int(row["images"])}
+        entry.update({k: _round(v) for k, v in row.items() if k != "images"})
+        out[str(biome)] = entry
+    return out
+
+
+def _round(value, digits: int = 2):
+    """A JSON number (None for NaN / None)."""
+    if value is None:
+        return None
+    value = float(value)
+    return None if value != value else round(value, digits)
+
+
+def _iou_row(model: str, shots: int, metrics: dict) -> dict:
+    return {
+        "model": model,
+        "shots": int(shots),
+        "iou": {c: _round(metrics["iou"][c]) for c in metrics["classes"]},
+        "miou": _round(metrics["miou"]),
+    }
+
+
+def _map_summary(score) -> dict:
+    return {
+        "hazard_response_frames": score.hazard_response_frames,
+        "reverse_degraded_fraction": _round(score.reverse_degraded_fraction, 4),
+        "hazard_obstacle_fraction": _round(score.hazard_obstacle_fraction, 4),
+        "iou": {c: _round(v) for c, v in score.iou.items()},
+        "miou": _round(score.miou),
+    }
+
+
+def segmentation_markdown(rows: list[dict]) -> str:
+    """The segmentation table of the report: one line per (model, shots)."""
+    classes = list(rows[0]["iou"])
+    header = ["model", "in-biome shots", *classes, "mIoU"]
+    lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
+    for row in rows:
+        cells = [row["model"], str(row["shots"])]
+        cells += ["–" if row["iou"][c] is None else f"{row['iou'][c]:.1f}" for c in classes]
+        cells.append("–" if row["miou"] is None else f"{row['miou']:.1f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_rows(rows: list[dict], path: Path) -> Path | None:
+    """mIoU against shots, the segmenter beside the colour baseline."""
+    import pandas as pd
+
+    from fewshot_seg.evaluate.experiment import plot_miou_vs_shots
+
+    table = pd.DataFrame(
+        [
+            {
+                "setting": r["model"],
+                "test": NEW_BIOME,
+                "in_biome": r["shots"],
+                "miou_mean": r["miou"],
+                "miou_sd": float("nan"),
+            }
+            for r in rows
+        ]
+    )
+    return plot_miou_vs_shots(table, path, f"new biome: {NEW_BIOME}")
+
+
+def _training_pairs(run: Path) -> list[tuple[Path, Path]]:
+    """(image, label) of the training samples of a run (its ``composition.csv``)."""
+    import pandas as pd
+
+    frame = pd.read_csv(run / "composition.csv", dtype=str, keep_default_na=False)
+    frame = frame[frame["role"] == "train"]
+    return [(Path(i), Path(lab)) for i, lab in zip(frame["image"], frame["label"], strict=True)]
+
+
 def run_demo(
     out: str | os.PathLike[str], options: DemoOptions = DemoOptions(), step: Step | None = None
 ) -> Path:
@@ -135,23 +266,28 @@ def run_demo(
     Args:
         out: the demo's folder (``runs/demo`` from ``make demo``); an earlier demo's folder
             (one holding ``report.md``) is replaced, any other non-empty folder refused.
-        options: sizes and seed.
+        options: sizes, recipe and seed.
         step: called as ``step(stage, stages, text)`` as each stage starts and with the
             training runs' news (a progress display).
 
     Raises:
         FewshotError: ``out`` is a non-empty folder that is not a demo's.
     """
+    import torch
+
+    from fewshot_seg.colour_baseline import evaluate_colour_baseline, fit_colour_baseline
     from fewshot_seg.data.stats import dataset_stats, to_markdown
+    from fewshot_seg.evaluate.evaluate import EvalOptions
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
     from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
     from fewshot_seg.mapping.run import MapOptions, build_map
     from fewshot_seg.select.run import SelectOptions, select_frames
+    from fewshot_seg.synth.biomes import PAPER_COMPOSITION
     from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
     from fewshot_seg.synth.log import LogOptions, write_synth_log
 
     out = Path(out)
-    stages = len(BIOMES) + 1 + 1 + 3 + 1
+    stages = len(BIOMES) + 2 + 1 + 1 + 3 + 1
     done = [0]
 
     def say(text: str, advance: bool = True) -> None:
@@ -168,6 +304,9 @@ def run_demo(
     report = DemoReport()
     timings: list[tuple[str, float]] = []
     started = time.perf_counter()
+    threads_before = torch.get_num_threads()
+    threads = choose_threads(options.threads)
+    torch.set_num_threads(threads)
 
     def lap(name: str, since: float) -> float:
         now = time.perf_counter()
@@ -190,33 +329,82 @@ def run_demo(
         datasets[f"{biome}_test"] = f"datasets/{biome}/dense6"
     t = lap("synthetic datasets", t)
     composition = dataset_stats([out / datasets[f"{b}_sparse"] for b in BIOMES], by="biome")
+    paper = "\n".join(
+        f"| {b} | " + " | ".join(f"{v:.1f}" for v in row.values()) + " |"
+        for b, row in PAPER_COMPOSITION.items()
+    )
     report.add(
         "Datasets",
-        f"Three synthetic biomes, {options.images} images each at "
+        f"The paper's four biomes, {options.images} images each at "
         f"{options.size[0]}x{options.size[1]} (`fewshot synth dataset`), labelled sparsely "
-        "and coarsely by the paper's rules (`fewshot sparsify`). "
-        f"Training on **{BIOMES[0]}** and **{BIOMES[1]}**; **{BIOMES[2]}** is the new "
-        "biome. Composition of the sparse labels (`fewshot stats`, % of labelled pixels):\n\n"
-        + to_markdown(composition),
+        "and coarsely by the paper's rules (`fewshot sparsify`). Training on "
+        + ", ".join(f"**{b}**" for b in OUT_OF_BIOME)
+        + f"; **{NEW_BIOME}** is the new biome. Composition of the sparse labels "
+        "(`fewshot stats`, % of labelled pixels):\n\n"
+        + to_markdown(composition)
+        + "\nThe paper's Table 2 rows (% of labelled pixels):\n\n"
+        + "| biome | "
+        + " | ".join(next(iter(PAPER_COMPOSITION.values())))
+        + " |\n|---"
+        + "|---:" * 6
+        + "|\n"
+        + paper
+        + "\n",
     )
 
     # 2. The few-shot experiment -----------------------------------------------------------
-    say("training the tiny Segmenter zero-shot and few-shot, evaluating on the new biome")
-    config = out / "experiment.yaml"
-    atomic_write_text(config, yaml.safe_dump(_experiment_yaml(options, datasets), sort_keys=False))
-    experiment = load_experiment(config, data_root=out)
-    result = run_experiment(
-        experiment, out / "experiment", step=lambda text: say(text, advance=False)
-    )
+    rows: list[dict] = []
+    baseline_rows: list[dict] = []
+    runs: dict[int, Path] = {}
+    plan = [("zero_shot", [0], options.epochs), ("few_shot", list(options.shots), None)]
+    for name, shots, epochs in plan:
+        if not shots:
+            continue
+        pretrained = None
+        if name == "few_shot":
+            pretrained = runs[0] / "checkpoints" / "best.safetensors"
+            epochs = options.finetune_epochs
+        say(f"training and evaluating the Segmenter, {', '.join(map(str, shots))} in-biome shots")
+        config = out / f"{name}.yaml"
+        document = _experiment_yaml(options, datasets, shots, epochs, pretrained)
+        atomic_write_text(config, yaml.safe_dump(document, sort_keys=False))
+        run_experiment(
+            load_experiment(config, data_root=out),
+            out / "experiment" / name,
+            step=lambda text: say(text, advance=False),
+        )
+        for n in shots:
+            run = out / "experiment" / name / "runs" / f"{_setting_name()}_n{n}_seed{options.seed}"
+            runs[n] = run
+            metrics = json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
+            rows.append(_iou_row("segmenter", n, metrics))
     t = lap("training and evaluation", t)
-    runs = out / "experiment" / "runs"
-    zero_shot_run = runs / f"{_setting_name()}_n0_seed{options.seed}"
-    few_shot_run = runs / f"{_setting_name()}_n{max(options.shots)}_seed{options.seed}"
+    say("fitting and evaluating the colour-only baseline on the same sparse labels")
+    for n, run in runs.items():
+        baseline = fit_colour_baseline(_training_pairs(run), len(rows[0]["iou"]))
+        result = evaluate_colour_baseline(
+            baseline,
+            out / datasets[f"{NEW_BIOME}_test"],
+            out / "colour_baseline" / f"n{n}",
+            EvalOptions(samples=0),
+        )
+        baseline_rows.append(_iou_row("colour_baseline", n, result.metrics))
+    t = lap("colour baseline", t)
+    rows += baseline_rows
+    few_shot_run = runs[max(runs)]
+    zero_shot_run = runs[0]
+    plot = _plot_rows(rows, out / "miou_vs_shots.png")
     report.add(
-        "Segmentation: zero-shot vs few-shot (`fewshot experiment`)",
-        _demote_headings(result.table_markdown, 2)
+        "Segmentation: zero-shot vs few-shot vs colour only",
+        f"IoU (%) on the {NEW_BIOME} test split (dense labels) at the paper's 0.5 confidence "
+        "rule (`fewshot eval`). *segmenter*: trained on the three out-of-biome biomes' sparse "
+        f"labels ({options.epochs} epochs), then, from that encoder, with 10 / 25 sparse "
+        f"{NEW_BIOME} samples added ({options.finetune_epochs} epochs; "
+        "`configs/train/demo_cpu.yaml`). *colour_baseline*: a per-pixel classifier on RGB "
+        "(`fewshot_seg.colour_baseline`) fitted on exactly the same sparse labels.\n\n"
+        + segmentation_markdown(rows)
         + "\n"
-        + _figure("mIoU against in-biome shots", result.plot_path, out)
+        + _figure("mIoU against in-biome shots", plot, out)
         + _figure("Confusion matrix, few-shot", few_shot_run / "eval" / "confusion.png", out)
         + _figure("Confusion matrix, zero-shot", zero_shot_run / "eval" / "confusion.png", out)
         + "".join(
@@ -226,12 +414,12 @@ def run_demo(
     )
 
     # 3. The map ---------------------------------------------------------------------------
-    say(f"simulating a popup drive in the {BIOMES[2]} biome (fewshot synth log)")
+    say(f"simulating a popup drive in the {NEW_BIOME} biome (fewshot synth log)")
     log = out / "logs" / "popup"
     write_synth_log(
         log,
         "popup",
-        BIOMES[2],
+        NEW_BIOME,
         options.seed,
         LogOptions(size=options.size, rate_hz=2.5, azimuth_steps=600),
     )
@@ -245,8 +433,8 @@ def run_demo(
         build_map(recorded, folder, MapOptions(fusion=fusion, checkpoint=checkpoint))
         scores += evaluate_map(folder, recorded, compare=())
     write_map_eval(scores, out / "maps" / "eval", out / "maps" / "range", recorded)
-    # The same drive with the log's simulated segmenter (a stronger one than a tiny model
-    # trained for minutes): isolates what the fusion rule itself does with the hazard.
+    # The same drive with the log's simulated segmenter: what the fusion rule itself does
+    # with the hazard, whatever the model.
     say("mapping the drive with the simulated segmenter's semantics, range vs bayes")
     build_map(log, out / "maps" / "simulated_range", MapOptions(fusion="range"))
     simulated = evaluate_map(out / "maps" / "simulated_range", log)
@@ -256,14 +444,14 @@ def run_demo(
     t = lap("mapping and map evaluation", t)
     report.add(
         "Semantic voxel map: range-based vs Bayesian fusion (`fewshot map`, `fewshot map-eval`)",
-        f"The popup drive in the {BIOMES[2]} biome, segmented by the few-shot model "
+        f"The popup drive in the {NEW_BIOME} biome, segmented by the few-shot model itself "
         f"(`{checkpoint.relative_to(out)}`), fused at 0.2 m voxels. Voxel IoU (%) over the "
         "ground-truth voxels the map classes; hazard response = scans from the rock's first "
         "close view until half its close-seen voxels are obstacle; degraded = share of the "
         "voxels correct before the reverse that are wrong at the end.\n\n"
         + scores_markdown(scores)
         + "\nThe same drive fused from the log's simulated segmenter (ground truth corrupted by "
-        "range-dependent boundary bleeding and class confusion), which sees the rock:\n\n"
+        "range-dependent boundary bleeding and class confusion):\n\n"
         + scores_markdown(simulated)
         + "\n"
         + _figure("Top view, range fusion", out / "maps" / "range" / "bev.png", out)
@@ -279,42 +467,55 @@ def run_demo(
         SelectOptions(
             budget=6,
             min_gap_s=2.0,
-            against=tuple(out / datasets[f"{b}_sparse"] for b in BIOMES[:2]),
+            against=tuple(out / datasets[f"{b}_sparse"] for b in OUT_OF_BIOME),
         ),
     )
     t = lap("frame selection", t)
-    rows = "".join(
+    picks = "".join(
         f"| {int(r['rank'])} | {r['frame']} | {r['reason']} | {r['why']} | {r['score']:.2f} |\n"
         for _, r in selection.iterrows()
     )
     report.add(
         "What to label next (`fewshot select`)",
         f"The frames of the popup drive worth labelling, for the zero-shot model "
-        f"(`{zero_shot.relative_to(out)}`, trained on {BIOMES[0]} and {BIOMES[1]} only), "
+        f"(`{zero_shot.relative_to(out)}`, trained on {', '.join(OUT_OF_BIOME)} only), "
         "scored by the reverse, uncertainty, entropy, rarity and novelty against its training "
         "images, at least 2 s apart. `select/annotations.xml` (CVAT 1.1) and "
         "`select/images/*.json` (LabelMe) hold its confident prediction as polygons, ready "
         "to correct.\n\n| rank | frame | reason | why | score |\n|---:|---|---|---|---:|\n"
-        + rows
+        + picks
         + "\n"
         + _figure("The picks and their pre-annotations", out / "select" / "preview.png", out),
     )
     timings.append(("total", time.perf_counter() - started))
+    torch.set_num_threads(threads_before)
     report.add(
         "Time",
+        f"On this machine, with {threads} torch thread(s) (`--threads`; 0 = timed choice):\n\n"
         "| stage | seconds |\n|---|---:|\n"
         + "".join(f"| {name} | {seconds:.0f} |\n" for name, seconds in timings),
     )
+    summary = {
+        "composition": _composition_summary(composition),
+        "segmentation": {"new_biome": NEW_BIOME, "rows": rows},
+        "map": {s.method: _map_summary(s) for s in scores},
+        "simulated_segmenter_map": {s.method: _map_summary(s) for s in simulated},
+        "seconds": {name: round(seconds, 1) for name, seconds in timings},
+        "threads": threads,
+        "options": {
+            "images": options.images,
+            "size": list(options.size),
+            "epochs": options.epochs,
+            "finetune_epochs": options.finetune_epochs,
+            "shots": list(options.shots),
+            "seed": options.seed,
+            "overrides": list(options.overrides),
+        },
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     path = out / "report.md"
     atomic_write_text(path, report.markdown())
     return path
-
-
-def _demote_headings(markdown: str, levels: int) -> str:
-    """Markdown with every heading moved down ``levels`` levels (to nest it in the report)."""
-    return "\n".join(
-        "#" * levels + line if line.startswith("#") else line for line in markdown.splitlines()
-    )
 
 
 def _figure(title: str, path: Path | None, root: Path) -> str:

@@ -20,15 +20,32 @@ def demo(
     size: str = typer.Option(
         "x".join(map(str, _DEFAULTS.size)), metavar="WxH", help="Image and camera size."
     ),
-    epochs: int = typer.Option(_DEFAULTS.epochs, min=1, help="Training epochs of each run."),
+    epochs: int = typer.Option(
+        _DEFAULTS.epochs, min=1, help="Training epochs of the zero-shot (out-of-biome) run."
+    ),
+    finetune_epochs: int = typer.Option(
+        _DEFAULTS.finetune_epochs,
+        min=1,
+        help="Training epochs of each few-shot run (from the zero-shot run's encoder).",
+    ),
     shots: list[int] = typer.Option(
         list(_DEFAULTS.shots), help="In-biome samples of a few-shot run (repeatable)."
     ),
     seed: int = typer.Option(_DEFAULTS.seed, help="Seed of every generated piece and of training."),
+    threads: int = typer.Option(
+        _DEFAULTS.threads, min=0, help="Torch CPU threads (0 = the faster of 1 and all, timed)."
+    ),
+    overrides: list[str] = typer.Option(
+        [],
+        "--set",
+        metavar="KEY=VALUE",
+        help="Training config override for every run, e.g. sampling.mode=uniform (repeatable).",
+    ),
 ) -> None:
     """Run the whole pipeline on a synthetic world.
 
-    Writes OUT/report.md with the segmentation and map tables and their pictures.
+    Writes OUT/report.md with the segmentation and map tables and their pictures, and
+    OUT/summary.json with the figures.
     """
     from rich.console import Console
 
@@ -40,8 +57,11 @@ def demo(
         images=images,
         size=parse_size(size, "--size"),
         epochs=epochs,
+        finetune_epochs=finetune_epochs,
         shots=tuple(shots),
         seed=seed,
+        threads=threads,
+        overrides=tuple(overrides),
     )
     with progress_bar("demo") as advance:
 

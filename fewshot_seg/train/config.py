@@ -51,6 +51,20 @@ def _positive_int(value: Any) -> int:
     return int(value)
 
 
+def _ratio(value: Any) -> float:
+    value = float(value)
+    if not 0.0 < value <= 1.0:
+        raise ValueError("expected a share in (0, 1]")
+    return value
+
+
+def _positive_float(value: Any) -> float:
+    value = float(value)
+    if not value > 0:
+        raise ValueError("expected a positive number")
+    return value
+
+
 def _choice(*options: str):
     def check(value: Any) -> str:
         if str(value) not in options:
@@ -106,6 +120,23 @@ class AugmentConfig:
     crop: tuple[int, int] | None = field(default=(512, 512), metadata=_conv(_pair))
     crop_prob: float = field(default=0.5, metadata=_conv(_probability))
     flip_prob: float = field(default=0.5, metadata=_conv(_probability))
+    # mmseg's RandomCrop cat_max_ratio: re-draw a crop (up to 10 times) while one class holds
+    # more than this share of its labelled pixels; 1.0 = off (the paper's appendix).
+    cat_max_ratio: float = field(default=1.0, metadata=_conv(_ratio))
+
+
+@dataclass
+class SamplingConfig:
+    """Which training images an epoch draws (``fewshot_seg.train.sampling``).
+
+    ``uniform``: every image once per epoch, shuffled (the paper's appendix).
+    ``rare_class``: DAFormer's rare-class sampling: each draw first picks a class c with
+    probability softmax((1 - f_c) / temperature) over the classes' labelled-pixel shares f_c,
+    then an image that holds c; the epoch keeps its length.
+    """
+
+    mode: str = field(default="uniform", metadata=_conv(_choice("uniform", "rare_class")))
+    temperature: float = field(default=0.01, metadata=_conv(_positive_float))
 
 
 @dataclass
@@ -134,6 +165,7 @@ class TrainConfig:
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     in_biome_val_fraction: float = field(default=0.2, metadata=_conv(_probability))

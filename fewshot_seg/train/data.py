@@ -52,10 +52,25 @@ def rescale(
     return image, label
 
 
+#: Crops drawn at most per sample when ``cat_max_ratio`` < 1 (mmseg's RandomCrop: 10).
+CROP_TRIES = 10
+
+
 def random_crop(
-    image: np.ndarray, label: np.ndarray, crop: tuple[int, int], rng: np.random.Generator
+    image: np.ndarray,
+    label: np.ndarray,
+    crop: tuple[int, int],
+    rng: np.random.Generator,
+    cat_max_ratio: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A random (width, height) ``crop``; a smaller image is padded (image 0, label 255)."""
+    """A random (width, height) ``crop``; a smaller image is padded (image 0, label 255).
+
+    With ``cat_max_ratio`` < 1 the crop is re-drawn, up to :data:`CROP_TRIES` times in all,
+    while one class holds more than that share of the crop's labelled pixels (mmseg's
+    RandomCrop; a crop of a single class is re-drawn too, and the last draw is kept), so
+    that crops of open ground or sky give way to ones that also hold a rock or water. With
+    1.0 (off) one crop is drawn, consuming the same random numbers as before the option.
+    """
     crop_w, crop_h = crop
     height, width = label.shape
     pad_h, pad_w = max(0, crop_h - height), max(0, crop_w - width)
@@ -63,12 +78,15 @@ def random_crop(
         image = np.pad(image, ((0, pad_h), (0, pad_w), (0, 0)))
         label = np.pad(label, ((0, pad_h), (0, pad_w)), constant_values=IGNORE_INDEX)
         height, width = label.shape
-    top = int(rng.integers(0, height - crop_h + 1))
-    left = int(rng.integers(0, width - crop_w + 1))
-    return (
-        image[top : top + crop_h, left : left + crop_w],
-        label[top : top + crop_h, left : left + crop_w],
-    )
+    for _ in range(CROP_TRIES if cat_max_ratio < 1.0 else 1):
+        top = int(rng.integers(0, height - crop_h + 1))
+        left = int(rng.integers(0, width - crop_w + 1))
+        window = label[top : top + crop_h, left : left + crop_w]
+        counts = np.bincount(window.ravel(), minlength=256)[:IGNORE_INDEX]
+        counts = counts[counts > 0]
+        if len(counts) > 1 and counts.max() < cat_max_ratio * counts.sum():
+            break
+    return image[top : top + crop_h, left : left + crop_w], window
 
 
 def augment(
@@ -79,7 +97,7 @@ def augment(
         ratio = rng.uniform(*config.ratio_range)
         image, label = rescale(image, label, (config.scale[0] * ratio, config.scale[1] * ratio))
     if config.crop is not None and rng.random() < config.crop_prob:
-        image, label = random_crop(image, label, config.crop, rng)
+        image, label = random_crop(image, label, config.crop, rng, config.cat_max_ratio)
     if rng.random() < config.flip_prob:
         image, label = image[:, ::-1], label[:, ::-1]
     return np.ascontiguousarray(image), np.ascontiguousarray(label)

@@ -43,7 +43,6 @@ from fewshot_seg.train.class_weights import (
 from fewshot_seg.train.composition import Composition
 from fewshot_seg.train.config import TrainConfig, load_train_config
 from fewshot_seg.train.data import (
-    EpochSampler,
     SegmentationSamples,
     normalise_batch,
     pad_collate,
@@ -52,6 +51,7 @@ from fewshot_seg.train.data import (
 )
 from fewshot_seg.train.loss import weighted_cross_entropy
 from fewshot_seg.train.run_folder import RunFolder
+from fewshot_seg.train.sampling import make_sampler
 
 ProgressCallback = Callable[[dict[str, Any]], None]
 
@@ -301,8 +301,8 @@ class Trainer:
         self.scaler = torch.amp.GradScaler(
             "cuda", enabled=self.amp_dtype == torch.float16 and device.type == "cuda"
         )
-        self.sampler = EpochSampler(
-            len(self.train_set), config.seed, env.rank, env.world_size, shuffle=True
+        self.sampler = make_sampler(
+            config.sampling, self.train_set.labels, n_cls, config.seed, env.rank, env.world_size
         )
         micro_steps = math.ceil(len(self.sampler) / self.micro_batch)
         self.steps_per_epoch = math.ceil(micro_steps / config.accumulate)

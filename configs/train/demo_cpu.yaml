@@ -1,0 +1,36 @@
+# The demo's recipe (`fewshot demo`): sized for a 2-core CPU, on small synthetic images.
+# Epochs, scale and crop are set by the demo from its options; the minority-class options
+# (docs/training.md, "Recipe options for minority classes") are on, measured in
+# docs/synth.md.
+model: segmenter_tiny
+epochs: 25
+batch_size: 8
+accumulate: 1
+optimizer:
+  lr: 0.05
+  momentum: 0.9
+  weight_decay: 0.0
+schedule:
+  power: 0.9
+  min_lr: 1.0e-4
+augment:
+  scale: [160, 120]
+  ratio_range: [0.75, 1.5]
+  crop: [96, 96]
+  crop_prob: 1.0
+  flip_prob: 0.5
+  cat_max_ratio: 0.75
+sampling:
+  mode: rare_class
+  temperature: 0.1
+loss:
+  class_weights: median_frequency
+validation:
+  threshold: 0.5
+  scale: null
+in_biome_val_fraction: 0.2
+workers: 0
+cache_mb: 256
+seed: 0
+device: auto
+amp: auto
