@@ -323,7 +323,9 @@ def run_demo(
             biome,
             options.images,
             options.seed + index,
-            DatasetOptions(size=options.size),
+            # Sparsify / remap of small images in this process when training gets one
+            # thread (a loaded machine): a pool's start-up would cost more than the work.
+            DatasetOptions(size=options.size, workers=threads),
         )
         datasets[f"{biome}_sparse"] = f"datasets/{biome}/sparse6"
         datasets[f"{biome}_test"] = f"datasets/{biome}/dense6"

@@ -1,4 +1,10 @@
-"""`fewshot demo`: the whole pipeline, small, end to end; and its report."""
+"""`fewshot demo`: the whole pipeline, small, end to end; its report and summary.json.
+
+The demo's claims (hazard IoUs, few-shot gain, colour baseline, map) are measured at its
+default size by `make demo` (docs/synth.md); at this test size the training is too short to
+mean anything, so these tests check the pipeline and that every figure is where the schema
+says, equal to the files it comes from.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,10 @@ import pandas as pd
 import pytest
 from conftest import assert_one_line_error
 
+from fewshot_seg.demo import BIOMES, NEW_BIOME
+
+CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
+
 
 @pytest.fixture(scope="module")
 def small_demo(tmp_path_factory):
@@ -16,8 +26,9 @@ def small_demo(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("demo") / "demo"
     result = run_cli(
-        "demo", "--out", out, "--images", "30", "--epochs", "8", "--shots", "10", "--size", "128x96"
-    )
+        "demo", "--out", out, "--images", "20", "--epochs", "3", "--finetune-epochs", "2",
+        "--shots", "10", "--size", "128x96", "--threads", "1",
+    )  # fmt: skip
     assert result.code == 0, result.stderr
     return out
 
@@ -28,6 +39,7 @@ def test_demo_report_holds_every_table_and_picture(small_demo):
     for heading in (*headings, "## Time"):
         assert heading in report
     assert "| range |" in report and "| bayes |" in report
+    assert "| colour_baseline | 10 |" in report and "| segmenter | 0 |" in report
     for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report):
         assert (small_demo / link).is_file(), link
     pictures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
@@ -36,6 +48,67 @@ def test_demo_report_holds_every_table_and_picture(small_demo):
     assert any("samples/" in p for p in pictures)
     assert any("miou_vs_shots.png" in p for p in pictures)
     assert any(p.endswith("select/preview.png") for p in pictures)
+
+
+def test_summary_holds_every_key_of_the_schema(small_demo):
+    from fewshot_seg.data.stats import dataset_stats
+
+    summary = json.loads((small_demo / "summary.json").read_text())
+    assert {"composition", "segmentation", "map", "seconds"} <= set(summary)
+    # composition: every biome, as `fewshot stats` of its sparse labels gives it
+    table = dataset_stats([small_demo / "datasets" / b / "sparse6" for b in BIOMES])
+    assert set(summary["composition"]) == set(BIOMES)
+    for biome, entry in summary["composition"].items():
+        assert set(entry) == {"images", "labelled_pct", *(f"{c}_pct" for c in CLASSES)}
+        assert entry["images"] == 20 == table.loc[biome, "images"]
+        assert entry["water_pct"] == pytest.approx(table.loc[biome, "water_pct"], abs=0.01)
+    # segmentation: the segmenter and the colour baseline at 0 and 10 shots
+    seg = summary["segmentation"]
+    assert seg["new_biome"] == NEW_BIOME == "chaparral"
+    keys = {(r["model"], r["shots"]) for r in seg["rows"]}
+    assert keys == {(m, n) for m in ("segmenter", "colour_baseline") for n in (0, 10)}
+    for row in seg["rows"]:
+        assert set(row) == {"model", "shots", "iou", "miou"} and set(row["iou"]) == set(CLASSES)
+        assert all(v is None or 0 <= v <= 100 for v in row["iou"].values())
+        folder = (
+            small_demo / "colour_baseline" / f"n{row['shots']}"
+            if row["model"] == "colour_baseline"
+            else next((small_demo / "experiment").glob(f"*/runs/*_n{row['shots']}_seed0")) / "eval"
+        )
+        metrics = json.loads((folder / "metrics.json").read_text())
+        assert row["miou"] == pytest.approx(metrics["miou"], abs=0.01)
+        assert row["iou"]["water"] == pytest.approx(metrics["iou"]["water"], abs=0.01)
+    # map: range and bayes of the learned model's map, as map-eval wrote them
+    written = json.loads((small_demo / "maps" / "eval" / "map_metrics.json").read_text())
+    assert set(written["methods"]) == set(summary["map"]) == {"range", "bayes"}
+    for method, entry in summary["map"].items():
+        truth = written["methods"][method]
+        assert entry["hazard_response_frames"] == truth["hazard_response_frames"]
+        assert entry["miou"] == pytest.approx(truth["miou"], abs=0.01)
+        assert {"hazard_response_frames", "reverse_degraded_fraction", "iou", "miou"} <= set(entry)
+        assert set(entry["iou"]) == set(CLASSES)
+        frames = entry["hazard_response_frames"]
+        assert frames is None or (isinstance(frames, int) and frames >= 0)
+        assert 0 <= entry["reverse_degraded_fraction"] <= 1
+    # seconds: every stage and the total
+    seconds = summary["seconds"]
+    assert "total" in seconds and len(seconds) >= 5
+    assert seconds["total"] >= sum(v for k, v in seconds.items() if k != "total") - 1
+
+
+def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
+    import yaml
+
+    zero = next((small_demo / "experiment" / "zero_shot" / "runs").glob("*_n0_seed0"))
+    few = next((small_demo / "experiment" / "few_shot" / "runs").glob("*_n10_seed0"))
+    config = yaml.safe_load((few / "config.yaml").read_text())
+    assert config["model"]["pretrained"] == str(
+        (zero / "checkpoints" / "best.safetensors").resolve()
+    )
+    assert config["epochs"] == 2 and config["sampling"]["mode"] == "rare_class"
+    composition = pd.read_csv(few / "composition.csv")
+    assert set(composition["biome"]) == set(BIOMES)
+    assert (composition["biome"] == NEW_BIOME).sum() == 10  # the shots (train + val)
 
 
 def test_demo_selects_frames_to_label_before_the_reverse(small_demo):
@@ -48,18 +121,6 @@ def test_demo_selects_frames_to_label_before_the_reverse(small_demo):
     reverse = meta["reverses_ns"][0]
     before = picks["stamp_ns"].between(reverse - 3_000_000_000, reverse)
     assert (picks.loc[before, "reason"] == "reverse").any()
-
-
-def test_few_shot_improves_the_new_biome(small_demo):
-    """The paper's few-shot gain, small: 10 in-biome samples raise the new biome's mIoU,
-    and the trained model beats predicting nothing (every IoU 0)."""
-    results = pd.read_csv(small_demo / "experiment" / "results.csv")
-    zero = results[results["in_biome"] == 0]["miou"].item()
-    few = results[results["in_biome"] == 10]["miou"].item()
-    assert few > zero
-    assert few > 10.0
-    metrics = json.loads((small_demo / "maps" / "eval" / "map_metrics.json").read_text())
-    assert set(metrics["methods"]) == {"range", "bayes"}
 
 
 def test_demo_never_replaces_a_user_folder(cli, tmp_path):

@@ -1,0 +1,156 @@
+"""Recipe options for minority classes: mmseg's crop re-sampling (``augment.cat_max_ratio``)
+and DAFormer's rare-class sampling (``sampling.mode: rare_class``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.train.config import load_train_config
+from fewshot_seg.train.data import CROP_TRIES, random_crop
+from fewshot_seg.train.sampling import (
+    RareClassSampler,
+    make_sampler,
+    rare_class_probabilities,
+)
+
+
+def _open_ground_with_a_rock() -> tuple[np.ndarray, np.ndarray]:
+    """A 100x100 label of class 0 with a 35x35 class-3 rock near a corner (12% of pixels)."""
+    label = np.zeros((100, 100), np.uint8)
+    label[60:95, 60:95] = 3
+    image = np.zeros((100, 100, 3), np.uint8)
+    return image, label
+
+
+def _passes(window: np.ndarray, ratio: float) -> bool:
+    """mmseg's test: more than one class, none above ``ratio`` of the labelled pixels."""
+    counts = np.bincount(window[window != 255].ravel())
+    counts = counts[counts > 0]
+    return len(counts) > 1 and counts.max() < ratio * counts.sum()
+
+
+def test_cat_max_ratio_redraws_crops_dominated_by_one_class():
+    image, label = _open_ground_with_a_rock()
+    crops = {
+        ratio: [
+            random_crop(image, label, (32, 32), np.random.default_rng(i), ratio)[1]
+            for i in range(400)
+        ]
+        for ratio in (1.0, 0.75)
+    }
+    passing = {r: np.mean([_passes(w, 0.75) for w in c]) for r, c in crops.items()}
+    with_rock = {r: np.mean([(w == 3).any() for w in c]) for r, c in crops.items()}
+    # One draw passes about 17% of the time; ten draws, 1 - 0.83^10 ~ 84% of the time.
+    assert passing[1.0] < 0.25 and passing[0.75] > 0.7
+    assert with_rock[1.0] < 0.5 and with_rock[0.75] > 0.8
+
+
+def test_cat_max_ratio_off_is_the_plain_crop_bit_for_bit():
+    image, label = _open_ground_with_a_rock()
+    image = np.random.default_rng(0).integers(0, 255, (100, 100, 3), dtype=np.uint8)
+    for seed in range(20):
+        a = random_crop(image, label, (40, 30), np.random.default_rng(seed))
+        rng = np.random.default_rng(seed)
+        top, left = int(rng.integers(0, 71)), int(rng.integers(0, 61))
+        np.testing.assert_array_equal(a[0], image[top : top + 30, left : left + 40])
+        np.testing.assert_array_equal(a[1], label[top : top + 30, left : left + 40])
+
+
+def test_cat_max_ratio_gives_up_after_ten_draws():
+    image = np.zeros((50, 50, 3), np.uint8)
+    label = np.zeros((50, 50), np.uint8)  # one class everywhere: no crop can pass
+    rng = np.random.default_rng(3)
+    random_crop(image, label, (20, 20), rng, 0.5)
+    reference = np.random.default_rng(3)
+    reference.integers(0, 31, 2 * CROP_TRIES)  # ten (top, left) pairs were drawn
+    assert rng.integers(0, 1 << 30) == reference.integers(0, 1 << 30)
+
+
+def _pixels() -> np.ndarray:
+    """(N, C) per-image pixel counts: 90 images of ground + sky, 10 that also hold water."""
+    pixels = np.zeros((100, 3), np.int64)
+    pixels[:, 0] = 1000
+    pixels[:, 2] = 300
+    pixels[90:, 1] = 50
+    return pixels
+
+
+def test_rare_class_probabilities_follow_daformer():
+    pixels = _pixels()
+    freq = pixels.sum(0) / pixels.sum()
+    for t in (0.01, 0.1, 1.0):
+        expected = np.exp((1 - freq) / t)
+        np.testing.assert_allclose(rare_class_probabilities(pixels, t), expected / expected.sum())
+    absent = np.c_[pixels, np.zeros(100, np.int64)]
+    assert rare_class_probabilities(absent, 0.1)[3] == 0
+
+
+def test_rare_class_sampler_draws_rare_images_often_and_deterministically():
+    pixels = _pixels()
+    sampler = RareClassSampler(pixels, temperature=0.1, seed=4)
+    sampler.set_epoch(2)
+    keys = list(sampler)
+    assert len(keys) == 100 and {e for e, _ in keys} == {2}
+    indices = np.array([i for _, i in keys])
+    # P(water) = softmax((1 - f) / 0.1): ~0.83 of the draws pick water, whose holders are
+    # images 90..99; uniform shuffling would give 10%.
+    p_water = rare_class_probabilities(pixels, 0.1)[1]
+    share = (indices >= 90).mean()
+    assert p_water > 0.7 and abs(share - (p_water + (1 - p_water) * 0.1)) < 0.12
+    # A pure function of (seed, epoch, dataset): the same keys again, others next epoch.
+    again = RareClassSampler(pixels, temperature=0.1, seed=4)
+    again.set_epoch(2)
+    assert list(again) == keys
+    again.set_epoch(3)
+    assert list(again) != keys
+
+
+def test_rare_class_sampler_shards_one_order():
+    pixels = _pixels()
+    whole = RareClassSampler(pixels, 0.1, seed=1)
+    shards = [RareClassSampler(pixels, 0.1, seed=1, rank=r, world_size=3) for r in range(3)]
+    order = [i for _, i in whole]
+    assert all(len(s) == 34 for s in shards)
+    merged = [None] * 102
+    for r, s in enumerate(shards):
+        merged[r::3] = [i for _, i in s]
+    assert merged[:100] == order and merged[100:] == order[:2]
+
+
+def test_config_fields_default_off_and_check_values(tmp_path):
+    paper = load_train_config("paper")
+    assert paper.augment.cat_max_ratio == 1.0 and paper.sampling.mode == "uniform"
+    on = load_train_config(
+        "tiny",
+        ["augment.cat_max_ratio=0.75", "sampling.mode=rare_class", "sampling.temperature=0.1"],
+    )
+    assert on.augment.cat_max_ratio == 0.75
+    assert (on.sampling.mode, on.sampling.temperature) == ("rare_class", 0.1)
+    demo = load_train_config("demo_cpu")
+    assert demo.sampling.mode == "rare_class" and demo.augment.cat_max_ratio < 1
+    for bad in ("augment.cat_max_ratio=0", "augment.cat_max_ratio=1.5", "sampling.mode=often",
+                "sampling.temperature=0"):  # fmt: skip
+        with pytest.raises(FewshotError, match=bad.split("=")[0]):
+            load_train_config("tiny", [bad])
+
+
+def test_make_sampler_reads_the_labels(tmp_path):
+    from fewshot_seg.data.images import write_label
+
+    paths = []
+    for i in range(6):
+        label = np.zeros((8, 8), np.uint8)
+        label[:2] = 255
+        if i == 5:
+            label[4:, 4:] = 1  # the only image with class 1
+        paths.append(tmp_path / f"{i}.png")
+        write_label(paths[-1], label)
+    config = load_train_config("tiny", ["sampling.mode=rare_class", "sampling.temperature=0.05"])
+    sampler = make_sampler(config.sampling, paths, 3, seed=0)
+    assert isinstance(sampler, RareClassSampler)
+    np.testing.assert_array_equal(sampler.holders[1], [5])
+    assert [i for _, i in sampler].count(5) >= 4
+    uniform = make_sampler(load_train_config("tiny").sampling, paths, 3, seed=0)
+    assert sorted(i for _, i in uniform) == list(range(6))
