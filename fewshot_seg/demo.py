@@ -358,7 +358,8 @@ def run_demo(
     rows: list[dict] = []
     baseline_rows: list[dict] = []
     runs: dict[int, Path] = {}
-    plan = [("zero_shot", [0], options.epochs), ("few_shot", list(options.shots), None)]
+    few = sorted({int(n) for n in options.shots if n > 0})  # 0 shots is the zero-shot run
+    plan = [("zero_shot", [0], options.epochs), ("few_shot", few, None)]
     for name, shots, epochs in plan:
         if not shots:
             continue
