@@ -66,8 +66,8 @@ class DemoOptions:
 
     images: int = 120
     size: tuple[int, int] = (160, 120)
-    epochs: int = 25
-    finetune_epochs: int = 12
+    epochs: int = 40
+    finetune_epochs: int = 30
     shots: tuple[int, ...] = (10, 25)
     seed: int = 0
     threads: int = 0

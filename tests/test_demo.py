@@ -105,7 +105,7 @@ def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
     assert config["model"]["pretrained"] == str(
         (zero / "checkpoints" / "best.safetensors").resolve()
     )
-    assert config["epochs"] == 2 and config["sampling"]["mode"] == "rare_class"
+    assert config["epochs"] == 2 and config["augment"]["cat_max_ratio"] == 0.75
     composition = pd.read_csv(few / "composition.csv")
     assert set(composition["biome"]) == set(BIOMES)
     assert (composition["biome"] == NEW_BIOME).sum() == 10  # the shots (train + val)

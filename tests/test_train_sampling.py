@@ -129,7 +129,7 @@ def test_config_fields_default_off_and_check_values(tmp_path):
     assert on.augment.cat_max_ratio == 0.75
     assert (on.sampling.mode, on.sampling.temperature) == ("rare_class", 0.1)
     demo = load_train_config("demo_cpu")
-    assert demo.sampling.mode == "rare_class" and demo.augment.cat_max_ratio < 1
+    assert demo.sampling.mode == "uniform" and demo.augment.cat_max_ratio < 1
     for bad in ("augment.cat_max_ratio=0", "augment.cat_max_ratio=1.5", "sampling.mode=often",
                 "sampling.temperature=0"):  # fmt: skip
         with pytest.raises(FewshotError, match=bad.split("=")[0]):

@@ -1,9 +1,10 @@
 # The demo's recipe (`fewshot demo`): sized for a 2-core CPU, on small synthetic images.
-# Epochs, scale and crop are set by the demo from its options; the minority-class options
-# (docs/training.md, "Recipe options for minority classes") are on, measured in
-# docs/synth.md.
+# Epochs, scale and crop are set by the demo from its options. Of the minority-class
+# options (docs/training.md, "Recipe options for minority classes") crop re-sampling is on;
+# rare-class sampling is off: at lr 0.05 over 40 epochs it made the zero-shot run diverge
+# (measured in docs/training.md).
 model: segmenter_tiny
-epochs: 25
+epochs: 40
 batch_size: 8
 accumulate: 1
 optimizer:
@@ -21,8 +22,8 @@ augment:
   flip_prob: 0.5
   cat_max_ratio: 0.75
 sampling:
-  mode: rare_class
-  temperature: 0.1
+  mode: uniform
+  temperature: 0.1       # used with mode: rare_class
 loss:
   class_weights: median_frequency
 validation:
