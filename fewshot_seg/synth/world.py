@@ -483,14 +483,19 @@ def generate_world(
     # The paper biomes' water bodies and man-made obstacles draw from streams of their own,
     # so the older presets (which have none) keep their exact worlds.
     if biome.creeks > 0 or biome.flood > 0:
-        _add_water_bodies(world, stream(seed, "world/water"), gx, gy, density)
+        _add_water_bodies(world, stream(seed, "world/water"), gx, gy, density, clear)
     if biome.fences > 0:
         _add_fences(world, stream(seed, "world/fences"), area * density, clear)
     return world
 
 
 def _add_water_bodies(
-    world: World, rng: np.random.Generator, gx: np.ndarray, gy: np.ndarray, density: float
+    world: World,
+    rng: np.random.Generator,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    density: float,
+    clear: list[tuple[float, float, float]],
 ) -> None:
     """Creeks (winding channels at any angle to the trail) and flooded low ground.
 
@@ -499,7 +504,11 @@ def _add_water_bodies(
         rng: the stream of the water bodies.
         gx, gy: (R, C) float32 x and y (m) of the grid nodes.
         density: multiplies the number of creeks.
+        clear: (x, y, radius) discs kept dry (a scenario's set pieces stand on land).
     """
+    dry = np.ones(gx.shape, np.float32)
+    for cx, cy, cr in clear:  # a few discs
+        dry[(gx - cx) ** 2 + (gy - cy) ** 2 < (cr + 2.0) ** 2] = 0.0
     biome = world.biome
     x_min, x_max, y_min, y_max = world.extent
     # A fixed number per length (not a Poisson count): the water share of a biome should
@@ -517,14 +526,14 @@ def _add_water_bodies(
         d = np.abs(across - meander) / half
         mask = np.maximum(mask, np.clip(1.3 - d, 0, 1))
     if n_creeks:
-        world.carve_water(mask, 0.6, 0.15)
+        world.carve_water(mask * dry, 0.6, 0.15)
     if biome.flood > 0:
         # Standing water over the lowest share ``flood`` of a smooth field: flooded flats
         # that may reach over the trail (a water crossing).
         low = fractal_noise(rng, gx.shape, cell=8.0 / world.res, octaves=3)
         cut = np.quantile(low, biome.flood)
         flooded = np.clip((cut - low) * 4.0 + 0.5, 0, 1).astype(np.float32)
-        world.carve_water(flooded, 0.3, 0.1)
+        world.carve_water(flooded * dry, 0.3, 0.1)
 
 
 def _add_fences(
