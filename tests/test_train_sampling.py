@@ -119,6 +119,17 @@ def test_rare_class_sampler_shards_one_order():
     assert merged[:100] == order and merged[100:] == order[:2]
 
 
+def test_rare_class_sampler_resumed_mid_epoch_skips_what_was_drawn():
+    """A run resumed mid-epoch (``set_epoch(epoch, start)``) continues the same draws."""
+    pixels = _pixels()
+    for rank, world in [(0, 1), (1, 2)]:
+        whole = RareClassSampler(pixels, 0.1, seed=3, rank=rank, world_size=world)
+        whole.set_epoch(5)
+        resumed = RareClassSampler(pixels, 0.1, seed=3, rank=rank, world_size=world)
+        resumed.set_epoch(5, start=17)
+        assert list(resumed) == list(whole)[17:]
+
+
 def test_config_fields_default_off_and_check_values(tmp_path):
     paper = load_train_config("paper")
     assert paper.augment.cat_max_ratio == 1.0 and paper.sampling.mode == "uniform"

@@ -219,12 +219,16 @@ class EpochSampler(torch.utils.data.Sampler):
     def __len__(self) -> int:
         return math.ceil(self.size / self.world_size)
 
+    def epoch_order(self) -> list[int]:
+        """The epoch's image indices before sharding, the same on every process: a pure
+        function of (seed, epoch), which is what lets a resumed run skip ``start`` keys."""
+        if not self.shuffle:
+            return list(range(self.size))
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        return torch.randperm(self.size, generator=generator).tolist()
+
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        if self.shuffle:
-            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-            order = torch.randperm(self.size, generator=generator).tolist()
-        else:
-            order = list(range(self.size))
+        order = self.epoch_order()
         total = len(self) * self.world_size
         order += order[: total - len(order)] if total > len(order) else []
         while len(order) < total:  # fewer samples than processes

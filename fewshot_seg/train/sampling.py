@@ -15,7 +15,7 @@ resumed mid-epoch can skip the keys already trained on.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -79,14 +79,6 @@ class RareClassSampler(EpochSampler):
             picks = classes == c
             order[picks] = holders[(draws[1][picks] * len(holders)).astype(np.int64)]
         return order.tolist()
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        order = self.epoch_order()
-        total = len(self) * self.world_size
-        while len(order) < total:
-            order += order[: total - len(order)]
-        for index in order[self.rank : total : self.world_size]:
-            yield (self.epoch, index)
 
 
 def make_sampler(
