@@ -115,7 +115,7 @@ def test_dry_run_lists_the_grid(tmp_path, grid):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.parametrize("name", ["ycor_cpu", "table1_yamaha", "table1_rellis"])
+@pytest.mark.parametrize("name", ["ycor_cpu", "ycor_sim_cpu", "table1_yamaha", "table1_rellis"])
 def test_shipped_experiment_configs_resolve(name):
     experiment = load_experiment(name, check_data=False)
     runs = list(experiment.runs())
@@ -123,6 +123,9 @@ def test_shipped_experiment_configs_resolve(name):
     if name == "ycor_cpu":
         assert sorted({r.shots for r in runs}) == [10, 25, 50]
         assert sorted({r.seed for r in runs}) == [0, 1]
+    elif name == "ycor_sim_cpu":  # the four synthetic biomes are the out-of-biome set
+        assert sorted({r.shots for r in runs}) == [0, 10, 25, 50]
+        assert all(len(r.setting.out_of_biome) == 4 for r in runs)
     else:
         assert sorted({r.shots for r in runs}) == [0, 10, 25, 50]
 
