@@ -121,6 +121,13 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     raise Terminated(signum)
 
 
+def is_command_stop_handler(handler: object) -> bool:
+    """Whether ``handler`` is the one :func:`stop_on_signals` installs: code that installs
+    its own handlers for a while (training's pre-emption) and chains to the previous one
+    must not chain to this, which would turn a clean stop into :class:`Terminated`."""
+    return handler is _on_stop_signal
+
+
 @contextlib.contextmanager
 def stop_signals_held() -> Iterator[None]:
     """Hold a stop signal back until the block is done (a few renames that must not be

@@ -122,6 +122,7 @@ class CellStatus:
     @contextlib.contextmanager
     def running(self) -> Iterator[None]:
         """Hold the cell's lock and record running, then done, stopped or failed."""
+        from fewshot_seg.errors import Terminated
         from fewshot_seg.train.preemption import Preempted
 
         self.lock.parent.mkdir(parents=True, exist_ok=True)
@@ -135,7 +136,7 @@ class CellStatus:
             self.write("running", pid=os.getpid(), host=socket.gethostname(), job=job)
             try:
                 yield
-            except (Preempted, SystemExit, KeyboardInterrupt) as exc:
+            except (Preempted, Terminated, SystemExit, KeyboardInterrupt) as exc:
                 self.write("stopped", error=_last_line(exc))
                 raise
             except BaseException as exc:

@@ -79,9 +79,13 @@ class StopRequests:
     def chain(self) -> None:
         """Run the handler that was installed before ours for the received signal (a
         scheduler's requeue logic); default and ignore dispositions are left alone."""
+        from fewshot_seg.parallel import is_command_stop_handler
+
         if self.signum is None:
             return
         previous: Callable[[int, FrameType | None], Any] | Any = self._previous.get(self.signum)
+        if is_command_stop_handler(previous):
+            return  # the command's own handler: Preempted already ends the command with 128+N
         if callable(previous) and previous is not signal.default_int_handler:
             previous(self.signum, None)
 
