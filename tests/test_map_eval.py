@@ -104,3 +104,27 @@ def test_bad_inputs(cli, popup_eval, popup_log, tmp_path):
     result = cli("map-eval", wrong, popup_log, "--out", tmp_path / "o")
     assert_one_line_error(result, "voxel size 0.5")
     assert not (tmp_path / "o").exists()
+
+
+def test_reverse_degradation_compares_the_maps_after_scans_not_the_water_pass():
+    """The stereo water plane is fused once after the last scan; a voxel it changes was not
+    changed by the reverse. Degradation compares the map just before the reverse with the
+    map after the last scan (both scan by scan), so a change made only by the water pass
+    (here: voxel 2, obstacle before and after the drive, water in the final map) is not
+    counted, while one made during the reverse (voxel 1) is."""
+    import pandas as pd
+
+    from fewshot_seg.mapping.map_eval import _Replay, _score
+
+    classes = ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+    index = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    truth = pd.DataFrame({"ix": index[:, 0], "iy": index[:, 1], "iz": index[:, 2]})
+    truth["class"] = [0, 2, 3, 0]
+    replay = _Replay(hazard_index=np.zeros((0, 3), np.int64), snapshot_scan=4, gt_index=index)
+    replay.snapshot = np.array([0, 2, 3, 0], np.int16)  # all four correct before the reverse
+    replay.end = np.array([0, 0, 3, 0], np.int16)  # the reverse turned voxel 1 into ground
+    final = truth.copy()
+    final["class"] = [0, 0, 4, 0]  # ... and the water plane then made voxel 2 water
+    score = _score("range", final, truth, classes, replay, None)
+    assert score.reverse_degraded_fraction == pytest.approx(1 / 4)
+    assert score.iou["water"] == 0.0  # the final map (with the plane) is what IoU scores

@@ -15,7 +15,10 @@ hazard and the scans of its close view and of the reverse (``scenario.yaml``). S
 - **hazard response** (popup): scans from the hazard's first close view until at least half
   of its close-seen voxels are *obstacle* in the map; ``None`` when that never happens.
 - **reverse degradation** (popup): of the voxels correctly classed just before the reverse,
-  the share that no longer are at the end of the log.
+  the share that no longer are after the last scan. Both maps are taken at the same stage
+  of :func:`~fewshot_seg.mapping.run.build_map`, scan by scan: the stereo water plane that
+  it fuses once after the last scan changes voxels whatever the vehicle did, so the final
+  map would charge the plane's changes to the reverse.
 
 The two time-dependent scores need the map as it was scan by scan, so the log is replayed
 through :func:`~fewshot_seg.mapping.run.build_map` with an observer; the same replay gives
@@ -82,12 +85,15 @@ class _Replay:
     gt_index: np.ndarray  # (G, 3)
     hazard_classes: dict[int, np.ndarray] = field(default_factory=dict)  # scan -> (H,) int16
     snapshot: np.ndarray | None = None  # (G,) int16 classes at snapshot_scan
+    end: np.ndarray | None = None  # (G,) int16 classes after the latest scan since then
 
     def __call__(self, scan: int, stamp_ns: int, vmap) -> None:
         if len(self.hazard_index):
             self.hazard_classes[scan] = vmap.classes_of(self.hazard_index)
         if scan == self.snapshot_scan:
             self.snapshot = vmap.classes_of(self.gt_index)
+        if self.snapshot_scan is not None and scan >= self.snapshot_scan:
+            self.end = vmap.classes_of(self.gt_index)
 
 
 def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -204,10 +210,11 @@ def _score(
         score.hazard_response_frames = int(marked[0]) if len(marked) else None
         final = classes_at(map_index, map_class, replay.hazard_index)
         score.hazard_obstacle_fraction = round(float((final == obstacle).mean()), 4)
-    if replay.snapshot is not None:
+    if replay.snapshot is not None and replay.end is not None:
         correct_before = replay.snapshot == gt_class
         if correct_before.any():
-            lost = correct_before & (pred != gt_class)
+            # After the last scan, not the final map: see the module docstring.
+            lost = correct_before & (replay.end != gt_class)
             score.reverse_degraded_fraction = round(float(lost.sum() / correct_before.sum()), 5)
     return score
 
