@@ -285,7 +285,27 @@ def test_bad_input_is_one_line(tmp_path, cli):
     assert_one_line_error(result, "--azimuth-steps")
     result = cli("synth", "log", tmp_path / "x", "--biome", "forest", "--voxel-size", "-1")
     assert_one_line_error(result, "--voxel-size")
+    result = cli("synth", "log", tmp_path / "x", "--biome", "forest", "--camera-pitch", "80")
+    assert_one_line_error(result, "--camera-pitch")
     (tmp_path / "exists").mkdir()
     result = cli("synth", "log", tmp_path / "exists", "--biome", "forest")
     assert_one_line_error(result, "exists", "already exists")
     assert not (tmp_path / "x").exists()
+
+
+def test_camera_pitch_turns_the_camera_down(tmp_path, cli):
+    """--camera-pitch: the calibration's optical axis points that many degrees below the
+    horizon, and the images show less sky than at the default 6 degrees."""
+    from PIL import Image
+
+    args = ["--scenario", "drive", "--biome", "chaparral", "--rate", "0.5", *SMALL]
+    sky = {}
+    for pitch in (6, 36):
+        log = tmp_path / f"pitch{pitch}"
+        assert cli("synth", "log", log, "--camera-pitch", str(pitch), *args).code == 0
+        calibration = yaml.safe_load((log / "log.yaml").read_text())
+        T = np.array(calibration["cameras"]["front"]["T_vehicle_camera"])
+        assert np.degrees(np.arcsin(-T[2, 2])) == pytest.approx(pitch)
+        labels = [np.array(Image.open(p)) for p in sorted((log / "gt" / "front").glob("*.png"))]
+        sky[pitch] = float(np.mean([(lab == 9).mean() for lab in labels]))  # ours10 sky
+    assert sky[36] < 0.5 * sky[6]

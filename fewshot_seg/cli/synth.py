@@ -58,6 +58,9 @@ def log(
     rate: float = typer.Option(5.0, "--rate", help="Scans (and camera frames) per second."),
     azimuth_steps: int = typer.Option(900, help="LiDAR firings per revolution."),
     voxel_size: float = typer.Option(0.2, help="Ground-truth voxel edge (m)."),
+    camera_pitch: float = typer.Option(
+        6.0, "--camera-pitch", help="Downward pitch of the front camera (degrees)."
+    ),
     overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
 ) -> None:
     """Simulate a drive (LiDAR, cameras, poses, semantics) as a log folder."""
@@ -68,6 +71,7 @@ def log(
         rate_hz=rate,
         azimuth_steps=azimuth_steps,
         voxel_size=voxel_size,
+        camera_pitch_deg=camera_pitch,
     )
     if scenario == "survey":
         from fewshot_seg.synth.survey import write_survey_log

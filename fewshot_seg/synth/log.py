@@ -43,14 +43,17 @@ START_NS = 1_700_000_000_000_000_000
 #: camera and the camera's pixel there shows the hazard (not the bush in front of it).
 CLOSE_RANGE_M = 8.0
 
-#: Camera pose in the vehicle frame: 0.3 m ahead, 1.5 m up, pitched 6 degrees down.
-_PITCH = np.radians(6.0)
+#: Camera pose in the vehicle frame: 0.3 m ahead, 1.5 m up, pitched 6 degrees down by
+#: default (``LogOptions.camera_pitch_deg``).
+CAMERA_PITCH_DEG = 6.0
 _R_VEHICLE_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def vehicle_camera_transform() -> np.ndarray:
-    """(4, 4) T_vehicle_camera of the front camera (OpenCV axes)."""
-    c, s = np.cos(_PITCH), np.sin(_PITCH)
+def vehicle_camera_transform(pitch_deg: float = CAMERA_PITCH_DEG) -> np.ndarray:
+    """(4, 4) T_vehicle_camera of the front camera (OpenCV axes), pitched ``pitch_deg``
+    degrees down."""
+    pitch_rad = np.radians(pitch_deg)
+    c, s = np.cos(pitch_rad), np.sin(pitch_rad)
     pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
     T = np.eye(4)
     T[:3, :3] = pitch @ _R_VEHICLE_CAMERA0
@@ -76,6 +79,9 @@ class LogOptions:
         voxel_size: edge (m) of the ground-truth voxels.
         hfov_deg: camera horizontal field of view.
         stereo_stride: one stereo point every this many pixels.
+        camera_pitch_deg: downward pitch of the front camera (degrees). A model trained on
+            views pitched otherwise (the paper biomes' datasets are 19-36 degrees down) meets
+            a camera-geometry domain gap on a drive with the default 6.
     """
 
     size: tuple[int, int] = (320, 240)
@@ -84,6 +90,7 @@ class LogOptions:
     voxel_size: float = 0.2
     hfov_deg: float = 100.0
     stereo_stride: int = 4
+    camera_pitch_deg: float = CAMERA_PITCH_DEG
 
 
 def _pose_key(T_world_vehicle: np.ndarray) -> int:
@@ -189,10 +196,13 @@ def write_synth_log(
         raise FewshotError("--azimuth-steps", "must be >= 8")
     if not options.voxel_size > 0:
         raise FewshotError("--voxel-size", "must be a positive number of metres")
+    if not -10.0 <= options.camera_pitch_deg <= 60.0:
+        raise FewshotError("--camera-pitch", "must be between -10 and 60 degrees (down)")
     scene = make_scenario(scenario, preset, seed, options.rate_hz)
     camera = PinholeCamera.from_fov(width, height, options.hfov_deg)
     lidar = LidarModel(azimuth_steps=options.azimuth_steps)
-    T_vc, T_vl = vehicle_camera_transform(), vehicle_lidar_transform()
+    T_vc = vehicle_camera_transform(options.camera_pitch_deg)
+    T_vl = vehicle_lidar_transform()
     poses = scene.poses()
     dt_ns = int(round(1e9 / options.rate_hz))
     stamps = START_NS + dt_ns * np.arange(len(poses), dtype=np.int64)
