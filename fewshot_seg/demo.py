@@ -284,10 +284,10 @@ def run_demo(
     from fewshot_seg.select.run import SelectOptions, select_frames
     from fewshot_seg.synth.biomes import PAPER_COMPOSITION
     from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
-    from fewshot_seg.synth.log import LogOptions, write_synth_log
+    from fewshot_seg.synth.log import CAMERA_PITCH_DEG, LogOptions, write_synth_log
 
     out = Path(out)
-    stages = len(BIOMES) + 2 + 1 + 1 + 3 + 1
+    stages = len(BIOMES) + 2 + 1 + 1 + 2 + 1
     done = [0]
 
     def say(text: str, advance: bool = True) -> None:
@@ -417,25 +417,30 @@ def run_demo(
     )
 
     # 3. The map ---------------------------------------------------------------------------
-    say(f"simulating a popup drive in the {NEW_BIOME} biome (fewshot synth log)")
-    log = out / "logs" / "popup"
-    write_synth_log(
-        log,
-        "popup",
-        NEW_BIOME,
-        options.seed,
-        LogOptions(size=options.size, rate_hz=2.5, azimuth_steps=600),
-    )
-    recorded = _copy_without_semantics(log, out / "logs" / "popup_camera_only")
-    t = lap("synthetic drive", t)
+    # The drive's camera is the vehicle's (6 degrees down), not the datasets' views (19-36
+    # down). Matching it to chaparral's 36 was measured (docs/synth.md): voxel mIoU rose by
+    # 1.5 points only, and the close-seen rock voxels marked obstacle fell from 79 to 41 %.
+    pitch = CAMERA_PITCH_DEG
+    say(f"simulating a popup drive and a creek crossing in the {NEW_BIOME} biome (synth log)")
+    logs, recorded = {}, {}
+    for scenario in ("popup", "water"):
+        logs[scenario] = out / "logs" / scenario
+        write_synth_log(
+            logs[scenario],
+            scenario,
+            NEW_BIOME,
+            options.seed,
+            LogOptions(size=options.size, rate_hz=2.5, azimuth_steps=600, camera_pitch_deg=pitch),
+        )
+        recorded[scenario] = _copy_without_semantics(
+            logs[scenario], out / "logs" / f"{scenario}_camera_only"
+        )
+    log = logs["popup"]
+    t = lap("synthetic drives", t)
     checkpoint = few_shot_run / "checkpoints" / "best.safetensors"
-    scores = []
-    for fusion in ("range", "bayes"):
-        say(f"mapping the drive with the few-shot model, {fusion} fusion (fewshot map)")
-        folder = out / "maps" / fusion
-        build_map(recorded, folder, MapOptions(fusion=fusion, checkpoint=checkpoint))
-        scores += evaluate_map(folder, recorded, compare=())
-    write_map_eval(scores, out / "maps" / "eval", out / "maps" / "range", recorded)
+    say("mapping both drives with the few-shot model, range and Bayesian fusion (fewshot map)")
+    scores = _map_with_model(recorded["popup"], out / "maps", checkpoint)
+    crossing = _map_with_model(recorded["water"], out / "maps" / "water_crossing", checkpoint)
     # The same drive with the log's simulated segmenter: what the fusion rule itself does
     # with the hazard, whatever the model.
     say("mapping the drive with the simulated segmenter's semantics, range vs bayes")
@@ -448,23 +453,32 @@ def run_demo(
     report.add(
         "Semantic voxel map: range-based vs Bayesian fusion (`fewshot map`, `fewshot map-eval`)",
         f"The popup drive in the {NEW_BIOME} biome, segmented by the few-shot model itself "
-        f"(`{checkpoint.relative_to(out)}`), fused at 0.2 m voxels. Voxel IoU (%) over the "
+        f"(`{checkpoint.relative_to(out)}`; camera pitched {pitch:g}° down), fused at 0.2 m "
+        "voxels. Voxel IoU (%) over the "
         "ground-truth voxels the map classes; hazard response = scans from the rock's first "
         "close view until half its close-seen voxels are obstacle; degraded = share of the "
-        "voxels correct before the reverse that are wrong at the end.\n\n"
+        "voxels correct before the reverse that are wrong after the last scan.\n\n"
         + scores_markdown(scores)
-        + "\nThe same drive fused from the log's simulated segmenter (ground truth corrupted by "
+        + f"\nA creek crossing the trail in {NEW_BIOME}, driven through (`water` scenario), "
+        "mapped by the same model (water comes from stereo, fitted with a plane):\n\n"
+        + scores_markdown(crossing)
+        + "\nThe popup drive fused from the log's simulated segmenter (ground truth corrupted by "
         "range-dependent boundary bleeding and class confusion):\n\n"
         + scores_markdown(simulated)
         + "\n"
         + _figure("Top view, range fusion", out / "maps" / "range" / "bev.png", out)
-        + _figure("Top view, Bayesian fusion", out / "maps" / "bayes" / "bev.png", out),
+        + _figure("Top view, Bayesian fusion", out / "maps" / "bayes" / "bev.png", out)
+        + _figure(
+            "Top view of the creek crossing, range fusion",
+            out / "maps" / "water_crossing" / "range" / "bev.png",
+            out,
+        ),
     )
     # 4. What to label next ----------------------------------------------------------------
     say("choosing the frames of the drive to label next (fewshot select)")
     zero_shot = zero_shot_run / "checkpoints" / "best.safetensors"
     selection = select_frames(
-        recorded,
+        recorded["popup"],
         zero_shot,
         out / "select",
         SelectOptions(
@@ -502,6 +516,7 @@ def run_demo(
         "composition": _composition_summary(composition),
         "segmentation": {"new_biome": NEW_BIOME, "rows": rows},
         "map": {s.method: _map_summary(s) for s in scores},
+        "water_crossing_map": {s.method: _map_summary(s) for s in crossing},
         "simulated_segmenter_map": {s.method: _map_summary(s) for s in simulated},
         "seconds": {name: round(seconds, 1) for name, seconds in timings},
         "threads": threads,
@@ -513,12 +528,28 @@ def run_demo(
             "shots": list(options.shots),
             "seed": options.seed,
             "overrides": list(options.overrides),
+            "drive_camera_pitch_deg": pitch,
         },
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     path = out / "report.md"
     atomic_write_text(path, report.markdown())
     return path
+
+
+def _map_with_model(log: Path, folder: Path, checkpoint: Path) -> list:
+    """Map ``log`` segmented by ``checkpoint`` with range and with Bayesian fusion into
+    ``folder/range`` and ``folder/bayes``, score both against the ground truth
+    (``folder/eval``) and return their :class:`~fewshot_seg.mapping.map_eval.MapScore`."""
+    from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
+    from fewshot_seg.mapping.run import MapOptions, build_map
+
+    scores = []
+    for fusion in ("range", "bayes"):
+        build_map(log, folder / fusion, MapOptions(fusion=fusion, checkpoint=checkpoint))
+        scores += evaluate_map(folder / fusion, log, compare=())
+    write_map_eval(scores, folder / "eval", folder / "range", log)
+    return scores
 
 
 def _figure(title: str, path: Path | None, root: Path) -> str:

@@ -11,8 +11,10 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from conftest import assert_one_line_error
 
 from fewshot_seg.demo import BIOMES, NEW_BIOME
@@ -90,6 +92,23 @@ def test_summary_holds_every_key_of_the_schema(small_demo):
         frames = entry["hazard_response_frames"]
         assert frames is None or (isinstance(frames, int) and frames >= 0)
         assert 0 <= entry["reverse_degraded_fraction"] <= 1
+    # the creek crossing: the same model's map of the water drive, as its map-eval wrote it
+    written = json.loads(
+        (small_demo / "maps" / "water_crossing" / "eval" / "map_metrics.json").read_text()
+    )
+    assert set(written["methods"]) == set(summary["water_crossing_map"]) == {"range", "bayes"}
+    for method, entry in summary["water_crossing_map"].items():
+        assert entry["miou"] == pytest.approx(written["methods"][method]["miou"], abs=0.01)
+        assert set(entry["iou"]) == set(CLASSES)
+    scenario = yaml.safe_load((small_demo / "logs" / "water" / "scenario.yaml").read_text())
+    assert scenario["scenario"] == "water" and scenario["biome"] == NEW_BIOME
+    # both drives look through the camera pitch that summary.json states
+    pitch = summary["options"]["drive_camera_pitch_deg"]
+    for drive in ("popup", "water"):
+        calibration = yaml.safe_load((small_demo / "logs" / drive / "log.yaml").read_text())
+        T = np.array(calibration["cameras"]["front"]["T_vehicle_camera"])
+        optical_axis = T[:3, 2]  # the camera's z axis in the vehicle frame
+        assert np.degrees(np.arcsin(-optical_axis[2])) == pytest.approx(pitch)
     # seconds: every stage and the total
     seconds = summary["seconds"]
     assert "total" in seconds and len(seconds) >= 5
@@ -97,8 +116,6 @@ def test_summary_holds_every_key_of_the_schema(small_demo):
 
 
 def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
-    import yaml
-
     zero = next((small_demo / "experiment" / "zero_shot" / "runs").glob("*_n0_seed0"))
     few = next((small_demo / "experiment" / "few_shot" / "runs").glob("*_n10_seed0"))
     config = yaml.safe_load((few / "config.yaml").read_text())
@@ -112,8 +129,6 @@ def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
 
 
 def test_demo_selects_frames_to_label_before_the_reverse(small_demo):
-    import yaml
-
     picks = pd.read_csv(small_demo / "select" / "selection.csv")
     assert 1 <= len(picks) <= 6 and (small_demo / "select" / "annotations.xml").is_file()
     meta = yaml.safe_load((small_demo / "select" / "select.yaml").read_text())
