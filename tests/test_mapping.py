@@ -275,6 +275,17 @@ def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
     for scale, shape in [(None, (6, 60, 80)), ((32, 16), (6, 16, 32))]:
         source = ModelSemantics(folder, ckpt, 6, 10**8, "cpu", scale)
         assert source._load([("front", stamp)])[0].shape == shape
+    # map-eval rebuilds a compared map as the map was made: at the recorded scale.
+    from fewshot_seg.mapping.map_eval import rebuild_map
+
+    meta = yaml.safe_load((small / "map.yaml").read_text())
+    rebuilt = rebuild_map(log, meta, meta["fusion"]).sort_values(["ix", "iy", "iz"])
+    made = voxels(small)[["ix", "iy", "iz", "class"]].sort_values(["ix", "iy", "iz"])
+    assert (
+        rebuilt[["ix", "iy", "iz", "class"]]
+        .reset_index(drop=True)
+        .equals(made.reset_index(drop=True))
+    )
 
 
 def _shift_poses(log: Path, change) -> None:

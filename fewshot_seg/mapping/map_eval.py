@@ -230,12 +230,14 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
 
     semantics = meta.get("semantics")
     checkpoint = None if semantics in (None, "semantics/") else Path(str(semantics))
+    scale = meta.get("scale")  # the model's input size, as the map was made (map --scale)
     options = MapOptions(
         voxel_size=float(meta["voxel_size"]),
         fusion=method,
         window=0.0,  # keep every voxel in memory so the observer can see all of them
         max_dt=float(meta.get("max_dt", 0.05)),
         checkpoint=checkpoint,
+        scale=(int(scale[0]), int(scale[1])) if checkpoint is not None and scale else None,
     )
     with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
         out = Path(tmp) / "map"
