@@ -121,6 +121,12 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     raise Terminated(signum)
 
 
+def ignored_on_purpose(signum: int) -> bool:
+    """A command started with SIGHUP ignored (``nohup``) keeps ignoring it: handlers that
+    come and go (this module's, training's pre-emption) must skip it."""
+    return signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN
+
+
 def is_command_stop_handler(handler: object) -> bool:
     """Whether ``handler`` is the one :func:`stop_on_signals` installs: code that installs
     its own handlers for a while (training's pre-emption) and chains to the previous one
@@ -154,8 +160,7 @@ def stop_on_signals() -> Iterator[None]:
     _held.clear()
     previous = {}
     for signum in STOP_SIGNALS:
-        # A command started with SIGHUP ignored (nohup) keeps ignoring it.
-        if signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN:
+        if ignored_on_purpose(signum):
             continue
         with contextlib.suppress(ValueError):  # not the main thread: handlers stay as they are
             previous[signum] = signal.signal(signum, _on_stop_signal)

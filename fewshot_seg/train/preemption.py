@@ -58,10 +58,12 @@ class StopRequests:
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequests:
+        from fewshot_seg.parallel import ignored_on_purpose
+
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
-                if signal.getsignal(signum) is signal.SIG_IGN and signum != signal.SIGINT:
-                    continue  # ignored on purpose (nohup's SIGHUP): keep it ignored
+                if ignored_on_purpose(signum):
+                    continue
                 self._previous[signum] = signal.signal(signum, self._record)
         return self
 

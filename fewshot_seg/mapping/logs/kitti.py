@@ -166,6 +166,26 @@ def _read_times(path: Path, count: int) -> np.ndarray:
     return times
 
 
+def open_sequence(
+    seq: str | os.PathLike[str], dst: str | os.PathLike[str], config: str | os.PathLike[str]
+) -> tuple[Path, Path, dict]:
+    """Check a release sequence folder and read its converter config (a name in
+    ``configs/mapping/`` or a path), refusing a ``dst`` over either of them.
+
+    Returns:
+        (the sequence folder, the config's path, the config as a mapping).
+
+    Raises:
+        FewshotError: no such folder or config; ``dst`` is, holds or lies inside an input.
+    """
+    seq = Path(seq)
+    if not seq.is_dir():
+        raise FewshotError(seq, "no such sequence folder")
+    cfg_path = resolve_config("mapping", config)
+    refuse_output_inside_inputs(dst, [seq, cfg_path])
+    return seq, cfg_path, read_yaml_mapping(cfg_path)
+
+
 def convert_kitti(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
@@ -187,12 +207,7 @@ def convert_kitti(
     from fewshot_seg.data.images import image_size
     from fewshot_seg.ontology import load_ontology
 
-    seq = Path(seq)
-    if not seq.is_dir():
-        raise FewshotError(seq, "no such sequence folder")
-    cfg_path = resolve_config("mapping", config)
-    refuse_output_inside_inputs(dst, [seq, cfg_path])
-    cfg = read_yaml_mapping(cfg_path)
+    seq, cfg_path, cfg = open_sequence(seq, dst, config)
     cam_cfg = cfg.get("camera") or {}
     if not isinstance(cam_cfg, dict):
         raise FewshotError(cfg_path, "'camera' must be a mapping")

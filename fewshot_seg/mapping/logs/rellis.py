@@ -36,8 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.configs import read_yaml_mapping
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.geometry import (
     CameraModel,
@@ -48,6 +47,7 @@ from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter, read_scan
 from fewshot_seg.mapping.logs.kitti import (
     copy_point_labels,
     lidar_poses,
+    open_sequence,
     read_kitti_calib,
     read_kitti_poses,
 )
@@ -208,12 +208,7 @@ def convert_rellis(
     from fewshot_seg.data.images import image_size, read_label
     from fewshot_seg.ontology import load_ontology, load_remap
 
-    seq = Path(seq)
-    if not seq.is_dir():
-        raise FewshotError(seq, "no such sequence folder")
-    cfg_path = resolve_config("mapping", config)
-    refuse_output_inside_inputs(dst, [seq, cfg_path])
-    cfg = read_yaml_mapping(cfg_path)
+    seq, cfg_path, cfg = open_sequence(seq, dst, config)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
     K = read_camera_info(seq / "camera_info.txt")
