@@ -24,6 +24,7 @@ augment:
 sampling:
   mode: uniform
   temperature: 0.1       # used with mode: rare_class
+  in_biome_share: 0.4    # few-shot runs: 40 % of each epoch's draws are the in-biome shots
 loss:
   class_weights: median_frequency
 validation:

@@ -35,6 +35,11 @@ def demo(
     threads: int = typer.Option(
         _DEFAULTS.threads, min=0, help="Torch CPU threads (0 = the faster of 1 and all, timed)."
     ),
+    semantic_range: float = typer.Option(
+        _DEFAULTS.semantic_range,
+        min=0,
+        help="Map: points farther than this (m) add geometry but no class (0 = no limit).",
+    ),
     overrides: list[str] = typer.Option(
         [],
         "--set",
@@ -61,6 +66,7 @@ def demo(
         shots=tuple(shots),
         seed=seed,
         threads=threads,
+        semantic_range=semantic_range,
         overrides=tuple(overrides),
     )
     with progress_bar("demo") as advance:

@@ -42,6 +42,11 @@ def map_log(
         100.0, help="Voxels farther than this from the vehicle (m) are flushed to disk."
     ),
     max_dt: float = typer.Option(0.05, help="Largest scan-to-image time gap (s)."),
+    semantic_range: float | None = typer.Option(
+        None,
+        help="Points farther than this from the vehicle (m) add geometry but no class "
+        "(default: no limit).",
+    ),
     device: str | None = typer.Option(None, help="Torch device for --checkpoint."),
     rerun: Path | None = typer.Option(
         None, help="Also write a Rerun recording (FILE.rrd) of the map (needs rerun-sdk)."
@@ -62,6 +67,7 @@ def map_log(
         checkpoint=checkpoint,
         semantics=semantics,
         scale=parse_size(scale, "--scale"),
+        semantic_range=semantic_range,
         device=device,
         rerun=rerun,
     )

@@ -238,6 +238,9 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
         max_dt=float(meta.get("max_dt", 0.05)),
         checkpoint=checkpoint,
         scale=(int(scale[0]), int(scale[1])) if checkpoint is not None and scale else None,
+        semantic_range=(
+            float(meta["semantic_range"]) if meta.get("semantic_range") is not None else None
+        ),
     )
     with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
         out = Path(tmp) / "map"

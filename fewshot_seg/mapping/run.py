@@ -55,6 +55,11 @@ class MapOptions:
             ``model``. A choice that contradicts the other options is an error.
         scale: (width, height) the images are resized to for the model (None: as they are).
         water_threshold: RANSAC inlier distance (m) of the stereo water plane.
+        semantic_range: points farther than this from the vehicle (m) add geometry but no
+            class (None: no limit). A far object is a few pixels wide and its label is the
+            least reliable one; Voxblox / Kimera-Semantics cap the ray length for the same
+            reason. The range rule already prefers the closest view; this keeps the far
+            views out of every rule, the Bayesian one included.
         device: torch device for ``checkpoint`` (default: cuda when available).
         rerun: also write the map as a Rerun recording (``.rrd``) here (needs rerun-sdk).
     """
@@ -67,6 +72,7 @@ class MapOptions:
     semantics: str = "auto"
     scale: tuple[int, int] | None = None
     water_threshold: float = 0.05
+    semantic_range: float | None = None
     device: str | None = None
     rerun: Path | None = None
 
@@ -176,6 +182,8 @@ def _check_options(options: MapOptions) -> None:
         raise FewshotError("--window", "must be >= 0 (0 = keep everything in memory)")
     if options.max_dt < 0:
         raise FewshotError("--max-dt", "must be >= 0")
+    if options.semantic_range is not None and not options.semantic_range > 0:
+        raise FewshotError("--semantic-range", "must be a positive number of metres")
     if options.semantics not in SEMANTICS_SOURCES:
         raise FewshotError(
             "--semantics", f"unknown {options.semantics!r} (known: {', '.join(SEMANTICS_SOURCES)})"
@@ -355,6 +363,9 @@ def build_map(
             if projector is not None:
                 probs = projector.probabilities(world, scan.stamp, T_world_vehicle)
             origin = T_world_vehicle[:3, 3]
+            if probs is not None and options.semantic_range is not None:
+                far = np.einsum("ij,ij->i", world - origin, world - origin)
+                probs[far > options.semantic_range**2] = np.nan  # NaN: no measurement
             # LiDAR returns classed water are reflections: left out (water comes from stereo).
             skipped = vmap.integrate(world, origin, probs, skip_class=water)
             summary.water_points_dropped += skipped
@@ -449,6 +460,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
         ],
         "semantics_source": s.semantics,
         "scale": list(options.scale) if options.scale else None,
+        "semantic_range": options.semantic_range,
         "frames": {
             "scans_fused": s.scans_fused,
             "scans_without_pose": s.scans_without_pose,

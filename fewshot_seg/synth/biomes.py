@@ -70,6 +70,9 @@ class Biome:
             and exposure change by up to this share between views.
         water_reflect: (min, max) share of the mirrored sky in the colour of water; it
             varies smoothly over a water body (still water mirrors, rippled water less).
+        foliage: (0..1) depth of the shadowed gaps between leaf clumps on bushes and
+            canopies (0: plain texture); the surface, not the colour, is what tells a shrub
+            from a boulder.
         water_mud: (0..1) how far the water's colour is pulled towards the ground's where it
             is turbid (muddy puddles, flooded ground); varies smoothly over the water.
     """
@@ -101,6 +104,7 @@ class Biome:
     light_jitter: float = 0.0
     water_reflect: tuple[float, float] = (0.4, 0.4)
     water_mud: float = 0.0
+    foliage: float = 0.0
 
     def albedo_table(self) -> np.ndarray:
         """(10, 3) float32 mean colour per ours10 class (0..1)."""
@@ -260,6 +264,7 @@ PAPER_BIOMES: dict[str, Biome] = {
         view_pitch=(19.0, 3.0),
         object_jitter=0.35,
         light_jitter=0.6,
+        foliage=0.8,
     ),
     # Paso Robles grassland: rolling golden grass, oaks and shrubs, few rocks, ranch fences.
     "paso_robles": Biome(
@@ -292,6 +297,7 @@ PAPER_BIOMES: dict[str, Biome] = {
         view_pitch=(26.0, 4.0),
         object_jitter=0.3,
         light_jitter=0.6,
+        foliage=0.8,
     ),
     # San Diego grassland: tall grass and dense coastal sage scrub that close the view, a
     # few small rocks and puddles.
@@ -326,6 +332,7 @@ PAPER_BIOMES: dict[str, Biome] = {
         view_pitch=(36.0, 5.0),
         object_jitter=0.3,
         light_jitter=0.6,
+        foliage=0.8,
         water_mud=0.5,
         water_reflect=(0.2, 0.6),
     ),
@@ -366,6 +373,7 @@ PAPER_BIOMES: dict[str, Biome] = {
         view_pitch=(36.0, 5.0),
         object_jitter=0.35,
         light_jitter=0.6,
+        foliage=0.8,
         water_mud=0.6,
         water_reflect=(0.15, 0.7),
     ),

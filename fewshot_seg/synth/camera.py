@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fewshot_seg.synth.biomes import GROUND, NUM_OURS10, SKY, WATER, Biome
+from fewshot_seg.synth.biomes import DRY_VEG, GROUND, LUSH_VEG, NUM_OURS10, SKY, WATER, Biome
 from fewshot_seg.synth.noise import solid_texture
 from fewshot_seg.synth.raycast import RayHits, cast_rays
 from fewshot_seg.synth.world import World
@@ -24,6 +24,9 @@ _TEXTURE_WAVES = np.random.default_rng(7).normal(size=(4, 4))
 _TEXTURE_WAVES[:, :3] /= np.linalg.norm(_TEXTURE_WAVES[:, :3], axis=1, keepdims=True)
 _DETAIL_WAVES = np.random.default_rng(11).normal(size=(3, 4))
 _DETAIL_WAVES[:, :3] /= np.linalg.norm(_DETAIL_WAVES[:, :3], axis=1, keepdims=True)
+# Directions of the foliage pattern's three sinusoids (see _foliage).
+_FOLIAGE_DIRS = np.random.default_rng(17).normal(size=(3, 3)).astype(np.float32)
+_FOLIAGE_DIRS /= np.linalg.norm(_FOLIAGE_DIRS, axis=1, keepdims=True)
 # Per-object colour variation, indexed by object id: (brightness, r, g, b) in [-1, 1].
 _OBJECT_JITTER = np.random.default_rng(13).uniform(-1, 1, size=(4096, 4)).astype(np.float32)
 
@@ -139,6 +142,8 @@ def shade(
         large[terrain] = world.terrain_shade(pts[terrain, 0], pts[terrain, 1])
     colour = albedo[cls] * (1 + contrast[cls][:, None] * (tex + 0.5 * large)[:, None])
     colour += tint[cls] * tex[:, None]
+    if biome.foliage > 0:
+        colour = _foliage(colour, cls, hit & (hits.obj >= 0), pts, biome.foliage)
     water = cls == WATER
     if biome.object_jitter > 0:
         obj = hits.obj >= 0
@@ -173,6 +178,35 @@ def shade(
     colour[cls == SKY] = sky[cls == SKY]
     gain = light.exposure * np.asarray(light.white_balance, np.float32)
     return np.clip(colour * gain, 0, 1)
+
+
+def _foliage(
+    colour: np.ndarray, cls: np.ndarray, on_object: np.ndarray, pts: np.ndarray, strength: float
+) -> np.ndarray:
+    """Leaf clumps and the shadowed gaps between them on bushes and canopies.
+
+    Rocks and bushes are both ellipsoids here, and their colours overlap on purpose; what
+    tells them apart in a real image is the surface: a shrub is clumps of leaves with dark
+    gaps (a high-frequency, high-contrast pattern that turns into speckle at range), a rock
+    is smooth and shaded as one body. The clumps are about 12 cm across (a product of three
+    sinusoids at 4 cycles/m), fixed on the world like every texture.
+
+    Args:
+        colour: (N, 3) float32 RGB (0..1), modified in place and returned.
+        cls: (N,) ours10 class of each hit; on_object: (N,) bool hit on an object.
+        pts: (N, 3) float32 hit points (m).
+        strength: depth of the gaps (0..1): the darkest gap keeps 1 - strength of the colour.
+    """
+    leafy = on_object & ((cls == DRY_VEG) | (cls == LUSH_VEG))
+    if not leafy.any():
+        return colour
+    p = pts[leafy] * np.float32(2.5 * 2 * np.pi)
+    dirs = _FOLIAGE_DIRS
+    clumps = np.sin(p @ dirs[0]) * np.sin(p @ dirs[1]) * np.sin(p @ dirs[2])
+    # clumps is in [-1, 1], mostly near 0; the gaps are where it is low.
+    lit = np.clip(0.5 + 2.5 * clumps, 0, 1)
+    colour[leafy] *= ((1 - strength) + strength * 1.25 * lit)[:, None]
+    return colour
 
 
 def render(

@@ -58,6 +58,15 @@ def _ratio(value: Any) -> float:
     return value
 
 
+def _optional_share(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    if not 0.0 < value < 1.0:
+        raise ValueError("expected null or a share in (0, 1)")
+    return value
+
+
 def _positive_float(value: Any) -> float:
     value = float(value)
     if not value > 0:
@@ -133,10 +142,18 @@ class SamplingConfig:
     ``rare_class``: DAFormer's rare-class sampling: each draw first picks a class c with
     probability softmax((1 - f_c) / temperature) over the classes' labelled-pixel shares f_c,
     then an image that holds c; the epoch keeps its length.
+
+    ``in_biome_share``: the share of each epoch's draws that are in-biome samples (the
+    few-shot set), drawn again as often as it takes; the rest are out-of-biome samples drawn
+    without replacement. None (the paper's appendix) draws every sample once, so 20 in-biome
+    samples beside 250 out-of-biome ones are 7 % of what the model sees. It plays the part of
+    mmseg's ``RepeatDataset`` around the small set, with the share stated instead of a
+    repeat count. Only with ``mode: uniform``.
     """
 
     mode: str = field(default="uniform", metadata=_conv(_choice("uniform", "rare_class")))
     temperature: float = field(default=0.01, metadata=_conv(_positive_float))
+    in_biome_share: float | None = field(default=None, metadata=_conv(_optional_share))
 
 
 @dataclass

@@ -408,7 +408,13 @@ class Trainer:
             "cuda", enabled=self.amp_dtype == torch.float16 and device.type == "cuda"
         )
         self.sampler = make_sampler(
-            config.sampling, self.train_set.labels, n_cls, config.seed, env.rank, env.world_size
+            config.sampling,
+            self.train_set.labels,
+            n_cls,
+            config.seed,
+            env.rank,
+            env.world_size,
+            in_biome=[it.origin == "in_biome" for it in train_items],
         )
         micro_steps = math.ceil(len(self.sampler) / self.micro_batch)
         self.steps_per_epoch = math.ceil(micro_steps / config.accumulate)

@@ -1,4 +1,5 @@
-"""Which training images an epoch draws: uniform shuffling or DAFormer's rare-class sampling.
+"""Which training images an epoch draws: uniform shuffling, DAFormer's rare-class sampling,
+or a fixed share of in-biome samples.
 
 Rare-class sampling (Hoyer et al., DAFormer, CVPR 2022, section 3.3) fights a long-tailed
 class distribution by drawing images that hold rare classes more often: class c is drawn with
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 
 from fewshot_seg.data.images import read_label
+from fewshot_seg.errors import FewshotError
 from fewshot_seg.train.config import SamplingConfig
 from fewshot_seg.train.data import EpochSampler
 
@@ -81,6 +83,48 @@ class RareClassSampler(EpochSampler):
         return order.tolist()
 
 
+class InBiomeShareSampler(EpochSampler):
+    """``len(dataset)`` draws per epoch of which ``round(share * len)`` are in-biome samples.
+
+    The in-biome draws go through shuffled passes over the in-biome samples (each sample
+    once per pass, as many passes as the share needs); the out-of-biome draws are a shuffled
+    subset of the out-of-biome samples, different each epoch. The two are then interleaved
+    in a random order. Like every sampler here, the order is a pure function of
+    (seed, epoch).
+
+    Args:
+        in_biome: (N,) bool, True for the in-biome training samples.
+        share: the in-biome share of the draws, in (0, 1).
+        seed, rank, world_size: as :class:`~fewshot_seg.train.data.EpochSampler`.
+    """
+
+    def __init__(
+        self, in_biome: np.ndarray, share: float, seed: int = 0, rank: int = 0, world_size: int = 1
+    ) -> None:
+        super().__init__(len(in_biome), seed, rank, world_size, shuffle=True)
+        self.inside = np.flatnonzero(in_biome)
+        self.outside = np.flatnonzero(~np.asarray(in_biome, bool))
+        wanted = int(round(share * self.size))
+        # Neither side can vanish: an in-biome set always gets a draw, and the out-of-biome
+        # side never needs more draws than it has samples.
+        self.n_inside = min(max(wanted, 1), self.size) if len(self.inside) else 0
+        self.n_inside = max(self.n_inside, self.size - len(self.outside))
+
+    def epoch_order(self) -> list[int]:
+        """The epoch's ``len(dataset)`` image indices, the same on every process."""
+        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        passes = -(-self.n_inside // max(len(self.inside), 1))
+        inside = [
+            self.inside[torch.randperm(len(self.inside), generator=generator).numpy()]
+            for _ in range(passes)
+        ]
+        inside = np.concatenate(inside)[: self.n_inside] if inside else np.zeros(0, np.int64)
+        n_outside = self.size - self.n_inside
+        outside = self.outside[torch.randperm(len(self.outside), generator=generator).numpy()]
+        order = np.concatenate([inside, outside[:n_outside]])
+        return order[torch.randperm(len(order), generator=generator).numpy()].tolist()
+
+
 def make_sampler(
     config: SamplingConfig,
     label_paths: Sequence[Path],
@@ -88,9 +132,28 @@ def make_sampler(
     seed: int,
     rank: int = 0,
     world_size: int = 1,
+    in_biome: Sequence[bool] | None = None,
 ) -> EpochSampler:
-    """The sampler a training config asks for (``sampling.mode``)."""
+    """The sampler a training config asks for (``sampling.mode``, ``sampling.in_biome_share``).
+
+    Args:
+        in_biome: (N,) True for the in-biome training samples (None: there are none); used
+            by ``in_biome_share``, which is ignored when no sample is in-biome (a zero-shot
+            run of the same recipe).
+
+    Raises:
+        FewshotError: ``in_biome_share`` with ``mode: rare_class`` (they are not combined).
+    """
+    share = config.in_biome_share
+    has_in_biome = in_biome is not None and any(in_biome)
+    if share is not None and config.mode != "uniform":
+        raise FewshotError(
+            "sampling.in_biome_share", f"works with sampling.mode uniform, not {config.mode}"
+        )
     if config.mode == "rare_class":
         pixels = class_pixels_per_image(label_paths, num_classes)
         return RareClassSampler(pixels, config.temperature, seed, rank, world_size)
+    if share is not None and has_in_biome:
+        mask = np.asarray(in_biome, bool)
+        return InBiomeShareSampler(mask, share, seed, rank, world_size)
     return EpochSampler(len(label_paths), seed, rank, world_size, shuffle=True)
