@@ -170,7 +170,6 @@ def test_survey_is_deterministic(tmp_path: Path):
 def test_survey_bad_options_exit_2(tmp_path: Path):
     out = tmp_path / "log"
     base = ("synth", "log", out, "--biome", SEEN, "--size", "48x32", "--rate", "1")
-    assert_one_line_error(run_cli(*base, "--scenario", "survey"), "--novel-biome", "needs")
     assert_one_line_error(
         run_cli(*base, "--scenario", "popup", "--novel-biome", NOVEL), "--novel-biome", "survey"
     )

@@ -44,14 +44,16 @@ def log(
         "drive",
         "--scenario",
         metavar="drive|popup|overhang|water|survey",
-        help="What happens (survey: two popups in --biome, then a drive in --novel-biome).",
+        help="What happens (survey: two popups in --biome, then a drive in --novel-biome, "
+        "or in --biome without one).",
     ),
     biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
     novel_biome: str | None = typer.Option(
         None,
         "--novel-biome",
         metavar=_BIOMES,
-        help="survey only: the biome of its last segment (one the checkpoint never saw).",
+        help="survey only: the biome of its last segment (one the checkpoint never saw); "
+        "default: --biome.",
     ),
     seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
     size: str = typer.Option("320x240", "--size", metavar="WxH", help="Camera image size."),
@@ -60,6 +62,9 @@ def log(
     voxel_size: float = typer.Option(0.2, help="Ground-truth voxel edge (m)."),
     camera_pitch: float = typer.Option(
         6.0, "--camera-pitch", help="Downward pitch of the front camera (degrees)."
+    ),
+    labels: bool = typer.Option(
+        False, "--labels", help="Also write each frame's ground truth as labels/front/<ns>.png."
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
 ) -> None:
@@ -72,12 +77,11 @@ def log(
         azimuth_steps=azimuth_steps,
         voxel_size=voxel_size,
         camera_pitch_deg=camera_pitch,
+        labels=labels,
     )
     if scenario == "survey":
         from fewshot_seg.synth.survey import write_survey_log
 
-        if novel_biome is None:
-            raise FewshotError("--novel-biome", "--scenario survey needs a novel biome")
         with progress_bar("synth survey") as advance:
             meta = write_survey_log(out, biome, novel_biome, seed, options, overwrite, advance)
         echo_written(
@@ -92,3 +96,35 @@ def log(
     echo_written(
         f"{out} ({meta['scans']} scans, {meta['gt_voxels']['voxels']} ground-truth voxels)"
     )
+
+
+@app.command("frames-to-dataset")
+def frames_to_dataset(
+    log: Path = typer.Argument(..., metavar="LOG", help="Log folder with labels/<camera>/."),
+    out: Path = typer.Argument(..., metavar="OUT", help="Dataset folder to create."),
+    frames: Path | None = typer.Option(
+        None,
+        "--frames",
+        help="A fewshot select output folder (its selection.csv) or a CSV with stamp_ns; "
+        "default: every frame.",
+    ),
+    camera: str | None = typer.Option(None, help="Log camera (default: the picks' or the first)."),
+    dense: bool = typer.Option(False, "--dense", help="Keep every labelled pixel (a test set)."),
+    split: str = typer.Option("train", "--split", help="Split of every sample (train|val|test)."),
+    max_labeled: float = typer.Option(0.30, help="sparsify: labelled share of each image."),
+    margin: int = typer.Option(2, help="sparsify: px kept clear of class boundaries."),
+    seed: int = typer.Option(0, "--seed", help="sparsify: seed of the brush placement."),
+    workers: int = typer.Option(0, help="Processes for sparsify / remap (0 = every core)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
+) -> None:
+    """Label picked frames of a log from its camera labels, as `fewshot sparsify` would."""
+    from fewshot_seg.labels.sparsify import SparsifyOptions
+    from fewshot_seg.synth.labeller import frames_to_dataset, read_frame_list
+
+    picked = read_frame_list(frames) if frames is not None else None
+    stamps = None if picked is None else picked.stamps
+    camera = camera or (None if picked is None else picked.camera)
+    rules = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
+    written = frames_to_dataset(log, out, stamps, camera, dense, split, rules, overwrite)
+    labels = "dense" if dense else f"sparse, at most {max_labeled:.0%} of each image"
+    echo_written(f"{out} ({written} frames, {labels})")

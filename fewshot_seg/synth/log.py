@@ -8,6 +8,8 @@ LOG/
   stereo/front/<ns>.npy      # float32 N x 3, camera frame, noisy, holes on water
   gt_voxels.parquet          # true class of every occupied voxel
   gt/front/<ns>.png          # dense ours10 ground truth of each camera frame
+  labels/front/<ns>.png      # with ``LogOptions.labels``: the same, as the log format's
+                             #   camera labels (log.yaml camera_labels: ours10 -> offroad6)
   scenario.yaml              # voxel size, hazards, the scans of the close view and reverse
 ```
 
@@ -82,6 +84,10 @@ class LogOptions:
         camera_pitch_deg: downward pitch of the front camera (degrees). A model trained on
             views pitched otherwise (the paper biomes' datasets are 19-36 degrees down) meets
             a camera-geometry domain gap on a drive with the default 6.
+        labels: also write every frame's dense ground truth as the log's camera labels
+            (``labels/front/<ns>.png``, ours10, declared in log.yaml as ``camera_labels:
+            {ontology: ours10, remap: ours10}``): what ``fewshot synth frames-to-dataset``
+            turns into the labels of picked frames.
     """
 
     size: tuple[int, int] = (320, 240)
@@ -91,6 +97,27 @@ class LogOptions:
     hfov_deg: float = 100.0
     stereo_stride: int = 4
     camera_pitch_deg: float = CAMERA_PITCH_DEG
+    labels: bool = False
+
+
+#: The camera labels' ontology and the remap to the log's (``log.yaml`` camera_labels): the
+#: renderer's own classes, so that sparsifying them follows ``fewshot synth dataset``
+#: (sparsify in ours10, then remap), the way the datasets a model trains on were made.
+CAMERA_LABELS = {"ontology": "ours10", "remap": "ours10"}
+
+
+def stamped_folders(options: LogOptions) -> tuple[str, ...]:
+    """The per-frame folders a synthetic log holds (files named ``<stamp_ns><suffix>``)."""
+    from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_FOLDER
+
+    base = (
+        f"lidar/{LIDAR}",
+        f"camera/{CAMERA}",
+        f"semantics/{CAMERA}",
+        f"stereo/{CAMERA}",
+        f"gt/{CAMERA}",
+    )
+    return (*base, f"{CAMERA_LABELS_FOLDER}/{CAMERA}") if options.labels else base
 
 
 def _pose_key(T_world_vehicle: np.ndarray) -> int:
@@ -212,13 +239,7 @@ def write_synth_log(
     close_first: dict[tuple[int, int, int], int] = {}
     counts: list[pd.DataFrame] = []
     with atomic_directory(out, overwrite) as root:
-        for sub in (
-            f"lidar/{LIDAR}",
-            f"camera/{CAMERA}",
-            f"semantics/{CAMERA}",
-            f"stereo/{CAMERA}",
-            f"gt/{CAMERA}",
-        ):
+        for sub in stamped_folders(options):
             (root / sub).mkdir(parents=True)
         for k, (stamp, T_wv) in enumerate(zip(stamps, poses, strict=True)):
             rng = stream(seed, f"log/{scenario}/pose", _pose_key(T_wv))
@@ -232,6 +253,8 @@ def write_synth_log(
 
             write_rgb(root / f"camera/{CAMERA}/{stamp}.png", view.rgb)
             write_label(root / f"gt/{CAMERA}/{stamp}.png", view.label)
+            if options.labels:
+                write_label(root / f"labels/{CAMERA}/{stamp}.png", view.label)
             label6 = ours10_to_offroad6(view.label)
             probs = simulate_semantics(label6, view.distance, rng, SegmenterNoise())
             np.save(root / f"semantics/{CAMERA}/{stamp}.npy", probs)
@@ -292,6 +315,7 @@ def write_synth_log(
                 }
             },
             "lidars": {LIDAR: {"T_vehicle_lidar": T_vl.tolist()}},
+            **({"camera_labels": dict(CAMERA_LABELS)} if options.labels else {}),
         }
         (root / "log.yaml").write_text(yaml.safe_dump(calibration, sort_keys=False))
         quats = np.array([_quaternion_xyzw(T[:3, :3]) for T in poses])

@@ -5,7 +5,9 @@ Segments driven one after the other and merged into one log folder (DESIGN secti
 1. ``popup`` in the seen biome (the vehicle stops before a rock and backs out: one reverse),
    with a safety driver's take-over (an intervention) halfway through its approach;
 2. ``popup`` in the seen biome again, another world (another reverse);
-3. ``drive`` in the novel biome (a biome the checkpoint never saw).
+3. ``drive`` in the novel biome (a biome the checkpoint never saw), or, without a novel
+   biome, in the seen biome again (a survey of one biome: the label-efficiency experiment's
+   drive through a new biome, :mod:`fewshot_seg.evaluate.frame_selection`).
 
 Each segment is written by :func:`fewshot_seg.synth.log.write_synth_log` into a scratch folder
 inside the output's temporary folder and its files are moved into place under new stamps: a
@@ -35,7 +37,7 @@ from fewshot_seg.atomic import atomic_directory
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.mapping.logs.folder import EVENTS_FOLDER, write_events
 from fewshot_seg.synth.biomes import get_biome
-from fewshot_seg.synth.log import CAMERA, LIDAR, START_NS, LogOptions, write_synth_log
+from fewshot_seg.synth.log import START_NS, LogOptions, stamped_folders, write_synth_log
 from fewshot_seg.synth.scenarios import make_scenario
 
 #: Time between the last stamp of a segment and the first of the next (ns).
@@ -43,14 +45,6 @@ SEGMENT_GAP_NS = 1_000_000_000
 #: Where in the first segment's approach the safety driver takes over (share of the scans
 #: before its reverse): on the open trail, well before the rock comes into view.
 INTERVENTION_AT = 0.4
-#: Folders whose files are named ``<stamp_ns><suffix>`` and move with their segment's stamps.
-_STAMPED = (
-    f"lidar/{LIDAR}",
-    f"camera/{CAMERA}",
-    f"semantics/{CAMERA}",
-    f"stereo/{CAMERA}",
-    f"gt/{CAMERA}",
-)
 
 
 @dataclass(frozen=True)
@@ -63,8 +57,9 @@ class Segment:
     novel: bool
 
 
-def survey_segments(seen_biome: str, novel_biome: str, seed: int) -> list[Segment]:
-    """The segments of the survey, in driving order (their seeds derived from ``seed``)."""
+def survey_segments(seen_biome: str, novel_biome: str | None, seed: int) -> list[Segment]:
+    """The segments of the survey, in driving order (their seeds derived from ``seed``);
+    without ``novel_biome`` the last drive is in ``seen_biome`` too."""
 
     def derived(index: int) -> int:
         # Distinct worlds per segment, and no segment shared between two survey seeds.
@@ -73,14 +68,14 @@ def survey_segments(seen_biome: str, novel_biome: str, seed: int) -> list[Segmen
     return [
         Segment("popup", seen_biome, derived(0), False),
         Segment("popup", seen_biome, derived(1), False),
-        Segment("drive", novel_biome, derived(2), True),
+        Segment("drive", novel_biome or seen_biome, derived(2), novel_biome is not None),
     ]
 
 
 def write_survey_log(
     out: str | os.PathLike[str],
     seen_biome: str,
-    novel_biome: str,
+    novel_biome: str | None,
     seed: int,
     options: LogOptions = LogOptions(),
     overwrite: bool = False,
@@ -91,7 +86,9 @@ def write_survey_log(
     Args:
         out: the log folder to create (written atomically).
         seen_biome: the biome of the first two segments (the one a checkpoint was trained on).
-        novel_biome: the biome of the last segment; must differ from ``seen_biome``.
+        novel_biome: the biome of the last segment; must differ from ``seen_biome``. None:
+            a survey of one biome (the last segment in ``seen_biome``, ``novel: false``,
+            ``novel_segment`` and ``novel_biome`` null).
         seed: everything is a function of it (same seed, same bytes).
         options: sensor options, as for :func:`write_synth_log` (``voxel_size`` is unused:
             no ground-truth voxels are written).
@@ -108,12 +105,14 @@ def write_survey_log(
         FewshotError: an unknown biome, the same biome twice, bad options, ``out`` exists.
     """
     seen = get_biome(seen_biome).name
-    try:
-        novel = get_biome(novel_biome).name
-    except FewshotError as exc:
-        raise FewshotError("--novel-biome", exc.message) from None
-    if novel == seen:
-        raise FewshotError("--novel-biome", f"must differ from --biome ({seen})")
+    novel = None
+    if novel_biome is not None:
+        try:
+            novel = get_biome(novel_biome).name
+        except FewshotError as exc:
+            raise FewshotError("--novel-biome", exc.message) from None
+        if novel == seen:
+            raise FewshotError("--novel-biome", f"must differ from --biome ({seen})")
     segments = survey_segments(seen, novel, seed)
     # World generation is cheap next to rendering: build each scenario once here only to
     # know the scans of the whole survey for the progress report.
@@ -129,7 +128,8 @@ def write_survey_log(
     calibration: str | None = None
     end_ns, end_xyz = START_NS - SEGMENT_GAP_NS, None
     with atomic_directory(out, overwrite) as root:
-        for sub in _STAMPED:
+        stamped = stamped_folders(options)
+        for sub in stamped:
             (root / sub).mkdir(parents=True)
         for k, segment in enumerate(segments):
             scratch = root / f".segment{k}"
@@ -149,7 +149,7 @@ def write_survey_log(
             shift_m = np.zeros(3) if end_xyz is None else end_xyz - xyz[0]
             table["stamp_ns"] = stamps + shift_ns
             table[["x", "y", "z"]] = xyz + shift_m
-            _move_stamped(scratch, root, shift_ns)
+            _move_stamped(scratch, root, shift_ns, stamped)
             text = (scratch / "log.yaml").read_text()
             if calibration is None:
                 calibration = text
@@ -186,7 +186,7 @@ def write_survey_log(
         merged = pd.concat(poses, ignore_index=True)
         merged.to_csv(root / "poses.csv", index=False, float_format="%.9g")
         write_events(root / EVENTS_FOLDER / "interventions.csv", np.array(interventions))
-        novel_entry = next(e for e in entries if e["novel"])
+        novel_entry = next((e for e in entries if e["novel"]), None)
         stamps_all = merged["stamp_ns"].to_numpy(np.int64)
         survey = {
             "scenario": "survey",
@@ -202,7 +202,9 @@ def write_survey_log(
             "segments": entries,
             "reverses": reverses,
             "interventions": interventions,
-            "novel_segment": {
+            "novel_segment": None
+            if novel_entry is None
+            else {
                 "first_stamp_ns": novel_entry["first_stamp_ns"],
                 "last_stamp_ns": novel_entry["last_stamp_ns"],
             },
@@ -223,10 +225,10 @@ def _offset(
     return lambda done, _scans: progress(before + done, total)
 
 
-def _move_stamped(scratch: Path, root: Path, shift_ns: int) -> None:
-    """Move a segment's sensor files into the survey under their shifted stamps (renames on
-    one file system: nothing is copied)."""
-    for sub in _STAMPED:
+def _move_stamped(scratch: Path, root: Path, shift_ns: int, stamped: tuple[str, ...]) -> None:
+    """Move a segment's sensor files (the ``stamped`` folders) into the survey under their
+    shifted stamps (renames on one file system: nothing is copied)."""
+    for sub in stamped:
         for path in (scratch / sub).iterdir():
             stamp = int(path.stem)
             os.replace(path, root / sub / f"{stamp + shift_ns}{path.suffix}")

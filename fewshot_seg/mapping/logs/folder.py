@@ -12,6 +12,9 @@ LOG/
                                     #   interventions.csv (a safety driver's take-overs)
   lidar_labels/<name>/<stamp_ns>.label  # optional: uint32 per scan point (SemanticKITTI
                                     #   encoding), ontology named in log.yaml (point_labels)
+  labels/<name>/<stamp_ns>.png      # optional: 8-bit class index per pixel of that camera
+                                    #   frame (255 unlabelled); ontology: log.yaml's
+                                    #   camera_labels, else the log's
 ```
 The reader lists stamps from file names only; scans, images and semantics are read when
 asked for, so memory stays bounded however long the drive.
@@ -42,6 +45,9 @@ from fewshot_seg.mapping.logs.point_labels import (
 
 POSE_COLUMNS = ("stamp_ns", "x", "y", "z", "qx", "qy", "qz", "qw")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+#: Per-frame camera labels: ``labels/<camera>/<stamp_ns>.png``.
+CAMERA_LABELS_FOLDER = "labels"
+CAMERA_LABELS_KEY = "camera_labels"
 EVENTS_FOLDER = "events"
 #: Event names are file names (``events/<name>.csv``): no separators, no dots.
 _EVENT_NAME = re.compile(r"[A-Za-z0-9_-]+")
@@ -57,12 +63,15 @@ class LogCalibration:
         cameras: camera name -> :class:`CameraModel`, in the file's order.
         lidars: lidar name -> (4, 4) float64 ``T_vehicle_lidar``.
         lidar_labels: the ontology (and remap) of ``lidar_labels/``; None without labels.
+        camera_labels: the ontology (and remap to ``ontology``) of ``labels/``; None when
+            the camera labels (if any) are in the log's ontology.
     """
 
     ontology: str
     cameras: dict[str, CameraModel] = field(default_factory=dict)
     lidars: dict[str, np.ndarray] = field(default_factory=dict)
     lidar_labels: PointLabelSpec | None = None
+    camera_labels: PointLabelSpec | None = None
 
     def to_dict(self) -> dict:
         """The YAML form of ``log.yaml``."""
@@ -87,6 +96,9 @@ class LogCalibration:
                 name: {"T_vehicle_lidar": np.asarray(T).tolist()} for name, T in self.lidars.items()
             },
             **({"lidar_labels": self.lidar_labels.to_dict()} if self.lidar_labels else {}),
+            **(
+                {CAMERA_LABELS_KEY: self.camera_labels.to_dict()} if self.camera_labels else {}
+            ),
         }
 
 
@@ -146,7 +158,8 @@ def read_calibration(path: str | os.PathLike[str]) -> LogCalibration:
             entry["T_vehicle_lidar"], where, f"lidar {name}: T_vehicle_lidar"
         )
     labels = parse_label_spec(data.get("lidar_labels"), where)
-    return LogCalibration(ontology, cameras, lidars, labels)
+    camera_labels = parse_label_spec(data.get(CAMERA_LABELS_KEY), where, CAMERA_LABELS_KEY)
+    return LogCalibration(ontology, cameras, lidars, labels, camera_labels)
 
 
 def read_poses(path: str | os.PathLike[str]) -> PoseTrack:
@@ -343,6 +356,36 @@ class LogFolder:
                 if entry.name not in self.calibration.lidars:
                     raise FewshotError(entry, f"no lidar {entry.name!r} in log.yaml")
                 self.lidar_labels[entry.name] = SensorStream(_stamps(entry, (LABEL_SUFFIX,)))
+        # Per-frame camera labels (ground truth, or a person's): labels/<camera>/<stamp>.png.
+        self.camera_labels: dict[str, SensorStream] = {}
+        camera_labels_root = self.root / CAMERA_LABELS_FOLDER
+        if camera_labels_root.is_dir():
+            for entry in sorted(camera_labels_root.iterdir()):
+                if entry.name not in self.calibration.cameras:
+                    raise FewshotError(entry, f"no camera {entry.name!r} in log.yaml")
+                self.camera_labels[entry.name] = SensorStream(_stamps(entry, (".png",)))
+
+    @property
+    def camera_labels_ontology(self) -> str:
+        """The ontology of ``labels/``: ``camera_labels.ontology`` of log.yaml, else the
+        log's own."""
+        spec = self.calibration.camera_labels
+        return spec.ontology if spec is not None else self.calibration.ontology
+
+    def camera_label_path(self, camera: str, stamp: int) -> Path:
+        """``labels/<camera>/<stamp>.png``.
+
+        Raises:
+            FewshotError: the frame has no label (naming the file that is missing).
+        """
+        stream = self.camera_labels.get(camera)
+        if stream is None or int(stamp) not in stream.files:
+            raise FewshotError(
+                self.root / CAMERA_LABELS_FOLDER / camera / f"{int(stamp)}.png",
+                "no such label (the frame has no camera label; `fewshot synth log --labels` "
+                "writes them)",
+            )
+        return stream.files[int(stamp)]
 
     @property
     def has_semantics(self) -> bool:
@@ -528,6 +571,13 @@ class LogWriter:
     def write_point_labels(self, lidar: str, stamp: int, data: bytes) -> None:
         """Write a scan's ``.label`` file (uint32 per point, SemanticKITTI encoding) unchanged."""
         self._file(LIDAR_LABELS_FOLDER, lidar, stamp, LABEL_SUFFIX).write_bytes(data)
+
+    def write_camera_label(self, camera: str, stamp: int, label: np.ndarray) -> None:
+        """Write ``labels/<camera>/<stamp>.png``: (H, W) uint8 class indices, 255 unlabelled,
+        in the ontology of ``calibration.camera_labels`` (else the log's)."""
+        from fewshot_seg.data.images import write_label
+
+        write_label(self._file(CAMERA_LABELS_FOLDER, camera, stamp, ".png"), label)
 
     def write_events(self, name: str, stamps: np.ndarray) -> None:
         """Write ``events/<name>.csv``: (N,) int64 stamps (ns) of the events, any order."""

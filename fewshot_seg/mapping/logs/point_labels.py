@@ -42,8 +42,11 @@ class PointLabelSpec:
         return {"ontology": self.ontology, **({"remap": self.remap} if self.remap else {})}
 
 
-def parse_label_spec(entry: object, where: str | os.PathLike[str]) -> PointLabelSpec | None:
-    """Read the ``lidar_labels`` entry of ``log.yaml`` (None when absent).
+def parse_label_spec(
+    entry: object, where: str | os.PathLike[str], key: str = "lidar_labels"
+) -> PointLabelSpec | None:
+    """Read the ``lidar_labels`` (or, by ``key``, ``camera_labels``) entry of ``log.yaml``
+    (None when absent).
 
     Raises:
         FewshotError: not a mapping, or no ontology named.
@@ -51,15 +54,15 @@ def parse_label_spec(entry: object, where: str | os.PathLike[str]) -> PointLabel
     if entry is None:
         return None
     if not isinstance(entry, dict):
-        raise FewshotError(where, "'lidar_labels' must be a mapping {ontology: ..., remap: ...}")
+        raise FewshotError(where, f"'{key}' must be a mapping {{ontology: ..., remap: ...}}")
     ontology, remap = entry.get("ontology"), entry.get("remap")
     if not isinstance(ontology, str) or not ontology:
-        raise FewshotError(where, "'lidar_labels' must name the 'ontology' of the label ids")
+        raise FewshotError(where, f"'{key}' must name the 'ontology' of the label ids")
     if remap is not None and (not isinstance(remap, str) or not remap):
-        raise FewshotError(where, "'lidar_labels: remap' must name a remap table")
+        raise FewshotError(where, f"'{key}: remap' must name a remap table")
     unknown = sorted(set(entry) - {"ontology", "remap"})
     if unknown:
-        raise FewshotError(where, f"'lidar_labels': unknown keys {', '.join(unknown)}")
+        raise FewshotError(where, f"'{key}': unknown keys {', '.join(unknown)}")
     return PointLabelSpec(ontology, remap)
 
 
@@ -108,13 +111,16 @@ def check_label_file(label: Path, scan: Path) -> None:
         )
 
 
-def label_remap(spec: PointLabelSpec, target, where: str | os.PathLike[str]):
+def label_remap(
+    spec: PointLabelSpec, target, where: str | os.PathLike[str], key: str = "lidar_labels"
+):
     """The :class:`~fewshot_seg.ontology.Remap` from the labels' raw ids to ``target``.
 
     Args:
-        spec: the log's ``lidar_labels`` entry.
+        spec: the log's ``lidar_labels`` (or ``camera_labels``) entry.
         target: the map's :class:`~fewshot_seg.ontology.Ontology`.
         where: the file named in errors (``log.yaml``).
+        key: the entry's name in ``log.yaml``, for the errors.
 
     Raises:
         FewshotError: an unknown ontology or remap, a remap between other ontologies, or
@@ -128,14 +134,14 @@ def label_remap(spec: PointLabelSpec, target, where: str | os.PathLike[str]):
         if (remap.source.name, remap.target.name) != (source.name, target.name):
             raise FewshotError(
                 where,
-                f"lidar_labels: remap {remap.name} maps {remap.source.name} -> "
+                f"{key}: remap {remap.name} maps {remap.source.name} -> "
                 f"{remap.target.name}, not {source.name} -> {target.name}",
             )
         return remap
     if source.name != target.name:
         raise FewshotError(
             where,
-            f"lidar_labels: ids of ontology {source.name} need a 'remap' to {target.name}",
+            f"{key}: ids of ontology {source.name} need a 'remap' to {target.name}",
         )
     lut = np.full(max(256, int(source.ids.max()) + 1), -1, dtype=np.int16)
     lut[source.ids] = np.arange(len(source))

@@ -1,0 +1,225 @@
+"""`fewshot synth frames-to-dataset`: the labeller of a simulated drive.
+
+The paper's loop is drive -> pick frames (`fewshot select`) -> a person labels them sparsely
+and coarsely -> retrain. On a log with per-frame camera labels (``labels/<camera>/<ns>.png``,
+written by ``fewshot synth log --labels``) this module stands in for the person: the picked
+frames become a dataset folder whose labels are the log's ground truth passed through
+exactly the code that made the training data, so the picks are labelled as the out-of-biome
+datasets were:
+
+1. the frames' images (copied byte for byte) and dense labels, in the labels' ontology
+   (``camera_labels`` of log.yaml; ours10 for a synthetic log), as a dataset folder;
+2. :func:`fewshot_seg.labels.sparsify.sparsify_dataset` (``fewshot sparsify``; skipped with
+   ``dense``, for a test set);
+3. :func:`fewshot_seg.data.remap.remap_dataset` by the ``camera_labels`` remap to the log's
+   ontology (``fewshot remap``; ours10 -> offroad6), as ``fewshot synth dataset`` makes
+   ``sparse6`` from ``dense``.
+
+Sample ids are ``<camera>_<stamp_ns>`` (the stem of the frame's name in ``fewshot select``'s
+``selection.csv``); the biome of a sample is the log's (``scenario.yaml``), per segment for a
+survey. The output is written atomically (the intermediate folders live inside its
+temporary folder).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
+from fewshot_seg.errors import FewshotError
+from fewshot_seg.labels.sparsify import SparsifyOptions
+from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_FOLDER
+
+
+@dataclass(frozen=True)
+class FrameList:
+    """Frames of one log camera, by stamp.
+
+    Attributes:
+        stamps: (N,) int64 ns, in the list's order.
+        camera: the camera they belong to (None: the log's first camera).
+    """
+
+    stamps: np.ndarray
+    camera: str | None = None
+
+
+def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
+    """The frames of a ``fewshot select`` output folder (its ``selection.csv``, and the camera
+    of its ``select.yaml``) or of any CSV with a ``stamp_ns`` column.
+
+    Raises:
+        FewshotError: no such file, no ``stamp_ns`` column, a stamp that is not a
+            non-negative integer, a stamp listed twice.
+    """
+    from fewshot_seg.mapping.logs.folder import read_events
+
+    path = Path(path)
+    camera = None
+    if path.is_dir():
+        meta = path / "select.yaml"
+        if meta.is_file():
+            camera = (yaml.safe_load(meta.read_text(encoding="utf-8")) or {}).get("camera")
+        path = path / "selection.csv"
+    if not path.is_file():
+        raise FewshotError(path, "no such file (expected a select output folder or a CSV)")
+    # read_events validates every stamp (and names the row); it also sorts and drops
+    # duplicates, so the order and the count are taken from the raw column here.
+    checked = read_events(path)
+    raw = pd.read_csv(path, dtype=str, keep_default_na=False)["stamp_ns"].str.strip()
+    stamps = raw.astype(np.int64).to_numpy()
+    if len(checked) != len(stamps):
+        twice = raw[raw.duplicated()].iloc[0]
+        raise FewshotError(path, f"stamp_ns {twice} is listed twice")
+    return FrameList(stamps, camera)
+
+
+def _biome_of(log_root: Path, stamps: np.ndarray) -> list[str]:
+    """The biome of each frame from the log's ``scenario.yaml`` (a survey's per segment);
+    empty strings when the log has none."""
+    path = log_root / "scenario.yaml"
+    if not path.is_file():
+        return [""] * len(stamps)
+    meta = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    biomes = np.full(len(stamps), str(meta.get("biome") or meta.get("seen_biome") or ""), object)
+    for segment in meta.get("segments") or []:
+        inside = (stamps >= segment["first_stamp_ns"]) & (stamps <= segment["last_stamp_ns"])
+        biomes[inside] = segment["biome"]
+    return [str(b) for b in biomes]
+
+
+def frames_to_dataset(
+    log: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    stamps: np.ndarray | None = None,
+    camera: str | None = None,
+    dense: bool = False,
+    split: str = "train",
+    sparsify: SparsifyOptions = SparsifyOptions(),
+    overwrite: bool = False,
+) -> int:
+    """Write the frames of a log with camera labels as a dataset folder in the log's ontology.
+
+    Args:
+        log: a log folder with ``labels/<camera>/``.
+        out: the dataset folder to create.
+        stamps: (N,) int64 ns of the frames, in the order of the manifest (None: every frame
+            of the camera).
+        camera: the log camera (None: the first in log.yaml).
+        dense: keep every labelled pixel (a test set) instead of the sparsify rules.
+        split: the manifest split of every sample (``train``, ``val``, ``test`` or empty).
+        sparsify: the sparsify rules and seed (``fewshot sparsify``'s options; workers too).
+        overwrite: replace an existing ``out``.
+
+    Returns:
+        The number of samples written.
+
+    Raises:
+        FewshotError: not a log, an unknown camera, a frame without an image or a label,
+            labels in another ontology without a remap, bad sparsify options, ``out`` exists.
+    """
+    from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter
+    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.labels.sparsify import sparsify_dataset
+    from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_KEY, LogFolder
+    from fewshot_seg.mapping.logs.point_labels import label_remap
+    from fewshot_seg.ontology import load_ontology
+
+    if split not in SPLITS:
+        raise FewshotError("--split", f"must be one of train, val, test or empty, got {split!r}")
+    sparsify.check()
+    log_root = Path(log)
+    refuse_output_inside_inputs(out, [log_root])
+    folder = LogFolder(log_root)
+    camera = camera or next(iter(folder.calibration.cameras), None)
+    if camera not in folder.cameras:
+        raise FewshotError(log_root, f"no camera {camera!r} in log.yaml")
+    stamps = folder.cameras[camera].stamps if stamps is None else np.asarray(stamps, np.int64)
+    if len(stamps) == 0:
+        raise FewshotError(log_root / "camera" / camera, "no frames to label")
+    spec = folder.calibration.camera_labels
+    target = load_ontology(folder.calibration.ontology)
+    # Checks the ontologies before any work: labels in another ontology need a remap.
+    label_remap(spec or _as_is(folder), target, log_root / "log.yaml", CAMERA_LABELS_KEY)
+    pairs = []
+    for stamp in stamps:
+        image = folder.cameras[camera].files.get(int(stamp))
+        if image is None:
+            raise FewshotError(
+                log_root / "camera" / camera, f"no frame with stamp {int(stamp)} in this camera"
+            )
+        pairs.append((int(stamp), image, folder.camera_label_path(camera, int(stamp))))
+    biomes = _biome_of(log_root, np.asarray(stamps, np.int64))
+    info = DatasetInfo(
+        name=Path(out).name,
+        ontology=folder.camera_labels_ontology,
+        source=f"log {log_root.name}",
+        licence="",
+        biome=biomes[0],
+    )
+    with atomic_directory(out, overwrite) as root:
+        stage = root / ".dense"
+        with DatasetWriter(stage, info) as writer:
+            for (stamp, image, label), biome in zip(pairs, biomes, strict=True):
+                sample = f"{camera}_{stamp}"
+                image_rel = writer.image_relpath(sample, image.suffix)
+                shutil.copyfile(image, writer.root / image_rel)
+                label_rel = writer.label_relpath(sample)
+                shutil.copyfile(label, writer.root / label_rel)
+                writer.add(
+                    id=sample,
+                    image=image_rel,
+                    label=label_rel,
+                    biome=biome,
+                    source=f"log {log_root.name}",
+                    split=split,
+                )
+        if not dense:
+            sparsify_dataset(stage, root / ".sparse", sparsify)
+            stage = root / ".sparse"
+        if spec is not None and spec.remap is not None:
+            remap_dataset(
+                spec.remap, stage, root / ".remapped", RemapOptions(workers=sparsify.workers)
+            )
+            stage = root / ".remapped"
+        for entry in os.listdir(stage):
+            os.replace(stage / entry, root / entry)
+        for scratch in (".dense", ".sparse", ".remapped"):
+            shutil.rmtree(root / scratch, ignore_errors=True)
+        _record_provenance(root, log_root, camera, dense, sparsify, Path(out).name)
+    return len(pairs)
+
+
+def _as_is(folder):
+    """The spec of camera labels in the log's own ontology (no ``camera_labels`` entry)."""
+    from fewshot_seg.mapping.logs.point_labels import PointLabelSpec
+
+    return PointLabelSpec(folder.calibration.ontology)
+
+
+def _record_provenance(
+    root: Path, log: Path, camera: str, dense: bool, sparsify: SparsifyOptions, name: str
+) -> None:
+    """Name the dataset and say in its ``dataset.yaml`` which log and rules made it."""
+    path = root / "dataset.yaml"
+    data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    data["name"] = name
+    rules = {k: v for k, v in asdict(sparsify).items() if k != "workers"}
+    data["frames"] = {
+        "log": str(log),
+        "camera": camera,
+        "labels": "dense" if dense else {"sparsify": rules},
+    }
+    path.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True), encoding="utf-8")
+    # The stages' manifests name each other's files as the source label: name the log's.
+    manifest = pd.read_csv(root / "manifest.csv", dtype=str, keep_default_na=False)
+    stamps = manifest["id"].str.rsplit("_", n=1).str[1]
+    manifest["source_label"] = f"{CAMERA_LABELS_FOLDER}/{camera}/" + stamps + ".png"
+    manifest.to_csv(root / "manifest.csv", index=False)
