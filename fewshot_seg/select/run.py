@@ -215,6 +215,123 @@ def _minority_indices(classes: tuple[str, ...], ontology, where: str) -> list[in
     return [known.index(c) for c in classes]
 
 
+@dataclass
+class MeasuredFrames:
+    """Everything the ranking needs about a drive, from one forward pass per frame.
+
+    Attributes:
+        source: the frames.
+        table: one row per frame: frame, stamp_ns and a column per signal (NaN: unmeasured).
+        embeddings: (F, D) float32 image embeddings.
+        reverses: (R,) int64 ns where the vehicle starts backing up.
+        interventions: (I,) int64 ns of the interventions (None: no stamps to match).
+        predictor: the model's predictor (for the pre-annotations).
+        ontology: the model's ontology.
+    """
+
+    source: FrameSource
+    table: pd.DataFrame
+    embeddings: np.ndarray
+    reverses: np.ndarray
+    interventions: np.ndarray | None
+    predictor: object
+    ontology: object
+
+
+def measure_frames(
+    source_path: str | os.PathLike[str],
+    checkpoint: str | os.PathLike[str],
+    options: SelectOptions,
+    config: SelectConfig,
+    progress: ProgressCallback | None = None,
+) -> MeasuredFrames:
+    """The signals and embeddings of every frame (``options.budget`` and ``min_gap_s`` and
+    the config's weights, diversity and duplicate distance are not used: they only rank).
+
+    Raises:
+        FewshotError: bad source, checkpoint, interventions CSV or dataset.
+    """
+    from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
+    from fewshot_seg.mapping.logs.folder import read_events
+    from fewshot_seg.model import load_model
+
+    source = read_source(source_path, options.camera)
+    interventions = source.interventions
+    if options.interventions is not None:
+        given = read_events(options.interventions)
+        interventions = given if interventions is None else np.union1d(interventions, given)
+        if source.stamps is None:
+            raise FewshotError(
+                options.interventions, "the frames have no stamps to match interventions with"
+            )
+    model = load_model(checkpoint)
+    ontology = getattr(model, "ontology", None)
+    if ontology is None:
+        raise FewshotError(checkpoint, "the checkpoint names no ontology (needed for labels)")
+    minority = _minority_indices(config.rarity_classes, ontology, "rarity_classes")
+    predictor = Predictor(
+        model, InferenceOptions(scale=options.scale, batch=options.batch, device=options.device)
+    )
+    report = None if progress is None else (lambda done, total: progress("frames", done, total))
+    result = frame_signals(
+        predictor, source, config, minority, options.batch, options.workers, report
+    )
+    table = result.table
+    reverses = np.zeros(0, np.int64)
+    if source.poses is not None and source.stamps is not None:
+        reverses = reverse_events(
+            source.poses, config.reverse.speed_mps, config.reverse.min_duration_s
+        )
+        table["reverse"] = window_before(source.stamps, reverses, config.windows.reverse_s)
+    if interventions is not None and source.stamps is not None:
+        table["intervention"] = window_before(
+            source.stamps, interventions, config.windows.intervention_s
+        )
+    if options.against:
+        reference = np.concatenate(
+            [
+                training_embeddings(predictor, dataset, options.workers, options.batch)
+                for dataset in options.against
+            ]
+        )
+        table["novelty"] = novelty(result.embeddings, reference)
+    return MeasuredFrames(
+        source, table, result.embeddings, reverses, interventions, predictor, ontology
+    )
+
+
+def rank_frames(
+    measured: MeasuredFrames, config: SelectConfig, budget: int, min_gap_s: float
+) -> tuple[pd.DataFrame, pd.DataFrame, list[int]]:
+    """Score and pick: the config's weights, diversity and duplicate distance.
+
+    Returns:
+        (selection: one row per pick in pick order, with rank, score, reason and why;
+        table: every frame with score, reason and picked; the picks' frame indices).
+    """
+    table = measured.table.copy()
+    score, reasons = combined_score(table, config.weights)
+    table["score"] = score
+    table["reason"] = reasons
+    picks = pick(
+        score,
+        measured.embeddings,
+        measured.source.stamps,
+        budget,
+        min_gap_s,
+        config.diversity,
+        config.duplicate_distance,
+    )
+    selection = table.iloc[picks].copy()
+    selection.insert(0, "rank", np.arange(1, len(picks) + 1))
+    # A pick whose every signal is 0 was made by the diversity term alone, and says so.
+    selection["reason"] = [r if r else "diversity" for r in selection["reason"]]
+    selection["why"] = [why(row["reason"], row, config) for _, row in selection.iterrows()]
+    table["picked"] = False
+    table.loc[table.index[picks], "picked"] = True
+    return selection, table, picks
+
+
 def select_frames(
     source_path: str | os.PathLike[str],
     checkpoint: str | os.PathLike[str],
@@ -241,9 +358,6 @@ def select_frames(
     Raises:
         FewshotError: bad options, source, checkpoint, interventions CSV or dataset.
     """
-    from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
-    from fewshot_seg.mapping.logs.folder import read_events
-    from fewshot_seg.model import load_model
     from fewshot_seg.select.ranking import load_select_config
 
     config = config or load_select_config("default")
@@ -253,74 +367,26 @@ def select_frames(
         out, [source_path, checkpoint, options.interventions, *options.against]
     )
     check_destination(out, overwrite)
-    source = read_source(source_path, options.camera)
-    interventions = source.interventions
-    if options.interventions is not None:
-        given = read_events(options.interventions)
-        interventions = given if interventions is None else np.union1d(interventions, given)
-        if source.stamps is None:
-            raise FewshotError(
-                options.interventions, "the frames have no stamps to match interventions with"
-            )
-    model = load_model(checkpoint)
-    ontology = getattr(model, "ontology", None)
-    if ontology is None:
-        raise FewshotError(checkpoint, "the checkpoint names no ontology (needed for labels)")
-    minority = _minority_indices(config.rarity_classes, ontology, "rarity_classes")
-    predictor = Predictor(
-        model, InferenceOptions(scale=options.scale, batch=options.batch, device=options.device)
-    )
+    measured = measure_frames(source_path, checkpoint, options, config, progress)
+    selection, table, picks = rank_frames(measured, config, options.budget, options.min_gap_s)
+    source, predictor = measured.source, measured.predictor
 
     def stage(name: str) -> Callable[[int, int], None] | None:
         return None if progress is None else (lambda done, total: progress(name, done, total))
-
-    result = frame_signals(
-        predictor, source, config, minority, options.batch, options.workers, stage("frames")
-    )
-    table = result.table
-    reverses = np.zeros(0, np.int64)
-    if source.poses is not None and source.stamps is not None:
-        reverses = reverse_events(
-            source.poses, config.reverse.speed_mps, config.reverse.min_duration_s
-        )
-        table["reverse"] = window_before(source.stamps, reverses, config.windows.reverse_s)
-    if interventions is not None and source.stamps is not None:
-        table["intervention"] = window_before(
-            source.stamps, interventions, config.windows.intervention_s
-        )
-    if options.against:
-        reference = np.concatenate(
-            [
-                training_embeddings(predictor, dataset, options.workers, options.batch)
-                for dataset in options.against
-            ]
-        )
-        table["novelty"] = novelty(result.embeddings, reference)
-    score, reasons = combined_score(table, config.weights)
-    table["score"] = score
-    table["reason"] = reasons
-    picks = pick(
-        score,
-        result.embeddings,
-        source.stamps,
-        options.budget,
-        options.min_gap_s,
-        config.diversity,
-        config.duplicate_distance,
-    )
-    selection = table.iloc[picks].copy()
-    selection.insert(0, "rank", np.arange(1, len(picks) + 1))
-    # A pick whose every signal is 0 was made by the diversity term alone, and says so.
-    selection["reason"] = [r if r else "diversity" for r in selection["reason"]]
-    selection["why"] = [why(row["reason"], row, config) for _, row in selection.iterrows()]
-    table["picked"] = False
-    table.loc[table.index[picks], "picked"] = True
 
     from fewshot_seg.select.outputs import write_selection
 
     with atomic_directory(out, overwrite) as root:
         write_selection(
-            root, predictor, source, picks, selection, table, ontology, config, stage("annotate")
+            root,
+            predictor,
+            source,
+            picks,
+            selection,
+            table,
+            measured.ontology,
+            config,
+            stage("annotate"),
         )
         meta = {
             "source": str(Path(source_path)),
@@ -333,8 +399,10 @@ def select_frames(
             "min_gap_s": options.min_gap_s,
             "against": [str(dataset) for dataset in options.against],
             "scale": None if options.scale is None else list(options.scale),
-            "reverses_ns": [int(s) for s in reverses],
-            "interventions_ns": [] if interventions is None else [int(s) for s in interventions],
+            "reverses_ns": [int(s) for s in measured.reverses],
+            "interventions_ns": []
+            if measured.interventions is None
+            else [int(s) for s in measured.interventions],
             "config": config.to_dict(),
         }
         (root / "select.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
