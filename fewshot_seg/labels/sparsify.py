@@ -219,6 +219,23 @@ def sparsify_label(
     return sparse
 
 
+def sparsify_sample(dense: np.ndarray, sample_id: str, options: SparsifyOptions) -> np.ndarray:
+    """:func:`sparsify_label` with the sample's own random stream, seeded by
+    ``(options.seed, crc32(sample_id))``: what ``fewshot sparsify`` writes for that sample
+    of a dataset, whatever the other samples and the number of workers.
+
+    Args:
+        dense: (H, W) uint8 class indices, 255 unlabelled.
+        sample_id: the sample's manifest id.
+        options: the rules and the seed.
+
+    Returns:
+        (H, W) uint8 sparse label, 255 unlabelled.
+    """
+    rng = np.random.default_rng([options.seed, zlib.crc32(sample_id.encode("utf-8"))])
+    return sparsify_label(dense, options, rng)
+
+
 _WORKER: dict[str, object] = {}
 
 
@@ -237,8 +254,7 @@ def _sparsify_one(job: tuple[str, str, str, str, int]) -> int:
     if bad.any():
         values = ", ".join(str(v) for v in np.unique(dense[bad])[:10])
         raise FewshotError(label_path, f"label values {values} are not classes or 255")
-    rng = np.random.default_rng([options.seed, zlib.crc32(sample_id.encode("utf-8"))])
-    sparse = sparsify_label(dense, options, rng)
+    sparse = sparsify_sample(dense, sample_id, options)
     write_label(root / DatasetWriter.label_relpath(sample_id), sparse)
     shutil.copyfile(image_path, root / image_rel)
     return int((sparse != IGNORE_INDEX).sum())
