@@ -178,17 +178,28 @@ def experiment(
     an interrupted grid.
     """
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
+    from fewshot_seg.evaluate.frame_selection_config import is_selection_experiment
     from fewshot_seg.evaluate.launch import LaunchOptions, grid_status
 
     if status is not None:
         saved = status / "experiment.yaml"
         if not saved.is_file():
             raise FewshotError(status, "not an experiment folder (no experiment.yaml)")
-        for row in grid_status(load_experiment(saved, check_data=False), status):
-            typer.echo(_status_line(row))
+        # A frame-selection experiment runs ordinary grids in its sub-folders.
+        grids = [status]
+        if is_selection_experiment(saved):
+            grids = [p.parent for p in sorted(status.glob("*/**/experiment.yaml"))]
+        for grid in grids:
+            for row in grid_status(
+                load_experiment(grid / "experiment.yaml", check_data=False), grid
+            ):
+                typer.echo(_status_line(row))
         return
     if config is None:
         raise FewshotError("CONFIG", "missing: the experiment YAML or name")
+    if is_selection_experiment(config):
+        _selection_experiment(config, out, dry_run, launcher)
+        return
     spec = load_experiment(config, data_root, check_data=not dry_run)
     if dry_run:
         for run in spec.runs():
@@ -214,6 +225,29 @@ def experiment(
         raise typer.Exit(stopped.exit_code) from None
     typer.echo(result.table_markdown, nl=False)
     echo_written(result.table_path)
+
+
+def _selection_experiment(config: Path, out: Path | None, dry_run: bool, launcher: str) -> None:
+    """``kind: frame_selection``: the label-efficiency experiment, here, in one process."""
+    from fewshot_seg.evaluate.frame_selection import (
+        load_selection_experiment,
+        run_selection_experiment,
+    )
+
+    experiment = load_selection_experiment(config)
+    if dry_run:
+        for seed in experiment.seeds:
+            typer.echo(f"zero_shot_seed{seed}")
+        for strategy, budget, seed in experiment.cells():
+            typer.echo(f"{strategy}_b{budget}_seed{seed}")
+        return
+    if out is None:
+        raise FewshotError("--out", "missing: the experiment folder")
+    if launcher != "local":
+        raise FewshotError("--launcher", f"a {config} experiment runs locally only")
+    report = run_selection_experiment(experiment, out, step=_stderr_step())
+    typer.echo(report.read_text(encoding="utf-8"), nl=False)
+    echo_written(report)
 
 
 def _status_line(row: dict) -> str:
