@@ -164,6 +164,7 @@ def test_bad_selection_configs_are_one_line_errors(tmp_path):
         ({"world": {**TOY["world"], "out_of_biome": ["moon"]}}, "moon"),
         ({"sparsify": {"max_labeled": 3}}, "sparsify"),
         ({"set": ["optimizer.nope=1"]}, "nope"),
+        ({"set": ["seed=3"]}, "seeds"),
     ]
     for change, fragment in cases:
         result = run_cli("experiment", _config(tmp_path, **change), "--out", out)

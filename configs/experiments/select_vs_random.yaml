@@ -21,6 +21,12 @@
 # 4. Few-shot runs from the zero-shot encoder, scored on the held-out drive (0.5 rule);
 #    each model maps the popup drive (range fusion) for the hazard response.
 #
+# Time on the shared 2-core machine: a reduced run (seeds [0], budgets [5],
+# ablation_budgets [5], zero_shot_epochs 5, finetune_epochs 3) took 3 min 2 s; the full grid
+# is estimated at ~50 min (45 few-shot runs of ~55 s, 3 zero-shot runs of ~100 s), the
+# ablation's 18 runs ~17 min of it: run with `ablation_budgets: []` first, then add them
+# (the rerun continues, repeating nothing).
+#
 # Keys left out take the demo's values (fewshot_seg.demo.DemoOptions: images, size,
 # epochs, finetune epochs; its biomes), so this experiment follows the demo's recipe.
 name: select_vs_random

@@ -192,7 +192,6 @@ def pick_strategy_frames(
         budget=1,
         min_gap_s=experiment.min_gap_s,
         against=tuple(world["datasets"].values()),
-        device="cpu",
     )
     measured = measure_frames(world["survey"], checkpoint, options, base)
     for strategy, budget in todo:
@@ -245,7 +244,7 @@ def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     build_map(
         popup,
         folder / "range",
-        MapOptions(fusion="range", checkpoint=checkpoint, device="cpu"),
+        MapOptions(fusion="range", checkpoint=checkpoint),
         overwrite=True,
     )
     score = evaluate_map(folder / "range", popup, compare=())[0]

@@ -172,6 +172,8 @@ def load_selection_experiment(name_or_path: str | os.PathLike[str]) -> Selection
     except (TypeError, FewshotError) as exc:
         raise FewshotError(where, f"sparsify: {exc}") from None
     overrides = tuple(str(v) for v in data.get("set") or [])
+    if any(o.split("=", 1)[0].strip() in ("seed", "epochs") for o in overrides):
+        raise FewshotError(where, "set: seed is given by 'seeds', epochs by '*_epochs'")
     train = str(data.get("train", "demo_cpu"))
     load_train_config(train, list(overrides))  # fails early, naming the bad key
     experiment = SelectionExperiment(
