@@ -6,6 +6,7 @@ label PNGs, and bad input."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ import yaml
 from conftest import assert_one_line_error, run_cli
 
 from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_label
+from fewshot_seg.data.images import read_label, write_label
 from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_sample
 from fewshot_seg.mapping.logs.folder import LogFolder
 from fewshot_seg.ontology import IGNORE_INDEX, load_remap
@@ -204,6 +205,17 @@ def test_frames_to_dataset_bad_input(labelled_log, tmp_path):
     assert run_cli("synth", "log", unlabelled, "--biome", "chaparral", *TOY).code == 0
     result = run_cli("synth", "frames-to-dataset", unlabelled, out)
     assert_one_line_error(result, f"labels/front/{int(stamps[0])}.png", "no such label")
+    # A label of another size than its frame, or with a value that is no class.
+    broken = tmp_path / "broken"
+    shutil.copytree(labelled_log, broken)
+    first = broken / "labels" / "front" / f"{int(stamps[0])}.png"
+    write_label(first, np.zeros((8, 8), np.uint8))
+    assert_one_line_error(run_cli("synth", "frames-to-dataset", broken, out), first.name, "8x8")
+    write_label(first, np.full((32, 48), 10, np.uint8))
+    assert_one_line_error(
+        run_cli("synth", "frames-to-dataset", broken, out, "--dense"), first.name, "values 10"
+    )
+    shutil.rmtree(broken)
     # labels/ of a camera the log does not have.
     (unlabelled / "labels" / "rear").mkdir(parents=True)
     assert_one_line_error(run_cli("synth", "frames-to-dataset", unlabelled, out), "rear")

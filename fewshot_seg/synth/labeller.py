@@ -125,7 +125,14 @@ def frames_to_dataset(
         FewshotError: not a log, an unknown camera, a frame without an image or a label,
             labels in another ontology without a remap, bad sparsify options, ``out`` exists.
     """
-    from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter
+    from fewshot_seg.data.dataset import (
+        SPLITS,
+        DatasetInfo,
+        DatasetWriter,
+        check_label_fits_image,
+        check_label_values,
+    )
+    from fewshot_seg.data.images import image_size, read_label
     from fewshot_seg.data.remap import RemapOptions, remap_dataset
     from fewshot_seg.labels.sparsify import sparsify_dataset
     from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_KEY, LogFolder
@@ -148,6 +155,7 @@ def frames_to_dataset(
     target = load_ontology(folder.calibration.ontology)
     # Checks the ontologies before any work: labels in another ontology need a remap.
     label_remap(spec or _as_is(folder), target, log_root / "log.yaml", CAMERA_LABELS_KEY)
+    classes = load_ontology(folder.camera_labels_ontology).num_classes
     pairs = []
     for stamp in stamps:
         image = folder.cameras[camera].files.get(int(stamp))
@@ -155,7 +163,14 @@ def frames_to_dataset(
             raise FewshotError(
                 log_root / "camera" / camera, f"no frame with stamp {int(stamp)} in this camera"
             )
-        pairs.append((int(stamp), image, folder.camera_label_path(camera, int(stamp))))
+        label_path = folder.camera_label_path(camera, int(stamp))
+        # Checked before anything is written: the sparsify and remap stages would catch a
+        # bad label too, but a dense set of the log's own ontology passes through neither.
+        label = read_label(label_path)
+        check_label_values(label, classes, label_path)
+        width, height = image_size(image)
+        check_label_fits_image(label, (height, width), label_path)
+        pairs.append((int(stamp), image, label_path))
     biomes = _biome_of(log_root, np.asarray(stamps, np.int64))
     info = DatasetInfo(
         name=Path(out).name,
