@@ -56,8 +56,6 @@ __all__ = ["SelectionExperiment", "load_selection_experiment", "run_selection_ex
 
 Step = Callable[[str], None]
 
-# ----------------------------------------------------------------------------- running
-
 
 def _timed(seconds: dict[str, float], name: str, since: float) -> float:
     now = time.perf_counter()
@@ -170,7 +168,6 @@ def pick_strategy_frames(
     world: dict,
     checkpoint: Path,
     folder: Path,
-    seed: int,
     budgets: dict[str, tuple[int, ...]],
 ) -> dict[tuple[str, int], Path]:
     """The picked-frame datasets of the ranked strategies for one zero-shot model.
@@ -199,8 +196,8 @@ def pick_strategy_frames(
         selection, _, _ = rank_frames(measured, config, budget, experiment.min_gap_s)
         cell = folder / f"{strategy}_b{budget}"
         cell.mkdir(parents=True, exist_ok=True)
-        columns = [c for c in selection.columns if c != "why"]
-        atomic_write_text(cell / "selection.csv", selection[columns].to_csv(index=False))
+        # The columns of `fewshot select`'s selection.csv, which frames_to_dataset also reads.
+        atomic_write_text(cell / "selection.csv", selection.to_csv(index=False))
         frames_to_dataset(
             world["survey"],
             out[(strategy, budget)],
@@ -307,7 +304,6 @@ def run_selection_experiment(
                 world,
                 checkpoint,
                 out / "picks" / f"seed{seed}",
-                seed,
                 {s: tuple(b) for s, b in ranked.items()},
             )
             t = _timed(seconds, "selection and labelling", t)
