@@ -96,9 +96,7 @@ class LogCalibration:
                 name: {"T_vehicle_lidar": np.asarray(T).tolist()} for name, T in self.lidars.items()
             },
             **({"lidar_labels": self.lidar_labels.to_dict()} if self.lidar_labels else {}),
-            **(
-                {CAMERA_LABELS_KEY: self.camera_labels.to_dict()} if self.camera_labels else {}
-            ),
+            **({CAMERA_LABELS_KEY: self.camera_labels.to_dict()} if self.camera_labels else {}),
         }
 
 
