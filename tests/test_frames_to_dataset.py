@@ -5,6 +5,7 @@ label PNGs, and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -239,3 +240,43 @@ def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
     for sample in dense.samples():
         expected = sparsify_sample(read_label(sample.label), sample.id, SparsifyOptions(seed=9))
         assert np.array_equal(read_label(sparse[sample.id].label), expected)
+
+
+def test_log_writer_camera_labels_in_the_logs_own_ontology(labelled_log, tmp_path):
+    """A log written by LogWriter with offroad6 camera labels and no camera_labels entry:
+    the reader finds them, and frames-to-dataset sparsifies them with no remap."""
+    from fewshot_seg.mapping.logs.folder import LogWriter
+
+    src = LogFolder(labelled_log)
+    stamps = [int(s) for s in src.cameras["front"].stamps[:3]]
+    labels = {}
+    with LogWriter(tmp_path / "log") as writer:
+        writer.calibration = dataclasses.replace(src.calibration, camera_labels=None)
+        for stamp, xyz, q in zip(
+            src.poses.stamps, src.poses.translations, src.poses.quaternions, strict=True
+        ):
+            writer.add_pose(int(stamp), xyz, q)
+        for stamp in stamps:
+            writer.write_scan("velodyne", stamp, np.zeros((1, 4), np.float32))
+            writer.write_image_bytes(
+                "front", stamp, (labelled_log / f"camera/front/{stamp}.png").read_bytes(), ".png"
+            )
+            dense = read_label(src.camera_label_path("front", stamp))
+            labels[stamp] = load_remap("ours10").apply(dense)  # offroad6
+            writer.write_camera_label("front", stamp, labels[stamp])
+    log = LogFolder(tmp_path / "log")
+    assert log.calibration.camera_labels is None and log.camera_labels_ontology == "offroad6"
+    assert log.camera_labels["front"].stamps.tolist() == stamps
+    frames = tmp_path / "frames.csv"
+    frames.write_text(f"stamp_ns,note\n{stamps[2]},last\n{stamps[0]},first\n")
+    result = run_cli(
+        "synth", "frames-to-dataset", tmp_path / "log", tmp_path / "ds", "--frames", frames,
+        "--workers", "1", "--seed", "1",
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    samples = read_dataset(tmp_path / "ds").samples()
+    assert [s.id for s in samples] == [f"front_{stamps[2]}", f"front_{stamps[0]}"]
+    for sample, stamp in zip(samples, (stamps[2], stamps[0]), strict=True):
+        expected = sparsify_sample(labels[stamp], sample.id, SparsifyOptions(seed=1))
+        assert np.array_equal(read_label(sample.label), expected)
+        assert sample.biome == ""  # no scenario.yaml: the log says nothing of its biome
