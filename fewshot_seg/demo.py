@@ -112,20 +112,10 @@ def _experiment_yaml(
 ) -> dict:
     """One ``fewshot experiment`` grid of the demo: the out-of-biome set plus ``shots``
     in-biome samples, tested on the new biome; ``pretrained``: the encoder to start from."""
-    width, height = options.size
-    crop = min(96, height)
-    overrides = [
-        f"epochs={epochs}",
-        f"augment.scale=[{width}, {height}]",
-        f"augment.crop=[{crop}, {crop}]",
-        *options.overrides,
-    ]
-    if pretrained is not None:
-        overrides.append(f"model.pretrained={pretrained.resolve()}")
     return {
         "name": "demo",
         "train": "demo_cpu",
-        "set": overrides,
+        "set": recipe_overrides(options, epochs, pretrained),
         "datasets": datasets,
         "settings": [
             {
@@ -146,6 +136,25 @@ def _experiment_yaml(
             f"the {NEW_BIOME} test split (dense labels)."
         ),
     }
+
+
+def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None) -> list[str]:
+    """The ``--set`` overrides of ``configs/train/demo_cpu.yaml`` that the demo's runs use:
+    ``epochs``, the scale and crop that follow ``options.size``, ``options.overrides`` and,
+    for a few-shot run, the encoder to start from (``pretrained``). Other experiments on
+    the demo's world (``fewshot experiment`` of ``kind: frame_selection``) take them from
+    here, so they follow the demo's recipe."""
+    width, height = options.size
+    crop = min(96, height)
+    overrides = [
+        f"epochs={epochs}",
+        f"augment.scale=[{width}, {height}]",
+        f"augment.crop=[{crop}, {crop}]",
+        *options.overrides,
+    ]
+    if pretrained is not None:
+        overrides.append(f"model.pretrained={pretrained.resolve()}")
+    return overrides
 
 
 def _setting_name() -> str:

@@ -186,6 +186,32 @@ def test_window_flush_gives_the_same_map(two_sensor_log: Path, tmp_path: Path) -
     assert not list(windowed.glob(".tiles*"))
 
 
+def test_semantic_range_keeps_the_geometry_and_drops_far_classes(
+    two_sensor_log: Path, two_sensor_map: Path, tmp_path: Path
+) -> None:
+    near = tmp_path / "near"
+    result = run_cli("map", two_sensor_log, "--out", near, "--semantic-range", "6")
+    assert result.code == 0, result.stderr
+    full, limited = voxels(two_sensor_map), voxels(near)
+    keys = ["ix", "iy", "iz"]
+    both = full.merge(limited, on=keys, how="left", suffixes=("", "_near"), indicator=True)
+    # The LiDAR geometry stays; only stereo water points beyond 6 m, which exist for their
+    # class alone, are gone.
+    gone = both["_merge"] == "left_only"
+    assert len(limited) == (~gone).sum() and gone.sum() > 0
+    assert (both.loc[gone, "class"] == WATER).all() and (both.loc[gone, "range"] > 6).all()
+    kept = both[~gone]
+    assert (kept.loc[kept["class_near"] >= 0, "range_near"] <= 6 + 1e-4).all()
+    # Range fusion keeps the closest measurement: where it was within 6 m the class is the
+    # same; where it was farther the voxel has geometry but no class.
+    close, far = kept["range"] <= 6, kept["range"] > 6
+    assert close.sum() > 100 and far.sum() > 100
+    np.testing.assert_array_equal(kept.loc[close, "class_near"], kept.loc[close, "class"])
+    assert (kept.loc[far, "class_near"] == -1).all()
+    assert yaml.safe_load((near / "map.yaml").read_text())["semantic_range"] == 6.0
+    assert yaml.safe_load((two_sensor_map / "map.yaml").read_text())["semantic_range"] is None
+
+
 @pytest.mark.parametrize("method", ["bayes", "vote", "average"])
 def test_baseline_fusion_runs(two_sensor_log: Path, tmp_path: Path, method: str) -> None:
     out = tmp_path / method
@@ -382,6 +408,7 @@ def test_bad_semantics_shape(small_log: Path, tmp_path: Path) -> None:
 def test_bad_options(small_log: Path, tmp_path: Path) -> None:
     _assert_bad(small_log, tmp_path / "out", "--fusion", "median", extra=("--fusion", "median"))
     _assert_bad(small_log, tmp_path / "out", "--voxel-size", extra=("--voxel-size", "0"))
+    _assert_bad(small_log, tmp_path / "out", "--semantic-range", extra=("--semantic-range", "-1"))
     _assert_bad(tmp_path / "nope", tmp_path / "out", "nope", "no such log folder")
 
 

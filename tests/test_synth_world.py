@@ -182,3 +182,34 @@ def test_rays_that_miss_every_candidate_object_fall_through_to_terrain():
     hits = cast_rays(world, np.array([0.0, 0.0, 1.0]), unit([[1, 0, -0.05]]))
     assert hits.obj[0] == -1
     assert hits.t[0] == pytest.approx(1 / np.sin(np.arctan(0.05)), rel=2e-3)
+
+
+def test_foliage_marks_shrub_surfaces_only():
+    """Leaf clumps and shadowed gaps on bushes and canopies; every other pixel is unchanged."""
+    import dataclasses
+
+    from fewshot_seg.synth.biomes import DRY_VEG
+
+    world = generate_world(get_biome("san_diego"), 0)
+    assert world.biome.foliage > 0
+    camera = PinholeCamera.from_fov(160, 120, 90)
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    T[:3, 3] = (20.0, float(world.trail.centre_y(np.array([20.0]))[0]), 2.0)
+    leafy = render(world, camera, T, np.random.default_rng(0))
+    world.biome = dataclasses.replace(world.biome, foliage=0.0)
+    plain = render(world, camera, T, np.random.default_rng(0))
+    shrub = np.isin(leafy.label, [DRY_VEG, LUSH_VEG]) & (leafy.obj >= 0)
+    assert shrub.mean() > 0.05
+    np.testing.assert_array_equal(leafy.rgb[~shrub], plain.rgb[~shrub])
+    # The gaps: the shrubs' pixels are darker on average and far more varied from one pixel
+    # to the next (the cue a model can learn where colour overlaps a rock's).
+    grey_leafy = leafy.rgb.astype(np.float32).mean(axis=2)
+    grey_plain = plain.rgb.astype(np.float32).mean(axis=2)
+    assert grey_leafy[shrub].mean() < grey_plain[shrub].mean()
+
+    def step(grey):  # mean absolute difference to the right-hand neighbour, shrub pairs only
+        pair = shrub[:, 1:] & shrub[:, :-1]
+        return np.abs(np.diff(grey, axis=1))[pair].mean()
+
+    assert step(grey_leafy) > 1.5 * step(grey_plain)

@@ -163,6 +163,31 @@ def test_in_biome_composition_through_the_cli(tmp_path, cli):
     assert load_train_config(tmp_path / "run" / "config.yaml").seed == 5
 
 
+def test_in_biome_share_reaches_the_sampler_with_the_composition_origins(tmp_path, monkeypatch):
+    """The trainer tells the sampler which training samples are the in-biome shots."""
+    import fewshot_seg.train.loop as loop
+
+    seen = {}
+    real = loop.make_sampler
+
+    def spy(*args, **kwargs):
+        seen["in_biome"] = list(kwargs["in_biome"])
+        seen["sampler"] = real(*args, **kwargs)
+        return seen["sampler"]
+
+    monkeypatch.setattr(loop, "make_sampler", spy)
+    out = make_color_dataset(tmp_path / "out", n=8)
+    inside = make_color_dataset(tmp_path / "in", n=20, seed=2)
+    config = load_train_config("tiny", ["epochs=1", "workers=0", "sampling.in_biome_share=0.5"])
+    composition = compose([out], in_biome=inside, shots=10, seed=1)
+    train_run(tmp_path / "run", config, composition)
+    trained = composition.of_role("train")
+    assert seen["in_biome"] == [it.origin == "in_biome" for it in trained]
+    assert sum(seen["in_biome"]) == 8
+    draws = [i for _, i in seen["sampler"]]
+    assert sum(seen["in_biome"][i] for i in draws) == round(0.5 * len(trained))
+
+
 def test_config_overrides_and_explicit_class_weights(tmp_path):
     config = load_train_config(
         "paper", ["optimizer.lr=0.01", "augment.crop=null", "model.pretrained=false"]

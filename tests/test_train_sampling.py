@@ -1,5 +1,6 @@
-"""Recipe options for minority classes: mmseg's crop re-sampling (``augment.cat_max_ratio``)
-and DAFormer's rare-class sampling (``sampling.mode: rare_class``)."""
+"""Recipe options for minority classes: mmseg's crop re-sampling (``augment.cat_max_ratio``),
+DAFormer's rare-class sampling (``sampling.mode: rare_class``) and the in-biome share of an
+epoch (``sampling.in_biome_share``)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from fewshot_seg.errors import FewshotError
 from fewshot_seg.train.config import load_train_config
 from fewshot_seg.train.data import CROP_TRIES, random_crop
 from fewshot_seg.train.sampling import (
+    InBiomeShareSampler,
     RareClassSampler,
     make_sampler,
     rare_class_probabilities,
@@ -165,3 +167,65 @@ def test_make_sampler_reads_the_labels(tmp_path):
     assert [i for _, i in sampler].count(5) >= 4
     uniform = make_sampler(load_train_config("tiny").sampling, paths, 3, seed=0)
     assert sorted(i for _, i in uniform) == list(range(6))
+
+
+def _in_biome_mask(outside: int = 250, inside: int = 20) -> np.ndarray:
+    return np.r_[np.zeros(outside, bool), np.ones(inside, bool)]
+
+
+def test_in_biome_share_draws_the_share_in_whole_passes_over_the_shots():
+    mask = _in_biome_mask()
+    sampler = InBiomeShareSampler(mask, 0.4, seed=2)
+    sampler.set_epoch(3)
+    order = np.array([i for _, i in sampler])
+    assert len(order) == 270  # the epoch keeps its length
+    inside = order[mask[order]]
+    assert len(inside) == round(0.4 * 270)
+    # 108 draws over 20 shots: five whole passes (each shot 5 times), then 8 of a sixth.
+    counts = np.bincount(inside - 250, minlength=20)
+    assert sorted(set(counts)) == [5, 6] and (counts == 6).sum() == 8
+    outside = order[~mask[order]]
+    assert len(set(outside)) == len(outside) == 270 - 108  # no out-of-biome repeats
+    # Shuffled together, not all shots first.
+    assert 0.2 < np.flatnonzero(mask[order]).mean() / 270 < 0.8
+    again = InBiomeShareSampler(mask, 0.4, seed=2)
+    again.set_epoch(3)
+    assert [i for _, i in again] == order.tolist()
+    again.set_epoch(4)
+    assert [i for _, i in again] != order.tolist()
+
+
+def test_in_biome_share_resumes_and_shards_like_every_sampler():
+    mask = _in_biome_mask(30, 7)
+    whole = InBiomeShareSampler(mask, 0.5, seed=1)
+    whole.set_epoch(2)
+    resumed = InBiomeShareSampler(mask, 0.5, seed=1)
+    resumed.set_epoch(2, start=11)
+    assert list(resumed) == list(whole)[11:]
+    shards = [InBiomeShareSampler(mask, 0.5, seed=1, rank=r, world_size=2) for r in range(2)]
+    for shard in shards:
+        shard.set_epoch(2)
+    merged = [i for pair in zip(*(list(s) for s in shards), strict=False) for _, i in pair]
+    assert merged[:37] == [i for _, i in whole]
+
+
+def test_make_sampler_in_biome_share(tmp_path):
+    paths = [tmp_path / f"{i}.png" for i in range(10)]
+    mask = [False] * 8 + [True] * 2
+    config = load_train_config("tiny", ["sampling.in_biome_share=0.5"])
+    sampler = make_sampler(config.sampling, paths, 3, seed=0, in_biome=mask)
+    assert isinstance(sampler, InBiomeShareSampler)
+    assert sum(i >= 8 for _, i in sampler) == 5
+    # A zero-shot run of the same recipe has no shots: every sample once.
+    plain = make_sampler(config.sampling, paths, 3, seed=0, in_biome=[False] * 10)
+    assert not isinstance(plain, InBiomeShareSampler)
+    assert sorted(i for _, i in plain) == list(range(10))
+    both = load_train_config(
+        "tiny", ["sampling.in_biome_share=0.5", "sampling.mode=rare_class"]
+    ).sampling
+    with pytest.raises(FewshotError, match="in_biome_share"):
+        make_sampler(both, paths, 3, seed=0, in_biome=mask)
+    for bad in ("0", "1", "1.5"):
+        with pytest.raises(FewshotError, match="in_biome_share"):
+            load_train_config("tiny", [f"sampling.in_biome_share={bad}"])
+    assert load_train_config("paper").sampling.in_biome_share is None

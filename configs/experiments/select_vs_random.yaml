@@ -44,6 +44,10 @@ strategies: [select, random, uncertainty]
 budgets: [5, 10, 25]
 ablation_budgets: [10]      # select-no-<signal> for each signal, at these budgets
 seeds: [0, 1, 2]
+# 20 few-shot epochs, not the demo's 30, so that the 45 few-shot runs fit a 2-core CPU in
+# under 45 minutes; with the demo's in-biome share (40 % of each epoch's draws are the
+# picks) each training pick is still drawn 5 (budget 25) to 25 (budget 5) times an epoch.
+finetune_epochs: 20
 select:
   config: default           # configs/select/<name>.yaml
   min_gap_s: 2.0

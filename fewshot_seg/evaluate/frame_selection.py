@@ -132,12 +132,12 @@ def _grid(
     pretrained: Path | None,
 ) -> dict:
     """A ``fewshot experiment`` grid document with the demo's recipe overrides."""
-    from fewshot_seg.demo import DemoOptions, _experiment_yaml
+    from fewshot_seg.demo import CHECKPOINT, DemoOptions, recipe_overrides
 
-    # The demo's own overrides (epochs, scale and crop from its size), so that this
-    # experiment follows the demo's recipe as it is retuned.
+    # The demo's own overrides (epochs, scale and crop from its size) and checkpoint
+    # choice, so that this experiment follows the demo's recipe as it is retuned.
     demo = DemoOptions(size=experiment.size, overrides=experiment.overrides)
-    recipe = _experiment_yaml(demo, {}, [0], epochs, pretrained)["set"]
+    recipe = recipe_overrides(demo, epochs, pretrained)
     return {
         "name": experiment.name,
         "train": experiment.train,
@@ -149,7 +149,7 @@ def _grid(
         },
         "settings": settings,
         "seeds": seeds,
-        "checkpoint": "best",
+        "checkpoint": CHECKPOINT["zero_shot" if pretrained is None else "few_shot"],
         "eval": experiment.eval,
     }
 
@@ -227,8 +227,10 @@ def _picked(out: Path, strategy: str, budget: int, seed: int) -> int:
 
 
 def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
-    """The popup drive mapped with ``run``'s best checkpoint (range fusion), scored by
-    ``fewshot map-eval``; kept in ``maps/<run>/hazard.json`` (reused when present)."""
+    """The popup drive mapped with ``run``'s checkpoint (the demo's choice, range fusion,
+    the demo's semantic range), scored by ``fewshot map-eval``; kept in
+    ``maps/<run>/hazard.json`` (reused when present)."""
+    from fewshot_seg.demo import CHECKPOINT, DemoOptions
     from fewshot_seg.evaluate.experiment import checkpoint_of
     from fewshot_seg.mapping.map_eval import evaluate_map
     from fewshot_seg.mapping.run import MapOptions, build_map
@@ -237,11 +239,12 @@ def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     saved = folder / "hazard.json"
     if saved.is_file():
         return json.loads(saved.read_text(encoding="utf-8"))
-    checkpoint = checkpoint_of(run, "best")
+    checkpoint = checkpoint_of(run, CHECKPOINT["few_shot"])
+    reach = DemoOptions().semantic_range or None
     build_map(
         popup,
         folder / "range",
-        MapOptions(fusion="range", checkpoint=checkpoint),
+        MapOptions(fusion="range", checkpoint=checkpoint, semantic_range=reach),
         overwrite=True,
     )
     score = evaluate_map(folder / "range", popup, compare=())[0]
@@ -260,7 +263,8 @@ def run_selection_experiment(
     """Run (or continue) the experiment into ``out``; returns the path of ``report.md``."""
     import torch
 
-    from fewshot_seg.demo import choose_threads
+    from fewshot_seg.demo import CHECKPOINT, choose_threads
+    from fewshot_seg.evaluate.experiment import checkpoint_of
     from fewshot_seg.evaluate.frame_selection_report import write_report
 
     step = step or (lambda text: None)
@@ -297,7 +301,7 @@ def run_selection_experiment(
             if strategy != "random" and budget not in ranked.setdefault(strategy, []):
                 ranked[strategy].append(budget)
         for seed in experiment.seeds:
-            checkpoint = zero_shot_dir(out, seed) / "checkpoints" / "best.safetensors"
+            checkpoint = checkpoint_of(zero_shot_dir(out, seed), CHECKPOINT["zero_shot"])
             step(f"seed {seed}: ranking the survey's frames and labelling the picks")
             picks = pick_strategy_frames(
                 experiment,

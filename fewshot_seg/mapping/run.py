@@ -235,6 +235,31 @@ class _Projector:
         return probs
 
 
+def _beyond_semantic_range(
+    world: np.ndarray, probs: np.ndarray, origin: np.ndarray, reach: float, water: int
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """One scan's points with no class beyond ``reach`` (m) from ``origin``.
+
+    Args:
+        world: (N, 3) float64 points (m); probs: (N, C) float32, NaN rows unmeasured.
+        water: the water class index (-1: none): a far point classed water is still left
+            out as a reflection, as a near one is, so the limit changes no geometry.
+
+    Returns:
+        The points and probabilities to fuse (NaN rows beyond ``reach``) and the number
+        of far water points left out.
+    """
+    far = np.einsum("ij,ij->i", world - origin, world - origin) > reach * reach
+    measured = ~np.isnan(probs).any(axis=1)
+    drop = np.zeros(len(world), bool)
+    if water >= 0:
+        drop[far & measured] = np.argmax(probs[far & measured], axis=1) == water
+    keep = ~drop
+    world, probs, far = world[keep], probs[keep], far[keep]
+    probs[far] = np.nan  # NaN: no measurement, the point adds geometry only
+    return world, probs, int(drop.sum())
+
+
 def _write_tile(state: VoxelState, path: Path) -> None:
     columns = {"key": state.keys, "hits": state.hits, "range": state.range}
     for c in range(state.conf.shape[1]):
@@ -257,11 +282,15 @@ def _read_tile(path: Path, num_classes: int, method: str) -> VoxelState:
     )
 
 
-def _water_points(log, projector, water: int, voxel_size: float, summary) -> list[tuple]:
+def _water_points(
+    log, projector, water: int, voxel_size: float, summary, reach: float | None = None
+) -> list[tuple]:
     """Stereo points classed water: a list of (world points (M, 3), probs, vehicle origin).
 
     Each frame keeps one point per voxel (the first), so memory grows with the water's area,
-    not with the number of stereo frames times their resolution.
+    not with the number of stereo frames times their resolution. With ``reach`` (m, the
+    map's ``semantic_range``) only the points that near the vehicle are kept: a stereo water
+    point exists only for its class.
     """
     out = []
     for name, stream in log.stereo.items():
@@ -291,10 +320,17 @@ def _water_points(log, projector, water: int, voxel_size: float, summary) -> lis
             world = apply_transform(
                 T_world_vehicle @ camera.T_vehicle_camera, points[inside[is_water]]
             )
+            near = np.ones(len(world), bool)
+            if reach is not None:
+                offset = world - T_world_vehicle[:3, 3]
+                near = np.einsum("ij,ij->i", offset, offset) <= reach * reach
+                if not near.any():
+                    continue
+            world, water_probs = world[near], probs[is_water][near]
             _, first = np.unique(
                 np.floor(world / voxel_size).astype(np.int64), axis=0, return_index=True
             )
-            out.append((world[first], probs[is_water][first], T_world_vehicle[:3, 3]))
+            out.append((world[first], water_probs[first], T_world_vehicle[:3, 3]))
             summary.stereo_frames += 1
     return out
 
@@ -363,11 +399,13 @@ def build_map(
             if projector is not None:
                 probs = projector.probabilities(world, scan.stamp, T_world_vehicle)
             origin = T_world_vehicle[:3, 3]
-            if probs is not None and options.semantic_range is not None:
-                far = np.einsum("ij,ij->i", world - origin, world - origin)
-                probs[far > options.semantic_range**2] = np.nan  # NaN: no measurement
             # LiDAR returns classed water are reflections: left out (water comes from stereo).
-            skipped = vmap.integrate(world, origin, probs, skip_class=water)
+            far_water = 0
+            if probs is not None and options.semantic_range is not None:
+                world, probs, far_water = _beyond_semantic_range(
+                    world, probs, origin, options.semantic_range, water
+                )
+            skipped = vmap.integrate(world, origin, probs, skip_class=water) + far_water
             summary.water_points_dropped += skipped
             summary.scans_fused += 1
             summary.points_fused += len(world) - skipped
@@ -389,7 +427,9 @@ def build_map(
                 progress(done, total, summary)
         plane = None
         if projector is not None and water >= 0 and log.stereo:
-            frames = _water_points(log, projector, water, options.voxel_size, summary)
+            frames = _water_points(
+                log, projector, water, options.voxel_size, summary, options.semantic_range
+            )
             if frames:
                 fit = fit_plane_ransac(
                     np.concatenate([f[0] for f in frames]), threshold=options.water_threshold
