@@ -188,6 +188,34 @@ def test_in_biome_share_reaches_the_sampler_with_the_composition_origins(tmp_pat
     assert sum(seen["in_biome"][i] for i in draws) == round(0.5 * len(trained))
 
 
+def test_clip_grad_norm_bounds_every_step(tmp_path, monkeypatch):
+    """optimizer.clip_grad_norm clips the gradients' global norm before each step."""
+    import fewshot_seg.train.loop as loop
+
+    norms = []
+    real = torch.nn.utils.clip_grad_norm_
+
+    def spy(parameters, max_norm):
+        parameters = list(parameters)
+        norms.append(float(real(parameters, max_norm)))
+        grads = [p.grad for p in parameters if p.grad is not None]
+        after = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+        assert after <= max_norm * (1 + 1e-4)
+        return norms[-1]
+
+    monkeypatch.setattr(loop.torch.nn.utils, "clip_grad_norm_", spy)
+    data = make_color_dataset(tmp_path / "d", n=8)
+    fixed = ["epochs=2", "workers=0", "batch_size=4"]
+    train_run(tmp_path / "off", load_train_config("tiny", fixed), compose([data]))
+    assert norms == []  # off by default (the paper's appendix)
+    config = load_train_config("tiny", [*fixed, "optimizer.clip_grad_norm=0.01"])
+    train_run(tmp_path / "on", config, compose([data]))
+    assert len(norms) == 2 * 2  # every optimizer step: 8 samples / batch 4, two epochs
+    assert max(norms) > 0.01  # the gradients were larger than the bound, so it clipped
+    with pytest.raises(Exception, match="clip_grad_norm"):
+        load_train_config("tiny", ["optimizer.clip_grad_norm=0"])
+
+
 def test_config_overrides_and_explicit_class_weights(tmp_path):
     config = load_train_config(
         "paper", ["optimizer.lr=0.01", "augment.crop=null", "model.pretrained=false"]

@@ -1,8 +1,9 @@
 # The demo's recipe (`fewshot demo`): sized for a 2-core CPU, on small synthetic images.
 # Epochs, scale and crop are set by the demo from its options. Of the minority-class
-# options (docs/training.md, "Recipe options for minority classes") crop re-sampling is on;
-# rare-class sampling is off: at lr 0.05 over 40 epochs it made the zero-shot run diverge
-# (measured in docs/training.md).
+# options (docs/training.md, "Recipe options for minority classes") crop re-sampling and
+# the in-biome share are on; rare-class sampling is off: at lr 0.05 over 40 epochs it made
+# the zero-shot run diverge. The in-biome share (40 % of a few-shot run's draws are its
+# shots) raised the 25-shot mIoU on both seeds measured, by 8 points on one (docs/training.md).
 model: segmenter_tiny
 epochs: 40
 batch_size: 8
@@ -11,6 +12,10 @@ optimizer:
   lr: 0.05
   momentum: 0.9
   weight_decay: 0.0
+  # Gradient clipping (mmengine's clip_grad max_norm): without it a few-shot run on 4
+  # shots at lr 0.05 diverged in its first epoch (train loss 1.6 and rising, every pixel
+  # below the 0.5 rule), measured on the frame-selection experiment's budget of 5.
+  clip_grad_norm: 1.0
 schedule:
   power: 0.9
   min_lr: 1.0e-4

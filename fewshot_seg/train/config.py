@@ -58,6 +58,10 @@ def _ratio(value: Any) -> float:
     return value
 
 
+def _optional_positive(value: Any) -> float | None:
+    return None if value is None else _positive_float(value)
+
+
 def _optional_share(value: Any) -> float | None:
     if value is None:
         return None
@@ -110,6 +114,9 @@ class OptimizerConfig:
     lr: float = field(default=0.001, metadata=_conv(_non_negative))
     momentum: float = field(default=0.9, metadata=_conv(_non_negative))
     weight_decay: float = field(default=0.0, metadata=_conv(_non_negative))
+    # mmengine's OptimWrapper(clip_grad=dict(max_norm=...)): the gradients' global L2 norm
+    # is clipped to this before each step; None = off (the paper's appendix).
+    clip_grad_norm: float | None = field(default=None, metadata=_conv(_optional_positive))
 
 
 @dataclass

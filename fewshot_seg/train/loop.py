@@ -644,6 +644,13 @@ class Trainer:
                 )
                 for group in self.optimizer.param_groups:
                     group["lr"] = lr
+                if config.optimizer.clip_grad_norm is not None:
+                    # Unscaled first, so that the norm is the real one under fp16 loss
+                    # scaling; after DDP's all-reduce, so every rank clips alike.
+                    self.scaler.unscale_(self.optimizer)
+                    torch.nn.utils.clip_grad_norm_(
+                        self.model.parameters(), config.optimizer.clip_grad_norm
+                    )
                 self.scaler.step(self.optimizer)
                 self.scaler.update()
                 self.optimizer.zero_grad(set_to_none=True)
