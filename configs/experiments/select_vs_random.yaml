@@ -21,11 +21,9 @@
 # 4. Few-shot runs from the zero-shot encoder, scored on the held-out drive (0.5 rule);
 #    each model maps the popup drive (range fusion) for the hazard response.
 #
-# Time on the shared 2-core machine: a reduced run (seeds [0], budgets [5],
-# ablation_budgets [5], zero_shot_epochs 5, finetune_epochs 3) took 3 min 2 s; the full grid
-# is estimated at ~50 min (45 few-shot runs of ~55 s, 3 zero-shot runs of ~100 s), the
-# ablation's 18 runs ~17 min of it: run with `ablation_budgets: []` first, then add them
-# (the rerun continues, repeating nothing).
+# Time on the shared 2-core machine: 29 min 21 s for the whole grid (3 seeds, budgets
+# 5 / 10 / 25, the ablation at 10), two torch threads; the result is in
+# docs/results/select_vs_random.md.
 #
 # Keys left out take the demo's values (fewshot_seg.demo.DemoOptions: images, size,
 # epochs, finetune epochs; its biomes), so this experiment follows the demo's recipe.
