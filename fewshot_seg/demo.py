@@ -304,9 +304,9 @@ def run_demo(
     from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
     from fewshot_seg.mapping.run import MapOptions, build_map
     from fewshot_seg.select.run import SelectOptions, select_frames
-    from fewshot_seg.synth.biomes import PAPER_COMPOSITION
+    from fewshot_seg.synth.biomes import PAPER_COMPOSITION, get_biome
     from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
-    from fewshot_seg.synth.log import CAMERA_PITCH_DEG, LogOptions, write_synth_log
+    from fewshot_seg.synth.log import LogOptions, write_synth_log
 
     out = Path(out)
     stages = len(BIOMES) + 2 + 1 + 1 + 2 + 1
@@ -439,10 +439,14 @@ def run_demo(
     )
 
     # 3. The map ---------------------------------------------------------------------------
-    # The drive's camera is the vehicle's (6 degrees down), not the datasets' views (19-36
-    # down). Matching it to chaparral's 36 was measured (docs/synth.md): voxel mIoU rose by
-    # 1.5 points only, and the close-seen rock voxels marked obstacle fell from 79 to 41 %.
-    pitch = CAMERA_PITCH_DEG
+    # The drives' camera looks down as the new biome's dataset views do (chaparral: 36
+    # degrees): in the paper's protocol the in-biome shots are frames of the vehicle's own
+    # camera, so the model is adapted to the view it maps with. At 6 degrees (a forward
+    # camera) the same model called 43 % of the shrub pixels obstacle, the rock's voxels were
+    # obstacle before the rock was in view and both fusion rules marked it at once; at 36
+    # range fusion marks it in 2 scans and Bayesian fusion in 3 to 11 or never (three world
+    # seeds, docs/synth.md).
+    pitch = get_biome(NEW_BIOME).view_pitch[0]
     say(f"simulating a popup drive and a creek crossing in the {NEW_BIOME} biome (synth log)")
     logs, recorded = {}, {}
     for scenario in ("popup", "water"):
