@@ -104,6 +104,10 @@ def test_summary_holds_every_key_of_the_schema(small_demo):
     assert scenario["scenario"] == "water" and scenario["biome"] == NEW_BIOME
     # both drives look through the camera pitch that summary.json states
     pitch = summary["options"]["drive_camera_pitch_deg"]
+    # ... which is the new biome's dataset views' (the camera the in-biome shots come from)
+    from fewshot_seg.synth.biomes import get_biome
+
+    assert pitch == get_biome(NEW_BIOME).view_pitch[0]
     for drive in ("popup", "water"):
         calibration = yaml.safe_load((small_demo / "logs" / drive / "log.yaml").read_text())
         T = np.array(calibration["cameras"]["front"]["T_vehicle_camera"])
