@@ -162,3 +162,23 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
     want = fusion.finalize(method, ref.range[order], ref.conf[order])
     np.testing.assert_array_equal(got[1], want[1])
     np.testing.assert_allclose(got[0], want[0], atol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["range", "bayes"])
+def test_max_range_keeps_the_hit_and_drops_the_class(method: str) -> None:
+    """Beyond ``max_range`` a point is geometry only; a far point classed as the skipped
+    class (water) is still left out."""
+    vmap = VoxelMap(0.2, C, method)
+    points = np.array([[3.05, 0.05, 0.05], [9.05, 0.05, 0.05], [12.05, 0.05, 0.05]])
+    probs = np.stack([onehot(OBST), onehot(VEG), onehot(4)])
+    skipped = vmap.integrate(points, np.zeros(3), probs, skip_class=4, max_range=5.0)
+    assert skipped == 1
+    s, _, cls, rng = final(vmap)
+    order = np.argsort(unpack_keys(s.keys)[:, 0])
+    assert s.hits[order].tolist() == [1, 1]
+    assert cls[order].tolist() == [OBST, -1]
+    assert np.isnan(rng[order][1]) and rng[order][0] == pytest.approx(3.05, abs=1e-3)
+    # Without the limit the far point is classed.
+    plain = VoxelMap(0.2, C, method)
+    plain.integrate(points[:2], np.zeros(3), probs[:2])
+    assert sorted(final(plain)[2].tolist()) == sorted([OBST, VEG])

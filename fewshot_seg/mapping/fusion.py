@@ -75,10 +75,12 @@ def _integrate(
     n,
     limit,
     skip_class,
+    max_range,
 ):
     """Fuse points ``start..`` into the map; stop early when ``limit`` rows are in use.
 
-    Points whose argmax is ``skip_class`` (>= 0) are left out entirely.
+    Points whose argmax is ``skip_class`` (>= 0) are left out entirely; points farther than
+    ``max_range`` (m) from ``origin`` count as hits but carry no class.
     Returns (index of the first point not processed, new row count, points rejected for
     being out of the key range or NaN, points skipped for their class).
     """
@@ -114,6 +116,8 @@ def _integrate(
         if not valid:
             continue
         r = np.float32(np.sqrt((x - ox) ** 2 + (y - oy) ** 2 + (z - oz) ** 2))
+        if r > max_range:
+            continue
         if method == 0:  # range: the closest measurement wins
             if r < rng[row]:
                 rng[row] = r

@@ -235,31 +235,6 @@ class _Projector:
         return probs
 
 
-def _beyond_semantic_range(
-    world: np.ndarray, probs: np.ndarray, origin: np.ndarray, reach: float, water: int
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """One scan's points with no class beyond ``reach`` (m) from ``origin``.
-
-    Args:
-        world: (N, 3) float64 points (m); probs: (N, C) float32, NaN rows unmeasured.
-        water: the water class index (-1: none): a far point classed water is still left
-            out as a reflection, as a near one is, so the limit changes no geometry.
-
-    Returns:
-        The points and probabilities to fuse (NaN rows beyond ``reach``) and the number
-        of far water points left out.
-    """
-    far = np.einsum("ij,ij->i", world - origin, world - origin) > reach * reach
-    measured = ~np.isnan(probs).any(axis=1)
-    drop = np.zeros(len(world), bool)
-    if water >= 0:
-        drop[far & measured] = np.argmax(probs[far & measured], axis=1) == water
-    keep = ~drop
-    world, probs, far = world[keep], probs[keep], far[keep]
-    probs[far] = np.nan  # NaN: no measurement, the point adds geometry only
-    return world, probs, int(drop.sum())
-
-
 def _write_tile(state: VoxelState, path: Path) -> None:
     columns = {"key": state.keys, "hits": state.hits, "range": state.range}
     for c in range(state.conf.shape[1]):
@@ -400,12 +375,9 @@ def build_map(
                 probs = projector.probabilities(world, scan.stamp, T_world_vehicle)
             origin = T_world_vehicle[:3, 3]
             # LiDAR returns classed water are reflections: left out (water comes from stereo).
-            far_water = 0
-            if probs is not None and options.semantic_range is not None:
-                world, probs, far_water = _beyond_semantic_range(
-                    world, probs, origin, options.semantic_range, water
-                )
-            skipped = vmap.integrate(world, origin, probs, skip_class=water) + far_water
+            skipped = vmap.integrate(
+                world, origin, probs, skip_class=water, max_range=options.semantic_range
+            )
             summary.water_points_dropped += skipped
             summary.scans_fused += 1
             summary.points_fused += len(world) - skipped

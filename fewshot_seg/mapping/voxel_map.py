@@ -125,6 +125,7 @@ class VoxelMap:
         origin: np.ndarray,
         probs: np.ndarray | None = None,
         skip_class: int = -1,
+        max_range: float | None = None,
     ) -> int:
         """Fuse one scan's points.
 
@@ -134,7 +135,10 @@ class VoxelMap:
             probs: (N, C) float32 class probabilities per point, a NaN row where no camera
                 saw the point; None = no semantics at all (hits only).
             skip_class: points whose most likely class is this one are left out entirely
-                (LiDAR returns from water); -1 = none.
+                (LiDAR returns from water); -1 = none. Decided before ``max_range``: a far
+                point classed water is still left out.
+            max_range: points farther than this from ``origin`` (m) count as hits but add
+                no class (``MapOptions.semantic_range``); None = no limit.
 
         Returns:
             the number of points left out for ``skip_class``.
@@ -164,6 +168,7 @@ class VoxelMap:
                 self.n,
                 self._limit(),
                 skip_class,
+                np.inf if max_range is None else float(max_range),
             )
             self.rejected += rejected
             skipped += skip
