@@ -31,11 +31,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
 from fewshot_seg.atomic import atomic_write_text
 from fewshot_seg.errors import FewshotError
+
+if TYPE_CHECKING:  # imported where used: the demo's CLI starts without torch or the mapper
+    from fewshot_seg.mapping.run import MapOptions
+    from fewshot_seg.synth.log import LogOptions
 
 Step = Callable[[int, int, str], None]
 """Called as ``step(stage, stages, text)``: stage ``stage`` of ``stages`` is running."""
@@ -84,6 +89,26 @@ class DemoOptions:
     threads: int = 0
     semantic_range: float = 15.0
     overrides: tuple[str, ...] = ()
+
+    def drive_options(self) -> LogOptions:
+        """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new
+        biome: its image size, 2.5 scans/s, 600 firings per revolution, and the camera
+        pitched down as the new biome's dataset views are (the camera the in-biome shots
+        come from: in the paper's protocol they are frames of the vehicle's own camera)."""
+        from fewshot_seg.synth.biomes import get_biome
+        from fewshot_seg.synth.log import LogOptions
+
+        pitch = get_biome(NEW_BIOME).view_pitch[0]
+        return LogOptions(size=self.size, rate_hz=2.5, azimuth_steps=600, camera_pitch_deg=pitch)
+
+    def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
+        """The :class:`~fewshot_seg.mapping.run.MapOptions` of the demo's maps: ``fusion``,
+        segmented by ``checkpoint`` (None: the log's semantics), classes from points within
+        :attr:`semantic_range`."""
+        from fewshot_seg.mapping.run import MapOptions
+
+        reach = self.semantic_range or None
+        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach)
 
 
 @dataclass
@@ -302,11 +327,11 @@ def run_demo(
     from fewshot_seg.evaluate.evaluate import EvalOptions
     from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
     from fewshot_seg.mapping.map_eval import evaluate_map, scores_markdown, write_map_eval
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.run import build_map
     from fewshot_seg.select.run import SelectOptions, select_frames
-    from fewshot_seg.synth.biomes import PAPER_COMPOSITION, get_biome
+    from fewshot_seg.synth.biomes import PAPER_COMPOSITION
     from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
-    from fewshot_seg.synth.log import LogOptions, write_synth_log
+    from fewshot_seg.synth.log import write_synth_log
 
     out = Path(out)
     stages = len(BIOMES) + 2 + 1 + 1 + 2 + 1
@@ -446,7 +471,8 @@ def run_demo(
     # obstacle before the rock was in view and both fusion rules marked it at once; at 36
     # range fusion marks it in 2 scans and Bayesian fusion in 3 to 11 or never (three world
     # seeds, docs/synth.md).
-    pitch = get_biome(NEW_BIOME).view_pitch[0]
+    drive = options.drive_options()
+    pitch = drive.camera_pitch_deg
     say(f"simulating a popup drive and a creek crossing in the {NEW_BIOME} biome (synth log)")
     logs, recorded = {}, {}
     for scenario in ("popup", "water"):
@@ -456,7 +482,7 @@ def run_demo(
             scenario,
             NEW_BIOME,
             options.seed,
-            LogOptions(size=options.size, rate_hz=2.5, azimuth_steps=600, camera_pitch_deg=pitch),
+            drive,
         )
         recorded[scenario] = _copy_without_semantics(
             logs[scenario], out / "logs" / f"{scenario}_camera_only"
@@ -465,17 +491,14 @@ def run_demo(
     t = lap("synthetic drives", t)
     checkpoint = few_shot_run / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors"
     say("mapping both drives with the few-shot model, range and Bayesian fusion (fewshot map)")
-    reach = options.semantic_range or None
-    scores = _map_with_model(recorded["popup"], out / "maps", checkpoint, reach)
+    scores = _map_with_model(recorded["popup"], out / "maps", checkpoint, options)
     crossing = _map_with_model(
-        recorded["water"], out / "maps" / "water_crossing", checkpoint, reach
+        recorded["water"], out / "maps" / "water_crossing", checkpoint, options
     )
     # The same drive with the log's simulated segmenter: what the fusion rule itself does
     # with the hazard, whatever the model.
     say("mapping the drive with the simulated segmenter's semantics, range vs bayes")
-    build_map(
-        log, out / "maps" / "simulated_range", MapOptions(fusion="range", semantic_range=reach)
-    )
+    build_map(log, out / "maps" / "simulated_range", options.map_options("range"))
     simulated = evaluate_map(out / "maps" / "simulated_range", log)
     write_map_eval(
         simulated, out / "maps" / "simulated_eval", out / "maps" / "simulated_range", log
@@ -485,7 +508,7 @@ def run_demo(
         "Semantic voxel map: range-based vs Bayesian fusion (`fewshot map`, `fewshot map-eval`)",
         f"The popup drive in the {NEW_BIOME} biome, segmented by the few-shot model itself "
         f"(`{checkpoint.relative_to(out)}`; camera pitched {pitch:g}° down), fused at 0.2 m "
-        f"voxels{_reach_text(reach)}. Voxel IoU (%) over the "
+        f"voxels{_reach_text(options.map_options('range').semantic_range)}. Voxel IoU (%) over the "
         "ground-truth voxels the map classes; hazard response = scans from the rock's first "
         "close view until half its close-seen voxels are obstacle; degraded = share of the "
         "voxels correct before the reverse that are wrong after the last scan.\n\n"
@@ -569,21 +592,17 @@ def run_demo(
     return path
 
 
-def _map_with_model(
-    log: Path, folder: Path, checkpoint: Path, semantic_range: float | None
-) -> list:
+def _map_with_model(log: Path, folder: Path, checkpoint: Path, options: DemoOptions) -> list:
     """Map ``log`` segmented by ``checkpoint`` with range and with Bayesian fusion into
-    ``folder/range`` and ``folder/bayes``, score both against the ground truth
-    (``folder/eval``) and return their :class:`~fewshot_seg.mapping.map_eval.MapScore`.
-
-    ``semantic_range``: :attr:`~fewshot_seg.mapping.run.MapOptions.semantic_range`."""
+    ``folder/range`` and ``folder/bayes`` (:meth:`DemoOptions.map_options`), score both
+    against the ground truth (``folder/eval``) and return their
+    :class:`~fewshot_seg.mapping.map_eval.MapScore`."""
     from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.run import build_map
 
     scores = []
     for fusion in ("range", "bayes"):
-        options = MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=semantic_range)
-        build_map(log, folder / fusion, options)
+        build_map(log, folder / fusion, options.map_options(fusion, checkpoint))
         scores += evaluate_map(folder / fusion, log, compare=())
     write_map_eval(scores, folder / "eval", folder / "range", log)
     return scores

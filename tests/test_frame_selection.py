@@ -154,6 +154,27 @@ def test_shipped_config_follows_the_demo():
     assert np.unique([c[0] for c in experiment.cells()]).size == 3 + len(SIGNALS)
 
 
+def test_drive_keys_left_out_follow_the_demo(tmp_path):
+    from fewshot_seg.demo import DemoOptions
+
+    demo = DemoOptions().drive_options()
+    world = {k: v for k, v in TOY["world"].items() if k != "drive"}
+    experiment = load_selection_experiment(_config(tmp_path, world=world))
+    assert experiment.drive == {
+        "rate_hz": demo.rate_hz,
+        "azimuth_steps": demo.azimuth_steps,
+        "camera_pitch_deg": demo.camera_pitch_deg,
+    }
+    partial = {**world, "drive": {"camera_pitch_deg": 6.0}}
+    assert load_selection_experiment(_config(tmp_path, world=partial)).drive == {
+        "rate_hz": demo.rate_hz,
+        "azimuth_steps": demo.azimuth_steps,
+        "camera_pitch_deg": 6.0,
+    }
+    # The shipped config pins the camera of its measured run.
+    assert load_selection_experiment("select_vs_random").drive["camera_pitch_deg"] == 6.0
+
+
 def test_bad_selection_configs_are_one_line_errors(tmp_path):
     out = tmp_path / "out"
     cases = [

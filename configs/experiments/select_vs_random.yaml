@@ -35,9 +35,12 @@ world:
   out_of_biome: demo        # fewshot_seg.demo.OUT_OF_BIOME (or a list of biomes)
   new_biome: demo           # fewshot_seg.demo.NEW_BIOME
   seed: 0                   # the world's seed: datasets seed + i, survey seed, held-out seed + 1
-  drive:                    # the three drives (fewshot synth log)
+  drive:                    # the three drives (fewshot synth log); left out: the demo's
     rate_hz: 2.5
     azimuth_steps: 600
+    # The measured run (docs/results/select_vs_random.md) had the forward camera, 6 degrees
+    # down; the demo's drives now look down as the new biome's dataset views do (36).
+    camera_pitch_deg: 6.0
 strategies: [select, random, uncertainty]
 budgets: [5, 10, 25]
 ablation_budgets: [10]      # select-no-<signal> for each signal, at these budgets

@@ -91,7 +91,7 @@ def build_world(experiment: SelectionExperiment, root: Path, step: Step, threads
         size=experiment.size,
         rate_hz=drive["rate_hz"],
         azimuth_steps=int(drive["azimuth_steps"]),
-        camera_pitch_deg=drive.get("camera_pitch_deg", LogOptions().camera_pitch_deg),
+        camera_pitch_deg=drive["camera_pitch_deg"],
         labels=True,
     )
     logs = {name: root / "logs" / name for name in ("survey", "test_drive", "popup")}
@@ -233,19 +233,15 @@ def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     from fewshot_seg.demo import CHECKPOINT, DemoOptions
     from fewshot_seg.evaluate.experiment import checkpoint_of
     from fewshot_seg.mapping.map_eval import evaluate_map
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.run import build_map
 
     folder = out / "maps" / run.name
     saved = folder / "hazard.json"
     if saved.is_file():
         return json.loads(saved.read_text(encoding="utf-8"))
     checkpoint = checkpoint_of(run, CHECKPOINT["few_shot"])
-    reach = DemoOptions().semantic_range or None
     build_map(
-        popup,
-        folder / "range",
-        MapOptions(fusion="range", checkpoint=checkpoint, semantic_range=reach),
-        overwrite=True,
+        popup, folder / "range", DemoOptions().map_options("range", checkpoint), overwrite=True
     )
     score = evaluate_map(folder / "range", popup, compare=())[0]
     result = {

@@ -14,11 +14,14 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fewshot_seg.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.errors import FewshotError
 from fewshot_seg.labels.sparsify import SparsifyOptions
+
+if TYPE_CHECKING:
+    from fewshot_seg.demo import DemoOptions
 
 KIND = "frame_selection"
 #: Strategies ranked from the zero-shot model's view of the drive (``random`` is not).
@@ -118,6 +121,13 @@ def _biomes(value: Any, default: tuple[str, ...], where: str, key: str) -> tuple
         raise FewshotError(where, f"world.{key}: {exc.message}") from None
 
 
+def _demo_drive(demo: DemoOptions) -> dict[str, float]:
+    """The demo's drive settings (:meth:`~fewshot_seg.demo.DemoOptions.drive_options`), the
+    defaults of ``world.drive``."""
+    log = demo.drive_options()
+    return {k: getattr(log, k) for k in sorted(_DRIVE_KEYS)}
+
+
 def load_selection_experiment(name_or_path: str | os.PathLike[str]) -> SelectionExperiment:
     """Read and validate a ``kind: frame_selection`` experiment YAML.
 
@@ -186,7 +196,7 @@ def load_selection_experiment(name_or_path: str | os.PathLike[str]) -> Selection
         images=_positive_ints(world.get("images", demo.images), where, "world.images")[0],
         size=(int(size[0]), int(size[1])),
         world_seed=_positive_ints(world.get("seed", demo.seed), where, "world.seed", 0)[0],
-        drive={k: float(v) for k, v in {"rate_hz": 2.5, "azimuth_steps": 600, **drive}.items()},
+        drive={k: float(v) for k, v in {**_demo_drive(demo), **drive}.items()},
         zero_shot_epochs=_positive_ints(
             data.get("zero_shot_epochs", demo.epochs), where, "zero_shot_epochs"
         )[0],
