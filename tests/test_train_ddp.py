@@ -196,6 +196,10 @@ def _preempt_worker(rank: int, world: int, port: int, data: str, run: str, out: 
         outcome["signum"] = stopped.signum
     with open(os.path.join(out, f"outcome{rank}.json"), "w") as handle:
         json.dump(outcome, handle)
+    # Both ranks leave their last collective before either tears the group down: a gloo
+    # pair closed under a rank still in flight aborts it ("terminate called without an
+    # active exception", SIGABRT; seen about once in six runs).
+    dist.barrier()
     dist.destroy_process_group()
 
 
