@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from pycocotools import mask as mask_api
 
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.ontology import load_ontology
 from label_tools import load_class_map, read_coco, read_cvat_xml
 
 HEIGHT, WIDTH = 480, 640

@@ -16,12 +16,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from fewshot_seg.mapping.run import MapOptions, build_map
-from fewshot_seg.mapping.testing import write_synthetic_log
+# The test world and toy datasets are test support (tests/support/), not part of the wheel;
+# a benchmark run as a script finds them from the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+from fewshot_seg.mapping.build_map import MapOptions, build_map
+from tests.support.world import write_synthetic_log
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ import time
 import numpy as np
 import torch
 
-from fewshot_seg.evaluate.metric import ConfusionMatrix
-from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.ontology import IGNORE_INDEX
 
 
 def make_batches(count: int, batch: int, height: int, width: int, classes: int):

@@ -26,12 +26,12 @@ import cv2
 import numpy as np
 import torch
 
-from fewshot_seg.configs import read_yaml_mapping, resolve_config
-from fewshot_seg.data.images import read_rgb, write_rgb
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.evaluate.inference import InferenceOptions
 from fewshot_seg.evaluate.predict import PredictOptions, collect_images, predict_images
+from fewshot_seg.formats.images import read_rgb, write_rgb
 from fewshot_seg.model import build_model, load_model, save_checkpoint
-from fewshot_seg.ontology import load_ontology
 
 REPO = Path(__file__).resolve().parents[1]
 YCOR = REPO.parent / "shared" / "datasets" / "ycor" / "yamaha_v0" / "valid"
@@ -75,9 +75,9 @@ def serial_extra(model: torch.nn.Module, paths: list[Path], out: Path) -> float:
     Decode, prepare, normalise, softmax, the 0.5 rule and the PNG write: the work the
     pipeline adds to each forward, measured without the model competing for the cores.
     """
-    from fewshot_seg.data.images import write_label
     from fewshot_seg.evaluate.inference import Predictor
     from fewshot_seg.evaluate.predict import class_map
+    from fewshot_seg.formats.images import write_label
 
     predictor = Predictor(model, InferenceOptions(device="cpu"))
     out.mkdir(parents=True, exist_ok=True)

@@ -16,16 +16,22 @@ import argparse
 import json
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+# The test world and toy datasets are test support (tests/support/), not part of the wheel;
+# a benchmark run as a script finds them from the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
 import numpy as np
 from PIL import Image
 
-from fewshot_seg.data.images import write_label
-from fewshot_seg.data.remap import RemapOptions, remap_dataset
-from fewshot_seg.parallel import default_workers, process_pool
+from fewshot_seg.core.parallel import default_workers, process_pool
+from fewshot_seg.formats.images import write_label
+from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 YCOR = REPO.parent / "shared" / "datasets" / "ycor" / "yamaha_v0"
@@ -70,7 +76,7 @@ def main() -> None:
         if source is None and YCOR.is_dir():
             source, data = YCOR, "ycor"
         elif source is None:
-            from fewshot_seg.data.toy import write_toy_yamaha
+            from tests.support.toy import write_toy_yamaha
 
             source, data = write_toy_yamaha(tmp / "src", 931, 145, (1024, 544)), "generated"
         remap_times, reference_times = [], []

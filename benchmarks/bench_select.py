@@ -4,7 +4,7 @@
                                       [--bare-frames 200] [--device cpu|cuda]
 
 The log (generated here: a drive with reverses, textured camera frames as JPEG) is ranked
-end to end by :func:`fewshot_seg.select.run.select_frames` with novelty against a small
+end to end by :func:`fewshot_seg.select.selection.select_frames` with novelty against a small
 dataset: reading and decoding every frame, one forward per frame, the signals, reverses from
 the poses, k-center picks, then the pre-annotations, copies and preview of the picks. The
 reference is the bare forward of the same model on pre-made, pre-normalised batches of the
@@ -29,14 +29,14 @@ import cv2
 import numpy as np
 import torch
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.devices import select_device
-from fewshot_seg.mapping.geometry import CameraModel
-from fewshot_seg.mapping.logs.folder import LogCalibration, LogWriter
+from fewshot_seg.core.devices import select_device
+from fewshot_seg.core.geometry import CameraModel
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
+from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter
 from fewshot_seg.model import build_model, save_checkpoint
-from fewshot_seg.ontology import load_ontology
-from fewshot_seg.select.run import SelectOptions, select_frames
+from fewshot_seg.select.selection import SelectOptions, select_frames
 from fewshot_seg.train import load_train_config
 
 WIDTH, HEIGHT, RATE_HZ = 320, 240, 10.0
@@ -86,7 +86,7 @@ def write_dataset(root: Path, count: int) -> Path:
 def premade_batch(log: Path, model, batch: int, device: torch.device) -> torch.Tensor:
     """The log's first ``batch`` frames, decoded and normalised once: the bare forward's
     input (real images: random noise runs the same model measurably slower)."""
-    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.formats.images import read_rgb
 
     frames = sorted((log / "camera" / "front").glob("*.jpg"))[:batch]
     images = torch.stack([torch.from_numpy(read_rgb(p)).permute(2, 0, 1) for p in frames])

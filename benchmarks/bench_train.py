@@ -28,15 +28,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.devices import select_device
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.devices import select_device
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.train import compose, load_train_config
 from fewshot_seg.train.data import normalise_batch, pad_collate
 from fewshot_seg.train.loop import Distributed, Trainer
 from fewshot_seg.train.loss import weighted_cross_entropy
-from fewshot_seg.train.run_folder import RunFolder
 
 
 def write_dataset(root: Path, n: int, size: int) -> Path:

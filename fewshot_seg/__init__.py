@@ -5,7 +5,7 @@ Semantic Mapping in Off-Road Environments" (JPL). Importing this package is chea
 dependencies (torch, timm, cv2) are imported by the modules that need them.
 """
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 __version__ = "0.1.0"
 __all__ = ["FewshotError", "__version__"]

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from label_tools.coco import read_coco
 from label_tools.cvat import read_cvat_xml
 from label_tools.cvat_mask import read_cvat_mask_zip

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 
 @contextlib.contextmanager

@@ -21,7 +21,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap

@@ -34,7 +34,7 @@ import numpy as np
 # pycocotools' C module: the pixel area of an RLE object without decoding it.
 from pycocotools import _mask as coco_mask
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from label_tools import raster
 from label_tools.archive import open_export
 from label_tools.names import ClassMap

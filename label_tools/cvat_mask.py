@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import IGNORE_INDEX, normalise_class_name
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import IGNORE_INDEX, normalise_class_name
 from label_tools.masks import lookup_codes
 from label_tools.names import ClassMap
 from label_tools.report import ReadReport

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from label_tools import raster
 from label_tools.coco import read_json
 from label_tools.names import ClassMap

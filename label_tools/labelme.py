@@ -21,7 +21,7 @@ from pathlib import Path, PureWindowsPath
 import numpy as np
 from PIL import Image, ImageDraw, UnidentifiedImageError
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from label_tools import raster
 from label_tools.coco import read_json
 from label_tools.names import ClassMap

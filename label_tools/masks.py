@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from fewshot_seg.configs import read_yaml_mapping
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import IGNORE_INDEX, normalise_class_name
+from fewshot_seg.core.configs import read_yaml_mapping
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import IGNORE_INDEX, normalise_class_name
 from label_tools.names import IGNORE_NAME, ClassMap
 from label_tools.report import ReadReport
 

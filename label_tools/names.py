@@ -1,7 +1,7 @@
 """Export label names -> ontology class indices (or 255), with an optional ``--label-map``.
 
 A name matches an ontology class after lower-casing and turning spaces and hyphens into
-underscores (``fewshot_seg.ontology.normalise_class_name``): "High Vegetation" is
+underscores (``fewshot_seg.core.ontology.normalise_class_name``): "High Vegetation" is
 ``high_vegetation``. Any other name must be mapped by the label-map YAML, a flat mapping
 ``export name: ontology class | ignore``:
 
@@ -17,9 +17,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-from fewshot_seg.configs import read_yaml_mapping
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology, normalise_class_name
+from fewshot_seg.core.configs import read_yaml_mapping
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, normalise_class_name
 
 IGNORE_NAME = "ignore"
 

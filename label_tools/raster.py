@@ -20,7 +20,7 @@ import numpy as np
 # takes any first ring of 4 numbers for a box; frPoly / frUncompressedRLE say what is meant.
 from pycocotools import _mask as coco_mask
 
-from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.core.ontology import IGNORE_INDEX
 
 # cv2 takes fixed-point coordinates with this many fractional bits: sub-pixel strokes.
 _SHIFT = 4

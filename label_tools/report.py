@@ -15,7 +15,7 @@ import os
 from collections import Counter
 from dataclasses import dataclass, field
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 SKIP_HINT = "--skip-unknown skips such elements and counts them"
 

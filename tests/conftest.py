@@ -72,7 +72,7 @@ def segmenter_fixture() -> Path:
 @pytest.fixture(scope="session")
 def ycor_remapped(tmp_path_factory) -> tuple[Path, Path]:
     """(YCOR root, its train split remapped to offroad6), made once per test session."""
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     root = shared_path("datasets", "ycor", "yamaha_v0")
     dst = tmp_path_factory.mktemp("ycor") / "offroad6"

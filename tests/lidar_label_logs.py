@@ -22,14 +22,14 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 from scipy.spatial.transform import Rotation
 
-from fewshot_seg.data.images import write_label, write_rgb
-from fewshot_seg.mapping.geometry import (
+from fewshot_seg.core.geometry import (
     CameraModel,
     apply_transform,
     invert_transform,
     make_transform,
     project_to_pixels,
 )
+from fewshot_seg.formats.images import write_label, write_rgb
 
 VOXEL = 0.5
 BLOCK = 2.0
@@ -210,9 +210,9 @@ def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
 def kitti_label_semantics(log: Path, root: Path) -> None:
     """Write the label images of a converted KITTI log as one-hot ``semantics/`` (KITTI has
     no image labels, so the test adds what ``--labels-as-semantics`` does for RELLIS)."""
-    from fewshot_seg.data.images import read_label
-    from fewshot_seg.mapping.logs.rellis import label_semantics
-    from fewshot_seg.ontology import load_remap
+    from fewshot_seg.core.ontology import load_remap
+    from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs.rellis import label_semantics
 
     remap = load_remap("rellis")
     out = log / "semantics" / "image_2"

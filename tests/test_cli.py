@@ -50,7 +50,7 @@ def test_not_landed_message():
     import pytest
 
     from fewshot_seg.cli.common import not_landed
-    from fewshot_seg.errors import FewshotError
+    from fewshot_seg.core.errors import FewshotError
 
     with pytest.raises(FewshotError) as info:
         not_landed("train", "issue #4")

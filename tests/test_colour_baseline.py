@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from fewshot_seg.colour_baseline import evaluate_colour_baseline, fit_colour_baseline
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.evaluate.metric import ConfusionMatrix
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.evaluate.colour_baseline import evaluate_colour_baseline, fit_colour_baseline
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
 
 RED, GREEN, GREY = (200, 40, 40), (40, 180, 60), (128, 128, 128)
 
@@ -54,7 +54,7 @@ def toy(tmp_path_factory):
 
 
 def test_fits_colour_and_cannot_split_classes_of_one_colour(toy, tmp_path):
-    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.formats.dataset import read_dataset
 
     train, test = toy
     pairs = [(s.image, s.label) for s in read_dataset(train).samples()]
@@ -72,7 +72,7 @@ def test_fits_colour_and_cannot_split_classes_of_one_colour(toy, tmp_path):
     # ... and its numbers are the project's metric of those probabilities at 0.5.
     matrix = ConfusionMatrix(6, 0.5)
     for sample in read_dataset(test).samples():
-        from fewshot_seg.data.images import read_label, read_rgb
+        from fewshot_seg.formats.images import read_label, read_rgb
 
         probs = baseline.probabilities(read_rgb(sample.image))
         label = torch.from_numpy(np.array(read_label(sample.label)))
@@ -81,7 +81,7 @@ def test_fits_colour_and_cannot_split_classes_of_one_colour(toy, tmp_path):
 
 
 def test_probabilities_sum_to_one_and_unseen_colours_borrow_from_neighbours(toy, tmp_path):
-    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.formats.dataset import read_dataset
 
     pairs = [(s.image, s.label) for s in read_dataset(toy[0]).samples()]
     baseline = fit_colour_baseline(pairs, 6, levels=32, smoothing=1.0)

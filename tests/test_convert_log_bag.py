@@ -16,10 +16,10 @@ pytest.importorskip("rosbags")
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
-from fewshot_seg.data.images import read_rgb  # noqa: E402
-from fewshot_seg.mapping.geometry import quaternion_from_transform  # noqa: E402
-from fewshot_seg.mapping.logs import LogFolder, read_scan  # noqa: E402
-from fewshot_seg.mapping.testing import write_synthetic_log  # noqa: E402
+from fewshot_seg.core.geometry import quaternion_from_transform  # noqa: E402
+from fewshot_seg.formats.images import read_rgb  # noqa: E402
+from fewshot_seg.formats.logs import LogFolder, read_scan  # noqa: E402
+from tests.support.world import write_synthetic_log  # noqa: E402
 
 TOPICS = {
     "ontology": "offroad6",

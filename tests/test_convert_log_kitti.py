@@ -17,8 +17,8 @@ from lidar_label_logs import (
     write_kitti_sequence,
 )
 
-from fewshot_seg.mapping.geometry import invert_transform, transform_from_quaternion
-from fewshot_seg.mapping.logs import LogFolder
+from fewshot_seg.core.geometry import invert_transform, transform_from_quaternion
+from fewshot_seg.formats.logs import LogFolder
 
 
 @pytest.fixture
@@ -91,8 +91,8 @@ def test_calibration_and_poses_as_pykitti_reads_them(tmp_path: Path) -> None:
     import json
     import shutil
 
-    from fewshot_seg.data.images import write_rgb
-    from fewshot_seg.mapping.geometry import project_points
+    from fewshot_seg.core.geometry import project_points
+    from fewshot_seg.formats.images import write_rgb
 
     expected = json.loads((FIXTURE / "expected.json").read_text())
     seq = tmp_path / "00"

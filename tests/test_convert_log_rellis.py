@@ -10,9 +10,9 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.data.images import write_label, write_rgb
-from fewshot_seg.mapping.geometry import invert_transform
-from fewshot_seg.mapping.logs import LogFolder, read_scan
+from fewshot_seg.core.geometry import invert_transform
+from fewshot_seg.formats.images import write_label, write_rgb
+from fewshot_seg.formats.logs import LogFolder, read_scan
 
 TRANSFORMS = """os1_cloud_node-pylon_camera_node:
   q: {w: -0.50507811, x: 0.51206185, y: 0.49024953, z: -0.49228464}

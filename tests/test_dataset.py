@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fewshot_seg.atomic import atomic_directory, atomic_path, atomic_write_text
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory, atomic_path, atomic_write_text
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+from fewshot_seg.formats.images import write_rgb
 
 
 def leftovers(folder):
@@ -103,7 +103,7 @@ def test_reader_validates(tmp_path):
 
 
 def test_label_values_outside_the_ontology_are_refused(tmp_path):
-    from fewshot_seg.data.images import write_label
+    from fewshot_seg.formats.images import write_label
 
     root = make(tmp_path / "ds")
     write_label(root / "labels" / "a.png", np.full((4, 5), 6, np.uint8))

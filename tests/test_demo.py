@@ -17,7 +17,7 @@ import pytest
 import yaml
 from conftest import assert_one_line_error
 
-from fewshot_seg.demo import BIOMES, NEW_BIOME
+from fewshot_seg.workflows.demo import BIOMES, NEW_BIOME
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 
@@ -53,7 +53,7 @@ def test_demo_report_holds_every_table_and_picture(small_demo):
 
 
 def test_summary_holds_every_key_of_the_schema(small_demo):
-    from fewshot_seg.data.stats import dataset_stats
+    from fewshot_seg.labels.stats import dataset_stats
 
     summary = json.loads((small_demo / "summary.json").read_text())
     assert {"composition", "segmentation", "map", "seconds"} <= set(summary)

@@ -12,9 +12,9 @@ import torch
 from conftest import assert_one_line_error, run_cli
 from test_evaluate_support import make_checkpoint, make_dataset, softmax
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.evaluate.metric import ConfusionMatrix
-from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.ontology import IGNORE_INDEX
+from fewshot_seg.formats.dataset import read_dataset
 
 METRICS_KEYS = {"ontology", "threshold", "classes", "iou", "miou", "pixels", "unassigned_fraction"}
 
@@ -204,7 +204,7 @@ def test_threshold_zero_and_half_differ_where_they_should(tmp_path):
 def test_eval_checkpoint_on_generated_dataset_writes_everything(tmp_path):
     """A tiny checkpoint on a generated dataset: every report file, and the same numbers as
     scoring the model's own float32 probabilities through --predictions."""
-    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.formats.images import read_rgb
     from fewshot_seg.model import load_model
 
     dataset = make_dataset(tmp_path / "data", count=5)
@@ -295,7 +295,7 @@ def test_eval_real_ycor_samples(tmp_path, ycor_root):
     checkpoint at a reduced inference scale: every file, pictures at the right size."""
     from PIL import Image
 
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     dataset = tmp_path / "ycor"
     remap_dataset(

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshot_seg.configs import read_yaml_mapping, resolve_config
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.ontology import IGNORE_INDEX, load_ontology
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.ontology import IGNORE_INDEX, load_ontology
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
 
 
 def make_dataset(

@@ -19,7 +19,7 @@ import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_dataset
 
-from fewshot_seg.evaluate.experiment import load_experiment
+from fewshot_seg.workflows.experiment import load_experiment
 
 
 def write_config(path: Path, **changes) -> Path:
@@ -163,9 +163,9 @@ def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
     real YCOR images prepared as its header says (remap, sparsify, paper-test remap)."""
     import dataclasses
 
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
-    from fewshot_seg.evaluate.experiment import run_experiment
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
     from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
+    from fewshot_seg.workflows.experiment import run_experiment
 
     data = tmp_path / "data"
     remap_dataset(
@@ -300,8 +300,8 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     test set of another biome."""
     from test_train_data import make_color_dataset
 
-    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
     from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
+    from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
     from fewshot_seg.train import compose, load_train_config, train_run
 
     inside = make_color_dataset(tmp_path / "in", n=12, splits=("train", "train", "test"))
@@ -329,7 +329,7 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
 def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
     """Rerunning the command while an earlier job still runs a cell: that cell is not run a
     second time, the others are, and the tables wait for it."""
-    from fewshot_seg.evaluate.launch import CellStatus
+    from fewshot_seg.workflows.launch import CellStatus
 
     config, data = _small_grid(tmp_path, grid)
     out = tmp_path / "exp"

@@ -14,12 +14,12 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.evaluate.frame_selection_config import (
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.select.ranking import SIGNALS, load_select_config
+from fewshot_seg.workflows.frame_selection_config import (
     load_selection_experiment,
     strategy_config,
 )
-from fewshot_seg.select.ranking import SIGNALS, load_select_config
 
 TOY = {
     "name": "toy_selection",
@@ -143,7 +143,7 @@ def test_strategies_and_the_ablation(tmp_path):
 
 
 def test_shipped_config_follows_the_demo():
-    from fewshot_seg.demo import NEW_BIOME, OUT_OF_BIOME, DemoOptions
+    from fewshot_seg.workflows.demo import NEW_BIOME, OUT_OF_BIOME, DemoOptions
 
     experiment = load_selection_experiment("select_vs_random")
     assert experiment.out_of_biome == OUT_OF_BIOME and experiment.new_biome == NEW_BIOME
@@ -155,7 +155,7 @@ def test_shipped_config_follows_the_demo():
 
 
 def test_drive_keys_left_out_follow_the_demo(tmp_path):
-    from fewshot_seg.demo import DemoOptions
+    from fewshot_seg.workflows.demo import DemoOptions
 
     demo = DemoOptions().drive_options()
     world = {k: v for k, v in TOY["world"].items() if k != "drive"}

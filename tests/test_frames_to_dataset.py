@@ -16,11 +16,11 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_label, write_label
+from fewshot_seg.core.ontology import IGNORE_INDEX, load_remap
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.formats.images import read_label, write_label
+from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_sample
-from fewshot_seg.mapping.logs.folder import LogFolder
-from fewshot_seg.ontology import IGNORE_INDEX, load_remap
 
 TOY = ("--size", "48x32", "--rate", "1", "--azimuth-steps", "64")
 
@@ -245,7 +245,7 @@ def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
 def test_log_writer_camera_labels_in_the_logs_own_ontology(labelled_log, tmp_path):
     """A log written by LogWriter with offroad6 camera labels and no camera_labels entry:
     the reader finds them, and frames-to-dataset sparsifies them with no remap."""
-    from fewshot_seg.mapping.logs.folder import LogWriter
+    from fewshot_seg.formats.logs.folder import LogWriter
 
     src = LogFolder(labelled_log)
     stamps = [int(s) for s in src.cameras["front"].stamps[:3]]

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import assert_one_line_error
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_label
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.formats.images import read_label
 
 H, W = 24, 32
 

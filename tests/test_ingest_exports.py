@@ -14,9 +14,9 @@ import pytest
 from conftest import assert_one_line_error
 from PIL import Image
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.dataset import read_dataset
 from label_tools import ReadReport, load_class_map, read_label_studio
 
 mask_api = pytest.importorskip("pycocotools.mask")

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from label_tools import load_class_map, raster, read_coco
 from label_tools.coco import compressed_counts
 

@@ -7,8 +7,8 @@ import pytest
 from scipy import ndimage
 from skimage.measure import points_in_poly
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from label_tools import ReadReport, load_class_map, read_cvat_xml
 from label_tools.raster import ellipse_polygon, rotated_box_polygon
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from skimage.measure import points_in_poly
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from label_tools import load_class_map, read_label_studio
 from label_tools.label_studio import decode_brush_rle
 

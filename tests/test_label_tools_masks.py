@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from label_tools import load_class_map, read_cvat_mask_zip, read_masks
 
 OFFROAD6 = load_ontology("offroad6")

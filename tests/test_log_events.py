@@ -10,9 +10,9 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.logs.folder import LogFolder, LogWriter, read_events, write_events
-from fewshot_seg.mapping.testing import write_synthetic_log
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.logs.folder import LogFolder, LogWriter, read_events, write_events
+from tests.support.world import write_synthetic_log
 
 # Nanosecond stamps of 2023: 19 digits, which a float64 parse would round to 256 ns.
 T0 = 1_700_000_000_123_456_789
@@ -183,7 +183,7 @@ def test_bag_event_topic_bad_inputs(source_log: Path, tmp_path: Path) -> None:
 
 
 def test_topics_example_documents_a_valid_events_key(tmp_path: Path) -> None:
-    from fewshot_seg.mapping.logs.bag import read_topics
+    from fewshot_seg.formats.logs.bag import read_topics
 
     example = Path(__file__).resolve().parents[1] / "configs/mapping/topics_example.yaml"
     text = example.read_text()

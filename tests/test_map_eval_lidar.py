@@ -20,8 +20,8 @@ from lidar_label_logs import (
 )
 from scipy.spatial.transform import Rotation
 
-from fewshot_seg.mapping.geometry import make_transform
-from fewshot_seg.mapping.logs import LogFolder
+from fewshot_seg.core.geometry import make_transform
+from fewshot_seg.formats.logs import LogFolder
 
 
 def _convert(layout: str, root: Path) -> Path:

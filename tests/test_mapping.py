@@ -12,15 +12,15 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.mapping.export import read_ply_vertices
-from fewshot_seg.mapping.geometry import (
+from fewshot_seg.core.geometry import (
     CameraModel,
     PoseTrack,
     invert_transform,
     make_transform,
     project_points,
 )
-from fewshot_seg.mapping.testing import OBSTACLE, WATER, Scene, write_synthetic_log
+from fewshot_seg.formats.map_folder import read_ply_vertices
+from tests.support.world import OBSTACLE, WATER, Scene, write_synthetic_log
 
 VOXEL = 0.2
 
@@ -141,8 +141,8 @@ def test_pose_interpolation_slerp() -> None:
 
 
 def test_scans_use_interpolated_poses(two_sensor_log: Path) -> None:
-    from fewshot_seg.mapping.logs import LogFolder
-    from fewshot_seg.mapping.testing import vehicle_pose
+    from fewshot_seg.formats.logs import LogFolder
+    from tests.support.world import vehicle_pose
 
     log = LogFolder(two_sensor_log)
     scans = list(log.iter_scans())
@@ -293,7 +293,7 @@ def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
     assert result.code == 0, result.stderr
     assert yaml.safe_load((small / "map.yaml").read_text())["scale"] == [32, 16]
     assert not voxels(full).equals(voxels(small))
-    from fewshot_seg.mapping.logs.folder import LogFolder
+    from fewshot_seg.formats.logs.folder import LogFolder
     from fewshot_seg.mapping.semantics import ModelSemantics
 
     folder = LogFolder(log)
@@ -425,7 +425,7 @@ def test_inverse_of_camera_pose_projects() -> None:
 
 
 def test_compiled_projection_matches_opencv() -> None:
-    from fewshot_seg.mapping.geometry import pixel_indices, project_to_pixels
+    from fewshot_seg.core.geometry import pixel_indices, project_to_pixels
 
     rng = np.random.default_rng(0)
     camera = CameraModel(
@@ -476,7 +476,7 @@ def test_first_camera_wins_and_nan_falls_through(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("dtype", [np.float16, np.float32])
 def test_sample_semantics_reads_float16_bits_exactly(dtype) -> None:
-    from fewshot_seg.mapping.geometry import sample_semantics
+    from fewshot_seg.core.geometry import sample_semantics
 
     rng = np.random.default_rng(0)
     sem = rng.random((6, 5, 7)).astype(dtype)
@@ -505,8 +505,8 @@ def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -
     voxels), and its scale bar and ticks are 1 / 2 / 5 x 10^k metres."""
     from PIL import Image
 
-    from fewshot_seg.mapping import export
-    from fewshot_seg.ontology import load_ontology
+    from fewshot_seg.core.ontology import load_ontology
+    from fewshot_seg.formats import map_folder as export
 
     ontology = load_ontology("offroad6")
     voxel = 0.5

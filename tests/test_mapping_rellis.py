@@ -14,7 +14,7 @@ import yaml
 from conftest import run_cli
 from scipy.spatial.transform import Rotation
 
-from fewshot_seg.mapping.geometry import (
+from fewshot_seg.core.geometry import (
     apply_transform,
     invert_transform,
     make_transform,
@@ -40,8 +40,8 @@ def rellis_log(tmp_path_factory) -> Path:
 
 def projection_stats(log: Path, T_camera_lidar: np.ndarray) -> dict:
     """Where the scan's points land on the label image, for one LiDAR-to-camera transform."""
-    from fewshot_seg.data.images import read_label
-    from fewshot_seg.mapping.logs import LogFolder, read_scan
+    from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs import LogFolder, read_scan
 
     folder = LogFolder(log)
     camera = folder.calibration.cameras["pylon_camera_node"]
@@ -81,7 +81,7 @@ def turned(T: np.ndarray, axis: str, degrees: float) -> np.ndarray:
 
 
 def test_projection_agrees_like_a_correct_calibration(rellis_log: Path) -> None:
-    from fewshot_seg.mapping.logs import read_calibration
+    from fewshot_seg.formats.logs import read_calibration
 
     T_vehicle_camera = (
         read_calibration(rellis_log / "log.yaml").cameras["pylon_camera_node"].T_vehicle_camera
@@ -112,8 +112,8 @@ def write_figure(log: Path, good: dict, bad: dict) -> None:
     yaw error below."""
     import cv2
 
-    from fewshot_seg.data.images import read_rgb, write_rgb
-    from fewshot_seg.mapping.export import draw_points, range_colors
+    from fewshot_seg.formats.images import read_rgb, write_rgb
+    from fewshot_seg.formats.map_folder import draw_points, range_colors
 
     image = read_rgb(next((log / "camera" / "pylon_camera_node").iterdir()))
     panels = []
@@ -145,8 +145,8 @@ def generated_point_labels(frame: Path, log: Path) -> np.ndarray:
     """(N,) uint32 SemanticKITTI-encoded labels for the frame's scan: the RELLIS id of the
     image label under each point (with the release calibration), void elsewhere. The real
     label file of this frame is not shared; this one stands in for it."""
-    from fewshot_seg.data.images import read_label
-    from fewshot_seg.mapping.logs import read_calibration, read_scan
+    from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs import read_calibration, read_scan
 
     camera = read_calibration(log / "log.yaml").cameras["pylon_camera_node"]
     scan = read_scan(frame / "000104.bin")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from fewshot_seg.evaluate import ConfusionMatrix, threshold_predictions
+from fewshot_seg.core.metric import ConfusionMatrix, threshold_predictions
 
 
 def reference_iou(probs: np.ndarray, target: np.ndarray, threshold: float) -> tuple:

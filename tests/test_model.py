@@ -10,12 +10,12 @@ import yaml
 from conftest import assert_one_line_error
 from test_train_data import one_torch_thread  # noqa: F401
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.model import SegmenterConfig, build_model, load_model, save_checkpoint
 from fewshot_seg.model import weights as weights_module
 from fewshot_seg.model.import_original import read_variant
 from fewshot_seg.model.weights import load_pretrained_encoder
-from fewshot_seg.ontology import load_ontology
 
 CASES = ["native_48x48", "resized_80x64", "padded_50x70"]
 

@@ -18,7 +18,7 @@ import torch
 from conftest import assert_one_line_error, run_cli
 from test_train_data import one_torch_thread  # noqa: F401
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
 from fewshot_seg.model import Segmenter, load_model, save_checkpoint
 from fewshot_seg.model.import_mmseg import read_config_text

@@ -12,7 +12,7 @@ import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.model import load_model
 
 

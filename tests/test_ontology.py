@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology, load_remap, remap_from_dict
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology, load_remap, remap_from_dict
 
 OFFROAD6 = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 OURS10 = [

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_label, write_rgb
+from fewshot_seg.core.ontology import IGNORE_INDEX, load_ontology, load_remap
 from fewshot_seg.evaluate.predict import class_map
-from fewshot_seg.ontology import IGNORE_INDEX, load_ontology, load_remap
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.formats.images import read_label, write_rgb
 from fewshot_seg.select.preannotate import (
     IGNORE_LABEL,
     PreannotatedImage,

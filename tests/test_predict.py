@@ -11,8 +11,8 @@ import torch
 from conftest import assert_one_line_error, run_cli
 from test_evaluate_support import make_checkpoint, make_dataset
 
-from fewshot_seg.data.images import read_label, read_rgb, write_rgb
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.images import read_label, read_rgb, write_rgb
 
 
 def model_probabilities(checkpoint, image_path) -> np.ndarray:

@@ -20,12 +20,12 @@ import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_checkpoint, make_dataset
 
-from fewshot_seg import atomic
-from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.data.images import write_label
-from fewshot_seg.data.toy import write_toy_yamaha
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.testing import write_synthetic_log
+from fewshot_seg.core import atomic
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.images import write_label
+from tests.support.toy import write_toy_yamaha
+from tests.support.world import write_synthetic_log
 
 
 @pytest.fixture(scope="module")
@@ -498,8 +498,8 @@ def test_a_signal_during_the_overwrite_swap_waits_for_both_renames(tmp_path, mon
     """Promise 3 under a signal: SIGTERM arriving between moving the old output aside and
     renaming the new one into place is held until both are done: the new output is there
     (never neither, with the old one under a temporary's name for the next run to delete)."""
-    from fewshot_seg.errors import Terminated
-    from fewshot_seg.parallel import stop_on_signals
+    from fewshot_seg.core.errors import Terminated
+    from fewshot_seg.core.parallel import stop_on_signals
 
     dst = tmp_path / "out"
     with atomic.atomic_directory(dst) as tmp:

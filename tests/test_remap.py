@@ -10,8 +10,8 @@ from conftest import assert_one_line_error, tree_digest
 from PIL import Image
 from test_ontology import RELLIS_TABLE, YAMAHA_TABLE
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.toy import write_toy_yamaha
+from fewshot_seg.formats.dataset import read_dataset
+from tests.support.toy import write_toy_yamaha
 
 
 def table_lut(table: dict[int, int]) -> np.ndarray:
@@ -164,8 +164,8 @@ def test_bad_options_are_one_line_errors(cli, toy_source, tmp_path):
 def test_remap_ours10_dataset_folder(cli, tmp_path):
     from test_ontology import OURS10_TABLE
 
-    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-    from fewshot_seg.data.images import write_rgb
+    from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+    from fewshot_seg.formats.images import write_rgb
 
     rng = np.random.default_rng(0)
     src = tmp_path / "ours"

@@ -13,7 +13,7 @@ import pytest
 import yaml
 from conftest import SURVEY_BIOMES, assert_one_line_error, run_cli
 
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.ontology import load_ontology
 
 WINDOW_S = 3.0  # configs/select/default.yaml: windows
 SCAN_NS = 400_000_000  # the survey's 2.5 Hz
@@ -130,7 +130,7 @@ def test_outputs(selection, survey_log):
     meta = yaml.safe_load((selection / "select.yaml").read_text())
     assert meta["picked"] == 10 and meta["camera"] == "front"
     assert len(meta["reverses_ns"]) == 2 and len(meta["interventions_ns"]) == 1
-    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.formats.images import read_rgb
 
     preview = read_rgb(selection / "preview.png")
     assert preview.shape[1] == 5 * 256 and preview.shape[0] > 2 * 96 * 2  # 2 rows of 5
@@ -148,10 +148,10 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
     """The CVAT XML and the LabelMe files give back the model's confident prediction."""
     import torch
 
-    from fewshot_seg.data.dataset import read_dataset
-    from fewshot_seg.data.images import read_label, read_rgb
     from fewshot_seg.evaluate.inference import Predictor
     from fewshot_seg.evaluate.predict import class_map
+    from fewshot_seg.formats.dataset import read_dataset
+    from fewshot_seg.formats.images import read_label, read_rgb
     from fewshot_seg.model import load_model
 
     _, checkpoint = seen

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
-from fewshot_seg.mapping.geometry import PoseTrack
+from fewshot_seg.core.geometry import PoseTrack
 from fewshot_seg.select.novelty import nearest_distance, novelty, spacing
 from fewshot_seg.select.ranking import (
     SIGNALS,
@@ -169,7 +169,7 @@ def test_pick_keeps_the_gap_and_spreads_over_clusters():
 
 
 def test_default_config_file_matches_the_defaults(tmp_path):
-    from fewshot_seg.errors import FewshotError
+    from fewshot_seg.core.errors import FewshotError
 
     assert load_select_config("default") == SelectConfig()
     custom = tmp_path / "mine.yaml"
@@ -202,7 +202,7 @@ def test_default_config_file_matches_the_defaults(tmp_path):
 def test_frames_are_batched_by_size_in_order_across_chunks(monkeypatch):
     from pathlib import Path
 
-    from fewshot_seg.select import run
+    from fewshot_seg.select import selection as run
 
     sizes = [(2, 2)] * 5 + [(3, 3)] * 3 + [(2, 2)] * 2
     monkeypatch.setattr(run, "_read_prepared", lambda _, path: torch.zeros(sizes[int(path.name)]))

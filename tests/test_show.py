@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 from conftest import assert_one_line_error
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import read_rgb, write_rgb
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import read_rgb, write_rgb
 from fewshot_seg.labels.show import overlay
-from fewshot_seg.ontology import load_ontology
 
 OFFROAD6 = load_ontology("offroad6")
 

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
-from fewshot_seg.data.images import write_rgb
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+from fewshot_seg.formats.images import write_rgb
 from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_label
 
 MIN_INTERIOR = 400
@@ -176,7 +176,7 @@ def test_cli_bad_input(tmp_path, cli):
 
 
 def test_sparsify_real_ycor(tmp_path, ycor_root, cli):
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     remap_dataset("yamaha", ycor_root, tmp_path / "dense", RemapOptions(sample=4, seed=3))
     result = cli(

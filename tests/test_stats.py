@@ -9,8 +9,8 @@ from conftest import assert_one_line_error
 from PIL import Image
 from test_remap import YAMAHA_LUT, palette_indices
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 

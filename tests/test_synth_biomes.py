@@ -39,7 +39,7 @@ def test_the_four_paper_biomes_are_presets():
 
 
 def test_sparse_composition_matches_table_2(paper_biome_datasets):
-    from fewshot_seg.data.stats import dataset_stats
+    from fewshot_seg.labels.stats import dataset_stats
 
     table = dataset_stats([paper_biome_datasets / b / "sparse6" for b in PAPER_BIOMES])
     for biome, row in PAPER_COMPOSITION.items():
@@ -72,8 +72,8 @@ def test_chaparral_has_several_kinds_of_obstacle_and_water():
 def test_objects_and_water_vary_in_colour(paper_biome_datasets):
     """Two rocks of one biome differ in colour, and water spans from ground-like turbid
     brown to sky-bright: neither is one colour a per-pixel classifier could threshold."""
-    from fewshot_seg.data.dataset import read_dataset
-    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.formats.dataset import read_dataset
+    from fewshot_seg.formats.images import read_rgb
 
     data = read_dataset(paper_biome_datasets / "chaparral" / "dense")
     colours: dict[int, list[np.ndarray]] = {OBSTACLE: [], WATER: []}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import assert_one_line_error, tree_digest
 
-from fewshot_seg.data.dataset import read_dataset
+from fewshot_seg.formats.dataset import read_dataset
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_same_seed_same_bytes(tmp_path, cli):
 
 
 def test_biomes_look_different(tmp_path, cli):
-    from fewshot_seg.data.images import read_rgb
+    from fewshot_seg.formats.images import read_rgb
 
     means = {}
     for biome in ("desert", "forest"):

@@ -73,7 +73,7 @@ def test_log_folder_has_the_design_layout(popup_log):
 
 
 def test_log_loads_with_the_mapping_reader(popup_log):
-    folder = pytest.importorskip("fewshot_seg.mapping.logs.folder")
+    folder = pytest.importorskip("fewshot_seg.formats.logs.folder")
     log = folder.LogFolder(popup_log)
     assert log.num_scans() == len(pd.read_csv(popup_log / "poses.csv"))
     assert log.has_semantics and "front" in log.stereo
@@ -84,9 +84,9 @@ def test_log_loads_with_the_mapping_reader(popup_log):
 
 def test_lidar_camera_and_poses_agree(popup_log):
     """LiDAR points projected with the log's calibration land on pixels of their own class."""
-    geometry = pytest.importorskip("fewshot_seg.mapping.geometry")
-    folder = pytest.importorskip("fewshot_seg.mapping.logs.folder")
-    from fewshot_seg.data.images import read_label
+    geometry = pytest.importorskip("fewshot_seg.core.geometry")
+    folder = pytest.importorskip("fewshot_seg.formats.logs.folder")
+    from fewshot_seg.formats.images import read_label
     from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6
 
     log = folder.LogFolder(popup_log)
@@ -158,7 +158,7 @@ def test_popup_events_order(popup_log):
 
 def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFrame:
     """The map of the log's scans 0..last_scan (a view of the log with later scans hidden)."""
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.build_map import MapOptions, build_map
 
     view = work / f"view_{last_scan}"
     if not view.exists():
@@ -178,7 +178,7 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     """Range fusion marks the close-seen rock voxels obstacle at once and keeps them after
     the reverse; Bayesian fusion, outvoted by the many far views, does neither."""
-    pytest.importorskip("fewshot_seg.mapping.run")
+    pytest.importorskip("fewshot_seg.mapping.build_map")
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     close = pd.DataFrame(meta["hazard"]["close_voxels"], columns=["ix", "iy", "iz", "scan"])
     first = meta["events"]["first_close_scan"]["index"]
@@ -208,7 +208,7 @@ def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
 
 
 def test_water_scenario_has_water_truth_and_stereo_holes(water_log):
-    from fewshot_seg.data.images import read_label
+    from fewshot_seg.formats.images import read_label
 
     gt = pd.read_parquet(water_log / "gt_voxels.parquet")
     meta = yaml.safe_load((water_log / "scenario.yaml").read_text())

@@ -10,8 +10,8 @@ import pytest
 import yaml
 from conftest import SURVEY_BIOMES, assert_one_line_error, run_cli, tree_digest
 
-from fewshot_seg.data.images import read_label, read_rgb
-from fewshot_seg.mapping.logs.folder import LogFolder
+from fewshot_seg.formats.images import read_label, read_rgb
+from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.synth.biomes import TRAIL, get_biome
 from fewshot_seg.synth.log import LogOptions
 from fewshot_seg.synth.survey import SEGMENT_GAP_NS, survey_segments, write_survey_log

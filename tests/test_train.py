@@ -19,9 +19,9 @@ from conftest import REPO, assert_one_line_error
 from safetensors.torch import load_file
 from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import read_label
-from fewshot_seg.evaluate import ConfusionMatrix
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.formats.images import read_label
 from fewshot_seg.model import load_model
 from fewshot_seg.train import compose, load_train_config, train_run
 

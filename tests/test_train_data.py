@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.ontology import IGNORE_INDEX, load_ontology
+from fewshot_seg.core.ontology import IGNORE_INDEX, load_ontology
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+from fewshot_seg.formats.images import write_rgb
 
 PALETTE = load_ontology("offroad6").colors  # (6, 3): the class colours make classes learnable
 
@@ -89,7 +89,7 @@ def test_crop_padding_and_resize_keep_labels_honest():
 
 
 def test_samples_are_seeded_per_epoch_and_index(tmp_path):
-    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.formats.dataset import read_dataset
     from fewshot_seg.train.config import AugmentConfig
     from fewshot_seg.train.data import SegmentationSamples
 
@@ -165,7 +165,7 @@ def test_pad_collate_same_size_keeps_channels_and_pixels():
 
 
 def test_median_frequency_weights_hand_computed(tmp_path):
-    from fewshot_seg.data.images import write_label
+    from fewshot_seg.formats.images import write_label
     from fewshot_seg.train.class_weights import label_statistics, median_frequency_weights
 
     # image 1: 6 px class 0, 2 px class 1, 8 px 255; image 2: 4 px class 1, 4 px class 2
@@ -236,7 +236,7 @@ def test_palette_label_pngs_read_as_indices(tmp_path):
     image.putpalette([200, 0, 0, 0, 200, 0, 0, 0, 200] + [7, 7, 7] * 253)
     image.save(tmp_path / "p.png")
     assert np.array_equal(_read_index_png(tmp_path / "p.png"), values)
-    from fewshot_seg.data.images import write_label
+    from fewshot_seg.formats.images import write_label
 
     write_label(tmp_path / "l.png", values)
     assert np.array_equal(_read_index_png(tmp_path / "l.png"), values)
@@ -259,7 +259,7 @@ def test_resolve_workers_uses_the_cores_the_step_leaves_free(monkeypatch):
 
 
 def test_bad_workers_setting_is_a_config_error():
-    from fewshot_seg.errors import FewshotError
+    from fewshot_seg.core.errors import FewshotError
     from fewshot_seg.train import load_train_config
 
     assert load_train_config("paper").workers == "auto"

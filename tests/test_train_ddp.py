@@ -82,7 +82,7 @@ FIXED += ["augment.flip_prob=0.0"]
 def _uneven_sparse_dataset(root):
     """16 images whose labelled share goes from 95 % to 5 %: the two processes' halves of
     a batch have very different numbers of labelled pixels."""
-    from fewshot_seg.data.images import read_label, write_label
+    from fewshot_seg.formats.images import read_label, write_label
 
     data = make_color_dataset(root, n=16)
     rng = np.random.default_rng(7)

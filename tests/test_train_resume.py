@@ -17,8 +17,8 @@ from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from safetensors.torch import load_file
 from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
-from fewshot_seg.data.images import write_label, write_rgb
-from fewshot_seg.train.run_folder import RunFolder
+from fewshot_seg.formats.images import write_label, write_rgb
+from fewshot_seg.formats.run_folder import RunFolder
 
 # Dropout and drop-path on: a resumed run must restore the RNG streams they draw from.
 # 12 training images at batch 8: two optimizer steps per epoch (8 + 4 images).
@@ -220,9 +220,9 @@ def test_a_tiny_scale_on_large_images_warns(tmp_path, cli):
 def test_cpu_config_is_sized_for_real_images(tmp_path):
     """`cpu` holds the ycor_cpu settings and trains 1024x512 images without the warning
     that the tiny config's 32x32 scale gives them."""
-    from fewshot_seg.evaluate.experiment import load_experiment
     from fewshot_seg.train import load_train_config
     from fewshot_seg.train.loop import _check_scale
+    from fewshot_seg.workflows.experiment import load_experiment
 
     cpu = load_train_config("cpu")
     assert cpu.augment.scale == (256, 128) and cpu.augment.crop == (128, 128)

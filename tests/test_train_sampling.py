@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.train.config import load_train_config
 from fewshot_seg.train.data import CROP_TRIES, random_crop
 from fewshot_seg.train.sampling import (
@@ -150,7 +150,7 @@ def test_config_fields_default_off_and_check_values(tmp_path):
 
 
 def test_make_sampler_reads_the_labels(tmp_path):
-    from fewshot_seg.data.images import write_label
+    from fewshot_seg.formats.images import write_label
 
     paths = []
     for i in range(6):

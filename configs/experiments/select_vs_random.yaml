@@ -6,7 +6,7 @@
 # then copy runs/select_vs_random/report.md and miou_vs_budget.png to docs/results/
 # (select_vs_random.md, select_vs_random_miou_vs_budget.png).
 #
-# 1. The demo's world (fewshot_seg/demo.py): its out-of-biome biomes (OUT_OF_BIOME) as
+# 1. The demo's world (fewshot_seg/workflows/demo.py): its out-of-biome biomes (OUT_OF_BIOME) as
 #    sparse synthetic datasets; in its new biome (NEW_BIOME) a survey drive with labels
 #    (two pop-up rocks, a reverse each, an intervention, then a plain drive), a held-out
 #    survey of other worlds (every frame, dense labels: the test set) and a popup drive.
@@ -25,15 +25,15 @@
 # 5 / 10 / 25, the ablation at 10), two torch threads; the result is in
 # docs/results/select_vs_random.md.
 #
-# Keys left out take the demo's values (fewshot_seg.demo.DemoOptions: images, size,
+# Keys left out take the demo's values (fewshot_seg.workflows.demo.DemoOptions: images, size,
 # epochs, finetune epochs; its biomes), so this experiment follows the demo's recipe.
 name: select_vs_random
 kind: frame_selection
 train: demo_cpu
 set: []                     # extra --set for every run, after the demo's overrides
 world:
-  out_of_biome: demo        # fewshot_seg.demo.OUT_OF_BIOME (or a list of biomes)
-  new_biome: demo           # fewshot_seg.demo.NEW_BIOME
+  out_of_biome: demo        # fewshot_seg.workflows.demo.OUT_OF_BIOME (or a list of biomes)
+  new_biome: demo           # fewshot_seg.workflows.demo.NEW_BIOME
   seed: 0                   # the world's seed: datasets seed + i, survey seed, held-out seed + 1
   drive:                    # the three drives (fewshot synth log); left out: the demo's
     rate_hz: 2.5

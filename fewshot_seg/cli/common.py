@@ -8,7 +8,7 @@ import click
 import typer
 import typer.core
 
-from fewshot_seg.errors import FewshotError, NotImplementedYet
+from fewshot_seg.core.errors import FewshotError, NotImplementedYet
 
 # Stubs accept any arguments, so that a user gets "not implemented yet" rather than a usage
 # error about options the real command will have.

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
 
 
 def remap(
@@ -40,8 +40,8 @@ def remap(
 
     Writes a dataset folder in offroad6 by the remap table of configs/remaps/NAME.yaml.
     """
-    from fewshot_seg.data.remap import RemapOptions, protocol_options, remap_dataset
-    from fewshot_seg.ontology import load_remap
+    from fewshot_seg.core.ontology import load_remap
+    from fewshot_seg.labels.remap import RemapOptions, protocol_options, remap_dataset
 
     table = load_remap(remap_name)
     options = RemapOptions(
@@ -77,7 +77,7 @@ def stats(
     from rich.console import Console
     from rich.table import Table
 
-    from fewshot_seg.data.stats import dataset_stats, short_names, write_table
+    from fewshot_seg.labels.stats import dataset_stats, short_names, write_table
 
     if out is not None and out.suffix not in (".md", ".csv"):
         raise FewshotError(out, "--out must end in .md or .csv")

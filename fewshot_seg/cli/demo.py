@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
-from fewshot_seg.demo import DemoOptions
+from fewshot_seg.workflows.demo import DemoOptions
 
 _DEFAULTS = DemoOptions()
 
@@ -55,7 +55,7 @@ def demo(
     from rich.console import Console
 
     from fewshot_seg.cli.progress import progress_bar
-    from fewshot_seg.demo import run_demo
+    from fewshot_seg.workflows.demo import run_demo
 
     console = Console(stderr=True)
     options = DemoOptions(

@@ -10,7 +10,7 @@ import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
 WINDOW_HELP = "Sliding window side, pixels [default: the checkpoint's mmseg test crop, else 512]."
@@ -177,9 +177,9 @@ def experiment(
     Finished runs are kept and interrupted ones resumed: rerunning the command continues
     an interrupted grid.
     """
-    from fewshot_seg.evaluate.experiment import load_experiment, run_experiment
-    from fewshot_seg.evaluate.frame_selection_config import is_selection_experiment
-    from fewshot_seg.evaluate.launch import LaunchOptions, grid_status
+    from fewshot_seg.workflows.experiment import load_experiment, run_experiment
+    from fewshot_seg.workflows.frame_selection_config import is_selection_experiment
+    from fewshot_seg.workflows.launch import LaunchOptions, grid_status
 
     if status is not None:
         saved = status / "experiment.yaml"
@@ -229,7 +229,7 @@ def experiment(
 
 def _selection_experiment(config: Path, out: Path | None, dry_run: bool, launcher: str) -> None:
     """``kind: frame_selection``: the label-efficiency experiment, here, in one process."""
-    from fewshot_seg.evaluate.frame_selection import (
+    from fewshot_seg.workflows.frame_selection import (
         load_selection_experiment,
         run_selection_experiment,
     )
@@ -290,7 +290,7 @@ def export(
 
     Checked against onnxruntime where installed.
     """
-    from fewshot_seg.evaluate.export import export_onnx
+    from fewshot_seg.model.onnx_export import export_onnx
 
     result = export_onnx(checkpoint, onnx, opset=opset, check=check)
     if result.max_abs_diff is not None:

@@ -1,6 +1,6 @@
 """Entry point of `fewshot`: the Typer app, the global --debug flag and error reporting.
 
-Bad input raises :class:`~fewshot_seg.errors.FewshotError` anywhere in the library; here it
+Bad input raises :class:`~fewshot_seg.core.errors.FewshotError` anywhere in the library; here it
 becomes exit code 2 and one line ``error: <path>: <what is wrong>`` on stderr (DESIGN section
 10). ``--debug`` lets the traceback through instead.
 """
@@ -15,8 +15,8 @@ import typer
 
 from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
 from fewshot_seg.cli.common import use_plain_usage
-from fewshot_seg.errors import FewshotError, FewshotWarning, Terminated
-from fewshot_seg.parallel import stop_on_signals
+from fewshot_seg.core.errors import FewshotError, FewshotWarning, Terminated
+from fewshot_seg.core.parallel import stop_on_signals
 
 app = typer.Typer(
     name="fewshot",

@@ -10,7 +10,7 @@ import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
@@ -57,7 +57,7 @@ def map_log(
 
     The paper's range-based fusion (the closest measurement wins) or a baseline.
     """
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.build_map import MapOptions, build_map
 
     options = MapOptions(
         voxel_size=voxel_size,
@@ -121,7 +121,7 @@ def map_eval(
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
     """Score a voxel map against a log's ground truth (synthetic voxels or LiDAR labels)."""
-    from fewshot_seg.atomic import check_destination
+    from fewshot_seg.core.atomic import check_destination
     from fewshot_seg.mapping.fusion import FUSION_METHODS
     from fewshot_seg.mapping.map_eval import (
         evaluate_map,
@@ -159,8 +159,8 @@ def convert_bag(
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
     """Convert ROS 1 / ROS 2 bags (rosbags) into a log folder."""
-    from fewshot_seg.errors import FewshotError
-    from fewshot_seg.mapping.logs.bag import convert_bags
+    from fewshot_seg.core.errors import FewshotError
+    from fewshot_seg.formats.logs.bag import convert_bags
 
     if len(paths) < 2:
         raise FewshotError("convert-log bag", "give one or more bags and then DST")
@@ -182,7 +182,7 @@ def convert_rellis(
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
     """Convert a RELLIS-3D sequence or frame into a log folder (with its point labels)."""
-    from fewshot_seg.mapping.logs.rellis import convert_rellis as convert
+    from fewshot_seg.formats.logs.rellis import convert_rellis as convert
 
     count = convert(seq, dst, labels_as_semantics=labels_as_semantics, overwrite=overwrite)
     echo_written(f"{dst} ({count} scans)")
@@ -202,7 +202,7 @@ def convert_kitti(
     overwrite: bool = typer.Option(False, help="Replace an existing DST."),
 ) -> None:
     """Convert a SemanticKITTI-style sequence into a log folder (with its point labels)."""
-    from fewshot_seg.mapping.logs.kitti import convert_kitti as convert
+    from fewshot_seg.formats.logs.kitti import convert_kitti as convert
 
     count = convert(seq, dst, config=config, overwrite=overwrite)
     echo_written(f"{dst} ({count} scans)")

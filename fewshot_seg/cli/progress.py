@@ -32,7 +32,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 #: The values of the ``FEWSHOT_PROGRESS`` environment variable.
 PROGRESS_MODES = ("auto", "bar", "plain", "none")

@@ -36,7 +36,7 @@ def select(
     Writes the picks with CVAT and LabelMe pre-annotations, selection.csv and preview.png.
     """
     from fewshot_seg.select.ranking import load_select_config
-    from fewshot_seg.select.run import SelectOptions, select_frames
+    from fewshot_seg.select.selection import SelectOptions, select_frames
 
     options = SelectOptions(
         budget=budget,

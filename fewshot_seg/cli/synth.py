@@ -8,7 +8,7 @@ import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 

@@ -14,7 +14,7 @@ from typing import Any
 import typer
 
 from fewshot_seg.cli.common import echo_written
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 
 def _duration(seconds: float) -> str:
@@ -136,9 +136,9 @@ def train(
 
     Few-shot compositions, exact resume, multi-GPU through torchrun.
     """
+    from fewshot_seg.formats.run_folder import RunFolder
     from fewshot_seg.train import compose, load_train_config, train_run
     from fewshot_seg.train.preemption import Preempted
-    from fewshot_seg.train.run_folder import RunFolder
 
     resolved = composition = None
     # With --resume the run folder's own config and composition make the continuation exact;

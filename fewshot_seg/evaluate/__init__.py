@@ -1,5 +1,2 @@
-"""Evaluation with the paper's rule: mIoU at 0.5 confidence (DESIGN section 7)."""
-
-from fewshot_seg.evaluate.metric import ConfusionMatrix, threshold_predictions
-
-__all__ = ["ConfusionMatrix", "threshold_predictions"]
+"""Scoring and using a trained model: inference, `fewshot eval` (mIoU at the 0.5 rule of
+:mod:`fewshot_seg.core.metric`), `fewshot predict`, reports and the colour-only baseline."""

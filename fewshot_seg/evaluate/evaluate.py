@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
-from fewshot_seg.data.dataset import Dataset, Sample, read_dataset
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
-from fewshot_seg.evaluate.metric import ConfusionMatrix
-from fewshot_seg.ontology import Ontology
+from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
 
 #: ``progress(done, total, status)``: status is the running mIoU ("mIoU 41.2").
 ProgressCallback = Callable[[int, int, str], None]
@@ -217,8 +217,8 @@ def evaluate_dataset(
             total.merge(image_matrix)
             rows.append(report.per_image_row(sample.id, image_matrix, ontology))
             if done - 1 in pictured:
-                from fewshot_seg.data.images import read_rgb
-                from fewshot_seg.evaluate.metric import threshold_predictions
+                from fewshot_seg.core.metric import threshold_predictions
+                from fewshot_seg.formats.images import read_rgb
 
                 pred = threshold_predictions(probs[None], options.threshold)[0]
                 report.write_sample(

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fewshot_seg.devices import select_device
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.devices import select_device
+from fewshot_seg.core.errors import FewshotError
 
 T = TypeVar("T")
 R = TypeVar("R")

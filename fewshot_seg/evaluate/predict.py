@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.metric import threshold_predictions
+from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
-from fewshot_seg.evaluate.metric import threshold_predictions
-from fewshot_seg.ontology import IGNORE_INDEX
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 ProgressCallback = Callable[[int, int], None]
@@ -145,8 +145,8 @@ def predict_images(
     Raises:
         FewshotError: unreadable images, an existing ``out`` without ``overwrite``.
     """
-    from fewshot_seg.data.images import read_rgb, write_label, write_rgb
     from fewshot_seg.evaluate.report import overlay_with_legend, prediction_picture
+    from fewshot_seg.formats.images import read_rgb, write_label, write_rgb
 
     options = options or PredictOptions()
     _check(options)

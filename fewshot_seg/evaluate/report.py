@@ -26,10 +26,10 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.evaluate.metric import ConfusionMatrix
-from fewshot_seg.figures import SWATCH, class_swatches, legend_strip
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.formats.images import write_rgb
 
 UNASSIGNED_COLOR = (255, 0, 255)
 """Magenta hatching marks pixels below the confidence threshold in every picture."""

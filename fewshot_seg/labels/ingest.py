@@ -6,7 +6,7 @@ into the dataset unchanged and its class-index mask written as ``labels/<id>.png
 a CVAT project's subsets are ``<subset>/<name>``: their ids keep the subset and their split
 comes from it. Any bad input (unknown label names, missing images, a size mismatch, a
 malformed export, an element no reader understands unless skipped) ends the ingest with one
-:class:`~fewshot_seg.errors.FewshotError` and nothing written; otherwise an
+:class:`~fewshot_seg.core.errors.FewshotError` and nothing written; otherwise an
 :class:`IngestSummary` says what was written, read and skipped.
 """
 
@@ -21,11 +21,11 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.data.dataset import SPLITS, DatasetInfo, DatasetWriter, plain_id
-from fewshot_seg.data.images import image_size, write_label
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import load_ontology
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.dataset import SPLITS, DatasetInfo, DatasetWriter, plain_id
+from fewshot_seg.formats.images import image_size, write_label
 from label_tools import FORMATS, ReadReport, load_class_map, read_export
 from label_tools.label_studio import UPLOAD_PREFIX
 
@@ -127,7 +127,7 @@ def subset_split(subset: str, every: str | None, by_subset: dict[str, str]) -> s
 
 def flat_id(rel: str) -> str:
     """A manifest id from a relative path without extension: sub-folders joined by ``__``,
-    then :func:`~fewshot_seg.data.dataset.plain_id` (accents dropped, other characters than
+    then :func:`~fewshot_seg.formats.dataset.plain_id` (accents dropped, other characters than
     letters, digits and ``._-`` replaced by ``_``)."""
     return plain_id(rel.replace("/", "__"))
 

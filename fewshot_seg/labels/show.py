@@ -16,12 +16,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
-from fewshot_seg.data.dataset import read_dataset
-from fewshot_seg.data.images import write_rgb
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.figures import class_swatches, legend_strip
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.figures import class_swatches, legend_strip
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.formats.dataset import read_dataset
+from fewshot_seg.formats.images import write_rgb
 
 ProgressCallback = Callable[[int, int], None]
 CONTACT_SHEET = "contact_sheet.png"

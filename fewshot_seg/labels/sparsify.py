@@ -35,12 +35,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter, read_dataset
-from fewshot_seg.data.images import read_label, write_label
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import IGNORE_INDEX
-from fewshot_seg.parallel import parallel_map
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import IGNORE_INDEX
+from fewshot_seg.core.parallel import parallel_map
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+from fewshot_seg.formats.images import read_label, write_label
 
 ProgressCallback = Callable[[int, int], None]
 

@@ -16,12 +16,12 @@ hazard and the scans of its close view and of the reverse (``scenario.yaml``). S
   of its close-seen voxels are *obstacle* in the map; ``None`` when that never happens.
 - **reverse degradation** (popup): of the voxels correctly classed just before the reverse,
   the share that no longer are after the last scan. Both maps are taken at the same stage
-  of :func:`~fewshot_seg.mapping.run.build_map`, scan by scan: the stereo water plane that
+  of :func:`~fewshot_seg.mapping.build_map.build_map`, scan by scan: the stereo water plane that
   it fuses once after the last scan changes voxels whatever the vehicle did, so the final
   map would charge the plane's changes to the reverse.
 
 The two time-dependent scores need the map as it was scan by scan, so the log is replayed
-through :func:`~fewshot_seg.mapping.run.build_map` with an observer; the same replay gives
+through :func:`~fewshot_seg.mapping.build_map.build_map` with an observer; the same replay gives
 the maps of the fusion methods compared with the one evaluated (``range`` vs ``bayes``).
 """
 
@@ -37,11 +37,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
-from fewshot_seg.configs import read_yaml_mapping
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
+from fewshot_seg.core.configs import read_yaml_mapping
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.mapping.hashing import pack_keys
-from fewshot_seg.ontology import load_ontology
 
 #: A hazard counts as marked when this share of its close-seen voxels is obstacle.
 HAZARD_MARKED_SHARE = 0.5
@@ -223,10 +223,10 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
     """Rebuild the map of ``log`` with the settings of ``meta`` (its ``map.yaml``) but the
     fusion ``method``; returns its voxels (``ix, iy, iz, class``).
 
-    ``observer`` is passed to :func:`~fewshot_seg.mapping.run.build_map` (called after each
+    ``observer`` is passed to :func:`~fewshot_seg.mapping.build_map.build_map` (called after each
     scan with the map so far).
     """
-    from fewshot_seg.mapping.run import MapOptions, build_map
+    from fewshot_seg.mapping.build_map import MapOptions, build_map
 
     semantics = meta.get("semantics")
     checkpoint = None if semantics in (None, "semantics/") else Path(str(semantics))

@@ -2,7 +2,7 @@
 
 Real off-road datasets (RELLIS-3D, SemanticKITTI-style sets) label their scans point by
 point; a log keeps those labels in ``lidar_labels/`` (see
-:mod:`fewshot_seg.mapping.logs.point_labels`). The map is built from the *camera*
+:mod:`fewshot_seg.formats.logs.point_labels`). The map is built from the *camera*
 semantics, so the LiDAR labels are an independent ground truth:
 
 - **truth of a voxel**: the majority remapped label of the labelled points that fall in it
@@ -33,14 +33,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.geometry import scan_to_world
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.geometry import scan_to_world
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.formats.logs.folder import read_scan
+from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
+from fewshot_seg.mapping.build_map import _Projector
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
-from fewshot_seg.mapping.logs.folder import read_scan
-from fewshot_seg.mapping.logs.point_labels import label_remap, read_point_labels
-from fewshot_seg.mapping.run import _Projector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology
 
 #: Range bands (m from the vehicle origin at the scan): lower edge, name.
 RANGE_BANDS = ((0.0, "0-10"), (10.0, "10-20"), (20.0, "20-40"), (40.0, "40+"))
@@ -122,7 +122,7 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
     """Read every labelled scan of ``log`` and count its points by voxel, label and band.
 
     Args:
-        log: the :class:`~fewshot_seg.mapping.logs.LogFolder`.
+        log: the :class:`~fewshot_seg.formats.logs.LogFolder`.
         voxel_size: the map's voxel edge (m).
         ontology: the map's ontology (the labels are remapped to it).
         source: the camera semantics the map was built from (to find water points), or None.
@@ -314,7 +314,7 @@ def evaluate_lidar(
 ) -> list[LidarScore]:
     """Score a map and the maps of ``compare`` (rebuilt from the log) against the log's
     labelled LiDAR points (see the module docstring)."""
-    from fewshot_seg.mapping.logs import LogFolder
+    from fewshot_seg.formats.logs import LogFolder
     from fewshot_seg.mapping.map_eval import rebuild_map
 
     log = LogFolder(log_path)

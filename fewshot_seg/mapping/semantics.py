@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.logs.folder import LogFolder, SensorStream, read_semantics
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.logs.folder import LogFolder, SensorStream, read_semantics
 
 
 class _CachedSource:
@@ -79,7 +79,7 @@ class ModelSemantics(_CachedSource):
         scale: tuple[int, int] | None = None,
     ) -> None:
         # Imported here: mapping precomputed semantics needs no torch.
-        from fewshot_seg.devices import select_device
+        from fewshot_seg.core.devices import select_device
         from fewshot_seg.model import load_model
 
         super().__init__(log.cameras, max_dt_ns)
@@ -102,7 +102,7 @@ class ModelSemantics(_CachedSource):
     def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         import torch
 
-        from fewshot_seg.data.images import read_rgb
+        from fewshot_seg.formats.images import read_rgb
 
         images = [read_rgb(self.streams[c].files[s]) for c, s in requests]
         out: list[np.ndarray | None] = [None] * len(images)

@@ -30,10 +30,10 @@ from typing import Any
 
 import torch
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import ontology_from_dict
 from fewshot_seg.model.segmenter import Segmenter, SegmenterConfig
 from fewshot_seg.model.weights import load_segmenter_state
-from fewshot_seg.ontology import ontology_from_dict
 
 _BLOCK_RULES = (
     ("ln1.", "norm1."),

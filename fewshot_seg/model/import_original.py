@@ -15,7 +15,7 @@ from typing import Any
 import torch
 import yaml
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.model.segmenter import IMAGENET_MEAN_STD, VIT_MEAN_STD, Segmenter, SegmenterConfig
 from fewshot_seg.model.weights import load_segmenter_state, unwrap_state_dict
 

@@ -24,8 +24,9 @@ from typing import Any
 import torch
 import yaml
 
-from fewshot_seg.atomic import atomic_path, atomic_write_text
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_path, atomic_write_text
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import Ontology, ontology_from_dict
 from fewshot_seg.model.import_mmseg import is_mmseg_state_dict, load_mmseg
 from fewshot_seg.model.import_original import load_original
 from fewshot_seg.model.segmenter import Segmenter, SegmenterConfig
@@ -35,7 +36,6 @@ from fewshot_seg.model.weights import (
     read_state_file,
     unwrap_state_dict,
 )
-from fewshot_seg.ontology import Ontology, ontology_from_dict
 
 FORMAT = "fewshot-seg-checkpoint/1"
 
@@ -98,7 +98,7 @@ def read_checkpoint_document(path: Path) -> dict[str, Any]:
             raise FewshotError(path, "corrupt checkpoint metadata") from None
     beside = path.with_suffix(".yaml")
     if beside.is_file():
-        from fewshot_seg.configs import read_yaml_mapping
+        from fewshot_seg.core.configs import read_yaml_mapping
 
         return read_yaml_mapping(beside)
     raise FewshotError(path, f"no model config: neither in its metadata nor in {beside.name}")

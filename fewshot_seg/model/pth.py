@@ -28,7 +28,7 @@ from typing import Any
 
 import torch
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 INERT_NAMESPACES = ("mmengine.", "mmseg.", "mmcv.", "mmdet.", "numpy.")
 """Modules whose pickled objects (training logs, numpy scalars) become placeholders."""

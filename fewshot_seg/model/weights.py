@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.model.pth import read_pth
 from fewshot_seg.model.segmenter import Segmenter
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.geometry import PoseTrack
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.geometry import PoseTrack
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ def read_source(source: str | os.PathLike[str], camera: str | None = None) -> Fr
 
 
 def _read_log(root: Path, camera: str | None) -> FrameSource:
-    from fewshot_seg.mapping.logs.folder import LogFolder
+    from fewshot_seg.formats.logs.folder import LogFolder
 
     log = LogFolder(root)
     cameras = list(log.cameras)

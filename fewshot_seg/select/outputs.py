@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.figures import SWATCH, class_swatches, legend_strip
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.select.frames import FrameSource
 from fewshot_seg.select.ranking import SelectConfig
 
@@ -98,9 +98,9 @@ def write_selection(
     config: SelectConfig,
     progress: Callable[[int, int], None] | None = None,
 ) -> None:
-    """Fill the (temporary) output folder ``root``; see :mod:`fewshot_seg.select.run`."""
-    from fewshot_seg.data.images import read_rgb, write_rgb
+    """Fill the (temporary) output folder ``root``; see :mod:`fewshot_seg.select.selection`."""
     from fewshot_seg.evaluate.predict import class_map
+    from fewshot_seg.formats.images import read_rgb, write_rgb
     from fewshot_seg.select import preannotate
 
     images_dir = root / "images"

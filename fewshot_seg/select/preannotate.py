@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from fewshot_seg.atomic import atomic_path, atomic_write_text
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.core.atomic import atomic_path, atomic_write_text
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 
 #: Label name of the polygons that mark unassigned holes; ``fewshot ingest`` reads it as 255.
 IGNORE_LABEL = "ignore"

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from fewshot_seg.configs import build_config, converter, read_yaml_mapping, resolve_config
+from fewshot_seg.core.configs import build_config, converter, read_yaml_mapping, resolve_config
 
 #: The signals in the order of the selection table's columns.
 SIGNALS = ("reverse", "intervention", "uncertainty", "entropy", "rarity", "novelty")

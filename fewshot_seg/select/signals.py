@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from fewshot_seg.mapping.geometry import PoseTrack
+from fewshot_seg.core.geometry import PoseTrack
 
 #: The grid (s) poses are resampled on before differencing: odometry at 100 Hz differenced
 #: sample to sample turns centimetre jitter into metres per second.

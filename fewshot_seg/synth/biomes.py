@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 
 #: ours10 class indices (configs/ontologies/ours10.yaml), used throughout the generator.
 GROUND, TRAIL, GRASS, DRY_VEG, LUSH_VEG, TRUNK, LOG, OBSTACLE, WATER, SKY = range(10)

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fewshot_seg.atomic import atomic_directory
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.synth.biomes import get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render
 from fewshot_seg.synth.noise import stream
@@ -129,8 +129,8 @@ def write_synth_dataset(
     Raises:
         FewshotError: unknown biome, non-positive count or size, ``out`` exists.
     """
-    from fewshot_seg.data.dataset import DatasetInfo, DatasetWriter
-    from fewshot_seg.data.images import write_rgb
+    from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
+    from fewshot_seg.formats.images import write_rgb
 
     preset = get_biome(biome)
     if images < 1:
@@ -182,7 +182,7 @@ def _world_seed(seed: int, index: int) -> int:
 def _remap(src: Path, dst: Path, workers: int) -> int:
     """ours10 dataset folder -> offroad6, by the project's remap (the same code as `fewshot
     remap ours10`)."""
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     return remap_dataset("ours10", src, dst, RemapOptions(workers=workers))
 

@@ -11,7 +11,7 @@ datasets were:
    (``camera_labels`` of log.yaml; ours10 for a synthetic log), as a dataset folder;
 2. :func:`fewshot_seg.labels.sparsify.sparsify_dataset` (``fewshot sparsify``; skipped with
    ``dense``, for a test set);
-3. :func:`fewshot_seg.data.remap.remap_dataset` by the ``camera_labels`` remap to the log's
+3. :func:`fewshot_seg.labels.remap.remap_dataset` by the ``camera_labels`` remap to the log's
    ontology (``fewshot remap``; ours10 -> offroad6), as ``fewshot synth dataset`` makes
    ``sparse6`` from ``dense``.
 
@@ -32,10 +32,10 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from fewshot_seg.atomic import atomic_directory, refuse_output_inside_inputs
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.logs.folder import CAMERA_LABELS_FOLDER
 from fewshot_seg.labels.sparsify import SparsifyOptions
-from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_FOLDER
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
         FewshotError: no such file, no ``stamp_ns`` column, a stamp that is not a
             non-negative integer, a stamp listed twice.
     """
-    from fewshot_seg.mapping.logs.folder import read_events
+    from fewshot_seg.formats.logs.folder import read_events
 
     path = Path(path)
     camera = None
@@ -125,19 +125,19 @@ def frames_to_dataset(
         FewshotError: not a log, an unknown camera, a frame without an image or a label,
             labels in another ontology without a remap, bad sparsify options, ``out`` exists.
     """
-    from fewshot_seg.data.dataset import (
+    from fewshot_seg.core.ontology import load_ontology
+    from fewshot_seg.formats.dataset import (
         SPLITS,
         DatasetInfo,
         DatasetWriter,
         check_label_fits_image,
         check_label_values,
     )
-    from fewshot_seg.data.images import image_size, read_label
-    from fewshot_seg.data.remap import RemapOptions, remap_dataset
+    from fewshot_seg.formats.images import image_size, read_label
+    from fewshot_seg.formats.logs.folder import CAMERA_LABELS_KEY, LogFolder
+    from fewshot_seg.formats.logs.point_labels import label_remap
+    from fewshot_seg.labels.remap import RemapOptions, remap_dataset
     from fewshot_seg.labels.sparsify import sparsify_dataset
-    from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_KEY, LogFolder
-    from fewshot_seg.mapping.logs.point_labels import label_remap
-    from fewshot_seg.ontology import load_ontology
 
     if split not in SPLITS:
         raise FewshotError("--split", f"must be one of train, val, test or empty, got {split!r}")
@@ -214,7 +214,7 @@ def frames_to_dataset(
 
 def _as_is(folder):
     """The spec of camera labels in the log's own ontology (no ``camera_labels`` entry)."""
-    from fewshot_seg.mapping.logs.point_labels import PointLabelSpec
+    from fewshot_seg.formats.logs.point_labels import PointLabelSpec
 
     return PointLabelSpec(folder.calibration.ontology)
 

@@ -29,8 +29,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from fewshot_seg.atomic import atomic_directory
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.atomic import atomic_directory
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.synth.biomes import OBSTACLE, WATER, get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render, stereo_points
 from fewshot_seg.synth.lidar import LidarModel, simulate_scan
@@ -108,7 +108,7 @@ CAMERA_LABELS = {"ontology": "ours10", "remap": "ours10"}
 
 def stamped_folders(options: LogOptions) -> tuple[str, ...]:
     """The per-frame folders a synthetic log holds (files named ``<stamp_ns><suffix>``)."""
-    from fewshot_seg.mapping.logs.folder import CAMERA_LABELS_FOLDER
+    from fewshot_seg.formats.logs.folder import CAMERA_LABELS_FOLDER
 
     base = (
         f"lidar/{LIDAR}",
@@ -249,7 +249,7 @@ def write_synth_log(
             )
             T_wc = T_wv @ T_vc
             view = render(scene.world, camera, T_wc, rng)
-            from fewshot_seg.data.images import write_label, write_rgb
+            from fewshot_seg.formats.images import write_label, write_rgb
 
             write_rgb(root / f"camera/{CAMERA}/{stamp}.png", view.rgb)
             write_label(root / f"gt/{CAMERA}/{stamp}.png", view.label)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.synth.biomes import DRY_VEG, LUSH_VEG, Biome
 from fewshot_seg.synth.world import Trail, World, generate_world
 

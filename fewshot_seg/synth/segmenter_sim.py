@@ -62,7 +62,7 @@ class SegmenterNoise:
 
 @lru_cache(maxsize=1)
 def _ours10_to_offroad6() -> np.ndarray:
-    from fewshot_seg.ontology import load_remap
+    from fewshot_seg.core.ontology import load_remap
 
     lut = load_remap("ours10").lut[:10]
     return lut.astype(np.uint8)

@@ -7,7 +7,7 @@ Segments driven one after the other and merged into one log folder (DESIGN secti
 2. ``popup`` in the seen biome again, another world (another reverse);
 3. ``drive`` in the novel biome (a biome the checkpoint never saw), or, without a novel
    biome, in the seen biome again (a survey of one biome: the label-efficiency experiment's
-   drive through a new biome, :mod:`fewshot_seg.evaluate.frame_selection`).
+   drive through a new biome, :mod:`fewshot_seg.workflows.frame_selection`).
 
 Each segment is written by :func:`fewshot_seg.synth.log.write_synth_log` into a scratch folder
 inside the output's temporary folder and its files are moved into place under new stamps: a
@@ -33,9 +33,9 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from fewshot_seg.atomic import atomic_directory
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.mapping.logs.folder import EVENTS_FOLDER, write_events
+from fewshot_seg.core.atomic import atomic_directory
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.logs.folder import EVENTS_FOLDER, write_events
 from fewshot_seg.synth.biomes import get_biome
 from fewshot_seg.synth.log import START_NS, LogOptions, stamped_folders, write_synth_log
 from fewshot_seg.synth.scenarios import make_scenario

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from fewshot_seg.data.dataset import check_label_fits_image, check_label_values
-from fewshot_seg.data.images import image_size, read_label
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import Ontology
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import Ontology
+from fewshot_seg.formats.dataset import check_label_fits_image, check_label_values
+from fewshot_seg.formats.images import image_size, read_label
 
 
 def label_statistics(

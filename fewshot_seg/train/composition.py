@@ -8,58 +8,15 @@ in-biome set is given, validation uses only its share (the paper selects by in-b
 
 from __future__ import annotations
 
-import io
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
-from fewshot_seg.data.dataset import Dataset, Sample, read_dataset
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import Ontology
-
-COMPOSITION_COLUMNS = ["role", "origin", "dataset", "id", "image", "label", "biome"]
-
-
-@dataclass(frozen=True)
-class Item:
-    """One training or validation sample of a composition."""
-
-    role: str  # train | val
-    origin: str  # out_of_biome | in_biome
-    dataset: str  # dataset folder
-    sample: Sample
-
-
-@dataclass
-class Composition:
-    """The samples a run trains and validates on, and their common ontology."""
-
-    ontology: Ontology
-    items: list[Item]
-
-    def of_role(self, role: str) -> list[Item]:
-        return [item for item in self.items if item.role == role]
-
-    def to_csv(self) -> str:
-        """``composition.csv``: one row per sample (role, origin, dataset, id, paths, biome)."""
-        rows = [
-            {
-                "role": it.role,
-                "origin": it.origin,
-                "dataset": it.dataset,
-                "id": it.sample.id,
-                "image": str(it.sample.image),
-                "label": str(it.sample.label),
-                "biome": it.sample.biome,
-            }
-            for it in self.items
-        ]
-        buffer = io.StringIO()
-        pd.DataFrame(rows, columns=COMPOSITION_COLUMNS).to_csv(buffer, index=False)
-        return buffer.getvalue()
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import Ontology
+from fewshot_seg.formats.composition import Composition, Item
+from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
 
 
 def _labelled(dataset: Dataset, split: str | None) -> list[Sample]:

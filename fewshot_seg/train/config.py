@@ -18,12 +18,12 @@ from typing import Any
 
 import yaml
 
-from fewshot_seg.configs import build_config as _build
-from fewshot_seg.configs import converter as _conv
-from fewshot_seg.configs import non_negative as _non_negative
-from fewshot_seg.configs import probability as _probability
-from fewshot_seg.configs import read_yaml_mapping, resolve_config
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.configs import build_config as _build
+from fewshot_seg.core.configs import converter as _conv
+from fewshot_seg.core.configs import non_negative as _non_negative
+from fewshot_seg.core.configs import probability as _probability
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.model.segmenter import SegmenterConfig
 
 

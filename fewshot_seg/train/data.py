@@ -21,10 +21,10 @@ import cv2
 import numpy as np
 import torch
 
-from fewshot_seg.data.dataset import check_label_fits_image, check_label_values
-from fewshot_seg.data.images import read_label, read_rgb
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import IGNORE_INDEX
+from fewshot_seg.formats.dataset import check_label_fits_image, check_label_values
+from fewshot_seg.formats.images import read_label, read_rgb
 from fewshot_seg.train.config import AugmentConfig
 
 

@@ -31,14 +31,15 @@ import torch
 import torch.distributed as dist
 import yaml
 
-from fewshot_seg.atomic import refuse_output_inside_inputs
-from fewshot_seg.devices import select_device
-from fewshot_seg.errors import FewshotError
-from fewshot_seg.evaluate.metric import ConfusionMatrix
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.devices import select_device
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, ontology_from_dict
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.model.io import read_checkpoint_document, save_checkpoint
 from fewshot_seg.model.segmenter import Segmenter
 from fewshot_seg.model.weights import load_pretrained_encoder
-from fewshot_seg.ontology import IGNORE_INDEX, Ontology, ontology_from_dict
 from fewshot_seg.train.class_weights import (
     class_weights_json,
     label_statistics,
@@ -55,7 +56,6 @@ from fewshot_seg.train.data import (
 )
 from fewshot_seg.train.loss import weighted_cross_entropy
 from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
-from fewshot_seg.train.run_folder import RunFolder
 from fewshot_seg.train.sampling import make_sampler
 
 ProgressCallback = Callable[[dict[str, Any]], None]
@@ -212,7 +212,7 @@ def _ontology_of_run(run: RunFolder) -> Ontology:
     if run.last.is_file():
         document = read_checkpoint_document(run.last)
         return ontology_from_dict(document["ontology"], run.last)
-    from fewshot_seg.data.dataset import read_dataset
+    from fewshot_seg.formats.dataset import read_dataset
 
     frame = pd.read_csv(run.composition, dtype=str, keep_default_na=False)
     if frame.empty or "dataset" not in frame.columns:
@@ -223,7 +223,7 @@ def _ontology_of_run(run: RunFolder) -> Ontology:
 def _check_scale(config: TrainConfig, images: list[Path]) -> str | None:
     """A warning when ``augment.scale`` shrinks the training images more than 4x (a tiny
     config on real images trains on thumbnails), from up to 16 image headers."""
-    from fewshot_seg.data.images import image_size
+    from fewshot_seg.formats.images import image_size
 
     if config.augment.scale is None or not images:
         return None
@@ -259,7 +259,7 @@ def train_run(
     """Train (or resume) a run into the folder ``out``.
 
     Args:
-        out: the run folder (see :mod:`fewshot_seg.train.run_folder`).
+        out: the run folder (see :mod:`fewshot_seg.formats.run_folder`).
         config, composition: what to train on. With ``resume`` and a run folder they come
             from the folder (and may be None); without a folder ``resume`` starts the run
             from them, so that a requeued job can always pass the same arguments.

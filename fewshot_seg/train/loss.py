@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from fewshot_seg.ontology import IGNORE_INDEX
+from fewshot_seg.core.ontology import IGNORE_INDEX
 
 
 def weighted_cross_entropy(

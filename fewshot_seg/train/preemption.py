@@ -58,7 +58,7 @@ class StopRequests:
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequests:
-        from fewshot_seg.parallel import ignored_on_purpose
+        from fewshot_seg.core.parallel import ignored_on_purpose
 
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
@@ -81,7 +81,7 @@ class StopRequests:
     def chain(self) -> None:
         """Run the handler that was installed before ours for the received signal (a
         scheduler's requeue logic); default and ignore dispositions are left alone."""
-        from fewshot_seg.parallel import is_command_stop_handler
+        from fewshot_seg.core.parallel import is_command_stop_handler
 
         if self.signum is None:
             return

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewshot_seg.data.images import read_label
-from fewshot_seg.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.images import read_label
 from fewshot_seg.train.config import SamplingConfig
 from fewshot_seg.train.data import EpochSampler
 

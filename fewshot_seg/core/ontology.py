@@ -1,0 +1,265 @@
+"""Ontologies (class lists) and remaps between them, read from YAML (DESIGN sections 2, 3).
+
+An :class:`Ontology` is an ordered list of class names with display colours and, for the
+raw ontologies of source datasets, the id each class has in that dataset's label files. A
+:class:`Remap` turns raw ids into target indices through a lookup table.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.errors import FewshotError
+
+IGNORE_INDEX = 255
+"""Label value for "unlabelled / ignore" in every label PNG of this project."""
+
+_UNKNOWN = -1  # lookup-table entry for a raw value that is in no row of the remap table
+
+
+def normalise_class_name(name: str) -> str:
+    """Lower-case, spaces and hyphens to underscores: "High Vegetation" -> "high_vegetation"."""
+    return "_".join(str(name).strip().lower().replace("-", " ").split())
+
+
+@dataclass(frozen=True)
+class Ontology:
+    """An ordered set of classes.
+
+    Attributes:
+        name: the ontology's name (``offroad6``, ``ours10``, ``yamaha``, ...).
+        classes: class names; the position is the class index used by models and metrics.
+        colors: (C, 3) uint8 RGB display colour per class.
+        ids: (C,) int64 raw value of each class in label files. For the project's own
+            ontologies this is ``arange(C)``; for source datasets their raw id / palette index.
+        path: the YAML file it was read from, for error messages.
+        ignore_index: the label value meaning "unlabelled" (255 for the project's own
+            ontologies; None for raw source ontologies, where every value is a class).
+    """
+
+    name: str
+    classes: tuple[str, ...]
+    colors: np.ndarray
+    ids: np.ndarray
+    path: str = ""
+    description: str = ""
+    ignore_index: int | None = None
+
+    def __len__(self) -> int:
+        return len(self.classes)
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.classes)
+
+    def index(self, name: str) -> int:
+        """Class index of ``name`` (normalised as in :func:`normalise_class_name`)."""
+        key = normalise_class_name(name)
+        try:
+            return self.classes.index(key)
+        except ValueError:
+            raise FewshotError(
+                self.path or self.name,
+                f"no class {name!r} in ontology {self.name} (classes: {', '.join(self.classes)})",
+            ) from None
+
+    def palette(self) -> np.ndarray:
+        """(256, 3) uint8 colour per label value; unknown values and 255 are black."""
+        lut = np.zeros((256, 3), dtype=np.uint8)
+        lut[self.ids[self.ids < 256]] = self.colors[self.ids < 256]
+        return lut
+
+    def colorize(self, label: np.ndarray) -> np.ndarray:
+        """RGB picture of a label map.
+
+        Args:
+            label: (H, W) uint8 class indices (255 = unlabelled).
+
+        Returns:
+            (H, W, 3) uint8 RGB; unlabelled pixels are black.
+        """
+        return self.palette()[label]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The YAML-ready form, as written into checkpoints and dataset folders."""
+        return {
+            "name": self.name,
+            **({"ignore_index": self.ignore_index} if self.ignore_index is not None else {}),
+            "classes": [
+                {"id": int(i), "name": n, "color": [int(v) for v in c]}
+                for i, n, c in zip(self.ids, self.classes, self.colors, strict=True)
+            ],
+        }
+
+
+def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Ontology:
+    """Build an :class:`Ontology` from its YAML mapping (see ``configs/ontologies/``)."""
+    where = str(path) or "ontology"
+    raw = data.get("classes")
+    if not isinstance(raw, list) or not raw:
+        raise FewshotError(where, "an ontology needs a non-empty 'classes' list")
+    names, colors, ids = [], [], []
+    for position, entry in enumerate(raw):
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise FewshotError(where, f"class entry {position} needs a 'name'")
+        name = normalise_class_name(entry["name"])
+        color = entry.get("color", [0, 0, 0])
+        if (
+            not isinstance(color, list | tuple)
+            or len(color) != 3
+            or not all(isinstance(v, int) and 0 <= v <= 255 for v in color)
+        ):
+            raise FewshotError(where, f"class {name}: color must be three integers 0..255")
+        raw_id = entry.get("id", position)
+        if not isinstance(raw_id, int) or raw_id < 0 or raw_id == IGNORE_INDEX:
+            raise FewshotError(where, f"class {name}: id must be an integer >= 0 and not 255")
+        names.append(name)
+        colors.append(color)
+        ids.append(raw_id)
+    for what, values in (("name", names), ("id", ids)):
+        duplicated = sorted({str(v) for v in values if values.count(v) > 1})
+        if duplicated:
+            raise FewshotError(where, f"duplicate class {what}s: {', '.join(duplicated)}")
+    return Ontology(
+        name=str(data.get("name") or Path(where).stem),
+        classes=tuple(names),
+        colors=np.asarray(colors, dtype=np.uint8),
+        ids=np.asarray(ids, dtype=np.int64),
+        path=str(path),
+        description=str(data.get("description", "")),
+        ignore_index=_ignore_index(data.get("ignore_index"), where),
+    )
+
+
+def _ignore_index(value: Any, where: str) -> int | None:
+    if value is None:
+        return None
+    if value != IGNORE_INDEX:
+        raise FewshotError(where, f"ignore_index must be {IGNORE_INDEX} (or absent)")
+    return IGNORE_INDEX
+
+
+def load_ontology(name_or_path: str | os.PathLike[str]) -> Ontology:
+    """Read an ontology by name (``configs/ontologies/<name>.yaml``) or YAML path."""
+    path = resolve_config("ontologies", name_or_path)
+    return ontology_from_dict(read_yaml_mapping(path), path)
+
+
+@dataclass(frozen=True)
+class Remap:
+    """A remap table from a source ontology to a target ontology.
+
+    Attributes:
+        name: the remap's name (``yamaha``, ``rellis``, ``ours10``).
+        source, target: the two ontologies.
+        lut: int16 lookup table indexed by raw value: target index, 255 for ignore, -1 for a
+            value in no row of the table (an error when it occurs).
+        config: the whole YAML mapping (layout, protocols, licence, ... for source readers).
+    """
+
+    name: str
+    source: Ontology
+    target: Ontology
+    lut: np.ndarray
+    path: str = ""
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def apply(self, raw: np.ndarray, where: str | os.PathLike[str] = "") -> np.ndarray:
+        """Remap raw label values to target indices.
+
+        Args:
+            raw: (H, W) uint8 or uint16 raw ids.
+            where: the file the values came from, named in the error.
+
+        Returns:
+            (H, W) uint8 target indices, 255 where the table says ignore.
+
+        Raises:
+            FewshotError: a value is in no row of the table (the error lists the values).
+        """
+        if raw.dtype == np.uint8 and raw.ndim == 2:
+            # cv2.LUT is a table lookup an order of magnitude faster than numpy fancy
+            # indexing; a second table marks the values that are in some row.
+            import cv2
+
+            values_lut, known_lut, bound = self._uint8_tables()
+            mapped = cv2.LUT(raw, values_lut)
+            # Known ids 0..bound-1 (YCOR's palette): a max is cheaper than a second lookup.
+            if bound and int(raw.max()) < bound:
+                return mapped
+            if not bound and cv2.countNonZero(cv2.LUT(raw, known_lut)) == raw.size:
+                return mapped
+            unknown = self.lut[raw] < 0
+        else:
+            values = np.asarray(raw, dtype=np.int64)
+            in_range = (values >= 0) & (values < self.lut.shape[0])
+            mapped = np.where(in_range, self.lut[np.clip(values, 0, self.lut.shape[0] - 1)], -1)
+            unknown = mapped < 0
+            if not unknown.any():
+                return mapped.astype(np.uint8)
+        found = ", ".join(str(v) for v in np.unique(np.asarray(raw)[unknown])[:20])
+        raise FewshotError(
+            where or self.path, f"raw label values in no row of remap {self.name}: {found}"
+        )
+
+    def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value, and
+        K when exactly the raw values 0..K-1 are in a row (else 0)."""
+        head = self.lut[:256]
+        known = head >= 0
+        count = int(known.sum())
+        bound = count if known[:count].all() and count < 256 else 0
+        return np.where(known, head, 0).astype(np.uint8), known.astype(np.uint8), bound
+
+
+def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Remap:
+    """Build a :class:`Remap` from its YAML mapping (see ``configs/remaps/``)."""
+    where = str(path) or "remap"
+    for key in ("source", "target", "mapping"):
+        if key not in data:
+            raise FewshotError(where, f"a remap needs '{key}'")
+    source = load_ontology(data["source"])
+    target = load_ontology(data["target"])
+    mapping = data["mapping"]
+    if not isinstance(mapping, dict):
+        raise FewshotError(where, "'mapping' must map target classes to lists of source classes")
+    size = max(256, int(source.ids.max()) + 1)
+    lut = np.full(size, _UNKNOWN, dtype=np.int16)
+    if source.ignore_index is not None:
+        lut[source.ignore_index] = IGNORE_INDEX  # unlabelled stays unlabelled
+    seen: dict[str, str] = {}
+    for target_name, source_names in mapping.items():
+        if normalise_class_name(target_name) == "ignore":
+            value = IGNORE_INDEX
+        else:
+            value = target.index(target_name)
+        if not isinstance(source_names, list):
+            raise FewshotError(where, f"mapping for {target_name}: expected a list of classes")
+        for source_name in source_names:
+            key = normalise_class_name(source_name)
+            if key in seen:
+                raise FewshotError(
+                    where, f"source class {key} is in two rows ({seen[key]}, {target_name})"
+                )
+            seen[key] = str(target_name)
+            lut[source.ids[source.index(key)]] = value
+    return Remap(
+        name=str(data.get("name") or Path(where).stem),
+        source=source,
+        target=target,
+        lut=lut,
+        path=str(path),
+        config=data,
+    )
+
+
+def load_remap(name_or_path: str | os.PathLike[str]) -> Remap:
+    """Read a remap table by name (``configs/remaps/<name>.yaml``) or YAML path."""
+    path = resolve_config("remaps", name_or_path)
+    return remap_from_dict(read_yaml_mapping(path), path)

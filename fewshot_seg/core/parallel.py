@@ -1,0 +1,208 @@
+"""Process pools for per-file work (decode, transform, encode), and how they stop, in one place.
+
+Forking a parent that has already started torch's thread pools can deadlock the child, so a
+pool made after torch is imported uses the ``spawn`` start method; otherwise ``fork``, which
+starts workers without re-importing anything.
+
+Stopping: a command stopped by SIGINT, SIGTERM or SIGHUP (:func:`install_stop_handlers`, done
+by the CLI) first kills its pool workers, so that none keeps writing into a temporary folder
+that is being removed, then unwinds (the atomic writers remove their temporaries) and exits
+128 + the signal. Workers ignore SIGINT and die on SIGTERM / SIGHUP (the parent alone
+decides), and on Linux they are killed when their parent dies, even by SIGKILL: no orphan
+keeps running.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import sys
+import weakref
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, TypeVar
+
+from fewshot_seg.core.errors import Terminated
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: The signals a command stops on: Ctrl-C, `kill` / `docker stop` / a scheduler, a dropped
+#: terminal or SSH session.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+_live_pools: weakref.WeakSet[ProcessPoolExecutor] = weakref.WeakSet()
+_main_pid = os.getpid()
+_stopping = False
+_held: list[int] = []  # stop signals that arrived inside stop_signals_held()
+_hold_depth = 0
+
+
+def default_workers() -> int:
+    """Processes to use: the cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGKILL to this worker when its parent dies."""
+    if sys.platform != "linux":
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def _worker_start(initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> None:
+    # A forked worker inherits the parent's Python handlers: a worker raising on SIGTERM
+    # would report it as a task's error. The parent stops the workers itself.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    _die_with_parent()
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def process_pool(
+    workers: int,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+) -> ProcessPoolExecutor:
+    """A ProcessPoolExecutor with a start method that is safe for this parent process, whose
+    workers :func:`stop_workers` (and a stop signal) kill."""
+    method = "spawn" if "torch" in sys.modules or sys.platform != "linux" else "fork"
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context(method),
+        initializer=_worker_start,
+        initargs=(initializer, initargs),
+    )
+    _live_pools.add(pool)
+    return pool
+
+
+def stop_workers(pool: ProcessPoolExecutor | None = None) -> None:
+    """Kill the worker processes of ``pool`` (default: of every live pool) and wait for them.
+
+    ProcessPoolExecutor has no public way to stop a running task before Python 3.14
+    (``terminate_workers``): its processes are terminated directly.
+    """
+    pools = [pool] if pool is not None else list(_live_pools)
+    for each in pools:
+        processes = list((getattr(each, "_processes", None) or {}).values())
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.terminate()
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.join(timeout=10)
+        each.shutdown(wait=False, cancel_futures=True)
+        _live_pools.discard(each)
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    global _stopping
+    if os.getpid() != _main_pid:  # a forked child not yet in _worker_start
+        os._exit(128 + signum)
+    if _stopping:  # a second signal must not interrupt the clean-up of the first
+        return
+    if _hold_depth:
+        _held.append(signum)
+        return
+    _stopping = True
+    stop_workers()
+    raise Terminated(signum)
+
+
+def ignored_on_purpose(signum: int) -> bool:
+    """A command started with SIGHUP ignored (``nohup``) keeps ignoring it: handlers that
+    come and go (this module's, training's pre-emption) must skip it."""
+    return signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN
+
+
+def is_command_stop_handler(handler: object) -> bool:
+    """Whether ``handler`` is the one :func:`stop_on_signals` installs: code that installs
+    its own handlers for a while (training's pre-emption) and chains to the previous one
+    must not chain to this, which would turn a clean stop into :class:`Terminated`."""
+    return handler is _on_stop_signal
+
+
+@contextlib.contextmanager
+def stop_signals_held() -> Iterator[None]:
+    """Hold a stop signal back until the block is done (a few renames that must not be
+    parted), then act on it. A signal mask would not do: another thread may take it."""
+    global _hold_depth
+    _hold_depth += 1
+    try:
+        yield
+    finally:
+        _hold_depth -= 1
+        if not _hold_depth and _held:
+            signum = _held[0]
+            _held.clear()
+            _on_stop_signal(signum, None)
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While inside, SIGINT, SIGTERM and SIGHUP raise :class:`~fewshot_seg.core.errors.Terminated`
+    in the main thread after killing the pool workers (see the module docstring); the
+    previous handlers are restored on the way out."""
+    global _main_pid, _stopping
+    _main_pid, _stopping = os.getpid(), False
+    _held.clear()
+    previous = {}
+    for signum in STOP_SIGNALS:
+        if ignored_on_purpose(signum):
+            continue
+        with contextlib.suppress(ValueError):  # not the main thread: handlers stay as they are
+            previous[signum] = signal.signal(signum, _on_stop_signal)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def parallel_map(
+    function: Callable[[T], R],
+    items: Iterable[T],
+    workers: int = 0,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple[Any, ...] = (),
+) -> Iterator[R]:
+    """``map(function, items)`` over a process pool, results in input order.
+
+    With one worker (or one item) it runs in this process, which keeps tests and debugging
+    simple. ``function`` and ``items`` must be picklable. When the consumer stops early or
+    an item raises, pending work is cancelled and the running items are waited for (so no
+    worker writes into an output being removed); on a stop signal the workers are killed.
+    """
+    items = list(items)
+    workers = workers or default_workers()
+    if workers <= 1 or len(items) <= 1:
+        if initializer is not None:
+            initializer(*initargs)
+        yield from map(function, items)
+        return
+    chunk = max(1, min(16, len(items) // (workers * 8)))
+    pool = process_pool(workers, initializer, initargs)
+    finished = False  # all results consumed
+    try:
+        yield from pool.map(function, items, chunksize=chunk)
+        finished = True
+    finally:
+        if _stopping:
+            stop_workers(pool)
+        else:
+            # Python 3.11 reports cancelled futures of a pool whose workers were killed as a
+            # thread's traceback (fixed in 3.12): an error only cancels and waits.
+            pool.shutdown(wait=True, cancel_futures=not finished)
+            _live_pools.discard(pool)

@@ -1,0 +1,2 @@
+"""On-disk contracts, each reader beside its writer: dataset folder, label images, log folder,
+map folder, run folder (docs/formats.md). Depends on :mod:`fewshot_seg.core` only."""

@@ -1,0 +1,273 @@
+"""SemanticKITTI-style sequence folder -> log folder (`fewshot convert-log kitti SEQ DST`).
+
+Reads a sequence in the layout of KITTI odometry / SemanticKITTI (``sequences/<nn>/``):
+
+- ``velodyne/<frame>.bin``: scans, float32 x, y, z, intensity in the LiDAR frame;
+- ``labels/<frame>.label`` (optional): uint32 per point, low 16 bits the class id;
+- ``image_2/<frame>.png``: the left colour camera (another folder with ``camera.folder``);
+- ``times.txt``: one time (s from the sequence start) per frame;
+- ``poses.txt``: one 3x4 row-major [R|t] per frame, the pose of camera 0 in the frame of
+  camera 0 at the first scan;
+- ``calib.txt``: ``P0:`` .. ``P3:`` (3x4 projection matrices of the rectified cameras) and
+  ``Tr:`` (3x4, LiDAR -> camera 0).
+
+As the SemanticKITTI tools do, the LiDAR's pose is ``Tr^-1 · pose · Tr`` (the world is the
+LiDAR frame of the first scan), and the vehicle frame is the LiDAR's. ``P_i = K [I | K^-1 p]``
+is camera i's projection of camera-0 coordinates, so its pose in camera 0 is a pure
+translation ``-K^-1 p`` and ``T_vehicle_camera = Tr^-1 · T_cam0_cam_i``. What the format does
+not state comes from a small YAML (``--config``, see ``configs/mapping/kitti.yaml``): the
+camera's distortion (0 for KITTI's rectified images), the map's ontology and the ontology and
+remap of the label ids.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from fewshot_seg.core.atomic import refuse_output_inside_inputs
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_transform
+from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter, read_scan
+from fewshot_seg.formats.logs.point_labels import (
+    PointLabelSpec,
+    check_label_file,
+    label_remap,
+    parse_label_spec,
+    read_point_labels,
+)
+
+_FRAME = re.compile(r"^\d+$")
+
+
+def _load_numbers(path: Path, ndmin: int, expected: str) -> np.ndarray:
+    """``np.loadtxt`` of a text file of numbers; failures name the file and ``expected``."""
+    try:
+        return np.loadtxt(path, dtype=np.float64, ndmin=ndmin)
+    except FileNotFoundError:
+        raise FewshotError(path, f"no such file ({expected})") from None
+    except ValueError as exc:
+        raise FewshotError(path, f"expected {expected}: {exc}") from None
+
+
+def read_kitti_poses(path: Path) -> np.ndarray:
+    """``poses.txt`` -> (N, 4, 4) float64, one per line.
+
+    Raises:
+        FewshotError: no such file, not 12 numbers a line, a non-rigid pose.
+    """
+    rows = _load_numbers(path, 2, "KITTI poses, 12 numbers a line")
+    if rows.shape[1] != 12:
+        raise FewshotError(path, f"expected 12 numbers a line, got {rows.shape[1]}")
+    out = np.tile(np.eye(4), (len(rows), 1, 1))
+    out[:, :3, :] = rows.reshape(-1, 3, 4)
+    for i, T in enumerate(out):
+        check_rigid(T, path, f"pose on line {i + 1}")
+    return out
+
+
+def read_kitti_calib(path: Path) -> dict[str, np.ndarray]:
+    """``calib.txt`` -> key (``P0``, ``Tr``, ...) -> (3, 4) float64 matrix.
+
+    Raises:
+        FewshotError: no such file, a line that is not ``KEY: 12 numbers``.
+    """
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FewshotError(path, "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FewshotError(path, f"cannot read: {exc}") from None
+    out: dict[str, np.ndarray] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        key, sep, values = line.partition(":")
+        try:
+            matrix = np.array(values.split(), dtype=np.float64)
+        except ValueError:
+            matrix = np.zeros(0)
+        if not sep or matrix.shape != (12,) or not np.isfinite(matrix).all():
+            raise FewshotError(path, f"line {number}: expected 'KEY: 12 numbers' (a 3x4 matrix)")
+        out[key.strip()] = matrix.reshape(3, 4)
+    return out
+
+
+def lidar_poses(poses: np.ndarray, calib: dict[str, np.ndarray], where: Path) -> np.ndarray:
+    """Camera-0 poses of ``poses.txt`` -> LiDAR poses (N, 4, 4), ``Tr^-1 · pose · Tr``.
+
+    Without a ``Tr`` entry the poses are taken as the LiDAR's already.
+    """
+    if "Tr" not in calib:
+        return poses
+    Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), where, "Tr")
+    return np.linalg.inv(Tr) @ poses @ Tr
+
+
+def camera_from_projection(
+    P: np.ndarray, Tr: np.ndarray, where: Path, key: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(K (3, 3), T_lidar_camera (4, 4)) of a rectified camera from its ``P`` and ``Tr``.
+
+    Raises:
+        FewshotError: ``P``'s left 3x3 block is not an intrinsic matrix.
+    """
+    K = P[:, :3]
+    if not (np.allclose(K[1, 0], 0) and np.allclose(K[2], [0, 0, 1]) and min(K[0, 0], K[1, 1]) > 0):
+        raise FewshotError(where, f"{key}: the left 3x3 block is not [[fx,s,cx],[0,fy,cy],[0,0,1]]")
+    T_cam_cam0 = np.eye(4)
+    T_cam_cam0[:3, 3] = np.linalg.solve(K, P[:, 3])
+    T_cam0_lidar = check_rigid(np.vstack([Tr, [0, 0, 0, 1]]), where, "Tr")
+    return K, np.linalg.inv(T_cam0_lidar) @ np.linalg.inv(T_cam_cam0)
+
+
+def _frames(folder: Path, suffix: str) -> dict[int, Path]:
+    if not folder.is_dir():
+        return {}
+    return {
+        int(p.stem): p
+        for p in folder.iterdir()
+        if p.suffix.lower() == suffix and _FRAME.match(p.stem)
+    }
+
+
+def copy_point_labels(
+    log: LogWriter,
+    lidar: str,
+    labels: dict[int, Path],
+    scans: dict[int, Path],
+    stamp_of,
+    remap,
+) -> int:
+    """Copy checked ``.label`` files into ``lidar_labels/<lidar>/``; returns how many.
+
+    Each must have a scan of its frame, one label per point of it, and only ids in a row
+    of ``remap`` (the file is named otherwise).
+    """
+    for frame, path in sorted(labels.items()):
+        if frame not in scans:
+            raise FewshotError(path, f"no scan of frame {frame} for these labels")
+        check_label_file(path, scans[frame])
+        remap.apply(read_point_labels(path), path)
+        log.write_point_labels(lidar, stamp_of(frame), path.read_bytes())
+    return len(labels)
+
+
+def _read_times(path: Path, count: int) -> np.ndarray:
+    times = _load_numbers(path, 1, "one time (s) a line")
+    if times.ndim != 1 or len(times) < count or not np.isfinite(times).all():
+        raise FewshotError(path, f"{times.size} times, but the sequence has {count} frames")
+    if (np.diff(times) <= 0).any():
+        raise FewshotError(path, "times do not strictly increase")
+    return times
+
+
+def open_sequence(
+    seq: str | os.PathLike[str], dst: str | os.PathLike[str], config: str | os.PathLike[str]
+) -> tuple[Path, Path, dict]:
+    """Check a release sequence folder and read its converter config (a name in
+    ``configs/mapping/`` or a path), refusing a ``dst`` over either of them.
+
+    Returns:
+        (the sequence folder, the config's path, the config as a mapping).
+
+    Raises:
+        FewshotError: no such folder or config; ``dst`` is, holds or lies inside an input.
+    """
+    seq = Path(seq)
+    if not seq.is_dir():
+        raise FewshotError(seq, "no such sequence folder")
+    cfg_path = resolve_config("mapping", config)
+    refuse_output_inside_inputs(dst, [seq, cfg_path])
+    return seq, cfg_path, read_yaml_mapping(cfg_path)
+
+
+def convert_kitti(
+    seq: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    config: str | os.PathLike[str] = "kitti",
+    overwrite: bool = False,
+) -> int:
+    """Convert a SemanticKITTI-style sequence folder into a log folder; returns the scans.
+
+    Args:
+        seq: the sequence folder (``velodyne/``, ``poses.txt``, ``calib.txt``, ...).
+        dst: the log folder to write.
+        config: the YAML of what the format does not state (name or path).
+        overwrite: replace an existing ``dst``.
+
+    Raises:
+        FewshotError: a missing folder or file, bad calibration, malformed poses or times,
+            labels that do not match their scans or whose ontology is not named.
+    """
+    from fewshot_seg.core.ontology import load_ontology
+    from fewshot_seg.formats.images import image_size
+
+    seq, cfg_path, cfg = open_sequence(seq, dst, config)
+    cam_cfg = cfg.get("camera") or {}
+    if not isinstance(cam_cfg, dict):
+        raise FewshotError(cfg_path, "'camera' must be a mapping")
+    folder = str(cam_cfg.get("folder", "image_2"))
+    key = str(cam_cfg.get("projection", f"P{folder[-1]}" if folder[-1:].isdigit() else "P2"))
+    scans_dir, labels_dir, images_dir = seq / "velodyne", seq / "labels", seq / folder
+    scans = _frames(scans_dir, ".bin")
+    if not scans:
+        raise FewshotError(scans_dir, "no scans (<frame>.bin)")
+    images = {**_frames(images_dir, ".png"), **_frames(images_dir, ".jpg")}
+    labels = _frames(labels_dir, ".label")
+    spec: PointLabelSpec | None = parse_label_spec(cfg.get("lidar_labels"), cfg_path)
+    ontology = load_ontology(str(cfg.get("ontology", "offroad6")))
+    if labels and spec is None:
+        raise FewshotError(
+            cfg_path, f"{labels_dir} has labels, but no 'lidar_labels: {{ontology: ...}}' names "
+            "the ontology of their ids",
+        )  # fmt: skip
+    remap = label_remap(spec, ontology, cfg_path) if labels and spec else None
+    calib = read_kitti_calib(seq / "calib.txt")
+    for needed in ("Tr", key):
+        if needed not in calib:
+            raise FewshotError(seq / "calib.txt", f"no '{needed}:' line")
+    frames = sorted(scans)
+    poses = lidar_poses(read_kitti_poses(seq / "poses.txt"), calib, seq / "calib.txt")
+    if frames[-1] >= len(poses):
+        raise FewshotError(
+            seq / "poses.txt", f"{len(poses)} poses, but there is a scan numbered {frames[-1]}"
+        )
+    times = _read_times(seq / "times.txt", max(frames[-1], max(images, default=0)) + 1)
+    t0 = int(cfg.get("start_ns", 0))
+    stamps = t0 + np.round(times * 1e9).astype(np.int64)
+    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], seq / "calib.txt", key)
+    camera_name, lidar_name = str(cam_cfg.get("name", folder)), str(cfg.get("lidar", "velodyne"))
+    stated = (cam_cfg.get("width"), cam_cfg.get("height"))
+    if not images:
+        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
+    width, height = image_size(images[min(images)])
+    if stated != (None, None) and stated != (width, height):
+        raise FewshotError(
+            cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
+            f"{width}x{height}",
+        )  # fmt: skip
+    dist = np.asarray(cam_cfg.get("dist", [0.0] * 5), dtype=np.float64)
+    camera = CameraModel(camera_name, width, height, K, dist, T_lidar_camera)
+    with LogWriter(dst, overwrite=overwrite) as log:
+        log.calibration = LogCalibration(
+            ontology.name,
+            {camera_name: camera},
+            {lidar_name: np.eye(4)},
+            spec if labels else None,
+        )
+        for frame in frames:
+            log.write_scan(lidar_name, int(stamps[frame]), read_scan(scans[frame]))
+            T = poses[frame]
+            log.add_pose(int(stamps[frame]), T[:3, 3], quaternion_from_transform(T))
+        for frame, path in sorted(images.items()):
+            log.write_image_bytes(
+                camera_name, int(stamps[frame]), path.read_bytes(), path.suffix.lower()
+            )
+        if remap is not None:
+            copy_point_labels(log, lidar_name, labels, scans, lambda f: int(stamps[f]), remap)
+    return len(frames)

@@ -1,0 +1,360 @@
+"""Writing the semantic voxel map folder (DESIGN section 9).
+
+``voxels.parquet`` (ix, iy, iz int32; x, y, z float32 voxel centres; hits uint32; range
+float32, NaN without semantics; class int16, -1 without semantics; conf_<class> float32),
+``map.ply`` (binary little-endian voxel centres coloured by class, with a ``class``
+property; CloudCompare and Open3D read it) and ``bev.png`` (top view by class with metric
+axes, a scale bar, the vehicle track and a legend).
+Every file is written through a temporary sibling and renamed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from fewshot_seg.core.atomic import atomic_path, atomic_write_bytes
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import Ontology
+
+UNSEEN_COLOR = np.array([128, 128, 128], dtype=np.uint8)  # voxels without semantics
+
+
+def voxel_table(
+    index: np.ndarray,
+    hits: np.ndarray,
+    rng: np.ndarray,
+    cls: np.ndarray,
+    probs: np.ndarray,
+    voxel_size: float,
+    ontology: Ontology,
+) -> pa.Table:
+    """The ``voxels.parquet`` table.
+
+    Args:
+        index: (V, 3) int voxel indices (ix, iy, iz).
+        hits: (V,) uint32; rng: (V,) float32 (NaN without semantics); cls: (V,) int16 (-1
+            without semantics); probs: (V, C) float32 confidences (NaN without semantics).
+        voxel_size: voxel edge (m).
+        ontology: names the ``conf_<class>`` columns.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    centres = ((index + 0.5) * voxel_size).astype(np.float32)
+    columns: dict[str, np.ndarray] = {
+        "ix": index[:, 0].astype(np.int32),
+        "iy": index[:, 1].astype(np.int32),
+        "iz": index[:, 2].astype(np.int32),
+        "x": centres[:, 0],
+        "y": centres[:, 1],
+        "z": centres[:, 2],
+        "hits": np.asarray(hits, dtype=np.uint32),
+        "range": np.asarray(rng, dtype=np.float32),
+        "class": np.asarray(cls, dtype=np.int16),
+    }
+    for c, name in enumerate(ontology.classes):
+        columns[f"conf_{name}"] = np.ascontiguousarray(probs[:, c], dtype=np.float32)
+    return pa.table(columns)
+
+
+def write_parquet(table: pa.Table, path: str | os.PathLike[str]) -> None:
+    """Write a Parquet file atomically (zstd)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="zstd")
+
+
+def class_colors(cls: np.ndarray, ontology: Ontology) -> np.ndarray:
+    """(V, 3) uint8 display colour per voxel class; grey for -1 (no semantics)."""
+    lut = np.vstack([ontology.colors, UNSEEN_COLOR[None]])
+    return lut[np.where(cls >= 0, cls, len(ontology.colors))]
+
+
+# One vertex of map.ply: the voxel centre, its class colour and its class index.
+_PLY_VERTEX = np.dtype(
+    [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("red", "u1"),
+        ("green", "u1"),
+        ("blue", "u1"),
+        ("class", "<i2"),
+    ]
+)
+
+
+def write_ply(
+    path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
+) -> None:
+    """Binary little-endian PLY of voxel centres: x y z float, red green blue uchar, class
+    short (-1 = no semantics)."""
+    centres = np.asarray(centres, dtype=np.float32)
+    colors = class_colors(cls, ontology)
+    vertex = np.empty(len(centres), dtype=_PLY_VERTEX)
+    vertex["x"], vertex["y"], vertex["z"] = centres.T
+    vertex["red"], vertex["green"], vertex["blue"] = colors.T
+    vertex["class"] = cls
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment fewshot-seg semantic voxel map, ontology {ontology.name}, "
+        f"classes {' '.join(ontology.classes)}\n"
+        f"element vertex {len(vertex)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        "property short class\nend_header\n"
+    )
+    atomic_write_bytes(path, header.encode("ascii") + vertex.tobytes())
+
+
+def read_ply_vertices(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read back a PLY written by :func:`write_ply` (structured array of vertices)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    return np.frombuffer(data[end:], dtype=_PLY_VERTEX)
+
+
+@dataclass(frozen=True)
+class BevGrid:
+    """Where the top view's pixels lie in the world.
+
+    Attributes:
+        origin: (2,) int voxel index (ix, iy) of the bottom-left pixel.
+        step: voxels per pixel (a large map is downsampled).
+        width, height: pixels.
+        voxel_size: metres per voxel.
+    """
+
+    origin: np.ndarray
+    step: int
+    width: int
+    height: int
+    voxel_size: float
+
+    @property
+    def metres_per_pixel(self) -> float:
+        return self.voxel_size * self.step
+
+    def to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """(N, 2) float (column, row) pixel centres of (N, 2) world x, y (m); y up."""
+        cells = np.asarray(xy, np.float64) / self.metres_per_pixel - self.origin / self.step
+        return np.stack([cells[:, 0], self.height - cells[:, 1]], axis=1)
+
+
+def bev_grid(index: np.ndarray, voxel_size: float, max_pixels: int = 2048) -> BevGrid:
+    """The pixel grid of the top view of voxels ``index`` ((V, 3) int, V > 0)."""
+    low, high = index[:, :2].min(0), index[:, :2].max(0)
+    step = max(1, int(np.ceil((high - low + 1).max() / max_pixels)))
+    width, height = ((high - low) // step + 1).tolist()
+    return BevGrid(low.astype(np.int64), step, int(width), int(height), float(voxel_size))
+
+
+def bev_image(
+    index: np.ndarray,
+    cls: np.ndarray,
+    ontology: Ontology,
+    max_pixels: int = 2048,
+    voxel_size: float = 1.0,
+) -> np.ndarray:
+    """Top view by class: per (ix, iy) column the class of its highest semantic voxel.
+
+    Args:
+        index: (V, 3) int voxel indices; cls: (V,) int16 classes (-1 = none).
+        max_pixels: the longer side is downsampled to at most this many pixels.
+        voxel_size: metres per voxel (only for the grid, see :func:`bev_grid`).
+
+    Returns:
+        (H, W, 3) uint8 RGB, x to the right and y up (north up); columns with geometry but no
+        semantics are grey, empty columns white.
+    """
+    index = np.asarray(index, dtype=np.int64)
+    if len(index) == 0:
+        return np.full((64, 64, 3), 255, dtype=np.uint8)
+    grid = bev_grid(index, voxel_size, max_pixels)
+    cell = (index[:, :2] - grid.origin) // grid.step
+    # Draw low voxels first so the highest of each column is the one left (semantic voxels
+    # after geometry-only ones at the same height).
+    order = np.lexsort((cls >= 0, index[:, 2]))
+    image = np.full((grid.height, grid.width, 3), 255, dtype=np.uint8)
+    colors = class_colors(cls, ontology)
+    image[grid.height - 1 - cell[order, 1], cell[order, 0]] = colors[order]
+    return image
+
+
+def nice_length(metres: float) -> float:
+    """The largest 1, 2 or 5 x 10^k not above ``metres`` (> 0): a scale bar or tick step."""
+    power = 10.0 ** np.floor(np.log10(metres))
+    return float(max(m * power for m in (1.0, 2.0, 5.0) if m * power <= metres * (1 + 1e-9)))
+
+
+TRACK_COLOR = (0, 0, 0)  # the vehicle track on bev.png
+_MARGIN_LEFT, _MARGIN_BOTTOM, _LEGEND_WIDTH, _ROW_HEIGHT = 56, 56, 150, 18
+
+
+def write_bev(
+    path: str | os.PathLike[str],
+    index: np.ndarray,
+    cls: np.ndarray,
+    ontology: Ontology,
+    voxel_size: float = 1.0,
+    track: np.ndarray | None = None,
+) -> None:
+    """``bev.png``: the top view with metric axes (x right, y up, metres), a scale bar, the
+    vehicle track (a black line from a hollow circle at the start to a dot at the end) and
+    a legend of class colours and names on its right.
+
+    Args:
+        index, cls, ontology: as :func:`bev_image`.
+        voxel_size: metres per voxel.
+        track: (N, 2) vehicle positions x, y (m) in time order, or None.
+    """
+    from PIL import Image, ImageDraw
+
+    index = np.asarray(index, dtype=np.int64)
+    top = bev_image(index, cls, ontology, voxel_size=voxel_size)
+    zoom = max(1, 256 // max(top.shape[:2]))  # tiny maps are enlarged to stay legible
+    view = Image.fromarray(top).resize((top.shape[1] * zoom, top.shape[0] * zoom), Image.NEAREST)
+    entries = [
+        (name, tuple(int(v) for v in c))
+        for name, c in zip(ontology.classes, ontology.colors, strict=True)
+    ]
+    entries.append(("geometry only", tuple(int(v) for v in UNSEEN_COLOR)))
+    if track is not None and len(index):
+        entries.append(("vehicle track", TRACK_COLOR))
+    left, top_y = _MARGIN_LEFT, 20
+    canvas = Image.new(
+        "RGB",
+        (
+            left + view.width + _LEGEND_WIDTH,
+            max(top_y + view.height + _MARGIN_BOTTOM, _ROW_HEIGHT * len(entries) + 8),
+        ),
+        (255, 255, 255),
+    )
+    canvas.paste(view, (left, top_y))
+    draw = ImageDraw.Draw(canvas)
+    if len(index):
+        grid = bev_grid(index, voxel_size)
+        _draw_axes(draw, grid, zoom, (left, top_y), view.size)
+        if track is not None and len(track):
+            pixels = grid.to_pixels(np.asarray(track)[:, :2]) * zoom + (left, top_y)
+            points = [tuple(p) for p in pixels.tolist()]
+            if len(points) > 1:
+                draw.line(points, fill=TRACK_COLOR, width=2)
+            (x0, y0), (x1, y1) = points[0], points[-1]
+            draw.ellipse([x0 - 4, y0 - 4, x0 + 4, y0 + 4], outline=TRACK_COLOR, width=2)
+            draw.ellipse([x1 - 3, y1 - 3, x1 + 3, y1 + 3], fill=TRACK_COLOR)
+    for i, (name, color) in enumerate(entries):
+        x0, y0 = left + view.width + 8, 4 + i * _ROW_HEIGHT
+        draw.rectangle([x0, y0, x0 + 12, y0 + 12], fill=color, outline=(0, 0, 0))
+        draw.text((x0 + 18, y0), name, fill=(0, 0, 0))
+    with atomic_path(path) as tmp:
+        canvas.save(tmp, format="PNG")
+
+
+def _draw_axes(draw, grid: BevGrid, zoom: int, corner: tuple[int, int], size: tuple[int, int]):
+    """Ticks in metres along the bottom (x) and left (y) of the view, and a scale bar."""
+    left, top = corner
+    width, height = size
+    metres_per_px = grid.metres_per_pixel / zoom
+    x0_m = grid.origin[0] * grid.voxel_size
+    y0_m = grid.origin[1] * grid.voxel_size
+    black = (0, 0, 0)
+    draw.rectangle([left - 1, top - 1, left + width, top + height], outline=black)
+    step = nice_length(max(width, height) * metres_per_px / 4)
+    for value in np.arange(np.ceil(x0_m / step) * step, x0_m + width * metres_per_px, step):
+        x = left + (value - x0_m) / metres_per_px
+        draw.line([x, top + height, x, top + height + 4], fill=black)
+        draw.text((x - 8, top + height + 6), f"{value:g}", fill=black)
+    for value in np.arange(np.ceil(y0_m / step) * step, y0_m + height * metres_per_px, step):
+        y = top + height - (value - y0_m) / metres_per_px
+        draw.line([left - 5, y, left - 1, y], fill=black)
+        draw.text((2, y - 5), f"{value:g}", fill=black)
+    draw.text((left + width + 6, top + height + 6), "x (m)", fill=black)
+    draw.text((4, top - 16), "y (m)", fill=black)
+    bar_m = nice_length(width * metres_per_px / 4)
+    bar_px = bar_m / metres_per_px
+    y = top + height + 28
+    draw.rectangle([left, y, left + bar_px, y + 5], fill=black)
+    draw.text((left + bar_px + 6, y - 3), f"{bar_m:g} m", fill=black)
+
+
+def draw_points(
+    image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 1
+) -> np.ndarray:
+    """Points drawn over an image (a figure of a projection).
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        uv: (N, 2) float pixel coordinates (u right, v down).
+        colors: (N, 3) uint8 RGB per point.
+        radius: half-size (pixels) of the square drawn per point.
+
+    Returns:
+        a new (H, W, 3) uint8 image.
+    """
+    out = image.copy()
+    height, width = out.shape[:2]
+    centre = np.round(uv).astype(np.int64)
+    for du in range(-radius, radius + 1):
+        for dv in range(-radius, radius + 1):
+            u = np.clip(centre[:, 0] + du, 0, width - 1)
+            v = np.clip(centre[:, 1] + dv, 0, height - 1)
+            out[v, u] = colors
+    return out
+
+
+def range_colors(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """(N, 3) uint8 colours of values on OpenCV's turbo colour map (near red, far blue)."""
+    import cv2
+
+    scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-9), 0, 1)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None], cv2.COLORMAP_TURBO)
+    return lut[(255 * (1 - scaled)).astype(np.int64), 0, ::-1]
+
+
+def write_rerun(
+    path: str | os.PathLike[str],
+    centres: np.ndarray,
+    cls: np.ndarray,
+    ontology: Ontology,
+    voxel_size: float,
+) -> None:
+    """A Rerun recording (``.rrd``) of the voxel centres with class ids, names and colours.
+
+    Raises:
+        FewshotError: rerun-sdk is not installed.
+    """
+    try:
+        import rerun as rr
+    except ImportError:
+        raise FewshotError("--rerun", "needs rerun-sdk (pip install rerun-sdk)") from None
+    recording = rr.RecordingStream("fewshot_map")
+    with atomic_path(path) as tmp:
+        recording.save(tmp)
+        recording.log(
+            "map",
+            rr.AnnotationContext(
+                [
+                    (i, name, tuple(int(v) for v in color))
+                    for i, (name, color) in enumerate(
+                        zip(ontology.classes, ontology.colors, strict=True)
+                    )
+                ]
+            ),
+            static=True,
+        )
+        recording.log(
+            "map/voxels",
+            rr.Points3D(
+                np.asarray(centres, np.float32),
+                colors=class_colors(cls, ontology),
+                class_ids=np.asarray(cls, np.int32),
+                radii=voxel_size / 2,
+            ),
+            static=True,
+        )
+        recording.flush()
+        recording.disconnect()

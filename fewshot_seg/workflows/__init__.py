@@ -1,0 +1,2 @@
+"""Orchestration over the library packages: the experiment grid and its launchers, the
+frame-selection experiment, the demo. Nothing below imports from here."""

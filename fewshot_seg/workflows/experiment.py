@@ -1,0 +1,521 @@
+"""`fewshot experiment`: the paper's few-shot grid, train + eval per (setting, shots, seed),
+summarised as Table 1 (mean and spread over seeds) and a plot of mIoU against shots.
+
+An experiment YAML (``configs/experiments/``)::
+
+    name: ycor_cpu
+    train: tiny                      # configs/train/<name> or a path
+    set: [epochs=30, ...]            # --set overrides for every run (seed is set per run)
+    datasets: {ycor_train: data/ycor_train_sparse, ycor_test: data/ycor_test}
+    settings:                        # the rows of Table 1, one per setting x shots
+      - name: ycor
+        out_of_biome: []             # dataset names (their train split)
+        in_biome: ycor_train         # N samples drawn from here (80/20 train/val)
+        shots: [10, 25, 50]          # 0 = out-of-biome data only
+        test: ycor_test
+    seeds: [0, 1]
+    checkpoint: best                 # best (by in-biome val mIoU, as the paper) or last
+    eval: {threshold: 0.5, split: test, mode: whole, scale: [256, 128]}
+    caption: "..."
+
+Dataset paths are relative to ``--data-root``. The experiment folder::
+
+    OUT/
+      experiment.yaml                # the config as run
+      runs/<setting>_n<shots>_seed<seed>/      # the training run folder (fewshot train)
+      runs/<setting>_n<shots>_seed<seed>/eval/ # its fewshot eval report
+      results.csv                    # one row per run: mIoU, IoU per class, seconds
+      table1.md, table1.csv          # the paper's Table 1, mean and sd over seeds
+      miou_vs_shots.png              # mIoU against in-biome shots (matplotlib)
+
+A run whose ``eval/metrics.json`` exists is not repeated, and an interrupted training is
+resumed, so rerunning the command continues an interrupted grid.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from fewshot_seg.core.atomic import atomic_path, atomic_write_text
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.evaluate.inference import InferenceOptions
+from fewshot_seg.workflows.launch import LaunchOptions
+
+StepCallback = Callable[[str], None]
+
+_KEYS = {
+    "name",
+    "train",
+    "set",
+    "datasets",
+    "settings",
+    "seeds",
+    "checkpoint",
+    "eval",
+    "caption",
+    "description",
+}
+_SETTING_KEYS = {"name", "out_of_biome", "in_biome", "shots", "test"}
+_EVAL_KEYS = {"threshold", "split", "mode", "window", "stride", "scale", "batch", "samples"}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One training composition family: out-of-biome datasets + N in-biome shots."""
+
+    name: str
+    out_of_biome: tuple[str, ...]
+    in_biome: str | None
+    shots: tuple[int, ...]
+    test: str
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of the grid."""
+
+    setting: Setting
+    shots: int
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.setting.name}_n{self.shots}_seed{self.seed}"
+
+
+@dataclass
+class Experiment:
+    """A resolved experiment config."""
+
+    name: str
+    path: Path
+    train: str
+    overrides: list[str]
+    datasets: dict[str, Path]
+    settings: list[Setting]
+    seeds: list[int]
+    checkpoint: str = "best"
+    eval: dict[str, Any] = field(default_factory=dict)
+    caption: str = ""
+    document: dict[str, Any] = field(default_factory=dict)
+
+    def runs(self) -> Iterator[RunSpec]:
+        """The grid in order: setting, then shots, then seed."""
+        for setting in self.settings:
+            for shots in setting.shots:
+                for seed in self.seeds:
+                    yield RunSpec(setting, shots, seed)
+
+
+def _list(value: Any, where: str, key: str) -> list[Any]:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise FewshotError(where, f"{key} must be a list")
+    return value
+
+
+def _ints(value: Any, where: str, key: str, minimum: int) -> list[int]:
+    values = _list(value, where, key)
+    if not values or not all(isinstance(v, int) and v >= minimum for v in values):
+        raise FewshotError(where, f"{key} must be a non-empty list of integers >= {minimum}")
+    return values
+
+
+def load_experiment(
+    name_or_path: str | os.PathLike[str],
+    data_root: str | os.PathLike[str] = ".",
+    check_data: bool = True,
+) -> Experiment:
+    """Read and validate an experiment YAML (by name in ``configs/experiments`` or path).
+
+    Raises:
+        FewshotError: unknown keys, undefined dataset names, bad shots / seeds, a training
+            config that does not resolve, missing dataset folders (with ``check_data``).
+    """
+    from fewshot_seg.train import load_train_config
+
+    path = resolve_config("experiments", name_or_path)
+    data = read_yaml_mapping(path)
+    where = str(path)
+    unknown = sorted(set(data) - _KEYS)
+    if unknown:
+        raise FewshotError(where, f"unknown experiment keys: {', '.join(unknown)}")
+    for key in ("train", "datasets", "settings", "seeds"):
+        if key not in data:
+            raise FewshotError(where, f"missing {key!r}")
+    if not isinstance(data["datasets"], dict) or not data["datasets"]:
+        raise FewshotError(where, "datasets must map names to dataset folders")
+    root = Path(data_root)
+    datasets = {str(k): root / str(v) for k, v in data["datasets"].items()}
+    overrides = [str(v) for v in _list(data.get("set"), where, "set")]
+    if any(o.split("=", 1)[0].strip() == "seed" for o in overrides):
+        raise FewshotError(where, "set: seed is given per run by 'seeds'")
+    train = str(data["train"])
+    load_train_config(train, overrides)  # fails early, naming the bad key
+    settings = []
+    for position, raw in enumerate(_list(data["settings"], where, "settings")):
+        if not isinstance(raw, dict):
+            raise FewshotError(where, f"settings[{position}] must be a mapping")
+        bad = sorted(set(raw) - _SETTING_KEYS)
+        if bad:
+            raise FewshotError(where, f"settings[{position}]: unknown keys {', '.join(bad)}")
+        label = str(raw.get("name") or f"setting{position}")
+        out_of_biome = tuple(str(v) for v in _list(raw.get("out_of_biome"), where, "out_of_biome"))
+        in_biome = raw.get("in_biome")
+        shots = _ints(raw.get("shots", [0]), where, f"{label}.shots", 0)
+        test = raw.get("test")
+        for name in (*out_of_biome, *([in_biome] if in_biome else []), test):
+            if name not in datasets:
+                raise FewshotError(
+                    where, f"{label}: dataset {name!r} is not in datasets ({', '.join(datasets)})"
+                )
+        if any(s > 0 for s in shots) and not in_biome:
+            raise FewshotError(where, f"{label}: shots > 0 need an in_biome dataset")
+        if 0 in shots and not out_of_biome:
+            raise FewshotError(where, f"{label}: shots 0 needs out_of_biome datasets")
+        settings.append(Setting(label, out_of_biome, in_biome, tuple(shots), str(test)))
+    if not settings:
+        raise FewshotError(where, "settings is empty")
+    names = [s.name for s in settings]
+    if len(set(names)) != len(names):
+        raise FewshotError(where, "setting names must be unique")
+    evaluation = data.get("eval") or {}
+    if not isinstance(evaluation, dict) or set(evaluation) - _EVAL_KEYS:
+        raise FewshotError(where, f"eval must be a mapping of {', '.join(sorted(_EVAL_KEYS))}")
+    checkpoint = str(data.get("checkpoint", "best"))
+    if checkpoint not in ("best", "last"):
+        raise FewshotError(where, "checkpoint must be best or last")
+    experiment = Experiment(
+        name=str(data.get("name") or path.stem),
+        path=path,
+        train=train,
+        overrides=overrides,
+        datasets=datasets,
+        settings=settings,
+        seeds=_ints(data["seeds"], where, "seeds", 0),
+        checkpoint=checkpoint,
+        eval=dict(evaluation),
+        caption=str(data.get("caption") or ""),
+        document=data,
+    )
+    _eval_options(experiment)  # validates the eval block
+    if check_data:
+        used = {n for s in settings for n in (*s.out_of_biome, s.in_biome, s.test) if n}
+        for name in sorted(used):
+            if not (datasets[name] / "manifest.csv").is_file():
+                raise FewshotError(
+                    datasets[name], f"dataset {name!r} of {path.name} is not a dataset folder"
+                )
+    return experiment
+
+
+def _eval_options(experiment: Experiment):
+    from fewshot_seg.evaluate.evaluate import EvalOptions
+
+    raw = experiment.eval
+    scale = raw.get("scale")
+    try:
+        inference = InferenceOptions(
+            mode=str(raw.get("mode", "whole")),
+            window=int(raw.get("window", 512)),
+            stride=int(raw.get("stride", 480)),
+            scale=None if scale is None else (int(scale[0]), int(scale[1])),
+            batch=int(raw.get("batch", 1)),
+        )
+        options = EvalOptions(
+            threshold=float(raw.get("threshold", 0.5)),
+            split=str(raw.get("split", "test")),
+            inference=inference,
+            samples=int(raw.get("samples", 4)),
+            overwrite=True,
+        )
+    except (TypeError, ValueError, IndexError) as exc:
+        raise FewshotError(experiment.path, f"bad eval block: {exc}") from None
+    try:
+        inference.check()
+    except FewshotError as exc:
+        raise FewshotError(experiment.path, f"eval: {exc.path.lstrip('-')} {exc.message}") from None
+    return options
+
+
+# ----------------------------------------------------------------------------- running
+
+
+@dataclass
+class ExperimentResult:
+    """The summary files and tables of a finished grid."""
+
+    out: Path
+    results: pd.DataFrame
+    table: pd.DataFrame
+    table_markdown: str
+    table_path: Path
+    plot_path: Path | None
+
+
+def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallback) -> None:
+    """Train one cell into ``run``, resuming what an interrupted attempt left there."""
+    from fewshot_seg.train import compose, load_train_config, train_run
+
+    config = composition = None
+    if (run / "config.yaml").is_file():
+        state = (run / "checkpoints" / "state.pt").is_file()
+        step(f"{spec.name}: {'resuming training' if state else 'restarting training'}")
+    else:
+        config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
+        config = load_train_config(experiment.train, config_overrides)
+        setting = spec.setting
+        composition = compose(
+            [experiment.datasets[n] for n in setting.out_of_biome],
+            in_biome=experiment.datasets[setting.in_biome] if spec.shots > 0 else None,
+            shots=spec.shots if spec.shots > 0 else None,
+            seed=spec.seed,
+            val_fraction=config.in_biome_val_fraction,
+        )
+        step(f"{spec.name}: training ({len(composition.of_role('train'))} train samples)")
+    train_run(run, config=config, composition=composition, resume=True)
+
+
+def checkpoint_of(run: Path, which: str) -> Path:
+    """The run's ``best`` (when it has one) or ``last`` checkpoint."""
+    best, last = run / "checkpoints" / "best.safetensors", run / "checkpoints" / "last.safetensors"
+    if which == "best" and best.is_file():
+        return best
+    return last
+
+
+def experiment_inputs(experiment: Experiment) -> list[Path]:
+    """What a grid reads: its config and the datasets its settings use."""
+    used = {n for s in experiment.settings for n in (*s.out_of_biome, s.in_biome, s.test) if n}
+    return [experiment.path, *(experiment.datasets[n] for n in sorted(used))]
+
+
+def run_experiment(
+    experiment: Experiment,
+    out: str | os.PathLike[str],
+    step: StepCallback | None = None,
+    launch: LaunchOptions | None = None,
+) -> ExperimentResult:
+    """Train and evaluate every cell of the grid, then write the tables and the plot.
+
+    Args:
+        experiment: from :func:`load_experiment`.
+        out: the experiment folder (created; finished runs in it are reused, interrupted
+            ones resumed).
+        step: called with a line of text as each run starts and ends.
+        launch: where the cells run (default: here, one after another).
+
+    Raises:
+        FewshotError: an ``out`` that is, contains or lies inside an input; with the
+            submitit launcher, runs that failed (the others are kept: rerun to continue).
+    """
+    from fewshot_seg.core.atomic import refuse_output_inside_inputs
+    from fewshot_seg.workflows.launch import CellStatus, run_cell, submit_cells
+
+    step = step or (lambda text: None)
+    launch = launch or LaunchOptions()
+    launch.check()
+    out = Path(out)
+    refuse_output_inside_inputs(out, experiment_inputs(experiment))
+    _eval_options(experiment)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "experiment.yaml", yaml.safe_dump(experiment.document, sort_keys=False))
+    todo = [s for s in experiment.runs() if not _done(out, s)]
+    # A run that a live process (an earlier command's job) is running is left to it.
+    elsewhere = [s.name for s in todo if CellStatus(out, s.name).held()]
+    todo = [s for s in todo if s.name not in elsewhere]
+    if launch.launcher == "local":
+        for spec in todo:
+            run_cell(experiment, spec, out, step)
+            step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")
+    elif todo:
+        failures = submit_cells(experiment, todo, out, launch, step)
+        if failures:
+            first = f"{failures[0][0]}: {failures[0][1]}"
+            raise FewshotError(
+                out,
+                f"{len(failures)} of {len(todo)} runs did not finish (first: {first}); "
+                f"see fewshot experiment --status {out}, rerun the command to continue them",
+            )
+    if elsewhere:
+        raise FewshotError(
+            out,
+            f"{len(elsewhere)} runs are being run by another process ({', '.join(elsewhere)}); "
+            "rerun the command when they have finished to gather the tables",
+        )
+    return gather_tables(experiment, out)
+
+
+def _done(out: Path, spec: RunSpec) -> bool:
+    return (out / "runs" / spec.name / "eval" / "metrics.json").is_file()
+
+
+def _metrics(out: Path, spec: RunSpec) -> dict[str, Any]:
+    path = out / "runs" / spec.name / "eval" / "metrics.json"
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def gather_tables(experiment: Experiment, out: Path) -> ExperimentResult:
+    """``results.csv``, Table 1 and the plot from the finished runs of the grid."""
+    rows = []
+    for spec in experiment.runs():
+        run = out / "runs" / spec.name
+        metrics = _metrics(out, spec)
+        timing = run / "seconds.json"
+        seconds = json.loads(timing.read_text()) if timing.is_file() else {}
+        counts = _composition_counts(run)
+        rows.append(
+            {
+                "setting": spec.setting.name,
+                "test": spec.setting.test,
+                "out_of_biome": counts[0],
+                "in_biome": spec.shots,
+                "in_biome_trained": counts[1],
+                "seed": spec.seed,
+                "miou": metrics["miou"],
+                **{f"iou_{c}": metrics["iou"][c] for c in metrics["classes"]},
+                "unassigned_fraction": metrics["unassigned_fraction"],
+                "train_seconds": seconds.get("train"),
+                "eval_seconds": seconds.get("eval"),
+            }
+        )
+    classes = list(metrics["classes"])
+    results = pd.DataFrame(rows)
+    _write_csv(out / "results.csv", results)
+    table = summarise(results, classes)
+    _write_csv(out / "table1.csv", table)
+    markdown = table1_document(experiment, table, classes)
+    atomic_write_text(out / "table1.md", markdown)
+    plot = plot_miou_vs_shots(table, out / "miou_vs_shots.png", experiment.name)
+    return ExperimentResult(out, results, table, markdown, out / "table1.md", plot)
+
+
+def _fmt(value: float | None) -> str:
+    return (
+        "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.1f}"
+    )
+
+
+def _composition_counts(run: Path) -> tuple[int, int]:
+    from fewshot_seg.evaluate.report import training_counts
+
+    return training_counts(run) or (0, 0)
+
+
+def _write_csv(path: Path, frame: pd.DataFrame) -> None:
+    buffer = io.StringIO()
+    frame.to_csv(buffer, index=False, float_format="%.4f")
+    atomic_write_text(path, buffer.getvalue())
+
+
+def summarise(results: pd.DataFrame, classes: list[str]) -> pd.DataFrame:
+    """Table 1 as numbers: one row per (setting, shots), mean and sd over seeds.
+
+    The spread is the sample standard deviation (ddof 1; NaN with one seed). A class whose
+    IoU is null in a run (empty union) is averaged over the runs where it is defined.
+    """
+    metrics = ["miou", *[f"iou_{c}" for c in classes]]
+    groups = results.groupby(["setting", "test", "in_biome"], sort=False)
+    table = groups.agg(
+        out_of_biome=("out_of_biome", "first"),
+        in_biome_trained=("in_biome_trained", "first"),
+        seeds=("seed", "count"),
+        **{f"{m}_mean": (m, "mean") for m in metrics},
+        **{
+            f"{m}_sd": (m, lambda v: float(np.std(v.dropna(), ddof=1)) if v.count() > 1 else np.nan)
+            for m in metrics
+        },
+    )
+    return table.reset_index()
+
+
+def _in_biome_cell(shots: int, trained: int) -> str:
+    """The N shots and what they became: ``50 (40 train + 10 val)``."""
+    shots, trained = int(shots), int(trained)
+    return str(shots) if shots == 0 else f"{shots} ({trained} train + {shots - trained} val)"
+
+
+def _cell(mean: float, sd: float) -> str:
+    if mean is None or (isinstance(mean, float) and math.isnan(mean)):
+        return "–"
+    return f"{mean:.1f}" if sd is None or math.isnan(sd) else f"{mean:.1f} ± {sd:.1f}"
+
+
+def table1_document(experiment: Experiment, table: pd.DataFrame, classes: list[str]) -> str:
+    """Table 1 in Markdown: one table per test set, cells ``mean ± sd`` over seeds."""
+    from fewshot_seg.evaluate.report import TABLE1_KEYS, table1_markdown
+
+    seeds = ", ".join(str(s) for s in experiment.seeds)
+    parts = [f"# {experiment.name}: Table 1\n"]
+    for test, group in table.groupby("test", sort=False):
+        rows = []
+        for record in group.to_dict("records"):
+            setting = next(s for s in experiment.settings if s.name == record["setting"])
+            source = ", ".join(setting.out_of_biome) or "none"
+            rows.append(
+                {
+                    TABLE1_KEYS[0]: f"{record['out_of_biome']} ({source})",
+                    TABLE1_KEYS[1]: _in_biome_cell(record["in_biome"], record["in_biome_trained"]),
+                    "mIoU": _cell(record["miou_mean"], record["miou_sd"]),
+                    **{c: _cell(record[f"iou_{c}_mean"], record[f"iou_{c}_sd"]) for c in classes},
+                }
+            )
+        caption = (
+            f"IoU (%) on {test} at the 0.5 confidence rule (threshold "
+            f"{experiment.eval.get('threshold', 0.5)}); mean ± sample sd over seeds {seeds}."
+        )
+        if experiment.caption:
+            caption += " " + " ".join(experiment.caption.split())
+        parts.append(f"## Tested on {test}\n\n" + table1_markdown(rows, classes, caption))
+    return "\n".join(parts)
+
+
+def plot_miou_vs_shots(table: pd.DataFrame, path: Path, title: str) -> Path | None:
+    """mIoU (mean, sd error bars) against in-biome shots, one line per setting.
+
+    Returns:
+        the PNG written, or None when matplotlib is not installed.
+    """
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        return None
+    figure = Figure(figsize=(6, 4), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    for (setting, test), group in table.groupby(["setting", "test"], sort=False):
+        group = group.sort_values("in_biome")
+        sd = group["miou_sd"].fillna(0.0)
+        axes.errorbar(
+            group["in_biome"],
+            group["miou_mean"],
+            yerr=sd,
+            marker="o",
+            capsize=4,
+            label=f"{setting} (test {test})",
+        )
+    axes.set_xticks(sorted(int(v) for v in table["in_biome"].unique()))
+    axes.set_ylim(bottom=0)
+    axes.set_xlabel("in-biome samples (shots)")
+    axes.set_ylabel("mIoU (%) at p >= 0.5")
+    axes.set_title(title)
+    axes.grid(alpha=0.3)
+    axes.legend()
+    figure.tight_layout()
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png")
+    return path

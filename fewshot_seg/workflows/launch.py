@@ -1,0 +1,278 @@
+"""Running the cells of a ``fewshot experiment`` grid: one after another in this process
+(``--launcher local``) or as cluster jobs through submitit (``--launcher submitit``, SLURM,
+or submitit's ``local`` cluster of subprocesses), with a status file per cell.
+
+A cell trains with ``resume`` (a run folder left by a killed or pre-empted job continues
+from its last state, one with no state starts again) and then evaluates. Its status is
+``OUT/status/<run>.json`` (``queued``, ``running``, ``stopped``, ``failed`` with the last error
+line, ``done``) beside a lock file that the running process holds: a ``running`` status
+whose lock nobody holds belongs to a process that was killed.
+
+Pre-emption of a submitit job: submitit's own handler of its signal (SIGUSR2 by default) is
+called by the training loop after it has written its mid-epoch state; submitit then requeues
+the job (:meth:`GridJob.checkpoint` resubmits the same call) and the requeued job resumes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import socket
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from fewshot_seg.core.atomic import atomic_write_text
+from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.workflows.experiment import Experiment, RunSpec
+
+StepCallback = Callable[[str], None]
+LAUNCHERS = ("local", "submitit")
+
+
+@dataclass(frozen=True)
+class LaunchOptions:
+    """Where the cells of a grid run.
+
+    Attributes:
+        launcher: ``local`` (this process, one cell after another) or ``submitit``.
+        cluster: submitit's cluster: None (SLURM when ``sbatch`` is on the PATH, else
+            submitit's local subprocesses), ``slurm`` or ``local``.
+        partition: the SLURM partition (``--slurm-partition``).
+        gpus_per_run: GPUs of each run's job; with more than 1 the job runs one task per
+            GPU and the run trains with DistributedDataParallel over them.
+        cpus_per_run: CPU cores of each run's job.
+        time_min: each job's time limit in minutes (a pre-empted or timed-out job is
+            requeued and resumes).
+        array_parallelism: at most this many of the grid's jobs run at once (SLURM array).
+    """
+
+    launcher: str = "local"
+    cluster: str | None = None
+    partition: str | None = None
+    gpus_per_run: int = 1
+    cpus_per_run: int = 8
+    time_min: int = 240
+    array_parallelism: int = 16
+
+    def check(self) -> None:
+        if self.launcher not in LAUNCHERS:
+            raise FewshotError("--launcher", f"expected one of {', '.join(LAUNCHERS)}")
+        if self.cluster not in (None, "slurm", "local"):
+            raise FewshotError("--submitit-cluster", "expected slurm or local")
+        for name, value in (
+            ("--gpus-per-run", self.gpus_per_run),
+            ("--time-min", self.time_min),
+            ("--array-parallelism", self.array_parallelism),
+        ):
+            if value < (0 if name == "--gpus-per-run" else 1):
+                raise FewshotError(name, f"{value} is too small")
+
+
+# ----------------------------------------------------------------------------- status
+
+
+class CellStatus:
+    """``OUT/status/<run>.json`` and the lock its running process holds."""
+
+    def __init__(self, out: Path, name: str) -> None:
+        self.name = name
+        self.path = Path(out) / "status" / f"{name}.json"
+        self.lock = self.path.with_suffix(".lock")
+        self.job = self.path.with_suffix(".job")  # the id of its last submitted job
+
+    def write(self, state: str, **fields: Any) -> None:
+        document = {"run": self.name, "state": state, "time": time.time(), **fields}
+        atomic_write_text(self.path, json.dumps(document) + "\n")
+
+    def read(self) -> dict[str, Any]:
+        """The cell's status; a ``running`` one whose process is gone reads ``failed``."""
+        if not self.path.is_file():
+            return {"run": self.name, "state": "pending"}
+        try:
+            document = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            return {"run": self.name, "state": "unknown"}
+        if document.get("state") == "running" and not self.held():
+            document["state"] = "failed"
+            document["error"] = "the process stopped without an error (killed?)"
+        if not document.get("job") and self.job.is_file():
+            document["job"] = self.job.read_text(encoding="utf-8").strip()
+        return document
+
+    def held(self) -> bool:
+        """Whether a live process holds the cell's lock (it is running now)."""
+        if not self.lock.is_file():
+            return False
+        with open(self.lock, "a+", encoding="utf-8") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                return True
+            return False
+
+    @contextlib.contextmanager
+    def running(self) -> Iterator[None]:
+        """Hold the cell's lock and record running, then done, stopped or failed."""
+        from fewshot_seg.core.errors import Terminated
+        from fewshot_seg.train.preemption import Preempted
+
+        self.lock.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.lock, "a+", encoding="utf-8")  # noqa: SIM115 - held while it runs
+        try:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise FewshotError(self.path, "this run is being run by another process") from None
+            job = os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID")
+            self.write("running", pid=os.getpid(), host=socket.gethostname(), job=job)
+            try:
+                yield
+            except (Preempted, Terminated, SystemExit, KeyboardInterrupt) as exc:
+                self.write("stopped", error=_last_line(exc))
+                raise
+            except BaseException as exc:
+                self.write("failed", error=_last_line(exc))
+                raise
+            self.write("done")
+        finally:
+            handle.close()
+
+
+def _last_line(exc: BaseException) -> str:
+    if isinstance(exc, FewshotError):
+        return f"error: {exc}"
+    if isinstance(exc, SystemExit):
+        return "stopped (requeued by the scheduler)" if exc.code == -1 else f"exit {exc.code}"
+    lines = traceback.format_exception_only(type(exc), exc)
+    return (lines[-1] if lines else type(exc).__name__).strip()
+
+
+def grid_status(experiment: Experiment, out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The status of every cell of a grid, in grid order (``done`` also gives its mIoU)."""
+    out = Path(out)
+    rows = []
+    for spec in experiment.runs():
+        status = CellStatus(out, spec.name).read()
+        metrics = out / "runs" / spec.name / "eval" / "metrics.json"
+        if metrics.is_file():
+            status["state"] = "done"
+            status["miou"] = json.loads(metrics.read_text(encoding="utf-8"))["miou"]
+        elif status["state"] == "done":
+            status["state"] = "failed"
+            status["error"] = "eval/metrics.json is missing"
+        rows.append(status)
+    return rows
+
+
+# ----------------------------------------------------------------------------- one cell
+
+
+def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallback) -> None:
+    """Train (resuming whatever a killed attempt left) and evaluate one cell of the grid."""
+    from fewshot_seg.evaluate.evaluate import evaluate_dataset
+    from fewshot_seg.workflows.experiment import _eval_options, checkpoint_of, train_cell
+
+    run = out / "runs" / spec.name
+    if not _is_main_process():  # another task of a multi-GPU job: rank 0 keeps the status
+        train_cell(experiment, spec, run, step)
+        return
+    with CellStatus(out, spec.name).running():
+        started = time.perf_counter()
+        train_cell(experiment, spec, run, step)
+        trained = time.perf_counter()
+        test = experiment.datasets[spec.setting.test]
+        options = _eval_options(experiment)
+        evaluate_dataset(test, run / "eval", checkpoint_of(run, experiment.checkpoint), None,
+                         options)  # fmt: skip
+        seconds = {"train": trained - started, "eval": time.perf_counter() - trained}
+        atomic_write_text(run / "seconds.json", json.dumps(seconds))
+
+
+def _is_main_process() -> bool:
+    return int(os.environ.get("RANK", "0")) == 0
+
+
+class GridJob:
+    """The callable a submitit job runs: one cell. ``checkpoint`` makes it requeueable
+    (submitit calls it on pre-emption or time-out and resubmits the same call)."""
+
+    def __call__(self, experiment: Experiment, name: str, out: str) -> str:
+        import submitit
+
+        environment = submitit.JobEnvironment()
+        if environment.num_tasks > 1:  # one task per GPU: DDP over the job's tasks
+            submitit.helpers.TorchDistributedEnvironment().export(set_cuda_visible_devices=False)
+        spec = next(s for s in experiment.runs() if s.name == name)
+        run_cell(experiment, spec, Path(out), lambda text: print(text, flush=True))
+        return name
+
+    def checkpoint(self, *args: Any, **kwargs: Any) -> Any:
+        import submitit
+
+        return submitit.helpers.DelayedSubmission(self, *args, **kwargs)
+
+
+def submit_cells(
+    experiment: Experiment,
+    specs: list[RunSpec],
+    out: Path,
+    options: LaunchOptions,
+    step: StepCallback,
+) -> list[tuple[str, str]]:
+    """Send each cell to the cluster as a job of one array, wait for all of them.
+
+    Returns:
+        (run, last error line) of every job that did not finish.
+    """
+    try:
+        import submitit
+    except ImportError:
+        raise FewshotError(
+            "--launcher", "submitit is not installed: pip install 'fewshot-seg[slurm]'"
+        ) from None
+    cluster = options.cluster
+    if cluster is None and shutil.which("sbatch") is None:
+        cluster = "local"
+    executor = submitit.AutoExecutor(folder=out / "submitit" / "%j", cluster=cluster)
+    tasks = max(1, options.gpus_per_run)
+    parameters: dict[str, Any] = {
+        "name": f"fewshot_{experiment.name}",
+        "timeout_min": options.time_min,
+        "tasks_per_node": tasks,
+        "cpus_per_task": max(1, options.cpus_per_run // tasks),
+        "slurm_array_parallelism": options.array_parallelism,
+    }
+    if options.gpus_per_run:
+        parameters["gpus_per_node"] = options.gpus_per_run
+    if options.partition:
+        parameters["slurm_partition"] = options.partition
+    executor.update_parameters(**parameters)
+    for spec in specs:  # before submitting: a job that starts at once then says running
+        CellStatus(out, spec.name).write("queued")
+    with executor.batch():
+        jobs = [executor.submit(GridJob(), experiment, s.name, str(out)) for s in specs]
+    for spec, job in zip(specs, jobs, strict=True):
+        atomic_write_text(CellStatus(out, spec.name).job, f"{job.job_id}\n")
+        step(f"{spec.name}: job {job.job_id}")
+    failures = []
+    for spec, job in zip(specs, jobs, strict=True):
+        try:
+            job.result()
+            step(f"{spec.name}: done")
+        except Exception as exc:  # the job's own error, or the scheduler's
+            status = CellStatus(out, spec.name).read()
+            line = status.get("error") or _last_line(exc).splitlines()[-1]
+            if status["state"] in ("queued", "running"):
+                CellStatus(out, spec.name).write("failed", error=line, job=str(job.job_id))
+            failures.append((spec.name, line))
+            step(f"{spec.name}: failed: {line}")
+    return failures

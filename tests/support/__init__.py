@@ -1,0 +1,1 @@
+"""Test support: the toy datasets and the small test world (not shipped in the wheel)."""
