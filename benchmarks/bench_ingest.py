@@ -53,7 +53,8 @@ def cvat_rle(box: np.ndarray) -> str:
 
 def generate(shapes: int, folder: Path, seed: int = 0):
     """Write annotations.xml and coco.json with ``shapes`` shapes each, half polygons, half
-    masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same pixels)."""
+    masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same pixels).
+    """
     rng = np.random.default_rng(seed)
     images = max(1, shapes // PER_IMAGE)
     xml = ['<?xml version="1.0" encoding="utf-8"?>\n<annotations><version>1.1</version>']

@@ -76,7 +76,8 @@ def measure(
     config_name: str, overrides: list[str], n: int, size: int, device: str, rounds: int
 ) -> Measured:
     """Full and bare images/s of one config on a generated dataset, ``rounds`` times each in
-    alternation (one epoch of the full loop, then as many bare steps)."""
+    alternation (one epoch of the full loop, then as many bare steps).
+    """
     with tempfile.TemporaryDirectory() as tmp:
         data = write_dataset(Path(tmp) / "data", n, size)
         config = load_train_config(config_name, overrides)

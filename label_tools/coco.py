@@ -33,7 +33,8 @@ __all__ = ["compressed_counts", "read_coco", "read_json", "segmentation_mask", "
 
 def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
     """Parse a JSON file (or an open ``handle`` to it, ``path`` naming it in errors); a
-    missing or malformed file is a :class:`FewshotError`."""
+    missing or malformed file is a :class:`FewshotError`.
+    """
     try:
         if handle is not None:
             return json.load(handle)

@@ -368,7 +368,8 @@ def _track_shapes(
     position: int,
 ) -> int:
     """Add a ``<track>``'s shapes to ``tracks`` by frame (frames where it is outside to
-    ``outside_frames``); returns the next document position."""
+    ``outside_frames``); returns the next document position.
+    """
     where = f"<track id={element.get('id')!r}>"
     track_attrs = {k: v for k, v in element.attrib.items() if k in ("label", "group_id")}
     for child in element:

@@ -198,7 +198,8 @@ class _Region:
 
 def _regions(results: list[Any], path: str, where: str, report: ReadReport) -> list[_Region]:
     """Join an annotation's results into regions by ``id``, in order of first appearance;
-    count the results without pixels, report the unknown ones."""
+    count the results without pixels, report the unknown ones.
+    """
     regions: dict[str, _Region] = {}
     for number, result in enumerate(results):
         if not isinstance(result, dict):

@@ -154,7 +154,8 @@ def decode_mask(
     path: Path, classes: ClassMap, table: ColourTable, report: ReadReport | None = None
 ) -> np.ndarray:
     """One mask file -> (H, W) uint8 class indices (255 unlabelled); values in no table
-    entry are unknown elements of ``report``."""
+    entry are unknown elements of ``report``.
+    """
     report = ReadReport() if report is None else report
     with open(path, "rb") as handle:
         head = handle.read(3)

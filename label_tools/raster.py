@@ -168,7 +168,8 @@ def ellipse_polygon(
     cx: float, cy: float, rx: float, ry: float, rotation_deg: float = 0.0
 ) -> np.ndarray:
     """(N, 2) float polygon approximating an ellipse finely enough that no pixel changes
-    (vertex spacing under half a pixel); rotation clockwise in degrees as in CVAT."""
+    (vertex spacing under half a pixel); rotation clockwise in degrees as in CVAT.
+    """
     n = int(np.clip(np.ceil(2 * np.pi * max(rx, ry, 1.0) / 0.5), 32, 20000))
     a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     pts = np.stack([rx * np.cos(a), ry * np.sin(a)], axis=1)

@@ -68,7 +68,8 @@ def lidar_pose(k: int) -> np.ndarray:
 
 def render(k: int) -> tuple[np.ndarray, np.ndarray]:
     """Scan k: (N, 4) float32 points in the LiDAR frame (no-returns all zero) and (N,)
-    uint32 labels (RELLIS id in the low 16 bits, an instance id in the high 16)."""
+    uint32 labels (RELLIS id in the low 16 bits, an instance id in the high 16).
+    """
     az = np.linspace(-np.pi, np.pi, 1440, endpoint=False)
     el = np.radians(np.linspace(-22.0, -1.9, 28))
     a, e = np.meshgrid(az, el)
@@ -209,7 +210,8 @@ def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
 
 def kitti_label_semantics(log: Path, root: Path) -> None:
     """Write the label images of a converted KITTI log as one-hot ``semantics/`` (KITTI has
-    no image labels, so the test adds what ``--labels-as-semantics`` does for RELLIS)."""
+    no image labels, so the test adds what ``--labels-as-semantics`` does for RELLIS).
+    """
     from fewshot_seg.core.ontology import load_remap
     from fewshot_seg.formats.images import read_label
     from fewshot_seg.formats.logs.rellis import label_semantics

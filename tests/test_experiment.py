@@ -1,6 +1,7 @@
 """`fewshot experiment`: a tiny grid of train + eval runs, Table 1 with mean and spread over
 seeds, the mIoU plot, continuing an interrupted grid (a run killed mid-training resumes, in
-this process and as submitit jobs), --status, the shipped configs, bad configs."""
+this process and as submitit jobs), --status, the shipped configs, bad configs.
+"""
 
 from __future__ import annotations
 
@@ -160,7 +161,8 @@ def test_bad_experiment_configs_are_one_line_errors(tmp_path, grid):
 
 def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
     """The shipped ycor_cpu experiment, shrunk to one seed, 2 shots and 1 epoch, on a few
-    real YCOR images prepared as its header says (remap, sparsify, paper-test remap)."""
+    real YCOR images prepared as its header says (remap, sparsify, paper-test remap).
+    """
     import dataclasses
 
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
@@ -247,7 +249,8 @@ def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, cod
 def test_submitit_local_cluster_grid_with_a_killed_run(tmp_path, grid, monkeypatch):
     """Each run is a submitit job (real subprocesses of submitit's local cluster); one is
     SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
-    command continues it from its state while the finished run is kept."""
+    command continues it from its state while the finished run is kept.
+    """
     pytest.importorskip("submitit")
     config, data = _small_grid(tmp_path, grid)
     out = tmp_path / "exp"
@@ -297,7 +300,8 @@ def _table_counts(report) -> list[str]:
 
 def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     """table.md's In-biome samples: the 80 % of the N shots that were trained on, and 0 on a
-    test set of another biome."""
+    test set of another biome.
+    """
     from test_train_data import make_color_dataset
 
     from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
@@ -328,7 +332,8 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
 
 def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
     """Rerunning the command while an earlier job still runs a cell: that cell is not run a
-    second time, the others are, and the tables wait for it."""
+    second time, the others are, and the tables wait for it.
+    """
     from fewshot_seg.workflows.launch import CellStatus
 
     config, data = _small_grid(tmp_path, grid)

@@ -1,6 +1,7 @@
 """`fewshot ingest` of exports built to each tool's documented structure
 (tests/fixtures/labels/, made by make_fixtures.py with the tools' own code), compared with an
-independent rasterisation: pycocotools for polygons and RLE, an analytic ellipse and disc."""
+independent rasterisation: pycocotools for polygons and RLE, an analytic ellipse and disc.
+"""
 
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ def label_map(tmp_path) -> Path:
 
 
 def coco_polygon(rings: list[list[float]], height: int, width: int) -> np.ndarray:
-    """pycocotools' own rasterisation of polygon rings (pixel coordinates): (H, W) bool."""
+    """Pycocotools' own rasterisation of polygon rings (pixel coordinates): (H, W) bool."""
     rle = mask_api.merge(mask_api.frPyObjects(rings, height, width))
     return mask_api.decode(rle).astype(bool)
 
@@ -81,7 +82,8 @@ def ingest(cli, fmt, export, dst, images, *extra):
 def cvat_expected(image: ET.Element, group_label: dict[str, str]) -> np.ndarray:
     """The fixture's shapes of one image painted by (z_order, document order), each shape
     rasterised independently: polygons and boxes by pycocotools, <mask> RLE (row-major over
-    its box) decoded by pycocotools as the column-major RLE of the transposed box."""
+    its box) decoded by pycocotools as the column-major RLE of the transposed box.
+    """
     height, width = int(image.get("height")), int(image.get("width"))
     canvas = np.full((height, width), 255, np.uint8)
     shapes = sorted(
@@ -152,8 +154,9 @@ def test_cvat_project_export_with_subsets_sharing_names(tmp_path, cli, label_map
 
 
 def datumaro_class_mask(folder: Path, stem: str) -> np.ndarray:
-    """datumaro's Segmentation mask export of one image -> (H, W) uint8 offroad6 classes,
-    255 for its background (what CVAT's mask export calls unlabelled)."""
+    """Datumaro's Segmentation mask export of one image -> (H, W) uint8 offroad6 classes,
+    255 for its background (what CVAT's mask export calls unlabelled).
+    """
     colours = {}
     for line in (folder / "labelmap.txt").read_text().splitlines():
         if line and not line.startswith("#"):
@@ -220,7 +223,8 @@ def test_cvat_subsets_split_override_and_images_of_one_subset(tmp_path, cli, lab
 def ls_expected(task_results: list[dict], height: int, width: int):
     """(expected canvas, don't-care mask): regions painted in order, polygons and
     rectangles by pycocotools, ellipses and keypoints analytically (pixels within half a
-    pixel of their outline are don't-care), brushes from the alpha the converter decoded."""
+    pixel of their outline are don't-care), brushes from the alpha the converter decoded.
+    """
     canvas = np.full((height, width), 255, np.uint8)
     unsure = np.zeros((height, width), bool)
     labels = {r["id"]: r["value"][r["type"]] for r in task_results if "labels" in r["type"]}
@@ -351,7 +355,8 @@ def _png(path: Path, array: np.ndarray) -> None:
 def unknown_export(fmt: str, folder: Path) -> tuple[Path, str]:
     """An export of ``fmt`` for the image a.png (8x6) holding one known region (sky over the
     top two rows) and one element the reader does not understand; returns (export, the
-    summary's skipped kind)."""
+    summary's skipped kind).
+    """
     sky = [[0, 0], [8, 0], [8, 2], [0, 2]]
     if fmt == "cvat-xml":
         path = folder / "annotations.xml"

@@ -42,7 +42,8 @@ def write(tmp_path, document, name="a.json"):
 
 def segment_distance(ax, ay, bx, by, caps=True):
     """Distance of each pixel centre to a segment; without caps, inf beyond its ends
-    (PIL, and so labelme, draws wide lines with flat ends)."""
+    (PIL, and so labelme, draws wide lines with flat ends).
+    """
     d = np.array([bx - ax, by - ay])
     t = ((XX - ax) * d[0] + (YY - ay) * d[1]) / (d @ d)
     dist = np.hypot(XX - (ax + np.clip(t, 0, 1) * d[0]), YY - (ay + np.clip(t, 0, 1) * d[1]))

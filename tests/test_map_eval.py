@@ -43,7 +43,8 @@ def popup_eval(popup_log, tmp_path_factory):
 def test_popup_range_fusion_beats_bayes(popup_eval):
     """The paper's claim, measured: range fusion marks the popped-up rock within one scan of
     the close view and keeps (almost) every correct voxel through the reverse; the Bayesian
-    baseline is worse on at least one of the two."""
+    baseline is worse on at least one of the two.
+    """
     root, metrics = popup_eval
     range_, bayes = metrics["methods"]["range"], metrics["methods"]["bayes"]
     assert range_["hazard_response_frames"] is not None
@@ -111,7 +112,8 @@ def test_reverse_degradation_compares_the_maps_after_scans_not_the_water_pass():
     changed by the reverse. Degradation compares the map just before the reverse with the
     map after the last scan (both scan by scan), so a change made only by the water pass
     (here: voxel 2, obstacle before and after the drive, water in the final map) is not
-    counted, while one made during the reverse (voxel 1) is."""
+    counted, while one made during the reverse (voxel 1) is.
+    """
     import pandas as pd
 
     from fewshot_seg.mapping.map_eval import _Replay, _score

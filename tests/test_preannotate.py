@@ -1,5 +1,6 @@
 """Pre-annotations (`fewshot_seg.select.preannotate`): class map -> polygons -> CVAT / LabelMe
-files -> the project's own readers and `fewshot ingest` -> the class map again."""
+files -> the project's own readers and `fewshot ingest` -> the class map again.
+"""
 
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def paint(polygons, height: int, width: int) -> np.ndarray:
 
 def blob_map(seed: int, height: int = 90, width: int = 120) -> np.ndarray:
     """A class map of random overlapping ellipses and polygons drawn over each other (so
-    regions nest, touch diagonally and have holes), with unassigned bands and specks."""
+    regions nest, touch diagonally and have holes), with unassigned bands and specks.
+    """
     rng = np.random.default_rng(seed)
     out = np.full((height, width), rng.integers(0, 6), np.uint8)
     for _ in range(25):
@@ -148,7 +150,8 @@ def test_bad_class_maps_are_refused():
 
 def synthetic_views(count: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
     """(RGB, class map at the 0.5 rule) of synthetic forest views through the simulated
-    segmenter: a model's prediction with its unsure boundaries and confusions."""
+    segmenter: a model's prediction with its unsure boundaries and confusions.
+    """
     from fewshot_seg.synth.biomes import get_biome
     from fewshot_seg.synth.camera import PinholeCamera, render
     from fewshot_seg.synth.dataset import random_view

@@ -1,5 +1,6 @@
 """`fewshot select` building blocks: reverses from poses, event windows, prediction
-signals, novelty, the combined score and the greedy picks."""
+signals, novelty, the combined score and the greedy picks.
+"""
 
 from __future__ import annotations
 

@@ -19,7 +19,8 @@ MIN_INTERIOR = 400
 
 def near_boundary(dense: np.ndarray, margin: int) -> np.ndarray:
     """Pixels with another value (class or 255) within ``margin`` px (Euclidean), computed
-    offset by offset; outside the image is no boundary."""
+    offset by offset; outside the image is no boundary.
+    """
     h, w = dense.shape
     near = dense == 255
     for dy in range(-margin, margin + 1):

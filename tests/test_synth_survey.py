@@ -1,5 +1,6 @@
 """`fewshot synth log --scenario survey`: a log whose selection truth is known (reverses, an
-intervention, a novel-biome segment), as the acceptance test of `fewshot select` needs it."""
+intervention, a novel-biome segment), as the acceptance test of `fewshot select` needs it.
+"""
 
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ def heading_velocity(log: LogFolder) -> tuple[np.ndarray, np.ndarray]:
 
 def reverse_starts(stamps: np.ndarray, v: np.ndarray, min_s: float) -> list[int]:
     """First stamp of every run of v < REVERSE_SPEED (v[i]: from stamps[i - 1] to stamps[i])
-    lasting at least ``min_s``."""
+    lasting at least ``min_s``.
+    """
     back = np.r_[False, v < REVERSE_SPEED, False].astype(np.int8)
     edges = np.flatnonzero(np.diff(back))
     starts, ends = edges[::2], edges[1::2] - 1

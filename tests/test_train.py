@@ -1,5 +1,6 @@
 """`fewshot train`: the tiny model learns, sparse labels train, the run folder, exact resume
-(epoch cap and SIGKILL), config overrides and bad input."""
+(epoch cap and SIGKILL), config overrides and bad input.
+"""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ STOCHASTIC = ["model.decoder_dropout=0.1", "model.drop_path_rate=0.1", "workers=
 
 
 def constant_predictor_miou(dataset_root, split: str = "val") -> float:
-    """mIoU (no threshold) of predicting the most frequent training class everywhere."""
+    """MIoU (no threshold) of predicting the most frequent training class everywhere."""
     dataset = read_dataset(dataset_root)
     counts = np.zeros(6, dtype=np.int64)
     for s in dataset.samples("train"):
@@ -273,7 +274,7 @@ def test_bad_input_exits_2(tmp_path, cli):
 
 
 def test_gradient_accumulation_matches_the_full_batch(tmp_path):
-    """batch 8 as 2 x 4 accumulated equals batch 8 in one step (dense, equal-size crops)."""
+    """Batch 8 as 2 x 4 accumulated equals batch 8 in one step (dense, equal-size crops)."""
     data = make_color_dataset(tmp_path / "toy", n=16)
     fixed = ["epochs=2", "workers=0", "augment.scale=null", "augment.crop=null"]
     fixed += ["augment.flip_prob=0.0", "loss.class_weights=none"]

@@ -1,5 +1,6 @@
 """Training data: generated colour-coded datasets (used by the other training tests),
-augmentation that keeps 255 where it adds pixels, seeded sampling, class weights, the loss."""
+augmentation that keeps 255 where it adds pixels, seeded sampling, class weights, the loss.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ PALETTE = load_ontology("offroad6").colors  # (6, 3): the class colours make cla
 @pytest.fixture(autouse=True)
 def one_torch_thread():
     """The tiny models of these tests run fastest on one thread (the CI machine has 2 cores,
-    shared); restored afterwards for other tests."""
+    shared); restored afterwards for other tests.
+    """
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -1,6 +1,7 @@
 """Recipe options for minority classes: mmseg's crop re-sampling (``augment.cat_max_ratio``),
 DAFormer's rare-class sampling (``sampling.mode: rare_class``) and the in-biome share of an
-epoch (``sampling.in_biome_share``)."""
+epoch (``sampling.in_biome_share``).
+"""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ def _open_ground_with_a_rock() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _passes(window: np.ndarray, ratio: float) -> bool:
-    """mmseg's test: more than one class, none above ``ratio`` of the labelled pixels."""
+    """Mmseg's test: more than one class, none above ``ratio`` of the labelled pixels."""
     counts = np.bincount(window[window != 255].ravel())
     counts = counts[counts > 0]
     return len(counts) > 1 and counts.max() < ratio * counts.sum()

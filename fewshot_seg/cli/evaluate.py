@@ -1,5 +1,6 @@
 """`fewshot eval`, `fewshot predict`, `fewshot experiment`, `fewshot export`: the paper's mIoU
-at 0.5 confidence, inference, the Table-1 grid, and ONNX export."""
+at 0.5 confidence, inference, the Table-1 grid, and ONNX export.
+"""
 
 from __future__ import annotations
 
@@ -264,7 +265,8 @@ def _status_line(row: dict) -> str:
 
 def _stderr_step():
     """One plain line per step of the grid, with the time since the start: readable in a
-    log file (nohup, SLURM) as on a terminal."""
+    log file (nohup, SLURM) as on a terminal.
+    """
     import time
 
     from rich.console import Console

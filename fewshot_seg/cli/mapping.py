@@ -1,5 +1,6 @@
 """`fewshot map`, `fewshot convert-log`, `fewshot map-eval`: robot logs into semantic voxel
-maps."""
+maps.
+"""
 
 from __future__ import annotations
 

@@ -41,7 +41,8 @@ def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
     """On a terminal, a rich bar over the whole run (epoch, loss, lr, images/s, last val
     mIoU, ETA); elsewhere one plain line per epoch on stderr. Notices and warnings are
     printed either way. Off a terminal step events are ignored, so the loop's loss tensor
-    is never read per step (reading it would sync a GPU)."""
+    is never read per step (reading it would sync a GPU).
+    """
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 

@@ -1,2 +1,3 @@
 """The project's base layer: errors, atomic writes, the ontology, the 0.5 rule and metrics,
-geometry, config lookup. It imports nothing else of fewshot_seg (docs/architecture.md)."""
+geometry, config lookup. It imports nothing else of fewshot_seg (docs/architecture.md).
+"""

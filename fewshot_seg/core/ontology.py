@@ -210,7 +210,8 @@ class Remap:
 
     def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
         """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value, and
-        K when exactly the raw values 0..K-1 are in a row (else 0)."""
+        K when exactly the raw values 0..K-1 are in a row (else 0).
+        """
         head = self.lut[:256]
         known = head >= 0
         count = int(known.sum())

@@ -1,2 +1,3 @@
 """Scoring and using a trained model: inference, `fewshot eval` (mIoU at the 0.5 rule of
-:mod:`fewshot_seg.core.metric`), `fewshot predict`, reports and the colour-only baseline."""
+:mod:`fewshot_seg.core.metric`), `fewshot predict`, reports and the colour-only baseline.
+"""

@@ -210,7 +210,8 @@ class Predictor:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`logits` and the model's (B, D) image embeddings from the same forward pass
         (``Segmenter.forward_with_embedding``; whole-image mode only: a sliding window has
-        one embedding per window)."""
+        one embedding per window).
+        """
         if self.options.mode != "whole":
             raise FewshotError("--mode", "image embeddings need whole-image inference")
         with self._autocast():
@@ -224,7 +225,7 @@ class Predictor:
             return self.model.embed(self._normalise(images)).float()
 
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
-        """mmsegmentation's slide inference: logits averaged over overlapping windows."""
+        """Mmsegmentation's slide inference: logits averaged over overlapping windows."""
         batch, _, height, width = x.shape
         boxes = window_boxes(height, width, self.window, self.stride)
         win_h, win_w = min(self.window[0], height), min(self.window[1], width)

@@ -313,7 +313,8 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
 
 def legend(ontology: Ontology, width: int, unlabelled: bool = True) -> np.ndarray:
     """A strip of swatches: every class, "unassigned" (hatched) and, where a picture shows
-    ground truth, "unlabelled"."""
+    ground truth, "unlabelled".
+    """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
     hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)

@@ -1,2 +1,3 @@
 """On-disk contracts, each reader beside its writer: dataset folder, label images, log folder,
-map folder, run folder (docs/formats.md). Depends on :mod:`fewshot_seg.core` only."""
+map folder, run folder (docs/formats.md). Depends on :mod:`fewshot_seg.core` only.
+"""

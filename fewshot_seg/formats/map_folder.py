@@ -91,7 +91,8 @@ def write_ply(
     path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
 ) -> None:
     """Binary little-endian PLY of voxel centres: x y z float, red green blue uchar, class
-    short (-1 = no semantics)."""
+    short (-1 = no semantics).
+    """
     centres = np.asarray(centres, dtype=np.float32)
     colors = class_colors(cls, ontology)
     vertex = np.empty(len(centres), dtype=_PLY_VERTEX)

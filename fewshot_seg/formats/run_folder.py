@@ -64,7 +64,8 @@ class RunFolder:
 
     def check_new(self, overwrite: bool) -> None:
         """Refuse to start a new run over an existing one (unless ``overwrite``), and to
-        overwrite a run another live process trains."""
+        overwrite a run another live process trains.
+        """
         if not self.root.exists():
             return
         if not self.root.is_dir():
@@ -108,7 +109,8 @@ class RunFolder:
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
         """Hold ``train.lock`` (an exclusive ``flock``; the kernel drops it when the process
-        dies, even by SIGKILL, so a killed run never leaves a stale lock)."""
+        dies, even by SIGKILL, so a killed run never leaves a stale lock).
+        """
         handle = _lock_file(self.lock, self.root)
         try:
             yield

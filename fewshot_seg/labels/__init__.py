@@ -1,4 +1,5 @@
 """Labels from people: ingesting labelling-tool exports into dataset folders
 (:mod:`~fewshot_seg.labels.ingest`), simulating the paper's sparse coarse labelling from
 dense labels (:mod:`~fewshot_seg.labels.sparsify`) and overlays to check labels by eye
-(:mod:`~fewshot_seg.labels.show`)."""
+(:mod:`~fewshot_seg.labels.show`).
+"""

@@ -87,7 +87,8 @@ class IngestSummary:
 
     def line(self) -> str:
         """One line: images written (by split, if any has one), then what was read and
-        skipped."""
+        skipped.
+        """
         text = f"{self.images} images"
         if set(self.splits) != {""}:
             listed = ", ".join(f"{k or 'no split'} {n}" for k, n in sorted(self.splits.items()))
@@ -128,7 +129,8 @@ def subset_split(subset: str, every: str | None, by_subset: dict[str, str]) -> s
 def flat_id(rel: str) -> str:
     """A manifest id from a relative path without extension: sub-folders joined by ``__``,
     then :func:`~fewshot_seg.formats.dataset.plain_id` (accents dropped, other characters than
-    letters, digits and ``._-`` replaced by ``_``)."""
+    letters, digits and ``._-`` replaced by ``_``).
+    """
     return plain_id(rel.replace("/", "__"))
 
 

@@ -174,7 +174,8 @@ def pairs_from_dataset(
     src: str | os.PathLike[str], ontology_name: str
 ) -> tuple[list[SourcePair], DatasetInfo]:
     """The samples of a dataset folder in ontology ``ontology_name`` (``dataset_folder``),
-    and its ``dataset.yaml`` (whose biome, source and licence the output inherits)."""
+    and its ``dataset.yaml`` (whose biome, source and licence the output inherits).
+    """
     from fewshot_seg.formats.dataset import read_dataset
 
     dataset = read_dataset(src)

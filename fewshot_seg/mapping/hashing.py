@@ -103,7 +103,8 @@ def far_mask(
     keys: np.ndarray, n: int, voxel_size: float, position: np.ndarray, radius: float
 ) -> np.ndarray:
     """(n,) bool: whether each voxel's centre is farther than ``radius`` (m) from ``position``
-    (3,), computed without (n, 3) temporaries."""
+    (3,), computed without (n, 3) temporaries.
+    """
     out = np.empty(n, dtype=np.bool_)
     r2 = radius * radius
     for i in range(n):

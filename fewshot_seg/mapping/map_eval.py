@@ -256,7 +256,8 @@ def _replay(
     truth: pd.DataFrame,
 ) -> tuple[_Replay, pd.DataFrame]:
     """Rebuild the map of ``log`` with ``method`` while recording the hazard and the
-    pre-reverse snapshot; returns the recorder and the final voxels."""
+    pre-reverse snapshot; returns the recorder and the final voxels.
+    """
     hazard = scenario.get("hazard") or {}
     close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
     reverse = (scenario.get("events") or {}).get("reverse_scan")

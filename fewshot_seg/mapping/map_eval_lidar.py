@@ -97,7 +97,8 @@ class LidarScore:
 
 def semantics_source(log, meta: dict[str, Any], num_classes: int):
     """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``:
-    the log's ``semantics/``, the checkpoint it names, or None."""
+    the log's ``semantics/``, the checkpoint it names, or None.
+    """
     semantics = meta.get("semantics")
     max_dt_ns = int(round(float(meta.get("max_dt", 0.05)) * 1e9))
     if semantics in (None, ""):
@@ -214,7 +215,8 @@ def truth_voxels(points: LabelledPoints) -> tuple[np.ndarray, np.ndarray]:
 
 def boundary_distance(keys: np.ndarray, classes: np.ndarray) -> np.ndarray:
     """(V,) int64 Chebyshev distance (voxels) from each truth voxel to the nearest truth
-    voxel of another class, capped at the last band's edge (also where there is none)."""
+    voxel of another class, capped at the last band's edge (also where there is none).
+    """
     from scipy.spatial import cKDTree
 
     cap = BOUNDARY_BANDS[-1][0]
@@ -313,7 +315,8 @@ def evaluate_lidar(
     compare: tuple[str, ...],
 ) -> list[LidarScore]:
     """Score a map and the maps of ``compare`` (rebuilt from the log) against the log's
-    labelled LiDAR points (see the module docstring)."""
+    labelled LiDAR points (see the module docstring).
+    """
     from fewshot_seg.formats.logs import LogFolder
     from fewshot_seg.mapping.map_eval import rebuild_map
 

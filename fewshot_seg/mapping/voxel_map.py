@@ -216,7 +216,8 @@ class VoxelMap:
 
     def pop_far(self, position: np.ndarray, window: float) -> VoxelState:
         """Remove and return the voxels whose centre is farther than ``window`` m from
-        ``position`` (3,); the map keeps the rest (compacted, table rebuilt)."""
+        ``position`` (3,); the map keeps the rest (compacted, table rebuilt).
+        """
         far = far_mask(
             self._keys,
             self.n,

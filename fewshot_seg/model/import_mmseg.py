@@ -100,7 +100,7 @@ def _mapped_key(key: str) -> str | None:
 def convert_mmseg_state_dict(
     state: dict[str, torch.Tensor], where: str | os.PathLike[str] = "checkpoint"
 ) -> dict[str, torch.Tensor]:
-    """mmsegmentation Segmenter keys -> ours.
+    """Mmsegmentation Segmenter keys -> ours.
 
     ``nn.MultiheadAttention``'s ``in_proj`` stacks q, k, v exactly like timm's ``qkv``;
     ``patch_proj`` / ``classes_proj`` are bias-free ``nn.Linear`` (``x @ W.T``), ours are

@@ -223,7 +223,8 @@ _TORCH_OWN = ("torch.", "collections.")
 
 def _pickle_globals(path: Path, limit: int = 1 << 20) -> list[str]:
     """The globals the first pickle of a file names, read statically (``pickletools``: no
-    object is built). ``STACK_GLOBAL`` takes its names from the strings pushed before it."""
+    object is built). ``STACK_GLOBAL`` takes its names from the strings pushed before it.
+    """
     import pickletools
 
     try:
@@ -249,7 +250,7 @@ def _pickle_globals(path: Path, limit: int = 1 << 20) -> list[str]:
 
 
 def _torch_reason(exc: BaseException) -> str:
-    """torch's reason, without the advice to load with weights_only=False."""
+    """Torch's reason, without the advice to load with weights_only=False."""
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     for index, line in enumerate(lines):
         if line.startswith("WeightsUnpickler error:"):

@@ -428,7 +428,8 @@ class Segmenter(nn.Module):
 
     def _logits_and_tokens(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, n_cls, H, W) logits at the input size, and the (B, N, D) patch tokens of the
-        padded input."""
+        padded input.
+        """
         size = (x.shape[2], x.shape[3])
         x = self._pad_to_patch(x)
         tokens, grid = self.encode(x)

@@ -194,7 +194,8 @@ def _hex(color: np.ndarray) -> str:
 def cvat_labels(ontology: Ontology, ignore: bool = True) -> list[dict]:
     """The labels of a CVAT task for these pre-annotations, as CVAT's label constructor
     takes them in its "Raw" tab (a JSON list): every ontology class with its colour, then
-    ``ignore`` (for the polygons of unassigned holes) unless ``ignore`` is false."""
+    ``ignore`` (for the polygons of unassigned holes) unless ``ignore`` is false.
+    """
     entries = [(name, _hex(c)) for name, c in zip(ontology.classes, ontology.colors, strict=True)]
     if ignore:
         entries.append((IGNORE_LABEL, "#000000"))

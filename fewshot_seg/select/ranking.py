@@ -93,7 +93,8 @@ class Preannotation:
 @dataclass(frozen=True)
 class SelectConfig:
     """``configs/select/default.yaml`` (see it for the meaning of each key); the sections
-    of the file are the nested dataclasses."""
+    of the file are the nested dataclasses.
+    """
 
     weights: dict[str, float] = field(
         default_factory=lambda: dict(DEFAULT_WEIGHTS), metadata=converter(_weights)

@@ -95,7 +95,8 @@ READ_CHUNK = 32
 
 def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int = READ_CHUNK):
     """(indices, (B, 3, H, W) uint8) batches of same-sized prepared frames, decoded
-    ``chunk`` frames at a time in ``workers`` threads (memory stays at one chunk)."""
+    ``chunk`` frames at a time in ``workers`` threads (memory stays at one chunk).
+    """
     import concurrent.futures
     import functools
 
@@ -161,7 +162,8 @@ def training_embeddings(
     predictor, dataset: str | os.PathLike[str], workers: int, batch: int
 ) -> np.ndarray:
     """(N, D) embeddings of a dataset's training images (every sample when it has no
-    ``train`` split), from the encoder alone."""
+    ``train`` split), from the encoder alone.
+    """
     from fewshot_seg.formats.dataset import read_dataset
 
     data = read_dataset(dataset)

@@ -102,7 +102,8 @@ class Light:
 
 def sky_colour(dirs_world: np.ndarray, biome: Biome) -> np.ndarray:
     """(N, 3) float32 sky RGB (0..1) along (N, 3) unit directions: a horizon-to-zenith
-    gradient with soft clouds fading towards the horizon."""
+    gradient with soft clouds fading towards the horizon.
+    """
     horizon = np.asarray(biome.sky_horizon, np.float32) / 255.0
     zenith = np.asarray(biome.sky_zenith, np.float32) / 255.0
     up = np.clip(dirs_world[:, 2], 0, 1) ** 0.6
@@ -121,7 +122,8 @@ def shade(
 ) -> np.ndarray:
     """(N, 3) float32 RGB (0..1) of (N,) hits seen along (N, 3) ``dirs_world``; the sky
     gradient where nothing is hit. ``exposure`` scales the result (per-frame jitter);
-    ``light`` (when given) replaces it with a full per-view light."""
+    ``light`` (when given) replaces it with a full per-view light.
+    """
     light = light or Light(exposure=exposure)
     albedo = biome.albedo_table()
     contrast = np.zeros(NUM_OURS10, np.float32)

@@ -83,7 +83,8 @@ def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
 
 def _biome_of(log_root: Path, stamps: np.ndarray) -> list[str]:
     """The biome of each frame from the log's ``scenario.yaml`` (a survey's per segment);
-    empty strings when the log has none."""
+    empty strings when the log has none.
+    """
     path = log_root / "scenario.yaml"
     if not path.is_file():
         return [""] * len(stamps)

@@ -79,7 +79,8 @@ class LidarModel:
 
     def directions(self) -> np.ndarray:
         """(B * S, 3) float32 unit beam directions in the lidar frame (x forward, z up),
-        firing order: azimuth-major, all beams per firing."""
+        firing order: azimuth-major, all beams per firing.
+        """
         az = np.linspace(0, 2 * np.pi, self.azimuth_steps, endpoint=False)
         el = np.radians(np.asarray(self.elevations))
         a, e = np.meshgrid(az, el, indexing="ij")

@@ -53,7 +53,8 @@ _R_VEHICLE_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.
 
 def vehicle_camera_transform(pitch_deg: float = CAMERA_PITCH_DEG) -> np.ndarray:
     """(4, 4) T_vehicle_camera of the front camera (OpenCV axes), pitched ``pitch_deg``
-    degrees down."""
+    degrees down.
+    """
     pitch_rad = np.radians(pitch_deg)
     c, s = np.cos(pitch_rad), np.sin(pitch_rad)
     pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
@@ -125,7 +126,8 @@ def _pose_key(T_world_vehicle: np.ndarray) -> int:
     where the vehicle is, so the same pose gives the same measurements. A vehicle standing
     still, or backing over its own track, sees what it saw before (as a deterministic
     segmenter would), rather than fresh noise that a closest-range rule would take as new
-    evidence."""
+    evidence.
+    """
     import zlib
 
     return zlib.crc32(np.round(T_world_vehicle[:3, :4] * 1000).astype(np.int64).tobytes())

@@ -59,7 +59,8 @@ class Segment:
 
 def survey_segments(seen_biome: str, novel_biome: str | None, seed: int) -> list[Segment]:
     """The segments of the survey, in driving order (their seeds derived from ``seed``);
-    without ``novel_biome`` the last drive is in ``seen_biome`` too."""
+    without ``novel_biome`` the last drive is in ``seen_biome`` too.
+    """
 
     def derived(index: int) -> int:
         # Distinct worlds per segment, and no segment shared between two survey seeds.
@@ -227,7 +228,8 @@ def _offset(
 
 def _move_stamped(scratch: Path, root: Path, shift_ns: int, stamped: tuple[str, ...]) -> None:
     """Move a segment's sensor files (the ``stamped`` folders) into the survey under their
-    shifted stamps (renames on one file system: nothing is copied)."""
+    shifted stamps (renames on one file system: nothing is copied).
+    """
     for sub in stamped:
         for path in (scratch / sub).iterdir():
             stamp = int(path.stem)

@@ -204,7 +204,8 @@ class World:
         kind: str,
     ) -> np.ndarray:
         """Add (K,) ellipsoids: centres (K, 3) m, semi-axes (K, 3) m along the object's own
-        x, y, z after a rotation by ``yaw`` (rad) about z. Returns their (K,) int32 ids."""
+        x, y, z after a rotation by ``yaw`` (rad) about z. Returns their (K,) int32 ids.
+        """
         centre = np.atleast_2d(np.asarray(centre, np.float64))
         radii = np.atleast_2d(np.asarray(radii, np.float64))
         k = len(centre)
@@ -242,7 +243,8 @@ class World:
         self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray, cls: int, kind: str
     ) -> np.ndarray:
         """Add (K,) vertical solid cylinders (trunks, fence posts) of ours10 class ``cls``
-        standing on the terrain at (K, 2) x, y, radius and height in m; returns their ids."""
+        standing on the terrain at (K, 2) x, y, radius and height in m; returns their ids.
+        """
         base_xy = np.atleast_2d(np.asarray(base_xy, np.float64))
         k = len(base_xy)
         z = self.ground_height(base_xy[:, 0], base_xy[:, 1]).astype(np.float64) - 0.2
@@ -312,7 +314,8 @@ class World:
 
     def carve_water(self, mask: np.ndarray, depth: np.ndarray | float, level_below: float) -> None:
         """Lower the bed by ``depth`` (m) where ``mask`` (R, C float 0..1) and fill it with
-        water up to ``level_below`` metres under the original terrain there."""
+        water up to ``level_below`` metres under the original terrain there.
+        """
         original = self.height.copy()
         self.height = (self.height - mask * depth).astype(np.float32)
         level = cv2.GaussianBlur(original, (0, 0), 2.0) - level_below

@@ -106,7 +106,8 @@ def augment(
 def _read_index_png(path: Path) -> np.ndarray:
     """A label PNG's values: OpenCV for the usual 8-bit grey PNG (about 4x faster than PIL,
     this runs once per sample and epoch), the foundation reader for everything else
-    (palette PNGs, whose indices OpenCV would turn into colours)."""
+    (palette PNGs, whose indices OpenCV would turn into colours).
+    """
     label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.suffix == ".png" else None
     if label is not None and label.ndim == 2 and label.dtype == np.uint8:
         return label
@@ -158,7 +159,8 @@ class SegmentationSamples(torch.utils.data.Dataset):
 
     def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The stored (H, W, 3) uint8 image and (H, W) uint8 label of a sample (read-only:
-        they may be the cached arrays; augmentation makes new ones)."""
+        they may be the cached arrays; augmentation makes new ones).
+        """
         cached = self._cache.get(index)
         if cached is not None:
             return cached
@@ -221,7 +223,8 @@ class EpochSampler(torch.utils.data.Sampler):
 
     def epoch_order(self) -> list[int]:
         """The epoch's image indices before sharding, the same on every process: a pure
-        function of (seed, epoch), which is what lets a resumed run skip ``start`` keys."""
+        function of (seed, epoch), which is what lets a resumed run skip ``start`` keys.
+        """
         if not self.shuffle:
             return list(range(self.size))
         generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)

@@ -119,7 +119,7 @@ def init_distributed(device_name: str) -> tuple[Distributed, torch.device]:
 
 
 def poly_lr(base: float, min_lr: float, power: float, iteration: int, total: int) -> float:
-    """mmsegmentation's PolyLR: ``(base - min) * (1 - it / total) ** power + min``."""
+    """Mmsegmentation's PolyLR: ``(base - min) * (1 - it / total) ** power + min``."""
     progress = min(iteration / max(total, 1), 1.0)
     return (base - min_lr) * (1.0 - progress) ** power + min_lr
 
@@ -174,7 +174,8 @@ def _autocast(device: torch.device, dtype: torch.dtype | None):
 
 def _rng_state(device: torch.device) -> dict[str, Any]:
     """This process's RNG states: torch (dropout, drop-path), CUDA, Python and numpy (in
-    tensors and plain values, which ``torch.load(weights_only=True)`` reads back)."""
+    tensors and plain values, which ``torch.load(weights_only=True)`` reads back).
+    """
     kind, keys, position, has_gauss, gauss = np.random.get_state()
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
@@ -208,7 +209,8 @@ def _gather(value: Any, env: Distributed) -> list[Any]:
 
 def _ontology_of_run(run: RunFolder) -> Ontology:
     """The run's ontology: its checkpoint's, or (stopped in its first epoch, no checkpoint
-    yet) that of its first dataset."""
+    yet) that of its first dataset.
+    """
     if run.last.is_file():
         document = read_checkpoint_document(run.last)
         return ontology_from_dict(document["ontology"], run.last)
@@ -222,7 +224,8 @@ def _ontology_of_run(run: RunFolder) -> Ontology:
 
 def _check_scale(config: TrainConfig, images: list[Path]) -> str | None:
     """A warning when ``augment.scale`` shrinks the training images more than 4x (a tiny
-    config on real images trains on thumbnails), from up to 16 image headers."""
+    config on real images trains on thumbnails), from up to 16 image headers.
+    """
     from fewshot_seg.formats.images import image_size
 
     if config.augment.scale is None or not images:
@@ -508,7 +511,8 @@ class Trainer:
         """``state.pt``: after ``epoch`` complete epochs and ``step`` optimizer steps
         (``micro`` micro-batches; the sampler position is the keys of the shard consumed)
         of the next;
-        ``rng`` and ``loss_sum`` (the epoch's loss so far) hold one entry per process."""
+        ``rng`` and ``loss_sum`` (the epoch's loss so far) hold one entry per process.
+        """
         self.run.save_state(
             {
                 "epoch": epoch,

@@ -80,7 +80,8 @@ class StopRequests:
 
     def chain(self) -> None:
         """Run the handler that was installed before ours for the received signal (a
-        scheduler's requeue logic); default and ignore dispositions are left alone."""
+        scheduler's requeue logic); default and ignore dispositions are left alone.
+        """
         from fewshot_seg.core.parallel import is_command_stop_handler
 
         if self.signum is None:

@@ -38,7 +38,8 @@ def class_pixels_per_image(label_paths: Sequence[Path], num_classes: int) -> np.
 
 def rare_class_probabilities(pixels: np.ndarray, temperature: float) -> np.ndarray:
     """(C,) float64 DAFormer class probabilities from (N, C) per-image pixel counts; 0 for a
-    class no image holds."""
+    class no image holds.
+    """
     totals = pixels.sum(axis=0).astype(np.float64)
     present = totals > 0
     freq = totals / max(totals.sum(), 1.0)

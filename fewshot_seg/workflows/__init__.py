@@ -1,2 +1,3 @@
 """Orchestration over the library packages: the experiment grid and its launchers, the
-frame-selection experiment, the demo. Nothing below imports from here."""
+frame-selection experiment, the demo. Nothing below imports from here.
+"""

@@ -94,7 +94,8 @@ class DemoOptions:
         """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new
         biome: its image size, 2.5 scans/s, 600 firings per revolution, and the camera
         pitched down as the new biome's dataset views are (the camera the in-biome shots
-        come from: in the paper's protocol they are frames of the vehicle's own camera)."""
+        come from: in the paper's protocol they are frames of the vehicle's own camera).
+        """
         from fewshot_seg.synth.biomes import get_biome
         from fewshot_seg.synth.log import LogOptions
 
@@ -104,7 +105,8 @@ class DemoOptions:
     def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
         """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps: ``fusion``,
         segmented by ``checkpoint`` (None: the log's semantics), classes from points within
-        :attr:`semantic_range`."""
+        :attr:`semantic_range`.
+        """
         from fewshot_seg.mapping.build_map import MapOptions
 
         reach = self.semantic_range or None
@@ -136,7 +138,8 @@ def _experiment_yaml(
     checkpoint: str = "best",
 ) -> dict:
     """One ``fewshot experiment`` grid of the demo: the out-of-biome set plus ``shots``
-    in-biome samples, tested on the new biome; ``pretrained``: the encoder to start from."""
+    in-biome samples, tested on the new biome; ``pretrained``: the encoder to start from.
+    """
     return {
         "name": "demo",
         "train": "demo_cpu",
@@ -168,7 +171,8 @@ def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None)
     ``epochs``, the scale and crop that follow ``options.size``, ``options.overrides`` and,
     for a few-shot run, the encoder to start from (``pretrained``). Other experiments on
     the demo's world (``fewshot experiment`` of ``kind: frame_selection``) take them from
-    here, so they follow the demo's recipe."""
+    here, so they follow the demo's recipe.
+    """
     width, height = options.size
     crop = min(96, height)
     overrides = [
@@ -276,7 +280,7 @@ def segmentation_markdown(rows: list[dict]) -> str:
 
 
 def _plot_rows(rows: list[dict], path: Path) -> Path | None:
-    """mIoU against shots, the segmenter beside the colour baseline."""
+    """MIoU against shots, the segmenter beside the colour baseline."""
     import pandas as pd
 
     from fewshot_seg.workflows.experiment import plot_miou_vs_shots
@@ -596,7 +600,8 @@ def _map_with_model(log: Path, folder: Path, checkpoint: Path, options: DemoOpti
     """Map ``log`` segmented by ``checkpoint`` with range and with Bayesian fusion into
     ``folder/range`` and ``folder/bayes`` (:meth:`DemoOptions.map_options`), score both
     against the ground truth (``folder/eval``) and return their
-    :class:`~fewshot_seg.mapping.map_eval.MapScore`."""
+    :class:`~fewshot_seg.mapping.map_eval.MapScore`.
+    """
     from fewshot_seg.mapping.build_map import build_map
     from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
 

@@ -484,7 +484,7 @@ def table1_document(experiment: Experiment, table: pd.DataFrame, classes: list[s
 
 
 def plot_miou_vs_shots(table: pd.DataFrame, path: Path, title: str) -> Path | None:
-    """mIoU (mean, sd error bars) against in-biome shots, one line per setting.
+    """MIoU (mean, sd error bars) against in-biome shots, one line per setting.
 
     Returns:
         the PNG written, or None when matplotlib is not installed.

@@ -229,7 +229,8 @@ def _picked(out: Path, strategy: str, budget: int, seed: int) -> int:
 def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     """The popup drive mapped with ``run``'s checkpoint (the demo's choice, range fusion,
     the demo's semantic range), scored by ``fewshot map-eval``; kept in
-    ``maps/<run>/hazard.json`` (reused when present)."""
+    ``maps/<run>/hazard.json`` (reused when present).
+    """
     from fewshot_seg.mapping.build_map import build_map
     from fewshot_seg.mapping.map_eval import evaluate_map
     from fewshot_seg.workflows.demo import CHECKPOINT, DemoOptions

@@ -81,7 +81,8 @@ class SelectionExperiment:
 
     def cells(self) -> list[tuple[str, int, int]]:
         """Every few-shot run as (strategy, budget, seed): strategies at every budget, the
-        ablation at ``ablation_budgets``."""
+        ablation at ``ablation_budgets``.
+        """
         from fewshot_seg.select.ranking import SIGNALS
 
         ablation = [f"{ABLATION_PREFIX}{s}" for s in SIGNALS]
@@ -227,7 +228,8 @@ def load_selection_experiment(name_or_path: str | os.PathLike[str]) -> Selection
 
 def strategy_config(strategy: str, base):
     """The select config of a strategy: ``select`` the base, ``uncertainty`` that signal
-    alone (weight 1, no diversity term), ``select-no-<signal>`` the base with that weight 0."""
+    alone (weight 1, no diversity term), ``select-no-<signal>`` the base with that weight 0.
+    """
     from fewshot_seg.select.ranking import SIGNALS
 
     if strategy == "uncertainty":

@@ -29,7 +29,8 @@ HAZARD = "hazard_response_frames"
 
 def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFrame:
     """One row per run: the zero-shot runs (strategy ``zero-shot``, budget 0), then every
-    few-shot cell of the experiment."""
+    few-shot cell of the experiment.
+    """
     from fewshot_seg.workflows.frame_selection import _picked, run_dir, zero_shot_dir
 
     cells = [("zero-shot", 0, seed) for seed in experiment.seeds] + experiment.cells()
@@ -66,7 +67,8 @@ def _sd(values: pd.Series) -> float:
 def summarise(results: pd.DataFrame) -> pd.DataFrame:
     """Mean and sample sd (ddof 1; NaN with one seed) per (strategy, budget), in the order
     of the results; the hazard response over the runs whose map marked the rock at all
-    (``hazard_never``: the others)."""
+    (``hazard_never``: the others).
+    """
     figures = [name for name, _ in FIGURES] + [HAZARD]
     results = results.copy()
     results[HAZARD] = pd.to_numeric(results[HAZARD], errors="coerce")
@@ -94,7 +96,8 @@ def _hazard_cell(row: dict) -> str:
 
 def paired_differences(results: pd.DataFrame, strategy: str, against: str) -> pd.DataFrame:
     """Per budget both strategies ran: the per-seed difference ``strategy - against`` of each
-    figure, mean and sd over seeds, and the seeds where ``strategy`` had the higher mIoU."""
+    figure, mean and sd over seeds, and the seeds where ``strategy`` had the higher mIoU.
+    """
     keys = ["budget", "seed"]
     a = results[results["strategy"] == strategy].set_index(keys)
     b = results[results["strategy"] == against].set_index(keys)
@@ -200,8 +203,9 @@ def report_markdown(
 def plot_against_budget(
     summary: pd.DataFrame, strategies: tuple[str, ...], path: Path, title: str
 ) -> Path | None:
-    """mIoU and obstacle IoU (mean, sd error bars) against the budget, one line per
-    strategy, each starting from the zero-shot score at budget 0. None without matplotlib."""
+    """MIoU and obstacle IoU (mean, sd error bars) against the budget, one line per
+    strategy, each starting from the zero-shot score at budget 0. None without matplotlib.
+    """
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -246,7 +250,8 @@ def write_report(
     experiment, out: Path, hazards: dict[str, dict], seconds: dict[str, float], threads: int
 ) -> Path:
     """Write ``results.csv``, ``summary.csv``, ``seconds.json``, ``miou_vs_budget.png`` and
-    ``report.md`` into ``out``; returns the report's path."""
+    ``report.md`` into ``out``; returns the report's path.
+    """
     results = results_table(experiment, out, hazards)
     _write_csv(out / "results.csv", results)
     summary = summarise(results)

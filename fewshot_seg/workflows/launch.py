@@ -203,7 +203,8 @@ def _is_main_process() -> bool:
 
 class GridJob:
     """The callable a submitit job runs: one cell. ``checkpoint`` makes it requeueable
-    (submitit calls it on pre-emption or time-out and resubmits the same call)."""
+    (submitit calls it on pre-emption or time-out and resubmits the same call).
+    """
 
     def __call__(self, experiment: Experiment, name: str, out: str) -> str:
         import submitit

@@ -1,5 +1,6 @@
 """Robot logs: the log folder and converters into it (ROS bags, RELLIS-3D, SemanticKITTI-style
-sequences)."""
+sequences).
+"""
 
 from fewshot_seg.formats.logs.folder import (
     LogCalibration,

@@ -366,7 +366,8 @@ class LogFolder:
     @property
     def camera_labels_ontology(self) -> str:
         """The ontology of ``labels/``: ``camera_labels.ontology`` of log.yaml, else the
-        log's own."""
+        log's own.
+        """
         spec = self.calibration.camera_labels
         return spec.ontology if spec is not None else self.calibration.ontology
 
@@ -572,7 +573,8 @@ class LogWriter:
 
     def write_camera_label(self, camera: str, stamp: int, label: np.ndarray) -> None:
         """Write ``labels/<camera>/<stamp>.png``: (H, W) uint8 class indices, 255 unlabelled,
-        in the ontology of ``calibration.camera_labels`` (else the log's)."""
+        in the ontology of ``calibration.camera_labels`` (else the log's).
+        """
         from fewshot_seg.formats.images import write_label
 
         write_label(self._file(CAMERA_LABELS_FOLDER, camera, stamp, ".png"), label)
