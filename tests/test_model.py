@@ -4,6 +4,8 @@ checkpoints (mmsegmentation's are in test_model_mmseg.py, unsafe files in test_m
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -250,7 +252,8 @@ def test_bad_checkpoints_are_one_line_errors(tmp_path, cli):
 
     unsafe = tmp_path / "unsafe.pth"
     torch.save({"model": NotATensor()}, unsafe)  # a full unpickle would run arbitrary code
-    with pytest.raises(FewshotError, match="refused: its pickle calls test_model.NotATensor"):
+    calls = re.escape(f"{NotATensor.__module__}.NotATensor")  # tests.test_model under pytest
+    with pytest.raises(FewshotError, match=f"refused: its pickle calls {calls}"):
         load_model(unsafe)
     plain = tmp_path / "plain.pth"
     torch.save({"weight": torch.zeros(2)}, plain)
