@@ -14,6 +14,7 @@ from fewshot_seg.errors import FewshotError
 from fewshot_seg.model import SegmenterConfig, build_model, load_model, save_checkpoint
 from fewshot_seg.model import weights as weights_module
 from fewshot_seg.model.import_original import read_variant
+from fewshot_seg.model.segmenter import resize_pos_embed
 from fewshot_seg.model.weights import load_pretrained_encoder
 from fewshot_seg.ontology import load_ontology
 
@@ -115,7 +116,7 @@ def _vit_state(seed: int = 3) -> tuple[torch.nn.Module, dict[str, torch.Tensor]]
 
 
 def _jax_npz(encoder: torch.nn.Module, path) -> None:
-    """Write a timm ViT as Google's JAX .npz layout (what timm's _load_weights reads)."""
+    """Write a timm ViT as Google's JAX .npz layout (what timm's load_pretrained reads)."""
     sd = {k: v.detach().numpy() for k, v in encoder.state_dict().items()}
     heads = encoder.blocks[0].attn.num_heads
     dim = sd["cls_token"].shape[-1]
@@ -179,6 +180,45 @@ def test_pretrained_encoder_resizes_position_embeddings(tmp_path):
     load_pretrained_encoder(model, str(path))
     assert model.encoder.pos_embed.shape == (1, 1 + 6 * 8, 64)
     assert torch.equal(model.encoder.blocks[0].attn.qkv.weight, state["blocks.0.attn.qkv.weight"])
+
+
+def test_jax_npz_of_another_grid_is_resized_and_bad_ones_are_named(tmp_path):
+    source, state = _vit_state()
+    path = tmp_path / "vit.npz"
+    _jax_npz(source.encoder, path)
+    model = build_model(tiny_config(image_size=(48, 48)))  # 6x6 grid instead of 4x4
+    load_pretrained_encoder(model, str(path))
+    assert model.encoder.pos_embed.shape == (1, 1 + 6 * 6, 64)
+    assert torch.equal(model.encoder.cls_token, state["cls_token"])
+
+    jax = dict(np.load(path))
+    del jax["Transformer/encoder_norm/scale"]
+    np.savez(tmp_path / "lacks.npz", **jax)
+    with pytest.raises(FewshotError, match="lacks.npz: not a timm JAX ViT .npz"):
+        load_pretrained_encoder(build_model(tiny_config()), str(tmp_path / "lacks.npz"))
+    (tmp_path / "text.npz").write_text("not an archive")
+    with pytest.raises(FewshotError, match="text.npz: not a timm JAX ViT .npz"):
+        load_pretrained_encoder(build_model(tiny_config()), str(tmp_path / "text.npz"))
+    beit = build_model(tiny_config(encoder="beit_base_patch16_224"))
+    with pytest.raises(FewshotError, match="only a timm VisionTransformer encoder, not Beit"):
+        load_pretrained_encoder(beit, str(path))
+
+
+@pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
+@pytest.mark.parametrize("new_grid", [(6, 5), (3, 2), (4, 4)])
+def test_position_embeddings_resize_by_the_peers_rule(mode, new_grid):
+    """The original release (bilinear) and mmseg (bicubic) resize with F.interpolate,
+    align_corners=False and no antialiasing; timm's default antialiasing differs both when the
+    grid shrinks and, for bicubic, when it grows."""
+    grid = torch.randn(1, 4 * 4, 8, generator=torch.Generator().manual_seed(0))
+    resized = resize_pos_embed(grid, (4, 4), new_grid, mode)
+    image = grid.reshape(1, 4, 4, 8).permute(0, 3, 1, 2)
+    peer = torch.nn.functional.interpolate(image, size=new_grid, mode=mode, align_corners=False)
+    expected = peer.permute(0, 2, 3, 1).reshape(1, -1, 8)
+    assert resized.shape == (1, new_grid[0] * new_grid[1], 8)
+    assert torch.allclose(resized, expected, atol=1e-6)
+    if new_grid == (4, 4):
+        assert resized is grid
 
 
 def test_pretrained_from_hugging_face_cache(tmp_path, monkeypatch):

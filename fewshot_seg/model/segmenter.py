@@ -6,7 +6,8 @@ identical logits (DESIGN section 5):
 - inputs are zero-padded on the right / bottom to a multiple of the patch size, and the
   logits are cropped back afterwards;
 - the encoder is any timm Vision Transformer; its position embeddings are resized bilinearly
-  (``align_corners=False``) when the patch grid differs from the one it was built for;
+  (``align_corners=False``, no antialiasing: :func:`resize_pos_embed`) when the patch grid
+  differs from the one it was built for;
 - the decoder projects the patch tokens (``proj_dec``), appends ``n_cls`` learned class
   embeddings after them, runs pre-norm transformer blocks and a LayerNorm, projects patches
   and classes with bias-free matrices (``proj_patch``, ``proj_classes``), L2-normalises both,
@@ -251,20 +252,35 @@ def resize_pos_embed(
 ) -> torch.Tensor:
     """Resample grid position embeddings to another patch grid.
 
+    timm's public :func:`timm.layers.resample_abs_pos_embed` with the peers' settings: the
+    original release (``segm/model/utils.py``) and mmseg (``VisionTransformer.resize_pos_embed``)
+    both call ``F.interpolate`` with ``align_corners=False`` and no antialiasing. timm's own
+    default, ``antialias=True``, is not their rule: it low-pass filters a grid that shrinks, and
+    its bicubic uses PIL's kernel (a = -0.5, not -0.75) even when the grid grows, so the
+    checkpoints of both releases would give other logits. ``align_corners`` is left at
+    ``F.interpolate``'s default (False), which timm 0.9 cannot be given explicitly.
+
     Args:
         grid_embed: (1, old_h * old_w, D) embeddings of the grid tokens (no prefix tokens).
         old_grid, new_grid: (rows, columns) of patches.
-        mode: ``bilinear`` (original Segmenter) or ``bicubic``; ``align_corners=False``.
+        mode: ``bilinear`` (original Segmenter) or ``bicubic`` (mmsegmentation).
 
     Returns:
-        (1, new_h * new_w, D).
+        (1, new_h * new_w, D), the input itself when the grids are equal; computed in float32
+        and returned in the input's dtype.
     """
+    from timm.layers import resample_abs_pos_embed
+
     if tuple(old_grid) == tuple(new_grid):
         return grid_embed
-    dim = grid_embed.shape[-1]
-    image = grid_embed.reshape(1, old_grid[0], old_grid[1], dim).permute(0, 3, 1, 2)
-    image = F.interpolate(image, size=new_grid, mode=mode, align_corners=False)
-    return image.permute(0, 2, 3, 1).reshape(1, new_grid[0] * new_grid[1], dim)
+    return resample_abs_pos_embed(
+        grid_embed,
+        new_size=list(new_grid),
+        old_size=list(old_grid),
+        num_prefix_tokens=0,
+        interpolation=mode,
+        antialias=False,
+    )
 
 
 class Segmenter(nn.Module):

@@ -1,9 +1,9 @@
 """Weights for Segmenter: pretrained encoders, reading weight files, fitting a state dict.
 
 - Pretrained encoders come from timm (the model hub, where a network exists, or its local
-  Hugging Face cache) or a local file: timm's JAX ``.npz`` (read by timm's own loader),
-  ``.safetensors`` or a ``.pth`` state dict (timm, ``encoder.`` / ``backbone.`` prefixed, or
-  an mmseg checkpoint's backbone).
+  Hugging Face cache) or a local file: Google's JAX ``.npz`` (read by timm's public
+  ``VisionTransformer.load_pretrained``), ``.safetensors`` or a ``.pth`` state dict (timm,
+  ``encoder.`` / ``backbone.`` prefixed, or an mmseg checkpoint's backbone).
 - Whole checkpoints of other releases are imported by one module per origin:
   :mod:`fewshot_seg.model.import_original` and :mod:`fewshot_seg.model.import_mmseg`.
 
@@ -117,12 +117,7 @@ def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLi
     if not path.is_file():
         raise FewshotError(path, "no such pretrained weights file")
     if path.suffix == ".npz":
-        from timm.models.vision_transformer import _load_weights
-
-        try:
-            _load_weights(model.encoder, str(path))
-        except (KeyError, ValueError, RuntimeError, OSError) as exc:
-            raise FewshotError(path, f"not a timm JAX ViT .npz: {exc}") from None
+        _load_jax_npz(model, path)
         return
     if path.suffix not in WEIGHT_SUFFIXES:
         raise FewshotError(
@@ -143,6 +138,29 @@ def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLi
                 state = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
                 break
     _load_encoder_state(model, state, path)
+
+
+def _load_jax_npz(model: Segmenter, path: Path) -> None:
+    """Google's JAX ``.npz`` layout (big_vision / the ViT release) into ``model.encoder``.
+
+    timm's public ``VisionTransformer.load_pretrained`` reads it: it finds the layout's key
+    prefix, transposes the JAX kernels to torch's, resizes the position embeddings
+    (bilinear, no antialiasing) and the patch kernel to the encoder's grid, and skips the
+    classifier head (the encoder has none). A key the encoder needs and the file lacks is
+    an error. Encoders of other timm classes have no reader of this layout.
+    """
+    load = getattr(model.encoder, "load_pretrained", None)
+    if load is None:
+        raise FewshotError(
+            path,
+            f"a JAX .npz fits only a timm VisionTransformer encoder, not "
+            f"{type(model.encoder).__name__} ({model.config.encoder}); use .safetensors or .pth",
+        )
+    try:
+        load(str(path))
+    except (KeyError, ValueError, RuntimeError, OSError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise FewshotError(path, f"not a timm JAX ViT .npz: {first}") from None
 
 
 def _load_encoder_state(model: Segmenter, state: dict[str, torch.Tensor], where: Any) -> None:
