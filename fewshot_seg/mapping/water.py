@@ -2,20 +2,25 @@
 
 LiDAR returns from water are mirror images and scattered spray, so they never place water
 voxels. Stereo points whose pixel is classed water are fitted with one plane by RANSAC
-(many hypotheses scored at once with numpy, then a least-squares refit on the inliers), and
-the inliers, moved onto the plane, become the water voxels: the surface over the extent the
+(``skimage.measure.ransac`` with :class:`PlaneModel`: 3-point hypotheses scored on a seeded
+sample of the points, then a least-squares refit on the inliers of all points), and the
+inliers, moved onto the plane, become the water voxels: the surface over the extent the
 cameras saw.
 
-Hand-written rather than ``skimage.measure.ransac``: scikit-image has no plane model and its
-loop scores one hypothesis per Python iteration; Open3D's ``segment_plane`` would make Open3D
-a runtime dependency.
+scikit-image's loop scores one hypothesis per Python iteration, but each scoring pass over
+20,000 points stays in the cache; the one-pass numpy scorer this replaced built an (N, 256)
+distance matrix and was slower (``benchmarks/bench_skimage.py``: the same planes and inliers,
+scikit-image 0.3-0.5x its time). Open3D's ``segment_plane`` would make Open3D a runtime
+dependency.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from skimage.measure import ransac
 
 
 @dataclass(frozen=True)
@@ -34,13 +39,46 @@ class Plane:
         return points - self.distance(points)[:, None] * self.normal[None, :]
 
 
-def _fit_least_squares(points: np.ndarray) -> Plane:
+def _fit_least_squares(points: np.ndarray) -> Plane | None:
+    """The least-squares plane of (N, 3) points (N >= 3), None when they are (nearly)
+    collinear: the second singular value below 1e-9 m (times the spread, when larger)."""
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    _, singular, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    if len(singular) < 2 or singular[1] <= 1e-9 * max(1.0, float(singular[0])):
+        return None
     normal = vt[-1]
     if normal[2] < 0:
         normal = -normal
     return Plane(normal, float(normal @ centroid))
+
+
+class PlaneModel:
+    """A plane as ``skimage.measure.ransac`` takes a model: fitted by least squares (three
+    points give the plane through them), residuals are distances in metres.
+
+    scikit-image >= 0.26 calls :meth:`from_estimate`; older releases build ``PlaneModel()``
+    and call :meth:`estimate`. A failed fit is falsy, which is how both skip a hypothesis.
+    """
+
+    def __init__(self, plane: Plane | None = None) -> None:
+        self.plane = plane
+
+    def __bool__(self) -> bool:
+        return self.plane is not None
+
+    @classmethod
+    def from_estimate(cls, points: np.ndarray) -> PlaneModel:
+        """The model fitted to (N, 3) float64 points; falsy when they are collinear."""
+        return cls(_fit_least_squares(points))
+
+    def estimate(self, points: np.ndarray) -> bool:
+        """Fit in place (scikit-image < 0.26); False when the points are collinear."""
+        self.plane = _fit_least_squares(points)
+        return self.plane is not None
+
+    def residuals(self, points: np.ndarray) -> np.ndarray:
+        """(N,) float64 absolute distances (m) of (N, 3) points to the plane."""
+        return np.abs(self.plane.distance(points))
 
 
 def fit_plane_ransac(
@@ -53,15 +91,17 @@ def fit_plane_ransac(
     """Fit a plane robustly.
 
     Args:
-        points: (N, 3) float points (m), N >= 3.
+        points: (N, 3) float points (m).
         threshold: inlier distance (m).
-        hypotheses: random 3-point hypotheses, all scored in one pass.
+        hypotheses: random 3-point hypotheses (``max_trials``; all are tried: the fit runs
+            once per map, so there is no early stop).
         max_score_points: hypotheses are scored on at most this many points (a seeded sample).
         seed: random seed (the fit is deterministic for a given input).
 
     Returns:
-        ``(plane, inliers)`` with ``inliers`` an (N,) bool mask, or None when fewer than three
-        non-collinear points exist.
+        ``(plane, inliers)`` with ``inliers`` an (N,) bool mask of the points within
+        ``threshold`` of the plane refitted on them, or None when fewer than three
+        non-collinear points exist or fewer than three lie near the best hypothesis.
     """
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 3:
@@ -70,19 +110,22 @@ def fit_plane_ransac(
     sample = points
     if len(points) > max_score_points:
         sample = points[rng.choice(len(points), max_score_points, replace=False)]
-    triples = sample[rng.integers(0, len(sample), size=(hypotheses, 3))]
-    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
-    norms = np.linalg.norm(normals, axis=1)
-    good = norms > 1e-9
-    if not good.any():
+    with warnings.catch_warnings():
+        # Collinear input: scikit-image warns and returns no model; None says it here.
+        warnings.filterwarnings("ignore", message="No inliers found", category=UserWarning)
+        model, _ = ransac(
+            sample,
+            PlaneModel,
+            min_samples=3,
+            residual_threshold=threshold,
+            max_trials=hypotheses,
+            rng=rng,
+        )
+    if not model:
         return None
-    normals = normals[good] / norms[good, None]
-    offsets = np.einsum("hk,hk->h", normals, triples[good, 0])
-    scores = (np.abs(sample @ normals.T - offsets[None, :]) < threshold).sum(axis=0)
-    best = int(np.argmax(scores))
-    inliers = np.abs(points @ normals[best] - offsets[best]) < threshold
-    if inliers.sum() < 3:
+    # The sample decided the plane; the refit and the inliers use every point.
+    inliers = model.residuals(points) < threshold
+    plane = _fit_least_squares(points[inliers]) if inliers.sum() >= 3 else None
+    if plane is None:
         return None
-    plane = _fit_least_squares(points[inliers])
-    inliers = np.abs(plane.distance(points)) < threshold
-    return plane, inliers
+    return plane, np.abs(plane.distance(points)) < threshold
