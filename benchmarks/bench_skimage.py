@@ -3,10 +3,11 @@
 1. Water plane (``fewshot_seg.mapping.water``): ``fit_plane_ransac``, which runs
    ``skimage.measure.ransac`` with a plane model (one hypothesis per Python iteration), against
    the one-pass numpy scorer it replaced (every hypothesis as a column of one (N, H) distance
-   matrix, kept here as the reference). Same points, same hypothesis count (256), same
-   20,000-point scoring sample, same least-squares refit. Reported: time ratio
-   skimage / numpy, the angle between the two planes, the inliers they disagree on, and each
-   plane's error against the true one.
+   matrix, kept here as the reference), each as the module runs it: the same points, 256
+   hypotheses, scored on a seeded sample of at most 10,000 points (scikit-image; see
+   ``fit_plane_ransac`` for why) or 20,000 (numpy), then a least-squares refit. Reported:
+   time ratio skimage / numpy, the angle between the two planes, the inliers they disagree
+   on, and each plane's error against the true one.
 2. Pre-annotation polygons (``fewshot_seg.select.preannotate``): OpenCV's tracing as the module
    does it (``findContours`` on the region upsampled 2x, ``approxPolyDP``) against
    ``skimage.measure.find_contours`` (marching squares at 0.5) + ``approximate_polygon``, region
@@ -31,25 +32,26 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
 from skimage import filters, measure, morphology
 
 from fewshot_seg.labels.sparsify import disc
-from fewshot_seg.mapping.water import Plane, fit_plane_ransac
+from fewshot_seg.mapping.water import Plane, _fit_least_squares, fit_plane_ransac
 from fewshot_seg.select.preannotate import _regions
 from label_tools import raster
 
 # ------------------------------------------------------------------------------------ timing
 
 
-def fastest(run: Callable[[], object], repeats: int) -> tuple[float, object]:
-    """(the fastest wall time of ``repeats`` calls in seconds, the last result)."""
+def fastest(repeats: int, run: Callable[..., Any], *args: Any) -> tuple[float, Any]:
+    """(the fastest wall time of ``repeats`` calls ``run(*args)`` in seconds, the last result)."""
     best, result = float("inf"), None
     for _ in range(repeats):
         start = time.perf_counter()
-        result = run()
+        result = run(*args)
         best = min(best, time.perf_counter() - start)
     return best, result
 
@@ -75,11 +77,7 @@ def numpy_plane_fit(
     scores = (np.abs(sample @ normals.T - offsets[None, :]) < threshold).sum(axis=0)
     best = int(np.argmax(scores))
     inliers = np.abs(points @ normals[best] - offsets[best]) < threshold
-    chosen = points[inliers]
-    centroid = chosen.mean(axis=0)
-    normal = np.linalg.svd(chosen - centroid, full_matrices=False)[2][-1]
-    normal = -normal if normal[2] < 0 else normal
-    plane = Plane(normal, float(normal @ centroid))
+    plane = _fit_least_squares(points[inliers])
     return plane, np.abs(plane.distance(points)) < threshold
 
 
@@ -112,8 +110,8 @@ def bench_water(repeats: int, sizes: list[int]) -> list[dict]:
     for count in sizes:
         for outliers in ("spray", "bank"):
             points, truth = water_scene(count, outliers, seed=count)
-            numpy_s, (numpy_plane, numpy_in) = fastest(lambda: numpy_plane_fit(points), repeats)
-            skimage_s, (plane, inliers) = fastest(lambda: fit_plane_ransac(points), repeats)
+            numpy_s, (numpy_plane, numpy_in) = fastest(repeats, numpy_plane_fit, points)
+            skimage_s, (plane, inliers) = fastest(repeats, fit_plane_ransac, points)
             rows.append(
                 {
                     "points": count,
@@ -203,6 +201,12 @@ def pixels_off(polygons: list[np.ndarray], regions: list[np.ndarray]) -> int:
     return off
 
 
+def trace_all(
+    trace: Callable[[np.ndarray, float], list[np.ndarray]], masks: list[np.ndarray], eps: float
+) -> list[list[np.ndarray]]:
+    return [trace(mask, eps) for mask in masks]
+
+
 def bench_polygons(repeats: int, maps: int, size: tuple[int, int]) -> list[dict]:
     masks = []
     for seed in range(maps):
@@ -211,8 +215,8 @@ def bench_polygons(repeats: int, maps: int, size: tuple[int, int]) -> list[dict]
     regions = [filled_regions(m) for m in masks]
     rows = []
     for epsilon in (0.0, 1.0):
-        cv_s, cv_polys = fastest(lambda: [opencv_polygons(m, epsilon) for m in masks], repeats)
-        sk_s, sk_polys = fastest(lambda: [skimage_polygons(m, epsilon) for m in masks], repeats)
+        cv_s, cv_polys = fastest(repeats, trace_all, opencv_polygons, masks, epsilon)
+        sk_s, sk_polys = fastest(repeats, trace_all, skimage_polygons, masks, epsilon)
         rows.append(
             {
                 "epsilon_px": epsilon,
@@ -232,21 +236,25 @@ def bench_polygons(repeats: int, maps: int, size: tuple[int, int]) -> list[dict]
 # -------------------------------------------------------------------------------- morphology
 
 
+def min_max(
+    erode: Callable, dilate: Callable, image: np.ndarray, kernel: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    return erode(image, kernel), dilate(image, kernel)
+
+
 def bench_morphology(repeats: int, size: tuple[int, int]) -> list[dict]:
     dense = class_map(7, *size)
     rows = []
     for margin in (2, 5):
         kernel = disc(margin)
-        cv_s, cv_out = fastest(lambda: (cv2.erode(dense, kernel), cv2.dilate(dense, kernel)), repeats)
         # The image edge is no boundary in either: cv2's default border is neutral for
-        # min / max, and a reflected border repeats pixels the disc already covers.
+        # min / max, and a reflected border (scikit-image's) repeats pixels the disc covers.
+        cv_s, cv_out = fastest(repeats, min_max, cv2.erode, cv2.dilate, dense, kernel)
         sk_s, sk_out = fastest(
-            lambda: (morphology.erosion(dense, kernel), morphology.dilation(dense, kernel)),
-            repeats,
+            repeats, min_max, morphology.erosion, morphology.dilation, dense, kernel
         )
         rank_s, rank_out = fastest(
-            lambda: (filters.rank.minimum(dense, kernel), filters.rank.maximum(dense, kernel)),
-            repeats,
+            repeats, min_max, filters.rank.minimum, filters.rank.maximum, dense, kernel
         )
         rows.append(
             {

@@ -20,6 +20,10 @@ For each image this module:
 
 Images are independent and run in a process pool; each image's random stream is seeded by
 ``(seed, crc32(sample id))``, so the output does not depend on the number of workers.
+
+The erosion and dilation are OpenCV's: ``skimage.morphology.erosion`` / ``dilation`` by the
+same disc give identical images but ``benchmarks/bench_skimage.py`` measures them 80-104x
+slower on a 1024 x 512 label (``skimage.filters.rank``: 140-580x), and this runs per image.
 """
 
 from __future__ import annotations

@@ -7,11 +7,11 @@ sample of the points, then a least-squares refit on the inliers of all points), 
 inliers, moved onto the plane, become the water voxels: the surface over the extent the
 cameras saw.
 
-scikit-image's loop scores one hypothesis per Python iteration, but each scoring pass over
-20,000 points stays in the cache; the one-pass numpy scorer this replaced built an (N, 256)
-distance matrix and was slower (``benchmarks/bench_skimage.py``: the same planes and inliers,
-scikit-image 0.3-0.5x its time). Open3D's ``segment_plane`` would make Open3D a runtime
-dependency.
+scikit-image's loop scores one hypothesis per Python iteration, but each pass over the
+10,000-point sample stays in the cache, where the one-pass numpy scorer this replaced built a
+(20,000, 256) distance matrix: ``benchmarks/bench_skimage.py`` measures the same planes and
+inliers (planes 0.003 degrees apart, at most 55 of 200,000 inliers differ) in 0.08-1.1x its
+time. Open3D's ``segment_plane`` would make Open3D a runtime dependency.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from skimage.measure import ransac
 
 
 @dataclass(frozen=True)
@@ -85,7 +84,7 @@ def fit_plane_ransac(
     points: np.ndarray,
     threshold: float = 0.05,
     hypotheses: int = 256,
-    max_score_points: int = 20000,
+    max_score_points: int = 10000,
     seed: int = 0,
 ) -> tuple[Plane, np.ndarray] | None:
     """Fit a plane robustly.
@@ -95,7 +94,11 @@ def fit_plane_ransac(
         threshold: inlier distance (m).
         hypotheses: random 3-point hypotheses (``max_trials``; all are tried: the fit runs
             once per map, so there is no early stop).
-        max_score_points: hypotheses are scored on at most this many points (a seeded sample).
+        max_score_points: hypotheses are scored on at most this many points (a seeded
+            sample). scikit-image takes a dot product of the residuals per hypothesis, which
+            OpenBLAS (numpy's wheels) spreads over threads above 10,000 elements: on a loaded
+            machine each such call can wait for a time slice (measured: 0.6 s instead of
+            0.05 s for 256 hypotheses on 20,000 points), so the default stays at 10,000.
         seed: random seed (the fit is deterministic for a given input).
 
     Returns:
@@ -103,6 +106,8 @@ def fit_plane_ransac(
         ``threshold`` of the plane refitted on them, or None when fewer than three
         non-collinear points exist or fewer than three lie near the best hypothesis.
     """
+    from skimage.measure import ransac  # 0.15 s to import: only where a map has water
+
     points = np.asarray(points, dtype=np.float64)
     if len(points) < 3:
         return None

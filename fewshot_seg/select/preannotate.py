@@ -27,6 +27,13 @@ Without them the container's class fills the hole: on the synthetic views of the
 covered pixels that the model left unassigned (exact outlines, no region dropped), mostly
 the unsure bands between a region and the regions nested in it. Unassigned
 pixels inside no polygon need no shape (the readers start at 255).
+
+OpenCV rather than scikit-image. ``skimage.measure.find_contours`` (marching squares at 0.5)
+with ``approximate_polygon`` traces the same outlines (rasterised back: the same pixels) but
+has no border hierarchy, and ``benchmarks/bench_skimage.py`` measures it 1.7-2.9x slower
+(exact outlines) and 8.6-8.9x slower (the default 1 px simplification) than ``findContours``
++ ``approxPolyDP`` on the same regions; the polygons are made for every frame ``fewshot
+select`` picks.
 """
 
 from __future__ import annotations
