@@ -1,6 +1,7 @@
-"""Benchmark: range-based fusion of 100k-point LiDAR frames into a voxel map that already
-holds over 1M voxels, as a ratio to Open3D's ``voxel_down_sample`` of the same points in the
-same run.
+"""Benchmark.
+
+Range-based fusion of 100k-point LiDAR frames into a voxel map that already holds over 1M
+voxels, as a ratio to Open3D's ``voxel_down_sample`` of the same points in the same run.
 
 ``voxel_down_sample`` is the cheapest thing a mapping stack does with a frame (hash every
 point to its voxel and average); fusion does that and also looks each voxel up in the 1M-voxel

@@ -1,5 +1,7 @@
-"""Benchmark: the whole `fewshot map` loop on a generated log shaped like the paper's vehicle:
-3 LiDARs of 60k points at 10 Hz and 3 cameras with precomputed semantics.
+"""Benchmark.
+
+The whole `fewshot map` loop on a generated log shaped like the paper's vehicle: 3 LiDARs of 60k
+points at 10 Hz and 3 cameras with precomputed semantics.
 
 Reports the real-time factor (seconds of log per second of wall time, reading files,
 interpolating poses, projecting into every camera, fusing, flushing and writing the map

@@ -84,8 +84,9 @@ def write_dataset(root: Path, count: int) -> Path:
 
 
 def premade_batch(log: Path, model, batch: int, device: torch.device) -> torch.Tensor:
-    """The log's first ``batch`` frames, decoded and normalised once: the bare forward's
-    input (real images: random noise runs the same model measurably slower).
+    """The log's first ``batch`` frames, decoded and normalised once.
+
+    The bare forward's input (real images: random noise runs the same model measurably slower).
     """
     from fewshot_seg.formats.images import read_rgb
 

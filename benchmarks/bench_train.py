@@ -1,9 +1,10 @@
-"""Training throughput: the full step (reading, augmentation, batching, normalisation, forward,
-backward, SGD) against a bare forward + backward + SGD step of the same model on a pre-made
-batch, in the same run. The ratio says how much of the step the data pipeline costs
-(target >= 0.90). The loader runs as training configures it (``workers: auto``: on a CPU
-whose cores the step's threads use, that is loading in the training process); without
---quick, 2 DataLoader workers are measured as well.
+"""Training throughput.
+
+The full step (reading, augmentation, batching, normalisation, forward, backward, SGD) against a
+bare forward + backward + SGD step of the same model on a pre-made batch, in the same run. The
+ratio says how much of the step the data pipeline costs (target >= 0.90). The loader runs as
+training configures it (``workers: auto``: on a CPU whose cores the step's threads use, that is
+loading in the training process); without --quick, 2 DataLoader workers are measured as well.
 
 The full epoch and the bare steps alternate, one round each at a time; the reported ratio is
 the median over rounds of full / bare, so that the load of other processes, which comes and
@@ -75,8 +76,9 @@ class Measured:
 def measure(
     config_name: str, overrides: list[str], n: int, size: int, device: str, rounds: int
 ) -> Measured:
-    """Full and bare images/s of one config on a generated dataset, ``rounds`` times each in
-    alternation (one epoch of the full loop, then as many bare steps).
+    """Full and bare images/s of one config on a generated dataset.
+
+    ``rounds`` times each in alternation (one epoch of the full loop, then as many bare steps).
     """
     with tempfile.TemporaryDirectory() as tmp:
         data = write_dataset(Path(tmp) / "data", n, size)

@@ -36,8 +36,9 @@ def shared_path(*parts: str) -> Path:
 
 
 def tree_digest(root: Path) -> dict[str, str]:
-    """SHA-256 of every file under ``root`` by relative path: to show a folder unchanged,
-    or two generated folders identical.
+    """SHA-256 of every file under ``root`` by relative path.
+
+    To show a folder unchanged, or two generated folders identical.
     """
     return {
         str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
@@ -102,8 +103,10 @@ SURVEY_BIOMES = ("desert", "forest")  # (seen, novel)
 
 @pytest.fixture(scope="session")
 def survey_log(tmp_path_factory) -> Path:
-    """A small synthetic `survey` log, made once: two desert popups (a reverse each, an
-    intervention in the first) then a forest drive (the novel segment).
+    """A small synthetic `survey` log, made once.
+
+    Two desert popups (a reverse each, an intervention in the first) then a forest drive (the
+    novel segment).
     """
     out = tmp_path_factory.mktemp("survey") / "log"
     seen, novel = SURVEY_BIOMES
@@ -123,8 +126,9 @@ class CliResult:
 
 
 def run_cli(*args: str | os.PathLike[str]) -> CliResult:
-    """Run ``fewshot ARGS`` in this process through the real entry point (error handling
-    included) and return its exit code and output.
+    """Run ``fewshot ARGS`` in this process; return its exit code and output.
+
+    It goes through the real entry point, error handling included.
     """
     from fewshot_seg.cli.main import main
 

@@ -1,5 +1,7 @@
-"""Generated sequences with labelled LiDAR scans, in the RELLIS-3D release layout and the
-SemanticKITTI layout, for the `map-eval --truth lidar-labels` tests.
+"""Generated sequences with labelled LiDAR scans.
+
+In the RELLIS-3D release layout and the SemanticKITTI layout, for the `map-eval --truth
+lidar-labels` tests.
 
 The world is a flat ground (z = 0.2 m) tiled with 2 m x 2 m blocks, each of one RELLIS-3D
 class, aligned with the 0.5 m voxel grid: every voxel holds points of one class only, so a
@@ -67,8 +69,10 @@ def lidar_pose(k: int) -> np.ndarray:
 
 
 def render(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Scan k: (N, 4) float32 points in the LiDAR frame (no-returns all zero) and (N,)
-    uint32 labels (RELLIS id in the low 16 bits, an instance id in the high 16).
+    """Scan k.
+
+    (N, 4) float32 points in the LiDAR frame (no-returns all zero) and (N,) uint32 labels
+    (RELLIS id in the low 16 bits, an instance id in the high 16).
     """
     az = np.linspace(-np.pi, np.pi, 1440, endpoint=False)
     el = np.radians(np.linspace(-22.0, -1.9, 28))
@@ -209,8 +213,10 @@ def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
 
 
 def kitti_label_semantics(log: Path, root: Path) -> None:
-    """Write the label images of a converted KITTI log as one-hot ``semantics/`` (KITTI has
-    no image labels, so the test adds what ``--labels-as-semantics`` does for RELLIS).
+    """Write the label images of a converted KITTI log as one-hot ``semantics/``.
+
+    KITTI has no image labels, so the test adds what ``--labels-as-semantics`` does for
+    RELLIS.
     """
     from fewshot_seg.core.ontology import load_remap
     from fewshot_seg.formats.images import read_label

@@ -91,8 +91,9 @@ def _all_commands() -> list[list[str]]:
 
 
 def test_usage_lines_name_arguments_plainly(cli):
-    """Issue 18: usage lines read 'REMAP SRC DST', not '{{yamaha,rellis,ours10}} {src} {dst}';
-    a flag that is already negative has no '--no-no-' twin.
+    """Issue 18: usage lines read 'REMAP SRC DST', not '{{yamaha,rellis,ours10}} {src} {dst}'.
+
+    A flag that is already negative has no '--no-no-' twin.
     """
     usages = {}
     for words in _all_commands():

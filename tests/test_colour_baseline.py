@@ -1,5 +1,7 @@
-"""The colour-only baseline: a per-pixel RGB classifier fitted on sparse labels, scored by
-the project's metric at the 0.5 rule.
+"""The colour-only baseline.
+
+A per-pixel RGB classifier fitted on sparse labels, scored by the project's metric at the 0.5
+rule.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ RED, GREEN, GREY = (200, 40, 40), (40, 180, 60), (128, 128, 128)
 
 
 def _scene(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """(RGB, offroad6 label): red ground (0), green vegetation (2), and obstacle (3) and
-    water (4) that share one grey: colour tells the first two apart, not the last two.
+    """(RGB, offroad6 label).
+
+    Red ground (0), green vegetation (2), and obstacle (3) and water (4) that share one grey:
+    colour tells the first two apart, not the last two.
     """
     label = np.zeros((32, 48), np.uint8)
     label[:, 24:] = 2

@@ -1,5 +1,7 @@
-"""`fewshot convert-log bag`: ROS 1 and ROS 2 bags written here with the rosbags writer from a
-generated log folder convert back to that log and map to the same voxels.
+"""`fewshot convert-log bag`.
+
+ROS 1 and ROS 2 bags written here with the rosbags writer from a generated log folder convert
+back to that log and map to the same voxels.
 """
 
 from __future__ import annotations
@@ -227,8 +229,9 @@ def write_bag(log_path: Path, bag: Path, ros1: bool) -> Path:
 
 
 def write_messages(bag: Path, messages: list[tuple], b: BagBuilder) -> Path:
-    """Write (topic, msgtype, stamp_ns, msg) messages, in time order, as a ROS 1 bag or a
-    ROS 2 bag folder (as ``b`` was built for).
+    """Write (topic, msgtype, stamp_ns, msg) messages.
+
+    In time order, as a ROS 1 bag or a ROS 2 bag folder (as ``b`` was built for).
     """
     messages = sorted(messages, key=lambda m: m[2])
     if b.ros1:

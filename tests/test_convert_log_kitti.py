@@ -85,9 +85,11 @@ FIXTURE = Path(__file__).parent / "fixtures" / "kitti_pykitti"
 
 
 def test_calibration_and_poses_as_pykitti_reads_them(tmp_path: Path) -> None:
-    """A KITTI-style calib.txt / poses.txt / times.txt (fixture made by pykitti 0.3.1, the
-    peer reader of the layout): the camera, its pose and the scan poses agree with pykitti's
-    reading, and a LiDAR point lands on the pixel of the KITTI definition, P2 · Tr · X.
+    """A KITTI-style calib.txt / poses.txt / times.txt is read as pykitti reads it.
+
+    The fixture was made by pykitti 0.3.1, the peer reader of the layout: the camera, its pose
+    and the scan poses agree with pykitti's reading, and a LiDAR point lands on the pixel of
+    the KITTI definition, P2 · Tr · X.
     """
     import json
     import shutil

@@ -142,8 +142,9 @@ def test_single_synchronised_frame(sequence: Path, tmp_path: Path) -> None:
 
 
 def test_poses_with_one_row_a_scan(sequence: Path, tmp_path: Path) -> None:
-    """A poses.txt cut to the frames present (here frames 1 and 2) is read in frame order;
-    one that fits neither rule is refused.
+    """A poses.txt cut to the frames present (here frames 1 and 2) is read in frame order.
+
+    One that fits neither rule is refused.
     """
     (sequence / "os1_cloud_node_kitti_bin" / "000000.bin").unlink()
     rows = np.tile(np.eye(4)[:3].ravel(), (2, 1))

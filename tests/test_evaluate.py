@@ -1,5 +1,7 @@
-"""`fewshot eval` and the metric: the paper's 0.5 confidence rule against independent
-computations, metrics.json per DESIGN section 7, the report files, bad input.
+"""`fewshot eval` and the metric.
+
+The paper's 0.5 confidence rule against independent computations, metrics.json per DESIGN
+section 7, the report files, bad input.
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ METRICS_KEYS = {"ontology", "threshold", "classes", "iou", "miou", "pixels", "un
 
 
 def reference_iou(probs: list[np.ndarray], labels: list[np.ndarray], c: int, threshold: float):
-    """Per-class TP / FP / FN by boolean masks over all images, written independently of the
-    bincount in the metric module: (iou percent with NaN for empty unions, unassigned share,
-    labelled pixel count).
+    """Per-class TP / FP / FN by boolean masks over all images.
+
+    Written independently of the bincount in the metric module: (iou percent with NaN for empty
+    unions, unassigned share, labelled pixel count).
     """
     tp, fp, fn = np.zeros(c), np.zeros(c), np.zeros(c)
     unassigned = labelled = 0
@@ -46,8 +49,10 @@ def reference_iou(probs: list[np.ndarray], labels: list[np.ndarray], c: int, thr
 
 
 def random_case(seed: int = 0, c: int = 5):
-    """Three images: random confident-ish probabilities, ignore pixels, an all-unassigned
-    image (uniform probabilities), and class c-1 neither labelled nor ever the argmax.
+    """Three images.
+
+    Random confident-ish probabilities, ignore pixels, an all-unassigned image (uniform
+    probabilities), and class c-1 neither labelled nor ever the argmax.
     """
     rng = np.random.default_rng(seed)
     probs, labels = [], []
@@ -109,8 +114,10 @@ def _write_predictions(folder: Path, dataset: Path, make) -> None:
 
 
 def test_eval_predictions_metrics_json_per_design(tmp_path):
-    """Random probabilities through ``fewshot eval --predictions``: metrics.json has exactly
-    the schema of DESIGN section 7 and the values of the independent computation.
+    """Random probabilities through ``fewshot eval --predictions``.
+
+    metrics.json has exactly the schema of DESIGN section 7 and the values of the independent
+    computation.
     """
     dataset = make_dataset(tmp_path / "data", count=3)
     rng = np.random.default_rng(1)
@@ -145,9 +152,11 @@ def test_eval_predictions_metrics_json_per_design(tmp_path):
 
 
 def test_threshold_zero_and_half_differ_where_they_should(tmp_path):
-    """Hand-made case: every labelled pixel's argmax is its true class, but in the bottom
-    half of each image only with p = 0.4. At threshold 0 every class is 100% IoU; at 0.5
-    the low-confidence pixels become false negatives only (no false positives).
+    """Hand-made case.
+
+    Every labelled pixel's argmax is its true class, but in the bottom half of each image only
+    with p = 0.4. At threshold 0 every class is 100% IoU; at 0.5 the low-confidence pixels
+    become false negatives only (no false positives).
     """
     dataset = make_dataset(tmp_path / "data", count=2, ignore_share=0.1)
 
@@ -207,8 +216,10 @@ def test_threshold_zero_and_half_differ_where_they_should(tmp_path):
 
 
 def test_eval_checkpoint_on_generated_dataset_writes_everything(tmp_path):
-    """A tiny checkpoint on a generated dataset: every report file, and the same numbers as
-    scoring the model's own float32 probabilities through --predictions.
+    """A tiny checkpoint on a generated dataset.
+
+    Every report file, and the same numbers as scoring the model's own float32 probabilities
+    through --predictions.
     """
     from fewshot_seg.formats.images import read_rgb
     from fewshot_seg.model import load_model
@@ -265,8 +276,10 @@ def test_eval_checkpoint_on_generated_dataset_writes_everything(tmp_path):
 
 
 def test_eval_slide_and_scale_modes(tmp_path):
-    """Sliding windows as large as the image equal whole-image inference; a --scale to the
-    stored size changes nothing; a smaller --scale still scores at the label's size.
+    """Sliding windows as large as the image equal whole-image inference.
+
+    A --scale to the stored size changes nothing; a smaller --scale still scores at the label's
+    size.
     """
     dataset = make_dataset(tmp_path / "data", count=2, size=(24, 40))
     checkpoint = make_checkpoint(tmp_path / "m.safetensors")
@@ -298,8 +311,10 @@ def test_eval_slide_and_scale_modes(tmp_path):
 
 
 def test_eval_real_ycor_samples(tmp_path, ycor_root):
-    """Four YCOR test samples remapped to offroad6 (hood rows cropped), scored with a tiny
-    checkpoint at a reduced inference scale: every file, pictures at the right size.
+    """Four YCOR test samples remapped to offroad6 (hood rows cropped).
+
+    Scored with a tiny checkpoint at a reduced inference scale: every file, pictures at the
+    right size.
     """
     from PIL import Image
 
@@ -416,8 +431,10 @@ def test_checkpoint_of_other_classes_is_rejected(tmp_path):
 
 
 def test_sliding_windows_cover_the_image_and_stitch_exactly():
-    """Windows end on the border and cover every pixel; with a per-pixel model, averaging
-    the windows' logits must give exactly the whole-image logits.
+    """Windows end on the border and cover every pixel.
+
+    With a per-pixel model, averaging the windows' logits must give exactly the whole-image
+    logits.
     """
     from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, window_boxes
 
@@ -440,8 +457,9 @@ def test_sliding_windows_cover_the_image_and_stitch_exactly():
 
 
 def test_limit_scores_only_the_first_n_samples(tmp_path):
-    """`eval --limit N`: the first N samples of the split, no more (the per-image table says
-    which); the same N images scored alone give the same metrics.
+    """`eval --limit N`: the first N samples of the split, no more (the per-image table says which).
+
+    The same N images scored alone give the same metrics.
     """
     import pandas as pd
 

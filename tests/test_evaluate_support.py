@@ -27,7 +27,12 @@ def make_dataset(
     """A dataset folder in offroad6: horizontal bands of classes, some pixels 255.
 
     Args:
+        root: the dataset folder to write (must not exist).
+        count: number of samples.
         size: (height, width) of every image.
+        split: the manifest split of every sample.
+        seed: seed of the random class bands and ignored pixels.
+        ignore_share: share of pixels set to 255 (unlabelled).
     """
     ontology = load_ontology("offroad6")
     rng = np.random.default_rng(seed)

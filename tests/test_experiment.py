@@ -1,6 +1,8 @@
-"""`fewshot experiment`: a tiny grid of train + eval runs, Table 1 with mean and spread over
-seeds, the mIoU plot, continuing an interrupted grid (a run killed mid-training resumes, in
-this process and as submitit jobs), --status, the shipped configs, bad configs.
+"""`fewshot experiment`.
+
+A tiny grid of train + eval runs, Table 1 with mean and spread over seeds, the mIoU plot,
+continuing an interrupted grid (a run killed mid-training resumes, in this process and as
+submitit jobs), --status, the shipped configs, bad configs.
 """
 
 from __future__ import annotations
@@ -160,8 +162,10 @@ def test_bad_experiment_configs_are_one_line_errors(tmp_path, grid):
 
 
 def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
-    """The shipped ycor_cpu experiment, shrunk to one seed, 2 shots and 1 epoch, on a few
-    real YCOR images prepared as its header says (remap, sparsify, paper-test remap).
+    """The shipped ycor_cpu experiment.
+
+    Shrunk to one seed, 2 shots and 1 epoch, on a few real YCOR images prepared as its header
+    says (remap, sparsify, paper-test remap).
     """
     import dataclasses
 
@@ -247,8 +251,9 @@ def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, cod
 
 
 def test_submitit_local_cluster_grid_with_a_killed_run(tmp_path, grid, monkeypatch):
-    """Each run is a submitit job (real subprocesses of submitit's local cluster); one is
-    SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
+    """Each run is a submitit job (real subprocesses of submitit's local cluster).
+
+    One is SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
     command continues it from its state while the finished run is kept.
     """
     pytest.importorskip("submitit")
@@ -299,8 +304,9 @@ def _table_counts(report) -> list[str]:
 
 
 def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
-    """table.md's In-biome samples: the 80 % of the N shots that were trained on, and 0 on a
-    test set of another biome.
+    """table.md's In-biome samples.
+
+    The 80 % of the N shots that were trained on, and 0 on a test set of another biome.
     """
     from test_train_data import make_color_dataset
 
@@ -331,8 +337,9 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
 
 
 def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
-    """Rerunning the command while an earlier job still runs a cell: that cell is not run a
-    second time, the others are, and the tables wait for it.
+    """Rerunning the command while an earlier job still runs a cell.
+
+    That cell is not run a second time, the others are, and the tables wait for it.
     """
     from fewshot_seg.workflows.launch import CellStatus
 

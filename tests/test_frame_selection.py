@@ -1,7 +1,8 @@
-"""The label-efficiency experiment (`fewshot experiment` of a `kind: frame_selection` config)
-at toy size: the world, the zero-shot model, the strategies' picks (select's equal to
-`fewshot select`'s), the few-shot runs, the hazard maps, the tables and the plot, a rerun
-that repeats nothing; the shipped config; bad configs.
+"""The label-efficiency experiment at toy size.
+
+`fewshot experiment` of a `kind: frame_selection` config: the world, the zero-shot model, the
+strategies' picks (select's equal to `fewshot select`'s), the few-shot runs, the hazard maps,
+the tables and the plot, a rerun that repeats nothing; the shipped config; bad configs.
 """
 
 from __future__ import annotations

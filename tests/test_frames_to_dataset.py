@@ -1,7 +1,8 @@
-"""Camera labels in the log folder (`fewshot synth log --labels`) and the labeller of a drive
-(`fewshot synth frames-to-dataset`): the whole chain synth log -> select -> dataset -> train
--> eval at toy size, the labels equal to fewshot_seg's own sparsify and remap of the log's
-label PNGs, and bad input.
+"""Camera labels in the log folder and the labeller of a drive.
+
+`fewshot synth log --labels` and `fewshot synth frames-to-dataset`: the whole chain synth log
+-> select -> dataset -> train -> eval at toy size, the labels equal to fewshot_seg's own
+sparsify and remap of the log's label PNGs, and bad input.
 """
 
 from __future__ import annotations
@@ -84,8 +85,10 @@ def test_one_biome_survey_with_labels(tmp_path):
 
 
 def test_chain_synth_log_select_dataset_train_eval(labelled_log, tmp_path):
-    """The acceptance chain at toy size: the dataset holds exactly the picked frames, with
-    the log's ground truth after sparsify's rules, and trains and evaluates.
+    """The acceptance chain at toy size.
+
+    The dataset holds exactly the picked frames, with the log's ground truth after sparsify's
+    rules, and trains and evaluates.
     """
     seen = tmp_path / "seen"
     result = run_cli(
@@ -231,8 +234,9 @@ def test_frames_to_dataset_bad_input(labelled_log, tmp_path):
 
 
 def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
-    """The seeding contract the labeller test relies on: one sample's sparse label does not
-    depend on the other samples of the dataset.
+    """The seeding contract the labeller test relies on.
+
+    One sample's sparse label does not depend on the other samples of the dataset.
     """
     from test_evaluate_support import make_dataset
 
@@ -246,8 +250,9 @@ def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
 
 
 def test_log_writer_camera_labels_in_the_logs_own_ontology(labelled_log, tmp_path):
-    """A log written by LogWriter with offroad6 camera labels and no camera_labels entry:
-    the reader finds them, and frames-to-dataset sparsifies them with no remap.
+    """A log written by LogWriter with offroad6 camera labels and no camera_labels entry.
+
+    The reader finds them, and frames-to-dataset sparsifies them with no remap.
     """
     from fewshot_seg.formats.logs.folder import LogWriter
 

@@ -166,8 +166,9 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
 
 @pytest.mark.parametrize("method", ["range", "bayes"])
 def test_max_range_keeps_the_hit_and_drops_the_class(method: str) -> None:
-    """Beyond ``max_range`` a point is geometry only; a far point classed as the skipped
-    class (water) is still left out.
+    """Beyond ``max_range`` a point is geometry only.
+
+    A far point classed as the skipped class (water) is still left out.
     """
     vmap = VoxelMap(0.2, C, method)
     points = np.array([[3.05, 0.05, 0.05], [9.05, 0.05, 0.05], [12.05, 0.05, 0.05]])

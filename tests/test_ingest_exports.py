@@ -1,6 +1,8 @@
-"""`fewshot ingest` of exports built to each tool's documented structure
-(tests/fixtures/labels/, made by make_fixtures.py with the tools' own code), compared with an
-independent rasterisation: pycocotools for polygons and RLE, an analytic ellipse and disc.
+"""`fewshot ingest` of exports built to each tool's documented structure.
+
+The exports (tests/fixtures/labels/, made by make_fixtures.py with the tools' own code) are
+compared with an independent rasterisation: pycocotools for polygons and RLE, an analytic
+ellipse and disc.
 """
 
 from __future__ import annotations
@@ -80,9 +82,11 @@ def ingest(cli, fmt, export, dst, images, *extra):
 
 
 def cvat_expected(image: ET.Element, group_label: dict[str, str]) -> np.ndarray:
-    """The fixture's shapes of one image painted by (z_order, document order), each shape
-    rasterised independently: polygons and boxes by pycocotools, <mask> RLE (row-major over
-    its box) decoded by pycocotools as the column-major RLE of the transposed box.
+    """The fixture's shapes of one image painted by (z_order, document order).
+
+    Each shape rasterised independently: polygons and boxes by pycocotools, <mask> RLE
+    (row-major over its box) decoded by pycocotools as the column-major RLE of the transposed
+    box.
     """
     height, width = int(image.get("height")), int(image.get("width"))
     canvas = np.full((height, width), 255, np.uint8)
@@ -154,7 +158,8 @@ def test_cvat_project_export_with_subsets_sharing_names(tmp_path, cli, label_map
 
 
 def datumaro_class_mask(folder: Path, stem: str) -> np.ndarray:
-    """Datumaro's Segmentation mask export of one image -> (H, W) uint8 offroad6 classes,
+    """Datumaro's Segmentation mask export of one image -> (H, W) uint8 offroad6 classes.
+
     255 for its background (what CVAT's mask export calls unlabelled).
     """
     colours = {}
@@ -221,9 +226,11 @@ def test_cvat_subsets_split_override_and_images_of_one_subset(tmp_path, cli, lab
 
 
 def ls_expected(task_results: list[dict], height: int, width: int):
-    """(expected canvas, don't-care mask): regions painted in order, polygons and
-    rectangles by pycocotools, ellipses and keypoints analytically (pixels within half a
-    pixel of their outline are don't-care), brushes from the alpha the converter decoded.
+    """(expected canvas, don't-care mask).
+
+    Regions painted in order, polygons and rectangles by pycocotools, ellipses and keypoints
+    analytically (pixels within half a pixel of their outline are don't-care), brushes from the
+    alpha the converter decoded.
     """
     canvas = np.full((height, width), 255, np.uint8)
     unsure = np.zeros((height, width), bool)
@@ -353,9 +360,10 @@ def _png(path: Path, array: np.ndarray) -> None:
 
 
 def unknown_export(fmt: str, folder: Path) -> tuple[Path, str]:
-    """An export of ``fmt`` for the image a.png (8x6) holding one known region (sky over the
-    top two rows) and one element the reader does not understand; returns (export, the
-    summary's skipped kind).
+    """An export of ``fmt`` for the image a.png (8x6) with one element no reader understands.
+
+    Beside that element it holds one known region (sky over the top two rows). Returns
+    (export, the summary's skipped kind).
     """
     sky = [[0, 0], [8, 0], [8, 2], [0, 2]]
     if fmt == "cvat-xml":

@@ -18,8 +18,9 @@ CLASSES = load_class_map(load_ontology("offroad6"))
 
 
 def encode_brush_rle(values: np.ndarray) -> list[int]:
-    """Label Studio's brush encoder, written after label_studio_converter.brush.encode_rle:
-    word size 8, run size classes 3, 4, 8, 16 bits; single values as 1-long literal blocks.
+    """Label Studio's brush encoder, written after label_studio_converter.brush.encode_rle.
+
+    Word size 8, run size classes 3, 4, 8, 16 bits; single values as 1-long literal blocks.
     """
     values = np.asarray(values, dtype=np.uint8)
     bits = [f"{values.size:032b}", f"{8 - 1:05b}", "".join(f"{s - 1:04b}" for s in (3, 4, 8, 16))]

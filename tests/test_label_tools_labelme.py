@@ -41,8 +41,9 @@ def write(tmp_path, document, name="a.json"):
 
 
 def segment_distance(ax, ay, bx, by, caps=True):
-    """Distance of each pixel centre to a segment; without caps, inf beyond its ends
-    (PIL, and so labelme, draws wide lines with flat ends).
+    """Distance of each pixel centre to a segment.
+
+    Without caps, inf beyond its ends (PIL, and so labelme, draws wide lines with flat ends).
     """
     d = np.array([bx - ax, by - ay])
     t = ((XX - ax) * d[0] + (YY - ay) * d[1]) / (d @ d)

@@ -1,5 +1,7 @@
-"""Events of a log folder (`events/<name>.csv`, a `stamp_ns` column): the reader's validation,
-the writer, `LogFolder.events`, and events converted from ROS 1 / ROS 2 bag topics (rosbags).
+"""Events of a log folder (`events/<name>.csv`, a `stamp_ns` column).
+
+The reader's validation, the writer, `LogFolder.events`, and events converted from ROS 1 / ROS 2
+bag topics (rosbags).
 """
 
 from __future__ import annotations

@@ -41,9 +41,11 @@ def popup_eval(popup_log, tmp_path_factory):
 
 
 def test_popup_range_fusion_beats_bayes(popup_eval):
-    """The paper's claim, measured: range fusion marks the popped-up rock within one scan of
-    the close view and keeps (almost) every correct voxel through the reverse; the Bayesian
-    baseline is worse on at least one of the two.
+    """The paper's claim, measured.
+
+    Range fusion marks the popped-up rock within one scan of the close view and keeps (almost)
+    every correct voxel through the reverse; the Bayesian baseline is worse on at least one of
+    the two.
     """
     root, metrics = popup_eval
     range_, bayes = metrics["methods"]["range"], metrics["methods"]["bayes"]
@@ -108,11 +110,12 @@ def test_bad_inputs(cli, popup_eval, popup_log, tmp_path):
 
 
 def test_reverse_degradation_compares_the_maps_after_scans_not_the_water_pass():
-    """The stereo water plane is fused once after the last scan; a voxel it changes was not
-    changed by the reverse. Degradation compares the map just before the reverse with the
-    map after the last scan (both scan by scan), so a change made only by the water pass
-    (here: voxel 2, obstacle before and after the drive, water in the final map) is not
-    counted, while one made during the reverse (voxel 1) is.
+    """The stereo water plane is fused once after the last scan.
+
+    A voxel it changes was not changed by the reverse. Degradation compares the map just before
+    the reverse with the map after the last scan (both scan by scan), so a change made only by
+    the water pass (here: voxel 2, obstacle before and after the drive, water in the final map)
+    is not counted, while one made during the reverse (voxel 1) is.
     """
     import pandas as pd
 

@@ -1,5 +1,6 @@
-"""`fewshot map-eval --truth lidar-labels` on generated RELLIS-3D and SemanticKITTI sequences
-with known point labels (tests/lidar_label_logs.py).
+"""`fewshot map-eval --truth lidar-labels` on generated sequences with known point labels.
+
+The RELLIS-3D and SemanticKITTI sequences come from tests/lidar_label_logs.py.
 """
 
 from __future__ import annotations

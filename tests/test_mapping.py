@@ -251,9 +251,11 @@ def test_checkpoint_segments_the_images(tmp_path: Path) -> None:
 
 
 def test_checkpoint_is_used_even_when_the_log_has_semantics(tmp_path: Path) -> None:
-    """Issue 18 item 6: --checkpoint is no longer silently ignored on a log with semantics/:
-    the map is the one of the same log without semantics/, and map.yaml and the summary line
-    say so; --semantics log keeps the log's and refuses the contradicting checkpoint.
+    """Issue 18 item 6.
+
+    --checkpoint is no longer silently ignored on a log with semantics/: the map is the one of
+    the same log without semantics/, and map.yaml and the summary line say so; --semantics log
+    keeps the log's and refuses the contradicting checkpoint.
     """
     ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
     with_sem = write_synthetic_log(tmp_path / "with", scans=2)
@@ -284,8 +286,10 @@ def test_checkpoint_is_used_even_when_the_log_has_semantics(tmp_path: Path) -> N
 
 
 def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
-    """`map --scale WxH` as eval / predict: the model sees the resized image, and the
-    probabilities are projected at their own size (recorded in map.yaml).
+    """`map --scale WxH` as eval / predict.
+
+    The model sees the resized image, and the probabilities are projected at their own size
+    (recorded in map.yaml).
     """
     ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
     log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
@@ -323,8 +327,10 @@ def _shift_poses(log: Path, change) -> None:
 
 
 def test_a_map_of_no_scan_is_refused_with_the_stamps(small_log: Path, tmp_path: Path) -> None:
-    """Issue 18 item 7: poses stamped in milliseconds put every scan outside the pose track:
-    exit 2 with the first / last stamps of both (it used to write an empty map and exit 0).
+    """Issue 18 item 7.
+
+    Poses stamped in milliseconds put every scan outside the pose track: exit 2 with the first /
+    last stamps of both (it used to write an empty map and exit 0).
     """
     _shift_poses(small_log, lambda s: s // 10**6)
     scans = sorted(int(p.stem) for p in (small_log / "lidar" / "top").iterdir())
@@ -504,8 +510,10 @@ def test_rerun_recording(small_log: Path, tmp_path: Path) -> None:
 
 
 def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -> None:
-    """Issue 18: bev.png places the vehicle track where the poses are (the same grid as the
-    voxels), and its scale bar and ticks are 1 / 2 / 5 x 10^k metres.
+    """Issue 18.
+
+    bev.png places the vehicle track where the poses are (the same grid as the voxels), and its
+    scale bar and ticks are 1 / 2 / 5 x 10^k metres.
     """
     from PIL import Image
 

@@ -1,6 +1,8 @@
-"""The real RELLIS-3D frame 000104: LiDAR projected with the release's calibration lands on
-the image labels the way a correct calibration does, and clearly better than wrong ones; the
-frame with generated point labels goes through convert-log, map and map-eval.
+"""The real RELLIS-3D frame 000104.
+
+LiDAR projected with the release's calibration lands on the image labels the way a correct
+calibration does, and clearly better than wrong ones; the frame with generated point labels goes
+through convert-log, map and map-eval.
 """
 
 from __future__ import annotations
@@ -109,8 +111,9 @@ def test_projection_agrees_like_a_correct_calibration(rellis_log: Path) -> None:
 
 
 def write_figure(log: Path, good: dict, bad: dict) -> None:
-    """Points coloured by range over the image: the real calibration above, 2 degrees of
-    yaw error below.
+    """Points coloured by range over the image.
+
+    The real calibration above, 2 degrees of yaw error below.
     """
     import cv2
 
@@ -144,9 +147,10 @@ def test_rellis_map_with_label_semantics(rellis_log: Path, tmp_path: Path) -> No
 
 
 def generated_point_labels(frame: Path, log: Path) -> np.ndarray:
-    """(N,) uint32 SemanticKITTI-encoded labels for the frame's scan: the RELLIS id of the
-    image label under each point (with the release calibration), void elsewhere. The real
-    label file of this frame is not shared; this one stands in for it.
+    """(N,) uint32 SemanticKITTI-encoded labels for the frame's scan.
+
+    The RELLIS id of the image label under each point (with the release calibration), void
+    elsewhere. The real label file of this frame is not shared; this one stands in for it.
     """
     from fewshot_seg.formats.images import read_label
     from fewshot_seg.formats.logs import read_calibration, read_scan

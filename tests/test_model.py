@@ -1,5 +1,7 @@
-"""Segmenter: the original release's logits, our checkpoints, pretrained encoder files, bad
-checkpoints (mmsegmentation's are in test_model_mmseg.py, unsafe files in test_model_pth.py).
+"""Segmenter.
+
+The original release's logits, our checkpoints, pretrained encoder files, bad checkpoints
+(mmsegmentation's are in test_model_mmseg.py, unsafe files in test_model_pth.py).
 """
 
 from __future__ import annotations

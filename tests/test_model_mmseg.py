@@ -67,8 +67,10 @@ def test_mmseg_logits_match(name, case):
 
 @pytest.mark.parametrize("name", CHECKPOINTS)
 def test_mmseg_slide_inference_matches(name):
-    """Mmseg's data preprocessor (BGR -> RGB, ImageNet mean / std) and slide inference with
-    its test_cfg crop 40 / stride 24: the Predictor reads all of them from the checkpoint.
+    """The Predictor reads mmseg's preprocessing and slide settings from the checkpoint.
+
+    The data preprocessor (BGR -> RGB, ImageNet mean / std) and slide inference with its
+    test_cfg crop 40 / stride 24.
     """
     for batch in (1, 4):
         predictor = Predictor(loaded(name), InferenceOptions(mode="slide", batch=batch))
@@ -109,9 +111,10 @@ def test_config_text_gives_what_the_shapes_do_not():
 
 
 def test_mmseg_rules_are_what_the_fixture_checks():
-    """The same weights with the original release's rules (pad, upsample to the padded size,
-    crop; always resize the position embeddings) miss mmseg's logits: the fixture would
-    catch a wrong rule.
+    """The same weights with the original release's rules miss mmseg's logits.
+
+    The release pads, upsamples to the padded size and crops, and always resizes the position
+    embeddings: the fixture would catch a wrong rule.
     """
     model = loaded("plain_mmseg122")
     other = Segmenter(dataclasses.replace(model.config, origin="fewshot-seg")).eval()
@@ -138,9 +141,10 @@ def test_saved_import_keeps_its_origin(tmp_path):
 
 
 def test_runner_checkpoint_objects_are_inert_placeholders():
-    """The Runner's message_hub holds mmengine HistoryBuffers and numpy arrays: read as inert
-    placeholders (none of mmengine's code runs, nor need it be installed), the weights and
-    config text intact.
+    """The Runner's message_hub holds mmengine HistoryBuffers and numpy arrays.
+
+    Read as inert placeholders (none of mmengine's code runs, nor need it be installed), the
+    weights and config text intact.
     """
     data = read_pth(FIXTURE / "iter_1.pth", "test")
     buffer = data["message_hub"]["log_scalars"]["train/loss"]
@@ -151,8 +155,10 @@ def test_runner_checkpoint_objects_are_inert_placeholders():
 
 
 def test_bgr_trained_network_takes_rgb(tmp_path):
-    """A network trained without bgr_to_rgb sees BGR: the import reverses the patch
-    embedding's input channels and mean / std, so RGB in gives mmseg's BGR logits.
+    """A network trained without bgr_to_rgb sees BGR.
+
+    The import reverses the patch embedding's input channels and mean / std, so RGB in gives
+    mmseg's BGR logits.
     """
     data = read_pth(FIXTURE / "plain_mmseg122.pth", "test")
     data["meta"]["cfg"] = data["meta"]["cfg"].replace("bgr_to_rgb=True", "bgr_to_rgb=False")

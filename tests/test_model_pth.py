@@ -1,5 +1,6 @@
-""".pth files: a pickle that would run code is refused before anything runs; a file that is
-not a checkpoint is named for what it is.
+""".pth files: a pickle that would run code is refused before anything runs.
+
+A file that is not a checkpoint is named for what it is.
 """
 
 from __future__ import annotations
@@ -55,8 +56,10 @@ def test_code_in_a_pickle_is_refused_and_never_runs(tmp_path, kind):
 
 
 def test_the_payload_would_run_under_a_full_unpickle(tmp_path):
-    """The control: the same file, fully unpickled, does create the marker (so the test
-    above would see it had anything run).
+    """The control.
+
+    The same file, fully unpickled, does create the marker (so the test above would see it had
+    anything run).
     """
     path, marker = _malicious(tmp_path, "zip")
     torch.load(path, weights_only=False)  # the unsafe load this project never does

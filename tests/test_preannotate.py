@@ -1,5 +1,7 @@
-"""Pre-annotations (`fewshot_seg.select.preannotate`): class map -> polygons -> CVAT / LabelMe
-files -> the project's own readers and `fewshot ingest` -> the class map again.
+"""Pre-annotations (`fewshot_seg.select.preannotate`).
+
+Class map -> polygons -> CVAT / LabelMe files -> the project's own readers and `fewshot ingest`
+-> the class map again.
 """
 
 from __future__ import annotations
@@ -42,8 +44,9 @@ def paint(polygons, height: int, width: int) -> np.ndarray:
 
 
 def blob_map(seed: int, height: int = 90, width: int = 120) -> np.ndarray:
-    """A class map of random overlapping ellipses and polygons drawn over each other (so
-    regions nest, touch diagonally and have holes), with unassigned bands and specks.
+    """A class map of random overlapping ellipses and polygons, with unassigned bands and specks.
+
+    The shapes are drawn over each other, so regions nest, touch diagonally and have holes.
     """
     rng = np.random.default_rng(seed)
     out = np.full((height, width), rng.integers(0, 6), np.uint8)
@@ -149,8 +152,9 @@ def test_bad_class_maps_are_refused():
 
 
 def synthetic_views(count: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(RGB, class map at the 0.5 rule) of synthetic forest views through the simulated
-    segmenter: a model's prediction with its unsure boundaries and confusions.
+    """(RGB, class map at the 0.5 rule) of synthetic forest views through the simulated segmenter.
+
+    A model's prediction with its unsure boundaries and confusions.
     """
     from fewshot_seg.synth.biomes import get_biome
     from fewshot_seg.synth.camera import PinholeCamera, render

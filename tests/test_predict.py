@@ -1,5 +1,7 @@
-"""`fewshot predict`: class PNGs with the confidence rule, float16 probabilities, overlays,
-batching, folders, and the round trip into `fewshot eval --predictions`.
+"""`fewshot predict`.
+
+Class PNGs with the confidence rule, float16 probabilities, overlays, batching, folders, and the
+round trip into `fewshot eval --predictions`.
 """
 
 from __future__ import annotations

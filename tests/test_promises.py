@@ -1,5 +1,7 @@
-"""The README's promises under real use (issue 18): an output never destroys or modifies an
-input, a killed command leaves no debris and no processes, outputs are readable by the team.
+"""The README's promises under real use (issue 18).
+
+An output never destroys or modifies an input, a killed command leaves no debris and no
+processes, outputs are readable by the team.
 
 Each promise of the README's "What is guaranteed" section names its test here.
 """
@@ -30,8 +32,10 @@ from tests.support.world import write_synthetic_log
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory) -> dict[str, Path]:
-    """One of each input kind: a dataset, a checkpoint, a folder of images, a log, a YCOR-like
-    release and an experiment config with its data root.
+    """One of each input kind.
+
+    A dataset, a checkpoint, a folder of images, a log, a YCOR-like release and an experiment
+    config with its data root.
     """
     root = tmp_path_factory.mktemp("inputs")
     dataset = make_dataset(root / "data" / "test", count=2, split="test")
@@ -144,8 +148,10 @@ COLLISIONS = [
 def test_an_output_aimed_at_an_input_is_refused_and_nothing_is_touched(
     inputs, command, target, how
 ):
-    """Promise 1: `--overwrite` aimed at an input (the input, a folder inside it, a folder
-    holding it) exits 2 naming the input, and every input is byte-for-byte unchanged.
+    """Promise 1.
+
+    `--overwrite` aimed at an input (the input, a folder inside it, a folder holding it) exits 2
+    naming the input, and every input is byte-for-byte unchanged.
     """
     path = inputs[target]
     out = {"is": path, "inside": path / "out.md", "contains": path.parent}[how]
@@ -173,8 +179,10 @@ def test_an_output_reaching_an_input_through_a_symlink_is_refused(inputs, tmp_pa
 
 
 def test_map_eval_writes_inside_its_map_only_a_new_or_earlier_evaluation(popup_log, tmp_path):
-    """``--out MAP/eval`` is the documented place for a map's scores; any other existing
-    folder inside the map is refused, so ``--overwrite`` cannot delete a part of the map.
+    """``--out MAP/eval`` is the documented place for a map's scores.
+
+    Any other existing folder inside the map is refused, so ``--overwrite`` cannot delete a part
+    of the map.
     """
     map_dir = tmp_path / "map"
     assert run_cli("map", popup_log, "--out", map_dir).code == 0
@@ -238,10 +246,11 @@ def _temporaries(folder: Path) -> list[Path]:
 
 
 def _stop_mid_run(args: list, out: Path, signum: int, group: bool, started) -> tuple[int, str]:
-    """Run ``fewshot ARGS`` in a subprocess, send ``signum`` once ``started(temporary)`` says
-    it is mid-run (to its whole process group when ``group``, as a dropped SSH session does;
-    else to it alone, as ``docker stop`` does); check that no temporary and no process of it
-    is left; return its exit code and stderr.
+    """Run ``fewshot ARGS`` in a subprocess.
+
+    Send ``signum`` once ``started(temporary)`` says it is mid-run (to its whole process group
+    when ``group``, as a dropped SSH session does; else to it alone, as ``docker stop`` does);
+    check that no temporary and no process of it is left; return its exit code and stderr.
     """
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "fewshot_seg", *map(str, args)]
@@ -311,8 +320,10 @@ def test_remap_stopped_by_a_signal_leaves_no_temporary_and_no_worker(
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum):
-    """Promise 2 for map: stopped once it has flushed its first tile (a 2 m window makes it
-    flush as the vehicle moves), with most of the log still to fuse.
+    """Promise 2 for map.
+
+    Stopped once it has flushed its first tile (a 2 m window makes it flush as the vehicle
+    moves), with most of the log still to fuse.
     """
     out = tmp_path / "out" / "map"
     out.parent.mkdir()
@@ -327,8 +338,10 @@ def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum)
 
 
 def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, tmp_path):
-    """Promise 2 after SIGKILL: the temporaries of a dead pid (this host) are removed by the
-    next run writing the same output; those of a live process or another host are kept.
+    """Promise 2 after SIGKILL.
+
+    The temporaries of a dead pid (this host) are removed by the next run writing the same
+    output; those of a live process or another host are kept.
     """
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -374,8 +387,10 @@ def _modes(root: Path) -> dict[str, set[str]]:
     ("mask", "folder", "file"), [(0o022, "0o755", "0o644"), (0o027, "0o750", "0o640")]
 )
 def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask, folder, file):
-    """Promise 3: datasets, predictions, maps, reports and tables are 0644 / 0755 under umask
-    022 (0640 / 0750 under 027), not the 0600 / 0700 of mkstemp / mkdtemp.
+    """Promise 3.
+
+    Datasets, predictions, maps, reports and tables are 0644 / 0755 under umask 022 (0640 / 0750
+    under 027), not the 0600 / 0700 of mkstemp / mkdtemp.
     """
     i = inputs
     commands = {
@@ -414,8 +429,10 @@ def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask,
 
 
 def test_plain_progress_prints_a_line_per_tenth_only_for_long_commands():
-    """Off a terminal: nothing during the first PLAIN_AFTER_S, then a line each tenth of the
-    work (or each PLAIN_EVERY_S when slow), with rate, ETA and status, and a closing line.
+    """Off a terminal.
+
+    Nothing during the first PLAIN_AFTER_S, then a line each tenth of the work (or each
+    PLAIN_EVERY_S when slow), with rate, ETA and status, and a closing line.
     """
     import io
 
@@ -455,8 +472,10 @@ def test_plain_progress_prints_a_line_per_tenth_only_for_long_commands():
 def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     inputs, tmp_path, monkeypatch
 ):
-    """Through the real CLI (stderr is not a terminal here): plain lines per command, eval's
-    with its running mIoU, experiment's with the time since its start.
+    """Through the real CLI (stderr is not a terminal here).
+
+    Plain lines per command, eval's with its running mIoU, experiment's with the time since its
+    start.
     """
     from fewshot_seg.cli import progress
 
@@ -504,9 +523,11 @@ def test_fewshot_progress_chooses_the_progress_output(inputs, tmp_path, monkeypa
 
 
 def test_a_signal_during_the_overwrite_swap_waits_for_both_renames(tmp_path, monkeypatch):
-    """Promise 3 under a signal: SIGTERM arriving between moving the old output aside and
-    renaming the new one into place is held until both are done: the new output is there
-    (never neither, with the old one under a temporary's name for the next run to delete).
+    """Promise 3 under a signal.
+
+    SIGTERM arriving between moving the old output aside and renaming the new one into place is
+    held until both are done: the new output is there (never neither, with the old one under a
+    temporary's name for the next run to delete).
     """
     from fewshot_seg.core.errors import Terminated
     from fewshot_seg.core.parallel import stop_on_signals

@@ -254,8 +254,9 @@ def test_real_rellis_split_list(cli, rellis_example, tmp_path):
 
 
 def test_rellis_release_layout_generated(cli, tmp_path):
-    """The release layout Rellis-3D/<seq>/pylon_camera_node{,_label_id}/ with 16-bit-free
-    8-bit id PNGs; ids are frame stems, unique across sequences.
+    """The release layout Rellis-3D/<seq>/pylon_camera_node{,_label_id}/ with 8-bit id PNGs.
+
+    Ids are frame stems, unique across sequences.
     """
     rng = np.random.default_rng(2)
     root = tmp_path / "Rellis-3D"
@@ -289,8 +290,9 @@ def test_rellis_release_layout_generated(cli, tmp_path):
 
 
 def test_spaces_and_accents_in_source_names_give_plain_ids(cli, toy_source, tmp_path):
-    """Issue 18: a release folder named 'iid000001 Sète' was refused ('not a plain file
-    name'); the id is made plain and the manifest keeps the original name in source_label.
+    """Issue 18: a release folder named 'iid000001 Sète' was refused ('not a plain file name').
+
+    The id is made plain and the manifest keeps the original name in source_label.
     """
     folder = next((toy_source / "train").iterdir())
     renamed = folder.with_name(f"{folder.name} Sète été")

@@ -1,6 +1,8 @@
-"""`fewshot select` end to end: on a synthetic survey log whose truth is known (two reverses,
-an intervention, a forest segment the desert-trained checkpoint never saw), the picks, the
-outputs, the pre-annotation round trip through `fewshot ingest`, and bad input.
+"""`fewshot select` end to end.
+
+On a synthetic survey log whose truth is known (two reverses, an intervention, a forest segment
+the desert-trained checkpoint never saw), the picks, the outputs, the pre-annotation round trip
+through `fewshot ingest`, and bad input.
 """
 
 from __future__ import annotations
@@ -68,9 +70,11 @@ def _kinds(stamps: np.ndarray, truth: dict) -> np.ndarray:
 
 
 def _starts(truth: dict, key: str) -> list[int]:
-    """Event stamps as the selection sees them. The survey lists the first stamp at which the
-    vehicle has moved backwards; the selection's reverse starts where the backward motion
-    starts, at the last stamp standing still, one scan earlier.
+    """Event stamps as the selection sees them.
+
+    The survey lists the first stamp at which the vehicle has moved backwards; the selection's
+    reverse starts where the backward motion starts, at the last stamp standing still, one scan
+    earlier.
     """
     return [e - SCAN_NS if key == "reverses" else e for e in truth[key]]
 

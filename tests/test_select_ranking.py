@@ -1,5 +1,7 @@
-"""`fewshot select` building blocks: reverses from poses, event windows, prediction
-signals, novelty, the combined score and the greedy picks.
+"""`fewshot select` building blocks.
+
+Reverses from poses, event windows, prediction signals, novelty, the combined score and the
+greedy picks.
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ MIN_INTERIOR = 400
 
 
 def near_boundary(dense: np.ndarray, margin: int) -> np.ndarray:
-    """Pixels with another value (class or 255) within ``margin`` px (Euclidean), computed
-    offset by offset; outside the image is no boundary.
+    """Pixels with another value (class or 255) within ``margin`` px (Euclidean).
+
+    Computed offset by offset; outside the image is no boundary.
     """
     h, w = dense.shape
     near = dense == 255

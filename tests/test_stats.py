@@ -73,8 +73,9 @@ def test_stats_errors(cli, tmp_path):
 
 
 def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
-    """Per-class pixel shares of the remapped YCOR train split, recounted from the raw
-    palette PNGs with the test's own copy of the remap table.
+    """Per-class pixel shares of the remapped YCOR train split.
+
+    Recounted from the raw palette PNGs with the test's own copy of the remap table.
     """
     root, dst = ycor_remapped
     counts = np.zeros(256, dtype=np.int64)
@@ -95,8 +96,10 @@ def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
 
 @pytest.mark.parametrize("name", ["a.png", "a.jpg"])
 def test_a_jpeg_label_is_refused_whatever_its_extension(cli, tmp_path, name):
-    """Issue 18 item 5: values that stay in range (0 and 3 only) do not make a lossy JPEG a
-    label: stats and eval both refuse it, naming JPEG.
+    """Issue 18 item 5.
+
+    Values that stay in range (0 and 3 only) do not make a lossy JPEG a label: stats and eval
+    both refuse it, naming JPEG.
     """
     from test_evaluate_support import make_checkpoint
 
@@ -124,8 +127,10 @@ def test_stats_refuses_a_label_of_another_size_than_its_image(cli, tmp_path):
 
 
 def test_the_printed_table_fits_80_columns_uncut_with_ours10(cli, tmp_path):
-    """Issue 18: ten classes used to be cut to 'gr…' at 80 columns. Short headers, a legend
-    of the full names, and every value printed whole (the file keeps the full names).
+    """Issue 18: ten classes used to be cut to 'gr…' at 80 columns.
+
+    Short headers, a legend of the full names, and every value printed whole (the file keeps the
+    full names).
     """
     rng = np.random.default_rng(0)
     labels = {f"s{i}": (rng.integers(0, 10, (6, 7)).astype(np.uint8), "desert") for i in range(3)}

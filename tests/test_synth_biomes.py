@@ -1,5 +1,7 @@
-"""The paper's four biomes (Table 2): composition of the sparse labels, kinds of obstacle
-and water, appearance that varies between objects and views.
+"""The paper's four biomes (Table 2).
+
+Composition of the sparse labels, kinds of obstacle and water, appearance that varies between
+objects and views.
 """
 
 from __future__ import annotations
@@ -71,8 +73,10 @@ def test_chaparral_has_several_kinds_of_obstacle_and_water():
 
 
 def test_objects_and_water_vary_in_colour(paper_biome_datasets):
-    """Two rocks of one biome differ in colour, and water spans from ground-like turbid
-    brown to sky-bright: neither is one colour a per-pixel classifier could threshold.
+    """Two rocks of one biome differ in colour.
+
+    And water spans from ground-like turbid brown to sky-bright: neither is one colour a
+    per-pixel classifier could threshold.
     """
     from fewshot_seg.formats.dataset import read_dataset
     from fewshot_seg.formats.images import read_rgb

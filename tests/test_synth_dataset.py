@@ -1,5 +1,6 @@
-"""`fewshot synth dataset`: dense ours10 / offroad6 folders, sparse folders by the sparsify
-rules, determinism, bad input.
+"""`fewshot synth dataset`.
+
+Dense ours10 / offroad6 folders, sparse folders by the sparsify rules, determinism, bad input.
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
-"""`fewshot synth log`: the log folder contract (DESIGN section 8), ground-truth voxels,
-determinism, and that the popup scenario separates range from Bayesian fusion.
+"""`fewshot synth log`.
+
+The log folder contract (DESIGN section 8), ground-truth voxels, determinism, and that the popup
+scenario separates range from Bayesian fusion.
 """
 
 from __future__ import annotations
@@ -177,8 +179,9 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
 
 
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
-    """Range fusion marks the close-seen rock voxels obstacle at once and keeps them after
-    the reverse; Bayesian fusion, outvoted by the many far views, does neither.
+    """Range fusion marks the close-seen rock obstacle at once and keeps it after the reverse.
+
+    Bayesian fusion, outvoted by the many far views, does neither.
     """
     pytest.importorskip("fewshot_seg.mapping.build_map")
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
@@ -296,8 +299,10 @@ def test_bad_input_is_one_line(tmp_path, cli):
 
 
 def test_camera_pitch_turns_the_camera_down(tmp_path, cli):
-    """--camera-pitch: the calibration's optical axis points that many degrees below the
-    horizon, and the images show less sky than at the default 6 degrees.
+    """--camera-pitch.
+
+    The calibration's optical axis points that many degrees below the horizon, and the images
+    show less sky than at the default 6 degrees.
     """
     from PIL import Image
 

@@ -1,5 +1,7 @@
-"""`fewshot synth log --scenario survey`: a log whose selection truth is known (reverses, an
-intervention, a novel-biome segment), as the acceptance test of `fewshot select` needs it.
+"""`fewshot synth log --scenario survey`.
+
+A log whose selection truth is known (reverses, an intervention, a novel-biome segment), as the
+acceptance test of `fewshot select` needs it.
 """
 
 from __future__ import annotations
@@ -42,8 +44,9 @@ def heading_velocity(log: LogFolder) -> tuple[np.ndarray, np.ndarray]:
 
 
 def reverse_starts(stamps: np.ndarray, v: np.ndarray, min_s: float) -> list[int]:
-    """First stamp of every run of v < REVERSE_SPEED (v[i]: from stamps[i - 1] to stamps[i])
-    lasting at least ``min_s``.
+    """First stamp of every run of v < REVERSE_SPEED lasting at least ``min_s``.
+
+    v[i] is the speed from stamps[i - 1] to stamps[i].
     """
     back = np.r_[False, v < REVERSE_SPEED, False].astype(np.int8)
     edges = np.flatnonzero(np.diff(back))

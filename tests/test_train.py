@@ -1,5 +1,7 @@
-"""`fewshot train`: the tiny model learns, sparse labels train, the run folder, exact resume
-(epoch cap and SIGKILL), config overrides and bad input.
+"""`fewshot train`.
+
+The tiny model learns, sparse labels train, the run folder, exact resume (epoch cap and
+SIGKILL), config overrides and bad input.
 """
 
 from __future__ import annotations

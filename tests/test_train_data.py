@@ -1,5 +1,7 @@
-"""Training data: generated colour-coded datasets (used by the other training tests),
-augmentation that keeps 255 where it adds pixels, seeded sampling, class weights, the loss.
+"""Training data.
+
+Generated colour-coded datasets (used by the other training tests), augmentation that keeps 255
+where it adds pixels, seeded sampling, class weights, the loss.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ PALETTE = load_ontology("offroad6").colors  # (6, 3): the class colours make cla
 
 @pytest.fixture(autouse=True)
 def one_torch_thread():
-    """The tiny models of these tests run fastest on one thread (the CI machine has 2 cores,
-    shared); restored afterwards for other tests.
+    """One torch thread for these tests, restored afterwards for other tests.
+
+    The tiny models of these tests run fastest on one thread (the CI machine has 2 cores,
+    shared).
     """
     before = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -1,6 +1,7 @@
-"""Two CPU processes with the gloo backend: DDP keeps the ranks' weights equal, only rank 0
-writes the run folder, 2 x 4 images train as 1 x 8, and an elastic torchrun group whose
-worker dies resumes the run.
+"""Two CPU processes with the gloo backend.
+
+DDP keeps the ranks' weights equal, only rank 0 writes the run folder, 2 x 4 images train as 1 x
+8, and an elastic torchrun group whose worker dies resumes the run.
 """
 
 from __future__ import annotations
@@ -81,8 +82,9 @@ FIXED += ["augment.flip_prob=0.0"]
 
 
 def _uneven_sparse_dataset(root):
-    """16 images whose labelled share goes from 95 % to 5 %: the two processes' halves of
-    a batch have very different numbers of labelled pixels.
+    """16 images whose labelled share goes from 95 % to 5 %.
+
+    The two processes' halves of a batch have very different numbers of labelled pixels.
     """
     from fewshot_seg.formats.images import read_label, write_label
 
@@ -111,9 +113,10 @@ def _fixed_worker(rank: int, world: int, port: int, data: str, run: str, out: st
 
 
 def test_two_processes_of_4_train_as_one_of_8(tmp_path):
-    """The loss is normalised by the labelled pixels of the global batch: 2 x 4 images on
-    two processes give the weights of 8 images on one (a mean of the processes' means
-    would weigh the sparsely labelled half more and drift away).
+    """The loss is normalised by the labelled pixels of the global batch.
+
+    2 x 4 images on two processes give the weights of 8 images on one (a mean of the processes'
+    means would weigh the sparsely labelled half more and drift away).
     """
     from fewshot_seg.train import compose, load_train_config, train_run
 
@@ -151,9 +154,10 @@ def _torchrun(data, run, restarts: int, kill: str | None) -> subprocess.Complete
 
 
 def test_elastic_restart_after_a_worker_dies_resumes_the_run(tmp_path):
-    """Torchrun --max-restarts 1: rank 1 is SIGKILLed in epoch 2; the restarted group
-    resumes from the state of epoch 1 and ends with the weights of an uninterrupted
-    2-process run.
+    """Torchrun --max-restarts 1: rank 1 is SIGKILLed in epoch 2.
+
+    The restarted group resumes from the state of epoch 1 and ends with the weights of an
+    uninterrupted 2-process run.
     """
     splits = ("train", "train", "train", "train", "val")
     data = make_color_dataset(tmp_path / "toy", n=20, splits=splits)
@@ -208,9 +212,10 @@ def _preempt_worker(rank: int, world: int, port: int, data: str, run: str, out: 
 
 
 def test_a_signal_to_one_rank_stops_every_rank_at_the_same_iteration(tmp_path):
-    """SIGTERM reaches rank 1 only (after its 3rd step, mid-epoch 2): both ranks stop
-    there, rank 0 writes the mid-epoch state, and 2 processes resuming it end with the
-    weights of an uninterrupted 2-process run.
+    """SIGTERM reaches rank 1 only (after its 3rd step, mid-epoch 2).
+
+    Both ranks stop there, rank 0 writes the mid-epoch state, and 2 processes resuming it end
+    with the weights of an uninterrupted 2-process run.
     """
     import json
 

@@ -1,6 +1,8 @@
-"""Training that never loses a run: SIGKILL at named points of the run (a real kill of a
-real subprocess), pre-emption signals that write a mid-epoch state and exit 128 + signal,
-and the run folder that is created whole, locked while trained and never left half-made.
+"""Training that never loses a run.
+
+SIGKILL at named points of the run (a real kill of a real subprocess), pre-emption signals that
+write a mid-epoch state and exit 128 + signal, and the run folder that is created whole, locked
+while trained and never left half-made.
 """
 
 from __future__ import annotations
@@ -59,9 +61,7 @@ def _metrics(run) -> pd.DataFrame:
 
 
 def _assert_same_run(run, whole) -> None:
-    """One metrics row per epoch, equal to the uninterrupted run's, and the same weights
-    to the bit.
-    """
+    """One metrics row per epoch, equal to the uninterrupted run's; the same weights to the bit."""
     pd.testing.assert_frame_equal(_metrics(run), _metrics(whole))
     assert _metrics(run)["epoch"].tolist() == list(range(1, EPOCHS + 1))
     a = load_file(run / "checkpoints/last.safetensors")
@@ -220,8 +220,10 @@ def test_a_tiny_scale_on_large_images_warns(tmp_path, cli):
 
 
 def test_cpu_config_is_sized_for_real_images(tmp_path):
-    """`cpu` holds the ycor_cpu settings and trains 1024x512 images without the warning
-    that the tiny config's 32x32 scale gives them.
+    """`cpu` holds the ycor_cpu settings.
+
+    It trains 1024x512 images without the warning that the tiny config's 32x32 scale gives
+    them.
     """
     from fewshot_seg.train import load_train_config
     from fewshot_seg.train.loop import _check_scale

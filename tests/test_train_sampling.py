@@ -1,6 +1,8 @@
-"""Recipe options for minority classes: mmseg's crop re-sampling (``augment.cat_max_ratio``),
-DAFormer's rare-class sampling (``sampling.mode: rare_class``) and the in-biome share of an
-epoch (``sampling.in_biome_share``).
+"""Recipe options for minority classes.
+
+mmseg's crop re-sampling (``augment.cat_max_ratio``), DAFormer's rare-class sampling
+(``sampling.mode: rare_class``) and the in-biome share of an epoch
+(``sampling.in_biome_share``).
 """
 
 from __future__ import annotations

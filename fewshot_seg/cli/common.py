@@ -44,6 +44,7 @@ class UsageCommand(typer.core.TyperCommand):
     """
 
     def collect_usage_pieces(self, ctx: click.Context) -> list[str]:
+        """The usage line's pieces: options metavar, then each argument's plain metavar."""
         pieces = [self.options_metavar] if self.options_metavar else []
         for param in self.get_params(ctx):
             if param.param_type_name != "argument":  # Typer's are no click.Argument

@@ -115,5 +115,6 @@ def stats(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("remap")(remap)
     app.command("stats")(stats)

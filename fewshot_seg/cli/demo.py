@@ -81,4 +81,5 @@ def demo(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("demo")(demo)

@@ -1,5 +1,6 @@
-"""`fewshot eval`, `fewshot predict`, `fewshot experiment`, `fewshot export`: the paper's mIoU
-at 0.5 confidence, inference, the Table-1 grid, and ONNX export.
+"""`fewshot eval`, `fewshot predict`, `fewshot experiment`, `fewshot export`.
+
+The paper's mIoU at 0.5 confidence, inference, the Table-1 grid, and ONNX export.
 """
 
 from __future__ import annotations
@@ -264,8 +265,9 @@ def _status_line(row: dict) -> str:
 
 
 def _stderr_step():
-    """One plain line per step of the grid, with the time since the start: readable in a
-    log file (nohup, SLURM) as on a terminal.
+    """One plain line per step of the grid, with the time since the start.
+
+    Readable in a log file (nohup, SLURM) as on a terminal.
     """
     import time
 
@@ -308,6 +310,7 @@ def export(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("eval")(evaluate)
     app.command("predict")(predict)
     app.command("experiment")(experiment)

@@ -102,6 +102,7 @@ def show(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("ingest")(ingest)
     app.command("sparsify")(sparsify)
     app.command("show")(show)

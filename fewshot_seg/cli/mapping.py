@@ -1,6 +1,4 @@
-"""`fewshot map`, `fewshot convert-log`, `fewshot map-eval`: robot logs into semantic voxel
-maps.
-"""
+"""`fewshot map`, `fewshot convert-log`, `fewshot map-eval`: robot logs into semantic voxel maps."""
 
 from __future__ import annotations
 
@@ -210,6 +208,7 @@ def convert_kitti(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("map")(map_log)
     app.command("map-eval")(map_eval)
     app.add_typer(

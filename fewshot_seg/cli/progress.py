@@ -75,6 +75,7 @@ class PlainProgress:
         self.state: tuple[int, int | None, str] = (0, None, "")
 
     def __call__(self, done: int, total: int | None, status: str = "") -> None:
+        """Record ``done`` of ``total`` (None: unknown) and print a line when one is due."""
         self.state = (done, total, status)
         now = self.clock()
         if now - self.start < PLAIN_AFTER_S:
@@ -113,8 +114,9 @@ class PlainProgress:
 
 @contextlib.contextmanager
 def progress_bar(description: str) -> Iterator[Callable[..., None]]:
-    """Yield a ``progress(done, total, status="")`` callback: a rich bar on a terminal,
-    :class:`PlainProgress` lines elsewhere.
+    """Yield a ``progress(done, total, status="")`` callback.
+
+    A rich bar on a terminal, :class:`PlainProgress` lines elsewhere.
 
     ``status`` is free text shown after the bar (e.g. "12.3 scans/s, 4.1x real time").
     """

@@ -61,4 +61,5 @@ def select(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("select")(select)

@@ -38,10 +38,11 @@ def epoch_line(event: dict[str, Any]) -> str:
 
 @contextlib.contextmanager
 def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
-    """On a terminal, a rich bar over the whole run (epoch, loss, lr, images/s, last val
-    mIoU, ETA); elsewhere one plain line per epoch on stderr. Notices and warnings are
-    printed either way. Off a terminal step events are ignored, so the loop's loss tensor
-    is never read per step (reading it would sync a GPU).
+    """On a terminal, a rich bar over the whole run (epoch, loss, lr, images/s, last val mIoU, ETA).
+
+    Elsewhere one plain line per epoch on stderr. Notices and warnings are printed either way.
+    Off a terminal step events are ignored, so the loop's loss tensor is never read per step
+    (reading it would sync a GPU).
     """
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -180,4 +181,5 @@ def train(
 
 
 def register(app: typer.Typer) -> None:
+    """Add this module's commands to the ``fewshot`` app."""
     app.command("train")(train)

@@ -1,3 +1,5 @@
-"""On-disk contracts, each reader beside its writer: dataset folder, label images, log folder,
-map folder, run folder (docs/formats.md). Depends on :mod:`fewshot_seg.core` only.
+"""On-disk contracts, each reader beside its writer.
+
+Dataset folder, label images, log folder, map folder, run folder (docs/formats.md). Depends on
+:mod:`fewshot_seg.core` only.
 """

@@ -58,6 +58,7 @@ def voxel_key(x: float, y: float, z: float, inv_size: float) -> int:
 
 @numba.njit(cache=True, inline="always")
 def home_slot(key: int, table_size: int) -> int:
+    """First table position probed for ``key``: Fibonacci hashing onto [0, table_size)."""
     h = (np.uint64(key) * _GOLDEN) >> np.uint64(32)
     return np.int64((h * np.uint64(table_size)) >> np.uint64(32))
 
@@ -102,8 +103,10 @@ def lookup_rows(keys: np.ndarray, table: np.ndarray, queries: np.ndarray) -> np.
 def far_mask(
     keys: np.ndarray, n: int, voxel_size: float, position: np.ndarray, radius: float
 ) -> np.ndarray:
-    """(n,) bool: whether each voxel's centre is farther than ``radius`` (m) from ``position``
-    (3,), computed without (n, 3) temporaries.
+    """(n,) bool.
+
+    Whether each voxel's centre is farther than ``radius`` (m) from ``position`` (3,), computed
+    without (n, 3) temporaries.
     """
     out = np.empty(n, dtype=np.bool_)
     r2 = radius * radius

@@ -44,6 +44,7 @@ class PaddedSegmenter(torch.nn.Module):
         self.patch = tuple(int(p) for p in model.patch_size)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) normalised float32 -> (B, C, H, W) logits, any H, W."""
         height, width = x.shape[2], x.shape[3]
         pad_h = (self.patch[0] - height % self.patch[0]) % self.patch[0]
         pad_w = (self.patch[1] - width % self.patch[1]) % self.patch[1]
@@ -63,6 +64,7 @@ class ExportResult:
 
     @property
     def max_abs_diff(self) -> float | None:
+        """The largest logit difference over the checked sizes; None when nothing was checked."""
         return max(self.checked.values()) if self.checked else None
 
 
@@ -84,6 +86,7 @@ def export_onnx(
     checkpoint: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     opset: int = 17,
+    *,
     check: bool = True,
 ) -> ExportResult:
     """Write ``dst`` (.onnx) from a checkpoint and check it against onnxruntime.

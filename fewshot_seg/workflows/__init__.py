@@ -1,3 +1,5 @@
-"""Orchestration over the library packages: the experiment grid and its launchers, the
-frame-selection experiment, the demo. Nothing below imports from here.
+"""Orchestration over the library packages.
+
+The experiment grid and its launchers, the frame-selection experiment, the demo. Nothing below
+imports from here.
 """

@@ -1,5 +1,6 @@
-"""The label-efficiency experiment: are the frames `fewshot select` picks worth more than
-random frames of the same drive?
+"""The label-efficiency experiment.
+
+Are the frames `fewshot select` picks worth more than random frames of the same drive?
 
 One command (``fewshot experiment configs/experiments/select_vs_random.yaml --out DIR``)
 builds the synthetic world and runs everything:
@@ -227,9 +228,10 @@ def _picked(out: Path, strategy: str, budget: int, seed: int) -> int:
 
 
 def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
-    """The popup drive mapped with ``run``'s checkpoint (the demo's choice, range fusion,
-    the demo's semantic range), scored by ``fewshot map-eval``; kept in
-    ``maps/<run>/hazard.json`` (reused when present).
+    """The popup drive mapped with ``run``'s checkpoint and scored by ``fewshot map-eval``.
+
+    The map is the demo's choice (range fusion, the demo's semantic range); the score is kept
+    in ``maps/<run>/hazard.json`` (reused when present).
     """
     from fewshot_seg.mapping.build_map import build_map
     from fewshot_seg.mapping.map_eval import evaluate_map

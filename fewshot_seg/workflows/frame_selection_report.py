@@ -1,5 +1,6 @@
-"""The tables and the plot of the label-efficiency experiment
-(:mod:`fewshot_seg.workflows.frame_selection`), from its finished runs.
+"""The tables and the plot of the label-efficiency experiment, from its finished runs.
+
+The experiment itself is :mod:`fewshot_seg.workflows.frame_selection`.
 
 ``results.csv``: one row per run (strategy, budget, frames picked, seed, mIoU and IoU per
 class at the 0.5 rule on the held-out drive, the popup map's hazard response);
@@ -28,8 +29,10 @@ HAZARD = "hazard_response_frames"
 
 
 def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFrame:
-    """One row per run: the zero-shot runs (strategy ``zero-shot``, budget 0), then every
-    few-shot cell of the experiment.
+    """One row per run.
+
+    The zero-shot runs (strategy ``zero-shot``, budget 0), then every few-shot cell of the
+    experiment.
     """
     from fewshot_seg.workflows.frame_selection import _picked, run_dir, zero_shot_dir
 
@@ -65,9 +68,10 @@ def _sd(values: pd.Series) -> float:
 
 
 def summarise(results: pd.DataFrame) -> pd.DataFrame:
-    """Mean and sample sd (ddof 1; NaN with one seed) per (strategy, budget), in the order
-    of the results; the hazard response over the runs whose map marked the rock at all
-    (``hazard_never``: the others).
+    """Mean and sample sd (ddof 1; NaN with one seed) per (strategy, budget).
+
+    In the order of the results; the hazard response over the runs whose map marked the rock at
+    all (``hazard_never``: the others).
     """
     figures = [name for name, _ in FIGURES] + [HAZARD]
     results = results.copy()
@@ -95,8 +99,10 @@ def _hazard_cell(row: dict) -> str:
 
 
 def paired_differences(results: pd.DataFrame, strategy: str, against: str) -> pd.DataFrame:
-    """Per budget both strategies ran: the per-seed difference ``strategy - against`` of each
-    figure, mean and sd over seeds, and the seeds where ``strategy`` had the higher mIoU.
+    """Per budget both strategies ran.
+
+    The per-seed difference ``strategy - against`` of each figure, mean and sd over seeds, and
+    the seeds where ``strategy`` had the higher mIoU.
     """
     keys = ["budget", "seed"]
     a = results[results["strategy"] == strategy].set_index(keys)
@@ -203,8 +209,10 @@ def report_markdown(
 def plot_against_budget(
     summary: pd.DataFrame, strategies: tuple[str, ...], path: Path, title: str
 ) -> Path | None:
-    """MIoU and obstacle IoU (mean, sd error bars) against the budget, one line per
-    strategy, each starting from the zero-shot score at budget 0. None without matplotlib.
+    """MIoU and obstacle IoU (mean, sd error bars) against the budget.
+
+    One line per strategy, each starting from the zero-shot score at budget 0. None without
+    matplotlib.
     """
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -249,8 +257,10 @@ def _write_csv(path: Path, frame: pd.DataFrame) -> None:
 def write_report(
     experiment, out: Path, hazards: dict[str, dict], seconds: dict[str, float], threads: int
 ) -> Path:
-    """Write ``results.csv``, ``summary.csv``, ``seconds.json``, ``miou_vs_budget.png`` and
-    ``report.md`` into ``out``; returns the report's path.
+    """Write the experiment's tables, plot and report into ``out``; return the report's path.
+
+    The files are ``results.csv``, ``summary.csv``, ``seconds.json``, ``miou_vs_budget.png``
+    and ``report.md``.
     """
     results = results_table(experiment, out, hazards)
     _write_csv(out / "results.csv", results)

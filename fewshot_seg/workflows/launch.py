@@ -1,6 +1,8 @@
-"""Running the cells of a ``fewshot experiment`` grid: one after another in this process
-(``--launcher local``) or as cluster jobs through submitit (``--launcher submitit``, SLURM,
-or submitit's ``local`` cluster of subprocesses), with a status file per cell.
+"""Running the cells of a ``fewshot experiment`` grid.
+
+One after another in this process (``--launcher local``) or as cluster jobs through submitit
+(``--launcher submitit``, SLURM, or submitit's ``local`` cluster of subprocesses), with a status
+file per cell.
 
 A cell trains with ``resume`` (a run folder left by a killed or pre-empted job continues
 from its last state, one with no state starts again) and then evaluates. Its status is
@@ -64,6 +66,7 @@ class LaunchOptions:
     array_parallelism: int = 16
 
     def check(self) -> None:
+        """Refuse an unknown launcher or cluster and counts below their minimum (exit 2)."""
         if self.launcher not in LAUNCHERS:
             raise FewshotError("--launcher", f"expected one of {', '.join(LAUNCHERS)}")
         if self.cluster not in (None, "slurm", "local"):
@@ -90,6 +93,7 @@ class CellStatus:
         self.job = self.path.with_suffix(".job")  # the id of its last submitted job
 
     def write(self, state: str, **fields: Any) -> None:
+        """Write the cell's ``state`` (and extra ``fields``) atomically, with the time."""
         document = {"run": self.name, "state": state, "time": time.time(), **fields}
         atomic_write_text(self.path, json.dumps(document) + "\n")
 
@@ -202,11 +206,14 @@ def _is_main_process() -> bool:
 
 
 class GridJob:
-    """The callable a submitit job runs: one cell. ``checkpoint`` makes it requeueable
-    (submitit calls it on pre-emption or time-out and resubmits the same call).
+    """The callable a submitit job runs: one cell.
+
+    ``checkpoint`` makes it requeueable (submitit calls it on pre-emption or time-out and
+    resubmits the same call).
     """
 
     def __call__(self, experiment: Experiment, name: str, out: str) -> str:
+        """Run the cell ``name`` of ``experiment`` into ``out``; return its name."""
         import submitit
 
         environment = submitit.JobEnvironment()
@@ -217,6 +224,7 @@ class GridJob:
         return name
 
     def checkpoint(self, *args: Any, **kwargs: Any) -> Any:
+        """Submitit's requeue hook: the same call again (the cell resumes from its state)."""
         import submitit
 
         return submitit.helpers.DelayedSubmission(self, *args, **kwargs)
