@@ -1,7 +1,7 @@
 """`fewshot eval` and the metric.
 
-The paper's 0.5 confidence rule against independent computations, metrics.json per DESIGN
-section 7, the report files, bad input.
+The paper's 0.5 confidence rule against independent computations, metrics.json per
+docs/evaluation.md ("The 0.5 rule"), the report files, bad input.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def _write_predictions(folder: Path, dataset: Path, make) -> None:
 def test_eval_predictions_metrics_json_per_design(tmp_path):
     """Random probabilities through ``fewshot eval --predictions``.
 
-    metrics.json has exactly the schema of DESIGN section 7 and the values of the independent
+    metrics.json has exactly the schema of docs/evaluation.md and the values of the independent
     computation.
     """
     dataset = make_dataset(tmp_path / "data", count=3)

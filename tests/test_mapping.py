@@ -361,7 +361,8 @@ def test_many_scans_outside_the_pose_track_warn(tmp_path: Path) -> None:
     assert "warning" not in run_cli("map", quiet, "--out", tmp_path / "quiet_map").stderr
 
 
-# Bad input (DESIGN section 10): exit 2, one line naming the file, nothing left behind.
+# Bad input (docs/cli.md, "Errors and exit codes"): exit 2, one line naming the file, nothing
+# left behind.
 
 
 @pytest.fixture

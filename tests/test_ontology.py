@@ -1,4 +1,7 @@
-"""Ontologies and remap tables against DESIGN section 3, written out independently here."""
+"""Ontologies and remap tables against docs/formats.md ("Ontologies and remaps").
+
+The tables are written out independently here.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ OURS10 = [
     "trunk", "log", "obstacle", "water", "sky",
 ]  # fmt: skip
 G, GR, V, OB, W, S, X = 0, 1, 2, 3, 4, 5, 255
-# DESIGN section 3, column by column: raw value -> offroad6 index (X = ignore).
+# docs/formats.md's remap table, column by column: raw value -> offroad6 index (X = ignore).
 YAMAHA_TABLE = {0: X, 1: G, 2: GR, 3: G, 4: W, 5: OB, 6: GR, 7: V, 8: S}
 RELLIS_TABLE = {
     10: G, 33: G, 23: G, 3: GR, 4: V, 19: V,

@@ -1,7 +1,7 @@
 """`fewshot synth log`.
 
-The log folder contract (DESIGN section 8), ground-truth voxels, determinism, and that the popup
-scenario separates range from Bayesian fusion.
+The log folder contract (docs/formats.md, "The robot log"), ground-truth voxels, determinism,
+and that the popup scenario separates range from Bayesian fusion.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-# This project's 10-class labelling ontology -> offroad6 (DESIGN section 3).
+# This project's 10-class labelling ontology -> offroad6 (docs/formats.md, "Ontologies and remaps").
 name: ours10
 source: ours10
 target: offroad6

@@ -1,5 +1,5 @@
 # YCOR (Yamaha-CMU Off-Road) palette indices -> offroad6, after the paper's class-remapping
-# table (DESIGN section 3). Every source class appears in exactly one row; a raw value in no
+# table (docs/formats.md, "Ontologies and remaps"). Every source class appears in exactly one row; a raw value in no
 # row stops `fewshot remap` with an error naming the file and the values.
 name: yamaha
 source: yamaha        # configs/ontologies/yamaha.yaml

@@ -1,4 +1,4 @@
-# Training of the paper's appendix (DESIGN section 6): Segmenter ViT-S/16 fine-tuned with
+# Training of the paper's appendix (docs/training.md): Segmenter ViT-S/16 fine-tuned with
 # SGD, batch 16, 110 epochs, polynomial decay per iteration.
 model: segmenter_vit_s16
 epochs: 110

@@ -1,8 +1,8 @@
 """Entry point of `fewshot`: the Typer app, the global --debug flag and error reporting.
 
 Bad input raises :class:`~fewshot_seg.core.errors.FewshotError` anywhere in the library; here it
-becomes exit code 2 and one line ``error: <path>: <what is wrong>`` on stderr (DESIGN section
-10). ``--debug`` lets the traceback through instead.
+becomes exit code 2 and one line ``error: <path>: <what is wrong>`` on stderr (docs/cli.md,
+"Errors and exit codes"). ``--debug`` lets the traceback through instead.
 """
 
 from __future__ import annotations
