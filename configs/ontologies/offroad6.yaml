@@ -1,5 +1,6 @@
 # The evaluation ontology of Atha et al. (the paper's 6 classes). The list order is the value
-# written in label PNGs; 255 is "unlabelled / ignore" everywhere (docs/formats.md, "Ontologies and remaps").
+# written in label PNGs; 255 is "unlabelled / ignore" everywhere (docs/formats.md,
+# "Ontologies and remaps").
 name: offroad6
 description: Off-road evaluation ontology of the paper (6 classes)
 ignore_index: 255

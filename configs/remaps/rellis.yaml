@@ -1,4 +1,5 @@
-# RELLIS-3D raw ids -> offroad6, after the paper's class-remapping table (docs/formats.md, "Ontologies and remaps").
+# RELLIS-3D raw ids -> offroad6, after the paper's class-remapping table (docs/formats.md,
+# "Ontologies and remaps").
 name: rellis
 source: rellis
 target: offroad6

@@ -1,6 +1,6 @@
 # YCOR (Yamaha-CMU Off-Road) palette indices -> offroad6, after the paper's class-remapping
-# table (docs/formats.md, "Ontologies and remaps"). Every source class appears in exactly one row; a raw value in no
-# row stops `fewshot remap` with an error naming the file and the values.
+# table (docs/formats.md, "Ontologies and remaps"). Every source class appears in exactly one
+# row; a raw value in no row stops `fewshot remap` with an error naming the file and the values.
 name: yamaha
 source: yamaha        # configs/ontologies/yamaha.yaml
 target: offroad6      # configs/ontologies/offroad6.yaml
