@@ -1,5 +1,6 @@
 # The paper's model: Segmenter with a ViT-S/16 encoder pre-trained on ImageNet-21k (augreg,
-# fine-tuned on ImageNet-1k), 2-block mask transformer decoder (docs/training.md, "Models and checkpoints").
+# fine-tuned on ImageNet-1k), 2-block mask transformer decoder (docs/training.md, "Models and
+# checkpoints"; the checkpoint format: docs/formats.md, "Checkpoints").
 # n_cls comes from the ontology of the training data.
 encoder: vit_small_patch16_384.augreg_in21k_ft_in1k
 # The grid the position embeddings are built for: 512x512 crops of the paper's training.
