@@ -31,6 +31,7 @@ bench: setup
 lint: setup
 	$(BIN)/ruff check fewshot_seg label_tools tests benchmarks
 	$(BIN)/ruff format --check fewshot_seg label_tools tests benchmarks
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
