@@ -1,0 +1,97 @@
+"""The documentation's own contracts: its links resolve and docs/cli.md lists every command.
+
+Links are checked as GitHub renders them: a relative path must exist, and an ``#anchor`` must
+be the slug of a heading of the target page (lower case, punctuation dropped, spaces to
+hyphens).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import typer.main
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = sorted([ROOT / "README.md", *(ROOT / "docs").rglob("*.md")])
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+FENCE = re.compile(r"^```.*?^```", re.DOTALL | re.MULTILINE)
+
+
+def github_slug(heading: str) -> str:
+    """The anchor GitHub gives a Markdown heading (``## The 0.5 rule`` -> ``the-05-rule``)."""
+    text = heading.strip().lower()
+    text = re.sub(r"[^\w\- ]", "", text)  # keeps letters, digits, _, - and spaces
+    return text.replace(" ", "-")
+
+
+def anchors(page: Path) -> set[str]:
+    """The heading anchors of a page, with GitHub's ``-1``, ``-2`` suffixes for repeats."""
+    seen: dict[str, int] = {}
+    found = set()
+    for line in FENCE.sub("", page.read_text(encoding="utf-8")).splitlines():
+        match = re.match(r"#{1,6} (.+)", line)
+        if not match:
+            continue
+        slug = github_slug(match.group(1))
+        count = seen.get(slug, 0)
+        seen[slug] = count + 1
+        found.add(slug if count == 0 else f"{slug}-{count}")
+    return found
+
+
+def links(page: Path) -> list[str]:
+    """Every Markdown link target of a page outside code blocks."""
+    return LINK.findall(FENCE.sub("", page.read_text(encoding="utf-8")))
+
+
+def test_github_slug_follows_github() -> None:
+    assert github_slug("The 0.5 rule") == "the-05-rule"
+    assert github_slug("Scoring a map: `fewshot map-eval MAP LOG --out DIR`") == (
+        "scoring-a-map-fewshot-map-eval-map-log---out-dir"
+    )
+    assert (
+        github_slug("The demo (`fewshot demo`, `make demo`)") == "the-demo-fewshot-demo-make-demo"
+    )
+
+
+def test_every_relative_link_and_anchor_resolves() -> None:
+    broken = []
+    checked = 0
+    for page in PAGES:
+        for target in links(page):
+            checked += 1
+            if re.match(r"[a-z]+:", target):  # https:, mailto: ...
+                continue
+            path_part, _, anchor = target.partition("#")
+            dest = (page.parent / path_part).resolve() if path_part else page
+            where = f"{page.relative_to(ROOT)}: ({target})"
+            if not dest.exists():
+                broken.append(f"{where}: no such file")
+            elif anchor and dest.suffix == ".md" and anchor not in anchors(dest):
+                broken.append(f"{where}: no heading with that anchor")
+    assert not broken, "broken links:\n" + "\n".join(broken)
+    assert checked > 50  # the pages really were read
+
+
+def test_docs_cli_lists_every_command() -> None:
+    from fewshot_seg.cli.main import app
+
+    group = typer.main.get_command(app)
+    commands = []
+    for name, command in group.commands.items():  # a click group (Typer may vendor click)
+        if hasattr(command, "commands"):
+            commands += [f"fewshot {name} {sub}" for sub in command.commands]
+        else:
+            commands.append(f"fewshot {name}")
+    page = (ROOT / "docs" / "cli.md").read_text(encoding="utf-8")
+    listed = set(re.findall(r"^\| `(fewshot [a-z-]+(?: [a-z][a-z-]*)?)", page, re.MULTILINE))
+    # convert-log's sub-commands share one row: `fewshot convert-log bag|rellis|kitti`.
+    listed |= {
+        f"fewshot convert-log {sub}"
+        for row in re.findall(r"`fewshot convert-log ([a-z|\\]+)", page)
+        for sub in row.replace("\\", "").split("|")
+    }
+    missing = sorted(set(commands) - listed)
+    assert not missing, f"docs/cli.md does not list: {', '.join(missing)}"
+    assert len(commands) > 15  # the app really was read
