@@ -7,6 +7,7 @@ hyphens).
 
 from __future__ import annotations
 
+import importlib
 import re
 from pathlib import Path
 
@@ -95,3 +96,46 @@ def test_docs_cli_lists_every_command() -> None:
     missing = sorted(set(commands) - listed)
     assert not missing, f"docs/cli.md does not list: {', '.join(missing)}"
     assert len(commands) > 15  # the app really was read
+
+
+PYTHON_NAME = re.compile(r"\b(?:fewshot_seg|label_tools)(?:\.[A-Za-z_]\w*)+")
+REPO_PATH = re.compile(r"\b(?:fewshot_seg|label_tools|configs|tests|benchmarks|docs)/[\w./-]*\w")
+
+
+def resolves(dotted: str) -> bool:
+    """Whether a dotted name is a module of the project or an attribute of one."""
+    parts = dotted.split(".")
+    for k in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:k]))
+        except ModuleNotFoundError as exc:
+            if exc.name and not exc.name.startswith(("fewshot_seg", "label_tools")):
+                return True  # an optional dependency is missing here: cannot tell
+            continue
+        try:
+            for attribute in parts[k:]:
+                obj = getattr(obj, attribute)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+def test_every_python_name_the_docs_cite_exists() -> None:
+    missing = sorted(
+        f"{page.relative_to(ROOT)}: {name}"
+        for page in PAGES
+        for name in set(PYTHON_NAME.findall(page.read_text(encoding="utf-8")))
+        if not resolves(name)
+    )
+    assert not missing, "names the docs cite that the code lacks:\n" + "\n".join(missing)
+
+
+def test_every_repository_path_the_docs_cite_exists() -> None:
+    missing = sorted(
+        f"{page.relative_to(ROOT)}: {path}"
+        for page in PAGES
+        for path in set(REPO_PATH.findall(page.read_text(encoding="utf-8")))
+        if not (ROOT / path).exists()
+    )
+    assert not missing, "paths the docs cite that the repository lacks:\n" + "\n".join(missing)
