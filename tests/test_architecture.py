@@ -191,3 +191,10 @@ def test_the_layer_check_sees_a_rightward_import(source: str, imports: str, viol
     layers = [layer_of(name) for _, name in imported_modules(path, imports)]
     ranks = [RANK[layer] for layer in layers if layer is not None]
     assert (max(ranks) > RANK[own]) is violates
+
+
+def test_the_layer_order_is_the_one_docs_architecture_states() -> None:
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    assert " < ".join(LAYERS) in page
+    on_disk = {p.name for p in (ROOT / "fewshot_seg").iterdir() if (p / "__init__.py").is_file()}
+    assert on_disk | {"label_tools"} == set(LAYERS)  # every package has its place, no stale one
