@@ -1,11 +1,11 @@
-"""The CLI skeleton: every command listed, stubs honest, errors one line, --debug traces."""
+"""The CLI skeleton: every command listed, errors one line, --debug traces, usage lines."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-from conftest import REPO, assert_one_line_error
+from conftest import REPO
 
 COMMANDS = [
     "ingest", "sparsify", "remap", "stats", "train", "eval",
@@ -25,36 +25,6 @@ def test_help_lists_every_command_with_a_one_line_help(cli):
     for command in COMMANDS:
         assert command in listed, command
         assert listed[command].strip(), command
-
-
-def stub_commands() -> list[list[str]]:
-    """Every command still registered as a not-landed stub (top level and sub-apps)."""
-    from fewshot_seg.cli.common import STUB_SETTINGS
-    from fewshot_seg.cli.main import app
-
-    found = [[c.name] for c in app.registered_commands if c.context_settings is STUB_SETTINGS]
-    for group in app.registered_groups:
-        for command in group.typer_instance.registered_commands:
-            if command.context_settings is STUB_SETTINGS:
-                found.append([group.name, command.name])
-    return found
-
-
-def test_commands_not_landed_say_so_with_exit_2(cli):
-    for words in stub_commands():
-        result = cli(*words, "some-arg", "--some-option", "1")
-        assert_one_line_error(result, f"fewshot {' '.join(words)}", "not implemented yet")
-
-
-def test_not_landed_message():
-    import pytest
-
-    from fewshot_seg.cli.common import not_landed
-    from fewshot_seg.errors import FewshotError
-
-    with pytest.raises(FewshotError) as info:
-        not_landed("train", "issue #4")
-    assert str(info.value) == "fewshot train: not implemented yet (issue #4)"
 
 
 def test_debug_shows_the_traceback(tmp_path):

@@ -117,6 +117,7 @@ def test_rerun_repeats_nothing(toy_run):
     config, out, _ = toy_run
     before = pd.read_csv(out / "results.csv")
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("best.safetensors")}
+    assert stamps  # the checkpoints whose rewrite the rerun must not do
     result = run_cli("experiment", config, "--out", out)
     assert result.code == 0, result.stderr
     assert {p: p.stat().st_mtime_ns for p in out.rglob("best.safetensors")} == stamps

@@ -224,8 +224,10 @@ def test_baseline_fusion_runs(two_sensor_log: Path, tmp_path: Path, method: str)
 
 
 def _tiny_checkpoint(path: Path) -> Path:
-    model_mod = pytest.importorskip("fewshot_seg.model")
-    torch = pytest.importorskip("torch")
+    import torch
+
+    from fewshot_seg import model as model_mod
+
     torch.manual_seed(0)
     config = model_mod.SegmenterConfig(
         encoder="vit_tiny_patch16_224",

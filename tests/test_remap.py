@@ -67,6 +67,7 @@ def test_rgb_resaved_labels_are_matched_by_exact_colour(cli, toy_source, tmp_pat
     dst = tmp_path / "out"
     assert cli("remap", "yamaha", toy_source, dst).code == 0
     dataset = read_dataset(dst)
+    assert len(dataset) == len(expected) == 8  # every resaved label is compared below
     for sample in dataset.samples():
         np.testing.assert_array_equal(
             dataset.read_label(sample), expected[Path(sample.source_label).parent.name]

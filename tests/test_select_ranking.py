@@ -106,6 +106,7 @@ def test_prediction_signals_on_every_other_pixel_match_the_full_image():
     logits = torch.nn.functional.interpolate(coarse, size=(240, 320), mode="bilinear")
     full = prediction_signals(logits, 0.5, [3, 4], stride=1)
     fast = prediction_signals(logits, 0.5, [3, 4])
+    assert set(full) == set(fast) == {"uncertainty", "entropy", "rarity"}
     for name in full:
         assert torch.allclose(full[name], fast[name], atol=0.01), name
 

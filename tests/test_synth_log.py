@@ -73,7 +73,8 @@ def test_log_folder_has_the_design_layout(popup_log):
 
 
 def test_log_loads_with_the_mapping_reader(popup_log):
-    folder = pytest.importorskip("fewshot_seg.mapping.logs.folder")
+    from fewshot_seg.mapping.logs import folder
+
     log = folder.LogFolder(popup_log)
     assert log.num_scans() == len(pd.read_csv(popup_log / "poses.csv"))
     assert log.has_semantics and "front" in log.stereo
@@ -84,9 +85,9 @@ def test_log_loads_with_the_mapping_reader(popup_log):
 
 def test_lidar_camera_and_poses_agree(popup_log):
     """LiDAR points projected with the log's calibration land on pixels of their own class."""
-    geometry = pytest.importorskip("fewshot_seg.mapping.geometry")
-    folder = pytest.importorskip("fewshot_seg.mapping.logs.folder")
     from fewshot_seg.data.images import read_label
+    from fewshot_seg.mapping import geometry
+    from fewshot_seg.mapping.logs import folder
     from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6
 
     log = folder.LogFolder(popup_log)
@@ -178,7 +179,6 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     """Range fusion marks the close-seen rock voxels obstacle at once and keeps them after
     the reverse; Bayesian fusion, outvoted by the many far views, does neither."""
-    pytest.importorskip("fewshot_seg.mapping.run")
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     close = pd.DataFrame(meta["hazard"]["close_voxels"], columns=["ix", "iy", "iz", "scan"])
     first = meta["events"]["first_close_scan"]["index"]

@@ -110,23 +110,25 @@ def test_biomes_differ_in_colour_statistics(family):
         get_biome("moon")
 
 
-def test_render_is_vectorised_fast_enough_and_deterministic():
-    import time
-
+def test_render_and_scan_are_deterministic():
+    # Its speed is benchmarks/bench_synth.py's claim (same scene), not a timed test's.
     # The densest vegetation (chaparral's water returns little LiDAR: fewer points).
     world = generate_world(get_biome("san_diego"), 0)
     camera = PinholeCamera.from_fov(320, 240, 90)
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
     T[:3, 3] = (20.0, float(world.trail.centre_y(np.array([20.0]))[0]), 2.0)
-    start = time.perf_counter()
     view = render(world, camera, T, np.random.default_rng(0))
     scan = simulate_scan(world, LidarModel(), T, np.random.default_rng(0))
-    elapsed = time.perf_counter() - start
-    # Generous bound (a shared 2-core machine): vectorised casting takes well under 1 s.
-    assert elapsed < 5.0
     again = render(world, camera, T, np.random.default_rng(0))
     np.testing.assert_array_equal(view.rgb, again.rgb)
+    np.testing.assert_array_equal(view.label, again.label)
+    scan_again = simulate_scan(world, LidarModel(), T, np.random.default_rng(0))
+    np.testing.assert_array_equal(scan.points, scan_again.points)
+    # Another stream draws other noise: the sameness above is the seed's, not a constant's.
+    other = render(world, camera, T, np.random.default_rng(1))
+    assert not np.array_equal(view.rgb, other.rgb)
+    np.testing.assert_array_equal(view.label, other.label)
     assert view.rgb.shape == (240, 320, 3) and view.label.shape == (240, 320)
     assert len(np.unique(view.label)) >= 4
     assert scan.points.shape[1] == 4 and scan.points.dtype == np.float32

@@ -1,23 +1,12 @@
-"""Shared pieces of the CLI: the not-yet-landed stub and option parsers."""
+"""Shared pieces of the CLI: option parsers, the line a command prints, usage lines."""
 
 from __future__ import annotations
-
-from typing import Any
 
 import click
 import typer
 import typer.core
 
-from fewshot_seg.errors import FewshotError, NotImplementedYet
-
-# Stubs accept any arguments, so that a user gets "not implemented yet" rather than a usage
-# error about options the real command will have.
-STUB_SETTINGS: dict[str, Any] = {"allow_extra_args": True, "ignore_unknown_options": True}
-
-
-def not_landed(command: str, issue: str) -> None:
-    """Stop a command whose issue has not landed: exit 2 with one line, never a fake result."""
-    raise NotImplementedYet(command, issue)
+from fewshot_seg.errors import FewshotError
 
 
 def parse_size(text: str | None, option: str) -> tuple[int, int] | None:
