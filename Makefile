@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup test test-fast demo bench lint clean
 
 setup: $(STAMP)
 
@@ -20,6 +20,10 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# The fast lane while developing: every test but those marked slow (about a minute).
+test-fast: setup
+	$(BIN)/python -m pytest -m "not slow" -q
 
 demo: setup
 	$(BIN)/fewshot demo --out runs/demo

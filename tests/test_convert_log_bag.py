@@ -262,6 +262,7 @@ def source_map(source_log: Path, tmp_path_factory) -> pd.DataFrame:
     return pd.read_parquet(out / "voxels.parquet")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ros1", [True, False], ids=["ros1", "ros2"])
 def test_bag_converts_and_maps_like_its_folder(
     source_log: Path, source_map: pd.DataFrame, tmp_path: Path, ros1: bool

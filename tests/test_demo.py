@@ -35,6 +35,7 @@ def small_demo(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_demo_report_holds_every_table_and_picture(small_demo):
     report = (small_demo / "report.md").read_text()
     headings = ("## Datasets", "## Segmentation", "## Semantic voxel map", "## What to label")
@@ -52,6 +53,7 @@ def test_demo_report_holds_every_table_and_picture(small_demo):
     assert any(p.endswith("select/preview.png") for p in pictures)
 
 
+@pytest.mark.slow
 def test_summary_holds_every_key_of_the_schema(small_demo):
     from fewshot_seg.data.stats import dataset_stats
 
@@ -119,6 +121,7 @@ def test_summary_holds_every_key_of_the_schema(small_demo):
     assert seconds["total"] >= sum(v for k, v in seconds.items() if k != "total") - 1
 
 
+@pytest.mark.slow
 def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
     zero = next((small_demo / "experiment" / "zero_shot" / "runs").glob("*_n0_seed0"))
     few = next((small_demo / "experiment" / "few_shot" / "runs").glob("*_n10_seed0"))
@@ -132,6 +135,7 @@ def test_few_shot_runs_start_from_the_zero_shot_encoder(small_demo):
     assert (composition["biome"] == NEW_BIOME).sum() == 10  # the shots (train + val)
 
 
+@pytest.mark.slow
 def test_demo_selects_frames_to_label_before_the_reverse(small_demo):
     picks = pd.read_csv(small_demo / "select" / "selection.csv")
     assert 1 <= len(picks) <= 6 and (small_demo / "select" / "annotations.xml").is_file()

@@ -201,6 +201,7 @@ def test_threshold_zero_and_half_differ_where_they_should(tmp_path):
     assert zero["pixels"] == half["pixels"]
 
 
+@pytest.mark.slow
 def test_eval_checkpoint_on_generated_dataset_writes_everything(tmp_path):
     """A tiny checkpoint on a generated dataset: every report file, and the same numbers as
     scoring the model's own float32 probabilities through --predictions."""
@@ -258,6 +259,7 @@ def test_eval_checkpoint_on_generated_dataset_writes_everything(tmp_path):
     assert other["unassigned_fraction"] == pytest.approx(metrics["unassigned_fraction"], abs=1e-3)
 
 
+@pytest.mark.slow
 def test_eval_slide_and_scale_modes(tmp_path):
     """Sliding windows as large as the image equal whole-image inference; a --scale to the
     stored size changes nothing; a smaller --scale still scores at the label's size."""
@@ -290,6 +292,7 @@ def test_eval_slide_and_scale_modes(tmp_path):
     assert outs["slide_small"]["iou"] != outs["whole"]["iou"]  # the windows did change it
 
 
+@pytest.mark.slow
 def test_eval_real_ycor_samples(tmp_path, ycor_root):
     """Four YCOR test samples remapped to offroad6 (hood rows cropped), scored with a tiny
     checkpoint at a reduced inference scale: every file, pictures at the right size."""
@@ -430,6 +433,7 @@ def test_sliding_windows_cover_the_image_and_stitch_exactly():
     torch.testing.assert_close(slide, whole, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_limit_scores_only_the_first_n_samples(tmp_path):
     """`eval --limit N`: the first N samples of the split, no more (the per-image table says
     which); the same N images scored alone give the same metrics."""

@@ -61,6 +61,7 @@ def grid(tmp_path):
     return write_config(tmp_path / "grid.yaml"), tmp_path / "data"
 
 
+@pytest.mark.slow
 def test_tiny_grid_writes_table1_plot_and_continues(tmp_path, grid):
     config, data = grid
     out = tmp_path / "exp"
@@ -158,6 +159,7 @@ def test_bad_experiment_configs_are_one_line_errors(tmp_path, grid):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
     """The shipped ycor_cpu experiment, shrunk to one seed, 2 shots and 1 epoch, on a few
     real YCOR images prepared as its header says (remap, sparsify, paper-test remap)."""
@@ -218,6 +220,7 @@ def _status(out) -> dict[str, str]:
     return {line.split()[0]: line for line in result.stdout.splitlines()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("kill", "code", "state"), [("step:2", -signal.SIGKILL, "failed"),
                                                   ("step:2:*:TERM", 143, "stopped")])  # fmt: skip
 def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, code, state):
@@ -244,6 +247,7 @@ def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, cod
     assert all(line.split()[1] == "done" for line in _status(out).values())
 
 
+@pytest.mark.slow
 def test_submitit_local_cluster_grid_with_a_killed_run(tmp_path, grid, monkeypatch):
     """Each run is a submitit job (real subprocesses of submitit's local cluster); one is
     SIGKILLed in its second epoch: the grid reports it, --status names it, and the same
@@ -295,6 +299,7 @@ def _table_counts(report) -> list[str]:
     return [cell.strip() for cell in rows[2].split("|")[1:3]]  # after header and rule
 
 
+@pytest.mark.slow
 def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     """table.md's In-biome samples: the 80 % of the N shots that were trained on, and 0 on a
     test set of another biome."""
@@ -326,6 +331,7 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     assert _table_counts(tmp_path / "other") == ["6", "0"]
 
 
+@pytest.mark.slow
 def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
     """Rerunning the command while an earlier job still runs a cell: that cell is not run a
     second time, the others are, and the tables wait for it."""

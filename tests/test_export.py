@@ -11,6 +11,7 @@ from conftest import assert_one_line_error, run_cli
 from test_evaluate_support import make_checkpoint
 
 
+@pytest.mark.slow
 def test_onnx_export_has_dynamic_sizes_and_matches_torch(tmp_path):
     pytest.importorskip("onnx")
     onnxruntime = pytest.importorskip("onnxruntime")

@@ -59,6 +59,7 @@ def toy_run(tmp_path_factory) -> tuple[Path, Path, str]:
     return config, out, result.stdout
 
 
+@pytest.mark.slow
 def test_toy_experiment_runs_every_stage_and_reports(toy_run):
     config, out, stdout = toy_run
     results = pd.read_csv(out / "results.csv")
@@ -87,6 +88,7 @@ def test_toy_experiment_runs_every_stage_and_reports(toy_run):
     assert survey.info.extra["frames"]["log"].endswith("survey")
 
 
+@pytest.mark.slow
 def test_select_strategy_picks_what_fewshot_select_picks(toy_run, tmp_path):
     _, out, _ = toy_run
     checkpoint = out / "zero_shot/runs/zero_shot_n0_seed0/checkpoints/best.safetensors"
@@ -113,6 +115,7 @@ def test_select_strategy_picks_what_fewshot_select_picks(toy_run, tmp_path):
     assert len(drawn) == 3
 
 
+@pytest.mark.slow
 def test_rerun_repeats_nothing(toy_run):
     config, out, _ = toy_run
     before = pd.read_csv(out / "results.csv")

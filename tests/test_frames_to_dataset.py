@@ -42,6 +42,7 @@ def _expected_sparse6(log: Path, stamp: int, options: SparsifyOptions) -> np.nda
     return load_remap("ours10").apply(sparsify_sample(dense, f"front_{stamp}", options))
 
 
+@pytest.mark.slow
 def test_synth_log_labels_are_the_frames_ground_truth(labelled_log, tmp_path):
     log = LogFolder(labelled_log)
     assert log.calibration.camera_labels.to_dict() == {"ontology": "ours10", "remap": "ours10"}
@@ -61,6 +62,7 @@ def test_synth_log_labels_are_the_frames_ground_truth(labelled_log, tmp_path):
     assert "camera_labels" not in yaml.safe_load((bare / "log.yaml").read_text())
 
 
+@pytest.mark.slow
 def test_one_biome_survey_with_labels(tmp_path):
     out = tmp_path / "survey"
     result = run_cli(
@@ -82,6 +84,7 @@ def test_one_biome_survey_with_labels(tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_chain_synth_log_select_dataset_train_eval(labelled_log, tmp_path):
     """The acceptance chain at toy size: the dataset holds exactly the picked frames, with
     the log's ground truth after sparsify's rules, and trains and evaluates."""
@@ -228,6 +231,7 @@ def test_frames_to_dataset_bad_input(labelled_log, tmp_path):
     ]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
     """The seeding contract the labeller test relies on: one sample's sparse label does not
     depend on the other samples of the dataset."""

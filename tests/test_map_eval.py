@@ -40,6 +40,7 @@ def popup_eval(popup_log, tmp_path_factory):
     return root, json.loads((root / "eval" / "map_metrics.json").read_text())
 
 
+@pytest.mark.slow
 def test_popup_range_fusion_beats_bayes(popup_eval):
     """The paper's claim, measured: range fusion marks the popped-up rock within one scan of
     the close view and keeps (almost) every correct voxel through the reverse; the Bayesian
@@ -54,6 +55,7 @@ def test_popup_range_fusion_beats_bayes(popup_eval):
     assert slower or bayes["reverse_degraded_fraction"] > range_["reverse_degraded_fraction"]
 
 
+@pytest.mark.slow
 def test_metrics_file_and_table(popup_eval):
     root, metrics = popup_eval
     assert metrics["fusion"] == "range" and metrics["truth"] == "voxels"
@@ -67,6 +69,7 @@ def test_metrics_file_and_table(popup_eval):
     assert "| range |" in table and "| bayes |" in table
 
 
+@pytest.mark.slow
 def test_a_perfect_map_scores_100(popup_log, tmp_path):
     """Writing the ground truth itself as the map gives IoU 100 on every class present."""
     import pandas as pd
@@ -87,6 +90,7 @@ def test_a_perfect_map_scores_100(popup_log, tmp_path):
     assert score.coverage == 1.0 and score.unmatched_map_voxels == 0
 
 
+@pytest.mark.slow
 def test_bad_inputs(cli, popup_eval, popup_log, tmp_path):
     root, _ = popup_eval
     not_synthetic = tmp_path / "log"

@@ -94,6 +94,7 @@ def test_batching_gives_the_same_outputs(tmp_path, setup):
         np.testing.assert_allclose(a, b, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_predict_then_eval_predictions_round_trip(tmp_path, setup):
     """Saved float16 probabilities score like the checkpoint itself (ids are the stems)."""
     dataset, checkpoint = setup

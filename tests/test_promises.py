@@ -170,6 +170,7 @@ def test_an_output_reaching_an_input_through_a_symlink_is_refused(inputs, tmp_pa
     assert_one_line_error(result, "the output lies inside the input")
 
 
+@pytest.mark.slow
 def test_map_eval_writes_inside_its_map_only_a_new_or_earlier_evaluation(popup_log, tmp_path):
     """``--out MAP/eval`` is the documented place for a map's scores; any other existing
     folder inside the map is refused, so ``--overwrite`` cannot delete a part of the map."""
@@ -290,6 +291,7 @@ def _labels_written(temporary: Path) -> bool:
     return any((temporary / "labels").glob("*.png"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("signum", "group"), [(signal.SIGTERM, False), (signal.SIGHUP, True), (signal.SIGINT, True)]
 )
@@ -305,6 +307,7 @@ def test_remap_stopped_by_a_signal_leaves_no_temporary_and_no_worker(
     assert stderr.strip().splitlines() == [f"error: stopped by {signal.Signals(signum).name}"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum):
     """Promise 2 for map: stopped once it has flushed its first tile (a 2 m window makes it
@@ -364,6 +367,7 @@ def _modes(root: Path) -> dict[str, set[str]]:
     return modes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("mask", "folder", "file"), [(0o022, "0o755", "0o644"), (0o027, "0o750", "0o640")]
 )
@@ -444,6 +448,7 @@ def test_plain_progress_prints_a_line_per_tenth_only_for_long_commands():
     assert len(slow.getvalue().splitlines()) == 4
 
 
+@pytest.mark.slow
 def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     inputs, tmp_path, monkeypatch
 ):

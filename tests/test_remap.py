@@ -59,6 +59,7 @@ def test_remap_yamaha_generated_is_the_table_and_keeps_splits(cli, toy_source, t
     assert tree_digest(toy_source) == before, "the source was modified"
 
 
+@pytest.mark.slow
 def test_rgb_resaved_labels_are_matched_by_exact_colour(cli, toy_source, tmp_path):
     expected = {}
     for path in toy_source.rglob("labels.png"):
@@ -74,6 +75,7 @@ def test_rgb_resaved_labels_are_matched_by_exact_colour(cli, toy_source, tmp_pat
         )
 
 
+@pytest.mark.slow
 def test_crop_resize_sample_and_protocol(cli, toy_source, tmp_path):
     result = cli(
         "remap", "yamaha", toy_source, tmp_path / "a",
@@ -114,6 +116,7 @@ def test_unknown_raw_id_names_file_and_value(cli, toy_source, tmp_path):
     assert no_leftovers(dst)
 
 
+@pytest.mark.slow
 def test_empty_source_and_corrupt_png_and_size_mismatch(cli, toy_source, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -162,6 +165,7 @@ def test_bad_options_are_one_line_errors(cli, toy_source, tmp_path):
     assert no_leftovers(tmp_path / "o")
 
 
+@pytest.mark.slow
 def test_remap_ours10_dataset_folder(cli, tmp_path):
     from test_ontology import OURS10_TABLE
 
@@ -200,6 +204,7 @@ def test_remap_ours10_dataset_folder(cli, tmp_path):
 # --- the real data (skipped when ../shared is absent) -------------------------------------
 
 
+@pytest.mark.slow
 def test_real_ycor_train_is_the_table(ycor_remapped):
     root, dst = ycor_remapped
     dataset = read_dataset(dst)
@@ -209,6 +214,7 @@ def test_real_ycor_train_is_the_table(ycor_remapped):
         np.testing.assert_array_equal(dataset.read_label(sample), YAMAHA_LUT[raw])
 
 
+@pytest.mark.slow
 def test_real_ycor_paper_test_protocol(cli, ycor_root, tmp_path):
     dst = tmp_path / "test"
     assert cli("remap", "yamaha", ycor_root, dst, "--protocol", "paper-test").code == 0
@@ -222,6 +228,7 @@ def test_real_ycor_paper_test_protocol(cli, ycor_root, tmp_path):
         np.testing.assert_array_equal(label, YAMAHA_LUT[raw])
 
 
+@pytest.mark.slow
 def test_real_rellis_example_exact_and_resized(cli, rellis_example, tmp_path):
     assert cli("remap", "rellis", rellis_example, tmp_path / "full").code == 0
     full = read_dataset(tmp_path / "full")
@@ -242,6 +249,7 @@ def test_real_rellis_example_exact_and_resized(cli, rellis_example, tmp_path):
         assert (label == reference).mean() >= 0.98
 
 
+@pytest.mark.slow
 def test_real_rellis_split_list(cli, rellis_example, tmp_path):
     frames = sorted(p.stem for p in (rellis_example / "pylon_camera_node").glob("*.jpg"))[:2]
     listing = tmp_path / "test.lst"
@@ -254,6 +262,7 @@ def test_real_rellis_split_list(cli, rellis_example, tmp_path):
     assert set(dataset.manifest["split"]) == {"test"}
 
 
+@pytest.mark.slow
 def test_rellis_release_layout_generated(cli, tmp_path):
     """The release layout Rellis-3D/<seq>/pylon_camera_node{,_label_id}/ with 16-bit-free
     8-bit id PNGs; ids are frame stems, unique across sequences."""
@@ -288,6 +297,7 @@ def test_rellis_release_layout_generated(cli, tmp_path):
         assert sample.source_label.startswith(("00000/", "00003/"))
 
 
+@pytest.mark.slow
 def test_spaces_and_accents_in_source_names_give_plain_ids(cli, toy_source, tmp_path):
     """Issue 18: a release folder named 'iid000001 Sète' was refused ('not a plain file
     name'); the id is made plain and the manifest keeps the original name in source_label."""

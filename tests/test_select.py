@@ -15,6 +15,10 @@ from conftest import SURVEY_BIOMES, assert_one_line_error, run_cli
 
 from fewshot_seg.ontology import load_ontology
 
+# Every test here uses `seen` (a checkpoint trained for it) and the survey log: the slow lane;
+# the ranking's unit tests are tests/test_select_ranking.py.
+pytestmark = pytest.mark.slow
+
 WINDOW_S = 3.0  # configs/select/default.yaml: windows
 SCAN_NS = 400_000_000  # the survey's 2.5 Hz
 SECOND = 1_000_000_000

@@ -139,6 +139,7 @@ def make_dense_dataset(path, labels):
             )
 
 
+@pytest.mark.slow
 def test_cli_seed_workers_and_manifest(tmp_path, cli):
     make_dense_dataset(tmp_path / "dense", [scene(0), scene(1), scene(2)])
     args = ["--max-labeled", "0.2", "--margin", "3", "--seed", "7"]
@@ -175,6 +176,7 @@ def test_cli_bad_input(tmp_path, cli):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_sparsify_real_ycor(tmp_path, ycor_root, cli):
     from fewshot_seg.data.remap import RemapOptions, remap_dataset
 

@@ -72,6 +72,7 @@ def test_stats_errors(cli, tmp_path):
     assert_one_line_error(cli("stats", good), "a.png", "7")
 
 
+@pytest.mark.slow
 def test_real_ycor_train_shares(ycor_remapped, cli, tmp_path):
     """Per-class pixel shares of the remapped YCOR train split, recounted from the raw
     palette PNGs with the test's own copy of the remap table."""

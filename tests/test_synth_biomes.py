@@ -38,6 +38,7 @@ def test_the_four_paper_biomes_are_presets():
         assert get_biome(name).name == name
 
 
+@pytest.mark.slow
 def test_sparse_composition_matches_table_2(paper_biome_datasets):
     from fewshot_seg.data.stats import dataset_stats
 
@@ -69,6 +70,7 @@ def test_chaparral_has_several_kinds_of_obstacle_and_water():
     assert wet[on_trail].any() and wet[~on_trail].mean() > 0.1
 
 
+@pytest.mark.slow
 def test_objects_and_water_vary_in_colour(paper_biome_datasets):
     """Two rocks of one biome differ in colour, and water spans from ground-like turbid
     brown to sky-bright: neither is one colour a per-pixel classifier could threshold."""

@@ -70,6 +70,7 @@ def test_sparse_folders_follow_the_sparsify_rules(synth_dataset):
         np.testing.assert_array_equal(coarse6 != 255, labelled)
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes(tmp_path, cli):
     args = ["--biome", "desert", "--images", "3", "--size", "64x48", "--no-sparse"]
     assert cli("synth", "dataset", tmp_path / "a", "--seed", "7", *args).code == 0
@@ -82,6 +83,7 @@ def test_same_seed_same_bytes(tmp_path, cli):
     assert images and all(a[k] != c[k.replace("_7_", "_8_")] for k in images)
 
 
+@pytest.mark.slow
 def test_biomes_look_different(tmp_path, cli):
     from fewshot_seg.data.images import read_rgb
 

@@ -38,6 +38,7 @@ def water_log(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_log_folder_has_the_design_layout(popup_log):
     calibration = yaml.safe_load((popup_log / "log.yaml").read_text())
     assert calibration["ontology"] == "offroad6"
@@ -72,6 +73,7 @@ def test_log_folder_has_the_design_layout(popup_log):
     assert (stereo[:, 2] > 0).all()
 
 
+@pytest.mark.slow
 def test_log_loads_with_the_mapping_reader(popup_log):
     from fewshot_seg.mapping.logs import folder
 
@@ -83,6 +85,7 @@ def test_log_loads_with_the_mapping_reader(popup_log):
     assert folder.read_semantics(log.semantics_path("front", ref.stamp), 6).shape == (6, 96, 128)
 
 
+@pytest.mark.slow
 def test_lidar_camera_and_poses_agree(popup_log):
     """LiDAR points projected with the log's calibration land on pixels of their own class."""
     from fewshot_seg.data.images import read_label
@@ -113,6 +116,7 @@ def test_lidar_camera_and_poses_agree(popup_log):
     assert np.mean(agree) > 0.65
 
 
+@pytest.mark.slow
 def test_gt_voxels_table(popup_log):
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     gt = pd.read_parquet(popup_log / meta["gt_voxels"]["path"])
@@ -141,6 +145,7 @@ def test_gt_voxels_table(popup_log):
     assert {0, 1, 2, 3} <= set(gt["class"].unique())
 
 
+@pytest.mark.slow
 def test_popup_events_order(popup_log):
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     events = meta["events"]
@@ -176,6 +181,7 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
     return pd.read_parquet(out / "voxels.parquet")
 
 
+@pytest.mark.slow
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     """Range fusion marks the close-seen rock voxels obstacle at once and keeps them after
     the reverse; Bayesian fusion, outvoted by the many far views, does neither."""
@@ -207,6 +213,7 @@ def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     assert (later["class"] != later["class_gt"]).mean() <= 0.01
 
 
+@pytest.mark.slow
 def test_water_scenario_has_water_truth_and_stereo_holes(water_log):
     from fewshot_seg.data.images import read_label
 
@@ -237,6 +244,7 @@ def test_water_scenario_has_water_truth_and_stereo_holes(water_log):
     assert found["dry"] / possible["dry"] > 0.6
 
 
+@pytest.mark.slow
 def test_overhang_canopies_reach_over_the_trail_above_the_vehicle(tmp_path):
     from fewshot_seg.synth.log import LogOptions, write_synth_log
 
@@ -261,6 +269,7 @@ def test_overhang_canopies_reach_over_the_trail_above_the_vehicle(tmp_path):
     assert (gt.loc[gt["object_id"].isin(meta["overhang"]["object_ids"]), "class"] == 2).all()
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_other_world(tmp_path, cli):
     args = ["--scenario", "drive", "--biome", "desert", "--rate", "0.5", *SMALL]
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
@@ -293,6 +302,7 @@ def test_bad_input_is_one_line(tmp_path, cli):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_camera_pitch_turns_the_camera_down(tmp_path, cli):
     """--camera-pitch: the calibration's optical axis points that many degrees below the
     horizon, and the images show less sky than at the default 6 degrees."""

@@ -58,6 +58,7 @@ def frames_of(log: LogFolder, first: int, last: int) -> np.ndarray:
     return stamps[(stamps >= first) & (stamps <= last)]
 
 
+@pytest.mark.slow
 def test_survey_is_one_log_with_joined_segments(survey):
     root, meta = survey
     log = LogFolder(root)
@@ -95,6 +96,7 @@ def test_survey_is_one_log_with_joined_segments(survey):
     assert (meta["seen_biome"], meta["novel_biome"]) == (SEEN, NOVEL)
 
 
+@pytest.mark.slow
 def test_velocity_shows_the_listed_reverses_and_no_others(survey):
     root, meta = survey
     log = LogFolder(root)
@@ -116,6 +118,7 @@ def test_velocity_shows_the_listed_reverses_and_no_others(survey):
         assert abs(v[i]) < 1e-3
 
 
+@pytest.mark.slow
 def test_intervention_is_an_event_of_the_log(survey):
     root, meta = survey
     log = LogFolder(root)
@@ -131,6 +134,7 @@ def test_intervention_is_an_event_of_the_log(survey):
     assert v[i - 1] > 1.0  # driving forward when the safety driver took over
 
 
+@pytest.mark.slow
 def test_novel_segment_is_rendered_in_the_novel_biome(survey):
     root, meta = survey
     log = LogFolder(root)
@@ -149,6 +153,7 @@ def test_novel_segment_is_rendered_in_the_novel_biome(survey):
         assert set(nearest) == {seg["biome"]}, (seg["biome"], nearest)
 
 
+@pytest.mark.slow
 def test_survey_is_deterministic(tmp_path: Path):
     tiny = LogOptions(size=(48, 32), rate_hz=1.0, azimuth_steps=64)
     calls: list[tuple[int, int]] = []

@@ -108,6 +108,7 @@ def _children(pid: int) -> list[int]:
         return []
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
     data = make_color_dataset(tmp_path / "toy", n=24, splits=("train", "train", "val"))
     args = ["train", "tiny", "--data", str(data), "--epochs", "5"]

@@ -11,11 +11,15 @@ import sys
 
 import numpy as np
 import pandas as pd
+import pytest
 import torch
 import torch.multiprocessing as mp
 from conftest import REPO
 from safetensors.torch import load_file
 from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
+
+# Every test here starts two or more training processes (gloo, torchrun): the slow lane.
+pytestmark = pytest.mark.slow
 
 
 def _free_port() -> int:

@@ -67,6 +67,7 @@ def _assert_same_run(run, whole) -> None:
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kill", "rows_left", "has_state"),
     [
@@ -93,6 +94,7 @@ def test_sigkill_anywhere_then_resume_is_bit_identical(tmp_path, reference, cli,
     _assert_same_run(run, whole)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kill", "signum", "step_in_epoch"),
     [
