@@ -11,7 +11,7 @@ render` (ray casting against terrain, water and objects, shading, sensor noise) 
 The reference is written here in plain numpy, independent of the caster: for every ray, the
 point 10 m along it, a bilinear lookup of the world's surface height there and the gap to
 it, i.e. the work of one vectorised march step over all rays at once. The ratio (ours over
-the reference, same rays, same run, fastest of several timings each) is how many such passes
+the reference, same rays, same run, least CPU time of several calls each) is how many such passes
 a sensor costs. Goal: at most 200 passes each. The terrain march alone may take up to 96
 steps on its longest rays, and shading a pixel costs about as much again; a per-ray Python
 loop, at a microsecond or more per ray and operation against tens of nanoseconds per ray for
@@ -62,13 +62,17 @@ def plain_pass(surface: np.ndarray, world: World, origin: np.ndarray, dirs: np.n
 
 
 def best_seconds(function: Callable[[], object], repeats: int) -> float:
-    """Fastest wall time (s) of ``repeats`` calls of ``function``: the one least disturbed by
-    other work on a shared machine (as :mod:`timeit` advises)."""
+    """Least CPU time (s, this process's threads) of ``repeats`` calls of ``function``.
+
+    CPU time, not wall time: on a shared machine another process preempts a 0.3 s render far
+    more often than a 3 ms reference pass, which moved a wall-clock ratio by 3x between a
+    quiet and a loaded run; the work each side does is what the ratio is about.
+    """
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         function()
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
     return min(times)
 
 
@@ -111,10 +115,10 @@ def main() -> None:
         "name": "synth",
         "pixels": width * height,
         "beams": len(beam_dirs),
-        "render_s": round(seconds["render"], 4),
-        "scan_s": round(seconds["scan"], 4),
-        "reference_render_s": round(seconds["render_reference"], 5),
-        "reference_scan_s": round(seconds["scan_reference"], 5),
+        "render_cpu_s": round(seconds["render"], 4),
+        "scan_cpu_s": round(seconds["scan"], 4),
+        "reference_render_cpu_s": round(seconds["render_reference"], 5),
+        "reference_scan_cpu_s": round(seconds["scan_reference"], 5),
         "ratio_render_over_reference": round(seconds["render"] / seconds["render_reference"], 1),
         "ratio_scan_over_reference": round(seconds["scan"] / seconds["scan_reference"], 1),
         "goals": {
@@ -123,9 +127,9 @@ def main() -> None:
         },
     }
     print(
-        f"render {width}x{height}: {result['render_s']} s "
+        f"render {width}x{height}: {result['render_cpu_s']} s CPU "
         f"({result['ratio_render_over_reference']} plain passes); "
-        f"scan of {len(beam_dirs)} beams: {result['scan_s']} s "
+        f"scan of {len(beam_dirs)} beams: {result['scan_cpu_s']} s CPU "
         f"({result['ratio_scan_over_reference']} plain passes)"
     )
     print(json.dumps(result))
