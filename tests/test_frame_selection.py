@@ -61,6 +61,7 @@ def toy_run(tmp_path_factory) -> tuple[Path, Path, str]:
     return config, out, result.stdout
 
 
+@pytest.mark.slow
 def test_toy_experiment_runs_every_stage_and_reports(toy_run):
     config, out, stdout = toy_run
     results = pd.read_csv(out / "results.csv")
@@ -89,6 +90,7 @@ def test_toy_experiment_runs_every_stage_and_reports(toy_run):
     assert survey.info.extra["frames"]["log"].endswith("survey")
 
 
+@pytest.mark.slow
 def test_select_strategy_picks_what_fewshot_select_picks(toy_run, tmp_path):
     _, out, _ = toy_run
     checkpoint = out / "zero_shot/runs/zero_shot_n0_seed0/checkpoints/best.safetensors"
@@ -115,10 +117,12 @@ def test_select_strategy_picks_what_fewshot_select_picks(toy_run, tmp_path):
     assert len(drawn) == 3
 
 
+@pytest.mark.slow
 def test_rerun_repeats_nothing(toy_run):
     config, out, _ = toy_run
     before = pd.read_csv(out / "results.csv")
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("best.safetensors")}
+    assert stamps  # the checkpoints whose rewrite the rerun must not do
     result = run_cli("experiment", config, "--out", out)
     assert result.code == 0, result.stderr
     assert {p: p.stat().st_mtime_ns for p in out.rglob("best.safetensors")} == stamps

@@ -41,6 +41,7 @@ def water_log(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_log_folder_has_the_design_layout(popup_log):
     calibration = yaml.safe_load((popup_log / "log.yaml").read_text())
     assert calibration["ontology"] == "offroad6"
@@ -75,8 +76,10 @@ def test_log_folder_has_the_design_layout(popup_log):
     assert (stereo[:, 2] > 0).all()
 
 
+@pytest.mark.slow
 def test_log_loads_with_the_mapping_reader(popup_log):
-    folder = pytest.importorskip("fewshot_seg.formats.logs.folder")
+    from fewshot_seg.formats.logs import folder
+
     log = folder.LogFolder(popup_log)
     assert log.num_scans() == len(pd.read_csv(popup_log / "poses.csv"))
     assert log.has_semantics and "front" in log.stereo
@@ -85,11 +88,12 @@ def test_log_loads_with_the_mapping_reader(popup_log):
     assert folder.read_semantics(log.semantics_path("front", ref.stamp), 6).shape == (6, 96, 128)
 
 
+@pytest.mark.slow
 def test_lidar_camera_and_poses_agree(popup_log):
     """LiDAR points projected with the log's calibration land on pixels of their own class."""
-    geometry = pytest.importorskip("fewshot_seg.core.geometry")
-    folder = pytest.importorskip("fewshot_seg.formats.logs.folder")
+    from fewshot_seg.core import geometry
     from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs import folder
     from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6
 
     log = folder.LogFolder(popup_log)
@@ -115,6 +119,7 @@ def test_lidar_camera_and_poses_agree(popup_log):
     assert np.mean(agree) > 0.65
 
 
+@pytest.mark.slow
 def test_gt_voxels_table(popup_log):
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     gt = pd.read_parquet(popup_log / meta["gt_voxels"]["path"])
@@ -143,6 +148,7 @@ def test_gt_voxels_table(popup_log):
     assert {0, 1, 2, 3} <= set(gt["class"].unique())
 
 
+@pytest.mark.slow
 def test_popup_events_order(popup_log):
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())
     events = meta["events"]
@@ -178,6 +184,7 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
     return pd.read_parquet(out / "voxels.parquet")
 
 
+@pytest.mark.slow
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     """Range fusion marks the close-seen rock obstacle at once and keeps it after the reverse.
 
@@ -212,6 +219,7 @@ def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     assert (later["class"] != later["class_gt"]).mean() <= 0.01
 
 
+@pytest.mark.slow
 def test_water_scenario_has_water_truth_and_stereo_holes(water_log):
     from fewshot_seg.formats.images import read_label
 
@@ -242,6 +250,7 @@ def test_water_scenario_has_water_truth_and_stereo_holes(water_log):
     assert found["dry"] / possible["dry"] > 0.6
 
 
+@pytest.mark.slow
 def test_overhang_canopies_reach_over_the_trail_above_the_vehicle(tmp_path):
     from fewshot_seg.synth.log import LogOptions, write_synth_log
 
@@ -266,6 +275,7 @@ def test_overhang_canopies_reach_over_the_trail_above_the_vehicle(tmp_path):
     assert (gt.loc[gt["object_id"].isin(meta["overhang"]["object_ids"]), "class"] == 2).all()
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_other_seed_other_world(tmp_path, cli):
     args = ["--scenario", "drive", "--biome", "desert", "--rate", "0.5", *SMALL]
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
@@ -298,6 +308,7 @@ def test_bad_input_is_one_line(tmp_path, cli):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_camera_pitch_turns_the_camera_down(tmp_path, cli):
     """--camera-pitch.
 
