@@ -1,4 +1,6 @@
-"""`fewshot map`: a log folder into a semantic voxel map folder (DESIGN sections 8, 9).
+"""`fewshot map`: a log folder into a semantic voxel map folder.
+
+The formats are those of ``docs/formats.md`` ("The robot log", "The semantic voxel map").
 
 Per scan, in time order: the vehicle pose interpolated at the scan's stamp; the scan's valid
 points moved to the world; per camera the nearest frame within ``max_dt``, whose pose is
@@ -18,27 +20,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError, warn
-from fewshot_seg.core.geometry import (
-    apply_transform,
-    invert_transform,
-    project_to_pixels,
-    sample_semantics,
-    scan_to_world,
-)
+from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
-from fewshot_seg.formats.logs.folder import LogFolder, read_scan, read_stereo
+from fewshot_seg.formats.logs.folder import LogFolder, read_scan
 from fewshot_seg.mapping import fusion
+from fewshot_seg.mapping.class_roles import WATER, class_index
 from fewshot_seg.mapping.hashing import unpack_keys
+from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
-from fewshot_seg.mapping.voxel_map import VoxelMap, VoxelState
-from fewshot_seg.mapping.water import fit_plane_ransac
+from fewshot_seg.mapping.stereo_water import fuse_water_plane, stereo_water_points
+from fewshot_seg.mapping.tiles import TileStore
+from fewshot_seg.mapping.voxel_map import VoxelMap
 
 
 @dataclass(frozen=True)
@@ -102,6 +99,7 @@ class MapSummary:
 
     @property
     def real_time_factor(self) -> float:
+        """Log duration over wall time (inf when no time was measured)."""
         return self.log_duration_s / self.wall_s if self.wall_s > 0 else float("inf")
 
 
@@ -198,123 +196,152 @@ def _check_options(options: MapOptions) -> None:
             raise FewshotError("--rerun", "needs rerun-sdk (pip install rerun-sdk)") from None
 
 
-class _Projector:
-    """Class probabilities for world points from the cameras' semantic frames."""
-
-    def __init__(self, log: LogFolder, source, num_classes: int) -> None:
-        self.log = log
-        self.source = source
-        self.num_classes = num_classes
-        self.cameras = [c for c in log.calibration.cameras.values() if c.name in source.cameras()]
-
-    def camera_world_pose(self, camera, stamp: int, fallback: np.ndarray) -> np.ndarray:
-        poses = self.log.poses
-        T_world_vehicle = poses.at(stamp) if poses.covers(stamp) else fallback
-        return T_world_vehicle @ camera.T_vehicle_camera
-
-    def probabilities(self, world: np.ndarray, stamp: int, T_world_vehicle: np.ndarray):
-        """(N, C) float32 probabilities of (N, 3) world points at scan time ``stamp``."""
-        probs = np.full((len(world), self.num_classes), np.nan, dtype=np.float32)
-        frames = [(c, self.source.nearest(c.name, stamp)) for c in self.cameras]
-        frames = [(c, s) for c, s in frames if s is not None]
-        self.source.prefetch([(c.name, s) for c, s in frames])
-        measured = np.zeros(len(world), dtype=np.bool_)
-        for camera, frame_stamp in frames:
-            sem = self.source.get(camera.name, frame_stamp)
-            T_camera_world = invert_transform(
-                self.camera_world_pose(camera, frame_stamp, T_world_vehicle)
-            )
-            index, rows, cols = project_to_pixels(
-                world, T_camera_world, camera, (sem.shape[2], sem.shape[1]), skip=measured
-            )
-            if len(index) == 0:
-                continue
-            # NaN semantics are no measurement: another camera may still measure the point.
-            sample_semantics(sem, index, rows, cols, probs, measured)
-            if measured.all():
-                break
-        return probs
+def _semantic_source(
+    log: LogFolder, options: MapOptions, chosen: str | None, num_classes: int
+) -> PrecomputedSemantics | ModelSemantics | None:
+    """The class-probability frames of the source :func:`semantics_source` chose."""
+    max_dt_ns = int(round(options.max_dt * 1e9))
+    if chosen == "log":
+        return PrecomputedSemantics(log, num_classes, max_dt_ns)
+    if chosen == "model":
+        return ModelSemantics(
+            log, options.checkpoint, num_classes, max_dt_ns, options.device, options.scale
+        )
+    return None
 
 
-def _write_tile(state: VoxelState, path: Path) -> None:
-    columns = {"key": state.keys, "hits": state.hits, "range": state.range}
-    for c in range(state.conf.shape[1]):
-        columns[f"c{c}"] = state.conf[:, c]
-    if state.count is not None:
-        columns["count"] = state.count
-    pq.write_table(pa.table(columns), path, compression="lz4")
+@dataclass
+class _Build:
+    """One map build's inputs and running state, shared by its steps."""
+
+    log: LogFolder
+    ontology: Ontology
+    options: MapOptions
+    source: PrecomputedSemantics | ModelSemantics | None
+    summary: MapSummary
+    vmap: VoxelMap
+    #: The water class index (-1: the ontology has none, every LiDAR return is fused).
+    water: int = -1
+    projector: CameraProjector | None = None
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.ontology)
 
 
-def _read_tile(path: Path, num_classes: int, method: str) -> VoxelState:
-    table = pq.read_table(path)
-    conf = np.stack([table[f"c{c}"].to_numpy() for c in range(num_classes)], axis=1)
-    count = table["count"].to_numpy() if method == "average" else None
-    return VoxelState(
-        table["key"].to_numpy(),
-        table["hits"].to_numpy(),
-        table["range"].to_numpy(),
-        conf.astype(fusion.conf_dtype(method)),
-        count,
+def _open_build(log_path: str | os.PathLike[str], options: MapOptions) -> _Build:
+    """Read and check the log and choose the semantics, before the map folder is created.
+
+    Everything that can fail on bad input fails here.
+    """
+    log = LogFolder(log_path)
+    ontology: Ontology = load_ontology(log.calibration.ontology)
+    chosen = semantics_source(log, options)
+    _check_pose_coverage(log)
+    source = _semantic_source(log, options, chosen, len(ontology))
+    summary = MapSummary(log_duration_s=log.duration_s(), semantics=chosen)
+    summary.per_lidar = {name: 0 for name in log.calibration.lidars}
+    return _Build(
+        log,
+        ontology,
+        options,
+        source,
+        summary,
+        VoxelMap(options.voxel_size, len(ontology), options.fusion),
+        water=class_index(ontology, WATER),
+        projector=None if source is None else CameraProjector(log, source, len(ontology)),
     )
 
 
-def _water_points(
-    log, projector, water: int, voxel_size: float, summary, reach: float | None = None
-) -> list[tuple]:
-    """Stereo points classed water: a list of (world points (M, 3), probs, vehicle origin).
-
-    Each frame keeps one point per voxel (the first), so memory grows with the water's area,
-    not with the number of stereo frames times their resolution. With ``reach`` (m, the
-    map's ``semantic_range``) only the points that near the vehicle are kept: a stereo water
-    point exists only for its class.
-    """
-    out = []
-    for name, stream in log.stereo.items():
-        camera = log.calibration.cameras[name]
-        if camera not in projector.cameras:
+def _fuse_scans(
+    build: _Build,
+    tiles: TileStore,
+    progress: Callable[[int, int, MapSummary], None] | None,
+    observer: Callable[[int, int, VoxelMap], None] | None,
+) -> None:
+    """Fuse every scan in time order, flushing far voxels to ``tiles`` as the vehicle moves."""
+    log, options, summary, vmap = build.log, build.options, build.summary, build.vmap
+    total = log.num_scans()
+    last_check: np.ndarray | None = None
+    for done, scan in enumerate(log.iter_scans(), start=1):
+        if not log.poses.covers(scan.stamp):
+            summary.scans_without_pose += 1
             continue
-        for stamp in stream.stamps:
-            stamp = int(stamp)
-            if not log.poses.covers(stamp):
-                continue
-            frame = projector.source.nearest(name, stamp)
-            if frame is None:
-                continue
-            points = read_stereo(stream.files[stamp])
-            points = points[np.isfinite(points).all(axis=1) & (points[:, 2] > 0)]
-            sem = projector.source.get(name, frame)
-            # Stereo points are in the camera's own frame: project with the identity.
-            inside, rows, cols = project_to_pixels(
-                points, np.eye(4), camera, (sem.shape[2], sem.shape[1])
-            )
-            probs = sem[:, rows, cols].T.astype(np.float32)
-            valid = np.isfinite(probs).all(axis=1)
-            is_water = valid & (np.argmax(np.nan_to_num(probs, nan=-1), axis=1) == water)
-            if not is_water.any():
-                continue
-            T_world_vehicle = log.poses.at(stamp)
-            world = apply_transform(
-                T_world_vehicle @ camera.T_vehicle_camera, points[inside[is_water]]
-            )
-            near = np.ones(len(world), bool)
-            if reach is not None:
-                offset = world - T_world_vehicle[:3, 3]
-                near = np.einsum("ij,ij->i", offset, offset) <= reach * reach
-                if not near.any():
-                    continue
-            world, water_probs = world[near], probs[is_water][near]
-            _, first = np.unique(
-                np.floor(world / voxel_size).astype(np.int64), axis=0, return_index=True
-            )
-            out.append((world[first], water_probs[first], T_world_vehicle[:3, 3]))
-            summary.stereo_frames += 1
-    return out
+        scan_points = read_scan(scan.path)
+        T_world_vehicle = log.poses.at(scan.stamp)
+        world = scan_to_world(scan_points, T_world_vehicle @ log.calibration.lidars[scan.lidar])
+        summary.points_dropped += len(scan_points) - len(world)
+        probs = None
+        if build.projector is not None:
+            probs = build.projector.probabilities(world, scan.stamp, T_world_vehicle)
+        origin = T_world_vehicle[:3, 3]
+        # LiDAR returns classed water are reflections: left out (water comes from stereo).
+        skipped = vmap.integrate(
+            world, origin, probs, skip_class=build.water, max_range=options.semantic_range
+        )
+        summary.water_points_dropped += skipped
+        summary.scans_fused += 1
+        summary.points_fused += len(world) - skipped
+        summary.per_lidar[scan.lidar] += 1
+        if observer is not None:
+            observer(done - 1, scan.stamp, vmap)
+        if vmap.nbytes > summary.peak_map_bytes:
+            summary.peak_map_bytes, summary.peak_map_voxels = vmap.nbytes, len(vmap)
+        # Flush when the vehicle has moved a tenth of the window since the last check.
+        if options.window > 0 and (
+            last_check is None or np.linalg.norm(origin - last_check) > options.window / 10
+        ):
+            last_check = origin.copy()
+            tiles.write(vmap.pop_far(origin, options.window))
+        if progress is not None:
+            progress(done, total, summary)
+
+
+def _fuse_stereo_water(build: _Build) -> None:
+    """Water voxels from the stereo points classed water (when the map has semantics)."""
+    if build.projector is None or build.water < 0 or not build.log.stereo:
+        return
+    frames = stereo_water_points(
+        build.log,
+        build.projector,
+        build.water,
+        build.options.voxel_size,
+        build.options.semantic_range,
+    )
+    build.summary.stereo_frames += len(frames)
+    build.summary.water_plane = fuse_water_plane(build.vmap, frames, build.options.water_threshold)
+
+
+def _write_map_files(
+    folder: Path,
+    build: _Build,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """The map folder's voxel table, point cloud and top view (and the Rerun recording)."""
+    options, ontology = build.options, build.ontology
+    keys, hits, ranges, conf = state
+    probs, cls, ranges = fusion.finalize(options.fusion, ranges, conf)
+    index = unpack_keys(keys)
+    map_folder.write_parquet(
+        map_folder.voxel_table(index, hits, ranges, cls, probs, options.voxel_size, ontology),
+        folder / "voxels.parquet",
+    )
+    centres = (index + 0.5) * options.voxel_size
+    map_folder.write_ply(folder / "map.ply", centres, cls, ontology)
+    map_folder.write_bev(
+        folder / "bev.png", index, cls, ontology, options.voxel_size, build.log.poses.translations
+    )
+    if options.rerun is not None:
+        map_folder.write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
+    build.summary.voxels = len(keys)
+    build.summary.semantic_voxels = int((cls >= 0).sum())
 
 
 def build_map(
     log_path: str | os.PathLike[str],
     out: str | os.PathLike[str],
     options: MapOptions = MapOptions(),
+    *,
     overwrite: bool = False,
     progress: Callable[[int, int, MapSummary], None] | None = None,
     observer: Callable[[int, int, VoxelMap], None] | None = None,
@@ -322,8 +349,8 @@ def build_map(
     """Fuse a log folder into a semantic voxel map folder (``out``), written atomically.
 
     Args:
-        log_path: the log folder (DESIGN section 8).
-        out: the map folder to write (DESIGN section 9).
+        log_path: the log folder (``docs/formats.md``, "The robot log").
+        out: the map folder to write (``docs/formats.md``, "The semantic voxel map").
         options: voxel size, fusion rule, window, max_dt, checkpoint.
         overwrite: replace an existing ``out``.
         progress: called as ``progress(scans done, scans total, summary)`` after each scan.
@@ -338,122 +365,21 @@ def build_map(
         if output is not None:
             refuse_output_inside_inputs(output, [log_path, options.checkpoint])
     started = time.perf_counter()
-    log = LogFolder(log_path)
-    ontology: Ontology = load_ontology(log.calibration.ontology)
-    num_classes = len(ontology)
-    max_dt_ns = int(round(options.max_dt * 1e9))
-    chosen = semantics_source(log, options)
-    _check_pose_coverage(log)
-    if chosen == "log":
-        source = PrecomputedSemantics(log, num_classes, max_dt_ns)
-    elif chosen == "model":
-        source = ModelSemantics(
-            log, options.checkpoint, num_classes, max_dt_ns, options.device, options.scale
-        )
-    else:
-        source = None
-    projector = _Projector(log, source, num_classes) if source is not None else None
-    water = ontology.classes.index("water") if "water" in ontology.classes else -1
-    summary = MapSummary(log_duration_s=log.duration_s(), semantics=chosen)
-    summary.per_lidar = {name: 0 for name in log.calibration.lidars}
-    vmap = VoxelMap(options.voxel_size, num_classes, options.fusion)
-    total = log.num_scans()
+    build = _open_build(log_path, options)
+    summary = build.summary
     with atomic_directory(out, overwrite) as tmp:
-        tile_dir = tmp / ".tiles"
-        tile_dir.mkdir()
-        tiles: list[Path] = []
-        last_check: np.ndarray | None = None
-        for done, scan in enumerate(log.iter_scans(), start=1):
-            if not log.poses.covers(scan.stamp):
-                summary.scans_without_pose += 1
-                continue
-            scan_points = read_scan(scan.path)
-            T_world_vehicle = log.poses.at(scan.stamp)
-            world = scan_to_world(scan_points, T_world_vehicle @ log.calibration.lidars[scan.lidar])
-            summary.points_dropped += len(scan_points) - len(world)
-            probs = None
-            if projector is not None:
-                probs = projector.probabilities(world, scan.stamp, T_world_vehicle)
-            origin = T_world_vehicle[:3, 3]
-            # LiDAR returns classed water are reflections: left out (water comes from stereo).
-            skipped = vmap.integrate(
-                world, origin, probs, skip_class=water, max_range=options.semantic_range
-            )
-            summary.water_points_dropped += skipped
-            summary.scans_fused += 1
-            summary.points_fused += len(world) - skipped
-            summary.per_lidar[scan.lidar] += 1
-            if observer is not None:
-                observer(done - 1, scan.stamp, vmap)
-            if vmap.nbytes > summary.peak_map_bytes:
-                summary.peak_map_bytes, summary.peak_map_voxels = vmap.nbytes, len(vmap)
-            # Flush when the vehicle has moved a tenth of the window since the last check.
-            if options.window > 0 and (
-                last_check is None or np.linalg.norm(origin - last_check) > options.window / 10
-            ):
-                last_check = origin.copy()
-                popped = vmap.pop_far(origin, options.window)
-                if len(popped):
-                    tiles.append(tile_dir / f"tile_{len(tiles):05d}.parquet")
-                    _write_tile(popped, tiles[-1])
-            if progress is not None:
-                progress(done, total, summary)
-        plane = None
-        if projector is not None and water >= 0 and log.stereo:
-            frames = _water_points(
-                log, projector, water, options.voxel_size, summary, options.semantic_range
-            )
-            if frames:
-                fit = fit_plane_ransac(
-                    np.concatenate([f[0] for f in frames]), threshold=options.water_threshold
-                )
-                if fit is not None:
-                    plane, inliers = fit
-                    offset = 0
-                    for world, probs, origin in frames:
-                        keep = inliers[offset : offset + len(world)]
-                        offset += len(world)
-                        vmap.integrate(plane.project(world[keep]), origin, probs[keep])
-                    summary.water_plane = {
-                        "normal": [float(v) for v in plane.normal],
-                        "offset": float(plane.offset),
-                        "inliers": int(inliers.sum()),
-                        "points": int(len(inliers)),
-                    }
-        states = [vmap.state()] + [_read_tile(t, num_classes, options.fusion) for t in tiles]
+        tiles = TileStore(tmp / ".tiles", build.num_classes, options.fusion)
+        _fuse_scans(build, tiles, progress, observer)
+        _fuse_stereo_water(build)
         summary.tiles = len(tiles)
-        keys, hits, rng, conf, _ = fusion.merge_states(
-            options.fusion,
-            np.concatenate([s.keys for s in states]),
-            np.concatenate([s.hits for s in states]),
-            np.concatenate([s.range for s in states]),
-            np.concatenate([s.conf for s in states]),
-            np.concatenate([s.count for s in states]) if options.fusion == "average" else None,
-        )
-        del states, vmap
-        for t in tiles:
-            t.unlink()
-        tile_dir.rmdir()
-        probs, cls, rng = fusion.finalize(options.fusion, rng, conf)
-        index = unpack_keys(keys)
-        map_folder.write_parquet(
-            map_folder.voxel_table(index, hits, rng, cls, probs, options.voxel_size, ontology),
-            tmp / "voxels.parquet",
-        )
-        centres = (index + 0.5) * options.voxel_size
-        map_folder.write_ply(tmp / "map.ply", centres, cls, ontology)
-        map_folder.write_bev(
-            tmp / "bev.png", index, cls, ontology, options.voxel_size, log.poses.translations
-        )
-        if options.rerun is not None:
-            map_folder.write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
-        summary.voxels = len(keys)
-        summary.semantic_voxels = int((cls >= 0).sum())
-        summary.camera_frames = len(source.frames_used) if source is not None else 0
+        state = tiles.merge(build.vmap.state())
+        build.vmap = None  # type: ignore[assignment]  # its voxels are in ``state`` now
+        _write_map_files(tmp, build, state)
+        summary.camera_frames = len(build.source.frames_used) if build.source is not None else 0
         summary.wall_s = time.perf_counter() - started
         atomic_write_text(
             tmp / "map.yaml",
-            yaml.safe_dump(_map_yaml(log, ontology, options, summary), sort_keys=False),
+            yaml.safe_dump(_map_yaml(build.log, build.ontology, options, summary), sort_keys=False),
         )
     return summary
 

@@ -38,8 +38,9 @@ from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
-from fewshot_seg.mapping.build_map import _Projector
+from fewshot_seg.mapping.class_roles import WATER, class_index
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
+from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 
 #: Range bands (m from the vehicle origin at the scan): lower edge, name.
@@ -96,8 +97,9 @@ class LidarScore:
 
 
 def semantics_source(log, meta: dict[str, Any], num_classes: int):
-    """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``:
-    the log's ``semantics/``, the checkpoint it names, or None.
+    """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``.
+
+    The log's ``semantics/``, the checkpoint it names, or None.
     """
     semantics = meta.get("semantics")
     max_dt_ns = int(round(float(meta.get("max_dt", 0.05)) * 1e9))
@@ -145,8 +147,8 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
                 stream.files[int(orphans[0])], f"no scan of lidar {lidar} with this stamp"
             )
     remap = label_remap(log.calibration.lidar_labels, ontology, where)
-    water = ontology.classes.index("water") if "water" in ontology.classes else -1
-    projector = _Projector(log, source, len(ontology)) if source is not None else None
+    water = class_index(ontology, WATER)
+    projector = CameraProjector(log, source, len(ontology)) if source is not None else None
     edges = np.array([band[0] for band in RANGE_BANDS[1:]])
     inv_size = 1.0 / voxel_size
     out = LabelledPoints(pd.DataFrame())
@@ -214,8 +216,11 @@ def truth_voxels(points: LabelledPoints) -> tuple[np.ndarray, np.ndarray]:
 
 
 def boundary_distance(keys: np.ndarray, classes: np.ndarray) -> np.ndarray:
-    """(V,) int64 Chebyshev distance (voxels) from each truth voxel to the nearest truth
-    voxel of another class, capped at the last band's edge (also where there is none).
+    """Distance from each truth voxel to the nearest truth voxel of another class.
+
+    Returns:
+        (V,) int64 Chebyshev distance (voxels), capped at the last band's edge (also where
+        there is none).
     """
     from scipy.spatial import cKDTree
 
@@ -252,7 +257,11 @@ def score_lidar(
     """Score one map (``ix, iy, iz, class`` columns) against the labelled points.
 
     Args:
+        method: the map's fusion rule (the score's name).
+        map_voxels: the map's voxel table.
+        points: the log's labelled points (:func:`collect_points`).
         truth: ``(keys, classes, boundary distance)`` of the truth voxels.
+        classes: the ontology's class names.
     """
     from fewshot_seg.mapping.map_eval import classes_at, voxel_iou
 
@@ -314,8 +323,10 @@ def evaluate_lidar(
     ontology: Ontology,
     compare: tuple[str, ...],
 ) -> list[LidarScore]:
-    """Score a map and the maps of ``compare`` (rebuilt from the log) against the log's
-    labelled LiDAR points (see the module docstring).
+    """Score a map and the maps of ``compare`` against the log's labelled LiDAR points.
+
+    The maps of ``compare`` are rebuilt from the log; see the module docstring for the
+    scores.
     """
     from fewshot_seg.formats.logs import LogFolder
     from fewshot_seg.mapping.map_eval import rebuild_map
