@@ -83,7 +83,13 @@ def measure(
         config = load_train_config(config_name, overrides)
         dev = select_device(device)
         trainer = Trainer(
-            config, compose([data]), RunFolder(Path(tmp) / "run"), Distributed(), dev, False, None
+            config,
+            compose([data]),
+            RunFolder(Path(tmp) / "run"),
+            Distributed(),
+            dev,
+            resume=False,
+            progress=None,
         )
         loader = trainer.loader()
         sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)

@@ -224,7 +224,7 @@ def test_cpu_config_is_sized_for_real_images(tmp_path):
     that the tiny config's 32x32 scale gives them.
     """
     from fewshot_seg.train import load_train_config
-    from fewshot_seg.train.loop import _check_scale
+    from fewshot_seg.train.start import check_scale as _check_scale
     from fewshot_seg.workflows.experiment import load_experiment
 
     cpu = load_train_config("cpu")

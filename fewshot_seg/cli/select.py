@@ -54,7 +54,9 @@ def select(
         def step(stage: str, done: int, total: int) -> None:
             advance(done, total, stage)
 
-        selection = select_frames(source, checkpoint, out, options, settings, overwrite, step)
+        selection = select_frames(
+            source, checkpoint, out, options, settings, overwrite=overwrite, progress=step
+        )
     reasons = selection["reason"].value_counts()
     summary = ", ".join(f"{count} {reason}" for reason, count in reasons.items())
     echo_written(f"{out} ({len(selection)} frames: {summary})")

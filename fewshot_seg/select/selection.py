@@ -94,8 +94,14 @@ READ_CHUNK = 32
 
 
 def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int = READ_CHUNK):
-    """(indices, (B, 3, H, W) uint8) batches of same-sized prepared frames, decoded
-    ``chunk`` frames at a time in ``workers`` threads (memory stays at one chunk).
+    """Batches of same-sized prepared frames, in order.
+
+    Frames are decoded ``chunk`` at a time in ``workers`` threads (memory stays at one
+    chunk).
+
+    Yields:
+        ``(indices, images)``: the frames' positions in ``paths`` and their (B, 3, H, W)
+        uint8 images.
     """
     import concurrent.futures
     import functools
@@ -161,8 +167,9 @@ def frame_signals(
 def training_embeddings(
     predictor, dataset: str | os.PathLike[str], workers: int, batch: int
 ) -> np.ndarray:
-    """(N, D) embeddings of a dataset's training images (every sample when it has no
-    ``train`` split), from the encoder alone.
+    """(N, D) embeddings of a dataset's training images, from the encoder alone.
+
+    Every sample is used when the dataset has no ``train`` split.
     """
     from fewshot_seg.formats.dataset import read_dataset
 
@@ -247,8 +254,10 @@ def measure_frames(
     config: SelectConfig,
     progress: ProgressCallback | None = None,
 ) -> MeasuredFrames:
-    """The signals and embeddings of every frame (``options.budget`` and ``min_gap_s`` and
-    the config's weights, diversity and duplicate distance are not used: they only rank).
+    """The signals and embeddings of every frame.
+
+    ``options.budget`` and ``min_gap_s`` and the config's weights, diversity and duplicate
+    distance are not used: they only rank.
 
     Raises:
         FewshotError: bad source, checkpoint, interventions CSV or dataset.
@@ -340,6 +349,7 @@ def select_frames(
     out: str | os.PathLike[str],
     options: SelectOptions,
     config: SelectConfig | None = None,
+    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> pd.DataFrame:
@@ -390,22 +400,33 @@ def select_frames(
             config,
             stage("annotate"),
         )
-        meta = {
-            "source": str(Path(source_path)),
-            "kind": source.kind,
-            "camera": source.camera,
-            "checkpoint": str(Path(checkpoint)),
-            "budget": options.budget,
-            "picked": len(picks),
-            "frames": len(source),
-            "min_gap_s": options.min_gap_s,
-            "against": [str(dataset) for dataset in options.against],
-            "scale": None if options.scale is None else list(options.scale),
-            "reverses_ns": [int(s) for s in measured.reverses],
-            "interventions_ns": []
-            if measured.interventions is None
-            else [int(s) for s in measured.interventions],
-            "config": config.to_dict(),
-        }
+        meta = _select_yaml(source_path, checkpoint, options, config, measured, len(picks))
         (root / "select.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     return selection
+
+
+def _select_yaml(
+    source_path: str | os.PathLike[str],
+    checkpoint: str | os.PathLike[str],
+    options: SelectOptions,
+    config: SelectConfig,
+    measured: MeasuredFrames,
+    picked: int,
+) -> dict:
+    """The selection folder's ``select.yaml``: what was selected from, how, and the events."""
+    interventions = measured.interventions
+    return {
+        "source": str(Path(source_path)),
+        "kind": measured.source.kind,
+        "camera": measured.source.camera,
+        "checkpoint": str(Path(checkpoint)),
+        "budget": options.budget,
+        "picked": picked,
+        "frames": len(measured.source),
+        "min_gap_s": options.min_gap_s,
+        "against": [str(dataset) for dataset in options.against],
+        "scale": None if options.scale is None else list(options.scale),
+        "reverses_ns": [int(s) for s in measured.reverses],
+        "interventions_ns": [] if interventions is None else [int(s) for s in interventions],
+        "config": config.to_dict(),
+    }

@@ -1,5 +1,8 @@
-"""The procedural off-road world: a terrain height field with trails, grass and water, and
-solid or porous primitives (bushes, tree trunks and canopies, logs, rocks) on it.
+"""The procedural off-road world: a terrain height field and the primitives on it.
+
+The terrain carries trails, grass and water (:mod:`fewshot_seg.synth.terrain`); on it stand
+solid or porous primitives (bushes, tree trunks and canopies, logs, rocks, fences:
+:mod:`fewshot_seg.synth.objects`).
 
 Frames and units: the world frame is x east / y north / z up, in metres. The terrain is a
 regular grid of ``res`` metres starting at ``(x0, y0)``; every surface carries an ours10 class
@@ -20,21 +23,19 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from fewshot_seg.synth.biomes import (
-    DRY_VEG,
-    GRASS,
-    GROUND,
-    LOG,
-    LUSH_VEG,
-    OBSTACLE,
-    TRAIL,
-    TRUNK,
-    Biome,
+from fewshot_seg.synth.biomes import GRASS, GROUND, LUSH_VEG, OBSTACLE, TRAIL, TRUNK, Biome
+from fewshot_seg.synth.noise import stream
+from fewshot_seg.synth.objects import (
+    BUSH_POROSITY,
+    CANOPY_POROSITY,
+    Scatter,
+    add_bushes,
+    add_fences,
+    add_logs,
+    add_rocks,
+    add_trees,
 )
-from fewshot_seg.synth.noise import fractal_noise, stream
-
-BUSH_POROSITY = 0.3
-CANOPY_POROSITY = 0.25
+from fewshot_seg.synth.terrain import add_puddles, add_water_bodies, terrain_fields
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,7 @@ class World:
 
     @property
     def max_slope(self) -> float:
+        """An upper bound of the terrain surface's slope (rise per metre)."""
         self.surface()
         return self._max_slope
 
@@ -203,8 +205,10 @@ class World:
         porosity: np.ndarray,
         kind: str,
     ) -> np.ndarray:
-        """Add (K,) ellipsoids: centres (K, 3) m, semi-axes (K, 3) m along the object's own
-        x, y, z after a rotation by ``yaw`` (rad) about z. Returns their (K,) int32 ids.
+        """Add (K,) ellipsoids and return their (K,) int32 ids.
+
+        Centres (K, 3) m, semi-axes (K, 3) m along the object's own x, y, z after a
+        rotation by ``yaw`` (rad) about z.
         """
         centre = np.atleast_2d(np.asarray(centre, np.float64))
         radii = np.atleast_2d(np.asarray(radii, np.float64))
@@ -242,8 +246,10 @@ class World:
     def add_cylinders(
         self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray, cls: int, kind: str
     ) -> np.ndarray:
-        """Add (K,) vertical solid cylinders (trunks, fence posts) of ours10 class ``cls``
-        standing on the terrain at (K, 2) x, y, radius and height in m; returns their ids.
+        """Add (K,) vertical solid cylinders (trunks, fence posts) and return their ids.
+
+        Of ours10 class ``cls``, standing on the terrain at (K, 2) x, y, radius and height
+        in m.
         """
         base_xy = np.atleast_2d(np.asarray(base_xy, np.float64))
         k = len(base_xy)
@@ -313,8 +319,9 @@ class World:
         return trunk, canopy
 
     def carve_water(self, mask: np.ndarray, depth: np.ndarray | float, level_below: float) -> None:
-        """Lower the bed by ``depth`` (m) where ``mask`` (R, C float 0..1) and fill it with
-        water up to ``level_below`` metres under the original terrain there.
+        """Lower the bed by ``depth`` (m) where ``mask`` (R, C float 0..1) and fill it.
+
+        The water reaches up to ``level_below`` metres under the original terrain there.
         """
         original = self.height.copy()
         self.height = (self.height - mask * depth).astype(np.float32)
@@ -343,6 +350,9 @@ def generate_world(
 ) -> World:
     """Generate a world for a biome.
 
+    The terrain (:mod:`fewshot_seg.synth.terrain`), its puddles, the random objects
+    (:mod:`fewshot_seg.synth.objects`), then the paper biomes' water bodies and fences.
+
     Args:
         biome: the preset (object densities, grass cover, relief).
         seed: everything is a function of it.
@@ -364,216 +374,31 @@ def generate_world(
             wavelength=float(rng.uniform(60.0, 120.0)),
             phase=float(rng.uniform(0, 2 * np.pi)),
         )
-    cols = int(round((x_range[1] - x_range[0]) / res)) + 1
-    rows = int(round(2 * half_width / res)) + 1
-    shape = (rows, cols)
-    x0, y0 = float(x_range[0]), -float(half_width)
-    xs = (x0 + np.arange(cols) * res).astype(np.float32)
-    ys = (y0 + np.arange(rows) * res).astype(np.float32)
-    gx, gy = np.meshgrid(xs, ys)
-    relief = biome.relief * fractal_noise(rng, shape, cell=30.0 / res, octaves=3)
-    relief += 0.08 * fractal_noise(rng, shape, cell=1.5 / res, octaves=2)
-    dist = trail.distance(gx, gy)
-    # The trail is a graded strip: the terrain there is the heavily smoothed relief.
-    graded = cv2.GaussianBlur(relief, (0, 0), 6.0 / res)
-    blend = np.clip((dist - trail.width / 2) / 3.0, 0, 1)
-    blend = blend * blend * (3 - 2 * blend)
-    height = (graded * (1 - blend) + relief * blend).astype(np.float32)
-
-    edge = 0.25 * fractal_noise(rng, shape, cell=2.0 / res, octaves=2)
-    on_trail = dist + edge < trail.width / 2
-    cover = fractal_noise(rng, shape, cell=6.0 / res, octaves=3)
-    grass_cut = np.quantile(cover, 1 - biome.grass_cover) if biome.grass_cover > 0 else np.inf
-    cls = np.full(shape, GROUND, np.uint8)
-    cls[cover > grass_cut] = GRASS
-    cls[on_trail] = TRAIL
-    shade = fractal_noise(rng, shape, cell=4.0 / res, octaves=3)
+    fields = terrain_fields(biome, rng, trail, x_range, half_width, res)
     world = World(
         biome=biome,
-        x0=x0,
-        y0=y0,
+        x0=fields.x0,
+        y0=fields.y0,
         res=res,
-        height=height,
-        water=np.full(shape, np.nan, np.float32),
-        cls=cls,
-        shade=shade,
+        height=fields.height,
+        water=np.full(fields.height.shape, np.nan, np.float32),
+        cls=fields.cls,
+        shade=fields.shade,
         trail=trail,
-        cover=cover,
-        edge=edge,
-        grass_cut=float(grass_cut),
+        cover=fields.cover,
+        edge=fields.edge,
+        grass_cut=fields.grass_cut,
     )
-
-    # Puddles: shallow depressions on the trail, filled with water.
-    length = x_range[1] - x_range[0]
-    n_puddles = rng.poisson(biome.puddles * length / 100.0 * density)
-    if n_puddles:
-        px = rng.uniform(x_range[0] + 5, x_range[1] - 5, n_puddles)
-        py = trail.centre_y(px) + rng.uniform(-0.3, 0.3, n_puddles) * trail.width
-        pr = rng.uniform(0.6, 1.6, n_puddles)
-        mask = np.zeros(shape, np.float32)
-        for x, y, r in zip(px, py, pr, strict=True):  # a handful of puddles, not per pixel
-            d2 = ((gx - x) ** 2 + (gy - y) ** 2) / (r * r)
-            mask = np.maximum(mask, np.exp(-d2 * 2.0))
-        world.carve_water(mask, 0.25, 0.05)
-
-    area = length * 2 * half_width / 100.0
+    add_puddles(world, rng, fields, x_range, density)
     clear = list(clear or [])
-
-    def scatter(rate: float, margin: float) -> np.ndarray:
-        n = rng.poisson(rate * area * density)
-        x = rng.uniform(x_range[0], x_range[1], n)
-        y = rng.uniform(-half_width, half_width, n)
-        keep = trail.distance(x, y) > trail.width / 2 + margin
-        for cx, cy, cr in clear:
-            keep &= (x - cx) ** 2 + (y - cy) ** 2 > cr * cr
-        return np.c_[x[keep], y[keep]]
-
-    lush = biome.lush_share
-    bushes = scatter(biome.bushes, 0.8)
-    if len(bushes):
-        r = rng.uniform(*biome.bush_size, len(bushes))
-        hz = r * rng.uniform(0.6, 1.0, len(bushes))
-        z = world.ground_height(bushes[:, 0], bushes[:, 1])
-        bush_cls = np.where(rng.random(len(bushes)) < lush, LUSH_VEG, DRY_VEG)
-        world.add_ellipsoids(
-            np.c_[bushes, z + 0.6 * hz],
-            np.c_[r, r * rng.uniform(0.8, 1.2, len(r)), hz],
-            rng.uniform(0, np.pi, len(r)),
-            bush_cls,
-            BUSH_POROSITY,
-            "bush",
-        )
-    trees = scatter(biome.trees, 1.0)
-    for x, y in trees:  # tens of trees per world: a loop over objects, not over rays
-        th = rng.uniform(*biome.tree_height)
-        world.add_tree(
-            float(x),
-            float(y),
-            th,
-            rng.uniform(0.15, 0.35),
-            rng.uniform(1.5, 3.2),
-            (rng.normal(0, 0.4), rng.normal(0, 0.4)),
-            LUSH_VEG if rng.random() < lush else DRY_VEG,
-        )
-    rocks = scatter(biome.rocks, 0.5)
-    if len(rocks):
-        rr = rng.uniform(*biome.rock_size, len(rocks))[:, None] * rng.uniform(
-            0.7, 1.3, (len(rocks), 3)
-        )
-        rr[:, 2] *= 0.7
-        z = world.ground_height(rocks[:, 0], rocks[:, 1])
-        world.add_ellipsoids(
-            np.c_[rocks, z + 0.35 * rr[:, 2]],
-            rr,
-            rng.uniform(0, np.pi, len(rr)),
-            OBSTACLE,
-            0.0,
-            "rock",
-        )
-    logs = scatter(biome.logs, 0.3)
-    if len(logs):
-        half = rng.uniform(1.0, 2.5, len(logs))
-        rad = rng.uniform(0.15, 0.35, len(logs))
-        z = world.ground_height(logs[:, 0], logs[:, 1])
-        world.add_ellipsoids(
-            np.c_[logs, z + 0.6 * rad],
-            np.c_[half, rad, rad],
-            rng.uniform(0, np.pi, len(logs)),
-            LOG,
-            0.0,
-            "log",
-        )
+    scatter = Scatter(world, rng, x_range, half_width, density, clear)
+    # The order of the draws from the world's stream is part of the seed's meaning.
+    for add in (add_bushes, add_trees, add_rocks, add_logs):
+        add(world, rng, scatter)
     # The paper biomes' water bodies and man-made obstacles draw from streams of their own,
     # so the older presets (which have none) keep their exact worlds.
     if biome.creeks > 0 or biome.flood > 0:
-        _add_water_bodies(world, stream(seed, "world/water"), gx, gy, density, clear)
+        add_water_bodies(world, stream(seed, "world/water"), fields.gx, fields.gy, density, clear)
     if biome.fences > 0:
-        _add_fences(world, stream(seed, "world/fences"), area * density, clear)
+        add_fences(world, stream(seed, "world/fences"), scatter.area * density, clear)
     return world
-
-
-def _add_water_bodies(
-    world: World,
-    rng: np.random.Generator,
-    gx: np.ndarray,
-    gy: np.ndarray,
-    density: float,
-    clear: list[tuple[float, float, float]],
-) -> None:
-    """Creeks (winding channels at any angle to the trail) and flooded low ground.
-
-    Args:
-        world: the world to carve (its biome gives the rates).
-        rng: the stream of the water bodies.
-        gx, gy: (R, C) float32 x and y (m) of the grid nodes.
-        density: multiplies the number of creeks.
-        clear: (x, y, radius) discs kept dry (a scenario's set pieces stand on land).
-    """
-    dry = np.ones(gx.shape, np.float32)
-    for cx, cy, cr in clear:  # a few discs
-        dry[(gx - cx) ** 2 + (gy - cy) ** 2 < (cr + 2.0) ** 2] = 0.0
-    biome = world.biome
-    x_min, x_max, y_min, y_max = world.extent
-    # A fixed number per length (not a Poisson count): the water share of a biome should
-    # not swing from world to world.
-    n_creeks = int(round(biome.creeks * (x_max - x_min) / 100.0 * density))
-    mask = np.zeros(gx.shape, np.float32)
-    for _ in range(n_creeks):  # a few creeks per world: a loop over channels, not pixels
-        angle = rng.uniform(-1.2, 1.2)  # radians from the y axis: the creek crosses the trail
-        cx = rng.uniform(x_min + 10, x_max - 10)
-        cy = float(world.trail.centre_y(np.array([cx]))[0])
-        along = (gx - cx) * np.sin(angle) + (gy - cy) * np.cos(angle)
-        across = (gx - cx) * np.cos(angle) - (gy - cy) * np.sin(angle)
-        meander = rng.uniform(1.0, 4.0) * np.sin(2 * np.pi * along / rng.uniform(15, 40))
-        half = rng.uniform(*biome.creek_width) / 2
-        d = np.abs(across - meander) / half
-        mask = np.maximum(mask, np.clip(1.3 - d, 0, 1))
-    if n_creeks:
-        world.carve_water(mask * dry, 0.6, 0.15)
-    if biome.flood > 0:
-        # Standing water over the lowest share ``flood`` of a smooth field: flooded flats
-        # that may reach over the trail (a water crossing).
-        low = fractal_noise(rng, gx.shape, cell=8.0 / world.res, octaves=3)
-        cut = np.quantile(low, biome.flood)
-        flooded = np.clip((cut - low) * 4.0 + 0.5, 0, 1).astype(np.float32)
-        world.carve_water(flooded * dry, 0.3, 0.1)
-
-
-def _add_fences(
-    world: World, rng: np.random.Generator, area: float, clear: list[tuple[float, float, float]]
-) -> None:
-    """Fence lines beside the trail (man-made obstacles): posts every 2-3 m joined by two
-    rails, all of class obstacle.
-
-    Args:
-        world: the world (its biome gives the rate of fence lines per 100 m^2).
-        rng: the stream of the fences.
-        area: the world's area in 100 m^2, times the density.
-        clear: (x, y, radius) discs kept free (scenario set pieces).
-    """
-    trail = world.trail
-    x_min, x_max, _, _ = world.extent
-    for _ in range(rng.poisson(world.biome.fences * area)):  # a few fence lines per world
-        start = rng.uniform(x_min + 5, x_max - 25)
-        spacing = rng.uniform(2.0, 3.0)
-        px = start + spacing * np.arange(int(rng.integers(3, 9)))
-        side = rng.choice([-1.0, 1.0])
-        offset = side * (trail.width / 2 + rng.uniform(0.8, 4.0))
-        py = trail.centre_y(px) + offset / np.cos(trail.heading(px))
-        if any(((px - cx) ** 2 + (py - cy) ** 2 < cr * cr).any() for cx, cy, cr in clear):
-            continue
-        height = rng.uniform(0.9, 1.5)
-        world.add_cylinders(np.c_[px, py], rng.uniform(0.06, 0.12), height, OBSTACLE, "post")
-        mid_x, mid_y = (px[1:] + px[:-1]) / 2, (py[1:] + py[:-1]) / 2
-        yaw = np.arctan2(py[1:] - py[:-1], px[1:] - px[:-1])
-        half = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) / 2
-        ground = world.ground_height(mid_x, mid_y)
-        for level in (0.45, 0.85):
-            world.add_ellipsoids(
-                np.c_[mid_x, mid_y, ground + level * height],
-                np.c_[half, np.full_like(half, 0.05), np.full_like(half, 0.06)],
-                yaw,
-                OBSTACLE,
-                0.0,
-                "rail",
-            )

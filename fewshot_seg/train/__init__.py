@@ -2,7 +2,8 @@
 
 from fewshot_seg.train.composition import Composition, compose
 from fewshot_seg.train.config import TrainConfig, load_train_config
-from fewshot_seg.train.loop import TrainResult, train_run
+from fewshot_seg.train.loop import TrainResult
+from fewshot_seg.train.start import train_run
 
 __all__ = [
     "Composition",

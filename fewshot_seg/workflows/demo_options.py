@@ -1,0 +1,110 @@
+"""The demo's world and recipe: its biomes, sizes, training overrides and checkpoints.
+
+Other experiments on the demo's world (``fewshot experiment`` of ``kind: frame_selection``)
+take them from here, so that they follow the demo (docs/synth.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where used: the demo's CLI starts without torch or the mapper
+    from fewshot_seg.mapping.build_map import MapOptions
+    from fewshot_seg.synth.log import LogOptions
+
+#: The out-of-biome training biomes and the new biome (the paper's Table 2 biomes).
+OUT_OF_BIOME = ("mojave", "paso_robles", "san_diego")
+NEW_BIOME = "chaparral"
+BIOMES = (*OUT_OF_BIOME, NEW_BIOME)
+
+#: The checkpoint each grid scores and hands on. The zero-shot run is chosen by its
+#: out-of-biome validation mIoU (60 images); a few-shot run's validation split is 20 % of its
+#: shots (2 or 5 images), too few to choose by: on twelve runs (two seeds, 10 and 25 shots,
+#: four recipes) the last checkpoint scored 0.2 to 17 mIoU above the best-by-validation one
+#: on the test split in nine and 0.3 to 1.5 below in three (docs/synth.md).
+CHECKPOINT = {"zero_shot": "best", "few_shot": "last"}
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """Sizes and recipe of the demo; the defaults are what ``make demo`` runs.
+
+    Attributes:
+        images: images generated per biome (70/10/20 train/val/test).
+        size: (width, height) of the images and of the log's camera.
+        epochs: training epochs of the zero-shot (out-of-biome) run.
+        finetune_epochs: training epochs of each few-shot run, which starts from the
+            zero-shot run's encoder.
+        shots: in-biome samples of the few-shot run(s); 0 (zero-shot) always runs.
+        seed: seed of every generated piece and of training.
+        threads: torch CPU threads; 0 = the faster of 1 and every core, timed at the start
+            (on a loaded machine one thread can be several times faster than two).
+        semantic_range: the maps' ``semantic_range`` (m; 0 = no limit): LiDAR points
+            farther away add geometry but no class. 15 m doubled the learned-model maps'
+            voxel mIoU (12 to 24 on the popup drive, docs/synth.md): at 160x120 a far
+            object is a few pixels, and its label is mostly wrong.
+        overrides: extra ``--set key=value`` for every training run (recipe experiments,
+            e.g. ``sampling.mode=uniform``).
+    """
+
+    images: int = 120
+    size: tuple[int, int] = (160, 120)
+    epochs: int = 40
+    finetune_epochs: int = 30
+    shots: tuple[int, ...] = (10, 25)
+    seed: int = 0
+    threads: int = 0
+    semantic_range: float = 15.0
+    overrides: tuple[str, ...] = ()
+
+    def drive_options(self) -> LogOptions:
+        """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new biome.
+
+        Its image size, 2.5 scans/s, 600 firings per revolution, and the camera pitched down
+        as the new biome's dataset views are (the camera the in-biome shots come from: in
+        the paper's protocol they are frames of the vehicle's own camera).
+        """
+        from fewshot_seg.synth.biomes import get_biome
+        from fewshot_seg.synth.log import LogOptions
+
+        pitch = get_biome(NEW_BIOME).view_pitch[0]
+        return LogOptions(size=self.size, rate_hz=2.5, azimuth_steps=600, camera_pitch_deg=pitch)
+
+    def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
+        """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps.
+
+        ``fusion``, segmented by ``checkpoint`` (None: the log's semantics), classes from
+        points within :attr:`semantic_range`.
+        """
+        from fewshot_seg.mapping.build_map import MapOptions
+
+        reach = self.semantic_range or None
+        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach)
+
+
+def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None) -> list[str]:
+    """The ``--set`` overrides of ``configs/train/demo_cpu.yaml`` that the demo's runs use.
+
+    ``epochs``, the scale and crop that follow ``options.size``, ``options.overrides`` and,
+    for a few-shot run, the encoder to start from (``pretrained``). Other experiments on
+    the demo's world (``fewshot experiment`` of ``kind: frame_selection``) take them from
+    here, so they follow the demo's recipe.
+    """
+    width, height = options.size
+    crop = min(96, height)
+    overrides = [
+        f"epochs={epochs}",
+        f"augment.scale=[{width}, {height}]",
+        f"augment.crop=[{crop}, {crop}]",
+        *options.overrides,
+    ]
+    if pretrained is not None:
+        overrides.append(f"model.pretrained={pretrained.resolve()}")
+    return overrides
+
+
+def setting_name() -> str:
+    """The experiment setting of the demo's grids (and the prefix of their run folders)."""
+    return f"{NEW_BIOME}_from_{'_'.join(OUT_OF_BIOME)}"
