@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from fewshot_seg.workflows.demo_options import NEW_BIOME, OUT_OF_BIOME, DemoOptions
+
+if TYPE_CHECKING:  # the demo's CLI imports this module; pandas is imported where used
+    import pandas as pd
 
 
 @dataclass
@@ -87,6 +88,8 @@ def segmentation_markdown(rows: list[dict]) -> str:
 
 def plot_rows(rows: list[dict], path: Path) -> Path | None:
     """MIoU against shots, the segmenter beside the colour baseline."""
+    import pandas as pd
+
     from fewshot_seg.workflows.experiment import plot_miou_vs_shots
 
     table = pd.DataFrame(
