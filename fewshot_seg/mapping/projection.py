@@ -14,7 +14,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fewshot_seg.core.geometry import invert_transform, project_to_pixels, sample_semantics
+from fewshot_seg.core.geometry import (
+    CameraModel,
+    invert_transform,
+    project_to_pixels,
+    sample_semantics,
+)
 
 if TYPE_CHECKING:
     from fewshot_seg.formats.logs.folder import LogFolder
@@ -43,7 +48,9 @@ class CameraProjector:
         self.num_classes = num_classes
         self.cameras = [c for c in log.calibration.cameras.values() if c.name in source.cameras()]
 
-    def camera_world_pose(self, camera, stamp: int, fallback: np.ndarray) -> np.ndarray:
+    def camera_world_pose(
+        self, camera: CameraModel, stamp: int, fallback: np.ndarray
+    ) -> np.ndarray:
         """(4, 4) float64 world-from-camera transform of ``camera`` at ``stamp`` (ns).
 
         The vehicle pose is interpolated at the frame's own stamp (a moving vehicle
@@ -69,8 +76,13 @@ class CameraProjector:
             (N, C) float32 probabilities; rows of points no camera measures are NaN.
         """
         probs = np.full((len(world), self.num_classes), np.nan, dtype=np.float32)
-        frames = [(c, self.source.nearest(c.name, stamp)) for c in self.cameras]
-        frames = [(c, s) for c, s in frames if s is not None]
+        frames: list[
+            tuple[CameraModel, int]
+        ] = []  # (camera, stamp of its nearest frame), for the cameras that have one
+        for camera in self.cameras:
+            nearest = self.source.nearest(camera.name, stamp)
+            if nearest is not None:
+                frames.append((camera, nearest))
         self.source.prefetch([(c.name, s) for c, s in frames])
         measured = np.zeros(len(world), dtype=np.bool_)
         for camera, frame_stamp in frames:
