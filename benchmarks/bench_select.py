@@ -34,7 +34,7 @@ from fewshot_seg.core.geometry import CameraModel
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.formats.images import write_rgb
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter
+from fewshot_seg.formats.logs import LogCalibration, LogWriter
 from fewshot_seg.model import build_model, save_checkpoint
 from fewshot_seg.select.selection import SelectOptions, select_frames
 from fewshot_seg.train import load_train_config

@@ -249,7 +249,7 @@ def test_log_writer_camera_labels_in_the_logs_own_ontology(labelled_log, tmp_pat
     """A log written by LogWriter with offroad6 camera labels and no camera_labels entry:
     the reader finds them, and frames-to-dataset sparsifies them with no remap.
     """
-    from fewshot_seg.formats.logs.folder import LogWriter
+    from fewshot_seg.formats.logs import LogWriter
 
     src = LogFolder(labelled_log)
     stamps = [int(s) for s in src.cameras["front"].stamps[:3]]

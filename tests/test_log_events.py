@@ -12,7 +12,7 @@ import yaml
 from conftest import assert_one_line_error, run_cli
 
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.formats.logs.folder import LogFolder, LogWriter, read_events, write_events
+from fewshot_seg.formats.logs import LogFolder, LogWriter, read_events, write_events
 from tests.support.world import write_synthetic_log
 
 # Nanosecond stamps of 2023: 19 digits, which a float64 parse would round to 256 ns.

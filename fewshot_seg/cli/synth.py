@@ -83,7 +83,9 @@ def log(
         from fewshot_seg.synth.survey import write_survey_log
 
         with progress_bar("synth survey") as advance:
-            meta = write_survey_log(out, biome, novel_biome, seed, options, overwrite, advance)
+            meta = write_survey_log(
+                out, biome, novel_biome, seed, options, overwrite=overwrite, progress=advance
+            )
         echo_written(
             f"{out} ({meta['scans']} scans, {len(meta['segments'])} segments, "
             f"{len(meta['reverses'])} reverses, {len(meta['interventions'])} interventions)"
@@ -92,7 +94,9 @@ def log(
     if novel_biome is not None:
         raise FewshotError("--novel-biome", "only for --scenario survey")
     with progress_bar(f"synth {scenario}") as advance:
-        meta = write_synth_log(out, scenario, biome, seed, options, overwrite, advance)
+        meta = write_synth_log(
+            out, scenario, biome, seed, options, overwrite=overwrite, progress=advance
+        )
     echo_written(
         f"{out} ({meta['scans']} scans, {meta['gt_voxels']['voxels']} ground-truth voxels)"
     )

@@ -254,7 +254,7 @@ def measure_frames(
         FewshotError: bad source, checkpoint, interventions CSV or dataset.
     """
     from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
-    from fewshot_seg.formats.logs.folder import read_events
+    from fewshot_seg.formats.logs.events import read_events
     from fewshot_seg.model import load_model
 
     source = read_source(source_path, options.camera)

@@ -34,7 +34,7 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.formats.logs.folder import CAMERA_LABELS_FOLDER
+from fewshot_seg.formats.logs.layout import CAMERA_LABELS_FOLDER
 from fewshot_seg.labels.sparsify import SparsifyOptions
 
 
@@ -59,7 +59,7 @@ def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
         FewshotError: no such file, no ``stamp_ns`` column, a stamp that is not a
             non-negative integer, a stamp listed twice.
     """
-    from fewshot_seg.formats.logs.folder import read_events
+    from fewshot_seg.formats.logs.events import read_events
 
     path = Path(path)
     camera = None
@@ -135,7 +135,8 @@ def frames_to_dataset(
         check_label_values,
     )
     from fewshot_seg.formats.images import image_size, read_label
-    from fewshot_seg.formats.logs.folder import CAMERA_LABELS_KEY, LogFolder
+    from fewshot_seg.formats.logs.folder import LogFolder
+    from fewshot_seg.formats.logs.log_yaml import CAMERA_LABELS_KEY
     from fewshot_seg.formats.logs.point_labels import label_remap
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
     from fewshot_seg.labels.sparsify import sparsify_dataset
@@ -217,7 +218,7 @@ def _as_is(folder):
     """The spec of camera labels in the log's own ontology (no ``camera_labels`` entry)."""
     from fewshot_seg.formats.logs.point_labels import PointLabelSpec
 
-    return PointLabelSpec(folder.calibration.ontology)
+    return PointLabelSpec(ontology=folder.calibration.ontology)
 
 
 def _record_provenance(

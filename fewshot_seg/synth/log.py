@@ -1,5 +1,6 @@
-"""`fewshot synth log`: a simulated drive written as a log folder (DESIGN section 8), with
-the ground truth that makes a semantic map measurable.
+"""`fewshot synth log`: a simulated drive written as a log folder (docs/formats.md, "The
+robot log") through :class:`~fewshot_seg.formats.logs.writer.LogWriter`, with the ground truth
+that makes a semantic map measurable (the writer's sidecar files).
 
 ```
 LOG/
@@ -22,18 +23,24 @@ of its points. They are the voxels a map of this drive can hold.
 from __future__ import annotations
 
 import os
+import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import yaml
 
-from fewshot_seg.core.atomic import atomic_directory
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.geometry import CameraModel
+from fewshot_seg.formats.images import write_label
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
+from fewshot_seg.formats.logs.point_labels import PointLabelSpec
+from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.synth.biomes import OBSTACLE, WATER, get_biome
-from fewshot_seg.synth.camera import PinholeCamera, render, stereo_points
-from fewshot_seg.synth.lidar import LidarModel, simulate_scan
+from fewshot_seg.synth.camera import PinholeCamera, Render, render, stereo_points
+from fewshot_seg.synth.lidar import LidarModel, Scan, simulate_scan
 from fewshot_seg.synth.noise import stream
 from fewshot_seg.synth.scenarios import Scenario, make_scenario
 from fewshot_seg.synth.segmenter_sim import SegmenterNoise, ours10_to_offroad6, simulate_semantics
@@ -41,6 +48,9 @@ from fewshot_seg.synth.segmenter_sim import SegmenterNoise, ours10_to_offroad6, 
 CAMERA = "front"
 LIDAR = "velodyne"
 START_NS = 1_700_000_000_000_000_000
+#: Significant digits of poses.csv (a simulated track needs no more; the survey's segment
+#: joins are computed on the poses as written, so they are exact in the file).
+POSE_DIGITS = 9
 #: A hazard point is "seen at close range" when a beam hits it within this range of the
 #: camera and the camera's pixel there shows the hazard (not the bush in front of it).
 CLOSE_RANGE_M = 8.0
@@ -104,21 +114,7 @@ class LogOptions:
 #: The camera labels' ontology and the remap to the log's (``log.yaml`` camera_labels): the
 #: renderer's own classes, so that sparsifying them follows ``fewshot synth dataset``
 #: (sparsify in ours10, then remap), the way the datasets a model trains on were made.
-CAMERA_LABELS = {"ontology": "ours10", "remap": "ours10"}
-
-
-def stamped_folders(options: LogOptions) -> tuple[str, ...]:
-    """The per-frame folders a synthetic log holds (files named ``<stamp_ns><suffix>``)."""
-    from fewshot_seg.formats.logs.folder import CAMERA_LABELS_FOLDER
-
-    base = (
-        f"lidar/{LIDAR}",
-        f"camera/{CAMERA}",
-        f"semantics/{CAMERA}",
-        f"stereo/{CAMERA}",
-        f"gt/{CAMERA}",
-    )
-    return (*base, f"{CAMERA_LABELS_FOLDER}/{CAMERA}") if options.labels else base
+CAMERA_LABELS = PointLabelSpec(ontology="ours10", remap="ours10")
 
 
 def _pose_key(T_world_vehicle: np.ndarray) -> int:
@@ -128,8 +124,6 @@ def _pose_key(T_world_vehicle: np.ndarray) -> int:
     segmenter would), rather than fresh noise that a closest-range rule would take as new
     evidence.
     """
-    import zlib
-
     return zlib.crc32(np.round(T_world_vehicle[:3, :4] * 1000).astype(np.int64).tobytes())
 
 
@@ -191,15 +185,230 @@ def ground_truth_voxels(counts: list[pd.DataFrame], voxel_size: float) -> pd.Dat
     return out
 
 
+@dataclass(frozen=True)
+class Drive:
+    """One simulated drive before it is driven: the world, the sensors and the track.
+
+    Attributes:
+        scene: the scenario (world, track, set pieces).
+        camera: the front camera's intrinsics.
+        lidar: the LiDAR model.
+        T_vehicle_camera: (4, 4) camera pose in the vehicle frame.
+        T_vehicle_lidar: (4, 4) LiDAR pose in the vehicle frame.
+        poses: (N, 4, 4) vehicle poses in the world, one a scan.
+        stamps: (N,) int64 scan stamps (ns) from ``START_NS`` at the scan rate.
+    """
+
+    scene: Scenario
+    camera: PinholeCamera
+    lidar: LidarModel
+    T_vehicle_camera: np.ndarray
+    T_vehicle_lidar: np.ndarray
+    poses: np.ndarray
+    stamps: np.ndarray
+
+    def calibration(self, *, labels: bool) -> LogCalibration:
+        """``log.yaml`` of the drive (``camera_labels`` declared when ``labels``)."""
+        cam = self.camera
+        K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]], dtype=np.float64)
+        model = CameraModel(CAMERA, cam.width, cam.height, K, np.zeros(5), self.T_vehicle_camera)
+        return LogCalibration(
+            "offroad6",
+            {CAMERA: model},
+            {LIDAR: self.T_vehicle_lidar},
+            camera_labels=CAMERA_LABELS if labels else None,
+        )
+
+    def track(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) positions (m) and (N, 4) quaternions (qx, qy, qz, qw) of the poses."""
+        quats = np.array([_quaternion_xyzw(T[:3, :3]) for T in self.poses])
+        return self.poses[:, :3, 3], quats
+
+
+def check_options(options: LogOptions) -> None:
+    """Refuse options no drive can be simulated with.
+
+    Raises:
+        FewshotError: naming the command-line option at fault.
+    """
+    width, height = options.size
+    if width < 16 or height < 16:
+        raise FewshotError("--size", "the camera needs at least 16x16 pixels")
+    if options.azimuth_steps < 8:
+        raise FewshotError("--azimuth-steps", "must be >= 8")
+    if not options.voxel_size > 0:
+        raise FewshotError("--voxel-size", "must be a positive number of metres")
+    if not -10.0 <= options.camera_pitch_deg <= 60.0:
+        raise FewshotError("--camera-pitch", "must be between -10 and 60 degrees (down)")
+
+
+def plan_drive(scenario: str, biome: str, seed: int, options: LogOptions) -> Drive:
+    """Build the world and the track of a drive (nothing rendered yet).
+
+    Raises:
+        FewshotError: unknown scenario or biome, bad options.
+    """
+    preset = get_biome(biome)
+    check_options(options)
+    scene = make_scenario(scenario, preset, seed, options.rate_hz)
+    poses = scene.poses()
+    dt_ns = int(round(1e9 / options.rate_hz))
+    return Drive(
+        scene=scene,
+        camera=PinholeCamera.from_fov(*options.size, options.hfov_deg),
+        lidar=LidarModel(azimuth_steps=options.azimuth_steps),
+        T_vehicle_camera=vehicle_camera_transform(options.camera_pitch_deg),
+        T_vehicle_lidar=vehicle_lidar_transform(),
+        poses=poses,
+        stamps=START_NS + dt_ns * np.arange(len(poses), dtype=np.int64),
+    )
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What the sensors measure at one pose of a drive.
+
+    Attributes:
+        scan: the LiDAR scan (points in the lidar frame, noise-free truth in the world).
+        view: the camera's render (RGB, ours10 labels, depth, object ids).
+        semantics: (6, H, W) float16 simulated segmenter probabilities (offroad6).
+        stereo: (M, 3) float32 stereo points in the camera frame (m).
+        T_world_camera: (4, 4) the camera's pose in the world.
+    """
+
+    scan: Scan
+    view: Render
+    semantics: np.ndarray
+    stereo: np.ndarray
+    T_world_camera: np.ndarray
+
+
+def simulate_frame(
+    drive: Drive, scenario: str, seed: int, T_world_vehicle: np.ndarray, options: LogOptions
+) -> Frame:
+    """Measure one pose: the random stream is a function of the seed and the pose."""
+    rng = stream(seed, f"log/{scenario}/pose", _pose_key(T_world_vehicle))
+    scan = simulate_scan(
+        drive.scene.world, drive.lidar, T_world_vehicle @ drive.T_vehicle_lidar, rng
+    )
+    T_wc = T_world_vehicle @ drive.T_vehicle_camera
+    view = render(drive.scene.world, drive.camera, T_wc, rng)
+    probs = simulate_semantics(ours10_to_offroad6(view.label), view.distance, rng, SegmenterNoise())
+    stereo = stereo_points(view.depth, view.label, drive.camera, rng, options.stereo_stride)
+    return Frame(scan, view, probs, stereo, T_wc)
+
+
+def write_frame(log: LogWriter, frame: Frame, stamp: int, *, labels: bool) -> None:
+    """Write one frame's sensor files (and its dense ground truth, ``gt/``) into the log."""
+    log.write_scan(LIDAR, stamp, frame.scan.points)
+    log.write_image(CAMERA, stamp, frame.view.rgb)
+    write_label(log.sidecar(f"gt/{CAMERA}/{int(stamp)}.png"), frame.view.label)
+    if labels:
+        log.write_camera_label(CAMERA, stamp, frame.view.label)
+    log.write_semantics(CAMERA, stamp, frame.semantics)
+    log.write_stereo(CAMERA, stamp, frame.stereo)
+
+
+def frame_voxel_counts(frame: Frame, camera: PinholeCamera, options: LogOptions) -> pd.DataFrame:
+    """Points per (voxel, ours10 class, object) of one frame's ground truth: the LiDAR's
+    noise-free surface points and the camera-visible water surface.
+    """
+    scan, view = frame.scan, frame.view
+    points, classes, objects = [scan.truth_world], [scan.truth_cls], [scan.truth_obj]
+    water = view.label == WATER
+    if water.any():
+        # The water surface as the camera sees it (noise free), at the stereo stride.
+        stride = options.stereo_stride
+        sub = np.zeros_like(water)
+        sub[::stride, ::stride] = True
+        sel = water & sub & np.isfinite(view.distance)
+        rays = camera.rays().reshape(camera.height, camera.width, 3)[sel]
+        T_wc = frame.T_world_camera
+        world = T_wc[:3, 3] + (rays * view.distance[sel][:, None]) @ T_wc[:3, :3].T
+        points.append(world.astype(np.float32))
+        classes.append(np.full(len(world), WATER, np.uint8))
+        objects.append(np.full(len(world), -1, np.int32))
+    return _voxel_counts(
+        np.concatenate(points), np.concatenate(classes), np.concatenate(objects), options.voxel_size
+    )
+
+
+@dataclass
+class DriveRecord:
+    """What driving leaves for ``scenario.yaml``.
+
+    Attributes:
+        counts: per-frame voxel counts of the ground truth (empty when not asked for).
+        visible: hazard pixels in view per scan (scenarios with a hazard).
+        close_first: hazard voxel -> first scan index it was seen close up.
+    """
+
+    counts: list[pd.DataFrame] = field(default_factory=list)
+    visible: list[int] = field(default_factory=list)
+    close_first: dict[tuple[int, int, int], int] = field(default_factory=dict)
+
+    def track_hazard(
+        self, frame: Frame, index: int, hazard: int, drive: Drive, voxel: float
+    ) -> None:
+        """Record how much of the hazard scan ``index`` shows, and how close."""
+        view, scan = frame.view, frame.scan
+        seen = view.obj == hazard
+        self.visible.append(int(seen.sum()))
+        on_hazard = scan.truth_obj == hazard
+        for key in _close_voxels(
+            scan.truth_world[on_hazard],
+            view,
+            drive.camera,
+            frame.T_world_camera,
+            hazard,
+            voxel,
+            CLOSE_RANGE_M,
+        ):
+            self.close_first.setdefault(key, index)
+
+
+def drive_into(
+    log: LogWriter,
+    drive: Drive,
+    scenario: str,
+    seed: int,
+    options: LogOptions,
+    *,
+    stamps: np.ndarray,
+    ground_truth: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> DriveRecord:
+    """Simulate every scan of ``drive`` and write its frames into ``log`` under ``stamps``
+    (the drive's own, or shifted: the survey); poses are the caller's to add.
+
+    Args:
+        ground_truth: also count the ground-truth voxels (``DriveRecord.counts``).
+        progress: called as ``progress(scans done, scans of the drive)``.
+    """
+    hazard = drive.scene.meta.get("hazard", {}).get("object_id")
+    record = DriveRecord()
+    for k, (stamp, T_wv) in enumerate(zip(stamps, drive.poses, strict=True)):
+        frame = simulate_frame(drive, scenario, seed, T_wv, options)
+        write_frame(log, frame, int(stamp), labels=options.labels)
+        if ground_truth:
+            record.counts.append(frame_voxel_counts(frame, drive.camera, options))
+        if hazard is not None:
+            record.track_hazard(frame, k, hazard, drive, options.voxel_size)
+        if progress is not None:
+            progress(k + 1, len(drive.poses))
+    return record
+
+
 def write_synth_log(
     out: str | os.PathLike[str],
     scenario: str,
     biome: str,
     seed: int,
     options: LogOptions = LogOptions(),
+    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Simulate a drive and write it as a log folder, atomically.
 
     Args:
@@ -217,117 +426,17 @@ def write_synth_log(
     Raises:
         FewshotError: unknown scenario or biome, bad options, ``out`` exists.
     """
-    preset = get_biome(biome)
-    width, height = options.size
-    if width < 16 or height < 16:
-        raise FewshotError("--size", "the camera needs at least 16x16 pixels")
-    if options.azimuth_steps < 8:
-        raise FewshotError("--azimuth-steps", "must be >= 8")
-    if not options.voxel_size > 0:
-        raise FewshotError("--voxel-size", "must be a positive number of metres")
-    if not -10.0 <= options.camera_pitch_deg <= 60.0:
-        raise FewshotError("--camera-pitch", "must be between -10 and 60 degrees (down)")
-    scene = make_scenario(scenario, preset, seed, options.rate_hz)
-    camera = PinholeCamera.from_fov(width, height, options.hfov_deg)
-    lidar = LidarModel(azimuth_steps=options.azimuth_steps)
-    T_vc = vehicle_camera_transform(options.camera_pitch_deg)
-    T_vl = vehicle_lidar_transform()
-    poses = scene.poses()
-    dt_ns = int(round(1e9 / options.rate_hz))
-    stamps = START_NS + dt_ns * np.arange(len(poses), dtype=np.int64)
-    hazard = scene.meta.get("hazard", {}).get("object_id")
-    visible: list[int] = []
-    hazard_range: list[float] = []
-    close_first: dict[tuple[int, int, int], int] = {}
-    counts: list[pd.DataFrame] = []
-    with atomic_directory(out, overwrite) as root:
-        for sub in stamped_folders(options):
-            (root / sub).mkdir(parents=True)
-        for k, (stamp, T_wv) in enumerate(zip(stamps, poses, strict=True)):
-            rng = stream(seed, f"log/{scenario}/pose", _pose_key(T_wv))
-            scan = simulate_scan(scene.world, lidar, T_wv @ T_vl, rng)
-            np.ascontiguousarray(scan.points, np.float32).tofile(
-                root / f"lidar/{LIDAR}/{stamp}.bin"
-            )
-            T_wc = T_wv @ T_vc
-            view = render(scene.world, camera, T_wc, rng)
-            from fewshot_seg.formats.images import write_label, write_rgb
-
-            write_rgb(root / f"camera/{CAMERA}/{stamp}.png", view.rgb)
-            write_label(root / f"gt/{CAMERA}/{stamp}.png", view.label)
-            if options.labels:
-                write_label(root / f"labels/{CAMERA}/{stamp}.png", view.label)
-            label6 = ours10_to_offroad6(view.label)
-            probs = simulate_semantics(label6, view.distance, rng, SegmenterNoise())
-            np.save(root / f"semantics/{CAMERA}/{stamp}.npy", probs)
-            stereo = stereo_points(view.depth, view.label, camera, rng, options.stereo_stride)
-            np.save(root / f"stereo/{CAMERA}/{stamp}.npy", stereo)
-            frame_pts = [scan.truth_world]
-            frame_cls = [scan.truth_cls]
-            frame_obj = [scan.truth_obj]
-            water = view.label == WATER
-            if water.any():
-                # The water surface as the camera sees it (noise free), at the stereo stride.
-                stride = options.stereo_stride
-                sub = np.zeros_like(water)
-                sub[::stride, ::stride] = True
-                sel = water & sub & np.isfinite(view.distance)
-                rays = camera.rays().reshape(height, width, 3)[sel]
-                world = T_wc[:3, 3] + (rays * view.distance[sel][:, None]) @ T_wc[:3, :3].T
-                frame_pts.append(world.astype(np.float32))
-                frame_cls.append(np.full(len(world), WATER, np.uint8))
-                frame_obj.append(np.full(len(world), -1, np.int32))
-            counts.append(
-                _voxel_counts(
-                    np.concatenate(frame_pts),
-                    np.concatenate(frame_cls),
-                    np.concatenate(frame_obj),
-                    options.voxel_size,
-                )
-            )
-            if hazard is not None:
-                seen = view.obj == hazard
-                visible.append(int(seen.sum()))
-                hazard_range.append(float(np.median(view.distance[seen])) if seen.any() else -1.0)
-                on_hazard = scan.truth_obj == hazard
-                for key in _close_voxels(
-                    scan.truth_world[on_hazard],
-                    view,
-                    camera,
-                    T_wc,
-                    hazard,
-                    options.voxel_size,
-                    CLOSE_RANGE_M,
-                ):
-                    close_first.setdefault(key, k)
-            if progress is not None:
-                progress(k + 1, len(poses))
-
-        gt = ground_truth_voxels(counts, options.voxel_size)
-        gt.to_parquet(root / "gt_voxels.parquet", index=False)
-        calibration = {
-            "ontology": "offroad6",
-            "cameras": {
-                CAMERA: {
-                    "width": width,
-                    "height": height,
-                    "K": [float(v) for v in camera.K],
-                    "dist": [0.0] * 5,
-                    "T_vehicle_camera": T_vc.tolist(),
-                }
-            },
-            "lidars": {LIDAR: {"T_vehicle_lidar": T_vl.tolist()}},
-            **({"camera_labels": dict(CAMERA_LABELS)} if options.labels else {}),
-        }
-        (root / "log.yaml").write_text(yaml.safe_dump(calibration, sort_keys=False))
-        quats = np.array([_quaternion_xyzw(T[:3, :3]) for T in poses])
-        table = pd.DataFrame(
-            np.c_[poses[:, :3, 3], quats], columns=["x", "y", "z", "qx", "qy", "qz", "qw"]
+    drive = plan_drive(scenario, biome, seed, options)
+    with LogWriter(out, overwrite=overwrite, pose_digits=POSE_DIGITS) as log:
+        log.calibration = drive.calibration(labels=options.labels)
+        record = drive_into(
+            log, drive, scenario, seed, options, stamps=drive.stamps, progress=progress
         )
-        table.insert(0, "stamp_ns", stamps)
-        table.to_csv(root / "poses.csv", index=False, float_format="%.9g")
-        meta = _scenario_yaml(scene, preset.name, seed, options, stamps, gt, visible, close_first)
-        (root / "scenario.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+        log.add_poses(drive.stamps, *drive.track())
+        gt = ground_truth_voxels(record.counts, options.voxel_size)
+        gt.to_parquet(log.sidecar("gt_voxels.parquet"), index=False)
+        meta = _scenario_yaml(drive, get_biome(biome).name, seed, options, gt, record)
+        log.sidecar("scenario.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     return meta
 
 
@@ -358,18 +467,45 @@ def _close_voxels(
     return [tuple(int(c) for c in key) for key in keys]
 
 
+def hazard_events(
+    scene: Scenario, stamps: np.ndarray, close_first: dict[tuple[int, int, int], int]
+) -> dict[str, dict[str, int]]:
+    """The scans of a popup that matter: first glimpse, close view and reverse.
+
+    The close view is the scan by which half the hazard voxels that are ever seen close up
+    have been (the rock comes into view over a few scans, not in one).
+
+    Raises:
+        RuntimeError: the hazard never came into close view (a scenario bug).
+    """
+    if not close_first:
+        raise RuntimeError("the popup hazard never came into close view (a scenario bug)")
+    firsts = np.sort(np.fromiter(close_first.values(), int))
+    first = int(firsts[(len(firsts) - 1) // 2])
+    reverse = int(scene.reverse_index)
+    return {
+        "first_glimpse_scan": {"index": int(firsts[0]), "stamp_ns": int(stamps[firsts[0]])},
+        "first_close_scan": {"index": first, "stamp_ns": int(stamps[first])},
+        "reverse_scan": {"index": reverse, "stamp_ns": int(stamps[reverse])},
+    }
+
+
+def options_yaml(options: LogOptions) -> dict[str, Any]:
+    """The options as ``scenario.yaml`` records them (tuples as lists)."""
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()}
+
+
 def _scenario_yaml(
-    scene: Scenario,
+    drive: Drive,
     biome: str,
     seed: int,
     options: LogOptions,
-    stamps: np.ndarray,
     gt: pd.DataFrame,
-    visible: list[int],
-    close_first: dict[tuple[int, int, int], int],
-) -> dict:
+    record: DriveRecord,
+) -> dict[str, Any]:
     """The facts a map evaluation needs about the drive."""
-    meta: dict = {
+    scene, stamps = drive.scene, drive.stamps
+    meta: dict[str, Any] = {
         "scenario": scene.name,
         "biome": biome,
         "seed": int(seed),
@@ -388,29 +524,18 @@ def _scenario_yaml(
                 "object_id": "world object (-1: terrain, water)",
             },
         },
-        "options": {
-            k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()
-        },
+        "options": options_yaml(options),
     }
     meta.update(scene.meta)
     if "hazard" in meta:
         hazard_id = meta["hazard"]["object_id"]
         meta["hazard"]["voxels"] = int((gt["object_id"] == hazard_id).sum())
-        if not close_first:
-            raise RuntimeError("the popup hazard never came into close view (a scenario bug)")
-        firsts = np.sort(np.fromiter(close_first.values(), int))
-        # The close view: the scan by which half the hazard voxels that are ever seen close
-        # up have been (the rock comes into view over a few scans, not in one).
-        first = int(firsts[(len(firsts) - 1) // 2])
-        reverse = int(scene.reverse_index)
+        events = hazard_events(scene, stamps, record.close_first)
         meta["hazard"]["close_range_m"] = CLOSE_RANGE_M
         meta["hazard"]["close_voxels"] = [
-            [*key, scan] for key, scan in sorted(close_first.items(), key=lambda kv: (kv[1], kv[0]))
+            [*key, scan]
+            for key, scan in sorted(record.close_first.items(), key=lambda kv: (kv[1], kv[0]))
         ]
-        meta["events"] = {
-            "first_glimpse_scan": {"index": int(firsts[0]), "stamp_ns": int(stamps[firsts[0]])},
-            "first_close_scan": {"index": first, "stamp_ns": int(stamps[first])},
-            "reverse_scan": {"index": reverse, "stamp_ns": int(stamps[reverse])},
-        }
-        meta["hazard"]["visible_pixels"] = [int(v) for v in visible]
+        meta["events"] = events
+        meta["hazard"]["visible_pixels"] = [int(v) for v in record.visible]
     return meta

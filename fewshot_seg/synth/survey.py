@@ -1,6 +1,7 @@
 """`fewshot synth log --scenario survey`: a day's survey drive whose selection truth is known.
 
-Segments driven one after the other and merged into one log folder (DESIGN section 8):
+Segments driven one after the other into one log folder (docs/formats.md, "The robot log"),
+written by one :class:`~fewshot_seg.formats.logs.writer.LogWriter`:
 
 1. ``popup`` in the seen biome (the vehicle stops before a rock and backs out: one reverse),
    with a safety driver's take-over (an intervention) halfway through its approach;
@@ -9,10 +10,11 @@ Segments driven one after the other and merged into one log folder (DESIGN secti
    biome, in the seen biome again (a survey of one biome: the label-efficiency experiment's
    drive through a new biome, :mod:`fewshot_seg.workflows.frame_selection`).
 
-Each segment is written by :func:`fewshot_seg.synth.log.write_synth_log` into a scratch folder
-inside the output's temporary folder and its files are moved into place under new stamps: a
-segment starts ``SEGMENT_GAP_NS`` after the previous one ended, and its positions are shifted
-(orientations kept) so that it starts where the previous one ended. Velocity from the poses
+Each segment is simulated as :func:`fewshot_seg.synth.log.write_synth_log` simulates a drive
+(same seed, same frames) and written under new stamps: a segment starts ``SEGMENT_GAP_NS``
+after the previous one ended, and its positions (as the log writes them,
+:data:`~fewshot_seg.synth.log.POSE_DIGITS` digits) are shifted, orientations kept, so that it
+starts exactly where the previous one ended. Velocity from the poses
 therefore shows the reverses and nothing at the joins (the vehicle stands still across a gap).
 
 ``gt_voxels.parquet`` is left out: the segments are different worlds laid over the same ground
@@ -23,21 +25,27 @@ truth. The per-frame ground truth ``gt/front/<ns>.png`` is kept.
 from __future__ import annotations
 
 import os
-import shutil
 import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-import pandas as pd
 import yaml
 
-from fewshot_seg.core.atomic import atomic_directory
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.formats.logs.folder import EVENTS_FOLDER, write_events
+from fewshot_seg.formats.logs.events import EVENTS_FOLDER
+from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.synth.biomes import get_biome
-from fewshot_seg.synth.log import START_NS, LogOptions, stamped_folders, write_synth_log
+from fewshot_seg.synth.log import (
+    POSE_DIGITS,
+    START_NS,
+    LogOptions,
+    drive_into,
+    hazard_events,
+    options_yaml,
+    plan_drive,
+)
 from fewshot_seg.synth.scenarios import make_scenario
 
 #: Time between the last stamp of a segment and the first of the next (ns).
@@ -73,15 +81,107 @@ def survey_segments(seen_biome: str, novel_biome: str | None, seed: int) -> list
     ]
 
 
+def _check_biomes(seen_biome: str, novel_biome: str | None) -> tuple[str, str | None]:
+    """The preset names of the two biomes.
+
+    Raises:
+        FewshotError: an unknown biome (``--novel-biome`` named for the novel one), or the
+            same biome twice.
+    """
+    seen = get_biome(seen_biome).name
+    if novel_biome is None:
+        return seen, None
+    try:
+        novel = get_biome(novel_biome).name
+    except FewshotError as exc:
+        raise FewshotError("--novel-biome", exc.message) from None
+    if novel == seen:
+        raise FewshotError("--novel-biome", f"must differ from --biome ({seen})")
+    return seen, novel
+
+
+def _as_written(values: np.ndarray, digits: int) -> np.ndarray:
+    """``values`` as a CSV of ``digits`` significant digits reads back (float64)."""
+    return np.array([float(f"{v:.{digits}g}") for v in np.ravel(values)]).reshape(values.shape)
+
+
+@dataclass
+class _Survey:
+    """The survey so far: where the last segment ended, and what scenario.yaml lists."""
+
+    end_ns: int = START_NS - SEGMENT_GAP_NS
+    end_xyz: np.ndarray | None = None
+    entries: list[dict[str, Any]] = field(default_factory=list)
+    reverses: list[int] = field(default_factory=list)
+    interventions: list[int] = field(default_factory=list)
+    stamps: list[np.ndarray] = field(default_factory=list)
+
+
+def _drive_segment(
+    log: LogWriter,
+    survey: _Survey,
+    index: int,
+    segment: Segment,
+    options: LogOptions,
+    progress: Callable[[int, int], None] | None,
+) -> None:
+    """Simulate one segment into ``log``, after the segments before it (``survey``)."""
+    drive = plan_drive(segment.scenario, segment.biome, segment.seed, options)
+    calibration = drive.calibration(labels=options.labels)
+    if log.calibration is None:
+        log.calibration = calibration
+    elif calibration.to_dict() != log.calibration.to_dict():
+        raise RuntimeError("segments with different calibrations (a survey bug)")
+    shift_ns = survey.end_ns + SEGMENT_GAP_NS - int(drive.stamps[0])
+    stamps = drive.stamps + shift_ns
+    record = drive_into(
+        log,
+        drive,
+        segment.scenario,
+        segment.seed,
+        options,
+        stamps=stamps,
+        ground_truth=False,
+        progress=progress,
+    )
+    xyz, quats = drive.track()
+    xyz = _as_written(xyz, POSE_DIGITS)
+    shift_m = np.zeros(3) if survey.end_xyz is None else survey.end_xyz - xyz[0]
+    log.add_poses(stamps, xyz + shift_m, quats)
+    entry: dict[str, Any] = {
+        "scenario": segment.scenario,
+        "biome": segment.biome,
+        "seed": int(segment.seed),
+        "novel": bool(segment.novel),
+        "scans": int(len(stamps)),
+        "first_stamp_ns": int(stamps[0]),
+        "last_stamp_ns": int(stamps[-1]),
+        "stamp_offset_ns": int(shift_ns),
+        "offset_m": [float(v) for v in shift_m],
+    }
+    if "hazard" in drive.scene.meta:  # popup: the reverse, and where the rock came into view
+        events = hazard_events(drive.scene, stamps, record.close_first)
+        entry["reverse_stamp_ns"] = events["reverse_scan"]["stamp_ns"]
+        entry["first_close_stamp_ns"] = events["first_close_scan"]["stamp_ns"]
+        survey.reverses.append(entry["reverse_stamp_ns"])
+        if index == 0:
+            take_over = int(events["reverse_scan"]["index"] * INTERVENTION_AT)
+            survey.interventions.append(int(stamps[take_over]))
+    survey.entries.append(entry)
+    survey.stamps.append(stamps)
+    survey.end_ns, survey.end_xyz = int(stamps[-1]), xyz[-1] + shift_m
+
+
 def write_survey_log(
     out: str | os.PathLike[str],
     seen_biome: str,
     novel_biome: str | None,
     seed: int,
     options: LogOptions = LogOptions(),
+    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Simulate a survey (two popups in ``seen_biome``, a drive in ``novel_biome``) as one log.
 
     Args:
@@ -105,15 +205,7 @@ def write_survey_log(
     Raises:
         FewshotError: an unknown biome, the same biome twice, bad options, ``out`` exists.
     """
-    seen = get_biome(seen_biome).name
-    novel = None
-    if novel_biome is not None:
-        try:
-            novel = get_biome(novel_biome).name
-        except FewshotError as exc:
-            raise FewshotError("--novel-biome", exc.message) from None
-        if novel == seen:
-            raise FewshotError("--novel-biome", f"must differ from --biome ({seen})")
+    seen, novel = _check_biomes(seen_biome, novel_biome)
     segments = survey_segments(seen, novel, seed)
     # World generation is cheap next to rendering: build each scenario once here only to
     # know the scans of the whole survey for the progress report.
@@ -121,102 +213,47 @@ def write_survey_log(
         len(make_scenario(s.scenario, get_biome(s.biome), s.seed, options.rate_hz).x)
         for s in segments
     ]
-    total = sum(counts)
-    poses: list[pd.DataFrame] = []
-    entries: list[dict] = []
-    reverses: list[int] = []
-    interventions: list[int] = []
-    calibration: str | None = None
-    end_ns, end_xyz = START_NS - SEGMENT_GAP_NS, None
-    with atomic_directory(out, overwrite) as root:
-        stamped = stamped_folders(options)
-        for sub in stamped:
-            (root / sub).mkdir(parents=True)
+    survey = _Survey()
+    with LogWriter(out, overwrite=overwrite, pose_digits=POSE_DIGITS) as log:
         for k, segment in enumerate(segments):
-            scratch = root / f".segment{k}"
-            report = None if progress is None else _offset(progress, sum(counts[:k]), total)
-            meta = write_synth_log(
-                scratch,
-                segment.scenario,
-                segment.biome,
-                segment.seed,
-                options,
-                progress=report,
-            )
-            table = pd.read_csv(scratch / "poses.csv")
-            stamps = table["stamp_ns"].to_numpy(np.int64)
-            shift_ns = end_ns + SEGMENT_GAP_NS - int(stamps[0])
-            xyz = table[["x", "y", "z"]].to_numpy(np.float64)
-            shift_m = np.zeros(3) if end_xyz is None else end_xyz - xyz[0]
-            table["stamp_ns"] = stamps + shift_ns
-            table[["x", "y", "z"]] = xyz + shift_m
-            _move_stamped(scratch, root, shift_ns, stamped)
-            text = (scratch / "log.yaml").read_text()
-            if calibration is None:
-                calibration = text
-            elif text != calibration:
-                raise RuntimeError("segments with different calibrations (a survey bug)")
-            new = stamps + shift_ns
-            entry = {
-                "scenario": segment.scenario,
-                "biome": segment.biome,
-                "seed": int(segment.seed),
-                "novel": bool(segment.novel),
-                "scans": int(len(new)),
-                "first_stamp_ns": int(new[0]),
-                "last_stamp_ns": int(new[-1]),
-                "stamp_offset_ns": int(shift_ns),
-                "offset_m": [float(v) for v in shift_m],
-            }
-            if "events" in meta:  # popup: the reverse, and where the rock came into view
-                reverse = int(meta["events"]["reverse_scan"]["stamp_ns"]) + shift_ns
-                entry["reverse_stamp_ns"] = reverse
-                entry["first_close_stamp_ns"] = (
-                    int(meta["events"]["first_close_scan"]["stamp_ns"]) + shift_ns
-                )
-                reverses.append(reverse)
-                if k == 0:
-                    take_over = int(meta["events"]["reverse_scan"]["index"] * INTERVENTION_AT)
-                    interventions.append(int(new[take_over]))
-            entries.append(entry)
-            poses.append(table)
-            shutil.rmtree(scratch)
-            end_ns, end_xyz = int(new[-1]), xyz[-1] + shift_m
+            report = None if progress is None else _offset(progress, sum(counts[:k]), sum(counts))
+            _drive_segment(log, survey, k, segment, options, report)
+        log.write_events("interventions", np.array(survey.interventions, dtype=np.int64))
+        meta = _survey_yaml(survey, seen, novel, seed, options)
+        log.sidecar("scenario.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    return meta
 
-        (root / "log.yaml").write_text(calibration or "")
-        merged = pd.concat(poses, ignore_index=True)
-        merged.to_csv(root / "poses.csv", index=False, float_format="%.9g")
-        write_events(root / EVENTS_FOLDER / "interventions.csv", np.array(interventions))
-        novel_entry = next((e for e in entries if e["novel"]), None)
-        stamps_all = merged["stamp_ns"].to_numpy(np.int64)
-        survey = {
-            "scenario": "survey",
-            "seen_biome": seen,
-            "novel_biome": novel,
-            "seed": int(seed),
-            "scans": int(len(stamps_all)),
-            "rate_hz": float(options.rate_hz),
-            "first_stamp_ns": int(stamps_all[0]),
-            "last_stamp_ns": int(stamps_all[-1]),
-            "ontology": "offroad6",
-            "segment_gap_ns": SEGMENT_GAP_NS,
-            "segments": entries,
-            "reverses": reverses,
-            "interventions": interventions,
-            "novel_segment": None
-            if novel_entry is None
-            else {
-                "first_stamp_ns": novel_entry["first_stamp_ns"],
-                "last_stamp_ns": novel_entry["last_stamp_ns"],
-            },
-            "events": {"interventions": f"{EVENTS_FOLDER}/interventions.csv"},
-            "gt_voxels": None,
-            "options": {
-                k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()
-            },
-        }
-        (root / "scenario.yaml").write_text(yaml.safe_dump(survey, sort_keys=False))
-    return survey
+
+def _survey_yaml(
+    survey: _Survey, seen: str, novel: str | None, seed: int, options: LogOptions
+) -> dict[str, Any]:
+    """``scenario.yaml`` of the survey: its segments and the selection truth."""
+    novel_entry = next((e for e in survey.entries if e["novel"]), None)
+    stamps = np.concatenate(survey.stamps)
+    return {
+        "scenario": "survey",
+        "seen_biome": seen,
+        "novel_biome": novel,
+        "seed": int(seed),
+        "scans": int(len(stamps)),
+        "rate_hz": float(options.rate_hz),
+        "first_stamp_ns": int(stamps[0]),
+        "last_stamp_ns": int(stamps[-1]),
+        "ontology": "offroad6",
+        "segment_gap_ns": SEGMENT_GAP_NS,
+        "segments": survey.entries,
+        "reverses": survey.reverses,
+        "interventions": survey.interventions,
+        "novel_segment": None
+        if novel_entry is None
+        else {
+            "first_stamp_ns": novel_entry["first_stamp_ns"],
+            "last_stamp_ns": novel_entry["last_stamp_ns"],
+        },
+        "events": {"interventions": f"{EVENTS_FOLDER}/interventions.csv"},
+        "gt_voxels": None,
+        "options": options_yaml(options),
+    }
 
 
 def _offset(
@@ -224,13 +261,3 @@ def _offset(
 ) -> Callable[[int, int], None]:
     """A segment's ``progress(done, scans)`` as the survey's ``progress(done, total)``."""
     return lambda done, _scans: progress(before + done, total)
-
-
-def _move_stamped(scratch: Path, root: Path, shift_ns: int, stamped: tuple[str, ...]) -> None:
-    """Move a segment's sensor files (the ``stamped`` folders) into the survey under their
-    shifted stamps (renames on one file system: nothing is copied).
-    """
-    for sub in stamped:
-        for path in (scratch / sub).iterdir():
-            stamp = int(path.stem)
-            os.replace(path, root / sub / f"{stamp + shift_ns}{path.suffix}")

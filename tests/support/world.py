@@ -23,7 +23,7 @@ from fewshot_seg.core.geometry import (
     make_transform,
     quaternion_from_transform,
 )
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter
+from fewshot_seg.formats.logs import LogCalibration, LogWriter
 
 GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = range(6)
 NUM_CLASSES = 6

@@ -25,23 +25,80 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Annotated, Any
 
 import numpy as np
+import pydantic
 
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_transform
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter, read_scan
+from fewshot_seg.core.schema import Schema, SchemaT, validate
+from fewshot_seg.formats.logs.folder import read_scan
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
+from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.formats.logs.point_labels import (
     PointLabelSpec,
     check_label_file,
     label_remap,
-    parse_label_spec,
     read_point_labels,
 )
 
 _FRAME = re.compile(r"^\d+$")
+_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
+
+
+class KittiCamera(Schema):
+    """``camera:`` of the KITTI converter config.
+
+    Attributes:
+        folder: the sequence's image folder (``image_2``).
+        projection: its ``calib.txt`` key; None: ``P<digit>`` from the folder name
+            (``P2`` when the name ends in no digit).
+        name: the camera's name in the log; None: ``folder``.
+        width: the images' width (pixels), checked against them when given.
+        height: the images' height (pixels), checked against them when given.
+        dist: OpenCV ``[k1, k2, p1, p2, k3]`` (0 for KITTI's rectified images).
+    """
+
+    folder: _Name = "image_2"
+    projection: _Name | None = None
+    name: _Name | None = None
+    width: Annotated[int, pydantic.Field(gt=0)] | None = None
+    height: Annotated[int, pydantic.Field(gt=0)] | None = None
+    dist: Annotated[list[float], pydantic.Field(min_length=5, max_length=5)] = [0.0] * 5
+
+    @property
+    def projection_key(self) -> str:
+        """The ``calib.txt`` row of this camera."""
+        if self.projection is not None:
+            return self.projection
+        return f"P{self.folder[-1]}" if self.folder[-1:].isdigit() else "P2"
+
+
+class KittiConfig(Schema):
+    """The KITTI converter config (``configs/mapping/kitti.yaml``): what the format does
+    not state.
+
+    Attributes:
+        camera: which image folder, and its distortion.
+        lidar: the lidar's name in the log.
+        ontology: the map's ontology (``log.yaml``'s ``ontology``).
+        start_ns: the stamp (ns) of ``times.txt``'s 0 s.
+        lidar_labels: the ontology and remap of ``labels/*.label`` (required with labels).
+    """
+
+    camera: KittiCamera = KittiCamera()
+    lidar: _Name = "velodyne"
+    ontology: _Name = "offroad6"
+    start_ns: Annotated[int, pydantic.Field(ge=0)] = 0
+    lidar_labels: PointLabelSpec | None = None
+
+    @pydantic.field_validator("camera", mode="before")
+    @classmethod
+    def _empty_camera(cls, value: Any) -> Any:
+        return {} if value is None else value
 
 
 def _load_numbers(path: Path, ndmin: int, expected: str) -> np.ndarray:
@@ -167,23 +224,27 @@ def _read_times(path: Path, count: int) -> np.ndarray:
 
 
 def open_sequence(
-    seq: str | os.PathLike[str], dst: str | os.PathLike[str], config: str | os.PathLike[str]
-) -> tuple[Path, Path, dict]:
+    seq: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    config: str | os.PathLike[str],
+    schema: type[SchemaT],
+) -> tuple[Path, Path, SchemaT]:
     """Check a release sequence folder and read its converter config (a name in
     ``configs/mapping/`` or a path), refusing a ``dst`` over either of them.
 
     Returns:
-        (the sequence folder, the config's path, the config as a mapping).
+        (the sequence folder, the config's path, the config checked against ``schema``).
 
     Raises:
-        FewshotError: no such folder or config; ``dst`` is, holds or lies inside an input.
+        FewshotError: no such folder or config; a config the schema refuses (naming the key
+            path); ``dst`` is, holds or lies inside an input.
     """
     seq = Path(seq)
     if not seq.is_dir():
         raise FewshotError(seq, "no such sequence folder")
     cfg_path = resolve_config("mapping", config)
     refuse_output_inside_inputs(dst, [seq, cfg_path])
-    return seq, cfg_path, read_yaml_mapping(cfg_path)
+    return seq, cfg_path, validate(schema, read_yaml_mapping(cfg_path), cfg_path)
 
 
 def convert_kitti(
@@ -207,20 +268,17 @@ def convert_kitti(
     from fewshot_seg.core.ontology import load_ontology
     from fewshot_seg.formats.images import image_size
 
-    seq, cfg_path, cfg = open_sequence(seq, dst, config)
-    cam_cfg = cfg.get("camera") or {}
-    if not isinstance(cam_cfg, dict):
-        raise FewshotError(cfg_path, "'camera' must be a mapping")
-    folder = str(cam_cfg.get("folder", "image_2"))
-    key = str(cam_cfg.get("projection", f"P{folder[-1]}" if folder[-1:].isdigit() else "P2"))
+    seq, cfg_path, cfg = open_sequence(seq, dst, config, KittiConfig)
+    cam_cfg = cfg.camera
+    folder, key = cam_cfg.folder, cam_cfg.projection_key
     scans_dir, labels_dir, images_dir = seq / "velodyne", seq / "labels", seq / folder
     scans = _frames(scans_dir, ".bin")
     if not scans:
         raise FewshotError(scans_dir, "no scans (<frame>.bin)")
     images = {**_frames(images_dir, ".png"), **_frames(images_dir, ".jpg")}
     labels = _frames(labels_dir, ".label")
-    spec: PointLabelSpec | None = parse_label_spec(cfg.get("lidar_labels"), cfg_path)
-    ontology = load_ontology(str(cfg.get("ontology", "offroad6")))
+    spec: PointLabelSpec | None = cfg.lidar_labels
+    ontology = load_ontology(cfg.ontology)
     if labels and spec is None:
         raise FewshotError(
             cfg_path, f"{labels_dir} has labels, but no 'lidar_labels: {{ontology: ...}}' names "
@@ -238,11 +296,11 @@ def convert_kitti(
             seq / "poses.txt", f"{len(poses)} poses, but there is a scan numbered {frames[-1]}"
         )
     times = _read_times(seq / "times.txt", max(frames[-1], max(images, default=0)) + 1)
-    t0 = int(cfg.get("start_ns", 0))
+    t0 = cfg.start_ns
     stamps = t0 + np.round(times * 1e9).astype(np.int64)
     K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], seq / "calib.txt", key)
-    camera_name, lidar_name = str(cam_cfg.get("name", folder)), str(cfg.get("lidar", "velodyne"))
-    stated = (cam_cfg.get("width"), cam_cfg.get("height"))
+    camera_name, lidar_name = cam_cfg.name or folder, cfg.lidar
+    stated = (cam_cfg.width, cam_cfg.height)
     if not images:
         raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
     width, height = image_size(images[min(images)])
@@ -251,7 +309,7 @@ def convert_kitti(
             cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
             f"{width}x{height}",
         )  # fmt: skip
-    dist = np.asarray(cam_cfg.get("dist", [0.0] * 5), dtype=np.float64)
+    dist = np.asarray(cam_cfg.dist, dtype=np.float64)
     camera = CameraModel(camera_name, width, height, K, dist, T_lidar_camera)
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(

@@ -14,20 +14,22 @@ to the map's ontology::
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import pydantic
 
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import Schema, validate
 
 LABEL_SUFFIX = ".label"
 LIDAR_LABELS_FOLDER = "lidar_labels"
 
 
-@dataclass(frozen=True)
-class PointLabelSpec:
-    """``log.yaml``'s ``lidar_labels``: the raw ids' ontology and the remap to the log's.
+class PointLabelSpec(Schema):
+    """``log.yaml``'s ``lidar_labels`` (or ``camera_labels``): the raw ids' ontology and the
+    remap to the log's.
 
     Attributes:
         ontology: name or path of the ontology of the raw ids (``rellis``).
@@ -35,35 +37,27 @@ class PointLabelSpec:
             are in the log's ontology already.
     """
 
-    ontology: str
-    remap: str | None = None
+    ontology: Annotated[str, pydantic.StringConstraints(min_length=1)]
+    remap: Annotated[str, pydantic.StringConstraints(min_length=1)] | None = None
 
-    def to_dict(self) -> dict:
-        return {"ontology": self.ontology, **({"remap": self.remap} if self.remap else {})}
+    def to_dict(self) -> dict[str, str]:
+        """The YAML form: ``{ontology: ..., remap: ...}`` (no ``remap`` when None)."""
+        return self.model_dump(exclude_none=True)
 
 
 def parse_label_spec(
     entry: object, where: str | os.PathLike[str], key: str = "lidar_labels"
 ) -> PointLabelSpec | None:
-    """Read the ``lidar_labels`` (or, by ``key``, ``camera_labels``) entry of ``log.yaml``
-    (None when absent).
+    """Read the ``lidar_labels`` (or, by ``key``, ``camera_labels``) entry of a YAML file
+    (``log.yaml``, a converter config); None when absent.
 
     Raises:
-        FewshotError: not a mapping, or no ontology named.
+        FewshotError: at ``where``: not a mapping, no ontology named, an unknown key (the
+            message names the key path under ``key``).
     """
     if entry is None:
         return None
-    if not isinstance(entry, dict):
-        raise FewshotError(where, f"'{key}' must be a mapping {{ontology: ..., remap: ...}}")
-    ontology, remap = entry.get("ontology"), entry.get("remap")
-    if not isinstance(ontology, str) or not ontology:
-        raise FewshotError(where, f"'{key}' must name the 'ontology' of the label ids")
-    if remap is not None and (not isinstance(remap, str) or not remap):
-        raise FewshotError(where, f"'{key}: remap' must name a remap table")
-    unknown = sorted(set(entry) - {"ontology", "remap"})
-    if unknown:
-        raise FewshotError(where, f"'{key}': unknown keys {', '.join(unknown)}")
-    return PointLabelSpec(ontology, remap)
+    return validate(PointLabelSpec, entry, where, prefix=key)
 
 
 def read_point_labels(path: str | os.PathLike[str], num_points: int | None = None) -> np.ndarray:

@@ -33,17 +33,22 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import Schema, validate
 from fewshot_seg.core.geometry import (
     CameraModel,
     quaternion_from_transform,
     transform_from_quaternion,
 )
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter, read_scan
+from fewshot_seg.formats.logs.folder import read_scan
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
+from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.formats.logs.kitti import (
     copy_point_labels,
     lidar_poses,
@@ -51,9 +56,57 @@ from fewshot_seg.formats.logs.kitti import (
     read_kitti_calib,
     read_kitti_poses,
 )
-from fewshot_seg.formats.logs.point_labels import label_remap, parse_label_spec
+from fewshot_seg.formats.logs.point_labels import PointLabelSpec, label_remap
 
 _IMAGE_NAME = re.compile(r"^frame(\d+)-(\d+)_(\d+)$")
+_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
+
+
+class RellisConfig(Schema):
+    """The RELLIS-3D converter config (``configs/mapping/rellis.yaml``): the calibration
+    that is in none of the release's data files.
+
+    Attributes:
+        camera: the camera's name in the log.
+        lidar: the lidar's name in the log.
+        dist: the camera's OpenCV ``[k1, k2, p1, p2, k3]``.
+        transform_key: the entry of ``transforms.yaml`` that is the camera's pose in the
+            LiDAR frame.
+        ontology: the map's ontology (``log.yaml``'s ``ontology``).
+        remap: the remap of the image label ids to ``ontology`` (``--labels-as-semantics``).
+        lidar_labels: the ontology and remap of the scans' ``.label`` files (required when
+            the sequence has them).
+    """
+
+    camera: _Name = "pylon_camera_node"
+    lidar: _Name = "os1"
+    dist: Annotated[list[float], pydantic.Field(min_length=5, max_length=5)]
+    transform_key: _Name
+    ontology: _Name = "offroad6"
+    remap: _Name = "rellis"
+    lidar_labels: PointLabelSpec | None = None
+
+
+class _Quaternion(Schema):
+    w: float
+    x: float
+    y: float
+    z: float
+
+
+class _Translation(Schema):
+    x: float
+    y: float
+    z: float
+
+
+class RellisTransform(Schema):
+    """One entry of a RELLIS ``transforms.yaml``: rotation ``q`` (w, x, y, z) and
+    translation ``t`` (x, y, z, m).
+    """
+
+    q: _Quaternion
+    t: _Translation
 
 
 def image_stamp(name: str) -> tuple[int, int] | None:
@@ -82,15 +135,13 @@ def read_camera_info(path: Path) -> np.ndarray:
 def read_rellis_transform(path: Path, key: str) -> np.ndarray:
     """The 4x4 transform ``key`` of a RELLIS ``transforms.yaml`` (q: w x y z, t: x y z)."""
     data = read_yaml_mapping(path)
-    entry = data.get(key)
-    try:
-        q, t = entry["q"], entry["t"]
-        quat = np.array([q["x"], q["y"], q["z"], q["w"]], dtype=np.float64)
-        trans = np.array([t["x"], t["y"], t["z"]], dtype=np.float64)
-    except (TypeError, KeyError, ValueError):
-        raise FewshotError(
-            path, f"expected '{key}' with q: {{w, x, y, z}} and t: {{x, y, z}}"
-        ) from None
+    if key not in data:
+        raise FewshotError(path, f"no '{key}' (expected q: {{w, x, y, z}} and t: {{x, y, z}})")
+    # The release's file holds other transforms too: only this entry is checked.
+    entry = validate(RellisTransform, data[key], path, prefix=key)
+    q, t = entry.q, entry.t
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+    trans = np.array([t.x, t.y, t.z], dtype=np.float64)
     if not np.isfinite(quat).all() or not np.isfinite(trans).all() or np.linalg.norm(quat) < 1e-6:
         raise FewshotError(path, f"'{key}': non-finite or zero quaternion")
     return transform_from_quaternion(quat / np.linalg.norm(quat), trans)
@@ -208,11 +259,11 @@ def convert_rellis(
     from fewshot_seg.core.ontology import load_ontology, load_remap
     from fewshot_seg.formats.images import image_size, read_label
 
-    seq, cfg_path, cfg = open_sequence(seq, dst, config)
+    seq, cfg_path, cfg = open_sequence(seq, dst, config, RellisConfig)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
     K = read_camera_info(seq / "camera_info.txt")
-    T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg["transform_key"])
+    T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg.transform_key)
     poses = scan_poses(seq, layout)
     frames = np.array(sorted(images))
     stamps = np.array([images[f][0] for f in frames], dtype=np.int64)
@@ -228,16 +279,14 @@ def convert_rellis(
 
     first = frames[0]
     width, height = image_size(images[first][1])
-    camera_name, lidar_name = cfg.get("camera", "pylon_camera_node"), cfg.get("lidar", "os1")
-    camera = CameraModel(
-        camera_name, width, height, K, np.asarray(cfg["dist"], float), T_lidar_camera
-    )
-    ontology = load_ontology(str(cfg.get("ontology", "offroad6")))
-    remap = load_remap(cfg.get("remap", "rellis")) if labels_as_semantics else None
+    camera_name, lidar_name = cfg.camera, cfg.lidar
+    camera = CameraModel(camera_name, width, height, K, np.asarray(cfg.dist, float), T_lidar_camera)
+    ontology = load_ontology(cfg.ontology)
+    remap = load_remap(cfg.remap) if labels_as_semantics else None
     label_dir = layout.image_labels
     if labels_as_semantics and not label_dir.is_dir():
         raise FewshotError(label_dir, "no such folder (needed by --labels-as-semantics)")
-    spec = parse_label_spec(cfg.get("lidar_labels"), cfg_path) if layout.point_labels else None
+    spec = cfg.lidar_labels if layout.point_labels else None
     if layout.point_labels and spec is None:
         raise FewshotError(
             cfg_path, "the sequence has point labels, but no 'lidar_labels: {ontology: ...}' "

@@ -1,0 +1,193 @@
+"""Writing a log folder: :class:`LogWriter`, the one writer of every log (converters, the
+simulator, test worlds).
+
+The folder is written into a temporary sibling and renamed into place on success
+(:func:`fewshot_seg.core.atomic.atomic_directory`), so a reader never sees half a log and
+a killed run leaves nothing behind. ``log.yaml`` (through its schema,
+:mod:`fewshot_seg.formats.logs.log_yaml`) and ``poses.csv`` are written on exit; sensor
+files as they come. The layout is docs/formats.md ("The robot log").
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path, PurePosixPath
+from types import TracebackType
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from fewshot_seg.core.atomic import atomic_directory, atomic_write_text
+from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.logs.events import EVENTS_FOLDER, check_event_name, write_events
+from fewshot_seg.formats.logs.layout import (
+    CAMERA_FOLDER,
+    CAMERA_LABELS_FOLDER,
+    FORMAT_ENTRIES,
+    LIDAR_FOLDER,
+    LOG_YAML,
+    POSE_COLUMNS,
+    POSES_CSV,
+    SEMANTICS_FOLDER,
+    STEREO_FOLDER,
+)
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
+from fewshot_seg.formats.logs.point_labels import LABEL_SUFFIX, LIDAR_LABELS_FOLDER
+
+__all__ = ["LogWriter"]
+
+
+class LogWriter:
+    """Write a log folder atomically (the temporary folder is renamed on success).
+
+    Use as a context manager; set ``calibration`` and add poses before the block ends:
+    ``log.yaml`` and ``poses.csv`` are written on exit, and a log without either is an error
+    (nothing is left behind).
+
+    Args:
+        dst: the log folder to create.
+        overwrite: replace an existing ``dst`` (else an existing ``dst`` is an error).
+        pose_digits: significant digits of the numbers of ``poses.csv``; 17 (the default)
+            reads back exactly, fewer make a smaller file of rounded poses.
+    """
+
+    def __init__(
+        self, dst: str | os.PathLike[str], *, overwrite: bool = False, pose_digits: int = 17
+    ) -> None:
+        if not 1 <= pose_digits <= 17:
+            raise ValueError("pose_digits must be between 1 and 17")
+        self.dst = Path(dst)
+        self.overwrite = overwrite
+        self.pose_digits = pose_digits
+        self.calibration: LogCalibration | None = None
+        self._stamps: list[np.ndarray] = []
+        self._poses: list[np.ndarray] = []
+        self._directory = atomic_directory(self.dst, overwrite)
+        self.root = Path()
+
+    def __enter__(self) -> LogWriter:
+        self.root = self._directory.__enter__()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> bool:
+        if exc_type is None:
+            try:
+                self._finish()
+            except BaseException as err:
+                # Let the temporary folder be removed, then report the failure.
+                self._directory.__exit__(type(err), err, err.__traceback__)
+                raise
+        return bool(self._directory.__exit__(exc_type, exc, tb))
+
+    def _finish(self) -> None:
+        if self.calibration is None:
+            raise FewshotError(self.dst, "no calibration was set for the log")
+        if not self._poses:
+            raise FewshotError(self.dst, "no vehicle poses were found for the log")
+        atomic_write_text(
+            self.root / LOG_YAML, yaml.safe_dump(self.calibration.to_dict(), sort_keys=False)
+        )
+        stamps = np.concatenate(self._stamps)
+        values = np.concatenate(self._poses)
+        order = np.argsort(stamps, kind="stable")
+        table = pd.DataFrame(values[order], columns=list(POSE_COLUMNS[1:]))
+        table.insert(0, "stamp_ns", stamps[order])
+        table = table.drop_duplicates("stamp_ns", keep="last")
+        table.to_csv(self.root / POSES_CSV, index=False, float_format=f"%.{self.pose_digits}g")
+
+    def add_pose(self, stamp: int, xyz: np.ndarray, quaternion_xyzw: np.ndarray) -> None:
+        """Record the vehicle pose at ``stamp`` ns: position (m) and (qx, qy, qz, qw).
+
+        A stamp given twice keeps the pose added last.
+        """
+        pose = np.r_[np.asarray(xyz, float), np.asarray(quaternion_xyzw, float)]
+        self.add_poses(np.array([stamp], dtype=np.int64), pose[None, :3], pose[None, 3:])
+
+    def add_poses(self, stamps: np.ndarray, xyz: np.ndarray, quaternions_xyzw: np.ndarray) -> None:
+        """Record many vehicle poses at once.
+
+        Args:
+            stamps: (N,) integer stamps (ns).
+            xyz: (N, 3) positions in the world frame (m).
+            quaternions_xyzw: (N, 4) orientations (qx, qy, qz, qw), vehicle -> world.
+        """
+        stamps = np.asarray(stamps, dtype=np.int64).reshape(-1)
+        values = np.c_[np.asarray(xyz, np.float64), np.asarray(quaternions_xyzw, np.float64)]
+        if values.shape != (len(stamps), 7):
+            raise ValueError(f"expected N x 3 positions and N x 4 quaternions, N={len(stamps)}")
+        self._stamps.append(stamps)
+        self._poses.append(values)
+
+    def _file(self, kind: str, sensor: str, stamp: int, suffix: str) -> Path:
+        folder = self.root / kind / sensor
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder / f"{int(stamp)}{suffix}"
+
+    def write_scan(self, lidar: str, stamp: int, points: np.ndarray) -> None:
+        """Write an (N, 4) float32 scan (x, y, z in m, intensity; the lidar frame)."""
+        np.ascontiguousarray(points, dtype=np.float32).tofile(
+            self._file(LIDAR_FOLDER, lidar, stamp, ".bin")
+        )
+
+    def write_image(self, camera: str, stamp: int, rgb: np.ndarray, suffix: str = ".png") -> None:
+        """Write an (H, W, 3) uint8 RGB image (``suffix`` .png or .jpg)."""
+        from fewshot_seg.formats.images import write_rgb
+
+        write_rgb(self._file(CAMERA_FOLDER, camera, stamp, suffix), rgb)
+
+    def write_image_bytes(self, camera: str, stamp: int, data: bytes, suffix: str) -> None:
+        """Write an already encoded image (a JPEG from a CompressedImage) unchanged."""
+        self._file(CAMERA_FOLDER, camera, stamp, suffix).write_bytes(data)
+
+    def write_semantics(self, camera: str, stamp: int, probs: np.ndarray) -> None:
+        """Write (C, H, W) float16/32 class probabilities of a camera frame (NaN: none)."""
+        np.save(self._file(SEMANTICS_FOLDER, camera, stamp, ".npy"), probs)
+
+    def write_stereo(self, camera: str, stamp: int, points: np.ndarray) -> None:
+        """Write (N, 3) float32 stereo points in the camera frame (m)."""
+        np.save(self._file(STEREO_FOLDER, camera, stamp, ".npy"), np.asarray(points, np.float32))
+
+    def write_point_labels(self, lidar: str, stamp: int, data: bytes) -> None:
+        """Write a scan's ``.label`` file (uint32 per point, SemanticKITTI encoding) unchanged."""
+        self._file(LIDAR_LABELS_FOLDER, lidar, stamp, LABEL_SUFFIX).write_bytes(data)
+
+    def write_camera_label(self, camera: str, stamp: int, label: np.ndarray) -> None:
+        """Write ``labels/<camera>/<stamp>.png``: (H, W) uint8 class indices, 255 unlabelled.
+
+        The ontology is ``calibration.camera_labels`` (else the log's).
+        """
+        from fewshot_seg.formats.images import write_label
+
+        write_label(self._file(CAMERA_LABELS_FOLDER, camera, stamp, ".png"), label)
+
+    def write_events(self, name: str, stamps: np.ndarray) -> None:
+        """Write ``events/<name>.csv``: (N,) int64 stamps (ns) of the events, any order."""
+        write_events(self.root / EVENTS_FOLDER / f"{check_event_name(name, self.dst)}.csv", stamps)
+
+    def sidecar(self, relative: str) -> Path:
+        """Where to write a file the log format does not define (a simulator's ground
+        truth, ``scenario.yaml``); its folder is created.
+
+        Readers ignore such files; they are renamed into place with the log.
+
+        Args:
+            relative: a relative POSIX path (``gt/front/<ns>.png``) whose first part is none
+                of the format's entries (``log.yaml``, ``lidar/``, ``labels/``, ...).
+
+        Raises:
+            ValueError: an absolute path, ``..``, or a name of the format (a writer's bug).
+        """
+        parts = PurePosixPath(relative).parts
+        if not parts or PurePosixPath(relative).is_absolute() or ".." in parts:
+            raise ValueError(f"a sidecar is a relative path inside the log, not {relative!r}")
+        if parts[0] in FORMAT_ENTRIES:
+            raise ValueError(f"{parts[0]} is part of the log format: use its write_ method")
+        path = self.root.joinpath(*parts)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
