@@ -129,6 +129,8 @@ def frames_to_dataset(
     stamps = None if picked is None else picked.stamps
     camera = camera or (None if picked is None else picked.camera)
     rules = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
-    written = frames_to_dataset(log, out, stamps, camera, dense, split, rules, overwrite)
+    written = frames_to_dataset(
+        log, out, stamps, camera, dense=dense, split=split, sparsify=rules, overwrite=overwrite
+    )
     labels = "dense" if dense else f"sparse, at most {max_labeled:.0%} of each image"
     echo_written(f"{out} ({written} frames, {labels})")

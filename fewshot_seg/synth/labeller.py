@@ -52,8 +52,9 @@ class FrameList:
 
 
 def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
-    """The frames of a ``fewshot select`` output folder (its ``selection.csv``, and the camera
-    of its ``select.yaml``) or of any CSV with a ``stamp_ns`` column.
+    """The frames of a ``fewshot select`` output folder or of any CSV with ``stamp_ns``.
+
+    Of a folder: its ``selection.csv``, and the camera of its ``select.yaml``.
 
     Raises:
         FewshotError: no such file, no ``stamp_ns`` column, a stamp that is not a
@@ -82,8 +83,9 @@ def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
 
 
 def _biome_of(log_root: Path, stamps: np.ndarray) -> list[str]:
-    """The biome of each frame from the log's ``scenario.yaml`` (a survey's per segment);
-    empty strings when the log has none.
+    """The biome of each frame from the log's ``scenario.yaml`` (a survey's per segment).
+
+    Empty strings when the log has none.
     """
     path = log_root / "scenario.yaml"
     if not path.is_file():
@@ -101,6 +103,7 @@ def frames_to_dataset(
     out: str | os.PathLike[str],
     stamps: np.ndarray | None = None,
     camera: str | None = None,
+    *,
     dense: bool = False,
     split: str = "train",
     sparsify: SparsifyOptions = SparsifyOptions(),
@@ -210,7 +213,9 @@ def frames_to_dataset(
             os.replace(stage / entry, root / entry)
         for scratch in (".dense", ".sparse", ".remapped"):
             shutil.rmtree(root / scratch, ignore_errors=True)
-        _record_provenance(root, log_root, camera, dense, sparsify, Path(out).name)
+        _record_provenance(
+            root, log_root, camera, dense=dense, sparsify=sparsify, name=Path(out).name
+        )
     return len(pairs)
 
 
@@ -222,7 +227,7 @@ def _as_is(folder):
 
 
 def _record_provenance(
-    root: Path, log: Path, camera: str, dense: bool, sparsify: SparsifyOptions, name: str
+    root: Path, log: Path, camera: str, *, dense: bool, sparsify: SparsifyOptions, name: str
 ) -> None:
     """Name the dataset and say in its ``dataset.yaml`` which log and rules made it."""
     path = root / "dataset.yaml"

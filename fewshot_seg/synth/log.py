@@ -1,6 +1,8 @@
-"""`fewshot synth log`: a simulated drive written as a log folder (docs/formats.md, "The
-robot log") through :class:`~fewshot_seg.formats.logs.writer.LogWriter`, with the ground truth
-that makes a semantic map measurable (the writer's sidecar files).
+"""`fewshot synth log`: a simulated drive written as a log folder, with its ground truth.
+
+The log (docs/formats.md, "The robot log") is written through
+:class:`~fewshot_seg.formats.logs.writer.LogWriter`; the ground truth that makes a semantic
+map measurable is the writer's sidecar files.
 
 ```
 LOG/
@@ -62,9 +64,7 @@ _R_VEHICLE_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.
 
 
 def vehicle_camera_transform(pitch_deg: float = CAMERA_PITCH_DEG) -> np.ndarray:
-    """(4, 4) T_vehicle_camera of the front camera (OpenCV axes), pitched ``pitch_deg``
-    degrees down.
-    """
+    """(4, 4) T_vehicle_camera of the front camera (OpenCV axes), ``pitch_deg`` down."""
     pitch_rad = np.radians(pitch_deg)
     c, s = np.cos(pitch_rad), np.sin(pitch_rad)
     pitch = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
@@ -118,11 +118,12 @@ CAMERA_LABELS = PointLabelSpec(ontology="ours10", remap="ours10")
 
 
 def _pose_key(T_world_vehicle: np.ndarray) -> int:
-    """A key of the pose (to the millimetre): the random stream of a frame is a function of
-    where the vehicle is, so the same pose gives the same measurements. A vehicle standing
-    still, or backing over its own track, sees what it saw before (as a deterministic
-    segmenter would), rather than fresh noise that a closest-range rule would take as new
-    evidence.
+    """A key of the pose (to the millimetre).
+
+    The random stream of a frame is a function of where the vehicle is, so the same pose
+    gives the same measurements. A vehicle standing still, or backing over its own track,
+    sees what it saw before (as a deterministic segmenter would), rather than fresh noise
+    that a closest-range rule would take as new evidence.
     """
     return zlib.crc32(np.round(T_world_vehicle[:3, :4] * 1000).astype(np.int64).tobytes())
 
@@ -310,8 +311,10 @@ def write_frame(log: LogWriter, frame: Frame, stamp: int, *, labels: bool) -> No
 
 
 def frame_voxel_counts(frame: Frame, camera: PinholeCamera, options: LogOptions) -> pd.DataFrame:
-    """Points per (voxel, ours10 class, object) of one frame's ground truth: the LiDAR's
-    noise-free surface points and the camera-visible water surface.
+    """Points per (voxel, ours10 class, object) of one frame's ground truth.
+
+    The ground truth is the LiDAR's noise-free surface points and the camera-visible water
+    surface.
     """
     scan, view = frame.scan, frame.view
     points, classes, objects = [scan.truth_world], [scan.truth_cls], [scan.truth_obj]
@@ -378,10 +381,17 @@ def drive_into(
     ground_truth: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> DriveRecord:
-    """Simulate every scan of ``drive`` and write its frames into ``log`` under ``stamps``
-    (the drive's own, or shifted: the survey); poses are the caller's to add.
+    """Simulate every scan of ``drive`` and write its frames into ``log``.
+
+    Poses are the caller's to add (a survey shifts them).
 
     Args:
+        log: the open writer.
+        drive: the planned drive.
+        scenario: its scenario name (keys the random streams).
+        seed: its seed.
+        options: sensor options.
+        stamps: (N,) int64 stamps (ns) of the scans: the drive's own, or shifted.
         ground_truth: also count the ground-truth voxels (``DriveRecord.counts``).
         progress: called as ``progress(scans done, scans of the drive)``.
     """

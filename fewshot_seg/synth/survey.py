@@ -66,8 +66,9 @@ class Segment:
 
 
 def survey_segments(seen_biome: str, novel_biome: str | None, seed: int) -> list[Segment]:
-    """The segments of the survey, in driving order (their seeds derived from ``seed``);
-    without ``novel_biome`` the last drive is in ``seen_biome`` too.
+    """The segments of the survey, in driving order (their seeds derived from ``seed``).
+
+    Without ``novel_biome`` the last drive is in ``seen_biome`` too.
     """
 
     def derived(index: int) -> int:

@@ -1,5 +1,6 @@
-"""Robot logs: the log folder (read and written here) and converters into it (ROS bags,
-RELLIS-3D, SemanticKITTI-style sequences).
+"""Robot logs: the log folder (read and written here) and the converters into it.
+
+Converters read ROS bags, RELLIS-3D and SemanticKITTI-style sequences.
 
 - :mod:`~fewshot_seg.formats.logs.folder`: :class:`LogFolder` and the ``read_*`` functions;
 - :mod:`~fewshot_seg.formats.logs.writer`: :class:`LogWriter`, the one writer of a log;

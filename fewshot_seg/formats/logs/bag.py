@@ -78,7 +78,8 @@ def pointcloud2_to_xyzi(msg: Any) -> np.ndarray:
     Rows with a non-finite coordinate become all-zero rows (a no-return in KITTI layout).
     """
     dtype = pointcloud2_dtype(msg)
-    missing = [n for n in ("x", "y", "z") if n not in dtype.names]
+    names = dtype.names or ()
+    missing = [n for n in ("x", "y", "z") if n not in names]
     if missing:
         raise ValueError(f"PointCloud2 without fields {', '.join(missing)}")
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -89,7 +90,7 @@ def pointcloud2_to_xyzi(msg: Any) -> np.ndarray:
     out = np.zeros((len(cloud), 4), dtype=np.float32)
     for i, name in enumerate(("x", "y", "z")):
         out[:, i] = cloud[name]
-    if "intensity" in dtype.names:
+    if "intensity" in names:
         out[:, 3] = cloud["intensity"]
     out[~np.isfinite(out[:, :3]).all(axis=1)] = 0
     return out
@@ -128,7 +129,7 @@ def camera_info(msg: Any, where: str, camera: str) -> tuple[np.ndarray, np.ndarr
 def transform_msg(transform: Any) -> np.ndarray:
     """geometry_msgs/Transform -> 4x4."""
     t, q = transform.translation, transform.rotation
-    return transform_from_quaternion([q.x, q.y, q.z, q.w], [t.x, t.y, t.z])
+    return transform_from_quaternion(np.array([q.x, q.y, q.z, q.w]), np.array([t.x, t.y, t.z]))
 
 
 class FrameTree:
@@ -138,6 +139,7 @@ class FrameTree:
         self.edges: dict[str, list[tuple[str, np.ndarray]]] = {}
 
     def add(self, parent: str, child: str, T_parent_child: np.ndarray) -> None:
+        """Record the static transform ``parent -> child`` (both directions)."""
         self.edges.setdefault(parent, []).append((child, T_parent_child))
         self.edges.setdefault(child, []).append((parent, invert_transform(T_parent_child)))
 
@@ -357,6 +359,7 @@ def convert_bags(
     bags: list[Path],
     dst: str | os.PathLike[str],
     topics: str | os.PathLike[str],
+    *,
     overwrite: bool = False,
 ) -> str:
     """Convert bags into a log folder; returns a one-line summary.
@@ -378,85 +381,84 @@ def convert_bags(
     except (AnyReaderError, OSError, ValueError) as exc:
         raise FewshotError(bags[0], f"not a readable ROS bag: {exc}") from None
     try:
-        return _convert(reader, cfg, bags, Path(dst), overwrite)
+        return _convert(reader, cfg, bags, Path(dst), overwrite=overwrite)
     finally:
         reader.close()
 
 
-def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: bool) -> str:
-    present = {c.topic for c in reader.connections}
-    for topic, (kind, name) in cfg.topics.items():
-        if topic not in present and kind != "tf_static":
-            raise FewshotError(cfg.path, f"topic {topic} ({kind} {name}) is in none of the bags")
-    connections = [c for c in reader.connections if c.topic in cfg.topics]
-    tree = FrameTree()
-    sensors = {("lidar", n): _Sensor() for n in cfg.lidars}
-    sensors.update({("camera", n): _Sensor() for n in cfg.cameras})
-    poses: list[tuple[int, np.ndarray, str]] = []
-    events: dict[str, list[int]] = {name: [] for name in cfg.events}
-    flag: dict[str, bool] = {}  # last value of each Bool event topic (rising edges)
-    with LogWriter(dst, overwrite=overwrite) as log:
-        for connection, received, raw in reader.messages(connections=connections):
-            kind, name = cfg.topics[connection.topic]
-            try:
-                msg = reader.deserialize(raw, connection.msgtype)
-            except Exception as exc:  # rosbags raises several types for corrupt data
-                raise FewshotError(bags[0], f"cannot decode {connection.topic}: {exc}") from None
-            try:
-                if kind == "tf_static":
-                    for tf in msg.transforms:
-                        tree.add(tf.header.frame_id, tf.child_frame_id, transform_msg(tf.transform))
-                elif kind == "tf":
-                    for tf in msg.transforms:
-                        if (
-                            tf.header.frame_id == cfg.pose.parent
-                            and tf.child_frame_id == cfg.vehicle_frame
-                        ):
-                            poses.append(
-                                (
-                                    stamp_ns(tf.header),
-                                    transform_msg(tf.transform),
-                                    cfg.vehicle_frame,
-                                )
-                            )
-                elif kind == "odometry":
-                    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                    T = transform_from_quaternion([q.x, q.y, q.z, q.w], [p.x, p.y, p.z])
-                    poses.append((stamp_ns(msg.header), T, msg.child_frame_id or cfg.vehicle_frame))
-                elif kind == "lidar":
-                    sensor = sensors[("lidar", name)]
-                    sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                    log.write_scan(name, stamp_ns(msg.header), pointcloud2_to_xyzi(msg))
-                    sensor.count += 1
-                elif kind == "image":
-                    sensor = sensors[("camera", name)]
-                    sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                    stamp = stamp_ns(msg.header)
-                    if connection.msgtype.endswith("CompressedImage"):
-                        fmt = msg.format.lower()
-                        suffix = ".png" if "png" in fmt else ".jpg"
-                        log.write_image_bytes(name, stamp, bytes(msg.data), suffix)
-                    else:
-                        log.write_image(name, stamp, image_to_rgb(msg))
-                    sensor.count += 1
-                elif kind == "info":
-                    sensor = sensors[("camera", name)]
-                    if sensor.info is None:
-                        sensor.info = camera_info(msg, cfg.path, name)
-                        sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                elif kind == "event":
-                    if connection.msgtype == BOOL_TYPE:
-                        value, before = bool(msg.data), flag.get(name, False)
-                        flag[name] = value
-                        if not value or before:
-                            continue
-                    events[name].append(event_stamp(msg, received))
-            except (ValueError, AttributeError) as exc:
-                raise FewshotError(bags[0], f"{connection.topic}: {exc}") from None
-        log.calibration = _calibration(cfg, tree, sensors)
-        for stamp, T, child in poses:
+class _Conversion:
+    """The state of one bag conversion: the frame tree, the sensors seen, poses, events.
+
+    Each message kind has its handler (``_on_<kind>``); sensor messages are written into
+    the log as they come, so memory stays bounded however long the bags.
+    """
+
+    def __init__(self, cfg: TopicsConfig, log: LogWriter) -> None:
+        self.cfg, self.log = cfg, log
+        self.tree = FrameTree()
+        self.sensors = {("lidar", n): _Sensor() for n in cfg.lidars}
+        self.sensors.update({("camera", n): _Sensor() for n in cfg.cameras})
+        self.poses: list[tuple[int, np.ndarray, str]] = []
+        self.events: dict[str, list[int]] = {name: [] for name in cfg.events}
+        self.flag: dict[str, bool] = {}  # last value of each Bool event topic (rising edges)
+
+    def handle(self, kind: str, name: str, msg: Any, msgtype: str, received: int) -> None:
+        """Take one deserialised message of ``kind`` (for sensor or event ``name``)."""
+        getattr(self, f"_on_{kind}")(name, msg, msgtype, received)
+
+    def _on_tf_static(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        for tf in msg.transforms:
+            self.tree.add(tf.header.frame_id, tf.child_frame_id, transform_msg(tf.transform))
+
+    def _on_tf(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        vehicle = self.cfg.vehicle_frame
+        for tf in msg.transforms:
+            if tf.header.frame_id == self.cfg.pose.parent and tf.child_frame_id == vehicle:
+                self.poses.append((stamp_ns(tf.header), transform_msg(tf.transform), vehicle))
+
+    def _on_odometry(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        T = transform_from_quaternion(np.array([q.x, q.y, q.z, q.w]), np.array([p.x, p.y, p.z]))
+        self.poses.append((stamp_ns(msg.header), T, msg.child_frame_id or self.cfg.vehicle_frame))
+
+    def _on_lidar(self, name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("lidar", name)]
+        sensor.frame_id = sensor.frame_id or msg.header.frame_id
+        self.log.write_scan(name, stamp_ns(msg.header), pointcloud2_to_xyzi(msg))
+        sensor.count += 1
+
+    def _on_image(self, name: str, msg: Any, msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("camera", name)]
+        sensor.frame_id = sensor.frame_id or msg.header.frame_id
+        stamp = stamp_ns(msg.header)
+        if msgtype.endswith("CompressedImage"):
+            suffix = ".png" if "png" in msg.format.lower() else ".jpg"
+            self.log.write_image_bytes(name, stamp, bytes(msg.data), suffix)
+        else:
+            self.log.write_image(name, stamp, image_to_rgb(msg))
+        sensor.count += 1
+
+    def _on_info(self, name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("camera", name)]
+        if sensor.info is None:
+            sensor.info = camera_info(msg, self.cfg.path, name)
+            sensor.frame_id = sensor.frame_id or msg.header.frame_id
+
+    def _on_event(self, name: str, msg: Any, msgtype: str, received: int) -> None:
+        if msgtype == BOOL_TYPE:
+            value, before = bool(msg.data), self.flag.get(name, False)
+            self.flag[name] = value
+            if not value or before:
+                return
+        self.events[name].append(event_stamp(msg, received))
+
+    def finish(self, where: Path) -> str:
+        """Calibration, poses (in the vehicle frame) and events into the log; the summary."""
+        cfg, log = self.cfg, self.log
+        log.calibration = _calibration(cfg, self.tree, self.sensors)
+        for stamp, T, child in self.poses:
             if child != cfg.vehicle_frame:
-                T_child_vehicle = tree.lookup(child, cfg.vehicle_frame)
+                T_child_vehicle = self.tree.lookup(child, cfg.vehicle_frame)
                 if T_child_vehicle is None:
                     raise FewshotError(
                         cfg.path,
@@ -464,16 +466,41 @@ def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: 
                     )
                 T = T @ T_child_vehicle
             log.add_pose(stamp, T[:3, 3], quaternion_from_transform(T))
-        for name, stamps in events.items():
+        for name, stamps in self.events.items():
             if any(stamp < 0 for stamp in stamps):
-                raise FewshotError(bags[0], f"{cfg.events[name]}: a message stamped before 1970")
+                raise FewshotError(where, f"{cfg.events[name]}: a message stamped before 1970")
             # Written even when empty: the log then says "none happened", not "not recorded".
             log.write_events(name, np.array(stamps, dtype=np.int64))
-    scans = sum(s.count for (k, _), s in sensors.items() if k == "lidar")
-    images = sum(s.count for (k, _), s in sensors.items() if k == "camera")
-    summary = f"{scans} scans, {images} images, {len(poses)} poses"
-    for name, stamps in events.items():
-        summary += f", {len(set(stamps))} {name}"
+        scans = sum(s.count for (k, _), s in self.sensors.items() if k == "lidar")
+        images = sum(s.count for (k, _), s in self.sensors.items() if k == "camera")
+        summary = f"{scans} scans, {images} images, {len(self.poses)} poses"
+        for name, stamps in self.events.items():
+            summary += f", {len(set(stamps))} {name}"
+        return summary
+
+
+def _convert(
+    reader: Any, cfg: TopicsConfig, bags: list[Path], dst: Path, *, overwrite: bool
+) -> str:
+    """Read every message of the configured topics, in time order, into a log at ``dst``."""
+    present = {c.topic for c in reader.connections}
+    for topic, (kind, name) in cfg.topics.items():
+        if topic not in present and kind != "tf_static":
+            raise FewshotError(cfg.path, f"topic {topic} ({kind} {name}) is in none of the bags")
+    connections = [c for c in reader.connections if c.topic in cfg.topics]
+    with LogWriter(dst, overwrite=overwrite) as log:
+        conversion = _Conversion(cfg, log)
+        for connection, received, raw in reader.messages(connections=connections):
+            kind, name = cfg.topics[connection.topic]
+            try:
+                msg = reader.deserialize(raw, connection.msgtype)
+            except Exception as exc:  # rosbags raises several types for corrupt data
+                raise FewshotError(bags[0], f"cannot decode {connection.topic}: {exc}") from None
+            try:
+                conversion.handle(kind, name, msg, connection.msgtype, received)
+            except (ValueError, AttributeError) as exc:
+                raise FewshotError(bags[0], f"{connection.topic}: {exc}") from None
+        summary = conversion.finish(bags[0])
     return summary
 
 

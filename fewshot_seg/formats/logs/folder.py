@@ -1,5 +1,4 @@
-"""Reading a log folder: :class:`LogFolder` lists its stamps, the ``read_*`` functions
-read one file each.
+"""Reading a log folder: :class:`LogFolder` lists its stamps; each ``read_*`` reads one file.
 
 ```
 LOG/
@@ -209,9 +208,7 @@ class LogFolder:
 
     @property
     def camera_labels_ontology(self) -> str:
-        """The ontology of ``labels/``: ``camera_labels.ontology`` of log.yaml, else the
-        log's own.
-        """
+        """The ontology of ``labels/``: log.yaml's ``camera_labels.ontology``, else the log's."""
         spec = self.calibration.camera_labels
         return spec.ontology if spec is not None else self.calibration.ontology
 
@@ -232,6 +229,7 @@ class LogFolder:
 
     @property
     def has_semantics(self) -> bool:
+        """Whether any camera has ``semantics/``."""
         return bool(self.semantics)
 
     def iter_scans(self) -> Iterator[ScanRef]:
@@ -246,6 +244,7 @@ class LogFolder:
             yield ScanRef(name, stamp, self.scans[name].files[stamp])
 
     def num_scans(self) -> int:
+        """Scans of every lidar together."""
         return sum(len(s) for s in self.scans.values())
 
     def duration_s(self) -> float:
@@ -278,9 +277,11 @@ class LogFolder:
         return read_events(path)
 
     def semantics_path(self, camera: str, stamp: int) -> Path:
+        """``semantics/<camera>/<stamp>.npy`` (KeyError when the frame has none)."""
         return self.semantics[camera].files[stamp]
 
     def image_path(self, camera: str, stamp: int) -> Path:
+        """``camera/<camera>/<stamp>.<suffix>`` (KeyError when there is no such image)."""
         return self.cameras[camera].files[stamp]
 
 

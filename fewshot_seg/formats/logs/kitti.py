@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 import pydantic
@@ -37,13 +38,16 @@ from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_
 from fewshot_seg.core.schema import Schema, SchemaT, validate
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.log_yaml import LogCalibration
-from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.formats.logs.point_labels import (
     PointLabelSpec,
     check_label_file,
     label_remap,
     read_point_labels,
 )
+from fewshot_seg.formats.logs.writer import LogWriter
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Remap
 
 _FRAME = re.compile(r"^\d+$")
 _Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
@@ -78,8 +82,9 @@ class KittiCamera(Schema):
 
 
 class KittiConfig(Schema):
-    """The KITTI converter config (``configs/mapping/kitti.yaml``): what the format does
-    not state.
+    """The KITTI converter config (``configs/mapping/kitti.yaml``).
+
+    What the format does not state.
 
     Attributes:
         camera: which image folder, and its distortion.
@@ -101,7 +106,7 @@ class KittiConfig(Schema):
         return {} if value is None else value
 
 
-def _load_numbers(path: Path, ndmin: int, expected: str) -> np.ndarray:
+def _load_numbers(path: Path, ndmin: Literal[1, 2], expected: str) -> np.ndarray:
     """``np.loadtxt`` of a text file of numbers; failures name the file and ``expected``."""
     try:
         return np.loadtxt(path, dtype=np.float64, ndmin=ndmin)
@@ -123,7 +128,7 @@ def read_kitti_poses(path: Path) -> np.ndarray:
     out = np.tile(np.eye(4), (len(rows), 1, 1))
     out[:, :3, :] = rows.reshape(-1, 3, 4)
     for i, T in enumerate(out):
-        check_rigid(T, path, f"pose on line {i + 1}")
+        check_rigid(T, str(path), f"pose on line {i + 1}")
     return out
 
 
@@ -161,7 +166,7 @@ def lidar_poses(poses: np.ndarray, calib: dict[str, np.ndarray], where: Path) ->
     """
     if "Tr" not in calib:
         return poses
-    Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), where, "Tr")
+    Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), str(where), "Tr")
     return np.linalg.inv(Tr) @ poses @ Tr
 
 
@@ -178,7 +183,7 @@ def camera_from_projection(
         raise FewshotError(where, f"{key}: the left 3x3 block is not [[fx,s,cx],[0,fy,cy],[0,0,1]]")
     T_cam_cam0 = np.eye(4)
     T_cam_cam0[:3, 3] = np.linalg.solve(K, P[:, 3])
-    T_cam0_lidar = check_rigid(np.vstack([Tr, [0, 0, 0, 1]]), where, "Tr")
+    T_cam0_lidar = check_rigid(np.vstack([Tr, [0, 0, 0, 1]]), str(where), "Tr")
     return K, np.linalg.inv(T_cam0_lidar) @ np.linalg.inv(T_cam_cam0)
 
 
@@ -197,8 +202,8 @@ def copy_point_labels(
     lidar: str,
     labels: dict[int, Path],
     scans: dict[int, Path],
-    stamp_of,
-    remap,
+    stamp_of: Callable[[int], int],
+    remap: Remap,
 ) -> int:
     """Copy checked ``.label`` files into ``lidar_labels/<lidar>/``; returns how many.
 
@@ -229,8 +234,10 @@ def open_sequence(
     config: str | os.PathLike[str],
     schema: type[SchemaT],
 ) -> tuple[Path, Path, SchemaT]:
-    """Check a release sequence folder and read its converter config (a name in
-    ``configs/mapping/`` or a path), refusing a ``dst`` over either of them.
+    """Check a release sequence folder and read its converter config.
+
+    The config is a name in ``configs/mapping/`` or a path; a ``dst`` over either input is
+    refused.
 
     Returns:
         (the sequence folder, the config's path, the config checked against ``schema``).
@@ -251,6 +258,7 @@ def convert_kitti(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     config: str | os.PathLike[str] = "kitti",
+    *,
     overwrite: bool = False,
 ) -> int:
     """Convert a SemanticKITTI-style sequence folder into a log folder; returns the scans.

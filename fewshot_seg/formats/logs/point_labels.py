@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import pydantic
@@ -23,13 +23,15 @@ import pydantic
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Schema, validate
 
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Ontology, Remap
+
 LABEL_SUFFIX = ".label"
 LIDAR_LABELS_FOLDER = "lidar_labels"
 
 
 class PointLabelSpec(Schema):
-    """``log.yaml``'s ``lidar_labels`` (or ``camera_labels``): the raw ids' ontology and the
-    remap to the log's.
+    """``lidar_labels`` (or ``camera_labels``) of log.yaml: the ids' ontology and remap.
 
     Attributes:
         ontology: name or path of the ontology of the raw ids (``rellis``).
@@ -48,8 +50,9 @@ class PointLabelSpec(Schema):
 def parse_label_spec(
     entry: object, where: str | os.PathLike[str], key: str = "lidar_labels"
 ) -> PointLabelSpec | None:
-    """Read the ``lidar_labels`` (or, by ``key``, ``camera_labels``) entry of a YAML file
-    (``log.yaml``, a converter config); None when absent.
+    """Read the ``lidar_labels`` (or, by ``key``, ``camera_labels``) entry of a YAML file.
+
+    The file is ``log.yaml`` or a converter config; None when the entry is absent.
 
     Raises:
         FewshotError: at ``where``: not a mapping, no ontology named, an unknown key (the
@@ -106,8 +109,11 @@ def check_label_file(label: Path, scan: Path) -> None:
 
 
 def label_remap(
-    spec: PointLabelSpec, target, where: str | os.PathLike[str], key: str = "lidar_labels"
-):
+    spec: PointLabelSpec,
+    target: Ontology,
+    where: str | os.PathLike[str],
+    key: str = "lidar_labels",
+) -> Remap:
     """The :class:`~fewshot_seg.core.ontology.Remap` from the labels' raw ids to ``target``.
 
     Args:

@@ -33,22 +33,20 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Schema, validate
 from fewshot_seg.core.geometry import (
     CameraModel,
     quaternion_from_transform,
     transform_from_quaternion,
 )
+from fewshot_seg.core.schema import Schema, validate
 from fewshot_seg.formats.logs.folder import read_scan
-from fewshot_seg.formats.logs.log_yaml import LogCalibration
-from fewshot_seg.formats.logs.writer import LogWriter
 from fewshot_seg.formats.logs.kitti import (
     copy_point_labels,
     lidar_poses,
@@ -56,15 +54,21 @@ from fewshot_seg.formats.logs.kitti import (
     read_kitti_calib,
     read_kitti_poses,
 )
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
 from fewshot_seg.formats.logs.point_labels import PointLabelSpec, label_remap
+from fewshot_seg.formats.logs.writer import LogWriter
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Remap
 
 _IMAGE_NAME = re.compile(r"^frame(\d+)-(\d+)_(\d+)$")
 _Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
 
 
 class RellisConfig(Schema):
-    """The RELLIS-3D converter config (``configs/mapping/rellis.yaml``): the calibration
-    that is in none of the release's data files.
+    """The RELLIS-3D converter config (``configs/mapping/rellis.yaml``).
+
+    The calibration that is in none of the release's data files.
 
     Attributes:
         camera: the camera's name in the log.
@@ -101,9 +105,7 @@ class _Translation(Schema):
 
 
 class RellisTransform(Schema):
-    """One entry of a RELLIS ``transforms.yaml``: rotation ``q`` (w, x, y, z) and
-    translation ``t`` (x, y, z, m).
-    """
+    """One entry of a RELLIS ``transforms.yaml``: rotation ``q`` and translation ``t`` (m)."""
 
     q: _Quaternion
     t: _Translation
@@ -147,7 +149,7 @@ def read_rellis_transform(path: Path, key: str) -> np.ndarray:
     return transform_from_quaternion(quat / np.linalg.norm(quat), trans)
 
 
-def label_semantics(label_ids: np.ndarray, remap, where: Path) -> np.ndarray:
+def label_semantics(label_ids: np.ndarray, remap: Remap, where: Path) -> np.ndarray:
     """(C, H, W) float16 one-hot probabilities of a raw label image; NaN where ignored."""
     target = remap.apply(label_ids, where)
     num = len(remap.target)
@@ -245,12 +247,12 @@ def scan_poses(seq: Path, layout: RellisLayout) -> dict[int, np.ndarray]:
 def convert_rellis(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
+    *,
     labels_as_semantics: bool = False,
     config: str | os.PathLike[str] = "rellis",
     overwrite: bool = False,
 ) -> int:
-    """Convert a RELLIS-3D sequence (or single frame) folder into a log folder; returns the
-    scans written.
+    """Convert a RELLIS-3D sequence (or single frame) folder; returns the scans written.
 
     Raises:
         FewshotError: a missing folder or file, bad calibration, malformed poses, point

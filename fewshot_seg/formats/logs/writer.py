@@ -1,5 +1,6 @@
-"""Writing a log folder: :class:`LogWriter`, the one writer of every log (converters, the
-simulator, test worlds).
+"""Writing a log folder: :class:`LogWriter`, the one writer of every log.
+
+Converters, the simulator and the test worlds all write through it.
 
 The folder is written into a temporary sibling and renamed into place on success
 (:func:`fewshot_seg.core.atomic.atomic_directory`), so a reader never sees half a log and
@@ -171,8 +172,9 @@ class LogWriter:
         write_events(self.root / EVENTS_FOLDER / f"{check_event_name(name, self.dst)}.csv", stamps)
 
     def sidecar(self, relative: str) -> Path:
-        """Where to write a file the log format does not define (a simulator's ground
-        truth, ``scenario.yaml``); its folder is created.
+        """Where to write a file the log format does not define; its folder is created.
+
+        A simulator's ground truth (``gt/``, ``gt_voxels.parquet``), ``scenario.yaml``.
 
         Readers ignore such files; they are renamed into place with the log.
 
