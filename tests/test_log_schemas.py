@@ -203,8 +203,11 @@ def test_bad_converter_configs_name_the_key(tmp_path: Path) -> None:
     assert_one_line_error(result, str(config), "start_ns")
     rellis = tmp_path / "rellis.yaml"
     rellis.write_text("camera: pylon_camera_node\ndist: [0, 0, 0, 0, 0]\n")
-    result = run_cli("convert-log", "rellis", seq, tmp_path / "log", "--config", rellis)
-    assert_one_line_error(result, str(rellis), "transform_key: required key is missing")
+    from fewshot_seg.formats.logs.rellis import convert_rellis
+
+    with pytest.raises(FewshotError, match="transform_key: required key is missing") as err:
+        convert_rellis(seq, tmp_path / "log", config=rellis)
+    assert err.value.path == str(rellis)
     assert not (tmp_path / "log").exists()
 
 
