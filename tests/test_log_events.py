@@ -184,7 +184,7 @@ def test_bag_event_topic_bad_inputs(source_log: Path, tmp_path: Path) -> None:
 
 
 def test_topics_example_documents_a_valid_events_key(tmp_path: Path) -> None:
-    from fewshot_seg.formats.logs.bag import read_topics
+    from fewshot_seg.formats.logs.topics import read_topics
 
     example = Path(__file__).resolve().parents[1] / "configs/mapping/topics_example.yaml"
     text = example.read_text()

@@ -17,9 +17,9 @@ from conftest import assert_one_line_error, run_cli
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.logs import LogFolder, LogWriter, LogYaml, read_calibration
-from fewshot_seg.formats.logs.bag import read_topics
 from fewshot_seg.formats.logs.kitti import KittiConfig
 from fewshot_seg.formats.logs.rellis import RellisConfig, read_rellis_transform
+from fewshot_seg.formats.logs.topics import read_topics
 from tests.support.world import write_synthetic_log
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "mapping"

@@ -27,6 +27,7 @@ import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -35,7 +36,12 @@ import yaml
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.logs.layout import CAMERA_LABELS_FOLDER
+from fewshot_seg.formats.logs.point_labels import PointLabelSpec
 from fewshot_seg.labels.sparsify import SparsifyOptions
+
+if TYPE_CHECKING:
+    from fewshot_seg.formats.dataset import DatasetInfo
+    from fewshot_seg.formats.logs.folder import LogFolder
 
 
 @dataclass(frozen=True)
@@ -130,14 +136,7 @@ def frames_to_dataset(
             labels in another ontology without a remap, bad sparsify options, ``out`` exists.
     """
     from fewshot_seg.core.ontology import load_ontology
-    from fewshot_seg.formats.dataset import (
-        SPLITS,
-        DatasetInfo,
-        DatasetWriter,
-        check_label_fits_image,
-        check_label_values,
-    )
-    from fewshot_seg.formats.images import image_size, read_label
+    from fewshot_seg.formats.dataset import SPLITS, DatasetInfo
     from fewshot_seg.formats.logs.folder import LogFolder
     from fewshot_seg.formats.logs.log_yaml import CAMERA_LABELS_KEY
     from fewshot_seg.formats.logs.point_labels import label_remap
@@ -160,22 +159,7 @@ def frames_to_dataset(
     target = load_ontology(folder.calibration.ontology)
     # Checks the ontologies before any work: labels in another ontology need a remap.
     label_remap(spec or _as_is(folder), target, log_root / "log.yaml", CAMERA_LABELS_KEY)
-    classes = load_ontology(folder.camera_labels_ontology).num_classes
-    pairs = []
-    for stamp in stamps:
-        image = folder.cameras[camera].files.get(int(stamp))
-        if image is None:
-            raise FewshotError(
-                log_root / "camera" / camera, f"no frame with stamp {int(stamp)} in this camera"
-            )
-        label_path = folder.camera_label_path(camera, int(stamp))
-        # Checked before anything is written: the sparsify and remap stages would catch a
-        # bad label too, but a dense set of the log's own ontology passes through neither.
-        label = read_label(label_path)
-        check_label_values(label, classes, label_path)
-        width, height = image_size(image)
-        check_label_fits_image(label, (height, width), label_path)
-        pairs.append((int(stamp), image, label_path))
+    pairs = _labelled_frames(folder, camera, stamps)
     biomes = _biome_of(log_root, np.asarray(stamps, np.int64))
     info = DatasetInfo(
         name=Path(out).name,
@@ -186,21 +170,7 @@ def frames_to_dataset(
     )
     with atomic_directory(out, overwrite) as root:
         stage = root / ".dense"
-        with DatasetWriter(stage, info) as writer:
-            for (stamp, image, label), biome in zip(pairs, biomes, strict=True):
-                sample = f"{camera}_{stamp}"
-                image_rel = writer.image_relpath(sample, image.suffix)
-                shutil.copyfile(image, writer.root / image_rel)
-                label_rel = writer.label_relpath(sample)
-                shutil.copyfile(label, writer.root / label_rel)
-                writer.add(
-                    id=sample,
-                    image=image_rel,
-                    label=label_rel,
-                    biome=biome,
-                    source=f"log {log_root.name}",
-                    split=split,
-                )
+        _write_dense(stage, info, camera, pairs, biomes, split)
         if not dense:
             sparsify_dataset(stage, root / ".sparse", sparsify)
             stage = root / ".sparse"
@@ -219,10 +189,68 @@ def frames_to_dataset(
     return len(pairs)
 
 
-def _as_is(folder):
-    """The spec of camera labels in the log's own ontology (no ``camera_labels`` entry)."""
-    from fewshot_seg.formats.logs.point_labels import PointLabelSpec
+def _labelled_frames(
+    folder: LogFolder, camera: str, stamps: np.ndarray
+) -> list[tuple[int, Path, Path]]:
+    """(stamp, image, label) of each frame, every label checked before anything is written.
 
+    Raises:
+        FewshotError: a frame without an image or a label, a label of another size than its
+            image or with a value that is no class.
+    """
+    from fewshot_seg.core.ontology import load_ontology
+    from fewshot_seg.formats.dataset import check_label_fits_image, check_label_values
+    from fewshot_seg.formats.images import image_size, read_label
+
+    classes = load_ontology(folder.camera_labels_ontology).num_classes
+    pairs = []
+    for stamp in stamps:
+        image = folder.cameras[camera].files.get(int(stamp))
+        if image is None:
+            raise FewshotError(
+                folder.root / "camera" / camera, f"no frame with stamp {int(stamp)} in this camera"
+            )
+        label_path = folder.camera_label_path(camera, int(stamp))
+        # The sparsify and remap stages would catch a bad label too, but a dense set of the
+        # log's own ontology passes through neither.
+        label = read_label(label_path)
+        check_label_values(label, classes, label_path)
+        width, height = image_size(image)
+        check_label_fits_image(label, (height, width), label_path)
+        pairs.append((int(stamp), image, label_path))
+    return pairs
+
+
+def _write_dense(
+    stage: Path,
+    info: DatasetInfo,
+    camera: str,
+    pairs: list[tuple[int, Path, Path]],
+    biomes: list[str],
+    split: str,
+) -> None:
+    """The frames and their labels, copied byte for byte, as a dataset folder at ``stage``."""
+    from fewshot_seg.formats.dataset import DatasetWriter
+
+    with DatasetWriter(stage, info) as writer:
+        for (stamp, image, label), biome in zip(pairs, biomes, strict=True):
+            sample = f"{camera}_{stamp}"
+            image_rel = writer.image_relpath(sample, image.suffix)
+            shutil.copyfile(image, writer.root / image_rel)
+            label_rel = writer.label_relpath(sample)
+            shutil.copyfile(label, writer.root / label_rel)
+            writer.add(
+                id=sample,
+                image=image_rel,
+                label=label_rel,
+                biome=biome,
+                source=info.source,
+                split=split,
+            )
+
+
+def _as_is(folder: LogFolder) -> PointLabelSpec:
+    """The spec of camera labels in the log's own ontology (no ``camera_labels`` entry)."""
     return PointLabelSpec(ontology=folder.calibration.ontology)
 
 

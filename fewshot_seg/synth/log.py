@@ -40,8 +40,14 @@ from fewshot_seg.formats.images import write_label
 from fewshot_seg.formats.logs.log_yaml import LogCalibration
 from fewshot_seg.formats.logs.point_labels import PointLabelSpec
 from fewshot_seg.formats.logs.writer import LogWriter
-from fewshot_seg.synth.biomes import OBSTACLE, WATER, get_biome
+from fewshot_seg.synth.biomes import WATER, get_biome
 from fewshot_seg.synth.camera import PinholeCamera, Render, render, stereo_points
+from fewshot_seg.synth.ground_truth import (
+    close_voxels,
+    ground_truth_voxels,
+    voxel_counts,
+    water_surface_points,
+)
 from fewshot_seg.synth.lidar import LidarModel, Scan, simulate_scan
 from fewshot_seg.synth.noise import stream
 from fewshot_seg.synth.scenarios import Scenario, make_scenario
@@ -132,58 +138,6 @@ def _quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """(4,) (qx, qy, qz, qw) of a rotation about z (the vehicle stays level: yaw only)."""
     yaw = np.arctan2(R[1, 0], R[0, 0])
     return np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
-
-
-def _voxel_counts(
-    points: np.ndarray, cls: np.ndarray, obj: np.ndarray, size: float
-) -> pd.DataFrame:
-    """Points per (voxel, ours10 class, object) of one frame."""
-    keys = np.floor(points / size).astype(np.int32)
-    frame = pd.DataFrame(
-        {
-            "ix": keys[:, 0],
-            "iy": keys[:, 1],
-            "iz": keys[:, 2],
-            "class_ours10": cls.astype(np.int16),
-            "object_id": obj.astype(np.int32),
-            "points": np.ones(len(cls), np.uint32),
-        }
-    )
-    return frame.groupby(["ix", "iy", "iz", "class_ours10", "object_id"], as_index=False)[
-        "points"
-    ].sum()
-
-
-def ground_truth_voxels(counts: list[pd.DataFrame], voxel_size: float) -> pd.DataFrame:
-    """Majority (class, object) per voxel from per-frame point counts.
-
-    Returns:
-        A table: ix, iy, iz int32; x, y, z voxel centre float32 (m); class int16 (offroad6);
-        class_ours10 int16; object_id int32 (-1 terrain / water); points uint32.
-    """
-    keys = ["ix", "iy", "iz"]
-    table = pd.concat(counts, ignore_index=True)
-    table = table.groupby(keys + ["class_ours10", "object_id"], as_index=False)["points"].sum()
-    total = table.groupby(keys)["points"].transform("sum")
-    # Obstacles win ties: a hazard voxel shared with a bush must not vanish into it.
-    table["rank"] = table["points"] * 4 + (table["class_ours10"] == OBSTACLE)
-    best = table.sort_values(keys + ["rank"], ascending=[True, True, True, False])
-    best = best.drop_duplicates(keys, keep="first").copy()
-    best["points"] = total.loc[best.index].astype(np.uint32)
-    out = pd.DataFrame(
-        {
-            "ix": best["ix"].astype(np.int32).to_numpy(),
-            "iy": best["iy"].astype(np.int32).to_numpy(),
-            "iz": best["iz"].astype(np.int32).to_numpy(),
-        }
-    )
-    for axis, key in zip("xyz", keys, strict=True):
-        out[axis] = ((out[key].to_numpy() + 0.5) * voxel_size).astype(np.float32)
-    out["class"] = ours10_to_offroad6(best["class_ours10"].to_numpy()).astype(np.int16)
-    out["class_ours10"] = best["class_ours10"].to_numpy().astype(np.int16)
-    out["object_id"] = best["object_id"].to_numpy().astype(np.int32)
-    out["points"] = best["points"].to_numpy().astype(np.uint32)
-    return out
 
 
 @dataclass(frozen=True)
@@ -316,23 +270,13 @@ def frame_voxel_counts(frame: Frame, camera: PinholeCamera, options: LogOptions)
     The ground truth is the LiDAR's noise-free surface points and the camera-visible water
     surface.
     """
-    scan, view = frame.scan, frame.view
-    points, classes, objects = [scan.truth_world], [scan.truth_cls], [scan.truth_obj]
-    water = view.label == WATER
-    if water.any():
-        # The water surface as the camera sees it (noise free), at the stereo stride.
-        stride = options.stereo_stride
-        sub = np.zeros_like(water)
-        sub[::stride, ::stride] = True
-        sel = water & sub & np.isfinite(view.distance)
-        rays = camera.rays().reshape(camera.height, camera.width, 3)[sel]
-        T_wc = frame.T_world_camera
-        world = T_wc[:3, 3] + (rays * view.distance[sel][:, None]) @ T_wc[:3, :3].T
-        points.append(world.astype(np.float32))
-        classes.append(np.full(len(world), WATER, np.uint8))
-        objects.append(np.full(len(world), -1, np.int32))
-    return _voxel_counts(
-        np.concatenate(points), np.concatenate(classes), np.concatenate(objects), options.voxel_size
+    scan = frame.scan
+    water = water_surface_points(frame.view, camera, frame.T_world_camera, options.stereo_stride)
+    return voxel_counts(
+        np.concatenate([scan.truth_world, water]),
+        np.concatenate([scan.truth_cls, np.full(len(water), WATER, np.uint8)]),
+        np.concatenate([scan.truth_obj, np.full(len(water), -1, np.int32)]),
+        options.voxel_size,
     )
 
 
@@ -358,7 +302,7 @@ class DriveRecord:
         seen = view.obj == hazard
         self.visible.append(int(seen.sum()))
         on_hazard = scan.truth_obj == hazard
-        for key in _close_voxels(
+        for key in close_voxels(
             scan.truth_world[on_hazard],
             view,
             drive.camera,
@@ -448,33 +392,6 @@ def write_synth_log(
         meta = _scenario_yaml(drive, get_biome(biome).name, seed, options, gt, record)
         log.sidecar("scenario.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     return meta
-
-
-def _close_voxels(
-    points: np.ndarray,
-    view,
-    camera: PinholeCamera,
-    T_world_camera: np.ndarray,
-    hazard: int,
-    voxel_size: float,
-    max_range: float,
-) -> list[tuple[int, int, int]]:
-    """Voxels of hazard beam hits (N, 3 world) that the camera sees as the hazard, close up."""
-    if len(points) == 0:
-        return []
-    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    local = (points - t) @ R
-    z = local[:, 2]
-    front = z > 0.1
-    u = np.rint(camera.fx * local[:, 0] / np.where(front, z, 1) + camera.cx).astype(np.int64)
-    v = np.rint(camera.fy * local[:, 1] / np.where(front, z, 1) + camera.cy).astype(np.int64)
-    inside = front & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
-    inside &= np.linalg.norm(local, axis=1) < max_range
-    ok = np.zeros(len(points), bool)
-    idx = np.flatnonzero(inside)
-    ok[idx] = view.obj[v[idx], u[idx]] == hazard
-    keys = np.unique(np.floor(points[ok] / voxel_size).astype(np.int64), axis=0)
-    return [tuple(int(c) for c in key) for key in keys]
 
 
 def hazard_events(

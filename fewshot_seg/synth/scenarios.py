@@ -88,70 +88,83 @@ def make_scenario(name: str, biome: Biome, seed: int, rate_hz: float = 5.0) -> S
         raise FewshotError("--scenario", f"unknown {name!r} (known: {', '.join(SCENARIOS)})")
     if not rate_hz > 0:
         raise FewshotError("--rate", "must be a positive number of scans per second")
-    if name == "drive":
-        world = generate_world(biome, seed, x_range=(-30.0, 110.0))
-        x = _profile([(0.0, 60.0, 3.0)], rate_hz)
-        return Scenario(name, world, x, meta={"distance_m": 60.0})
+    builders = {"drive": _drive, "popup": _popup, "overhang": _overhang, "water": _water}
+    return builders[name](biome, seed, rate_hz)
 
+
+def _drive(biome: Biome, seed: int, rate_hz: float) -> Scenario:
+    """60 m along the trail at 3 m/s."""
+    world = generate_world(biome, seed, x_range=(-30.0, 110.0))
+    x = _profile([(0.0, 60.0, 3.0)], rate_hz)
+    return Scenario("drive", world, x, meta={"distance_m": 60.0})
+
+
+def _popup(biome: Biome, seed: int, rate_hz: float) -> Scenario:
+    """A rock hidden behind a bush; the vehicle stops before it and backs out."""
     straight = Trail(width=biome.trail_width)
-    if name == "popup":
-        # A boulder 1.2 m tall, 3.2 m off the trail centre, and 2.5 m before it a bush
-        # wide and tall enough to hide it from the trail until about 8 m away. The bush
-        # is more porous than most, so the far LiDAR beams do reach the rock.
-        rock_x, rock_y = 30.0, 3.2
-        bush_x = rock_x - 2.5
-        clear = [(rock_x - 3.0 * i, rock_y - 0.5, 3.0) for i in range(5)] + [(rock_x, rock_y, 4)]
-        world = generate_world(biome, seed, x_range=(-30.0, 80.0), trail=straight, clear=clear)
-        bush = world.add_bush(bush_x, rock_y, (1.0, 1.5, 1.2), _bush_class(biome), 0.45)
-        rock = world.add_rock(rock_x, rock_y, (0.7, 0.7, 0.95), 0.3)
-        stop = rock_x - 3.5
-        forward = _profile([(0.0, rock_x - 10.0, 3.0), (rock_x - 10.0, stop, 1.0)], rate_hz)
-        forward = np.r_[forward, stop]
-        dwell = np.full(max(1, int(round(1.0 * rate_hz))), stop)
-        # Backing out over its own track: the same positions as on the way in.
-        back = forward[::-1][1:]
-        x = np.concatenate([forward, dwell, back])
-        meta = {
-            "hazard": {
-                "object_id": rock,
-                "class": "obstacle",
-                "kind": "rock",
-                "centre": world.objects[rock]["centre"],
-            },
-            "occluder": {
-                "object_id": bush,
-                "kind": "bush",
-                "centre": world.objects[bush]["centre"],
-            },
-            "stop_x": stop,
-        }
-        return Scenario(name, world, x, meta=meta, reverse_index=len(forward) + len(dwell))
+    # A boulder 1.2 m tall, 3.2 m off the trail centre, and 2.5 m before it a bush
+    # wide and tall enough to hide it from the trail until about 8 m away. The bush
+    # is more porous than most, so the far LiDAR beams do reach the rock.
+    rock_x, rock_y = 30.0, 3.2
+    bush_x = rock_x - 2.5
+    clear = [(rock_x - 3.0 * i, rock_y - 0.5, 3.0) for i in range(5)] + [(rock_x, rock_y, 4)]
+    world = generate_world(biome, seed, x_range=(-30.0, 80.0), trail=straight, clear=clear)
+    bush = world.add_bush(bush_x, rock_y, (1.0, 1.5, 1.2), _bush_class(biome), 0.45)
+    rock = world.add_rock(rock_x, rock_y, (0.7, 0.7, 0.95), 0.3)
+    stop = rock_x - 3.5
+    forward = _profile([(0.0, rock_x - 10.0, 3.0), (rock_x - 10.0, stop, 1.0)], rate_hz)
+    forward = np.r_[forward, stop]
+    dwell = np.full(max(1, int(round(1.0 * rate_hz))), stop)
+    # Backing out over its own track: the same positions as on the way in.
+    back = forward[::-1][1:]
+    x = np.concatenate([forward, dwell, back])
+    meta = {
+        "hazard": {
+            "object_id": rock,
+            "class": "obstacle",
+            "kind": "rock",
+            "centre": world.objects[rock]["centre"],
+        },
+        "occluder": {
+            "object_id": bush,
+            "kind": "bush",
+            "centre": world.objects[bush]["centre"],
+        },
+        "stop_x": stop,
+    }
+    return Scenario("popup", world, x, meta=meta, reverse_index=len(forward) + len(dwell))
 
-    if name == "overhang":
-        world = generate_world(
-            biome,
-            seed,
-            x_range=(-30.0, 80.0),
-            trail=straight,
-            clear=[(x, 0.0, 6.0) for x in (18.0, 24.0, 30.0, 36.0)],
-        )
-        canopies = []
-        for i, tx in enumerate((20.0, 26.0, 32.0)):
-            side = 1.0 if i % 2 == 0 else -1.0
-            ty = side * (straight.width / 2 + 0.9)
-            _, canopy = world.add_tree(tx, ty, 4.4, 0.25, 3.0, (0.0, -side * 1.8))
-            canopies.append(canopy)
-        x = _profile([(0.0, 50.0, 3.0)], rate_hz)
-        meta = {
-            "overhang": {
-                "object_ids": canopies,
-                "clearance_m": 4.4 - 0.6 * 3.0,
-                "x_range": [17.0, 35.0],
-            }
-        }
-        return Scenario(name, world, x, meta=meta)
 
-    # water: a creek across the trail, driven through.
+def _overhang(biome: Biome, seed: int, rate_hz: float) -> Scenario:
+    """Three tree canopies leaning over the trail, clear below 2.6 m."""
+    straight = Trail(width=biome.trail_width)
+    world = generate_world(
+        biome,
+        seed,
+        x_range=(-30.0, 80.0),
+        trail=straight,
+        clear=[(x, 0.0, 6.0) for x in (18.0, 24.0, 30.0, 36.0)],
+    )
+    canopies = []
+    for i, tx in enumerate((20.0, 26.0, 32.0)):
+        side = 1.0 if i % 2 == 0 else -1.0
+        ty = side * (straight.width / 2 + 0.9)
+        _, canopy = world.add_tree(tx, ty, 4.4, 0.25, 3.0, (0.0, -side * 1.8))
+        canopies.append(canopy)
+    x = _profile([(0.0, 50.0, 3.0)], rate_hz)
+    meta = {
+        "overhang": {
+            "object_ids": canopies,
+            "clearance_m": 4.4 - 0.6 * 3.0,
+            "x_range": [17.0, 35.0],
+        }
+    }
+    return Scenario("overhang", world, x, meta=meta)
+
+
+def _water(biome: Biome, seed: int, rate_hz: float) -> Scenario:
+    """A creek across the trail, driven through."""
+    straight = Trail(width=biome.trail_width)
     world = generate_world(
         biome,
         seed,
@@ -165,7 +178,7 @@ def make_scenario(name: str, biome: Biome, seed: int, rate_hz: float = 5.0) -> S
     world.carve_water(mask, 0.55, 0.25)
     x = _profile([(0.0, 50.0, 2.5)], rate_hz)
     meta = {"creek": {"x": creek_x, "width_m": 4.4}}
-    return Scenario(name, world, x, meta=meta)
+    return Scenario("water", world, x, meta=meta)
 
 
 def _bush_class(biome: Biome) -> int:

@@ -254,6 +254,38 @@ def open_sequence(
     return seq, cfg_path, validate(schema, read_yaml_mapping(cfg_path), cfg_path)
 
 
+def _camera(
+    cam_cfg: KittiCamera,
+    cfg_path: Path,
+    calib: dict[str, np.ndarray],
+    calib_path: Path,
+    images: dict[int, Path],
+    images_dir: Path,
+) -> CameraModel:
+    """The log camera: K and pose from ``calib.txt``, size from the first image.
+
+    Raises:
+        FewshotError: no images, a ``P`` row that is no projection, a size other than the
+            config states.
+    """
+    from fewshot_seg.formats.images import image_size
+
+    key = cam_cfg.projection_key
+    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], calib_path, key)
+    if not images:
+        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
+    width, height = image_size(images[min(images)])
+    stated = (cam_cfg.width, cam_cfg.height)
+    if stated != (None, None) and stated != (width, height):
+        raise FewshotError(
+            cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
+            f"{width}x{height}",
+        )  # fmt: skip
+    name = cam_cfg.name or cam_cfg.folder
+    dist = np.asarray(cam_cfg.dist, dtype=np.float64)
+    return CameraModel(name, width, height, K, dist, T_lidar_camera)
+
+
 def convert_kitti(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
@@ -274,7 +306,6 @@ def convert_kitti(
             labels that do not match their scans or whose ontology is not named.
     """
     from fewshot_seg.core.ontology import load_ontology
-    from fewshot_seg.formats.images import image_size
 
     seq, cfg_path, cfg = open_sequence(seq, dst, config, KittiConfig)
     cam_cfg = cfg.camera
@@ -306,19 +337,8 @@ def convert_kitti(
     times = _read_times(seq / "times.txt", max(frames[-1], max(images, default=0)) + 1)
     t0 = cfg.start_ns
     stamps = t0 + np.round(times * 1e9).astype(np.int64)
-    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], seq / "calib.txt", key)
-    camera_name, lidar_name = cam_cfg.name or folder, cfg.lidar
-    stated = (cam_cfg.width, cam_cfg.height)
-    if not images:
-        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
-    width, height = image_size(images[min(images)])
-    if stated != (None, None) and stated != (width, height):
-        raise FewshotError(
-            cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
-            f"{width}x{height}",
-        )  # fmt: skip
-    dist = np.asarray(cam_cfg.dist, dtype=np.float64)
-    camera = CameraModel(camera_name, width, height, K, dist, T_lidar_camera)
+    camera = _camera(cam_cfg, cfg_path, calib, seq / "calib.txt", images, images_dir)
+    camera_name, lidar_name = camera.name, cfg.lidar
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
             ontology.name,
