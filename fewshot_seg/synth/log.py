@@ -417,6 +417,18 @@ def hazard_events(
     }
 
 
+def drive_totals(seed: int, stamps: np.ndarray, options: LogOptions) -> dict[str, Any]:
+    """The seed, scans, rate and stamp span of a drive (or survey), for ``scenario.yaml``."""
+    return {
+        "seed": int(seed),
+        "scans": int(len(stamps)),
+        "rate_hz": float(options.rate_hz),
+        "first_stamp_ns": int(stamps[0]),
+        "last_stamp_ns": int(stamps[-1]),
+        "ontology": "offroad6",
+    }
+
+
 def options_yaml(options: LogOptions) -> dict[str, Any]:
     """The options as ``scenario.yaml`` records them (tuples as lists)."""
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(options).items()}
@@ -435,12 +447,7 @@ def _scenario_yaml(
     meta: dict[str, Any] = {
         "scenario": scene.name,
         "biome": biome,
-        "seed": int(seed),
-        "scans": int(len(stamps)),
-        "rate_hz": float(options.rate_hz),
-        "first_stamp_ns": int(stamps[0]),
-        "last_stamp_ns": int(stamps[-1]),
-        "ontology": "offroad6",
+        **drive_totals(seed, stamps, options),
         "gt_voxels": {
             "path": "gt_voxels.parquet",
             "voxel_size": float(options.voxel_size),

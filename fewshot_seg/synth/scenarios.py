@@ -92,6 +92,12 @@ def make_scenario(name: str, biome: Biome, seed: int, rate_hz: float = 5.0) -> S
     return builders[name](biome, seed, rate_hz)
 
 
+def _trail_world(biome: Biome, seed: int, clear: list[tuple[float, float, float]]) -> World:
+    """The world of a set-piece scenario: a straight trail, ``clear`` (x, y, radius) kept free."""
+    trail = Trail(width=biome.trail_width)
+    return generate_world(biome, seed, x_range=(-30.0, 80.0), trail=trail, clear=clear)
+
+
 def _drive(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     """60 m along the trail at 3 m/s."""
     world = generate_world(biome, seed, x_range=(-30.0, 110.0))
@@ -101,14 +107,13 @@ def _drive(biome: Biome, seed: int, rate_hz: float) -> Scenario:
 
 def _popup(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     """A rock hidden behind a bush; the vehicle stops before it and backs out."""
-    straight = Trail(width=biome.trail_width)
     # A boulder 1.2 m tall, 3.2 m off the trail centre, and 2.5 m before it a bush
     # wide and tall enough to hide it from the trail until about 8 m away. The bush
     # is more porous than most, so the far LiDAR beams do reach the rock.
     rock_x, rock_y = 30.0, 3.2
     bush_x = rock_x - 2.5
     clear = [(rock_x - 3.0 * i, rock_y - 0.5, 3.0) for i in range(5)] + [(rock_x, rock_y, 4)]
-    world = generate_world(biome, seed, x_range=(-30.0, 80.0), trail=straight, clear=clear)
+    world = _trail_world(biome, seed, clear)
     bush = world.add_bush(bush_x, rock_y, (1.0, 1.5, 1.2), _bush_class(biome), 0.45)
     rock = world.add_rock(rock_x, rock_y, (0.7, 0.7, 0.95), 0.3)
     stop = rock_x - 3.5
@@ -137,18 +142,11 @@ def _popup(biome: Biome, seed: int, rate_hz: float) -> Scenario:
 
 def _overhang(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     """Three tree canopies leaning over the trail, clear below 2.6 m."""
-    straight = Trail(width=biome.trail_width)
-    world = generate_world(
-        biome,
-        seed,
-        x_range=(-30.0, 80.0),
-        trail=straight,
-        clear=[(x, 0.0, 6.0) for x in (18.0, 24.0, 30.0, 36.0)],
-    )
+    world = _trail_world(biome, seed, [(x, 0.0, 6.0) for x in (18.0, 24.0, 30.0, 36.0)])
     canopies = []
     for i, tx in enumerate((20.0, 26.0, 32.0)):
         side = 1.0 if i % 2 == 0 else -1.0
-        ty = side * (straight.width / 2 + 0.9)
+        ty = side * (biome.trail_width / 2 + 0.9)
         _, canopy = world.add_tree(tx, ty, 4.4, 0.25, 3.0, (0.0, -side * 1.8))
         canopies.append(canopy)
     x = _profile([(0.0, 50.0, 3.0)], rate_hz)
@@ -164,14 +162,7 @@ def _overhang(biome: Biome, seed: int, rate_hz: float) -> Scenario:
 
 def _water(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     """A creek across the trail, driven through."""
-    straight = Trail(width=biome.trail_width)
-    world = generate_world(
-        biome,
-        seed,
-        x_range=(-30.0, 80.0),
-        trail=straight,
-        clear=[(30.0, y, 4.0) for y in (-4.0, 0.0, 4.0)],
-    )
+    world = _trail_world(biome, seed, [(30.0, y, 4.0) for y in (-4.0, 0.0, 4.0)])
     gx, _ = world.grid_xy()
     creek_x = 30.0
     mask = np.exp(-(((gx - creek_x) / 2.2) ** 2)).astype(np.float32)
