@@ -112,4 +112,4 @@ def close_voxels(
     idx = np.flatnonzero(inside)
     ok[idx] = view.obj[v[idx], u[idx]] == hazard
     keys = np.unique(np.floor(points[ok] / voxel_size).astype(np.int64), axis=0)
-    return [tuple(int(c) for c in key) for key in keys]
+    return [(int(x), int(y), int(z)) for x, y, z in keys]

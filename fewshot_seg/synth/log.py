@@ -403,10 +403,12 @@ def hazard_events(
     have been (the rock comes into view over a few scans, not in one).
 
     Raises:
-        RuntimeError: the hazard never came into close view (a scenario bug).
+        RuntimeError: the hazard never came into close view, or no reverse (scenario bugs).
     """
     if not close_first:
         raise RuntimeError("the popup hazard never came into close view (a scenario bug)")
+    if scene.reverse_index is None:
+        raise RuntimeError("a hazard scenario without a reverse (a scenario bug)")
     firsts = np.sort(np.fromiter(close_first.values(), int))
     first = int(firsts[(len(firsts) - 1) // 2])
     reverse = int(scene.reverse_index)
