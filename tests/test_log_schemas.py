@@ -248,3 +248,12 @@ def test_writer_poses_sidecars_and_refusals(tmp_path: Path) -> None:
     with pytest.raises(FewshotError, match="no calibration"), LogWriter(tmp_path / "empty"):
         pass
     assert not (tmp_path / "empty").exists()
+    # A calibration no reader would accept is refused when written, naming the key path.
+    skewed = np.eye(4)
+    skewed[0, 1] = 0.5
+    with pytest.raises(FewshotError, match="lidars.top.T_vehicle_lidar: not a rigid") as err:
+        with LogWriter(tmp_path / "skewed") as log:
+            log.calibration = LogCalibration("offroad6", {}, {"top": skewed})
+            log.add_pose(0, [0, 0, 0], [0, 0, 0, 1])
+    assert err.value.path == str(tmp_path / "skewed" / "log.yaml")
+    assert not (tmp_path / "skewed").exists()

@@ -107,18 +107,6 @@ class CameraEntry(Schema):
             np.asarray(self.T_vehicle_camera, dtype=np.float64),
         )
 
-    @classmethod
-    def of(cls, camera: CameraModel) -> CameraEntry:
-        """The entry of a runtime camera (K as ``[fx, fy, cx, cy]``)."""
-        K = np.asarray(camera.K, dtype=np.float64)
-        return cls(
-            width=int(camera.width),
-            height=int(camera.height),
-            K=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])],
-            dist=[float(v) for v in camera.dist],
-            T_vehicle_camera=np.asarray(camera.T_vehicle_camera, dtype=np.float64).tolist(),
-        )
-
 
 class LidarEntry(Schema):
     """One lidar of ``log.yaml``.
@@ -162,6 +150,18 @@ class LogYaml(Schema):
         return value
 
 
+def _camera_yaml(camera: CameraModel) -> dict[str, Any]:
+    """The ``log.yaml`` entry of a runtime camera (K as ``[fx, fy, cx, cy]``)."""
+    K = np.asarray(camera.K, dtype=np.float64)
+    return {
+        "width": int(camera.width),
+        "height": int(camera.height),
+        "K": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])],
+        "dist": [float(v) for v in camera.dist],
+        "T_vehicle_camera": np.asarray(camera.T_vehicle_camera, dtype=np.float64).tolist(),
+    }
+
+
 @dataclass(frozen=True)
 class LogCalibration:
     """``log.yaml`` at run time: the ontology name and every sensor's calibration.
@@ -181,26 +181,32 @@ class LogCalibration:
     lidar_labels: PointLabelSpec | None = None
     camera_labels: PointLabelSpec | None = None
 
-    def to_schema(self) -> LogYaml:
-        """The file form, validated (a bad calibration fails here, not in a later read).
+    def to_schema(self, where: str | os.PathLike[str] = "log.yaml") -> LogYaml:
+        """The file form, validated: a calibration no reader would accept fails here.
 
         Raises:
-            pydantic.ValidationError: a calibration no reader would accept (a writer's bug).
+            FewshotError: at ``where``, naming the key path (a transform from a converter's
+                input that is not rigid, say).
         """
-        return LogYaml(
-            ontology=self.ontology,
-            cameras={name: CameraEntry.of(cam) for name, cam in self.cameras.items()},
-            lidars={
-                name: LidarEntry(T_vehicle_lidar=np.asarray(T, dtype=np.float64).tolist())
+        raw = {
+            "ontology": self.ontology,
+            "cameras": {name: _camera_yaml(cam) for name, cam in self.cameras.items()},
+            "lidars": {
+                name: {"T_vehicle_lidar": np.asarray(T, dtype=np.float64).tolist()}
                 for name, T in self.lidars.items()
             },
-            lidar_labels=self.lidar_labels,
-            camera_labels=self.camera_labels,
-        )
+            "lidar_labels": self.lidar_labels,
+            "camera_labels": self.camera_labels,
+        }
+        return validate(LogYaml, raw, where)
 
-    def to_dict(self) -> dict[str, Any]:
-        """The YAML form of ``log.yaml`` (keys in the schema's order, absent labels left out)."""
-        return self.to_schema().model_dump(exclude_none=True)
+    def to_dict(self, where: str | os.PathLike[str] = "log.yaml") -> dict[str, Any]:
+        """The YAML form of ``log.yaml`` (keys in the schema's order, absent labels left out).
+
+        Raises:
+            FewshotError: at ``where``, as :meth:`to_schema`.
+        """
+        return self.to_schema(where).model_dump(exclude_none=True)
 
     @classmethod
     def from_schema(cls, data: LogYaml) -> LogCalibration:

@@ -92,7 +92,8 @@ class LogWriter:
         if not self._poses:
             raise FewshotError(self.dst, "no vehicle poses were found for the log")
         atomic_write_text(
-            self.root / LOG_YAML, yaml.safe_dump(self.calibration.to_dict(), sort_keys=False)
+            self.root / LOG_YAML,
+            yaml.safe_dump(self.calibration.to_dict(self.dst / LOG_YAML), sort_keys=False),
         )
         stamps = np.concatenate(self._stamps)
         values = np.concatenate(self._poses)
