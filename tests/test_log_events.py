@@ -14,7 +14,7 @@ import yaml
 from conftest import assert_one_line_error, run_cli
 
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.formats.logs.folder import LogFolder, LogWriter, read_events, write_events
+from fewshot_seg.formats.logs import LogFolder, LogWriter, read_events, write_events
 from tests.support.world import write_synthetic_log
 
 # Nanosecond stamps of 2023: 19 digits, which a float64 parse would round to 256 ns.
@@ -186,7 +186,7 @@ def test_bag_event_topic_bad_inputs(source_log: Path, tmp_path: Path) -> None:
 
 
 def test_topics_example_documents_a_valid_events_key(tmp_path: Path) -> None:
-    from fewshot_seg.formats.logs.bag import read_topics
+    from fewshot_seg.formats.logs.topics import read_topics
 
     example = Path(__file__).resolve().parents[1] / "configs/mapping/topics_example.yaml"
     text = example.read_text()

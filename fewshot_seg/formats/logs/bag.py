@@ -2,7 +2,8 @@
 
 Bags are read with the ``rosbags`` library (``AnyReader``: ROS 1 ``.bag`` files and ROS 2
 bag folders, sqlite3 ``.db3`` or ``.mcap``), in time order across every bag given. The topics
-YAML names what to read (see ``configs/mapping/topics_example.yaml``):
+YAML (schema: :mod:`fewshot_seg.formats.logs.topics`; example:
+``configs/mapping/topics_example.yaml``) names what to read:
 
 - ``lidars: {name: {topic}}``: sensor_msgs/PointCloud2. Points are decoded through a numpy
   dtype built from the message's fields (offsets, types, endianness, point_step padding),
@@ -24,23 +25,23 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
-from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import (
     CameraModel,
-    check_rigid,
     invert_transform,
     quaternion_from_transform,
     transform_from_quaternion,
 )
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter, check_event_name
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
+from fewshot_seg.formats.logs.topics import CameraTopics, LidarTopic, TopicsConfig, read_topics
+from fewshot_seg.formats.logs.writer import LogWriter
 
 # sensor_msgs/PointField datatype -> numpy type.
 POINT_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -75,7 +76,8 @@ def pointcloud2_to_xyzi(msg: Any) -> np.ndarray:
     Rows with a non-finite coordinate become all-zero rows (a no-return in KITTI layout).
     """
     dtype = pointcloud2_dtype(msg)
-    missing = [n for n in ("x", "y", "z") if n not in dtype.names]
+    names = dtype.names or ()
+    missing = [n for n in ("x", "y", "z") if n not in names]
     if missing:
         raise ValueError(f"PointCloud2 without fields {', '.join(missing)}")
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -86,7 +88,7 @@ def pointcloud2_to_xyzi(msg: Any) -> np.ndarray:
     out = np.zeros((len(cloud), 4), dtype=np.float32)
     for i, name in enumerate(("x", "y", "z")):
         out[:, i] = cloud[name]
-    if "intensity" in dtype.names:
+    if "intensity" in names:
         out[:, 3] = cloud["intensity"]
     out[~np.isfinite(out[:, :3]).all(axis=1)] = 0
     return out
@@ -125,7 +127,7 @@ def camera_info(msg: Any, where: str, camera: str) -> tuple[np.ndarray, np.ndarr
 def transform_msg(transform: Any) -> np.ndarray:
     """geometry_msgs/Transform -> 4x4."""
     t, q = transform.translation, transform.rotation
-    return transform_from_quaternion([q.x, q.y, q.z, q.w], [t.x, t.y, t.z])
+    return transform_from_quaternion(np.array([q.x, q.y, q.z, q.w]), np.array([t.x, t.y, t.z]))
 
 
 class FrameTree:
@@ -135,6 +137,7 @@ class FrameTree:
         self.edges: dict[str, list[tuple[str, np.ndarray]]] = {}
 
     def add(self, parent: str, child: str, T_parent_child: np.ndarray) -> None:
+        """Record the static transform ``parent -> child`` (both directions)."""
         self.edges.setdefault(parent, []).append((child, T_parent_child))
         self.edges.setdefault(child, []).append((parent, invert_transform(T_parent_child)))
 
@@ -163,79 +166,6 @@ class _Sensor:
     extrinsic: np.ndarray | None = None
 
 
-@dataclass
-class TopicsConfig:
-    """The topics YAML, validated."""
-
-    ontology: str
-    vehicle_frame: str
-    lidars: dict[str, dict]
-    cameras: dict[str, dict]
-    pose: dict
-    tf_static: str = "/tf_static"
-    events: dict[str, str] = field(default_factory=dict)  # event name -> topic
-    path: str = ""
-    topics: dict[str, tuple[str, str]] = field(default_factory=dict)  # topic -> (kind, name)
-
-
-def read_topics(path: str | os.PathLike[str]) -> TopicsConfig:
-    """Read and validate a topics YAML."""
-    where = str(path)
-    data = read_yaml_mapping(path)
-    lidars, cameras = data.get("lidars") or {}, data.get("cameras") or {}
-    if not isinstance(lidars, dict) or not lidars:
-        raise FewshotError(where, "'lidars' must map names to {topic: ...}")
-    if not isinstance(cameras, dict):
-        raise FewshotError(where, "'cameras' must map names to {image: ..., info: ...}")
-    pose = data.get("pose")
-    if not isinstance(pose, dict) or not ({"odometry", "tf"} & set(pose)):
-        raise FewshotError(where, "'pose' needs 'odometry: TOPIC' or 'tf: TOPIC' with 'parent'")
-    if "tf" in pose and "parent" not in pose:
-        raise FewshotError(where, "'pose: tf' needs 'parent' (the world frame)")
-    cfg = TopicsConfig(
-        ontology=str(data.get("ontology", "offroad6")),
-        vehicle_frame=str(data.get("vehicle_frame", "base_link")),
-        lidars=lidars,
-        cameras=cameras,
-        pose=pose,
-        tf_static=str(data.get("tf_static", "/tf_static")),
-        path=where,
-    )
-    for name, entry in lidars.items():
-        if not isinstance(entry, dict) or "topic" not in entry:
-            raise FewshotError(where, f"lidar {name}: needs 'topic'")
-        cfg.topics[entry["topic"]] = ("lidar", str(name))
-        if "T_vehicle_lidar" in entry:
-            check_rigid(entry["T_vehicle_lidar"], where, f"lidar {name}: T_vehicle_lidar")
-    for name, entry in cameras.items():
-        if not isinstance(entry, dict) or "image" not in entry or "info" not in entry:
-            raise FewshotError(where, f"camera {name}: needs 'image' and 'info' topics")
-        cfg.topics[entry["image"]] = ("image", str(name))
-        cfg.topics[entry["info"]] = ("info", str(name))
-        if "T_vehicle_camera" in entry:
-            check_rigid(entry["T_vehicle_camera"], where, f"camera {name}: T_vehicle_camera")
-    if "odometry" in pose:
-        cfg.topics[pose["odometry"]] = ("odometry", "")
-    else:
-        cfg.topics[pose["tf"]] = ("tf", "")
-    cfg.topics.setdefault(cfg.tf_static, ("tf_static", ""))
-    events = data.get("events") or {}
-    if not isinstance(events, dict):
-        raise FewshotError(where, "'events' must map names to {topic: ...}")
-    for name, entry in events.items():
-        check_event_name(str(name), where)
-        if not isinstance(entry, dict) or not isinstance(entry.get("topic"), str):
-            raise FewshotError(where, f"event {name}: needs 'topic'")
-        if entry["topic"] in cfg.topics:
-            kind, other = cfg.topics[entry["topic"]]
-            raise FewshotError(
-                where, f"event {name}: topic {entry['topic']} is already the {kind} {other}".strip()
-            )
-        cfg.topics[entry["topic"]] = ("event", str(name))
-        cfg.events[str(name)] = entry["topic"]
-    return cfg
-
-
 def event_stamp(msg: Any, received_ns: int) -> int:
     """When an event message happened: its header stamp, else the bag's receive time (ns)."""
     header = getattr(msg, "header", None)
@@ -248,6 +178,7 @@ def convert_bags(
     bags: list[Path],
     dst: str | os.PathLike[str],
     topics: str | os.PathLike[str],
+    *,
     overwrite: bool = False,
 ) -> str:
     """Convert bags into a log folder; returns a one-line summary.
@@ -269,85 +200,84 @@ def convert_bags(
     except (AnyReaderError, OSError, ValueError) as exc:
         raise FewshotError(bags[0], f"not a readable ROS bag: {exc}") from None
     try:
-        return _convert(reader, cfg, bags, Path(dst), overwrite)
+        return _convert(reader, cfg, bags, Path(dst), overwrite=overwrite)
     finally:
         reader.close()
 
 
-def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: bool) -> str:
-    present = {c.topic for c in reader.connections}
-    for topic, (kind, name) in cfg.topics.items():
-        if topic not in present and kind != "tf_static":
-            raise FewshotError(cfg.path, f"topic {topic} ({kind} {name}) is in none of the bags")
-    connections = [c for c in reader.connections if c.topic in cfg.topics]
-    tree = FrameTree()
-    sensors = {("lidar", n): _Sensor() for n in cfg.lidars}
-    sensors.update({("camera", n): _Sensor() for n in cfg.cameras})
-    poses: list[tuple[int, np.ndarray, str]] = []
-    events: dict[str, list[int]] = {name: [] for name in cfg.events}
-    flag: dict[str, bool] = {}  # last value of each Bool event topic (rising edges)
-    with LogWriter(dst, overwrite=overwrite) as log:
-        for connection, received, raw in reader.messages(connections=connections):
-            kind, name = cfg.topics[connection.topic]
-            try:
-                msg = reader.deserialize(raw, connection.msgtype)
-            except Exception as exc:  # rosbags raises several types for corrupt data
-                raise FewshotError(bags[0], f"cannot decode {connection.topic}: {exc}") from None
-            try:
-                if kind == "tf_static":
-                    for tf in msg.transforms:
-                        tree.add(tf.header.frame_id, tf.child_frame_id, transform_msg(tf.transform))
-                elif kind == "tf":
-                    for tf in msg.transforms:
-                        if (
-                            tf.header.frame_id == cfg.pose["parent"]
-                            and tf.child_frame_id == cfg.vehicle_frame
-                        ):
-                            poses.append(
-                                (
-                                    stamp_ns(tf.header),
-                                    transform_msg(tf.transform),
-                                    cfg.vehicle_frame,
-                                )
-                            )
-                elif kind == "odometry":
-                    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                    T = transform_from_quaternion([q.x, q.y, q.z, q.w], [p.x, p.y, p.z])
-                    poses.append((stamp_ns(msg.header), T, msg.child_frame_id or cfg.vehicle_frame))
-                elif kind == "lidar":
-                    sensor = sensors[("lidar", name)]
-                    sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                    log.write_scan(name, stamp_ns(msg.header), pointcloud2_to_xyzi(msg))
-                    sensor.count += 1
-                elif kind == "image":
-                    sensor = sensors[("camera", name)]
-                    sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                    stamp = stamp_ns(msg.header)
-                    if connection.msgtype.endswith("CompressedImage"):
-                        fmt = msg.format.lower()
-                        suffix = ".png" if "png" in fmt else ".jpg"
-                        log.write_image_bytes(name, stamp, bytes(msg.data), suffix)
-                    else:
-                        log.write_image(name, stamp, image_to_rgb(msg))
-                    sensor.count += 1
-                elif kind == "info":
-                    sensor = sensors[("camera", name)]
-                    if sensor.info is None:
-                        sensor.info = camera_info(msg, cfg.path, name)
-                        sensor.frame_id = sensor.frame_id or msg.header.frame_id
-                elif kind == "event":
-                    if connection.msgtype == BOOL_TYPE:
-                        value, before = bool(msg.data), flag.get(name, False)
-                        flag[name] = value
-                        if not value or before:
-                            continue
-                    events[name].append(event_stamp(msg, received))
-            except (ValueError, AttributeError) as exc:
-                raise FewshotError(bags[0], f"{connection.topic}: {exc}") from None
-        log.calibration = _calibration(cfg, tree, sensors)
-        for stamp, T, child in poses:
+class _Conversion:
+    """The state of one bag conversion: the frame tree, the sensors seen, poses, events.
+
+    Each message kind has its handler (``_on_<kind>``); sensor messages are written into
+    the log as they come, so memory stays bounded however long the bags.
+    """
+
+    def __init__(self, cfg: TopicsConfig, log: LogWriter) -> None:
+        self.cfg, self.log = cfg, log
+        self.tree = FrameTree()
+        self.sensors = {("lidar", n): _Sensor() for n in cfg.lidars}
+        self.sensors.update({("camera", n): _Sensor() for n in cfg.cameras})
+        self.poses: list[tuple[int, np.ndarray, str]] = []
+        self.events: dict[str, list[int]] = {name: [] for name in cfg.events}
+        self.flag: dict[str, bool] = {}  # last value of each Bool event topic (rising edges)
+
+    def handle(self, kind: str, name: str, msg: Any, msgtype: str, received: int) -> None:
+        """Take one deserialised message of ``kind`` (for sensor or event ``name``)."""
+        getattr(self, f"_on_{kind}")(name, msg, msgtype, received)
+
+    def _on_tf_static(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        for tf in msg.transforms:
+            self.tree.add(tf.header.frame_id, tf.child_frame_id, transform_msg(tf.transform))
+
+    def _on_tf(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        vehicle = self.cfg.vehicle_frame
+        for tf in msg.transforms:
+            if tf.header.frame_id == self.cfg.pose.parent and tf.child_frame_id == vehicle:
+                self.poses.append((stamp_ns(tf.header), transform_msg(tf.transform), vehicle))
+
+    def _on_odometry(self, _name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        T = transform_from_quaternion(np.array([q.x, q.y, q.z, q.w]), np.array([p.x, p.y, p.z]))
+        self.poses.append((stamp_ns(msg.header), T, msg.child_frame_id or self.cfg.vehicle_frame))
+
+    def _on_lidar(self, name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("lidar", name)]
+        sensor.frame_id = sensor.frame_id or msg.header.frame_id
+        self.log.write_scan(name, stamp_ns(msg.header), pointcloud2_to_xyzi(msg))
+        sensor.count += 1
+
+    def _on_image(self, name: str, msg: Any, msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("camera", name)]
+        sensor.frame_id = sensor.frame_id or msg.header.frame_id
+        stamp = stamp_ns(msg.header)
+        if msgtype.endswith("CompressedImage"):
+            suffix = ".png" if "png" in msg.format.lower() else ".jpg"
+            self.log.write_image_bytes(name, stamp, bytes(msg.data), suffix)
+        else:
+            self.log.write_image(name, stamp, image_to_rgb(msg))
+        sensor.count += 1
+
+    def _on_info(self, name: str, msg: Any, _msgtype: str, _received: int) -> None:
+        sensor = self.sensors[("camera", name)]
+        if sensor.info is None:
+            sensor.info = camera_info(msg, self.cfg.path, name)
+            sensor.frame_id = sensor.frame_id or msg.header.frame_id
+
+    def _on_event(self, name: str, msg: Any, msgtype: str, received: int) -> None:
+        if msgtype == BOOL_TYPE:
+            value, before = bool(msg.data), self.flag.get(name, False)
+            self.flag[name] = value
+            if not value or before:
+                return
+        self.events[name].append(event_stamp(msg, received))
+
+    def finish(self, where: Path) -> str:
+        """Calibration, poses (in the vehicle frame) and events into the log; the summary."""
+        cfg, log = self.cfg, self.log
+        log.calibration = _calibration(cfg, self.tree, self.sensors)
+        for stamp, T, child in self.poses:
             if child != cfg.vehicle_frame:
-                T_child_vehicle = tree.lookup(child, cfg.vehicle_frame)
+                T_child_vehicle = self.tree.lookup(child, cfg.vehicle_frame)
                 if T_child_vehicle is None:
                     raise FewshotError(
                         cfg.path,
@@ -355,24 +285,50 @@ def _convert(reader, cfg: TopicsConfig, bags: list[Path], dst: Path, overwrite: 
                     )
                 T = T @ T_child_vehicle
             log.add_pose(stamp, T[:3, 3], quaternion_from_transform(T))
-        for name, stamps in events.items():
+        for name, stamps in self.events.items():
             if any(stamp < 0 for stamp in stamps):
-                raise FewshotError(bags[0], f"{cfg.events[name]}: a message stamped before 1970")
+                raise FewshotError(where, f"{cfg.events[name]}: a message stamped before 1970")
             # Written even when empty: the log then says "none happened", not "not recorded".
             log.write_events(name, np.array(stamps, dtype=np.int64))
-    scans = sum(s.count for (k, _), s in sensors.items() if k == "lidar")
-    images = sum(s.count for (k, _), s in sensors.items() if k == "camera")
-    summary = f"{scans} scans, {images} images, {len(poses)} poses"
-    for name, stamps in events.items():
-        summary += f", {len(set(stamps))} {name}"
+        scans = sum(s.count for (k, _), s in self.sensors.items() if k == "lidar")
+        images = sum(s.count for (k, _), s in self.sensors.items() if k == "camera")
+        summary = f"{scans} scans, {images} images, {len(self.poses)} poses"
+        for name, stamps in self.events.items():
+            summary += f", {len(set(stamps))} {name}"
+        return summary
+
+
+def _convert(
+    reader: Any, cfg: TopicsConfig, bags: list[Path], dst: Path, *, overwrite: bool
+) -> str:
+    """Read every message of the configured topics, in time order, into a log at ``dst``."""
+    present = {c.topic for c in reader.connections}
+    for topic, (kind, name) in cfg.topics.items():
+        if topic not in present and kind != "tf_static":
+            raise FewshotError(cfg.path, f"topic {topic} ({kind} {name}) is in none of the bags")
+    connections = [c for c in reader.connections if c.topic in cfg.topics]
+    with LogWriter(dst, overwrite=overwrite) as log:
+        conversion = _Conversion(cfg, log)
+        for connection, received, raw in reader.messages(connections=connections):
+            kind, name = cfg.topics[connection.topic]
+            try:
+                msg = reader.deserialize(raw, connection.msgtype)
+            except Exception as exc:  # rosbags raises several types for corrupt data
+                raise FewshotError(bags[0], f"cannot decode {connection.topic}: {exc}") from None
+            try:
+                conversion.handle(kind, name, msg, connection.msgtype, received)
+            except (ValueError, AttributeError) as exc:
+                raise FewshotError(bags[0], f"{connection.topic}: {exc}") from None
+        summary = conversion.finish(bags[0])
     return summary
 
 
 def _calibration(cfg: TopicsConfig, tree: FrameTree, sensors: dict) -> LogCalibration:
-    def extrinsic(kind: str, name: str, entry: dict) -> np.ndarray:
+    def extrinsic(kind: str, name: str, entry: LidarTopic | CameraTopics) -> np.ndarray:
         key = f"T_vehicle_{kind}"
-        if key in entry:
-            return np.asarray(entry[key], dtype=np.float64)
+        given = getattr(entry, key)
+        if given is not None:
+            return np.asarray(given, dtype=np.float64)
         frame = sensors[(kind, name)].frame_id
         if frame is None:
             raise FewshotError(cfg.path, f"{kind} {name}: no messages, so no frame_id")
@@ -390,9 +346,7 @@ def _calibration(cfg: TopicsConfig, tree: FrameTree, sensors: dict) -> LogCalibr
     for name, entry in cfg.cameras.items():
         info = sensors[("camera", name)].info
         if info is None:
-            raise FewshotError(
-                cfg.path, f"camera {name}: no CameraInfo on {entry['info']}, so no K"
-            )
+            raise FewshotError(cfg.path, f"camera {name}: no CameraInfo on {entry.info}, so no K")
         K, dist, width, height = info
         cameras[name] = CameraModel(name, width, height, K, dist, extrinsic("camera", name, entry))
     return LogCalibration(cfg.ontology, cameras, lidars)

@@ -24,27 +24,89 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
+import pydantic
 
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_transform
-from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter, read_scan
+from fewshot_seg.core.schema import Schema, SchemaT, validate
+from fewshot_seg.formats.logs.folder import read_scan
+from fewshot_seg.formats.logs.log_yaml import LogCalibration
 from fewshot_seg.formats.logs.point_labels import (
     PointLabelSpec,
     check_label_file,
     label_remap,
-    parse_label_spec,
     read_point_labels,
 )
+from fewshot_seg.formats.logs.writer import LogWriter
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Remap
 
 _FRAME = re.compile(r"^\d+$")
+_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
 
 
-def _load_numbers(path: Path, ndmin: int, expected: str) -> np.ndarray:
+class KittiCamera(Schema):
+    """``camera:`` of the KITTI converter config.
+
+    Attributes:
+        folder: the sequence's image folder (``image_2``).
+        projection: its ``calib.txt`` key; None: ``P<digit>`` from the folder name
+            (``P2`` when the name ends in no digit).
+        name: the camera's name in the log; None: ``folder``.
+        width: the images' width (pixels), checked against them when given.
+        height: the images' height (pixels), checked against them when given.
+        dist: OpenCV ``[k1, k2, p1, p2, k3]`` (0 for KITTI's rectified images).
+    """
+
+    folder: _Name = "image_2"
+    projection: _Name | None = None
+    name: _Name | None = None
+    width: Annotated[int, pydantic.Field(gt=0)] | None = None
+    height: Annotated[int, pydantic.Field(gt=0)] | None = None
+    dist: Annotated[list[float], pydantic.Field(min_length=5, max_length=5)] = [0.0] * 5
+
+    @property
+    def projection_key(self) -> str:
+        """The ``calib.txt`` row of this camera."""
+        if self.projection is not None:
+            return self.projection
+        return f"P{self.folder[-1]}" if self.folder[-1:].isdigit() else "P2"
+
+
+class KittiConfig(Schema):
+    """The KITTI converter config (``configs/mapping/kitti.yaml``).
+
+    What the format does not state.
+
+    Attributes:
+        camera: which image folder, and its distortion.
+        lidar: the lidar's name in the log.
+        ontology: the map's ontology (``log.yaml``'s ``ontology``).
+        start_ns: the stamp (ns) of ``times.txt``'s 0 s.
+        lidar_labels: the ontology and remap of ``labels/*.label`` (required with labels).
+    """
+
+    camera: KittiCamera = KittiCamera()
+    lidar: _Name = "velodyne"
+    ontology: _Name = "offroad6"
+    start_ns: Annotated[int, pydantic.Field(ge=0)] = 0
+    lidar_labels: PointLabelSpec | None = None
+
+    @pydantic.field_validator("camera", mode="before")
+    @classmethod
+    def _empty_camera(cls, value: Any) -> Any:
+        return {} if value is None else value
+
+
+def _load_numbers(path: Path, ndmin: Literal[1, 2], expected: str) -> np.ndarray:
     """``np.loadtxt`` of a text file of numbers; failures name the file and ``expected``."""
     try:
         return np.loadtxt(path, dtype=np.float64, ndmin=ndmin)
@@ -66,7 +128,7 @@ def read_kitti_poses(path: Path) -> np.ndarray:
     out = np.tile(np.eye(4), (len(rows), 1, 1))
     out[:, :3, :] = rows.reshape(-1, 3, 4)
     for i, T in enumerate(out):
-        check_rigid(T, path, f"pose on line {i + 1}")
+        check_rigid(T, str(path), f"pose on line {i + 1}")
     return out
 
 
@@ -104,7 +166,7 @@ def lidar_poses(poses: np.ndarray, calib: dict[str, np.ndarray], where: Path) ->
     """
     if "Tr" not in calib:
         return poses
-    Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), where, "Tr")
+    Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), str(where), "Tr")
     return np.linalg.inv(Tr) @ poses @ Tr
 
 
@@ -121,7 +183,7 @@ def camera_from_projection(
         raise FewshotError(where, f"{key}: the left 3x3 block is not [[fx,s,cx],[0,fy,cy],[0,0,1]]")
     T_cam_cam0 = np.eye(4)
     T_cam_cam0[:3, 3] = np.linalg.solve(K, P[:, 3])
-    T_cam0_lidar = check_rigid(np.vstack([Tr, [0, 0, 0, 1]]), where, "Tr")
+    T_cam0_lidar = check_rigid(np.vstack([Tr, [0, 0, 0, 1]]), str(where), "Tr")
     return K, np.linalg.inv(T_cam0_lidar) @ np.linalg.inv(T_cam_cam0)
 
 
@@ -140,8 +202,8 @@ def copy_point_labels(
     lidar: str,
     labels: dict[int, Path],
     scans: dict[int, Path],
-    stamp_of,
-    remap,
+    stamp_of: Callable[[int], int],
+    remap: Remap,
 ) -> int:
     """Copy checked ``.label`` files into ``lidar_labels/<lidar>/``; returns how many.
 
@@ -167,29 +229,68 @@ def _read_times(path: Path, count: int) -> np.ndarray:
 
 
 def open_sequence(
-    seq: str | os.PathLike[str], dst: str | os.PathLike[str], config: str | os.PathLike[str]
-) -> tuple[Path, Path, dict]:
-    """Check a release sequence folder and read its converter config (a name in
-    ``configs/mapping/`` or a path), refusing a ``dst`` over either of them.
+    seq: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    config: str | os.PathLike[str],
+    schema: type[SchemaT],
+) -> tuple[Path, Path, SchemaT]:
+    """Check a release sequence folder and read its converter config.
+
+    The config is a name in ``configs/mapping/`` or a path; a ``dst`` over either input is
+    refused.
 
     Returns:
-        (the sequence folder, the config's path, the config as a mapping).
+        (the sequence folder, the config's path, the config checked against ``schema``).
 
     Raises:
-        FewshotError: no such folder or config; ``dst`` is, holds or lies inside an input.
+        FewshotError: no such folder or config; a config the schema refuses (naming the key
+            path); ``dst`` is, holds or lies inside an input.
     """
     seq = Path(seq)
     if not seq.is_dir():
         raise FewshotError(seq, "no such sequence folder")
     cfg_path = resolve_config("mapping", config)
     refuse_output_inside_inputs(dst, [seq, cfg_path])
-    return seq, cfg_path, read_yaml_mapping(cfg_path)
+    return seq, cfg_path, validate(schema, read_yaml_mapping(cfg_path), cfg_path)
+
+
+def _camera(
+    cam_cfg: KittiCamera,
+    cfg_path: Path,
+    calib: dict[str, np.ndarray],
+    calib_path: Path,
+    images: dict[int, Path],
+    images_dir: Path,
+) -> CameraModel:
+    """The log camera: K and pose from ``calib.txt``, size from the first image.
+
+    Raises:
+        FewshotError: no images, a ``P`` row that is no projection, a size other than the
+            config states.
+    """
+    from fewshot_seg.formats.images import image_size
+
+    key = cam_cfg.projection_key
+    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], calib_path, key)
+    if not images:
+        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
+    width, height = image_size(images[min(images)])
+    stated = (cam_cfg.width, cam_cfg.height)
+    if stated != (None, None) and stated != (width, height):
+        raise FewshotError(
+            cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
+            f"{width}x{height}",
+        )  # fmt: skip
+    name = cam_cfg.name or cam_cfg.folder
+    dist = np.asarray(cam_cfg.dist, dtype=np.float64)
+    return CameraModel(name, width, height, K, dist, T_lidar_camera)
 
 
 def convert_kitti(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     config: str | os.PathLike[str] = "kitti",
+    *,
     overwrite: bool = False,
 ) -> int:
     """Convert a SemanticKITTI-style sequence folder into a log folder; returns the scans.
@@ -205,22 +306,18 @@ def convert_kitti(
             labels that do not match their scans or whose ontology is not named.
     """
     from fewshot_seg.core.ontology import load_ontology
-    from fewshot_seg.formats.images import image_size
 
-    seq, cfg_path, cfg = open_sequence(seq, dst, config)
-    cam_cfg = cfg.get("camera") or {}
-    if not isinstance(cam_cfg, dict):
-        raise FewshotError(cfg_path, "'camera' must be a mapping")
-    folder = str(cam_cfg.get("folder", "image_2"))
-    key = str(cam_cfg.get("projection", f"P{folder[-1]}" if folder[-1:].isdigit() else "P2"))
+    seq, cfg_path, cfg = open_sequence(seq, dst, config, KittiConfig)
+    cam_cfg = cfg.camera
+    folder, key = cam_cfg.folder, cam_cfg.projection_key
     scans_dir, labels_dir, images_dir = seq / "velodyne", seq / "labels", seq / folder
     scans = _frames(scans_dir, ".bin")
     if not scans:
         raise FewshotError(scans_dir, "no scans (<frame>.bin)")
     images = {**_frames(images_dir, ".png"), **_frames(images_dir, ".jpg")}
     labels = _frames(labels_dir, ".label")
-    spec: PointLabelSpec | None = parse_label_spec(cfg.get("lidar_labels"), cfg_path)
-    ontology = load_ontology(str(cfg.get("ontology", "offroad6")))
+    spec: PointLabelSpec | None = cfg.lidar_labels
+    ontology = load_ontology(cfg.ontology)
     if labels and spec is None:
         raise FewshotError(
             cfg_path, f"{labels_dir} has labels, but no 'lidar_labels: {{ontology: ...}}' names "
@@ -238,21 +335,10 @@ def convert_kitti(
             seq / "poses.txt", f"{len(poses)} poses, but there is a scan numbered {frames[-1]}"
         )
     times = _read_times(seq / "times.txt", max(frames[-1], max(images, default=0)) + 1)
-    t0 = int(cfg.get("start_ns", 0))
+    t0 = cfg.start_ns
     stamps = t0 + np.round(times * 1e9).astype(np.int64)
-    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], seq / "calib.txt", key)
-    camera_name, lidar_name = str(cam_cfg.get("name", folder)), str(cfg.get("lidar", "velodyne"))
-    stated = (cam_cfg.get("width"), cam_cfg.get("height"))
-    if not images:
-        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
-    width, height = image_size(images[min(images)])
-    if stated != (None, None) and stated != (width, height):
-        raise FewshotError(
-            cfg_path, f"camera size {stated[0]}x{stated[1]} differs from the images' "
-            f"{width}x{height}",
-        )  # fmt: skip
-    dist = np.asarray(cam_cfg.get("dist", [0.0] * 5), dtype=np.float64)
-    camera = CameraModel(camera_name, width, height, K, dist, T_lidar_camera)
+    camera = _camera(cam_cfg, cfg_path, calib, seq / "calib.txt", images, images_dir)
+    camera_name, lidar_name = camera.name, cfg.lidar
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
             ontology.name,
