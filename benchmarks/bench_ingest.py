@@ -31,7 +31,9 @@ from label_tools import load_class_map, read_coco, read_cvat_xml
 
 HEIGHT, WIDTH = 480, 640
 PER_IMAGE = 20
-CLASSES = ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+ONTOLOGY = load_ontology("offroad6")
+#: The label names the generated exports use: the ontology's own class names.
+CLASSES = ONTOLOGY.classes
 
 
 def star_polygon(rng: np.random.Generator) -> np.ndarray:
@@ -129,7 +131,7 @@ def main() -> None:
     parser.add_argument("--shapes", type=int, default=1000, help="shapes per export")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    classes = load_class_map(load_ontology("offroad6"))
+    classes = load_class_map(ONTOLOGY)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         reference, images = generate(args.shapes, folder)

@@ -1,8 +1,15 @@
-"""Streaming confusion matrix and IoU with the paper's confidence rule (DESIGN section 7).
+"""The paper's 0.5 rule, and a streaming confusion matrix and IoU under it.
 
-A pixel is predicted as class c when c is the argmax of the softmax AND its probability is
->= the threshold (0.5 by default). Below the threshold the pixel is *unassigned*: a false
-negative of its true class and a false positive of no class. Ground truth 255 is ignored.
+See ``docs/evaluation.md`` ("The 0.5 rule"). A pixel is predicted as class c when c is the
+argmax of the softmax AND its probability is >= the threshold (:data:`CONFIDENCE_THRESHOLD`,
+0.5). Below the threshold the pixel is *unassigned*: a false negative of its true class and
+a false positive of no class. Ground truth 255 is ignored.
+
+This module is the one place of the rule and of the unassigned sentinel: in memory an
+unassigned pixel is class index C (:func:`unassigned_index`, one past the last class, so
+a confusion matrix counts it in one extra column); in the class PNGs of ``fewshot predict``
+and the pre-annotation class maps it is :data:`UNASSIGNED_VALUE` (255, the label PNGs'
+"unlabelled": a PNG has a fixed 0..255 range whatever C is).
 
 The confusion matrix has one extra column for unassigned pixels::
 
@@ -17,26 +24,77 @@ all-reduce of ``matrix``).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
 from fewshot_seg.core.ontology import IGNORE_INDEX
 
+#: The paper's confidence rule: the argmax class is kept when its probability is >= this.
+CONFIDENCE_THRESHOLD = 0.5
+#: Unassigned pixels in 8-bit class maps on disk (and in the pre-annotation class maps).
+UNASSIGNED_VALUE = IGNORE_INDEX
 
-def threshold_predictions(probs: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
-    """Class index per pixel under the confidence rule.
+_Array = TypeVar("_Array", np.ndarray, torch.Tensor)
+
+
+def unassigned_index(num_classes: int) -> int:
+    """In-memory class index of unassigned pixels: C, one past the last class."""
+    return int(num_classes)
+
+
+def is_unassigned(pred: _Array, num_classes: int) -> _Array:
+    """Where a class map holds no class: any value outside 0..C-1.
+
+    Args:
+        pred: integer class map (numpy array or torch tensor, any shape), with unassigned
+            pixels as C (in memory) or 255 (on disk).
+        num_classes: C.
+
+    Returns:
+        bool array / tensor of ``pred``'s shape.
+    """
+    return (pred < 0) | (pred >= num_classes)
+
+
+def confident_argmax(
+    probs: torch.Tensor, threshold: float = CONFIDENCE_THRESHOLD
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The argmax class per pixel and whether the 0.5 rule keeps it.
 
     Args:
         probs: (B, C, H, W) class probabilities (softmax output).
         threshold: minimum probability of the argmax class; 0 keeps every argmax.
 
     Returns:
-        (B, H, W) int64: the argmax class, or C where its probability is below threshold.
+        ``(index, confident)``: (B, H, W) int64 argmax class and (B, H, W) bool, true where
+        its probability is >= ``threshold``.
     """
     confidence, index = probs.max(dim=1)
-    return torch.where(confidence >= threshold, index, torch.full_like(index, probs.shape[1]))
+    return index, confidence >= threshold
+
+
+def threshold_predictions(
+    probs: torch.Tensor,
+    threshold: float = CONFIDENCE_THRESHOLD,
+    unassigned: int | None = None,
+) -> torch.Tensor:
+    """Class index per pixel under the confidence rule.
+
+    Args:
+        probs: (B, C, H, W) class probabilities (softmax output).
+        threshold: minimum probability of the argmax class; 0 keeps every argmax.
+        unassigned: the value of unassigned pixels; None = :func:`unassigned_index` (C), the
+            in-memory sentinel; :data:`UNASSIGNED_VALUE` (255) for class maps written to disk.
+
+    Returns:
+        (B, H, W) int64: the argmax class, or ``unassigned`` where its probability is below
+        threshold.
+    """
+    index, confident = confident_argmax(probs, threshold)
+    sentinel = unassigned_index(probs.shape[1]) if unassigned is None else int(unassigned)
+    return torch.where(confident, index, torch.full_like(index, sentinel))
 
 
 class ConfusionMatrix:
@@ -52,7 +110,7 @@ class ConfusionMatrix:
     def __init__(
         self,
         num_classes: int,
-        threshold: float = 0.5,
+        threshold: float = CONFIDENCE_THRESHOLD,
         ignore_index: int = IGNORE_INDEX,
         device: str | torch.device = "cpu",
     ) -> None:
@@ -83,8 +141,8 @@ class ConfusionMatrix:
         """Add already thresholded predictions.
 
         Args:
-            pred: (B, H, W) or (H, W) integers: a class index, or C / ``ignore_index`` for
-                unassigned (class PNGs written by ``fewshot predict`` use 255).
+            pred: (B, H, W) or (H, W) integers: a class index, or any value outside 0..C-1
+                for unassigned (C in memory, :data:`UNASSIGNED_VALUE` in class PNGs).
             target: same shape, ground truth with ``ignore_index`` for unlabelled pixels.
         """
         if pred.shape != target.shape:
@@ -96,7 +154,7 @@ class ConfusionMatrix:
         pred, target = pred[keep], target[keep]
         if target.numel() and (target.min() < 0 or target.max() >= c):
             raise ValueError(f"ground truth values outside 0..{c - 1} and {self.ignore_index}")
-        pred = torch.where((pred < 0) | (pred >= c), torch.full_like(pred, c), pred)
+        pred = torch.where(is_unassigned(pred, c), torch.full_like(pred, unassigned_index(c)), pred)
         counts = torch.bincount(target * (c + 1) + pred, minlength=c * (c + 1))
         self.matrix += counts.reshape(c, c + 1)
 
@@ -105,6 +163,7 @@ class ConfusionMatrix:
         self.matrix += other.matrix.to(self.matrix.device)
 
     def reset(self) -> None:
+        """Zero the counts."""
         self.matrix.zero_()
 
     # ------------------------------------------------------------------ results
@@ -140,7 +199,7 @@ class ConfusionMatrix:
         return float(self.matrix[:, self.num_classes].sum().item()) / total if total else 0.0
 
     def to_dict(self, classes: Sequence[str], ontology: str) -> dict[str, Any]:
-        """The ``metrics.json`` mapping of DESIGN section 7 (nulls for empty unions)."""
+        """The ``metrics.json`` mapping of ``docs/evaluation.md`` (nulls for empty unions)."""
         if len(classes) != self.num_classes:
             raise ValueError(f"{len(classes)} class names for {self.num_classes} classes")
         iou = self.iou()

@@ -18,7 +18,7 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
@@ -41,7 +41,7 @@ class EvalOptions:
         workers: reader threads.
     """
 
-    threshold: float = 0.5
+    threshold: float = CONFIDENCE_THRESHOLD
     split: str | None = "test"
     inference: InferenceOptions = field(default_factory=InferenceOptions)
     samples: int = 8

@@ -24,8 +24,7 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import threshold_predictions
-from fewshot_seg.core.ontology import IGNORE_INDEX
+from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, UNASSIGNED_VALUE, threshold_predictions
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -43,7 +42,7 @@ class PredictOptions:
     workers: reader and writer threads.
     """
 
-    threshold: float = 0.5
+    threshold: float = CONFIDENCE_THRESHOLD
     save_probs: bool = False
     overlay: bool = False
     inference: InferenceOptions = field(default_factory=InferenceOptions)
@@ -82,9 +81,11 @@ def collect_images(inputs: Iterable[str | os.PathLike[str]]) -> list[tuple[Path,
 
 
 def class_map(probs: torch.Tensor, threshold: float) -> np.ndarray:
-    """(C, H, W) probabilities -> (H, W) uint8 class indices, 255 below ``threshold``."""
-    pred = threshold_predictions(probs[None], threshold)[0]
-    pred = torch.where(pred >= probs.shape[0], IGNORE_INDEX, pred)
+    """(C, H, W) probabilities -> (H, W) uint8 class indices, 255 below ``threshold``.
+
+    The on-disk form of the 0.5 rule: unassigned pixels are ``UNASSIGNED_VALUE`` (255).
+    """
+    pred = threshold_predictions(probs[None], threshold, unassigned=UNASSIGNED_VALUE)[0]
     return pred.to(torch.uint8).cpu().numpy()
 
 

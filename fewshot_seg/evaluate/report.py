@@ -27,11 +27,11 @@ import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
-from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.metric import ConfusionMatrix, is_unassigned
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.formats.images import write_rgb
 
-UNASSIGNED_COLOR = (255, 0, 255)
+UNASSIGNED_COLOUR = (255, 0, 255)
 """Magenta hatching marks pixels below the confidence threshold in every picture."""
 
 TABLE1_KEYS = ("Out-of-biome samples", "In-biome samples")
@@ -280,12 +280,11 @@ def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) ->
     """
     from fewshot_seg.labels.show import overlay
 
-    c = ontology.num_classes
-    unassigned = (pred < 0) | (pred >= c)
+    unassigned = is_unassigned(pred, ontology.num_classes)
     assigned = np.where(unassigned, IGNORE_INDEX, pred).astype(np.uint8)
     out = overlay(rgb, assigned, ontology)
     hatch = hatch_mask(*pred.shape)
-    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = (out[unassigned & ~hatch] // 3).astype(np.uint8)
     return out
 
@@ -294,13 +293,13 @@ def error_picture(label: np.ndarray, pred: np.ndarray, num_classes: int) -> np.n
     """Green correct, red wrong class, magenta hatched unassigned, grey unlabelled."""
     out = np.full((*label.shape, 3), 128, dtype=np.uint8)
     labelled = label != IGNORE_INDEX
-    unassigned = labelled & ((pred < 0) | (pred >= num_classes))
+    unassigned = labelled & is_unassigned(pred, num_classes)
     correct = labelled & (pred == label)
     wrong = labelled & ~correct & ~unassigned
     out[correct] = (40, 180, 40)
     out[wrong] = (220, 30, 30)
     hatch = hatch_mask(*label.shape)
-    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = 0
     return out
 
@@ -316,7 +315,7 @@ def legend(ontology: Ontology, width: int, unlabelled: bool = True) -> np.ndarra
     ground truth, "unlabelled".
     """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
-    hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOR
+    hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOUR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
     entries = [*class_swatches(ontology), ("unassigned (below threshold)", hatched)]
     if unlabelled:

@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
+from fewshot_seg.core.classes import class_index
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
@@ -175,6 +176,7 @@ def _score(
     classes: tuple[str, ...],
     replay: _Replay | None,
     first_close: int | None,
+    hazard_class: int | None = None,
 ) -> MapScore:
     gt_index = truth[["ix", "iy", "iz"]].to_numpy(np.int64)
     gt_class = truth["class"].to_numpy(np.int64)
@@ -199,8 +201,8 @@ def _score(
     )
     if replay is None:
         return score
-    obstacle = classes.index("obstacle") if "obstacle" in classes else -1
-    if len(replay.hazard_index) and obstacle >= 0 and first_close is not None:
+    obstacle = hazard_class
+    if len(replay.hazard_index) and obstacle is not None and first_close is not None:
         # (scans, H); a scan that was not fused (no pose) keeps the previous scan's map.
         history = np.full((max(replay.hazard_classes) + 1, len(replay.hazard_index)), -1)
         for scan in range(len(history)):
@@ -335,13 +337,26 @@ def evaluate_map(
     timed = bool(scenario.get("hazard") or (scenario.get("events") or {}).get("reverse_scan"))
     first = (scenario.get("events") or {}).get("first_close_scan")
     first_close = int(first["index"]) if first else None
+    # The class the hazard should be mapped as, named by the scenario (``hazard.class``).
+    hazard = scenario.get("hazard") or {}
+    hazard_class = class_index(ontology, str(hazard["class"])) if "class" in hazard else None
     scores = []
     replay = _replay(log_path, meta, method, scenario, truth)[0] if timed else None
-    scores.append(_score(method, map_voxels, truth, ontology.classes, replay, first_close))
+    scores.append(
+        _score(method, map_voxels, truth, ontology.classes, replay, first_close, hazard_class)
+    )
     for other in compare:
         replay, voxels = _replay(log_path, meta, other, scenario, truth)
         scores.append(
-            _score(other, voxels, truth, ontology.classes, replay if timed else None, first_close)
+            _score(
+                other,
+                voxels,
+                truth,
+                ontology.classes,
+                replay if timed else None,
+                first_close,
+                hazard_class,
+            )
         )
     return scores
 

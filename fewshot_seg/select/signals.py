@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from fewshot_seg.core.geometry import PoseTrack
+from fewshot_seg.core.metric import confident_argmax
 
 #: The grid (s) poses are resampled on before differencing: odometry at 100 Hz differenced
 #: sample to sample turns centimetre jitter into metres per second.
@@ -130,8 +131,7 @@ def prediction_signals(
     logits = logits[:, :, ::stride, ::stride]
     log_p = torch.log_softmax(logits.float(), dim=1)
     p = log_p.exp()
-    confidence, best = p.max(dim=1)
-    confident = confidence >= threshold
+    best, confident = confident_argmax(p, threshold)
     entropy = -(p * log_p).sum(dim=1).mean(dim=(1, 2)) / math.log(max(num_classes, 2))
     rare = torch.zeros_like(confident)
     for c in minority:

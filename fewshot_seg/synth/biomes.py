@@ -12,11 +12,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fewshot_seg.core.classes import class_indices
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.ontology import load_ontology
 
-#: ours10 class indices (configs/ontologies/ours10.yaml), used throughout the generator.
-GROUND, TRAIL, GRASS, DRY_VEG, LUSH_VEG, TRUNK, LOG, OBSTACLE, WATER, SKY = range(10)
-NUM_OURS10 = 10
+#: The ontology the generator labels in (configs/ontologies/ours10.yaml).
+OURS10 = load_ontology("ours10")
+#: ours10 class indices, used throughout the generator, read from the ontology's YAML.
+GROUND, TRAIL, GRASS, DRY_VEG, LUSH_VEG, TRUNK, LOG, OBSTACLE, WATER, SKY = class_indices(
+    OURS10,
+    (
+        "ground",
+        "trail",
+        "grass",
+        "dry_vegetation",
+        "lush_vegetation",
+        "trunk",
+        "log",
+        "obstacle",
+        "water",
+        "sky",
+    ),
+)
+NUM_OURS10 = OURS10.num_classes
 
 
 @dataclass(frozen=True)
@@ -24,14 +42,14 @@ class Appearance:
     """How one class looks in one biome.
 
     Attributes:
-        color: mean RGB (0..255).
+        colour: mean RGB (0..255).
         contrast: texture amplitude as a fraction of the colour (0..1).
         frequency: texture frequency (cycles per metre).
         tint: RGB shift applied with the texture (dry patches, moss): the texture is not
             just brighter and darker, it changes hue.
     """
 
-    color: tuple[int, int, int]
+    colour: tuple[int, int, int]
     contrast: float = 0.2
     frequency: float = 1.0
     tint: tuple[int, int, int] = (0, 0, 0)
@@ -110,7 +128,7 @@ class Biome:
         """(10, 3) float32 mean colour per ours10 class (0..1)."""
         table = np.zeros((NUM_OURS10, 3), dtype=np.float32)
         for cls, look in self.appearance.items():
-            table[cls] = np.asarray(look.color, dtype=np.float32) / 255.0
+            table[cls] = np.asarray(look.colour, dtype=np.float32) / 255.0
         table[SKY] = np.asarray(self.sky_horizon, dtype=np.float32) / 255.0
         return table
 

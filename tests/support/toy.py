@@ -14,11 +14,25 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from fewshot_seg.core.classes import label_values
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.images import write_rgb
 
-# YCOR palette indices used below.
-_VOID, _SMOOTH, _GRASS, _ROUGH, _PUDDLE, _OBSTACLE, _LOWVEG, _HIGHVEG, _SKY = range(9)
+# YCOR palette indices used below, from configs/ontologies/yamaha.yaml.
+_VOID, _SMOOTH, _GRASS, _ROUGH, _PUDDLE, _OBSTACLE, _LOWVEG, _HIGHVEG, _SKY = label_values(
+    "yamaha",
+    (
+        "void",
+        "smooth_trail",
+        "traversable_grass",
+        "rough_trail",
+        "puddle",
+        "obstacle",
+        "non_traversable_low_vegetation",
+        "high_vegetation",
+        "sky",
+    ),
+)
 
 
 def toy_yamaha_label(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
@@ -56,17 +70,18 @@ def toy_yamaha_label(rng: np.random.Generator, width: int, height: int) -> np.nd
     return label
 
 
-def toy_image(label: np.ndarray, colors: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def toy_image(label: np.ndarray, colours: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """An RGB picture of a label: the class colours darkened, with texture noise.
 
     Args:
-        label: (H, W) uint8 class values indexing ``colors``.
-        colors: (K, 3) uint8 RGB per value.
+        label: (H, W) uint8 class values indexing ``colours``.
+        colours: (K, 3) uint8 RGB per value.
+        rng: the texture noise's random generator.
 
     Returns:
         (H, W, 3) uint8.
     """
-    base = colors[label].astype(np.float32) * 0.7
+    base = colours[label].astype(np.float32) * 0.7
     noise = rng.normal(0.0, 12.0, size=label.shape + (1,)).astype(np.float32)
     return np.clip(base + noise, 0, 255).astype(np.uint8)
 
@@ -82,7 +97,8 @@ def write_toy_yamaha(
 
     Args:
         root: the folder to create (it becomes the ``yamaha_v0`` equivalent).
-        train, valid: samples per split folder.
+        train: samples in the ``train`` split folder.
+        valid: samples in the ``valid`` split folder.
         size: (width, height) of every image.
         seed: everything is a function of it.
 

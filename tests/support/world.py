@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fewshot_seg.core.classes import class_indices
 from fewshot_seg.core.geometry import (
     CameraModel,
     apply_transform,
@@ -23,10 +24,15 @@ from fewshot_seg.core.geometry import (
     make_transform,
     quaternion_from_transform,
 )
+from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.logs.folder import LogCalibration, LogWriter
 
-GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = range(6)
-NUM_CLASSES = 6
+#: The world's ontology, and the indices of its classes, from its YAML.
+ONTOLOGY = load_ontology("offroad6")
+GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = class_indices(
+    ONTOLOGY, ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+)
+NUM_CLASSES = ONTOLOGY.num_classes
 
 
 @dataclass(frozen=True)
@@ -252,7 +258,7 @@ def write_synthetic_log(
     camera_rays = {name: pixel_rays(cam) for name, cam in cams.items()}
     stereo_rays = {name: pixel_rays(cam, step=2) for name, cam in cams.items()}
     with LogWriter(dst, overwrite=overwrite) as log:
-        log.calibration = LogCalibration("offroad6", cams, lids)
+        log.calibration = LogCalibration(ONTOLOGY.name, cams, lids)
         for k in range(-1, scans + 1):
             stamp = t0 + k * period + period // 2
             T = vehicle_pose((stamp - t0) * 1e-9, speed, yaw_rate)
