@@ -1,10 +1,12 @@
-"""Readers for the exports of labelling tools: each turns an export into
-``(image name, (H, W) uint8 class-index mask)`` pairs, 255 where nothing is labelled.
+"""Readers (and polygon writers) for the exports of labelling tools.
 
-One module per format (CVAT XML, CVAT mask zip, COCO, LabelMe, Label Studio, mask PNGs);
-:func:`read_export` picks one by the format names of ``fewshot ingest``. Every reader counts
-what it reads into a :class:`ReadReport`, and an element it does not understand is an error
-or, with ``ReadReport.skip_unknown``, skipped and counted: nothing is lost silently.
+Each reader turns an export into ``(image name, (H, W) uint8 class-index mask)`` pairs, 255
+where nothing is labelled. One module per format (CVAT XML, CVAT mask zip, COCO, LabelMe,
+Label Studio, mask PNGs); :func:`read_export` picks one by the format names of ``fewshot
+ingest``. Every reader counts what it reads into a :class:`ReadReport`, and an element it
+does not understand is an error or, with ``ReadReport.skip_unknown``, skipped and counted:
+nothing is lost silently. :mod:`label_tools.writers` writes polygons as CVAT XML and LabelMe
+JSON, which the readers read back.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ from label_tools.labelme import read_labelme
 from label_tools.masks import read_masks
 from label_tools.names import ClassMap, load_class_map
 from label_tools.report import ReadReport
+from label_tools.writers import PreannotatedImage, write_cvat_xml, write_labelme_json
 
 FORMATS = ("cvat-xml", "cvat-mask", "coco", "labelme", "label-studio", "masks")
 
 __all__ = [
     "FORMATS",
     "ClassMap",
+    "PreannotatedImage",
     "ReadReport",
     "load_class_map",
     "read_coco",
@@ -38,6 +42,8 @@ __all__ = [
     "read_label_studio",
     "read_labelme",
     "read_masks",
+    "write_cvat_xml",
+    "write_labelme_json",
 ]
 
 

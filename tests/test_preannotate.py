@@ -16,17 +16,17 @@ from fewshot_seg.core.ontology import IGNORE_INDEX, load_ontology, load_remap
 from fewshot_seg.evaluate.predict import class_map
 from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import read_label, write_rgb
-from fewshot_seg.select.preannotate import (
-    IGNORE_LABEL,
+from fewshot_seg.select.preannotate import confident_polygons
+from label_tools import load_class_map, raster, read_cvat_xml, read_labelme
+from label_tools.labelme import render_labelme
+from label_tools.names import IGNORE_NAME as IGNORE_LABEL
+from label_tools.writers import (
     PreannotatedImage,
-    confident_polygons,
     cvat_labels,
     labelme_document,
     write_cvat_xml,
     write_labelme_json,
 )
-from label_tools import load_class_map, raster, read_cvat_xml, read_labelme
-from label_tools.labelme import render_labelme
 
 OFFROAD6 = load_ontology("offroad6")
 CLASSES = load_class_map(OFFROAD6)

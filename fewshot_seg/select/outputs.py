@@ -102,6 +102,7 @@ def write_selection(
     from fewshot_seg.evaluate.predict import class_map
     from fewshot_seg.formats.images import read_rgb, write_rgb
     from fewshot_seg.select import preannotate
+    from label_tools.writers import PreannotatedImage, write_cvat_xml, write_labelme_json
 
     images_dir = root / "images"
     images_dir.mkdir()
@@ -120,8 +121,8 @@ def write_selection(
             epsilon_px=config.preannotation.epsilon_px,
             min_area_px=config.preannotation.min_area_px,
         )
-        annotated.append(preannotate.PreannotatedImage(name, width, height, polygons))
-        preannotate.write_labelme_json(
+        annotated.append(PreannotatedImage(name, width, height, polygons))
+        write_labelme_json(
             images_dir / f"{Path(name).stem}.json", name, width, height, polygons, ontology
         )
         thumbs.append(rgb)
@@ -129,7 +130,7 @@ def write_selection(
         outlines.append([(p.points, _outline_colour(p.class_index, ontology)) for p in polygons])
         if progress is not None:
             progress(n + 1, len(picks))
-    preannotate.write_cvat_xml(root / "annotations.xml", annotated, ontology)
+    write_cvat_xml(root / "annotations.xml", annotated, ontology)
     selection.to_csv(root / "selection.csv", index=False, float_format="%.6g")
     table.to_parquet(root / "signals.parquet", index=False)
     sheet = contact_sheet(thumbs, captions, outlines)

@@ -3,7 +3,7 @@
 A labeller given pre-annotations only corrects and erases, so labels stay sparse and coarse.
 The input is the class map of :func:`fewshot_seg.evaluate.predict.class_map` (255 below the
 0.5 confidence rule); every 4-connected region of one class becomes one polygon, simplified,
-small regions dropped.
+small regions dropped. :mod:`label_tools.writers` writes them as CVAT XML and LabelMe JSON.
 
 Pixel convention. Polygon vertices are x, y in pixels with integer coordinates at pixel
 *corners* (pixel (i, j) covers [j, j+1] x [i, i+1]), as CVAT, LabelMe and
@@ -31,22 +31,12 @@ pixels inside no polygon need no shape (the readers start at 255).
 
 from __future__ import annotations
 
-import json
-import os
-import xml.etree.ElementTree as ET
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from fewshot_seg.core.atomic import atomic_path, atomic_write_text
-from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
-
-#: Label name of the polygons that mark unassigned holes; ``fewshot ingest`` reads it as 255.
-IGNORE_LABEL = "ignore"
-#: The labelme release whose JSON keys :func:`write_labelme_json` writes.
-LABELME_VERSION = "5.5.0"
+from fewshot_seg.core.ontology import IGNORE_INDEX
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,22 +56,6 @@ class Polygon:
     points: np.ndarray
     area_px: int
     z_order: int
-
-
-@dataclass(frozen=True)
-class PreannotatedImage:
-    """One image of a CVAT XML.
-
-    Attributes:
-        name: the image file name as the labeller uploads it to CVAT (``frame_0001.png``).
-        width, height: image size in pixels.
-        polygons: its pre-annotations, in drawing order.
-    """
-
-    name: str
-    width: int
-    height: int
-    polygons: Sequence[Polygon] = field(default_factory=tuple)
 
 
 def _upsample2(mask: np.ndarray) -> np.ndarray:
@@ -123,6 +97,7 @@ def confident_polygons(
     num_classes: int,
     epsilon_px: float = 1.0,
     min_area_px: int = 64,
+    *,
     unsure_holes: bool = True,
 ) -> list[Polygon]:
     """Polygons of the confident regions of a class map.
@@ -175,136 +150,3 @@ def confident_polygons(
         polygons.append(Polygon(value, points, pixels, z))
     polygons.sort(key=lambda p: p.z_order)  # stable: larger outlines first within a level
     return polygons
-
-
-def label_name(class_index: int, ontology: Ontology) -> str:
-    """The label a polygon carries: the ontology's class name, ``ignore`` for 255."""
-    return IGNORE_LABEL if class_index == IGNORE_INDEX else ontology.classes[class_index]
-
-
-def _points_text(points: np.ndarray) -> str:
-    """CVAT's ``"x1,y1;x2,y2;..."`` (vertices are on a quarter-pixel grid: 2 decimals exact)."""
-    return ";".join(f"{x:.2f},{y:.2f}" for x, y in np.asarray(points, dtype=np.float64))
-
-
-def _hex(color: np.ndarray) -> str:
-    return "#{:02x}{:02x}{:02x}".format(*(int(v) for v in color))
-
-
-def cvat_labels(ontology: Ontology, ignore: bool = True) -> list[dict]:
-    """The labels of a CVAT task for these pre-annotations, as CVAT's label constructor
-    takes them in its "Raw" tab (a JSON list): every ontology class with its colour, then
-    ``ignore`` (for the polygons of unassigned holes) unless ``ignore`` is false.
-    """
-    entries = [(name, _hex(c)) for name, c in zip(ontology.classes, ontology.colors, strict=True)]
-    if ignore:
-        entries.append((IGNORE_LABEL, "#000000"))
-    return [{"name": n, "color": c, "type": "polygon", "attributes": []} for n, c in entries]
-
-
-def cvat_xml_tree(images: Sequence[PreannotatedImage], ontology: Ontology) -> ET.ElementTree:
-    """The CVAT for images 1.1 document of :func:`write_cvat_xml`."""
-    root = ET.Element("annotations")
-    ET.SubElement(root, "version").text = "1.1"
-    task = ET.SubElement(ET.SubElement(root, "meta"), "task")
-    ET.SubElement(task, "name").text = "fewshot select pre-annotations"
-    ET.SubElement(task, "size").text = str(len(images))
-    ET.SubElement(task, "mode").text = "annotation"
-    ET.SubElement(task, "overlap").text = "0"
-    ET.SubElement(task, "start_frame").text = "0"
-    ET.SubElement(task, "stop_frame").text = str(max(len(images) - 1, 0))
-    labels = ET.SubElement(task, "labels")
-    uses_ignore = any(p.class_index == IGNORE_INDEX for im in images for p in im.polygons)
-    for entry in cvat_labels(ontology, ignore=uses_ignore):
-        label = ET.SubElement(labels, "label")
-        for key in ("name", "color", "type"):
-            ET.SubElement(label, key).text = entry[key]
-        ET.SubElement(label, "attributes")
-    for number, image in enumerate(images):
-        element = ET.SubElement(
-            root,
-            "image",
-            id=str(number),
-            name=image.name,
-            width=str(int(image.width)),
-            height=str(int(image.height)),
-        )
-        for polygon in sorted(image.polygons, key=lambda p: p.z_order):
-            ET.SubElement(
-                element,
-                "polygon",
-                label=label_name(polygon.class_index, ontology),
-                occluded="0",
-                source="auto",
-                points=_points_text(polygon.points),
-                z_order=str(int(polygon.z_order)),
-            )
-    ET.indent(root)
-    return ET.ElementTree(root)
-
-
-def write_cvat_xml(
-    path: str | os.PathLike[str], images: Sequence[PreannotatedImage], ontology: Ontology
-) -> None:
-    """Write one CVAT for images 1.1 ``annotations.xml`` (atomically).
-
-    Import it into a CVAT task holding these images with "Upload annotations", format
-    "CVAT 1.1". Every ontology class is a label (its colour from the ontology), plus
-    ``ignore`` when some polygon marks an unassigned hole.
-
-    Args:
-        path: the XML file to write.
-        images: one entry per image, in task order.
-        ontology: gives the label names and colours.
-    """
-    tree = cvat_xml_tree(images, ontology)
-    with atomic_path(path) as tmp:
-        tree.write(tmp, encoding="utf-8", xml_declaration=True)
-
-
-def labelme_document(
-    image_name: str, width: int, height: int, polygons: Sequence[Polygon], ontology: Ontology
-) -> dict:
-    """The labelme 5.x document of :func:`write_labelme_json`."""
-    shapes = [
-        {
-            "label": label_name(p.class_index, ontology),
-            "points": np.asarray(p.points, dtype=np.float64).tolist(),
-            "group_id": None,
-            "description": "",
-            "shape_type": "polygon",
-            "flags": {},
-        }
-        # labelme paints later shapes over earlier ones: ascending z_order.
-        for p in sorted(polygons, key=lambda p: p.z_order)
-    ]
-    return {
-        "version": LABELME_VERSION,
-        "flags": {},
-        "shapes": shapes,
-        "imagePath": image_name,
-        "imageData": None,
-        "imageHeight": int(height),
-        "imageWidth": int(width),
-    }
-
-
-def write_labelme_json(
-    path: str | os.PathLike[str],
-    image_name: str,
-    width: int,
-    height: int,
-    polygons: Sequence[Polygon],
-    ontology: Ontology,
-) -> None:
-    """Write one LabelMe JSON (labelme 5.x keys) for one image, atomically.
-
-    Args:
-        path: the JSON file (``<image stem>.json`` beside the image is what labelme opens).
-        image_name: the image's path relative to the JSON's folder (``imagePath``).
-        width, height: image size in pixels.
-        polygons: its pre-annotations.
-        ontology: gives the label names.
-    """
-    document = labelme_document(image_name, width, height, polygons, ontology)
-    atomic_write_text(path, json.dumps(document, indent=2) + "\n")
