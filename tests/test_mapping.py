@@ -533,7 +533,7 @@ def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -
     for x, y in [(0.0, 0.0), (10.0, 5.0), (-7.5, -2.5)]:
         col, row = np.round(grid.to_pixels(np.array([[x, y]]))[0] * zoom).astype(int)
         patch = view[row - 1 : row + 2, col - 1 : col + 2]
-        assert (patch == export.TRACK_COLOR).all(-1).any(), (x, y)
+        assert (patch == export.TRACK_COLOUR).all(-1).any(), (x, y)
     assert [export.nice_length(v) for v in (0.7, 1.0, 3.9, 12.5, 99.0)] == [
         0.5, 1.0, 2.0, 10.0, 50.0,
     ]  # fmt: skip

@@ -115,12 +115,12 @@ def write_figure(log: Path, good: dict, bad: dict) -> None:
     import cv2
 
     from fewshot_seg.formats.images import read_rgb, write_rgb
-    from fewshot_seg.formats.map_folder import draw_points, range_colors
+    from fewshot_seg.formats.map_folder import draw_points, range_colours
 
     image = read_rgb(next((log / "camera" / "pylon_camera_node").iterdir()))
     panels = []
     for stats, title in ((good, "release calibration (inverted)"), (bad, "2 deg yaw error")):
-        panel = draw_points(image, stats["uv"], range_colors(stats["range"], 2, 40), radius=2)
+        panel = draw_points(image, stats["uv"], range_colours(stats["range"], 2, 40), radius=2)
         panel = cv2.resize(panel, (960, 600), interpolation=cv2.INTER_AREA)
         cv2.putText(panel, title, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2)
         panels.append(panel)

@@ -83,11 +83,12 @@ def select_samples(dataset: Dataset, split: str | None) -> list[Sample]:
 
 def check_model_ontology(model: torch.nn.Module, ontology: Ontology, where: Path) -> None:
     """The checkpoint must predict the dataset's classes, in the same order."""
-    n_cls = int(getattr(model, "n_cls", ontology.num_classes))
-    if n_cls != ontology.num_classes:
+    # ``n_cls``: the Segmenter's own name for its class count (the original release's key).
+    num_classes = int(getattr(model, "n_cls", ontology.num_classes))
+    if num_classes != ontology.num_classes:
         raise FewshotError(
             where,
-            f"model has {n_cls} classes, dataset ontology {ontology.name} has "
+            f"model has {num_classes} classes, dataset ontology {ontology.name} has "
             f"{ontology.num_classes}",
         )
     own = getattr(model, "ontology", None)

@@ -51,8 +51,9 @@ def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -
     Args:
         path: an index PNG (mode L or P: pixel values are ids / palette indices), a 16-bit
             PNG, or an RGB(A) colour PNG; any other format (JPEG above all) is refused.
-        ontology: for colour PNGs, the ontology whose ``colors`` identify the classes; each
-            colour is matched exactly and replaced by that class's ``ids`` value.
+        ontology: for colour PNGs, the ontology whose colours (``Ontology.colors``) identify
+            the classes; each colour is matched exactly and replaced by that class's ``ids``
+            value.
 
     Returns:
         (H, W) uint8 (uint16 for 16-bit PNGs) raw values.
@@ -93,10 +94,10 @@ def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -
         raise FewshotError(path, f"not a readable label image: {exc}") from None
     if ontology is None:
         raise FewshotError(path, "colour label image but no ontology to match its colours")
-    return colors_to_ids(rgb, ontology, path)
+    return colours_to_ids(rgb, ontology, path)
 
 
-def colors_to_ids(
+def colours_to_ids(
     rgb: np.ndarray, ontology: Ontology, where: str | os.PathLike[str] = ""
 ) -> np.ndarray:
     """Exact colour matching of an (H, W, 3) uint8 RGB label to the ontology's raw ids."""
@@ -112,8 +113,8 @@ def colors_to_ids(
     matched = table[order][position] == code
     if not matched.all():
         bad = np.unique(code[~matched])[:8]
-        colors = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
-        raise FewshotError(where, f"colours that are no class of {ontology.name}: {colors}")
+        found = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
+        raise FewshotError(where, f"colours that are no class of {ontology.name}: {found}")
     ids = ontology.ids[order][position]
     return ids.astype(np.uint8 if ids.max() < 256 else np.uint16)
 

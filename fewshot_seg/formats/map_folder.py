@@ -22,13 +22,13 @@ from fewshot_seg.core.atomic import atomic_path, atomic_write_bytes
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology
 
-UNSEEN_COLOR = np.array([128, 128, 128], dtype=np.uint8)  # voxels without semantics
+UNSEEN_COLOUR = np.array([128, 128, 128], dtype=np.uint8)  # voxels without semantics
 
 
 def voxel_table(
     index: np.ndarray,
     hits: np.ndarray,
-    rng: np.ndarray,
+    ranges: np.ndarray,
     cls: np.ndarray,
     probs: np.ndarray,
     voxel_size: float,
@@ -38,7 +38,7 @@ def voxel_table(
 
     Args:
         index: (V, 3) int voxel indices (ix, iy, iz).
-        hits: (V,) uint32; rng: (V,) float32 (NaN without semantics); cls: (V,) int16 (-1
+        hits: (V,) uint32; ranges: (V,) float32 (NaN without semantics); cls: (V,) int16 (-1
             without semantics); probs: (V, C) float32 confidences (NaN without semantics).
         voxel_size: voxel edge (m).
         ontology: names the ``conf_<class>`` columns.
@@ -53,7 +53,7 @@ def voxel_table(
         "y": centres[:, 1],
         "z": centres[:, 2],
         "hits": np.asarray(hits, dtype=np.uint32),
-        "range": np.asarray(rng, dtype=np.float32),
+        "range": np.asarray(ranges, dtype=np.float32),
         "class": np.asarray(cls, dtype=np.int16),
     }
     for c, name in enumerate(ontology.classes):
@@ -67,9 +67,9 @@ def write_parquet(table: pa.Table, path: str | os.PathLike[str]) -> None:
         pq.write_table(table, tmp, compression="zstd")
 
 
-def class_colors(cls: np.ndarray, ontology: Ontology) -> np.ndarray:
+def class_colours(cls: np.ndarray, ontology: Ontology) -> np.ndarray:
     """(V, 3) uint8 display colour per voxel class; grey for -1 (no semantics)."""
-    lut = np.vstack([ontology.colors, UNSEEN_COLOR[None]])
+    lut = np.vstack([ontology.colors, UNSEEN_COLOUR[None]])
     return lut[np.where(cls >= 0, cls, len(ontology.colors))]
 
 
@@ -94,10 +94,10 @@ def write_ply(
     short (-1 = no semantics).
     """
     centres = np.asarray(centres, dtype=np.float32)
-    colors = class_colors(cls, ontology)
+    colours = class_colours(cls, ontology)
     vertex = np.empty(len(centres), dtype=_PLY_VERTEX)
     vertex["x"], vertex["y"], vertex["z"] = centres.T
-    vertex["red"], vertex["green"], vertex["blue"] = colors.T
+    vertex["red"], vertex["green"], vertex["blue"] = colours.T
     vertex["class"] = cls
     header = (
         "ply\nformat binary_little_endian 1.0\n"
@@ -180,8 +180,8 @@ def bev_image(
     # after geometry-only ones at the same height).
     order = np.lexsort((cls >= 0, index[:, 2]))
     image = np.full((grid.height, grid.width, 3), 255, dtype=np.uint8)
-    colors = class_colors(cls, ontology)
-    image[grid.height - 1 - cell[order, 1], cell[order, 0]] = colors[order]
+    colours = class_colours(cls, ontology)
+    image[grid.height - 1 - cell[order, 1], cell[order, 0]] = colours[order]
     return image
 
 
@@ -191,7 +191,7 @@ def nice_length(metres: float) -> float:
     return float(max(m * power for m in (1.0, 2.0, 5.0) if m * power <= metres * (1 + 1e-9)))
 
 
-TRACK_COLOR = (0, 0, 0)  # the vehicle track on bev.png
+TRACK_COLOUR = (0, 0, 0)  # the vehicle track on bev.png
 _MARGIN_LEFT, _MARGIN_BOTTOM, _LEGEND_WIDTH, _ROW_HEIGHT = 56, 56, 150, 18
 
 
@@ -222,9 +222,9 @@ def write_bev(
         (name, tuple(int(v) for v in c))
         for name, c in zip(ontology.classes, ontology.colors, strict=True)
     ]
-    entries.append(("geometry only", tuple(int(v) for v in UNSEEN_COLOR)))
+    entries.append(("geometry only", tuple(int(v) for v in UNSEEN_COLOUR)))
     if track is not None and len(index):
-        entries.append(("vehicle track", TRACK_COLOR))
+        entries.append(("vehicle track", TRACK_COLOUR))
     left, top_y = _MARGIN_LEFT, 20
     canvas = Image.new(
         "RGB",
@@ -243,13 +243,13 @@ def write_bev(
             pixels = grid.to_pixels(np.asarray(track)[:, :2]) * zoom + (left, top_y)
             points = [tuple(p) for p in pixels.tolist()]
             if len(points) > 1:
-                draw.line(points, fill=TRACK_COLOR, width=2)
+                draw.line(points, fill=TRACK_COLOUR, width=2)
             (x0, y0), (x1, y1) = points[0], points[-1]
-            draw.ellipse([x0 - 4, y0 - 4, x0 + 4, y0 + 4], outline=TRACK_COLOR, width=2)
-            draw.ellipse([x1 - 3, y1 - 3, x1 + 3, y1 + 3], fill=TRACK_COLOR)
-    for i, (name, color) in enumerate(entries):
+            draw.ellipse([x0 - 4, y0 - 4, x0 + 4, y0 + 4], outline=TRACK_COLOUR, width=2)
+            draw.ellipse([x1 - 3, y1 - 3, x1 + 3, y1 + 3], fill=TRACK_COLOUR)
+    for i, (name, colour) in enumerate(entries):
         x0, y0 = left + view.width + 8, 4 + i * _ROW_HEIGHT
-        draw.rectangle([x0, y0, x0 + 12, y0 + 12], fill=color, outline=(0, 0, 0))
+        draw.rectangle([x0, y0, x0 + 12, y0 + 12], fill=colour, outline=(0, 0, 0))
         draw.text((x0 + 18, y0), name, fill=(0, 0, 0))
     with atomic_path(path) as tmp:
         canvas.save(tmp, format="PNG")
@@ -283,14 +283,14 @@ def _draw_axes(draw, grid: BevGrid, zoom: int, corner: tuple[int, int], size: tu
 
 
 def draw_points(
-    image: np.ndarray, uv: np.ndarray, colors: np.ndarray, radius: int = 1
+    image: np.ndarray, uv: np.ndarray, colours: np.ndarray, radius: int = 1
 ) -> np.ndarray:
     """Points drawn over an image (a figure of a projection).
 
     Args:
         image: (H, W, 3) uint8 RGB.
         uv: (N, 2) float pixel coordinates (u right, v down).
-        colors: (N, 3) uint8 RGB per point.
+        colours: (N, 3) uint8 RGB per point.
         radius: half-size (pixels) of the square drawn per point.
 
     Returns:
@@ -303,11 +303,11 @@ def draw_points(
         for dv in range(-radius, radius + 1):
             u = np.clip(centre[:, 0] + du, 0, width - 1)
             v = np.clip(centre[:, 1] + dv, 0, height - 1)
-            out[v, u] = colors
+            out[v, u] = colours
     return out
 
 
-def range_colors(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+def range_colours(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
     """(N, 3) uint8 colours of values on OpenCV's turbo colour map (near red, far blue)."""
     import cv2
 
@@ -339,8 +339,8 @@ def write_rerun(
             "map",
             rr.AnnotationContext(
                 [
-                    (i, name, tuple(int(v) for v in color))
-                    for i, (name, color) in enumerate(
+                    (i, name, tuple(int(v) for v in colour))
+                    for i, (name, colour) in enumerate(
                         zip(ontology.classes, ontology.colors, strict=True)
                     )
                 ]
@@ -351,7 +351,7 @@ def write_rerun(
             "map/voxels",
             rr.Points3D(
                 np.asarray(centres, np.float32),
-                colors=class_colors(cls, ontology),
+                colors=class_colours(cls, ontology),
                 class_ids=np.asarray(cls, np.int32),
                 radii=voxel_size / 2,
             ),

@@ -68,7 +68,7 @@ def _integrate(
     start,
     keys,
     hits,
-    rng,
+    ranges,
     conf,
     count,
     table,
@@ -119,14 +119,14 @@ def _integrate(
         if r > max_range:
             continue
         if method == 0:  # range: the closest measurement wins
-            if r < rng[row]:
-                rng[row] = r
+            if r < ranges[row]:
+                ranges[row] = r
                 for c in range(num_classes):
                     p = min(max(probs[j, c], 0.0), 1.0)
                     conf[row, c] = np.uint16(p * CONF_SCALE + 0.5)
             continue
-        if r < rng[row]:
-            rng[row] = r
+        if r < ranges[row]:
+            ranges[row] = r
         if method == 1:  # bayes: add log-likelihoods, keep the maximum at 0
             best = -np.inf
             for c in range(num_classes):
@@ -160,20 +160,20 @@ def method_code(method: str) -> int:
 
 
 def finalize(
-    method: str, rng: np.ndarray, conf: np.ndarray
+    method: str, ranges: np.ndarray, conf: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Class probabilities of voxels from their raw state.
 
     Args:
         method: the fusion rule.
-        rng: (V,) float32 range of the (closest) measurement, inf where none.
+        ranges: (V,) float32 range (m) of the (closest) measurement, inf where none.
         conf: (V, C) raw state (uint16 or float32, as :func:`conf_dtype`).
 
     Returns:
         ``(probs, cls, range)``: (V, C) float32 probabilities (NaN without semantics),
         (V,) int16 argmax class (-1 without semantics), (V,) float32 range (NaN without).
     """
-    seen = np.isfinite(rng)
+    seen = np.isfinite(ranges)
     if method == "range":
         probs = conf.astype(np.float32) / np.float32(CONF_SCALE)
     elif method == "bayes":
@@ -188,14 +188,14 @@ def finalize(
         probs = conf.astype(np.float32)
     probs[~seen] = np.nan
     cls = np.where(seen, np.argmax(np.nan_to_num(probs, nan=-1.0), axis=1), -1).astype(np.int16)
-    return probs, cls, np.where(seen, rng, np.nan).astype(np.float32)
+    return probs, cls, np.where(seen, ranges, np.nan).astype(np.float32)
 
 
 def merge_states(
     method: str,
     keys: np.ndarray,
     hits: np.ndarray,
-    rng: np.ndarray,
+    ranges: np.ndarray,
     conf: np.ndarray,
     count: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -207,19 +207,19 @@ def merge_states(
     stored; outputs are the same arrays with unique keys, sorted by key.
     """
     order = np.argsort(keys, kind="stable")
-    keys, hits, rng, conf = keys[order], hits[order], rng[order], conf[order]
+    keys, hits, ranges, conf = keys[order], hits[order], ranges[order], conf[order]
     count = count[order] if count is not None else None
     if len(keys) == 0:
-        return keys, hits, rng, conf, count
+        return keys, hits, ranges, conf, count
     starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
     if len(starts) == len(keys):
-        return keys, hits, rng, conf, count
+        return keys, hits, ranges, conf, count
     out_hits = np.add.reduceat(hits.astype(np.uint64), starts).astype(np.uint32)
-    out_rng = np.minimum.reduceat(rng, starts)
+    out_ranges = np.minimum.reduceat(ranges, starts)
     group = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(keys)]))
     if method == "range":
         # The row holding the group's smallest range keeps its confidences.
-        is_min = np.flatnonzero(rng == out_rng[group])  # all-inf groups: every row
+        is_min = np.flatnonzero(ranges == out_ranges[group])  # all-inf groups: every row
         first = is_min[np.r_[True, group[is_min][1:] != group[is_min][:-1]]]
         out_conf = conf[first]
     elif method == "bayes":
@@ -236,4 +236,4 @@ def merge_states(
         count = total[:, 0].astype(np.uint32)
     if method != "average" and count is not None:
         count = np.add.reduceat(count, starts)
-    return keys[starts], out_hits, out_rng, out_conf, count
+    return keys[starts], out_hits, out_ranges, out_conf, count

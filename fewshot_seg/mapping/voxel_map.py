@@ -82,23 +82,23 @@ class VoxelMap:
     def _fresh(self, capacity: int):
         keys = np.empty(capacity, dtype=np.int64)
         hits = np.zeros(capacity, dtype=np.uint32)
-        rng = np.full(capacity, np.inf, dtype=np.float32)
+        ranges = np.full(capacity, np.inf, dtype=np.float32)
         conf = np.zeros((capacity, self.num_classes), dtype=fusion.conf_dtype(self.method))
         count = np.zeros(capacity if self.method == "average" else 0, dtype=np.uint32)
-        return keys, hits, rng, conf, count
+        return keys, hits, ranges, conf, count
 
     def _allocate(self, capacity: int) -> None:
-        self._keys, self._hits, self._rng, self._conf, self._count = self._fresh(capacity)
+        self._keys, self._hits, self._ranges, self._conf, self._count = self._fresh(capacity)
 
     def _grow(self, capacity: int) -> None:
         arrays = self._fresh(capacity)
         n = self.n
         for new, old in zip(
-            arrays, (self._keys, self._hits, self._rng, self._conf, self._count), strict=True
+            arrays, (self._keys, self._hits, self._ranges, self._conf, self._count), strict=True
         ):
             if len(old):
                 new[:n] = old[:n]
-        self._keys, self._hits, self._rng, self._conf, self._count = arrays
+        self._keys, self._hits, self._ranges, self._conf, self._count = arrays
 
     def _rebuild(self, table_size: int) -> None:
         self._table = np.full(max(table_size, 32), -1, dtype=np.int32)
@@ -114,7 +114,7 @@ class VoxelMap:
     def nbytes(self) -> int:
         """Bytes held by the map's arrays (allocated, slack included) and hash table."""
         return (
-            sum(a.nbytes for a in (self._keys, self._hits, self._rng, self._conf, self._count))
+            sum(a.nbytes for a in (self._keys, self._hits, self._ranges, self._conf, self._count))
             + self._table.nbytes
         )
 
@@ -161,7 +161,7 @@ class VoxelMap:
                 start,
                 self._keys,
                 self._hits,
-                self._rng,
+                self._ranges,
                 self._conf,
                 self._count,
                 self._table,
@@ -187,7 +187,7 @@ class VoxelMap:
         return VoxelState(
             self._keys[:n].copy(),
             self._hits[:n].copy(),
-            self._rng[:n].copy(),
+            self._ranges[:n].copy(),
             self._conf[:n].copy(),
             self._count[:n].copy() if self.method == "average" else None,
         )
@@ -207,7 +207,7 @@ class VoxelMap:
         out = np.full(len(queries), -1, dtype=np.int16)
         if found.any():
             hit = rows[found]
-            out[found] = fusion.finalize(self.method, self._rng[hit], self._conf[hit])[1]
+            out[found] = fusion.finalize(self.method, self._ranges[hit], self._conf[hit])[1]
         return out
 
     def centres(self) -> np.ndarray:
@@ -230,7 +230,7 @@ class VoxelMap:
                 *self._fresh(0)[:4], None if self.method != "average" else np.zeros(0, np.uint32)
             )
         n = self.n
-        arrays = (self._keys, self._hits, self._rng, self._conf)
+        arrays = (self._keys, self._hits, self._ranges, self._conf)
         popped = VoxelState(
             *(a[:n][far] for a in arrays),
             self._count[:n][far] if self.method == "average" else None,
@@ -245,7 +245,7 @@ class VoxelMap:
         self._allocate(int(self.n * _GROWTH) + 1024)
         self._keys[: self.n] = kept[0]
         self._hits[: self.n] = kept[1]
-        self._rng[: self.n] = kept[2]
+        self._ranges[: self.n] = kept[2]
         self._conf[: self.n] = kept[3]
         if self.method == "average":
             self._count[: self.n] = kept[4]

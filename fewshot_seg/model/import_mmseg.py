@@ -279,7 +279,7 @@ def config_from_mmseg(
         width = int(state["backbone.cls_token"].shape[-1])
         patch = int(state["backbone.patch_embed.projection.weight"].shape[-1])
         tokens = int(state["backbone.pos_embed"].shape[1]) - 1
-        n_cls = int(state["decode_head.cls_emb"].shape[1])
+        num_classes = int(state["decode_head.cls_emb"].shape[1])
         decoder_width = int(state["decode_head.cls_emb"].shape[-1])
     except KeyError as exc:
         raise FewshotError(where, f"mmsegmentation Segmenter without {exc}") from None
@@ -313,7 +313,7 @@ def config_from_mmseg(
     backbone_eps = (backbone.get("norm_cfg") or {}).get("eps", 1e-5 if backbone else 1e-6)
     config = SegmenterConfig(
         encoder="vit_base_patch16_224",
-        n_cls=n_cls,
+        n_cls=num_classes,
         image_size=size,
         encoder_kwargs={
             "embed_dim": width,
