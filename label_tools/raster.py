@@ -185,7 +185,7 @@ def _fixed(points: np.ndarray) -> np.ndarray:
 
 
 def stroke_mask(
-    points: np.ndarray, width_px: float, height: int, width: int, closed: bool = False
+    points: np.ndarray, width_px: float, height: int, width: int, *, closed: bool = False
 ) -> np.ndarray:
     """A scribble: a polyline drawn ``width_px`` pixels thick (round joins and caps).
 

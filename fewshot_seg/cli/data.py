@@ -59,7 +59,9 @@ def remap(
     if protocol:
         options = protocol_options(table, protocol, options)
     with progress_bar("remap") as advance:
-        count = remap_dataset(table, src, dst, options, list_file, overwrite, advance)
+        count = remap_dataset(
+            table, src, dst, options, list_file, overwrite=overwrite, progress=advance
+        )
     echo_written(f"{dst} ({count} samples, {table.target.name})")
 
 

@@ -83,7 +83,7 @@ def sparsify(
 
     options = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
     with progress_bar("sparsify") as advance:
-        count = sparsify_dataset(dense, dst, options, overwrite, advance)
+        count = sparsify_dataset(dense, dst, options, overwrite=overwrite, progress=advance)
     echo_written(f"{dst} ({count} samples)")
 
 
@@ -97,7 +97,7 @@ def show(
     from fewshot_seg.labels.show import show_dataset
 
     with progress_bar("show") as advance:
-        count = show_dataset(dataset, out, n, overwrite, advance)
+        count = show_dataset(dataset, out, n, overwrite=overwrite, progress=advance)
     echo_written(f"{out} ({count} overlays, contact_sheet.png)")
 
 

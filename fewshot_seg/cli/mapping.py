@@ -136,7 +136,7 @@ def map_eval(
         if method not in FUSION_METHODS:
             raise FewshotError("--compare", f"unknown fusion {method!r}")
     refuse_eval_output_over_inputs(out, map_dir, log)
-    check_destination(out, overwrite)
+    check_destination(out, overwrite=overwrite)
     chosen = () if no_compare else (tuple(dict.fromkeys(methods)) if methods else None)
     scores = evaluate_map(map_dir, log, chosen, truth=truth)
     write_map_eval(scores, out, map_dir, log, overwrite=overwrite)

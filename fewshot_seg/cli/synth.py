@@ -33,7 +33,9 @@ def dataset(
 
     options = DatasetOptions(size=parse_size(size, "--size"), sparse=sparse, workers=workers)
     with progress_bar(f"synth {biome}") as advance:
-        written = write_synth_dataset(out, biome, images, seed, options, overwrite, advance)
+        written = write_synth_dataset(
+            out, biome, images, seed, options, overwrite=overwrite, progress=advance
+        )
     echo_written(f"{out} ({', '.join(f'{k}: {v}' for k, v in written.items())} samples)")
 
 

@@ -82,7 +82,7 @@ def remove_stale_temporaries(dst: str | os.PathLike[str]) -> list[Path]:
     return removed
 
 
-def _temp_sibling(dst: Path, directory: bool) -> Path:
+def _temp_sibling(dst: Path, *, directory: bool) -> Path:
     dst.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(dst)
     prefix = f".{dst.name}.tmp-{os.getpid()}@{_HOST}-"
@@ -129,7 +129,7 @@ def atomic_write_text(dst: str | os.PathLike[str], text: str) -> None:
     atomic_write_bytes(dst, text.encode("utf-8"))
 
 
-def check_destination(dst: str | os.PathLike[str], overwrite: bool = False) -> None:
+def check_destination(dst: str | os.PathLike[str], *, overwrite: bool = False) -> None:
     """Refuse an output folder :func:`atomic_directory` would refuse, before any work.
 
     Raises:
@@ -175,7 +175,7 @@ def refuse_output_inside_inputs(
 
 
 @contextlib.contextmanager
-def atomic_directory(dst: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
+def atomic_directory(dst: str | os.PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``dst``; on success rename it to ``dst``.
 
     Args:
@@ -187,7 +187,7 @@ def atomic_directory(dst: str | os.PathLike[str], overwrite: bool = False) -> It
         FewshotError: ``dst`` exists (and ``overwrite`` is false) or is a file.
     """
     dst = Path(dst)
-    check_destination(dst, overwrite)
+    check_destination(dst, overwrite=overwrite)
     tmp = _temp_sibling(dst, directory=True)
     try:
         yield tmp

@@ -200,7 +200,7 @@ def evaluate_dataset(
     ontology = dataset.ontology
     out = Path(out)
     refuse_output_inside_inputs(out, [dataset_path, checkpoint, predictions])
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     if checkpoint is not None:
         stream = _stream_model(samples, dataset, Path(checkpoint), options)
     else:

@@ -111,7 +111,7 @@ def predict(
     _check(options)
     refuse_output_inside_inputs(out, [checkpoint, *inputs])
     images = collect_images(inputs)
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     model = load_model(checkpoint)
     if options.overlay and getattr(model, "ontology", None) is None:
         raise FewshotError(checkpoint, "the checkpoint names no ontology: no overlay colours")
@@ -152,7 +152,7 @@ def predict_images(
     options = options or PredictOptions()
     _check(options)
     out = Path(out)
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     ontology = getattr(model, "ontology", None)
     if options.overlay and ontology is None:
         raise FewshotError(out, "the model names no ontology: no overlay colours")

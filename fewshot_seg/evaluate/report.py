@@ -310,7 +310,7 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, panel], axis=0)
 
 
-def legend(ontology: Ontology, width: int, unlabelled: bool = True) -> np.ndarray:
+def legend(ontology: Ontology, width: int, *, unlabelled: bool = True) -> np.ndarray:
     """A strip of swatches: every class, "unassigned" (hatched) and, where a picture shows
     ground truth, "unlabelled".
     """

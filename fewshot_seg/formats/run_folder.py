@@ -62,7 +62,7 @@ class RunFolder:
 
     lock = property(lambda self: self.root / "train.lock")
 
-    def check_new(self, overwrite: bool) -> None:
+    def check_new(self, *, overwrite: bool) -> None:
         """Refuse to start a new run over an existing one (unless ``overwrite``), and to
         overwrite a run another live process trains.
         """
@@ -82,7 +82,7 @@ class RunFolder:
             pass
 
     @contextlib.contextmanager
-    def create(self, files: dict[str, str], overwrite: bool = False) -> Iterator[None]:
+    def create(self, files: dict[str, str], *, overwrite: bool = False) -> Iterator[None]:
         """Create the run folder whole and hold its lock while the caller trains.
 
         Args:
@@ -90,7 +90,7 @@ class RunFolder:
                 ``composition.csv``, ``class_weights.json``).
             overwrite: replace an existing run (refused while another process trains it).
         """
-        self.check_new(overwrite)
+        self.check_new(overwrite=overwrite)
         replace = self.root.exists()
         with contextlib.ExitStack() as stack:
             if replace:  # keep the old run locked until the new one has replaced it

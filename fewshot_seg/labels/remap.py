@@ -185,6 +185,7 @@ def remap_dataset(
     dst: str | os.PathLike[str],
     options: RemapOptions = RemapOptions(),
     list_file: str | os.PathLike[str] | None = None,
+    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:

@@ -95,6 +95,7 @@ def show_dataset(
     dataset: str | os.PathLike[str],
     out: str | os.PathLike[str],
     n: int = 16,
+    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:

@@ -180,7 +180,7 @@ def sparsify_label(
     # classes before the last ones get their guaranteed label.
     first_share = max(1, budget // max(1, len(plans)))
 
-    def paint(plan: list, first: bool) -> bool:
+    def paint(plan: list, *, first: bool) -> bool:
         """Paint the plan's next seed; False when the class is done."""
         nonlocal used
         c, region, ys, xs, radius, next_seed, done = plan
@@ -264,6 +264,7 @@ def sparsify_dataset(
     dense: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     options: SparsifyOptions = SparsifyOptions(),
+    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:

@@ -358,7 +358,7 @@ def build_map(
     summary.per_lidar = {name: 0 for name in log.calibration.lidars}
     vmap = VoxelMap(options.voxel_size, num_classes, options.fusion)
     total = log.num_scans()
-    with atomic_directory(out, overwrite) as tmp:
+    with atomic_directory(out, overwrite=overwrite) as tmp:
         tile_dir = tmp / ".tiles"
         tile_dir.mkdir()
         tiles: list[Path] = []

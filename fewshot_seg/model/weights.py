@@ -90,7 +90,8 @@ def _offline_message(name: str) -> str:
     )
 
 
-def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLike[str]) -> None:
+# ``pretrained`` is the model config's value (false, true or a path), not a flag.
+def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLike[str]) -> None:  # noqa: FBT001
     """Put pretrained weights into ``model.encoder``.
 
     Args:

@@ -368,7 +368,7 @@ def select_frames(
     refuse_output_inside_inputs(
         out, [source_path, checkpoint, options.interventions, *options.against]
     )
-    check_destination(out, overwrite)
+    check_destination(out, overwrite=overwrite)
     measured = measure_frames(source_path, checkpoint, options, config, progress)
     selection, table, picks = rank_frames(measured, config, options.budget, options.min_gap_s)
     source, predictor = measured.source, measured.predictor
@@ -378,7 +378,7 @@ def select_frames(
 
     from fewshot_seg.select.outputs import write_selection
 
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         write_selection(
             root,
             predictor,

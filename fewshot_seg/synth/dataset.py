@@ -71,7 +71,7 @@ def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
     return _draw_view(world, rng, on_trail=True)
 
 
-def _draw_view(world: World, rng: np.random.Generator, on_trail: bool = False) -> np.ndarray:
+def _draw_view(world: World, rng: np.random.Generator, *, on_trail: bool = False) -> np.ndarray:
     x_min, x_max, _, _ = world.extent
     x = float(rng.uniform(x_min + 25.0, x_max - 25.0))
     trail = world.trail
@@ -109,6 +109,7 @@ def write_synth_dataset(
     images: int,
     seed: int,
     options: DatasetOptions = DatasetOptions(),
+    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, int]:
@@ -141,7 +142,7 @@ def write_synth_dataset(
         raise FewshotError("--size", "images need at least 16x16 pixels")
     camera = PinholeCamera.from_fov(width, height, options.hfov_deg)
     written: dict[str, int] = {}
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         info = DatasetInfo(
             name=f"synth_{preset.name}",
             ontology="ours10",

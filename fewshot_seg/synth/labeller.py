@@ -180,7 +180,7 @@ def frames_to_dataset(
         licence="",
         biome=biomes[0],
     )
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         stage = root / ".dense"
         with DatasetWriter(stage, info) as writer:
             for (stamp, image, label), biome in zip(pairs, biomes, strict=True):

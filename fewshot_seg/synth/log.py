@@ -240,7 +240,7 @@ def write_synth_log(
     hazard_range: list[float] = []
     close_first: dict[tuple[int, int, int], int] = {}
     counts: list[pd.DataFrame] = []
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         for sub in stamped_folders(options):
             (root / sub).mkdir(parents=True)
         for k, (stamp, T_wv) in enumerate(zip(stamps, poses, strict=True)):

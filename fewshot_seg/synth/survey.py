@@ -128,7 +128,7 @@ def write_survey_log(
     interventions: list[int] = []
     calibration: str | None = None
     end_ns, end_xyz = START_NS - SEGMENT_GAP_NS, None
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         stamped = stamped_folders(options)
         for sub in stamped:
             (root / sub).mkdir(parents=True)

@@ -204,7 +204,13 @@ class EpochSampler(torch.utils.data.Sampler):
     """
 
     def __init__(
-        self, size: int, seed: int = 0, rank: int = 0, world_size: int = 1, shuffle: bool = True
+        self,
+        size: int,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        *,
+        shuffle: bool = True,
     ) -> None:
         self.size = size
         self.seed = seed

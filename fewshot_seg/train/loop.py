@@ -301,7 +301,7 @@ def train_run(
         restore = False
     refuse_output_inside_inputs(run.root, _inputs_of(composition))
     if not existing:
-        run.check_new(overwrite)
+        run.check_new(overwrite=overwrite)
     if epochs is not None:
         config.epochs = int(epochs)
     env, device = init_distributed(config.device)

@@ -502,7 +502,7 @@ class LogWriter:
         self.overwrite = overwrite
         self.calibration: LogCalibration | None = None
         self._poses: list[tuple[int, np.ndarray]] = []
-        self._directory = atomic_directory(self.dst, overwrite)
+        self._directory = atomic_directory(self.dst, overwrite=overwrite)
         self.root = Path()
 
     def __enter__(self) -> LogWriter:
