@@ -1,6 +1,8 @@
-"""Benchmark: reading 1,000 generated CVAT shapes (polygons + mask RLEs) and 1,000 COCO
-annotations (polygons + compressed RLEs) into class-index canvases, as a ratio to
-pycocotools decoding the same shapes into full-image masks in the same run.
+"""Benchmark: reading CVAT and COCO exports into class-index canvases, against pycocotools.
+
+1,000 generated CVAT shapes (polygons + mask RLEs) and 1,000 COCO annotations (polygons +
+compressed RLEs), as a ratio to pycocotools decoding the same shapes into full-image masks in
+the same run.
 
 The reference is pycocotools' bare decode of every shape into a full-image mask; the readers
 add XML / JSON parsing, CVAT's row-major RLE, checking COCO's counts, label lookup, counting
@@ -54,8 +56,10 @@ def cvat_rle(box: np.ndarray) -> str:
 
 
 def generate(shapes: int, folder: Path, seed: int = 0):
-    """Write annotations.xml and coco.json with ``shapes`` shapes each, half polygons, half
-    masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same pixels).
+    """Write annotations.xml and coco.json with ``shapes`` shapes each.
+
+    Half are polygons, half masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same
+    pixels).
     """
     rng = np.random.default_rng(seed)
     images = max(1, shapes // PER_IMAGE)

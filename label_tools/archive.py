@@ -1,5 +1,7 @@
-"""Exports downloaded as zips (CVAT's "CVAT for images 1.1" and "COCO 1.0" downloads),
-read in place: the member is streamed from the archive, nothing is extracted.
+"""Exports downloaded as zips, read in place.
+
+CVAT's "CVAT for images 1.1" and "COCO 1.0" downloads: the member is streamed from the archive,
+nothing is extracted.
 """
 
 from __future__ import annotations

@@ -32,8 +32,9 @@ __all__ = ["compressed_counts", "read_coco", "read_json", "segmentation_mask", "
 
 
 def read_json(path: str | os.PathLike[str], handle: IO[bytes] | None = None) -> Any:
-    """Parse a JSON file (or an open ``handle`` to it, ``path`` naming it in errors); a
-    missing or malformed file is a :class:`FewshotError`.
+    """Parse a JSON file, or an open ``handle`` to it (``path`` naming it in errors).
+
+    A missing or malformed file is a :class:`FewshotError`.
     """
     try:
         if handle is not None:
@@ -60,9 +61,10 @@ def segmentation_mask(segmentation: Any, height: int, width: int) -> np.ndarray:
 
 
 def segmentation_rle(segmentation: Any, height: int, width: int) -> dict | None:
-    """One COCO ``segmentation`` as an RLE object (None: covers nothing): pycocotools' own
-    for polygons; for RLE segmentations ``{"size", "counts"}`` with the counts checked and
-    parsed into an int64 array (painted by :func:`label_tools.raster.paint_rle`).
+    """One COCO ``segmentation`` as an RLE object (None: covers nothing).
+
+    pycocotools' own for polygons; for RLE segmentations ``{"size", "counts"}`` with the counts
+    checked and parsed into an int64 array (painted by :func:`label_tools.raster.paint_rle`).
 
     Raises:
         ValueError: a segmentation that is neither polygons nor RLE of this image's size.

@@ -367,8 +367,9 @@ def _track_shapes(
     outside_frames: set[int],
     position: int,
 ) -> int:
-    """Add a ``<track>``'s shapes to ``tracks`` by frame (frames where it is outside to
-    ``outside_frames``); returns the next document position.
+    """Add a ``<track>``'s shapes to ``tracks`` by frame; return the next document position.
+
+    Frames where the track is outside go to ``outside_frames``.
     """
     where = f"<track id={element.get('id')!r}>"
     track_attrs = {k: v for k, v in element.attrib.items() if k in ("label", "group_id")}

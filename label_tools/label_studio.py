@@ -146,7 +146,8 @@ def region_mask(
     Args:
         kind: one of :data:`TOOLS`.
         value: the result's ``value`` (percent coordinates; brush RLE).
-        height, width: the image size in pixels.
+        height: the image height in pixels.
+        width: the image width in pixels.
         stroke: keypoint diameter in pixels.
 
     Returns:
@@ -197,8 +198,9 @@ class _Region:
 
 
 def _regions(results: list[Any], path: str, where: str, report: ReadReport) -> list[_Region]:
-    """Join an annotation's results into regions by ``id``, in order of first appearance;
-    count the results without pixels, report the unknown ones.
+    """Join an annotation's results into regions by ``id``, in order of first appearance.
+
+    Count the results without pixels, report the unknown ones.
     """
     regions: dict[str, _Region] = {}
     for number, result in enumerate(results):

@@ -172,8 +172,9 @@ def read_labelme(
     stroke_width: float = 5.0,
     report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
-    """Read LabelMe JSON files (a folder of them, or one); ``report`` counts the shapes by
-    ``shape_type`` (see :func:`render_labelme`).
+    """Read LabelMe JSON files (a folder of them, or one).
+
+    ``report`` counts the shapes by ``shape_type`` (see :func:`render_labelme`).
 
     Yields:
         (``imagePath`` as a POSIX path, (H, W) uint8 class-index mask), per file in name order.

@@ -44,7 +44,8 @@ def polygon_rle(rings: Sequence[np.ndarray], height: int, width: int) -> dict | 
         rings: each a flat (2N,) or (N, 2) float array of x, y in pixels (corner convention).
             Rings with fewer than 3 points cover nothing (a 4-number list is a 2-point
             polygon, not a box).
-        height, width: canvas size in pixels.
+        height: canvas height in pixels.
+        width: canvas width in pixels.
     """
     flat = [np.ascontiguousarray(r, dtype=np.double).reshape(-1) for r in rings]
     flat = [r for r in flat if r.size >= 6 and np.isfinite(r).all()]
@@ -140,7 +141,8 @@ def polygon_mask(rings: Sequence[np.ndarray], height: int, width: int) -> np.nda
 
     Args:
         rings: as for :func:`polygon_rle`.
-        height, width: canvas size in pixels.
+        height: canvas height in pixels.
+        width: canvas width in pixels.
 
     Returns:
         (height, width) bool mask.
@@ -167,8 +169,9 @@ def rotated_box_polygon(
 def ellipse_polygon(
     cx: float, cy: float, rx: float, ry: float, rotation_deg: float = 0.0
 ) -> np.ndarray:
-    """(N, 2) float polygon approximating an ellipse finely enough that no pixel changes
-    (vertex spacing under half a pixel); rotation clockwise in degrees as in CVAT.
+    """(N, 2) float polygon approximating an ellipse finely enough that no pixel changes.
+
+    Vertex spacing is under half a pixel; rotation is clockwise in degrees, as in CVAT.
     """
     n = int(np.clip(np.ceil(2 * np.pi * max(rx, ry, 1.0) / 0.5), 32, 20000))
     a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
@@ -192,7 +195,8 @@ def stroke_mask(
     Args:
         points: (N, 2) float x, y in pixels (corner convention); N = 1 gives a dot.
         width_px: stroke thickness in pixels (>= 1).
-        height, width: canvas size.
+        height: canvas height.
+        width: canvas width.
         closed: also join the last point to the first.
 
     Returns:
@@ -230,7 +234,8 @@ def runs_to_mask(counts: np.ndarray, height: int, width: int, order: str = "C") 
 
     Args:
         counts: (K,) non-negative int run lengths summing to height * width.
-        height, width: the mask's size.
+        height: the mask's height.
+        width: the mask's width.
         order: "C" for row-major runs (CVAT), "F" for column-major (COCO).
 
     Returns:

@@ -1,4 +1,4 @@
-"""The one error type for bad input (DESIGN section 10).
+"""The one error type for bad input (``docs/cli.md``, "Errors and exit codes").
 
 Library code raises :class:`FewshotError` with the offending path and a short reason; the CLI
 turns it into exit code 2 and a single ``error: <path>: <what is wrong>`` line.
@@ -36,8 +36,9 @@ class NotImplementedYet(FewshotError):
 
 
 class Terminated(BaseException):
-    """SIGINT, SIGTERM or SIGHUP arrived: unwind (temporaries removed, workers stopped) and
-    exit with 128 + the signal's number.
+    """SIGINT, SIGTERM or SIGHUP arrived: unwind and exit with 128 + the signal's number.
+
+    Unwinding removes temporaries and stops workers.
 
     A :class:`BaseException` like :class:`KeyboardInterrupt`, so ``except Exception`` never
     swallows it, but not a subclass of it: Typer would turn that into a silent exit 130.
@@ -49,6 +50,7 @@ class Terminated(BaseException):
 
     @property
     def exit_code(self) -> int:
+        """The process exit status: 128 + the signal's number, as a shell reports it."""
         return 128 + self.signum
 
     def __str__(self) -> str:

@@ -1,4 +1,7 @@
-"""Rigid transforms, vehicle-pose interpolation and camera projection (DESIGN section 8).
+"""Rigid transforms, vehicle-pose interpolation and camera projection.
+
+The frames and calibration they serve are those of the robot log (``docs/formats.md``, "The
+robot log").
 
 Conventions: 4x4 homogeneous matrices ``T_a_b`` map coordinates in frame ``b`` into frame
 ``a`` (so ``T_world_vehicle`` is the vehicle's pose in the world); quaternions are
@@ -287,6 +290,10 @@ def project_to_pixels(
         camera: the camera model.
         sem_size: (width, height) of the image sampled (default: the camera's).
         skip: (N,) bool, points not to project (already measured by another camera).
+        near: minimum depth z (m) of a projected point.
+        fov_margin: how far outside the image (as a fraction of width / height) an
+            undistorted projection may fall and still be distorted and tested, as in
+            :func:`project_points`.
 
     Returns:
         ``(index, row, col)``: (M,) int64 point indices that land in the image and their
@@ -379,7 +386,9 @@ def sample_semantics(
 
     Args:
         sem: (C, H, W) float16 / float32 / float64 probabilities (NaN = no measurement).
-        index, rows, cols: (M,) int64 from :func:`project_to_pixels`.
+        index: (M,) int64 point indices, from :func:`project_to_pixels`.
+        rows: (M,) int64 pixel rows of those points.
+        cols: (M,) int64 pixel columns of those points.
         probs: (N, C) float32, written in place.
         measured: (N,) bool, set in place to whether the copied vector is finite.
     """

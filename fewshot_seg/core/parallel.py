@@ -75,8 +75,9 @@ def process_pool(
     initializer: Callable[..., None] | None = None,
     initargs: tuple[Any, ...] = (),
 ) -> ProcessPoolExecutor:
-    """A ProcessPoolExecutor with a start method that is safe for this parent process, whose
-    workers :func:`stop_workers` (and a stop signal) kill.
+    """A ProcessPoolExecutor with a start method safe for this parent process.
+
+    Its workers are killed by :func:`stop_workers` (and by a stop signal).
     """
     method = "spawn" if "torch" in sys.modules or sys.platform != "linux" else "fork"
     pool = ProcessPoolExecutor(
@@ -123,24 +124,29 @@ def _on_stop_signal(signum: int, frame: object) -> None:
 
 
 def ignored_on_purpose(signum: int) -> bool:
-    """A command started with SIGHUP ignored (``nohup``) keeps ignoring it: handlers that
-    come and go (this module's, training's pre-emption) must skip it.
+    """Whether SIGHUP is ignored (the command was started with ``nohup``).
+
+    Such a command keeps ignoring it: handlers that come and go (this module's, training's
+    pre-emption) must skip it.
     """
     return signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN
 
 
 def is_command_stop_handler(handler: object) -> bool:
-    """Whether ``handler`` is the one :func:`stop_on_signals` installs: code that installs
-    its own handlers for a while (training's pre-emption) and chains to the previous one
-    must not chain to this, which would turn a clean stop into :class:`Terminated`.
+    """Whether ``handler`` is the one :func:`stop_on_signals` installs.
+
+    Code that installs its own handlers for a while (training's pre-emption) and chains to the
+    previous one must not chain to this, which would turn a clean stop into :class:`Terminated`.
     """
     return handler is _on_stop_signal
 
 
 @contextlib.contextmanager
 def stop_signals_held() -> Iterator[None]:
-    """Hold a stop signal back until the block is done (a few renames that must not be
-    parted), then act on it. A signal mask would not do: another thread may take it.
+    """Hold a stop signal back until the block is done, then act on it.
+
+    For a few renames that must not be parted. A signal mask would not do: another thread may
+    take it.
     """
     global _hold_depth
     _hold_depth += 1
@@ -156,9 +162,10 @@ def stop_signals_held() -> Iterator[None]:
 
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """While inside, SIGINT, SIGTERM and SIGHUP raise :class:`~fewshot_seg.core.errors.Terminated`
-    in the main thread after killing the pool workers (see the module docstring); the
-    previous handlers are restored on the way out.
+    """Turn SIGINT, SIGTERM and SIGHUP into :class:`~fewshot_seg.core.errors.Terminated`.
+
+    While inside, the signal raises it in the main thread after killing the pool workers (see
+    the module docstring); the previous handlers are restored on the way out.
     """
     global _main_pid, _stopping
     _main_pid, _stopping = os.getpid(), False

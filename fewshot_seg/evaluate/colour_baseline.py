@@ -42,6 +42,7 @@ class ColourBaseline:
 
     @property
     def levels(self) -> int:
+        """Quantisation levels per RGB channel of the colour table."""
         return int(self.table.shape[1])
 
     def probabilities(self, rgb: np.ndarray) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""`fewshot eval`: score a checkpoint, or saved probabilities, on a dataset's split with the
-paper's rule (DESIGN section 7), streaming over the images.
+"""`fewshot eval`: score a checkpoint, or saved probabilities, on a dataset's split.
+
+With the paper's 0.5 rule (``docs/evaluation.md``, "The 0.5 rule"), streaming over the images.
 
 Each image's (C, C + 1) confusion is computed once; it gives the per-image row and is added
 to the test-set total, so only one image's probabilities are in memory at a time.

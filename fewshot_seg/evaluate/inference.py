@@ -1,5 +1,7 @@
-"""Inference of a Segmenter on whole images: whole-image or sliding-window, optional rescale,
-batching of same-sized images, half precision on a GPU (mmsegmentation's test modes).
+"""Inference of a Segmenter on whole images (mmsegmentation's test modes).
+
+Whole-image or sliding-window, optional rescale, batching of same-sized images, half precision
+on a GPU.
 
 Images are decoded in worker threads while the model runs (decoding and torch both release
 the GIL), so the pipeline costs little more than the bare forward passes.
@@ -115,8 +117,10 @@ def window_boxes(
     (``EncoderDecoder.slide_inference``).
 
     Args:
-        height, width: the image, pixels.
-        window, stride: a side, or (height, width), pixels.
+        height: image height, pixels.
+        width: image width, pixels.
+        window: the window's side, or (height, width), pixels.
+        stride: the step between windows, a side or (height, width), pixels.
 
     Returns:
         (top, left) per window; each window is ``min(win_h, height) x min(win_w, width)``.
@@ -208,9 +212,10 @@ class Predictor:
     def logits_and_embeddings(
         self, images: torch.Tensor, size: tuple[int, int] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`logits` and the model's (B, D) image embeddings from the same forward pass
-        (``Segmenter.forward_with_embedding``; whole-image mode only: a sliding window has
-        one embedding per window).
+        """:meth:`logits` and the model's (B, D) image embeddings from the same forward pass.
+
+        ``Segmenter.forward_with_embedding``; whole-image mode only: a sliding window has one
+        embedding per window.
         """
         if self.options.mode != "whole":
             raise FewshotError("--mode", "image embeddings need whole-image inference")

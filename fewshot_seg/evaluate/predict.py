@@ -33,13 +33,15 @@ ProgressCallback = Callable[[int, int], None]
 
 @dataclass(frozen=True)
 class PredictOptions:
-    """Attributes:
-    threshold: the confidence rule (pixels below it are written as 255).
-    save_probs: also write float16 probabilities.
-    overlay: also write overlay pictures.
-    inference: how the model is run (batch, mode, scale, device, half).
-    overwrite: replace an existing output folder.
-    workers: reader and writer threads.
+    """What ``fewshot predict`` writes and how it runs the model.
+
+    Attributes:
+        threshold: the confidence rule (pixels below it are written as 255).
+        save_probs: also write float16 probabilities.
+        overlay: also write overlay pictures.
+        inference: how the model is run (batch, mode, scale, device, half).
+        overwrite: replace an existing output folder.
+        workers: reader and writer threads.
     """
 
     threshold: float = CONFIDENCE_THRESHOLD
@@ -100,7 +102,10 @@ def predict(
 
     Args:
         checkpoint: anything :func:`fewshot_seg.model.load_model` reads.
-        inputs, out, options, progress: as in :func:`predict_images`.
+        inputs: image files and folders (searched recursively), see :func:`collect_images`.
+        out: the output folder, as in :func:`predict_images`.
+        options: as in :func:`predict_images`.
+        progress: as in :func:`predict_images`.
 
     Returns:
         the number of images segmented.

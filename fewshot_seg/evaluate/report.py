@@ -1,7 +1,9 @@
-"""The report folder of ``fewshot eval``::
+"""The report folder of ``fewshot eval``.
+
+Its files::
 
     OUT/
-      metrics.json     # DESIGN section 7, exactly: ontology, threshold, classes, iou, miou,
+      metrics.json     # docs/evaluation.md, exactly: ontology, threshold, classes, iou, miou,
                        #   pixels, unassigned_fraction
       per_class.csv    # class, iou, tp, fp, fn, labelled / predicted / unassigned pixels
       table.md         # the paper's Table 1 layout (one row)
@@ -311,8 +313,9 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
 
 
 def legend(ontology: Ontology, width: int, *, unlabelled: bool = True) -> np.ndarray:
-    """A strip of swatches: every class, "unassigned" (hatched) and, where a picture shows
-    ground truth, "unlabelled".
+    """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled".
+
+    "unlabelled" only with ``unlabelled``: where a picture shows ground truth.
     """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
     hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOUR
@@ -356,8 +359,12 @@ def sample_picture(
     magenta unassigned, grey unlabelled).
 
     Args:
-        rgb: (H, W, 3) uint8; label: (H, W) uint8 (255 unlabelled); pred: (H, W) integers
-        (C or 255 unassigned).
+        rgb: (H, W, 3) uint8 image.
+        label: (H, W) uint8 ground truth (255 unlabelled).
+        pred: (H, W) integer prediction (C or 255 unassigned).
+        ontology: class names and colours.
+        threshold: the confidence rule the prediction was made with (in the caption).
+        panel_width: width of each panel in pixels (the image is scaled to it).
     """
     from fewshot_seg.labels.show import overlay
 

@@ -36,6 +36,7 @@ class Composition:
     items: list[Item]
 
     def of_role(self, role: str) -> list[Item]:
+        """The items of one role (``train``, ``test``, ...), in file order."""
         return [item for item in self.items if item.role == role]
 
     def to_csv(self) -> str:

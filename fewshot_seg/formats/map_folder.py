@@ -1,4 +1,4 @@
-"""Writing the semantic voxel map folder (DESIGN section 9).
+"""Writing the semantic voxel map folder (``docs/formats.md``, "The semantic voxel map").
 
 ``voxels.parquet`` (ix, iy, iz int32; x, y, z float32 voxel centres; hits uint32; range
 float32, NaN without semantics; class int16, -1 without semantics; conf_<class> float32),
@@ -38,8 +38,11 @@ def voxel_table(
 
     Args:
         index: (V, 3) int voxel indices (ix, iy, iz).
-        hits: (V,) uint32; ranges: (V,) float32 (NaN without semantics); cls: (V,) int16 (-1
-            without semantics); probs: (V, C) float32 confidences (NaN without semantics).
+        hits: (V,) uint32 points per voxel.
+        ranges: (V,) float32 range (m) of the measurement behind the class (NaN without
+            semantics).
+        cls: (V,) int16 class (-1 without semantics).
+        probs: (V, C) float32 confidences (NaN without semantics).
         voxel_size: voxel edge (m).
         ontology: names the ``conf_<class>`` columns.
     """
@@ -90,8 +93,9 @@ _PLY_VERTEX = np.dtype(
 def write_ply(
     path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
 ) -> None:
-    """Binary little-endian PLY of voxel centres: x y z float, red green blue uchar, class
-    short (-1 = no semantics).
+    """Binary little-endian PLY of voxel centres.
+
+    Properties: x y z float, red green blue uchar, class short (-1 = no semantics).
     """
     centres = np.asarray(centres, dtype=np.float32)
     colours = class_colours(cls, ontology)
@@ -137,6 +141,7 @@ class BevGrid:
 
     @property
     def metres_per_pixel(self) -> float:
+        """Metres of the world per pixel of the top view."""
         return self.voxel_size * self.step
 
     def to_pixels(self, xy: np.ndarray) -> np.ndarray:
@@ -163,7 +168,9 @@ def bev_image(
     """Top view by class: per (ix, iy) column the class of its highest semantic voxel.
 
     Args:
-        index: (V, 3) int voxel indices; cls: (V,) int16 classes (-1 = none).
+        index: (V, 3) int voxel indices.
+        cls: (V,) int16 classes (-1 = none).
+        ontology: the class colours.
         max_pixels: the longer side is downsampled to at most this many pixels.
         voxel_size: metres per voxel (only for the grid, see :func:`bev_grid`).
 
@@ -203,12 +210,16 @@ def write_bev(
     voxel_size: float = 1.0,
     track: np.ndarray | None = None,
 ) -> None:
-    """``bev.png``: the top view with metric axes (x right, y up, metres), a scale bar, the
-    vehicle track (a black line from a hollow circle at the start to a dot at the end) and
-    a legend of class colours and names on its right.
+    """``bev.png``: the top view with metric axes, a scale bar, the track and a legend.
+
+    Axes x right, y up, in metres; the vehicle track is a black line from a hollow circle at the
+    start to a dot at the end; the legend of class colours and names is on its right.
 
     Args:
-        index, cls, ontology: as :func:`bev_image`.
+        path: the PNG file to write (atomically).
+        index: (V, 3) int voxel indices.
+        cls: (V,) int16 classes (-1 = none).
+        ontology: the class names and colours.
         voxel_size: metres per voxel.
         track: (N, 2) vehicle positions x, y (m) in time order, or None.
     """

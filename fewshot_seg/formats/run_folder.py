@@ -63,8 +63,9 @@ class RunFolder:
     lock = property(lambda self: self.root / "train.lock")
 
     def check_new(self, *, overwrite: bool) -> None:
-        """Refuse to start a new run over an existing one (unless ``overwrite``), and to
-        overwrite a run another live process trains.
+        """Refuse to start a new run over an existing one, unless ``overwrite``.
+
+        Even with ``overwrite``, a run another live process trains is refused.
         """
         if not self.root.exists():
             return
@@ -108,8 +109,10 @@ class RunFolder:
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
-        """Hold ``train.lock`` (an exclusive ``flock``; the kernel drops it when the process
-        dies, even by SIGKILL, so a killed run never leaves a stale lock).
+        """Hold ``train.lock``, an exclusive ``flock``.
+
+        The kernel drops it when the process dies, even by SIGKILL, so a killed run never leaves
+        a stale lock.
         """
         handle = _lock_file(self.lock, self.root)
         try:
@@ -118,9 +121,11 @@ class RunFolder:
             handle.close()
 
     def write_config(self, document: dict[str, Any]) -> None:
+        """Write the run's resolved ``config.yaml`` (atomically)."""
         atomic_write_text(self.config, yaml.safe_dump(document, sort_keys=False))
 
     def write_metrics(self, rows: list[dict[str, Any]], columns: list[str]) -> None:
+        """Write ``metrics.csv``: one row per evaluation, these columns (atomically)."""
         buffer = io.StringIO()
         pd.DataFrame(rows, columns=columns).to_csv(buffer, index=False, float_format="%.6g")
         atomic_write_text(self.metrics, buffer.getvalue())
@@ -134,10 +139,16 @@ class RunFolder:
         return frame.to_dict("records")
 
     def save_state(self, state: dict[str, Any]) -> None:
+        """Write the training state that ``--resume`` continues from (atomically)."""
         with atomic_path(self.state) as tmp:
             torch.save(state, tmp)
 
     def load_state(self) -> dict[str, Any]:
+        """Read back the training state :meth:`save_state` wrote.
+
+        Raises:
+            FewshotError: the run holds no training state.
+        """
         if not self.state.is_file():
             raise FewshotError(self.state, "nothing to resume: no training state in this run")
         try:

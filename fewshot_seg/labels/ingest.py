@@ -86,8 +86,9 @@ class IngestSummary:
     splits: dict[str, int]
 
     def line(self) -> str:
-        """One line: images written (by split, if any has one), then what was read and
-        skipped.
+        """One line: images written, then what was read and skipped.
+
+        Images are counted by split, if any has one.
         """
         text = f"{self.images} images"
         if set(self.splits) != {""}:
@@ -127,9 +128,10 @@ def subset_split(subset: str, every: str | None, by_subset: dict[str, str]) -> s
 
 
 def flat_id(rel: str) -> str:
-    """A manifest id from a relative path without extension: sub-folders joined by ``__``,
-    then :func:`~fewshot_seg.formats.dataset.plain_id` (accents dropped, other characters than
-    letters, digits and ``._-`` replaced by ``_``).
+    """A manifest id from a relative path without extension.
+
+    Sub-folders are joined by ``__``, then :func:`~fewshot_seg.formats.dataset.plain_id`
+    (accents dropped, other characters than letters, digits and ``._-`` replaced by ``_``).
     """
     return plain_id(rel.replace("/", "__"))
 

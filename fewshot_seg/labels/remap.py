@@ -1,5 +1,7 @@
-"""`fewshot remap`: a source dataset (YCOR, RELLIS-3D, an ours10 dataset folder) into a
-dataset folder in the target ontology (offroad6), by the remap table of its YAML.
+"""`fewshot remap`: a source dataset into a dataset folder in the target ontology.
+
+The source is YCOR, RELLIS-3D or an ours10 dataset folder; the target ontology (offroad6) and
+the table come from the remap's YAML.
 
 Per-sample work (decode, lookup table, crop / resize, encode) runs in a process pool; the
 parent only collects manifest rows, so the remap costs little more than decoding and

@@ -1,5 +1,6 @@
-"""`fewshot show`: overlays of labels on their images, and a contact sheet, to check labels
-by eye.
+"""`fewshot show`: overlays of labels on their images, and a contact sheet.
+
+To check labels by eye.
 
 Each overlay is the image with every labelled pixel blended with its class colour and the
 outline of each labelled region drawn in full colour; unlabelled pixels are left clear (the
@@ -99,8 +100,9 @@ def show_dataset(
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:
-    """Write ``out/<id>.png`` overlays of ``n`` labelled samples spread evenly over the
-    manifest, and ``out/contact_sheet.png``.
+    """Write overlays of ``n`` labelled samples and a contact sheet.
+
+    ``out/<id>.png`` for samples spread evenly over the manifest, and ``out/contact_sheet.png``.
 
     Returns:
         The number of overlays written.

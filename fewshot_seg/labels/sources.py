@@ -173,8 +173,10 @@ def find_pairs(
 def pairs_from_dataset(
     src: str | os.PathLike[str], ontology_name: str
 ) -> tuple[list[SourcePair], DatasetInfo]:
-    """The samples of a dataset folder in ontology ``ontology_name`` (``dataset_folder``),
-    and its ``dataset.yaml`` (whose biome, source and licence the output inherits).
+    """The samples of a dataset folder in ontology ``ontology_name`` and its ``dataset.yaml``.
+
+    The folder is ``dataset_folder``; the output inherits the biome, source and licence of its
+    ``dataset.yaml``.
     """
     from fewshot_seg.formats.dataset import read_dataset
 

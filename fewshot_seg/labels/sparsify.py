@@ -220,9 +220,10 @@ def sparsify_label(
 
 
 def sparsify_sample(dense: np.ndarray, sample_id: str, options: SparsifyOptions) -> np.ndarray:
-    """:func:`sparsify_label` with the sample's own random stream, seeded by
-    ``(options.seed, crc32(sample_id))``: what ``fewshot sparsify`` writes for that sample
-    of a dataset, whatever the other samples and the number of workers.
+    """:func:`sparsify_label` with the sample's own random stream.
+
+    Seeded by ``(options.seed, crc32(sample_id))``: what ``fewshot sparsify`` writes for that
+    sample of a dataset, whatever the other samples and the number of workers.
 
     Args:
         dense: (H, W) uint8 class indices, 255 unlabelled.

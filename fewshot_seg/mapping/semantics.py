@@ -93,6 +93,7 @@ class ModelSemantics(_CachedSource):
         self.model = model.half() if self.half else model
 
     def prefetch(self, requests: list[tuple[str, int]]) -> None:
+        """Load the probabilities of several (camera, stamp) frames at once into the cache."""
         todo = [(c, s) for c, s in requests if self._cache.get(c, (None,))[0] != s]
         if len(todo) > 1:
             for (camera, stamp), probs in zip(todo, self._load(todo), strict=True):

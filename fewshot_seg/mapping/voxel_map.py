@@ -1,4 +1,4 @@
-"""The sparse hashed semantic voxel map (DESIGN section 9).
+"""The sparse hashed semantic voxel map (``docs/formats.md``, "The semantic voxel map").
 
 Voxel (ix, iy, iz) = floor(world / voxel_size). Each voxel holds its hit count, the range of
 the measurement its confidences came from and the fusion rule's class state (see
@@ -215,8 +215,10 @@ class VoxelMap:
         return (unpack_keys(self._keys[: self.n]) + 0.5) * self.voxel_size
 
     def pop_far(self, position: np.ndarray, window: float) -> VoxelState:
-        """Remove and return the voxels whose centre is farther than ``window`` m from
-        ``position`` (3,); the map keeps the rest (compacted, table rebuilt).
+        """Remove and return the voxels farther than ``window`` m from ``position``.
+
+        ``position`` is (3,) in metres; a voxel's distance is its centre's. The map keeps the
+        rest (compacted, table rebuilt).
         """
         far = far_mask(
             self._keys,

@@ -102,8 +102,9 @@ def convert_original_state_dict(state: dict[str, torch.Tensor]) -> dict[str, tor
 
 
 def load_original(checkpoint: Path, variant_path: Path, data: dict[str, Any]) -> Segmenter:
-    """A :class:`Segmenter` from an original release's ``checkpoint.pth`` (``data``, as read
-    by :func:`~fewshot_seg.model.weights.read_state_file`) and ``variant.yml``.
+    """A :class:`Segmenter` from an original release's ``checkpoint.pth`` and ``variant.yml``.
+
+    ``data`` is the checkpoint as read by :func:`~fewshot_seg.model.weights.read_state_file`.
     """
     variant = read_variant(variant_path)
     config = config_from_variant(variant, str(variant_path))

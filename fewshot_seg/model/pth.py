@@ -47,6 +47,7 @@ class Placeholder:
     pickled_name = "?"
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Placeholder:
+        """Record the pickle's constructor arguments instead of building the object."""
         instance = super().__new__(cls)
         instance.args = args
         instance.state = None
@@ -140,8 +141,9 @@ def _is_torch_zip(path: Path) -> bool:
 
 
 def read_pth(path: str | os.PathLike[str], supported: str) -> dict[str, Any]:
-    """Read a ``.pth`` checkpoint with the restricted unpickler, placeholders for the objects
-    of known frameworks.
+    """Read a ``.pth`` checkpoint with the restricted unpickler.
+
+    The objects of known frameworks become placeholders.
 
     Args:
         path: the file.
@@ -222,8 +224,10 @@ _TORCH_OWN = ("torch.", "collections.")
 
 
 def _pickle_globals(path: Path, limit: int = 1 << 20) -> list[str]:
-    """The globals the first pickle of a file names, read statically (``pickletools``: no
-    object is built). ``STACK_GLOBAL`` takes its names from the strings pushed before it.
+    """The globals the first pickle of a file names, read statically.
+
+    With ``pickletools``: no object is built. ``STACK_GLOBAL`` takes its names from the strings
+    pushed before it.
     """
     import pickletools
 

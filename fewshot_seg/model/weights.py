@@ -180,9 +180,10 @@ _HUB_FILES = ("model.safetensors", "pytorch_model.bin", "open_clip_pytorch_model
 
 
 def _weights_in_folder(folder: Path) -> Path:
-    """The weights file of a downloaded Hugging Face model folder: a snapshot (the files
-    themselves) or a cache repository (``models--timm--NAME``: ``refs/main`` names the
-    snapshot).
+    """The weights file of a downloaded Hugging Face model folder.
+
+    A snapshot (the files themselves) or a cache repository (``models--timm--NAME``:
+    ``refs/main`` names the snapshot).
     """
     places = [folder]
     ref = folder / "refs" / "main"
@@ -222,8 +223,10 @@ def _cached_hub_file(hub_id: str) -> Path | None:
 
 
 def _network_reachable(host: str = "huggingface.co", timeout: float = 3.0) -> bool:
-    """A quick TCP check, so that an offline machine fails at once instead of after the
-    hub client's minute of retries.
+    """A quick TCP check of the hub.
+
+    So that an offline machine fails at once instead of after the hub client's minute of
+    retries.
     """
     import socket
 
@@ -235,8 +238,10 @@ def _network_reachable(host: str = "huggingface.co", timeout: float = 3.0) -> bo
 
 
 def _load_from_timm(model: Segmenter) -> None:
-    """Timm's pretrained weights for the encoder name: from the local Hugging Face cache when
-    they are there, else downloaded by timm, else a FewshotError saying where to put them.
+    """Timm's pretrained weights for the encoder name.
+
+    From the local Hugging Face cache when they are there, else downloaded by timm, else a
+    FewshotError saying where to put them.
     """
     import timm
 

@@ -1,8 +1,9 @@
 """What ``fewshot select`` reads: the frames of one camera of a log, or a folder of images.
 
-A log folder (DESIGN section 8) gives stamps, the pose track (for reverses) and the
-``events/interventions.csv`` it may hold; a folder of images gives only the images, with
-stamps when every file is named by an integer nanosecond stamp (as log cameras are).
+A log folder (``docs/formats.md``, "The robot log") gives stamps, the pose track (for
+reverses) and the ``events/interventions.csv`` it may hold; a folder of images gives only
+the images, with stamps when every file is named by an integer nanosecond stamp (as log
+cameras are).
 """
 
 from __future__ import annotations

@@ -45,9 +45,10 @@ def nearest_distance(queries: np.ndarray, references: np.ndarray, chunk: int = 2
 
 
 def spacing(embeddings: np.ndarray, chunk: int = 2048) -> float:
-    """The median distance from each embedding to its nearest other one (its unit of
-    closeness); falls back to the median distance to the mean when all points coincide
-    pairwise or there is one point, and to 1 when even that is 0.
+    """The median distance from each embedding to its nearest other one.
+
+    That is the embeddings' unit of closeness. It falls back to the median distance to the mean
+    when all points coincide pairwise or there is one point, and to 1 when even that is 0.
     """
     e = torch.as_tensor(np.asarray(embeddings, dtype=np.float32))
     if len(e) >= 2:
@@ -65,7 +66,8 @@ def spacing(embeddings: np.ndarray, chunk: int = 2048) -> float:
 
 
 def novelty(queries: np.ndarray, references: np.ndarray) -> np.ndarray:
-    """(N,) float32 distance of each query to the nearest reference, divided by the
-    references' :func:`spacing`.
+    """(N,) float32 distance of each query to the nearest reference.
+
+    Divided by the references' :func:`spacing`.
     """
     return nearest_distance(queries, references) / np.float32(spacing(references))

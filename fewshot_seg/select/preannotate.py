@@ -64,8 +64,10 @@ def _upsample2(mask: np.ndarray) -> np.ndarray:
 
 
 def _regions(mask: np.ndarray, min_area_px: int) -> list[tuple[int, np.ndarray]]:
-    """(pixels, exact outline) of each 4-connected region of a (H, W) uint8 mask with at
-    least ``min_area_px`` pixels; outlines are (N, 1, 2) int32 contours on the 2x grid.
+    """(pixels, exact outline) of each 4-connected region of a mask.
+
+    ``mask`` is (H, W) uint8; regions of fewer than ``min_area_px`` pixels are left out;
+    outlines are (N, 1, 2) int32 contours on the 2x grid.
 
     Regions are 4-connected so that nesting is consistent across classes: a 4-connected
     region lies wholly inside a hole of another region or wholly outside it. (With

@@ -1,5 +1,6 @@
-"""Camera rendering by ray casting: RGB, dense ours10 ground truth and depth, and simulated
-stereo points.
+"""Camera rendering by ray casting.
+
+RGB, dense ours10 ground truth and depth, and simulated stereo points.
 
 Cameras use OpenCV axes (x right, y down, z forward) and a distortion-free pinhole model, so
 the logs' ``dist`` is zero. Colours come from the biome's per-class appearance: a base colour,
@@ -101,8 +102,9 @@ class Light:
 
 
 def sky_colour(dirs_world: np.ndarray, biome: Biome) -> np.ndarray:
-    """(N, 3) float32 sky RGB (0..1) along (N, 3) unit directions: a horizon-to-zenith
-    gradient with soft clouds fading towards the horizon.
+    """(N, 3) float32 sky RGB (0..1) along (N, 3) unit directions.
+
+    A horizon-to-zenith gradient with soft clouds fading towards the horizon.
     """
     horizon = np.asarray(biome.sky_horizon, np.float32) / 255.0
     zenith = np.asarray(biome.sky_zenith, np.float32) / 255.0
@@ -120,8 +122,9 @@ def shade(
     exposure: float = 1.0,
     light: Light | None = None,
 ) -> np.ndarray:
-    """(N, 3) float32 RGB (0..1) of (N,) hits seen along (N, 3) ``dirs_world``; the sky
-    gradient where nothing is hit. ``exposure`` scales the result (per-frame jitter);
+    """(N, 3) float32 RGB (0..1) of (N,) hits seen along (N, 3) ``dirs_world``.
+
+    The sky gradient where nothing is hit. ``exposure`` scales the result (per-frame jitter);
     ``light`` (when given) replaces it with a full per-view light.
     """
     light = light or Light(exposure=exposure)
@@ -195,7 +198,8 @@ def _foliage(
 
     Args:
         colour: (N, 3) float32 RGB (0..1), modified in place and returned.
-        cls: (N,) ours10 class of each hit; on_object: (N,) bool hit on an object.
+        cls: (N,) ours10 class of each hit.
+        on_object: (N,) bool, the hit is on an object (not the terrain).
         pts: (N, 3) float32 hit points (m).
         strength: depth of the gaps (0..1): the darkest gap keeps 1 - strength of the colour.
     """
@@ -289,9 +293,11 @@ def stereo_points(
         camera: intrinsics of the left camera.
         rng: the frame's stream.
         stride: one point every ``stride`` pixels in each direction.
-        baseline: stereo baseline (m); disparity_sigma: disparity noise (pixels).
+        baseline: stereo baseline (m).
+        disparity_sigma: disparity noise (pixels).
         max_depth: no points beyond (m).
-        hole_rate, water_hole_rate: share of missing points elsewhere and on water.
+        hole_rate: share of missing points off water.
+        water_hole_rate: share of missing points on water.
 
     Returns:
         (N, 3) float32 points in the camera frame (m).

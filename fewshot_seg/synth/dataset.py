@@ -60,9 +60,11 @@ def _inside_object(world: World, point: np.ndarray, margin: float = 0.4) -> bool
 
 
 def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
-    """(4, 4) T_world_camera of a random view: on or beside the trail, about 1.2-2 m up,
-    looking along the trail (either way) or across it, pitched slightly down; never inside
-    a bush, canopy or trunk (up to 20 draws, then on the trail centre).
+    """(4, 4) T_world_camera of a random view.
+
+    On or beside the trail, about 1.2-2 m up, looking along the trail (either way) or across it,
+    pitched slightly down; never inside a bush, canopy or trunk (up to 20 draws, then on the
+    trail centre).
     """
     for _ in range(20):
         T = _draw_view(world, rng)
@@ -182,8 +184,9 @@ def _world_seed(seed: int, index: int) -> int:
 
 
 def _remap(src: Path, dst: Path, workers: int) -> int:
-    """ours10 dataset folder -> offroad6, by the project's remap (the same code as `fewshot
-    remap ours10`).
+    """ours10 dataset folder -> offroad6, by the project's remap.
+
+    The same code as `fewshot remap ours10`.
     """
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 

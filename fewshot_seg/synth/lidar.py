@@ -78,8 +78,9 @@ class LidarModel:
     water_return: float = 0.15
 
     def directions(self) -> np.ndarray:
-        """(B * S, 3) float32 unit beam directions in the lidar frame (x forward, z up),
-        firing order: azimuth-major, all beams per firing.
+        """(B * S, 3) float32 unit beam directions in the lidar frame (x forward, z up).
+
+        In firing order: azimuth-major, all beams per firing.
         """
         az = np.linspace(0, 2 * np.pi, self.azimuth_steps, endpoint=False)
         el = np.radians(np.asarray(self.elevations))

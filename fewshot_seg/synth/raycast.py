@@ -38,6 +38,7 @@ class RayHits:
 
     @property
     def hit(self) -> np.ndarray:
+        """(N,) bool: the ray hit something."""
         return np.isfinite(self.t)
 
 
@@ -260,6 +261,9 @@ def cast_rays(
         porous: for LiDAR rays, the random stream deciding which rays pass through porous
             objects (each (ray, object) pair passes with the object's porosity); None makes
             every object opaque, as it is for cameras.
+        view: (axis (3,) unit vector, half angle in radians) of a cone holding every ray
+            (a camera's view), so that objects wholly outside it are not tested; None: no
+            such bound.
 
     Returns:
         :class:`RayHits` for the N rays.

@@ -83,7 +83,9 @@ def resolve_class_weights(
         spec: ``median_frequency``, ``none`` (all 1), a list of C weights, or a mapping
             ``{class name: weight}`` (classes not named get 1).
         ontology: names the classes.
-        counts, presence: from :func:`label_statistics`.
+        counts: (C,) labelled pixels per class, from :func:`label_statistics`.
+        presence: (C,) pixels of the images holding each class, from
+            :func:`label_statistics`.
     """
     n = ontology.num_classes
     if spec == "median_frequency":

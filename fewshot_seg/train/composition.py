@@ -1,4 +1,4 @@
-"""Few-shot training compositions as the paper runs them (DESIGN section 6).
+"""Few-shot training compositions as the paper runs them (``docs/training.md``).
 
 Out-of-biome datasets contribute their ``train`` split (all labelled samples when a dataset
 has no split column values) and their ``val`` split; an in-biome dataset contributes N

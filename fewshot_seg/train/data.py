@@ -104,9 +104,11 @@ def augment(
 
 
 def _read_index_png(path: Path) -> np.ndarray:
-    """A label PNG's values: OpenCV for the usual 8-bit grey PNG (about 4x faster than PIL,
-    this runs once per sample and epoch), the foundation reader for everything else
-    (palette PNGs, whose indices OpenCV would turn into colours).
+    """A label PNG's values.
+
+    OpenCV for the usual 8-bit grey PNG (about 4x faster than PIL, this runs once per sample and
+    epoch), the foundation reader for everything else (palette PNGs, whose indices OpenCV would
+    turn into colours).
     """
     label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.suffix == ".png" else None
     if label is not None and label.ndim == 2 and label.dtype == np.uint8:
@@ -158,8 +160,9 @@ class SegmentationSamples(torch.utils.data.Dataset):
         return len(self.images)
 
     def load(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """The stored (H, W, 3) uint8 image and (H, W) uint8 label of a sample (read-only:
-        they may be the cached arrays; augmentation makes new ones).
+        """The stored (H, W, 3) uint8 image and (H, W) uint8 label of a sample.
+
+        Read-only: they may be the cached arrays; augmentation makes new ones.
         """
         cached = self._cache.get(index)
         if cached is not None:
@@ -221,6 +224,7 @@ class EpochSampler(torch.utils.data.Sampler):
         self.start = 0
 
     def set_epoch(self, epoch: int, start: int = 0) -> None:
+        """Draw the keys of ``epoch``, skipping the first ``start`` of this shard."""
         self.epoch = epoch
         self.start = start
 
@@ -228,8 +232,9 @@ class EpochSampler(torch.utils.data.Sampler):
         return math.ceil(self.size / self.world_size)
 
     def epoch_order(self) -> list[int]:
-        """The epoch's image indices before sharding, the same on every process: a pure
-        function of (seed, epoch), which is what lets a resumed run skip ``start`` keys.
+        """The epoch's image indices before sharding, the same on every process.
+
+        A pure function of (seed, epoch), which is what lets a resumed run skip ``start`` keys.
         """
         if not self.shuffle:
             return list(range(self.size))

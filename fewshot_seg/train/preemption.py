@@ -1,6 +1,7 @@
-"""Stopping a run cleanly on a signal: SIGTERM, SIGINT, SIGHUP (a dropped SSH session; left
-ignored under ``nohup``), SIGUSR1 (SLURM's ``--signal=USR1@90`` warning) and SIGUSR2
-(submitit's pre-emption signal).
+"""Stopping a run cleanly on a signal.
+
+SIGTERM, SIGINT, SIGHUP (a dropped SSH session; left ignored under ``nohup``), SIGUSR1 (SLURM's
+``--signal=USR1@90`` warning) and SIGUSR2 (submitit's pre-emption signal).
 
 The handler only records the signal; the training loop looks at the record after each
 optimizer step (a Python attribute read, nothing per step on a single process), writes a
@@ -38,6 +39,7 @@ class Preempted(Exception):
 
     @property
     def exit_code(self) -> int:
+        """The process exit status: 128 + the signal's number, as a shell reports it."""
         return 128 + self.signum
 
     def __str__(self) -> str:
@@ -79,8 +81,9 @@ class StopRequests:
             self.signum = signum
 
     def chain(self) -> None:
-        """Run the handler that was installed before ours for the received signal (a
-        scheduler's requeue logic); default and ignore dispositions are left alone.
+        """Run the handler that was installed before ours for the received signal.
+
+        That is a scheduler's requeue logic; default and ignore dispositions are left alone.
         """
         from fewshot_seg.core.parallel import is_command_stop_handler
 

@@ -1,5 +1,6 @@
-"""Which training images an epoch draws: uniform shuffling, DAFormer's rare-class sampling,
-or a fixed share of in-biome samples.
+"""Which training images an epoch draws.
+
+Uniform shuffling, DAFormer's rare-class sampling, or a fixed share of in-biome samples.
 
 Rare-class sampling (Hoyer et al., DAFormer, CVPR 2022, section 3.3) fights a long-tailed
 class distribution by drawing images that hold rare classes more often: class c is drawn with
@@ -37,8 +38,9 @@ def class_pixels_per_image(label_paths: Sequence[Path], num_classes: int) -> np.
 
 
 def rare_class_probabilities(pixels: np.ndarray, temperature: float) -> np.ndarray:
-    """(C,) float64 DAFormer class probabilities from (N, C) per-image pixel counts; 0 for a
-    class no image holds.
+    """(C,) float64 DAFormer class probabilities from (N, C) per-image pixel counts.
+
+    0 for a class no image holds.
     """
     totals = pixels.sum(axis=0).astype(np.float64)
     present = totals > 0
@@ -138,6 +140,12 @@ def make_sampler(
     """The sampler a training config asks for (``sampling.mode``, ``sampling.in_biome_share``).
 
     Args:
+        config: the training config's ``sampling`` section.
+        label_paths: (N,) the training label PNGs (read for ``rare_class``).
+        num_classes: C, the ontology's class count.
+        seed: the run's seed; the order of an epoch depends on (seed, epoch) only.
+        rank: this process's rank among ``world_size`` (each takes its shard).
+        world_size: the number of training processes.
         in_biome: (N,) True for the in-biome training samples (None: there are none); used
             by ``in_biome_share``, which is ignored when no sample is in-biome (a zero-shot
             run of the same recipe).

@@ -167,8 +167,10 @@ def lidar_rays(
 
 
 def render_scan(scene: Scene, T_world_lidar: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """(N, 4) float32 scan in the lidar frame; no-returns are all-zero rows (KITTI style),
-    water hits return their mirror image 0.5 m below the surface.
+    """(N, 4) float32 scan in the lidar frame.
+
+    No-returns are all-zero rows (KITTI style); water hits return their mirror image 0.5 m below
+    the surface.
     """
     origin = T_world_lidar[:3, 3]
     dirs = rays @ T_world_lidar[:3, :3].T
@@ -191,8 +193,10 @@ def render_semantics(
     confidence: float = 0.9,
     rays: tuple | None = None,
 ):
-    """(C, H, W) float16 probabilities (``confidence`` on the true class, the rest spread)
-    and the (H, W) true class image, for one camera pose (``rays``: ``pixel_rays(camera)``).
+    """Simulated class probabilities and the true class image for one camera pose.
+
+    (C, H, W) float16 probabilities (``confidence`` on the true class, the rest spread) and the
+    (H, W) true class image; ``rays`` is ``pixel_rays(camera)``.
     """
     rays, uv = pixel_rays(camera) if rays is None else rays
     # Cameras see the ground to the horizon, farther than the LiDAR reaches.
