@@ -12,7 +12,7 @@ Cameras use OpenCV axes (x right, y down, z forward) and OpenCV's 5-coefficient
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -89,6 +89,9 @@ class PoseTrack:
     stamps: np.ndarray
     translations: np.ndarray
     quaternions: np.ndarray
+    # Derived in __post_init__ (a frozen dataclass: set with object.__setattr__).
+    _slerp: Slerp | None = field(init=False, repr=False, compare=False)
+    _rotations: Rotation = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Slerp needs at least two key times; a single pose is held constant instead.
@@ -219,7 +222,9 @@ def project_points(
     return index[inside], uv[inside]
 
 
-def pixel_indices(uv: np.ndarray, width: int, height: int, scale_x: float, scale_y: float):
+def pixel_indices(
+    uv: np.ndarray, width: int, height: int, scale_x: float, scale_y: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest pixel (row, column) of (M, 2) pixel coordinates in an image of another size.
 
     ``scale_x``/``scale_y`` map camera pixels to the semantics image's pixels (1 when both

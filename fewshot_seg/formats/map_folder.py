@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -21,6 +22,9 @@ import pyarrow.parquet as pq
 from fewshot_seg.core.atomic import atomic_path, atomic_write_bytes
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology
+
+if TYPE_CHECKING:  # PIL is imported where the top view is drawn
+    from PIL import ImageDraw
 
 UNSEEN_COLOUR = np.array([128, 128, 128], dtype=np.uint8)  # voxels without semantics
 
@@ -228,7 +232,9 @@ def write_bev(
     index = np.asarray(index, dtype=np.int64)
     top = bev_image(index, cls, ontology, voxel_size=voxel_size)
     zoom = max(1, 256 // max(top.shape[:2]))  # tiny maps are enlarged to stay legible
-    view = Image.fromarray(top).resize((top.shape[1] * zoom, top.shape[0] * zoom), Image.NEAREST)
+    view = Image.fromarray(top).resize(
+        (top.shape[1] * zoom, top.shape[0] * zoom), Image.Resampling.NEAREST
+    )
     entries = [
         (name, tuple(int(v) for v in c))
         for name, c in zip(ontology.classes, ontology.colors, strict=True)
@@ -266,7 +272,13 @@ def write_bev(
         canvas.save(tmp, format="PNG")
 
 
-def _draw_axes(draw, grid: BevGrid, zoom: int, corner: tuple[int, int], size: tuple[int, int]):
+def _draw_axes(
+    draw: ImageDraw.ImageDraw,
+    grid: BevGrid,
+    zoom: int,
+    corner: tuple[int, int],
+    size: tuple[int, int],
+) -> None:
     """Ticks in metres along the bottom (x) and left (y) of the view, and a scale bar."""
     left, top = corner
     width, height = size

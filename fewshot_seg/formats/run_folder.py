@@ -31,7 +31,7 @@ import os
 import socket
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import pandas as pd
 import torch
@@ -166,25 +166,25 @@ class RunFolder:
             raise FewshotError(self.composition, f"missing columns: {', '.join(missing)}")
         items = [
             Item(
-                role=r.role,
-                origin=r.origin,
-                dataset=r.dataset,
+                role=r["role"],
+                origin=r["origin"],
+                dataset=r["dataset"],
                 sample=Sample(
-                    id=r.id,
-                    image=Path(r.image),
-                    label=Path(r.label),
-                    biome=r.biome,
+                    id=r["id"],
+                    image=Path(r["image"]),
+                    label=Path(r["label"]),
+                    biome=r["biome"],
                     source="",
                     split="",
                     source_label="",
                 ),
             )
-            for r in frame.itertuples(index=False)
+            for r in frame.to_dict("records")  # every value a str (dtype=str)
         ]
         return Composition(ontology=ontology, items=items)
 
 
-def _lock_file(path: Path, run: Path):
+def _lock_file(path: Path, run: Path) -> TextIO:
     """Open and ``flock`` ``path``, writing this process's pid and host into it."""
     handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - held for the run's lifetime
     try:
