@@ -16,14 +16,14 @@ import os
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats.dataset import SPLITS, DatasetInfo, DatasetWriter, plain_id
 from fewshot_seg.formats.images import image_size, write_label
 from label_tools import FORMATS, ReadReport, load_class_map, read_export
@@ -190,6 +190,77 @@ def _write_sample(root: Path, label_rel: str, label: np.ndarray, image: Path, im
     shutil.copyfile(image, root / image_rel)
 
 
+def _dataset_info(
+    fmt: str,
+    export: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    ontology: str | os.PathLike[str],
+    onto: Ontology,
+    options: IngestOptions,
+) -> DatasetInfo:
+    """The ``dataset.yaml`` of an ingest: where its labels came from and how they were read."""
+    bare_name = not str(ontology).endswith((".yaml", ".yml")) and os.sep not in str(ontology)
+    extra: dict = {"ingest": {"format": fmt, "export": Path(export).name}}
+    if fmt in ("cvat-xml", "labelme", "label-studio"):
+        extra["ingest"]["stroke_width"] = options.stroke_width
+    if not bare_name:
+        # A YAML given by path may not exist where the dataset is read: keep it inline.
+        extra["ontology_classes"] = onto.to_dict()["classes"]
+    return DatasetInfo(
+        name=Path(dst).name, ontology=onto.name, source=fmt, biome=options.biome, extra=extra
+    )
+
+
+def _check_size(export: str | os.PathLike[str], name: str, label: np.ndarray, image: Path) -> None:
+    """An export's mask must have its image's size."""
+    width, height = image_size(image)
+    if label.shape != (height, width):
+        raise FewshotError(
+            export,
+            f"image {name}: labels are {label.shape[1]}x{label.shape[0]} but "
+            f"{image} is {width}x{height}",
+        )
+
+
+@dataclass
+class _Claims:
+    """Which sample id and which image file each export name took: no two names share one.
+
+    Attributes:
+        export: the export, named in the errors.
+        root: the images folder.
+        ids: sample id -> the export name that became it.
+        images: image file -> the export name that is it.
+    """
+
+    export: str | os.PathLike[str]
+    root: Path
+    ids: dict[str, str] = field(default_factory=dict)
+    images: dict[Path, str] = field(default_factory=dict)
+
+    def claim(self, name: str, image: Path, sample_id: str) -> None:
+        """Record that ``name`` is ``image`` and becomes ``sample_id``.
+
+        Raises:
+            FewshotError: the id or the image is already another name's.
+        """
+        if sample_id in self.ids:
+            raise FewshotError(
+                self.export,
+                f"{self.ids[sample_id]!r} and {name!r} both become sample {sample_id!r} "
+                "(the same image twice, or images differing only in extension)",
+            )
+        if image in self.images:
+            raise FewshotError(
+                self.export,
+                f"{self.images[image]!r} and {name!r} are both the image "
+                f"{image.relative_to(self.root)} (give --images the folder that holds "
+                "the subsets' folders)",
+            )
+        self.images[image] = name
+        self.ids[sample_id] = name
+
+
 def ingest_export(
     fmt: str,
     export: str | os.PathLike[str],
@@ -228,16 +299,7 @@ def ingest_export(
     onto = load_ontology(ontology)
     classes = load_class_map(onto, options.label_map)
     index = ImageIndex(images)
-    bare_name = not str(ontology).endswith((".yaml", ".yml")) and os.sep not in str(ontology)
-    extra: dict = {"ingest": {"format": fmt, "export": Path(export).name}}
-    if fmt in ("cvat-xml", "labelme", "label-studio"):
-        extra["ingest"]["stroke_width"] = options.stroke_width
-    if not bare_name:
-        # A YAML given by path may not exist where the dataset is read: keep it inline.
-        extra["ontology_classes"] = onto.to_dict()["classes"]
-    info = DatasetInfo(
-        name=Path(dst).name, ontology=onto.name, source=fmt, biome=options.biome, extra=extra
-    )
+    info = _dataset_info(fmt, export, dst, ontology, onto, options)
     report = ReadReport(skip_unknown=options.skip_unknown)
     reader = read_export(
         fmt,
@@ -250,8 +312,7 @@ def ingest_export(
         index.size,
     )
     missing: list[str] = []
-    seen: dict[str, str] = {}
-    claimed: dict[Path, str] = {}
+    claims = _Claims(export, index.root)
     splits: dict[str, int] = {}
     subsets: dict[str, str] = {}
     with (
@@ -266,34 +327,14 @@ def ingest_export(
                 continue
             if missing:
                 continue  # the ingest fails anyway; keep reading only to name them all
-            width, height = image_size(image)
-            if label.shape != (height, width):
-                raise FewshotError(
-                    export,
-                    f"image {name}: labels are {label.shape[1]}x{label.shape[0]} but "
-                    f"{image} is {width}x{height}",
-                )
+            _check_size(export, name, label, image)
             subset = report.subsets.get(name)
             if subset is None:
                 sample_id, split = index.sample_id(image), every or ""
             else:  # <subset>/<name>: unique across subsets wherever the file was found
                 sample_id = flat_id(str(PurePosixPath(name).with_suffix("")))
                 split = subsets[subset] = subset_split(subset, every, by_subset)
-            if sample_id in seen:
-                raise FewshotError(
-                    export,
-                    f"{seen[sample_id]!r} and {name!r} both become sample {sample_id!r} "
-                    "(the same image twice, or images differing only in extension)",
-                )
-            if image in claimed:
-                raise FewshotError(
-                    export,
-                    f"{claimed[image]!r} and {name!r} are both the image "
-                    f"{image.relative_to(index.root)} (give --images the folder that holds "
-                    "the subsets' folders)",
-                )
-            claimed[image] = name
-            seen[sample_id] = name
+            claims.claim(name, image, sample_id)
             label_rel = writer.label_relpath(sample_id)
             image_rel = writer.image_relpath(sample_id, image.suffix)
             pending.append(
@@ -302,14 +343,14 @@ def ingest_export(
             writer.add(id=sample_id, image=image_rel, label=label_rel, source=fmt, split=split)
             splits[split] = splits.get(split, 0) + 1
             if progress:
-                progress(len(seen), 0)
+                progress(len(claims.ids), 0)
         if missing:
             listed = ", ".join(missing[:5]) + (f" (+{len(missing) - 5} more)" * (len(missing) > 5))
             raise FewshotError(export, f"images not found under {images}: {listed}")
-        if not seen:
+        if not claims.ids:
             raise FewshotError(export, f"no labelled images in the export ({report.summary()})")
         if subsets:
-            extra["ingest"]["subsets"] = dict(sorted(subsets.items()))
+            info.extra["ingest"]["subsets"] = dict(sorted(subsets.items()))
         for future in pending:
             future.result()
-    return IngestSummary(len(seen), report, splits)
+    return IngestSummary(len(claims.ids), report, splits)
