@@ -44,7 +44,8 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.mapping.hashing import pack_keys
 
-#: A hazard counts as marked when this share of its close-seen voxels is obstacle.
+#: A hazard counts as marked when this share of its close-seen voxels is of its class
+#: (``hazard.class`` in scenario.yaml: obstacle).
 HAZARD_MARKED_SHARE = 0.5
 
 
@@ -201,17 +202,16 @@ def _score(
     )
     if replay is None:
         return score
-    obstacle = hazard_class
-    if len(replay.hazard_index) and obstacle is not None and first_close is not None:
+    if len(replay.hazard_index) and hazard_class is not None and first_close is not None:
         # (scans, H); a scan that was not fused (no pose) keeps the previous scan's map.
         history = np.full((max(replay.hazard_classes) + 1, len(replay.hazard_index)), -1)
         for scan in range(len(history)):
             history[scan] = replay.hazard_classes.get(scan, history[scan - 1] if scan else -1)
-        share = (history == obstacle).mean(axis=1)
+        share = (history == hazard_class).mean(axis=1)
         marked = np.flatnonzero(share[first_close:] >= HAZARD_MARKED_SHARE)
         score.hazard_response_frames = int(marked[0]) if len(marked) else None
         final = classes_at(map_index, map_class, replay.hazard_index)
-        score.hazard_obstacle_fraction = round(float((final == obstacle).mean()), 4)
+        score.hazard_obstacle_fraction = round(float((final == hazard_class).mean()), 4)
     if replay.snapshot is not None and replay.end is not None:
         correct_before = replay.snapshot == gt_class
         if correct_before.any():
