@@ -1,4 +1,4 @@
-"""Labels from people: ingest, sparsify and show.
+"""Labels from people.
 
 Ingesting labelling-tool exports into dataset folders (:mod:`~fewshot_seg.labels.ingest`),
 simulating the paper's sparse coarse labelling from dense labels
