@@ -1,6 +1,8 @@
-"""Benchmark: reading 1,000 generated CVAT shapes (polygons + mask RLEs) and 1,000 COCO
-annotations (polygons + compressed RLEs) into class-index canvases, as a ratio to
-pycocotools decoding the same shapes into full-image masks in the same run.
+"""Benchmark: reading CVAT and COCO exports into class-index canvases, against pycocotools.
+
+1,000 generated CVAT shapes (polygons + mask RLEs) and 1,000 COCO annotations (polygons +
+compressed RLEs), as a ratio to pycocotools decoding the same shapes into full-image masks in
+the same run.
 
 The reference is pycocotools' bare decode of every shape into a full-image mask; the readers
 add XML / JSON parsing, CVAT's row-major RLE, checking COCO's counts, label lookup, counting
@@ -31,7 +33,9 @@ from label_tools import load_class_map, read_coco, read_cvat_xml
 
 HEIGHT, WIDTH = 480, 640
 PER_IMAGE = 20
-CLASSES = ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+ONTOLOGY = load_ontology("offroad6")
+#: The label names the generated exports use: the ontology's own class names.
+CLASSES = ONTOLOGY.classes
 
 
 def star_polygon(rng: np.random.Generator) -> np.ndarray:
@@ -52,8 +56,10 @@ def cvat_rle(box: np.ndarray) -> str:
 
 
 def generate(shapes: int, folder: Path, seed: int = 0):
-    """Write annotations.xml and coco.json with ``shapes`` shapes each, half polygons, half
-    masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same pixels).
+    """Write annotations.xml and coco.json with ``shapes`` shapes each.
+
+    Half are polygons, half masks (CVAT ``<mask>`` RLE / COCO compressed RLE of the same
+    pixels).
     """
     rng = np.random.default_rng(seed)
     images = max(1, shapes // PER_IMAGE)
@@ -129,7 +135,7 @@ def main() -> None:
     parser.add_argument("--shapes", type=int, default=1000, help="shapes per export")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    classes = load_class_map(load_ontology("offroad6"))
+    classes = load_class_map(ONTOLOGY)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         reference, images = generate(args.shapes, folder)

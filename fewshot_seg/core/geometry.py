@@ -1,4 +1,7 @@
-"""Rigid transforms, vehicle-pose interpolation and camera projection (DESIGN section 8).
+"""Rigid transforms, vehicle-pose interpolation and camera projection.
+
+The frames and calibration they serve are those of the robot log (``docs/formats.md``, "The
+robot log").
 
 Conventions: 4x4 homogeneous matrices ``T_a_b`` map coordinates in frame ``b`` into frame
 ``a`` (so ``T_world_vehicle`` is the vehicle's pose in the world); quaternions are
@@ -9,7 +12,7 @@ Cameras use OpenCV axes (x right, y down, z forward) and OpenCV's 5-coefficient
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -86,6 +89,9 @@ class PoseTrack:
     stamps: np.ndarray
     translations: np.ndarray
     quaternions: np.ndarray
+    # Derived in __post_init__ (a frozen dataclass: set with object.__setattr__).
+    _slerp: Slerp | None = field(init=False, repr=False, compare=False)
+    _rotations: Rotation = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Slerp needs at least two key times; a single pose is held constant instead.
@@ -216,7 +222,9 @@ def project_points(
     return index[inside], uv[inside]
 
 
-def pixel_indices(uv: np.ndarray, width: int, height: int, scale_x: float, scale_y: float):
+def pixel_indices(
+    uv: np.ndarray, width: int, height: int, scale_x: float, scale_y: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Nearest pixel (row, column) of (M, 2) pixel coordinates in an image of another size.
 
     ``scale_x``/``scale_y`` map camera pixels to the semantics image's pixels (1 when both
@@ -287,6 +295,10 @@ def project_to_pixels(
         camera: the camera model.
         sem_size: (width, height) of the image sampled (default: the camera's).
         skip: (N,) bool, points not to project (already measured by another camera).
+        near: minimum depth z (m) of a projected point.
+        fov_margin: how far outside the image (as a fraction of width / height) an
+            undistorted projection may fall and still be distorted and tested, as in
+            :func:`project_points`.
 
     Returns:
         ``(index, row, col)``: (M,) int64 point indices that land in the image and their
@@ -379,7 +391,9 @@ def sample_semantics(
 
     Args:
         sem: (C, H, W) float16 / float32 / float64 probabilities (NaN = no measurement).
-        index, rows, cols: (M,) int64 from :func:`project_to_pixels`.
+        index: (M,) int64 point indices, from :func:`project_to_pixels`.
+        rows: (M,) int64 pixel rows of those points.
+        cols: (M,) int64 pixel columns of those points.
         probs: (N, C) float32, written in place.
         measured: (N,) bool, set in place to whether the copied vector is finite.
     """

@@ -1,5 +1,6 @@
-"""`fewshot eval`: score a checkpoint, or saved probabilities, on a dataset's split with the
-paper's rule (DESIGN section 7), streaming over the images.
+"""`fewshot eval`: score a checkpoint, or saved probabilities, on a dataset's split.
+
+With the paper's 0.5 rule (``docs/evaluation.md``, "The 0.5 rule"), streaming over the images.
 
 Each image's (C, C + 1) confusion is computed once; it gives the per-image row and is added
 to the test-set total, so only one image's probabilities are in memory at a time.
@@ -18,7 +19,7 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
@@ -41,7 +42,7 @@ class EvalOptions:
         workers: reader threads.
     """
 
-    threshold: float = 0.5
+    threshold: float = CONFIDENCE_THRESHOLD
     split: str | None = "test"
     inference: InferenceOptions = field(default_factory=InferenceOptions)
     samples: int = 8
@@ -83,11 +84,12 @@ def select_samples(dataset: Dataset, split: str | None) -> list[Sample]:
 
 def check_model_ontology(model: torch.nn.Module, ontology: Ontology, where: Path) -> None:
     """The checkpoint must predict the dataset's classes, in the same order."""
-    n_cls = int(getattr(model, "n_cls", ontology.num_classes))
-    if n_cls != ontology.num_classes:
+    # ``n_cls``: the Segmenter's own name for its class count (the original release's key).
+    num_classes = int(getattr(model, "n_cls", ontology.num_classes))
+    if num_classes != ontology.num_classes:
         raise FewshotError(
             where,
-            f"model has {n_cls} classes, dataset ontology {ontology.name} has "
+            f"model has {num_classes} classes, dataset ontology {ontology.name} has "
             f"{ontology.num_classes}",
         )
     own = getattr(model, "ontology", None)
@@ -199,7 +201,7 @@ def evaluate_dataset(
     ontology = dataset.ontology
     out = Path(out)
     refuse_output_inside_inputs(out, [dataset_path, checkpoint, predictions])
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     if checkpoint is not None:
         stream = _stream_model(samples, dataset, Path(checkpoint), options)
     else:

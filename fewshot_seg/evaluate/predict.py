@@ -24,8 +24,7 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import threshold_predictions
-from fewshot_seg.core.ontology import IGNORE_INDEX
+from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, UNASSIGNED_VALUE, threshold_predictions
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -34,16 +33,18 @@ ProgressCallback = Callable[[int, int], None]
 
 @dataclass(frozen=True)
 class PredictOptions:
-    """Attributes:
-    threshold: the confidence rule (pixels below it are written as 255).
-    save_probs: also write float16 probabilities.
-    overlay: also write overlay pictures.
-    inference: how the model is run (batch, mode, scale, device, half).
-    overwrite: replace an existing output folder.
-    workers: reader and writer threads.
+    """What ``fewshot predict`` writes and how it runs the model.
+
+    Attributes:
+        threshold: the confidence rule (pixels below it are written as 255).
+        save_probs: also write float16 probabilities.
+        overlay: also write overlay pictures.
+        inference: how the model is run (batch, mode, scale, device, half).
+        overwrite: replace an existing output folder.
+        workers: reader and writer threads.
     """
 
-    threshold: float = 0.5
+    threshold: float = CONFIDENCE_THRESHOLD
     save_probs: bool = False
     overlay: bool = False
     inference: InferenceOptions = field(default_factory=InferenceOptions)
@@ -82,9 +83,11 @@ def collect_images(inputs: Iterable[str | os.PathLike[str]]) -> list[tuple[Path,
 
 
 def class_map(probs: torch.Tensor, threshold: float) -> np.ndarray:
-    """(C, H, W) probabilities -> (H, W) uint8 class indices, 255 below ``threshold``."""
-    pred = threshold_predictions(probs[None], threshold)[0]
-    pred = torch.where(pred >= probs.shape[0], IGNORE_INDEX, pred)
+    """(C, H, W) probabilities -> (H, W) uint8 class indices, 255 below ``threshold``.
+
+    The on-disk form of the 0.5 rule: unassigned pixels are ``UNASSIGNED_VALUE`` (255).
+    """
+    pred = threshold_predictions(probs[None], threshold, unassigned=UNASSIGNED_VALUE)[0]
     return pred.to(torch.uint8).cpu().numpy()
 
 
@@ -99,7 +102,10 @@ def predict(
 
     Args:
         checkpoint: anything :func:`fewshot_seg.model.load_model` reads.
-        inputs, out, options, progress: as in :func:`predict_images`.
+        inputs: image files and folders (searched recursively), see :func:`collect_images`.
+        out: the output folder, as in :func:`predict_images`.
+        options: as in :func:`predict_images`.
+        progress: as in :func:`predict_images`.
 
     Returns:
         the number of images segmented.
@@ -110,7 +116,7 @@ def predict(
     _check(options)
     refuse_output_inside_inputs(out, [checkpoint, *inputs])
     images = collect_images(inputs)
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     model = load_model(checkpoint)
     if options.overlay and getattr(model, "ontology", None) is None:
         raise FewshotError(checkpoint, "the checkpoint names no ontology: no overlay colours")
@@ -151,7 +157,7 @@ def predict_images(
     options = options or PredictOptions()
     _check(options)
     out = Path(out)
-    check_destination(out, options.overwrite)
+    check_destination(out, overwrite=options.overwrite)
     ontology = getattr(model, "ontology", None)
     if options.overlay and ontology is None:
         raise FewshotError(out, "the model names no ontology: no overlay colours")

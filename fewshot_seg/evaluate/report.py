@@ -1,7 +1,9 @@
-"""The report folder of ``fewshot eval``::
+"""The report folder of ``fewshot eval``.
+
+Its files::
 
     OUT/
-      metrics.json     # DESIGN section 7, exactly: ontology, threshold, classes, iou, miou,
+      metrics.json     # docs/evaluation.md, exactly: ontology, threshold, classes, iou, miou,
                        #   pixels, unassigned_fraction
       per_class.csv    # class, iou, tp, fp, fn, labelled / predicted / unassigned pixels
       table.md         # the paper's Table 1 layout (one row)
@@ -27,11 +29,11 @@ import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
-from fewshot_seg.core.metric import ConfusionMatrix
+from fewshot_seg.core.metric import ConfusionMatrix, is_unassigned
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.formats.images import write_rgb
 
-UNASSIGNED_COLOR = (255, 0, 255)
+UNASSIGNED_COLOUR = (255, 0, 255)
 """Magenta hatching marks pixels below the confidence threshold in every picture."""
 
 TABLE1_KEYS = ("Out-of-biome samples", "In-biome samples")
@@ -280,12 +282,11 @@ def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) ->
     """
     from fewshot_seg.labels.show import overlay
 
-    c = ontology.num_classes
-    unassigned = (pred < 0) | (pred >= c)
+    unassigned = is_unassigned(pred, ontology.num_classes)
     assigned = np.where(unassigned, IGNORE_INDEX, pred).astype(np.uint8)
     out = overlay(rgb, assigned, ontology)
     hatch = hatch_mask(*pred.shape)
-    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = (out[unassigned & ~hatch] // 3).astype(np.uint8)
     return out
 
@@ -294,13 +295,13 @@ def error_picture(label: np.ndarray, pred: np.ndarray, num_classes: int) -> np.n
     """Green correct, red wrong class, magenta hatched unassigned, grey unlabelled."""
     out = np.full((*label.shape, 3), 128, dtype=np.uint8)
     labelled = label != IGNORE_INDEX
-    unassigned = labelled & ((pred < 0) | (pred >= num_classes))
+    unassigned = labelled & is_unassigned(pred, num_classes)
     correct = labelled & (pred == label)
     wrong = labelled & ~correct & ~unassigned
     out[correct] = (40, 180, 40)
     out[wrong] = (220, 30, 30)
     hatch = hatch_mask(*label.shape)
-    out[unassigned & hatch] = UNASSIGNED_COLOR
+    out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = 0
     return out
 
@@ -311,12 +312,13 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, panel], axis=0)
 
 
-def legend(ontology: Ontology, width: int, unlabelled: bool = True) -> np.ndarray:
-    """A strip of swatches: every class, "unassigned" (hatched) and, where a picture shows
-    ground truth, "unlabelled".
+def legend(ontology: Ontology, width: int, *, unlabelled: bool = True) -> np.ndarray:
+    """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled".
+
+    "unlabelled" only with ``unlabelled``: where a picture shows ground truth.
     """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
-    hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOR
+    hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOUR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
     entries = [*class_swatches(ontology), ("unassigned (below threshold)", hatched)]
     if unlabelled:
@@ -357,8 +359,12 @@ def sample_picture(
     magenta unassigned, grey unlabelled).
 
     Args:
-        rgb: (H, W, 3) uint8; label: (H, W) uint8 (255 unlabelled); pred: (H, W) integers
-        (C or 255 unassigned).
+        rgb: (H, W, 3) uint8 image.
+        label: (H, W) uint8 ground truth (255 unlabelled).
+        pred: (H, W) integer prediction (C or 255 unassigned).
+        ontology: class names and colours.
+        threshold: the confidence rule the prediction was made with (in the caption).
+        panel_width: width of each panel in pixels (the image is scaled to it).
     """
     from fewshot_seg.labels.show import overlay
 

@@ -31,7 +31,7 @@ import os
 import socket
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import pandas as pd
 import torch
@@ -62,9 +62,10 @@ class RunFolder:
 
     lock = property(lambda self: self.root / "train.lock")
 
-    def check_new(self, overwrite: bool) -> None:
-        """Refuse to start a new run over an existing one (unless ``overwrite``), and to
-        overwrite a run another live process trains.
+    def check_new(self, *, overwrite: bool) -> None:
+        """Refuse to start a new run over an existing one, unless ``overwrite``.
+
+        Even with ``overwrite``, a run another live process trains is refused.
         """
         if not self.root.exists():
             return
@@ -82,7 +83,7 @@ class RunFolder:
             pass
 
     @contextlib.contextmanager
-    def create(self, files: dict[str, str], overwrite: bool = False) -> Iterator[None]:
+    def create(self, files: dict[str, str], *, overwrite: bool = False) -> Iterator[None]:
         """Create the run folder whole and hold its lock while the caller trains.
 
         Args:
@@ -90,7 +91,7 @@ class RunFolder:
                 ``composition.csv``, ``class_weights.json``).
             overwrite: replace an existing run (refused while another process trains it).
         """
-        self.check_new(overwrite)
+        self.check_new(overwrite=overwrite)
         replace = self.root.exists()
         with contextlib.ExitStack() as stack:
             if replace:  # keep the old run locked until the new one has replaced it
@@ -108,8 +109,10 @@ class RunFolder:
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
-        """Hold ``train.lock`` (an exclusive ``flock``; the kernel drops it when the process
-        dies, even by SIGKILL, so a killed run never leaves a stale lock).
+        """Hold ``train.lock``, an exclusive ``flock``.
+
+        The kernel drops it when the process dies, even by SIGKILL, so a killed run never leaves
+        a stale lock.
         """
         handle = _lock_file(self.lock, self.root)
         try:
@@ -118,9 +121,11 @@ class RunFolder:
             handle.close()
 
     def write_config(self, document: dict[str, Any]) -> None:
+        """Write the run's resolved ``config.yaml`` (atomically)."""
         atomic_write_text(self.config, yaml.safe_dump(document, sort_keys=False))
 
     def write_metrics(self, rows: list[dict[str, Any]], columns: list[str]) -> None:
+        """Write ``metrics.csv``: one row per evaluation, these columns (atomically)."""
         buffer = io.StringIO()
         pd.DataFrame(rows, columns=columns).to_csv(buffer, index=False, float_format="%.6g")
         atomic_write_text(self.metrics, buffer.getvalue())
@@ -134,10 +139,16 @@ class RunFolder:
         return frame.to_dict("records")
 
     def save_state(self, state: dict[str, Any]) -> None:
+        """Write the training state that ``--resume`` continues from (atomically)."""
         with atomic_path(self.state) as tmp:
             torch.save(state, tmp)
 
     def load_state(self) -> dict[str, Any]:
+        """Read back the training state :meth:`save_state` wrote.
+
+        Raises:
+            FewshotError: the run holds no training state.
+        """
         if not self.state.is_file():
             raise FewshotError(self.state, "nothing to resume: no training state in this run")
         try:
@@ -155,25 +166,25 @@ class RunFolder:
             raise FewshotError(self.composition, f"missing columns: {', '.join(missing)}")
         items = [
             Item(
-                role=r.role,
-                origin=r.origin,
-                dataset=r.dataset,
+                role=r["role"],
+                origin=r["origin"],
+                dataset=r["dataset"],
                 sample=Sample(
-                    id=r.id,
-                    image=Path(r.image),
-                    label=Path(r.label),
-                    biome=r.biome,
+                    id=r["id"],
+                    image=Path(r["image"]),
+                    label=Path(r["label"]),
+                    biome=r["biome"],
                     source="",
                     split="",
                     source_label="",
                 ),
             )
-            for r in frame.itertuples(index=False)
+            for r in frame.to_dict("records")  # every value a str (dtype=str)
         ]
         return Composition(ontology=ontology, items=items)
 
 
-def _lock_file(path: Path, run: Path):
+def _lock_file(path: Path, run: Path) -> TextIO:
     """Open and ``flock`` ``path``, writing this process's pid and host into it."""
     handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - held for the run's lifetime
     try:

@@ -184,7 +184,7 @@ def sparsify_label(
     # classes before the last ones get their guaranteed label.
     first_share = max(1, budget // max(1, len(plans)))
 
-    def paint(plan: list, first: bool) -> bool:
+    def paint(plan: list, *, first: bool) -> bool:
         """Paint the plan's next seed; False when the class is done."""
         nonlocal used
         c, region, ys, xs, radius, next_seed, done = plan
@@ -224,9 +224,10 @@ def sparsify_label(
 
 
 def sparsify_sample(dense: np.ndarray, sample_id: str, options: SparsifyOptions) -> np.ndarray:
-    """:func:`sparsify_label` with the sample's own random stream, seeded by
-    ``(options.seed, crc32(sample_id))``: what ``fewshot sparsify`` writes for that sample
-    of a dataset, whatever the other samples and the number of workers.
+    """:func:`sparsify_label` with the sample's own random stream.
+
+    Seeded by ``(options.seed, crc32(sample_id))``: what ``fewshot sparsify`` writes for that
+    sample of a dataset, whatever the other samples and the number of workers.
 
     Args:
         dense: (H, W) uint8 class indices, 255 unlabelled.
@@ -268,6 +269,7 @@ def sparsify_dataset(
     dense: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     options: SparsifyOptions = SparsifyOptions(),
+    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:

@@ -367,7 +367,7 @@ def build_map(
     started = time.perf_counter()
     build = _open_build(log_path, options)
     summary = build.summary
-    with atomic_directory(out, overwrite) as tmp:
+    with atomic_directory(out, overwrite=overwrite) as tmp:
         tiles = TileStore(tmp / ".tiles", build.num_classes, options.fusion)
         _fuse_scans(build, tiles, progress, observer)
         _fuse_stereo_water(build)

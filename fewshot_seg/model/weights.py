@@ -90,7 +90,8 @@ def _offline_message(name: str) -> str:
     )
 
 
-def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLike[str]) -> None:
+# ``pretrained`` is the model config's value (false, true or a path), not a flag.
+def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLike[str]) -> None:  # noqa: FBT001
     """Put pretrained weights into ``model.encoder``.
 
     Args:
@@ -197,9 +198,10 @@ _HUB_FILES = ("model.safetensors", "pytorch_model.bin", "open_clip_pytorch_model
 
 
 def _weights_in_folder(folder: Path) -> Path:
-    """The weights file of a downloaded Hugging Face model folder: a snapshot (the files
-    themselves) or a cache repository (``models--timm--NAME``: ``refs/main`` names the
-    snapshot).
+    """The weights file of a downloaded Hugging Face model folder.
+
+    A snapshot (the files themselves) or a cache repository (``models--timm--NAME``:
+    ``refs/main`` names the snapshot).
     """
     places = [folder]
     ref = folder / "refs" / "main"
@@ -239,8 +241,10 @@ def _cached_hub_file(hub_id: str) -> Path | None:
 
 
 def _network_reachable(host: str = "huggingface.co", timeout: float = 3.0) -> bool:
-    """A quick TCP check, so that an offline machine fails at once instead of after the
-    hub client's minute of retries.
+    """A quick TCP check of the hub.
+
+    So that an offline machine fails at once instead of after the hub client's minute of
+    retries.
     """
     import socket
 
@@ -252,8 +256,10 @@ def _network_reachable(host: str = "huggingface.co", timeout: float = 3.0) -> bo
 
 
 def _load_from_timm(model: Segmenter) -> None:
-    """Timm's pretrained weights for the encoder name: from the local Hugging Face cache when
-    they are there, else downloaded by timm, else a FewshotError saying where to put them.
+    """Timm's pretrained weights for the encoder name.
+
+    From the local Hugging Face cache when they are there, else downloaded by timm, else a
+    FewshotError saying where to put them.
     """
     import timm
 

@@ -60,9 +60,11 @@ def _inside_object(world: World, point: np.ndarray, margin: float = 0.4) -> bool
 
 
 def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
-    """(4, 4) T_world_camera of a random view: on or beside the trail, about 1.2-2 m up,
-    looking along the trail (either way) or across it, pitched slightly down; never inside
-    a bush, canopy or trunk (up to 20 draws, then on the trail centre).
+    """(4, 4) T_world_camera of a random view.
+
+    On or beside the trail, about 1.2-2 m up, looking along the trail (either way) or across it,
+    pitched slightly down; never inside a bush, canopy or trunk (up to 20 draws, then on the
+    trail centre).
     """
     for _ in range(20):
         T = _draw_view(world, rng)
@@ -71,7 +73,7 @@ def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
     return _draw_view(world, rng, on_trail=True)
 
 
-def _draw_view(world: World, rng: np.random.Generator, on_trail: bool = False) -> np.ndarray:
+def _draw_view(world: World, rng: np.random.Generator, *, on_trail: bool = False) -> np.ndarray:
     x_min, x_max, _, _ = world.extent
     x = float(rng.uniform(x_min + 25.0, x_max - 25.0))
     trail = world.trail
@@ -109,6 +111,7 @@ def write_synth_dataset(
     images: int,
     seed: int,
     options: DatasetOptions = DatasetOptions(),
+    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, int]:
@@ -141,7 +144,7 @@ def write_synth_dataset(
         raise FewshotError("--size", "images need at least 16x16 pixels")
     camera = PinholeCamera.from_fov(width, height, options.hfov_deg)
     written: dict[str, int] = {}
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         info = DatasetInfo(
             name=f"synth_{preset.name}",
             ontology="ours10",
@@ -181,8 +184,9 @@ def _world_seed(seed: int, index: int) -> int:
 
 
 def _remap(src: Path, dst: Path, workers: int) -> int:
-    """ours10 dataset folder -> offroad6, by the project's remap (the same code as `fewshot
-    remap ours10`).
+    """ours10 dataset folder -> offroad6, by the project's remap.
+
+    The same code as `fewshot remap ours10`.
     """
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 

@@ -168,7 +168,7 @@ def frames_to_dataset(
         licence="",
         biome=biomes[0],
     )
-    with atomic_directory(out, overwrite) as root:
+    with atomic_directory(out, overwrite=overwrite) as root:
         stage = root / ".dense"
         _write_dense(stage, info, camera, pairs, biomes, split)
         if not dense:

@@ -177,7 +177,7 @@ def train_run(
     )
     refuse_output_inside_inputs(run.root, sorted({item.dataset for item in composition.items}))
     if not existing:
-        run.check_new(overwrite)
+        run.check_new(overwrite=overwrite)
     if epochs is not None:
         config.epochs = int(epochs)
     env, device = init_distributed(config.device)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fewshot_seg.core.classes import class_indices
 from fewshot_seg.core.geometry import (
     CameraModel,
     apply_transform,
@@ -23,10 +24,15 @@ from fewshot_seg.core.geometry import (
     make_transform,
     quaternion_from_transform,
 )
+from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.logs import LogCalibration, LogWriter
 
-GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = range(6)
-NUM_CLASSES = 6
+#: The world's ontology, and the indices of its classes, from its YAML.
+ONTOLOGY = load_ontology("offroad6")
+GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = class_indices(
+    ONTOLOGY, ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+)
+NUM_CLASSES = ONTOLOGY.num_classes
 
 
 @dataclass(frozen=True)
@@ -161,8 +167,10 @@ def lidar_rays(
 
 
 def render_scan(scene: Scene, T_world_lidar: np.ndarray, rays: np.ndarray) -> np.ndarray:
-    """(N, 4) float32 scan in the lidar frame; no-returns are all-zero rows (KITTI style),
-    water hits return their mirror image 0.5 m below the surface.
+    """(N, 4) float32 scan in the lidar frame.
+
+    No-returns are all-zero rows (KITTI style); water hits return their mirror image 0.5 m below
+    the surface.
     """
     origin = T_world_lidar[:3, 3]
     dirs = rays @ T_world_lidar[:3, :3].T
@@ -185,8 +193,10 @@ def render_semantics(
     confidence: float = 0.9,
     rays: tuple | None = None,
 ):
-    """(C, H, W) float16 probabilities (``confidence`` on the true class, the rest spread)
-    and the (H, W) true class image, for one camera pose (``rays``: ``pixel_rays(camera)``).
+    """Simulated class probabilities and the true class image for one camera pose.
+
+    (C, H, W) float16 probabilities (``confidence`` on the true class, the rest spread) and the
+    (H, W) true class image; ``rays`` is ``pixel_rays(camera)``.
     """
     rays, uv = pixel_rays(camera) if rays is None else rays
     # Cameras see the ground to the horizon, farther than the LiDAR reaches.
@@ -252,7 +262,7 @@ def write_synthetic_log(
     camera_rays = {name: pixel_rays(cam) for name, cam in cams.items()}
     stereo_rays = {name: pixel_rays(cam, step=2) for name, cam in cams.items()}
     with LogWriter(dst, overwrite=overwrite) as log:
-        log.calibration = LogCalibration("offroad6", cams, lids)
+        log.calibration = LogCalibration(ONTOLOGY.name, cams, lids)
         for k in range(-1, scans + 1):
             stamp = t0 + k * period + period // 2
             T = vehicle_pose((stamp - t0) * 1e-9, speed, yaw_rate)

@@ -64,7 +64,7 @@ class LogWriter:
         self.calibration: LogCalibration | None = None
         self._stamps: list[np.ndarray] = []
         self._poses: list[np.ndarray] = []
-        self._directory = atomic_directory(self.dst, overwrite)
+        self._directory = atomic_directory(self.dst, overwrite=overwrite)
         self.root = Path()
 
     def __enter__(self) -> LogWriter:
