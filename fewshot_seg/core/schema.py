@@ -18,24 +18,65 @@ choices, cross-field rules), and pydantic's errors carry the key path we report.
 from __future__ import annotations
 
 import copy
+import functools
 import os
+import re
 from collections.abc import Mapping, Sequence
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import pydantic
 import yaml
 
 from fewshot_seg.core.errors import FewshotError
 
-__all__ = ["Schema", "apply_overrides", "parse_override", "validate"]
+__all__ = [
+    "SCHEMA_CONFIG",
+    "Float",
+    "Int",
+    "Schema",
+    "apply_overrides",
+    "describe_errors",
+    "parse_override",
+    "validate",
+]
 
-SchemaT = TypeVar("SchemaT", bound=pydantic.BaseModel)
+SchemaT = TypeVar("SchemaT")
+
+SCHEMA_CONFIG = pydantic.ConfigDict(
+    extra="forbid", frozen=True, validate_default=True, coerce_numbers_to_str=True
+)
+"""The rules of every schema: unknown keys are errors, instances are immutable, defaults are
+checked too, and a YAML number where a name is expected (``name: 2024``) is that text."""
 
 
 class Schema(pydantic.BaseModel):
-    """Base of every config schema: unknown keys are errors; instances are immutable."""
+    """Base of every config schema: unknown keys are errors; instances are immutable.
 
-    model_config = pydantic.ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    A config class that the code also builds by keyword and copies with
+    :func:`dataclasses.replace` (``SegmenterConfig``) is a ``pydantic.dataclasses.dataclass``
+    with :data:`SCHEMA_CONFIG` instead; :func:`validate` takes either.
+    """
+
+    model_config = SCHEMA_CONFIG
+
+
+def _not_a_boolean(value: Any) -> Any:
+    """YAML's ``yes`` / ``true`` is no number (pydantic's lax mode would read it as 1)."""
+    if isinstance(value, bool):
+        raise ValueError("expected a number, not a boolean")
+    return value
+
+
+Int = Annotated[int, pydantic.BeforeValidator(_not_a_boolean)]
+"""An integer field that refuses booleans (constraints go in a ``Field`` after it)."""
+
+Float = Annotated[float, pydantic.BeforeValidator(_not_a_boolean)]
+"""A number field that refuses booleans (constraints go in a ``Field`` after it)."""
+
+
+@functools.cache
+def _adapter(schema: type) -> pydantic.TypeAdapter[Any]:
+    return pydantic.TypeAdapter(schema)
 
 
 def _key_path(location: Sequence[int | str], prefix: str) -> str:
@@ -49,18 +90,56 @@ def _key_path(location: Sequence[int | str], prefix: str) -> str:
     return text or "(top level)"
 
 
+def _location(error: Mapping[str, Any]) -> list[int | str]:
+    """The key path of a pydantic error, without the tags pydantic adds for union members
+    (``int``, ``literal['auto']``, ``tuple[int, int]``) and validator functions.
+    """
+    return [
+        part for part in error.get("loc", ()) if isinstance(part, int) or not _TAG.match(str(part))
+    ]
+
+
+# What pydantic puts in an error's location besides keys: the members of a union.
+_TAG = re.compile(
+    r"^(function-\w+|literal\[.*\]|(int|float|str|bool|none|list|dict|tuple)(\[.*\])?|"
+    r"constrained-\w+|is-instance\[.*\]|lax-or-strict\[.*\]|json-or-python\[.*\])$"
+)
+
+
 def _describe(error: Mapping[str, Any], prefix: str) -> str:
     """One pydantic error as ``key.path: message (got value)``."""
-    location = [p for p in error.get("loc", ()) if not str(p).startswith("function-")]
+    location = _location(error)
     message = str(error.get("msg", "invalid value"))
-    message = message.removeprefix("Value error, ")
-    if error.get("type") == "extra_forbidden":
-        return f"unknown config key: {_key_path(location, prefix)}"
+    message = message.removeprefix("Value error, ").removeprefix("Assertion failed, ")
     if error.get("type") == "missing":
         return f"{_key_path(location, prefix)}: required key is missing"
     got = error.get("input")
     shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
     return f"{_key_path(location, prefix)}: {message}{shown}"
+
+
+# A key that is not in a model (extra="forbid"), or not in a pydantic dataclass.
+_UNKNOWN_KEY = ("extra_forbidden", "unexpected_keyword_argument")
+
+
+def describe_errors(
+    errors: Sequence[Mapping[str, Any]], *, prefix: str = "", kind: str = "config"
+) -> str:
+    """Pydantic's errors as one line: the unknown keys together, else the first problem.
+
+    ``unknown config keys: augment.flip, seeed`` (all of them: a misspelt file usually has
+    several) or ``optimizer.lr: Input should be greater than 0 (got -1)``, with a count of
+    the further problems.
+    """
+    unknown = [e for e in errors if e.get("type") in _UNKNOWN_KEY]
+    # A union reports each member's failure at one key: count keys, not errors.
+    paths = list(dict.fromkeys(_key_path(_location(e), prefix) for e in errors))
+    if unknown:
+        keys = ", ".join(_key_path(_location(e), prefix) for e in unknown)
+        first, rest = f"unknown {kind} keys: {keys}", len(paths) - len(unknown)
+    else:
+        first, rest = _describe(errors[0], prefix), len(paths) - 1
+    return first + (f" (and {rest} more problems)" if rest else "")
 
 
 def validate(
@@ -69,29 +148,62 @@ def validate(
     where: str | os.PathLike[str],
     *,
     prefix: str = "",
+    kind: str = "config",
+    overrides: Sequence[str] = (),
+    context: Mapping[str, Any] | None = None,
 ) -> SchemaT:
     """Check a YAML mapping against ``schema`` and return the typed config.
 
     Args:
-        schema: the pydantic model of this config kind.
+        schema: the pydantic model (or pydantic dataclass) of this config kind.
         data: the parsed YAML (normally a mapping; anything else is an error).
         where: the file (or option) the data came from, named in the error.
         prefix: dotted key path of ``data`` inside a larger file (``"model"`` for the
             ``model:`` section of a train config), prepended to reported key paths.
+        kind: the config kind named in the unknown-keys error (``experiment``, ``model``).
+        overrides: ``KEY.PATH=VALUE`` texts (``--set``) applied to ``data`` first
+            (:func:`apply_overrides`); an error at a key one of them set names it.
+        context: passed to the schema's validators (pydantic's ``info.context``); ``where``
+            and ``prefix`` are added, so a validator that checks a nested config can name
+            them.
 
     Raises:
-        FewshotError: at ``where``, naming the first bad key path and what is wrong, with
-            a count of further problems when there are several.
+        FewshotError: at ``where``, naming the bad key paths and what is wrong, with a count
+            of further problems when there are several.
     """
     if not isinstance(data, Mapping):
-        raise FewshotError(where, f"{prefix or 'config'} must be a mapping")
+        raise FewshotError(where, f"{prefix or kind} must be a mapping")
+    data = apply_overrides(data, overrides) if overrides else dict(data)
+    # The overrides as (full key path, text), also for a nested validate() that a validator
+    # calls with this context (the model section of a train config).
+    applied = [
+        (_key_path(parse_override(text)[0], prefix), text) for text in overrides
+    ] + list((context or {}).get(_APPLIED, []))
+    full_context = {**(context or {}), "where": str(where), "prefix": prefix, _APPLIED: applied}
     try:
-        return schema.model_validate(dict(data))
+        return _adapter(schema).validate_python(data, context=full_context)
     except pydantic.ValidationError as exc:
         errors = exc.errors()
-        first = _describe(errors[0], prefix)
-        more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
-        raise FewshotError(where, first + more) from None
+        message = describe_errors(errors, prefix=prefix, kind=kind)
+        culprits = _overrides_at(errors, applied, prefix)
+        if culprits:
+            message += f" (from --set {', '.join(culprits)})"
+        raise FewshotError(where, message) from None
+
+
+_APPLIED = "_overrides"  # the context key of the overrides applied so far
+
+
+def _overrides_at(
+    errors: Sequence[Mapping[str, Any]], applied: Sequence[tuple[str, str]], prefix: str
+) -> list[str]:
+    """The overrides that set a key an error is about (or a section holding it)."""
+    paths = {_key_path(_location(e), prefix) for e in errors}
+    return [
+        text
+        for key, text in applied
+        if any(p == key or p.startswith(key + ".") or key.startswith(p + ".") for p in paths)
+    ]
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:

@@ -27,16 +27,18 @@ and :mod:`fewshot_seg.model.io`; this module is the architecture only.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import field
 from functools import partial
-from typing import Any
+from typing import Annotated, Any, Literal
+
+import pydantic
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import Float, Int, validate
 
 VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 """Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
@@ -56,7 +58,35 @@ padded size and crop; ``mmseg`` resizes the masks straight to the input size and
 position embeddings of a grid with as many tokens as the training grid."""
 
 
-@dataclass
+def _size_pair(value: Any) -> Any:
+    """``512`` -> ``(512, 512)``: one number for a square, else (height, width)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return (value, value)
+    if isinstance(value, list | tuple) and len(value) != 2:
+        raise ValueError("needs (height, width)")
+    return value
+
+
+def _triple(value: Any) -> Any:
+    if isinstance(value, list | tuple) and len(value) != 3:
+        raise ValueError("needs three values")
+    return value
+
+
+def _known_origin(value: str) -> str:
+    if value not in ORIGINS:
+        raise ValueError(f"expected one of {', '.join(ORIGINS)}")
+    return value
+
+
+_Size = Annotated[tuple[Int, Int], pydantic.BeforeValidator(_size_pair)]
+_Rgb = Annotated[tuple[Float, Float, Float], pydantic.BeforeValidator(_triple)]
+_NonNegative = Annotated[Float, pydantic.Field(ge=0)]
+
+
+# A pydantic dataclass, not a Schema: the importers build it by keyword and adjust it (mmseg's
+# BGR mean / std), and callers copy it with dataclasses.replace.
+@pydantic.dataclasses.dataclass(config=pydantic.ConfigDict(extra="forbid"))
 class SegmenterConfig:
     """Everything needed to build a :class:`Segmenter` (the ``model:`` part of a checkpoint YAML).
 
@@ -86,74 +116,43 @@ class SegmenterConfig:
     """
 
     encoder: str
-    n_cls: int
-    image_size: tuple[int, int] = (512, 512)
+    n_cls: Annotated[Int, pydantic.Field(ge=1)]
+    image_size: _Size = (512, 512)
     encoder_kwargs: dict[str, Any] = field(default_factory=dict)
-    dropout: float = 0.0
-    drop_path_rate: float = 0.1
-    decoder_layers: int = 2
-    decoder_heads: int | None = None
-    decoder_mlp_ratio: float = 4.0
-    decoder_dropout: float = 0.1
-    decoder_drop_path_rate: float = 0.0
-    encoder_norm_eps: float = 1e-5
-    decoder_norm_eps: float = 1e-5
-    pos_embed_interpolation: str = "bilinear"
-    mean: tuple[float, float, float] = VIT_MEAN_STD[0]
-    std: tuple[float, float, float] = VIT_MEAN_STD[1]
-    origin: str = "fewshot-seg"
-    slide_window: tuple[int, int] | None = None
-    slide_stride: tuple[int, int] | None = None
-    decoder_width: int | None = None
+    dropout: _NonNegative = 0.0
+    drop_path_rate: _NonNegative = 0.1
+    decoder_layers: Annotated[Int, pydantic.Field(ge=0)] = 2
+    decoder_heads: Annotated[Int, pydantic.Field(ge=1)] | None = None
+    decoder_mlp_ratio: Annotated[Float, pydantic.Field(gt=0)] = 4.0
+    decoder_dropout: _NonNegative = 0.1
+    decoder_drop_path_rate: _NonNegative = 0.0
+    encoder_norm_eps: Annotated[Float, pydantic.Field(gt=0)] = 1e-5
+    decoder_norm_eps: Annotated[Float, pydantic.Field(gt=0)] = 1e-5
+    pos_embed_interpolation: Literal["bilinear", "bicubic"] = "bilinear"
+    mean: _Rgb = VIT_MEAN_STD[0]
+    std: _Rgb = VIT_MEAN_STD[1]
+    origin: Annotated[str, pydantic.AfterValidator(_known_origin)] = "fewshot-seg"
+    slide_window: _Size | None = None
+    slide_stride: _Size | None = None
+    decoder_width: Annotated[Int, pydantic.Field(ge=1)] | None = None
+
+    @pydantic.field_validator("encoder_kwargs", mode="before")
+    @classmethod
+    def _no_kwargs(cls, value: Any) -> Any:
+        return {} if value is None else value
 
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML-ready values (tuples as lists)."""
-        data = dataclasses.asdict(self)
-        for key in ("image_size", "mean", "std", "slide_window", "slide_stride"):
-            if data[key] is not None:
-                data[key] = [v for v in data[key]]
-        return data
+        return pydantic.TypeAdapter(SegmenterConfig).dump_python(self, mode="json")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "model config") -> SegmenterConfig:
-        """Build from a mapping; unknown keys and wrong types are a :class:`FewshotError`."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise FewshotError(
-                where,
-                f"unknown model keys: {', '.join(unknown)} (known: {', '.join(sorted(known))})",
-            )
-        for key in ("encoder", "n_cls"):
-            if key not in data:
-                raise FewshotError(where, f"missing model key {key!r}")
-        values = dict(data)
-        try:
-            values["encoder"] = str(values["encoder"])
-            values["n_cls"] = int(values["n_cls"])
-            for key in ("image_size", "slide_window", "slide_stride"):
-                if values.get(key) is not None:
-                    size = values[key]
-                    size = [size, size] if isinstance(size, int) else list(size)
-                    if len(size) != 2:
-                        raise ValueError(f"{key} needs (height, width)")
-                    values[key] = (int(size[0]), int(size[1]))
-            for key in ("mean", "std"):
-                if key in values:
-                    triple = tuple(float(v) for v in values[key])
-                    if len(triple) != 3:
-                        raise ValueError(f"{key} needs three values")
-                    values[key] = triple
-            values["encoder_kwargs"] = dict(values.get("encoder_kwargs") or {})
-        except (TypeError, ValueError) as exc:
-            raise FewshotError(where, f"bad model config: {exc}") from None
-        if values["n_cls"] < 1:
-            raise FewshotError(where, "n_cls must be >= 1")
-        if values.get("pos_embed_interpolation", "bilinear") not in ("bilinear", "bicubic"):
-            raise FewshotError(where, "pos_embed_interpolation must be bilinear or bicubic")
-        if values.get("origin", "fewshot-seg") not in ORIGINS:
-            raise FewshotError(where, f"origin must be one of {', '.join(ORIGINS)}")
-        return cls(**values)
+        """Build from a mapping (the ``model:`` part of a checkpoint YAML).
+
+        Raises:
+            FewshotError: at ``where``, naming the unknown keys or the bad key and value.
+        """
+        return validate(SegmenterConfig, data, where, kind="model")
 
 
 def _layer_norm(eps: float) -> partial[nn.LayerNorm]:

@@ -3,103 +3,76 @@
 Resolution order: built-in defaults, then the YAML file, then the model config it names
 (``model: segmenter_tiny`` is replaced by the mapping of ``configs/models/segmenter_tiny.yaml``),
 then each ``--set dotted.key=value`` (values parsed as YAML: ``--set optimizer.lr=0.01``,
-``--set augment.crop=null``, ``--set model.pretrained=weights/vit.npz``). The result is written
-to the run folder as ``config.yaml`` and is itself a valid config.
+``--set augment.crop=null``, ``--set model.pretrained=weights/vit.npz``). The result is checked
+by the schema below (:mod:`fewshot_seg.core.schema`), written to the run folder as
+``config.yaml`` and is itself a valid config. See docs/training.md.
 """
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-import yaml
+import pydantic
 
-from fewshot_seg.core.configs import build_config as _build
-from fewshot_seg.core.configs import converter as _conv
-from fewshot_seg.core.configs import non_negative as _non_negative
-from fewshot_seg.core.configs import probability as _probability
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import (
+    Float,
+    Int,
+    Schema,
+    apply_overrides,
+    parse_override,
+    validate,
+)
 from fewshot_seg.model.segmenter import SegmenterConfig
 
+_NonNegative = Annotated[Float, pydantic.Field(ge=0)]
+_Positive = Annotated[Float, pydantic.Field(gt=0)]
+_Probability = Annotated[Float, pydantic.Field(ge=0, le=1)]
+_PositiveInt = Annotated[Int, pydantic.Field(ge=1)]
 
-def _pair(value: Any) -> tuple[int, int] | None:
+
+def _pair(value: Any) -> Any:
+    """``512`` -> (512, 512); a list must be two positive integers; null stays null."""
     if value is None:
         return None
     if isinstance(value, int) and not isinstance(value, bool):
         return (value, value)
-    items = list(value)
-    if len(items) != 2 or not all(isinstance(v, int) and v > 0 for v in items):
+    items = list(value) if isinstance(value, list | tuple) else [value]
+    if len(items) != 2 or not all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in items
+    ):
         raise ValueError("expected two positive integers")
     return (items[0], items[1])
 
 
-def _range(value: Any) -> tuple[float, float]:
-    items = [float(v) for v in value]
-    if len(items) != 2 or not 0 < items[0] <= items[1]:
+def _range(value: Any) -> Any:
+    items = list(value) if isinstance(value, list | tuple) else [value]
+    if len(items) != 2 or not all(isinstance(v, int | float) for v in items):
         raise ValueError("expected [low, high] with 0 < low <= high")
-    return (items[0], items[1])
-
-
-def _positive_int(value: Any) -> int:
-    if isinstance(value, bool) or int(value) != value or int(value) < 1:
-        raise ValueError("expected a positive integer")
-    return int(value)
-
-
-def _ratio(value: Any) -> float:
-    value = float(value)
-    if not 0.0 < value <= 1.0:
-        raise ValueError("expected a share in (0, 1]")
-    return value
-
-
-def _optional_positive(value: Any) -> float | None:
-    return None if value is None else _positive_float(value)
-
-
-def _optional_share(value: Any) -> float | None:
-    if value is None:
-        return None
-    value = float(value)
-    if not 0.0 < value < 1.0:
-        raise ValueError("expected null or a share in (0, 1)")
-    return value
-
-
-def _positive_float(value: Any) -> float:
-    value = float(value)
-    if not value > 0:
-        raise ValueError("expected a positive number")
-    return value
-
-
-def _choice(*options: str):
-    def check(value: Any) -> str:
-        if str(value) not in options:
-            raise ValueError(f"expected one of {', '.join(options)}")
-        return str(value)
-
-    return check
+    if not 0 < items[0] <= items[1]:
+        raise ValueError("expected [low, high] with 0 < low <= high")
+    return (float(items[0]), float(items[1]))
 
 
 def _class_weights(value: Any) -> Any:
-    if isinstance(value, str):
-        return _choice("median_frequency", "none")(value)
-    if isinstance(value, list) and all(isinstance(v, int | float) and v >= 0 for v in value):
+    """``median_frequency``, ``none``, a list of weights or ``{class: weight}`` (all >= 0)."""
+
+    def weight(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and v >= 0
+
+    if value in ("median_frequency", "none"):
+        return value
+    if isinstance(value, list) and all(weight(v) for v in value):
         return [float(v) for v in value]
-    if isinstance(value, dict) and all(
-        isinstance(v, int | float) and v >= 0 for v in value.values()
-    ):
+    if isinstance(value, dict) and all(weight(v) for v in value.values()):
         return {str(k): float(v) for k, v in value.items()}
     raise ValueError("expected median_frequency, none, a list of weights or {class: weight}")
 
 
-def _workers(value: Any) -> int | str:
+def _workers(value: Any) -> Any:
     if value == "auto":
         return "auto"
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -107,42 +80,41 @@ def _workers(value: Any) -> int | str:
     return value
 
 
-@dataclass
-class OptimizerConfig:
+_Pair = Annotated[tuple[int, int] | None, pydantic.BeforeValidator(_pair)]
+
+
+class OptimizerConfig(Schema):
     """SGD with momentum (the paper's appendix)."""
 
-    lr: float = field(default=0.001, metadata=_conv(_non_negative))
-    momentum: float = field(default=0.9, metadata=_conv(_non_negative))
-    weight_decay: float = field(default=0.0, metadata=_conv(_non_negative))
+    lr: _NonNegative = 0.001
+    momentum: _NonNegative = 0.9
+    weight_decay: _NonNegative = 0.0
     # mmengine's OptimWrapper(clip_grad=dict(max_norm=...)): the gradients' global L2 norm
     # is clipped to this before each step; None = off (the paper's appendix).
-    clip_grad_norm: float | None = field(default=None, metadata=_conv(_optional_positive))
+    clip_grad_norm: _Positive | None = None
 
 
-@dataclass
-class ScheduleConfig:
+class ScheduleConfig(Schema):
     """Polynomial decay per iteration: (lr - min_lr) * (1 - it / total) ** power + min_lr."""
 
-    power: float = field(default=0.9, metadata=_conv(_non_negative))
-    min_lr: float = field(default=1e-5, metadata=_conv(_non_negative))
+    power: _NonNegative = 0.9
+    min_lr: _NonNegative = 1e-5
 
 
-@dataclass
-class AugmentConfig:
+class AugmentConfig(Schema):
     """Random resize, crop and flip. Sizes are (width, height) in pixels, as in mmseg."""
 
-    scale: tuple[int, int] | None = field(default=(1440, 900), metadata=_conv(_pair))
-    ratio_range: tuple[float, float] = field(default=(0.5, 2.0), metadata=_conv(_range))
-    crop: tuple[int, int] | None = field(default=(512, 512), metadata=_conv(_pair))
-    crop_prob: float = field(default=0.5, metadata=_conv(_probability))
-    flip_prob: float = field(default=0.5, metadata=_conv(_probability))
+    scale: _Pair = (1440, 900)
+    ratio_range: Annotated[tuple[float, float], pydantic.BeforeValidator(_range)] = (0.5, 2.0)
+    crop: _Pair = (512, 512)
+    crop_prob: _Probability = 0.5
+    flip_prob: _Probability = 0.5
     # mmseg's RandomCrop cat_max_ratio: re-draw a crop (up to 10 times) while one class holds
     # more than this share of its labelled pixels; 1.0 = off (the paper's appendix).
-    cat_max_ratio: float = field(default=1.0, metadata=_conv(_ratio))
+    cat_max_ratio: Annotated[Float, pydantic.Field(gt=0, le=1)] = 1.0
 
 
-@dataclass
-class SamplingConfig:
+class SamplingConfig(Schema):
     """Which training images an epoch draws (``fewshot_seg.train.sampling``).
 
     ``uniform``: every image once per epoch, shuffled (the paper's appendix).
@@ -158,147 +130,145 @@ class SamplingConfig:
     repeat count. Only with ``mode: uniform``.
     """
 
-    mode: str = field(default="uniform", metadata=_conv(_choice("uniform", "rare_class")))
-    temperature: float = field(default=0.01, metadata=_conv(_positive_float))
-    in_biome_share: float | None = field(default=None, metadata=_conv(_optional_share))
+    mode: Literal["uniform", "rare_class"] = "uniform"
+    temperature: _Positive = 0.01
+    in_biome_share: Annotated[Float, pydantic.Field(gt=0, lt=1)] | None = None
 
 
-@dataclass
-class LossConfig:
+class LossConfig(Schema):
     """Class-weighted cross-entropy over labelled pixels."""
 
-    class_weights: Any = field(default="median_frequency", metadata=_conv(_class_weights))
+    class_weights: Annotated[
+        Literal["median_frequency", "none"] | list[float] | dict[str, float],
+        pydantic.BeforeValidator(_class_weights),
+    ] = "median_frequency"
 
 
-@dataclass
-class ValidationConfig:
+class ValidationConfig(Schema):
     """Validation mIoU with the paper's confidence rule, every epoch."""
 
-    threshold: float = field(default=0.5, metadata=_conv(_probability))
-    scale: tuple[int, int] | None = field(default=None, metadata=_conv(_pair))
+    threshold: _Probability = 0.5
+    scale: _Pair = None
 
 
-@dataclass
-class TrainConfig:
-    """A resolved training config (see ``configs/train/paper.yaml`` for the meaning)."""
+class TrainConfig(Schema):
+    """A resolved training config (see ``configs/train/paper.yaml`` for the meaning).
+
+    ``model`` is the model section as a mapping: :class:`SegmenterConfig`'s keys except
+    ``n_cls`` (the dataset's ontology gives it), plus ``pretrained`` (false, true or a
+    weights file). It is checked against :class:`SegmenterConfig` when the config is.
+    """
 
     model: dict[str, Any]
-    epochs: int = field(default=110, metadata=_conv(_positive_int))
-    batch_size: int = field(default=16, metadata=_conv(_positive_int))
-    accumulate: int = field(default=1, metadata=_conv(_positive_int))
-    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
-    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
-    augment: AugmentConfig = field(default_factory=AugmentConfig)
-    sampling: SamplingConfig = field(default_factory=SamplingConfig)
-    loss: LossConfig = field(default_factory=LossConfig)
-    validation: ValidationConfig = field(default_factory=ValidationConfig)
-    in_biome_val_fraction: float = field(default=0.2, metadata=_conv(_probability))
-    workers: int | str = field(default="auto", metadata=_conv(_workers))
-    cache_mb: int = field(default=1024, metadata=_conv(lambda v: int(_non_negative(v))))
-    seed: int = field(default=0, metadata=_conv(int))
-    device: str = field(default="auto", metadata=_conv(str))
-    amp: str | bool = field(default="auto", metadata=_conv(lambda v: v if v == "auto" else bool(v)))
+    epochs: _PositiveInt = 110
+    batch_size: _PositiveInt = 16
+    accumulate: _PositiveInt = 1
+    optimizer: OptimizerConfig = OptimizerConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+    augment: AugmentConfig = AugmentConfig()
+    sampling: SamplingConfig = SamplingConfig()
+    loss: LossConfig = LossConfig()
+    validation: ValidationConfig = ValidationConfig()
+    in_biome_val_fraction: _Probability = 0.2
+    workers: Annotated[int | Literal["auto"], pydantic.BeforeValidator(_workers)] = "auto"
+    cache_mb: Annotated[Int, pydantic.Field(ge=0)] = 1024
+    seed: Int = 0
+    device: str = "auto"
+    amp: bool | Literal["auto"] = "auto"
+
+    @pydantic.field_validator("model")
+    @classmethod
+    def _check_model(cls, value: dict[str, Any], info: pydantic.ValidationInfo) -> dict[str, Any]:
+        """The model section is a valid :class:`SegmenterConfig` (n_cls comes later); a
+        ``pretrained`` path is made absolute and, unless the context says
+        ``check_files=False``, must exist.
+        """
+        context = info.context or {}
+        where = context.get("where", "train config")
+        pretrained = value.get("pretrained", False)
+        if not isinstance(pretrained, bool | str) and pretrained is not None:
+            raise FewshotError(where, "model.pretrained must be true, false or a path")
+        _segmenter_config(value, 1, where, context)
+        return _resolve_pretrained(value, check_files=context.get("check_files", False))
 
     @property
     def pretrained(self) -> bool | str:
+        """``model.pretrained``: false, true (timm's weights) or a weights file."""
         return self.model.get("pretrained", False)
 
     def segmenter_config(self, n_cls: int, where: str = "model") -> SegmenterConfig:
         """The model's :class:`SegmenterConfig` for ``n_cls`` classes."""
-        values = {k: v for k, v in self.model.items() if k != "pretrained"}
-        values["n_cls"] = n_cls
-        return SegmenterConfig.from_dict(values, where)
+        return _segmenter_config(self.model, n_cls, where)
 
     def to_dict(self) -> dict[str, Any]:
         """YAML-ready mapping (tuples as lists)."""
-
-        def plain(value: Any) -> Any:
-            if isinstance(value, tuple):
-                return list(value)
-            if isinstance(value, dict):
-                return {k: plain(v) for k, v in value.items()}
-            if isinstance(value, list):
-                return [plain(v) for v in value]
-            return value
-
-        return plain(dataclasses.asdict(self))
+        return self.model_dump(mode="json")
 
 
-def _model_mapping(value: Any, where: str) -> dict[str, Any]:
+def _segmenter_config(
+    model: dict[str, Any], n_cls: int, where: str, context: dict[str, Any] | None = None
+) -> SegmenterConfig:
+    values = {k: v for k, v in model.items() if k != "pretrained"}
+    return validate(
+        SegmenterConfig,
+        {**values, "n_cls": n_cls},
+        where,
+        prefix="model",
+        kind="model",
+        context=context,
+    )
+
+
+def _model_mapping(value: Any, where: str) -> Any:
+    """``model: segmenter_tiny`` -> the mapping of ``configs/models/segmenter_tiny.yaml``."""
     if isinstance(value, str):
-        path = resolve_config("models", value)
-        mapping = read_yaml_mapping(path)
-        return mapping
+        return read_yaml_mapping(resolve_config("models", value))
     if isinstance(value, dict):
-        return dict(value)
+        return value
     raise FewshotError(where, "'model' must name a model config or be a mapping")
 
 
-def _apply_override(data: dict[str, Any], text: str) -> None:
-    if "=" not in text:
-        raise FewshotError("--set", f"expected key=value, got {text!r}")
-    key, raw = text.split("=", 1)
-    parts = key.strip().split(".")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
-        value = raw
-    node = data
-    for depth, part in enumerate(parts[:-1]):
-        child = node.get(part)
-        if not isinstance(child, dict):
-            raise FewshotError("--set", f"unknown config key {'.'.join(parts[: depth + 1])!r}")
-        node = child
-    last = parts[-1]
-    model_keys = {f.name for f in dataclasses.fields(SegmenterConfig)} | {"pretrained"}
-    allowed = last in node or (parts[0] == "model" and len(parts) == 2 and last in model_keys)
-    if not allowed:
-        raise FewshotError("--set", f"unknown config key {key.strip()!r}")
-    node[last] = value
+def _resolve_pretrained(model: dict[str, Any], *, check_files: bool) -> dict[str, Any]:
+    """A ``model.pretrained`` path made absolute (as users type it: from the working folder)."""
+    pretrained = model.get("pretrained", False)
+    if not isinstance(pretrained, str):
+        return model
+    candidate = Path(pretrained)
+    if check_files and not candidate.is_file():
+        raise FewshotError(candidate, "no such pretrained weights file (model.pretrained)")
+    return {**model, "pretrained": str(candidate.resolve())}
 
 
 def load_train_config(
     name_or_path: str | os.PathLike[str],
     overrides: list[str] | tuple[str, ...] = (),
+    *,
     check_files: bool = True,
 ) -> TrainConfig:
     """Resolve a training config by name (``configs/train/<name>.yaml``) or path.
 
     Args:
         name_or_path: the config.
-        overrides: ``dotted.key=value`` strings (``--set``).
+        overrides: ``dotted.key=value`` strings (``--set``), applied in order before
+            validation; ``model=NAME`` swaps in another model config.
         check_files: check that a ``model.pretrained`` path exists (not needed on resume).
 
     Raises:
-        FewshotError: missing / malformed YAML, unknown keys, bad values (naming the key).
+        FewshotError: missing / malformed YAML, unknown keys, bad values (naming the key
+            path and the file).
     """
     path = resolve_config("train", name_or_path)
-    raw = read_yaml_mapping(path)
     where = str(path)
-    if "model" not in raw:
+    data = read_yaml_mapping(path)
+    if "model" not in data:
         raise FewshotError(where, "missing 'model' (a name in configs/models or a mapping)")
-    defaults = TrainConfig(model={}).to_dict()
-    merged = copy.deepcopy(defaults)
-    for key, value in raw.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict) and key != "model":
-            merged[key].update(value)
-        else:
-            merged[key] = value
-    merged["model"] = _model_mapping(merged["model"], where)
-    for text in overrides:
-        _apply_override(merged, text)
-        if not isinstance(merged["model"], dict):  # --set model=other_model_config
-            merged["model"] = _model_mapping(merged["model"], "--set")
-    config = _build(TrainConfig, merged, where)
-    pretrained = config.model.get("pretrained", False)
-    if isinstance(pretrained, str):
-        candidate = Path(pretrained)
-        if check_files and not candidate.is_file():
-            raise FewshotError(candidate, "no such pretrained weights file (model.pretrained)")
-        # A relative weights path is taken from the working directory, as users type it.
-        config.model["pretrained"] = str(candidate.resolve())
-    elif pretrained not in (True, False, None):
-        raise FewshotError(where, "model.pretrained must be true, false or a path")
-    # Validate the model mapping early (n_cls is filled in from the data later).
-    config.segmenter_config(1, where)
-    return config
+    data["model"] = _model_mapping(data["model"], where)
+    # ``--set model=NAME`` swaps the whole model section first; ``model.KEY=...`` then
+    # changes the section in use, whatever the order on the command line.
+    swaps = [text for text in overrides if parse_override(text)[0] == ["model"]]
+    for text in swaps:
+        data = apply_overrides(data, [text])
+        data["model"] = _model_mapping(data["model"], "--set")
+    rest = [text for text in overrides if text not in swaps]
+    context = {"check_files": check_files}
+    return validate(TrainConfig, data, where, overrides=rest, context=context)

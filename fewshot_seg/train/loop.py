@@ -303,7 +303,7 @@ def train_run(
     if not existing:
         run.check_new(overwrite)
     if epochs is not None:
-        config.epochs = int(epochs)
+        config = config.model_copy(update={"epochs": int(epochs)})
     env, device = init_distributed(config.device)
     # Everything that can fail on bad input (data, weights) happens before the first write.
     trainer = Trainer(config, composition, run, env, device, restore, progress)
