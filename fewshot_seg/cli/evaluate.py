@@ -136,6 +136,13 @@ def experiment(
         Path("."), "--data-root", help="Folder the config's relative dataset paths start from."
     ),
     dry_run: bool = typer.Option(False, "--dry-run", help="Only list the runs of the grid."),
+    overrides: list[str] = typer.Option(
+        [],
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override a key of the experiment YAML: key.sub=value (YAML value), repeatable; "
+        "experiment.yaml in --out records the result.",
+    ),
     status: Path | None = typer.Option(
         None,
         "--status",
@@ -199,9 +206,9 @@ def experiment(
     if config is None:
         raise FewshotError("CONFIG", "missing: the experiment YAML or name")
     if is_selection_experiment(config):
-        _selection_experiment(config, out, dry_run, launcher)
+        _selection_experiment(config, out, dry_run, launcher, overrides)
         return
-    spec = load_experiment(config, data_root, check_data=not dry_run)
+    spec = load_experiment(config, data_root, check_data=not dry_run, overrides=overrides)
     if dry_run:
         for run in spec.runs():
             typer.echo(run.name)
@@ -228,14 +235,16 @@ def experiment(
     echo_written(result.table_path)
 
 
-def _selection_experiment(config: Path, out: Path | None, dry_run: bool, launcher: str) -> None:
+def _selection_experiment(
+    config: Path, out: Path | None, dry_run: bool, launcher: str, overrides: list[str]
+) -> None:
     """``kind: frame_selection``: the label-efficiency experiment, here, in one process."""
     from fewshot_seg.workflows.frame_selection import (
         load_selection_experiment,
         run_selection_experiment,
     )
 
-    experiment = load_selection_experiment(config)
+    experiment = load_selection_experiment(config, overrides)
     if dry_run:
         for seed in experiment.seeds:
             typer.echo(f"zero_shot_seed{seed}")

@@ -26,6 +26,12 @@ def select(
     config: str = typer.Option(
         "default", "--config", help="Scoring YAML (configs/select/) or name."
     ),
+    overrides: list[str] = typer.Option(
+        [],
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override a scoring config value: key.sub=value (YAML value), repeatable.",
+    ),
     scale: str | None = typer.Option(None, metavar="WxH", help="Resize frames for inference."),
     batch: int = typer.Option(4, "--batch", help="Frames per forward pass."),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
@@ -48,7 +54,7 @@ def select(
         batch=batch,
         device=device,
     )
-    settings = load_select_config(config)
+    settings = load_select_config(config, overrides)
     with progress_bar("select") as advance:
 
         def step(stage: str, done: int, total: int) -> None:

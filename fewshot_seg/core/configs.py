@@ -3,11 +3,11 @@
 Configs are named either by a path to a YAML file or by a bare name looked up in the config
 folder's ``<kind>/`` sub-folder, so ``load_ontology("offroad6")`` and
 ``load_ontology("my/own.yaml")`` both work. A user adds a dataset by adding YAML, not code.
+What a config may hold is checked by its schema (:mod:`fewshot_seg.core.schema`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -82,61 +82,3 @@ def resolve_config(kind: str, name_or_path: str | os.PathLike[str]) -> Path:
 def list_configs(kind: str) -> list[str]:
     """Names of the configs of one kind, e.g. ``list_configs("remaps")``."""
     return sorted(p.stem for p in (config_root() / kind).glob("*.y*ml"))
-
-
-# ----------------------------------------------------------------------------- dataclasses
-
-
-def converter(function) -> dict[str, Any]:
-    """Field metadata: :func:`build_config` passes the YAML value through ``function``."""
-    return {"conv": function}
-
-
-def probability(value: Any) -> float:
-    value = float(value)
-    if not 0.0 <= value <= 1.0:
-        raise ValueError("expected a probability in [0, 1]")
-    return value
-
-
-def non_negative(value: Any) -> float:
-    value = float(value)
-    if value < 0:
-        raise ValueError("expected a number >= 0")
-    return value
-
-
-def build_config(cls: type, data: dict[str, Any], where: str, prefix: str = "") -> Any:
-    """A config dataclass ``cls`` from a YAML mapping: keys left out keep their defaults.
-
-    A field whose default factory is a dataclass is a nested section (a mapping); a field
-    with ``converter(f)`` metadata has its value checked and converted by ``f``, which raises
-    ``ValueError`` or ``TypeError`` for a bad value.
-
-    Raises:
-        FewshotError: unknown keys, a section that is not a mapping, a bad value (naming the
-            dotted key, at ``where``).
-    """
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        keys = ", ".join(prefix + k for k in unknown)
-        raise FewshotError(where, f"unknown config keys: {keys}")
-    values: dict[str, Any] = {}
-    for name, spec in names.items():
-        if name not in data:
-            continue
-        value = data[name]
-        factory = spec.default_factory
-        if factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory):
-            if not isinstance(value, dict):
-                raise FewshotError(where, f"{prefix}{name} must be a mapping")
-            values[name] = build_config(factory, value, where, f"{prefix}{name}.")
-        elif "conv" in spec.metadata:
-            try:
-                values[name] = spec.metadata["conv"](value)
-            except (TypeError, ValueError) as exc:
-                raise FewshotError(where, f"{prefix}{name}: {exc} (got {value!r})") from None
-        else:
-            values[name] = value
-    return cls(**values)

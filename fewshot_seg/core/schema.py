@@ -111,12 +111,18 @@ def _describe(error: Mapping[str, Any], prefix: str) -> str:
     location = _location(error)
     message = str(error.get("msg", "invalid value"))
     message = message.removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    if error.get("type") in _MAPPING_EXPECTED:
+        message = "expected a mapping"
     if error.get("type") == "missing":
         return f"{_key_path(location, prefix)}: required key is missing"
     got = error.get("input")
     shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
     return f"{_key_path(location, prefix)}: {message}{shown}"
 
+
+# Pydantic's "Input should be a valid dictionary or instance of OptimizerConfig": a section
+# given as a plain value; the class name means nothing to a user.
+_MAPPING_EXPECTED = ("model_type", "dict_type", "dataclass_type", "model_attributes_type")
 
 # A key that is not in a model (extra="forbid"), or not in a pydantic dataclass.
 _UNKNOWN_KEY = ("extra_forbidden", "unexpected_keyword_argument")

@@ -10,16 +10,17 @@ the same puddle taken on different days.
 
 from __future__ import annotations
 
-import dataclasses
 import os
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Sequence
+from typing import Annotated, Any
 
 import numpy as np
 import pandas as pd
+import pydantic
 import torch
 
-from fewshot_seg.core.configs import build_config, converter, read_yaml_mapping, resolve_config
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.schema import Float, Schema, validate
 
 #: The signals in the order of the selection table's columns.
 SIGNALS = ("reverse", "intervention", "uncertainty", "entropy", "rarity", "novelty")
@@ -37,94 +38,86 @@ DEFAULT_WEIGHTS = {
 }
 
 
-def _number(low: float = 0.0, high: float = np.inf):
-    """A converter accepting a YAML number (not a boolean) in [low, high]."""
-
-    def check(value: Any) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError("expected a number")
-        if not low <= value <= high:
-            raise ValueError(f"expected a number in [{low}, {high}]")
-        return float(value)
-
-    return check
+_Number = Annotated[Float, pydantic.Field(ge=0)]
+"""A YAML number (not a boolean) >= 0."""
+_Probability = Annotated[Float, pydantic.Field(ge=0, le=1)]
 
 
-def _weights(value: Any) -> dict[str, float]:
+def _weights(value: Any) -> Any:
     """``{signal: weight}``; signals left out keep their default weight."""
     if not isinstance(value, dict):
         raise ValueError(f"expected a mapping of signal -> weight ({', '.join(SIGNALS)})")
     unknown = sorted(set(value) - set(SIGNALS))
     if unknown:
         raise ValueError(f"unknown signals {', '.join(map(str, unknown))}")
-    return {**DEFAULT_WEIGHTS, **{name: _number()(w) for name, w in value.items()}}
+    return {**DEFAULT_WEIGHTS, **value}
 
 
-def _class_names(value: Any) -> tuple[str, ...]:
-    if not isinstance(value, list) or not all(isinstance(c, str) for c in value):
-        raise ValueError("expected a list of class names")
-    return tuple(value)
-
-
-@dataclass(frozen=True)
-class Windows:
+class Windows(Schema):
     """How long before an event its frames count (s)."""
 
-    reverse_s: float = field(default=3.0, metadata=converter(_number()))
-    intervention_s: float = field(default=3.0, metadata=converter(_number()))
+    reverse_s: _Number = 3.0
+    intervention_s: _Number = 3.0
 
 
-@dataclass(frozen=True)
-class ReverseRule:
+class ReverseRule(Schema):
     """Velocity along the heading below ``speed_mps`` for ``min_duration_s`` is a reverse."""
 
-    speed_mps: float = field(default=-0.2, metadata=converter(_number(-np.inf, 0.0)))
-    min_duration_s: float = field(default=0.5, metadata=converter(_number()))
+    speed_mps: Annotated[Float, pydantic.Field(le=0)] = -0.2
+    min_duration_s: _Number = 0.5
 
 
-@dataclass(frozen=True)
-class Preannotation:
+class Preannotation(Schema):
     """Polygon simplification (pixels) and the smallest region kept (pixels)."""
 
-    epsilon_px: float = field(default=2.0, metadata=converter(_number()))
-    min_area_px: float = field(default=64.0, metadata=converter(_number()))
+    epsilon_px: _Number = 2.0
+    min_area_px: _Number = 64.0
 
 
-@dataclass(frozen=True)
-class SelectConfig:
+class SelectConfig(Schema):
     """``configs/select/default.yaml`` (see it for the meaning of each key); the sections
-    of the file are the nested dataclasses.
+    of the file are the nested schemas.
     """
 
-    weights: dict[str, float] = field(
-        default_factory=lambda: dict(DEFAULT_WEIGHTS), metadata=converter(_weights)
+    weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(
+        DEFAULT_WEIGHTS
     )
-    diversity: float = field(default=0.5, metadata=converter(_number()))
-    duplicate_distance: float = field(default=0.05, metadata=converter(_number()))
-    windows: Windows = field(default_factory=Windows)
-    reverse: ReverseRule = field(default_factory=ReverseRule)
-    rarity_classes: tuple[str, ...] = field(
-        default=("obstacle", "water"), metadata=converter(_class_names)
-    )
-    threshold: float = field(default=0.5, metadata=converter(_number(0.0, 1.0)))
-    preannotation: Preannotation = field(default_factory=Preannotation)
+    diversity: _Number = 0.5
+    duplicate_distance: _Number = 0.05
+    windows: Windows = Windows()
+    reverse: ReverseRule = ReverseRule()
+    rarity_classes: tuple[str, ...] = ("obstacle", "water")
+    threshold: _Probability = 0.5
+    preannotation: Preannotation = Preannotation()
+
+    @pydantic.field_validator("rarity_classes", mode="before")
+    @classmethod
+    def _class_names(cls, value: Any) -> Any:
+        if not isinstance(value, list | tuple) or not all(isinstance(c, str) for c in value):
+            raise ValueError("expected a list of class names")
+        return value
 
     def to_dict(self) -> dict[str, Any]:
         """The YAML form (as the config file is laid out)."""
-        data = dataclasses.asdict(self)
-        data["rarity_classes"] = list(self.rarity_classes)
-        return data
+        return self.model_dump(mode="json")
 
 
-def load_select_config(name_or_path: str | os.PathLike[str] = "default") -> SelectConfig:
+def load_select_config(
+    name_or_path: str | os.PathLike[str] = "default", overrides: Sequence[str] = ()
+) -> SelectConfig:
     """Read a selection config (``configs/select/<name>.yaml`` or a path); keys left out keep
     the defaults.
+
+    Args:
+        name_or_path: the config.
+        overrides: ``KEY.PATH=VALUE`` texts (``--set``, e.g. ``weights.novelty=2``),
+            applied before validation.
 
     Raises:
         FewshotError: bad YAML, unknown keys or signals, out-of-range numbers.
     """
     path = resolve_config("select", str(name_or_path))
-    return build_config(SelectConfig, read_yaml_mapping(path), str(path))
+    return validate(SelectConfig, read_yaml_mapping(path), path, overrides=overrides)
 
 
 def scale_within_drive(values: np.ndarray) -> np.ndarray:

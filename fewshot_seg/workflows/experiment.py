@@ -1,24 +1,8 @@
 """`fewshot experiment`: the paper's few-shot grid, train + eval per (setting, shots, seed),
 summarised as Table 1 (mean and spread over seeds) and a plot of mIoU against shots.
 
-An experiment YAML (``configs/experiments/``)::
-
-    name: ycor_cpu
-    train: tiny                      # configs/train/<name> or a path
-    set: [epochs=30, ...]            # --set overrides for every run (seed is set per run)
-    datasets: {ycor_train: data/ycor_train_sparse, ycor_test: data/ycor_test}
-    settings:                        # the rows of Table 1, one per setting x shots
-      - name: ycor
-        out_of_biome: []             # dataset names (their train split)
-        in_biome: ycor_train         # N samples drawn from here (80/20 train/val)
-        shots: [10, 25, 50]          # 0 = out-of-biome data only
-        test: ycor_test
-    seeds: [0, 1]
-    checkpoint: best                 # best (by in-biome val mIoU, as the paper) or last
-    eval: {threshold: 0.5, split: test, mode: whole, scale: [256, 128]}
-    caption: "..."
-
-Dataset paths are relative to ``--data-root``. The experiment folder::
+The experiment YAML (``configs/experiments/``) and its loading are in
+:mod:`fewshot_seg.workflows.experiment_config`. The experiment folder::
 
     OUT/
       experiment.yaml                # the config as run
@@ -48,207 +32,36 @@ import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
-from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.evaluate.inference import InferenceOptions
+from fewshot_seg.workflows.experiment_config import (
+    Experiment,
+    RunSpec,
+    Setting,
+    eval_options,
+    load_experiment,
+)
 from fewshot_seg.workflows.launch import LaunchOptions
 
 StepCallback = Callable[[str], None]
 
-_KEYS = {
-    "name",
-    "train",
-    "set",
-    "datasets",
-    "settings",
-    "seeds",
-    "checkpoint",
-    "eval",
-    "caption",
-    "description",
-}
-_SETTING_KEYS = {"name", "out_of_biome", "in_biome", "shots", "test"}
-_EVAL_KEYS = {"threshold", "split", "mode", "window", "stride", "scale", "batch", "samples"}
+__all__ = [
+    "Experiment",
+    "ExperimentResult",
+    "RunSpec",
+    "Setting",
+    "checkpoint_of",
+    "experiment_inputs",
+    "gather_tables",
+    "load_experiment",
+    "plot_miou_vs_shots",
+    "run_experiment",
+    "summarise",
+    "table1_document",
+    "train_cell",
+]
 
-
-@dataclass(frozen=True)
-class Setting:
-    """One training composition family: out-of-biome datasets + N in-biome shots."""
-
-    name: str
-    out_of_biome: tuple[str, ...]
-    in_biome: str | None
-    shots: tuple[int, ...]
-    test: str
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One cell of the grid."""
-
-    setting: Setting
-    shots: int
-    seed: int
-
-    @property
-    def name(self) -> str:
-        return f"{self.setting.name}_n{self.shots}_seed{self.seed}"
-
-
-@dataclass
-class Experiment:
-    """A resolved experiment config."""
-
-    name: str
-    path: Path
-    train: str
-    overrides: list[str]
-    datasets: dict[str, Path]
-    settings: list[Setting]
-    seeds: list[int]
-    checkpoint: str = "best"
-    eval: dict[str, Any] = field(default_factory=dict)
-    caption: str = ""
-    document: dict[str, Any] = field(default_factory=dict)
-
-    def runs(self) -> Iterator[RunSpec]:
-        """The grid in order: setting, then shots, then seed."""
-        for setting in self.settings:
-            for shots in setting.shots:
-                for seed in self.seeds:
-                    yield RunSpec(setting, shots, seed)
-
-
-def _list(value: Any, where: str, key: str) -> list[Any]:
-    if value is None:
-        return []
-    if not isinstance(value, list):
-        raise FewshotError(where, f"{key} must be a list")
-    return value
-
-
-def _ints(value: Any, where: str, key: str, minimum: int) -> list[int]:
-    values = _list(value, where, key)
-    if not values or not all(isinstance(v, int) and v >= minimum for v in values):
-        raise FewshotError(where, f"{key} must be a non-empty list of integers >= {minimum}")
-    return values
-
-
-def load_experiment(
-    name_or_path: str | os.PathLike[str],
-    data_root: str | os.PathLike[str] = ".",
-    check_data: bool = True,
-) -> Experiment:
-    """Read and validate an experiment YAML (by name in ``configs/experiments`` or path).
-
-    Raises:
-        FewshotError: unknown keys, undefined dataset names, bad shots / seeds, a training
-            config that does not resolve, missing dataset folders (with ``check_data``).
-    """
-    from fewshot_seg.train import load_train_config
-
-    path = resolve_config("experiments", name_or_path)
-    data = read_yaml_mapping(path)
-    where = str(path)
-    unknown = sorted(set(data) - _KEYS)
-    if unknown:
-        raise FewshotError(where, f"unknown experiment keys: {', '.join(unknown)}")
-    for key in ("train", "datasets", "settings", "seeds"):
-        if key not in data:
-            raise FewshotError(where, f"missing {key!r}")
-    if not isinstance(data["datasets"], dict) or not data["datasets"]:
-        raise FewshotError(where, "datasets must map names to dataset folders")
-    root = Path(data_root)
-    datasets = {str(k): root / str(v) for k, v in data["datasets"].items()}
-    overrides = [str(v) for v in _list(data.get("set"), where, "set")]
-    if any(o.split("=", 1)[0].strip() == "seed" for o in overrides):
-        raise FewshotError(where, "set: seed is given per run by 'seeds'")
-    train = str(data["train"])
-    load_train_config(train, overrides)  # fails early, naming the bad key
-    settings = []
-    for position, raw in enumerate(_list(data["settings"], where, "settings")):
-        if not isinstance(raw, dict):
-            raise FewshotError(where, f"settings[{position}] must be a mapping")
-        bad = sorted(set(raw) - _SETTING_KEYS)
-        if bad:
-            raise FewshotError(where, f"settings[{position}]: unknown keys {', '.join(bad)}")
-        label = str(raw.get("name") or f"setting{position}")
-        out_of_biome = tuple(str(v) for v in _list(raw.get("out_of_biome"), where, "out_of_biome"))
-        in_biome = raw.get("in_biome")
-        shots = _ints(raw.get("shots", [0]), where, f"{label}.shots", 0)
-        test = raw.get("test")
-        for name in (*out_of_biome, *([in_biome] if in_biome else []), test):
-            if name not in datasets:
-                raise FewshotError(
-                    where, f"{label}: dataset {name!r} is not in datasets ({', '.join(datasets)})"
-                )
-        if any(s > 0 for s in shots) and not in_biome:
-            raise FewshotError(where, f"{label}: shots > 0 need an in_biome dataset")
-        if 0 in shots and not out_of_biome:
-            raise FewshotError(where, f"{label}: shots 0 needs out_of_biome datasets")
-        settings.append(Setting(label, out_of_biome, in_biome, tuple(shots), str(test)))
-    if not settings:
-        raise FewshotError(where, "settings is empty")
-    names = [s.name for s in settings]
-    if len(set(names)) != len(names):
-        raise FewshotError(where, "setting names must be unique")
-    evaluation = data.get("eval") or {}
-    if not isinstance(evaluation, dict) or set(evaluation) - _EVAL_KEYS:
-        raise FewshotError(where, f"eval must be a mapping of {', '.join(sorted(_EVAL_KEYS))}")
-    checkpoint = str(data.get("checkpoint", "best"))
-    if checkpoint not in ("best", "last"):
-        raise FewshotError(where, "checkpoint must be best or last")
-    experiment = Experiment(
-        name=str(data.get("name") or path.stem),
-        path=path,
-        train=train,
-        overrides=overrides,
-        datasets=datasets,
-        settings=settings,
-        seeds=_ints(data["seeds"], where, "seeds", 0),
-        checkpoint=checkpoint,
-        eval=dict(evaluation),
-        caption=str(data.get("caption") or ""),
-        document=data,
-    )
-    _eval_options(experiment)  # validates the eval block
-    if check_data:
-        used = {n for s in settings for n in (*s.out_of_biome, s.in_biome, s.test) if n}
-        for name in sorted(used):
-            if not (datasets[name] / "manifest.csv").is_file():
-                raise FewshotError(
-                    datasets[name], f"dataset {name!r} of {path.name} is not a dataset folder"
-                )
-    return experiment
-
-
-def _eval_options(experiment: Experiment):
-    from fewshot_seg.evaluate.evaluate import EvalOptions
-
-    raw = experiment.eval
-    scale = raw.get("scale")
-    try:
-        inference = InferenceOptions(
-            mode=str(raw.get("mode", "whole")),
-            window=int(raw.get("window", 512)),
-            stride=int(raw.get("stride", 480)),
-            scale=None if scale is None else (int(scale[0]), int(scale[1])),
-            batch=int(raw.get("batch", 1)),
-        )
-        options = EvalOptions(
-            threshold=float(raw.get("threshold", 0.5)),
-            split=str(raw.get("split", "test")),
-            inference=inference,
-            samples=int(raw.get("samples", 4)),
-            overwrite=True,
-        )
-    except (TypeError, ValueError, IndexError) as exc:
-        raise FewshotError(experiment.path, f"bad eval block: {exc}") from None
-    try:
-        inference.check()
-    except FewshotError as exc:
-        raise FewshotError(experiment.path, f"eval: {exc.path.lstrip('-')} {exc.message}") from None
-    return options
+# The config's schema and loading live in experiment_config; launch.py imports _eval_options.
+_eval_options = eval_options
 
 
 # ----------------------------------------------------------------------------- running
@@ -299,8 +112,7 @@ def checkpoint_of(run: Path, which: str) -> Path:
 
 def experiment_inputs(experiment: Experiment) -> list[Path]:
     """What a grid reads: its config and the datasets its settings use."""
-    used = {n for s in experiment.settings for n in (*s.out_of_biome, s.in_biome, s.test) if n}
-    return [experiment.path, *(experiment.datasets[n] for n in sorted(used))]
+    return [experiment.path, *(experiment.datasets[n] for n in experiment.used_datasets())]
 
 
 def run_experiment(
@@ -330,7 +142,7 @@ def run_experiment(
     launch.check()
     out = Path(out)
     refuse_output_inside_inputs(out, experiment_inputs(experiment))
-    _eval_options(experiment)
+    eval_options(experiment)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "experiment.yaml", yaml.safe_dump(experiment.document, sort_keys=False))
     todo = [s for s in experiment.runs() if not _done(out, s)]

@@ -10,45 +10,136 @@ experiment follows the demo's recipe as it is retuned. Strategies: ``select``, `
 
 from __future__ import annotations
 
-import dataclasses
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import Float, Int, Schema, apply_overrides, validate
 from fewshot_seg.labels.sparsify import SparsifyOptions
+from fewshot_seg.workflows.experiment_config import EvalSection
 
 if TYPE_CHECKING:
+    from fewshot_seg.select.ranking import SelectConfig
     from fewshot_seg.workflows.demo import DemoOptions
 
 KIND = "frame_selection"
 #: Strategies ranked from the zero-shot model's view of the drive (``random`` is not).
 BASE_STRATEGIES = ("select", "random", "uncertainty")
 ABLATION_PREFIX = "select-no-"
-_KEYS = {
-    "name",
-    "kind",
-    "description",
-    "caption",
-    "train",
-    "set",
-    "world",
-    "zero_shot_epochs",
-    "finetune_epochs",
-    "strategies",
-    "budgets",
-    "ablation_budgets",
-    "seeds",
-    "select",
-    "sparsify",
-    "eval",
-    "threads",
-    "hazard_map",
-}
-_WORLD_KEYS = {"out_of_biome", "new_biome", "images", "size", "seed", "drive"}
-_DRIVE_KEYS = {"rate_hz", "azimuth_steps", "camera_pitch_deg"}
+
+
+def _distinct_ints(
+    minimum: int, what: str, *, empty: bool = False
+) -> pydantic.BeforeValidator:
+    """One integer or a list of distinct integers >= ``minimum`` (none at all if ``empty``)."""
+
+    def check(value: Any) -> Any:
+        values = value if isinstance(value, list) else [value]
+        if empty and not values:
+            return values
+        if not values or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            raise ValueError(f"{what} must be a list of integers")
+        if min(values) < minimum or len(set(values)) != len(values):
+            raise ValueError(f"{what} must be distinct integers >= {minimum}")
+        return values
+
+    return pydantic.BeforeValidator(check)
+
+
+def _size(value: Any) -> Any:
+    if not (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16 for v in value)
+    ):
+        raise ValueError("world.size must be [width, height], each >= 16")
+    return value
+
+
+_Count = Annotated[Int, pydantic.Field(ge=1)]
+
+
+class DriveSection(Schema):
+    """``world.drive``: the three drives' settings (``fewshot synth log``); None: the demo's."""
+
+    rate_hz: Annotated[Float, pydantic.Field(gt=0)] | None = None
+    azimuth_steps: _Count | None = None
+    camera_pitch_deg: Float | None = None
+
+
+class WorldSection(Schema):
+    """``world:``: the synthetic world; a key left out (or ``demo``) takes the demo's value."""
+
+    out_of_biome: str | list[str] | None = None
+    new_biome: str | list[str] | None = None
+    images: _Count | None = None
+    size: Annotated[list[int], pydantic.BeforeValidator(_size)] | None = None
+    seed: Annotated[Int, pydantic.Field(ge=0)] | None = None
+    drive: DriveSection = DriveSection()
+
+
+class SelectSection(Schema):
+    """``select:``: the scoring config of the ``select`` strategies and the gap of picks."""
+
+    config: str = "default"
+    min_gap_s: Annotated[Float, pydantic.Field(ge=0)] = 2.0
+
+
+class SelectionExperimentSchema(Schema):
+    """A ``kind: frame_selection`` experiment YAML (see the shipped ``select_vs_random``)."""
+
+    name: str | None = None
+    kind: Literal["frame_selection"]
+    description: str = ""
+    caption: str = ""
+    train: str = "demo_cpu"
+    set: list[str] = []
+    world: WorldSection = WorldSection()
+    zero_shot_epochs: _Count | None = None
+    finetune_epochs: _Count | None = None
+    strategies: list[str] = list(BASE_STRATEGIES)
+    budgets: Annotated[list[int], _distinct_ints(1, "budgets")] = [5, 10, 25]
+    ablation_budgets: Annotated[list[int], _distinct_ints(1, "ablation_budgets", empty=True)] = []
+    seeds: Annotated[list[int], _distinct_ints(0, "seeds")] = [0, 1, 2]
+    select: SelectSection = SelectSection()
+    sparsify: dict[str, Any] = {}
+    eval: EvalSection = EvalSection(samples=0)
+    threads: Annotated[Int, pydantic.Field(ge=0)] = 0
+    hazard_map: bool = True
+
+    @pydantic.field_validator("set", "ablation_budgets", mode="before")
+    @classmethod
+    def _null_is_no_list(cls, value: Any) -> Any:
+        return [] if value is None else value
+
+    @pydantic.field_validator("world", "select", "sparsify", "eval", mode="before")
+    @classmethod
+    def _null_is_no_section(cls, value: Any) -> Any:
+        return {} if value is None else value
+
+    @pydantic.field_validator("set")
+    @classmethod
+    def _no_seed_or_epochs(cls, value: list[str]) -> list[str]:
+        if any(o.split("=", 1)[0].strip() in ("seed", "epochs") for o in value):
+            raise ValueError("seed is given by 'seeds', epochs by '*_epochs'")
+        return value
+
+    @pydantic.field_validator("strategies")
+    @classmethod
+    def _known_strategies(cls, value: list[str]) -> list[str]:
+        from fewshot_seg.select.ranking import SIGNALS
+
+        known = (*BASE_STRATEGIES, *(f"{ABLATION_PREFIX}{s}" for s in SIGNALS))
+        bad = [s for s in value if s not in known]
+        if bad or not value:
+            raise ValueError(f"{', '.join(bad) or 'empty'} (known: {', '.join(known)})")
+        return value
 
 
 @dataclass(frozen=True)
@@ -100,15 +191,6 @@ def is_selection_experiment(name_or_path: str | os.PathLike[str]) -> bool:
     return read_yaml_mapping(path).get("kind") == KIND
 
 
-def _positive_ints(value: Any, where: str, key: str, minimum: int = 1) -> tuple[int, ...]:
-    values = value if isinstance(value, list) else [value]
-    if not values or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
-        raise FewshotError(where, f"{key} must be a list of integers")
-    if min(values) < minimum or len(set(values)) != len(values):
-        raise FewshotError(where, f"{key} must be distinct integers >= {minimum}")
-    return tuple(values)
-
-
 def _biomes(value: Any, default: tuple[str, ...], where: str, key: str) -> tuple[str, ...]:
     """Biome names; ``demo`` (or nothing) = the demo's (``fewshot_seg.workflows.demo``)."""
     from fewshot_seg.synth.biomes import get_biome
@@ -128,105 +210,82 @@ def _demo_drive(demo: DemoOptions) -> dict[str, float]:
     They come from :meth:`~fewshot_seg.workflows.demo.DemoOptions.drive_options`.
     """
     log = demo.drive_options()
-    return {k: getattr(log, k) for k in sorted(_DRIVE_KEYS)}
+    return {k: getattr(log, k) for k in sorted(DriveSection.model_fields)}
 
 
-def load_selection_experiment(name_or_path: str | os.PathLike[str]) -> SelectionExperiment:
+def load_selection_experiment(
+    name_or_path: str | os.PathLike[str], overrides: Sequence[str] = ()
+) -> SelectionExperiment:
     """Read and validate a ``kind: frame_selection`` experiment YAML.
 
     Keys left out take the demo's values (``fewshot_seg.workflows.demo``: biomes, ``DemoOptions``
     sizes and epochs, ``configs/train/demo_cpu.yaml``), so the experiment follows the demo's
     recipe.
 
+    Args:
+        name_or_path: the config.
+        overrides: ``KEY.PATH=VALUE`` texts (``--set``) applied to the YAML before it is
+            checked; :attr:`SelectionExperiment.document` includes them.
+
     Raises:
         FewshotError: unknown keys, bad strategies, budgets, seeds or sizes, a training
             config or select config that does not resolve.
     """
-    from fewshot_seg.select.ranking import SIGNALS, load_select_config
+    from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.train import load_train_config
     from fewshot_seg.workflows.demo import NEW_BIOME, OUT_OF_BIOME, DemoOptions
 
     path = resolve_config("experiments", name_or_path)
-    data = read_yaml_mapping(path)
+    raw = read_yaml_mapping(path)
     where = str(path)
-    if data.get("kind") != KIND:
-        raise FewshotError(where, f"not a {KIND} experiment (kind: {data.get('kind')!r})")
-    unknown = sorted(set(data) - _KEYS)
-    if unknown:
-        raise FewshotError(where, f"unknown experiment keys: {', '.join(unknown)}")
-    world = data.get("world") or {}
-    drive = world.get("drive") or {}
-    if not isinstance(world, dict) or set(world) - _WORLD_KEYS:
-        raise FewshotError(where, f"world must be a mapping of {', '.join(sorted(_WORLD_KEYS))}")
-    if not isinstance(drive, dict) or set(drive) - _DRIVE_KEYS:
-        raise FewshotError(where, f"world.drive: keys are {', '.join(sorted(_DRIVE_KEYS))}")
-    demo = DemoOptions()
-    out_of_biome = _biomes(world.get("out_of_biome"), OUT_OF_BIOME, where, "out_of_biome")
-    new_biome = _biomes(world.get("new_biome"), (NEW_BIOME,), where, "new_biome")[0]
+    if raw.get("kind") != KIND:
+        raise FewshotError(where, f"not a {KIND} experiment (kind: {raw.get('kind')!r})")
+    schema = validate(
+        SelectionExperimentSchema, raw, where, kind="experiment", overrides=overrides
+    )
+    world, demo = schema.world, DemoOptions()
+    out_of_biome = _biomes(world.out_of_biome, OUT_OF_BIOME, where, "out_of_biome")
+    new_biome = _biomes(world.new_biome, (NEW_BIOME,), where, "new_biome")[0]
     if new_biome in out_of_biome:
         raise FewshotError(where, f"world.new_biome {new_biome} is also an out-of-biome biome")
-    size = world.get("size", list(demo.size))
-    if not (
-        isinstance(size, list) and len(size) == 2 and min(_positive_ints(size, where, "size", 16))
-    ):
-        raise FewshotError(where, "world.size must be [width, height], each >= 16")
-    strategies = tuple(str(s) for s in data.get("strategies", list(BASE_STRATEGIES)))
-    known = (*BASE_STRATEGIES, *(f"{ABLATION_PREFIX}{s}" for s in SIGNALS))
-    bad = [s for s in strategies if s not in known]
-    if bad or not strategies:
-        raise FewshotError(
-            where, f"strategies: {', '.join(bad) or 'empty'} (known: {', '.join(known)})"
-        )
-    select = data.get("select") or {}
-    sparsify = data.get("sparsify") or {}
     try:
-        rules = SparsifyOptions(**{**sparsify, "workers": 1})
+        rules = SparsifyOptions(**{**schema.sparsify, "workers": 1})
         rules.check()
     except (TypeError, FewshotError) as exc:
         raise FewshotError(where, f"sparsify: {exc}") from None
-    overrides = tuple(str(v) for v in data.get("set") or [])
-    if any(o.split("=", 1)[0].strip() in ("seed", "epochs") for o in overrides):
-        raise FewshotError(where, "set: seed is given by 'seeds', epochs by '*_epochs'")
-    train = str(data.get("train", "demo_cpu"))
-    load_train_config(train, list(overrides))  # fails early, naming the bad key
+    load_train_config(schema.train, schema.set)  # fails early, naming the bad key
+    size = world.size or list(demo.size)
+    drive = {k: v for k, v in world.drive.model_dump().items() if v is not None}
     experiment = SelectionExperiment(
-        name=str(data.get("name") or path.stem),
+        name=schema.name or path.stem,
         path=path,
-        train=train,
-        overrides=overrides,
+        train=schema.train,
+        overrides=tuple(schema.set),
         out_of_biome=out_of_biome,
         new_biome=new_biome,
-        images=_positive_ints(world.get("images", demo.images), where, "world.images")[0],
-        size=(int(size[0]), int(size[1])),
-        world_seed=_positive_ints(world.get("seed", demo.seed), where, "world.seed", 0)[0],
+        images=world.images or demo.images,
+        size=(size[0], size[1]),
+        world_seed=demo.seed if world.seed is None else world.seed,
         drive={k: float(v) for k, v in {**_demo_drive(demo), **drive}.items()},
-        zero_shot_epochs=_positive_ints(
-            data.get("zero_shot_epochs", demo.epochs), where, "zero_shot_epochs"
-        )[0],
-        finetune_epochs=_positive_ints(
-            data.get("finetune_epochs", demo.finetune_epochs), where, "finetune_epochs"
-        )[0],
-        strategies=strategies,
-        budgets=_positive_ints(data.get("budgets", [5, 10, 25]), where, "budgets"),
-        ablation_budgets=_positive_ints(
-            data.get("ablation_budgets") or [], where, "ablation_budgets"
-        )
-        if data.get("ablation_budgets")
-        else (),
-        seeds=_positive_ints(data.get("seeds", [0, 1, 2]), where, "seeds", 0),
-        select_config=str(select.get("config", "default")),
-        min_gap_s=float(select.get("min_gap_s", 2.0)),
+        zero_shot_epochs=schema.zero_shot_epochs or demo.epochs,
+        finetune_epochs=schema.finetune_epochs or demo.finetune_epochs,
+        strategies=tuple(schema.strategies),
+        budgets=tuple(schema.budgets),
+        ablation_budgets=tuple(schema.ablation_budgets),
+        seeds=tuple(schema.seeds),
+        select_config=schema.select.config,
+        min_gap_s=schema.select.min_gap_s,
         sparsify=rules,
-        eval={"threshold": 0.5, "samples": 0, **(data.get("eval") or {})},
-        threads=int(data.get("threads", 0)),
-        hazard_map=bool(data.get("hazard_map", True)),
-        document=data,
+        eval={"threshold": 0.5, "samples": 0, **schema.eval.model_dump(exclude_unset=True)},
+        threads=schema.threads,
+        hazard_map=schema.hazard_map,
+        document=apply_overrides(raw, overrides),  # the file as run, overrides included
     )
     load_select_config(experiment.select_config)
     return experiment
 
 
-def strategy_config(strategy: str, base):
+def strategy_config(strategy: str, base: SelectConfig) -> SelectConfig:
     """The select config of a strategy: ``select`` the base, ``uncertainty`` that signal
     alone (weight 1, no diversity term), ``select-no-<signal>`` the base with that weight 0.
     """
@@ -234,8 +293,8 @@ def strategy_config(strategy: str, base):
 
     if strategy == "uncertainty":
         weights = {s: (1.0 if s == "uncertainty" else 0.0) for s in SIGNALS}
-        return dataclasses.replace(base, weights=weights, diversity=0.0)
+        return base.model_copy(update={"weights": weights, "diversity": 0.0})
     if strategy.startswith(ABLATION_PREFIX):
         signal = strategy[len(ABLATION_PREFIX) :]
-        return dataclasses.replace(base, weights={**base.weights, signal: 0.0})
+        return base.model_copy(update={"weights": {**base.weights, signal: 0.0}})
     return base
