@@ -6,7 +6,6 @@ that repeats nothing; the shipped config; bad configs.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -133,7 +132,7 @@ def test_strategies_and_the_ablation(tmp_path):
     assert uncertainty.diversity == 0.0
     ablated = strategy_config("select-no-novelty", base)
     assert ablated.weights == {**base.weights, "novelty": 0.0}
-    assert dataclasses.replace(ablated, weights=base.weights) == base
+    assert ablated.model_copy(update={"weights": base.weights}) == base
     experiment = load_selection_experiment(_config(tmp_path, ablation_budgets=[3], seeds=[0, 1]))
     cells = experiment.cells()
     assert len(cells) == 2 * (2 + len(SIGNALS))

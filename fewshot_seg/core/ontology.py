@@ -1,4 +1,5 @@
-"""Ontologies (class lists) and remaps between them, read from YAML (DESIGN sections 2, 3).
+"""Ontologies (class lists) and remaps between them, read from YAML (docs/formats.md,
+"Ontologies and remaps").
 
 An :class:`Ontology` is an ordered list of class names with display colours and, for the
 raw ontologies of source datasets, the id each class has in that dataset's label files. A
@@ -10,12 +11,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.schema import Schema, validate
 
 IGNORE_INDEX = 255
 """Label value for "unlabelled / ignore" in every label PNG of this project."""
@@ -98,51 +101,72 @@ class Ontology:
         }
 
 
+def _color(value: Any) -> Any:
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 3
+        or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in value)
+    ):
+        raise ValueError("color must be three integers 0..255")
+    return value
+
+
+def _raw_id(value: Any) -> Any:
+    if value is not None and (
+        not isinstance(value, int) or isinstance(value, bool) or value < 0 or value == IGNORE_INDEX
+    ):
+        raise ValueError(f"id must be an integer >= 0 and not {IGNORE_INDEX}")
+    return value
+
+
+class ClassEntry(Schema):
+    """One entry of an ontology's ``classes:``; ``id`` left out is the entry's position."""
+
+    name: str
+    color: Annotated[tuple[int, int, int], pydantic.BeforeValidator(_color)] = (0, 0, 0)
+    id: Annotated[int | None, pydantic.BeforeValidator(_raw_id)] = None
+
+
+class OntologySchema(Schema):
+    """An ontology YAML (``configs/ontologies/``): see docs/formats.md, "Ontologies and remaps"."""
+
+    name: str | None = None
+    description: str = ""
+    ignore_index: Literal[255] | None = None
+    classes: list[ClassEntry]
+
+    @pydantic.field_validator("classes")
+    @classmethod
+    def _distinct(cls, value: list[ClassEntry]) -> list[ClassEntry]:
+        if not value:
+            raise ValueError("an ontology needs a non-empty 'classes' list")
+        names = [normalise_class_name(c.name) for c in value]
+        ids = [i if c.id is None else c.id for i, c in enumerate(value)]
+        for what, values in (("name", names), ("id", ids)):
+            duplicated = sorted({str(v) for v in values if values.count(v) > 1})
+            if duplicated:
+                raise ValueError(f"duplicate class {what}s: {', '.join(duplicated)}")
+        return value
+
+
 def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Ontology:
-    """Build an :class:`Ontology` from its YAML mapping (see ``configs/ontologies/``)."""
+    """Build an :class:`Ontology` from its YAML mapping (see ``configs/ontologies/``).
+
+    Raises:
+        FewshotError: at ``path``, naming the bad key (``classes[2].color``) and what is wrong.
+    """
     where = str(path) or "ontology"
-    raw = data.get("classes")
-    if not isinstance(raw, list) or not raw:
-        raise FewshotError(where, "an ontology needs a non-empty 'classes' list")
-    names, colors, ids = [], [], []
-    for position, entry in enumerate(raw):
-        if not isinstance(entry, dict) or "name" not in entry:
-            raise FewshotError(where, f"class entry {position} needs a 'name'")
-        name = normalise_class_name(entry["name"])
-        color = entry.get("color", [0, 0, 0])
-        if (
-            not isinstance(color, list | tuple)
-            or len(color) != 3
-            or not all(isinstance(v, int) and 0 <= v <= 255 for v in color)
-        ):
-            raise FewshotError(where, f"class {name}: color must be three integers 0..255")
-        raw_id = entry.get("id", position)
-        if not isinstance(raw_id, int) or raw_id < 0 or raw_id == IGNORE_INDEX:
-            raise FewshotError(where, f"class {name}: id must be an integer >= 0 and not 255")
-        names.append(name)
-        colors.append(color)
-        ids.append(raw_id)
-    for what, values in (("name", names), ("id", ids)):
-        duplicated = sorted({str(v) for v in values if values.count(v) > 1})
-        if duplicated:
-            raise FewshotError(where, f"duplicate class {what}s: {', '.join(duplicated)}")
+    schema = validate(OntologySchema, data, where, kind="ontology")
+    classes = schema.classes
     return Ontology(
-        name=str(data.get("name") or Path(where).stem),
-        classes=tuple(names),
-        colors=np.asarray(colors, dtype=np.uint8),
-        ids=np.asarray(ids, dtype=np.int64),
+        name=schema.name or Path(where).stem,
+        classes=tuple(normalise_class_name(c.name) for c in classes),
+        colors=np.asarray([c.color for c in classes], dtype=np.uint8).reshape(-1, 3),
+        ids=np.asarray([i if c.id is None else c.id for i, c in enumerate(classes)], np.int64),
         path=str(path),
-        description=str(data.get("description", "")),
-        ignore_index=_ignore_index(data.get("ignore_index"), where),
+        description=schema.description,
+        ignore_index=schema.ignore_index,
     )
-
-
-def _ignore_index(value: Any, where: str) -> int | None:
-    if value is None:
-        return None
-    if value != IGNORE_INDEX:
-        raise FewshotError(where, f"ignore_index must be {IGNORE_INDEX} (or absent)")
-    return IGNORE_INDEX
 
 
 def load_ontology(name_or_path: str | os.PathLike[str]) -> Ontology:
@@ -219,29 +243,49 @@ class Remap:
         return np.where(known, head, 0).astype(np.uint8), known.astype(np.uint8), bound
 
 
+class RemapSchema(Schema):
+    """A remap YAML (``configs/remaps/``): see docs/formats.md, "Ontologies and remaps".
+
+    ``layout`` (where a release keeps its files) and ``protocols`` (named presets) are read
+    by :mod:`fewshot_seg.labels.sources` and :mod:`fewshot_seg.labels.remap`; ``biome``,
+    ``licence`` and ``dataset_source`` fill the dataset folder's columns.
+    """
+
+    name: str | None = None
+    description: str = ""
+    source: str
+    target: str
+    mapping: dict[str, list[str]]
+    dataset_source: str = ""
+    licence: str = ""
+    biome: str = ""
+    layout: dict[str, Any] = {}
+    protocols: dict[str, Any] = {}
+
+
 def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Remap:
-    """Build a :class:`Remap` from its YAML mapping (see ``configs/remaps/``)."""
+    """Build a :class:`Remap` from its YAML mapping (see ``configs/remaps/``).
+
+    Raises:
+        FewshotError: a bad key, an unknown class, a source class in two rows.
+    """
     where = str(path) or "remap"
     for key in ("source", "target", "mapping"):
         if key not in data:
             raise FewshotError(where, f"a remap needs '{key}'")
-    source = load_ontology(data["source"])
-    target = load_ontology(data["target"])
-    mapping = data["mapping"]
-    if not isinstance(mapping, dict):
-        raise FewshotError(where, "'mapping' must map target classes to lists of source classes")
+    schema = validate(RemapSchema, data, where, kind="remap")
+    source = load_ontology(schema.source)
+    target = load_ontology(schema.target)
     size = max(256, int(source.ids.max()) + 1)
     lut = np.full(size, _UNKNOWN, dtype=np.int16)
     if source.ignore_index is not None:
         lut[source.ignore_index] = IGNORE_INDEX  # unlabelled stays unlabelled
     seen: dict[str, str] = {}
-    for target_name, source_names in mapping.items():
+    for target_name, source_names in schema.mapping.items():
         if normalise_class_name(target_name) == "ignore":
             value = IGNORE_INDEX
         else:
             value = target.index(target_name)
-        if not isinstance(source_names, list):
-            raise FewshotError(where, f"mapping for {target_name}: expected a list of classes")
         for source_name in source_names:
             key = normalise_class_name(source_name)
             if key in seen:
@@ -251,7 +295,7 @@ def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> 
             seen[key] = str(target_name)
             lut[source.ids[source.index(key)]] = value
     return Remap(
-        name=str(data.get("name") or Path(where).stem),
+        name=schema.name or Path(where).stem,
         source=source,
         target=target,
         lut=lut,
