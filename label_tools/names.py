@@ -17,11 +17,23 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
+import pydantic
+
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, normalise_class_name
+from fewshot_seg.core.schema import validate
 
 IGNORE_NAME = "ignore"
+
+
+class LabelMapYaml(pydantic.RootModel[dict[str, str]]):
+    """The ``--label-map`` YAML: export name -> ontology class name or ``ignore``.
+
+    A number on either side (``3: obstacle``, a class named ``2``) is read as its text.
+    """
+
+    model_config = pydantic.ConfigDict(frozen=True, coerce_numbers_to_str=True)
 
 
 @dataclass(frozen=True)
@@ -69,13 +81,9 @@ def load_class_map(ontology: Ontology, label_map: str | os.PathLike[str] | None 
     """
     if label_map is None:
         return ClassMap(ontology)
-    data = read_yaml_mapping(label_map)
+    data = validate(LabelMapYaml, read_yaml_mapping(label_map), label_map, kind="label map")
     mapping: dict[str, str] = {}
-    for source_name, target_name in data.items():
-        if not isinstance(target_name, str):
-            raise FewshotError(
-                label_map, f"{source_name!r}: expected an ontology class name or 'ignore'"
-            )
+    for source_name, target_name in data.root.items():
         target = normalise_class_name(target_name)
         if target != IGNORE_NAME and target not in ontology.classes:
             raise FewshotError(

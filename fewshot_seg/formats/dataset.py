@@ -1,5 +1,5 @@
 """The dataset folder: the output of ingest / remap / sparsify and the input of train / eval /
-stats (DESIGN section 4).
+stats (docs/formats.md, "The dataset folder").
 
 ```
 DATASET/
@@ -25,12 +25,14 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pydantic
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology, ontology_from_dict
+from fewshot_seg.core.schema import Schema, validate
 
 MANIFEST_COLUMNS = ["id", "image", "label", "biome", "source", "split", "source_label"]
 SPLITS = ("train", "val", "test", "")
@@ -170,25 +172,44 @@ def check_label_values(label: np.ndarray, num_classes: int, where: str | os.Path
         )
 
 
+class DatasetYaml(Schema):
+    """``dataset.yaml``: what the dataset is; see docs/formats.md, "The dataset folder".
+
+    Besides the keys below it holds the provenance its writers record (``remap``,
+    ``ingest``, ``sparsify``, ``frames``, ...): free-form, kept in :attr:`DatasetInfo.extra`
+    and written back by every tool that derives a dataset from this one.
+    """
+
+    model_config = pydantic.ConfigDict(extra="allow")
+
+    name: str | None = None
+    ontology: str
+    source: str | None = ""
+    licence: str | None = ""
+    biome: str | None = ""
+    # The ontology itself, so the dataset stays readable where the named YAML is unknown.
+    ontology_classes: list[dict[str, Any]] | None = None
+
+
 def _read_info(root: Path) -> tuple[DatasetInfo, Ontology]:
     path = root / "dataset.yaml"
     data = read_yaml_mapping(path)
     if "ontology" not in data:
         raise FewshotError(path, "missing 'ontology'")
+    schema = validate(DatasetYaml, data, path, kind="dataset.yaml")
     known = {"name", "ontology", "source", "licence", "biome"}
     info = DatasetInfo(
-        name=str(data.get("name") or root.name),
-        ontology=str(data["ontology"]),
-        source=str(data.get("source") or ""),
-        licence=str(data.get("licence") or ""),
-        biome=str(data.get("biome") or ""),
+        name=schema.name or root.name,
+        ontology=schema.ontology,
+        source=schema.source or "",
+        licence=schema.licence or "",
+        biome=schema.biome or "",
         extra={k: v for k, v in data.items() if k not in known},
     )
-    # A dataset may carry its ontology inline (so it stays readable where the named YAML is
-    # unknown); otherwise the name is looked up in configs/ontologies.
-    inline = data.get("ontology_classes")
-    if isinstance(inline, list):
-        ontology = ontology_from_dict({"name": info.ontology, "classes": inline}, path)
+    # An inline ontology wins; otherwise the name is looked up in configs/ontologies.
+    if schema.ontology_classes is not None:
+        inline = {"name": info.ontology, "classes": schema.ontology_classes}
+        ontology = ontology_from_dict(inline, path)
     else:
         ontology = load_ontology(info.ontology)
     return info, ontology
