@@ -141,7 +141,7 @@ def describe_errors(
     # A union reports each member's failure at one key: count keys, not errors.
     paths = list(dict.fromkeys(_key_path(_location(e), prefix) for e in errors))
     if unknown:
-        keys = ", ".join(_key_path(_location(e), prefix) for e in unknown)
+        keys = ", ".join(sorted(_key_path(_location(e), prefix) for e in unknown))
         first, rest = f"unknown {kind} keys: {keys}", len(paths) - len(unknown)
     else:
         first, rest = _describe(errors[0], prefix), len(paths) - 1
@@ -212,6 +212,9 @@ def _overrides_at(
     ]
 
 
+_EXPONENT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"a.b=c"`` -> (``["a", "b"]``, YAML value of ``c``).
 
@@ -226,6 +229,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         parsed = yaml.safe_load(value) if value.strip() else ""
     except yaml.YAMLError:
         parsed = value  # not YAML: the literal text (a path with a colon, say)
+    if isinstance(parsed, str) and _EXPONENT.match(parsed.strip()):
+        parsed = float(parsed)  # YAML 1.1 reads 1e-4 as text; YAML 1.2 and users: a number
     return parts, parsed
 
 
