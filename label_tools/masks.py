@@ -1,5 +1,6 @@
-"""Mask PNGs: one label image per photo, named after it (``frame_0001.png`` for
-``frame_0001.jpg``).
+"""Mask PNGs: one label image per photo, named after it.
+
+``frame_0001.png`` is the mask of ``frame_0001.jpg``.
 
 * Index PNGs (8-bit grey or palette): pixel values are ontology class indices, 255
   unlabelled; or, with a colour table, the values the table lists.
@@ -120,11 +121,13 @@ def lookup_codes(
 
     Args:
         keys: (...) int64 codes of the pixels.
-        codes: (K,) sorted int64 codes of the table; values: (K,) uint8 their class indices.
+        codes: (K,) sorted int64 codes of the table.
+        values: (K,) uint8 class indices of the codes.
         report: a code in no entry is an unknown element (an error naming the code and
             ``path``, or with ``skip_unknown`` its pixels 255 and the code counted).
-        path: the mask file (named in errors); what: ``colour`` or ``index``; table: the
-            table's name in messages.
+        path: the mask file (named in errors).
+        what: ``colour`` or ``index``.
+        table: the table's name in messages.
 
     Returns:
         (...) uint8 class indices.
@@ -153,8 +156,9 @@ def _lookup(
 def decode_mask(
     path: Path, classes: ClassMap, table: ColourTable, report: ReadReport | None = None
 ) -> np.ndarray:
-    """One mask file -> (H, W) uint8 class indices (255 unlabelled); values in no table
-    entry are unknown elements of ``report``.
+    """One mask file -> (H, W) uint8 class indices (255 unlabelled).
+
+    Values in no table entry are unknown elements of ``report``.
     """
     report = ReadReport() if report is None else report
     with open(path, "rb") as handle:

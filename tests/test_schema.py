@@ -1,5 +1,7 @@
-"""Typed config schemas (fewshot_seg.core.schema): key-path errors, ``--set`` overrides, and
-overrides through the CLI into the run folder's resolved ``config.yaml``.
+"""Typed config schemas (fewshot_seg.core.schema).
+
+Key-path errors, ``--set`` overrides, and overrides through the CLI into the run folder's
+resolved ``config.yaml``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Ontologies (class lists) and remaps between them, read from YAML (docs/formats.md,
-"Ontologies and remaps").
+"""Ontologies (class lists) and remaps between them, read from YAML.
+
+See docs/formats.md, "Ontologies and remaps".
 
 An :class:`Ontology` is an ordered list of class names with display colours and, for the
 raw ontologies of source datasets, the id each class has in that dataset's label files. A
@@ -59,6 +60,7 @@ class Ontology:
 
     @property
     def num_classes(self) -> int:
+        """The number of classes C (model outputs, metric rows)."""
         return len(self.classes)
 
     def index(self, name: str) -> int:
@@ -140,8 +142,8 @@ class OntologySchema(Schema):
     def _distinct(cls, value: list[ClassEntry]) -> list[ClassEntry]:
         if not value:
             raise ValueError("an ontology needs a non-empty 'classes' list")
-        names = [normalise_class_name(c.name) for c in value]
-        ids = [i if c.id is None else c.id for i, c in enumerate(value)]
+        names: list[object] = [normalise_class_name(c.name) for c in value]
+        ids: list[object] = [i if c.id is None else c.id for i, c in enumerate(value)]
         for what, values in (("name", names), ("id", ids)):
             duplicated = sorted({str(v) for v in values if values.count(v) > 1})
             if duplicated:
@@ -233,8 +235,11 @@ class Remap:
         )
 
     def _uint8_tables(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """(256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value, and
-        K when exactly the raw values 0..K-1 are in a row (else 0).
+        """The uint8 fast path's lookup tables.
+
+        Returns:
+            (256,) uint8 target value and (256,) uint8 "is in a row" flag per raw value, and
+            K when exactly the raw values 0..K-1 are in a row (else 0).
         """
         head = self.lut[:256]
         known = head >= 0

@@ -18,7 +18,6 @@ choices, cross-field rules), and pydantic's errors carry the key path we report.
 from __future__ import annotations
 
 import copy
-import functools
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -74,9 +73,14 @@ Float = Annotated[float, pydantic.BeforeValidator(_not_a_boolean)]
 """A number field that refuses booleans (constraints go in a ``Field`` after it)."""
 
 
-@functools.cache
-def _adapter(schema: type) -> pydantic.TypeAdapter[Any]:
-    return pydantic.TypeAdapter(schema)
+_ADAPTERS: dict[Any, pydantic.TypeAdapter[Any]] = {}
+
+
+def _adapter(schema: Any) -> pydantic.TypeAdapter[Any]:
+    """Pydantic's validator of a schema class, built once (building one costs milliseconds)."""
+    if schema not in _ADAPTERS:
+        _ADAPTERS[schema] = pydantic.TypeAdapter(schema)
+    return _ADAPTERS[schema]
 
 
 def _key_path(location: Sequence[int | str], prefix: str) -> str:
@@ -91,8 +95,10 @@ def _key_path(location: Sequence[int | str], prefix: str) -> str:
 
 
 def _location(error: Mapping[str, Any]) -> list[int | str]:
-    """The key path of a pydantic error, without the tags pydantic adds for union members
-    (``int``, ``literal['auto']``, ``tuple[int, int]``) and validator functions.
+    """The key path of a pydantic error, without pydantic's tags.
+
+    Pydantic adds the names of union members (``int``, ``literal['auto']``,
+    ``tuple[int, int]``) and of validator functions to an error's location.
     """
     return [
         part for part in error.get("loc", ()) if isinstance(part, int) or not _TAG.match(str(part))
@@ -182,9 +188,9 @@ def validate(
     data = apply_overrides(data, overrides) if overrides else dict(data)
     # The overrides as (full key path, text), also for a nested validate() that a validator
     # calls with this context (the model section of a train config).
-    applied = [
-        (_key_path(parse_override(text)[0], prefix), text) for text in overrides
-    ] + list((context or {}).get(_APPLIED, []))
+    applied = [(_key_path(parse_override(text)[0], prefix), text) for text in overrides] + list(
+        (context or {}).get(_APPLIED, [])
+    )
     full_context = {**(context or {}), "where": str(where), "prefix": prefix, _APPLIED: applied}
     try:
         return _adapter(schema).validate_python(data, context=full_context)

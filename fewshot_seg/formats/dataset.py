@@ -1,5 +1,6 @@
-"""The dataset folder: the output of ingest / remap / sparsify and the input of train / eval /
-stats (docs/formats.md, "The dataset folder").
+"""The dataset folder: what ingest / remap / sparsify write and train / eval / stats read.
+
+See docs/formats.md, "The dataset folder".
 
 ```
 DATASET/
@@ -15,9 +16,11 @@ builds one in a temporary sibling and renames it into place only when complete.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import re
+import types
 import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +66,7 @@ class DatasetInfo:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``dataset.yaml`` mapping (the provenance in ``extra`` included)."""
         data = {
             "name": self.name,
             "ontology": self.ontology,
@@ -111,15 +115,15 @@ class Dataset:
         rows = self.manifest if split is None else self.manifest[self.manifest["split"] == split]
         return [
             Sample(
-                id=r.id,
-                image=self.root / r.image,
-                label=(self.root / r.label) if r.label else None,
-                biome=r.biome,
-                source=r.source,
-                split=r.split,
-                source_label=r.source_label,
+                id=r["id"],
+                image=self.root / r["image"],
+                label=(self.root / r["label"]) if r["label"] else None,
+                biome=r["biome"],
+                source=r["source"],
+                split=r["split"],
+                source_label=r["source_label"],
             )
-            for r in rows.itertuples(index=False)
+            for r in rows[MANIFEST_COLUMNS].to_dict("records")
         ]
 
     def read_label(self, sample: Sample) -> np.ndarray:
@@ -215,7 +219,7 @@ def _read_info(root: Path) -> tuple[DatasetInfo, Ontology]:
     return info, ontology
 
 
-def read_dataset(path: str | os.PathLike[str], check_files: bool = True) -> Dataset:
+def read_dataset(path: str | os.PathLike[str], *, check_files: bool = True) -> Dataset:
     """Read and validate a dataset folder.
 
     Args:
@@ -274,13 +278,14 @@ class DatasetWriter:
         self,
         dst: str | os.PathLike[str],
         info: DatasetInfo,
+        *,
         overwrite: bool = False,
     ) -> None:
         self.dst = Path(dst)
         self.info = info
         self.rows: list[dict[str, str]] = []
         self._overwrite = overwrite
-        self._context = None
+        self._context: contextlib.AbstractContextManager[Path] | None = None
         self.root = Path()
 
     def __enter__(self) -> DatasetWriter:
@@ -290,7 +295,12 @@ class DatasetWriter:
         (self.root / "labels").mkdir()
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: types.TracebackType | None,
+    ) -> bool:
         assert self._context is not None
         if exc_type is None:
             try:
@@ -302,10 +312,12 @@ class DatasetWriter:
 
     @staticmethod
     def label_relpath(sample_id: str) -> str:
+        """``labels/<id>.png``, the label's path inside the dataset folder."""
         return f"labels/{sample_id}.png"
 
     @staticmethod
     def image_relpath(sample_id: str, suffix: str) -> str:
+        """``images/<id><suffix>``, the image's path inside the dataset folder."""
         return f"images/{sample_id}{suffix.lower()}"
 
     def write_label(self, sample_id: str, label: np.ndarray) -> str:

@@ -32,7 +32,6 @@ from functools import partial
 from typing import Annotated, Any, Literal
 
 import pydantic
-
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -317,6 +316,7 @@ class Segmenter(nn.Module):
 
     @property
     def n_cls(self) -> int:
+        """The number of output classes."""
         return self.config.n_cls
 
     def _prefix_tokens(self, batch: int) -> list[torch.Tensor]:
@@ -426,8 +426,11 @@ class Segmenter(nn.Module):
         return masks[:, :, : size[0], : size[1]]
 
     def _logits_and_tokens(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, n_cls, H, W) logits at the input size, and the (B, N, D) patch tokens of the
-        padded input.
+        """Logits and patch tokens of one forward pass.
+
+        Returns:
+            (B, n_cls, H, W) logits at the input size, and the (B, N, D) patch tokens of
+            the padded input.
         """
         size = (x.shape[2], x.shape[3])
         x = self._pad_to_patch(x)

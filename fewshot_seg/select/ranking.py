@@ -75,8 +75,9 @@ class Preannotation(Schema):
 
 
 class SelectConfig(Schema):
-    """``configs/select/default.yaml`` (see it for the meaning of each key); the sections
-    of the file are the nested schemas.
+    """``configs/select/default.yaml``: see it for the meaning of each key.
+
+    The sections of the file are the nested schemas.
     """
 
     weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(
@@ -105,8 +106,9 @@ class SelectConfig(Schema):
 def load_select_config(
     name_or_path: str | os.PathLike[str] = "default", overrides: Sequence[str] = ()
 ) -> SelectConfig:
-    """Read a selection config (``configs/select/<name>.yaml`` or a path); keys left out keep
-    the defaults.
+    """Read a selection config (``configs/select/<name>.yaml`` or a path).
+
+    Keys left out keep the defaults.
 
     Args:
         name_or_path: the config.
@@ -170,8 +172,10 @@ def pick(
     diversity: float,
     duplicate_distance: float = 0.0,
 ) -> list[int]:
-    """Greedy picks: best score plus k-center diversity, at least ``min_gap_s`` apart and
-    more than ``duplicate_distance`` apart in embedding space.
+    """Greedy picks: best score plus k-center diversity.
+
+    Picks are at least ``min_gap_s`` apart and more than ``duplicate_distance`` apart in
+    embedding space.
 
     Args:
         score: (F,) combined scores.

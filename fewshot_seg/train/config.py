@@ -179,9 +179,10 @@ class TrainConfig(Schema):
     @pydantic.field_validator("model")
     @classmethod
     def _check_model(cls, value: dict[str, Any], info: pydantic.ValidationInfo) -> dict[str, Any]:
-        """The model section is a valid :class:`SegmenterConfig` (n_cls comes later); a
-        ``pretrained`` path is made absolute and, unless the context says
-        ``check_files=False``, must exist.
+        """The model section is a valid :class:`SegmenterConfig` (n_cls comes later).
+
+        A ``pretrained`` path is made absolute and, when the context says
+        ``check_files=True``, must exist.
         """
         context = info.context or {}
         where = context.get("where", "train config")

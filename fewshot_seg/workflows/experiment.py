@@ -1,5 +1,7 @@
-"""`fewshot experiment`: the paper's few-shot grid, train + eval per (setting, shots, seed),
-summarised as Table 1 (mean and spread over seeds) and a plot of mIoU against shots.
+"""`fewshot experiment`: the paper's few-shot grid, train + eval per (setting, shots, seed).
+
+The grid is summarised as Table 1 (mean and spread over seeds) and a plot of mIoU against
+shots.
 
 The experiment YAML (``configs/experiments/``) and its loading are in
 :mod:`fewshot_seg.workflows.experiment_config`. The experiment folder::
@@ -22,8 +24,8 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 

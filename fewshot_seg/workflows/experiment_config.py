@@ -1,5 +1,7 @@
-"""The experiment config of ``fewshot experiment`` (``configs/experiments/``): its schema and
-its loading into an :class:`Experiment` (the grid of runs that :mod:`.experiment` runs).
+"""The experiment config of ``fewshot experiment``: its schema and its loading.
+
+A YAML of ``configs/experiments/`` becomes an :class:`Experiment`, the grid of runs that
+:mod:`fewshot_seg.workflows.experiment` runs.
 
 An experiment YAML::
 

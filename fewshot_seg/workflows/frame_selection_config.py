@@ -1,5 +1,7 @@
-"""The config of the label-efficiency experiment (``kind: frame_selection`` in
-``configs/experiments/``, run by :mod:`fewshot_seg.workflows.frame_selection`).
+"""The config of the label-efficiency experiment: its schema and loading.
+
+A ``kind: frame_selection`` YAML in ``configs/experiments/``, run by
+:mod:`fewshot_seg.workflows.frame_selection`.
 
 Keys left out take the demo's values (:mod:`fewshot_seg.workflows.demo`: ``OUT_OF_BIOME``,
 ``NEW_BIOME``, ``DemoOptions`` sizes and epochs) and ``configs/train/demo_cpu.yaml``, so the
@@ -34,9 +36,7 @@ BASE_STRATEGIES = ("select", "random", "uncertainty")
 ABLATION_PREFIX = "select-no-"
 
 
-def _distinct_ints(
-    minimum: int, what: str, *, empty: bool = False
-) -> pydantic.BeforeValidator:
+def _distinct_ints(minimum: int, what: str, *, empty: bool = False) -> pydantic.BeforeValidator:
     """One integer or a list of distinct integers >= ``minimum`` (none at all if ``empty``)."""
 
     def check(value: Any) -> Any:
@@ -171,8 +171,9 @@ class SelectionExperiment:
     document: dict[str, Any] = field(default_factory=dict)
 
     def cells(self) -> list[tuple[str, int, int]]:
-        """Every few-shot run as (strategy, budget, seed): strategies at every budget, the
-        ablation at ``ablation_budgets``.
+        """Every few-shot run as (strategy, budget, seed).
+
+        The strategies run at every budget, the ablation at ``ablation_budgets``.
         """
         from fewshot_seg.select.ranking import SIGNALS
 
@@ -240,9 +241,7 @@ def load_selection_experiment(
     where = str(path)
     if raw.get("kind") != KIND:
         raise FewshotError(where, f"not a {KIND} experiment (kind: {raw.get('kind')!r})")
-    schema = validate(
-        SelectionExperimentSchema, raw, where, kind="experiment", overrides=overrides
-    )
+    schema = validate(SelectionExperimentSchema, raw, where, kind="experiment", overrides=overrides)
     world, demo = schema.world, DemoOptions()
     out_of_biome = _biomes(world.out_of_biome, OUT_OF_BIOME, where, "out_of_biome")
     new_biome = _biomes(world.new_biome, (NEW_BIOME,), where, "new_biome")[0]
@@ -286,8 +285,10 @@ def load_selection_experiment(
 
 
 def strategy_config(strategy: str, base: SelectConfig) -> SelectConfig:
-    """The select config of a strategy: ``select`` the base, ``uncertainty`` that signal
-    alone (weight 1, no diversity term), ``select-no-<signal>`` the base with that weight 0.
+    """The select config of a strategy.
+
+    ``select``: the base; ``uncertainty``: that signal alone (weight 1, no diversity term);
+    ``select-no-<signal>``: the base with that weight 0.
     """
     from fewshot_seg.select.ranking import SIGNALS
 
