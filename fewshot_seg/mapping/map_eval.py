@@ -32,15 +32,17 @@ import os
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import pandas as pd
+import pydantic
 
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.core.schema import Float, Int, Schema, validate
 from fewshot_seg.mapping.hashing import pack_keys
 
 #: A hazard counts as marked when this share of its close-seen voxels is obstacle.
@@ -143,8 +145,27 @@ def voxel_iou(
     return iou, union
 
 
+class MapYamlSettings(Schema):
+    """What map-eval reads back from a map folder's ``map.yaml`` to rebuild and score it.
+
+    The file holds more (counts, provenance: docs/formats.md, "The semantic voxel map"),
+    which is kept as it is; these keys must be what ``fewshot map`` wrote.
+    """
+
+    model_config = pydantic.ConfigDict(extra="allow")
+
+    voxel_size: Annotated[Float, pydantic.Field(gt=0)]
+    fusion: str = "range"
+    ontology: str = "offroad6"
+    max_dt: Annotated[Float, pydantic.Field(ge=0)] = 0.05
+    semantics: str | None = None
+    scale: tuple[Int, Int] | None = None
+    semantic_range: Annotated[Float, pydantic.Field(gt=0)] | None = None
+
+
 def _read_map(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:
     meta = read_yaml_mapping(path / "map.yaml")
+    validate(MapYamlSettings, meta, path / "map.yaml", kind="map.yaml")
     parquet = path / "voxels.parquet"
     if not parquet.is_file():
         raise FewshotError(parquet, "no such file (not a map folder from fewshot map)")
