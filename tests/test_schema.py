@@ -181,3 +181,23 @@ def test_train_set_through_the_cli(tmp_path, cli):
     again = load_train_config(run / "config.yaml")
     assert again.optimizer.lr == 0.02 and again.augment.crop is None
     assert again.to_dict() == resolved
+
+
+def test_experiment_and_select_set_through_the_cli(tmp_path, cli):
+    listed = cli("experiment", "ycor_cpu", "--dry-run", "--set", "seeds=[5]")
+    assert listed.code == 0, listed.stderr
+    assert listed.stdout.split() == ["ycor_n10_seed5", "ycor_n25_seed5", "ycor_n50_seed5"]
+    bad = cli("experiment", "ycor_cpu", "--dry-run", "--set", "seeds=[-1]")
+    assert_one_line_error(bad, "ycor_cpu.yaml", "seeds", "--set seeds=[-1]")
+    selection = cli(
+        "experiment", "select_vs_random", "--dry-run", "--set", "seeds=[4]",
+        "--set", "ablation_budgets=[]",
+    )  # fmt: skip
+    assert selection.code == 0, selection.stderr
+    assert "zero_shot_seed4" in selection.stdout.split() and "seed0" not in selection.stdout
+    picked = cli(
+        "select", tmp_path / "log", "--checkpoint", tmp_path / "none.safetensors",
+        "--out", tmp_path / "picks", "--budget", "3", "--set", "weights.speed=1",
+    )  # fmt: skip
+    assert_one_line_error(picked, "default.yaml", "unknown signals speed", "--set")
+    assert not (tmp_path / "picks").exists()

@@ -33,6 +33,7 @@ __all__ = [
     "Float",
     "Int",
     "Schema",
+    "SizePair",
     "apply_overrides",
     "describe_errors",
     "parse_override",
@@ -53,7 +54,7 @@ class Schema(pydantic.BaseModel):
 
     A config class that the code also builds by keyword and copies with
     :func:`dataclasses.replace` (``SegmenterConfig``) is a ``pydantic.dataclasses.dataclass``
-    with :data:`SCHEMA_CONFIG` instead; :func:`validate` takes either.
+    with ``extra="forbid"`` instead; :func:`validate` takes either.
     """
 
     model_config = SCHEMA_CONFIG
@@ -71,6 +72,24 @@ Int = Annotated[int, pydantic.BeforeValidator(_not_a_boolean)]
 
 Float = Annotated[float, pydantic.BeforeValidator(_not_a_boolean)]
 """A number field that refuses booleans (constraints go in a ``Field`` after it)."""
+
+
+def _size_pair(value: Any) -> Any:
+    """``512`` -> (512, 512); a list must be two positive integers; null stays null."""
+    if value is None:
+        return None
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value, value]
+    items = list(value) if isinstance(value, list | tuple) else [value]
+    if len(items) != 2 or not all(
+        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in items
+    ):
+        raise ValueError("expected two positive integers")
+    return (items[0], items[1])
+
+
+SizePair = Annotated[tuple[int, int] | None, pydantic.BeforeValidator(_size_pair)]
+"""An image size in pixels, ``[width, height]`` (one number for a square), or null."""
 
 
 _ADAPTERS: dict[Any, pydantic.TypeAdapter[Any]] = {}
@@ -123,6 +142,8 @@ def _describe(error: Mapping[str, Any], prefix: str) -> str:
         return f"{_key_path(location, prefix)}: required key is missing"
     got = error.get("input")
     shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+    if not location and not prefix:  # a rule across keys (a model validator) names its keys
+        return message
     return f"{_key_path(location, prefix)}: {message}{shown}"
 
 
@@ -209,8 +230,13 @@ _APPLIED = "_overrides"  # the context key of the overrides applied so far
 def _overrides_at(
     errors: Sequence[Mapping[str, Any]], applied: Sequence[tuple[str, str]], prefix: str
 ) -> list[str]:
-    """The overrides that set a key an error is about (or a section holding it)."""
+    """The overrides that set a key an error is about (or a section holding it).
+
+    A rule across keys (an error at the top level) may fail for any of them.
+    """
     paths = {_key_path(_location(e), prefix) for e in errors}
+    if _key_path([], "") in paths:
+        return [text for _, text in applied]
     return [
         text
         for key, text in applied

@@ -1,7 +1,7 @@
 """Segmenter: a timm ViT encoder and the mask transformer decoder (Strudel et al., ICCV 2021).
 
 Faithful to the original release (rstrudel/segmenter) so that its checkpoints import with
-identical logits (DESIGN section 5):
+identical logits (docs/formats.md, "Checkpoints"):
 
 - inputs are zero-padded on the right / bottom to a multiple of the patch size, and the
   logits are cropped back afterwards;

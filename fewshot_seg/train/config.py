@@ -22,6 +22,7 @@ from fewshot_seg.core.schema import (
     Float,
     Int,
     Schema,
+    SizePair,
     apply_overrides,
     parse_override,
     validate,
@@ -32,20 +33,6 @@ _NonNegative = Annotated[Float, pydantic.Field(ge=0)]
 _Positive = Annotated[Float, pydantic.Field(gt=0)]
 _Probability = Annotated[Float, pydantic.Field(ge=0, le=1)]
 _PositiveInt = Annotated[Int, pydantic.Field(ge=1)]
-
-
-def _pair(value: Any) -> Any:
-    """``512`` -> (512, 512); a list must be two positive integers; null stays null."""
-    if value is None:
-        return None
-    if isinstance(value, int) and not isinstance(value, bool):
-        return (value, value)
-    items = list(value) if isinstance(value, list | tuple) else [value]
-    if len(items) != 2 or not all(
-        isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in items
-    ):
-        raise ValueError("expected two positive integers")
-    return (items[0], items[1])
 
 
 def _range(value: Any) -> Any:
@@ -80,9 +67,6 @@ def _workers(value: Any) -> Any:
     return value
 
 
-_Pair = Annotated[tuple[int, int] | None, pydantic.BeforeValidator(_pair)]
-
-
 class OptimizerConfig(Schema):
     """SGD with momentum (the paper's appendix)."""
 
@@ -104,9 +88,9 @@ class ScheduleConfig(Schema):
 class AugmentConfig(Schema):
     """Random resize, crop and flip. Sizes are (width, height) in pixels, as in mmseg."""
 
-    scale: _Pair = (1440, 900)
+    scale: SizePair = (1440, 900)
     ratio_range: Annotated[tuple[float, float], pydantic.BeforeValidator(_range)] = (0.5, 2.0)
-    crop: _Pair = (512, 512)
+    crop: SizePair = (512, 512)
     crop_prob: _Probability = 0.5
     flip_prob: _Probability = 0.5
     # mmseg's RandomCrop cat_max_ratio: re-draw a crop (up to 10 times) while one class holds
@@ -148,7 +132,7 @@ class ValidationConfig(Schema):
     """Validation mIoU with the paper's confidence rule, every epoch."""
 
     threshold: _Probability = 0.5
-    scale: _Pair = None
+    scale: SizePair = None
 
 
 class TrainConfig(Schema):

@@ -38,25 +38,12 @@ import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Float, Int, Schema, validate
+from fewshot_seg.core.schema import Float, Int, Schema, SizePair, validate
 
 if TYPE_CHECKING:
     from fewshot_seg.evaluate.evaluate import EvalOptions
 
 _Count = Annotated[Int, pydantic.Field(ge=1)]
-
-
-def _size_or_none(value: Any) -> Any:
-    """``[width, height]`` of two positive integers, or null."""
-    if value is None:
-        return None
-    if not (
-        isinstance(value, list | tuple)
-        and len(value) == 2
-        and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
-    ):
-        raise ValueError("expected [width, height], two positive integers")
-    return tuple(value)
 
 
 class EvalSection(Schema):
@@ -67,7 +54,7 @@ class EvalSection(Schema):
     mode: Literal["whole", "slide"] = "whole"
     window: _Count = 512
     stride: _Count = 480
-    scale: Annotated[tuple[int, int] | None, pydantic.BeforeValidator(_size_or_none)] = None
+    scale: SizePair = None
     batch: _Count = 1
     samples: Annotated[Int, pydantic.Field(ge=0)] = 4
 
