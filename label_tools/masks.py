@@ -25,13 +25,16 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pydantic
 from PIL import Image, UnidentifiedImageError
 
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX, normalise_class_name
+from fewshot_seg.core.schema import validate
 from label_tools.names import IGNORE_NAME, ClassMap
 from label_tools.report import ReadReport
 
@@ -56,37 +59,68 @@ def default_colour_table(classes: ClassMap) -> ColourTable:
     return ColourTable(colours, {})
 
 
+def _byte(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= 255
+
+
+def _codes(spec: Any) -> list[int | tuple[int, int, int]]:
+    """One entry's index values (ints) and colours (RGB triples).
+
+    A list of three numbers is one colour; other lists give several colours / indices.
+    """
+    is_colour = isinstance(spec, list) and len(spec) == 3 and not isinstance(spec[0], list)
+    entries = spec if isinstance(spec, list) and not is_colour else [spec]
+    codes: list[int | tuple[int, int, int]] = []
+    for entry in entries:
+        if _byte(entry):
+            codes.append(entry)
+        elif isinstance(entry, list) and len(entry) == 3 and all(_byte(v) for v in entry):
+            codes.append((entry[0], entry[1], entry[2]))
+        else:
+            raise ValueError("expected [r, g, b] or an index 0..255")
+    return codes
+
+
+class ColourTableYaml(pydantic.RootModel[dict[str, list[int | tuple[int, int, int]]]]):
+    """The colour table YAML (see the module docstring): label name -> codes."""
+
+    model_config = pydantic.ConfigDict(frozen=True, coerce_numbers_to_str=True)
+
+    @pydantic.field_validator("root", mode="before")
+    @classmethod
+    def _entries(cls, value: Any) -> Any:
+        if not isinstance(value, dict):
+            return value
+        codes = {}
+        for name, spec in value.items():
+            try:
+                codes[name] = _codes(spec)
+            except ValueError as exc:
+                raise ValueError(f"{name}: {exc}") from None
+        return codes
+
+
 def load_colour_table(path: str | os.PathLike[str], classes: ClassMap) -> ColourTable:
     """Read a colour table YAML (see the module docstring).
 
     Raises:
         FewshotError: a malformed entry, a colour or index given twice, an unknown name.
     """
-    data = read_yaml_mapping(path)
+    data = validate(ColourTableYaml, read_yaml_mapping(path), path, kind="colour table")
     colours: dict[int, int] = {}
     indices: dict[int, int] = {}
-    for name, spec in data.items():
+    for name, codes in data.root.items():
         value = (
-            IGNORE_INDEX
-            if normalise_class_name(str(name)) == IGNORE_NAME
-            else classes.index(str(name), path)
+            IGNORE_INDEX if normalise_class_name(name) == IGNORE_NAME else classes.index(name, path)
         )
-        # A list of three numbers is one colour; other lists give several colours / indices.
-        is_colour = isinstance(spec, list) and len(spec) == 3 and not isinstance(spec[0], list)
-        specs = spec if isinstance(spec, list) and not is_colour else [spec]
-        for entry in specs:
-            if isinstance(entry, int) and not isinstance(entry, bool) and 0 <= entry <= 255:
-                table, key = indices, entry
-            elif (
-                isinstance(entry, list)
-                and len(entry) == 3
-                and all(isinstance(v, int) and 0 <= v <= 255 for v in entry)
-            ):
-                table, key = colours, (entry[0] << 16) | (entry[1] << 8) | entry[2]
+        for code in codes:
+            if isinstance(code, tuple):
+                table, key = colours, (code[0] << 16) | (code[1] << 8) | code[2]
             else:
-                raise FewshotError(path, f"{name}: expected [r, g, b] or an index 0..255")
+                table, key = indices, code
             if key in table and table[key] != value:
-                raise FewshotError(path, f"{name}: {entry} is already given to another class")
+                shown = list(code) if isinstance(code, tuple) else code
+                raise FewshotError(path, f"{name}: {shown} is already given to another class")
             table[key] = value
     return ColourTable(colours, indices)
 
