@@ -1,5 +1,6 @@
-"""The dataset folder: the output of ingest / remap / sparsify and the input of train / eval /
-stats (DESIGN section 4).
+"""The dataset folder: what ingest / remap / sparsify write and train / eval / stats read.
+
+See docs/formats.md, "The dataset folder".
 
 ```
 DATASET/
@@ -15,9 +16,11 @@ builds one in a temporary sibling and renames it into place only when complete.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import re
+import types
 import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,12 +28,14 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pydantic
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology, ontology_from_dict
+from fewshot_seg.core.schema import Schema, validate
 
 MANIFEST_COLUMNS = ["id", "image", "label", "biome", "source", "split", "source_label"]
 SPLITS = ("train", "val", "test", "")
@@ -61,6 +66,7 @@ class DatasetInfo:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``dataset.yaml`` mapping (the provenance in ``extra`` included)."""
         data = {
             "name": self.name,
             "ontology": self.ontology,
@@ -109,15 +115,15 @@ class Dataset:
         rows = self.manifest if split is None else self.manifest[self.manifest["split"] == split]
         return [
             Sample(
-                id=r.id,
-                image=self.root / r.image,
-                label=(self.root / r.label) if r.label else None,
-                biome=r.biome,
-                source=r.source,
-                split=r.split,
-                source_label=r.source_label,
+                id=r["id"],
+                image=self.root / r["image"],
+                label=(self.root / r["label"]) if r["label"] else None,
+                biome=r["biome"],
+                source=r["source"],
+                split=r["split"],
+                source_label=r["source_label"],
             )
-            for r in rows.itertuples(index=False)
+            for r in rows[MANIFEST_COLUMNS].to_dict("records")
         ]
 
     def read_label(self, sample: Sample) -> np.ndarray:
@@ -170,31 +176,50 @@ def check_label_values(label: np.ndarray, num_classes: int, where: str | os.Path
         )
 
 
+class DatasetYaml(Schema):
+    """``dataset.yaml``: what the dataset is; see docs/formats.md, "The dataset folder".
+
+    Besides the keys below it holds the provenance its writers record (``remap``,
+    ``ingest``, ``sparsify``, ``frames``, ...): free-form, kept in :attr:`DatasetInfo.extra`
+    and written back by every tool that derives a dataset from this one.
+    """
+
+    model_config = pydantic.ConfigDict(extra="allow")
+
+    name: str | None = None
+    ontology: str
+    source: str | None = ""
+    licence: str | None = ""
+    biome: str | None = ""
+    # The ontology itself, so the dataset stays readable where the named YAML is unknown.
+    ontology_classes: list[dict[str, Any]] | None = None
+
+
 def _read_info(root: Path) -> tuple[DatasetInfo, Ontology]:
     path = root / "dataset.yaml"
     data = read_yaml_mapping(path)
     if "ontology" not in data:
         raise FewshotError(path, "missing 'ontology'")
+    schema = validate(DatasetYaml, data, path, kind="dataset.yaml")
     known = {"name", "ontology", "source", "licence", "biome"}
     info = DatasetInfo(
-        name=str(data.get("name") or root.name),
-        ontology=str(data["ontology"]),
-        source=str(data.get("source") or ""),
-        licence=str(data.get("licence") or ""),
-        biome=str(data.get("biome") or ""),
+        name=schema.name or root.name,
+        ontology=schema.ontology,
+        source=schema.source or "",
+        licence=schema.licence or "",
+        biome=schema.biome or "",
         extra={k: v for k, v in data.items() if k not in known},
     )
-    # A dataset may carry its ontology inline (so it stays readable where the named YAML is
-    # unknown); otherwise the name is looked up in configs/ontologies.
-    inline = data.get("ontology_classes")
-    if isinstance(inline, list):
-        ontology = ontology_from_dict({"name": info.ontology, "classes": inline}, path)
+    # An inline ontology wins; otherwise the name is looked up in configs/ontologies.
+    if schema.ontology_classes is not None:
+        inline = {"name": info.ontology, "classes": schema.ontology_classes}
+        ontology = ontology_from_dict(inline, path)
     else:
         ontology = load_ontology(info.ontology)
     return info, ontology
 
 
-def read_dataset(path: str | os.PathLike[str], check_files: bool = True) -> Dataset:
+def read_dataset(path: str | os.PathLike[str], *, check_files: bool = True) -> Dataset:
     """Read and validate a dataset folder.
 
     Args:
@@ -253,13 +278,14 @@ class DatasetWriter:
         self,
         dst: str | os.PathLike[str],
         info: DatasetInfo,
+        *,
         overwrite: bool = False,
     ) -> None:
         self.dst = Path(dst)
         self.info = info
         self.rows: list[dict[str, str]] = []
         self._overwrite = overwrite
-        self._context = None
+        self._context: contextlib.AbstractContextManager[Path] | None = None
         self.root = Path()
 
     def __enter__(self) -> DatasetWriter:
@@ -269,7 +295,12 @@ class DatasetWriter:
         (self.root / "labels").mkdir()
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: types.TracebackType | None,
+    ) -> bool:
         assert self._context is not None
         if exc_type is None:
             try:
@@ -281,10 +312,12 @@ class DatasetWriter:
 
     @staticmethod
     def label_relpath(sample_id: str) -> str:
+        """``labels/<id>.png``, the label's path inside the dataset folder."""
         return f"labels/{sample_id}.png"
 
     @staticmethod
     def image_relpath(sample_id: str, suffix: str) -> str:
+        """``images/<id><suffix>``, the image's path inside the dataset folder."""
         return f"images/{sample_id}{suffix.lower()}"
 
     def write_label(self, sample_id: str, label: np.ndarray) -> str:
