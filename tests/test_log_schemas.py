@@ -85,10 +85,10 @@ def test_synth_labels_log_declares_camera_labels(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("edit", "fragments"),
     [
-        (lambda d: d.update(colour="red"), ("unknown config key: colour",)),
+        (lambda d: d.update(colour="red"), ("unknown config keys: colour",)),
         (
             lambda d: d["cameras"]["front"].update(fov=90),
-            ("unknown config key: cameras.front.fov",),
+            ("unknown config keys: cameras.front.fov",),
         ),
         (lambda d: d["cameras"]["front"].update(K=[0, 1, 2, 3]), ("cameras.front.K", "fx, fy > 0")),
         (lambda d: d["cameras"]["front"].update(dist=[0, 0]), ("cameras.front.dist",)),
@@ -151,8 +151,8 @@ def test_topics_defaults_and_table(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "fragment"),
     [
-        ({"lidar": {"top": {"topic": "/x"}}}, "unknown config key: lidar"),
-        ({"lidars": {"top": {"topic": "/x", "rate": 10}}}, "unknown config key: lidars.top.rate"),
+        ({"lidar": {"top": {"topic": "/x"}}}, "unknown config keys: lidar"),
+        ({"lidars": {"top": {"topic": "/x", "rate": 10}}}, "unknown config keys: lidars.top.rate"),
         ({"lidars": {}}, "'lidars' must map names"),
         ({"pose": {"tf": "/tf"}}, "needs 'parent'"),
         ({"pose": {"odometry": "/odom", "tf": "/tf", "parent": "odom"}}, "'pose' needs"),
@@ -197,7 +197,7 @@ def test_bad_converter_configs_name_the_key(tmp_path: Path) -> None:
     config = tmp_path / "kitti.yaml"
     config.write_text("camera: {folder: image_2, fov: 90}\n")
     result = run_cli("convert-log", "kitti", seq, tmp_path / "log", "--config", config)
-    assert_one_line_error(result, str(config), "unknown config key: camera.fov")
+    assert_one_line_error(result, str(config), "unknown config keys: camera.fov")
     config.write_text("start_ns: -5\n")
     result = run_cli("convert-log", "kitti", seq, tmp_path / "log", "--config", config)
     assert_one_line_error(result, str(config), "start_ns")
