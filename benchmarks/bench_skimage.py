@@ -62,8 +62,10 @@ def fastest(repeats: int, run: Callable[..., Any], *args: Any) -> tuple[float, A
 def numpy_plane_fit(
     points: np.ndarray, threshold: float = 0.05, hypotheses: int = 256, seed: int = 0
 ) -> tuple[Plane, np.ndarray] | None:
-    """The reference: every hypothesis scored in one (sample, hypotheses) matrix product
-    (what ``fit_plane_ransac`` did before scikit-image), then the same refit."""
+    """The reference: every hypothesis scored in one (sample, hypotheses) matrix product.
+
+    That is what ``fit_plane_ransac`` did before scikit-image; then the same refit.
+    """
     rng = np.random.default_rng(seed)
     sample = points
     if len(points) > 20000:
@@ -82,9 +84,11 @@ def numpy_plane_fit(
 
 
 def water_scene(count: int, outliers: str, seed: int) -> tuple[np.ndarray, Plane]:
-    """(count, 3) stereo water points: a tilted plane with 1 cm noise, and 30% outliers,
-    either ``spray`` (uniform within 0.5 m of the surface) or ``bank`` (20% on a steeper
-    plane beside it, 10% spray)."""
+    """(count, 3) stereo water points: a tilted plane with 1 cm noise, and 30% outliers.
+
+    The outliers are either ``spray`` (uniform within 0.5 m of the surface) or ``bank`` (20%
+    on a steeper plane beside it, 10% spray).
+    """
     rng = np.random.default_rng(seed)
     normal = np.array([0.03, -0.02, 1.0])
     normal /= np.linalg.norm(normal)
@@ -160,8 +164,11 @@ def _shoelace(rows_cols: np.ndarray) -> float:
 
 
 def skimage_polygons(mask: np.ndarray, epsilon_px: float) -> list[np.ndarray]:
-    """The same outlines by marching squares: each 4-connected region's outer iso-line at 0.5
-    (the largest one; the others are its holes), simplified by Douglas-Peucker."""
+    """The same outlines by marching squares, simplified by Douglas-Peucker.
+
+    Each 4-connected region's outer iso-line at 0.5 (the largest one; the others are its
+    holes).
+    """
     _, components, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=4)
     out = []
     for k in range(1, len(stats)):

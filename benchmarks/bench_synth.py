@@ -1,5 +1,6 @@
-"""Cost of the synthetic world's sensors: one camera render and one LiDAR revolution, against
-one plain numpy pass over the same rays.
+"""Cost of the synthetic world's sensors against a plain numpy pass over the same rays.
+
+One camera render and one LiDAR revolution.
 
     python benchmarks/bench_synth.py [--quick] [--size 320x240] [--azimuth-steps 900]
 
@@ -38,8 +39,10 @@ GOAL_PASSES = 200
 
 
 def trail_pose(world: World, x: float = 20.0, height: float = 2.0) -> np.ndarray:
-    """(4, 4) pose on the trail at ``x`` looking along +x: OpenCV axes (z forward, y down),
-    which for the LiDAR only turns the firing order."""
+    """(4, 4) pose on the trail at ``x`` looking along +x.
+
+    OpenCV axes (z forward, y down), which for the LiDAR only turns the firing order.
+    """
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
     T[:3, 3] = (x, float(world.trail.centre_y(np.array([x]))[0]), height)
@@ -47,9 +50,11 @@ def trail_pose(world: World, x: float = 20.0, height: float = 2.0) -> np.ndarray
 
 
 def plain_pass(surface: np.ndarray, world: World, origin: np.ndarray, dirs: np.ndarray) -> float:
-    """One vectorised march step over (N, 3) float32 ``dirs`` from ``origin``: the gap between
-    the point 10 m along each ray and the bilinear surface height under it. Returns the sum of
-    the gaps (m), so that no step can be skipped."""
+    """One vectorised march step over (N, 3) float32 ``dirs`` from ``origin``.
+
+    The gap between the point 10 m along each ray and the bilinear surface height under it.
+    Returns the sum of the gaps (m), so that no step can be skipped.
+    """
     rows, cols = surface.shape
     p = origin.astype(np.float32) + np.float32(10.0) * dirs
     gx = np.clip((p[:, 0] - world.x0) / world.res, 0, cols - 1.001)

@@ -212,9 +212,11 @@ def test_jax_npz_of_another_grid_is_resized_and_bad_ones_are_named(tmp_path):
 @pytest.mark.parametrize("mode", ["bilinear", "bicubic"])
 @pytest.mark.parametrize("new_grid", [(6, 5), (3, 2), (4, 4)])
 def test_position_embeddings_resize_by_the_peers_rule(mode, new_grid):
-    """The original release (bilinear) and mmseg (bicubic) resize with F.interpolate,
-    align_corners=False and no antialiasing; timm's default antialiasing differs both when the
-    grid shrinks and, for bicubic, when it grows."""
+    """The peers resize with F.interpolate, align_corners=False and no antialiasing.
+
+    The original release bilinear, mmseg bicubic; timm's default antialiasing differs both when the
+    grid shrinks and, for bicubic, when it grows.
+    """
     grid = torch.randn(1, 4 * 4, 8, generator=torch.Generator().manual_seed(0))
     resized = resize_pos_embed(grid, (4, 4), new_grid, mode)
     image = grid.reshape(1, 4, 4, 8).permute(0, 3, 1, 2)

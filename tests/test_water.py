@@ -1,5 +1,8 @@
-"""The stereo water plane fit (`fewshot_seg.mapping.water`): scikit-image's RANSAC with our
-plane model (the map-level water tests are in test_mapping.py)."""
+"""The stereo water plane fit (`fewshot_seg.mapping.water`).
+
+scikit-image's RANSAC with our plane model (the map-level water tests are in
+test_mapping.py).
+"""
 
 from __future__ import annotations
 
@@ -10,8 +13,10 @@ from fewshot_seg.mapping.water import PlaneModel, fit_plane_ransac
 
 
 def tilted_water(count: int = 3000, spray: int = 1500, seed: int = 0):
-    """(points, true unit normal, true offset, is_water): a plane with 5 mm noise and spray
-    points 0.2-1 m above or below it."""
+    """(points, true unit normal, true offset, is_water).
+
+    A plane with 5 mm noise and spray points 0.2-1 m above or below it.
+    """
     rng = np.random.default_rng(seed)
     normal = np.array([0.05, -0.03, 1.0]) / np.linalg.norm([0.05, -0.03, 1.0])
     offset = 0.7
@@ -66,8 +71,10 @@ def test_degenerate_points_give_none_without_warnings(points, recwarn):
 
 
 def test_plane_model_fits_by_both_scikit_image_protocols():
-    """``from_estimate`` (scikit-image >= 0.26) and ``estimate`` (older) give the same plane;
-    collinear points fail (falsy / False)."""
+    """``from_estimate`` (scikit-image >= 0.26) and ``estimate`` (older) give the same plane.
+
+    Collinear points fail (falsy / False).
+    """
     triangle = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
     model = PlaneModel.from_estimate(triangle)
     assert model and np.allclose(model.plane.normal, [0, 0, 1])

@@ -104,7 +104,8 @@ def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) 
     """Class of each query voxel in a map given as arrays.
 
     Args:
-        map_index: (V, 3) int voxel indices of the map; map_class: (V,) int class.
+        map_index: (V, 3) int voxel indices of the map.
+        map_class: (V,) int class of each map voxel.
         query: (Q, 3) int voxel indices.
 
     Returns:
@@ -243,8 +244,10 @@ def _score(
 
 
 def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
-    """Rebuild the map of ``log`` with the settings of ``meta`` (its ``map.yaml``) but the
-    fusion ``method``; returns its voxels (``ix, iy, iz, class``).
+    """Rebuild the map of ``log`` with the settings of its ``map.yaml`` but another fusion.
+
+    ``meta`` is the ``map.yaml``, ``method`` the fusion rule; returns the voxels
+    (``ix, iy, iz, class``).
 
     ``observer`` is passed to :func:`~fewshot_seg.mapping.build_map.build_map` (called after each
     scan with the map so far).
@@ -278,8 +281,9 @@ def _replay(
     scenario: dict[str, Any],
     truth: pd.DataFrame,
 ) -> tuple[_Replay, pd.DataFrame]:
-    """Rebuild the map of ``log`` with ``method`` while recording the hazard and the
-    pre-reverse snapshot; returns the recorder and the final voxels.
+    """Rebuild the map of ``log`` with ``method``, recording the hazard and pre-reverse map.
+
+    Returns the recorder and the final voxels.
     """
     hazard = scenario.get("hazard") or {}
     close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
@@ -442,10 +446,13 @@ def write_map_eval(
     out: str | os.PathLike[str],
     map_path: str | os.PathLike[str],
     log_path: str | os.PathLike[str],
+    *,
     overwrite: bool = False,
 ) -> Path:
-    """Write ``map_metrics.json`` (the evaluated map's scores at the top level, every method
-    under ``methods``) and ``map_metrics.md`` into the folder ``out``, atomically.
+    """Write ``map_metrics.json`` and ``map_metrics.md`` into the folder ``out``, atomically.
+
+    The JSON has the evaluated map's scores at the top level and every method under
+    ``methods``.
 
     ``scores``: :class:`MapScore` (synthetic truth) or ``LidarScore`` (LiDAR labels), as
     :func:`evaluate_map` returns them.

@@ -39,8 +39,11 @@ class Plane:
 
 
 def _fit_least_squares(points: np.ndarray) -> Plane | None:
-    """The least-squares plane of (N, 3) points (N >= 3), None when they are (nearly)
-    collinear: the second singular value below 1e-9 m (times the spread, when larger)."""
+    """The least-squares plane of (N, 3) points (N >= 3), None when they are collinear.
+
+    Nearly collinear counts: the second singular value below 1e-9 m (times the spread, when
+    larger).
+    """
     centroid = points.mean(axis=0)
     _, singular, vt = np.linalg.svd(points - centroid, full_matrices=False)
     if len(singular) < 2 or singular[1] <= 1e-9 * max(1.0, float(singular[0])):
@@ -52,8 +55,10 @@ def _fit_least_squares(points: np.ndarray) -> Plane | None:
 
 
 class PlaneModel:
-    """A plane as ``skimage.measure.ransac`` takes a model: fitted by least squares (three
-    points give the plane through them), residuals are distances in metres.
+    """A plane as ``skimage.measure.ransac`` takes a model.
+
+    Fitted by least squares (three points give the plane through them); residuals are
+    distances in metres.
 
     scikit-image >= 0.26 calls :meth:`from_estimate`; older releases build ``PlaneModel()``
     and call :meth:`estimate`. A failed fit is falsy, which is how both skip a hypothesis.

@@ -260,7 +260,8 @@ def resize_pos_embed(
 
     Args:
         grid_embed: (1, old_h * old_w, D) embeddings of the grid tokens (no prefix tokens).
-        old_grid, new_grid: (rows, columns) of patches.
+        old_grid: (rows, columns) of patches of ``grid_embed``.
+        new_grid: (rows, columns) of patches wanted.
         mode: ``bilinear`` (original Segmenter) or ``bicubic`` (mmsegmentation).
 
     Returns:
