@@ -13,6 +13,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pycocotools.mask as mask_api
 import pytest
 from conftest import assert_one_line_error
 from PIL import Image
@@ -22,7 +23,6 @@ from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.dataset import read_dataset
 from label_tools import ReadReport, load_class_map, read_label_studio
 
-mask_api = pytest.importorskip("pycocotools.mask")
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 FIXTURES = Path(__file__).parent / "fixtures" / "labels"

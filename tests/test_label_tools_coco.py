@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pycocotools.mask as mask_api
 import pytest
 
 from fewshot_seg.core.errors import FewshotError
@@ -12,7 +13,6 @@ from fewshot_seg.core.ontology import load_ontology
 from label_tools import load_class_map, raster, read_coco
 from label_tools.coco import compressed_counts
 
-mask_api = pytest.importorskip("pycocotools.mask")
 # pycocotools 2.0.x trips numpy 2's legacy __array__ check on every decode; values are fine.
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

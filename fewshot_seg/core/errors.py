@@ -28,13 +28,6 @@ class FewshotError(Exception):
         return f"{self.path}: {self.message}"
 
 
-class NotImplementedYet(FewshotError):
-    """A command whose issue has not landed: it says so instead of faking a result."""
-
-    def __init__(self, command: str, issue: str) -> None:
-        super().__init__(f"fewshot {command}", f"not implemented yet ({issue})")
-
-
 class Terminated(BaseException):
     """SIGINT, SIGTERM or SIGHUP arrived: unwind and exit with 128 + the signal's number.
 
