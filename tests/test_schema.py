@@ -18,8 +18,10 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import (
     Float,
     Int,
+    Name,
     Schema,
     apply_overrides,
+    null_as,
     parse_override,
     validate,
 )
@@ -201,3 +203,17 @@ def test_experiment_and_select_set_through_the_cli(tmp_path, cli):
     )  # fmt: skip
     assert_one_line_error(picked, "default.yaml", "unknown signals speed", "--set")
     assert not (tmp_path / "picks").exists()
+
+
+class Sections(Schema):
+    names: list[Name] = []
+    table: dict[str, Int] = {}
+    _null_is_empty = null_as(list, "names")
+    _null_is_no_table = null_as(dict, "table")
+
+
+def test_null_sections_are_empty_and_names_are_not():
+    assert validate(Sections, {"names": None, "table": None}, "s.yaml") == Sections()
+    assert validate(Sections, {"names": ["a"]}, "s.yaml").names == ["a"]
+    with pytest.raises(FewshotError, match=r"names\[0\]: String should have at least 1"):
+        validate(Sections, {"names": [""]}, "s.yaml")

@@ -20,7 +20,7 @@ from __future__ import annotations
 import copy
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Annotated, Any, TypeVar
 
 import pydantic
@@ -32,10 +32,12 @@ __all__ = [
     "SCHEMA_CONFIG",
     "Float",
     "Int",
+    "Name",
     "Schema",
     "SizePair",
     "apply_overrides",
     "describe_errors",
+    "null_as",
     "parse_override",
     "validate",
 ]
@@ -90,6 +92,23 @@ def _size_pair(value: Any) -> Any:
 
 SizePair = Annotated[tuple[int, int] | None, pydantic.BeforeValidator(_size_pair)]
 """An image size in pixels, ``[width, height]`` (one number for a square), or null."""
+
+Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
+"""A name that must not be empty (an ontology, a frame, a topic, a sensor)."""
+
+
+def null_as(empty: Callable[[], Any], *fields: str) -> Any:
+    """A before-validator of ``fields``: YAML null (a key with nothing under it) is ``empty()``.
+
+    ``cameras:`` with no entries under it parses as ``None``; it means no cameras, as if
+    the key were left out. Use in a schema's body:
+    ``_sections = null_as(dict, "cameras", "events")``.
+    """
+
+    def _null_is_empty(cls: type, value: Any) -> Any:
+        return empty() if value is None else value
+
+    return pydantic.field_validator(*fields, mode="before")(_null_is_empty)
 
 
 _ADAPTERS: dict[Any, pydantic.TypeAdapter[Any]] = {}

@@ -1,7 +1,7 @@
 """The classes the mapper treats by their meaning, looked up by name in the map's ontology.
 
 The ontology YAML (``docs/formats.md``, "Ontologies and remaps") gives the class indices;
-this module holds the one name of each class the mapping rules single out, so that no
+this module holds the name of the class the mapping rules single out, so that no
 mapping module writes a class index or a class name of its own.
 """
 
@@ -12,8 +12,6 @@ from fewshot_seg.core.ontology import Ontology, normalise_class_name
 #: LiDAR returns of this class are reflections and are left out of the map; the class
 #: comes from stereo points fitted with a plane instead.
 WATER = "water"
-#: The hazard class whose marking time ``map-eval`` scores.
-OBSTACLE = "obstacle"
 
 
 def class_index(ontology: Ontology, role: str) -> int:

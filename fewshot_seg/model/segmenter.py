@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Float, Int, validate
+from fewshot_seg.core.schema import Float, Int, null_as, validate
 
 VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 """Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
@@ -136,10 +136,7 @@ class SegmenterConfig:
     slide_stride: _Size | None = None
     decoder_width: Annotated[Int, pydantic.Field(ge=1)] | None = None
 
-    @pydantic.field_validator("encoder_kwargs", mode="before")
-    @classmethod
-    def _no_kwargs(cls, value: Any) -> Any:
-        return {} if value is None else value
+    _no_kwargs = null_as(dict, "encoder_kwargs")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML-ready values (tuples as lists)."""

@@ -38,7 +38,7 @@ import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Float, Int, Schema, SizePair, validate
+from fewshot_seg.core.schema import Float, Int, Schema, SizePair, null_as, validate
 
 if TYPE_CHECKING:
     from fewshot_seg.evaluate.evaluate import EvalOptions
@@ -82,10 +82,7 @@ class SettingSection(Schema):
     shots: Annotated[list[int], _non_empty_ints(0, "shots")] = [0]
     test: str
 
-    @pydantic.field_validator("out_of_biome", mode="before")
-    @classmethod
-    def _none_is_empty(cls, value: Any) -> Any:
-        return [] if value is None else value
+    _none_is_empty = null_as(list, "out_of_biome")
 
 
 class ExperimentSchema(Schema):
@@ -102,10 +99,7 @@ class ExperimentSchema(Schema):
     caption: str = ""
     description: str = ""
 
-    @pydantic.field_validator("set", "settings", mode="before")
-    @classmethod
-    def _none_is_empty(cls, value: Any) -> Any:
-        return [] if value is None else value
+    _none_is_empty = null_as(list, "set", "settings")
 
     @pydantic.field_validator("set")
     @classmethod

@@ -22,7 +22,7 @@ import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Float, Int, Schema, apply_overrides, validate
+from fewshot_seg.core.schema import Float, Int, Schema, apply_overrides, null_as, validate
 from fewshot_seg.labels.sparsify import SparsifyOptions
 from fewshot_seg.workflows.experiment_config import EvalSection
 
@@ -113,15 +113,9 @@ class SelectionExperimentSchema(Schema):
     threads: Annotated[Int, pydantic.Field(ge=0)] = 0
     hazard_map: bool = True
 
-    @pydantic.field_validator("set", "ablation_budgets", mode="before")
-    @classmethod
-    def _null_is_no_list(cls, value: Any) -> Any:
-        return [] if value is None else value
+    _null_is_no_list = null_as(list, "set", "ablation_budgets")
 
-    @pydantic.field_validator("world", "select", "sparsify", "eval", mode="before")
-    @classmethod
-    def _null_is_no_section(cls, value: Any) -> Any:
-        return {} if value is None else value
+    _null_is_no_section = null_as(dict, "world", "select", "sparsify", "eval")
 
     @pydantic.field_validator("set")
     @classmethod

@@ -26,7 +26,7 @@ import os
 import re
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 import pydantic
@@ -35,7 +35,7 @@ from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_transform
-from fewshot_seg.core.schema import Schema, SchemaT, validate
+from fewshot_seg.core.schema import Name, Schema, SchemaT, null_as, validate
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.log_yaml import LogCalibration
 from fewshot_seg.formats.logs.point_labels import (
@@ -50,7 +50,6 @@ if TYPE_CHECKING:
     from fewshot_seg.core.ontology import Remap
 
 _FRAME = re.compile(r"^\d+$")
-_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
 
 
 class KittiCamera(Schema):
@@ -66,9 +65,9 @@ class KittiCamera(Schema):
         dist: OpenCV ``[k1, k2, p1, p2, k3]`` (0 for KITTI's rectified images).
     """
 
-    folder: _Name = "image_2"
-    projection: _Name | None = None
-    name: _Name | None = None
+    folder: Name = "image_2"
+    projection: Name | None = None
+    name: Name | None = None
     width: Annotated[int, pydantic.Field(gt=0)] | None = None
     height: Annotated[int, pydantic.Field(gt=0)] | None = None
     dist: Annotated[list[float], pydantic.Field(min_length=5, max_length=5)] = [0.0] * 5
@@ -95,15 +94,12 @@ class KittiConfig(Schema):
     """
 
     camera: KittiCamera = KittiCamera()
-    lidar: _Name = "velodyne"
-    ontology: _Name = "offroad6"
+    lidar: Name = "velodyne"
+    ontology: Name = "offroad6"
     start_ns: Annotated[int, pydantic.Field(ge=0)] = 0
     lidar_labels: PointLabelSpec | None = None
 
-    @pydantic.field_validator("camera", mode="before")
-    @classmethod
-    def _empty_camera(cls, value: Any) -> Any:
-        return {} if value is None else value
+    _empty_camera = null_as(dict, "camera")
 
 
 def _load_numbers(path: Path, ndmin: Literal[1, 2], expected: str) -> np.ndarray:

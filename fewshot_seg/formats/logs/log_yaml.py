@@ -28,7 +28,7 @@ import pydantic
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid
-from fewshot_seg.core.schema import Schema, validate
+from fewshot_seg.core.schema import Name, Schema, null_as, validate
 from fewshot_seg.formats.logs.point_labels import PointLabelSpec
 
 __all__ = [
@@ -62,7 +62,6 @@ def _finite(values: list[float]) -> list[float]:
 #: A 4x4 rigid transform as four rows of four numbers (rotation orthonormal, det +1, last
 #: row 0 0 0 1); metres for the translation.
 RigidTransform = Annotated[list[list[float]], pydantic.AfterValidator(_rigid)]
-_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
 
 
 class CameraEntry(Schema):
@@ -130,17 +129,13 @@ class LogYaml(Schema):
         camera_labels: the ontology and remap of ``labels/``; absent: the log's ontology.
     """
 
-    ontology: _Name
+    ontology: Name
     cameras: dict[str, CameraEntry] = {}
     lidars: dict[str, LidarEntry]
     lidar_labels: PointLabelSpec | None = None
     camera_labels: PointLabelSpec | None = None
 
-    @pydantic.field_validator("cameras", "lidars", mode="before")
-    @classmethod
-    def _empty_section(cls, value: Any) -> Any:
-        # ``cameras:`` with nothing under it is YAML null: the same as no cameras.
-        return {} if value is None else value
+    _empty_section = null_as(dict, "cameras", "lidars")
 
     @pydantic.field_validator("lidars")
     @classmethod

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pydantic
 
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Schema, validate
+from fewshot_seg.core.schema import Name, Schema, validate
 
 if TYPE_CHECKING:
     from fewshot_seg.core.ontology import Ontology, Remap
@@ -39,8 +38,8 @@ class PointLabelSpec(Schema):
             are in the log's ontology already.
     """
 
-    ontology: Annotated[str, pydantic.StringConstraints(min_length=1)]
-    remap: Annotated[str, pydantic.StringConstraints(min_length=1)] | None = None
+    ontology: Name
+    remap: Name | None = None
 
     def to_dict(self) -> dict[str, str]:
         """The YAML form: ``{ontology: ..., remap: ...}`` (no ``remap`` when None)."""

@@ -45,7 +45,7 @@ from fewshot_seg.core.geometry import (
     quaternion_from_transform,
     transform_from_quaternion,
 )
-from fewshot_seg.core.schema import Schema, validate
+from fewshot_seg.core.schema import Name, Schema, validate
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.kitti import (
     copy_point_labels,
@@ -62,7 +62,6 @@ if TYPE_CHECKING:
     from fewshot_seg.core.ontology import Remap
 
 _IMAGE_NAME = re.compile(r"^frame(\d+)-(\d+)_(\d+)$")
-_Name = Annotated[str, pydantic.StringConstraints(min_length=1)]
 
 
 class RellisConfig(Schema):
@@ -82,12 +81,12 @@ class RellisConfig(Schema):
             the sequence has them).
     """
 
-    camera: _Name = "pylon_camera_node"
-    lidar: _Name = "os1"
+    camera: Name = "pylon_camera_node"
+    lidar: Name = "os1"
     dist: Annotated[list[float], pydantic.Field(min_length=5, max_length=5)]
-    transform_key: _Name
-    ontology: _Name = "offroad6"
-    remap: _Name = "rellis"
+    transform_key: Name
+    ontology: Name = "offroad6"
+    remap: Name = "rellis"
     lidar_labels: PointLabelSpec | None = None
 
 

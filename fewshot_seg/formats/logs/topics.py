@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Annotated, Any
+from typing import Any
 
 import pydantic
 
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.schema import Schema, validate
+from fewshot_seg.core.schema import Name, Schema, null_as, validate
 from fewshot_seg.formats.logs.events import EVENT_NAME
 from fewshot_seg.formats.logs.log_yaml import RigidTransform
 
@@ -29,8 +29,6 @@ __all__ = [
     "read_topics",
 ]
 
-_Topic = Annotated[str, pydantic.StringConstraints(min_length=1)]
-
 
 class LidarTopic(Schema):
     """A lidar of the topics YAML.
@@ -40,7 +38,7 @@ class LidarTopic(Schema):
         T_vehicle_lidar: its pose in the vehicle frame (4x4 rows, m); None: from /tf_static.
     """
 
-    topic: _Topic
+    topic: Name
     T_vehicle_lidar: RigidTransform | None = None
 
 
@@ -54,8 +52,8 @@ class CameraTopics(Schema):
             from /tf_static.
     """
 
-    image: _Topic
-    info: _Topic
+    image: Name
+    info: Name
     T_vehicle_camera: RigidTransform | None = None
 
 
@@ -68,9 +66,9 @@ class PoseTopic(Schema):
         parent: the world frame of ``tf`` (``odom``, ``map``).
     """
 
-    odometry: _Topic | None = None
-    tf: _Topic | None = None
-    parent: _Topic | None = None
+    odometry: Name | None = None
+    tf: Name | None = None
+    parent: Name | None = None
 
     @pydantic.model_validator(mode="after")
     def _one_source(self) -> PoseTopic:
@@ -86,7 +84,7 @@ class PoseTopic(Schema):
 class EventTopic(Schema):
     """An event stream: every message on ``topic`` is an event (a Bool: its rising edges)."""
 
-    topic: _Topic
+    topic: Name
 
 
 class TopicsYaml(Schema):
@@ -103,18 +101,15 @@ class TopicsYaml(Schema):
             ``events/<name>.csv``.
     """
 
-    ontology: _Topic = "offroad6"
-    vehicle_frame: _Topic = "base_link"
-    tf_static: _Topic = "/tf_static"
+    ontology: Name = "offroad6"
+    vehicle_frame: Name = "base_link"
+    tf_static: Name = "/tf_static"
     pose: PoseTopic
     lidars: dict[str, LidarTopic]
     cameras: dict[str, CameraTopics] = {}
     events: dict[str, EventTopic] = {}
 
-    @pydantic.field_validator("cameras", "events", mode="before")
-    @classmethod
-    def _empty_section(cls, value: Any) -> Any:
-        return {} if value is None else value
+    _empty_section = null_as(dict, "cameras", "events")
 
     @pydantic.field_validator("lidars")
     @classmethod
