@@ -148,6 +148,17 @@ def test_topics_defaults_and_table(tmp_path: Path) -> None:
     assert example.lidars["top"].topic == "/lidar/top/points"
 
 
+def test_topics_sections_left_empty_read_as_left_out(tmp_path: Path) -> None:
+    """``cameras:`` / ``events:`` with nothing under them (YAML null) mean none."""
+    path = tmp_path / "topics.yaml"
+    path.write_text(yaml.safe_dump({**TOPICS, "cameras": None, "events": None}))
+    empty = read_topics(path)
+    path.write_text(yaml.safe_dump({k: v for k, v in TOPICS.items() if k != "cameras"}))
+    left_out = read_topics(path)
+    assert empty.cameras == left_out.cameras == {}
+    assert empty.events == {} and empty.topics == left_out.topics
+
+
 @pytest.mark.parametrize(
     ("change", "fragment"),
     [

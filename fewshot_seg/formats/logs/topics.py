@@ -109,7 +109,7 @@ class TopicsYaml(Schema):
     cameras: dict[str, CameraTopics] = {}
     events: dict[str, EventTopic] = {}
 
-    _empty_section = null_as(dict, "cameras", "events")
+    _empty_section = null_as(dict, "cameras")
 
     @pydantic.field_validator("lidars")
     @classmethod
@@ -121,7 +121,11 @@ class TopicsYaml(Schema):
     @pydantic.field_validator("events", mode="before")
     @classmethod
     def _event_entries(cls, value: Any) -> Any:
-        # Checked before the types so the message says what an event entry is.
+        # Checked before the types so the message says what an event entry is. ``events:``
+        # with nothing under it (null) is no events, as before the schema; handled here
+        # rather than by ``null_as``, which pydantic would run after this check.
+        if value is None:
+            return {}
         if not isinstance(value, dict):
             raise ValueError("'events' must map names to {topic: ...}")
         for name, entry in value.items():
