@@ -224,6 +224,21 @@ class Predictor:
         return self._resize(out.float(), size), embedding.float()
 
     @torch.inference_mode()
+    def selection_outputs(
+        self, images: torch.Tensor, size: tuple[int, int] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`logits_and_embeddings` and BADGE's gradient embeddings, from one pass.
+
+        ``Segmenter.forward_for_selection``; whole-image mode only. Returns (B, C, H, W)
+        logits, (B, D) embeddings and (B, C * d_decoder) float32 gradient embeddings.
+        """
+        if self.options.mode != "whole":
+            raise FewshotError("--mode", "image embeddings need whole-image inference")
+        with self._autocast():
+            out, embedding, gradients = self.model.forward_for_selection(self._normalise(images))
+        return self._resize(out.float(), size), embedding.float(), gradients.float()
+
+    @torch.inference_mode()
     def embeddings(self, images: torch.Tensor) -> torch.Tensor:
         """(B, D) image embeddings from the encoder alone (``Segmenter.embed``)."""
         with self._autocast():

@@ -2,8 +2,9 @@
 
 It stores ``{"model": state_dict}`` in ``checkpoint.pth`` with ``variant.yml`` beside it
 (``net_kwargs``: the architecture and normalisation); its encoder uses timm's parameter names
-and its decoder those of :class:`~fewshot_seg.model.segmenter.MaskTransformer`, so the weights
-load without renaming. The model keeps the release's inference rules (``origin: segmenter``).
+and its decoder those of :class:`~fewshot_seg.model.mask_transformer.MaskTransformer`, so
+the weights load without renaming. The model keeps the release's inference rules
+(``origin: segmenter``).
 """
 
 from __future__ import annotations

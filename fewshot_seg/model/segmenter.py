@@ -29,7 +29,6 @@ and :mod:`fewshot_seg.model.io`; this module is the architecture only.
 from __future__ import annotations
 
 from dataclasses import field
-from functools import partial
 from typing import Annotated, Any, Literal
 
 import pydantic
@@ -39,6 +38,7 @@ from torch import nn
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Float, Int, null_as, validate
+from fewshot_seg.model.mask_transformer import MaskTransformer, layer_norm
 
 VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 """Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
@@ -152,96 +152,6 @@ class SegmenterConfig:
         return validate(SegmenterConfig, data, where, kind="model")
 
 
-def _layer_norm(eps: float) -> partial[nn.LayerNorm]:
-    return partial(nn.LayerNorm, eps=eps)
-
-
-def _init_weights(module: nn.Module) -> None:
-    """The original decoder's initialisation: truncated normal linears, unit LayerNorms."""
-    if isinstance(module, nn.Linear):
-        nn.init.trunc_normal_(module.weight, std=0.02)
-        if module.bias is not None:
-            nn.init.zeros_(module.bias)
-    elif isinstance(module, nn.LayerNorm):
-        nn.init.ones_(module.weight)
-        nn.init.zeros_(module.bias)
-
-
-class MaskTransformer(nn.Module):
-    """The Segmenter decoder: class embeddings attend jointly with the patch tokens.
-
-    Parameter names follow the original release (``proj_dec``, ``cls_emb``, ``blocks``,
-    ``decoder_norm``, ``proj_patch``, ``proj_classes``, ``mask_norm``) so its state dict
-    loads without renaming.
-    """
-
-    def __init__(
-        self,
-        n_cls: int,
-        d_encoder: int,
-        d_model: int,
-        n_layers: int,
-        n_heads: int,
-        mlp_ratio: float = 4.0,
-        dropout: float = 0.1,
-        drop_path_rate: float = 0.0,
-        norm_eps: float = 1e-5,
-    ) -> None:
-        from timm.models.vision_transformer import Block
-
-        super().__init__()
-        self.n_cls = n_cls
-        self.d_model = d_model
-        drop_paths = torch.linspace(0, drop_path_rate, n_layers).tolist() if n_layers else []
-        # timm's Block is the original's Block (pre-norm attention + GELU MLP, same names).
-        self.blocks = nn.ModuleList(
-            Block(
-                d_model,
-                n_heads,
-                mlp_ratio=mlp_ratio,
-                qkv_bias=True,
-                proj_drop=dropout,
-                attn_drop=dropout,
-                drop_path=drop_paths[i],
-                norm_layer=_layer_norm(norm_eps),
-            )
-            for i in range(n_layers)
-        )
-        self.cls_emb = nn.Parameter(torch.randn(1, n_cls, d_model))
-        self.proj_dec = nn.Linear(d_encoder, d_model)
-        scale = d_model**-0.5
-        # Plain matrices applied as ``x @ P`` (not nn.Linear, which would be ``x @ W.T``).
-        self.proj_patch = nn.Parameter(scale * torch.randn(d_model, d_model))
-        self.proj_classes = nn.Parameter(scale * torch.randn(d_model, d_model))
-        self.decoder_norm = nn.LayerNorm(d_model, eps=norm_eps)
-        self.mask_norm = nn.LayerNorm(n_cls, eps=norm_eps)
-        self.apply(_init_weights)
-        nn.init.trunc_normal_(self.cls_emb, std=0.02)
-
-    def forward(self, patches: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
-        """Class masks on the patch grid.
-
-        Args:
-            patches: (B, gh * gw, d_encoder) encoder patch tokens (prefix tokens removed).
-            grid: (gh, gw) patch grid.
-
-        Returns:
-            (B, n_cls, gh, gw) mask logits (after mask_norm).
-        """
-        x = self.proj_dec(patches)
-        x = torch.cat((x, self.cls_emb.expand(x.shape[0], -1, -1)), dim=1)
-        for block in self.blocks:
-            x = block(x)
-        x = self.decoder_norm(x)
-        feats, classes = x[:, : -self.n_cls], x[:, -self.n_cls :]
-        feats = feats @ self.proj_patch
-        classes = classes @ self.proj_classes
-        feats = feats / feats.norm(dim=-1, keepdim=True)
-        classes = classes / classes.norm(dim=-1, keepdim=True)
-        masks = self.mask_norm(feats @ classes.transpose(1, 2))  # (B, gh*gw, n_cls)
-        return masks.transpose(1, 2).reshape(x.shape[0], self.n_cls, grid[0], grid[1])
-
-
 def resize_pos_embed(
     grid_embed: torch.Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int], mode: str
 ) -> torch.Tensor:
@@ -301,7 +211,7 @@ class Segmenter(nn.Module):
                 drop_rate=0.0,
                 pos_drop_rate=config.dropout,
                 drop_path_rate=config.drop_path_rate,
-                norm_layer=_layer_norm(config.encoder_norm_eps),
+                norm_layer=layer_norm(config.encoder_norm_eps),
                 **config.encoder_kwargs,
             )
         except (RuntimeError, TypeError, ValueError, AssertionError) as exc:
@@ -409,6 +319,26 @@ class Segmenter(nn.Module):
         """
         logits, tokens = self._logits_and_tokens(x)
         return logits, tokens.mean(dim=1)
+
+    def forward_for_selection(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Logits, the image embedding and BADGE's gradient embedding from one pass.
+
+        Args:
+            x: (B, 3, H, W) float images, normalised with ``config.mean`` / ``config.std``.
+
+        Returns:
+            (B, n_cls, H, W) logits, (B, D) embeddings (:meth:`forward_with_embedding`) and
+            (B, n_cls * d_model) gradient embeddings (:meth:`MaskTransformer.class_gradients`).
+        """
+        size = (x.shape[2], x.shape[3])
+        x = self._pad_to_patch(x)
+        tokens, grid = self.encode(x)
+        feats, classes = self.decoder.features(tokens)
+        masks = self.decoder.masks(feats, classes, grid)
+        logits = self.upsample_masks(masks, (x.shape[2], x.shape[3]), size)
+        return logits, tokens.mean(dim=1), self.decoder.class_gradients(feats, classes, grid)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """The (B, D) embedding of :meth:`forward_with_embedding`, from the encoder alone."""
