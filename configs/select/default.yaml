@@ -1,5 +1,17 @@
 # `fewshot select` scoring (fewshot select SOURCE ... --config THIS.yaml).
 #
+# How the batch is chosen (docs/select.md, "Choosing the batch"): with event_picks, each
+# reverse / intervention window first gets one pick (the frame closest to its event); the
+# rest of the budget goes by `method`:
+#   typiclust  the most typical frame of each of the largest k-means clusters without a pick
+#              (Hacohen et al., ICML 2022: what suits small budgets)
+#   kcenter    k-center greedy core-set (Sener & Savarese, ICLR 2018): the farthest frame
+#   badge      k-means++ over the gradient embeddings of the last layer (Ash et al., ICLR 2020)
+#   score      the combined score of the signals below plus a diversity term
+method: score
+event_picks: false
+seed: 0                 # k-means and k-means++ draws
+#
 # score = sum over signals of weight x scaled signal. reverse and intervention are already in
 # [0, 1] (1 at the event, 0.5 at the start of the window before it, 0 elsewhere). The others
 # are scaled within the drive: 0 at the drive's median, 1 at its 99th percentile (clipped),

@@ -97,8 +97,14 @@ def write_selection(
     ontology: Ontology,
     config: SelectConfig,
     progress: Callable[[int, int], None] | None = None,
+    truth: Callable[[int], np.ndarray | None] | None = None,
 ) -> None:
-    """Fill the (temporary) output folder ``root``; see :mod:`fewshot_seg.select.selection`."""
+    """Fill the (temporary) output folder ``root``; see :mod:`fewshot_seg.select.selection`.
+
+    ``truth(frame index)`` gives a pick's true (H, W) classes in the model's ontology (None:
+    the frame has none): each pick's pre-annotation is then scored against it
+    (``preannotated_share`` and ``preannotation_accuracy`` in selection.csv).
+    """
     from fewshot_seg.evaluate.predict import class_map
     from fewshot_seg.formats.images import read_rgb, write_rgb
     from fewshot_seg.select import preannotate
@@ -108,6 +114,7 @@ def write_selection(
     images_dir.mkdir()
     annotated = []
     thumbs, captions, outlines = [], [], []
+    scores: list[tuple[float, float]] = []
     for n, (index, (_, row)) in enumerate(zip(picks, selection.iterrows(), strict=True)):
         path, name = source.paths[index], source.names[index]
         shutil.copyfile(path, images_dir / name)
@@ -122,6 +129,15 @@ def write_selection(
             min_area_px=config.preannotation.min_area_px,
         )
         annotated.append(PreannotatedImage(name, width, height, polygons))
+        known = truth(index) if truth is not None else None
+        if known is not None:
+            scores.append(
+                preannotate.preannotation_score(
+                    preannotate.rasterise(polygons, height, width), known
+                )
+            )
+        else:
+            scores.append((math.nan, math.nan))
         write_labelme_json(
             images_dir / f"{Path(name).stem}.json", name, width, height, polygons, ontology
         )
@@ -131,6 +147,11 @@ def write_selection(
         if progress is not None:
             progress(n + 1, len(picks))
     write_cvat_xml(root / "annotations.xml", annotated, ontology)
+    if truth is not None:
+        selection = selection.assign(
+            preannotated_share=[s for s, _ in scores],
+            preannotation_accuracy=[a for _, a in scores],
+        )
     selection.to_csv(root / "selection.csv", index=False, float_format="%.6g")
     table.to_parquet(root / "signals.parquet", index=False)
     sheet = contact_sheet(thumbs, captions, outlines)

@@ -159,3 +159,39 @@ def confident_polygons(
         polygons.append(Polygon(value, points, pixels, z))
     polygons.sort(key=lambda p: p.z_order)  # stable: larger outlines first within a level
     return polygons
+
+
+def rasterise(polygons: list[Polygon], height: int, width: int) -> np.ndarray:
+    """(H, W) uint8 class map of pre-annotations as a labelling tool shows them.
+
+    Polygons are painted by ascending ``z_order`` (later wins) with the readers' rasteriser
+    (:mod:`label_tools.raster`, pycocotools: CVAT's own), ``ignore`` polygons as 255;
+    pixels in no polygon are 255.
+    """
+    from label_tools import raster
+
+    canvas = raster.blank_canvas(height, width)
+    for polygon in sorted(polygons, key=lambda p: p.z_order):
+        rle = raster.polygon_rle([polygon.points], height, width)
+        raster.paint_rle(canvas, rle, polygon.class_index)
+    return canvas
+
+
+def preannotation_score(preannotated: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """What a labeller saves: the share pre-annotated and how much of it is right.
+
+    Args:
+        preannotated: (H, W) uint8 pre-annotation classes (:func:`rasterise`), 255 = none.
+        truth: (H, W) uint8 true classes of the same ontology, 255 = unlabelled.
+
+    Returns:
+        ``(share, accuracy)``: the share of the frame's pixels pre-annotated (0..1), and the
+        share of the pre-annotated pixels with a true class whose class is right (0..1; NaN
+        when none is pre-annotated).
+    """
+    covered = preannotated != IGNORE_INDEX
+    judged = covered & (truth != IGNORE_INDEX)
+    share = float(covered.mean()) if covered.size else 0.0
+    if not judged.any():
+        return share, float("nan")
+    return share, float((preannotated[judged] == truth[judged]).mean())

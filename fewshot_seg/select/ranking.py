@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -20,7 +20,7 @@ import pydantic
 import torch
 
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
-from fewshot_seg.core.schema import Float, Schema, validate
+from fewshot_seg.core.schema import Float, Int, Schema, validate
 
 #: The signals in the order of the selection table's columns.
 SIGNALS = ("reverse", "intervention", "uncertainty", "entropy", "rarity", "novelty")
@@ -74,12 +74,19 @@ class Preannotation(Schema):
     min_area_px: _Number = 64.0
 
 
+#: How the batch is chosen after the event picks (:mod:`fewshot_seg.select.coverage`).
+METHODS = ("typiclust", "kcenter", "badge", "score")
+
+
 class SelectConfig(Schema):
     """``configs/select/default.yaml``: see it for the meaning of each key.
 
     The sections of the file are the nested schemas.
     """
 
+    method: Literal["typiclust", "kcenter", "badge", "score"] = "score"
+    event_picks: bool = False
+    seed: Annotated[Int, pydantic.Field(ge=0)] = 0
     weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(
         DEFAULT_WEIGHTS
     )
@@ -171,6 +178,9 @@ def pick(
     min_gap_s: float,
     diversity: float,
     duplicate_distance: float = 0.0,
+    *,
+    chosen: Sequence[int] = (),
+    eligible: np.ndarray | None = None,
 ) -> list[int]:
     """Greedy picks: best score plus k-center diversity.
 
@@ -187,20 +197,37 @@ def pick(
         duplicate_distance: frames at most this far from a pick, in units of the drive's
             spread (median distance of the embeddings to their mean), are duplicates of it
             and not picked (0: only exact duplicates).
+        chosen: frames picked before (event picks): they count as earlier picks for the
+            diversity term, and frames of their gap or duplicates of them are not picked.
+        eligible: (F,) bool, frames that may be picked (default: all).
 
     Returns:
-        frame indices in pick order (fewer than ``budget`` when the gap leaves no more).
+        frame indices in pick order, ``chosen`` not included (fewer than ``budget`` when the
+        gap leaves no more).
     """
     count = len(score)
-    eligible = np.ones(count, bool)
+    eligible = np.ones(count, bool) if eligible is None else np.asarray(eligible, bool).copy()
     nearest = np.full(count, np.inf, dtype=np.float64)
     e = torch.as_tensor(np.asarray(embeddings, dtype=np.float32))
     spread = float(torch.linalg.norm(e - e.mean(dim=0), dim=1).median()) if count else 0.0
     duplicate = duplicate_distance * spread
     score = np.asarray(score, dtype=np.float64)
     picks: list[int] = []
+
+    def taken(best: int) -> None:
+        nonlocal eligible
+        eligible[best] = False
+        if stamps is not None and min_gap_s > 0:
+            close = np.abs(stamps - stamps[best]) < int(round(min_gap_s * 1e9))
+            eligible &= ~close
+        distance = torch.linalg.norm(e - e[best], dim=1).numpy().astype(np.float64)
+        np.minimum(nearest, distance, out=nearest)
+        eligible &= nearest > duplicate
+
+    for best in chosen:
+        taken(int(best))
     while len(picks) < budget and eligible.any():
-        if picks and diversity > 0:
+        if (picks or len(chosen)) and diversity > 0:
             spread = nearest[eligible].max()
             term = nearest / spread if spread > 0 else np.zeros(count)
             gain = score + diversity * term
@@ -209,11 +236,5 @@ def pick(
         gain[~eligible] = -np.inf
         best = int(np.argmax(gain))
         picks.append(best)
-        eligible[best] = False
-        if stamps is not None and min_gap_s > 0:
-            close = np.abs(stamps - stamps[best]) < int(round(min_gap_s * 1e9))
-            eligible &= ~close
-        distance = torch.linalg.norm(e - e[best], dim=1).numpy().astype(np.float64)
-        np.minimum(nearest, distance, out=nearest)
-        eligible &= nearest > duplicate
+        taken(best)
     return picks

@@ -33,7 +33,7 @@ from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.select.frames import FrameSource, read_source
 from fewshot_seg.select.novelty import novelty
-from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score, pick
+from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score
 from fewshot_seg.select.signals import prediction_signals, reverse_events, window_before
 
 ProgressCallback = Callable[[str, int, int], None]
@@ -73,10 +73,12 @@ class FrameSignals:
     Attributes:
         table: one row per frame: frame, stamp_ns, and the prediction signals.
         embeddings: (F, D) float32 image embeddings.
+        gradients: (F, G) float32 gradient embeddings (BADGE).
     """
 
     table: pd.DataFrame
     embeddings: np.ndarray
+    gradients: np.ndarray
 
 
 def _read_prepared(predictor, path: Path) -> torch.Tensor:
@@ -138,30 +140,33 @@ def frame_signals(
     workers: int,
     progress: Callable[[int, int], None] | None = None,
 ) -> FrameSignals:
-    """One forward pass per frame: uncertainty, entropy, rarity and the embedding."""
+    """One forward pass per frame: the prediction signals and both embeddings."""
     count = len(source)
     columns = {name: np.full(count, np.nan, np.float32) for name in SIGNALS}
     embeddings: np.ndarray | None = None
+    gradients: np.ndarray | None = None
     done = 0
     for indices, images in _batches(predictor, source.paths, batch, workers):
-        logits, embedding = predictor.logits_and_embeddings(images)
+        logits, embedding, gradient = predictor.selection_outputs(images)
         values = prediction_signals(logits, config.threshold, minority)
-        if embeddings is None:
+        if embeddings is None or gradients is None:
             embeddings = np.zeros((count, embedding.shape[1]), np.float32)
+            gradients = np.zeros((count, gradient.shape[1]), np.float32)
         embeddings[indices] = embedding.cpu().numpy()
+        gradients[indices] = gradient.cpu().numpy()
         for name, value in values.items():
             columns[name][indices] = value.cpu().numpy()
         done += len(indices)
         if progress is not None:
             progress(done, count)
-    assert embeddings is not None
+    assert embeddings is not None and gradients is not None
     table = pd.DataFrame({"frame": source.names})
     table["stamp_ns"] = (
         pd.array(source.stamps, dtype="Int64") if source.stamps is not None else pd.NA
     )
     for name in SIGNALS:
         table[name] = columns[name]
-    return FrameSignals(table, embeddings)
+    return FrameSignals(table, embeddings, gradients)
 
 
 def training_embeddings(
@@ -202,6 +207,12 @@ def why(reason: str, row: pd.Series, config: SelectConfig) -> str:
         return f"{100 * row['rarity']:.1f}% {'/'.join(config.rarity_classes)}"
     if reason == "novelty":
         return f"novelty {row['novelty']:.1f}x"
+    if reason == "typical":
+        return "typical of a part of the drive with no pick"
+    if reason == "coverage":
+        return "farthest from the earlier picks"
+    if reason == "gradient":
+        return "uncertain, unlike the earlier picks"
     return "diversity"
 
 
@@ -232,6 +243,7 @@ class MeasuredFrames:
         source: the frames.
         table: one row per frame: frame, stamp_ns and a column per signal (NaN: unmeasured).
         embeddings: (F, D) float32 image embeddings.
+        gradients: (F, G) float32 gradient embeddings (BADGE).
         reverses: (R,) int64 ns where the vehicle starts backing up.
         interventions: (I,) int64 ns of the interventions (None: no stamps to match).
         predictor: the model's predictor (for the pre-annotations).
@@ -241,6 +253,7 @@ class MeasuredFrames:
     source: FrameSource
     table: pd.DataFrame
     embeddings: np.ndarray
+    gradients: np.ndarray
     reverses: np.ndarray
     interventions: np.ndarray | None
     predictor: object
@@ -307,36 +320,47 @@ def measure_frames(
         )
         table["novelty"] = novelty(result.embeddings, reference)
     return MeasuredFrames(
-        source, table, result.embeddings, reverses, interventions, predictor, ontology
+        source,
+        table,
+        result.embeddings,
+        result.gradients,
+        reverses,
+        interventions,
+        predictor,
+        ontology,
     )
 
 
 def rank_frames(
     measured: MeasuredFrames, config: SelectConfig, budget: int, min_gap_s: float
 ) -> tuple[pd.DataFrame, pd.DataFrame, list[int]]:
-    """Score and pick: the config's weights, diversity and duplicate distance.
+    """Score and pick (:func:`fewshot_seg.select.batch.choose_batch`).
 
     Returns:
         (selection: one row per pick in pick order, with rank, score, reason and why;
         table: every frame with score, reason and picked; the picks' frame indices).
     """
+    from fewshot_seg.select.batch import BatchInputs, Event, choose_batch
+
     table = measured.table.copy()
     score, reasons = combined_score(table, config.weights)
     table["score"] = score
     table["reason"] = reasons
-    picks = pick(
-        score,
-        measured.embeddings,
-        measured.source.stamps,
-        budget,
-        min_gap_s,
-        config.diversity,
-        config.duplicate_distance,
+    events = [Event("reverse", int(s)) for s in measured.reverses]
+    if measured.interventions is not None:
+        events += [Event("intervention", int(s)) for s in measured.interventions]
+    inputs = BatchInputs(
+        score, measured.embeddings, measured.gradients, measured.source.stamps, tuple(events)
     )
+    picks, why_picked = choose_batch(inputs, config, budget, min_gap_s)
     selection = table.iloc[picks].copy()
     selection.insert(0, "rank", np.arange(1, len(picks) + 1))
-    # A pick whose every signal is 0 was made by the diversity term alone, and says so.
-    selection["reason"] = [r if r else "diversity" for r in selection["reason"]]
+    # The score method's picks are named by their leading signal, and one whose every
+    # signal is 0 was made by the diversity term alone, and says so.
+    selection["reason"] = [
+        given or leading or "diversity"
+        for given, leading in zip(why_picked, selection["reason"], strict=True)
+    ]
     selection["why"] = [why(row["reason"], row, config) for _, row in selection.iterrows()]
     table["picked"] = False
     table.loc[table.index[picks], "picked"] = True
@@ -399,10 +423,47 @@ def select_frames(
             measured.ontology,
             config,
             stage("annotate"),
+            truth=camera_truth(source, measured.ontology),
         )
         meta = _select_yaml(source_path, checkpoint, options, config, measured, len(picks))
         (root / "select.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     return selection
+
+
+def camera_truth(source: FrameSource, ontology) -> Callable[[int], np.ndarray | None] | None:
+    """The true classes of a frame, where the log has camera labels in the model's ontology.
+
+    A log's ``labels/<camera>/<stamp>.png`` (``fewshot synth log --labels``, or a person's),
+    remapped by log.yaml's ``camera_labels`` remap. None when the source is no log, its
+    camera has no labels, or they end in another ontology than the model's (nothing to
+    compare the pre-annotations with).
+
+    Returns:
+        ``truth(frame index)`` -> (H, W) uint8 classes, or None for a frame without a label.
+    """
+    from fewshot_seg.core.ontology import load_remap
+    from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs.folder import LogFolder
+
+    if source.kind != "log" or source.stamps is None:
+        return None
+    log = LogFolder(source.root)
+    stream = log.camera_labels.get(str(source.camera))
+    spec = log.calibration.camera_labels
+    remap = load_remap(spec.remap) if spec is not None and spec.remap else None
+    target = remap.target.name if remap is not None else log.camera_labels_ontology
+    if stream is None or target != getattr(ontology, "name", None):
+        return None
+    stamps = source.stamps
+
+    def truth(index: int) -> np.ndarray | None:
+        path = stream.files.get(int(stamps[index]))
+        if path is None:
+            return None
+        raw = read_label(path)
+        return remap.apply(raw, path) if remap is not None else raw
+
+    return truth
 
 
 def _select_yaml(

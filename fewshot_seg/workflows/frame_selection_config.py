@@ -91,6 +91,25 @@ class SelectSection(Schema):
     min_gap_s: Annotated[Float, pydantic.Field(ge=0)] = 2.0
 
 
+class StrategySpec(Schema):
+    """A named selection variant in ``strategies:``: a select config and ``--set`` overrides.
+
+    ``{name: kcenter, set: [method=kcenter]}`` is ``fewshot select --set method=kcenter`` on the
+    experiment's select config; ``config`` names another one (``configs/select/<name>.yaml``).
+    """
+
+    name: str
+    config: str | None = None
+    set: list[str] = []
+
+    @pydantic.field_validator("name")
+    @classmethod
+    def _not_a_base_name(cls, value: str) -> str:
+        if value in BASE_STRATEGIES or value.startswith(ABLATION_PREFIX) or not value:
+            raise ValueError(f"strategy name {value!r} is taken by a built-in strategy")
+        return value
+
+
 class SelectionExperimentSchema(Schema):
     """A ``kind: frame_selection`` experiment YAML (see the shipped ``select_vs_random``)."""
 
@@ -103,7 +122,7 @@ class SelectionExperimentSchema(Schema):
     world: WorldSection = WorldSection()
     zero_shot_epochs: _Count | None = None
     finetune_epochs: _Count | None = None
-    strategies: list[str] = list(BASE_STRATEGIES)
+    strategies: list[str | StrategySpec] = list(BASE_STRATEGIES)
     budgets: Annotated[list[int], _distinct_ints(1, "budgets")] = [5, 10, 25]
     ablation_budgets: Annotated[list[int], _distinct_ints(1, "ablation_budgets", empty=True)] = []
     seeds: Annotated[list[int], _distinct_ints(0, "seeds")] = [0, 1, 2]
@@ -126,13 +145,19 @@ class SelectionExperimentSchema(Schema):
 
     @pydantic.field_validator("strategies")
     @classmethod
-    def _known_strategies(cls, value: list[str]) -> list[str]:
+    def _known_strategies(cls, value: list[str | StrategySpec]) -> list[str | StrategySpec]:
         from fewshot_seg.select.ranking import SIGNALS
 
         known = (*BASE_STRATEGIES, *(f"{ABLATION_PREFIX}{s}" for s in SIGNALS))
-        bad = [s for s in value if s not in known]
+        bad = [s for s in value if isinstance(s, str) and s not in known]
         if bad or not value:
-            raise ValueError(f"{', '.join(bad) or 'empty'} (known: {', '.join(known)})")
+            raise ValueError(
+                f"{', '.join(bad) or 'empty'} (known: {', '.join(known)}, or a mapping "
+                "{name, config, set} naming a select config)"
+            )
+        names = [s if isinstance(s, str) else s.name for s in value]
+        if len(set(names)) != len(names):
+            raise ValueError("strategy names must be distinct")
         return value
 
 
@@ -163,6 +188,8 @@ class SelectionExperiment:
     threads: int
     hazard_map: bool
     document: dict[str, Any] = field(default_factory=dict)
+    variants: dict[str, tuple[str, tuple[str, ...]]] = field(default_factory=dict)
+    """Named variants: strategy name -> (select config, ``--set`` overrides)."""
 
     def cells(self) -> list[tuple[str, int, int]]:
         """Every few-shot run as (strategy, budget, seed).
@@ -262,7 +289,7 @@ def load_selection_experiment(
         drive={k: float(v) for k, v in {**_demo_drive(demo), **drive}.items()},
         zero_shot_epochs=schema.zero_shot_epochs or demo.epochs,
         finetune_epochs=schema.finetune_epochs or demo.finetune_epochs,
-        strategies=tuple(schema.strategies),
+        strategies=tuple(s if isinstance(s, str) else s.name for s in schema.strategies),
         budgets=tuple(schema.budgets),
         ablation_budgets=tuple(schema.ablation_budgets),
         seeds=tuple(schema.seeds),
@@ -273,22 +300,41 @@ def load_selection_experiment(
         threads=schema.threads,
         hazard_map=schema.hazard_map,
         document=apply_overrides(raw, overrides),  # the file as run, overrides included
+        variants={
+            s.name: (s.config or schema.select.config, tuple(s.set))
+            for s in schema.strategies
+            if isinstance(s, StrategySpec)
+        },
     )
     load_select_config(experiment.select_config)
+    for name, (config, sets) in experiment.variants.items():
+        try:
+            load_select_config(config, sets)
+        except FewshotError as exc:
+            raise FewshotError(where, f"strategy {name}: {exc}") from None
     return experiment
 
 
-def strategy_config(strategy: str, base: SelectConfig) -> SelectConfig:
+def strategy_config(
+    strategy: str,
+    base: SelectConfig,
+    variants: dict[str, tuple[str, tuple[str, ...]]] | None = None,
+) -> SelectConfig:
     """The select config of a strategy.
 
-    ``select``: the base; ``uncertainty``: that signal alone (weight 1, no diversity term);
-    ``select-no-<signal>``: the base with that weight 0.
+    ``select``: the base; ``uncertainty``: that signal alone (weight 1, no diversity term,
+    ranked by score); ``select-no-<signal>``: the base with that weight 0; a named variant
+    (``variants``): its select config with its overrides.
     """
-    from fewshot_seg.select.ranking import SIGNALS
+    from fewshot_seg.select.ranking import SIGNALS, load_select_config
 
+    if variants and strategy in variants:
+        config, sets = variants[strategy]
+        return load_select_config(config, sets)
     if strategy == "uncertainty":
         weights = {s: (1.0 if s == "uncertainty" else 0.0) for s in SIGNALS}
-        return base.model_copy(update={"weights": weights, "diversity": 0.0})
+        update = {"weights": weights, "diversity": 0.0, "method": "score", "event_picks": False}
+        return base.model_copy(update=update)
     if strategy.startswith(ABLATION_PREFIX):
         signal = strategy[len(ABLATION_PREFIX) :]
         return base.model_copy(update={"weights": {**base.weights, signal: 0.0}})

@@ -1,0 +1,204 @@
+"""The batch rules of `fewshot select` on toy pools whose right answer is known by construction.
+
+k-center greedy, TypiClust and k-means++ (BADGE's rule) over embeddings, the event windows
+(one pick each), and BADGE's gradient embedding of the Segmenter's last layer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fewshot_seg.select import coverage
+from fewshot_seg.select.batch import BatchInputs, Event, choose_batch
+from fewshot_seg.select.ranking import SelectConfig
+
+S = 1_000_000_000  # ns per second
+
+
+def _clusters(sizes: list[int], dim: int = 8, spread: float = 0.05, seed: int = 0):
+    """Frames in separated clusters (centres 10 apart), and each frame's cluster."""
+    rng = np.random.default_rng(seed)
+    centres = 10.0 * np.eye(dim)[: len(sizes)]
+    x = np.concatenate([c + rng.normal(0, spread, (n, dim)) for c, n in zip(centres, sizes)])
+    return x, np.repeat(np.arange(len(sizes)), sizes)
+
+
+@pytest.mark.parametrize("sizes", [[5, 5, 5, 5], [40, 3, 12, 7, 1]])
+def test_kcenter_picks_one_frame_from_each_separated_cluster(sizes):
+    x, cluster = _clusters(sizes)
+    picks = coverage.kcenter_greedy(x, len(sizes))
+    assert sorted(cluster[picks]) == list(range(len(sizes)))
+
+
+def test_kcenter_starts_from_given_centres_and_respects_eligibility():
+    x, cluster = _clusters([10, 10, 10])
+    # Cluster 0 is already covered (an event pick there): the two picks cover 1 and 2.
+    picks = coverage.kcenter_greedy(x, 2, centres=x[:1])
+    assert sorted(cluster[picks]) == [1, 2]
+    eligible = cluster != 2
+    picks = coverage.kcenter_greedy(x, 3, eligible=eligible)
+    assert 2 not in cluster[picks] and len(picks) == 3
+
+
+def test_kcenter_exclusion_is_applied_after_each_pick():
+    x, _ = _clusters([6, 6])
+    # Every pick makes its neighbour in index order ineligible (a stand-in for the time gap).
+    picks = coverage.kcenter_greedy(
+        x, 12, exclude=lambda i: np.isin(np.arange(len(x)), [i - 1, i + 1])
+    )
+    assert all(abs(a - b) != 1 for a in picks for b in picks)
+
+
+def test_typiclust_takes_the_most_typical_frame_of_each_cluster_largest_first():
+    rng = np.random.default_rng(1)
+    dim = 4
+    sizes = [30, 20, 10]
+    parts, typical = [], []
+    for k, n in enumerate(sizes):
+        centre = 10.0 * np.eye(dim)[k]
+        # A tight core of frames around the centre plus a frame far out on its fringe.
+        core = centre + rng.normal(0, 0.05, (n - 1, dim))
+        fringe = centre + np.r_[1.5, 1.5, 0, 0][np.newaxis] * (1 if k else -1)
+        start = sum(sizes[:k])
+        parts += [core, fringe]
+        # The frame nearest the core's mean is the densest one.
+        typical.append(start + int(np.argmin(np.linalg.norm(core - core.mean(0), axis=1))))
+    x = np.concatenate(parts)
+    picks = coverage.typiclust(x, 3, seed=0)
+    cluster = np.repeat(np.arange(3), sizes)
+    assert list(cluster[picks]) == [0, 1, 2]  # largest cluster first
+    for pick, cluster_id in zip(picks, range(3), strict=True):
+        members = np.flatnonzero(cluster == cluster_id)
+        fringe = members[-1]
+        assert pick != fringe  # never the outlier
+        # Typicality is the inverse mean distance to the nearest neighbours: the picked frame
+        # has the smallest mean distance in its cluster (within float rounding of a tie).
+        d = np.linalg.norm(x[members][:, None] - x[members][None], axis=2)
+        k = min(20, len(members) - 1)
+        mean = np.sort(d, axis=1)[:, 1 : k + 1].mean(axis=1)
+        assert mean[list(members).index(pick)] <= mean.min() + 1e-9
+
+
+def test_typiclust_counts_chosen_frames_as_covered_and_goes_round_again():
+    x, cluster = _clusters([10, 10, 10])
+    picks = coverage.typiclust(x, 2, chosen=[0], seed=0)  # cluster 0 holds an event pick
+    assert sorted(cluster[picks]) == [1, 2]
+    # Cluster 2 ineligible: with a budget of 3 the third pick is a second one elsewhere.
+    picks = coverage.typiclust(x, 3, eligible=cluster != 2, seed=0)
+    assert 2 not in cluster[picks] and len(picks) == 3 and len(set(picks)) == 3
+
+
+def test_kmeans_plus_plus_spreads_over_clusters_and_starts_at_the_largest_gradient():
+    x, cluster = _clusters([20, 20, 20, 20], spread=0.001)
+    x[7] *= 1.01  # the largest norm (BADGE's first pick: the most uncertain frame), 0.1 out
+    for seed in range(5):
+        picks = coverage.kmeans_plus_plus(x, 4, seed=seed)
+        assert picks[0] == 7
+        # Within-cluster distances are <= 0.1 against 14 between clusters: a D^2 draw lands
+        # in a new cluster with probability ~1 - 1e-4.
+        assert sorted(cluster[picks]) == [0, 1, 2, 3]
+    assert coverage.kmeans_plus_plus(x, 4, seed=3) == coverage.kmeans_plus_plus(x, 4, seed=3)
+
+
+def _drive(frames: int = 100, rate_hz: float = 2.0):
+    stamps = (np.arange(frames) * S / rate_hz).astype(np.int64)
+    x, cluster = _clusters([frames // 4] * 4)
+    return stamps, x, cluster
+
+
+@pytest.mark.parametrize("method", ["typiclust", "kcenter", "badge", "score"])
+def test_events_get_one_pick_per_window_then_the_method_covers_the_rest(method):
+    stamps, x, cluster = _drive()
+    events = (Event("reverse", int(stamps[20])), Event("intervention", int(stamps[60])))
+    rng = np.random.default_rng(0)
+    inputs = BatchInputs(rng.uniform(0, 1, len(x)), x.astype(np.float32), x, stamps, events)
+    config = SelectConfig(method=method, event_picks=True)
+    picks, reasons = choose_batch(inputs, config, 6, min_gap_s=2.0)
+    # The intervention first, at the frame closest before it; then the reverse's.
+    assert picks[:2] == [60, 20] and reasons[:2] == ["intervention", "reverse"]
+    seconds = stamps[picks] / S
+    in_window = [
+        ((seconds >= stamps[e] / S - 3.0) & (seconds <= stamps[e] / S)).sum() for e in (20, 60)
+    ]
+    assert in_window == [1, 1]  # one pick per window, whatever the rest's method
+    assert np.diff(np.sort(seconds)).min() >= 2.0
+    if method in ("typiclust", "kcenter", "badge"):
+        assert set(cluster[picks]) == {0, 1, 2, 3}  # the rest covers the other clusters
+        assert set(reasons[2:]) == {{"typiclust": "typical", "kcenter": "coverage"}.get(
+            method, "gradient")}  # fmt: skip
+
+
+def test_without_event_picks_windows_get_no_pick_of_their_own():
+    stamps, x, _ = _drive()
+    events = (Event("reverse", int(stamps[20])),)
+    inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, events)
+    picks, reasons = choose_batch(inputs, SelectConfig(method="kcenter"), 4, 0.0)
+    assert "reverse" not in reasons and len(picks) == 4
+
+
+def test_a_budget_smaller_than_the_events_takes_interventions_first():
+    stamps, x, _ = _drive()
+    events = tuple(Event("reverse", int(stamps[i])) for i in (10, 30, 50))
+    events += (Event("intervention", int(stamps[80])),)
+    inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, events)
+    picks, reasons = choose_batch(inputs, SelectConfig(method="typiclust", event_picks=True), 2, 0)
+    assert reasons == ["intervention", "reverse"] and picks == [80, 10]
+
+
+def test_badge_without_gradients_is_refused():
+    stamps, x, _ = _drive()
+    inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, ())
+    with pytest.raises(ValueError, match="gradient"):
+        choose_batch(inputs, SelectConfig(method="badge"), 3, 0.0)
+
+
+def _tiny_model():
+    from fewshot_seg.model.segmenter import build_model
+
+    torch.manual_seed(0)
+    config = {
+        "encoder": "vit_tiny_patch16_224",
+        "encoder_kwargs": {"embed_dim": 32, "depth": 1, "num_heads": 2, "patch_size": 8},
+        "image_size": [32, 32],
+        "n_cls": 4,
+        "decoder_layers": 1,
+    }
+    return build_model(config).eval()
+
+
+def test_gradient_embeddings_are_each_images_own_last_layer_gradient():
+    model = _tiny_model()
+    x = torch.randn(3, 3, 24, 32)
+    with torch.inference_mode():
+        logits, embedding, gradients = model.forward_for_selection(x)
+        plain_logits, plain_embedding = model.forward_with_embedding(x)
+    torch.testing.assert_close(logits, plain_logits)
+    torch.testing.assert_close(embedding, plain_embedding)
+    assert gradients.shape == (3, 4 * model.decoder.d_model)
+    # Reference: autograd of each image alone, through torch's own cross-entropy, with the
+    # class embeddings as the leaf (computed here without the model's helper).
+    for i in range(3):
+        with torch.no_grad():
+            tokens, grid = model.encode(model._pad_to_patch(x[i : i + 1]))
+            feats, classes = model.decoder.features(tokens)
+        classes = classes.clone().requires_grad_(True)
+        masks = model.decoder.mask_norm(feats @ classes.transpose(1, 2))
+        masks = masks.transpose(1, 2).reshape(1, 4, *grid)
+        torch.nn.functional.cross_entropy(masks, masks.argmax(1).detach()).backward()
+        torch.testing.assert_close(gradients[i], classes.grad.flatten(), rtol=1e-4, atol=1e-6)
+
+
+def test_a_confident_prediction_has_a_smaller_gradient_than_an_unsure_one():
+    model = _tiny_model()
+    d = model.decoder.d_model
+    classes = torch.nn.functional.normalize(torch.randn(1, 4, d), dim=-1)
+    # Every patch feature equal to class 0's embedding: its product with class 0 is 1, the
+    # others near 0 (confident after mask_norm); against a feature midway between two classes.
+    confident = classes[:, :1].expand(1, 12, d)
+    unsure = torch.nn.functional.normalize(classes[:, :1] + classes[:, 1:2], dim=-1)
+    unsure = unsure.expand(1, 12, d)
+    g_confident = model.decoder.class_gradients(confident, classes, (3, 4))
+    g_unsure = model.decoder.class_gradients(unsure, classes, (3, 4))
+    assert float(g_unsure.norm()) > 2 * float(g_confident.norm())
