@@ -137,3 +137,42 @@ def test_reverse_degradation_compares_the_maps_after_scans_not_the_water_pass():
     score = _score("range", final, truth, classes, replay, None)
     assert score.reverse_degraded_fraction == pytest.approx(1 / 4)
     assert score.iou["water"] == 0.0  # the final map (with the plane) is what IoU scores
+
+
+def test_prealarm_is_the_rock_marked_before_the_camera_shows_it():
+    """Pre-alarm: the largest share obstacle at a scan before the rock first shows.
+
+    Four close-seen rock voxels; the rock first shows in the camera at scan 3. At scan 1 two
+    of them are obstacle (views through the bush, a false alarm, even though they are
+    vegetation again at scan 2): pre-alarm 0.5. Marks from scan 3 on are seen, not alarms;
+    the response counts from the first close view (scan 4), where 3 of 4 are obstacle.
+    """
+    import pandas as pd
+
+    from fewshot_seg.mapping.map_eval import _Replay, _score
+
+    classes = ("ground", "grass", "vegetation", "obstacle", "water", "sky")
+    VEG, OBS = 2, 3
+    index = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    truth = pd.DataFrame({"ix": index[:, 0], "iy": index[:, 1], "iz": index[:, 2], "class": OBS})
+    history = [
+        [VEG, -1, -1, VEG],
+        [OBS, OBS, -1, VEG],
+        [VEG, VEG, VEG, VEG],
+        [OBS, OBS, VEG, VEG],
+        [OBS, OBS, OBS, VEG],
+        [OBS, OBS, OBS, OBS],
+    ]
+    replay = _Replay(hazard_index=index, snapshot_scan=None, gt_index=index, hazard_first_seen=3)
+    replay.hazard_classes = {scan: np.array(row, np.int16) for scan, row in enumerate(history)}
+    score = _score("range", truth, truth, classes, replay, first_close=4, hazard_class=OBS)
+    assert score.hazard_prealarm_fraction == 0.5
+    assert score.hazard_response_frames == 0
+    # Nothing marked before the rock shows: no pre-alarm, whatever comes after.
+    replay.hazard_classes[1] = np.array([VEG, VEG, -1, VEG], np.int16)
+    score = _score("range", truth, truth, classes, replay, first_close=4, hazard_class=OBS)
+    assert score.hazard_prealarm_fraction == 0.0
+    # Without the scenario's visibility there is no pre-alarm to score.
+    replay.hazard_first_seen = None
+    score = _score("range", truth, truth, classes, replay, first_close=4, hazard_class=OBS)
+    assert score.hazard_prealarm_fraction is None

@@ -1,6 +1,6 @@
 # The evaluation ontology of Atha et al. (the paper's 6 classes). The list order is the value
 # written in label PNGs; 255 is "unlabelled / ignore" everywhere (docs/formats.md,
-# "Ontologies and remaps").
+# "Ontologies and remaps"). `map: false` marks a class a semantic voxel map cannot hold.
 name: offroad6
 description: Off-road evaluation ontology of the paper (6 classes)
 ignore_index: 255
@@ -10,4 +10,6 @@ classes:
   - {name: vegetation, color: [20, 100, 20]}    # bushes, trees, trunks: not traversable
   - {name: obstacle,   color: [230, 30, 30]}    # rocks, logs, objects: hazards
   - {name: water,      color: [30, 110, 255]}   # puddles, creeks
-  - {name: sky,        color: [150, 200, 255]}
+  # No LiDAR return comes from the sky: a voxel map never holds it (`map: false`; a point
+  # whose pixel is classed sky is a hit without a class, docs/mapping.md "Fusion").
+  - {name: sky,        color: [150, 200, 255], map: false}

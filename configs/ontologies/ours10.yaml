@@ -13,4 +13,4 @@ classes:
   - {name: log,             color: [160, 80, 40]}
   - {name: obstacle,        color: [230, 30, 30]}   # rocks and other obstacles
   - {name: water,           color: [30, 110, 255]}
-  - {name: sky,             color: [150, 200, 255]}
+  - {name: sky,             color: [150, 200, 255], map: false}   # no LiDAR return

@@ -12,4 +12,4 @@ classes:
   - {id: 5, name: obstacle,                       color: [255, 0, 0]}
   - {id: 6, name: non_traversable_low_vegetation, color: [0, 160, 0]}
   - {id: 7, name: high_vegetation,                color: [40, 80, 0]}
-  - {id: 8, name: sky,                            color: [1, 88, 255]}
+  - {id: 8, name: sky,                            color: [1, 88, 255], map: false}   # no LiDAR return

@@ -122,12 +122,9 @@ def map_eval(
     """Score a voxel map against a log's ground truth (synthetic voxels or LiDAR labels)."""
     from fewshot_seg.core.atomic import check_destination
     from fewshot_seg.mapping.fusion import FUSION_METHODS
-    from fewshot_seg.mapping.map_eval import (
-        evaluate_map,
-        refuse_eval_output_over_inputs,
-        write_map_eval,
-    )
+    from fewshot_seg.mapping.map_eval import evaluate_map
     from fewshot_seg.mapping.map_eval_lidar import LidarScore, lidar_markdown
+    from fewshot_seg.mapping.map_eval_report import refuse_eval_output_over_inputs, write_map_eval
 
     methods = [m.strip() for item in compare for m in item.split(",") if m.strip()]
     for method in methods:
@@ -141,7 +138,7 @@ def map_eval(
     if isinstance(scores[0], LidarScore):
         typer.echo(lidar_markdown(scores), nl=False)
     else:
-        from fewshot_seg.mapping.map_eval import scores_markdown
+        from fewshot_seg.mapping.map_eval_report import scores_markdown
 
         typer.echo(scores_markdown(scores), nl=False)
     echo_written(out)

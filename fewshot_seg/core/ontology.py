@@ -45,6 +45,8 @@ class Ontology:
         path: the YAML file it was read from, for error messages.
         ignore_index: the label value meaning "unlabelled" (255 for the project's own
             ontologies; None for raw source ontologies, where every value is a class).
+        off_map: the classes a semantic voxel map cannot hold (``map: false`` in the YAML):
+            sky, which no LiDAR return comes from.
     """
 
     name: str
@@ -54,6 +56,7 @@ class Ontology:
     path: str = ""
     description: str = ""
     ignore_index: int | None = None
+    off_map: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.classes)
@@ -73,6 +76,11 @@ class Ontology:
                 self.path or self.name,
                 f"no class {name!r} in ontology {self.name} (classes: {', '.join(self.classes)})",
             ) from None
+
+    @property
+    def map_classes(self) -> np.ndarray:
+        """(C,) bool: the classes a voxel map may hold (every class but :attr:`off_map`)."""
+        return np.array([c not in self.off_map for c in self.classes], dtype=bool)
 
     def palette(self) -> np.ndarray:
         """(256, 3) uint8 colour per label value; unknown values and 255 are black."""
@@ -97,7 +105,12 @@ class Ontology:
             "name": self.name,
             **({"ignore_index": self.ignore_index} if self.ignore_index is not None else {}),
             "classes": [
-                {"id": int(i), "name": n, "color": [int(v) for v in c]}
+                {
+                    "id": int(i),
+                    "name": n,
+                    "color": [int(v) for v in c],
+                    **({"map": False} if n in self.off_map else {}),
+                }
                 for i, n, c in zip(self.ids, self.classes, self.colors, strict=True)
             ],
         }
@@ -122,11 +135,16 @@ def _raw_id(value: Any) -> Any:
 
 
 class ClassEntry(Schema):
-    """One entry of an ontology's ``classes:``; ``id`` left out is the entry's position."""
+    """One entry of an ontology's ``classes:``; ``id`` left out is the entry's position.
+
+    ``map: false`` marks a class a semantic voxel map cannot hold (sky: no LiDAR return
+    comes from it).
+    """
 
     name: str
     color: Annotated[tuple[int, int, int], pydantic.BeforeValidator(_color)] = (0, 0, 0)
     id: Annotated[int | None, pydantic.BeforeValidator(_raw_id)] = None
+    map: bool = True
 
 
 class OntologySchema(Schema):
@@ -168,6 +186,7 @@ def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") 
         path=str(path),
         description=schema.description,
         ignore_index=schema.ignore_index,
+        off_map=tuple(normalise_class_name(c.name) for c in classes if not c.map),
     )
 
 

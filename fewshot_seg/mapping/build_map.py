@@ -29,7 +29,7 @@ from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
 from fewshot_seg.formats.logs.folder import LogFolder, read_scan
 from fewshot_seg.mapping import fusion
-from fewshot_seg.mapping.class_roles import WATER, class_index
+from fewshot_seg.mapping.class_roles import WATER, class_index, keep_map_classes
 from fewshot_seg.mapping.hashing import unpack_keys
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
@@ -58,6 +58,8 @@ class MapOptions:
             least reliable one; Voxblox / Kimera-Semantics cap the ray length for the same
             reason. The range rule already prefers the closest view; this keeps the far
             views out of every rule, the Bayesian one included.
+        occlusion: a point takes no class from a camera that cannot see it (a nearer point
+            of the scan hides it: :func:`fewshot_seg.mapping.projection.visible`).
         device: torch device for ``checkpoint`` (default: cuda when available).
         rerun: also write the map as a Rerun recording (``.rrd``) here (needs rerun-sdk).
     """
@@ -71,6 +73,7 @@ class MapOptions:
     scale: tuple[int, int] | None = None
     water_threshold: float = 0.05
     semantic_range: float | None = None
+    occlusion: bool = True
     device: str | None = None
     rerun: Path | None = None
 
@@ -87,6 +90,7 @@ class MapSummary:
     points_fused: int = 0
     points_dropped: int = 0
     water_points_dropped: int = 0
+    off_map_points: int = 0
     per_lidar: dict[str, int] = field(default_factory=dict)
     camera_frames: int = 0
     stereo_frames: int = 0
@@ -249,7 +253,9 @@ def _open_build(log_path: str | os.PathLike[str], options: MapOptions) -> _Build
         summary,
         VoxelMap(options.voxel_size, len(ontology), options.fusion),
         water=class_index(ontology, WATER),
-        projector=None if source is None else CameraProjector(log, source, len(ontology)),
+        projector=None
+        if source is None
+        else CameraProjector(log, source, len(ontology), occlusion=options.occlusion),
     )
 
 
@@ -274,6 +280,9 @@ def _fuse_scans(
         probs = None
         if build.projector is not None:
             probs = build.projector.probabilities(world, scan.stamp, T_world_vehicle)
+            # A LiDAR return is never sky: such points are hits without a class.
+            probs, off_map = keep_map_classes(probs, build.ontology.map_classes)
+            summary.off_map_points += off_map
         origin = T_world_vehicle[:3, 3]
         # LiDAR returns classed water are reflections: left out (water comes from stereo).
         skipped = vmap.integrate(
@@ -309,7 +318,9 @@ def _fuse_stereo_water(build: _Build) -> None:
         build.options.semantic_range,
     )
     build.summary.stereo_frames += len(frames)
-    build.summary.water_plane = fuse_water_plane(build.vmap, frames, build.options.water_threshold)
+    build.summary.water_plane = fuse_water_plane(
+        build.vmap, frames, build.options.water_threshold, build.options.semantic_range
+    )
 
 
 def _write_map_files(
@@ -400,6 +411,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
         "semantics_source": s.semantics,
         "scale": list(options.scale) if options.scale else None,
         "semantic_range": options.semantic_range,
+        "occlusion": options.occlusion,
         "frames": {
             "scans_fused": s.scans_fused,
             "scans_without_pose": s.scans_without_pose,
@@ -411,6 +423,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
             "fused": s.points_fused,
             "dropped_invalid": s.points_dropped,
             "dropped_water_lidar": s.water_points_dropped,
+            "off_map_class": s.off_map_points,
         },
         "voxels": s.voxels,
         "semantic_voxels": s.semantic_voxels,

@@ -14,6 +14,12 @@ hazard and the scans of its close view and of the reverse (``scenario.yaml``). S
   noise) are counted separately.
 - **hazard response** (popup): scans from the hazard's first close view until at least half
   of its close-seen voxels are *obstacle* in the map; ``None`` when that never happens.
+- **hazard pre-alarm** (popup): the largest share of the close-seen hazard voxels that the
+  map classes *obstacle* at any scan before the hazard first shows in the camera (the first
+  scan with rock pixels, ``hazard.visible_pixels`` in scenario.yaml): the rock marked from
+  views that could not show it (the bush in front of it called obstacle). A map that marks
+  the rock only once it is seen scores 0; one that marks it "at once" because the occluder
+  is mislabelled scores high, whatever its hazard response says.
 - **reverse degradation** (popup): of the voxels correctly classed just before the reverse,
   the share that no longer are after the last scan. Both maps are taken at the same stage
   of :func:`~fewshot_seg.mapping.build_map.build_map`, scan by scan: the stereo water plane that
@@ -27,10 +33,9 @@ the maps of the fusion methods compared with the one evaluated (``range`` vs ``b
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -38,7 +43,6 @@ import numpy as np
 import pandas as pd
 import pydantic
 
-from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.core.classes import class_index
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
@@ -66,6 +70,9 @@ class MapScore:
         hazard_response_frames: see the module docstring (None: never, or no hazard).
         hazard_obstacle_fraction: share of the close-seen hazard voxels that are obstacle in
             the final map (None without a hazard).
+        hazard_prealarm_fraction: the largest share of the close-seen hazard voxels classed
+            obstacle at a scan before the hazard first shows in the camera (None without a
+            hazard).
         reverse_degraded_fraction: see the module docstring (None without a reverse).
     """
 
@@ -77,6 +84,7 @@ class MapScore:
     unmatched_map_voxels: int
     hazard_response_frames: int | None = None
     hazard_obstacle_fraction: float | None = None
+    hazard_prealarm_fraction: float | None = None
     reverse_degraded_fraction: float | None = None
 
 
@@ -87,6 +95,8 @@ class _Replay:
     hazard_index: np.ndarray  # (H, 3) close-seen hazard voxels
     snapshot_scan: int | None  # scan whose map is kept for the reverse score
     gt_index: np.ndarray  # (G, 3)
+    # the first scan in which the camera shows any of the hazard (None: unknown)
+    hazard_first_seen: int | None = None
     hazard_classes: dict[int, np.ndarray] = field(default_factory=dict)  # scan -> (H,) int16
     snapshot: np.ndarray | None = None  # (G,) int16 classes at snapshot_scan
     end: np.ndarray | None = None  # (G,) int16 classes after the latest scan since then
@@ -164,6 +174,8 @@ class MapYamlSettings(Schema):
     semantics: str | None = None
     scale: tuple[Int, Int] | None = None
     semantic_range: Annotated[Float, pydantic.Field(gt=0)] | None = None
+    # A map written before the occlusion test had none: rebuilt as it was made.
+    occlusion: bool = False
 
 
 def _read_map(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:
@@ -229,9 +241,13 @@ def _score(
         history = np.full((max(replay.hazard_classes) + 1, len(replay.hazard_index)), -1)
         for scan in range(len(history)):
             history[scan] = replay.hazard_classes.get(scan, history[scan - 1] if scan else -1)
-        share = (history == hazard_class).mean(axis=1)
+        as_hazard = history == hazard_class  # (scans, H)
+        share = as_hazard.mean(axis=1)
         marked = np.flatnonzero(share[first_close:] >= HAZARD_MARKED_SHARE)
         score.hazard_response_frames = int(marked[0]) if len(marked) else None
+        if replay.hazard_first_seen is not None:
+            before = share[: replay.hazard_first_seen]
+            score.hazard_prealarm_fraction = round(float(before.max()) if len(before) else 0.0, 4)
         final = classes_at(map_index, map_class, replay.hazard_index)
         score.hazard_obstacle_fraction = round(float((final == hazard_class).mean()), 4)
     if replay.snapshot is not None and replay.end is not None:
@@ -267,6 +283,7 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
         semantic_range=(
             float(meta["semantic_range"]) if meta.get("semantic_range") is not None else None
         ),
+        occlusion=bool(meta.get("occlusion", False)),
     )
     with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
         out = Path(tmp) / "map"
@@ -288,8 +305,10 @@ def _replay(
     hazard = scenario.get("hazard") or {}
     close = np.asarray(hazard.get("close_voxels") or np.zeros((0, 4)), dtype=np.int64)
     reverse = (scenario.get("events") or {}).get("reverse_scan")
+    seen = np.flatnonzero(np.asarray(hazard.get("visible_pixels") or [], dtype=np.int64) > 0)
     recorder = _Replay(
         hazard_index=close[:, :3].reshape(-1, 3),
+        hazard_first_seen=int(seen[0]) if len(seen) else None,
         snapshot_scan=int(reverse["index"]) - 1 if reverse else None,
         gt_index=truth[["ix", "iy", "iz"]].to_numpy(np.int64),
     )
@@ -384,100 +403,3 @@ def evaluate_map(
             )
         )
     return scores
-
-
-def _cell(value: Any, digits: int = 1) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return str(value)
-
-
-def scores_markdown(scores: list[MapScore]) -> str:
-    """The map table: one row per fusion method."""
-    classes = list(scores[0].iou)
-    header = ["fusion", *classes, "mIoU", "coverage %", "hazard response (scans)",
-              "hazard obstacle %", "degraded after reverse %"]  # fmt: skip
-    lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
-    for s in scores:
-        hazard = s.hazard_obstacle_fraction
-        degraded = s.reverse_degraded_fraction
-        row = [
-            s.method,
-            *(_cell(s.iou[c]) for c in classes),
-            _cell(s.miou),
-            _cell(100 * s.coverage),
-            _cell(s.hazard_response_frames),
-            _cell(None if hazard is None else 100 * hazard),
-            _cell(None if degraded is None else 100 * degraded, 2),
-        ]
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def refuse_eval_output_over_inputs(
-    out: str | os.PathLike[str], map_path: str | os.PathLike[str], log_path: str | os.PathLike[str]
-) -> None:
-    """Refuse an ``--out`` that would touch the map or the log it scores.
-
-    The log is an input like any other (nothing may be written inside it). The map folder is
-    one too, but its ``eval/`` sub-folder is where users keep its scores (``--out MAP/eval``):
-    a folder inside the map is accepted while it does not exist yet or holds an earlier
-    ``map_metrics.json``, so ``--overwrite`` can only ever replace an earlier evaluation.
-
-    Raises:
-        FewshotError: naming ``out`` and the input it would touch.
-    """
-    refuse_output_inside_inputs(out, [log_path])
-    target, source = Path(out).resolve(), Path(map_path).resolve()
-    if not target.is_relative_to(source) or target == source:
-        refuse_output_inside_inputs(out, [map_path])
-        return
-    if target.exists() and not (target / "map_metrics.json").is_file():
-        raise FewshotError(
-            out, f"lies inside the input map {map_path} and is not an earlier evaluation "
-            "(no map_metrics.json): choose another output",
-        )  # fmt: skip
-
-
-def write_map_eval(
-    scores: list,
-    out: str | os.PathLike[str],
-    map_path: str | os.PathLike[str],
-    log_path: str | os.PathLike[str],
-    *,
-    overwrite: bool = False,
-) -> Path:
-    """Write ``map_metrics.json`` and ``map_metrics.md`` into the folder ``out``, atomically.
-
-    The JSON has the evaluated map's scores at the top level and every method under
-    ``methods``.
-
-    ``scores``: :class:`MapScore` (synthetic truth) or ``LidarScore`` (LiDAR labels), as
-    :func:`evaluate_map` returns them.
-    """
-    from fewshot_seg.mapping.map_eval_lidar import LidarScore, lidar_markdown
-
-    first = asdict(scores[0])
-    lidar = isinstance(scores[0], LidarScore)
-    document = {
-        "map": str(Path(map_path).resolve()),
-        "log": str(Path(log_path).resolve()),
-        **({} if lidar else {"truth": "voxels"}),
-        **{k: first[k] for k in first if k != "method"},
-        "fusion": scores[0].method,
-        **({} if lidar else {"hazard_marked_share": HAZARD_MARKED_SHARE}),
-        "methods": {s.method: asdict(s) for s in scores},
-    }
-    if lidar:
-        table = lidar_markdown(scores)
-    else:
-        table = (
-            "Voxel IoU (%) against the synthetic ground truth; hazard response and reverse "
-            "degradation from a scan-by-scan replay of the log.\n\n" + scores_markdown(scores)
-        )
-    with atomic_directory(out, overwrite=overwrite) as tmp:
-        (tmp / "map_metrics.json").write_text(json.dumps(document, indent=2) + "\n")
-        (tmp / "map_metrics.md").write_text(table)
-    return Path(out)

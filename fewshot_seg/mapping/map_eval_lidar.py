@@ -121,7 +121,9 @@ def _merge(parts: list[pd.DataFrame]) -> pd.DataFrame:
     return table.groupby(["key", "label", "band"], as_index=False, sort=False)["count"].sum()
 
 
-def collect_points(log, voxel_size: float, ontology: Ontology, source) -> LabelledPoints:
+def collect_points(
+    log, voxel_size: float, ontology: Ontology, source, *, occlusion: bool = False
+) -> LabelledPoints:
     """Read every labelled scan of ``log`` and count its points by voxel, label and band.
 
     Args:
@@ -129,6 +131,8 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
         voxel_size: the map's voxel edge (m).
         ontology: the map's ontology (the labels are remapped to it).
         source: the camera semantics the map was built from (to find water points), or None.
+        occlusion: the map's occlusion test (a point a camera cannot see has no camera
+            class there).
 
     Raises:
         FewshotError: no labelled scans, a label file whose count differs from its scan's,
@@ -148,7 +152,9 @@ def collect_points(log, voxel_size: float, ontology: Ontology, source) -> Labell
             )
     remap = label_remap(log.calibration.lidar_labels, ontology, where)
     water = class_index(ontology, WATER)
-    projector = CameraProjector(log, source, len(ontology)) if source is not None else None
+    projector = (
+        None if source is None else CameraProjector(log, source, len(ontology), occlusion=occlusion)
+    )
     edges = np.array([band[0] for band in RANGE_BANDS[1:]])
     inv_size = 1.0 / voxel_size
     out = LabelledPoints(pd.DataFrame())
@@ -338,7 +344,10 @@ def evaluate_lidar(
             f"ontology {ontology.name} differs from the log's {log.calibration.ontology}",
         )
     source = semantics_source(log, meta, len(ontology))
-    points = collect_points(log, float(meta["voxel_size"]), ontology, source)
+    # The camera classes exactly as the map gave them: its occlusion test included.
+    points = collect_points(
+        log, float(meta["voxel_size"]), ontology, source, occlusion=bool(meta.get("occlusion"))
+    )
     keys, classes = truth_voxels(points)
     truth = (keys, classes, boundary_distance(keys, classes))
     method = str(meta.get("fusion", "range"))

@@ -1,7 +1,22 @@
 """Camera projection of LiDAR points into the cameras' semantic frames.
 
 Each world point takes the class probabilities of the pixel it falls on, in the camera
-frame nearest its scan.
+frame nearest its scan, when the camera sees it (the occlusion test below).
+
+Occlusion. The LiDAR and the camera do not see the same surfaces: the LiDAR sits higher,
+and its beams pass through the gaps of a bush that the camera sees as one surface. A point
+the camera cannot see would take the class of whatever hides it: the rock behind a bush
+becomes vegetation (or "obstacle" where the model calls the bush so) before the camera has
+ever seen it, and the ground under a bush's rim becomes vegetation. So a point is labelled
+only where no other point of the same scan lies clearly in front of it in the same image
+neighbourhood: the depth (camera z) of each pixel's nearest point is spread over a window
+of ``OCCLUSION_WINDOW`` (columns x rows), and a point deeper than that by more than
+``OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL x depth`` is occluded (its geometry is kept,
+it carries no class). The window is wide and flat because a spinning LiDAR's rings run
+across the image: the points in front of a point on the same ring are its horizontal
+neighbours, while the vertical neighbours on open ground lie nearer by the ground's own
+slope in depth, which the margin must not mistake for an occluder. This is the z-buffer
+test of LiDAR-to-camera label transfer (a scan's points rendered as a sparse depth image).
 
 The one place where ``fewshot map`` and ``fewshot map-eval --truth lidar-labels`` place a
 point in an image, so that the evaluation sees each point's class exactly as the map did.
@@ -25,6 +40,40 @@ if TYPE_CHECKING:
     from fewshot_seg.formats.logs.folder import LogFolder
     from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 
+#: (columns, rows) of the image neighbourhood an occluder covers (pixels of the semantics).
+OCCLUSION_WINDOW = (7, 3)
+#: A point this much deeper than the nearest point around it (m, and a share of that
+#: depth) is behind it: 2.5 m behind a bush at 10 m is hidden, open ground is not.
+OCCLUSION_MARGIN_M = 0.5
+OCCLUSION_MARGIN_REL = 0.15
+
+
+def visible(
+    rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
+    """Which projected points the camera sees: no nearer point hides them.
+
+    Args:
+        rows: (M,) int pixel rows in an image of ``size``.
+        cols: (M,) int pixel columns.
+        depth: (M,) float depth along the camera's optical axis (m).
+        size: (width, height) of the image.
+
+    Returns:
+        (M,) bool, False for a point more than the margin (module docstring) behind the
+        nearest point within :data:`OCCLUSION_WINDOW` of its pixel.
+    """
+    import cv2
+
+    width, height = size
+    nearest = np.full(height * width, np.inf, np.float32)
+    np.minimum.at(nearest, rows * width + cols, depth.astype(np.float32))
+    # A min filter over the window (grey erosion): the nearest depth around each pixel.
+    kernel = np.ones((OCCLUSION_WINDOW[1], OCCLUSION_WINDOW[0]), np.uint8)
+    around = cv2.erode(nearest.reshape(height, width), kernel, borderType=cv2.BORDER_REPLICATE)
+    front = around[rows, cols]
+    return depth <= front + OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL * front
+
 
 class CameraProjector:
     """Class probabilities for world points from the cameras' semantic frames.
@@ -35,6 +84,7 @@ class CameraProjector:
         num_classes: C, the classes of the map's ontology.
         cameras: the calibrated cameras that ``source`` has frames of, in ``log.yaml``
             order: a point takes its class from the first one that measures it.
+        occlusion: points a camera cannot see (:func:`visible`) take no class from it.
     """
 
     def __init__(
@@ -42,10 +92,13 @@ class CameraProjector:
         log: LogFolder,
         source: PrecomputedSemantics | ModelSemantics,
         num_classes: int,
+        *,
+        occlusion: bool = True,
     ) -> None:
         self.log = log
         self.source = source
         self.num_classes = num_classes
+        self.occlusion = occlusion
         self.cameras = [c for c in log.calibration.cameras.values() if c.name in source.cameras()]
 
     def camera_world_pose(
@@ -90,9 +143,17 @@ class CameraProjector:
             T_camera_world = invert_transform(
                 self.camera_world_pose(camera, frame_stamp, T_world_vehicle)
             )
-            index, rows, cols = project_to_pixels(
-                world, T_camera_world, camera, (sem.shape[2], sem.shape[1]), skip=measured
-            )
+            size = (sem.shape[2], sem.shape[1])
+            if self.occlusion:
+                # Every point of the scan in this camera can hide another, measured or not.
+                index, rows, cols = project_to_pixels(world, T_camera_world, camera, size)
+                depth = world[index] @ T_camera_world[2, :3] + T_camera_world[2, 3]
+                keep = visible(rows, cols, depth, size) & ~measured[index]
+                index, rows, cols = index[keep], rows[keep], cols[keep]
+            else:
+                index, rows, cols = project_to_pixels(
+                    world, T_camera_world, camera, size, skip=measured
+                )
             if len(index) == 0:
                 continue
             # NaN semantics are no measurement: another camera may still measure the point.

@@ -37,6 +37,25 @@ class Plane:
         """(N, 3) points moved along the normal onto the plane."""
         return points - self.distance(points)[:, None] * self.normal[None, :]
 
+    def along_rays(self, origin: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the rays from ``origin`` through ``points`` meet the plane.
+
+        Args:
+            origin: (3,) the rays' common start (a camera centre, m).
+            points: (N, 3) a point on each ray (m).
+
+        Returns:
+            ``(hits, t)``: (N, 3) intersections and (N,) their ray parameter (``origin +
+            t (point - origin)``: 1 at the point itself); t is inf for a ray parallel to
+            the plane and negative for one meeting it behind the origin.
+        """
+        direction = points - origin[None, :]
+        along = direction @ self.normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(along != 0, (self.offset - origin @ self.normal) / along, np.inf)
+        hits = origin[None, :] + np.where(np.isfinite(t), t, 0.0)[:, None] * direction
+        return hits, t
+
 
 def _fit_least_squares(points: np.ndarray) -> Plane | None:
     """The least-squares plane of (N, 3) points (N >= 3), None when they are collinear.
