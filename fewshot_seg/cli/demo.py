@@ -40,6 +40,11 @@ def demo(
         min=0,
         help="Map: points farther than this (m) add geometry but no class (0 = no limit).",
     ),
+    select_config: str = typer.Option(
+        _DEFAULTS.select_config,
+        "--select-config",
+        help="The fewshot select config that picks the shots (configs/select/NAME.yaml or a path).",
+    ),
     overrides: list[str] = typer.Option(
         [],
         "--set",
@@ -68,6 +73,7 @@ def demo(
         threads=threads,
         semantic_range=semantic_range,
         overrides=tuple(overrides),
+        select_config=select_config,
     )
     with progress_bar("demo") as advance:
 

@@ -1,21 +1,25 @@
-"""`fewshot demo` / `make demo`: the whole pipeline on the built-in synthetic world.
+"""`fewshot demo` / `make demo`: the paper's same-day loop on the built-in synthetic world.
 
-1. Synthetic datasets of the paper's four biomes (``fewshot synth dataset``): Mojave, Paso
-   Robles and San Diego are the out-of-biome training data; Southern California chaparral,
-   the one with both hazards (creeks, flooded ground, boulders, logs, fences), is the new
-   biome the vehicle drives into.
-2. The paper's few-shot experiment (``fewshot experiment``), twice: a Segmenter trained on
-   the three biomes' sparse labels and evaluated zero-shot on chaparral; then, from its
-   encoder, runs with 10 and 25 sparse in-biome samples added to the out-of-biome set (the
-   same day's fine-tuning). mIoU at the 0.5 confidence rule on chaparral's test split, beside
-   a colour-only baseline (:mod:`fewshot_seg.evaluate.colour_baseline`) fitted on the same labels.
-3. A ``popup`` drive in chaparral (``fewshot synth log``): a rock hidden behind a bush
-   appears on approach, then the vehicle reverses. Its images are segmented by the 25-shot
-   model itself and fused into voxel maps with range-based and Bayesian fusion (``fewshot
-   map``), scored against the ground truth (``fewshot map-eval``). The same drive is also
-   fused from the log's simulated segmenter (the fusion rules' own behaviour).
-4. The frames of that drive worth labelling next (``fewshot select``), chosen for the
-   zero-shot model against its training images, with CVAT / LabelMe pre-annotations.
+1. The world (:mod:`fewshot_seg.workflows.new_biome_world`): synthetic datasets of Mojave,
+   Paso Robles and San Diego (the out-of-biome training data), and in Southern California
+   chaparral, the new biome with both hazards (creeks, flooded ground, boulders, logs,
+   fences), the drives of the day through the vehicle's forward camera: a survey drive (the
+   frames to pick shots from), a held-out survey of other worlds (the test split, dense
+   labels), a ``popup`` drive (a rock behind a bush that appears on approach, then a
+   reverse) and a creek crossing.
+2. Zero-shot: a Segmenter trained on the three biomes' sparse labels (``fewshot
+   experiment``), scored on the held-out survey.
+3. ``fewshot select`` picks 10 and 25 frames of the survey for the zero-shot model, with
+   CVAT / LabelMe pre-annotations; the sparse labeller labels them (``fewshot synth
+   frames-to-dataset``).
+4. Few-shot: from the zero-shot encoder, runs with those picks added to the out-of-biome
+   data, and beside them the same counts of random survey frames (the control); mIoU at the
+   0.5 confidence rule on the held-out survey, beside a colour-only baseline
+   (:mod:`fewshot_seg.evaluate.colour_baseline`) fitted on the same labels.
+5. The popup drive and the creek crossing segmented by the best few-shot model itself and
+   fused into voxel maps with range-based and Bayesian fusion (``fewshot map``), scored
+   against the ground truth (``fewshot map-eval``); the popup drive also from the log's
+   simulated segmenter (the fusion rules' own behaviour).
 
 Everything goes under one folder with ``report.md`` (tables and pictures) and
 ``summary.json`` (the figures, docs/synth.md gives the schema). A folder that is not an
@@ -153,44 +157,40 @@ def run_demo(
     from fewshot_seg.workflows import demo_steps as stage
 
     out = Path(out)
-    say = _Progress(step, stages=len(BIOMES) + 2 + 1 + 1 + 2 + 1)
+    say = _Progress(step, stages=7)
     _prepare_folder(out)
     report, clock = DemoReport(), _Clock()
     threads_before = torch.get_num_threads()
     threads = choose_threads(options.threads)
     torch.set_num_threads(threads)
 
-    datasets = stage.write_datasets(out, options, threads, say)
-    clock.lap("synthetic datasets")
-    composition = stage.sparse_composition(out, datasets)
-    report.add("Datasets", section.datasets_section(options, composition))
-
-    rows, runs = stage.train_and_evaluate(out, options, datasets, say)
-    clock.lap("training and evaluation")
+    world = stage.build_world(out, options, say)
+    clock.lap("world: datasets and drives")
+    runs = stage.train_zero_shot(out, options, world, say)
+    clock.lap("zero-shot training")
+    batches = stage.select_shots(out, options, world, runs, say)
+    clock.lap("frame selection and labelling")
+    runs = stage.train_few_shot(out, options, world, runs, batches, say)
+    clock.lap("few-shot training")
     say("fitting and evaluating the colour-only baseline on the same sparse labels")
-    rows += stage.colour_baseline_rows(out, datasets, runs, len(rows[0]["iou"]))
+    rows = runs.rows + stage.colour_baseline_rows(out, world, runs)
     clock.lap("colour baseline")
+    largest = max(batches)
+    composition = stage.sparse_composition(world, out / "labelled" / f"select_b{largest}")
+    report.add("Datasets", section.datasets_section(options, composition, largest))
     report.add(
-        "Segmentation: zero-shot vs few-shot vs colour only",
+        "What to label: `fewshot select` on the survey drive",
+        section.selection_section(batches[largest], runs.zero_shot, out, largest),
+    )
+    report.add(
+        "Segmentation: zero-shot vs few-shot (select and random picks) vs colour only",
         section.segmentation_section(options, rows, runs, out),
     )
-
-    say(f"simulating a popup drive and a creek crossing in the {NEW_BIOME} biome (synth log)")
-    logs, recorded = stage.simulate_drives(out, options)
-    clock.lap("synthetic drives")
-    maps = stage.map_drives(out, options, runs[max(runs)], logs, recorded, say)
+    maps = stage.map_drives(out, options, world, runs, say)
     clock.lap("mapping and map evaluation")
     report.add(
         "Semantic voxel map: range-based vs Bayesian fusion (`fewshot map`, `fewshot map-eval`)",
         section.map_section(options, maps, out),
-    )
-
-    say("choosing the frames of the drive to label next (fewshot select)")
-    selection, zero_shot = stage.select_next(out, datasets, runs[0], recorded)
-    clock.lap("frame selection")
-    report.add(
-        "What to label next (`fewshot select`)",
-        section.selection_section(selection, zero_shot, out),
     )
 
     timings = clock.total()

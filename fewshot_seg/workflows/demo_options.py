@@ -47,6 +47,8 @@ class DemoOptions:
             object is a few pixels, and its label is mostly wrong.
         overrides: extra ``--set key=value`` for every training run (recipe experiments,
             e.g. ``sampling.mode=uniform``).
+        select_config: the ``fewshot select`` config that picks the shots
+            (``configs/select/<name>.yaml`` or a path).
     """
 
     images: int = 120
@@ -58,19 +60,18 @@ class DemoOptions:
     threads: int = 0
     semantic_range: float = 15.0
     overrides: tuple[str, ...] = ()
+    select_config: str = "default"
 
     def drive_options(self) -> LogOptions:
         """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new biome.
 
-        Its image size, 2.5 scans/s, 600 firings per revolution, and the camera pitched down
-        as the new biome's dataset views are (the camera the in-biome shots come from: in
-        the paper's protocol they are frames of the vehicle's own camera).
+        Its image size, 2.5 scans/s, 600 firings per revolution, and the vehicle's forward
+        camera at ``fewshot synth log``'s default pitch: the shots are frames of that
+        camera (the paper's protocol), so nothing about the view is special to the demo.
         """
-        from fewshot_seg.synth.biomes import get_biome
         from fewshot_seg.synth.log import LogOptions
 
-        pitch = get_biome(NEW_BIOME).view_pitch[0]
-        return LogOptions(size=self.size, rate_hz=2.5, azimuth_steps=600, camera_pitch_deg=pitch)
+        return LogOptions(size=self.size, rate_hz=2.5, azimuth_steps=600)
 
     def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
         """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps.
@@ -104,7 +105,3 @@ def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None)
         overrides.append(f"model.pretrained={pretrained.resolve()}")
     return overrides
 
-
-def setting_name() -> str:
-    """The experiment setting of the demo's grids (and the prefix of their run folders)."""
-    return f"{NEW_BIOME}_from_{'_'.join(OUT_OF_BIOME)}"

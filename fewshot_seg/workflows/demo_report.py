@@ -68,18 +68,19 @@ def map_summary(score) -> dict:
         "hazard_response_frames": score.hazard_response_frames,
         "reverse_degraded_fraction": _round(score.reverse_degraded_fraction, 4),
         "hazard_obstacle_fraction": _round(score.hazard_obstacle_fraction, 4),
+        "hazard_prealarm_fraction": _round(score.hazard_prealarm_fraction, 4),
         "iou": {c: _round(v) for c, v in score.iou.items()},
         "miou": _round(score.miou),
     }
 
 
 def segmentation_markdown(rows: list[dict]) -> str:
-    """The segmentation table of the report: one line per (model, shots)."""
+    """The segmentation table of the report: one line per (model, picks, shots)."""
     classes = list(rows[0]["iou"])
-    header = ["model", "in-biome shots", *classes, "mIoU"]
-    lines = ["| " + " | ".join(header) + " |", "|---" + "|---:" * (len(header) - 1) + "|"]
+    header = ["model", "picks", "in-biome shots", *classes, "mIoU"]
+    lines = ["| " + " | ".join(header) + " |", "|---|---" + "|---:" * (len(header) - 2) + "|"]
     for row in rows:
-        cells = [row["model"], str(row["shots"])]
+        cells = [row["model"], row.get("picks") or "–", str(row["shots"])]
         cells += ["–" if row["iou"][c] is None else f"{row['iou'][c]:.1f}" for c in classes]
         cells.append("–" if row["miou"] is None else f"{row['miou']:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
@@ -87,24 +88,28 @@ def segmentation_markdown(rows: list[dict]) -> str:
 
 
 def plot_rows(rows: list[dict], path: Path) -> Path | None:
-    """MIoU against shots, the segmenter beside the colour baseline."""
+    """MIoU against shots: the segmenter with select and random picks, the colour baseline.
+
+    Each line starts at its zero-shot score (0 shots).
+    """
     import pandas as pd
 
     from fewshot_seg.workflows.experiment import plot_miou_vs_shots
 
-    table = pd.DataFrame(
-        [
-            {
-                "setting": r["model"],
-                "test": NEW_BIOME,
-                "in_biome": r["shots"],
-                "miou_mean": r["miou"],
-                "miou_sd": float("nan"),
-            }
-            for r in rows
-        ]
-    )
-    return plot_miou_vs_shots(table, path, f"new biome: {NEW_BIOME}")
+    points = []
+    for r in rows:
+        lines = [r["picks"]] if r["picks"] else ["select", "random"]
+        for picks in lines:
+            points.append(
+                {
+                    "setting": f"{r['model']} ({picks} picks)",
+                    "test": NEW_BIOME,
+                    "in_biome": r["shots"],
+                    "miou_mean": r["miou"],
+                    "miou_sd": float("nan"),
+                }
+            )
+    return plot_miou_vs_shots(pd.DataFrame(points), path, f"new biome: {NEW_BIOME}")
 
 
 def figure(title: str, path: Path | None, root: Path) -> str:
@@ -120,8 +125,12 @@ def _reach_text(semantic_range: float | None) -> str:
     return f", classes from LiDAR points within {semantic_range:g} m (`--semantic-range`)"
 
 
-def datasets_section(options: DemoOptions, composition: pd.DataFrame) -> str:
-    """The "Datasets" section: the biomes and their composition beside the paper's."""
+def datasets_section(options: DemoOptions, composition: pd.DataFrame, shots: int) -> str:
+    """The "Datasets" section: the labelled data's composition beside the paper's Table 2.
+
+    The out-of-biome datasets, and in the new biome the ``shots`` frames ``fewshot select``
+    picked, labelled sparsely.
+    """
     from fewshot_seg.labels.stats import to_markdown
     from fewshot_seg.synth.biomes import PAPER_COMPOSITION
 
@@ -129,13 +138,19 @@ def datasets_section(options: DemoOptions, composition: pd.DataFrame) -> str:
         f"| {b} | " + " | ".join(f"{v:.1f}" for v in row.values()) + " |"
         for b, row in PAPER_COMPOSITION.items()
     )
+    pitch = options.drive_options().camera_pitch_deg
     return (
-        f"The paper's four biomes, {options.images} images each at "
-        f"{options.size[0]}x{options.size[1]} (`fewshot synth dataset`), labelled sparsely "
-        "and coarsely by the paper's rules (`fewshot sparsify`). Training on "
+        "Out of biome: "
         + ", ".join(f"**{b}**" for b in OUT_OF_BIOME)
-        + f"; **{NEW_BIOME}** is the new biome. Composition of the sparse labels "
-        "(`fewshot stats`, % of labelled pixels):\n\n"
+        + f", {options.images} images each at {options.size[0]}x{options.size[1]} "
+        "(`fewshot synth dataset`), labelled sparsely and coarsely by the paper's rules "
+        f"(`fewshot sparsify`). The new biome, **{NEW_BIOME}**: the drives of the day through "
+        f"the vehicle's forward camera ({pitch:g}° down, `fewshot synth log`'s default), a "
+        "survey drive to pick shots from, a held-out survey of other worlds (the test split), "
+        f"the popup drive and a creek crossing; its row below is the {shots} survey frames "
+        "`fewshot select` picked, labelled by the same rules (`fewshot synth "
+        "frames-to-dataset`). Composition of the sparse labels (`fewshot stats`, % of "
+        "labelled pixels):\n\n"
         + to_markdown(composition)
         + "\nThe paper's Table 2 rows (% of labelled pixels):\n\n"
         + "| biome | "
@@ -148,23 +163,33 @@ def datasets_section(options: DemoOptions, composition: pd.DataFrame) -> str:
     )
 
 
-def segmentation_section(
-    options: DemoOptions, rows: list[dict], runs: dict[int, Path], out: Path
-) -> str:
-    """The segmentation section: the table, mIoU against shots, confusions, predictions."""
-    few_shot_run, zero_shot_run = runs[max(runs)], runs[0]
+def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out: Path) -> str:
+    """The segmentation section: the table, mIoU against shots, confusions, predictions.
+
+    ``runs`` is the :class:`~fewshot_seg.workflows.demo_steps.Runs` of the demo.
+    """
+    best = runs.best()
+    few_shot_run, zero_shot_run = runs.few_shot[best], runs.zero_shot
     plot = plot_rows(rows, out / "miou_vs_shots.png")
+    shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
     return (
-        f"IoU (%) on the {NEW_BIOME} test split (dense labels) at the paper's 0.5 confidence "
-        "rule (`fewshot eval`). *segmenter*: trained on the three out-of-biome biomes' sparse "
-        f"labels ({options.epochs} epochs), then, from that encoder, with 10 / 25 sparse "
-        f"{NEW_BIOME} samples added ({options.finetune_epochs} epochs; "
-        "`configs/train/demo_cpu.yaml`). *colour_baseline*: a per-pixel classifier on RGB "
-        "(`fewshot_seg.evaluate.colour_baseline`) fitted on exactly the same sparse labels.\n\n"
+        f"IoU (%) on the held-out {NEW_BIOME} survey (other worlds, forward camera, dense "
+        "labels) at the paper's 0.5 confidence rule (`fewshot eval`). *segmenter*: trained on "
+        f"the three out-of-biome biomes' sparse labels ({options.epochs} epochs), then, from "
+        f"that encoder, with {shots} sparse frames of the survey drive added "
+        f"({options.finetune_epochs} epochs; `configs/train/demo_cpu.yaml`): *select*, the "
+        "frames `fewshot select` picked for the zero-shot model; *random*, as many frames "
+        "of the same survey drawn at random (the control). *colour_baseline*: a per-pixel "
+        "classifier on RGB (`fewshot_seg.evaluate.colour_baseline`) fitted on exactly the "
+        "same sparse labels.\n\n"
         + segmentation_markdown(rows)
         + "\n"
         + figure("mIoU against in-biome shots", plot, out)
-        + figure("Confusion matrix, few-shot", few_shot_run / "eval" / "confusion.png", out)
+        + figure(
+            f"Confusion matrix, few-shot ({best[1]} {best[0]} picks, the best)",
+            few_shot_run / "eval" / "confusion.png",
+            out,
+        )
         + figure("Confusion matrix, zero-shot", zero_shot_run / "eval" / "confusion.png", out)
         + "".join(
             figure(f"Few-shot prediction: {p.stem}", p, out)
@@ -181,16 +206,21 @@ def map_section(options: DemoOptions, maps: Any, out: Path) -> str:
         maps: the :class:`~fewshot_seg.workflows.demo_steps.DriveMaps` of the drives.
         out: the demo folder.
     """
-    from fewshot_seg.mapping.map_eval import scores_markdown
+    from fewshot_seg.mapping.map_eval_report import scores_markdown
 
     pitch = options.drive_options().camera_pitch_deg
+    picks, shots = maps.picks
     return (
-        f"The popup drive in the {NEW_BIOME} biome, segmented by the few-shot model itself "
-        f"(`{maps.checkpoint.relative_to(out)}`; camera pitched {pitch:g}° down), fused at 0.2 m "
-        f"voxels{_reach_text(options.map_options('range').semantic_range)}. Voxel IoU (%) over the "
-        "ground-truth voxels the map classes; hazard response = scans from the rock's first "
-        "close view until half its close-seen voxels are obstacle; degraded = share of the "
-        "voxels correct before the reverse that are wrong after the last scan.\n\n"
+        f"The popup drive in the {NEW_BIOME} biome, segmented by the best few-shot model "
+        f"({shots} {picks} picks, `{maps.checkpoint.relative_to(out)}`; the forward camera, "
+        f"{pitch:g}° down), fused at 0.2 m voxels"
+        f"{_reach_text(options.map_options('range').semantic_range)}. Voxel IoU (%) over the "
+        "ground-truth voxels the map classes (a map holds no sky: `map: false` in the "
+        "ontology); hazard response = scans from the rock's first close view until half its "
+        "close-seen voxels are obstacle; pre-alarm = share of the close-seen rock voxels "
+        "classed obstacle before their own close view (the bush in front called obstacle); "
+        "degraded = share of the voxels correct before the reverse that are wrong after the "
+        "last scan.\n\n"
         + scores_markdown(maps.popup)
         + f"\nA creek crossing the trail in {NEW_BIOME}, driven through (`water` scenario), "
         "mapped by the same model (water comes from stereo, fitted with a plane):\n\n"
@@ -199,8 +229,8 @@ def map_section(options: DemoOptions, maps: Any, out: Path) -> str:
         "range-dependent boundary bleeding and class confusion):\n\n"
         + scores_markdown(maps.simulated)
         + "\n"
-        + figure("Top view, range fusion", out / "maps" / "range" / "bev.png", out)
-        + figure("Top view, Bayesian fusion", out / "maps" / "bayes" / "bev.png", out)
+        + figure("Top view, range fusion", out / "maps" / "popup" / "range" / "bev.png", out)
+        + figure("Top view, Bayesian fusion", out / "maps" / "popup" / "bayes" / "bev.png", out)
         + figure(
             "Top view of the creek crossing, range fusion",
             out / "maps" / "water_crossing" / "range" / "bev.png",
@@ -209,22 +239,24 @@ def map_section(options: DemoOptions, maps: Any, out: Path) -> str:
     )
 
 
-def selection_section(selection: pd.DataFrame, zero_shot: Path, out: Path) -> str:
-    """The "What to label next" section: the picks and their pre-annotations."""
+def selection_section(selection: pd.DataFrame, zero_shot: Path, out: Path, shots: int) -> str:
+    """The "What to label" section: the survey frames ``fewshot select`` picked, and why."""
     picks = "".join(
-        f"| {int(r['rank'])} | {r['frame']} | {r['reason']} | {r['why']} | {r['score']:.2f} |\n"
+        f"| {int(r['rank'])} | {r['frame']} | {r['reason']} | {r['why']} |\n"
         for _, r in selection.iterrows()
     )
+    folder = f"select/b{shots}"
     return (
-        f"The frames of the popup drive worth labelling, for the zero-shot model "
-        f"(`{zero_shot.relative_to(out)}`, trained on {', '.join(OUT_OF_BIOME)} only), "
-        "scored by the reverse, uncertainty, entropy, rarity and novelty against its training "
-        "images, at least 2 s apart. `select/annotations.xml` (CVAT 1.1) and "
-        "`select/images/*.json` (LabelMe) hold its confident prediction as polygons, ready "
-        "to correct.\n\n| rank | frame | reason | why | score |\n|---:|---|---|---|---:|\n"
+        f"The {shots} frames of the survey drive worth labelling for the zero-shot model "
+        f"(`{zero_shot.relative_to(out)}`, trained on {', '.join(OUT_OF_BIOME)} only), as "
+        "`fewshot select` picks them (`configs/select/default.yaml`, docs/select.md), at least "
+        f"2 s apart. `{folder}/annotations.xml` (CVAT 1.1) and `{folder}/images/*.json` "
+        "(LabelMe) hold the model's confident prediction as polygons, ready to correct; the "
+        "demo's labeller labels the frames sparsely from the ground truth instead.\n\n"
+        "| rank | frame | reason | why |\n|---:|---|---|---|\n"
         + picks
         + "\n"
-        + figure("The picks and their pre-annotations", out / "select" / "preview.png", out)
+        + figure("The picks and their pre-annotations", out / folder / "preview.png", out)
     )
 
 
@@ -250,6 +282,7 @@ def summary_json(
         "composition": composition_summary(composition),
         "segmentation": {"new_biome": NEW_BIOME, "rows": rows},
         "map": {s.method: map_summary(s) for s in maps.popup},
+        "map_model": {"picks": maps.picks[0], "shots": maps.picks[1]},
         "water_crossing_map": {s.method: map_summary(s) for s in maps.crossing},
         "simulated_segmenter_map": {s.method: map_summary(s) for s in maps.simulated},
         "seconds": {name: round(seconds, 1) for name, seconds in timings},
@@ -263,6 +296,7 @@ def summary_json(
             "seed": options.seed,
             "overrides": list(options.overrides),
             "drive_camera_pitch_deg": options.drive_options().camera_pitch_deg,
+            "select_config": options.select_config,
             "semantic_range_m": options.semantic_range or None,
         },
     }

@@ -1,96 +1,83 @@
 """The stages of ``fewshot demo``, one function each, in the order the demo runs them.
 
 Each stage writes into the demo folder what the command it stands for would write
-(``fewshot synth dataset``, ``fewshot experiment``, ``fewshot synth log``, ``fewshot map``,
-``fewshot map-eval``, ``fewshot select``) and returns what the report needs.
+(``fewshot synth dataset`` / ``synth log``, ``fewshot experiment``, ``fewshot select``,
+``fewshot synth frames-to-dataset``, ``fewshot map``, ``fewshot map-eval``) and returns what
+the report needs.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_write_text
 from fewshot_seg.workflows.demo_options import (
-    BIOMES,
     CHECKPOINT,
     NEW_BIOME,
     OUT_OF_BIOME,
     DemoOptions,
     recipe_overrides,
-    setting_name,
 )
 from fewshot_seg.workflows.demo_report import iou_row
 
 Say = Callable[..., None]
 """Called as ``say(text)`` as a stage starts, ``say(text, advance=False)`` with its news."""
 
+#: How the few-shot rows' shots were chosen: by ``fewshot select`` or at random (the
+#: control), both from the frames of the same survey drive.
+PICKS = ("select", "random")
 
-def write_datasets(out: Path, options: DemoOptions, threads: int, say: Say) -> dict[str, str]:
-    """The four biomes' synthetic datasets (``fewshot synth dataset``).
 
-    Returns:
-        the experiment's dataset names (``<biome>_sparse``, ``<biome>_test``) to folders
-        relative to ``out``.
+def build_world(out: Path, options: DemoOptions, say: Say) -> dict[str, Path]:
+    """The out-of-biome datasets and the new biome's drives, forward camera.
+
+    :func:`fewshot_seg.workflows.new_biome_world.build_world` into ``out/world``: the world of
+    the label-efficiency experiment, with the creek crossing added.
     """
-    from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
+    from fewshot_seg.workflows.new_biome_world import WorldSpec
+    from fewshot_seg.workflows.new_biome_world import build_world as build
 
-    datasets: dict[str, str] = {}
-    for index, biome in enumerate(BIOMES):
-        say(f"rendering {options.images} images of the {biome} biome (fewshot synth dataset)")
-        write_synth_dataset(
-            out / "datasets" / biome,
-            biome,
-            options.images,
-            options.seed + index,
-            # Sparsify / remap of small images in this process when training gets one
-            # thread (a loaded machine): a pool's start-up would cost more than the work.
-            DatasetOptions(size=options.size, workers=threads),
-        )
-        datasets[f"{biome}_sparse"] = f"datasets/{biome}/sparse6"
-        datasets[f"{biome}_test"] = f"datasets/{biome}/dense6"
-    return datasets
+    say("rendering the out-of-biome datasets and the drives of the new biome")
+    spec = WorldSpec(
+        out_of_biome=OUT_OF_BIOME,
+        new_biome=NEW_BIOME,
+        images=options.images,
+        size=options.size,
+        seed=options.seed,
+        drive=options.drive_options(),
+    )
+    return build(spec, out / "world", lambda text: say(text, advance=False))
 
 
-def sparse_composition(out: Path, datasets: dict[str, str]) -> pd.DataFrame:
-    """The ``fewshot stats`` table of the biomes' sparse labels, by biome."""
-    from fewshot_seg.labels.stats import dataset_stats
-
-    return dataset_stats([out / datasets[f"{b}_sparse"] for b in BIOMES], by="biome")
-
-
-def _experiment_yaml(
+def _grid(
     options: DemoOptions,
-    datasets: dict[str, str],
-    shots: list[int],
+    world: dict[str, Path],
+    settings: list[dict],
+    datasets: dict[str, Path],
     epochs: int,
     pretrained: Path | None,
-    checkpoint: str = "best",
+    checkpoint: str,
 ) -> dict:
-    """One ``fewshot experiment`` grid of the demo.
-
-    The out-of-biome set plus ``shots`` in-biome samples, tested on the new biome;
-    ``pretrained``: the encoder to start from.
-    """
+    """One ``fewshot experiment`` grid of the demo: the demo's recipe, tested on the survey."""
     return {
         "name": "demo",
         "train": "demo_cpu",
         "set": recipe_overrides(options, epochs, pretrained),
-        "datasets": datasets,
+        "datasets": {
+            **{f"{b}_sparse": str(world[f"datasets/{b}"]) for b in OUT_OF_BIOME},
+            "test": str(world["test"]),
+            **{name: str(path) for name, path in datasets.items()},
+        },
         "settings": [
-            {
-                "name": setting_name(),
-                "out_of_biome": [f"{b}_sparse" for b in OUT_OF_BIOME],
-                "in_biome": f"{NEW_BIOME}_sparse",
-                "shots": shots,
-                "test": f"{NEW_BIOME}_test",
-            }
+            {"out_of_biome": [f"{b}_sparse" for b in OUT_OF_BIOME], "test": "test", **s}
+            for s in settings
         ],
         "seeds": [options.seed],
         "checkpoint": checkpoint,
@@ -99,51 +86,145 @@ def _experiment_yaml(
             "Segmenter (configs/train/demo_cpu.yaml) trained from scratch on this CPU on "
             "synthetic biomes (no pretrained weights are downloaded); the few-shot runs start "
             "from the zero-shot run's encoder. mIoU (%) at the paper's 0.5 confidence rule on "
-            f"the {NEW_BIOME} test split (dense labels)."
+            f"a held-out survey of other {NEW_BIOME} worlds (dense labels)."
         ),
     }
 
 
-def train_and_evaluate(
-    out: Path, options: DemoOptions, datasets: dict[str, str], say: Say
-) -> tuple[list[dict], dict[int, Path]]:
-    """The paper's few-shot experiment (``fewshot experiment``), twice.
-
-    The zero-shot grid trains on the out-of-biome sets; the few-shot grid starts from its
-    encoder with the in-biome shots added.
-
-    Returns:
-        ``(rows, runs)``: the segmenter's rows of the segmentation table; the run folder of
-        each number of shots (0: the zero-shot run).
-    """
+def _run_grid(out: Path, name: str, document: dict, say: Say) -> Path:
     from fewshot_seg.workflows.experiment import load_experiment, run_experiment
 
-    rows: list[dict] = []
-    runs: dict[int, Path] = {}
-    few = sorted({int(n) for n in options.shots if n > 0})  # 0 shots is the zero-shot run
-    plan = [("zero_shot", [0], options.epochs), ("few_shot", few, None)]
-    for name, shots, epochs in plan:
-        if not shots:
-            continue
-        pretrained = None
-        if name == "few_shot":
-            pretrained = runs[0] / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
-            epochs = options.finetune_epochs
-        say(f"training and evaluating the Segmenter, {', '.join(map(str, shots))} in-biome shots")
-        config = out / f"{name}.yaml"
-        document = _experiment_yaml(options, datasets, shots, epochs, pretrained, CHECKPOINT[name])
-        atomic_write_text(config, yaml.safe_dump(document, sort_keys=False))
-        run_experiment(
-            load_experiment(config, data_root=out),
-            out / "experiment" / name,
-            step=lambda text: say(text, advance=False),
+    config = out / f"{name}.yaml"
+    atomic_write_text(config, yaml.safe_dump(document, sort_keys=False))
+    run_experiment(
+        load_experiment(config), out / "experiment" / name, step=lambda t: say(t, advance=False)
+    )
+    return out / "experiment" / name / "runs"
+
+
+def _metrics(run: Path) -> dict:
+    return json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
+
+
+@dataclass
+class Runs:
+    """The demo's training runs and their rows of the segmentation table.
+
+    Attributes:
+        zero_shot: the zero-shot run (out-of-biome data only).
+        few_shot: ``(picks, shots)`` -> run folder, picks in :data:`PICKS`.
+        rows: the segmenter's rows of the segmentation table (summary.json's schema).
+    """
+
+    zero_shot: Path
+    few_shot: dict[tuple[str, int], Path] = field(default_factory=dict)
+    rows: list[dict] = field(default_factory=list)
+
+    def best(self) -> tuple[str, int]:
+        """The few-shot run with the highest mIoU on the held-out survey (its key)."""
+        return max(self.few_shot, key=lambda key: (_metrics(self.few_shot[key])["miou"], key))
+
+
+def train_zero_shot(out: Path, options: DemoOptions, world: dict[str, Path], say: Say) -> Runs:
+    """The zero-shot model: the out-of-biome datasets only, scored on the held-out survey."""
+    say(f"training the zero-shot Segmenter on {', '.join(OUT_OF_BIOME)} ({options.epochs} epochs)")
+    document = _grid(
+        options,
+        world,
+        [{"name": "zero_shot", "shots": [0]}],
+        {},
+        options.epochs,
+        None,
+        CHECKPOINT["zero_shot"],
+    )
+    run = _run_grid(out, "zero_shot", document, say) / f"zero_shot_n0_seed{options.seed}"
+    row = {**iou_row("segmenter", 0, _metrics(run)), "picks": None}
+    return Runs(zero_shot=run, rows=[row])
+
+
+def select_shots(
+    out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
+) -> dict[int, pd.DataFrame]:
+    """``fewshot select`` on the survey for the zero-shot model, one batch per shot count.
+
+    Each batch is written as ``fewshot select`` writes it (``select/b<n>``: selection.csv,
+    pre-annotations, preview) and labelled by ``fewshot synth frames-to-dataset`` into
+    ``labelled/select_b<n>`` (the sparse labeller of the picks).
+
+    Returns:
+        shots -> the selection table of that batch.
+    """
+    from fewshot_seg.select.ranking import load_select_config
+    from fewshot_seg.select.selection import SelectOptions, select_frames
+    from fewshot_seg.synth.labeller import frames_to_dataset
+
+    checkpoint = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
+    config = load_select_config(options.select_config)
+    batches: dict[int, pd.DataFrame] = {}
+    for shots in sorted({n for n in options.shots if n > 0}):
+        say(f"fewshot select: {shots} frames of the survey for the zero-shot model")
+        batches[shots] = select_frames(
+            world["survey"],
+            checkpoint,
+            out / "select" / f"b{shots}",
+            SelectOptions(
+                budget=shots,
+                min_gap_s=2.0,
+                against=tuple(world[f"datasets/{b}"] for b in OUT_OF_BIOME),
+            ),
+            config,
         )
+        frames_to_dataset(
+            world["survey"],
+            out / "labelled" / f"select_b{shots}",
+            batches[shots]["stamp_ns"].astype(np.int64).to_numpy(),
+        )
+    return batches
+
+
+def train_few_shot(
+    out: Path,
+    options: DemoOptions,
+    world: dict[str, Path],
+    runs: Runs,
+    batches: dict[int, pd.DataFrame],
+    say: Say,
+) -> Runs:
+    """The few-shot runs from the zero-shot encoder: the picks, and random frames beside them.
+
+    One grid: per shot count the select picks (``select_b<n>``) and as many random frames of
+    the same survey (``random``, drawn with the run's seed from every survey frame, labelled
+    by the same rules), each added to the out-of-biome data (80/20 train/val).
+    """
+    shots = sorted(batches)
+    say(f"training the few-shot runs: select and random picks, {', '.join(map(str, shots))} shots")
+    pretrained = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
+    datasets = {f"select_b{n}": out / "labelled" / f"select_b{n}" for n in shots}
+    settings = [
+        {"name": f"select_b{n}", "in_biome": f"select_b{n}", "shots": [len(batches[n])]}
+        for n in shots
+    ]
+    datasets["survey_frames"] = world["survey_frames"]
+    settings.append({"name": "random", "in_biome": "survey_frames", "shots": shots})
+    document = _grid(
+        options,
+        world,
+        settings,
+        datasets,
+        options.finetune_epochs,
+        pretrained,
+        CHECKPOINT["few_shot"],
+    )
+    folder = _run_grid(out, "few_shot", document, say)
+    seed = options.seed
+    for n in shots:
+        runs.few_shot[("select", n)] = folder / f"select_b{n}_n{len(batches[n])}_seed{seed}"
+        runs.few_shot[("random", n)] = folder / f"random_n{n}_seed{seed}"
+    for picks in PICKS:
         for n in shots:
-            run = out / "experiment" / name / "runs" / f"{setting_name()}_n{n}_seed{options.seed}"
-            runs[n] = run
-            metrics = json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
-            rows.append(iou_row("segmenter", n, metrics))
-    return rows, runs
+            metrics = _metrics(runs.few_shot[(picks, n)])
+            runs.rows.append({**iou_row("segmenter", n, metrics), "picks": picks})
+    return runs
 
 
 def _training_pairs(run: Path) -> list[tuple[Path, Path]]:
@@ -153,62 +234,30 @@ def _training_pairs(run: Path) -> list[tuple[Path, Path]]:
     return [(Path(i), Path(lab)) for i, lab in zip(frame["image"], frame["label"], strict=True)]
 
 
-def colour_baseline_rows(
-    out: Path, datasets: dict[str, str], runs: dict[int, Path], num_classes: int
-) -> list[dict]:
-    """The colour-only baseline fitted on each run's sparse labels, scored on the new biome."""
+def colour_baseline_rows(out: Path, world: dict[str, Path], runs: Runs) -> list[dict]:
+    """The colour-only baseline fitted on each run's sparse labels, scored on the same split."""
     from fewshot_seg.evaluate.colour_baseline import evaluate_colour_baseline, fit_colour_baseline
     from fewshot_seg.evaluate.evaluate import EvalOptions
 
+    num_classes = len(runs.rows[0]["iou"])
+    cells = [(None, 0, runs.zero_shot)]
+    cells += [(picks, n, run) for (picks, n), run in runs.few_shot.items()]
     rows = []
-    for n, run in runs.items():
+    for picks, n, run in cells:
         baseline = fit_colour_baseline(_training_pairs(run), num_classes)
+        name = f"n{n}" if picks is None else f"{picks}_n{n}"
         result = evaluate_colour_baseline(
-            baseline,
-            out / datasets[f"{NEW_BIOME}_test"],
-            out / "colour_baseline" / f"n{n}",
-            EvalOptions(samples=0),
+            baseline, world["test"], out / "colour_baseline" / name, EvalOptions(samples=0)
         )
-        rows.append(iou_row("colour_baseline", n, result.metrics))
+        rows.append({**iou_row("colour_baseline", n, result.metrics), "picks": picks})
     return rows
 
 
-def _copy_without_semantics(log: Path, dst: Path) -> Path:
-    """The log as a vehicle records it: no precomputed semantics, so the model segments."""
+def sparse_composition(world: dict[str, Path], labelled: Path) -> pd.DataFrame:
+    """The ``fewshot stats`` table by biome: the out-of-biome sets and the labelled picks."""
+    from fewshot_seg.labels.stats import dataset_stats
 
-    def skip(folder: str, names: list[str]) -> list[str]:
-        return ["semantics"] if Path(folder) == log else []
-
-    shutil.copytree(log, dst, ignore=skip)
-    return dst
-
-
-def simulate_drives(out: Path, options: DemoOptions) -> tuple[dict[str, Path], dict[str, Path]]:
-    """The ``popup`` and ``water`` drives in the new biome (``fewshot synth log``).
-
-    The drives' camera looks down as the new biome's dataset views do (chaparral: 36
-    degrees): in the paper's protocol the in-biome shots are frames of the vehicle's own
-    camera, so the model is adapted to the view it maps with. At 6 degrees (a forward
-    camera) the same model called 43 % of the shrub pixels obstacle, the rock's voxels were
-    obstacle before the rock was in view and both fusion rules marked it at once; at 36
-    range fusion marks it in 2 scans and Bayesian fusion in 3 to 11 or never (three world
-    seeds, docs/synth.md).
-
-    Returns:
-        ``(logs, recorded)``: each scenario's log, and its copy without the simulated
-        semantics (what a vehicle records).
-    """
-    from fewshot_seg.synth.log import write_synth_log
-
-    drive = options.drive_options()
-    logs, recorded = {}, {}
-    for scenario in ("popup", "water"):
-        logs[scenario] = out / "logs" / scenario
-        write_synth_log(logs[scenario], scenario, NEW_BIOME, options.seed, drive)
-        recorded[scenario] = _copy_without_semantics(
-            logs[scenario], out / "logs" / f"{scenario}_camera_only"
-        )
-    return logs, recorded
+    return dataset_stats([*(world[f"datasets/{b}"] for b in OUT_OF_BIOME), labelled], by="biome")
 
 
 @dataclass
@@ -217,28 +266,29 @@ class DriveMaps:
 
     Attributes:
         checkpoint: the few-shot model the drives were segmented by.
+        picks: ``(picks, shots)`` of its run.
         popup: the popup drive, range and Bayesian fusion.
         crossing: the creek crossing, range and Bayesian fusion.
         simulated: the popup drive fused from the log's simulated segmenter.
     """
 
     checkpoint: Path
+    picks: tuple[str, int]
     popup: list
     crossing: list
     simulated: list
 
 
-def _map_with_model(log: Path, folder: Path, checkpoint: Path, options: DemoOptions) -> list:
-    """Map ``log`` segmented by ``checkpoint`` with range and with Bayesian fusion.
+def _map_and_score(log: Path, folder: Path, options: DemoOptions, checkpoint: Path | None) -> list:
+    """Map ``log`` with range and Bayesian fusion into ``folder/{range,bayes}``, score both.
 
-    Into ``folder/range`` and ``folder/bayes`` (:meth:`DemoOptions.map_options`); both are
-    scored against the ground truth (``folder/eval``).
-
-    Returns:
-        their :class:`~fewshot_seg.mapping.map_eval.MapScore`.
+    Segmented by ``checkpoint`` (None: the log's simulated semantics), classes from points
+    within the demo's semantic range (:meth:`DemoOptions.map_options`); scored against the
+    ground truth into ``folder/eval``.
     """
     from fewshot_seg.mapping.build_map import build_map
-    from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
+    from fewshot_seg.mapping.map_eval import evaluate_map
+    from fewshot_seg.mapping.map_eval_report import write_map_eval
 
     scores = []
     for fusion in ("range", "bayes"):
@@ -248,58 +298,20 @@ def _map_with_model(log: Path, folder: Path, checkpoint: Path, options: DemoOpti
     return scores
 
 
-def map_drives(
-    out: Path,
-    options: DemoOptions,
-    few_shot_run: Path,
-    logs: dict[str, Path],
-    recorded: dict[str, Path],
-    say: Say,
-) -> DriveMaps:
-    """Both drives mapped with the few-shot model (``fewshot map``, ``fewshot map-eval``).
+def map_drives(out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say):
+    """Both drives mapped with the best few-shot model (``fewshot map``, ``fewshot map-eval``).
 
-    The popup drive is also mapped from the log's own simulated semantics.
+    The best is the few-shot run with the highest mIoU on the held-out survey. With
+    ``--checkpoint`` the map segments the camera images itself, whatever ``semantics/`` the
+    log holds; the popup drive is also mapped from those (the simulated segmenter).
     """
-    from fewshot_seg.mapping.build_map import build_map
-    from fewshot_seg.mapping.map_eval import evaluate_map, write_map_eval
-
-    checkpoint = few_shot_run / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors"
-    say("mapping both drives with the few-shot model, range and Bayesian fusion (fewshot map)")
-    scores = _map_with_model(recorded["popup"], out / "maps", checkpoint, options)
-    crossing = _map_with_model(
-        recorded["water"], out / "maps" / "water_crossing", checkpoint, options
-    )
+    key = runs.best()
+    checkpoint = runs.few_shot[key] / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors"
+    say(f"mapping both drives with the {key[1]}-shot {key[0]} model, range and Bayesian fusion")
+    popup = _map_and_score(world["popup"], out / "maps" / "popup", options, checkpoint)
+    crossing = _map_and_score(world["water"], out / "maps" / "water_crossing", options, checkpoint)
     # The same drive with the log's simulated segmenter: what the fusion rule itself does
     # with the hazard, whatever the model.
-    say("mapping the drive with the simulated segmenter's semantics, range vs bayes")
-    log = logs["popup"]
-    build_map(log, out / "maps" / "simulated_range", options.map_options("range"))
-    simulated = evaluate_map(out / "maps" / "simulated_range", log)
-    write_map_eval(
-        simulated, out / "maps" / "simulated_eval", out / "maps" / "simulated_range", log
-    )
-    return DriveMaps(checkpoint, scores, crossing, simulated)
-
-
-def select_next(
-    out: Path, datasets: dict[str, str], zero_shot_run: Path, recorded: dict[str, Path]
-) -> tuple[pd.DataFrame, Path]:
-    """The frames of the popup drive worth labelling next, for the zero-shot model.
-
-    Returns:
-        ``(selection, checkpoint)``: the ``fewshot select`` table and the model's checkpoint.
-    """
-    from fewshot_seg.select.selection import SelectOptions, select_frames
-
-    zero_shot = zero_shot_run / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
-    selection = select_frames(
-        recorded["popup"],
-        zero_shot,
-        out / "select",
-        SelectOptions(
-            budget=6,
-            min_gap_s=2.0,
-            against=tuple(out / datasets[f"{b}_sparse"] for b in OUT_OF_BIOME),
-        ),
-    )
-    return selection, zero_shot
+    say("mapping the popup drive from the simulated segmenter's semantics, range vs bayes")
+    simulated = _map_and_score(world["popup"], out / "maps" / "simulated", options, None)
+    return DriveMaps(checkpoint, key, popup, crossing, simulated)

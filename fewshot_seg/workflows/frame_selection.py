@@ -34,7 +34,6 @@ interrupted training, so rerunning the command continues a killed experiment.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -64,62 +63,39 @@ def _timed(seconds: dict[str, float], name: str, since: float) -> float:
     return now
 
 
-def build_world(experiment: SelectionExperiment, root: Path, step: Step, threads: int) -> dict:
+def build_world(experiment: SelectionExperiment, root: Path, step: Step) -> dict:
     """The datasets and drives of the experiment under ``root`` (each skipped when present).
+
+    :func:`fewshot_seg.workflows.new_biome_world.build_world`, the demo's world.
 
     Returns:
         {"datasets": {biome: sparse6 folder}, "survey", "test_drive", "popup": log folders,
         "survey_frames": every survey frame, sparse (the random strategy's pool),
         "test": the held-out drive's frames, dense, split test}.
     """
-    from fewshot_seg.synth.dataset import DatasetOptions, write_synth_dataset
-    from fewshot_seg.synth.labeller import frames_to_dataset
-    from fewshot_seg.synth.log import LogOptions, write_synth_log
-    from fewshot_seg.synth.survey import write_survey_log
+    from fewshot_seg.synth.log import LogOptions
+    from fewshot_seg.workflows.new_biome_world import WorldSpec
+    from fewshot_seg.workflows.new_biome_world import build_world as build
 
-    datasets = {}
-    for index, biome in enumerate(experiment.out_of_biome):
-        folder = root / "datasets" / biome
-        if not folder.exists():
-            step(f"world: {experiment.images} images of {biome} (fewshot synth dataset)")
-            options = DatasetOptions(size=experiment.size, workers=threads)
-            write_synth_dataset(
-                folder, biome, experiment.images, experiment.world_seed + index, options
-            )
-        datasets[biome] = folder / "sparse6"
     drive = experiment.drive
-    options = LogOptions(
+    spec = WorldSpec(
+        out_of_biome=experiment.out_of_biome,
+        new_biome=experiment.new_biome,
+        images=experiment.images,
         size=experiment.size,
-        rate_hz=drive["rate_hz"],
-        azimuth_steps=int(drive["azimuth_steps"]),
-        camera_pitch_deg=drive["camera_pitch_deg"],
-        labels=True,
+        seed=experiment.world_seed,
+        drive=LogOptions(
+            rate_hz=drive["rate_hz"],
+            azimuth_steps=int(drive["azimuth_steps"]),
+            camera_pitch_deg=drive["camera_pitch_deg"],
+        ),
+        drives=("survey", "test_drive", *(("popup",) if experiment.hazard_map else ())),
+        sparsify=experiment.sparsify,
     )
-    logs = {name: root / "logs" / name for name in ("survey", "test_drive", "popup")}
-    new, seed = experiment.new_biome, experiment.world_seed
-    if not logs["survey"].exists():
-        step(f"world: the survey drive in {new} (fewshot synth log --scenario survey --labels)")
-        write_survey_log(logs["survey"], new, None, seed, options)
-    if not logs["test_drive"].exists():
-        step(f"world: the held-out drive in {new} (another survey, other worlds)")
-        write_survey_log(logs["test_drive"], new, None, seed + 1, options)
-    if experiment.hazard_map and not logs["popup"].exists():
-        step(f"world: the popup drive in {new} (hazard response)")
-        write_synth_log(
-            logs["popup"], "popup", new, seed, dataclasses.replace(options, labels=False)
-        )
-    rules = dataclasses.replace(experiment.sparsify, workers=threads)
-    if not (root / "survey_frames").exists():
-        frames_to_dataset(logs["survey"], root / "survey_frames", sparsify=rules)
-    if not (root / "test").exists():
-        frames_to_dataset(
-            logs["test_drive"], root / "test", dense=True, split="test", sparsify=rules
-        )
+    paths = build(spec, root, step)
     return {
-        "datasets": datasets,
-        **logs,
-        "survey_frames": root / "survey_frames",
-        "test": root / "test",
+        "datasets": {b: paths[f"datasets/{b}"] for b in experiment.out_of_biome},
+        **{k: v for k, v in paths.items() if not k.startswith("datasets/")},
     }
 
 
@@ -193,7 +169,7 @@ def pick_strategy_frames(
     )
     measured = measure_frames(world["survey"], checkpoint, options, base)
     for strategy, budget in todo:
-        config = strategy_config(strategy, base)
+        config = strategy_config(strategy, base, experiment.variants)
         selection, _, _ = rank_frames(measured, config, budget, experiment.min_gap_s)
         cell = folder / f"{strategy}_b{budget}"
         cell.mkdir(parents=True, exist_ok=True)
@@ -276,7 +252,7 @@ def run_selection_experiment(
     threads = choose_threads(experiment.threads)
     torch.set_num_threads(threads)
     try:
-        world = build_world(experiment, out / "world", step, threads)
+        world = build_world(experiment, out / "world", step)
         t = _timed(seconds, "world", t)
         biomes = [f"{b}_sparse" for b in experiment.out_of_biome]
         zero = [{"name": "zero_shot", "out_of_biome": biomes, "shots": [0], "test": "test"}]
