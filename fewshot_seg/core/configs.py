@@ -79,6 +79,33 @@ def resolve_config(kind: str, name_or_path: str | os.PathLike[str]) -> Path:
     )
 
 
+def names_a_file(name_or_path: str | os.PathLike[str]) -> bool:
+    """Whether a config reference is a path (``.yaml`` / ``.yml``, or with a folder in it).
+
+    Anything else is a name, looked up in ``configs/<kind>/``.
+    """
+    candidate = Path(name_or_path)
+    return candidate.suffix in {".yaml", ".yml"} or len(candidate.parts) > 1
+
+
+def resolve_beside(
+    name_or_path: str | os.PathLike[str], anchor: str | os.PathLike[str]
+) -> str:
+    """A config reference made in the file ``anchor``, looked up beside that file first.
+
+    A relative path (a ``.yaml`` / ``.yml`` name or one with a folder in it) that names a
+    file in ``anchor``'s folder becomes that file's path; anything else (a name of
+    ``configs/<kind>/``, an absolute path, a path that is not there) is returned as it is,
+    to be resolved by :func:`resolve_config` from the working folder.
+    """
+    text = os.fspath(name_or_path)
+    candidate = Path(text)
+    if not anchor or not names_a_file(text) or candidate.is_absolute():
+        return text
+    beside = Path(anchor).parent / candidate
+    return str(beside) if beside.is_file() else text
+
+
 def list_configs(kind: str) -> list[str]:
     """Names of the configs of one kind, e.g. ``list_configs("remaps")``."""
     return sorted(p.stem for p in (config_root() / kind).glob("*.y*ml"))

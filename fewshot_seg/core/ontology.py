@@ -17,12 +17,16 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import pydantic
 
-from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_beside, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Schema, validate
 
 IGNORE_INDEX = 255
 """Label value for "unlabelled / ignore" in every label PNG of this project."""
+
+MAX_RAW_ID = 0xFFFF
+"""The largest raw id: point labels keep the class in 16 bits (SemanticKITTI encoding), and
+source label PNGs are at most 16-bit."""
 
 _UNKNOWN = -1  # lookup-table entry for a raw value that is in no row of the remap table
 
@@ -45,6 +49,10 @@ class Ontology:
         path: the YAML file it was read from, for error messages.
         ignore_index: the label value meaning "unlabelled" (255 for the project's own
             ontologies; None for raw source ontologies, where every value is a class).
+        unlabelled_id: the raw id that means "unlabelled" in the dataset's own label files
+            (SemanticKITTI's 0 ``unlabeled``), which may be a class's id too; None when the
+            dataset has none. Raw ids are 16-bit, so 255 is an ordinary id where
+            ``ignore_index`` is None.
     """
 
     name: str
@@ -54,6 +62,7 @@ class Ontology:
     path: str = ""
     description: str = ""
     ignore_index: int | None = None
+    unlabelled_id: int | None = None
 
     def __len__(self) -> int:
         return len(self.classes)
@@ -75,7 +84,10 @@ class Ontology:
             ) from None
 
     def palette(self) -> np.ndarray:
-        """(256, 3) uint8 colour per label value; unknown values and 255 are black."""
+        """(256, 3) uint8 colour per label value below 256; unknown values are black.
+
+        255 is black too unless a class has that raw id (``ignore_index`` None).
+        """
         lut = np.zeros((256, 3), dtype=np.uint8)
         lut[self.ids[self.ids < 256]] = self.colors[self.ids < 256]
         return lut
@@ -91,11 +103,16 @@ class Ontology:
         """
         return self.palette()[label]
 
+    def unlabelled_values(self) -> list[int]:
+        """The raw values that mean "unlabelled": ``ignore_index`` and ``unlabelled_id``."""
+        return [v for v in (self.ignore_index, self.unlabelled_id) if v is not None]
+
     def to_dict(self) -> dict[str, Any]:
         """The YAML-ready form, as written into checkpoints and dataset folders."""
         return {
             "name": self.name,
             **({"ignore_index": self.ignore_index} if self.ignore_index is not None else {}),
+            **({"unlabelled_id": self.unlabelled_id} if self.unlabelled_id is not None else {}),
             "classes": [
                 {"id": int(i), "name": n, "color": [int(v) for v in c]}
                 for i, n, c in zip(self.ids, self.classes, self.colors, strict=True)
@@ -115,9 +132,9 @@ def _color(value: Any) -> Any:
 
 def _raw_id(value: Any) -> Any:
     if value is not None and (
-        not isinstance(value, int) or isinstance(value, bool) or value < 0 or value == IGNORE_INDEX
+        not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= MAX_RAW_ID
     ):
-        raise ValueError(f"id must be an integer >= 0 and not {IGNORE_INDEX}")
+        raise ValueError(f"id must be an integer 0..{MAX_RAW_ID}")
     return value
 
 
@@ -136,6 +153,7 @@ class OntologySchema(Schema):
     description: str = ""
     ignore_index: Literal[255] | None = None
     classes: list[ClassEntry]
+    unlabelled_id: Annotated[int | None, pydantic.BeforeValidator(_raw_id)] = None
 
     @pydantic.field_validator("classes")
     @classmethod
@@ -149,6 +167,18 @@ class OntologySchema(Schema):
             if duplicated:
                 raise ValueError(f"duplicate class {what}s: {', '.join(duplicated)}")
         return value
+
+    @pydantic.model_validator(mode="after")
+    def _ignore_index_is_no_class(self) -> OntologySchema:
+        """With ``ignore_index: 255``, 255 means unlabelled: no class may have that id."""
+        if self.ignore_index is not None:
+            for position, entry in enumerate(self.classes):
+                if entry.id == self.ignore_index:
+                    raise ValueError(
+                        f"classes[{position}].id: {entry.id} is the ontology's ignore_index "
+                        "(unlabelled); leave ignore_index out where it is a class's id"
+                    )
+        return self
 
 
 def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Ontology:
@@ -168,6 +198,7 @@ def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") 
         path=str(path),
         description=schema.description,
         ignore_index=schema.ignore_index,
+        unlabelled_id=schema.unlabelled_id,
     )
 
 
@@ -271,20 +302,26 @@ class RemapSchema(Schema):
 def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> Remap:
     """Build a :class:`Remap` from its YAML mapping (see ``configs/remaps/``).
 
+    ``source`` and ``target`` given as relative paths are looked up beside ``path`` first
+    (a remap copied with its ontologies reads from anywhere), then from the working folder.
+    The source ontology's unlabelled values (``ignore_index``, ``unlabelled_id``) become
+    255 without a row; a class with the ``unlabelled_id`` may only be in the ``ignore`` row.
+
     Raises:
-        FewshotError: a bad key, an unknown class, a source class in two rows.
+        FewshotError: a bad key, an unknown class, a source class in two rows, the unlabelled
+            class mapped to a class.
     """
     where = str(path) or "remap"
     for key in ("source", "target", "mapping"):
         if key not in data:
             raise FewshotError(where, f"a remap needs '{key}'")
     schema = validate(RemapSchema, data, where, kind="remap")
-    source = load_ontology(schema.source)
-    target = load_ontology(schema.target)
-    size = max(256, int(source.ids.max()) + 1)
+    source = load_ontology(resolve_beside(schema.source, path))
+    target = load_ontology(resolve_beside(schema.target, path))
+    unlabelled = source.unlabelled_values()
+    size = max(256, int(source.ids.max()) + 1, *(v + 1 for v in unlabelled))
     lut = np.full(size, _UNKNOWN, dtype=np.int16)
-    if source.ignore_index is not None:
-        lut[source.ignore_index] = IGNORE_INDEX  # unlabelled stays unlabelled
+    lut[unlabelled] = IGNORE_INDEX  # unlabelled stays unlabelled
     seen: dict[str, str] = {}
     for target_name, source_names in schema.mapping.items():
         if normalise_class_name(target_name) == "ignore":
@@ -298,7 +335,14 @@ def remap_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") -> 
                     where, f"source class {key} is in two rows ({seen[key]}, {target_name})"
                 )
             seen[key] = str(target_name)
-            lut[source.ids[source.index(key)]] = value
+            raw = int(source.ids[source.index(key)])
+            if raw in unlabelled and value != IGNORE_INDEX:
+                raise FewshotError(
+                    where,
+                    f"source class {key} (id {raw}) is {source.name}'s unlabelled id: "
+                    f"it can only be ignored, not mapped to {target_name}",
+                )
+            lut[raw] = value
     return Remap(
         name=schema.name or Path(where).stem,
         source=source,
