@@ -10,8 +10,11 @@ camera:
 lidar: velodyne            # lidar name in the log
 ontology: offroad6         # the map's ontology
 start_ns: 0                # stamp of times.txt's 0 s (ns)
-# The ontology of the ids in labels/*.label and the remap to `ontology`: needed when the
-# sequence has labels/ (left out here on purpose: ids of another ontology would be read
-# wrongly, so a sequence with labels and no named ontology is refused). E.g. RELLIS-3D
-# scans re-packed in this layout:
-# lidar_labels: {ontology: rellis, remap: rellis}
+# The ontology of the ids in labels/*.label and the remap to `ontology`: SemanticKITTI's 34
+# raw ids (configs/ontologies/semantic_kitti.yaml; 0 unlabeled is unlabelled, 255 is
+# moving-motorcyclist) and their remap to offroad6 (configs/remaps/semantic_kitti.yaml, each
+# choice stated there). For another dataset in this layout name its own pair (names of
+# configs/ or paths; a path is copied into the log), e.g. RELLIS-3D scans re-packed in this
+# layout: {ontology: rellis_lidar, remap: rellis_lidar}. Without this entry a sequence with
+# labels is refused (ids of an unknown ontology would be read wrongly).
+lidar_labels: {ontology: semantic_kitti, remap: semantic_kitti}

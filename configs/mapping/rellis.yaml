@@ -8,6 +8,7 @@ dist: [-0.134313, -0.025905, 0.002181, 0.00084, 0.0]
 transform_key: os1_cloud_node-pylon_camera_node
 ontology: offroad6
 remap: rellis   # for --labels-as-semantics: RELLIS ids -> offroad6, ignore -> NaN
-# The ids of os1_cloud_node_semantickitti_label_id/*.label (copied to lidar_labels/) are
-# RELLIS ids, remapped to `ontology` by the same table as the image labels.
-lidar_labels: {ontology: rellis, remap: rellis}
+# The ids of os1_cloud_node_semantickitti_label_id/*.label (copied to lidar_labels/): the
+# RELLIS-3D LiDAR ontology (0 void unlabelled) and its remap to `ontology`, which makes the
+# choices of the image remap `rellis` (configs/remaps/rellis_lidar.yaml).
+lidar_labels: {ontology: rellis_lidar, remap: rellis_lidar}
