@@ -35,7 +35,7 @@ import pandas as pd
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
-from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER, class_index
@@ -332,10 +332,12 @@ def evaluate_lidar(
     from fewshot_seg.mapping.map_eval import rebuild_map
 
     log = LogFolder(log_path)
-    if log.calibration.ontology != ontology.name:
+    # log.yaml names its ontology or gives its path (a copy inside the log): compare names.
+    log_ontology = load_ontology(log.calibration.ontology)
+    if log_ontology.name != ontology.name:
         raise FewshotError(
             map_path / "map.yaml",
-            f"ontology {ontology.name} differs from the log's {log.calibration.ontology}",
+            f"ontology {ontology.name} differs from the log's {log_ontology.name}",
         )
     source = semantics_source(log, meta, len(ontology))
     points = collect_points(log, float(meta["voxel_size"]), ontology, source)

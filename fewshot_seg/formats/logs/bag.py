@@ -274,7 +274,9 @@ class _Conversion:
     def finish(self, where: Path) -> str:
         """Calibration, poses (in the vehicle frame) and events into the log; the summary."""
         cfg, log = self.cfg, self.log
-        log.calibration = _calibration(cfg, self.tree, self.sensors)
+        # An ontology given by path is copied into the log, so that the log reads anywhere.
+        ontology = log.config_reference("ontologies", cfg.ontology, cfg.path)
+        log.calibration = _calibration(cfg, self.tree, self.sensors, ontology)
         for stamp, T, child in self.poses:
             if child != cfg.vehicle_frame:
                 T_child_vehicle = self.tree.lookup(child, cfg.vehicle_frame)
@@ -323,7 +325,9 @@ def _convert(
     return summary
 
 
-def _calibration(cfg: TopicsConfig, tree: FrameTree, sensors: dict) -> LogCalibration:
+def _calibration(
+    cfg: TopicsConfig, tree: FrameTree, sensors: dict, ontology: str
+) -> LogCalibration:
     def extrinsic(kind: str, name: str, entry: LidarTopic | CameraTopics) -> np.ndarray:
         key = f"T_vehicle_{kind}"
         given = getattr(entry, key)
@@ -349,4 +353,4 @@ def _calibration(cfg: TopicsConfig, tree: FrameTree, sensors: dict) -> LogCalibr
             raise FewshotError(cfg.path, f"camera {name}: no CameraInfo on {entry.info}, so no K")
         K, dist, width, height = info
         cameras[name] = CameraModel(name, width, height, K, dist, extrinsic("camera", name, entry))
-    return LogCalibration(cfg.ontology, cameras, lidars)
+    return LogCalibration(ontology, cameras, lidars)

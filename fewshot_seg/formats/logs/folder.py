@@ -41,6 +41,7 @@ from fewshot_seg.formats.logs.events import (
     check_event_name,
     read_events,
 )
+from fewshot_seg.formats.logs.files import scan_points
 from fewshot_seg.formats.logs.layout import (
     CAMERA_FOLDER,
     CAMERA_LABELS_FOLDER,
@@ -288,20 +289,21 @@ class LogFolder:
 def read_scan(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a KITTI-layout scan: (N, 4) float32 x, y, z (m, lidar frame), intensity.
 
+    The size is checked first (:func:`~fewshot_seg.formats.logs.files.scan_points`):
+    ``np.fromfile`` alone drops a partial trailing float, and a file cut by 14 bytes would
+    read as one point fewer.
+
     Raises:
         FewshotError: missing file, or a size that is not a whole number of 16-byte points
-            (a truncated scan).
+            (a truncated scan; the message gives its size in bytes).
     """
+    points = scan_points(path)
     try:
-        data = np.fromfile(path, dtype=np.float32)
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file") from None
+        data = np.fromfile(path, dtype="<f4")
     except OSError as exc:
         raise FewshotError(path, f"cannot read: {exc}") from None
-    if data.size % 4:
-        raise FewshotError(
-            path, f"truncated scan: {data.size * 4} bytes is not a multiple of 16 (x,y,z,i)"
-        )
+    if data.size != 4 * points:  # changed while being read
+        raise FewshotError(path, f"read {data.size * 4} bytes, but the file has {points * 16}")
     return data.reshape(-1, 4)
 
 

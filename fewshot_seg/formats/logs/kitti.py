@@ -32,10 +32,11 @@ import numpy as np
 import pydantic
 
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
-from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_beside, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid, quaternion_from_transform
 from fewshot_seg.core.schema import Name, Schema, SchemaT, null_as, validate
+from fewshot_seg.formats.logs.files import check_image_file, scan_points
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.log_yaml import LogCalibration
 from fewshot_seg.formats.logs.point_labels import (
@@ -193,6 +194,39 @@ def _frames(folder: Path, suffix: str) -> dict[int, Path]:
     }
 
 
+def check_sequence_files(
+    scans: dict[int, Path], labels: dict[int, Path], images: list[Path]
+) -> tuple[int, int]:
+    """Check every scan, label and image file of a sequence against its format.
+
+    From the files' sizes (and the images' headers and ends) alone, before anything is read
+    or written (:mod:`fewshot_seg.formats.logs.files`), in that order: a truncated scan is
+    the scan's fault, not its labels'.
+
+    Args:
+        scans: frame -> ``.bin`` scan.
+        labels: frame -> ``.label`` file (each needs a scan of its frame).
+        images: the camera's images (at least one), the first one first: all must have its
+            size.
+
+    Returns:
+        The images' (width, height).
+
+    Raises:
+        FewshotError: naming the file at fault, with its size.
+    """
+    for _, path in sorted(scans.items()):
+        scan_points(path)
+    for frame, path in sorted(labels.items()):
+        if frame not in scans:
+            raise FewshotError(path, f"no scan of frame {frame} for these labels")
+        check_label_file(path, scans[frame])
+    size = check_image_file(images[0])
+    for path in images[1:]:
+        check_image_file(path, size)
+    return size
+
+
 def copy_point_labels(
     log: LogWriter,
     lidar: str,
@@ -203,14 +237,13 @@ def copy_point_labels(
 ) -> int:
     """Copy checked ``.label`` files into ``lidar_labels/<lidar>/``; returns how many.
 
-    Each must have a scan of its frame, one label per point of it, and only ids in a row
-    of ``remap`` (the file is named otherwise).
+    Each must have a scan of its frame, one label per point of it
+    (:func:`check_sequence_files` checks both first), and only ids in a row of ``remap``
+    (the file is named otherwise).
     """
     for frame, path in sorted(labels.items()):
-        if frame not in scans:
-            raise FewshotError(path, f"no scan of frame {frame} for these labels")
-        check_label_file(path, scans[frame])
-        remap.apply(read_point_labels(path), path)
+        points = scan_points(scans[frame])
+        remap.apply(read_point_labels(path, points), path)
         log.write_point_labels(lidar, stamp_of(frame), path.read_bytes())
     return len(labels)
 
@@ -255,22 +288,17 @@ def _camera(
     cfg_path: Path,
     calib: dict[str, np.ndarray],
     calib_path: Path,
-    images: dict[int, Path],
-    images_dir: Path,
+    size: tuple[int, int],
 ) -> CameraModel:
-    """The log camera: K and pose from ``calib.txt``, size from the first image.
+    """The log camera: K and pose from ``calib.txt``, ``size`` from the images.
 
     Raises:
-        FewshotError: no images, a ``P`` row that is no projection, a size other than the
-            config states.
+        FewshotError: a ``P`` row that is no projection, a size other than the config
+            states.
     """
-    from fewshot_seg.formats.images import image_size
-
     key = cam_cfg.projection_key
     K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], calib_path, key)
-    if not images:
-        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
-    width, height = image_size(images[min(images)])
+    width, height = size
     stated = (cam_cfg.width, cam_cfg.height)
     if stated != (None, None) and stated != (width, height):
         raise FewshotError(
@@ -297,9 +325,13 @@ def convert_kitti(
         config: the YAML of what the format does not state (name or path).
         overwrite: replace an existing ``dst``.
 
+    An ontology or remap the config gives by path is copied into the log
+    (:meth:`LogWriter.config_reference`), so the log reads on another machine.
+
     Raises:
         FewshotError: a missing folder or file, bad calibration, malformed poses or times,
-            labels that do not match their scans or whose ontology is not named.
+            a scan, label or image file that is not of its format's size, labels that do not
+            match their scans or whose ontology is not named.
     """
     from fewshot_seg.core.ontology import load_ontology
 
@@ -313,13 +345,16 @@ def convert_kitti(
     images = {**_frames(images_dir, ".png"), **_frames(images_dir, ".jpg")}
     labels = _frames(labels_dir, ".label")
     spec: PointLabelSpec | None = cfg.lidar_labels
-    ontology = load_ontology(cfg.ontology)
+    ontology = load_ontology(resolve_beside(cfg.ontology, cfg_path))
     if labels and spec is None:
         raise FewshotError(
             cfg_path, f"{labels_dir} has labels, but no 'lidar_labels: {{ontology: ...}}' names "
             "the ontology of their ids",
         )  # fmt: skip
-    remap = label_remap(spec, ontology, cfg_path) if labels and spec else None
+    remap = label_remap(spec.beside(cfg_path), ontology, cfg_path) if labels and spec else None
+    if not images:
+        raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
+    size = check_sequence_files(scans, labels, [images[f] for f in sorted(images)])
     calib = read_kitti_calib(seq / "calib.txt")
     for needed in ("Tr", key):
         if needed not in calib:
@@ -333,14 +368,14 @@ def convert_kitti(
     times = _read_times(seq / "times.txt", max(frames[-1], max(images, default=0)) + 1)
     t0 = cfg.start_ns
     stamps = t0 + np.round(times * 1e9).astype(np.int64)
-    camera = _camera(cam_cfg, cfg_path, calib, seq / "calib.txt", images, images_dir)
+    camera = _camera(cam_cfg, cfg_path, calib, seq / "calib.txt", size)
     camera_name, lidar_name = camera.name, cfg.lidar
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
-            ontology.name,
+            log.config_reference("ontologies", cfg.ontology, cfg_path),
             {camera_name: camera},
             {lidar_name: np.eye(4)},
-            spec if labels else None,
+            log.label_spec_reference(spec, cfg_path) if labels and spec else None,
         )
         for frame in frames:
             log.write_scan(lidar_name, int(stamps[frame]), read_scan(scans[frame]))

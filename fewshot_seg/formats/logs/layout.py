@@ -11,6 +11,7 @@ from fewshot_seg.formats.logs.point_labels import LIDAR_LABELS_FOLDER
 __all__ = [
     "CAMERA_FOLDER",
     "CAMERA_LABELS_FOLDER",
+    "CONFIGS_FOLDER",
     "FORMAT_ENTRIES",
     "IMAGE_SUFFIXES",
     "LIDAR_FOLDER",
@@ -32,6 +33,9 @@ SEMANTICS_FOLDER = "semantics"
 STEREO_FOLDER = "stereo"
 #: Per-frame camera labels: ``labels/<camera>/<stamp_ns>.png``.
 CAMERA_LABELS_FOLDER = "labels"
+#: Copies of the ontologies and remaps log.yaml names by path:
+#: ``configs/ontologies/<file>.yaml``, ``configs/remaps/<file>.yaml``.
+CONFIGS_FOLDER = "configs"
 #: The top-level names the log format defines (anything else is a writer's sidecar file).
 FORMAT_ENTRIES = frozenset(
     {
@@ -44,5 +48,6 @@ FORMAT_ENTRIES = frozenset(
         EVENTS_FOLDER,
         LIDAR_LABELS_FOLDER,
         CAMERA_LABELS_FOLDER,
+        CONFIGS_FOLDER,
     }
 )

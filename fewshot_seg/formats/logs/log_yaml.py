@@ -18,6 +18,7 @@ a ``log.yaml`` the reader refuses. See docs/formats.md ("The robot log")::
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -25,7 +26,7 @@ from typing import Annotated, Any
 import numpy as np
 import pydantic
 
-from fewshot_seg.core.configs import read_yaml_mapping
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_beside
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import CameraModel, check_rigid
 from fewshot_seg.core.schema import Name, Schema, null_as, validate
@@ -221,8 +222,19 @@ class LogCalibration:
 def read_calibration(path: str | os.PathLike[str]) -> LogCalibration:
     """Read and validate ``log.yaml``.
 
+    An ontology or remap it names by a relative path (``configs/ontologies/mine.yaml``, as
+    the converters copy them into the log) is looked up beside ``log.yaml`` first, then from
+    the working folder; the calibration holds the path found.
+
     Raises:
         FewshotError: at ``path``: malformed YAML, an unknown key, a camera without K, a
             transform that is not rigid, no lidars (the message names the key path).
     """
-    return LogCalibration.from_schema(validate(LogYaml, read_yaml_mapping(path), path))
+    calibration = LogCalibration.from_schema(validate(LogYaml, read_yaml_mapping(path), path))
+    lidar, camera = calibration.lidar_labels, calibration.camera_labels
+    return dataclasses.replace(
+        calibration,
+        ontology=resolve_beside(calibration.ontology, path),
+        lidar_labels=None if lidar is None else lidar.beside(path),
+        camera_labels=None if camera is None else camera.beside(path),
+    )

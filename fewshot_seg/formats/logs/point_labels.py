@@ -21,6 +21,7 @@ import numpy as np
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Name, Schema, validate
+from fewshot_seg.formats.logs.files import label_count, scan_points
 
 if TYPE_CHECKING:
     from fewshot_seg.core.ontology import Ontology, Remap
@@ -45,6 +46,18 @@ class PointLabelSpec(Schema):
         """The YAML form: ``{ontology: ..., remap: ...}`` (no ``remap`` when None)."""
         return self.model_dump(exclude_none=True)
 
+    def beside(self, where: str | os.PathLike[str]) -> PointLabelSpec:
+        """This entry with relative paths looked up beside ``where``, the file giving them.
+
+        See :func:`fewshot_seg.core.configs.resolve_beside`.
+        """
+        from fewshot_seg.core.configs import resolve_beside
+
+        remap = None if self.remap is None else resolve_beside(self.remap, where)
+        return self.model_copy(
+            update={"ontology": resolve_beside(self.ontology, where), "remap": remap}
+        )
+
 
 def parse_label_spec(
     entry: object, where: str | os.PathLike[str], key: str = "lidar_labels"
@@ -65,27 +78,24 @@ def parse_label_spec(
 def read_point_labels(path: str | os.PathLike[str], num_points: int | None = None) -> np.ndarray:
     """Read a ``.label`` file: (N,) uint16 semantic ids (the low 16 bits of each uint32).
 
+    The ids are the dataset's own (SemanticKITTI's 0..259, 255 ``moving-motorcyclist``
+    included); which of them means unlabelled is the ontology's ``unlabelled_id``.
+
     Args:
         path: the file.
         num_points: the point count of its scan; checked when given.
 
     Raises:
         FewshotError: missing file, a size that is not whole uint32s, or a point count that
-            differs from the scan's.
+            differs from the scan's (the message gives the file's size in bytes).
     """
+    count = label_count(path, num_points)
     try:
-        size = os.path.getsize(path)
-        if size % 4:
-            raise FewshotError(path, "not a .label file: its size is not a multiple of 4 bytes")
         raw = np.fromfile(path, dtype="<u4")
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file") from None
     except OSError as exc:
         raise FewshotError(path, f"cannot read: {exc}") from None
-    if num_points is not None and len(raw) != num_points:
-        raise FewshotError(
-            path, f"{len(raw)} labels, but its scan has {num_points} points (one label a point)"
-        )
+    if len(raw) != count:  # changed while being read
+        raise FewshotError(path, f"read {len(raw)} labels, but the file has {count}")
     return (raw & 0xFFFF).astype(np.uint16)
 
 
@@ -93,18 +103,13 @@ def check_label_file(label: Path, scan: Path) -> None:
     """A ``.label`` file must hold one uint32 per point of its scan (16-byte points).
 
     Checked from the file sizes alone, so a converter can refuse a mismatch before writing.
+    The scan is checked first: a truncated scan is the scan's fault, not its labels'.
 
     Raises:
-        FewshotError: the label file's size differs (the message names it).
+        FewshotError: a scan that is no whole number of points (naming the scan), a label
+            file that is no whole number of uint32s or holds another count (naming it).
     """
-    points = os.path.getsize(scan) // 16
-    size = os.path.getsize(label)
-    if size != 4 * points:
-        raise FewshotError(
-            label,
-            f"{size / 4:g} labels, but its scan {scan.name} has {points} points "
-            "(one uint32 a point)",
-        )
+    label_count(label, scan_points(scan), f"its scan {scan.name}")
 
 
 def label_remap(
@@ -142,8 +147,8 @@ def label_remap(
             where,
             f"{key}: ids of ontology {source.name} need a 'remap' to {target.name}",
         )
-    lut = np.full(max(256, int(source.ids.max()) + 1), -1, dtype=np.int16)
+    unlabelled = source.unlabelled_values()
+    lut = np.full(max(256, int(source.ids.max()) + 1, *(v + 1 for v in unlabelled)), -1, np.int16)
     lut[source.ids] = np.arange(len(source))
-    if source.ignore_index is not None:
-        lut[source.ignore_index] = IGNORE_INDEX
+    lut[unlabelled] = IGNORE_INDEX
     return Remap(f"{source.name} (as is)", source, target, lut)

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import pydantic
 
-from fewshot_seg.core.configs import read_yaml_mapping
+from fewshot_seg.core.configs import read_yaml_mapping, resolve_beside
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import (
     CameraModel,
@@ -48,6 +48,7 @@ from fewshot_seg.core.geometry import (
 from fewshot_seg.core.schema import Name, Schema, validate
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.kitti import (
+    check_sequence_files,
     copy_point_labels,
     lidar_poses,
     open_sequence,
@@ -253,16 +254,23 @@ def convert_rellis(
 ) -> int:
     """Convert a RELLIS-3D sequence (or single frame) folder; returns the scans written.
 
+    An ontology or remap the config gives by path is copied into the log
+    (:meth:`LogWriter.config_reference`), so the log reads on another machine.
+
     Raises:
-        FewshotError: a missing folder or file, bad calibration, malformed poses, point
-            labels that do not match their scans.
+        FewshotError: a missing folder or file, bad calibration, malformed poses, a scan,
+            label or image file that is not of its format's size, point labels that do not
+            match their scans.
     """
     from fewshot_seg.core.ontology import load_ontology, load_remap
-    from fewshot_seg.formats.images import image_size, read_label
+    from fewshot_seg.formats.images import read_label
 
     seq, cfg_path, cfg = open_sequence(seq, dst, config, RellisConfig)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
+    size = check_sequence_files(
+        scans, layout.point_labels, [images[f][1] for f in sorted(images)]
+    )
     K = read_camera_info(seq / "camera_info.txt")
     T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg.transform_key)
     poses = scan_poses(seq, layout)
@@ -278,12 +286,11 @@ def convert_rellis(
             return images[frame][0]
         return int(stamps[0] + round((slope * frame + intercept) * 1e9))
 
-    first = frames[0]
-    width, height = image_size(images[first][1])
+    width, height = size
     camera_name, lidar_name = cfg.camera, cfg.lidar
     camera = CameraModel(camera_name, width, height, K, np.asarray(cfg.dist, float), T_lidar_camera)
-    ontology = load_ontology(cfg.ontology)
-    remap = load_remap(cfg.remap) if labels_as_semantics else None
+    ontology = load_ontology(resolve_beside(cfg.ontology, cfg_path))
+    remap = load_remap(resolve_beside(cfg.remap, cfg_path)) if labels_as_semantics else None
     label_dir = layout.image_labels
     if labels_as_semantics and not label_dir.is_dir():
         raise FewshotError(label_dir, "no such folder (needed by --labels-as-semantics)")
@@ -293,10 +300,13 @@ def convert_rellis(
             cfg_path, "the sequence has point labels, but no 'lidar_labels: {ontology: ...}' "
             "names the ontology of their ids",
         )  # fmt: skip
-    point_remap = label_remap(spec, ontology, cfg_path) if spec is not None else None
+    point_remap = label_remap(spec.beside(cfg_path), ontology, cfg_path) if spec else None
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
-            ontology.name, {camera_name: camera}, {lidar_name: np.eye(4)}, spec
+            log.config_reference("ontologies", cfg.ontology, cfg_path),
+            {camera_name: camera},
+            {lidar_name: np.eye(4)},
+            log.label_spec_reference(spec, cfg_path) if spec else None,
         )
         for frame, path in sorted(scans.items()):
             stamp = scan_stamp(frame)

@@ -20,11 +20,18 @@ import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text
+from fewshot_seg.core.configs import (
+    names_a_file,
+    read_yaml_mapping,
+    resolve_beside,
+    resolve_config,
+)
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.logs.events import EVENTS_FOLDER, check_event_name, write_events
 from fewshot_seg.formats.logs.layout import (
     CAMERA_FOLDER,
     CAMERA_LABELS_FOLDER,
+    CONFIGS_FOLDER,
     FORMAT_ENTRIES,
     LIDAR_FOLDER,
     LOG_YAML,
@@ -34,7 +41,11 @@ from fewshot_seg.formats.logs.layout import (
     STEREO_FOLDER,
 )
 from fewshot_seg.formats.logs.log_yaml import LogCalibration
-from fewshot_seg.formats.logs.point_labels import LABEL_SUFFIX, LIDAR_LABELS_FOLDER
+from fewshot_seg.formats.logs.point_labels import (
+    LABEL_SUFFIX,
+    LIDAR_LABELS_FOLDER,
+    PointLabelSpec,
+)
 
 __all__ = ["LogWriter"]
 
@@ -66,6 +77,7 @@ class LogWriter:
         self._poses: list[np.ndarray] = []
         self._directory = atomic_directory(self.dst, overwrite=overwrite)
         self.root = Path()
+        self._copies: dict[str, Path] = {}  # configs/<kind>/<file> -> the file copied there
 
     def __enter__(self) -> LogWriter:
         self.root = self._directory.__enter__()
@@ -171,6 +183,71 @@ class LogWriter:
     def write_events(self, name: str, stamps: np.ndarray) -> None:
         """Write ``events/<name>.csv``: (N,) int64 stamps (ns) of the events, any order."""
         write_events(self.root / EVENTS_FOLDER / f"{check_event_name(name, self.dst)}.csv", stamps)
+
+    def config_reference(
+        self,
+        kind: str,
+        name_or_path: str | os.PathLike[str],
+        anchor: str | os.PathLike[str] = "",
+    ) -> str:
+        """What ``log.yaml`` records for an ontology or remap, so that it resolves anywhere.
+
+        A name of ``configs/<kind>/`` (``offroad6``, ``semantic_kitti``) is recorded as it
+        is: it resolves wherever the project is installed. A file given by path (looked up
+        beside ``anchor``, the config naming it, first) is copied into the log as
+        ``configs/<kind>/<file name>`` and recorded by that path, relative to the log folder
+        (the reader looks it up there). A remap's ``source`` and ``target`` given by path are
+        copied too, and the remap's copy names them ``../ontologies/<file name>`` (a remap's
+        paths are looked up beside it).
+
+        Args:
+            kind: ``ontologies`` or ``remaps``.
+            name_or_path: the reference as the converter's config gives it.
+            anchor: the file that gives it (for paths relative to that file).
+
+        Raises:
+            FewshotError: no such config; two different files of one name.
+        """
+        text = resolve_beside(name_or_path, anchor)
+        if not names_a_file(text):
+            return text
+        src = resolve_config(kind, text)
+        relative = f"{CONFIGS_FOLDER}/{kind}/{src.name}"
+        data = src.read_bytes()
+        if kind == "remaps":
+            mapping = read_yaml_mapping(src)
+            moved = {}
+            for key in ("source", "target"):
+                ref = mapping.get(key)
+                if isinstance(ref, str) and names_a_file(resolve_beside(ref, src)):
+                    copied = self.config_reference("ontologies", ref, src)
+                    moved[key] = f"../ontologies/{PurePosixPath(copied).name}"
+            if moved:
+                header = f"# {src.name}, copied into the log with its ontologies beside it\n"
+                dumped = yaml.safe_dump({**mapping, **moved}, sort_keys=False)
+                data = (header + dumped).encode()
+        earlier = self._copies.get(relative)
+        target = self.root.joinpath(*PurePosixPath(relative).parts)
+        if earlier is not None and target.read_bytes() != data:
+            raise FewshotError(
+                src, f"another file named {src.name} ({earlier}) is already copied into the log"
+            )
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+        self._copies[relative] = src
+        return relative
+
+    def label_spec_reference(
+        self, spec: PointLabelSpec, anchor: str | os.PathLike[str] = ""
+    ) -> PointLabelSpec:
+        """``lidar_labels`` / ``camera_labels`` as ``log.yaml`` records them.
+
+        Each of the entry's ontology and remap goes through :meth:`config_reference`.
+        """
+        remap = None if spec.remap is None else self.config_reference("remaps", spec.remap, anchor)
+        return PointLabelSpec(
+            ontology=self.config_reference("ontologies", spec.ontology, anchor), remap=remap
+        )
 
     def sidecar(self, relative: str) -> Path:
         """Where to write a file the log format does not define; its folder is created.
