@@ -4,7 +4,8 @@ In the RELLIS-3D release layout and the SemanticKITTI layout, for the `map-eval 
 lidar-labels` tests.
 
 The world is a flat ground (z = 0.2 m) tiled with 2 m x 2 m blocks, each of one RELLIS-3D
-class, aligned with the 0.5 m voxel grid: every voxel holds points of one class only, so a
+class (or SemanticKITTI class, for a sequence with SemanticKITTI's own ids), aligned with the
+0.5 m voxel grid: every voxel holds points of one class only, so a
 map whose semantics are right everywhere the LiDAR measured scores exactly 100 %. Blocks of
 void (ignored by the remap) give unlabelled points and blocks of water give points that the
 map leaves out. The vehicle drives along x; the camera looks ahead, pitched down 8 degrees.
@@ -40,6 +41,12 @@ GROUND_Z = 0.2
 # (obstacle), asphalt (ground).
 BLOCK_IDS = np.array([3, 33, 19, 6, 0, 9, 10, 3, 19], dtype=np.uint32)
 WATER_ID, VOID_ID = 6, 0
+THING_ID = 9  # RELLIS object: instance 7 in the high 16 bits
+# SemanticKITTI ids, block by block as above: terrain (grass), road (ground), vegetation,
+# moving-car (obstacle; no water in SemanticKITTI), unlabeled (unlabelled), 255
+# moving-motorcyclist (obstacle, not unlabelled), sidewalk (ground), terrain, trunk
+# (vegetation).
+SEMANTIC_KITTI_IDS = np.array([72, 40, 70, 252, 0, 255, 48, 72, 71], dtype=np.uint32)
 SCANS = 4
 STEP_M = 1.5
 WIDTH, HEIGHT = 640, 400
@@ -56,10 +63,10 @@ T_LIDAR_CAMERA = make_transform(
 )
 
 
-def block_ids(xy: np.ndarray) -> np.ndarray:
-    """RELLIS id of ground points (N, 2) (m): one class per 2 m block."""
+def block_ids(xy: np.ndarray, ids: np.ndarray = BLOCK_IDS) -> np.ndarray:
+    """Raw id of ground points (N, 2) (m): one class of ``ids`` per 2 m block."""
     b = np.floor(xy / BLOCK).astype(np.int64)
-    return BLOCK_IDS[(b[:, 0] * 7 + b[:, 1] * 3) % len(BLOCK_IDS)]
+    return ids[(b[:, 0] * 7 + b[:, 1] * 3) % len(ids)]
 
 
 def lidar_pose(k: int) -> np.ndarray:
@@ -68,11 +75,12 @@ def lidar_pose(k: int) -> np.ndarray:
     return make_transform(yaw, [STEP_M * k, 0.3 * k, GROUND_Z + 1.8])
 
 
-def render(k: int) -> tuple[np.ndarray, np.ndarray]:
+def render(k: int, ids: np.ndarray = BLOCK_IDS) -> tuple[np.ndarray, np.ndarray]:
     """Scan k.
 
     (N, 4) float32 points in the LiDAR frame (no-returns all zero) and (N,) uint32 labels
-    (RELLIS id in the low 16 bits, an instance id in the high 16).
+    (the raw id of ``ids`` in the low 16 bits, an instance id in the high 16: 7 on the
+    RELLIS objects and SemanticKITTI's moving things; void / unlabeled 0 for no-returns).
     """
     az = np.linspace(-np.pi, np.pi, 1440, endpoint=False)
     el = np.radians(np.linspace(-22.0, -1.9, 28))
@@ -86,9 +94,9 @@ def render(k: int) -> tuple[np.ndarray, np.ndarray]:
     points = np.zeros((len(rays), 4), dtype=np.float32)
     points[hit, :3] = apply_transform(invert_transform(T), world[hit])
     points[hit, 3] = 0.3
-    ids = np.where(hit, block_ids(world[:, :2]), VOID_ID).astype(np.uint32)
-    instance = np.where(ids == 9, 7, 0).astype(np.uint32)  # objects: instance 7
-    return points, ids | (instance << 16)
+    raw = np.where(hit, block_ids(world[:, :2], ids), VOID_ID).astype(np.uint32)
+    instance = np.where(np.isin(raw, [THING_ID, 252, 255]), 7, 0).astype(np.uint32)
+    return points, raw | (instance << 16)
 
 
 def camera_model(K: np.ndarray, dist: np.ndarray, T_lidar_camera: np.ndarray) -> CameraModel:
@@ -96,16 +104,16 @@ def camera_model(K: np.ndarray, dist: np.ndarray, T_lidar_camera: np.ndarray) ->
 
 
 def label_image(points: np.ndarray, labels: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """(H, W) uint8 RELLIS ids: each point's label at its pixel, the nearest one elsewhere.
+    """(H, W) uint16 raw ids: each point's label at its pixel, the nearest one elsewhere.
 
     The scan's own pose is the world here (the camera frame has the scan's stamp).
     """
     valid = np.abs(points[:, :3]).sum(axis=1) > 0
     xyz = points[valid, :3].astype(np.float64)
     index, rows, cols = project_to_pixels(xyz, invert_transform(camera.T_vehicle_camera), camera)
-    image = np.zeros((HEIGHT, WIDTH), dtype=np.uint8)
+    image = np.zeros((HEIGHT, WIDTH), dtype=np.uint16)
     seen = np.zeros((HEIGHT, WIDTH), dtype=bool)
-    ids = (labels[valid][index] & 0xFFFF).astype(np.uint8)
+    ids = (labels[valid][index] & 0xFFFF).astype(np.uint16)
     image[rows, cols] = ids
     seen[rows, cols] = True
     # Two points of different classes on one pixel would break "perfect": none by design.
@@ -145,7 +153,7 @@ def write_rellis_sequence(root: Path) -> Path:
         labels.tofile(seq / folders[1] / f"{k:06d}.label")
         stamp = _stamp(k)
         stem = f"frame{k:06d}-{stamp // 10**9}_{(stamp // 10**6) % 1000:03d}"
-        ids = label_image(points, labels, camera)
+        ids = label_image(points, labels, camera).astype(np.uint8)  # RELLIS ids < 256
         write_rgb(seq / folders[2] / f"{stem}.jpg", np.repeat(ids[..., None] * 7, 3, axis=2))
         write_label(seq / folders[3] / f"{stem}.png", ids)
         poses.append(_kitti_rows(lidar_pose(k)))
@@ -173,8 +181,14 @@ T_CAM0_LIDAR = invert_transform(
 CAM2_OFFSET = np.array([0.06, 0.0, 0.0])
 
 
-def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
-    """A SemanticKITTI-layout sequence and the YAML of what it does not state."""
+def write_kitti_sequence(root: Path, *, semantic_kitti: bool = False) -> tuple[Path, Path | None]:
+    """A SemanticKITTI-layout sequence and the YAML of what it does not state.
+
+    With ``semantic_kitti`` the labels hold SemanticKITTI's own ids and no YAML is written
+    (None): the shipped ``configs/mapping/kitti.yaml`` states all it needs. Otherwise RELLIS-3D
+    LiDAR ids re-packed in this layout, and a YAML naming their ontology.
+    """
+    ids = SEMANTIC_KITTI_IDS if semantic_kitti else BLOCK_IDS
     seq = root / "08"
     for name in ("velodyne", "labels", "image_2"):
         (seq / name).mkdir(parents=True)
@@ -186,12 +200,13 @@ def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
     poses, times = [], []
     first = lidar_pose(0)
     for k in range(SCANS):
-        points, labels = render(k)
+        points, labels = render(k, ids)
         points.tofile(seq / "velodyne" / f"{k:06d}.bin")
         labels.tofile(seq / "labels" / f"{k:06d}.label")
-        ids = label_image(points, labels, camera)
-        write_rgb(seq / "image_2" / f"{k:06d}.png", np.repeat(ids[..., None] * 7, 3, axis=2))
-        write_label(root / "image_labels" / f"{k:06d}.png", ids)
+        image_ids = label_image(points, labels, camera)
+        grey = (image_ids % 32 * 7).astype(np.uint8)
+        write_rgb(seq / "image_2" / f"{k:06d}.png", np.repeat(grey[..., None], 3, axis=2))
+        np.save(root / "image_labels" / f"{k:06d}.npy", image_ids)
         # poses.txt: camera 0 in the frame of camera 0 at the first scan.
         T_lidar0_lidar = invert_transform(first) @ lidar_pose(k)
         poses.append(_kitti_rows(T_CAM0_LIDAR @ T_lidar0_lidar @ invert_transform(T_CAM0_LIDAR)))
@@ -204,27 +219,31 @@ def write_kitti_sequence(root: Path) -> tuple[Path, Path]:
     (seq / "calib.txt").write_text(
         "".join(f"{key}: {' '.join(f'{v:.17g}' for v in m.ravel())}\n" for key, m in rows.items())
     )
+    if semantic_kitti:
+        return seq, None
     config = root / "kitti_rellis.yaml"
     config.write_text(
         "camera: {folder: image_2}\nontology: offroad6\n"
-        f"start_ns: {T0_NS}\nlidar_labels: {{ontology: rellis, remap: rellis}}\n"
+        f"start_ns: {T0_NS}\nlidar_labels: {{ontology: rellis_lidar, remap: rellis_lidar}}\n"
     )
     return seq, config
 
 
-def kitti_label_semantics(log: Path, root: Path) -> None:
+def kitti_label_semantics(log: Path, root: Path, remap_name: str = "rellis_lidar") -> None:
     """Write the label images of a converted KITTI log as one-hot ``semantics/``.
 
     KITTI has no image labels, so the test adds what ``--labels-as-semantics`` does for
-    RELLIS.
+    RELLIS: each frame's label image (raw ids), remapped by ``remap_name``, at the stamp of
+    the log's scan of that frame.
     """
     from fewshot_seg.core.ontology import load_remap
-    from fewshot_seg.formats.images import read_label
+    from fewshot_seg.formats.logs import LogFolder
     from fewshot_seg.formats.logs.rellis import label_semantics
 
-    remap = load_remap("rellis")
+    remap = load_remap(remap_name)
     out = log / "semantics" / "image_2"
     out.mkdir(parents=True)
-    for k in range(SCANS):
-        path = root / "image_labels" / f"{k:06d}.png"
-        np.save(out / f"{_stamp(k)}.npy", label_semantics(read_label(path), remap, path))
+    stamps = [scan.stamp for scan in LogFolder(log).iter_scans()]
+    for k, stamp in enumerate(stamps):
+        path = root / "image_labels" / f"{k:06d}.npy"
+        np.save(out / f"{stamp}.npy", label_semantics(np.load(path), remap, path))

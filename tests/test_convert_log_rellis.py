@@ -138,7 +138,9 @@ def test_single_synchronised_frame(sequence: Path, tmp_path: Path) -> None:
     assert len(list((dst / "semantics" / "pylon_camera_node").iterdir())) == 1
     (stream,) = log.lidar_labels.values()
     assert stream.files[scan.stamp].read_bytes() == labels.tobytes()
-    assert log.calibration.lidar_labels.remap == "rellis"
+    assert log.calibration.lidar_labels.to_dict() == {
+        "ontology": "rellis_lidar", "remap": "rellis_lidar",
+    }  # fmt: skip
 
 
 def test_poses_with_one_row_a_scan(sequence: Path, tmp_path: Path) -> None:
@@ -181,7 +183,7 @@ def test_bad_point_labels_are_refused(sequence: Path, tmp_path: Path, broken: st
     for frame in range(3):
         np.full(100, 3, dtype=np.uint32).tofile(folder / f"{frame:06d}.label")
     bad = folder / "000001.label"
-    fragment = {"count": "99 labels, but its scan", "id": "in no row of remap rellis: 2",
+    fragment = {"count": "99 labels, but its scan", "id": "in no row of remap rellis_lidar: 2",
                 "orphan": "no scan of frame 7"}[broken]  # fmt: skip
     if broken == "count":
         np.full(99, 3, dtype=np.uint32).tofile(bad)
@@ -190,6 +192,37 @@ def test_bad_point_labels_are_refused(sequence: Path, tmp_path: Path, broken: st
     else:
         bad = folder / "000007.label"
         np.full(100, 3, dtype=np.uint32).tofile(bad)
+    dst = tmp_path / "log"
+    assert_one_line_error(run_cli("convert-log", "rellis", sequence, dst), str(bad), fragment)
+    assert not dst.exists()
+
+
+@pytest.mark.parametrize("broken", ["scan", "jpeg", "size"])
+def test_files_are_checked_against_their_format_before_the_labels(
+    sequence: Path, tmp_path: Path, broken: str
+) -> None:
+    """Scans and images are checked against their formats, each error naming its file.
+
+    A scan cut by 14 bytes is blamed on the scan (its labels fit the uncut scan), with its
+    real size; a JPEG cut short, or of another size than the camera's, on the image.
+    """
+    folder = sequence / "os1_cloud_node_semantickitti_label_id"
+    folder.mkdir()
+    for frame in range(3):
+        np.full(100, 3, dtype=np.uint32).tofile(folder / f"{frame:06d}.label")
+    image = sequence / "pylon_camera_node" / f"frame000002-{STAMPS[2]}.jpg"
+    if broken == "scan":
+        bad = sequence / "os1_cloud_node_kitti_bin" / "000001.bin"
+        bad.write_bytes(bad.read_bytes()[:-14])
+        fragment = "truncated scan: 1586 bytes is not a multiple of 16"
+    elif broken == "jpeg":
+        bad = image
+        bad.write_bytes(bad.read_bytes()[:-4])  # its end-of-image marker
+        fragment = f"truncated JPEG: {bad.stat().st_size} bytes, without the end-of-image"
+    else:
+        bad = image
+        write_rgb(bad, np.zeros((24, 30, 3), np.uint8))
+        fragment = "image is 30x24, but its camera's images are 32x24"
     dst = tmp_path / "log"
     assert_one_line_error(run_cli("convert-log", "rellis", sequence, dst), str(bad), fragment)
     assert not dst.exists()

@@ -195,10 +195,13 @@ def test_shipped_converter_configs_validate() -> None:
         "P2",
         "velodyne",
     )
-    assert kitti.lidar_labels is None
+    # The shipped configs name the shipped LiDAR ontologies and their remaps to offroad6.
+    assert kitti.lidar_labels is not None
+    assert kitti.lidar_labels.to_dict() == {"ontology": "semantic_kitti", "remap": "semantic_kitti"}
     rellis = RellisConfig.model_validate(yaml.safe_load((CONFIGS / "rellis.yaml").read_text()))
     assert rellis.transform_key == "os1_cloud_node-pylon_camera_node"
-    assert rellis.lidar_labels is not None and rellis.lidar_labels.remap == "rellis"
+    assert rellis.lidar_labels is not None
+    assert rellis.lidar_labels.to_dict() == {"ontology": "rellis_lidar", "remap": "rellis_lidar"}
     assert len(rellis.dist) == 5
 
 
@@ -268,3 +271,48 @@ def test_writer_poses_sidecars_and_refusals(tmp_path: Path) -> None:
             log.add_pose(0, [0, 0, 0], [0, 0, 0, 1])
     assert err.value.path == str(tmp_path / "skewed" / "log.yaml")
     assert not (tmp_path / "skewed").exists()
+
+
+def test_configs_given_by_path_are_copied_into_the_log(tmp_path: Path) -> None:
+    """LogWriter.config_reference: a name stays a name; a file is copied and read beside.
+
+    A remap's ontologies given by path travel with it; two different files of one name are
+    refused; ``configs/`` is the format's, not a sidecar's; log.yaml's relative paths are
+    looked up beside it (the log opened from another working folder).
+    """
+    from fewshot_seg.core.ontology import load_ontology, load_remap
+    from fewshot_seg.formats.logs import LogCalibration
+    from fewshot_seg.formats.logs.point_labels import PointLabelSpec
+
+    src = tmp_path / "src"
+    (src / "sub").mkdir(parents=True)
+    (src / "mine.yaml").write_text("name: mine\nclasses: [{id: 255, name: a}, {id: 7, name: b}]\n")
+    (src / "sub" / "mine.yaml").write_text("name: mine\nclasses: [{id: 1, name: c}]\n")
+    (src / "mine_remap.yaml").write_text(
+        "source: mine.yaml\ntarget: offroad6\nmapping: {obstacle: [a], ignore: [b]}\n"
+    )
+    dst = tmp_path / "log"
+    with LogWriter(dst) as log:
+        assert log.config_reference("ontologies", "offroad6") == "offroad6"
+        spec = log.label_spec_reference(
+            PointLabelSpec(ontology="mine.yaml", remap="mine_remap.yaml"), src / "convert.yaml"
+        )
+        assert spec.to_dict() == {
+            "ontology": "configs/ontologies/mine.yaml",
+            "remap": "configs/remaps/mine_remap.yaml",
+        }
+        with pytest.raises(FewshotError, match="another file named mine.yaml"):
+            log.config_reference("ontologies", src / "sub" / "mine.yaml")
+        with pytest.raises(ValueError):
+            log.sidecar("configs/notes.txt")
+        log.calibration = LogCalibration("offroad6", {}, {"top": np.eye(4)}, spec)
+        log.add_pose(0, [0, 0, 0], [0, 0, 0, 1])
+    copied = yaml.safe_load((dst / "configs" / "remaps" / "mine_remap.yaml").read_text())
+    assert copied["source"] == "../ontologies/mine.yaml" and copied["target"] == "offroad6"
+    shutil.rmtree(src)
+    labels = read_calibration(dst / "log.yaml").lidar_labels
+    assert labels is not None and labels.remap is not None
+    assert Path(labels.ontology) == dst / "configs" / "ontologies" / "mine.yaml"
+    assert load_ontology(labels.ontology).ids.tolist() == [255, 7]
+    remap = load_remap(labels.remap)
+    assert remap.lut[255] == 3 and remap.lut[7] == 255  # 255 is a class of mine

@@ -15,6 +15,7 @@ import yaml
 from conftest import assert_one_line_error, run_cli
 from lidar_label_logs import (
     SCANS,
+    SEMANTIC_KITTI_IDS,
     VOXEL,
     kitti_label_semantics,
     write_kitti_sequence,
@@ -66,7 +67,9 @@ def _turned(log: Path, dst: Path, degrees: float) -> Path:
 
 def test_converted_logs_carry_the_point_labels(labelled_log: Path) -> None:
     log = LogFolder(labelled_log)
-    assert log.calibration.lidar_labels.ontology == "rellis"
+    # The RELLIS-3D LiDAR ontology, as configs/mapping/rellis.yaml (and the KITTI-layout
+    # sequence's YAML) names it: a name, which resolves wherever the project is installed.
+    assert log.calibration.lidar_labels.ontology == "rellis_lidar"
     (stream,) = log.lidar_labels.values()
     assert len(stream) == SCANS
     # Copied unchanged, instance bits included, under the scan's stamp.
@@ -139,7 +142,7 @@ def test_bad_label_files_exit_2_and_write_nothing(labelled_log: Path, tmp_path: 
         "count": (lambda p: p.write_bytes(p.read_bytes()[:-8]), "labels, but its scan has"),
         "id": (
             lambda p: p.write_bytes(np.r_[np.fromfile(p, "<u4")[:-1], 2].astype("<u4").tobytes()),
-            "in no row of remap rellis: 2",
+            "in no row of remap rellis_lidar: 2",
         ),
         "orphan": (orphan, "no scan of lidar"),
     }
@@ -177,3 +180,44 @@ def test_no_labels_and_unknown_truth(labelled_log: Path, tmp_path: Path) -> None
     result = run_cli("map-eval", tmp_path / "map", bare, "--out", tmp_path / "o", "--truth", "gt")
     assert_one_line_error(result, "--truth", "unknown 'gt'")
     assert not (tmp_path / "o").exists()
+
+
+def test_one_command_scores_a_semantickitti_log(tmp_path: Path) -> None:
+    """A sequence with SemanticKITTI's own ids scores in the paper's classes, nothing written.
+
+    `convert-log kitti` with the shipped config (SemanticKITTI's ontology and its remap to
+    offroad6), `map`, then `map-eval --truth lidar-labels`: raw id 255 (moving-motorcyclist)
+    is an obstacle, not unlabelled; 0 (unlabeled) is unlabelled; ids above 255 (252
+    moving-car) are read from their 16 bits.
+    """
+    from fewshot_seg.core.ontology import load_remap
+
+    seq, config = write_kitti_sequence(tmp_path / "src", semantic_kitti=True)
+    assert config is None
+    log = tmp_path / "log"
+    result = run_cli("convert-log", "kitti", seq, log)
+    assert result.code == 0, result.stderr
+    meta = yaml.safe_load((log / "log.yaml").read_text())
+    assert meta["lidar_labels"] == {"ontology": "semantic_kitti", "remap": "semantic_kitti"}
+    kitti_label_semantics(log, tmp_path / "src", "semantic_kitti")
+    metrics = _map_and_eval(log, tmp_path, "--truth", "lidar-labels", "--no-compare")
+    assert metrics["truth"] == "lidar-labels"
+    assert metrics["point_agreement"] == 1.0 and metrics["points_compared"] > 5000
+    present = {k: v for k, v in metrics["iou"].items() if v is not None}
+    assert present == {"ground": 100.0, "grass": 100.0, "vegetation": 100.0, "obstacle": 100.0}
+    assert metrics["water_points_excluded"] == 0 and metrics["unlabelled_points"] > 100
+    # Every point with a return and an id other than 0 is labelled: 255 included.
+    remap = load_remap("semantic_kitti")
+    assert remap.lut[255] == 3 and remap.lut[252] == 3 and remap.lut[0] == 255
+    ids = np.concatenate([np.fromfile(p, "<u4") & 0xFFFF for p in _files(log, "lidar_labels")])
+    points = np.concatenate([np.fromfile(p, "<f4").reshape(-1, 4) for p in _files(log, "lidar")])
+    returns = np.abs(points[:, :3]).sum(axis=1) > 0
+    assert set(np.unique(ids)) == set(SEMANTIC_KITTI_IDS.tolist())
+    assert metrics["unlabelled_points"] == int((returns & (ids == 0)).sum())
+    assert metrics["labelled_points"] == int((returns & (ids != 0)).sum())
+    assert int((returns & (ids == 255)).sum()) > 100
+
+
+def _files(log: Path, folder: str) -> list[Path]:
+    """The files of ``log/folder/<sensor>/``, in stamp order."""
+    return sorted((log / folder).rglob("*.*"), key=lambda p: int(p.stem))

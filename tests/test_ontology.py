@@ -26,6 +26,21 @@ RELLIS_TABLE = {
 }  # fmt: skip
 # 255 (unlabelled) stays unlabelled in the project's own ontology.
 OURS10_TABLE = {0: G, 1: G, 2: GR, 3: V, 4: V, 5: V, 6: OB, 7: OB, 8: W, 9: S, 255: X}
+# Point labels (docs/mapping.md, "Shipped LiDAR configs"): SemanticKITTI's 34 raw ids, 255
+# moving-motorcyclist an obstacle, 0 unlabeled unlabelled by the ontology's unlabelled_id.
+SEMANTIC_KITTI_TABLE = {
+    0: X, 1: X, 40: G, 44: G, 48: G, 49: G, 60: G, 72: GR, 70: V, 71: V,
+    **dict.fromkeys([10, 11, 13, 15, 16, 18, 20, 30, 31, 32, 50, 51, 52, 80, 81, 99], OB),
+    **dict.fromkeys(range(252, 260), OB),
+}  # fmt: skip
+# RELLIS-3D's 20 LiDAR ids: the image table's choices; 0 void unlabelled by the ontology.
+RELLIS_LIDAR_TABLE = {k: v for k, v in RELLIS_TABLE.items() if k not in (29, 30, 32)}
+# The release's LiDAR learning map (benchmarks/SalsaNext/.../labels/rellis.yaml), as
+# learning ids: raw -> learning id, 0 ignored.
+RELLIS_LIDAR_LEARNING = {
+    0: 0, 1: 0, 3: 1, 4: 2, 5: 3, 6: 4, 7: 0, 8: 5, 9: 0, 10: 0,
+    12: 0, 15: 6, 17: 7, 18: 8, 19: 9, 23: 10, 27: 11, 31: 12, 33: 13, 34: 14,
+}  # fmt: skip
 
 
 def test_project_ontologies_have_the_designed_order():
@@ -40,7 +55,14 @@ def test_project_ontologies_have_the_designed_order():
 
 
 @pytest.mark.parametrize(
-    "name,table", [("yamaha", YAMAHA_TABLE), ("rellis", RELLIS_TABLE), ("ours10", OURS10_TABLE)]
+    "name,table",
+    [
+        ("yamaha", YAMAHA_TABLE),
+        ("rellis", RELLIS_TABLE),
+        ("ours10", OURS10_TABLE),
+        ("semantic_kitti", SEMANTIC_KITTI_TABLE),
+        ("rellis_lidar", RELLIS_LIDAR_TABLE),
+    ],
 )
 def test_remap_tables_are_exactly_the_design_table(name, table):
     remap = load_remap(name)
@@ -48,8 +70,72 @@ def test_remap_tables_are_exactly_the_design_table(name, table):
     for raw, expected in table.items():
         assert remap.lut[raw] == expected, (name, raw)
     # Every other raw value is in no row: an error, never a silent 255.
-    others = np.setdiff1d(np.arange(256), list(table))
-    assert (remap.lut[others] == -1).all()
+    others = np.setdiff1d(np.arange(max(256, len(remap.lut))), list(table))
+    assert (remap.lut[others[others < len(remap.lut)]] == -1).all()
+    assert len(remap.lut) == max(256, max(table) + 1)
+
+
+def test_lidar_ontologies_list_every_id_of_their_dataset():
+    """semantic_kitti: the 34 raw ids, 0 unlabelled; rellis_lidar: the 20 LiDAR ids."""
+    kitti = load_ontology("semantic_kitti")
+    assert sorted(kitti.ids.tolist()) == sorted(SEMANTIC_KITTI_TABLE)
+    assert kitti.unlabelled_id == 0 and kitti.ignore_index is None
+    assert kitti.classes[kitti.ids.tolist().index(255)] == "moving_motorcyclist"
+    rellis = load_ontology("rellis_lidar")
+    assert sorted(rellis.ids.tolist()) == sorted(RELLIS_LIDAR_TABLE)
+    assert rellis.unlabelled_id == 0 and rellis.classes[0] == "void"
+    # The LiDAR ontology's names and colours are the image ontology's, id by id.
+    image = load_ontology("rellis")
+    for k, raw in enumerate(rellis.ids.tolist()):
+        j = image.ids.tolist().index(raw)
+        assert image.classes[j] == rellis.classes[k], raw
+        assert image.colors[j].tolist() == rellis.colors[k].tolist(), raw
+
+
+def test_learning_maps_give_the_benchmarks_learning_ids():
+    """The 19 SemanticKITTI classes (ids 1..19) and RELLIS-3D's 14, learning id 0 ignored.
+
+    The SemanticKITTI map is checked against semantic-kitti-api's own remapping in
+    test_convert_log_kitti.py; RELLIS-3D's against its config, written out above.
+    """
+    kitti = load_ontology("semantic_kitti_learning")
+    assert kitti.ids.tolist() == list(range(1, 20)) and kitti.unlabelled_id == 0
+    remap = load_remap("rellis_lidar_learning")
+    raw = np.array(sorted(RELLIS_LIDAR_LEARNING), dtype=np.uint16)
+    index = remap.apply(raw)
+    ids = np.where(index == X, 0, remap.target.ids[np.minimum(index, len(remap.target) - 1)])
+    assert dict(zip(raw.tolist(), ids.tolist(), strict=True)) == RELLIS_LIDAR_LEARNING
+
+
+def test_point_label_ids_are_16_bit_and_255_is_a_class_where_no_ignore_index(tmp_path):
+    """Raw ids 0..65535; 255 refused only where ``ignore_index: 255`` says it is unlabelled.
+
+    The ``unlabelled_id`` is unlabelled through every remap and may be in no other row.
+    """
+    from fewshot_seg.core.ontology import ontology_from_dict
+
+    wide = ontology_from_dict({"classes": [{"id": 65535, "name": "a"}, {"id": 255, "name": "b"}]})
+    assert wide.ids.tolist() == [65535, 255] and wide.unlabelled_values() == []
+    with pytest.raises(FewshotError, match=r"classes\[0\].id: id must be an integer 0..65535"):
+        ontology_from_dict({"classes": [{"id": 65536, "name": "a"}]}, "o.yaml")
+    with pytest.raises(FewshotError, match=r"classes\[1\].id: 255 is the ontology's ignore_index"):
+        ontology_from_dict(
+            {"ignore_index": 255, "classes": [{"id": 1, "name": "a"}, {"id": 255, "name": "b"}]}
+        )
+    (tmp_path / "pts.yaml").write_text(
+        "name: pts\nunlabelled_id: 0\nclasses: [{id: 0, name: none}, {id: 300, name: rock}]\n"
+    )
+    mapping = {"source": str(tmp_path / "pts.yaml"), "target": "offroad6"}
+    remap = remap_from_dict({**mapping, "mapping": {"obstacle": ["rock"]}}, "r.yaml")
+    np.testing.assert_array_equal(remap.apply(np.array([0, 300, 0], np.uint16)), [X, OB, X])
+    with pytest.raises(FewshotError, match="pts's unlabelled id: it can only be ignored"):
+        remap_from_dict({**mapping, "mapping": {"ground": ["none"]}}, "r.yaml")
+    # The unlabelled id need not be a class's: it is unlabelled all the same.
+    (tmp_path / "pts.yaml").write_text("unlabelled_id: 9\nclasses: [{id: 300, name: rock}]\n")
+    remap = remap_from_dict({**mapping, "mapping": {"obstacle": ["rock"]}}, "r.yaml")
+    np.testing.assert_array_equal(remap.apply(np.array([9, 300], np.uint16)), [X, OB])
+    with pytest.raises(FewshotError, match="in no row of remap r: 0"):
+        remap.apply(np.array([0], np.uint16))
 
 
 def test_apply_maps_and_rejects_unknown_values_naming_them():
