@@ -88,9 +88,7 @@ def names_a_file(name_or_path: str | os.PathLike[str]) -> bool:
     return candidate.suffix in {".yaml", ".yml"} or len(candidate.parts) > 1
 
 
-def resolve_beside(
-    name_or_path: str | os.PathLike[str], anchor: str | os.PathLike[str]
-) -> str:
+def resolve_beside(name_or_path: str | os.PathLike[str], anchor: str | os.PathLike[str]) -> str:
     """A config reference made in the file ``anchor``, looked up beside that file first.
 
     A relative path (a ``.yaml`` / ``.yml`` name or one with a folder in it) that names a

@@ -268,9 +268,7 @@ def convert_rellis(
     seq, cfg_path, cfg = open_sequence(seq, dst, config, RellisConfig)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
-    size = check_sequence_files(
-        scans, layout.point_labels, [images[f][1] for f in sorted(images)]
-    )
+    size = check_sequence_files(scans, layout.point_labels, [images[f][1] for f in sorted(images)])
     K = read_camera_info(seq / "camera_info.txt")
     T_lidar_camera = read_rellis_transform(seq / "transforms.yaml", cfg.transform_key)
     poses = scan_poses(seq, layout)
