@@ -16,7 +16,7 @@ classes:
   - {id: 4,  name: tree,     color: [0, 255, 0]}
   - {id: 5,  name: pole,     color: [0, 153, 153]}
   - {id: 6,  name: water,    color: [0, 128, 255]}
-  - {id: 7,  name: sky,      color: [0, 0, 255]}
+  - {id: 7,  name: sky,      color: [0, 0, 255], map: false}
   - {id: 8,  name: vehicle,  color: [255, 255, 0]}
   - {id: 9,  name: object,   color: [255, 0, 127]}
   - {id: 10, name: asphalt,  color: [64, 64, 64]}
