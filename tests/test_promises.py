@@ -414,9 +414,22 @@ def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask,
         "stats": ["stats", i["dataset"], "--out", tmp_path / "composition.csv"],
         "show": ["show", i["dataset"], "--out", tmp_path / "show"],
         "export": ["export", i["checkpoint"], "--onnx", tmp_path / "model.onnx", "--no-check"],
+        # A run folder: its checkpoints (safetensors writes them 0600 itself), state, CSVs.
+        "train": [
+            "train",
+            "tiny",
+            "--data",
+            i["data_root"] / "train",
+            "--out",
+            tmp_path / "run",
+            "--epochs",
+            "1",
+            "--set",
+            "workers=0",
+        ],  # fmt: skip
     }
-    if mask != 0o022:  # one of each writer (a dataset, a map, a single file) is enough here
-        commands = {k: v for k, v in commands.items() if k in ("remap", "map", "stats")}
+    if mask != 0o022:  # one of each writer (a dataset, a map, a single file, a run) is enough
+        commands = {k: v for k, v in commands.items() if k in ("remap", "map", "stats", "train")}
     with _umask(mask):
         for name, args in commands.items():
             result = run_cli(*args)
@@ -427,6 +440,14 @@ def test_every_written_file_and_folder_follows_the_umask(inputs, tmp_path, mask,
         modes = _modes(output)
         assert modes["files"] == {file}, (output, modes)
         assert modes["dirs"] <= {folder}, (output, modes)
+
+
+def test_a_checkpoint_and_its_yaml_follow_the_umask(tmp_path):
+    """Issue 31 item 1: safetensors made every checkpoint 0600, unreadable by the team."""
+    with _umask(0o022):
+        path = make_checkpoint(tmp_path / "run" / "checkpoints" / "best.safetensors")
+    for written in (path, path.with_suffix(".yaml")):
+        assert oct(os.stat(written).st_mode & 0o777) == "0o644", written
 
 
 # --- Issue 18 item 8: progress readable off a terminal ------------------------------------------

@@ -13,6 +13,8 @@ be alive there).
 Temporaries are made by ``mkdtemp`` / ``mkstemp``, which create them 0700 / 0600 whatever the
 umask; they are given the permissions a plain ``mkdir`` / ``open`` would give (the umask
 applied to 0777 / 0666) before the rename, so a team sharing a folder can read the results.
+A file a library wrote to the temporary path of :func:`atomic_path` gets them again just before
+its rename (some writers, such as safetensors, replace the file with one of their own).
 
 Before any work, a command checks its output against its inputs with
 :func:`refuse_output_inside_inputs`: with ``--overwrite`` an output that is (or contains) an
@@ -112,6 +114,9 @@ def atomic_path(dst: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = _temp_sibling(dst, directory=False)
     try:
         yield tmp
+        # A writer may have replaced the file rather than written into it (safetensors 0.8
+        # leaves ``tmp`` 0600 whatever its mode was): the mode of a plain ``open`` again.
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, dst)
     except BaseException:
         tmp.unlink(missing_ok=True)
