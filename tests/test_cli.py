@@ -76,3 +76,13 @@ def test_usage_lines_name_arguments_plainly(cli):
     assert usages["stats"] == "Usage: fewshot stats [OPTIONS] DATASETS..."
     assert usages["eval"] == "Usage: fewshot eval [OPTIONS] [CHECKPOINT] DATASET"
     assert usages["convert-log bag"] == "Usage: fewshot convert-log bag [OPTIONS] BAG... DST"
+
+
+def test_version_is_the_installed_package_metadata(cli):
+    """Issue 31 item 8: ``fewshot --version`` prints the metadata's version and exits 0."""
+    from importlib.metadata import version
+
+    result = cli("--version")
+    assert result.code == 0, result.stderr
+    assert result.stdout == f"fewshot {version('fewshot-seg')}\n"
+    assert cli("--version", "stats").stdout == result.stdout  # eager: before any command

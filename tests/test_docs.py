@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import importlib
 import re
+import shutil
+import subprocess
 from pathlib import Path
 
+import pytest
 import typer.main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,3 +142,38 @@ def test_every_repository_path_the_docs_cite_exists() -> None:
         if not (ROOT / path).exists()
     )
     assert not missing, "paths the docs cite that the repository lacks:\n" + "\n".join(missing)
+
+
+#: The folders and files the README's examples write at the top of a checkout.
+README_OUTPUTS = [
+    "data/ycor", "logs/rellis-00004", "maps/rellis-00004", "runs/exp", "overlays",
+    "preds", "picks", "eval-any-model", "composition.md", "model.onnx",
+]  # fmt: skip
+
+
+def test_the_readme_example_outputs_are_git_ignored() -> None:
+    """Issue 31 item 8: following the README leaves ``git status`` clean."""
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    for path in README_OUTPUTS:
+        assert path in readme, path  # still an example of the README
+    result = subprocess.run(
+        ["git", "check-ignore", "--no-index", *README_OUTPUTS],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    ignored = set(result.stdout.split())
+    assert ignored == set(README_OUTPUTS), sorted(set(README_OUTPUTS) - ignored)
+    kept = subprocess.run(
+        ["git", "check-ignore", "--no-index", "tests/fixtures/data", "configs/remaps/yamaha.yaml"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert kept.stdout == ""  # only the top-level folders are ignored
+
+
+def test_make_setup_installs_the_tensorboard_extra() -> None:
+    """Issue 31 item 8: the TensorBoard logging docs/training.md describes works after setup."""
+    makefile = (ROOT / "Makefile").read_text(encoding="utf-8")
+    extras = re.search(r"pip install --quiet -e '\.\[([a-z,]+)\]'", makefile)
+    assert extras is not None
+    assert "tensorboard" in extras.group(1).split(",")

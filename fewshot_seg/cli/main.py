@@ -30,10 +30,33 @@ app = typer.Typer(
 _state = {"debug": False}
 
 
+def package_version() -> str:
+    """The installed package's version (its metadata), as ``fewshot --version`` prints it."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fewshot-seg")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed: pip install -e .)"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"fewshot {package_version()}")
+        raise typer.Exit()
+
+
 @app.callback()
 def _global(
     debug: bool = typer.Option(
         False, "--debug", help="Show tracebacks instead of one-line errors."
+    ),
+    version: bool = typer.Option(
+        False,
+        "--version",
+        is_eager=True,
+        callback=_print_version,
+        help="Print the installed version and exit.",
     ),
 ) -> None:
     _state["debug"] = debug
