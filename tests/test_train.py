@@ -137,7 +137,8 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
             os.kill(pid, signal.SIGKILL)
     assert state.exists(), process.stderr.read().decode()
     done_before = len(pd.read_csv(run / "metrics.csv"))
-    result = cli("train", "tiny", "--out", run, "--resume")
+    # The requeued job's command (a command that changes the run is refused, issue 31).
+    result = cli(*args, "--out", run, *sets, "--resume")
     assert result.code == 0, result.stderr
     assert cli(*args, "--out", tmp_path / "whole", *sets).code == 0
     # Killed mid-epoch or between files: no duplicate rows, the same weights to the bit.

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from safetensors.torch import load_file
 from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
@@ -216,6 +217,11 @@ def test_a_tiny_scale_on_large_images_warns(tmp_path, cli):
     assert "warning: augment.scale [32, 32] shrinks the 256x128 training images 8x" in (
         result.stderr
     )
+    assert "use the 'cpu' config, or --set augment.scale=[64, 32]" in result.stderr
+    # Said once, when the run starts: its resumption cannot change it (issue 31 item 3).
+    resumed = cli("train", "tiny", "--data", data, "--out", tmp_path / "run", "--epochs", "2",
+                  "--set", "workers=0", "--resume")  # fmt: skip
+    assert resumed.code == 0 and "warning" not in resumed.stderr, resumed.stderr
     quiet = cli("train", "tiny", "--data", data, "--out", tmp_path / "run2", "--epochs", "1",
                 "--set", "workers=0", "--set", "augment.scale=[64, 32]")  # fmt: skip
     assert quiet.code == 0 and "warning" not in quiet.stderr
@@ -243,6 +249,27 @@ def test_cpu_config_is_sized_for_real_images(tmp_path):
     assert warning is not None and "1024x512 training images 32x (to about 32x16)" in warning
 
 
+def test_the_cpu_config_does_not_warn_to_use_the_cpu_config(tmp_path):
+    """Issue 31 item 3: YCOR's 1024x544 images are shrunk 4.25x by `cpu`, as it means to.
+
+    On main every start and resume of `fewshot train cpu` on YCOR warned "use the 'cpu'
+    config". Full-size RELLIS-3D frames (1920x1200, 9x) still warn, with a scale to use.
+    """
+    from fewshot_seg.train import load_train_config
+    from fewshot_seg.train.start import CPU_SCALE
+    from fewshot_seg.train.start import check_scale as _check_scale
+
+    cpu = load_train_config("cpu")
+    assert cpu.augment.scale == CPU_SCALE
+    ycor, rellis = tmp_path / "ycor.png", tmp_path / "rellis.png"
+    write_rgb(ycor, np.zeros((544, 1024, 3), dtype=np.uint8))
+    write_rgb(rellis, np.zeros((1200, 1920, 3), dtype=np.uint8))
+    assert _check_scale(cpu, [ycor]) is None
+    warning = _check_scale(cpu, [rellis])
+    assert warning is not None and "1920x1200 training images 9x" in warning
+    assert "'cpu' config" not in warning and "--set augment.scale=[480, 300]" in warning
+
+
 def test_the_terminal_bar_shows_the_last_val_miou(tmp_path, reference, cli, monkeypatch):
     data, _ = reference
     monkeypatch.setenv("TTY_COMPATIBLE", "1")  # rich draws its bar as on a terminal
@@ -251,4 +278,43 @@ def test_the_terminal_bar_shows_the_last_val_miou(tmp_path, reference, cli, monk
     assert result.code == 0, result.stderr
     last = pd.read_csv(tmp_path / "run" / "metrics.csv")["val_miou"].iloc[-1]
     assert f"val mIoU {last:.2f}" in result.stderr and "img/s" in result.stderr
-    assert "epoch 1/3  loss" not in result.stderr  # the bar, not the plain lines
+    # Issue 31 item 6: each epoch's line stays above the bar (on main the bar overwrote them).
+    for row in pd.read_csv(tmp_path / "run" / "metrics.csv").itertuples():
+        assert f"epoch {row.epoch}/3  loss {row.train_loss:.4f}  lr " in result.stderr
+
+
+@pytest.mark.slow
+def test_resume_refuses_a_changed_argument_and_records_a_new_epoch_count(tmp_path, cli):
+    """Issue 31 item 5: on main `--shots 12` resumed a 10-shot run silently (exit 0).
+
+    A resumed command that would train another run is refused, naming the argument and both
+    values, and nothing is touched; `--epochs` is applied and recorded in `config.yaml`.
+    """
+    inside = make_color_dataset(tmp_path / "in", n=20, seed=2)
+    other = make_color_dataset(tmp_path / "other", n=4)
+    run = tmp_path / "run"
+    base = ["train", "tiny", "--in-biome", inside, "--out", run, "--set", "workers=0"]
+    started = cli(*base, "--shots", "10", "--epochs", "1")
+    assert started.code == 0, started.stderr
+    before = tree_digest(run)
+    cases = [
+        (["--shots", "12"], ["config.yaml", "--resume: --shots is 10 in this run, 12 in the"]),
+        (["--shots", "10", "--data", other], ["--data is none in this run", str(other)]),
+        (["--shots", "10", "--set", "optimizer.lr=0.5"], ["--set optimizer.lr is 0.05", "0.5"]),
+        (["--shots", "10", "--set", "seed=3"], ["--set seed is 0 in this run, 3"]),
+    ]
+    for extra, fragments in cases:
+        assert_one_line_error(cli(*base, *extra, "--epochs", "1", "--resume"), *fragments)
+    other_config = cli("train", "cpu", "--out", run, "--resume")
+    assert_one_line_error(other_config, "(of cpu) is", "in this run")
+    assert tree_digest(run) == before  # refused before anything was written
+    longer = cli(*base, "--shots", "10", "--epochs", "2", "--resume")
+    assert longer.code == 0, longer.stderr
+    assert "config.yaml: --resume: epochs 1 -> 2 (recorded here)" in longer.stderr
+    assert yaml.safe_load((run / "config.yaml").read_text())["epochs"] == 2
+    assert pd.read_csv(run / "metrics.csv")["epoch"].tolist() == [1, 2]
+    # The requeued job's own command, or just CONFIG and --out: the run as recorded.
+    for again in ([*base, "--shots", "10", "--epochs", "2"], ["train", "tiny", "--out", run]):
+        result = cli(*again, "--resume")
+        assert result.code == 0 and "--resume:" not in result.stderr, result.stderr
+    assert yaml.safe_load((run / "config.yaml").read_text())["epochs"] == 2

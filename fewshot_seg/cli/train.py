@@ -113,7 +113,9 @@ def train(
         False,
         "--resume",
         help="Continue the run in --out from its last state; a run with no state yet (or "
-        "no folder) starts from the beginning, so a requeued job can repeat its command.",
+        "no folder) starts from the beginning, so a requeued job can repeat its command. "
+        "A CONFIG, --set or data other than the run's is refused; --epochs (and --set "
+        "workers / cache_mb / device) change it and are recorded in its config.yaml.",
     ),
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace an existing run folder (not one being trained)."
@@ -141,26 +143,45 @@ def train(
     from fewshot_seg.formats.run_folder import RunFolder
     from fewshot_seg.train import compose, load_train_config, train_run
     from fewshot_seg.train.preemption import Preempted
+    from fewshot_seg.core.schema import parse_override
 
-    resolved = composition = None
+    resolved = composition = changes = None
+    continuing = resume and RunFolder(out).config.is_file()
     # With --resume the run folder's own config and composition make the continuation exact;
+    from fewshot_seg.train.start import resume_changes
     # the command's CONFIG and data start the run when there is no folder yet.
-    if resume and not RunFolder(out).config.is_file() and not data and in_biome is None:
+    if resume and not continuing and not data and in_biome is None:
         raise FewshotError(
             out, "nothing to resume: no run here (give the run's CONFIG and --data to start it)"
         )
-    if not (resume and RunFolder(out).config.is_file()):
-        resolved = load_train_config(config, overrides)
-        composition = compose(
+
+    def composed(seed: int, val_fraction: float):
+        return compose(
             [str(d) for d in data],
             in_biome=in_biome,
             shots=shots,
-            seed=resolved.seed,
-            val_fraction=resolved.in_biome_val_fraction,
+            seed=seed,
+            val_fraction=val_fraction,
         )
     try:
         with _training_progress() as progress:
             result = train_run(
+
+    if continuing:
+        # What the command says must be what the run trains: a change is refused, naming it,
+        # except epochs and loading, which it names (applied and recorded in config.yaml).
+        command = load_train_config(config, overrides, check_files=False)
+        if epochs is not None:
+            command = command.model_copy(update={"epochs": epochs})
+        named = {".".join(parse_override(text)[0]) for text in overrides}
+        named |= {"epochs"} if epochs is not None else set()
+        given = None
+        if data or in_biome is not None or shots is not None:
+            given = composed(command.seed, command.in_biome_val_fraction)
+        changes = resume_changes(RunFolder(out), command, named, given, config_name=config)
+    else:
+        resolved = load_train_config(config, overrides)
+        composition = composed(resolved.seed, resolved.in_biome_val_fraction)
                 out,
                 config=resolved,
                 composition=composition,
@@ -169,6 +190,7 @@ def train(
                 progress=progress,
                 overwrite=overwrite,
             )
+                changes=changes,
     except Preempted as stopped:
         print(f"stopped: {stopped}", file=sys.stderr)
         raise typer.Exit(stopped.exit_code) from None
