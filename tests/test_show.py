@@ -8,7 +8,7 @@ from conftest import assert_one_line_error
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.formats.images import read_rgb, write_rgb
-from fewshot_seg.labels.show import overlay
+from fewshot_seg.labels.show import MIN_LEGEND_WIDTH, overlay
 
 OFFROAD6 = load_ontology("offroad6")
 
@@ -51,9 +51,13 @@ def test_show_writes_overlays_and_contact_sheet(tmp_path, cli):
     assert files == ["contact_sheet.png", "s0.png", "s2.png", "s4.png"]  # spread out
     for name in ("s0", "s2", "s4"):
         rgb, label = pictures[name]
-        np.testing.assert_array_equal(
-            read_rgb(tmp_path / "view" / f"{name}.png"), overlay(rgb, label, OFFROAD6)
-        )
+        written = read_rgb(tmp_path / "view" / f"{name}.png")
+        # The overlay pixel for pixel on the image, the legend under it (issue 31 item 7).
+        np.testing.assert_array_equal(written[:30, :40], overlay(rgb, label, OFFROAD6))
+        assert written.shape[0] > 30 and written.shape[1] == MIN_LEGEND_WIDTH
+        legend = written[30:]
+        for colour in OFFROAD6.colors:  # a swatch of every class colour
+            assert (legend == colour).all(axis=-1).sum() >= 100, colour
     sheet = read_rgb(tmp_path / "view" / "contact_sheet.png")
     assert sheet.shape[1] == 2 * 320 and sheet.shape[0] > 2 * 240  # 2x2 grid plus legend
 

@@ -3,7 +3,8 @@
 For each input image ``<name>``, the output folder gets:
 
 - ``<name>.png``: 8-bit class indices with the confidence rule applied (255 where the
-  argmax probability is below the threshold: "no class"), the same format as label PNGs;
+  argmax probability is below the threshold: unassigned), a palette PNG whose colours are the
+  ontology's (unassigned magenta), so that it opens as a picture and reads as indices;
 - ``<name>.npy`` (``--save-probs``): float16 (C, H, W) softmax probabilities, the input of
   ``fewshot eval --predictions`` and of the mapping stage;
 - ``<name>_overlay.png`` (``--overlay``): class colours over the image, unassigned pixels
@@ -151,8 +152,12 @@ def predict_images(
     Raises:
         FewshotError: unreadable images, an existing ``out`` without ``overwrite``.
     """
-    from fewshot_seg.evaluate.report import overlay_with_legend, prediction_picture
-    from fewshot_seg.formats.images import read_rgb, write_label, write_rgb
+    from fewshot_seg.evaluate.report import (
+        UNASSIGNED_COLOUR,
+        overlay_with_legend,
+        prediction_picture,
+    )
+    from fewshot_seg.formats.images import read_rgb, write_label, write_palette_label, write_rgb
 
     options = options or PredictOptions()
     _check(options)
@@ -163,6 +168,10 @@ def predict_images(
         raise FewshotError(out, "the model names no ontology: no overlay colours")
     predictor = Predictor(model, options.inference)
     rgbs: dict[str, np.ndarray] = {}
+    palette = None
+    if ontology is not None:  # the class colours, unassigned magenta: a viewer shows the classes
+        palette = {i: tuple(int(v) for v in c) for i, c in enumerate(ontology.colors)}
+        palette[UNASSIGNED_VALUE] = UNASSIGNED_COLOUR
 
     def read(item: tuple[Path, str]) -> np.ndarray:
         rgb = read_rgb(item[0])
@@ -176,7 +185,10 @@ def predict_images(
             name, pred, probs, rgb = job
             target = tmp / name
             target.parent.mkdir(parents=True, exist_ok=True)
-            write_label(target.with_name(target.name + ".png"), pred)
+            if palette is not None:
+                write_palette_label(target.with_name(target.name + ".png"), pred, palette)
+            else:
+                write_label(target.with_name(target.name + ".png"), pred)
             if probs is not None:
                 np.save(target.with_name(target.name + ".npy"), probs)
             if rgb is not None:

@@ -36,6 +36,16 @@ from fewshot_seg.formats.images import write_rgb
 UNASSIGNED_COLOUR = (255, 0, 255)
 """Magenta hatching marks pixels below the confidence threshold in every picture."""
 
+UNASSIGNED_LEGEND = "unassigned (below threshold)"
+"""The legend's words for those pixels, in every picture (the select preview's too)."""
+
+RIGHT_COLOUR = (40, 180, 40)
+"""Green: a pixel of the errors panel predicted as its true class."""
+
+WRONG_CLASS_COLOUR = (255, 140, 0)
+"""Orange: a pixel predicted as another class. No class of the shipped ontologies has a colour
+near it (the obstacle red did: the panel read as "obstacle" where it meant "wrong")."""
+
 TABLE1_KEYS = ("Out-of-biome samples", "In-biome samples")
 
 
@@ -292,14 +302,14 @@ def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) ->
 
 
 def error_picture(label: np.ndarray, pred: np.ndarray, num_classes: int) -> np.ndarray:
-    """Green correct, red wrong class, magenta hatched unassigned, grey unlabelled."""
+    """Green correct, orange wrong class, magenta hatched unassigned, grey unlabelled."""
     out = np.full((*label.shape, 3), 128, dtype=np.uint8)
     labelled = label != IGNORE_INDEX
     unassigned = labelled & is_unassigned(pred, num_classes)
     correct = labelled & (pred == label)
     wrong = labelled & ~correct & ~unassigned
-    out[correct] = (40, 180, 40)
-    out[wrong] = (220, 30, 30)
+    out[correct] = RIGHT_COLOUR
+    out[wrong] = WRONG_CLASS_COLOUR
     hatch = hatch_mask(*label.shape)
     out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = 0
@@ -312,15 +322,18 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, panel], axis=0)
 
 
-def legend(ontology: Ontology, width: int, *, unlabelled: bool = True) -> np.ndarray:
+def legend(
+    ontology: Ontology, width: int, *, unlabelled: bool = True, errors: bool = False
+) -> np.ndarray:
     """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled".
 
-    "unlabelled" only with ``unlabelled``: where a picture shows ground truth.
+    "unlabelled" only with ``unlabelled``: where a picture shows ground truth; "right" and
+    "wrong class" only with ``errors``: where it has an errors panel.
     """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
     hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOUR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
-    entries = [*class_swatches(ontology), ("unassigned (below threshold)", hatched)]
+    entries = [*class_swatches(ontology), (UNASSIGNED_LEGEND, hatched)]
     if unlabelled:
         entries.append(("unlabelled: clear / grey", grey))
     return legend_strip(entries, width, item_width=230)
@@ -355,8 +368,8 @@ def sample_picture(
     """The qualitative picture of one test image: a 2 x 2 grid and a legend.
 
     Panels: image; ground truth over it (unlabelled left clear); prediction at the
-    threshold over it (unassigned hatched magenta); errors (green right, red wrong,
-    magenta unassigned, grey unlabelled).
+    threshold over it (unassigned hatched magenta); errors (green right, orange wrong
+    class, magenta unassigned, grey unlabelled).
 
     Args:
         rgb: (H, W, 3) uint8 image.
@@ -380,13 +393,21 @@ def sample_picture(
         (rgb, "image"),
         (overlay(rgb, label, ontology), "ground truth"),
         (prediction_picture(rgb, pred, ontology), f"prediction (p >= {threshold:g})"),
-        (error_picture(label, pred, ontology.num_classes), "errors: green right, red wrong class"),
+        (error_picture(label, pred, ontology.num_classes), "errors: green right, orange wrong"),
     ]
     tiles = [_caption(picture, text) for picture, text in panels]
     grid = np.concatenate(
         [np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0
     )
-    return np.concatenate([grid, legend(ontology, grid.shape[1])], axis=0)
+    return np.concatenate([grid, legend(ontology, grid.shape[1], errors=True)], axis=0)
+    if errors:
+        for name, colour in (
+            ("errors: right", RIGHT_COLOUR),
+            ("errors: wrong class", WRONG_CLASS_COLOUR),
+        ):
+            entries.append(
+                (name, np.broadcast_to(np.asarray(colour, np.uint8), (SWATCH, SWATCH, 3)))
+            )
 
 
 def write_sample(

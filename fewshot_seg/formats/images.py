@@ -150,6 +150,35 @@ def write_label(path: str | os.PathLike[str], label: np.ndarray) -> None:
     Path(path).write_bytes(encode_label_png(label))
 
 
+def encode_palette_png(label: np.ndarray, palette: dict[int, tuple[int, int, int]]) -> bytes:
+    """PNG bytes of an (H, W) uint8 label map as a palette ("P") PNG.
+
+    The pixel values stay the indices (``np.array(Image.open(path))`` and :func:`read_label`
+    give them back); ``palette`` colours the indices it names (RGB), the others black, so an
+    image viewer shows the classes instead of a black picture. OpenCV's ``imread`` expands a
+    palette to colours: read these with PIL or :func:`read_label`.
+    """
+    if label.ndim != 2 or label.dtype != np.uint8:
+        raise ValueError(f"label must be (H, W) uint8, got {label.shape} {label.dtype}")
+    import io
+
+    table = np.zeros((256, 3), np.uint8)
+    for index, colour in palette.items():
+        table[index] = colour
+    image = Image.frombytes("P", (label.shape[1], label.shape[0]), np.ascontiguousarray(label))
+    image.putpalette(table.ravel().tolist())
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG", compress_level=1)
+    return buffer.getvalue()
+
+
+def write_palette_label(
+    path: str | os.PathLike[str], label: np.ndarray, palette: dict[int, tuple[int, int, int]]
+) -> None:
+    """Write an (H, W) uint8 label map as a palette PNG (:func:`encode_palette_png`)."""
+    Path(path).write_bytes(encode_palette_png(label, palette))
+
+
 def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
     """Write an (H, W, 3) uint8 RGB image; the format follows the suffix (.png / .jpg)."""
     suffix = Path(path).suffix.lower()

@@ -204,6 +204,12 @@ def nice_length(metres: float) -> float:
 
 TRACK_COLOUR = (0, 0, 0)  # the vehicle track on bev.png
 _MARGIN_LEFT, _MARGIN_BOTTOM, _LEGEND_WIDTH, _ROW_HEIGHT = 56, 56, 150, 18
+_MARGIN_TOP = 20  # the title's line
+
+
+def bev_title(voxels: int, voxel_size: float) -> str:
+    """The default title of ``bev.png``: what it shows (it fits the narrowest picture)."""
+    return f"top view: class of the highest voxel ({voxels} voxels of {voxel_size:g} m)"
 
 
 def write_bev(
@@ -213,11 +219,13 @@ def write_bev(
     ontology: Ontology,
     voxel_size: float = 1.0,
     track: np.ndarray | None = None,
+    title: str | None = None,
 ) -> None:
-    """``bev.png``: the top view with metric axes, a scale bar, the track and a legend.
+    """``bev.png``: the top view with a title, metric axes, a scale bar, the track and a legend.
 
     Axes x right, y up, in metres; the vehicle track is a black line from a hollow circle at the
-    start to a dot at the end; the legend of class colours and names is on its right.
+    start to a dot at the end; the legend of class colours and names is on its right; the
+    title above says what the picture shows.
 
     Args:
         path: the PNG file to write (atomically).
@@ -226,8 +234,12 @@ def write_bev(
         ontology: the class names and colours.
         voxel_size: metres per voxel.
         track: (N, 2) vehicle positions x, y (m) in time order, or None.
+        title: the line above the view (default: what it shows, the voxel count and size).
     """
     from PIL import Image, ImageDraw
+
+    if title is None:
+        title = bev_title(len(index), voxel_size)
 
     index = np.asarray(index, dtype=np.int64)
     top = bev_image(index, cls, ontology, voxel_size=voxel_size)
@@ -242,7 +254,7 @@ def write_bev(
     entries.append(("geometry only", tuple(int(v) for v in UNSEEN_COLOUR)))
     if track is not None and len(index):
         entries.append(("vehicle track", TRACK_COLOUR))
-    left, top_y = _MARGIN_LEFT, 20
+    left, top_y = _MARGIN_LEFT, _MARGIN_TOP
     canvas = Image.new(
         "RGB",
         (
@@ -253,6 +265,7 @@ def write_bev(
     )
     canvas.paste(view, (left, top_y))
     draw = ImageDraw.Draw(canvas)
+    draw.text((left, 4), title, fill=(0, 0, 0))
     if len(index):
         grid = bev_grid(index, voxel_size)
         _draw_axes(draw, grid, zoom, (left, top_y), view.size)

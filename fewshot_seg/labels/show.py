@@ -4,7 +4,9 @@ To check labels by eye.
 
 Each overlay is the image with every labelled pixel blended with its class colour and the
 outline of each labelled region drawn in full colour; unlabelled pixels are left clear (the
-image as it is), so what was not labelled is as visible as what was.
+image as it is), so what was not labelled is as visible as what was. The class legend is
+under it: the top-left (H, W) block of ``<id>.png`` is the overlay, pixel for pixel on the
+image, and a narrow image is padded white on its right for the legend.
 """
 
 from __future__ import annotations
@@ -19,13 +21,16 @@ import numpy as np
 
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.figures import class_swatches, legend_strip
+from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import write_rgb
 
 ProgressCallback = Callable[[int, int], None]
 CONTACT_SHEET = "contact_sheet.png"
+
+#: The narrowest legend under an overlay (two entries a row), pixels.
+MIN_LEGEND_WIDTH = 340
 
 
 def overlay(rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float = 0.5):
@@ -54,6 +59,22 @@ def overlay(rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float
     edge &= labelled
     out[edge] = colours[label[edge]]
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def overlay_with_legend(picture: np.ndarray, ontology: Ontology) -> np.ndarray:
+    """An overlay (H, W, 3) with the legend of its class colours under it.
+
+    The top-left (H, W) block is the overlay itself; an image narrower than
+    :data:`MIN_LEGEND_WIDTH` is padded white on its right so that the legend stays readable.
+    """
+    height, width = picture.shape[:2]
+    clear = np.full((SWATCH, SWATCH, 3), 255, dtype=np.uint8)
+    entries = [*class_swatches(ontology), ("unlabelled: image left clear", clear)]
+    strip = legend_strip(entries, max(width, MIN_LEGEND_WIDTH))
+    canvas = np.full((height + strip.shape[0], strip.shape[1], 3), 255, dtype=np.uint8)
+    canvas[:height, :width] = picture
+    canvas[height:] = strip
+    return canvas
 
 
 def contact_sheet(
@@ -125,7 +146,7 @@ def show_dataset(
             sample = samples[int(i)]
             rgb, label = data.read_pair(sample)
             picture = overlay(rgb, label, data.ontology)
-            write_rgb(Path(root) / f"{sample.id}.png", picture)
+            write_rgb(Path(root) / f"{sample.id}.png", overlay_with_legend(picture, data.ontology))
             share = float((label != IGNORE_INDEX).mean()) * 100
             tiles.append((f"{sample.id} ({share:.0f}% labelled)", picture))
             if progress:

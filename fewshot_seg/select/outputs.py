@@ -74,14 +74,24 @@ def _where(source: FrameSource, index: int, row: pd.Series) -> str:
     return f"{name if len(name) <= 24 else '...' + name[-21:]}, score {row['score']:.2f}"
 
 
+def outline_legend_entries(ontology: Ontology) -> list[tuple[str, np.ndarray]]:
+    """The entries of the preview's legend: a swatch per class and the unassigned regions.
+
+    Unassigned in the words of every other picture and report (``report.UNASSIGNED_LEGEND``).
+    """
+    from fewshot_seg.evaluate.report import UNASSIGNED_LEGEND
+
+    unassigned = np.broadcast_to(_outline_colour(IGNORE_INDEX, ontology), (SWATCH, SWATCH, 3))
+    return [*class_swatches(ontology), (UNASSIGNED_LEGEND, unassigned)]
+
+
 def outline_legend(ontology: Ontology, width: int) -> np.ndarray:
-    """The legend of the preview's outlines: a swatch per class and the unsure regions."""
-    unsure = np.broadcast_to(_outline_colour(IGNORE_INDEX, ontology), (SWATCH, SWATCH, 3))
-    return legend_strip([*class_swatches(ontology), ("unsure (below threshold)", unsure)], width)
+    """The legend of the preview's outlines (:func:`outline_legend_entries`)."""
+    return legend_strip(outline_legend_entries(ontology), width)
 
 
 def _outline_colour(class_index: int, ontology: Ontology) -> np.ndarray:
-    """The class colour; magenta for "unsure" (255) regions, as the evaluation draws them."""
+    """The class colour; magenta for unassigned (255) regions, as the evaluation draws them."""
     if class_index < ontology.num_classes:
         return ontology.colors[class_index]
     return np.array([255, 0, 255], np.uint8)
