@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
@@ -19,7 +20,9 @@ from fewshot_seg.core.metric import ConfusionMatrix
 from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.formats.dataset import read_dataset
 
-METRICS_KEYS = {"ontology", "threshold", "classes", "iou", "miou", "pixels", "unassigned_fraction"}
+METRICS_KEYS = {
+    "ontology", "threshold", "classes", "iou", "miou", "pixels", "unassigned_fraction", "scale",
+}  # fmt: skip
 
 
 def reference_iou(probs: list[np.ndarray], labels: list[np.ndarray], c: int, threshold: float):
@@ -307,6 +310,8 @@ def test_eval_slide_and_scale_modes(tmp_path):
         )
         assert result.code == 0, result.stderr
         outs[name] = json.loads((tmp_path / name / "metrics.json").read_text())
+    assert outs["scale_same"].pop("scale") == [40, 24] and outs["whole"].pop("scale") is None
+    outs["slide_big"].pop("scale")
     assert outs["slide_big"] == outs["whole"] == outs["scale_same"]
     assert outs["slide_small"]["pixels"] == outs["scale_half"]["pixels"] == outs["whole"]["pixels"]
     assert outs["slide_small"]["iou"] != outs["whole"]["iou"]  # the windows did change it
@@ -484,3 +489,51 @@ def test_limit_scores_only_the_first_n_samples(tmp_path):
         "--limit",
         "must be >= 1",
     )
+
+
+def _warnings(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if line.startswith("warning: ")]
+
+
+def test_eval_warns_when_the_model_learned_little(tmp_path):
+    """Issue 31 item 4: on main a model that learned nothing was reported without a word.
+
+    An untrained model leaves most labelled pixels below the 0.5 rule and predicts no class:
+    one `warning: <checkpoint>: <what>` line each, with what usually helps and how long its
+    run trained.
+    """
+    dataset = make_dataset(tmp_path / "data", count=2)
+    checkpoint = make_checkpoint(tmp_path / "run" / "checkpoints" / "best.safetensors")
+    (tmp_path / "run" / "metrics.csv").write_text("epoch,val_miou\n1,3.0\n2,4.0\n")
+    result = run_cli("eval", checkpoint, dataset, "--out", tmp_path / "r")
+    assert result.code == 0, result.stderr
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["unassigned_fraction"] > 0.5  # an untrained model is unsure everywhere
+    unassigned, never = _warnings(result.stderr)
+    share = round(100 * metrics["unassigned_fraction"])
+    assert unassigned.startswith(f"warning: {checkpoint}: {share}% of the labelled pixels are "
+                                 "unassigned (below p >= 0.5)")  # fmt: skip
+    per_class = pd.read_csv(tmp_path / "r" / "per_class.csv")
+    missed = per_class[(per_class["labelled_pixels"] > 0) & (per_class["predicted_pixels"] == 0)]
+    assert len(missed)  # an untrained model misses some classes entirely
+    assert never.startswith(f"warning: {checkpoint}: {', '.join(missed['class'])} never predicted")
+    for line in (unassigned, never):
+        assert "a model trained longer usually does better (this run trained 2 epochs" in line
+    # Plain argmax assigns every pixel: only the classes it never picks are left to say.
+    argmax = run_cli("eval", checkpoint, dataset, "--out", tmp_path / "a", "--threshold", "0")
+    assert argmax.code == 0 and not any("unassigned" in w for w in _warnings(argmax.stderr))
+
+
+def test_eval_of_a_model_that_predicts_well_says_nothing_more(tmp_path):
+    dataset = make_dataset(tmp_path / "data", count=2)
+
+    def one_hot(label):
+        probs = np.zeros((6, *label.shape), np.float32)
+        for c in range(6):
+            probs[c][label == c] = 1.0
+        probs[0][label == IGNORE_INDEX] = 1.0
+        return probs
+
+    _write_predictions(tmp_path / "pred", dataset, one_hot)
+    result = run_cli("eval", "--predictions", tmp_path / "pred", dataset, "--out", tmp_path / "r")
+    assert result.code == 0 and result.stderr == "", result.stderr

@@ -72,14 +72,18 @@ def tiny_model(n_cls: int = 6, seed: int = 0):
     return build_model(config).eval()
 
 
-def make_checkpoint(path: Path, seed: int = 0) -> Path:
-    """A tiny offroad6 checkpoint written by the model package's ``save_checkpoint``."""
+def make_checkpoint(path: Path, seed: int = 0, scale=None) -> Path:
+    """A tiny offroad6 checkpoint written by the model package's ``save_checkpoint``.
+
+    ``scale``: the :class:`~fewshot_seg.model.CheckpointScale` to record (None: none, as a
+    checkpoint written before issue 31).
+    """
     from fewshot_seg.model import save_checkpoint
 
     ontology = load_ontology("offroad6")
     model = tiny_model(ontology.num_classes, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return save_checkpoint(model, path, ontology)
+    return save_checkpoint(model, path, ontology, scale)
 
 
 def softmax(logits: np.ndarray, axis: int = 0) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -494,6 +495,74 @@ def test_plain_progress_prints_a_line_per_tenth_only_for_long_commands():
     assert len(slow.getvalue().splitlines()) == 4
 
 
+def test_one_long_item_is_not_silence_off_a_terminal():
+    """Issue 31 item 6: a one-frame map at full size printed nothing for 2 min 11 s.
+
+    The clock's ticks print a line at PLAIN_AFTER_S and each PLAIN_EVERY_S without another,
+    from the command's first call (0 done) on; a slow rate reads as seconds each, not 0.0/s.
+    """
+    import io
+
+    from fewshot_seg.cli import progress
+
+    now = [0.0]
+    stream = io.StringIO()
+    bar = progress.PlainProgress("map", stream, lambda: now[0])
+    for t in (1.0, 3.0):  # checking its input: no call yet, no line
+        now[0] = t
+        bar.tick()
+    bar(0, 1)  # the log is checked, the first (and only) scan starts
+    for t in (4.9, 5.0, 30.0, 65.0, 100.0):
+        now[0] = t
+        bar.tick()
+    now[0] = 131.0
+    bar(1, 1)
+    bar.finish()
+    assert stream.getvalue().splitlines() == [
+        "map: 0/1 (0%), elapsed 0:05",
+        "map: 0/1 (0%), elapsed 1:05",
+        "map: 1/1 (100%), 131.0 s each, elapsed 2:11",
+    ]
+    # A tick's line counts as its tenth's: the next call does not say it again.
+    now[0] = 0.0
+    stream = io.StringIO()
+    bar = progress.PlainProgress("sparsify", stream, lambda: now[0])
+    bar(13, 60)
+    now[0] = 5.0
+    bar.tick()
+    now[0] = 5.2
+    bar(14, 60)
+    now[0] = 9.0
+    bar(18, 60)
+    assert [line.split()[1] for line in stream.getvalue().splitlines()] == ["13/60", "18/60"]
+
+
+def test_map_rates_read_sensibly_for_short_and_slow_logs():
+    """Issue 31 item 6: "0.0x real time" for a one-frame log (it lasts no time)."""
+    from fewshot_seg.cli.mapping import map_rate_text
+
+    assert map_rate_text(1, 131.2, 0.0) == "131.2 s/scan"  # one frame: no real-time factor
+    assert map_rate_text(6, 10.5, 0.6) == "1.8 s/scan, 0.057x real time"
+    assert map_rate_text(50, 2.0, 5.0) == "25.0 scans/s, 2.5x real time"
+    assert map_rate_text(0, 1.0, 5.0) == "no scan fused"
+
+
+@pytest.mark.slow
+def test_map_reports_progress_before_its_first_scan(tmp_path, monkeypatch):
+    """Issue 31 item 6: the bar (plain lines here) starts once the log is checked."""
+    from fewshot_seg.cli import progress
+
+    monkeypatch.setenv("FEWSHOT_PROGRESS", "plain")
+    monkeypatch.setattr(progress, "PLAIN_AFTER_S", 0.0)
+    log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
+    checkpoint = make_checkpoint(tmp_path / "tiny.safetensors")
+    result = run_cli("map", log, "--out", tmp_path / "map", "--checkpoint", checkpoint)
+    assert result.code == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert lines[0].startswith("map: 0/2 (0%), elapsed "), lines
+    assert lines[-1].startswith("map: 2/2 (100%), ") and "real time" in lines[-1]
+
+
 @pytest.mark.slow
 def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     inputs, tmp_path, monkeypatch
@@ -516,9 +585,10 @@ def test_eval_map_remap_and_experiment_report_progress_off_a_terminal(
     for name, args in runs.items():
         result = run_cli(*args)
         assert result.code == 0, result.stderr
-        lines = result.stderr.splitlines()
+        # (eval warns that the untrained checkpoint learned nothing: not progress)
+        lines = [line for line in result.stderr.splitlines() if not line.startswith("warning: ")]
         assert lines and all(line.startswith(f"{name}: ") for line in lines), lines
-        assert "(100%)" in lines[-1] and "/s, elapsed " in lines[-1]
+        assert "(100%)" in lines[-1] and re.search(r"(/s| s each), elapsed ", lines[-1])
         if name == "eval":
             assert "mIoU " in lines[-1]
     result = run_cli(

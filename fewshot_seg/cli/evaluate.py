@@ -17,20 +17,24 @@ from fewshot_seg.core.errors import FewshotError
 MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
 WINDOW_HELP = "Sliding window side, pixels [default: the checkpoint's mmseg test crop, else 512]."
 STRIDE_HELP = "Sliding window stride, pixels [default: the checkpoint's, else 480]."
+SCALE_HELP = (
+    "Resize the images to WxH for the model [default: the size the checkpoint was validated "
+    "at, else their own]."
+)
 
 
 def _inference_options(
-    mode: str, window: int | None, stride: int | None, scale: str | None, batch: int, device: str
+    mode: str,
+    window: int | None,
+    stride: int | None,
+    scale: tuple[int, int] | None,
+    batch: int,
+    device: str,
 ):
     from fewshot_seg.evaluate.inference import InferenceOptions
 
     options = InferenceOptions(
-        mode=mode,
-        window=window,
-        stride=stride,
-        scale=parse_size(scale, "--scale"),
-        batch=batch,
-        device=device,
+        mode=mode, window=window, stride=stride, scale=scale, batch=batch, device=device
     )
     options.check()
     return options
@@ -49,7 +53,7 @@ def evaluate(
     mode: str = typer.Option("whole", help=MODE_HELP),
     window: int | None = typer.Option(None, help=WINDOW_HELP),
     stride: int | None = typer.Option(None, help=STRIDE_HELP),
-    scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
+    scale: str | None = typer.Option(None, metavar="WxH", help=SCALE_HELP),
     batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
     samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
     limit: int | None = typer.Option(
@@ -65,7 +69,9 @@ def evaluate(
     Writes metrics.json, per_class.csv, table.md, per_image.csv, confusion.png, samples/.
     """
     from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
+    from fewshot_seg.evaluate.inference import choose_scale
 
+    size = parse_size(scale, "--scale")
     if predictions is not None:
         if len(paths) != 1:
             raise FewshotError("fewshot eval", "with --predictions give only DATASET")
@@ -76,21 +82,23 @@ def evaluate(
                 "fewshot eval", "give CHECKPOINT DATASET, or --predictions DIR DATASET"
             )
         checkpoint, dataset = paths
+    choice = choose_scale(checkpoint, size)
     options = EvalOptions(
         threshold=threshold,
         split=split,
-        inference=_inference_options(mode, window, stride, scale, batch, device),
+        inference=_inference_options(mode, window, stride, choice.scale, batch, device),
         samples=samples,
         limit=limit,
         overwrite=overwrite,
     )
-    with progress_bar("eval") as advance:
+    with progress_bar("eval", notice=choice.notice(checkpoint)) as advance:
         result = evaluate_dataset(dataset, out, checkpoint, predictions, options, advance)
     miou = result.metrics["miou"]
+    at = f"; images at {choice.text}" if checkpoint is not None else ""
     typer.echo(
         f"mIoU {'–' if miou is None else f'{miou:.2f}'} % at threshold {threshold:g} "
         f"({len(result.per_image)} samples, {result.metrics['pixels']} labelled pixels, "
-        f"{100 * result.metrics['unassigned_fraction']:.1f}% unassigned)"
+        f"{100 * result.metrics['unassigned_fraction']:.1f}% unassigned{at})"
     )
     echo_written(out)
 
@@ -106,24 +114,26 @@ def predict(
     mode: str = typer.Option("whole", help=MODE_HELP),
     window: int | None = typer.Option(None, help=WINDOW_HELP),
     stride: int | None = typer.Option(None, help=STRIDE_HELP),
-    scale: str | None = typer.Option(None, metavar="WxH", help="Resize images for inference."),
+    scale: str | None = typer.Option(None, metavar="WxH", help=SCALE_HELP),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps (half on CUDA)."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
     """Segment images: class PNGs, probabilities, overlays."""
+    from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.evaluate.predict import PredictOptions
     from fewshot_seg.evaluate.predict import predict as run_predict
 
+    choice = choose_scale(checkpoint, parse_size(scale, "--scale"))
     options = PredictOptions(
         threshold=threshold,
         save_probs=save_probs,
         overlay=overlay,
-        inference=_inference_options(mode, window, stride, scale, batch, device),
+        inference=_inference_options(mode, window, stride, choice.scale, batch, device),
         overwrite=overwrite,
     )
-    with progress_bar("predict") as advance:
+    with progress_bar("predict", notice=choice.notice(checkpoint)) as advance:
         count = run_predict(checkpoint, inputs, out, options, advance)
-    echo_written(f"{out} ({count} images)")
+    echo_written(f"{out} ({count} images, segmented at {choice.text})")
 
 
 def experiment(

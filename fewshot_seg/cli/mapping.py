@@ -35,7 +35,10 @@ def map_log(
         "log's semantics/.",
     ),
     scale: str | None = typer.Option(
-        None, metavar="WxH", help="Resize the images for --checkpoint (as eval / predict)."
+        None,
+        metavar="WxH",
+        help="Resize the images to WxH for --checkpoint [default: the size the checkpoint "
+        "was validated at, else their own] (as eval / predict).",
     ),
     window: float = typer.Option(
         100.0, help="Voxels farther than this from the vehicle (m) are flushed to disk."
@@ -56,8 +59,15 @@ def map_log(
 
     The paper's range-based fusion (the closest measurement wins) or a baseline.
     """
+    from fewshot_seg.evaluate.inference import ScaleChoice, choose_scale
     from fewshot_seg.mapping.build_map import MapOptions, build_map
 
+    size = parse_size(scale, "--scale")
+    # The checkpoint's validation size by default, only when its images are segmented
+    # (--semantics log refuses a checkpoint itself, --scale without one is refused).
+    choice = ScaleChoice(size, "--scale")
+    if size is None and checkpoint is not None and semantics != "log":
+        choice = choose_scale(checkpoint, None)
     options = MapOptions(
         voxel_size=voxel_size,
         fusion=fusion,
@@ -65,35 +75,62 @@ def map_log(
         max_dt=max_dt,
         checkpoint=checkpoint,
         semantics=semantics,
-        scale=parse_size(scale, "--scale"),
+        scale=choice.scale,
         semantic_range=semantic_range,
         device=device,
         rerun=rerun,
     )
-    with _map_progress() as report:
+    with _map_progress(choice.notice(checkpoint)) as report:
         summary = build_map(log, out, options, overwrite=overwrite, progress=report)
     source = {"log": "the log's semantics/", "model": f"the model {checkpoint}", None: "none"}
+    if summary.semantics == "model":
+        source["model"] += f" at {choice.text}"
     echo_written(
         f"{out} ({summary.voxels} voxels, {summary.semantic_voxels} with semantics from "
         f"{source[summary.semantics]}, {summary.scans_fused} scans, "
-        f"{summary.real_time_factor:.1f}x real time)"
+        f"{map_rate_text(summary.scans_fused, summary.wall_s, summary.log_duration_s)})"
     )
 
 
+def real_time_text(factor: float) -> str:
+    """``4.1x real time``; two significant digits below 1 (``0.057x``), never ``0.0x``."""
+    return f"{factor:.1f}x real time" if factor >= 1 else f"{factor:.2g}x real time"
+
+
+def map_rate_text(scans: int, wall_s: float, log_duration_s: float, share: float = 1.0) -> str:
+    """The pace of a map: scans a second (or seconds a scan) and the real-time factor.
+
+    The factor is that of the ``share`` of the log fused in ``wall_s``, for a log that spans
+    some time: a log of one frame lasts none, and its factor would read 0.
+    """
+    from fewshot_seg.cli.progress import rate_text
+
+    if scans == 0:
+        return "no scan fused"
+    text = rate_text(scans, wall_s, "scan")
+    if log_duration_s > 0 and wall_s > 0:
+        text += f", {real_time_text(log_duration_s * share / wall_s)}"
+    return text
+
+
 @contextlib.contextmanager
-def _map_progress():
-    """The progress bar of `fewshot map`, with scans/s and the real-time factor."""
+def _map_progress(notice: str | None = None):
+    """The progress bar of `fewshot map`: scans/s (s/scan when slow), the real-time factor.
+
+    ``build_map`` reports 0 scans done once the log is checked, so the bar (or, off a
+    terminal, the plain lines) starts before the first scan, which with a model at full
+    resolution may take minutes.
+    """
     import time
 
-    with progress_bar("map") as advance:
+    with progress_bar("map", notice=notice) as advance:
         start = time.perf_counter()
 
         def report(done: int, total: int, summary) -> None:
-            wall = max(time.perf_counter() - start, 1e-9)
-            rate = f"{done / wall:.1f} scans/s"
-            if summary.log_duration_s > 0 and total:
-                rate += f", {summary.log_duration_s * done / total / wall:.1f}x real time"
-            advance(done, total, rate)
+            wall = time.perf_counter() - start
+            share = done / total if total else 0.0
+            status = map_rate_text(done, wall, summary.log_duration_s, share) if done else ""
+            advance(done, total, status)
 
         yield report
 

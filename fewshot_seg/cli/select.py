@@ -32,7 +32,12 @@ def select(
         metavar="KEY=VALUE",
         help="Override a scoring config value: key.sub=value (YAML value), repeatable.",
     ),
-    scale: str | None = typer.Option(None, metavar="WxH", help="Resize frames for inference."),
+    scale: str | None = typer.Option(
+        None,
+        metavar="WxH",
+        help="Resize the frames to WxH for the model [default: the size the checkpoint was "
+        "validated at, else their own].",
+    ),
     batch: int = typer.Option(4, "--batch", help="Frames per forward pass."),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
@@ -41,21 +46,23 @@ def select(
 
     Writes the picks with CVAT and LabelMe pre-annotations, selection.csv and preview.png.
     """
+    from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, select_frames
 
+    choice = choose_scale(checkpoint, parse_size(scale, "--scale"))
     options = SelectOptions(
         budget=budget,
         camera=camera,
         interventions=interventions,
         min_gap_s=min_gap,
         against=tuple(against),
-        scale=parse_size(scale, "--scale"),
+        scale=choice.scale,
         batch=batch,
         device=device,
     )
     settings = load_select_config(config, overrides)
-    with progress_bar("select") as advance:
+    with progress_bar("select", notice=choice.notice(checkpoint)) as advance:
 
         def step(stage: str, done: int, total: int) -> None:
             advance(done, total, stage)
@@ -65,7 +72,7 @@ def select(
         )
     reasons = selection["reason"].value_counts()
     summary = ", ".join(f"{count} {reason}" for reason, count in reasons.items())
-    echo_written(f"{out} ({len(selection)} frames: {summary})")
+    echo_written(f"{out} ({len(selection)} frames: {summary}; frames segmented at {choice.text})")
 
 
 def register(app: typer.Typer) -> None:

@@ -40,9 +40,9 @@ def epoch_line(event: dict[str, Any]) -> str:
 def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
     """On a terminal, a rich bar over the whole run (epoch, loss, lr, images/s, last val mIoU, ETA).
 
-    Elsewhere one plain line per epoch on stderr. Notices and warnings are printed either way.
-    Off a terminal step events are ignored, so the loop's loss tensor is never read per step
-    (reading it would sync a GPU).
+    Above it, and elsewhere alone, one plain line per epoch on stderr. Notices and warnings
+    are printed either way. Off a terminal step events are ignored, so the loop's loss tensor
+    is never read per step (reading it would sync a GPU).
     """
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -80,6 +80,9 @@ def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
                 return
             if event.get("kind") == "epoch":
                 bar.update(task, miou=_miou(event["val_miou"]))
+                # The epoch's line stays above the live bar, a history on the screen (as
+                # mmengine's logger keeps one), the line off a terminal prints too.
+                console.print(epoch_line(event), markup=False, highlight=False, soft_wrap=True)
             if event.get("kind") != "step":
                 return
             done = (event["epoch"] - 1) * event["steps"] + event["step"]
@@ -140,15 +143,15 @@ def train(
 
     Few-shot compositions, exact resume, multi-GPU through torchrun.
     """
+    from fewshot_seg.core.schema import parse_override
     from fewshot_seg.formats.run_folder import RunFolder
     from fewshot_seg.train import compose, load_train_config, train_run
     from fewshot_seg.train.preemption import Preempted
-    from fewshot_seg.core.schema import parse_override
+    from fewshot_seg.train.start import resume_changes
 
     resolved = composition = changes = None
     continuing = resume and RunFolder(out).config.is_file()
     # With --resume the run folder's own config and composition make the continuation exact;
-    from fewshot_seg.train.start import resume_changes
     # the command's CONFIG and data start the run when there is no folder yet.
     if resume and not continuing and not data and in_biome is None:
         raise FewshotError(
@@ -163,9 +166,6 @@ def train(
             seed=seed,
             val_fraction=val_fraction,
         )
-    try:
-        with _training_progress() as progress:
-            result = train_run(
 
     if continuing:
         # What the command says must be what the run trains: a change is refused, naming it,
@@ -182,15 +182,18 @@ def train(
     else:
         resolved = load_train_config(config, overrides)
         composition = composed(resolved.seed, resolved.in_biome_val_fraction)
+    try:
+        with _training_progress() as progress:
+            result = train_run(
                 out,
                 config=resolved,
                 composition=composition,
                 resume=resume,
                 epochs=epochs,
+                changes=changes,
                 progress=progress,
                 overwrite=overwrite,
             )
-                changes=changes,
     except Preempted as stopped:
         print(f"stopped: {stopped}", file=sys.stderr)
         raise typer.Exit(stopped.exit_code) from None

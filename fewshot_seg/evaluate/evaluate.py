@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
-from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
@@ -234,8 +234,12 @@ def evaluate_dataset(
             if progress is not None:
                 miou = total.miou()
                 progress(done, len(samples), "" if miou != miou else f"mIoU {miou:.1f}")
-        metrics = total.to_dict(ontology.classes, ontology.name)
+        scale = options.inference.scale if checkpoint is not None else None
+        metrics = report.report_metrics(total, ontology, scale)
         biomes = {sample.biome for sample in samples}
         counts = report.training_counts(Path(checkpoint), biomes) if checkpoint else None
-        report.write_report(tmp, total, ontology, rows, counts)
+        report.write_report(tmp, total, ontology, rows, counts, scale)
+    source = Path(checkpoint) if checkpoint is not None else Path(predictions)  # type: ignore[arg-type]
+    for text in report.result_warnings(total, ontology, Path(checkpoint) if checkpoint else None):
+        warn(source, text)
     return EvalResult(out=out, matrix=total, ontology=ontology, metrics=metrics, per_image=rows)

@@ -77,6 +77,56 @@ class InferenceOptions:
             raise FewshotError("--batch", f"must be >= 1, got {self.batch}")
 
 
+@dataclass(frozen=True)
+class ScaleChoice:
+    """The size an inference command resizes the images to, and why.
+
+    Attributes:
+        scale: (width, height), or None: the images as stored.
+        source: ``--scale`` (the user's), ``checkpoint`` (the size the checkpoint was
+            validated at) or ``stored`` (neither: the checkpoint records no size).
+    """
+
+    scale: tuple[int, int] | None
+    source: str
+
+    @property
+    def text(self) -> str:
+        """``256x128`` or ``their own size``, as the summary lines say it."""
+        return f"{self.scale[0]}x{self.scale[1]}" if self.scale else "their own size"
+
+    def notice(self, checkpoint: object) -> str | None:
+        """The stderr line of a size the user did not ask for (None when they did, or none)."""
+        if self.source != "checkpoint":
+            return None
+        return (
+            f"{checkpoint}: images resized to {self.text}, the size this checkpoint was "
+            "validated at (--scale WxH for another)"
+        )
+
+
+def choose_scale(checkpoint: object | None, given: tuple[int, int] | None) -> ScaleChoice:
+    """The inference size of a command: ``--scale``, else the checkpoint's validation size.
+
+    As mmsegmentation's test pipeline takes its scale from the model's config. A checkpoint
+    that records no size (written before it was recorded, validated at the images' own size,
+    or imported) runs on the images as stored, as it always did.
+
+    Raises:
+        FewshotError: a missing or unreadable checkpoint.
+    """
+    if given is not None:
+        return ScaleChoice(given, "--scale")
+    if checkpoint is None:
+        return ScaleChoice(None, "stored")
+    from fewshot_seg.model.io import checkpoint_scale
+
+    recorded = checkpoint_scale(checkpoint)  # type: ignore[arg-type]
+    if recorded is None or recorded.inference is None:
+        return ScaleChoice(None, "stored")
+    return ScaleChoice(recorded.inference, "checkpoint")
+
+
 def _pair(value: int | tuple[int, int]) -> tuple[int, int]:
     return (value, value) if isinstance(value, int) else (int(value[0]), int(value[1]))
 

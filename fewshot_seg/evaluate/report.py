@@ -4,7 +4,7 @@ Its files::
 
     OUT/
       metrics.json     # docs/evaluation.md, exactly: ontology, threshold, classes, iou, miou,
-                       #   pixels, unassigned_fraction
+                       #   pixels, unassigned_fraction, scale
       per_class.csv    # class, iou, tp, fp, fn, labelled / predicted / unassigned pixels
       table.md         # the paper's Table 1 layout (one row)
       per_image.csv    # id, pixels, miou, accuracy, unassigned_fraction, iou_<class>
@@ -158,10 +158,71 @@ def training_counts(
     return None
 
 
+#: ``fewshot eval`` warns when more than this share of the labelled pixels is unassigned.
+UNASSIGNED_WARNING = 0.5
+
+
+def result_warnings(
+    matrix: ConfusionMatrix, ontology: Ontology, checkpoint: Path | None = None
+) -> list[str]:
+    """The warnings of an evaluation of a model that learned little (docs/evaluation.md).
+
+    More than :data:`UNASSIGNED_WARNING` of the labelled pixels unassigned (the model is
+    unsure of most of each image), and classes with labelled pixels that it never predicted
+    (on no labelled pixel, at the threshold). Each ends with what usually helps; with a
+    checkpoint of a run folder, how long that run trained.
+    """
+    per_class = per_class_frame(matrix, ontology)
+    found = []
+    share = matrix.unassigned_fraction()
+    if matrix.pixels and share > UNASSIGNED_WARNING:
+        found.append(
+            f"{100 * share:.0f}% of the labelled pixels are unassigned (below p >= "
+            f"{matrix.threshold:g}): the model is unsure of most of what it sees"
+        )
+    missed = per_class[(per_class["labelled_pixels"] > 0) & (per_class["predicted_pixels"] == 0)]
+    if len(missed):
+        held = 100 * missed["labelled_pixels"].sum() / max(matrix.pixels, 1)
+        found.append(
+            f"{', '.join(missed['class'])} never predicted though "
+            f"{'they hold' if len(missed) > 1 else 'it holds'} {held:.0f}% of the labelled pixels"
+        )
+    if not found:
+        return []
+    hint = "; a model trained longer usually does better"
+    epochs = _epochs_trained(checkpoint) if checkpoint is not None else None
+    if epochs is not None:
+        hint += (
+            f" (this run trained {epochs} epochs: `fewshot train ... --resume --epochs N` goes on)"
+        )
+    return [text + hint for text in found]
+
+
+def _epochs_trained(checkpoint: Path) -> int | None:
+    """The epochs of the run folder a checkpoint lies in (its ``metrics.csv``), if any."""
+    for folder in (checkpoint, checkpoint.parent, checkpoint.parent.parent):
+        path = folder / "metrics.csv"
+        if path.is_file():
+            try:
+                return len(pd.read_csv(path))
+            except (pd.errors.ParserError, pd.errors.EmptyDataError):
+                return None
+    return None
+
+
 def _csv(frame: pd.DataFrame) -> str:
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False, float_format="%.4f")
     return buffer.getvalue()
+
+
+def report_metrics(
+    matrix: ConfusionMatrix, ontology: Ontology, scale: tuple[int, int] | None
+) -> dict[str, Any]:
+    """The ``metrics.json`` mapping: the matrix's figures and the inference size."""
+    metrics = matrix.to_dict(ontology.classes, ontology.name)
+    metrics["scale"] = list(scale) if scale else None
+    return metrics
 
 
 def write_report(
@@ -170,12 +231,15 @@ def write_report(
     ontology: Ontology,
     per_image: list[dict[str, Any]],
     counts: tuple[int, int] | None = None,
+    scale: tuple[int, int] | None = None,
 ) -> None:
     """Write every file of the report folder except ``samples/`` into ``folder``.
 
     ``folder`` is the temporary folder of an atomic directory, so plain writes are safe.
+    ``scale`` is the (width, height) the model saw the images at (None: as stored, or saved
+    probabilities), recorded in ``metrics.json``.
     """
-    metrics = matrix.to_dict(ontology.classes, ontology.name)
+    metrics = report_metrics(matrix, ontology, scale)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
     columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]
@@ -336,6 +400,14 @@ def legend(
     entries = [*class_swatches(ontology), (UNASSIGNED_LEGEND, hatched)]
     if unlabelled:
         entries.append(("unlabelled: clear / grey", grey))
+    if errors:
+        for name, colour in (
+            ("errors: right", RIGHT_COLOUR),
+            ("errors: wrong class", WRONG_CLASS_COLOUR),
+        ):
+            entries.append(
+                (name, np.broadcast_to(np.asarray(colour, np.uint8), (SWATCH, SWATCH, 3)))
+            )
     return legend_strip(entries, width, item_width=230)
 
 
@@ -400,14 +472,6 @@ def sample_picture(
         [np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0
     )
     return np.concatenate([grid, legend(ontology, grid.shape[1], errors=True)], axis=0)
-    if errors:
-        for name, colour in (
-            ("errors: right", RIGHT_COLOUR),
-            ("errors: wrong class", WRONG_CLASS_COLOUR),
-        ):
-            entries.append(
-                (name, np.broadcast_to(np.asarray(colour, np.uint8), (SWATCH, SWATCH, 3)))
-            )
 
 
 def write_sample(

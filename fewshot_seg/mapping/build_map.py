@@ -263,6 +263,8 @@ def _fuse_scans(
     log, options, summary, vmap = build.log, build.options, build.summary, build.vmap
     total = log.num_scans()
     last_check: np.ndarray | None = None
+    if progress is not None:  # the log is checked: the work starts (the first scan may be slow)
+        progress(0, total, summary)
     for done, scan in enumerate(log.iter_scans(), start=1):
         if not log.poses.covers(scan.stamp):
             summary.scans_without_pose += 1
@@ -353,7 +355,8 @@ def build_map(
         out: the map folder to write (``docs/formats.md``, "The semantic voxel map").
         options: voxel size, fusion rule, window, max_dt, checkpoint.
         overwrite: replace an existing ``out``.
-        progress: called as ``progress(scans done, scans total, summary)`` after each scan.
+        progress: called as ``progress(scans done, scans total, summary)`` once with 0
+            before the first scan, then after each scan.
         observer: called as ``observer(scan index, stamp_ns, voxel map)`` after each scan is
             fused (before any window flush), to follow voxels over time (``map-eval``).
 

@@ -107,7 +107,9 @@ def semantics_source(log, meta: dict[str, Any], num_classes: int):
         return None
     if semantics == "semantics/":
         return PrecomputedSemantics(log, num_classes, max_dt_ns)
-    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns)
+    scale = meta.get("scale")  # the model's input size, as the map was made (map.yaml)
+    size = (int(scale[0]), int(scale[1])) if scale else None
+    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns, scale=size)
 
 
 def _valid_rows(scan: np.ndarray) -> np.ndarray:

@@ -12,12 +12,19 @@ module per origin:
 
 The loaded model's ``config.origin`` says which; it decides its inference rules, and a
 checkpoint saved from it keeps them.
+
+A checkpoint of this project also records the image sizes it was trained and validated at
+(:class:`CheckpointScale`, the document's ``scale``): the inference commands resize to the
+validation one by default, as mmsegmentation's test pipeline takes its scale from the model's
+config. A checkpoint written before it was recorded has no ``scale`` and runs at the images'
+own size, as it always did.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,20 +46,75 @@ from fewshot_seg.model.weights import (
 
 FORMAT = "fewshot-seg-checkpoint/1"
 
+Size = tuple[int, int]
 
-def checkpoint_document(model: Segmenter, ontology: Ontology | None) -> dict[str, Any]:
-    """The YAML / metadata mapping of a checkpoint: format, model config, ontology."""
-    return {
+
+@dataclass(frozen=True)
+class CheckpointScale:
+    """The image sizes a checkpoint's weights were trained and validated at (width, height).
+
+    Attributes:
+        train: the training config's ``augment.scale``: each image rescaled to fit it, aspect
+            kept, times a random ratio (None: as stored).
+        validation: ``validation.scale``: the validation images (by which ``best`` was
+            chosen) resized to it (None: as stored). The inference default.
+    """
+
+    train: Size | None = None
+    validation: Size | None = None
+
+    @property
+    def inference(self) -> Size | None:
+        """The size inference resizes to by default: the validation one (None: as stored)."""
+        return self.validation
+
+    def to_dict(self) -> dict[str, list[int] | None]:
+        """The document's ``scale`` mapping."""
+        return {
+            "train": list(self.train) if self.train else None,
+            "validation": list(self.validation) if self.validation else None,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str | os.PathLike[str]) -> CheckpointScale:
+        """Read the document's ``scale`` mapping (checked: two positive integers or null)."""
+        if not isinstance(data, dict) or set(data) - {"train", "validation"}:
+            raise FewshotError(where, "scale: expected {train: [W, H] | null, validation: ...}")
+
+        def size(key: str) -> Size | None:
+            value = data.get(key)
+            if value is None:
+                return None
+            if not (
+                isinstance(value, list | tuple)
+                and len(value) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+            ):
+                raise FewshotError(where, f"scale.{key}: expected [W, H] in pixels, got {value!r}")
+            return int(value[0]), int(value[1])
+
+        return cls(train=size("train"), validation=size("validation"))
+
+
+def checkpoint_document(
+    model: Segmenter, ontology: Ontology | None, scale: CheckpointScale | None = None
+) -> dict[str, Any]:
+    """The YAML / metadata mapping of a checkpoint: format, model config, ontology, scale."""
+    document: dict[str, Any] = {
         "format": FORMAT,
         "model": model.config.to_dict(),
         "ontology": ontology.to_dict() if ontology is not None else None,
     }
+    if scale is not None:
+        document["scale"] = scale.to_dict()
+    return document
 
 
 def save_checkpoint(
     model: torch.nn.Module,
     path: str | os.PathLike[str],
     ontology: Ontology | None = None,
+    scale: CheckpointScale | None = None,
 ) -> Path:
     """Write ``path`` (.safetensors) and the YAML beside it, each atomically.
 
@@ -60,6 +122,8 @@ def save_checkpoint(
         model: a :class:`Segmenter`, possibly wrapped (DDP's ``.module`` is unwrapped).
         path: destination ending in ``.safetensors``.
         ontology: the classes the logits index; defaults to ``model.ontology``.
+        scale: the sizes it was trained and validated at; defaults to ``model.scale`` (that of
+            the checkpoint it was loaded from), None records none.
 
     Returns:
         the safetensors path. The bytes depend only on the weights and config, so two runs
@@ -74,7 +138,8 @@ def save_checkpoint(
     if path.suffix != ".safetensors":
         raise FewshotError(path, "a checkpoint path must end in .safetensors")
     ontology = ontology if ontology is not None else model.ontology
-    document = checkpoint_document(model, ontology)
+    scale = scale if scale is not None else getattr(model, "scale", None)
+    document = checkpoint_document(model, ontology, scale)
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata={"fewshot": json.dumps(document, sort_keys=True)})
@@ -118,23 +183,24 @@ def _load_ours(path: Path) -> Segmenter:
     load_segmenter_state(model, state, path)
     if isinstance(document.get("ontology"), dict):
         model.ontology = ontology_from_dict(document["ontology"], path)
+    model.scale = document_scale(document, path)
     return model
 
 
-def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Segmenter:
-    """Load a Segmenter in eval mode from any supported checkpoint.
+def document_scale(
+    document: dict[str, Any], path: str | os.PathLike[str]
+) -> CheckpointScale | None:
+    """The ``scale`` a checkpoint document records (None: written before it was recorded)."""
+    if document.get("scale") is None:
+        return None
+    return CheckpointScale.from_dict(document["scale"], path)
 
-    Args:
-        path: a ``.safetensors`` of this project, a run folder (its best checkpoint), an
-            original release's ``checkpoint.pth`` (``variant.yml`` beside it) or its folder,
-            or an mmsegmentation Segmenter ``.pth``.
-        device: where to put the model.
 
-    Returns:
-        the model; ``model.ontology`` is the checkpoint's :class:`Ontology` where it names one.
+def checkpoint_file(path: str | os.PathLike[str]) -> Path:
+    """The file :func:`load_model` reads for ``path`` (a run folder gives its best checkpoint).
 
     Raises:
-        FewshotError: missing or unreadable file, unknown format, weights that do not fit.
+        FewshotError: a folder without a checkpoint, a missing file.
     """
     path = Path(path)
     if path.is_dir():
@@ -151,6 +217,41 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
         path = found
     if not path.is_file():
         raise FewshotError(path, "no such checkpoint")
+    return path
+
+
+def checkpoint_scale(path: str | os.PathLike[str]) -> CheckpointScale | None:
+    """The sizes a checkpoint was trained and validated at, from its header alone.
+
+    None for a checkpoint that records none: one of this project written before the scale
+    was recorded, or an imported origin (an original Segmenter release, mmsegmentation).
+
+    Raises:
+        FewshotError: as :func:`load_model` for a missing or unreadable checkpoint.
+    """
+    path = checkpoint_file(path)
+    if path.suffix != ".safetensors":
+        return None
+    return document_scale(read_checkpoint_document(path), path)
+
+
+def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Segmenter:
+    """Load a Segmenter in eval mode from any supported checkpoint.
+
+    Args:
+        path: a ``.safetensors`` of this project, a run folder (its best checkpoint), an
+            original release's ``checkpoint.pth`` (``variant.yml`` beside it) or its folder,
+            or an mmsegmentation Segmenter ``.pth``.
+        device: where to put the model.
+
+    Returns:
+        the model; ``model.ontology`` is the checkpoint's :class:`Ontology` where it names one,
+        ``model.scale`` its :class:`CheckpointScale` (None where it records none).
+
+    Raises:
+        FewshotError: missing or unreadable file, unknown format, weights that do not fit.
+    """
+    path = checkpoint_file(path)
     if path.suffix == ".safetensors":
         model = _load_ours(path)
     elif path.suffix in (".pth", ".pt", ".bin"):

@@ -327,6 +327,8 @@ class Segmenter(nn.Module):
             norm_eps=config.decoder_norm_eps,
         )
         self.ontology = None  # set by the loaders when the checkpoint names one
+        # The sizes it was trained and validated at (model.io.CheckpointScale), when known.
+        self.scale = None
 
     @property
     def n_cls(self) -> int:

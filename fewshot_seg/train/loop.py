@@ -29,7 +29,7 @@ import torch.distributed as dist
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.run_folder import RunFolder
-from fewshot_seg.model.io import save_checkpoint
+from fewshot_seg.model.io import CheckpointScale, save_checkpoint
 from fewshot_seg.train.checkpointing import (
     ResumePoint,
     resume_point,
@@ -196,9 +196,11 @@ class Trainer:
             return
         self.run.write_metrics(self.rows, self.columns)
         kill_point_for_tests("metrics", run=self.run.root)
+        # The sizes the weights see: inference resizes to the validation one by default.
+        scale = CheckpointScale(self.config.augment.scale, self.config.validation.scale)
         if improved:
-            save_checkpoint(self.model, self.run.best, self.ontology)
-        save_checkpoint(self.model, self.run.last, self.ontology)
+            save_checkpoint(self.model, self.run.best, self.ontology, scale)
+        save_checkpoint(self.model, self.run.last, self.ontology, scale)
         kill_point_for_tests("checkpoint", run=self.run.root)
         self._write_state(epoch, rng)
         kill_point_for_tests("state", run=self.run.root)
