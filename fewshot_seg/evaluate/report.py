@@ -193,7 +193,8 @@ def result_warnings(
     epochs = _epochs_trained(checkpoint) if checkpoint is not None else None
     if epochs is not None:
         hint += (
-            f" (this run trained {epochs} epochs: `fewshot train ... --resume --epochs N` goes on)"
+            f" (this run trained {epochs} epoch{'' if epochs == 1 else 's'}: "
+            "`fewshot train ... --resume --epochs N` goes on)"
         )
     return [text + hint for text in found]
 
