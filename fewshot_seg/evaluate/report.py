@@ -4,7 +4,7 @@ Its files::
 
     OUT/
       metrics.json     # docs/evaluation.md, exactly: ontology, threshold, classes, iou, miou,
-                       #   pixels, unassigned_fraction
+                       #   pixels, unassigned_fraction, scale
       per_class.csv    # class, iou, tp, fp, fn, labelled / predicted / unassigned pixels
       table.md         # the paper's Table 1 layout (one row)
       per_image.csv    # id, pixels, miou, accuracy, unassigned_fraction, iou_<class>
@@ -35,6 +35,16 @@ from fewshot_seg.formats.images import write_rgb
 
 UNASSIGNED_COLOUR = (255, 0, 255)
 """Magenta hatching marks pixels below the confidence threshold in every picture."""
+
+UNASSIGNED_LEGEND = "unassigned (below threshold)"
+"""The legend's words for those pixels, in every picture (the select preview's too)."""
+
+RIGHT_COLOUR = (40, 180, 40)
+"""Green: a pixel of the errors panel predicted as its true class."""
+
+WRONG_CLASS_COLOUR = (255, 140, 0)
+"""Orange: a pixel predicted as another class. No class of the shipped ontologies has a colour
+near it (the obstacle red did: the panel read as "obstacle" where it meant "wrong")."""
 
 TABLE1_KEYS = ("Out-of-biome samples", "In-biome samples")
 
@@ -148,10 +158,72 @@ def training_counts(
     return None
 
 
+#: ``fewshot eval`` warns when more than this share of the labelled pixels is unassigned.
+UNASSIGNED_WARNING = 0.5
+
+
+def result_warnings(
+    matrix: ConfusionMatrix, ontology: Ontology, checkpoint: Path | None = None
+) -> list[str]:
+    """The warnings of an evaluation of a model that learned little (docs/evaluation.md).
+
+    More than :data:`UNASSIGNED_WARNING` of the labelled pixels unassigned (the model is
+    unsure of most of each image), and classes with labelled pixels that it never predicted
+    (on no labelled pixel, at the threshold). Each ends with what usually helps; with a
+    checkpoint of a run folder, how long that run trained.
+    """
+    per_class = per_class_frame(matrix, ontology)
+    found = []
+    share = matrix.unassigned_fraction()
+    if matrix.pixels and share > UNASSIGNED_WARNING:
+        found.append(
+            f"{100 * share:.0f}% of the labelled pixels are unassigned (below p >= "
+            f"{matrix.threshold:g}): the model is unsure of most of what it sees"
+        )
+    missed = per_class[(per_class["labelled_pixels"] > 0) & (per_class["predicted_pixels"] == 0)]
+    if len(missed):
+        held = 100 * missed["labelled_pixels"].sum() / max(matrix.pixels, 1)
+        found.append(
+            f"{', '.join(missed['class'])} never predicted though "
+            f"{'they hold' if len(missed) > 1 else 'it holds'} {held:.0f}% of the labelled pixels"
+        )
+    if not found:
+        return []
+    hint = "; a model trained longer usually does better"
+    epochs = _epochs_trained(checkpoint) if checkpoint is not None else None
+    if epochs is not None:
+        hint += (
+            f" (this run trained {epochs} epoch{'' if epochs == 1 else 's'}: "
+            "`fewshot train ... --resume --epochs N` goes on)"
+        )
+    return [text + hint for text in found]
+
+
+def _epochs_trained(checkpoint: Path) -> int | None:
+    """The epochs of the run folder a checkpoint lies in (its ``metrics.csv``), if any."""
+    for folder in (checkpoint, checkpoint.parent, checkpoint.parent.parent):
+        path = folder / "metrics.csv"
+        if path.is_file():
+            try:
+                return len(pd.read_csv(path))
+            except (pd.errors.ParserError, pd.errors.EmptyDataError):
+                return None
+    return None
+
+
 def _csv(frame: pd.DataFrame) -> str:
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False, float_format="%.4f")
     return buffer.getvalue()
+
+
+def report_metrics(
+    matrix: ConfusionMatrix, ontology: Ontology, scale: tuple[int, int] | None
+) -> dict[str, Any]:
+    """The ``metrics.json`` mapping: the matrix's figures and the inference size."""
+    metrics = matrix.to_dict(ontology.classes, ontology.name)
+    metrics["scale"] = list(scale) if scale else None
+    return metrics
 
 
 def write_report(
@@ -160,12 +232,15 @@ def write_report(
     ontology: Ontology,
     per_image: list[dict[str, Any]],
     counts: tuple[int, int] | None = None,
+    scale: tuple[int, int] | None = None,
 ) -> None:
     """Write every file of the report folder except ``samples/`` into ``folder``.
 
     ``folder`` is the temporary folder of an atomic directory, so plain writes are safe.
+    ``scale`` is the (width, height) the model saw the images at (None: as stored, or saved
+    probabilities), recorded in ``metrics.json``.
     """
-    metrics = matrix.to_dict(ontology.classes, ontology.name)
+    metrics = report_metrics(matrix, ontology, scale)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
     columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]
@@ -292,14 +367,14 @@ def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) ->
 
 
 def error_picture(label: np.ndarray, pred: np.ndarray, num_classes: int) -> np.ndarray:
-    """Green correct, red wrong class, magenta hatched unassigned, grey unlabelled."""
+    """Green correct, orange wrong class, magenta hatched unassigned, grey unlabelled."""
     out = np.full((*label.shape, 3), 128, dtype=np.uint8)
     labelled = label != IGNORE_INDEX
     unassigned = labelled & is_unassigned(pred, num_classes)
     correct = labelled & (pred == label)
     wrong = labelled & ~correct & ~unassigned
-    out[correct] = (40, 180, 40)
-    out[wrong] = (220, 30, 30)
+    out[correct] = RIGHT_COLOUR
+    out[wrong] = WRONG_CLASS_COLOUR
     hatch = hatch_mask(*label.shape)
     out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = 0
@@ -312,17 +387,28 @@ def _caption(panel: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([bar, panel], axis=0)
 
 
-def legend(ontology: Ontology, width: int, *, unlabelled: bool = True) -> np.ndarray:
+def legend(
+    ontology: Ontology, width: int, *, unlabelled: bool = True, errors: bool = False
+) -> np.ndarray:
     """A strip of swatches: every class, "unassigned" (hatched) and "unlabelled".
 
-    "unlabelled" only with ``unlabelled``: where a picture shows ground truth.
+    "unlabelled" only with ``unlabelled``: where a picture shows ground truth; "right" and
+    "wrong class" only with ``errors``: where it has an errors panel.
     """
     hatched = np.zeros((SWATCH, SWATCH, 3), dtype=np.uint8)
     hatched[hatch_mask(SWATCH, SWATCH)] = UNASSIGNED_COLOUR
     grey = np.full((SWATCH, SWATCH, 3), 128, dtype=np.uint8)
-    entries = [*class_swatches(ontology), ("unassigned (below threshold)", hatched)]
+    entries = [*class_swatches(ontology), (UNASSIGNED_LEGEND, hatched)]
     if unlabelled:
         entries.append(("unlabelled: clear / grey", grey))
+    if errors:
+        for name, colour in (
+            ("errors: right", RIGHT_COLOUR),
+            ("errors: wrong class", WRONG_CLASS_COLOUR),
+        ):
+            entries.append(
+                (name, np.broadcast_to(np.asarray(colour, np.uint8), (SWATCH, SWATCH, 3)))
+            )
     return legend_strip(entries, width, item_width=230)
 
 
@@ -355,8 +441,8 @@ def sample_picture(
     """The qualitative picture of one test image: a 2 x 2 grid and a legend.
 
     Panels: image; ground truth over it (unlabelled left clear); prediction at the
-    threshold over it (unassigned hatched magenta); errors (green right, red wrong,
-    magenta unassigned, grey unlabelled).
+    threshold over it (unassigned hatched magenta); errors (green right, orange wrong
+    class, magenta unassigned, grey unlabelled).
 
     Args:
         rgb: (H, W, 3) uint8 image.
@@ -380,13 +466,13 @@ def sample_picture(
         (rgb, "image"),
         (overlay(rgb, label, ontology), "ground truth"),
         (prediction_picture(rgb, pred, ontology), f"prediction (p >= {threshold:g})"),
-        (error_picture(label, pred, ontology.num_classes), "errors: green right, red wrong class"),
+        (error_picture(label, pred, ontology.num_classes), "errors: green right, orange wrong"),
     ]
     tiles = [_caption(picture, text) for picture, text in panels]
     grid = np.concatenate(
         [np.concatenate(tiles[:2], axis=1), np.concatenate(tiles[2:], axis=1)], axis=0
     )
-    return np.concatenate([grid, legend(ontology, grid.shape[1])], axis=0)
+    return np.concatenate([grid, legend(ontology, grid.shape[1], errors=True)], axis=0)
 
 
 def write_sample(
