@@ -21,7 +21,9 @@ def _clusters(sizes: list[int], dim: int = 8, spread: float = 0.05, seed: int = 
     """Frames in separated clusters (centres 10 apart), and each frame's cluster."""
     rng = np.random.default_rng(seed)
     centres = 10.0 * np.eye(dim)[: len(sizes)]
-    x = np.concatenate([c + rng.normal(0, spread, (n, dim)) for c, n in zip(centres, sizes)])
+    x = np.concatenate(
+        [c + rng.normal(0, spread, (n, dim)) for c, n in zip(centres, sizes, strict=True)]
+    )
     return x, np.repeat(np.arange(len(sizes)), sizes)
 
 
