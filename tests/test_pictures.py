@@ -22,9 +22,18 @@ from fewshot_seg.evaluate import report
 ONTOLOGIES = sorted((REPO / "configs" / "ontologies").glob("*.yaml"))
 
 
+#: Ontologies of LiDAR point labels only (SemanticKITTI's 34 colours crowd the RGB cube):
+#: no image model predicts in them, so no error picture is drawn over their colours.
+POINT_LABEL_ONTOLOGIES = ("semantic_kitti", "semantic_kitti_learning", "rellis_lidar",
+                          "rellis_lidar_learning")  # fmt: skip
+
+
 def _colours() -> list[tuple[str, tuple[int, int, int]]]:
+    """Every class colour of the shipped image ontologies."""
     found = []
     for path in ONTOLOGIES:
+        if path.stem in POINT_LABEL_ONTOLOGIES:
+            continue
         for entry in yaml.safe_load(path.read_text())["classes"]:
             found.append((f"{path.stem}.{entry['name']}", tuple(entry.get("color", (0, 0, 0)))))
     return found

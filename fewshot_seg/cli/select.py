@@ -50,6 +50,8 @@ def select(
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, select_frames
 
+    # The config first: a bad --set is named before the checkpoint is read.
+    settings = load_select_config(config, overrides)
     choice = choose_scale(checkpoint, parse_size(scale, "--scale"))
     options = SelectOptions(
         budget=budget,
@@ -61,7 +63,6 @@ def select(
         batch=batch,
         device=device,
     )
-    settings = load_select_config(config, overrides)
     with progress_bar("select", notice=choice.notice(checkpoint)) as advance:
 
         def step(stage: str, done: int, total: int) -> None:

@@ -104,4 +104,3 @@ def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None)
     if pretrained is not None:
         overrides.append(f"model.pretrained={pretrained.resolve()}")
     return overrides
-
