@@ -135,6 +135,8 @@ def test_strategies_and_the_ablation(tmp_path):
     uncertainty = strategy_config("uncertainty", base)
     assert uncertainty.weights == {s: float(s == "uncertainty") for s in SIGNALS}
     assert uncertainty.diversity == 0.0
+    # Ranked by that signal alone, whatever the default's batch rule.
+    assert uncertainty.method == "score" and not uncertainty.event_picks
     ablated = strategy_config("select-no-novelty", base)
     assert ablated.weights == {**base.weights, "novelty": 0.0}
     assert ablated.model_copy(update={"weights": base.weights}) == base
@@ -145,6 +147,25 @@ def test_strategies_and_the_ablation(tmp_path):
     result = run_cli("experiment", _config(tmp_path, ablation_budgets=[3]), "--dry-run")
     assert result.code == 0, result.stderr
     assert result.stdout.split()[:3] == ["zero_shot_seed0", "select_b3_seed0", "random_b3_seed0"]
+
+
+def test_named_variants_are_select_configs_with_overrides(tmp_path):
+    variants = [
+        "random",
+        {"name": "kcenter", "set": ["method=kcenter", "event_picks=false"]},
+        {"name": "typiclust-events", "set": ["method=typiclust", "event_picks=true"]},
+    ]
+    experiment = load_selection_experiment(_config(tmp_path, strategies=variants))
+    assert experiment.strategies == ("random", "kcenter", "typiclust-events")
+    base = load_select_config("default")
+    kcenter = strategy_config("kcenter", base, experiment.variants)
+    assert kcenter.method == "kcenter" and not kcenter.event_picks
+    assert kcenter.weights == base.weights  # the rest is the default's
+    events = strategy_config("typiclust-events", base, experiment.variants)
+    assert events.method == "typiclust" and events.event_picks
+    result = run_cli("experiment", _config(tmp_path, strategies=variants), "--dry-run")
+    assert result.code == 0, result.stderr
+    assert "kcenter_b3_seed0" in result.stdout.split()
 
 
 def test_shipped_config_follows_the_demo():
@@ -176,7 +197,7 @@ def test_drive_keys_left_out_follow_the_demo(tmp_path):
         "azimuth_steps": demo.azimuth_steps,
         "camera_pitch_deg": 6.0,
     }
-    # The shipped config pins the camera of its measured run.
+    # The demo's drives and the shipped experiment's look through the forward camera.
     assert load_selection_experiment("select_vs_random").drive["camera_pitch_deg"] == 6.0
 
 
@@ -185,6 +206,9 @@ def test_bad_selection_configs_are_one_line_errors(tmp_path):
     cases = [
         ({"colour": 1}, "unknown experiment keys: colour"),
         ({"strategies": ["select", "oracle"]}, "oracle"),
+        ({"strategies": [{"name": "k", "set": ["method=nearest"]}]}, "strategy k"),
+        ({"strategies": [{"name": "random"}]}, "taken by a built-in"),
+        ({"strategies": ["random", {"name": "k"}, {"name": "k"}]}, "distinct"),
         ({"budgets": [0, 5]}, "budgets"),
         ({"world": {**TOY["world"], "new_biome": "mojave"}}, "also an out-of-biome"),
         ({"world": {**TOY["world"], "out_of_biome": ["moon"]}}, "moon"),

@@ -49,6 +49,11 @@ def map_log(
         help="Points farther than this from the vehicle (m) add geometry but no class "
         "(default: no limit).",
     ),
+    occlusion: bool = typer.Option(
+        True,
+        help="A point that a nearer point of its scan hides from a camera takes no class "
+        "from it (docs/mapping.md).",
+    ),
     device: str | None = typer.Option(None, help="Torch device for --checkpoint."),
     rerun: Path | None = typer.Option(
         None, help="Also write a Rerun recording (FILE.rrd) of the map (needs rerun-sdk)."
@@ -77,6 +82,7 @@ def map_log(
         semantics=semantics,
         scale=choice.scale,
         semantic_range=semantic_range,
+        occlusion=occlusion,
         device=device,
         rerun=rerun,
     )

@@ -10,13 +10,15 @@ becomes vegetation (or "obstacle" where the model calls the bush so) before the 
 ever seen it, and the ground under a bush's rim becomes vegetation. So a point is labelled
 only where no other point of the same scan lies clearly in front of it in the same image
 neighbourhood: the depth (camera z) of each pixel's nearest point is spread over a window
-of ``OCCLUSION_WINDOW`` (columns x rows), and a point deeper than that by more than
-``OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL x depth`` is occluded (its geometry is kept,
-it carries no class). The window is wide and flat because a spinning LiDAR's rings run
-across the image: the points in front of a point on the same ring are its horizontal
-neighbours, while the vertical neighbours on open ground lie nearer by the ground's own
-slope in depth, which the margin must not mistake for an occluder. This is the z-buffer
-test of LiDAR-to-camera label transfer (a scan's points rendered as a sparse depth image).
+of ``OCCLUSION_WINDOW`` (columns x rows: the point's own row and the one above it), and a
+point deeper than that by more than ``OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL x depth``
+is occluded (its geometry is kept, it carries no class). The window is wide because a
+spinning LiDAR's rings run across the image: a point's occluders on the same ring are its
+horizontal neighbours, on its row or, seen from a camera below the LiDAR, a row above it
+(nearer points of a ring rise in the image). It holds no row below: on open ground the
+points below a point are nearer by the ground's own slope in depth (the next ring down at
+14 m lies at 11.6 m), which is no occluder. This is the z-buffer test of LiDAR-to-camera
+label transfer (a scan's points rendered as a sparse depth image).
 
 The one place where ``fewshot map`` and ``fewshot map-eval --truth lidar-labels`` place a
 point in an image, so that the evaluation sees each point's class exactly as the map did.
@@ -40,8 +42,9 @@ if TYPE_CHECKING:
     from fewshot_seg.formats.logs.folder import LogFolder
     from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 
-#: (columns, rows) of the image neighbourhood an occluder covers (pixels of the semantics).
-OCCLUSION_WINDOW = (7, 3)
+#: (columns, rows) of the image neighbourhood an occluder covers (pixels of the semantics):
+#: three columns either side, the point's row and the one above.
+OCCLUSION_WINDOW = (7, 2)
 #: A point this much deeper than the nearest point around it (m, and a share of that
 #: depth) is behind it: 2.5 m behind a bush at 10 m is hidden, open ground is not.
 OCCLUSION_MARGIN_M = 0.5
@@ -68,9 +71,16 @@ def visible(
     width, height = size
     nearest = np.full(height * width, np.inf, np.float32)
     np.minimum.at(nearest, rows * width + cols, depth.astype(np.float32))
-    # A min filter over the window (grey erosion): the nearest depth around each pixel.
-    kernel = np.ones((OCCLUSION_WINDOW[1], OCCLUSION_WINDOW[0]), np.uint8)
-    around = cv2.erode(nearest.reshape(height, width), kernel, borderType=cv2.BORDER_REPLICATE)
+    # A min filter over the window (grey erosion): the nearest depth around each pixel. The
+    # kernel's anchor is its bottom row's centre, so it covers the rows above the pixel.
+    columns, window_rows = OCCLUSION_WINDOW
+    kernel = np.ones((window_rows, columns), np.uint8)
+    around = cv2.erode(
+        nearest.reshape(height, width),
+        kernel,
+        anchor=(columns // 2, window_rows - 1),
+        borderType=cv2.BORDER_REPLICATE,
+    )
     front = around[rows, cols]
     return depth <= front + OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL * front
 

@@ -97,6 +97,54 @@ def _outline_colour(class_index: int, ontology: Ontology) -> np.ndarray:
     return np.array([255, 0, 255], np.uint8)
 
 
+def frame_polygons(predictor, rgb: np.ndarray, ontology: Ontology, config: SelectConfig) -> list:
+    """The pre-annotation polygons of one (H, W, 3) uint8 RGB frame, at its stored size.
+
+    The model's confident prediction (the config's threshold) as simplified polygons
+    (:func:`fewshot_seg.select.preannotate.confident_polygons`).
+    """
+    from fewshot_seg.evaluate.predict import class_map
+    from fewshot_seg.select import preannotate
+
+    height, width = rgb.shape[:2]
+    probs = predictor.probabilities(predictor.prepare(rgb)[None], (height, width))[0]
+    return preannotate.confident_polygons(
+        class_map(probs, config.threshold),
+        ontology.num_classes,
+        epsilon_px=config.preannotation.epsilon_px,
+        min_area_px=config.preannotation.min_area_px,
+    )
+
+
+def score_polygons(polygons: list, truth: np.ndarray | None) -> tuple[float, float]:
+    """``(preannotated_share, preannotation_accuracy)`` of a frame; NaN without a truth."""
+    from fewshot_seg.select import preannotate
+
+    if truth is None:
+        return math.nan, math.nan
+    painted = preannotate.rasterise(polygons, *truth.shape[:2])
+    return preannotate.preannotation_score(painted, truth)
+
+
+def preannotation_scores(
+    predictor,
+    source: FrameSource,
+    picks: list[int],
+    ontology: Ontology,
+    config: SelectConfig,
+    truth: Callable[[int], np.ndarray | None],
+) -> list[tuple[float, float]]:
+    """What a labeller saves on each pick: :func:`score_polygons` of its pre-annotation."""
+    from fewshot_seg.formats.images import read_rgb
+
+    return [
+        score_polygons(
+            frame_polygons(predictor, read_rgb(source.paths[i]), ontology, config), truth(i)
+        )
+        for i in picks
+    ]
+
+
 def write_selection(
     root: Path,
     predictor,
@@ -115,9 +163,7 @@ def write_selection(
     the frame has none): each pick's pre-annotation is then scored against it
     (``preannotated_share`` and ``preannotation_accuracy`` in selection.csv).
     """
-    from fewshot_seg.evaluate.predict import class_map
     from fewshot_seg.formats.images import read_rgb, write_rgb
-    from fewshot_seg.select import preannotate
     from label_tools.writers import PreannotatedImage, write_cvat_xml, write_labelme_json
 
     images_dir = root / "images"
@@ -130,24 +176,9 @@ def write_selection(
         shutil.copyfile(path, images_dir / name)
         rgb = read_rgb(path)
         height, width = rgb.shape[:2]
-        probs = predictor.probabilities(predictor.prepare(rgb)[None], (height, width))[0]
-        classes = class_map(probs, config.threshold)
-        polygons = preannotate.confident_polygons(
-            classes,
-            ontology.num_classes,
-            epsilon_px=config.preannotation.epsilon_px,
-            min_area_px=config.preannotation.min_area_px,
-        )
+        polygons = frame_polygons(predictor, rgb, ontology, config)
         annotated.append(PreannotatedImage(name, width, height, polygons))
-        known = truth(index) if truth is not None else None
-        if known is not None:
-            scores.append(
-                preannotate.preannotation_score(
-                    preannotate.rasterise(polygons, height, width), known
-                )
-            )
-        else:
-            scores.append((math.nan, math.nan))
+        scores.append(score_polygons(polygons, truth(index) if truth is not None else None))
         write_labelme_json(
             images_dir / f"{Path(name).stem}.json", name, width, height, polygons, ontology
         )

@@ -153,8 +153,14 @@ def pick_strategy_frames(
         (strategy, budget) -> the dataset folder of its picks (``folder/<s>_b<n>/dataset``,
         beside its ``selection.csv``).
     """
+    from fewshot_seg.select.outputs import preannotation_scores
     from fewshot_seg.select.ranking import load_select_config
-    from fewshot_seg.select.selection import SelectOptions, measure_frames, rank_frames
+    from fewshot_seg.select.selection import (
+        SelectOptions,
+        camera_truth,
+        measure_frames,
+        rank_frames,
+    )
     from fewshot_seg.synth.labeller import frames_to_dataset
 
     out = {(s, b): folder / f"{s}_b{b}" / "dataset" for s, bs in budgets.items() for b in bs}
@@ -168,9 +174,16 @@ def pick_strategy_frames(
         against=tuple(world["datasets"].values()),
     )
     measured = measure_frames(world["survey"], checkpoint, options, base)
+    truth = camera_truth(measured.source, measured.ontology)
     for strategy, budget in todo:
         config = strategy_config(strategy, base, experiment.variants)
-        selection, _, _ = rank_frames(measured, config, budget, experiment.min_gap_s)
+        selection, _, picks = rank_frames(measured, config, budget, experiment.min_gap_s)
+        if truth is not None:  # what the pre-annotations of the picks would save
+            scores = preannotation_scores(
+                measured.predictor, measured.source, picks, measured.ontology, config, truth
+            )
+            selection["preannotated_share"] = [share for share, _ in scores]
+            selection["preannotation_accuracy"] = [accuracy for _, accuracy in scores]
         cell = folder / f"{strategy}_b{budget}"
         cell.mkdir(parents=True, exist_ok=True)
         # The columns of `fewshot select`'s selection.csv, which frames_to_dataset also reads.
@@ -226,6 +239,7 @@ def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     result = {
         "hazard_response_frames": score.hazard_response_frames,
         "hazard_obstacle_fraction": score.hazard_obstacle_fraction,
+        "hazard_prealarm_fraction": score.hazard_prealarm_fraction,
         "map_miou": score.miou,
     }
     atomic_write_text(saved, json.dumps(result) + "\n")

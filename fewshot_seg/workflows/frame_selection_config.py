@@ -110,6 +110,14 @@ class StrategySpec(Schema):
         return value
 
 
+#: One entry of ``strategies:``: a built-in name, or a mapping (checked as a variant only,
+#: so that its own error is the one reported).
+_Strategy = Annotated[
+    Annotated[str, pydantic.Tag("name")] | Annotated[StrategySpec, pydantic.Tag("variant")],
+    pydantic.Discriminator(lambda value: "name" if isinstance(value, str) else "variant"),
+]
+
+
 class SelectionExperimentSchema(Schema):
     """A ``kind: frame_selection`` experiment YAML (see the shipped ``select_vs_random``)."""
 
@@ -122,7 +130,7 @@ class SelectionExperimentSchema(Schema):
     world: WorldSection = WorldSection()
     zero_shot_epochs: _Count | None = None
     finetune_epochs: _Count | None = None
-    strategies: list[str | StrategySpec] = list(BASE_STRATEGIES)
+    strategies: list[_Strategy] = list(BASE_STRATEGIES)
     budgets: Annotated[list[int], _distinct_ints(1, "budgets")] = [5, 10, 25]
     ablation_budgets: Annotated[list[int], _distinct_ints(1, "ablation_budgets", empty=True)] = []
     seeds: Annotated[list[int], _distinct_ints(0, "seeds")] = [0, 1, 2]

@@ -26,6 +26,8 @@ from fewshot_seg.core.atomic import atomic_path, atomic_write_text
 #: The figures of the tables: (results column, heading).
 FIGURES = (("miou", "mIoU"), ("iou_obstacle", "obstacle IoU"), ("iou_water", "water IoU"))
 HAZARD = "hazard_response_frames"
+#: Per run means over the picks (strategies ranked by `fewshot select`'s code).
+PREANNOTATION = ("preannotated_share", "preannotation_accuracy")
 
 
 def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFrame:
@@ -46,6 +48,8 @@ def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFra
             picked = budget if strategy == "random" else _picked(out, strategy, budget, seed)
         metrics = json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
         hazard = hazards.get(run.name, {})
+        picks = out / "picks" / f"seed{seed}" / f"{strategy}_b{budget}" / "selection.csv"
+        chosen = pd.read_csv(picks) if picks.is_file() else pd.DataFrame()
         rows.append(
             {
                 "strategy": strategy,
@@ -56,6 +60,12 @@ def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFra
                 **{f"iou_{c}": metrics["iou"][c] for c in metrics["classes"]},
                 HAZARD: hazard.get(HAZARD),
                 "hazard_obstacle_fraction": hazard.get("hazard_obstacle_fraction"),
+                "hazard_prealarm_fraction": hazard.get("hazard_prealarm_fraction"),
+                "map_miou": hazard.get("map_miou"),
+                **{
+                    key: float(chosen[key].mean()) if key in chosen else math.nan
+                    for key in PREANNOTATION
+                },
                 "run": str(run.relative_to(out)),
             }
         )
@@ -74,8 +84,10 @@ def summarise(results: pd.DataFrame) -> pd.DataFrame:
     all (``hazard_never``: the others).
     """
     figures = [name for name, _ in FIGURES] + [HAZARD]
+    figures += ["hazard_prealarm_fraction", "map_miou", *PREANNOTATION]
     results = results.copy()
-    results[HAZARD] = pd.to_numeric(results[HAZARD], errors="coerce")
+    for name in figures:
+        results[name] = pd.to_numeric(results[name], errors="coerce")
     groups = results.groupby(["strategy", "budget"], sort=False)
     table = groups.agg(
         seeds=("seed", "count"),
@@ -91,6 +103,11 @@ def _cell(mean: float, sd: float, digits: int = 1) -> str:
     if mean is None or (isinstance(mean, float) and math.isnan(mean)):
         return "–"
     return f"{mean:.{digits}f}" if math.isnan(sd) else f"{mean:.{digits}f} ± {sd:.{digits}f}"
+
+
+def _percent(row: dict, name: str) -> str:
+    """Mean ± sd of a 0..1 figure of the summary, in percent."""
+    return _cell(100 * row[f"{name}_mean"], 100 * row[f"{name}_sd"])
 
 
 def _hazard_cell(row: dict) -> str:
@@ -156,14 +173,38 @@ def report_markdown(
         rows.append(
             [r["strategy"], str(r["budget"]), f"{r['picked']:.0f}"]
             + [_cell(r[f"{name}_mean"], r[f"{name}_sd"]) for name, _ in FIGURES]
-            + [_hazard_cell(r)]
+            + [_hazard_cell(r), _percent(r, "hazard_prealarm_fraction")]
+            + [_cell(r["map_miou_mean"], r["map_miou_sd"])]
         )
-    header = ["strategy", "budget", "frames", *(h for _, h in FIGURES), "hazard response (scans)"]
+    header = ["strategy", "budget", "frames", *(h for _, h in FIGURES),
+              "hazard response (scans)", "pre-alarm %", "map mIoU"]  # fmt: skip
     parts.append("## Results\n\n" + _table(header, rows))
     if plot is not None:
         parts.append(f"![mIoU and obstacle IoU against the budget]({plot.name})\n")
-    for other in ("random", "uncertainty"):
-        diff = paired_differences(results, "select", other)
+    saved = summary.dropna(subset=["preannotated_share_mean"])
+    if len(saved):
+        rows = [
+            [
+                r["strategy"],
+                str(r["budget"]),
+                _percent(r, "preannotated_share"),
+                _percent(r, "preannotation_accuracy"),
+            ]  # fmt: skip
+            for r in saved.to_dict("records")
+        ]
+        parts.append(
+            "## What a labeller saves\n\nThe pre-annotations `fewshot select` writes for the "
+            "picks (the zero-shot model's confident prediction as polygons), against the "
+            "frames' ground truth: the share of each frame they cover, and the share of the "
+            "covered pixels whose class is right; mean over the picks, then over the seeds.\n\n"
+            + _table(["strategy", "budget", "pre-annotated %", "right %"], rows)
+        )
+    ranked = [s for s in experiment.strategies if s != "random"]
+    pairs = [(s, "random") for s in ranked] + [("select", "uncertainty")]
+    for strategy, other in pairs:
+        if strategy not in set(results["strategy"]) or other not in set(results["strategy"]):
+            continue
+        diff = paired_differences(results, strategy, other)
         if len(diff):
             rows = [
                 [str(r["budget"])]
@@ -171,9 +212,9 @@ def report_markdown(
                 + [f"{r['wins']} of {r['seeds']}"]
                 for r in diff.to_dict("records")
             ]
-            header = ["budget", *(f"Δ {h}" for _, h in FIGURES), "seeds select higher"]
+            header = ["budget", *(f"Δ {h}" for _, h in FIGURES), f"seeds {strategy} higher"]
             parts.append(
-                f"## select − {other}, paired by seed\n\nPer seed both start from the same "
+                f"## {strategy} − {other}, paired by seed\n\nPer seed both start from the same "
                 "zero-shot model; the difference of their scores, mean ± sd.\n\n"
                 + _table(header, rows)
             )
