@@ -362,3 +362,29 @@ def test_a_run_being_run_elsewhere_is_left_to_it(tmp_path, grid):
     done = run_cli(*args)
     assert done.code == 0, done.stderr
     assert len(pd.read_csv(out / "results.csv")) == 2
+
+
+@pytest.mark.slow
+def test_local_jobs_run_the_cells_in_worker_processes(tmp_path, grid):
+    """--jobs 2: every cell trained and scored by a worker (one torch thread each).
+
+    As one after another would: the same compositions, a status of done per cell.
+    """
+    config, data = grid
+    config = write_config(config, seeds=[0])
+    out = tmp_path / "exp"
+    result = run_cli("experiment", config, "--data-root", data, "--out", out, "--jobs", "2")
+    assert result.code == 0, result.stderr
+    assert "2 at a time (1 torch thread(s) each)" in result.stderr
+    results = pd.read_csv(out / "results.csv")
+    assert len(results) == 4
+    for row in results.itertuples():
+        name = f"{row.setting}_n{row.in_biome}_seed{row.seed}"
+        status = json.loads((out / "status" / f"{name}.json").read_text())
+        assert status["state"] == "done"
+    serial = tmp_path / "serial"
+    result = run_cli("experiment", config, "--data-root", data, "--out", serial)
+    assert result.code == 0, result.stderr
+    for name in ("few_n2_seed0", "mixed_n2_seed0"):
+        compositions = [pd.read_csv(o / "runs" / name / "composition.csv") for o in (out, serial)]
+        assert compositions[0].equals(compositions[1])

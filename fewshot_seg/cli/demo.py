@@ -40,6 +40,11 @@ def demo(
         min=0,
         help="Map: points farther than this (m) add geometry but no class (0 = no limit).",
     ),
+    jobs: int = typer.Option(
+        _DEFAULTS.jobs,
+        min=0,
+        help="Few-shot runs trained at once, each in its own process (0 = one per core).",
+    ),
     select_config: str = typer.Option(
         _DEFAULTS.select_config,
         "--select-config",
@@ -74,6 +79,7 @@ def demo(
         semantic_range=semantic_range,
         overrides=tuple(overrides),
         select_config=select_config,
+        jobs=jobs,
     )
     with progress_bar("demo") as advance:
 

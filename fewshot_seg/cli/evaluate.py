@@ -182,6 +182,12 @@ def experiment(
     array_parallelism: int = typer.Option(
         16, "--array-parallelism", min=1, help="Jobs of the grid running at once (submitit)."
     ),
+    jobs: int = typer.Option(
+        1,
+        "--jobs",
+        min=1,
+        help="local: runs at once, each in its own process with an even share of the cores.",
+    ),
     submitit_cluster: str | None = typer.Option(
         None,
         "--submitit-cluster",
@@ -233,6 +239,7 @@ def experiment(
         gpus_per_run=gpus_per_run,
         time_min=time_min,
         array_parallelism=array_parallelism,
+        jobs=jobs,
     )
     from fewshot_seg.train.preemption import Preempted
 

@@ -49,6 +49,8 @@ class DemoOptions:
             e.g. ``sampling.mode=uniform``).
         select_config: the ``fewshot select`` config that picks the shots
             (``configs/select/<name>.yaml`` or a path).
+        jobs: few-shot runs trained at once, each in a process of its own with an even share
+            of the cores (``fewshot experiment --jobs``); 0 = one per core.
     """
 
     images: int = 120
@@ -61,6 +63,13 @@ class DemoOptions:
     semantic_range: float = 15.0
     overrides: tuple[str, ...] = ()
     select_config: str = "default"
+    jobs: int = 0
+
+    def parallel_runs(self) -> int:
+        """:attr:`jobs`, 0 resolved to the cores this process may use."""
+        from fewshot_seg.core.parallel import default_workers
+
+        return self.jobs or default_workers()
 
     def drive_options(self) -> LogOptions:
         """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new biome.

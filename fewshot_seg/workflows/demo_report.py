@@ -297,6 +297,7 @@ def summary_json(
             "overrides": list(options.overrides),
             "drive_camera_pitch_deg": options.drive_options().camera_pitch_deg,
             "select_config": options.select_config,
+            "jobs": options.parallel_runs(),
             "semantic_range_m": options.semantic_range or None,
         },
     }

@@ -91,13 +91,18 @@ def _grid(
     }
 
 
-def _run_grid(out: Path, name: str, document: dict, say: Say) -> Path:
+def _run_grid(out: Path, name: str, document: dict, say: Say, jobs: int = 1) -> Path:
+    """Run one grid of the demo (``fewshot experiment``), ``jobs`` runs at a time."""
     from fewshot_seg.workflows.experiment import load_experiment, run_experiment
+    from fewshot_seg.workflows.launch import LaunchOptions
 
     config = out / f"{name}.yaml"
     atomic_write_text(config, yaml.safe_dump(document, sort_keys=False))
     run_experiment(
-        load_experiment(config), out / "experiment" / name, step=lambda t: say(t, advance=False)
+        load_experiment(config),
+        out / "experiment" / name,
+        step=lambda t: say(t, advance=False),
+        launch=LaunchOptions(jobs=jobs),
     )
     return out / "experiment" / name / "runs"
 
@@ -215,7 +220,7 @@ def train_few_shot(
         pretrained,
         CHECKPOINT["few_shot"],
     )
-    folder = _run_grid(out, "few_shot", document, say)
+    folder = _run_grid(out, "few_shot", document, say, jobs=options.parallel_runs())
     seed = options.seed
     for n in shots:
         runs.few_shot[("select", n)] = folder / f"select_b{n}_n{len(batches[n])}_seed{seed}"

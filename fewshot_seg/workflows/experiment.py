@@ -137,7 +137,7 @@ def run_experiment(
             submitit launcher, runs that failed (the others are kept: rerun to continue).
     """
     from fewshot_seg.core.atomic import refuse_output_inside_inputs
-    from fewshot_seg.workflows.launch import CellStatus, run_cell, submit_cells
+    from fewshot_seg.workflows.launch import CellStatus, run_cell, run_cells_locally, submit_cells
 
     step = step or (lambda text: None)
     launch = launch or LaunchOptions()
@@ -151,7 +151,11 @@ def run_experiment(
     # A run that a live process (an earlier command's job) is running is left to it.
     elsewhere = [s.name for s in todo if CellStatus(out, s.name).held()]
     todo = [s for s in todo if s.name not in elsewhere]
-    if launch.launcher == "local":
+    if launch.launcher == "local" and launch.jobs > 1:
+        run_cells_locally(experiment, todo, out, launch.jobs, step)
+        for spec in todo:
+            step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")
+    elif launch.launcher == "local":
         for spec in todo:
             run_cell(experiment, spec, out, step)
             step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")

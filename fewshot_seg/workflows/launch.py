@@ -55,6 +55,8 @@ class LaunchOptions:
         time_min: each job's time limit in minutes (a pre-empted or timed-out job is
             requeued and resumes).
         array_parallelism: at most this many of the grid's jobs run at once (SLURM array).
+        jobs: ``local``: this many cells at once, each in a process of its own with an even
+            share of the cores as torch threads (1: one after another, here).
     """
 
     launcher: str = "local"
@@ -64,6 +66,7 @@ class LaunchOptions:
     cpus_per_run: int = 8
     time_min: int = 240
     array_parallelism: int = 16
+    jobs: int = 1
 
     def check(self) -> None:
         """Refuse an unknown launcher or cluster and counts below their minimum (exit 2)."""
@@ -75,6 +78,7 @@ class LaunchOptions:
             ("--gpus-per-run", self.gpus_per_run),
             ("--time-min", self.time_min),
             ("--array-parallelism", self.array_parallelism),
+            ("--jobs", self.jobs),
         ):
             if value < (0 if name == "--gpus-per-run" else 1):
                 raise FewshotError(name, f"{value} is too small")
@@ -199,6 +203,42 @@ def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallbac
                          options)  # fmt: skip
         seconds = {"train": trained - started, "eval": time.perf_counter() - trained}
         atomic_write_text(run / "seconds.json", json.dumps(seconds))
+
+
+def _local_job(job: tuple[Experiment, str, str, int]) -> str:
+    """One cell in a worker process of :func:`run_cells_locally` (its name back)."""
+    import torch
+
+    experiment, name, out, threads = job
+    torch.set_num_threads(threads)
+    spec = next(s for s in experiment.runs() if s.name == name)
+    run_cell(experiment, spec, Path(out), lambda text: None)
+    return name
+
+
+def run_cells_locally(
+    experiment: Experiment, specs: list[RunSpec], out: Path, jobs: int, step: StepCallback
+) -> None:
+    """Run ``specs`` here, ``jobs`` at a time in worker processes, in grid order.
+
+    Each worker trains with ``cores // jobs`` torch threads (at least one): on a small CPU
+    two one-thread trainings of a small model beat one two-thread training, whose OpenMP
+    threads spend their time waiting for each other (docs/training.md). A stop signal kills
+    the workers (:mod:`fewshot_seg.core.parallel`); their runs resume when the command is
+    run again.
+    """
+    from fewshot_seg.core.parallel import default_workers, parallel_map
+
+    if jobs <= 1 or len(specs) <= 1:
+        for spec in specs:
+            run_cell(experiment, spec, out, step)
+        return
+    workers = min(jobs, len(specs))
+    threads = max(1, default_workers() // workers)
+    step(f"{len(specs)} runs, {workers} at a time ({threads} torch thread(s) each)")
+    work = [(experiment, spec.name, str(out), threads) for spec in specs]
+    for name in parallel_map(_local_job, work, workers):
+        step(f"{name}: done")
 
 
 def _is_main_process() -> bool:
