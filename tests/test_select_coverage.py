@@ -204,3 +204,15 @@ def test_a_confident_prediction_has_a_smaller_gradient_than_an_unsure_one():
     g_confident = model.decoder.class_gradients(confident, classes, (3, 4))
     g_unsure = model.decoder.class_gradients(unsure, classes, (3, 4))
     assert float(g_unsure.norm()) > 2 * float(g_confident.norm())
+
+
+def test_layout_embedding_is_the_mean_probability_per_cell():
+    from fewshot_seg.select.signals import layout_embedding
+
+    # 1 image, 2 classes, 4x4 pixels: class 1 certain in the top-left 2x2 cell only.
+    logits = torch.full((1, 2, 4, 4), -20.0)
+    logits[0, 0] = 20.0
+    logits[0, 1, :2, :2] = 40.0
+    cells = layout_embedding(logits, grid=2).reshape(2, 2, 2)  # class, row, column
+    torch.testing.assert_close(cells[1], torch.tensor([[1.0, 0.0], [0.0, 0.0]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(cells.sum(0), torch.ones(2, 2))

@@ -9,6 +9,9 @@
 #   badge      k-means++ over the gradient embeddings of the last layer (Ash et al., ICLR 2020)
 #   score      the combined score of the signals below plus a diversity term
 method: score
+# What the batch rules measure frames by: tokens (the mean encoder patch token, as novelty) or
+# layout (the mean class probabilities in a 2x2 grid of the image: what the model sees where).
+embedding: tokens
 event_picks: false
 seed: 0                 # k-means and k-means++ draws
 #

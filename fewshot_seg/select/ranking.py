@@ -85,6 +85,7 @@ class SelectConfig(Schema):
     """
 
     method: Literal["typiclust", "kcenter", "badge", "score"] = "score"
+    embedding: Literal["tokens", "layout"] = "tokens"
     event_picks: bool = False
     seed: Annotated[Int, pydantic.Field(ge=0)] = 0
     weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(

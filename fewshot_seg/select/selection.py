@@ -34,7 +34,12 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.select.frames import FrameSource, read_source
 from fewshot_seg.select.novelty import novelty
 from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score
-from fewshot_seg.select.signals import prediction_signals, reverse_events, window_before
+from fewshot_seg.select.signals import (
+    layout_embedding,
+    prediction_signals,
+    reverse_events,
+    window_before,
+)
 
 ProgressCallback = Callable[[str, int, int], None]
 
@@ -74,11 +79,13 @@ class FrameSignals:
         table: one row per frame: frame, stamp_ns, and the prediction signals.
         embeddings: (F, D) float32 image embeddings.
         gradients: (F, G) float32 gradient embeddings (BADGE).
+        layout: (F, L) float32 layout embeddings (:func:`signals.layout_embedding`).
     """
 
     table: pd.DataFrame
     embeddings: np.ndarray
     gradients: np.ndarray
+    layout: np.ndarray
 
 
 def _read_prepared(predictor, path: Path) -> torch.Tensor:
@@ -145,28 +152,32 @@ def frame_signals(
     columns = {name: np.full(count, np.nan, np.float32) for name in SIGNALS}
     embeddings: np.ndarray | None = None
     gradients: np.ndarray | None = None
+    layout: np.ndarray | None = None
     done = 0
     for indices, images in _batches(predictor, source.paths, batch, workers):
         logits, embedding, gradient = predictor.selection_outputs(images)
         values = prediction_signals(logits, config.threshold, minority)
-        if embeddings is None or gradients is None:
+        cells = layout_embedding(logits)
+        if embeddings is None or gradients is None or layout is None:
             embeddings = np.zeros((count, embedding.shape[1]), np.float32)
             gradients = np.zeros((count, gradient.shape[1]), np.float32)
+            layout = np.zeros((count, cells.shape[1]), np.float32)
         embeddings[indices] = embedding.cpu().numpy()
         gradients[indices] = gradient.cpu().numpy()
+        layout[indices] = cells.cpu().numpy()
         for name, value in values.items():
             columns[name][indices] = value.cpu().numpy()
         done += len(indices)
         if progress is not None:
             progress(done, count)
-    assert embeddings is not None and gradients is not None
+    assert embeddings is not None and gradients is not None and layout is not None
     table = pd.DataFrame({"frame": source.names})
     table["stamp_ns"] = (
         pd.array(source.stamps, dtype="Int64") if source.stamps is not None else pd.NA
     )
     for name in SIGNALS:
         table[name] = columns[name]
-    return FrameSignals(table, embeddings, gradients)
+    return FrameSignals(table, embeddings, gradients, layout)
 
 
 def training_embeddings(
@@ -244,6 +255,7 @@ class MeasuredFrames:
         table: one row per frame: frame, stamp_ns and a column per signal (NaN: unmeasured).
         embeddings: (F, D) float32 image embeddings.
         gradients: (F, G) float32 gradient embeddings (BADGE).
+        layout: (F, L) float32 layout embeddings (what the model sees where).
         reverses: (R,) int64 ns where the vehicle starts backing up.
         interventions: (I,) int64 ns of the interventions (None: no stamps to match).
         predictor: the model's predictor (for the pre-annotations).
@@ -254,6 +266,7 @@ class MeasuredFrames:
     table: pd.DataFrame
     embeddings: np.ndarray
     gradients: np.ndarray
+    layout: np.ndarray
     reverses: np.ndarray
     interventions: np.ndarray | None
     predictor: object
@@ -324,6 +337,7 @@ def measure_frames(
         table,
         result.embeddings,
         result.gradients,
+        result.layout,
         reverses,
         interventions,
         predictor,
@@ -349,9 +363,8 @@ def rank_frames(
     events = [Event("reverse", int(s)) for s in measured.reverses]
     if measured.interventions is not None:
         events += [Event("intervention", int(s)) for s in measured.interventions]
-    inputs = BatchInputs(
-        score, measured.embeddings, measured.gradients, measured.source.stamps, tuple(events)
-    )
+    space = {"tokens": measured.embeddings, "layout": measured.layout}[config.embedding]
+    inputs = BatchInputs(score, space, measured.gradients, measured.source.stamps, tuple(events))
     picks, why_picked = choose_batch(inputs, config, budget, min_gap_s)
     selection = table.iloc[picks].copy()
     selection.insert(0, "rank", np.arange(1, len(picks) + 1))

@@ -141,3 +141,24 @@ def prediction_signals(
         "entropy": entropy.clamp(0.0, 1.0),
         "rarity": (rare & confident).float().mean(dim=(1, 2)),
     }
+
+
+#: The layout embedding's grid: the image in LAYOUT_GRID x LAYOUT_GRID cells.
+LAYOUT_GRID = 2
+
+
+def layout_embedding(logits: torch.Tensor, grid: int = LAYOUT_GRID) -> torch.Tensor:
+    """What the model sees where: the mean class probabilities in a grid of image cells.
+
+    Args:
+        logits: (B, C, H, W) float logits.
+        grid: cells per side.
+
+    Returns:
+        (B, C * grid * grid) float32: for each cell (row-major) the mean softmax over its
+        pixels, so frames that show the same classes in the same places lie close (water on
+        the left, a rock ahead), whatever their colours.
+    """
+    p = torch.softmax(logits.float(), dim=1)
+    cells = torch.nn.functional.adaptive_avg_pool2d(p, grid)  # (B, C, grid, grid)
+    return cells.flatten(1)

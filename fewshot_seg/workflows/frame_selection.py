@@ -131,13 +131,14 @@ def _grid(
     }
 
 
-def _run_grid(document: dict, folder: Path, step: Step) -> None:
+def _run_grid(document: dict, folder: Path, step: Step, jobs: int = 1) -> None:
     from fewshot_seg.workflows.experiment import load_experiment, run_experiment
+    from fewshot_seg.workflows.launch import LaunchOptions
 
     folder.mkdir(parents=True, exist_ok=True)
     config = folder.parent / f"{folder.name}.yaml"
     atomic_write_text(config, yaml.safe_dump(document, sort_keys=False))
-    run_experiment(load_experiment(config), folder, step=step)
+    run_experiment(load_experiment(config), folder, step=step, launch=LaunchOptions(jobs=jobs))
 
 
 def pick_strategy_frames(
@@ -263,8 +264,11 @@ def run_selection_experiment(
     seconds: dict[str, float] = {}
     started = t = time.perf_counter()
     threads_before = torch.get_num_threads()
+    from fewshot_seg.core.parallel import default_workers
+
     threads = choose_threads(experiment.threads)
     torch.set_num_threads(threads)
+    jobs = experiment.jobs or default_workers()
     try:
         world = build_world(experiment, out / "world", step)
         t = _timed(seconds, "world", t)
@@ -283,6 +287,7 @@ def run_selection_experiment(
             ),
             out / "zero_shot",
             step,
+            jobs=jobs,
         )
         t = _timed(seconds, "zero-shot training", t)
         ranked: dict[str, list[int]] = {}
@@ -336,7 +341,7 @@ def run_selection_experiment(
                 experiment.finetune_epochs,
                 checkpoint,
             )
-            _run_grid(document, out / "few_shot" / f"seed{seed}", step)
+            _run_grid(document, out / "few_shot" / f"seed{seed}", step, jobs=jobs)
             t = _timed(seconds, "few-shot training", t)
         hazards = {}
         if experiment.hazard_map:

@@ -138,6 +138,7 @@ class SelectionExperimentSchema(Schema):
     sparsify: dict[str, Any] = {}
     eval: EvalSection = EvalSection(samples=0)
     threads: Annotated[Int, pydantic.Field(ge=0)] = 0
+    jobs: Annotated[Int, pydantic.Field(ge=0)] = 0
     hazard_map: bool = True
 
     _null_is_no_list = null_as(list, "set", "ablation_budgets")
@@ -194,6 +195,7 @@ class SelectionExperiment:
     sparsify: SparsifyOptions
     eval: dict[str, Any]
     threads: int
+    jobs: int
     hazard_map: bool
     document: dict[str, Any] = field(default_factory=dict)
     variants: dict[str, tuple[str, tuple[str, ...]]] = field(default_factory=dict)
@@ -306,6 +308,7 @@ def load_selection_experiment(
         sparsify=rules,
         eval={"threshold": 0.5, "samples": 0, **schema.eval.model_dump(exclude_unset=True)},
         threads=schema.threads,
+        jobs=schema.jobs,
         hazard_map=schema.hazard_map,
         document=apply_overrides(raw, overrides),  # the file as run, overrides included
         variants={
