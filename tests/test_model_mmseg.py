@@ -23,6 +23,7 @@ from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
 from fewshot_seg.model import Segmenter, load_model, save_checkpoint
 from fewshot_seg.model.import_mmseg import read_config_text
 from fewshot_seg.model.pth import Placeholder, read_pth
+from tests.support.ties import assert_argmax_equal, top_two_margin
 
 FIXTURE = Path(__file__).parent / "fixtures" / "mmseg_segmenter"
 CHECKPOINTS = ["plain_patch_bias", "plain_mmseg122", "iter_1"]
@@ -46,9 +47,14 @@ def loaded(name: str) -> Segmenter:
 
 
 def assert_matches(logits: np.ndarray, expected: np.ndarray, tolerance: float = 1e-4) -> None:
+    """Logits within ``tolerance`` of mmseg's, and the same class wherever that decides it.
+
+    A pixel whose two best classes are closer than twice the tolerance is decided by rounding
+    (which differs between CPUs and BLAS kernels): it is not compared.
+    """
     assert logits.shape == expected.shape
     assert np.abs(logits - expected).max() <= tolerance
-    assert np.array_equal(logits.argmax(1), expected.argmax(1))
+    assert_argmax_equal(logits, expected, axis=1, tol=tolerance)
 
 
 def rgb_batch() -> torch.Tensor:
@@ -77,6 +83,39 @@ def test_mmseg_slide_inference_matches(name):
         assert (predictor.window, predictor.stride) == ((40, 40), (24, 24))
         logits = predictor.logits(rgb_batch()).numpy()
         assert_matches(logits, reference(name)["slide"])
+
+
+def test_assert_matches_catches_a_changed_class_and_skips_only_near_ties():
+    """Negative control of assert_matches on mmseg's slide logits.
+
+    One logit raised beyond the tolerance, so that a decisive pixel (two best classes more
+    than twice the tolerance apart) changes class, fails; the same at the image's nearest tie
+    (2e-6 apart), within the tolerance, is rounding and passes.
+    """
+    expected = reference("plain_mmseg122")["slide"]
+    tolerance = 1e-4
+    margin = top_two_margin(expected, axis=1)
+
+    def raised_second(pixel: tuple[int, int, int], by: float) -> np.ndarray:
+        n, y, x = pixel
+        second = np.argsort(expected[n, :, y, x])[-2]
+        changed = expected.copy()
+        changed[n, second, y, x] += by
+        assert changed[n, :, y, x].argmax() == second  # the pixel's class did change
+        return changed
+
+    # The decisive pixel nearest to a tie: the smallest change of class that must be caught.
+    closest = np.where(margin > 2 * tolerance, margin, np.inf)
+    pixel = np.unravel_index(np.argmin(closest), margin.shape)
+    changed = raised_second(pixel, float(margin[pixel]) + 1e-6)
+    with pytest.raises(AssertionError, match=r"argmax differs at 1 of \d+ decisive positions"):
+        assert_argmax_equal(changed, expected, axis=1, tol=tolerance)
+    with pytest.raises(AssertionError):
+        assert_matches(changed, expected, tolerance)
+
+    tie = np.unravel_index(np.argmin(margin), margin.shape)
+    assert margin[tie] < tolerance / 10
+    assert_matches(raised_second(tie, float(margin[tie]) + tolerance / 10), expected, tolerance)
 
 
 def test_slide_options_override_the_checkpoint():
@@ -185,9 +224,17 @@ def test_predict_slide_through_the_cli(tmp_path):
     assert result.code == 0, result.stderr
     probs = np.load(out / "frame.npy").astype(np.float32)
     expected = torch.softmax(torch.from_numpy(reference("plain_mmseg122")["slide"][0]), 0)
-    assert np.abs(probs - expected.numpy()).max() <= 1e-3  # float16 probabilities
+    tolerance = 1e-3
+    assert np.abs(probs - expected.numpy()).max() <= tolerance  # float16 probabilities
     labels = cv2.imread(str(out / "frame.png"), cv2.IMREAD_UNCHANGED)
-    assert np.array_equal(labels, expected.numpy().argmax(0))
+    # The labels are the argmax of the float32 probabilities the float16 ones were rounded
+    # from (by at most half a float16 step below 1, 2**-12): those agree within tolerance +
+    # 2**-12. This tiny 5-class network is unsure (best probability 0.67 at most): 2.2 % of
+    # the image's pixels (118 of 5400) have their two best classes within twice that, above
+    # the default 1 % share of near-ties allowed.
+    assert_argmax_equal(
+        labels, expected.numpy(), axis=0, tol=tolerance + 2**-12, max_tie_share=0.03
+    )
 
 
 def test_onnx_export_follows_the_mmseg_rule(tmp_path):
