@@ -8,6 +8,7 @@ import pytest
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.hashing import lookup_rows, pack_keys, unpack_keys
 from fewshot_seg.mapping.voxel_map import VoxelMap
+from tests.support.ties import assert_argmax_equal
 
 C = 6
 VEG, OBST = 2, 3
@@ -160,8 +161,19 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
     np.testing.assert_array_equal(merged[1], ref.hits[order])
     got = fusion.finalize(method, merged[2], merged[3])
     want = fusion.finalize(method, ref.range[order], ref.conf[order])
-    np.testing.assert_array_equal(got[1], want[1])
-    np.testing.assert_allclose(got[0], want[0], atol=1e-4)
+    seen = want[1] >= 0
+    np.testing.assert_array_equal(got[1] >= 0, seen)  # measured at all: counts, exact
+    if method in ("range", "vote"):
+        # The closest measurement is kept, or whole votes are counted: the merged state is
+        # the unflushed one exactly, and so is every class (a tie of votes, 3 % of the
+        # voxels here, broken alike).
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    else:
+        # Sums in another order: equal within rounding, and so the class wherever the two
+        # best classes are not within twice the tolerance of each other.
+        np.testing.assert_allclose(got[0], want[0], atol=1e-4)
+        assert_argmax_equal(got[1][seen], want[0][seen], axis=1, tol=1e-4)
 
 
 @pytest.mark.parametrize("method", ["range", "bayes"])

@@ -450,13 +450,49 @@ def test_compiled_projection_matches_opencv() -> None:
     )
     points = rng.uniform([-20, -10, -5], [20, 10, 30], (20000, 3))
     T = make_transform(np.eye(3), [0.3, -0.2, 0.1])
-    index, uv = project_points(points @ T[:3, :3].T + T[:3, 3], camera)
+    in_camera = points @ T[:3, :3].T + T[:3, 3]
+    index, uv = project_points(in_camera, camera)
     rows, cols = pixel_indices(uv, 320, 200, 0.5, 0.5)  # semantics at half size
     got = project_to_pixels(points, T, camera, (320, 200))
     assert len(index) > 1000
-    np.testing.assert_array_equal(got[0], index)
-    np.testing.assert_array_equal(got[1], rows)
-    np.testing.assert_array_equal(got[2], cols)
+    assert (np.diff(got[0]) > 0).all()  # in the points' order, as project_points gives them
+
+    # The two compute the same values in another order (numba against OpenCV and BLAS), equal
+    # within float64 rounding (~1e-12). A point within tol of an edge of the decisions (the
+    # depth limit, the field-of-view margin, a semantics pixel's edge, of which the image's
+    # border is one) may fall either way: it is not compared.
+    import cv2
+
+    tol = 1e-6
+
+    def near_edge(values, edges):
+        return np.any([np.abs(values - edge) <= tol for edge in edges], axis=0)
+
+    def near_integer(values):
+        return np.abs(values - np.round(values)) <= tol
+
+    z = in_camera[:, 2]
+    front = z > 0.1
+    u0 = 500 * in_camera[:, 0] / np.where(front, z, 1) + 320
+    v0 = 500 * in_camera[:, 1] / np.where(front, z, 1) + 200
+    fov = near_edge(u0, [-160, 800]) | near_edge(v0, [-100, 500])
+    inside = front & (u0 > -160) & (u0 < 800) & (v0 > -100) & (v0 < 500)
+    all_uv = cv2.projectPoints(in_camera, np.zeros(3), np.zeros(3), camera.K, camera.dist)[0]
+    edge = near_integer((all_uv.reshape(-1, 2) + 0.5) * 0.5).any(axis=1)
+    tie = near_edge(z, [0.1]) | (front & fov) | (inside & edge)
+    assert tie.mean() <= 0.01, f"{tie.sum()} of {len(tie)} points are near-ties"
+
+    def pixel_of_point(index, rows, cols):
+        """(N, 2) (row, col) of each point, -1 where it is not in the image."""
+        table = np.full((len(points), 2), -1)
+        table[index, 0], table[index, 1] = rows, cols
+        return table
+
+    differ = (pixel_of_point(*got) != pixel_of_point(index, rows, cols)).any(axis=1)
+    assert not (differ & ~tie).any(), (
+        f"{(differ & ~tie).sum()} of {(~tie).sum()} decisive points differ "
+        f"({tie.sum()} near-ties not compared), e.g. point {np.flatnonzero(differ & ~tie)[0]}"
+    )
 
 
 def test_first_camera_wins_and_nan_falls_through(tmp_path: Path) -> None:

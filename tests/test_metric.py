@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from fewshot_seg.core.metric import ConfusionMatrix, threshold_predictions
+from tests.support.ties import decisive_thresholded
 
 
 def reference_iou(probs: np.ndarray, target: np.ndarray, threshold: float) -> tuple:
@@ -86,6 +87,9 @@ def test_torchmetrics_agreement_at_threshold_zero():
 
 def test_predictions_logits_merge_and_json():
     probs, target = random_case(3)
+    # update_logits takes the softmax of these logits, the probabilities again within float32
+    # rounding (~1e-7): the two matrices below are equal only if no pixel's class rests on it.
+    assert decisive_thresholded(probs, axis=1, threshold=0.5, tol=1e-5).all()
     logits = torch.log(torch.from_numpy(probs))
     a = ConfusionMatrix(5)
     a.update_logits(logits, torch.from_numpy(target))

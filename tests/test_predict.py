@@ -16,6 +16,7 @@ from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.images import read_label, read_rgb, write_rgb
+from tests.support.ties import assert_argmax_equal, assert_threshold_equal
 
 
 def model_probabilities(checkpoint, image_path) -> np.ndarray:
@@ -59,10 +60,19 @@ def test_predict_writes_thresholded_classes_probs_and_overlays(tmp_path, setup):
         assert probs.dtype == np.float16 and probs.shape == expected.shape
         np.testing.assert_allclose(probs.astype(np.float32), expected, atol=2e-3)
         classes = read_label(out / f"img{i:02d}.png")
-        confident = expected.max(0) >= threshold
-        margin = np.abs(expected.max(0) - threshold) > 1e-4  # away from the rounding edge
-        assert (classes[~confident & margin] == 255).all()
-        assert (classes[confident & margin] == expected.argmax(0)[confident & margin]).all()
+        # The classes come from the float32 probabilities the float16 ones were rounded from
+        # (by at most 2**-12 below 1): those agree with expected within 2e-3 + 2**-12, and a
+        # decision closer than that to its edge is rounding. This tiny random network is
+        # unsure: up to 2.8 % of an image's pixels (img01) are such near-ties, above the
+        # default 1 % share allowed.
+        tol, ties = 2e-3 + 2**-12, 0.05
+        best = expected.max(0)
+        assert_threshold_equal(
+            classes != 255, best, threshold=threshold, tol=tol, max_tie_share=ties
+        )
+        sure = best >= threshold + tol  # confident whatever the rounding: a class, not 255
+        assert_argmax_equal(classes[sure], expected[:, sure], axis=0, tol=tol, max_tie_share=ties)
+        confident = best >= threshold
         assert ((~confident).any() and confident.any()) or i > 0
         picture = read_rgb(out / f"img{i:02d}_overlay.png")
         # The overlay, pixel for pixel on the image, then the class legend under it.
