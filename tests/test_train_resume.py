@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pandas as pd
@@ -125,7 +126,9 @@ def test_preemption_signal_saves_a_mid_epoch_state(tmp_path, reference, cli, kil
 
 def test_epoch_lines_off_a_terminal(tmp_path, reference, cli):
     data, _ = reference
+    started = time.perf_counter()
     result = cli(*_args(data, tmp_path / "run"))
+    wall = time.perf_counter() - started
     assert result.code == 0, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("epoch ")]
     assert len(lines) == EPOCHS
@@ -133,7 +136,13 @@ def test_epoch_lines_off_a_terminal(tmp_path, reference, cli):
     for line, row in zip(lines, metrics.itertuples(), strict=True):
         assert line.startswith(f"epoch {row.epoch}/{EPOCHS}  loss {row.train_loss:.4f}  ")
         assert f"lr {row.lr:.2e}" in line and f"val mIoU {row.val_miou:.2f}" in line
-        assert " img/s  ETA 0:00:" in line
+        assert " img/s  ETA " in line
+        # The ETA is the mean time of the epochs so far times those left: at least their own
+        # measured seconds, at most the whole command's wall time, shared out (rounded to 1 s).
+        hours, minutes, seconds = map(int, line.rsplit("ETA ", 1)[1].split(":"))
+        eta, left = 3600 * hours + 60 * minutes + seconds, EPOCHS - row.epoch
+        so_far = metrics["seconds"].iloc[: row.epoch].sum()
+        assert so_far / row.epoch * left - 1 <= eta <= wall / row.epoch * left + 1, (line, wall)
     assert lines[-1].endswith("ETA 0:00:00")
 
 
