@@ -340,6 +340,92 @@ def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum)
     assert stderr.strip().splitlines() == [f"error: stopped by {signal.Signals(signum).name}"]
 
 
+def _python(script: str) -> subprocess.CompletedProcess:
+    """Run ``script`` in a fresh interpreter (no torch: its pools fork, as the CLI's do)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_a_stop_signal_while_the_pool_starts_stops_the_command_at_once():
+    """Promise 4 when the signal comes as work is submitted.
+
+    Submitting holds the pool's lock and forks its workers: the stop waits until the work is
+    submitted, then kills the workers and raises (it once shut the pool down from inside the
+    handler, waiting forever for that lock; a signal inside fork's hooks was also lost).
+    """
+    script = """if True:
+        import os, signal
+        from concurrent.futures import process
+        from fewshot_seg.core.errors import Terminated
+        from fewshot_seg.core.parallel import parallel_map, stop_on_signals
+
+        start = process.ProcessPoolExecutor._start_executor_manager_thread
+
+        def signalled(pool):  # called by submit, under the pool's lock, before it forks
+            os.kill(os.getpid(), signal.SIGTERM)
+            start(pool)
+
+        process.ProcessPoolExecutor._start_executor_manager_thread = signalled
+        try:
+            with stop_on_signals():
+                list(parallel_map(abs, range(100), workers=2))
+        except Terminated as stop:
+            print("stopped by", stop)
+        print("workers left:", len(__import__("multiprocessing").active_children()))
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["stopped by SIGTERM", "workers left: 0"]
+
+
+def test_under_nohup_pool_workers_keep_ignoring_sighup():
+    """Under nohup the command ignores SIGHUP, and so do its workers.
+
+    A dropped session sends it to the whole process group: workers dying of it would fail the
+    command that goes on (BrokenProcessPool). Without nohup they die of it as before.
+    """
+    script = """if True:
+        import signal
+        from fewshot_seg.core.parallel import parallel_map, stop_on_signals
+
+        for disposition in (signal.SIG_DFL, signal.SIG_IGN):  # as started, then under nohup
+            signal.signal(signal.SIGHUP, disposition)
+            with stop_on_signals():
+                found = parallel_map(signal.getsignal, [signal.SIGHUP] * 2, workers=2)
+                print(*(handler.name for handler in found))
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["SIG_DFL SIG_DFL", "SIG_IGN SIG_IGN"]
+
+
+def test_only_a_pool_threads_report_during_a_stop_is_dropped(monkeypatch):
+    """Promise 1 and 4: a stop's one line is not followed by a pool thread's traceback.
+
+    Killing the workers of a Python 3.11 ProcessPoolExecutor can make its own threads report an
+    error (its manager failing a future its queue feeder failed first). Such a report is dropped
+    while a stop is under way; any other thread's, or any report at another time, is not.
+    """
+    import threading
+    from concurrent.futures import process
+
+    from fewshot_seg.core import parallel
+
+    reported = []
+    monkeypatch.setattr(parallel, "_previous_excepthook", lambda a: reported.append(a.thread))
+    monkeypatch.setattr(parallel, "_main_pid", os.getpid())
+    manager = object.__new__(process._ExecutorManagerThread)  # never started
+    feeder, other = threading.Thread(name="QueueFeederThread"), threading.Thread(name="Thread-9")
+    error = RuntimeError("dictionary changed size during iteration")
+    for stopping in (True, False):
+        monkeypatch.setattr(parallel, "_stopping", stopping)
+        for thread in (manager, feeder, other):
+            parallel._excepthook(threading.ExceptHookArgs((RuntimeError, error, None, thread)))
+    assert reported == [other, manager, feeder, other]
+
+
 def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, tmp_path):
     """Promise 2 after SIGKILL.
 

@@ -4,12 +4,23 @@ Forking a parent that has already started torch's thread pools can deadlock the 
 pool made after torch is imported uses the ``spawn`` start method; otherwise ``fork``, which
 starts workers without re-importing anything.
 
-Stopping: a command stopped by SIGINT, SIGTERM or SIGHUP (:func:`install_stop_handlers`, done
-by the CLI) first kills its pool workers, so that none keeps writing into a temporary folder
+Stopping: a command stopped by SIGINT, SIGTERM or SIGHUP (:func:`stop_on_signals`, done by
+the CLI) first kills its pool workers, so that none keeps writing into a temporary folder
 that is being removed, then unwinds (the atomic writers remove their temporaries) and exits
 128 + the signal. Workers ignore SIGINT and die on SIGTERM / SIGHUP (the parent alone
-decides), and on Linux they are killed when their parent dies, even by SIGKILL: no orphan
-keeps running.
+decides; under ``nohup`` they keep ignoring SIGHUP, as the parent does), and on Linux they are
+killed when their parent dies, even by SIGKILL: no orphan keeps running.
+
+The signal handler runs wherever the main thread is, also inside the executor's own code, so
+it does no more than kill the worker processes (no lock of the executor: ``submit`` holds
+one, and shutting the pool down from the handler deadlocked there) and raise; the pool is shut
+down as the stop unwinds. Work is submitted with stop signals held, as submitting forks the
+workers: an exception raised inside ``os.fork``'s at-fork hooks is printed and lost. Once its
+workers are killed, only the pool's manager thread settles its futures (fails them with
+BrokenProcessPool): in Python 3.11 a future cancelled meanwhile by the main thread makes that
+thread print a traceback (InvalidStateError), so nothing here cancels a future of a stopped
+pool, and a report of the pool's own threads while a stop is under way is dropped (3.11 has
+other such races between them, e.g. the queue feeder failing a future as the manager does).
 """
 
 from __future__ import annotations
@@ -19,9 +30,10 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import weakref
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, TypeVar
 
 from fewshot_seg.core.errors import Terminated
@@ -64,7 +76,8 @@ def _worker_start(initializer: Callable[..., None] | None, initargs: tuple[Any, 
     # would report it as a task's error. The parent stops the workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    if not ignored_on_purpose(signal.SIGHUP):  # under nohup the whole command ignores it
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
     _die_with_parent()
     if initializer is not None:
         initializer(*initargs)
@@ -90,23 +103,58 @@ def process_pool(
     return pool
 
 
-def stop_workers(pool: ProcessPoolExecutor | None = None) -> None:
-    """Kill the worker processes of ``pool`` (default: of every live pool) and wait for them.
+def _kill_processes(pools: list[ProcessPoolExecutor]) -> None:
+    """Terminate the worker processes of ``pools`` and wait for them (SIGKILL after 10 s).
 
+    Processes only: no lock of the executor is taken, so a signal handler may call it.
     ProcessPoolExecutor has no public way to stop a running task before Python 3.14
     (``terminate_workers``): its processes are terminated directly.
     """
-    pools = [pool] if pool is not None else list(_live_pools)
-    for each in pools:
-        processes = list((getattr(each, "_processes", None) or {}).values())
-        for process in processes:
-            with contextlib.suppress(Exception):
-                process.terminate()
-        for process in processes:
-            with contextlib.suppress(Exception):
+    processes = [
+        process
+        for pool in pools
+        for process in list((getattr(pool, "_processes", None) or {}).values())
+    ]
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(timeout=10)
+            if process.is_alive():  # not even SIGTERM: the pool must not wait for it
+                process.kill()
                 process.join(timeout=10)
-        each.shutdown(wait=False, cancel_futures=True)
+
+
+def stop_workers(pool: ProcessPoolExecutor | None = None) -> None:
+    """Kill the worker processes of ``pool`` (default: of every live pool), then shut it down.
+
+    Not from a signal handler (see the module docstring). Its futures are left to the pool's
+    manager thread, which fails those not done with BrokenProcessPool before it ends.
+    """
+    pools = [pool] if pool is not None else list(_live_pools)
+    _kill_processes(pools)
+    for each in pools:
+        each.shutdown(wait=True)
         _live_pools.discard(each)
+
+
+def _pool_thread(thread: threading.Thread | None) -> bool:
+    """Whether ``thread`` is one of a ProcessPoolExecutor's own (its manager, a queue feeder)."""
+    from concurrent.futures import process
+
+    manager = getattr(process, "_ExecutorManagerThread", ())
+    return isinstance(thread, manager) or getattr(thread, "name", "") == "QueueFeederThread"
+
+
+_previous_excepthook = threading.excepthook
+
+
+def _excepthook(args: threading.ExceptHookArgs) -> None:
+    """Drop a pool thread's report while a stop kills its workers; else the previous hook."""
+    if _stopping and os.getpid() == _main_pid and _pool_thread(args.thread):
+        return
+    _previous_excepthook(args)
 
 
 def _on_stop_signal(signum: int, frame: object) -> None:
@@ -119,7 +167,7 @@ def _on_stop_signal(signum: int, frame: object) -> None:
         _held.append(signum)
         return
     _stopping = True
-    stop_workers()
+    _kill_processes(list(_live_pools))
     raise Terminated(signum)
 
 
@@ -167,7 +215,7 @@ def stop_on_signals() -> Iterator[None]:
     While inside, the signal raises it in the main thread after killing the pool workers (see
     the module docstring); the previous handlers are restored on the way out.
     """
-    global _main_pid, _stopping
+    global _main_pid, _stopping, _previous_excepthook
     _main_pid, _stopping = os.getpid(), False
     _held.clear()
     previous = {}
@@ -176,11 +224,17 @@ def stop_on_signals() -> Iterator[None]:
             continue
         with contextlib.suppress(ValueError):  # not the main thread: handlers stay as they are
             previous[signum] = signal.signal(signum, _on_stop_signal)
+    hook = threading.excepthook
+    if hook is not _excepthook:  # still installed after an earlier stop in this process
+        _previous_excepthook = hook
+    threading.excepthook = _excepthook
     try:
         yield
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        if not _stopping:  # else a pool's threads may still be ending as the command exits
+            threading.excepthook = hook
 
 
 def parallel_map(
@@ -204,17 +258,25 @@ def parallel_map(
             initializer(*initargs)
         yield from map(function, items)
         return
-    chunk = max(1, min(16, len(items) // (workers * 8)))
+    size = max(1, min(16, len(items) // (workers * 8)))
+    chunks = [items[start : start + size] for start in range(0, len(items), size)]
     pool = process_pool(workers, initializer, initargs)
-    finished = False  # all results consumed
     try:
-        yield from pool.map(function, items, chunksize=chunk)
-        finished = True
+        # Submitting forks the workers and holds the pool's lock: a stop waits for it.
+        with stop_signals_held():
+            futures: list[Future[list[R]]] = [pool.submit(_map_chunk, function, c) for c in chunks]
+        futures.reverse()
+        while futures:  # each result is let go once consumed
+            yield from futures.pop().result()
     finally:
         if _stopping:
             stop_workers(pool)
         else:
-            # Python 3.11 reports cancelled futures of a pool whose workers were killed as a
-            # thread's traceback (fixed in 3.12): an error only cancels and waits.
-            pool.shutdown(wait=True, cancel_futures=not finished)
+            # Finished, an error or the consumer stopped early: the pool cancels what is
+            # pending (in its manager thread, never here) and the running items are waited for.
+            pool.shutdown(wait=True, cancel_futures=True)
             _live_pools.discard(pool)
+
+
+def _map_chunk(function: Callable[[T], R], chunk: list[T]) -> list[R]:
+    return [function(item) for item in chunk]
