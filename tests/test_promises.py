@@ -401,6 +401,36 @@ def test_under_nohup_pool_workers_keep_ignoring_sighup():
     assert result.stdout.splitlines() == ["SIG_DFL SIG_DFL", "SIG_IGN SIG_IGN"]
 
 
+def test_a_stop_turned_into_another_error_by_c_code_is_still_the_stop(inputs, monkeypatch):
+    """Promise 4 when the signal lands inside C code that mishandles the exception.
+
+    numba's wrapper of a compiled function calls back into Python; the stop raised there comes
+    out as ``SystemError: CPUDispatcher(...) returned a result with an exception set``
+    (``fewshot map`` printed it as an internal error about 1 run in 15 under load). An error
+    while a stop is under way is reported as the stop.
+    """
+    from fewshot_seg.core.errors import Terminated
+    from fewshot_seg.labels import stats
+
+    def interrupted(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler raises here, at once
+        except Terminated as stop:
+            raise SystemError(
+                "CPUDispatcher(<function f>) returned a result with an exception set"
+            ) from stop
+        raise AssertionError("no stop")
+
+    monkeypatch.setattr(stats, "dataset_stats", interrupted)
+    result = run_cli("stats", inputs["dataset"])
+    assert result.code == 128 + signal.SIGTERM
+    assert result.stderr.splitlines() == ["error: stopped by SIGTERM"]
+    monkeypatch.setattr(stats, "dataset_stats", lambda *a, **k: 1 / 0)  # no stop: a bug
+    result = run_cli("stats", inputs["dataset"])
+    assert result.code == 1 and "internal error: ZeroDivisionError" in result.stderr
+
+
 def test_only_a_pool_threads_report_during_a_stop_is_dropped(monkeypatch):
     """Promise 1 and 4: a stop's one line is not followed by a pool thread's traceback.
 

@@ -16,7 +16,7 @@ import typer
 from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
 from fewshot_seg.cli.common import use_plain_usage
 from fewshot_seg.core.errors import FewshotError, FewshotWarning, Terminated
-from fewshot_seg.core.parallel import stop_on_signals
+from fewshot_seg.core.parallel import stop_on_signals, stop_under_way
 
 app = typer.Typer(
     name="fewshot",
@@ -70,16 +70,18 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 def _run(args: list[str]) -> None:
     try:
         app(args=args, prog_name="fewshot")
-    except FewshotError as exc:
-        if _state["debug"]:
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
     except Terminated as stop:
         _report_stop(f"error: stopped by {stop}", stop.exit_code)
-    except Exception as exc:  # a bug, not bad input: still one line unless --debug
+    except Exception as exc:
         if _state["debug"]:
             raise
+        stop = stop_under_way()
+        if stop is not None:  # the stop, turned into another error by C code it interrupted
+            _report_stop(f"error: stopped by {stop}", stop.exit_code)
+        if isinstance(exc, FewshotError):
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(2)
+        # A bug, not bad input: still one line unless --debug.
         print(
             f"error: internal error: {type(exc).__name__}: {exc} "
             "(rerun with --debug for the traceback)",

@@ -48,6 +48,7 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _live_pools: weakref.WeakSet[ProcessPoolExecutor] = weakref.WeakSet()
 _main_pid = os.getpid()
 _stopping = False
+_stop: Terminated | None = None  # the stop under way, once a signal started one
 _held: list[int] = []  # stop signals that arrived inside stop_signals_held()
 _hold_depth = 0
 
@@ -157,8 +158,18 @@ def _excepthook(args: threading.ExceptHookArgs) -> None:
     _previous_excepthook(args)
 
 
+def stop_under_way() -> Terminated | None:
+    """The stop a signal started in this command, or None.
+
+    An error raised while it unwinds is that stop: C code the stop's exception interrupts may
+    turn it into another one. numba's wrapper of a compiled function, for one, then reports
+    ``SystemError: CPUDispatcher(...) returned a result with an exception set``.
+    """
+    return _stop if os.getpid() == _main_pid else None
+
+
 def _on_stop_signal(signum: int, frame: object) -> None:
-    global _stopping
+    global _stopping, _stop
     if os.getpid() != _main_pid:  # a forked child not yet in _worker_start
         os._exit(128 + signum)
     if _stopping:  # a second signal must not interrupt the clean-up of the first
@@ -166,7 +177,7 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     if _hold_depth:
         _held.append(signum)
         return
-    _stopping = True
+    _stopping, _stop = True, Terminated(signum)
     _kill_processes(list(_live_pools))
     raise Terminated(signum)
 
@@ -193,8 +204,8 @@ def is_command_stop_handler(handler: object) -> bool:
 def stop_signals_held() -> Iterator[None]:
     """Hold a stop signal back until the block is done, then act on it.
 
-    For a few renames that must not be parted. A signal mask would not do: another thread may
-    take it.
+    For a few renames that must not be parted, and for the start of a pool. A signal mask would
+    not do: another thread may take it.
     """
     global _hold_depth
     _hold_depth += 1
@@ -215,8 +226,8 @@ def stop_on_signals() -> Iterator[None]:
     While inside, the signal raises it in the main thread after killing the pool workers (see
     the module docstring); the previous handlers are restored on the way out.
     """
-    global _main_pid, _stopping, _previous_excepthook
-    _main_pid, _stopping = os.getpid(), False
+    global _main_pid, _stopping, _stop, _previous_excepthook
+    _main_pid, _stopping, _stop = os.getpid(), False, None
     _held.clear()
     previous = {}
     for signum in STOP_SIGNALS:
