@@ -406,7 +406,7 @@ def test_a_stop_turned_into_another_error_by_c_code_is_still_the_stop(inputs, mo
 
     numba's wrapper of a compiled function calls back into Python; the stop raised there comes
     out as ``SystemError: CPUDispatcher(...) returned a result with an exception set``
-    (``fewshot map`` printed it as an internal error about 1 run in 15 under load). An error
+    (``fewshot map`` printed it as an internal error in 2 of 100 runs stopped under load). An error
     while a stop is under way is reported as the stop.
     """
     from fewshot_seg.core.errors import Terminated
