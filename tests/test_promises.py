@@ -401,6 +401,48 @@ def test_under_nohup_pool_workers_keep_ignoring_sighup():
     assert result.stdout.splitlines() == ["SIG_DFL SIG_DFL", "SIG_IGN SIG_IGN"]
 
 
+def test_a_stop_signal_during_compiled_code_comes_after_it():
+    """Promise 4 for numba's compiled functions (`fewshot map`).
+
+    Their wrapper calls back into Python (to box the arrays they return): a stop raised there
+    came out as ``SystemError: CPUDispatcher(...) returned a result with an exception set``, or
+    as SIGSEGV. The signal here arrives at that moment, sent from inside the callback.
+    """
+    script = """if True:
+        import os, signal
+        import numpy as np
+        from numba.core import serialize
+
+        unpickle, armed = serialize._numba_unpickle, []
+
+        def signalled(*args):  # numba's helper calls it from compiled code's wrapper
+            if armed:
+                armed.clear()
+                os.kill(os.getpid(), signal.SIGTERM)
+            return unpickle(*args)
+
+        serialize._numba_unpickle = signalled  # before numba looks it up
+        from fewshot_seg.core.errors import Terminated
+        from fewshot_seg.core.geometry import CameraModel, project_to_pixels
+        from fewshot_seg.core.parallel import stop_on_signals
+
+        K = np.array([[50.0, 0, 32], [0, 50, 20], [0, 0, 1]])
+        camera = CameraModel("c", 64, 40, K, np.zeros(5), np.eye(4))
+        points = np.array([[0.0, 0.0, 5.0], [0.5, 0.2, 3.0]])
+        project_to_pixels(points, np.eye(4), camera)  # compiled, or read from numba's cache
+        try:
+            with stop_on_signals():
+                armed.append(True)
+                project_to_pixels(points, np.eye(4), camera)
+        except Terminated as stop:
+            print("stopped by", stop)
+        print("callback reached:", not armed)
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["stopped by SIGTERM", "callback reached: True"]
+
+
 def test_a_stop_turned_into_another_error_by_c_code_is_still_the_stop(inputs, monkeypatch):
     """Promise 4 when the signal lands inside C code that mishandles the exception.
 

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.parallel import compiled_call
 
 
 def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -307,7 +308,8 @@ def project_to_pixels(
     width, height = sem_size or (camera.width, camera.height)
     if skip is None:
         skip = np.zeros(len(world), dtype=np.bool_)
-    return _project_pixels(
+    return compiled_call(
+        _project_pixels,
         np.ascontiguousarray(world, dtype=np.float64),
         np.ascontiguousarray(T_camera_world),
         camera.K,
@@ -345,7 +347,8 @@ def scan_to_world(scan: np.ndarray, T_world_lidar: np.ndarray) -> np.ndarray:
 
     Zero-range (no-return) and non-finite points are dropped.
     """
-    return _scan_to_world(np.ascontiguousarray(scan), np.ascontiguousarray(T_world_lidar))
+    scan, T_world_lidar = np.ascontiguousarray(scan), np.ascontiguousarray(T_world_lidar)
+    return compiled_call(_scan_to_world, scan, T_world_lidar)
 
 
 # float16 bits -> float32 for every one of the 65536 patterns (256 KiB, stays in cache):
@@ -399,6 +402,7 @@ def sample_semantics(
     """
     if sem.dtype == np.float16:
         bits = np.ascontiguousarray(sem).view(np.uint16)
-        _sample_half(bits, _HALF_TO_FLOAT, index, rows, cols, probs, measured)
+        compiled_call(_sample_half, bits, _HALF_TO_FLOAT, index, rows, cols, probs, measured)
     else:
-        _sample_float(np.ascontiguousarray(sem), index, rows, cols, probs, measured)
+        sem = np.ascontiguousarray(sem)
+        compiled_call(_sample_float, sem, index, rows, cols, probs, measured)

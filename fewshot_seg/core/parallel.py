@@ -204,10 +204,14 @@ def is_command_stop_handler(handler: object) -> bool:
 def stop_signals_held() -> Iterator[None]:
     """Hold a stop signal back until the block is done, then act on it.
 
-    For a few renames that must not be parted, and for the start of a pool. A signal mask would
-    not do: another thread may take it.
+    For a few renames that must not be parted, the start of a pool and compiled code. A signal
+    mask would not do: another thread may take it. Only the main thread's blocks hold: the
+    handler runs in it alone, and another thread must not be the one to act on the signal.
     """
     global _hold_depth
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
     _hold_depth += 1
     try:
         yield
@@ -217,6 +221,18 @@ def stop_signals_held() -> Iterator[None]:
             signum = _held[0]
             _held.clear()
             _on_stop_signal(signum, None)
+
+
+def compiled_call(function: Callable[..., R], *args: Any) -> R:
+    """``function(*args)`` for a numba-compiled function, with stop signals held.
+
+    numba's wrapper calls back into Python (to box the arrays a function returns): the stop
+    raised there made it report ``SystemError: CPUDispatcher(...) returned a result with an
+    exception set``, or crash with SIGSEGV, leaving the temporaries behind. Held, the stop
+    comes once the call is done.
+    """
+    with stop_signals_held():
+        return function(*args)
 
 
 @contextlib.contextmanager

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fewshot_seg.core.parallel import compiled_call
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.hashing import (
     far_mask,
@@ -102,7 +103,7 @@ class VoxelMap:
 
     def _rebuild(self, table_size: int) -> None:
         self._table = np.full(max(table_size, 32), -1, dtype=np.int32)
-        rebuild_table(self._keys, self.n, self._table)
+        compiled_call(rebuild_table, self._keys, self.n, self._table)
 
     def _limit(self) -> int:
         return min(len(self._keys), int(_MAX_LOAD * len(self._table)))
@@ -152,7 +153,8 @@ class VoxelMap:
         origin = np.asarray(origin, dtype=np.float64)
         start = skipped = 0
         while start < len(points):
-            start, self.n, rejected, skip = fusion._integrate(
+            start, self.n, rejected, skip = compiled_call(
+                fusion._integrate,
                 self._code,
                 points,
                 probs,
@@ -202,7 +204,7 @@ class VoxelMap:
             (M,) int16 class, -1 where the voxel is absent or has no semantics yet.
         """
         queries = pack_keys(np.asarray(index, dtype=np.int64).reshape(-1, 3))
-        rows = lookup_rows(self._keys[: self.n], self._table, queries)
+        rows = compiled_call(lookup_rows, self._keys[: self.n], self._table, queries)
         found = rows >= 0
         out = np.full(len(queries), -1, dtype=np.int16)
         if found.any():
@@ -220,7 +222,8 @@ class VoxelMap:
         ``position`` is (3,) in metres; a voxel's distance is its centre's. The map keeps the
         rest (compacted, table rebuilt).
         """
-        far = far_mask(
+        far = compiled_call(
+            far_mask,
             self._keys,
             self.n,
             self.voxel_size,
