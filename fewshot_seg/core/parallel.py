@@ -21,6 +21,9 @@ BrokenProcessPool): in Python 3.11 a future cancelled meanwhile by the main thre
 thread print a traceback (InvalidStateError), so nothing here cancels a future of a stopped
 pool, and a report of the pool's own threads while a stop is under way is dropped (3.11 has
 other such races between them, e.g. the queue feeder failing a future as the manager does).
+numba-compiled functions run with stop signals held too (:func:`compiled_call`): their
+wrapper calls back into Python, and a stop raised there became a SystemError or a crash. An
+error raised all the same while a stop unwinds is that stop (:func:`stop_under_way`).
 """
 
 from __future__ import annotations
