@@ -243,7 +243,11 @@ def stop_on_signals() -> Iterator[None]:
     """Turn SIGINT, SIGTERM and SIGHUP into :class:`~fewshot_seg.core.errors.Terminated`.
 
     While inside, the signal raises it in the main thread after killing the pool workers (see
-    the module docstring); the previous handlers are restored on the way out.
+    the module docstring); the previous handlers are restored on the way out. Leaving after a
+    stop shuts down every pool still live (a pool whose results were being consumed when the
+    stop came is only closed with its generator, which the stop's traceback keeps alive): its
+    manager thread must not still be ending as the interpreter exits, when Python 3.11's exit
+    hook writes to the pipe that thread closes (``OSError: Bad file descriptor``).
     """
     global _main_pid, _stopping, _stop, _previous_excepthook
     _main_pid, _stopping, _stop = os.getpid(), False, None
@@ -261,6 +265,8 @@ def stop_on_signals() -> Iterator[None]:
     try:
         yield
     finally:
+        if _stopping:
+            stop_workers()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
         if not _stopping:  # else a pool's threads may still be ending as the command exits
@@ -299,12 +305,14 @@ def parallel_map(
         while futures:  # each result is let go once consumed
             yield from futures.pop().result()
     finally:
-        if _stopping:
-            stop_workers(pool)
-        else:
-            # Finished, an error or the consumer stopped early: the pool cancels what is
-            # pending (in its manager thread, never here) and the running items are waited for.
-            pool.shutdown(wait=True, cancel_futures=True)
+        try:
+            if not _stopping:
+                # Finished, an error or the consumer stopped early: the pool cancels what is
+                # pending (in its manager thread, never here); the running items are waited for.
+                pool.shutdown(wait=True, cancel_futures=True)
+        finally:
+            if _stopping:  # before or while the shutdown above
+                stop_workers(pool)
             _live_pools.discard(pool)
 
 
