@@ -255,8 +255,8 @@ def _stop_mid_run(args: list, out: Path, signum: int, group: bool, started) -> t
     """
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "fewshot_seg", *map(str, args)]
-    proc = subprocess.Popen(
-        command, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True
+    proc = subprocess.Popen(  # cwd: `python -m` puts it on sys.path before PYTHONPATH
+        command, env=env, cwd=REPO, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
     workers: set[int] = set()
     deadline = time.monotonic() + 120
@@ -343,8 +343,13 @@ def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum)
 def _python(script: str) -> subprocess.CompletedProcess:
     """Run ``script`` in a fresh interpreter (no torch: its pools fork, as the CLI's do)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60
+    return subprocess.run(  # cwd: `python -c` puts it on sys.path before PYTHONPATH
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
 
 

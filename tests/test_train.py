@@ -122,6 +122,7 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
     process = subprocess.Popen(
         [sys.executable, "-m", "fewshot_seg", *args, "--out", str(run), *sets],
         env=env,
+        cwd=REPO,  # `python -m` puts the working directory on sys.path before PYTHONPATH
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )

@@ -154,7 +154,8 @@ def _torchrun(data, run, restarts: int, kill: str | None) -> subprocess.Complete
         "train", "tiny", "--data", str(data), "--out", str(run), "--epochs", "3",
         "--set", "workers=0", "--set", "model.decoder_dropout=0.1", "--resume",
     ]  # fmt: skip
-    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=400)
+    # cwd: `python -m` puts the working directory on sys.path before PYTHONPATH.
+    return subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
 
 
 def test_elastic_restart_after_a_worker_dies_resumes_the_run(tmp_path):

@@ -54,7 +54,8 @@ def _train_process(data, out, kill: str, *extra) -> subprocess.CompletedProcess:
     """``fewshot train`` in a subprocess that the test hook kills or signals at ``kill``."""
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO), FEWSHOT_TEST_KILL=kill)
     command = [sys.executable, "-m", "fewshot_seg", *map(str, _args(data, out, *extra))]
-    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    # cwd: `python -m` puts the working directory on sys.path before PYTHONPATH.
+    return subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
 
 
 def _metrics(run) -> pd.DataFrame:
