@@ -256,8 +256,8 @@ def _stop_mid_run(args: list, out: Path, signum: int, group: bool, started) -> t
     """
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "fewshot_seg", *map(str, args)]
-    proc = subprocess.Popen(
-        command, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True
+    proc = subprocess.Popen(  # cwd: `python -m` puts it on sys.path before PYTHONPATH
+        command, env=env, cwd=REPO, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
     workers: set[int] = set()
     deadline = time.monotonic() + 120
@@ -339,6 +339,169 @@ def test_map_stopped_by_a_signal_leaves_no_temporary(long_log, tmp_path, signum)
     code, stderr = _stop_mid_run(args, out, signum, False, started)
     assert code == 128 + signum, stderr
     assert stderr.strip().splitlines() == [f"error: stopped by {signal.Signals(signum).name}"]
+
+
+def _python(script: str) -> subprocess.CompletedProcess:
+    """Run ``script`` in a fresh interpreter (no torch: its pools fork, as the CLI's do)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run(  # cwd: `python -c` puts it on sys.path before PYTHONPATH
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def test_a_stop_signal_while_the_pool_starts_stops_the_command_at_once():
+    """Promise 4 when the signal comes as work is submitted.
+
+    Submitting holds the pool's lock and forks its workers: the stop waits until the work is
+    submitted, then kills the workers and raises (it once shut the pool down from inside the
+    handler, waiting forever for that lock; a signal inside fork's hooks was also lost).
+    """
+    script = """if True:
+        import os, signal
+        from concurrent.futures import process
+        from fewshot_seg.core.errors import Terminated
+        from fewshot_seg.core.parallel import parallel_map, stop_on_signals
+
+        start = process.ProcessPoolExecutor._start_executor_manager_thread
+
+        def signalled(pool):  # called by submit, under the pool's lock, before it forks
+            os.kill(os.getpid(), signal.SIGTERM)
+            start(pool)
+
+        process.ProcessPoolExecutor._start_executor_manager_thread = signalled
+        try:
+            with stop_on_signals():
+                list(parallel_map(abs, range(100), workers=2))
+        except Terminated as stop:
+            print("stopped by", stop)
+        print("workers left:", len(__import__("multiprocessing").active_children()))
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["stopped by SIGTERM", "workers left: 0"]
+
+
+def test_under_nohup_pool_workers_keep_ignoring_sighup():
+    """Under nohup the command ignores SIGHUP, and so do its workers.
+
+    A dropped session sends it to the whole process group: workers dying of it would fail the
+    command that goes on (BrokenProcessPool). Without nohup they die of it as before.
+    """
+    script = """if True:
+        import signal
+        from fewshot_seg.core.parallel import parallel_map, stop_on_signals
+
+        for disposition in (signal.SIG_DFL, signal.SIG_IGN):  # as started, then under nohup
+            signal.signal(signal.SIGHUP, disposition)
+            with stop_on_signals():
+                found = parallel_map(signal.getsignal, [signal.SIGHUP] * 2, workers=2)
+                print(*(handler.name for handler in found))
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["SIG_DFL SIG_DFL", "SIG_IGN SIG_IGN"]
+
+
+def test_a_stop_signal_during_compiled_code_comes_after_it():
+    """Promise 4 for numba's compiled functions (`fewshot map`).
+
+    Their wrapper calls back into Python (to box the arrays they return): a stop raised there
+    came out as ``SystemError: CPUDispatcher(...) returned a result with an exception set``, or
+    as SIGSEGV. The signal here arrives at that moment, sent from inside the callback.
+    """
+    script = """if True:
+        import os, signal
+        import numpy as np
+        from numba.core import serialize
+
+        unpickle, armed = serialize._numba_unpickle, []
+
+        def signalled(*args):  # numba's helper calls it from compiled code's wrapper
+            if armed:
+                armed.clear()
+                os.kill(os.getpid(), signal.SIGTERM)
+            return unpickle(*args)
+
+        serialize._numba_unpickle = signalled  # before numba looks it up
+        from fewshot_seg.core.errors import Terminated
+        from fewshot_seg.core.geometry import CameraModel, project_to_pixels
+        from fewshot_seg.core.parallel import stop_on_signals
+
+        K = np.array([[50.0, 0, 32], [0, 50, 20], [0, 0, 1]])
+        camera = CameraModel("c", 64, 40, K, np.zeros(5), np.eye(4))
+        points = np.array([[0.0, 0.0, 5.0], [0.5, 0.2, 3.0]])
+        project_to_pixels(points, np.eye(4), camera)  # compiled, or read from numba's cache
+        try:
+            with stop_on_signals():
+                armed.append(True)
+                project_to_pixels(points, np.eye(4), camera)
+        except Terminated as stop:
+            print("stopped by", stop)
+        print("callback reached:", not armed)
+    """
+    result = _python(script)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert result.stdout.splitlines() == ["stopped by SIGTERM", "callback reached: True"]
+
+
+def test_a_stop_turned_into_another_error_by_c_code_is_still_the_stop(inputs, monkeypatch):
+    """Promise 4 when the signal lands inside C code that mishandles the exception.
+
+    numba's wrapper of a compiled function calls back into Python; the stop raised there comes
+    out as ``SystemError: CPUDispatcher(...) returned a result with an exception set``
+    (``fewshot map`` printed it as an internal error in 2 of 100 runs stopped under load). An error
+    while a stop is under way is reported as the stop.
+    """
+    from fewshot_seg.core.errors import Terminated
+    from fewshot_seg.labels import stats
+
+    def interrupted(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler raises here, at once
+        except Terminated as stop:
+            raise SystemError(
+                "CPUDispatcher(<function f>) returned a result with an exception set"
+            ) from stop
+        raise AssertionError("no stop")
+
+    monkeypatch.setattr(stats, "dataset_stats", interrupted)
+    result = run_cli("stats", inputs["dataset"])
+    assert result.code == 128 + signal.SIGTERM
+    assert result.stderr.splitlines() == ["error: stopped by SIGTERM"]
+    monkeypatch.setattr(stats, "dataset_stats", lambda *a, **k: 1 / 0)  # no stop: a bug
+    result = run_cli("stats", inputs["dataset"])
+    assert result.code == 1 and "internal error: ZeroDivisionError" in result.stderr
+
+
+def test_only_a_pool_threads_report_during_a_stop_is_dropped(monkeypatch):
+    """Promise 1 and 4: a stop's one line is not followed by a pool thread's traceback.
+
+    Killing the workers of a Python 3.11 ProcessPoolExecutor can make its own threads report an
+    error (its manager failing a future its queue feeder failed first). Such a report is dropped
+    while a stop is under way; any other thread's, or any report at another time, is not.
+    """
+    import threading
+    from concurrent.futures import process
+
+    from fewshot_seg.core import parallel
+
+    reported = []
+    monkeypatch.setattr(parallel, "_previous_excepthook", lambda a: reported.append(a.thread))
+    monkeypatch.setattr(parallel, "_main_pid", os.getpid())
+    manager = object.__new__(process._ExecutorManagerThread)  # never started
+    feeder, other = threading.Thread(name="QueueFeederThread"), threading.Thread(name="Thread-9")
+    error = RuntimeError("dictionary changed size during iteration")
+    for stopping in (True, False):
+        monkeypatch.setattr(parallel, "_stopping", stopping)
+        for thread in (manager, feeder, other):
+            parallel._excepthook(threading.ExceptHookArgs((RuntimeError, error, None, thread)))
+    assert reported == [other, manager, feeder, other]
 
 
 def test_a_stale_temporary_of_a_dead_process_is_removed_by_the_next_run(inputs, tmp_path):
