@@ -18,12 +18,18 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet -e '.[dev,ros,export,tensorboard]'
 	touch $(STAMP)
 
+# One pytest-xdist worker per core; a test file stays on one worker (its module fixtures are
+# built once). pytest-randomly shuffles the files and the tests in each by TEST_SEED (the
+# same order on every run; TEST_SEED=N tries another); PYTEST_ARGS adds options, e.g.
+# PYTEST_ARGS="-p no:randomly" for the files' own order, PYTEST_ARGS="-n 0" for one process.
+TEST_SEED ?= 1
+PYTEST_PLAN := -n auto --dist loadfile -p randomly --randomly-seed=$(TEST_SEED)
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_PLAN) $(PYTEST_ARGS)
 
 # The fast lane while developing: every test but those marked slow (about a minute).
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q $(PYTEST_PLAN) $(PYTEST_ARGS)
 
 demo: setup
 	$(BIN)/fewshot demo --out runs/demo

@@ -27,6 +27,29 @@ os.environ.setdefault("FEWSHOT_PROGRESS", "none")
 SHARED = Path(os.environ.get("FEWSHOT_SHARED", REPO.parent / "shared"))
 
 
+def _share_the_cores_between_workers() -> None:
+    """Under pytest-xdist (``make test`` runs one worker per core), each worker's share.
+
+    Two workers each running torch, OpenMP or BLAS on every core oversubscribe the CPU (a
+    two-thread training beside another ran 4x slower than two one-thread ones on the 2-core
+    machine). The thread variables are set only where the user left them unset, so that
+    ``OMP_NUM_THREADS=1 make test`` still tests one thread; commands the tests start in
+    subprocesses inherit them.
+    """
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers <= 1:
+        return
+    share = str(max(1, (os.cpu_count() or 1) // workers))
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(name, share)
+    import torch
+
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
+
+_share_the_cores_between_workers()
+
+
 def shared_path(*parts: str) -> Path:
     """A path under ../shared, or skip the test when it is absent (as on a user's machine)."""
     path = SHARED.joinpath(*parts)

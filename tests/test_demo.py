@@ -24,6 +24,8 @@ from fewshot_seg.workflows.demo import BIOMES, NEW_BIOME, OUT_OF_BIOME
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 SHOTS = 10
+# Drives at half the demo's rate and firings: half the scans to render, segment and map.
+RATE_HZ, AZIMUTH_STEPS = 1.25, 300
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +36,7 @@ def small_demo(tmp_path_factory):
     result = run_cli(
         "demo", "--out", out, "--images", "20", "--epochs", "3", "--finetune-epochs", "2",
         "--shots", str(SHOTS), "--size", "128x96", "--threads", "1",
+        "--rate", str(RATE_HZ), "--azimuth-steps", str(AZIMUTH_STEPS),
     )  # fmt: skip
     assert result.code == 0, result.stderr
     return out
@@ -132,6 +135,7 @@ def test_every_drive_looks_through_the_forward_camera(small_demo):
 
     pitch = json.loads((small_demo / "summary.json").read_text())["options"]
     assert pitch["drive_camera_pitch_deg"] == LogOptions().camera_pitch_deg == 6.0
+    assert (pitch["drive_rate_hz"], pitch["drive_azimuth_steps"]) == (RATE_HZ, AZIMUTH_STEPS)
     for drive in ("survey", "test_drive", "popup", "water"):
         calibration = yaml.safe_load((small_demo / "world/logs" / drive / "log.yaml").read_text())
         T = np.array(calibration["cameras"]["front"]["T_vehicle_camera"])

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 import yaml
@@ -175,9 +174,14 @@ def test_shipped_config_follows_the_demo():
     assert experiment.out_of_biome == OUT_OF_BIOME and experiment.new_biome == NEW_BIOME
     assert experiment.size == DemoOptions().size and experiment.train == "demo_cpu"
     assert experiment.zero_shot_epochs == DemoOptions().epochs
-    assert experiment.budgets == (5, 10, 25) and experiment.seeds == (0, 1, 2)
-    assert set(experiment.strategies) == {"select", "random", "uncertainty"}
-    assert np.unique([c[0] for c in experiment.cells()]).size == 3 + len(SIGNALS)
+    assert experiment.budgets == (5, 10, 25) and experiment.seeds == (0, 1, 2, 3, 4)
+    # random against every selection method, no ablation.
+    methods = {"score", "kcenter", "typiclust", "badge"}
+    assert set(experiment.strategies) == {"random", "badge-events", *methods}
+    assert {c[0] for c in experiment.cells()} == set(experiment.strategies)
+    for name in methods:
+        assert f"method={name}" in experiment.variants[name][1]
+    assert "event_picks=true" in experiment.variants["badge-events"][1]
 
 
 def test_drive_keys_left_out_follow_the_demo(tmp_path):

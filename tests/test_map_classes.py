@@ -71,6 +71,9 @@ def test_a_map_never_holds_sky_even_where_the_cameras_say_sky(popup_log: Path, t
     assert result.code == 0, result.stderr
     voxels = pd.read_parquet(tmp_path / "map" / "voxels.parquet")
     assert len(voxels) and (voxels["class"] != sky).all()
-    assert (voxels["conf_sky"] == 0).all()
+    # A voxel seen only by sky pixels has no semantics (NaN probabilities, class -1); one
+    # seen in the drive's second half has its classes, never sky's share.
+    assert (voxels["class"] >= 0).any()
+    assert (voxels["conf_sky"].fillna(0.0) == 0).all()
     meta = yaml.safe_load((tmp_path / "map" / "map.yaml").read_text())
     assert meta["points"]["off_map_class"] > 0

@@ -20,6 +20,7 @@ from test_train_data import one_torch_thread  # noqa: F401
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
+from fewshot_seg.formats.images import read_label
 from fewshot_seg.model import Segmenter, load_model, save_checkpoint
 from fewshot_seg.model.import_mmseg import read_config_text
 from fewshot_seg.model.pth import Placeholder, read_pth
@@ -226,7 +227,7 @@ def test_predict_slide_through_the_cli(tmp_path):
     expected = torch.softmax(torch.from_numpy(reference("plain_mmseg122")["slide"][0]), 0)
     tolerance = 1e-3
     assert np.abs(probs - expected.numpy()).max() <= tolerance  # float16 probabilities
-    labels = cv2.imread(str(out / "frame.png"), cv2.IMREAD_UNCHANGED)
+    labels = read_label(out / "frame.png")  # a palette PNG: its indices are the classes
     # The labels are the argmax of the float32 probabilities the float16 ones were rounded
     # from (by at most half a float16 step below 1, 2**-12): those agree within tolerance +
     # 2**-12. This tiny 5-class network is unsure (best probability 0.67 at most): 2.2 % of

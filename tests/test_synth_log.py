@@ -180,7 +180,10 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
             os.symlink(log / f"lidar/velodyne/{stamp}.bin", view / f"lidar/velodyne/{stamp}.bin")
     out = work / f"map_{fusion}_{last_scan}"
     shutil.rmtree(out, ignore_errors=True)
-    build_map(view, out, MapOptions(fusion=fusion, voxel_size=0.2))
+    # Without the occlusion test (G-VOM has none, nor the paper's mapper): the far views then
+    # paint the shrub's pixels onto the rock's returns behind it, the outvoting this scenario
+    # is built to show. With it those votes are never cast (tests/test_occlusion.py).
+    build_map(view, out, MapOptions(fusion=fusion, voxel_size=0.2, occlusion=False))
     return pd.read_parquet(out / "voxels.parquet")
 
 
@@ -188,7 +191,8 @@ def _map_until(log: Path, last_scan: int, fusion: str, work: Path) -> pd.DataFra
 def test_popup_separates_range_from_bayesian_fusion(popup_log, tmp_path):
     """Range fusion marks the close-seen rock obstacle at once and keeps it after the reverse.
 
-    Bayesian fusion, outvoted by the many far views, does neither.
+    Bayesian fusion, outvoted by the many far views, does neither (mapped without the
+    occlusion test, which would keep the far views' shrub pixels off the rock).
     """
     pytest.importorskip("fewshot_seg.mapping.build_map")
     meta = yaml.safe_load((popup_log / "scenario.yaml").read_text())

@@ -45,6 +45,12 @@ def demo(
         min=0,
         help="Few-shot runs trained at once, each in its own process (0 = one per core).",
     ),
+    rate: float = typer.Option(
+        _DEFAULTS.rate_hz, min=0.1, help="The drives' scan and camera rate (Hz)."
+    ),
+    azimuth_steps: int = typer.Option(
+        _DEFAULTS.azimuth_steps, min=90, help="The drives' LiDAR firings per revolution."
+    ),
     select_config: str = typer.Option(
         _DEFAULTS.select_config,
         "--select-config",
@@ -80,6 +86,8 @@ def demo(
         overrides=tuple(overrides),
         select_config=select_config,
         jobs=jobs,
+        rate_hz=rate,
+        azimuth_steps=azimuth_steps,
     )
     with progress_bar("demo") as advance:
 

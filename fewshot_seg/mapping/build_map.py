@@ -320,6 +320,10 @@ def _fuse_stereo_water(build: _Build) -> None:
         build.options.semantic_range,
     )
     build.summary.stereo_frames += len(frames)
+    # Water pixels' probabilities lose the share of classes a map cannot hold, as the LiDAR
+    # points' do (their argmax is water: none loses its class).
+    map_classes = build.ontology.map_classes
+    frames = [(w, keep_map_classes(p, map_classes)[0], o, c) for w, p, o, c in frames]
     build.summary.water_plane = fuse_water_plane(
         build.vmap, frames, build.options.water_threshold, build.options.semantic_range
     )

@@ -31,7 +31,7 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.select.frames import FrameSource, read_source
+from fewshot_seg.select.frames import FrameSource, camera_truth, read_source
 from fewshot_seg.select.novelty import novelty
 from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score
 from fewshot_seg.select.signals import (
@@ -441,42 +441,6 @@ def select_frames(
         meta = _select_yaml(source_path, checkpoint, options, config, measured, len(picks))
         (root / "select.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
     return selection
-
-
-def camera_truth(source: FrameSource, ontology) -> Callable[[int], np.ndarray | None] | None:
-    """The true classes of a frame, where the log has camera labels in the model's ontology.
-
-    A log's ``labels/<camera>/<stamp>.png`` (``fewshot synth log --labels``, or a person's),
-    remapped by log.yaml's ``camera_labels`` remap. None when the source is no log, its
-    camera has no labels, or they end in another ontology than the model's (nothing to
-    compare the pre-annotations with).
-
-    Returns:
-        ``truth(frame index)`` -> (H, W) uint8 classes, or None for a frame without a label.
-    """
-    from fewshot_seg.core.ontology import load_remap
-    from fewshot_seg.formats.images import read_label
-    from fewshot_seg.formats.logs.folder import LogFolder
-
-    if source.kind != "log" or source.stamps is None:
-        return None
-    log = LogFolder(source.root)
-    stream = log.camera_labels.get(str(source.camera))
-    spec = log.calibration.camera_labels
-    remap = load_remap(spec.remap) if spec is not None and spec.remap else None
-    target = remap.target.name if remap is not None else log.camera_labels_ontology
-    if stream is None or target != getattr(ontology, "name", None):
-        return None
-    stamps = source.stamps
-
-    def truth(index: int) -> np.ndarray | None:
-        path = stream.files.get(int(stamps[index]))
-        if path is None:
-            return None
-        raw = read_label(path)
-        return remap.apply(raw, path) if remap is not None else raw
-
-    return truth
 
 
 def _select_yaml(

@@ -51,6 +51,8 @@ class DemoOptions:
             (``configs/select/<name>.yaml`` or a path).
         jobs: few-shot runs trained at once, each in a process of its own with an even share
             of the cores (``fewshot experiment --jobs``); 0 = one per core.
+        rate_hz: the drives' scan (and camera) rate; the survey's frames are its frames.
+        azimuth_steps: the drives' LiDAR firings per revolution.
     """
 
     images: int = 120
@@ -64,6 +66,8 @@ class DemoOptions:
     overrides: tuple[str, ...] = ()
     select_config: str = "default"
     jobs: int = 0
+    rate_hz: float = 2.5
+    azimuth_steps: int = 600
 
     def parallel_runs(self) -> int:
         """:attr:`jobs`, 0 resolved to the cores this process may use."""
@@ -74,13 +78,14 @@ class DemoOptions:
     def drive_options(self) -> LogOptions:
         """The :class:`~fewshot_seg.synth.log.LogOptions` of the demo's drives in the new biome.
 
-        Its image size, 2.5 scans/s, 600 firings per revolution, and the vehicle's forward
-        camera at ``fewshot synth log``'s default pitch: the shots are frames of that
-        camera (the paper's protocol), so nothing about the view is special to the demo.
+        Its image size, :attr:`rate_hz` (2.5 scans/s), :attr:`azimuth_steps` (600 firings
+        per revolution), and the vehicle's forward camera at ``fewshot synth log``'s default
+        pitch: the shots are frames of that camera (the paper's protocol), so nothing about
+        the view is special to the demo.
         """
         from fewshot_seg.synth.log import LogOptions
 
-        return LogOptions(size=self.size, rate_hz=2.5, azimuth_steps=600)
+        return LogOptions(size=self.size, rate_hz=self.rate_hz, azimuth_steps=self.azimuth_steps)
 
     def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
         """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps.

@@ -296,6 +296,8 @@ def summary_json(
             "seed": options.seed,
             "overrides": list(options.overrides),
             "drive_camera_pitch_deg": options.drive_options().camera_pitch_deg,
+            "drive_rate_hz": options.rate_hz,
+            "drive_azimuth_steps": options.azimuth_steps,
             "select_config": options.select_config,
             "jobs": options.parallel_runs(),
             "semantic_range_m": options.semantic_range or None,

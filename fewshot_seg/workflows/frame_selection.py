@@ -154,14 +154,10 @@ def pick_strategy_frames(
         (strategy, budget) -> the dataset folder of its picks (``folder/<s>_b<n>/dataset``,
         beside its ``selection.csv``).
     """
+    from fewshot_seg.select.frames import camera_truth
     from fewshot_seg.select.outputs import preannotation_scores
     from fewshot_seg.select.ranking import load_select_config
-    from fewshot_seg.select.selection import (
-        SelectOptions,
-        camera_truth,
-        measure_frames,
-        rank_frames,
-    )
+    from fewshot_seg.select.selection import SelectOptions, measure_frames, rank_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
 
     out = {(s, b): folder / f"{s}_b{b}" / "dataset" for s, bs in budgets.items() for b in bs}
@@ -247,6 +243,15 @@ def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     return result
 
 
+def _hazard_job(job: tuple[Path, Path, Path, int]) -> dict[str, Any]:
+    """:func:`hazard_response` in a worker process, with its share of the torch threads."""
+    import torch
+
+    out, run, popup, threads = job
+    torch.set_num_threads(threads)
+    return hazard_response(out, run, popup)
+
+
 def run_selection_experiment(
     experiment: SelectionExperiment, out: str | os.PathLike[str], step: Step | None = None
 ) -> Path:
@@ -264,7 +269,7 @@ def run_selection_experiment(
     seconds: dict[str, float] = {}
     started = t = time.perf_counter()
     threads_before = torch.get_num_threads()
-    from fewshot_seg.core.parallel import default_workers
+    from fewshot_seg.core.parallel import default_workers, parallel_map
 
     threads = choose_threads(experiment.threads)
     torch.set_num_threads(threads)
@@ -347,9 +352,11 @@ def run_selection_experiment(
         if experiment.hazard_map:
             runs = [zero_shot_dir(out, s) for s in experiment.seeds]
             runs += [run_dir(out, *cell) for cell in experiment.cells()]
-            for run in runs:
-                step(f"{run.name}: mapping the popup drive (hazard response)")
-                hazards[run.name] = hazard_response(out, run, world["popup"])
+            step(f"mapping the popup drive with each of {len(runs)} models ({jobs} at a time)")
+            share = max(1, default_workers() // jobs)  # torch threads per map, as the trainings
+            jobs_args = [(out, run, world["popup"], share) for run in runs]
+            results = parallel_map(_hazard_job, jobs_args, workers=jobs)
+            hazards = {run.name: result for run, result in zip(runs, results, strict=True)}
             t = _timed(seconds, "maps", t)
         seconds["total"] = time.perf_counter() - started
         return write_report(experiment, out, hazards, seconds, threads)
