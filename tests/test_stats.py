@@ -139,8 +139,9 @@ def test_the_printed_table_fits_80_columns_uncut_with_ours10(cli, tmp_path):
     out = tmp_path / "table.csv"
     result = cli("stats", root, "--out", out)
     assert result.code == 0, result.stderr
-    lines = result.stdout.splitlines()
-    assert max(len(line) for line in lines) <= 80
+    # The table and its legend; the last line names the file written, as long as its path.
+    lines = [line for line in result.stdout.splitlines() if not line.startswith("wrote ")]
+    assert max(len(line) for line in lines) <= 80, result.stdout
     assert "…" not in result.stdout
     assert "l.veg = lush_vegetation" in " ".join(lines)
     table = pd.read_csv(out, index_col=0)
