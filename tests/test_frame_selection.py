@@ -174,7 +174,7 @@ def test_shipped_config_follows_the_demo():
     assert experiment.out_of_biome == OUT_OF_BIOME and experiment.new_biome == NEW_BIOME
     assert experiment.size == DemoOptions().size and experiment.train == "demo_cpu"
     assert experiment.zero_shot_epochs == DemoOptions().epochs
-    assert experiment.budgets == (5, 10, 25) and experiment.seeds == (0, 1, 2, 3, 4)
+    assert experiment.budgets == (5, 10, 25) and experiment.seeds == (0, 1, 2)
     # random against every selection method, no ablation.
     methods = {"score", "kcenter", "typiclust", "badge"}
     assert set(experiment.strategies) == {"random", "badge-events", *methods}

@@ -52,6 +52,9 @@ def selection(survey_log, seen, tmp_path_factory) -> Path:
     result = run_cli(
         "select", survey_log, "--checkpoint", checkpoint, "--out", out, "--budget", "10",
         "--against", data, "--min-gap", "2.0",
+        # The signals' score (not the default batch rule): these tests check what each
+        # signal finds; tests/test_select_coverage.py checks the batch rules.
+        "--set", "method=score", "--set", "event_picks=false",
     )  # fmt: skip
     assert result.code == 0, result.stderr
     assert result.stdout.startswith(f"wrote {out} (10 frames")

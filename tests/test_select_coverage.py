@@ -136,7 +136,8 @@ def test_without_event_picks_windows_get_no_pick_of_their_own():
     stamps, x, _ = _drive()
     events = (Event("reverse", int(stamps[20])),)
     inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, events)
-    picks, reasons = choose_batch(inputs, SelectConfig(method="kcenter"), 4, 0.0)
+    config = SelectConfig(method="kcenter", event_picks=False)
+    picks, reasons = choose_batch(inputs, config, 4, 0.0)
     assert "reverse" not in reasons and len(picks) == 4
 
 

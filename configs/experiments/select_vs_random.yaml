@@ -44,7 +44,7 @@ strategies:
   - {name: badge-events, set: [method=badge, event_picks=true]}
 budgets: [5, 10, 25]
 ablation_budgets: []
-seeds: [0, 1, 2, 3, 4]
+seeds: [0, 1, 2]
 # 15 few-shot epochs, not the demo's 30, so that the 90 few-shot runs (5 seeds) and their
 # maps fit a 2-core CPU in under an hour; with the demo's in-biome share (40 % of each
 # epoch's draws are the picks) each training pick is still drawn 5 (budget 25) to 25

@@ -8,11 +8,13 @@
 #   kcenter    k-center greedy core-set (Sener & Savarese, ICLR 2018): the farthest frame
 #   badge      k-means++ over the gradient embeddings of the last layer (Ash et al., ICLR 2020)
 #   score      the combined score of the signals below plus a diversity term
-method: score
+# The default, badge with event_picks, measured best of the five on the label-efficiency
+# experiment (docs/results/select_vs_random.md), though not better than random frames there.
+method: badge
 # What the batch rules measure frames by: tokens (the mean encoder patch token, as novelty) or
 # layout (the mean class probabilities in a 2x2 grid of the image: what the model sees where).
 embedding: tokens
-event_picks: false
+event_picks: true
 seed: 0                 # k-means and k-means++ draws
 #
 # score = sum over signals of weight x scaled signal. reverse and intervention are already in

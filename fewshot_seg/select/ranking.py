@@ -84,9 +84,9 @@ class SelectConfig(Schema):
     The sections of the file are the nested schemas.
     """
 
-    method: Literal["typiclust", "kcenter", "badge", "score"] = "score"
+    method: Literal["typiclust", "kcenter", "badge", "score"] = "badge"
     embedding: Literal["tokens", "layout"] = "tokens"
-    event_picks: bool = False
+    event_picks: bool = True
     seed: Annotated[Int, pydantic.Field(ge=0)] = 0
     weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(
         DEFAULT_WEIGHTS
