@@ -64,6 +64,15 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def threads_per_worker(workers: int) -> int:
+    """Torch / OpenMP threads for each of ``workers`` processes: an even share of the cores.
+
+    On a small CPU two one-thread processes beat one two-thread one, whose threads spend
+    their time waiting for each other (docs/training.md), so the cores are split, not shared.
+    """
+    return max(1, default_workers() // max(1, workers))
+
+
 def _die_with_parent() -> None:
     """Linux: have the kernel send SIGKILL to this worker when its parent dies."""
     if sys.platform != "linux":

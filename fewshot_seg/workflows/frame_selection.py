@@ -207,10 +207,14 @@ def zero_shot_dir(out: Path, seed: int) -> Path:
     return out / "zero_shot" / "runs" / f"zero_shot_n0_seed{seed}"
 
 
+def selection_csv(out: Path, strategy: str, budget: int, seed: int) -> Path:
+    """The ``selection.csv`` of a ranked strategy's picks at ``budget`` for ``seed``."""
+    return out / "picks" / f"seed{seed}" / f"{strategy}_b{budget}" / "selection.csv"
+
+
 def _picked(out: Path, strategy: str, budget: int, seed: int) -> int:
     """Frames actually picked (``fewshot select`` picks fewer when the gap leaves no more)."""
-    csv = out / "picks" / f"seed{seed}" / f"{strategy}_b{budget}" / "selection.csv"
-    return len(pd.read_csv(csv))
+    return len(pd.read_csv(selection_csv(out, strategy, budget, seed)))
 
 
 def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
@@ -269,7 +273,7 @@ def run_selection_experiment(
     seconds: dict[str, float] = {}
     started = t = time.perf_counter()
     threads_before = torch.get_num_threads()
-    from fewshot_seg.core.parallel import default_workers, parallel_map
+    from fewshot_seg.core.parallel import default_workers, parallel_map, threads_per_worker
 
     threads = choose_threads(experiment.threads)
     torch.set_num_threads(threads)
@@ -353,7 +357,7 @@ def run_selection_experiment(
             runs = [zero_shot_dir(out, s) for s in experiment.seeds]
             runs += [run_dir(out, *cell) for cell in experiment.cells()]
             step(f"mapping the popup drive with each of {len(runs)} models ({jobs} at a time)")
-            share = max(1, default_workers() // jobs)  # torch threads per map, as the trainings
+            share = threads_per_worker(jobs)  # torch threads per map, as the trainings
             jobs_args = [(out, run, world["popup"], share) for run in runs]
             results = parallel_map(_hazard_job, jobs_args, workers=jobs)
             hazards = {run.name: result for run, result in zip(runs, results, strict=True)}

@@ -36,20 +36,22 @@ def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFra
     The zero-shot runs (strategy ``zero-shot``, budget 0), then every few-shot cell of the
     experiment.
     """
-    from fewshot_seg.workflows.frame_selection import _picked, run_dir, zero_shot_dir
+    from fewshot_seg.workflows.frame_selection import run_dir, selection_csv, zero_shot_dir
 
     cells = [("zero-shot", 0, seed) for seed in experiment.seeds] + experiment.cells()
     rows = []
     for strategy, budget, seed in cells:
+        chosen = pd.DataFrame()  # the picks of a ranked strategy (random and zero-shot: none)
         if strategy == "zero-shot":
             run, picked = zero_shot_dir(out, seed), 0
+        elif strategy == "random":
+            run, picked = run_dir(out, strategy, budget, seed), budget
         else:
             run = run_dir(out, strategy, budget, seed)
-            picked = budget if strategy == "random" else _picked(out, strategy, budget, seed)
+            chosen = pd.read_csv(selection_csv(out, strategy, budget, seed))
+            picked = len(chosen)  # fewshot select picks fewer when the gap leaves no more
         metrics = json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
         hazard = hazards.get(run.name, {})
-        picks = out / "picks" / f"seed{seed}" / f"{strategy}_b{budget}" / "selection.csv"
-        chosen = pd.read_csv(picks) if picks.is_file() else pd.DataFrame()
         rows.append(
             {
                 "strategy": strategy,
@@ -201,8 +203,9 @@ def report_markdown(
         )
     ranked = [s for s in experiment.strategies if s != "random"]
     pairs = [(s, "random") for s in ranked] + [("select", "uncertainty")]
+    present = set(results["strategy"])
     for strategy, other in pairs:
-        if strategy not in set(results["strategy"]) or other not in set(results["strategy"]):
+        if strategy not in present or other not in present:
             continue
         diff = paired_differences(results, strategy, other)
         if len(diff):

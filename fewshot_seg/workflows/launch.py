@@ -227,14 +227,14 @@ def run_cells_locally(
     the workers (:mod:`fewshot_seg.core.parallel`); their runs resume when the command is
     run again.
     """
-    from fewshot_seg.core.parallel import default_workers, parallel_map
+    from fewshot_seg.core.parallel import parallel_map, threads_per_worker
 
     if jobs <= 1 or len(specs) <= 1:
         for spec in specs:
             run_cell(experiment, spec, out, step)
         return
     workers = min(jobs, len(specs))
-    threads = max(1, default_workers() // workers)
+    threads = threads_per_worker(workers)
     step(f"{len(specs)} runs, {workers} at a time ({threads} torch thread(s) each)")
     work = [(experiment, spec.name, str(out), threads) for spec in specs]
     for name in parallel_map(_local_job, work, workers):
