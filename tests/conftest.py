@@ -6,11 +6,14 @@ import contextlib
 import hashlib
 import io
 import os
+import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from filelock import FileLock
 from hypothesis import settings
 
 # CI must not be flaky: there the property tests draw the same examples on every run (a
@@ -94,15 +97,36 @@ def segmenter_fixture() -> Path:
     return shared_path("fixtures", "segmenter_original")
 
 
+def made_once(tmp_path_factory, name: str, make: Callable[[Path], None]) -> Path:
+    """``root/name``, made by ``make(path)`` once for the whole run, every xdist worker included.
+
+    Under pytest-xdist each worker has a session of its own, so a session fixture would be
+    built once per worker; the workers share the parent of their base temporary folders, and
+    a file lock there lets the first one build while the others wait and then reuse it
+    (pytest-xdist's documented recipe). Without xdist it is the session's own folder. What is
+    made is an input of the tests that use it: none may change it.
+    """
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    path = root / "made_once" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(path) + ".lock"):
+        if not (path.parent / f"{name}.done").is_file():
+            if path.exists():  # a worker stopped while making it
+                shutil.rmtree(path)
+            make(path)
+            (path.parent / f"{name}.done").touch()
+    return path
+
+
 @pytest.fixture(scope="session")
 def ycor_remapped(tmp_path_factory) -> tuple[Path, Path]:
-    """(YCOR root, its train split remapped to offroad6), made once per test session."""
+    """(YCOR root, its train split remapped to offroad6), made once per test run."""
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     root = shared_path("datasets", "ycor", "yamaha_v0")
-    dst = tmp_path_factory.mktemp("ycor") / "offroad6"
-    remap_dataset("yamaha", root, dst, RemapOptions(keep_splits=("train",)))
-    return root, dst
+    remap = lambda dst: remap_dataset("yamaha", root, dst, RemapOptions(keep_splits=("train",)))  # noqa: E731
+    return root, made_once(tmp_path_factory, "ycor_offroad6", remap)
 
 
 #: Options of `fewshot synth log` that keep a generated log small enough for tests.
@@ -112,13 +136,15 @@ SYNTH_SMALL = ["--size", "128x96", "--azimuth-steps", "450"]
 @pytest.fixture(scope="session")
 def popup_log(tmp_path_factory) -> Path:
     """A small synthetic `popup` log (rock behind a bush, then a reverse), made once."""
-    out = tmp_path_factory.mktemp("popup") / "log"
+    return made_once(tmp_path_factory, "popup_log", _make_popup_log)
+
+
+def _make_popup_log(out: Path) -> None:
     result = run_cli(
         "synth", "log", out, "--scenario", "popup", "--biome", "chaparral",
         "--seed", "0", "--rate", "2.5", *SYNTH_SMALL,
     )  # fmt: skip
     assert result.code == 0, result.stderr
-    return out
 
 
 SURVEY_BIOMES = ("desert", "forest")  # (seen, novel)
@@ -131,14 +157,16 @@ def survey_log(tmp_path_factory) -> Path:
     Two desert popups (a reverse each, an intervention in the first) then a forest drive (the
     novel segment).
     """
-    out = tmp_path_factory.mktemp("survey") / "log"
+    return made_once(tmp_path_factory, "survey_log", _make_survey_log)
+
+
+def _make_survey_log(out: Path) -> None:
     seen, novel = SURVEY_BIOMES
     result = run_cli(
         "synth", "log", out, "--scenario", "survey", "--biome", seen, "--novel-biome", novel,
         "--seed", "0", "--rate", "2.5", *SYNTH_SMALL,
     )  # fmt: skip
     assert result.code == 0, result.stderr
-    return out
 
 
 @dataclass

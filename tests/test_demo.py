@@ -24,8 +24,10 @@ from fewshot_seg.workflows.demo import BIOMES, NEW_BIOME, OUT_OF_BIOME
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 SHOTS = 10
-# Drives at half the demo's rate and firings: half the scans to render, segment and map.
-RATE_HZ, AZIMUTH_STEPS = 1.25, 300
+# Drives at 40 % of the demo's rate and a third of its firings, small images, one epoch of
+# few-shot training: the structure at the least work (the world is most of the fixture).
+RATE_HZ, AZIMUTH_STEPS = 1.0, 200
+FINETUNE_EPOCHS = 1
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +36,9 @@ def small_demo(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("demo") / "demo"
     result = run_cli(
-        "demo", "--out", out, "--images", "20", "--epochs", "3", "--finetune-epochs", "2",
-        "--shots", str(SHOTS), "--size", "128x96", "--threads", "1",
+        "demo", "--out", out, "--images", "12", "--epochs", "2",
+        "--finetune-epochs", str(FINETUNE_EPOCHS), "--shots", str(SHOTS), "--size", "96x64",
+        "--threads", "1",
         "--rate", str(RATE_HZ), "--azimuth-steps", str(AZIMUTH_STEPS),
     )  # fmt: skip
     assert result.code == 0, result.stderr
@@ -173,7 +176,7 @@ def test_few_shot_runs_train_on_the_picks_or_on_random_survey_frames(small_demo)
         assert config["model"]["pretrained"] == str(
             (zero / "checkpoints" / "best.safetensors").resolve()
         )
-        assert config["epochs"] == 2
+        assert config["epochs"] == FINETUNE_EPOCHS
     composition = pd.read_csv(chosen / "composition.csv", dtype=str)
     in_biome = composition[composition["biome"] == NEW_BIOME]
     stamps = sorted(in_biome["image"].str.extract(r"front_(\d+)")[0].astype(np.int64))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from fewshot_seg.synth.biomes import SKY
@@ -201,44 +202,66 @@ def march_terrain(
         t_max: (N,) farthest distance of interest per ray (m).
         max_steps: iteration cap; rays still marching after it count as misses.
     """
-    n = len(dirs)
-    out = np.full(n, np.inf, np.float32)
-    slope = world.max_slope
-    top = float(np.nanmax(world.surface()))
-    d = dirs.astype(np.float32)
+    surface = world.surface()
+    d = np.ascontiguousarray(dirs, dtype=np.float32)
     hr = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
-    rate = slope * hr - d[:, 2]
+    rate = world.max_slope * hr - d[:, 2]
     # A ray climbing faster than the steepest slope never meets the terrain once above it.
     start_gap = origin[2] - world.surface_height(np.array([origin[0]]), np.array([origin[1]]))[0]
     active = np.flatnonzero((rate > 0) | (start_gap <= 0))
-    t = np.full(len(active), 0.05, np.float32)
-    prev_t = t.copy()
-    prev_gap = np.full(len(active), np.float32(start_gap))
-    ox, oy, oz = (np.float32(v) for v in origin)
-    tmax = t_max.astype(np.float32)
-    for _ in range(max_steps):
-        if len(active) == 0:
-            break
-        da = d[active]
-        x = ox + t * da[:, 0]
-        y = oy + t * da[:, 1]
-        z = oz + t * da[:, 2]
-        gap = z - world.surface_height(x, y)
-        crossed = gap <= 0
-        if crossed.any():
-            # Linear interpolation between the last point above and the first below.
-            g0, g1 = prev_gap[crossed], gap[crossed]
-            frac = np.where(g0 > g1, g0 / np.maximum(g0 - g1, 1e-9), 0.0)
-            out[active[crossed]] = prev_t[crossed] + frac * (t[crossed] - prev_t[crossed])
-        r = rate[active]
-        step = np.where(r > 1e-6, gap / np.maximum(r, 1e-6), np.inf)
-        step = np.maximum(step, 0.01 + 0.004 * t)
-        nt = t + step
-        done = crossed | (nt > tmax[active]) | ((z > top) & (da[:, 2] >= 0))
-        keep = ~done
-        active, prev_t, prev_gap, t = active[keep], t[keep], gap[keep], nt[keep]
-    hit = out <= tmax
-    out[~hit] = np.inf
+    f32 = np.float32
+    grid = (f32(world.x0), f32(world.y0), f32(world.res))
+    return _march(
+        surface, grid, np.asarray(origin, f32), d, rate, active, f32(start_gap),
+        np.ascontiguousarray(t_max, dtype=f32), f32(np.nanmax(surface)), max_steps,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _march(surface, grid, origin, d, rate, active, start_gap, tmax, top, max_steps):
+    """:func:`march_terrain`'s loop, one ray at a time, in float32 throughout.
+
+    Every operation is the float32 one the vectorised form did (``x0 + t * dx``, the
+    bilinear sample of :meth:`World.surface_height`, its clamp at the edge), so the
+    distances are the same to the bit; compiled, it skips the temporaries of the active
+    rays that made the terrain most of a log's rendering time.
+    """
+    f32 = np.float32
+    x0, y0, res = grid
+    rows, cols = surface.shape
+    hi_x, hi_y = f32(cols - 1.001), f32(rows - 1.001)
+    zero, one, tiny, small = f32(0.0), f32(1.0), f32(1e-9), f32(1e-6)
+    base, growth = f32(0.01), f32(0.004)
+    out = np.full(len(d), np.inf, np.float32)
+    for i in active:
+        dx, dy, dz, r = d[i, 0], d[i, 1], d[i, 2], rate[i]
+        t = prev_t = f32(0.05)
+        prev_gap = start_gap
+        for _ in range(max_steps):
+            x = origin[0] + t * dx
+            y = origin[1] + t * dy
+            z = origin[2] + t * dz
+            gx = min(max((x - x0) / res, zero), hi_x)
+            gy = min(max((y - y0) / res, zero), hi_y)
+            ix, iy = int(gx), int(gy)
+            fx, fy = gx - f32(ix), gy - f32(iy)
+            top_row = surface[iy, ix] * (one - fx) + surface[iy, ix + 1] * fx
+            bottom = surface[iy + 1, ix] * (one - fx) + surface[iy + 1, ix + 1] * fx
+            gap = z - (top_row * (one - fy) + bottom * fy)
+            if gap <= zero:
+                # Linear interpolation between the last point above and the first below.
+                frac = prev_gap / max(prev_gap - gap, tiny) if prev_gap > gap else zero
+                out[i] = prev_t + frac * (t - prev_t)
+                break
+            step = gap / max(r, small) if r > small else f32(np.inf)
+            step = max(step, base + growth * t)
+            next_t = t + step
+            if next_t > tmax[i] or (z > top and dz >= zero):
+                break
+            prev_t, prev_gap, t = t, gap, next_t
+    for i in range(len(out)):
+        if not out[i] <= tmax[i]:
+            out[i] = np.inf
     return out
 
 
