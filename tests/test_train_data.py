@@ -188,6 +188,9 @@ def test_median_frequency_weights_hand_computed(tmp_path):
 
 
 def test_loss_averages_over_labelled_pixels_only():
+    """Each ``loss.normalise_by``, by hand; the default is torch's own weighted mean."""
+    import torch.nn.functional as F
+
     from fewshot_seg.train.loss import weighted_cross_entropy
 
     generator = torch.Generator().manual_seed(0)
@@ -199,16 +202,26 @@ def test_loss_averages_over_labelled_pixels_only():
     picked = logits.permute(0, 2, 3, 1)[:, :, :2].reshape(-1, 4)
     labels = dense[:, :, :2].reshape(-1)
     per_pixel = -torch.log_softmax(picked, 1)[torch.arange(len(labels)), labels]
-    expected = (weights[labels] * per_pixel).sum() / len(labels)
+    weighted = (weights[labels] * per_pixel).sum()
+    # class_weights (the default): sum w CE / sum w, torch's and mmseg >= 1.2's weighted mean
+    expected = weighted / weights[labels].sum()
     assert torch.allclose(weighted_cross_entropy(logits, sparse, weights), expected)
+    torch_mean = F.cross_entropy(logits, sparse, weight=weights, ignore_index=IGNORE_INDEX)
+    assert torch.allclose(weighted_cross_entropy(logits, sparse, weights), torch_mean)
+    by_count = weighted_cross_entropy(logits, sparse, weights, normalise_by="labelled_pixels")
+    assert torch.allclose(by_count, weighted / len(labels))
+    by_all = weighted_cross_entropy(logits, sparse, weights, normalise_by="all_pixels")
+    assert torch.allclose(by_all, weighted / sparse.numel())
     # Densities differ, the scale of the loss does not shrink with sparsity.
-    unweighted = weighted_cross_entropy(logits, sparse, None)
-    assert torch.allclose(unweighted, per_pixel.mean())
+    for normalise_by in ("class_weights", "labelled_pixels"):
+        unweighted = weighted_cross_entropy(logits, sparse, None, normalise_by=normalise_by)
+        assert torch.allclose(unweighted, per_pixel.mean())
     empty = torch.full_like(dense, IGNORE_INDEX)
     logits.requires_grad_(True)
-    zero = weighted_cross_entropy(logits, empty, weights)
-    zero.backward()
-    assert zero.item() == 0.0 and torch.isfinite(logits.grad).all()
+    for normalise_by in ("class_weights", "labelled_pixels", "all_pixels"):
+        zero = weighted_cross_entropy(logits, empty, weights, normalise_by=normalise_by)
+        zero.backward()
+        assert zero.item() == 0.0 and torch.isfinite(logits.grad).all()
 
 
 # --------------------------------------------------------------------------- composition

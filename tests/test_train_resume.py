@@ -8,6 +8,7 @@ while trained and never left half-made.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,6 +31,9 @@ from fewshot_seg.formats.run_folder import RunFolder
 SETS = ["--set", "workers=0", "--set", "model.decoder_dropout=0.1"]
 SETS += ["--set", "model.drop_path_rate=0.1"]
 EPOCHS = 3
+#: The epoch line rounds the loss to 4 decimals, metrics.csv to 6 digits: two roundings of one
+#: value, which a near-tie (2.054849 -> "2.0548" and "2.05485" -> "2.0549") sets apart.
+LOSS_ROUNDING = 5e-5 + 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +140,9 @@ def test_epoch_lines_off_a_terminal(tmp_path, reference, cli):
     assert len(lines) == EPOCHS
     metrics = pd.read_csv(tmp_path / "run" / "metrics.csv")
     for line, row in zip(lines, metrics.itertuples(), strict=True):
-        assert line.startswith(f"epoch {row.epoch}/{EPOCHS}  loss {row.train_loss:.4f}  ")
+        prefix = f"epoch {row.epoch}/{EPOCHS}  loss "
+        assert line.startswith(prefix)
+        assert abs(float(line[len(prefix) :].split()[0]) - row.train_loss) <= LOSS_ROUNDING
         assert f"lr {row.lr:.2e}" in line and f"val mIoU {row.val_miou:.2f}" in line
         assert " img/s  ETA " in line
         # The ETA is the mean time of the epochs so far times those left: at least their own
@@ -290,7 +296,8 @@ def test_the_terminal_bar_shows_the_last_val_miou(tmp_path, reference, cli, monk
     assert f"val mIoU {last:.2f}" in result.stderr and "img/s" in result.stderr
     # Issue 31 item 6: each epoch's line stays above the bar (on main the bar overwrote them).
     for row in pd.read_csv(tmp_path / "run" / "metrics.csv").itertuples():
-        assert f"epoch {row.epoch}/3  loss {row.train_loss:.4f}  lr " in result.stderr
+        printed = re.search(rf"epoch {row.epoch}/3  loss ([0-9.]+)  lr ", result.stderr)
+        assert printed and abs(float(printed.group(1)) - row.train_loss) <= LOSS_ROUNDING
 
 
 @pytest.mark.slow

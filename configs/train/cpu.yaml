@@ -22,6 +22,9 @@ augment:
   flip_prob: 0.5
 loss:
   class_weights: median_frequency
+  # Divided by the labelled pixels' number (mmseg <= 1.1), as the ycor_cpu results were
+  # measured before issue 28; the paper config divides by their weights (mmseg >= 1.2).
+  normalise_by: labelled_pixels
 validation:
   threshold: 0.5
   scale: [256, 128]

@@ -32,6 +32,9 @@ sampling:
   in_biome_share: 0.4    # few-shot runs: 40 % of each epoch's draws are the in-biome shots
 loss:
   class_weights: median_frequency
+  # Divided by the labelled pixels' number (mmseg <= 1.1), as the demo's results
+  # (docs/results) were measured before issue 28; the paper config divides by their weights.
+  normalise_by: labelled_pixels
 validation:
   threshold: 0.5
   scale: null

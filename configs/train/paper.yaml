@@ -8,7 +8,7 @@ optimizer:
   lr: 0.001
   momentum: 0.9
   weight_decay: 0.0
-schedule:
+schedule:               # mmengine's PolyLR per iteration: the first at lr, the last at min_lr
   power: 0.9
   min_lr: 1.0e-5
 augment:
@@ -19,6 +19,11 @@ augment:
   flip_prob: 0.5
 loss:
   class_weights: median_frequency   # or none, or a list / a {class: weight} mapping
+  # sum w[y] CE / sum w[y] over the labelled pixels: the class-weighted mean of torch and of
+  # mmseg >= 1.2 (avg_non_ignore=True), which the paper trained with (docs/training.md, "Same
+  # as mmseg"); labelled_pixels divides by their number (mmseg <= 1.1), all_pixels by every
+  # pixel (mmseg's avg_non_ignore=False: the loss then shrinks with sparser labels)
+  normalise_by: class_weights
 validation:
   threshold: 0.5
   scale: null           # (width, height) to resize validation images to; null = as stored

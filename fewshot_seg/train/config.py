@@ -28,6 +28,7 @@ from fewshot_seg.core.schema import (
     validate,
 )
 from fewshot_seg.model.segmenter import SegmenterConfig
+from fewshot_seg.train.loss import Normalisation
 
 _NonNegative = Annotated[Float, pydantic.Field(ge=0)]
 _Positive = Annotated[Float, pydantic.Field(gt=0)]
@@ -79,7 +80,10 @@ class OptimizerConfig(Schema):
 
 
 class ScheduleConfig(Schema):
-    """Polynomial decay per iteration: (lr - min_lr) * (1 - it / total) ** power + min_lr."""
+    """Mmengine's PolyLR per iteration: (lr - min_lr) * (1 - it / (total - 1)) ** power + min_lr.
+
+    The first iteration runs at ``lr``, the last at ``min_lr`` (``fewshot_seg.train.loop.poly_lr``).
+    """
 
     power: _NonNegative = 0.9
     min_lr: _NonNegative = 1e-5
@@ -102,6 +106,8 @@ class SamplingConfig(Schema):
     """Which training images an epoch draws (``fewshot_seg.train.sampling``).
 
     ``uniform``: every image once per epoch, shuffled (the paper's appendix).
+    ``sequential``: every image once per epoch in the composition's order (mmseg's sampler
+    with ``shuffle=False``: fixed batches, e.g. to compare with another trainer).
     ``rare_class``: DAFormer's rare-class sampling: each draw first picks a class c with
     probability softmax((1 - f_c) / temperature) over the classes' labelled-pixel shares f_c,
     then an image that holds c; the epoch keeps its length.
@@ -114,18 +120,25 @@ class SamplingConfig(Schema):
     repeat count. Only with ``mode: uniform``.
     """
 
-    mode: Literal["uniform", "rare_class"] = "uniform"
+    mode: Literal["uniform", "sequential", "rare_class"] = "uniform"
     temperature: _Positive = 0.01
     in_biome_share: Annotated[Float, pydantic.Field(gt=0, lt=1)] | None = None
 
 
 class LossConfig(Schema):
-    """Class-weighted cross-entropy over labelled pixels."""
+    """Class-weighted cross-entropy over labelled pixels (``fewshot_seg.train.loss``).
+
+    ``normalise_by``: what the weighted sum is divided by: ``class_weights`` (the sum of the
+    labelled pixels' weights: torch's weighted mean and mmseg >= 1.2's ``avg_non_ignore``),
+    ``labelled_pixels`` (their number: mmseg <= 1.1's) or ``all_pixels`` (mmseg's default
+    ``avg_non_ignore=False``, unlabelled pixels included).
+    """
 
     class_weights: Annotated[
         Literal["median_frequency", "none"] | list[float] | dict[str, float],
         pydantic.BeforeValidator(_class_weights),
     ] = "median_frequency"
+    normalise_by: Normalisation = "class_weights"
 
 
 class ValidationConfig(Schema):
@@ -141,6 +154,11 @@ class TrainConfig(Schema):
     ``model`` is the model section as a mapping: :class:`SegmenterConfig`'s keys except
     ``n_cls`` (the dataset's ontology gives it), plus ``pretrained`` (false, true or a
     weights file). It is checked against :class:`SegmenterConfig` when the config is.
+
+    ``load_from``: a whole model checkpoint (any layout ``fewshot_seg.model.load_model``
+    reads: this project's, the original release's, mmseg's) the run starts from, encoder
+    and decoder (mmseg's ``load_from``); it must have the model section's architecture and
+    the ontology's class count. ``model.pretrained`` is then not loaded.
     """
 
     model: dict[str, Any]
@@ -157,6 +175,7 @@ class TrainConfig(Schema):
     workers: Annotated[int | Literal["auto"], pydantic.BeforeValidator(_workers)] = "auto"
     cache_mb: Annotated[Int, pydantic.Field(ge=0)] = 1024
     seed: Int = 0
+    load_from: str | None = None
     device: str = "auto"
     amp: bool | Literal["auto"] = "auto"
 
@@ -175,6 +194,17 @@ class TrainConfig(Schema):
             raise FewshotError(where, "model.pretrained must be true, false or a path")
         _segmenter_config(value, 1, where, context)
         return _resolve_pretrained(value, check_files=context.get("check_files", False))
+
+    @pydantic.field_validator("load_from")
+    @classmethod
+    def _check_load_from(cls, value: str | None, info: pydantic.ValidationInfo) -> str | None:
+        """A ``load_from`` path made absolute; with ``check_files`` it must exist."""
+        if value is None:
+            return None
+        path = Path(value)
+        if (info.context or {}).get("check_files", False) and not path.exists():
+            raise FewshotError(path, "no such checkpoint (load_from)")
+        return str(path.resolve())
 
     @property
     def pretrained(self) -> bool | str:

@@ -15,7 +15,6 @@ import torch
 import torch.distributed as dist
 
 from fewshot_seg.core.devices import select_device
-from fewshot_seg.core.ontology import IGNORE_INDEX
 
 
 @dataclass
@@ -81,24 +80,27 @@ def gather(value: Any, env: Distributed) -> list[Any]:
     return out
 
 
-def global_labelled(y: torch.Tensor, env: Distributed) -> tuple[torch.Tensor | None, Any]:
-    """The labelled pixels of the global micro-batch, to normalise the loss by.
+def global_denominator(
+    denominator: torch.Tensor, env: Distributed
+) -> tuple[torch.Tensor | None, Any]:
+    """The loss denominator of the global micro-batch, to normalise the loss by.
 
     DDP averages gradients over processes, so each process divides its loss sum by
-    ``global labelled / processes``: the result is the sum over the global batch divided
-    by its labelled pixels, as one process with the whole batch computes. (A mean of
-    per-process means would weigh a process with fewer labelled pixels more.) The count
-    is summed asynchronously while the forward pass runs.
+    ``global denominator / processes``: the result is the sum over the global batch divided
+    by its denominator (labelled pixels, their class weights or all pixels:
+    :func:`fewshot_seg.train.loss.loss_denominator`), as one process with the whole batch
+    computes. (A mean of per-process means would weigh a process with fewer labelled pixels
+    more.) The sum is taken asynchronously while the forward pass runs.
 
     Args:
-        y: (B, H, W) int64 labels of this process's micro-batch (255: unlabelled).
+        denominator: 0-d float32, this process's micro-batch's own denominator.
         env: the process group.
 
     Returns:
-        ``(count, work)``: a 0-d float32 tensor that holds the sum over processes once
-        ``work`` is waited for; ``(None, None)`` on one process (the batch's own count).
+        ``(sum, work)``: a 0-d float32 tensor that holds the sum over processes once
+        ``work`` is waited for; ``(None, None)`` on one process (the batch's own value).
     """
     if not env.enabled:
         return None, None
-    count = (y != IGNORE_INDEX).sum().to(torch.float32)
-    return count, dist.all_reduce(count, async_op=True)
+    total = denominator.detach().to(torch.float32).clone()
+    return total, dist.all_reduce(total, async_op=True)

@@ -45,8 +45,8 @@ from fewshot_seg.train.data import (
     normalise_batch,
     resolve_workers,
 )
-from fewshot_seg.train.distributed import Distributed, gather, global_labelled
-from fewshot_seg.train.loss import weighted_cross_entropy
+from fewshot_seg.train.distributed import Distributed, gather, global_denominator
+from fewshot_seg.train.loss import loss_denominator, weighted_cross_entropy
 from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
 from fewshot_seg.train.sampling import make_sampler
 from fewshot_seg.train.trainer_setup import (
@@ -80,8 +80,15 @@ class TrainResult:
 
 
 def poly_lr(base: float, min_lr: float, power: float, iteration: int, total: int) -> float:
-    """Mmsegmentation's PolyLR: ``(base - min) * (1 - it / total) ** power + min``."""
-    progress = min(iteration / max(total, 1), 1.0)
+    """Mmengine's ``PolyLR`` per iteration: ``(base - min) * (1 - it / T) ** power + min``.
+
+    ``iteration``: the optimizer steps done before this one, of ``total``. The horizon
+    ``T = total - 1`` is mmengine's ``end - begin - 1``: the first step runs at ``base``, the
+    last at ``min`` (mmengine's recursion gives the same to float64 rounding).
+    """
+    if total <= 1:
+        return base
+    progress = min(iteration / (total - 1), 1.0)
     return (base - min_lr) * (1.0 - progress) ** power + min_lr
 
 
@@ -311,17 +318,19 @@ class Trainer:
         x = batch_images.to(self.device, non_blocking=True)
         x = normalise_batch(x, sizes, self.model.config.mean, self.model.config.std)
         y = batch_labels.to(self.device, non_blocking=True).long()
-        labelled, counted = global_labelled(y, self.env)
+        normalise_by = self.config.loss.normalise_by
+        denominator = loss_denominator(y, self.weights, normalise_by)
+        summed, pending = global_denominator(denominator, self.env)
         sync = (
             contextlib.nullcontext() if boundary or not self.env.enabled else self.net.no_sync()  # type: ignore[operator]
         )
         with sync:
             with autocast(self.device, self.amp_dtype):
                 logits = self.net(x)
-            if counted is not None:
-                counted.wait()
-                labelled = labelled / self.env.world_size
-            loss = weighted_cross_entropy(logits, y, self.weights, labelled)
+            if summed is not None:
+                pending.wait()
+                denominator = summed / self.env.world_size
+            loss = weighted_cross_entropy(logits, y, self.weights, denominator, normalise_by)
             self.scaler.scale(loss / self.config.accumulate).backward()
         return loss, x.shape[0] * self.env.world_size
 

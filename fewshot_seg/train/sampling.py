@@ -1,6 +1,7 @@
 """Which training images an epoch draws.
 
-Uniform shuffling, DAFormer's rare-class sampling, or a fixed share of in-biome samples.
+Uniform shuffling (or the fixed order), DAFormer's rare-class sampling, or a fixed share of
+in-biome samples.
 
 Rare-class sampling (Hoyer et al., DAFormer, CVPR 2022, section 3.3) fights a long-tailed
 class distribution by drawing images that hold rare classes more often: class c is drawn with
@@ -165,4 +166,5 @@ def make_sampler(
     if share is not None and has_in_biome:
         mask = np.asarray(in_biome, bool)
         return InBiomeShareSampler(mask, share, seed, rank, world_size)
-    return EpochSampler(len(label_paths), seed, rank, world_size, shuffle=True)
+    shuffle = config.mode != "sequential"
+    return EpochSampler(len(label_paths), seed, rank, world_size, shuffle=shuffle)

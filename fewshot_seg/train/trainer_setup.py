@@ -105,13 +105,15 @@ def build_model(
     """The Segmenter, its SGD optimizer and the AMP loss scaler.
 
     The weights are initialised from ``config.seed`` (every process alike); with
-    ``pretrained`` the encoder is then loaded from ``config.pretrained`` (a resumed run
-    loads its state instead).
+    ``pretrained`` the whole model is then loaded from ``config.load_from`` when it is set,
+    else the encoder from ``config.pretrained`` (a resumed run loads its state instead).
     """
     torch.manual_seed(config.seed)
     model = Segmenter(config.segmenter_config(ontology.num_classes)).to(device)
     model.ontology = ontology
-    if pretrained:
+    if pretrained and config.load_from is not None:
+        load_whole_model(model, config.load_from)
+    elif pretrained:
         load_pretrained_encoder(model, config.pretrained)
         model.to(device)
     optimizer = torch.optim.SGD(
@@ -122,6 +124,30 @@ def build_model(
     )
     scaler = torch.amp.GradScaler("cuda", enabled=amp == torch.float16 and device.type == "cuda")
     return model, optimizer, scaler
+
+
+def load_whole_model(model: Segmenter, path: str) -> None:
+    """``load_from``: every weight of ``model`` from a checkpoint of the same architecture.
+
+    Raises:
+        FewshotError: a checkpoint of another class count or architecture, named.
+    """
+    from fewshot_seg.model.io import load_model
+
+    source = load_model(path)
+    if source.n_cls != model.n_cls:
+        raise FewshotError(
+            path, f"load_from: {source.n_cls} classes, the training data has {model.n_cls}"
+        )
+    state = source.state_dict()
+    ours = model.state_dict()
+    differ = [k for k in ours if k not in state or state[k].shape != ours[k].shape]
+    if differ or set(state) - set(ours):
+        named = ", ".join((differ or sorted(set(state) - set(ours)))[:3])
+        raise FewshotError(path, f"load_from: not the model section's architecture ({named})")
+    with torch.no_grad():
+        for key, value in ours.items():
+            value.copy_(state[key])
 
 
 def wrap_for_processes(
