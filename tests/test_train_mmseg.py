@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from conftest import assert_one_line_error
 from test_train_data import one_torch_thread  # noqa: F401
 
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
@@ -290,3 +291,106 @@ def test_fewshot_eval_is_mmseg_iou_metric(tmp_path, cli, threshold, rule):
     if rule == "rule":
         assert 0.1 < float(reference["assigned_fraction"]) < 0.9  # the rule decides pixels
         assert table["unassigned_pixels"].sum() > 0
+
+
+# --------------------------------------------------------------------------- --from-mmseg
+
+
+def _converted(tmp_path: Path, cli, source: Path, *args: str) -> Path:
+    out = tmp_path / "from_mmseg.yaml"
+    result = cli("train", "--from-mmseg", source, "--out", out, *args)
+    assert result.code == 0, result.stderr
+    return out
+
+
+def test_from_mmseg_writes_the_runner_config_that_trains_as_the_runner(tmp_path, cli):
+    """The config the 1.2.2 Runner ran, converted, is the same optimisation (within 1e-4)."""
+    marker = tmp_path / "ran"
+    source = tmp_path / "runner.py"
+    # A statement that would leave a file behind if the config were executed.
+    source.write_text(
+        (FIXTURE / "config_mmseg122.py").read_text() + f"\nhook = open({str(marker)!r}, 'w')\n"
+    )
+    sets = [f"load_from={FIXTURE / 'initial.pth'}", "workers=0", "device=cpu"]
+    out = _converted(tmp_path, cli, source, "--epochs", "4", *[f"--set={s}" for s in sets])
+    assert not marker.exists()
+    header = [line for line in out.read_text().splitlines() if line.startswith("#")]
+    assert any("sum of the labelled pixels' weights" in line for line in header)
+    config = load_train_config(out)
+    assert config.loss.normalise_by == "class_weights" and config.sampling.mode == "sequential"
+    assert (config.optimizer.lr, config.optimizer.momentum) == (0.001, 0.9)
+    assert (config.schedule.power, config.schedule.min_lr) == (0.9, 1e-5)
+    assert config.model["origin"] == "mmseg" and config.batch_size == 2
+    events: list[dict] = []
+    data = write_dataset(tmp_path / "data")
+    result = train_run(tmp_path / "run", config, compose([data]), progress=events.append)
+    steps = [e for e in events if e["kind"] == "step"]
+    trained = Trained(
+        loss=np.array([float(e["loss"]) for e in steps]),
+        lr=np.array([e["lr"] for e in steps]),
+        state=result.state_dict,
+        class_weights=[],
+    )
+    found = differences(trained, "mmseg122")
+    assert found.within(), found
+
+
+#: One option fewshot train cannot reproduce each, over the Runner's config as _base_.
+REFUSED = {
+    "AdamW": ("optim_wrapper = dict(optimizer=dict(type='AdamW'))", "optimizer.type='AdamW'"),
+    "paramwise_cfg": (
+        "optim_wrapper = dict(paramwise_cfg=dict(custom_keys=dict(pos_embed=dict(decay_mult=0.))))",
+        "paramwise_cfg",
+    ),
+    "warm-up": (
+        "param_scheduler = [dict(type='LinearLR', begin=0, end=5), dict(type='PolyLR')]",
+        "only one PolyLR",
+    ),
+    "photometric": (
+        "train_dataloader = dict(dataset=dict(pipeline=[dict(type='PhotoMetricDistortion')]))",
+        "PhotoMetricDistortion",
+    ),
+    "auxiliary head": ("model = dict(auxiliary_head=dict(type='FCNHead'))", "auxiliary_head"),
+    "ignore index": ("model = dict(decode_head=dict(ignore_index=254))", "ignore_index=254"),
+    "BGR": ("model = dict(data_preprocessor=dict(bgr_to_rgb=False))", "bgr_to_rgb=False"),
+    "sigmoid": (
+        "model = dict(decode_head=dict(loss_decode=dict(use_sigmoid=True)))",
+        "use_sigmoid=True",
+    ),
+    "iterations": ("", "max_iters=20"),
+    "download": ("load_from = None\nmodel = dict(pretrained='https://x.org/vit.pth')", "--set"),
+}
+
+
+@pytest.mark.parametrize("name", list(REFUSED))
+def test_from_mmseg_refuses_what_it_cannot_honour(tmp_path, cli, name):
+    line, named = REFUSED[name]
+    source = tmp_path / "mine.py"
+    source.write_text(f"_base_ = [{str(FIXTURE / 'config_mmseg122.py')!r}]\n{line}\n")
+    out = tmp_path / "out.yaml"
+    epochs = [] if name == "iterations" else ["--epochs", "4"]
+    result = cli("train", "--from-mmseg", source, "--out", out, *epochs)
+    assert_one_line_error(result, str(source), named)
+    assert not out.exists()
+
+
+def test_from_mmseg_merges_base_files_as_mmengine(tmp_path, cli):
+    """A relative ``_base_``, names assigned before, a dict merged key by key, ``_delete_``."""
+    (tmp_path / "_base_").mkdir()
+    (tmp_path / "_base_" / "runner.py").write_text((FIXTURE / "config_mmseg122.py").read_text())
+    source = tmp_path / "mine.py"
+    source.write_text(
+        "_base_ = ['./_base_/runner.py']\n"
+        "optimizer = dict(lr=0.002 * 2)\n"  # merged into the base's SGD: momentum kept
+        "optim_wrapper = dict(optimizer=optimizer, clip_grad=dict(max_norm=1.0))\n"
+        "param_scheduler = [dict(type='PolyLR', power=1.0, begin=0, end=20, by_epoch=False)]\n"
+        "train_dataloader = dict(sampler=dict(_delete_=True, type='DefaultSampler'))\n"
+        "load_from = None\n"
+    )
+    out = _converted(tmp_path, cli, source, "--epochs", "4")
+    config = load_train_config(out)
+    assert (config.optimizer.lr, config.optimizer.momentum) == (0.004, 0.9)
+    assert config.optimizer.clip_grad_norm == 1.0
+    assert (config.schedule.power, config.schedule.min_lr) == (1.0, 0.0)
+    assert config.sampling.mode == "uniform"  # the base's shuffle=False was deleted
+    assert config.load_from is None and config.model["encoder_kwargs"]["patch_size"] == 8

@@ -99,9 +99,26 @@ def _training_progress() -> Iterator[Callable[[dict[str, Any]], None]]:
         yield update
 
 
+def _from_mmseg(
+    source: Path, out: Path, overrides: list[str], epochs: int | None, overwrite: bool
+) -> None:
+    """``--from-mmseg``: write the training config equivalent to an mmseg config."""
+    import yaml
+
+    from fewshot_seg.core.atomic import atomic_write_text
+    from fewshot_seg.train.from_mmseg import mmseg_train_config
+
+    if out.exists() and not overwrite:
+        raise FewshotError(out, "exists (--overwrite replaces it)")
+    config, notes = mmseg_train_config(source, overrides, epochs)
+    header = "".join(f"# {line}\n" for line in notes)
+    atomic_write_text(out, header + yaml.safe_dump(config.to_dict(), sort_keys=False))
+    echo_written(out)
+
+
 def train(
-    config: str = typer.Argument(
-        ..., metavar="CONFIG", help="Training config: a name in configs/train or a YAML."
+    config: str | None = typer.Argument(
+        None, metavar="CONFIG", help="Training config: a name in configs/train or a YAML."
     ),
     data: list[Path] = typer.Option(
         [], "--data", metavar="DATASET", help="Out-of-biome dataset folder (repeatable)."
@@ -138,11 +155,41 @@ def train(
     shots: int | None = typer.Option(
         None, "--shots", min=1, metavar="N", help="N in-biome samples."
     ),
+    from_mmseg: Path | None = typer.Option(
+        None,
+        "--from-mmseg",
+        metavar="MMSEG_CONFIG.py",
+        help="Write the training config equivalent to this mmsegmentation config to --out "
+        "(a .yaml; read, never run; an option it cannot reproduce is refused by name), "
+        "instead of training. --epochs gives an IterBasedTrainLoop's length, --set applies.",
+    ),
 ) -> None:
     """Fine-tune Segmenter on sparse labels.
 
     Few-shot compositions, exact resume, multi-GPU through torchrun.
     """
+    if from_mmseg is not None:
+        given = [
+            name
+            for name, value in (
+                ("CONFIG", config),
+                ("--data", data),
+                ("--in-biome", in_biome),
+                ("--shots", shots),
+                ("--resume", resume),
+            )
+            if value
+        ]
+        if given:
+            raise FewshotError(
+                "--from-mmseg",
+                f"writes a config only, without {', '.join(given)}: then "
+                f"fewshot train {out} --data ...",
+            )
+        _from_mmseg(from_mmseg, out, overrides, epochs, overwrite)
+        return
+    if config is None:
+        raise FewshotError("CONFIG", "missing: a name in configs/train, a YAML or --from-mmseg")
     from fewshot_seg.core.schema import parse_override
     from fewshot_seg.formats.run_folder import RunFolder
     from fewshot_seg.train import compose, load_train_config, train_run
