@@ -394,3 +394,12 @@ def test_from_mmseg_merges_base_files_as_mmengine(tmp_path, cli):
     assert (config.schedule.power, config.schedule.min_lr) == (1.0, 0.0)
     assert config.sampling.mode == "uniform"  # the base's shuffle=False was deleted
     assert config.load_from is None and config.model["encoder_kwargs"]["patch_size"] == 8
+
+
+def test_load_from_of_another_architecture_is_a_one_line_error(tmp_path, cli):
+    data = write_dataset(tmp_path / "data")
+    run = tmp_path / "run"
+    sets = ["--set", f"load_from={FIXTURE / 'initial.pth'}", "--set", "workers=0"]
+    result = cli("train", "tiny", "--data", data, "--out", run, "--epochs", "1", *sets)
+    assert_one_line_error(result, "initial.pth", "load_from: not the model section's architecture")
+    assert not run.exists()
