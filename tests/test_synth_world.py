@@ -215,3 +215,38 @@ def test_foliage_marks_shrub_surfaces_only():
         return np.abs(np.diff(grey, axis=1))[pair].mean()
 
     assert step(grey_leafy) > 1.5 * step(grey_plain)
+
+
+def test_terrain_march_finds_the_first_crossing_of_a_dense_walk():
+    """The compiled march against a walk along each ray in 1 cm steps over the same surface.
+
+    The walk is independent of the marcher's step rule: the first 1 cm sample below the
+    bilinear surface brackets the crossing, so the two agree within a step (plus the marcher's
+    linear refinement). Rays from 1.5 m above rolling terrain, 2 to 25 degrees down, where a
+    forward camera's rays meet the ground. With a step cap that no ray reaches, hits and
+    misses are the walk's; at the default cap (96 steps) a few shallow rays over dips run out
+    of steps and count as misses, as documented, and never as a wrong distance.
+    """
+    from fewshot_seg.synth.raycast import march_terrain
+
+    world = generate_world(get_biome("mojave"), 3)
+    rng = np.random.default_rng(0)
+    x, y = 10.0, float(world.trail.centre_y(np.array([10.0]))[0])
+    origin = np.array([x, y, float(world.surface_height(np.array([x]), np.array([y]))[0]) + 1.5])
+    down = np.radians(rng.uniform(2, 25, 400))
+    heading = rng.uniform(-0.6, 0.6, 400)
+    flat = np.cos(down)
+    dirs = unit(np.c_[flat * np.cos(heading), flat * np.sin(heading), -np.sin(down)])
+    steps = np.arange(1, 4001, dtype=np.float32) * np.float32(0.01)  # 1 cm to 40 m
+    points = origin.astype(np.float32) + steps[None, :, None] * dirs[:, None, :]
+    below = points[..., 2] <= world.surface_height(points[..., 0], points[..., 1])
+    walked = np.where(below.any(1), steps[below.argmax(1)], np.inf)
+    assert np.isfinite(walked).mean() > 0.7  # most rays meet the ground within 40 m
+    uncapped = march_terrain(world, origin, dirs, np.full(len(dirs), 40.0), max_steps=4000)
+    assert np.array_equal(np.isfinite(uncapped), np.isfinite(walked))
+    hit = np.isfinite(uncapped)
+    assert np.abs(uncapped[hit] - walked[hit]).max() < 0.02
+    capped = march_terrain(world, origin, dirs, np.full(len(dirs), 40.0))
+    hit = np.isfinite(capped)
+    assert np.array_equal(capped[hit], uncapped[hit])
+    assert hit.sum() >= 0.95 * np.isfinite(walked).sum()
