@@ -100,7 +100,7 @@ def main() -> None:
         "reference": "open3d.geometry.PointCloud.voxel_down_sample"
         if reference
         else "missing: open3d not installed",
-        "goals": {"points_per_s": ">= 3e6", "ratio_vs_open3d": "<= 1.5"},
+        "goals": {"points_per_s": ">= 5e6", "ratio_vs_open3d": "<= 0.5"},
     }
     print(
         f"fusion {result['fusion_ms_per_frame']} ms/frame, open3d "

@@ -72,7 +72,7 @@ def main() -> None:
         "bytes_per_voxel": round(per_voxel, 1),
         "peak_map_mib": round(summary.peak_map_bytes / 2**20, 1),
         "generate_s": round(generate_s, 1),
-        "goals": {"real_time_factor": ">= 3", "bytes_per_voxel": "<= 40"},
+        "goals": {"real_time_factor": ">= 10", "bytes_per_voxel": "<= 24"},
     }
     print(
         f"map: {result['log_seconds']} s of log in {result['wall_s']} s "

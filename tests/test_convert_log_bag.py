@@ -306,7 +306,7 @@ def test_bag_converts_and_maps_like_its_folder(
     exact = ["ix", "iy", "iz", "x", "y", "z", "hits", "class"]
     pd.testing.assert_frame_equal(got[exact], source_map[exact])
     np.testing.assert_allclose(got["range"], source_map["range"], rtol=1e-6)
-    np.testing.assert_allclose(got.filter(like="conf_"), source_map.filter(like="conf_"), atol=1e-6)
+    np.testing.assert_allclose(got["confidence"], source_map["confidence"], atol=1e-6)
 
 
 def test_bag_bad_inputs(source_log: Path, tmp_path: Path) -> None:

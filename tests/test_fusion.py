@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fewshot_seg.mapping import fusion
-from fewshot_seg.mapping.hashing import lookup_rows, pack_keys, unpack_keys
+from fewshot_seg.mapping.hashing import NO_RANGE, lookup_slots, pack_keys, unpack_keys
 from fewshot_seg.mapping.voxel_map import VoxelMap
 from tests.support.ties import assert_argmax_equal
 
@@ -30,8 +30,8 @@ def observe(vmap: VoxelMap, point, origin, probs) -> None:
 
 def final(vmap: VoxelMap):
     s = vmap.state()
-    probs, cls, rng = fusion.finalize(vmap.method, s.range, s.conf)
-    return s, probs, cls, rng
+    probs, cls, confidence, rng = fusion.finalize(vmap.method, s.range, s.conf, C)
+    return s, probs if probs is not None else confidence, cls, rng
 
 
 def test_pop_up_obstacle_survives_far_vegetation() -> None:
@@ -44,8 +44,8 @@ def test_pop_up_obstacle_survives_far_vegetation() -> None:
     s, probs, cls, rng = final(vmap)
     assert len(s) == 1 and s.hits[0] == 3
     assert cls[0] == OBST
-    assert rng[0] == pytest.approx(np.hypot(2.05, np.hypot(0.05, 0.05)), rel=1e-5)
-    assert probs[0, OBST] == pytest.approx(0.9, abs=1e-4)
+    assert rng[0] == pytest.approx(np.hypot(2.05, np.hypot(0.05, 0.05)), abs=0.005)  # cm
+    assert probs[0] == pytest.approx(0.9, abs=1e-4)  # the class's confidence
 
 
 @pytest.mark.parametrize("method", ["vote", "average", "bayes"])
@@ -89,7 +89,7 @@ def test_nan_semantics_add_hits_only() -> None:
     np.testing.assert_array_equal(s.conf[0], before.conf[0])
     assert s.range[0] == before.range[0]
     assert cls.tolist() == [VEG, -1]
-    assert np.isnan(rng[1]) and np.isnan(probs[1]).all()
+    assert np.isnan(rng[1]) and np.isnan(probs[1]).all() and s.range[1] == NO_RANGE
 
 
 def test_closest_point_of_a_scan_wins_in_any_order() -> None:
@@ -120,9 +120,10 @@ def test_growth_keeps_every_voxel_findable() -> None:
     s = vmap.state()
     unique = np.unique(np.floor(points / 0.5).astype(np.int64), axis=0)
     assert len(vmap) == len(unique) and s.hits.sum() == len(points)
-    rows = lookup_rows(vmap._keys, vmap._table, pack_keys(unique))
-    assert (rows >= 0).all() and len(np.unique(rows)) == len(rows)
-    assert vmap.nbytes / len(vmap) < 60
+    slots = lookup_slots(vmap._table["key"], pack_keys(unique))
+    assert (slots >= 0).all() and len(np.unique(slots)) == len(slots)
+    # 16-byte records at a load of 0.7 to 0.85.
+    assert 16 / 0.85 - 0.1 <= vmap.nbytes / len(vmap) <= 16 / 0.7 + 0.1
 
 
 @pytest.mark.parametrize("method", fusion.FUSION_METHODS)
@@ -146,7 +147,7 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
         windowed.integrate(points, origin, probs)
         popped.append(windowed.pop_far(origin, 15.0))
     assert sum(len(p) for p in popped) > 0
-    parts = [windowed.state(), *popped]
+    parts = [*popped, windowed.state()]  # in the order measured
     merged = fusion.merge_states(
         method,
         *(
@@ -159,15 +160,16 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
     order = np.argsort(ref.keys)
     np.testing.assert_array_equal(merged[0], ref.keys[order])
     np.testing.assert_array_equal(merged[1], ref.hits[order])
-    got = fusion.finalize(method, merged[2], merged[3])
-    want = fusion.finalize(method, ref.range[order], ref.conf[order])
+    got = fusion.finalize(method, merged[2], merged[3], C)
+    want = fusion.finalize(method, ref.range[order], ref.conf[order], C)
     seen = want[1] >= 0
     np.testing.assert_array_equal(got[1] >= 0, seen)  # measured at all: counts, exact
+    np.testing.assert_array_equal(merged[2], ref.range[order])
     if method in ("range", "vote"):
-        # The closest measurement is kept, or whole votes are counted: the merged state is
-        # the unflushed one exactly, and so is every class (a tie of votes, 3 % of the
-        # voxels here, broken alike).
-        np.testing.assert_array_equal(got[0], want[0])
+        # The closest measurement is kept (the first of equal centimetres, as the kernel),
+        # or whole votes are counted: the merged state is the unflushed one exactly, and so
+        # is every class (a tie of votes, 3 % of the voxels here, broken alike).
+        np.testing.assert_array_equal(merged[3], ref.conf[order])
         np.testing.assert_array_equal(got[1], want[1])
     else:
         # Sums in another order: equal within rounding, and so the class wherever the two

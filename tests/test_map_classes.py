@@ -11,6 +11,8 @@ import yaml
 
 from fewshot_seg.core.ontology import load_ontology, ontology_from_dict
 from fewshot_seg.mapping.class_roles import keep_map_classes
+from fewshot_seg.mapping.fusion import FUSION_METHODS
+from fewshot_seg.mapping.voxel_map import VoxelMap
 
 
 def test_the_shipped_ontologies_keep_sky_off_the_map():
@@ -74,6 +76,28 @@ def test_a_map_never_holds_sky_even_where_the_cameras_say_sky(popup_log: Path, t
     # A voxel seen only by sky pixels has no semantics (NaN probabilities, class -1); one
     # seen in the drive's second half has its classes, never sky's share.
     assert (voxels["class"] >= 0).any()
-    assert (voxels["conf_sky"].fillna(0.0) == 0).all()
     meta = yaml.safe_load((tmp_path / "map" / "map.yaml").read_text())
     assert meta["points"]["off_map_class"] > 0
+
+
+@pytest.mark.parametrize("method", FUSION_METHODS)
+def test_the_fusion_kernel_restricts_classes_as_keep_map_classes(method: str) -> None:
+    """``integrate(map_classes=...)`` is ``keep_map_classes`` then ``integrate``."""
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-5, 5, (4000, 3))
+    probs = rng.dirichlet(np.full(4, 0.5), len(points)).astype(np.float32)
+    probs[::9] = np.nan
+    mappable = np.array([True, True, False, True])
+    inside, outside = VoxelMap(1.0, 4, method), VoxelMap(1.0, 4, method)
+    inside.integrate(points, np.zeros(3), probs, skip_class=3, map_classes=mappable)
+    restricted, dropped = keep_map_classes(probs.copy(), mappable)
+    outside.integrate(points, np.zeros(3), restricted, skip_class=3)
+    assert inside.off_map == dropped > 100
+    a, b = inside.state(), outside.state()
+    np.testing.assert_array_equal(a.keys, b.keys)
+    np.testing.assert_array_equal(a.hits, b.hits)
+    np.testing.assert_array_equal(a.range, b.range)
+    if method == "range":
+        np.testing.assert_allclose(a.conf, b.conf, atol=1)  # one step of the packed label
+    else:
+        np.testing.assert_allclose(a.conf, b.conf, atol=1e-4)

@@ -59,9 +59,10 @@ def test_voxels_parquet_contract(two_sensor_map: Path) -> None:
         "hits": "uint32",
         "range": "float",
         "class": "int16",
+        "confidence": "float",
     }
-    for name in ("ground", "grass", "vegetation", "obstacle", "water", "sky"):
-        want[f"conf_{name}"] = "float"
+    # The range rule keeps the class and its confidence only: no conf_<class> columns
+    # (map folder version 2; the baselines' maps have them, test_baseline_fusion_runs).
     assert {f.name: str(f.type) for f in schema} == want
     df = voxels(two_sensor_map)
     np.testing.assert_allclose(df["x"], (df["ix"] + 0.5) * VOXEL, atol=1e-5)
@@ -69,9 +70,8 @@ def test_voxels_parquet_contract(two_sensor_map: Path) -> None:
     assert df[["ix", "iy", "iz"]].duplicated().sum() == 0
     unseen = df["class"] == -1
     assert df.loc[unseen, "range"].isna().all() and df.loc[~unseen, "range"].notna().all()
-    conf = df.filter(like="conf_").to_numpy()
-    assert np.isnan(conf[unseen.to_numpy()]).all()
-    np.testing.assert_array_equal(np.argmax(conf[~unseen.to_numpy()], 1), df.loc[~unseen, "class"])
+    assert df.loc[unseen, "confidence"].isna().all()
+    assert df.loc[~unseen, "confidence"].between(1 / 6, 1).all()  # an argmax of 6 classes
 
 
 def test_map_classes_agree_with_the_world(two_sensor_map: Path) -> None:

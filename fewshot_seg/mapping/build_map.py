@@ -282,14 +282,19 @@ def _fuse_scans(
         probs = None
         if build.projector is not None:
             probs = build.projector.probabilities(world, scan.stamp, T_world_vehicle)
-            # A LiDAR return is never sky: such points are hits without a class.
-            probs, off_map = keep_map_classes(probs, build.ontology.map_classes)
-            summary.off_map_points += off_map
         origin = T_world_vehicle[:3, 3]
-        # LiDAR returns classed water are reflections: left out (water comes from stereo).
+        # LiDAR returns classed water are reflections: left out (water comes from stereo). A
+        # LiDAR return is never sky: such points are hits without a class (map_classes).
+        off_map = vmap.off_map
         skipped = vmap.integrate(
-            world, origin, probs, skip_class=build.water, max_range=options.semantic_range
+            world,
+            origin,
+            probs,
+            skip_class=build.water,
+            max_range=options.semantic_range,
+            map_classes=build.ontology.map_classes,
         )
+        summary.off_map_points += vmap.off_map - off_map
         summary.water_points_dropped += skipped
         summary.scans_fused += 1
         summary.points_fused += len(world) - skipped
@@ -337,10 +342,12 @@ def _write_map_files(
     """The map folder's voxel table, point cloud and top view (and the Rerun recording)."""
     options, ontology = build.options, build.ontology
     keys, hits, ranges, conf = state
-    probs, cls, ranges = fusion.finalize(options.fusion, ranges, conf)
+    probs, cls, confidence, metres = fusion.finalize(options.fusion, ranges, conf, len(ontology))
     index = unpack_keys(keys)
     map_folder.write_parquet(
-        map_folder.voxel_table(index, hits, ranges, cls, probs, options.voxel_size, ontology),
+        map_folder.voxel_table(
+            index, hits, metres, cls, confidence, probs, options.voxel_size, ontology
+        ),
         folder / "voxels.parquet",
     )
     centres = (index + 0.5) * options.voxel_size
@@ -404,6 +411,7 @@ def build_map(
 
 def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSummary) -> dict:
     return {
+        "format": map_folder.FORMAT_VERSION,
         "voxel_size": options.voxel_size,
         "ontology": ontology.name,
         "classes": list(ontology.classes),

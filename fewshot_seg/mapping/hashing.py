@@ -7,10 +7,14 @@ torch has no hash map either. Compiled with numba, one pass over the points does
 key, the table look-up and the fusion update with O(points) work and no temporary arrays.
 
 A voxel key packs (ix, iy, iz) = floor(world / voxel_size), each offset by 2**20 into 21 bits,
-into one non-negative int64: +-2**20 voxels per axis is +-210 km at 0.2 m voxels. The table
-holds int32 row numbers into the voxel arrays (-1 = empty) and is probed linearly from a
-Fibonacci hash reduced to the table size by a multiply-shift, so its size need not be a power
-of two (that keeps the memory per voxel low).
+into one non-negative int64: +-2**20 voxels per axis is +-210 km at 0.2 m voxels.
+
+The table is the voxel storage itself: one 16-byte :data:`RECORD` per slot (key, hits, range,
+label), ``key == EMPTY`` for a free slot, probed linearly from a Fibonacci hash reduced to the
+table size by a multiply-shift (so its size need not be a power of two). A look-up and the
+update it leads to touch one cache line: no row indirection, no separate key array. The
+kernels take the record fields as strided views (``table["key"]`` ...), which numba indexes
+like any array.
 """
 
 from __future__ import annotations
@@ -22,6 +26,15 @@ AXIS_BITS = 21
 AXIS_OFFSET = 1 << (AXIS_BITS - 1)
 AXIS_MASK = (1 << AXIS_BITS) - 1
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+#: One slot of the table (16 bytes): the packed voxel key (EMPTY = free), the points that fell
+#: in the voxel, the range of the measurement behind its class (uint16 cm, NO_RANGE = none)
+#: and, for the range rule, the class and its confidence packed (``fusion.pack_label``).
+RECORD = np.dtype([("key", "<i8"), ("hits", "<u4"), ("range", "<u2"), ("label", "<u2")])
+EMPTY = -1
+#: ``range`` of a voxel without semantics; measured ranges saturate at MAX_RANGE_CM.
+NO_RANGE = 65535
+MAX_RANGE_CM = 65534
 
 
 def pack_keys(index: np.ndarray) -> np.ndarray:
@@ -64,54 +77,59 @@ def home_slot(key: int, table_size: int) -> int:
 
 
 @numba.njit(cache=True, inline="always")
-def find_slot(key: int, keys: np.ndarray, table: np.ndarray) -> tuple[int, int]:
-    """(table position, row) of ``key``; row is -1 (and the position empty) when absent."""
-    size = table.shape[0]
+def find_slot(key: int, keys: np.ndarray) -> int:
+    """Slot of ``key`` in the table whose key field is ``keys``, or the free slot it would take."""
+    size = keys.shape[0]
     pos = home_slot(key, size)
     while True:
-        row = table[pos]
-        if row < 0 or keys[row] == key:
-            return pos, row
+        k = keys[pos]
+        if k == key or k == EMPTY:
+            return pos
         pos += 1
         if pos == size:
             pos = 0
 
 
 @numba.njit(cache=True)
-def rebuild_table(keys: np.ndarray, n: int, table: np.ndarray) -> None:
-    """Fill an empty (all -1) ``table`` with rows 0..n-1 of ``keys`` (unique int64)."""
-    size = table.shape[0]
-    for row in range(n):
-        pos = home_slot(keys[row], size)
-        while table[pos] >= 0:
-            pos += 1
-            if pos == size:
-                pos = 0
-        table[pos] = row
+def rehash(keys: np.ndarray, table_keys: np.ndarray) -> np.ndarray:
+    """Insert ``keys`` ((V,) int64, unique, none in the table) into the table's key field.
+
+    Returns the (V,) int64 slot each key took, to move the rest of the state with one fancy
+    index.
+    """
+    out = np.empty(keys.shape[0], dtype=np.int64)
+    for i in range(keys.shape[0]):
+        pos = find_slot(keys[i], table_keys)
+        table_keys[pos] = keys[i]
+        out[i] = pos
+    return out
 
 
 @numba.njit(cache=True)
-def lookup_rows(keys: np.ndarray, table: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """Row of each query key in the map, -1 where absent. (M,) int64 -> (M,) int64."""
+def lookup_slots(keys: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Slot of each query key in the table (key field ``keys``), -1 where absent. (M,) int64."""
     out = np.empty(queries.shape[0], dtype=np.int64)
     for i in range(queries.shape[0]):
-        out[i] = find_slot(queries[i], keys, table)[1]
+        pos = find_slot(queries[i], keys)
+        out[i] = pos if keys[pos] == queries[i] else -1
     return out
 
 
 @numba.njit(cache=True)
 def far_mask(
-    keys: np.ndarray, n: int, voxel_size: float, position: np.ndarray, radius: float
+    keys: np.ndarray, voxel_size: float, position: np.ndarray, radius: float
 ) -> np.ndarray:
-    """(n,) bool.
+    """(S,) bool: occupied slots whose voxel centre is farther than ``radius`` (m).
 
-    Whether each voxel's centre is farther than ``radius`` (m) from ``position`` (3,), computed
-    without (n, 3) temporaries.
+    ``position`` is (3,) m; computed without (S, 3) temporaries.
     """
-    out = np.empty(n, dtype=np.bool_)
+    n = keys.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
     r2 = radius * radius
     for i in range(n):
         key = keys[i]
+        if key == EMPTY:
+            continue
         x = (((key >> (2 * AXIS_BITS)) & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size
         y = (((key >> AXIS_BITS) & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size
         z = ((key & AXIS_MASK) - AXIS_OFFSET + 0.5) * voxel_size

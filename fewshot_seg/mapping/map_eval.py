@@ -48,6 +48,7 @@ from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.core.schema import Float, Int, Schema, validate
+from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.hashing import pack_keys
 
 #: A hazard counts as marked when this share of its close-seen voxels is of its class
@@ -168,6 +169,8 @@ class MapYamlSettings(Schema):
     model_config = pydantic.ConfigDict(extra="allow")
 
     voxel_size: Annotated[Float, pydantic.Field(gt=0)]
+    #: The map folder's version (``map_folder.FORMAT_VERSION``); absent = 1.
+    format: Annotated[Int, pydantic.Field(ge=1, le=map_folder.FORMAT_VERSION)] = 1
     fusion: str = "range"
     ontology: str = "offroad6"
     max_dt: Annotated[Float, pydantic.Field(ge=0)] = 0.05
@@ -181,14 +184,7 @@ class MapYamlSettings(Schema):
 def _read_map(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:
     meta = read_yaml_mapping(path / "map.yaml")
     validate(MapYamlSettings, meta, path / "map.yaml", kind="map.yaml")
-    parquet = path / "voxels.parquet"
-    if not parquet.is_file():
-        raise FewshotError(parquet, "no such file (not a map folder from fewshot map)")
-    try:
-        voxels = pd.read_parquet(parquet, columns=["ix", "iy", "iz", "class"])
-    except Exception as exc:  # pyarrow raises several types for corrupt files
-        raise FewshotError(parquet, f"not a readable voxel table: {exc}") from None
-    return meta, voxels
+    return meta, map_folder.read_voxels(path, columns=["ix", "iy", "iz", "class"])
 
 
 def _read_truth(log: Path) -> tuple[dict[str, Any], pd.DataFrame]:

@@ -1,7 +1,8 @@
 """Window tiles: the voxels ``fewshot map`` flushes to disk as the vehicle moves on.
 
 A tile is one Parquet file of partial voxel states (one row per voxel: packed key, hits,
-range, the fusion rule's class state ``c0..c{C-1}`` and, for ``average``, the count). The
+range (uint16 cm), the fusion rule's class state (``label``, the range rule's packed class
+and confidence, or the baselines' ``c0..c{C-1}``) and, for ``average``, the count). The
 tiles live in the map folder's temporary directory while the map is built and are merged
 back (:func:`fewshot_seg.mapping.fusion.merge_states`) before the map is written; they are
 not part of the map folder's format.
@@ -45,8 +46,11 @@ class TileStore:
             return
         path = self.folder / f"tile_{len(self.paths):05d}.parquet"
         columns = {"key": state.keys, "hits": state.hits, "range": state.range}
-        for c in range(state.conf.shape[1]):
-            columns[f"c{c}"] = state.conf[:, c]
+        if state.conf.ndim == 1:
+            columns["label"] = state.conf
+        else:
+            for c in range(state.conf.shape[1]):
+                columns[f"c{c}"] = state.conf[:, c]
         if state.count is not None:
             columns["count"] = state.count
         pq.write_table(pa.table(columns), path, compression="lz4")
@@ -55,26 +59,32 @@ class TileStore:
     def read(self, path: Path) -> VoxelState:
         """The partial voxel state of the tile ``path``."""
         table = pq.read_table(path)
-        conf = np.stack([table[f"c{c}"].to_numpy() for c in range(self.num_classes)], axis=1)
+        if self.method == "range":
+            conf = table["label"].to_numpy()
+        else:
+            columns = [table[f"c{c}"].to_numpy() for c in range(self.num_classes)]
+            conf = np.stack(columns, axis=1).astype(fusion.state_dtype(self.method))
         count = table["count"].to_numpy() if self.method == "average" else None
         return VoxelState(
             table["key"].to_numpy(),
             table["hits"].to_numpy(),
             table["range"].to_numpy(),
-            conf.astype(fusion.conf_dtype(self.method)),
+            conf,
             count,
         )
 
     def merge(self, in_memory: VoxelState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The whole map's state: ``in_memory`` and every tile merged by voxel key.
 
-        The tiles and their folder are removed afterwards.
+        The tiles and their folder are removed afterwards. The states are merged in the
+        order they were measured (the tiles, then the map still in memory), so that equal
+        ranges keep the first measurement as the kernel does.
 
         Returns:
             ``(keys, hits, ranges, conf)``: (V,) int64 packed voxel keys, (V,) hits, (V,)
-            float32 range (m) of the closest measurement, (V, C) the rule's class state.
+            uint16 range (cm) of the closest measurement, the rule's class state.
         """
-        states = [in_memory] + [self.read(path) for path in self.paths]
+        states = [self.read(path) for path in self.paths] + [in_memory]
         average = self.method == "average"
         keys, hits, ranges, conf, _ = fusion.merge_states(
             self.method,

@@ -1,11 +1,12 @@
 """The sparse hashed semantic voxel map (``docs/formats.md``, "The semantic voxel map").
 
 Voxel (ix, iy, iz) = floor(world / voxel_size). Each voxel holds its hit count, the range of
-the measurement its confidences came from and the fusion rule's class state (see
-``fusion``). Storage is a set of parallel numpy arrays (rows in insertion order) plus an
-int32 open-addressing hash table from voxel key to row (``hashing``). Per voxel, for the
-paper's range fusion with C classes: key 8 + hits 4 + range 4 + 2C bytes (28 for C = 6), plus
-at most 12.5 % slack from growth and 5.3-8 bytes of hash table (load 0.5-0.75).
+the measurement its class came from and the fusion rule's class state (see ``fusion``).
+Storage is one open-addressing table of 16-byte records (``hashing.RECORD``: key, hits,
+range in uint16 cm, the range rule's packed class and confidence); the baselines keep their
+(C,) float32 state per slot beside it. The table grows when its load passes
+:data:`MAX_LOAD` and is rebuilt at :data:`TARGET_LOAD`, so the range rule holds 16 / load:
+18.8-22.9 bytes per voxel (16 / 0.85 to 16 / 0.7), every allocated byte counted.
 
 Long drives stay in bounded memory: :meth:`VoxelMap.pop_far` removes voxels farther than a
 window from the vehicle and returns them as a :class:`VoxelState`, which the caller writes to
@@ -21,16 +22,20 @@ import numpy as np
 from fewshot_seg.core.parallel import compiled_call
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.hashing import (
+    EMPTY,
+    NO_RANGE,
+    RECORD,
     far_mask,
-    lookup_rows,
+    lookup_slots,
     pack_keys,
-    rebuild_table,
+    rehash,
     unpack_keys,
 )
 
-_GROWTH = 1.125  # array growth factor: little slack per voxel, amortised O(1) appends
-_MAX_LOAD = 0.75  # hash table load that triggers a rebuild ...
-_REBUILD_LOAD = 0.5  # ... at this load
+#: Table load that triggers a rebuild (linear probing stays short up to here) ...
+MAX_LOAD = 0.85
+#: ... and the load it is rebuilt at.
+TARGET_LOAD = 0.7
 
 
 @dataclass
@@ -40,8 +45,9 @@ class VoxelState:
     Attributes:
         keys: (V,) int64 packed voxel keys (``hashing.pack_keys``).
         hits: (V,) uint32 LiDAR / stereo points that fell in the voxel.
-        range: (V,) float32 range (m) of the measurement behind the confidences; inf = none.
-        conf: (V, C) the fusion rule's class state (``fusion.conf_dtype``).
+        range: (V,) uint16 range (cm) of the measurement behind the class; NO_RANGE = none.
+        conf: the rule's class state: (V,) uint16 packed labels for range
+            (``fusion.pack_label``), (V, C) float32 for the baselines.
         count: (V,) uint32 semantic measurements (``average`` only, else None).
     """
 
@@ -62,7 +68,12 @@ class VoxelMap:
         voxel_size: voxel edge (m).
         num_classes: C, the ontology's class count.
         method: fusion rule, one of ``fusion.FUSION_METHODS``.
-        capacity: initial number of rows.
+        capacity: voxels the first table holds at :data:`TARGET_LOAD`.
+
+    Attributes:
+        rejected: points left out for lying outside the key range or being NaN.
+        off_map: points fused without a class because their class is one the map cannot
+            hold (``integrate(..., map_classes=...)``).
     """
 
     def __init__(
@@ -74,50 +85,52 @@ class VoxelMap:
         self.num_classes = int(num_classes)
         self.method = method
         self._code = fusion.method_code(method)
+        self._label_q = fusion.label_base(self.num_classes) if method == "range" else 1
         self.n = 0
         self.rejected = 0
-        self._allocate(max(int(capacity), 16))
-        self._table = np.full(max(int(capacity / _REBUILD_LOAD), 32), -1, dtype=np.int32)
+        self.off_map = 0
+        self._allocate(self._slots_for(max(int(capacity), 16)))
 
     # storage -----------------------------------------------------------------------------
-    def _fresh(self, capacity: int):
-        keys = np.empty(capacity, dtype=np.int64)
-        hits = np.zeros(capacity, dtype=np.uint32)
-        ranges = np.full(capacity, np.inf, dtype=np.float32)
-        conf = np.zeros((capacity, self.num_classes), dtype=fusion.conf_dtype(self.method))
-        count = np.zeros(capacity if self.method == "average" else 0, dtype=np.uint32)
-        return keys, hits, ranges, conf, count
+    @staticmethod
+    def _slots_for(voxels: int) -> int:
+        return max(int(voxels / TARGET_LOAD) + 1, 32)
 
-    def _allocate(self, capacity: int) -> None:
-        self._keys, self._hits, self._ranges, self._conf, self._count = self._fresh(capacity)
+    def _allocate(self, slots: int) -> None:
+        self._table = np.zeros(slots, dtype=RECORD)
+        self._table["key"] = EMPTY
+        self._table["range"] = NO_RANGE
+        baseline = self.method != "range"
+        self._conf = np.zeros((slots if baseline else 0, self.num_classes), np.float32)
+        self._count = np.zeros(slots if self.method == "average" else 0, np.uint32)
 
-    def _grow(self, capacity: int) -> None:
-        arrays = self._fresh(capacity)
-        n = self.n
-        for new, old in zip(
-            arrays, (self._keys, self._hits, self._ranges, self._conf, self._count), strict=True
-        ):
-            if len(old):
-                new[:n] = old[:n]
-        self._keys, self._hits, self._ranges, self._conf, self._count = arrays
+    def _insert(self, state: VoxelState) -> None:
+        """Put the voxels of ``state`` (keys not in the map) into the (fresh) table."""
+        table = self._table
+        slots = compiled_call(rehash, state.keys, table["key"])
+        table["hits"][slots] = state.hits
+        table["range"][slots] = state.range
+        if self.method == "range":
+            table["label"][slots] = state.conf
+        else:
+            self._conf[slots] = state.conf
+        if self.method == "average":
+            self._count[slots] = state.count
+        self.n += len(state)
 
-    def _rebuild(self, table_size: int) -> None:
-        self._table = np.full(max(table_size, 32), -1, dtype=np.int32)
-        compiled_call(rebuild_table, self._keys, self.n, self._table)
-
-    def _limit(self) -> int:
-        return min(len(self._keys), int(_MAX_LOAD * len(self._table)))
+    def _resize(self, slots: int) -> None:
+        state = self.state()
+        self.n = 0
+        self._allocate(slots)
+        self._insert(state)
 
     def __len__(self) -> int:
         return self.n
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the map's arrays (allocated, slack included) and hash table."""
-        return (
-            sum(a.nbytes for a in (self._keys, self._hits, self._ranges, self._conf, self._count))
-            + self._table.nbytes
-        )
+        """Bytes held by the map: the table of records (free slots included) and any state."""
+        return self._table.nbytes + self._conf.nbytes + self._count.nbytes
 
     # fusion ------------------------------------------------------------------------------
     def integrate(
@@ -127,6 +140,7 @@ class VoxelMap:
         probs: np.ndarray | None = None,
         skip_class: int = -1,
         max_range: float | None = None,
+        map_classes: np.ndarray | None = None,
     ) -> int:
         """Fuse one scan's points.
 
@@ -140,6 +154,10 @@ class VoxelMap:
                 point classed water is still left out.
             max_range: points farther than this from ``origin`` (m) count as hits but add
                 no class (``MapOptions.semantic_range``); None = no limit.
+            map_classes: (C,) bool, the classes the map may hold
+                (``Ontology.map_classes``): applied as ``class_roles.keep_map_classes``
+                would (points classed otherwise are hits only, counted in
+                :attr:`off_map`; the rest renormalised). None = every class.
 
         Returns:
             the number of points left out for ``skip_class``.
@@ -150,10 +168,17 @@ class VoxelMap:
         elif probs.shape != (len(points), self.num_classes):
             raise ValueError(f"probs must be (N, {self.num_classes}), got {probs.shape}")
         probs = np.ascontiguousarray(probs, dtype=np.float32)
+        restrict = map_classes is not None and not bool(np.all(map_classes))
+        mask = (
+            np.ones(self.num_classes, np.bool_)
+            if map_classes is None
+            else np.asarray(map_classes, np.bool_)
+        )
         origin = np.asarray(origin, dtype=np.float64)
         start = skipped = 0
         while start < len(points):
-            start, self.n, rejected, skip = compiled_call(
+            table = self._table
+            start, self.n, rejected, skip, off = compiled_call(
                 fusion._integrate,
                 self._code,
                 points,
@@ -161,37 +186,43 @@ class VoxelMap:
                 origin,
                 1.0 / self.voxel_size,
                 start,
-                self._keys,
-                self._hits,
-                self._ranges,
+                table["key"],
+                table["hits"],
+                table["range"],
+                table["label"],
                 self._conf,
                 self._count,
-                self._table,
                 self.n,
-                self._limit(),
+                int(MAX_LOAD * len(table)),
                 skip_class,
                 np.inf if max_range is None else float(max_range),
+                mask,
+                restrict,
+                self._label_q,
             )
             self.rejected += rejected
+            self.off_map += off
             skipped += skip
-            if start < len(points):
-                # Out of rows or table load: grow whichever is full, then go on from there.
-                if self.n >= len(self._keys):
-                    self._grow(int(len(self._keys) * _GROWTH) + 1024)
-                if self.n >= int(_MAX_LOAD * len(self._table)):
-                    self._rebuild(int(max(self.n, len(self._keys)) / _REBUILD_LOAD) + 1)
+            if start < len(points):  # the table is at MAX_LOAD: rebuild it larger
+                self._resize(self._slots_for(self.n + 1))
         return skipped
 
     # access ------------------------------------------------------------------------------
     def state(self) -> VoxelState:
-        """A copy of every voxel's raw state."""
-        n = self.n
+        """A copy of every voxel's raw state, sorted by key."""
+        used = np.flatnonzero(self._table["key"] != EMPTY)
+        return self._take(used[np.argsort(self._table["key"][used])])
+
+    def _take(self, slots: np.ndarray) -> VoxelState:
+        """A copy of the state of some occupied slots: (S,) bool mask or (V,) int indices."""
+        records = self._table[slots]
+        field = lambda name: np.ascontiguousarray(records[name])  # noqa: E731
         return VoxelState(
-            self._keys[:n].copy(),
-            self._hits[:n].copy(),
-            self._ranges[:n].copy(),
-            self._conf[:n].copy(),
-            self._count[:n].copy() if self.method == "average" else None,
+            field("key"),
+            field("hits"),
+            field("range"),
+            field("label") if self.method == "range" else self._conf[slots],
+            self._count[slots] if self.method == "average" else None,
         )
 
     def classes_of(self, index: np.ndarray) -> np.ndarray:
@@ -204,55 +235,40 @@ class VoxelMap:
             (M,) int16 class, -1 where the voxel is absent or has no semantics yet.
         """
         queries = pack_keys(np.asarray(index, dtype=np.int64).reshape(-1, 3))
-        rows = compiled_call(lookup_rows, self._keys[: self.n], self._table, queries)
-        found = rows >= 0
+        slots = compiled_call(lookup_slots, self._table["key"], queries)
+        found = slots >= 0
         out = np.full(len(queries), -1, dtype=np.int16)
         if found.any():
-            hit = rows[found]
-            out[found] = fusion.finalize(self.method, self._ranges[hit], self._conf[hit])[1]
+            hit = slots[found]
+            state = self._table["label"][hit] if self.method == "range" else self._conf[hit]
+            out[found] = fusion.finalize(
+                self.method, self._table["range"][hit], state, self.num_classes
+            )[1]
         return out
 
     def centres(self) -> np.ndarray:
-        """(V, 3) float64 voxel centres (m)."""
-        return (unpack_keys(self._keys[: self.n]) + 0.5) * self.voxel_size
+        """(V, 3) float64 voxel centres (m), in table order."""
+        keys = self._table["key"]
+        return (unpack_keys(keys[keys != EMPTY]) + 0.5) * self.voxel_size
 
     def pop_far(self, position: np.ndarray, window: float) -> VoxelState:
         """Remove and return the voxels farther than ``window`` m from ``position``.
 
         ``position`` is (3,) in metres; a voxel's distance is its centre's. The map keeps the
-        rest (compacted, table rebuilt).
+        rest in a table rebuilt at :data:`TARGET_LOAD` (it shrinks with the voxels kept).
         """
         far = compiled_call(
             far_mask,
-            self._keys,
-            self.n,
+            self._table["key"],
             self.voxel_size,
             np.asarray(position, dtype=np.float64),
             float(window),
         )
         if not far.any():
-            return VoxelState(
-                *self._fresh(0)[:4], None if self.method != "average" else np.zeros(0, np.uint32)
-            )
-        n = self.n
-        arrays = (self._keys, self._hits, self._ranges, self._conf)
-        popped = VoxelState(
-            *(a[:n][far] for a in arrays),
-            self._count[:n][far] if self.method == "average" else None,
-        )
-        keep = ~far
-        kept = (
-            [a[:n][keep] for a in (*arrays, self._count)]
-            if self.method == "average"
-            else [a[:n][keep] for a in arrays]
-        )
-        self.n = int(keep.sum())
-        self._allocate(int(self.n * _GROWTH) + 1024)
-        self._keys[: self.n] = kept[0]
-        self._hits[: self.n] = kept[1]
-        self._ranges[: self.n] = kept[2]
-        self._conf[: self.n] = kept[3]
-        if self.method == "average":
-            self._count[: self.n] = kept[4]
-        self._rebuild(int(len(self._keys) / _REBUILD_LOAD) + 1)
+            return self._take(far)
+        popped = self._take(far)
+        kept = self._take((self._table["key"] != EMPTY) & ~far)
+        self.n = 0
+        self._allocate(self._slots_for(max(len(kept), 16)))
+        self._insert(kept)
         return popped

@@ -6,7 +6,7 @@ by the code of the map folder's version 1 (float32 ranges, every class's confide
 uint16). A test maps the same log with today's code and compares voxel for voxel; the same
 files are the old-version folder that the reader must still read.
 
-    PYTHONPATH=. python tests/support/reference_map.py   # rewrites the fixture (version 1 code only)
+    PYTHONPATH=. python tests/support/reference_map.py  # rewrites it (version-1 code only)
 """
 
 from __future__ import annotations
