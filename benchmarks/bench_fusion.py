@@ -6,8 +6,9 @@ voxels, as a ratio to Open3D's ``voxel_down_sample`` of the same points in the s
 ``voxel_down_sample`` is the cheapest thing a mapping stack does with a frame (hash every
 point to its voxel and average); fusion does that and also looks each voxel up in the 1M-voxel
 map, inserts new ones and applies the range rule to the class confidences. Ratio < 1 means
-fusing costs less than Open3D's down-sampling. The Open3D time excludes building its
-PointCloud (the conversion from numpy), which favours the reference.
+fusing costs less than Open3D's down-sampling. Goals: ratio <= 0.5 and >= 5 M points/s. The
+Open3D time excludes building its PointCloud (the conversion from numpy), which favours the
+reference.
 
     python benchmarks/bench_fusion.py [--quick]
 
@@ -103,8 +104,10 @@ def main() -> None:
         "goals": {"points_per_s": ">= 5e6", "ratio_vs_open3d": "<= 0.5"},
     }
     print(
-        f"fusion {result['fusion_ms_per_frame']} ms/frame, open3d "
-        f"{result['open3d_ms_per_frame']} ms/frame"
+        f"fusion {result['fusion_ms_per_frame']} ms/frame = "
+        f"{result['points_per_s'] / 1e6:.2f} M points/s (goal >= 5), open3d "
+        f"{result['open3d_ms_per_frame']} ms/frame: ratio {result['ratio_vs_open3d']} "
+        "(goal <= 0.5)"
     )
     print(json.dumps(result))
 

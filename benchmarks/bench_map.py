@@ -75,8 +75,9 @@ def main() -> None:
         "goals": {"real_time_factor": ">= 10", "bytes_per_voxel": "<= 24"},
     }
     print(
-        f"map: {result['log_seconds']} s of log in {result['wall_s']} s "
-        f"({result['real_time_factor']}x real time), {result['bytes_per_voxel']} B/voxel"
+        f"map: {result['log_seconds']} s of log in {result['wall_s']} s: "
+        f"{result['real_time_factor']}x real time (goal >= 10), "
+        f"{result['bytes_per_voxel']} B/voxel (goal <= 24)"
     )
     print(json.dumps(result))
 

@@ -82,3 +82,27 @@ def test_the_rock_takes_no_class_before_the_camera_shows_it(popup_log: Path, tmp
     # Through the bush the LiDAR reaches the rock long before the camera sees it.
     assert classed_before[False] > 0.3
     assert classed_before[True] < 0.5 * classed_before[False]
+
+
+def test_the_compiled_occlusion_test_equals_visible() -> None:
+    """``CameraProjector``'s compiled pass keeps exactly the points ``visible`` keeps."""
+    from fewshot_seg.core.parallel import compiled_call
+    from fewshot_seg.mapping.projection import _seen_unmeasured, visible
+
+    rng = np.random.default_rng(5)
+    width, height, m = 64, 40, 6000
+    rows = rng.integers(0, height, m)
+    cols = rng.integers(0, width, m)
+    # Depths on a few levels, so that margins are met exactly as well as by far.
+    depth = rng.choice([2.0, 2.3, 2.5, 5.0, 5.75, 9.0, 30.0], m) + rng.normal(0, 0.01, m)
+    depth[::5] = np.round(depth[::5])
+    index = rng.permutation(m * 2)[:m]
+    measured = rng.random(m * 2) < 0.3
+    want = visible(rows, cols, depth, (width, height)) & ~measured[index]
+    got = compiled_call(_seen_unmeasured, index, rows, cols, depth, measured, width, height, True)
+    assert 0.2 < want.mean() < 0.8
+    np.testing.assert_array_equal(got, want)
+    plain = compiled_call(
+        _seen_unmeasured, index, rows, cols, depth, measured, width, height, False
+    )
+    np.testing.assert_array_equal(plain, ~measured[index])

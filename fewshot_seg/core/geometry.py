@@ -248,6 +248,7 @@ def _project_pixels(
     index = np.empty(n, dtype=np.int64)
     rows = np.empty(n, dtype=np.int64)
     cols = np.empty(n, dtype=np.int64)
+    depth = np.empty(n, dtype=np.float64)
     m = 0
     R = T_camera_world
     for i in range(n):
@@ -275,8 +276,9 @@ def _project_pixels(
         index[m] = i
         cols[m] = min(max(np.int64(np.floor((u + 0.5) * sx)), 0), sem_width - 1)
         rows[m] = min(max(np.int64(np.floor((v + 0.5) * sy)), 0), sem_height - 1)
+        depth[m] = zc
         m += 1
-    return index[:m], rows[:m], cols[:m]
+    return index[:m], rows[:m], cols[:m], depth[:m]
 
 
 def project_to_pixels(
@@ -305,6 +307,21 @@ def project_to_pixels(
         ``(index, row, col)``: (M,) int64 point indices that land in the image and their
         pixel row / column in the ``sem_size`` image.
     """
+    return project_to_pixels_depth(world, T_camera_world, camera, sem_size, skip, near, fov_margin)[
+        :3
+    ]
+
+
+def project_to_pixels_depth(
+    world: np.ndarray,
+    T_camera_world: np.ndarray,
+    camera: CameraModel,
+    sem_size: tuple[int, int] | None = None,
+    skip: np.ndarray | None = None,
+    near: float = 0.1,
+    fov_margin: float = 0.25,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project_to_pixels` and the (M,) float64 depth (camera z, m) of each point."""
     width, height = sem_size or (camera.width, camera.height)
     if skip is None:
         skip = np.zeros(len(world), dtype=np.bool_)

@@ -29,11 +29,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fewshot_seg.mapping.hashing import MAX_RANGE_CM, NO_RANGE, find_slot, voxel_key
+from fewshot_seg.mapping.hashing import MAX_RANGE_CM, NO_RANGE, find_slot, home_slot, voxel_key
 
 FUSION_METHODS = ("range", "bayes", "vote", "average")
 BAYES_EPS = 1e-4
 LOG_FLOOR = 60.0
+#: Points whose home slots the kernel loads ahead of their update (see ``_integrate``).
+PREFETCH_BLOCK = 32
 #: Centimetres per metre of the stored range.
 RANGE_SCALE = 100.0
 
@@ -96,7 +98,7 @@ def _integrate(
     ``max_range`` (m) from ``origin`` count as hits but carry no class.
     Returns (index of the first point not processed, new slot count, points rejected for
     being out of the key range or NaN, points skipped for their class, points whose class
-    the map cannot hold).
+    the map cannot hold, a checksum of the prefetching loads that keeps them alive).
     """
     ox, oy, oz = origin[0], origin[1], origin[2]
     num_classes = probs.shape[1]
@@ -105,7 +107,20 @@ def _integrate(
     off_map = 0
     last_key = -1
     last_pos = -1
+    size = keys.shape[0]
+    block_keys = np.empty(PREFETCH_BLOCK, dtype=np.int64)
+    sink = 0
     for j in range(start, points.shape[0]):
+        b = (j - start) % PREFETCH_BLOCK
+        if b == 0:
+            # Read the home slot of the next block's points first: these loads do not depend
+            # on each other, so the CPU overlaps their cache misses (a table larger than the
+            # cache costs one miss a point, which the update loop alone would serialise).
+            for i in range(min(PREFETCH_BLOCK, points.shape[0] - j)):
+                k = voxel_key(points[j + i, 0], points[j + i, 1], points[j + i, 2], inv_size)
+                block_keys[i] = k
+                if k >= 0:
+                    sink += keys[home_slot(k, size)]
         valid = num_classes > 0
         best = 0
         total = np.float32(0.0)
@@ -128,7 +143,7 @@ def _integrate(
             skipped += 1
             continue
         x, y, z = points[j, 0], points[j, 1], points[j, 2]
-        key = voxel_key(x, y, z, inv_size)
+        key = block_keys[b]
         if key < 0:
             rejected += 1
             continue
@@ -138,7 +153,7 @@ def _integrate(
             pos = find_slot(key, keys)
             if keys[pos] != key:
                 if n >= limit:
-                    return j, n, rejected, skipped, off_map
+                    return j, n, rejected, skipped, off_map, sink
                 keys[pos] = key
                 n += 1
             last_key, last_pos = key, pos
@@ -175,7 +190,7 @@ def _integrate(
             for c in range(num_classes):
                 p = probs[j, c] * scale if not restrict or map_classes[c] else np.float32(0.0)
                 conf[pos, c] += (p - conf[pos, c]) * w
-    return points.shape[0], n, rejected, skipped, off_map
+    return points.shape[0], n, rejected, skipped, off_map, sink
 
 
 def method_code(method: str) -> int:

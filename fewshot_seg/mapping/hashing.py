@@ -91,18 +91,43 @@ def find_slot(key: int, keys: np.ndarray) -> int:
 
 
 @numba.njit(cache=True)
-def rehash(keys: np.ndarray, table_keys: np.ndarray) -> np.ndarray:
-    """Insert ``keys`` ((V,) int64, unique, none in the table) into the table's key field.
+def move_records(
+    keys,
+    hits,
+    ranges,
+    labels,
+    conf,
+    count,
+    table_keys,
+    to_hits,
+    to_ranges,
+    to_labels,
+    to_conf,
+    to_count,
+):
+    """Insert voxels into an empty table: its record fields ``table_keys``, ``to_*``.
 
-    Returns the (V,) int64 slot each key took, to move the rest of the state with one fancy
-    index.
+    The voxels are (S,) arrays (``keys`` EMPTY where there is none: an old table's slots),
+    ``conf`` (S, C) float32 and ``count`` (S,) uint32 their per-slot state where the rule has
+    one (empty arrays where not). One pass, no temporaries: how the table grows, and how
+    :meth:`~fewshot_seg.mapping.voxel_map.VoxelMap.pop_far` keeps the near voxels.
     """
-    out = np.empty(keys.shape[0], dtype=np.int64)
+    with_conf = conf.shape[0] > 0
+    with_count = count.shape[0] > 0
     for i in range(keys.shape[0]):
-        pos = find_slot(keys[i], table_keys)
-        table_keys[pos] = keys[i]
-        out[i] = pos
-    return out
+        key = keys[i]
+        if key == EMPTY:
+            continue
+        pos = find_slot(key, table_keys)
+        table_keys[pos] = key
+        to_hits[pos] = hits[i]
+        to_ranges[pos] = ranges[i]
+        to_labels[pos] = labels[i]
+        if with_conf:
+            for c in range(conf.shape[1]):
+                to_conf[pos, c] = conf[i, c]
+        if with_count:
+            to_count[pos] = count[i]
 
 
 @numba.njit(cache=True)

@@ -29,14 +29,17 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 from fewshot_seg.core.geometry import (
     CameraModel,
     invert_transform,
     project_to_pixels,
+    project_to_pixels_depth,
     sample_semantics,
 )
+from fewshot_seg.core.parallel import compiled_call
 
 if TYPE_CHECKING:
     from fewshot_seg.formats.logs.folder import LogFolder
@@ -83,6 +86,44 @@ def visible(
     )
     front = around[rows, cols]
     return depth <= front + OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL * front
+
+
+@numba.njit(cache=True)
+def _seen_unmeasured(index, rows, cols, depth, measured, width, height, occlusion):
+    """(M,) bool: projected points not yet measured that the camera sees (:func:`visible`).
+
+    The same test as :func:`visible` in one compiled pass: the nearest depth of each pixel
+    (float32), then per point the minimum over its :data:`OCCLUSION_WINDOW` (clipped to the
+    image, as OpenCV's replicated border gives), in float32 as numpy computes the margin.
+    """
+    m = index.shape[0]
+    keep = np.empty(m, dtype=np.bool_)
+    if not occlusion:
+        for k in range(m):
+            keep[k] = not measured[index[k]]
+        return keep
+    nearest = np.full(height * width, np.inf, dtype=np.float32)
+    for k in range(m):
+        p = rows[k] * width + cols[k]
+        d = np.float32(depth[k])
+        if d < nearest[p]:
+            nearest[p] = d
+    half = OCCLUSION_WINDOW[0] // 2
+    above = OCCLUSION_WINDOW[1] - 1
+    margin = np.float32(OCCLUSION_MARGIN_M)
+    rel = np.float32(OCCLUSION_MARGIN_REL)
+    for k in range(m):
+        if measured[index[k]]:
+            keep[k] = False
+            continue
+        r, c = rows[k], cols[k]
+        front = np.float32(np.inf)
+        for rr in range(max(r - above, 0), r + 1):
+            base = rr * width
+            for cc in range(max(c - half, 0), min(c + half, width - 1) + 1):
+                front = min(front, nearest[base + cc])
+        keep[k] = depth[k] <= (front + margin) + rel * front
+    return keep
 
 
 class CameraProjector:
@@ -156,9 +197,12 @@ class CameraProjector:
             size = (sem.shape[2], sem.shape[1])
             if self.occlusion:
                 # Every point of the scan in this camera can hide another, measured or not.
-                index, rows, cols = project_to_pixels(world, T_camera_world, camera, size)
-                depth = world[index] @ T_camera_world[2, :3] + T_camera_world[2, 3]
-                keep = visible(rows, cols, depth, size) & ~measured[index]
+                index, rows, cols, depth = project_to_pixels_depth(
+                    world, T_camera_world, camera, size
+                )
+                keep = compiled_call(
+                    _seen_unmeasured, index, rows, cols, depth, measured, *size, True
+                )
                 index, rows, cols = index[keep], rows[keep], cols[keep]
             else:
                 index, rows, cols = project_to_pixels(

@@ -27,8 +27,8 @@ from fewshot_seg.mapping.hashing import (
     RECORD,
     far_mask,
     lookup_slots,
+    move_records,
     pack_keys,
-    rehash,
     unpack_keys,
 )
 
@@ -104,25 +104,38 @@ class VoxelMap:
         self._conf = np.zeros((slots if baseline else 0, self.num_classes), np.float32)
         self._count = np.zeros(slots if self.method == "average" else 0, np.uint32)
 
-    def _insert(self, state: VoxelState) -> None:
-        """Put the voxels of ``state`` (keys not in the map) into the (fresh) table."""
+    def _move_in(
+        self,
+        keys: np.ndarray,
+        hits: np.ndarray,
+        ranges: np.ndarray,
+        labels: np.ndarray,
+        conf: np.ndarray,
+        count: np.ndarray,
+    ) -> None:
+        """Insert voxels into the (fresh) table: (S,) arrays as ``hashing.move_records``."""
         table = self._table
-        slots = compiled_call(rehash, state.keys, table["key"])
-        table["hits"][slots] = state.hits
-        table["range"][slots] = state.range
-        if self.method == "range":
-            table["label"][slots] = state.conf
-        else:
-            self._conf[slots] = state.conf
-        if self.method == "average":
-            self._count[slots] = state.count
-        self.n += len(state)
+        compiled_call(
+            move_records,
+            keys,
+            hits,
+            ranges,
+            labels,
+            conf,
+            count,
+            table["key"],
+            table["hits"],
+            table["range"],
+            table["label"],
+            self._conf,
+            self._count,
+        )
+        self.n = int(np.count_nonzero(table["key"] != EMPTY))
 
     def _resize(self, slots: int) -> None:
-        state = self.state()
-        self.n = 0
+        old, conf, count = self._table, self._conf, self._count
         self._allocate(slots)
-        self._insert(state)
+        self._move_in(old["key"], old["hits"], old["range"], old["label"], conf, count)
 
     def __len__(self) -> int:
         return self.n
@@ -178,7 +191,7 @@ class VoxelMap:
         start = skipped = 0
         while start < len(points):
             table = self._table
-            start, self.n, rejected, skip, off = compiled_call(
+            start, self.n, rejected, skip, off, _ = compiled_call(
                 fusion._integrate,
                 self._code,
                 points,
@@ -267,8 +280,8 @@ class VoxelMap:
         if not far.any():
             return self._take(far)
         popped = self._take(far)
-        kept = self._take((self._table["key"] != EMPTY) & ~far)
-        self.n = 0
-        self._allocate(self._slots_for(max(len(kept), 16)))
-        self._insert(kept)
+        old, conf, count = self._table, self._conf, self._count
+        old["key"][far] = EMPTY  # the near voxels move into a table sized for them
+        self._allocate(self._slots_for(max(self.n - len(popped), 16)))
+        self._move_in(old["key"], old["hits"], old["range"], old["label"], conf, count)
         return popped
