@@ -251,15 +251,20 @@ def _project_pixels(
     depth = np.empty(n, dtype=np.float64)
     m = 0
     R = T_camera_world
+    # The transform in scalars: stores into the outputs could alias it, so LLVM would
+    # reload every entry for every point.
+    r00, r01, r02, r03 = R[0, 0], R[0, 1], R[0, 2], R[0, 3]
+    r10, r11, r12, r13 = R[1, 0], R[1, 1], R[1, 2], R[1, 3]
+    r20, r21, r22, r23 = R[2, 0], R[2, 1], R[2, 2], R[2, 3]
     for i in range(n):
         if skip[i]:
             continue
         x, y, z = world[i, 0], world[i, 1], world[i, 2]
-        zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + R[2, 3]
+        zc = r20 * x + r21 * y + r22 * z + r23
         if not zc > near:
             continue
-        xn = (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + R[0, 3]) / zc
-        yn = (R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + R[1, 3]) / zc
+        xn = (r00 * x + r01 * y + r02 * z + r03) / zc
+        yn = (r10 * x + r11 * y + r12 * z + r13) / zc
         u0 = fx * xn + cx
         v0 = fy * yn + cy
         if not (-mu < u0 < width + mu and -mv < v0 < height + mv):
