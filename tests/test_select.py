@@ -279,3 +279,24 @@ def test_bad_input_exits_2_and_writes_nothing(survey_log, seen, tmp_path):
         assert not [p for p in tmp_path.iterdir() if p.name.startswith(".sel")]
     out.mkdir()
     assert_one_line_error(run_cli(*base, "--budget", "2"), "sel", "already exists")
+
+
+def test_a_fleet_of_logs_selects_in_each_as_in_one(survey_log, seen, selection, tmp_path):
+    """`fewshot select` of several logs: one selection folder per log, as one log's."""
+    data, checkpoint = seen
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for name in ("day1", "day2"):
+        (logs / name).symlink_to(survey_log, target_is_directory=True)
+    out = tmp_path / "fleet"
+    result = run_cli(
+        "select", str(logs / "day*"), "--checkpoint", checkpoint, "--out", out, "--budget",
+        "10", "--against", data, "--min-gap", "2.0",
+        "--set", "method=score", "--set", "event_picks=false",
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    assert result.stdout.strip() == f"wrote {out} (2 logs)"
+    want = pd.read_csv(selection / "selection.csv")
+    for name in ("day1", "day2"):
+        pd.testing.assert_frame_equal(pd.read_csv(out / name / "selection.csv"), want)
+    assert run_cli("select", "--status", out).stdout.splitlines() == ["day1: done", "day2: done"]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from fewshot_seg.cli import fleet as fleet_cli
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.core.errors import FewshotError
@@ -15,8 +16,15 @@ convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_marku
 
 
 def map_log(
-    log: Path = typer.Argument(..., help="Log folder (log.yaml, poses.csv, lidar/, camera/)."),
-    out: Path = typer.Option(..., "--out", help="Map folder to write."),
+    logs: list[Path] = typer.Argument(
+        None,
+        metavar="LOG...",
+        help="Log folder (log.yaml, poses.csv, lidar/, camera/); several, or a quoted glob, "
+        "map a fleet: one map folder per log in --out.",
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Map folder to write (a fleet: the folder of the maps)."
+    ),
     voxel_size: float = typer.Option(0.2, help="Voxel edge (m)."),
     fusion: str = typer.Option(
         "range",
@@ -59,13 +67,40 @@ def map_log(
         None, help="Also write a Rerun recording (FILE.rrd) of the map (needs rerun-sdk)."
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+    status: Path | None = fleet_cli.STATUS,
+    launcher: str = fleet_cli.LAUNCHER,
+    jobs: int = fleet_cli.JOBS,
+    slurm_partition: str | None = fleet_cli.PARTITION,
+    cpus_per_run: int = fleet_cli.CPUS,
+    gpus_per_run: int = fleet_cli.GPUS,
+    time_min: int = fleet_cli.TIME_MIN,
+    array_parallelism: int = fleet_cli.PARALLELISM,
+    submitit_cluster: str | None = fleet_cli.CLUSTER,
 ) -> None:
-    """Fuse a robot log into a semantic voxel map.
+    """Fuse a robot log into a semantic voxel map (or each log of a fleet into its own).
 
     The paper's range-based fusion (the closest measurement wins) or a baseline.
     """
     from fewshot_seg.evaluate.inference import ScaleChoice, choose_scale
     from fewshot_seg.mapping.build_map import MapOptions, build_map
+
+    if status is not None:
+        fleet_cli.print_status(status)
+        return
+    if not logs:
+        raise FewshotError("LOG", "missing: a log folder (or several)")
+    if out is None:
+        raise FewshotError("--out", "missing: the map folder to write")
+    fleet = fleet_cli.FleetArgs(
+        launcher,
+        jobs,
+        slurm_partition,
+        cpus_per_run,
+        gpus_per_run,
+        time_min,
+        array_parallelism,
+        submitit_cluster,
+    )
 
     size = parse_size(scale, "--scale")
     # The checkpoint's validation size by default, only when its images are segmented
@@ -86,6 +121,21 @@ def map_log(
         device=device,
         rerun=rerun,
     )
+    if fleet_cli.is_fleet(logs, fleet):
+        if rerun is not None:
+            raise FewshotError("--rerun", "writes one recording: map one log with it")
+        fleet_cli.run_fleet_command(
+            "map",
+            logs,
+            out,
+            build_map,
+            (options,),
+            fleet,
+            overwrite=overwrite,
+            record={"voxel_size": voxel_size, "fusion": fusion, "window": window},
+        )
+        return
+    log = logs[0]  # one log: not a fleet
     with _map_progress(choice.notice(checkpoint)) as report:
         summary = build_map(log, out, options, overwrite=overwrite, progress=report)
     source = {"log": "the log's semantics/", "model": f"the model {checkpoint}", None: "none"}

@@ -6,15 +6,22 @@ from pathlib import Path
 
 import typer
 
+from fewshot_seg.cli import fleet as fleet_cli
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
+from fewshot_seg.core.errors import FewshotError
 
 
 def select(
-    source: Path = typer.Argument(..., help="A log folder, or a folder of images."),
-    checkpoint: Path = typer.Option(..., "--checkpoint", help="Model checkpoint."),
-    out: Path = typer.Option(..., "--out", help="Output folder."),
-    budget: int = typer.Option(..., "--budget", help="Number of frames to pick."),
+    sources: list[Path] = typer.Argument(
+        None,
+        metavar="SOURCE...",
+        help="A log folder, or a folder of images; several logs, or a quoted glob, select "
+        "in each of a fleet's logs: one output folder per log in --out.",
+    ),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="Model checkpoint."),
+    out: Path | None = typer.Option(None, "--out", help="Output folder."),
+    budget: int | None = typer.Option(None, "--budget", help="Number of frames to pick."),
     camera: str | None = typer.Option(None, help="Log camera (default: the first)."),
     interventions: Path | None = typer.Option(
         None, "--interventions", help="CSV with a stamp_ns column of human interventions."
@@ -41,14 +48,46 @@ def select(
     batch: int = typer.Option(4, "--batch", help="Frames per forward pass."),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
+    status: Path | None = fleet_cli.STATUS,
+    launcher: str = fleet_cli.LAUNCHER,
+    jobs: int = fleet_cli.JOBS,
+    slurm_partition: str | None = fleet_cli.PARTITION,
+    cpus_per_run: int = fleet_cli.CPUS,
+    gpus_per_run: int = fleet_cli.GPUS,
+    time_min: int = fleet_cli.TIME_MIN,
+    array_parallelism: int = fleet_cli.PARALLELISM,
+    submitit_cluster: str | None = fleet_cli.CLUSTER,
 ) -> None:
     """Pick the frames to label next: reverses, interventions, doubt, novelty.
 
-    Writes the picks with CVAT and LabelMe pre-annotations, selection.csv and preview.png.
+    Writes the picks with CVAT and LabelMe pre-annotations, selection.csv and preview.png
+    (for a fleet of logs, one such folder per log).
     """
     from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, select_frames
+
+    if status is not None:
+        fleet_cli.print_status(status)
+        return
+    if not sources:
+        raise FewshotError("SOURCE", "missing: a log folder or a folder of images")
+    if checkpoint is None:
+        raise FewshotError("--checkpoint", "missing: the model checkpoint")
+    if out is None:
+        raise FewshotError("--out", "missing: the output folder")
+    if budget is None:
+        raise FewshotError("--budget", "missing: the number of frames to pick")
+    fleet = fleet_cli.FleetArgs(
+        launcher,
+        jobs,
+        slurm_partition,
+        cpus_per_run,
+        gpus_per_run,
+        time_min,
+        array_parallelism,
+        submitit_cluster,
+    )
 
     # The config first: a bad --set is named before the checkpoint is read.
     settings = load_select_config(config, overrides)
@@ -63,6 +102,21 @@ def select(
         batch=batch,
         device=device,
     )
+    if fleet_cli.is_fleet(sources, fleet):
+        from fewshot_seg.workflows.fleet import select_log
+
+        fleet_cli.run_fleet_command(
+            "select",
+            sources,
+            out,
+            select_log,
+            (checkpoint, options, settings),
+            fleet,
+            overwrite=overwrite,
+            record={"checkpoint": str(checkpoint), "budget": budget, "config": config},
+        )
+        return
+    source = sources[0]  # one source: not a fleet
     with progress_bar("select", notice=choice.notice(checkpoint)) as advance:
 
         def step(stage: str, done: int, total: int) -> None:

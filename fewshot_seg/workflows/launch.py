@@ -1,8 +1,10 @@
-"""Running the cells of a ``fewshot experiment`` grid.
+"""Running the cells of a ``fewshot experiment`` grid, and any other list of tasks.
 
 One after another in this process (``--launcher local``) or as cluster jobs through submitit
 (``--launcher submitit``, SLURM, or submitit's ``local`` cluster of subprocesses), with a status
-file per cell.
+file per cell. :class:`Task`, :func:`run_tasks_locally` and :func:`submit_tasks` are the same
+launcher for other work: a fleet's logs (``fewshot map`` / ``fewshot select`` of many logs,
+``workflows.fleet``).
 
 A cell trains with ``resume`` (a run folder left by a killed or pre-empted job continues
 from its last state, one with no state starts again) and then evaluates. Its status is
@@ -12,7 +14,7 @@ whose lock nobody holds belongs to a process that was killed.
 
 Pre-emption of a submitit job: submitit's own handler of its signal (SIGUSR2 by default) is
 called by the training loop after it has written its mid-epoch state; submitit then requeues
-the job (:meth:`GridJob.checkpoint` resubmits the same call) and the requeued job resumes.
+the job (:meth:`TaskJob.checkpoint` resubmits the same call) and the requeued job resumes.
 """
 
 from __future__ import annotations
@@ -245,29 +247,72 @@ def _is_main_process() -> bool:
     return int(os.environ.get("RANK", "0")) == 0
 
 
-class GridJob:
-    """The callable a submitit job runs: one cell.
+@dataclass(frozen=True)
+class Task:
+    """One job of a launch: ``function(*args)``, its status kept as ``OUT/status/<name>.json``.
+
+    ``function`` (a module-level, picklable callable) keeps its own status with
+    :class:`CellStatus` (a grid cell's, a log's map): the launchers only start it.
+    """
+
+    name: str
+    function: Callable[..., Any]
+    args: tuple[Any, ...]
+
+
+class TaskJob:
+    """The callable a submitit job runs: one :class:`Task`'s ``function(*args)``.
 
     ``checkpoint`` makes it requeueable (submitit calls it on pre-emption or time-out and
     resubmits the same call).
     """
 
-    def __call__(self, experiment: Experiment, name: str, out: str) -> str:
-        """Run the cell ``name`` of ``experiment`` into ``out``; return its name."""
+    def __call__(self, function: Callable[..., Any], *args: Any) -> Any:
+        """Run ``function(*args)``; a job of several tasks (one per GPU) exports DDP's setup."""
         import submitit
 
         environment = submitit.JobEnvironment()
         if environment.num_tasks > 1:  # one task per GPU: DDP over the job's tasks
             submitit.helpers.TorchDistributedEnvironment().export(set_cuda_visible_devices=False)
-        spec = next(s for s in experiment.runs() if s.name == name)
-        run_cell(experiment, spec, Path(out), lambda text: print(text, flush=True))
-        return name
+        return function(*args)
 
     def checkpoint(self, *args: Any, **kwargs: Any) -> Any:
-        """Submitit's requeue hook: the same call again (the cell resumes from its state)."""
+        """Submitit's requeue hook: the same call again (the task resumes from its state)."""
         import submitit
 
         return submitit.helpers.DelayedSubmission(self, *args, **kwargs)
+
+
+def _grid_cell(experiment: Experiment, name: str, out: str) -> str:
+    """The cell ``name`` of ``experiment`` into ``out`` (a submitted job); its name back."""
+    spec = next(s for s in experiment.runs() if s.name == name)
+    run_cell(experiment, spec, Path(out), lambda text: print(text, flush=True))
+    return name
+
+
+def _call_task(task: Task) -> tuple[str, str | None]:
+    """A task in a worker of :func:`run_tasks_locally`: (name, last error line or None)."""
+    try:
+        task.function(*task.args)
+    except Exception as exc:  # recorded in its status; the other tasks go on
+        return task.name, _last_line(exc)
+    return task.name, None
+
+
+def run_tasks_locally(tasks: list[Task], jobs: int, step: StepCallback) -> list[tuple[str, str]]:
+    """Run ``tasks`` here, ``jobs`` at a time in worker processes; one failing stops no other.
+
+    Returns:
+        (name, last error line) of every task that failed.
+    """
+    from fewshot_seg.core.parallel import parallel_map
+
+    failures = []
+    for name, error in parallel_map(_call_task, tasks, max(1, min(jobs, len(tasks)))):
+        step(f"{name}: done" if error is None else f"{name}: failed: {error}")
+        if error is not None:
+            failures.append((name, error))
+    return failures
 
 
 def submit_cells(
@@ -282,6 +327,21 @@ def submit_cells(
     Returns:
         (run, last error line) of every job that did not finish.
     """
+    tasks = [Task(s.name, _grid_cell, (experiment, s.name, str(out))) for s in specs]
+    return submit_tasks(tasks, out, options, step, f"fewshot_{experiment.name}")
+
+
+def submit_tasks(
+    tasks: list[Task], out: Path, options: LaunchOptions, step: StepCallback, job_name: str
+) -> list[tuple[str, str]]:
+    """Send each task to the cluster as a job of one array (SLURM or submitit's local), wait.
+
+    Statuses are ``OUT/status/<task>.json`` (``queued`` before submitting), the jobs' logs
+    ``OUT/submitit/<job id>/``.
+
+    Returns:
+        (task, last error line) of every job that did not finish.
+    """
     try:
         import submitit
     except ImportError:
@@ -292,12 +352,12 @@ def submit_cells(
     if cluster is None and shutil.which("sbatch") is None:
         cluster = "local"
     executor = submitit.AutoExecutor(folder=out / "submitit" / "%j", cluster=cluster)
-    tasks = max(1, options.gpus_per_run)
+    per_node = max(1, options.gpus_per_run)
     parameters: dict[str, Any] = {
-        "name": f"fewshot_{experiment.name}",
+        "name": job_name,
         "timeout_min": options.time_min,
-        "tasks_per_node": tasks,
-        "cpus_per_task": max(1, options.cpus_per_run // tasks),
+        "tasks_per_node": per_node,
+        "cpus_per_task": max(1, options.cpus_per_run // per_node),
         "slurm_array_parallelism": options.array_parallelism,
     }
     if options.gpus_per_run:
@@ -305,23 +365,23 @@ def submit_cells(
     if options.partition:
         parameters["slurm_partition"] = options.partition
     executor.update_parameters(**parameters)
-    for spec in specs:  # before submitting: a job that starts at once then says running
-        CellStatus(out, spec.name).write("queued")
+    for task in tasks:  # before submitting: a job that starts at once then says running
+        CellStatus(out, task.name).write("queued")
     with executor.batch():
-        jobs = [executor.submit(GridJob(), experiment, s.name, str(out)) for s in specs]
-    for spec, job in zip(specs, jobs, strict=True):
-        atomic_write_text(CellStatus(out, spec.name).job, f"{job.job_id}\n")
-        step(f"{spec.name}: job {job.job_id}")
+        jobs = [executor.submit(TaskJob(), t.function, *t.args) for t in tasks]
+    for task, job in zip(tasks, jobs, strict=True):
+        atomic_write_text(CellStatus(out, task.name).job, f"{job.job_id}\n")
+        step(f"{task.name}: job {job.job_id}")
     failures = []
-    for spec, job in zip(specs, jobs, strict=True):
+    for task, job in zip(tasks, jobs, strict=True):
         try:
             job.result()
-            step(f"{spec.name}: done")
+            step(f"{task.name}: done")
         except Exception as exc:  # the job's own error, or the scheduler's
-            status = CellStatus(out, spec.name).read()
+            status = CellStatus(out, task.name).read()
             line = status.get("error") or _last_line(exc).splitlines()[-1]
             if status["state"] in ("queued", "running"):
-                CellStatus(out, spec.name).write("failed", error=line, job=str(job.job_id))
-            failures.append((spec.name, line))
-            step(f"{spec.name}: failed: {line}")
+                CellStatus(out, task.name).write("failed", error=line, job=str(job.job_id))
+            failures.append((task.name, line))
+            step(f"{task.name}: failed: {line}")
     return failures
