@@ -587,3 +587,27 @@ def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -
     # Below the view: the ticks' labels and the scale bar (a black bar).
     below = picture[20 + grid.height * zoom + 20 :, 56:]
     assert (below == 0).all(-1).sum(axis=1).max() >= 40
+
+
+def test_the_cameras_of_one_scan_time_go_through_the_model_in_one_batch(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from fewshot_seg.mapping import semantics
+
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
+    log = write_synthetic_log(
+        tmp_path / "log", scans=3, cameras=("front", "left"), lidars=("top", "side"),
+        semantics=False,
+    )  # fmt: skip
+    batches: list[int] = []
+    load = semantics.ModelSemantics._load
+
+    def counted(self, requests):  # noqa: ANN001, ANN202
+        batches.append(len(requests))
+        return load(self, requests)
+
+    monkeypatch.setattr(semantics.ModelSemantics, "_load", counted)
+    out = tmp_path / "map"
+    assert run_cli("map", log, "--out", out, "--checkpoint", ckpt).code == 0
+    # One forward of both cameras per scan time, whichever of the two lidars asks first.
+    assert batches == [2, 2, 2]
