@@ -25,6 +25,7 @@ import yaml
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.geometry import scan_to_world
+from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
 from fewshot_seg.formats.logs.folder import LogFolder, read_scan
@@ -386,6 +387,7 @@ def build_map(
         FewshotError: bad input (missing / corrupt files, bad calibration, bad options).
     """
     _check_options(options)
+    keep_freed_memory()  # the scans' temporaries reuse the heap (core/memory.py)
     for output in (out, options.rerun):
         if output is not None:
             refuse_output_inside_inputs(output, [log_path, options.checkpoint])
