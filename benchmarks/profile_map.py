@@ -3,6 +3,8 @@
 Not a benchmark (``make bench`` does not run it): the table of docs/mapping.md
 ("Implementation notes", the profile) comes from it. The stages are the cumulative times of
 the functions that do them; ``other`` is the rest of the wall time (the loop, the summary).
+The scans are prepared in the loop itself (``build_map.LOOKAHEAD = 0``), so the wall time is
+that of one thread: `fewshot map` prepares the next scans in a worker thread.
 
     python benchmarks/profile_map.py [--seconds 2] [--log DIR]
 
@@ -21,6 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fewshot_seg.mapping import build_map as build_map_module  # noqa: E402
 from fewshot_seg.mapping.build_map import MapOptions, build_map  # noqa: E402
 from tests.support.world import write_synthetic_log  # noqa: E402
 
@@ -61,6 +64,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="log length (s)")
     parser.add_argument("--log", type=Path, help="an existing log (default: generate one)")
     args = parser.parse_args()
+    # cProfile follows one thread: the scans are prepared in the loop, not ahead in a worker.
+    build_map_module.LOOKAHEAD = 0
     with tempfile.TemporaryDirectory(prefix="profile_map_") as tmp:
         log = args.log or bench_log(Path(tmp) / "log", args.seconds)
         warm = write_synthetic_log(Path(tmp) / "warm", scans=1, images=False)

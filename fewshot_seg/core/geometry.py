@@ -236,7 +236,7 @@ def pixel_indices(
     return np.clip(row, 0, height - 1), np.clip(col, 0, width - 1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _project_pixels(
     world, T_camera_world, K, dist, width, height, sem_width, sem_height, near, fov_margin, skip
 ):
@@ -346,7 +346,7 @@ def project_to_pixels_depth(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _scan_to_world(scan, T):
     n = scan.shape[0]
     out = np.empty((n, 3), dtype=np.float64)
@@ -380,7 +380,7 @@ _HALF_TO_FLOAT = (
 )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sample_half(bits, lut, index, rows, cols, probs, measured):
     for k in range(index.shape[0]):
         i = index[k]
@@ -392,7 +392,7 @@ def _sample_half(bits, lut, index, rows, cols, probs, measured):
         measured[i] = ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sample_float(sem, index, rows, cols, probs, measured):
     for k in range(index.shape[0]):
         i = index[k]

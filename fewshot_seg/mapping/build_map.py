@@ -24,19 +24,23 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError, warn
-from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
-from fewshot_seg.formats.logs.folder import LogFolder, read_scan
+from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.class_roles import WATER, class_index, keep_map_classes
 from fewshot_seg.mapping.hashing import unpack_keys
 from fewshot_seg.mapping.projection import CameraProjector
+from fewshot_seg.mapping.scans import prepared_scans
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.mapping.stereo_water import fuse_water_plane, stereo_water_points
 from fewshot_seg.mapping.tiles import TileStore
 from fewshot_seg.mapping.voxel_map import VoxelMap
+
+#: Scans read and projected ahead of the one being fused, in a worker thread
+#: (``mapping.scans.prepared_scans``; 0: in the loop itself, one thread).
+LOOKAHEAD = 2
 
 
 @dataclass(frozen=True)
@@ -272,17 +276,13 @@ def _fuse_scans(
     last_check: np.ndarray | None = None
     if progress is not None:  # the log is checked: the work starts (the first scan may be slow)
         progress(0, total, summary)
-    for done, scan in enumerate(log.iter_scans(), start=1):
-        if not log.poses.covers(scan.stamp):
+    scans = prepared_scans(log, build.projector, LOOKAHEAD)
+    for done, (scan, prepared) in enumerate(scans, start=1):
+        if prepared is None:
             summary.scans_without_pose += 1
             continue
-        scan_points = read_scan(scan.path)
-        T_world_vehicle = log.poses.at(scan.stamp)
-        world = scan_to_world(scan_points, T_world_vehicle @ log.calibration.lidars[scan.lidar])
-        summary.points_dropped += len(scan_points) - len(world)
-        probs = None
-        if build.projector is not None:
-            probs = build.projector.probabilities(world, scan.stamp, T_world_vehicle)
+        world, dropped, probs, T_world_vehicle = prepared
+        summary.points_dropped += dropped
         origin = T_world_vehicle[:3, 3]
         # LiDAR returns classed water are reflections: left out (water comes from stereo). A
         # LiDAR return is never sky: such points are hits without a class (map_classes).

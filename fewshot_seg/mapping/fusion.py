@@ -66,7 +66,7 @@ def state_dtype(method: str) -> np.dtype:
     return np.dtype(np.uint16) if method == "range" else np.dtype(np.float32)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _integrate(
     method,
     points,

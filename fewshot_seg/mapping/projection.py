@@ -88,7 +88,7 @@ def visible(
     return depth <= front + OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL * front
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _seen_unmeasured(index, rows, cols, depth, measured, width, height, occlusion):
     """(M,) bool: projected points not yet measured that the camera sees (:func:`visible`).
 
