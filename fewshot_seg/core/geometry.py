@@ -236,7 +236,7 @@ def pixel_indices(
     return np.clip(row, 0, height - 1), np.clip(col, 0, width - 1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _project_pixels(
     world, T_camera_world, K, dist, width, height, sem_width, sem_height, near, fov_margin, skip
 ):
@@ -248,17 +248,23 @@ def _project_pixels(
     index = np.empty(n, dtype=np.int64)
     rows = np.empty(n, dtype=np.int64)
     cols = np.empty(n, dtype=np.int64)
+    depth = np.empty(n, dtype=np.float64)
     m = 0
     R = T_camera_world
+    # The transform in scalars: stores into the outputs could alias it, so LLVM would
+    # reload every entry for every point.
+    r00, r01, r02, r03 = R[0, 0], R[0, 1], R[0, 2], R[0, 3]
+    r10, r11, r12, r13 = R[1, 0], R[1, 1], R[1, 2], R[1, 3]
+    r20, r21, r22, r23 = R[2, 0], R[2, 1], R[2, 2], R[2, 3]
     for i in range(n):
         if skip[i]:
             continue
         x, y, z = world[i, 0], world[i, 1], world[i, 2]
-        zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + R[2, 3]
+        zc = r20 * x + r21 * y + r22 * z + r23
         if not zc > near:
             continue
-        xn = (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + R[0, 3]) / zc
-        yn = (R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + R[1, 3]) / zc
+        xn = (r00 * x + r01 * y + r02 * z + r03) / zc
+        yn = (r10 * x + r11 * y + r12 * z + r13) / zc
         u0 = fx * xn + cx
         v0 = fy * yn + cy
         if not (-mu < u0 < width + mu and -mv < v0 < height + mv):
@@ -275,8 +281,9 @@ def _project_pixels(
         index[m] = i
         cols[m] = min(max(np.int64(np.floor((u + 0.5) * sx)), 0), sem_width - 1)
         rows[m] = min(max(np.int64(np.floor((v + 0.5) * sy)), 0), sem_height - 1)
+        depth[m] = zc
         m += 1
-    return index[:m], rows[:m], cols[:m]
+    return index[:m], rows[:m], cols[:m], depth[:m]
 
 
 def project_to_pixels(
@@ -305,6 +312,21 @@ def project_to_pixels(
         ``(index, row, col)``: (M,) int64 point indices that land in the image and their
         pixel row / column in the ``sem_size`` image.
     """
+    return project_to_pixels_depth(world, T_camera_world, camera, sem_size, skip, near, fov_margin)[
+        :3
+    ]
+
+
+def project_to_pixels_depth(
+    world: np.ndarray,
+    T_camera_world: np.ndarray,
+    camera: CameraModel,
+    sem_size: tuple[int, int] | None = None,
+    skip: np.ndarray | None = None,
+    near: float = 0.1,
+    fov_margin: float = 0.25,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project_to_pixels` and the (M,) float64 depth (camera z, m) of each point."""
     width, height = sem_size or (camera.width, camera.height)
     if skip is None:
         skip = np.zeros(len(world), dtype=np.bool_)
@@ -324,7 +346,7 @@ def project_to_pixels(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _scan_to_world(scan, T):
     n = scan.shape[0]
     out = np.empty((n, 3), dtype=np.float64)
@@ -358,7 +380,7 @@ _HALF_TO_FLOAT = (
 )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sample_half(bits, lut, index, rows, cols, probs, measured):
     for k in range(index.shape[0]):
         i = index[k]
@@ -370,7 +392,7 @@ def _sample_half(bits, lut, index, rows, cols, probs, measured):
         measured[i] = ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sample_float(sem, index, rows, cols, probs, measured):
     for k in range(index.shape[0]):
         i = index[k]

@@ -24,18 +24,23 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError, warn
-from fewshot_seg.core.geometry import scan_to_world
+from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
-from fewshot_seg.formats.logs.folder import LogFolder, read_scan
+from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.class_roles import WATER, class_index, keep_map_classes
 from fewshot_seg.mapping.hashing import unpack_keys
 from fewshot_seg.mapping.projection import CameraProjector
+from fewshot_seg.mapping.scans import prepared_scans
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.mapping.stereo_water import fuse_water_plane, stereo_water_points
 from fewshot_seg.mapping.tiles import TileStore
 from fewshot_seg.mapping.voxel_map import VoxelMap
+
+#: Scans read and projected ahead of the one being fused, in a worker thread
+#: (``mapping.scans.prepared_scans``; 0: in the loop itself, one thread).
+LOOKAHEAD = 2
 
 
 @dataclass(frozen=True)
@@ -271,25 +276,26 @@ def _fuse_scans(
     last_check: np.ndarray | None = None
     if progress is not None:  # the log is checked: the work starts (the first scan may be slow)
         progress(0, total, summary)
-    for done, scan in enumerate(log.iter_scans(), start=1):
-        if not log.poses.covers(scan.stamp):
+    scans = prepared_scans(log, build.projector, LOOKAHEAD)
+    for done, (scan, prepared) in enumerate(scans, start=1):
+        if prepared is None:
             summary.scans_without_pose += 1
             continue
-        scan_points = read_scan(scan.path)
-        T_world_vehicle = log.poses.at(scan.stamp)
-        world = scan_to_world(scan_points, T_world_vehicle @ log.calibration.lidars[scan.lidar])
-        summary.points_dropped += len(scan_points) - len(world)
-        probs = None
-        if build.projector is not None:
-            probs = build.projector.probabilities(world, scan.stamp, T_world_vehicle)
-            # A LiDAR return is never sky: such points are hits without a class.
-            probs, off_map = keep_map_classes(probs, build.ontology.map_classes)
-            summary.off_map_points += off_map
+        world, dropped, probs, T_world_vehicle = prepared
+        summary.points_dropped += dropped
         origin = T_world_vehicle[:3, 3]
-        # LiDAR returns classed water are reflections: left out (water comes from stereo).
+        # LiDAR returns classed water are reflections: left out (water comes from stereo). A
+        # LiDAR return is never sky: such points are hits without a class (map_classes).
+        off_map = vmap.off_map
         skipped = vmap.integrate(
-            world, origin, probs, skip_class=build.water, max_range=options.semantic_range
+            world,
+            origin,
+            probs,
+            skip_class=build.water,
+            max_range=options.semantic_range,
+            map_classes=build.ontology.map_classes,
         )
+        summary.off_map_points += vmap.off_map - off_map
         summary.water_points_dropped += skipped
         summary.scans_fused += 1
         summary.points_fused += len(world) - skipped
@@ -337,10 +343,12 @@ def _write_map_files(
     """The map folder's voxel table, point cloud and top view (and the Rerun recording)."""
     options, ontology = build.options, build.ontology
     keys, hits, ranges, conf = state
-    probs, cls, ranges = fusion.finalize(options.fusion, ranges, conf)
+    probs, cls, confidence, metres = fusion.finalize(options.fusion, ranges, conf, len(ontology))
     index = unpack_keys(keys)
     map_folder.write_parquet(
-        map_folder.voxel_table(index, hits, ranges, cls, probs, options.voxel_size, ontology),
+        map_folder.voxel_table(
+            index, hits, metres, cls, confidence, probs, options.voxel_size, ontology
+        ),
         folder / "voxels.parquet",
     )
     centres = (index + 0.5) * options.voxel_size
@@ -379,6 +387,7 @@ def build_map(
         FewshotError: bad input (missing / corrupt files, bad calibration, bad options).
     """
     _check_options(options)
+    keep_freed_memory()  # the scans' temporaries reuse the heap (core/memory.py)
     for output in (out, options.rerun):
         if output is not None:
             refuse_output_inside_inputs(output, [log_path, options.checkpoint])
@@ -404,6 +413,7 @@ def build_map(
 
 def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSummary) -> dict:
     return {
+        "format": map_folder.FORMAT_VERSION,
         "voxel_size": options.voxel_size,
         "ontology": ontology.name,
         "classes": list(ontology.classes),
