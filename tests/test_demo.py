@@ -38,7 +38,7 @@ def small_demo(tmp_path_factory):
     result = run_cli(
         "demo", "--out", out, "--images", "12", "--epochs", "2",
         "--finetune-epochs", str(FINETUNE_EPOCHS), "--shots", str(SHOTS), "--size", "96x64",
-        "--threads", "1",
+        "--threads", "1", "--jobs", "1",  # the runs in this process: no start-up of workers
         "--rate", str(RATE_HZ), "--azimuth-steps", str(AZIMUTH_STEPS),
     )  # fmt: skip
     assert result.code == 0, result.stderr

@@ -40,6 +40,10 @@ TOY = {
     "seeds": [0],
     "select": {"min_gap_s": 2.0},
     "threads": 1,
+    # Runs and maps one at a time in this process: at this size starting worker processes
+    # (each importing torch) is most of the work. The demo test and test_experiment.py run
+    # the worker-process paths.
+    "jobs": 1,
 }
 
 

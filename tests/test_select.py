@@ -184,7 +184,7 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
         assert result.code == 0, result.stderr
         data = read_dataset(dst)
         by_name = {Path(s.image).name: s for s in data.samples()}
-        agree, covered, confident = 0, 0, 0
+        agree, covered, confident, overlap, promised = 0, 0, 0, 0, 0
         for name in names:
             rgb = read_rgb(selection / "images" / name)
             with torch.inference_mode():
@@ -194,10 +194,46 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
             mask = got != 255
             covered += int(mask.sum())
             agree += int((got[mask] == expected[mask]).sum())
-            confident += int((expected != 255).sum())
-        assert covered > 0
+            kept, least = _large_regions(expected, MIN_AREA_PX, EPSILON_PX)
+            confident += int(kept.sum())
+            overlap += int((mask & kept).sum())
+            promised += least
+        assert confident > 0
         assert agree / covered >= 0.97, (fmt, agree / covered)
-        assert covered / confident >= 0.8, (fmt, covered / confident)  # small regions dropped
+        # Every confident region of at least min_area_px comes back, less what the outline's
+        # simplification may cut (it moves by at most epsilon_px); smaller ones are dropped,
+        # as documented. The bound is derived, not measured: this tiny model's regions are
+        # 8 to 15 px across, where 2 px of outline is a large share.
+        assert overlap >= promised, (fmt, overlap, promised, confident)
+
+
+#: ``preannotation.min_area_px`` and ``epsilon_px`` of configs/select/default.yaml.
+MIN_AREA_PX, EPSILON_PX = 64, 2.0
+
+
+def _large_regions(classes: np.ndarray, min_area: int, epsilon: float) -> tuple[np.ndarray, int]:
+    """Pixels of 4-connected one-class regions of ``min_area`` pixels or more, and a floor.
+
+    Returns (H, W) bool of those regions and the least of their pixels an outline moved by
+    at most ``epsilon`` px must still hold: per region, its area less ``epsilon`` times its
+    boundary pixels (those with a 4-neighbour outside). scipy's labelling, not the
+    exporter's OpenCV one, so the two are independent.
+    """
+    from scipy import ndimage
+
+    keep = np.zeros(classes.shape, bool)
+    least = 0
+    for value in np.unique(classes[classes != 255]):
+        regions, count = ndimage.label(classes == value)  # 4-connectivity: the default
+        sizes = np.bincount(regions.ravel(), minlength=count + 1)
+        sizes[0] = 0
+        large = sizes[regions] >= min_area
+        keep |= large
+        boundary = large & ~ndimage.binary_erosion(large, border_value=0)
+        edges = np.bincount(regions[boundary], minlength=count + 1)
+        big = np.flatnonzero(sizes >= min_area)
+        least += int(np.maximum(0, sizes[big] - epsilon * edges[big]).sum())
+    return keep, least
 
 
 def _frames_folder(survey_log: Path, dst: Path, every: int, named_by_stamp: bool) -> list[int]:
