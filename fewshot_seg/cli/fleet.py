@@ -8,14 +8,16 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from fewshot_seg.cli.common import echo_written
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:  # imported where used: the CLI starts without the launcher
+    from fewshot_seg.workflows.launch import LaunchOptions
 
 STATUS = typer.Option(
     None,
@@ -45,35 +47,32 @@ CLUSTER = typer.Option(
 )
 
 
-@dataclass(frozen=True)
-class FleetArgs:
-    """The fleet options of a command line, as given."""
+def launch_options(
+    *,
+    launcher: str,
+    jobs: int,
+    partition: str | None,
+    cpus: int,
+    gpus: int,
+    time_min: int,
+    parallelism: int,
+    cluster: str | None,
+) -> LaunchOptions:
+    """The fleet options of a command line as the experiment launcher's options, checked."""
+    from fewshot_seg.workflows.launch import LaunchOptions
 
-    launcher: str = "local"
-    jobs: int = 1
-    partition: str | None = None
-    cpus: int = 2
-    gpus: int = 0
-    time_min: int = 60
-    parallelism: int = 16
-    cluster: str | None = None
-
-    def launch(self) -> Any:
-        """The :class:`~fewshot_seg.workflows.launch.LaunchOptions` (checked)."""
-        from fewshot_seg.workflows.launch import LaunchOptions
-
-        options = LaunchOptions(
-            launcher=self.launcher,
-            cluster=self.cluster,
-            partition=self.partition,
-            gpus_per_run=self.gpus,
-            cpus_per_run=self.cpus,
-            time_min=self.time_min,
-            array_parallelism=self.parallelism,
-            jobs=self.jobs,
-        )
-        options.check()
-        return options
+    options = LaunchOptions(
+        launcher=launcher,
+        cluster=cluster,
+        partition=partition,
+        gpus_per_run=gpus,
+        cpus_per_run=cpus,
+        time_min=time_min,
+        array_parallelism=parallelism,
+        jobs=jobs,
+    )
+    options.check()
+    return options
 
 
 def print_status(folder: Path) -> None:
@@ -90,7 +89,7 @@ def run_fleet_command(
     out: Path,
     function: Callable[..., Any],
     args: tuple[Any, ...],
-    fleet: FleetArgs,
+    launch: LaunchOptions,
     *,
     overwrite: bool,
     record: dict[str, Any],
@@ -98,7 +97,6 @@ def run_fleet_command(
     """Run ``command`` over the logs of ``patterns`` into ``out``; exit 1 if any log failed."""
     from fewshot_seg.workflows.fleet import expand_logs, run_fleet
 
-    launch = fleet.launch()
     logs = expand_logs(patterns)
     if out.resolve() in {p.resolve() for p in logs.values()}:
         raise FewshotError(out, "is one of the logs: give another --out")
@@ -116,8 +114,8 @@ def run_fleet_command(
     echo_written(f"{out} ({len(logs)} logs)")
 
 
-def is_fleet(patterns: list[Path], fleet: FleetArgs) -> bool:
+def is_fleet(patterns: list[Path], launch: LaunchOptions) -> bool:
     """Several logs, a glob pattern, or a launcher asked for: the fleet's run."""
     from fewshot_seg.workflows.fleet import is_fleet as fleet_inputs
 
-    return fleet_inputs(patterns, fleet.launch())
+    return fleet_inputs(patterns, launch)

@@ -91,15 +91,15 @@ def map_log(
         raise FewshotError("LOG", "missing: a log folder (or several)")
     if out is None:
         raise FewshotError("--out", "missing: the map folder to write")
-    fleet = fleet_cli.FleetArgs(
-        launcher,
-        jobs,
-        slurm_partition,
-        cpus_per_run,
-        gpus_per_run,
-        time_min,
-        array_parallelism,
-        submitit_cluster,
+    launch = fleet_cli.launch_options(
+        launcher=launcher,
+        jobs=jobs,
+        partition=slurm_partition,
+        cpus=cpus_per_run,
+        gpus=gpus_per_run,
+        time_min=time_min,
+        parallelism=array_parallelism,
+        cluster=submitit_cluster,
     )
 
     size = parse_size(scale, "--scale")
@@ -121,7 +121,7 @@ def map_log(
         device=device,
         rerun=rerun,
     )
-    if fleet_cli.is_fleet(logs, fleet):
+    if fleet_cli.is_fleet(logs, launch):
         if rerun is not None:
             raise FewshotError("--rerun", "writes one recording: map one log with it")
         fleet_cli.run_fleet_command(
@@ -130,7 +130,7 @@ def map_log(
             out,
             build_map,
             (options,),
-            fleet,
+            launch,
             overwrite=overwrite,
             record={"voxel_size": voxel_size, "fusion": fusion, "window": window},
         )

@@ -78,15 +78,15 @@ def select(
         raise FewshotError("--out", "missing: the output folder")
     if budget is None:
         raise FewshotError("--budget", "missing: the number of frames to pick")
-    fleet = fleet_cli.FleetArgs(
-        launcher,
-        jobs,
-        slurm_partition,
-        cpus_per_run,
-        gpus_per_run,
-        time_min,
-        array_parallelism,
-        submitit_cluster,
+    launch = fleet_cli.launch_options(
+        launcher=launcher,
+        jobs=jobs,
+        partition=slurm_partition,
+        cpus=cpus_per_run,
+        gpus=gpus_per_run,
+        time_min=time_min,
+        parallelism=array_parallelism,
+        cluster=submitit_cluster,
     )
 
     # The config first: a bad --set is named before the checkpoint is read.
@@ -102,7 +102,7 @@ def select(
         batch=batch,
         device=device,
     )
-    if fleet_cli.is_fleet(sources, fleet):
+    if fleet_cli.is_fleet(sources, launch):
         from fewshot_seg.workflows.fleet import select_log
 
         fleet_cli.run_fleet_command(
@@ -111,7 +111,7 @@ def select(
             out,
             select_log,
             (checkpoint, options, settings),
-            fleet,
+            launch,
             overwrite=overwrite,
             record={"checkpoint": str(checkpoint), "budget": budget, "config": config},
         )
