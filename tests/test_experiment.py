@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +21,7 @@ from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from test_evaluate_support import make_dataset
 
 from fewshot_seg.workflows.experiment import load_experiment
+from tests.support.fewshot_process import run_fewshot
 
 
 def write_config(path: Path, **changes) -> Path:
@@ -232,11 +231,10 @@ def _status(out) -> dict[str, str]:
 def test_local_grid_resumes_a_run_stopped_mid_training(tmp_path, grid, kill, code, state):
     config, data = _small_grid(tmp_path, grid)
     out = tmp_path / "exp"
-    command = [sys.executable, "-m", "fewshot_seg", "experiment", str(config), "--data-root",
-               str(data), "--out", str(out)]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1",
-               FEWSHOT_TEST_KILL=kill, FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
-    killed = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    command = ["experiment", config, "--data-root", data, "--out", out]
+    env = dict(os.environ, OMP_NUM_THREADS="1", FEWSHOT_TEST_KILL=kill,
+               FEWSHOT_TEST_KILL_RUN="few_n2_seed0")  # fmt: skip
+    killed = run_fewshot(command, env=env, cwd=REPO, timeout=300)
     assert killed.returncode == code, killed.stderr
     run = out / "runs" / "few_n2_seed0"
     saved = torch.load(run / "checkpoints/state.pt", weights_only=True)

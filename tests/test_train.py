@@ -10,8 +10,6 @@ import contextlib
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -27,6 +25,7 @@ from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import read_label
 from fewshot_seg.model import load_model
 from fewshot_seg.train import compose, load_train_config, train_run
+from tests.support.fewshot_process import start_fewshot
 
 # Dropout and drop-path on: resume must also restore the RNG streams they draw from.
 STOCHASTIC = ["model.decoder_dropout=0.1", "model.drop_path_rate=0.1", "workers=0"]
@@ -117,15 +116,9 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
     args = ["train", "tiny", "--data", str(data), "--epochs", "5"]
     sets = ["--set", "workers=1", "--set", "model.decoder_dropout=0.1"]
     threads = str(torch.get_num_threads())
-    env = dict(os.environ, OMP_NUM_THREADS=threads, PYTHONPATH=str(REPO))
+    env = dict(os.environ, OMP_NUM_THREADS=threads)
     run = tmp_path / "killed"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "fewshot_seg", *args, "--out", str(run), *sets],
-        env=env,
-        cwd=REPO,  # `python -m` puts the working directory on sys.path before PYTHONPATH
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    process = start_fewshot([*args, "--out", run, *sets], env=env, cwd=REPO)
     state = run / "checkpoints" / "state.pt"
     deadline = time.monotonic() + 120
     while not state.exists() and process.poll() is None and time.monotonic() < deadline:
@@ -136,7 +129,9 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path, cli):
     for pid in children:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
-    assert state.exists(), process.stderr.read().decode()
+    stderr = process.output()[1]
+    process.close()
+    assert state.exists(), stderr
     done_before = len(pd.read_csv(run / "metrics.csv"))
     # The requeued job's command (a command that changes the run is refused, issue 31).
     result = cli(*args, "--out", run, *sets, "--resume")

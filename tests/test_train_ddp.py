@@ -30,6 +30,30 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _rank(index: int, parent: tuple, worker, *args) -> None:
+    """Rank ``index`` of ``worker``: this test process's environment, not the fork server's."""
+    from fewshot_seg.core.parallel import take_parent_state
+
+    take_parent_state(parent)
+    worker(index, *args)
+
+
+def _start_ranks(worker, *args) -> None:
+    """Two rank processes of ``worker(rank, *args)``, to their end.
+
+    Forked from the fork server of :func:`fewshot_seg.core.parallel.worker_context`, which
+    imported torch and timm once, rather than spawned: a spawned rank imported them again
+    (about 10 s of CPU on the 2-core machine). Each is still a process of its own.
+    """
+    import timm  # noqa: F401  (the server imports what this process has imported)
+
+    from fewshot_seg.core.parallel import parent_state, worker_context
+
+    worker_context()
+    mp.start_processes(_rank, args=(parent_state(), worker, *args), nprocs=2, join=True,
+                       start_method="forkserver")  # fmt: skip
+
+
 def _worker(rank: int, world: int, port: int, data: str, run: str, out: str) -> None:
     os.environ.update(
         RANK=str(rank),
@@ -52,12 +76,7 @@ def _worker(rank: int, world: int, port: int, data: str, run: str, out: str) -> 
 def test_two_gloo_processes_agree(tmp_path):
     data = make_color_dataset(tmp_path / "toy", n=12, splits=("train", "train", "val"))
     run = tmp_path / "run"
-    mp.spawn(
-        _worker,
-        args=(2, _free_port(), str(data), str(run), str(tmp_path)),
-        nprocs=2,
-        join=True,
-    )
+    _start_ranks(_worker, 2, _free_port(), str(data), str(run), str(tmp_path))
     states = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2)]
     assert states[0].keys() == states[1].keys()
     for key in states[0]:
@@ -127,12 +146,7 @@ def test_two_processes_of_4_train_as_one_of_8(tmp_path):
     data = _uneven_sparse_dataset(tmp_path / "toy")
     one = train_run(tmp_path / "one", load_train_config("tiny", FIXED), compose([data]))
     assert one.metrics[-1]["iterations"] == 4
-    mp.spawn(
-        _fixed_worker,
-        args=(2, _free_port(), str(data), str(tmp_path / "two"), str(tmp_path)),
-        nprocs=2,
-        join=True,
-    )
+    _start_ranks(_fixed_worker, 2, _free_port(), str(data), str(tmp_path / "two"), str(tmp_path))
     two = torch.load(tmp_path / "fixed0.pt", weights_only=True)
     for key, value in one.state_dict.items():
         assert torch.allclose(value, two[key], atol=2e-6, rtol=1e-5), key
@@ -143,6 +157,24 @@ def test_two_processes_of_4_train_as_one_of_8(tmp_path):
 # ----------------------------------------------------------------------------- elastic
 
 
+def _elastic_args(data, run) -> list[str]:
+    return ["train", "tiny", "--data", str(data), "--out", str(run), "--epochs", "3",
+            "--set", "workers=0", "--set", "model.decoder_dropout=0.1", "--resume"]  # fmt: skip
+
+
+def _cli_worker(rank: int, world: int, port: int, args: list[str]) -> None:
+    """``fewshot ARGS`` as rank ``rank`` of ``world``, with the variables torchrun sets."""
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), LOCAL_WORLD_SIZE=str(world),
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), OMP_NUM_THREADS="1",
+    )  # fmt: skip
+    os.environ.pop("FEWSHOT_TEST_KILL", None)
+    torch.set_num_threads(1)
+    from fewshot_seg.cli.main import main
+
+    main(args)
+
+
 def _torchrun(data, run, restarts: int, kill: str | None) -> subprocess.CompletedProcess:
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
     env.pop("FEWSHOT_TEST_KILL", None)
@@ -150,9 +182,7 @@ def _torchrun(data, run, restarts: int, kill: str | None) -> subprocess.Complete
         env["FEWSHOT_TEST_KILL"] = kill
     command = [
         sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-        "--max-restarts", str(restarts), "-m", "fewshot_seg",
-        "train", "tiny", "--data", str(data), "--out", str(run), "--epochs", "3",
-        "--set", "workers=0", "--set", "model.decoder_dropout=0.1", "--resume",
+        "--max-restarts", str(restarts), "-m", "fewshot_seg", *_elastic_args(data, run),
     ]  # fmt: skip
     # cwd: `python -m` puts the working directory on sys.path before PYTHONPATH.
     return subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
@@ -166,8 +196,8 @@ def test_elastic_restart_after_a_worker_dies_resumes_the_run(tmp_path):
     """
     splits = ("train", "train", "train", "train", "val")
     data = make_color_dataset(tmp_path / "toy", n=20, splits=splits)
-    whole = _torchrun(data, tmp_path / "whole", 0, None)
-    assert whole.returncode == 0, whole.stderr[-3000:]
+    # The uninterrupted reference: the same command in two ranks (forked, not torchrun's).
+    _start_ranks(_cli_worker, 2, _free_port(), _elastic_args(data, tmp_path / "whole"))
     killed = _torchrun(data, tmp_path / "elastic", 1, "step:3:1")
     assert killed.returncode == 0, killed.stderr[-3000:]
     assert "SIGKILL" in killed.stderr or "Signals.SIGKILL" in killed.stderr or "-9" in killed.stderr
@@ -226,10 +256,9 @@ def test_a_signal_to_one_rank_stops_every_rank_at_the_same_iteration(tmp_path):
 
     data = make_color_dataset(tmp_path / "toy", n=20, splits=("train",) * 4 + ("val",))
     runs = {name: str(tmp_path / name) for name in ("whole", "stopped")}
-    spawn = lambda run, kill, resume: mp.spawn(  # noqa: E731
-        _preempt_worker, nprocs=2, join=True,
-        args=(2, _free_port(), str(data), run, str(tmp_path), kill, resume),
-    )  # fmt: skip
+    spawn = lambda run, kill, resume: _start_ranks(  # noqa: E731
+        _preempt_worker, 2, _free_port(), str(data), run, str(tmp_path), kill, resume
+    )
     spawn(runs["whole"], "", False)
     spawn(runs["stopped"], "step:3:1:TERM", False)
     outcomes = [json.loads((tmp_path / f"outcome{r}.json").read_text()) for r in range(2)]

@@ -1,6 +1,7 @@
 """Training that never loses a run.
 
-SIGKILL at named points of the run (a real kill of a real subprocess), pre-emption signals that
+SIGKILL at named points of the run (a real kill of a process of its own,
+:mod:`tests.support.fewshot_process`), pre-emption signals that
 write a mid-epoch state and exit 128 + signal, and the run folder that is created whole, locked
 while trained and never left half-made.
 """
@@ -11,7 +12,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -25,6 +25,7 @@ from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
 from fewshot_seg.formats.images import write_label, write_rgb
 from fewshot_seg.formats.run_folder import RunFolder
+from tests.support.fewshot_process import run_fewshot
 
 # Dropout and drop-path on: a resumed run must restore the RNG streams they draw from.
 # 12 training images at batch 8: two optimizer steps per epoch (8 + 4 images).
@@ -56,11 +57,9 @@ def _args(data, out, *extra):
 
 
 def _train_process(data, out, kill: str, *extra) -> subprocess.CompletedProcess:
-    """``fewshot train`` in a subprocess that the test hook kills or signals at ``kill``."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO), FEWSHOT_TEST_KILL=kill)
-    command = [sys.executable, "-m", "fewshot_seg", *map(str, _args(data, out, *extra))]
-    # cwd: `python -m` puts the working directory on sys.path before PYTHONPATH.
-    return subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+    """``fewshot train`` in a process of its own that the test hook kills or signals at ``kill``."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", FEWSHOT_TEST_KILL=kill)
+    return run_fewshot(_args(data, out, *extra), env=env, cwd=REPO, timeout=300)
 
 
 def _metrics(run) -> pd.DataFrame:

@@ -1,8 +1,11 @@
 """Process pools for per-file work (decode, transform, encode), and how they stop, in one place.
 
 Forking a parent that has already started torch's thread pools can deadlock the child, so a
-pool made after torch is imported uses the ``spawn`` start method; otherwise ``fork``, which
-starts workers without re-importing anything.
+pool made after torch is imported starts its workers from a fork server
+(:func:`worker_context`): a clean process, started once per command, that imports torch (and
+timm, when the parent has it) before it forks any worker, so a worker starts in milliseconds
+where a spawned one imported them again (about 10 s of CPU on a 2-core machine). Otherwise
+``fork``, which starts workers without re-importing anything.
 
 Stopping: a command stopped by SIGINT, SIGTERM or SIGHUP (:func:`stop_on_signals`, done by
 the CLI) first kills its pool workers, so that none keeps writing into a temporary folder
@@ -84,7 +87,75 @@ def _die_with_parent() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
 
 
-def _worker_start(initializer: Callable[..., None] | None, initargs: tuple[Any, ...]) -> None:
+#: What a fork server imports before it forks workers, where the parent has imported it: the
+#: costly imports (torch pulls numpy; timm pulls torchvision and torch._dynamo). Nothing that
+#: starts threads at import (OpenCV, numba's threading layer): the server must fork cleanly.
+FORK_SERVER_PRELOAD = ("torch", "timm")
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The start method for worker processes of this process (pools and data loaders).
+
+    ``fork`` while torch is not imported (nothing to re-import, no thread pool to inherit);
+    once it is, the ``forkserver`` with :data:`FORK_SERVER_PRELOAD` (the server starts on
+    the first worker, from a clean interpreter, and is shared by every pool of the process);
+    ``spawn`` off Linux. A fork server's workers inherit the server's environment, not this
+    process's: :func:`process_pool` passes its environment and umask on.
+    """
+    if sys.platform != "linux":
+        return multiprocessing.get_context("spawn")
+    if "torch" not in sys.modules:
+        return multiprocessing.get_context("fork")
+    context = multiprocessing.get_context("forkserver")
+    # Read when the server starts; a no-op once it runs.
+    context.set_forkserver_preload([name for name in FORK_SERVER_PRELOAD if name in sys.modules])
+    return context
+
+
+def _umask() -> int:
+    """This process's umask, read without setting it where Linux shows it."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def parent_state() -> tuple[dict[str, str], int]:
+    """What a spawned worker inherits from this process and a fork server's does not.
+
+    Returns:
+        ``(environment, umask)``, for :func:`take_parent_state` in the worker.
+    """
+    return dict(os.environ), _umask()
+
+
+def take_parent_state(state: tuple[dict[str, str], int]) -> None:
+    """A fork server's worker: the parent's environment and umask, as a spawned one has them.
+
+    (The working directory and ``sys.path`` are the parent's already: multiprocessing sends
+    them.) The thread count torch read from the server's environment is set again.
+    """
+    environ, mask = state
+    os.environ.clear()
+    os.environ.update(environ)
+    os.umask(mask)
+    if "torch" in sys.modules and environ.get("OMP_NUM_THREADS", "").isdigit():
+        import torch
+
+        torch.set_num_threads(max(1, int(environ["OMP_NUM_THREADS"])))
+
+
+def _worker_start(
+    initializer: Callable[..., None] | None,
+    initargs: tuple[Any, ...],
+    parent: tuple[dict[str, str], int] | None = None,
+) -> None:
+    if parent is not None:
+        take_parent_state(parent)
     # A forked worker inherits the parent's Python handlers: a worker raising on SIGTERM
     # would report it as a task's error. The parent stops the workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -105,12 +176,13 @@ def process_pool(
 
     Its workers are killed by :func:`stop_workers` (and by a stop signal).
     """
-    method = "spawn" if "torch" in sys.modules or sys.platform != "linux" else "fork"
+    context = worker_context()
+    parent = parent_state() if context.get_start_method() == "forkserver" else None
     pool = ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=multiprocessing.get_context(method),
+        mp_context=context,
         initializer=_worker_start,
-        initargs=(initializer, initargs),
+        initargs=(initializer, initargs, parent),
     )
     _live_pools.add(pool)
     return pool

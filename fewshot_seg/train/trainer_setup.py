@@ -7,7 +7,6 @@ model with its optimizer and AMP scaler, the DDP wrapper and the training loader
 
 from __future__ import annotations
 
-import multiprocessing
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +16,7 @@ import torch.distributed as dist
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology
+from fewshot_seg.core.parallel import worker_context
 from fewshot_seg.model.segmenter import Segmenter
 from fewshot_seg.model.weights import load_pretrained_encoder
 from fewshot_seg.train.class_weights import label_statistics, resolve_class_weights
@@ -170,11 +170,6 @@ def wrap_for_processes(
     return net, control
 
 
-def _worker_context() -> Any:
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else None)
-
-
 def training_loader(
     samples: SegmentationSamples,
     sampler: Any,
@@ -197,8 +192,8 @@ def training_loader(
         # Its own generator: creating an iterator then draws no number from the global
         # RNG (which drives dropout), so a resumed run's streams match an uninterrupted one.
         generator=torch.Generator().manual_seed(config.seed),
-        # Workers start from a clean server process, not a fork of this one: a fork
-        # taken while OpenCV's or OpenMP's thread pools hold a lock can deadlock the
-        # worker (seen here once in a few hundred starts).
-        multiprocessing_context=_worker_context() if workers else None,
+        # Workers start from a clean fork server with torch imported, not a fork of this
+        # process: a fork taken while OpenCV's or OpenMP's thread pools hold a lock can
+        # deadlock the worker (seen here once in a few hundred starts).
+        multiprocessing_context=worker_context() if workers else None,
     )
