@@ -31,8 +31,9 @@ import numpy as np
 
 from fewshot_seg.synth.biomes import get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render
+from fewshot_seg.synth.generate import generate_world
 from fewshot_seg.synth.lidar import LidarModel, simulate_scan
-from fewshot_seg.synth.world import World, generate_world
+from fewshot_seg.synth.world import World
 
 #: A render and a scan may each cost this many plain passes over their rays.
 GOAL_PASSES = 200

@@ -1,7 +1,9 @@
 """The architecture's rules (docs/architecture.md), checked on the source tree.
 
-Imports go leftwards in the layer order only, no module is over 500 lines, no file cites a
-design document outside the repository, and the package never imports the test support.
+Imports go leftwards in the layer order only, no two modules import each other (directly or
+round a longer loop, lazily or for type checking only), no module imports another's private
+(``_name``) objects, no module is over 500 lines, no file cites a design document outside the
+repository, and the package never imports the test support.
 """
 
 from __future__ import annotations
@@ -120,6 +122,104 @@ def test_every_package_imports_only_layers_to_its_left() -> None:
                 rel = path.relative_to(ROOT)
                 violations.append(f"{rel}:{line}: {source} imports {target} ({wanted})")
     assert not violations, "imports to the right of the layer order:\n" + "\n".join(violations)
+
+
+def import_graph(sources: dict[Path, str]) -> dict[str, set[str]]:
+    """Module -> the project's modules it imports (every import: lazy, TYPE_CHECKING too).
+
+    ``sources`` maps each file to its text; only imports of modules among them are edges.
+    """
+    names = {module_name(path): path for path in sources}
+    graph: dict[str, set[str]] = {name: set() for name in names}
+    for name, path in names.items():
+        found = imported_modules(path, sources[path])
+        # ``from package import module`` imports the module, not the package's other names.
+        submodules = {(line, t.rsplit(".", 1)[0]) for line, t in found if t in names and "." in t}
+        for line, target in found:
+            if target in names and target != name and (line, target) not in submodules:
+                graph[name].add(target)
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The groups of modules that import each other round a loop (strongly connected, > 1)."""
+    order: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(node: str) -> None:  # Tarjan's algorithm; the graph is a few hundred modules
+        order[node] = low[node] = len(order)
+        stack.append(node)
+        for target in sorted(graph[node]):
+            if target not in order:
+                visit(target)
+                low[node] = min(low[node], low[target])
+            elif target in stack:
+                low[node] = min(low[node], order[target])
+        if low[node] == order[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                cycles.append(sorted(group))
+
+    for node in sorted(graph):
+        if node not in order:
+            visit(node)
+    return cycles
+
+
+def private_imports(path: Path, text: str) -> list[str]:
+    """``line: module.name`` of each ``from <another project module> import _name``."""
+    own = module_name(path)
+    found = []
+    for node in ast.walk(ast.parse(text, filename=str(path))):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if node.module.split(".")[0] in ("fewshot_seg", "label_tools") and node.module != own:
+                for alias in node.names:
+                    if alias.name.startswith("_") and not alias.name.startswith("__"):
+                        found.append(f"{node.lineno}: {node.module}.{alias.name}")
+    return found
+
+
+def _library_sources() -> dict[Path, str]:
+    return {path: path.read_text(encoding="utf-8") for path in package_modules()}
+
+
+def test_no_modules_import_each_other() -> None:
+    cycles = import_cycles(import_graph(_library_sources()))
+    assert not cycles, "modules that import each other:\n" + "\n".join(map(str, cycles))
+
+
+def test_no_module_imports_another_modules_private_objects() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}:{hit}"
+        for path, text in _library_sources().items()
+        for hit in private_imports(path, text)
+    ]
+    assert not found, "private objects imported from another module:\n" + "\n".join(found)
+
+
+def test_the_cycle_and_private_checks_see_what_they_forbid() -> None:
+    """The checkers on made-up modules: a loop hidden by a lazy and a TYPE_CHECKING import."""
+    a, b, c = (ROOT / "fewshot_seg" / "mapping" / f"{n}.py" for n in ("a_", "b_", "c_"))
+    loop = {
+        a: "def f():\n    from fewshot_seg.mapping.b_ import g\n",
+        b: "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from . import c_\n",
+        c: "from fewshot_seg.mapping.a_ import f\n",
+    }
+    assert import_cycles(import_graph(loop)) == [
+        ["fewshot_seg.mapping.a_", "fewshot_seg.mapping.b_", "fewshot_seg.mapping.c_"]
+    ]
+    assert import_cycles(import_graph({**loop, c: "import numpy\n"})) == []
+    assert private_imports(a, "from fewshot_seg.mapping.b_ import _helper, public\n") == [
+        "1: fewshot_seg.mapping.b_._helper"
+    ]
+    assert private_imports(a, "from fewshot_seg.mapping.b_ import public, __version__\n") == []
 
 
 def test_no_module_is_over_500_lines() -> None:

@@ -9,7 +9,7 @@ import pytest
 import yaml
 from conftest import assert_one_line_error
 
-from fewshot_seg.mapping.map_eval import classes_at, voxel_iou
+from fewshot_seg.mapping.map_voxels import classes_at, voxel_iou
 
 
 def test_voxel_iou_by_hand():

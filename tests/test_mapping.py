@@ -310,7 +310,7 @@ def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
         source = ModelSemantics(folder, ckpt, 6, 10**8, "cpu", scale)
         assert source._load([("front", stamp)])[0].shape == shape
     # map-eval rebuilds a compared map as the map was made: at the recorded scale.
-    from fewshot_seg.mapping.map_eval import rebuild_map
+    from fewshot_seg.mapping.map_voxels import rebuild_map
 
     meta = yaml.safe_load((small / "map.yaml").read_text())
     rebuilt = rebuild_map(log, meta, meta["fusion"]).sort_values(["ix", "iy", "iz"])

@@ -159,9 +159,9 @@ def synthetic_views(count: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
     from fewshot_seg.synth.biomes import get_biome
     from fewshot_seg.synth.camera import PinholeCamera, render
     from fewshot_seg.synth.dataset import random_view
+    from fewshot_seg.synth.generate import generate_world
     from fewshot_seg.synth.noise import stream
     from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6, simulate_semantics
-    from fewshot_seg.synth.world import generate_world
 
     world = generate_world(get_biome("forest"), 3)
     camera = PinholeCamera.from_fov(320, 240, 90.0)

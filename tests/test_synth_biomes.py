@@ -59,7 +59,7 @@ def test_sparse_composition_matches_table_2(paper_biome_datasets):
 
 
 def test_chaparral_has_several_kinds_of_obstacle_and_water():
-    from fewshot_seg.synth.world import generate_world
+    from fewshot_seg.synth.generate import generate_world
 
     world = generate_world(get_biome("chaparral"), 1)
     kinds = {o["kind"] for o in world.objects.values() if o["class"] in (OBSTACLE, LOG)}

@@ -7,10 +7,11 @@ import pytest
 
 from fewshot_seg.synth.biomes import BIOMES, LUSH_VEG, OBSTACLE, SKY, TRUNK, WATER, get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render, stereo_points
+from fewshot_seg.synth.generate import generate_world
 from fewshot_seg.synth.lidar import LidarModel, simulate_scan
 from fewshot_seg.synth.raycast import cast_rays
 from fewshot_seg.synth.segmenter_sim import simulate_semantics
-from fewshot_seg.synth.world import Trail, World, generate_world
+from fewshot_seg.synth.world import Trail, World
 
 
 def flat_world(height: float = 0.0) -> World:

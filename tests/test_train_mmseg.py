@@ -31,7 +31,7 @@ from test_train_data import one_torch_thread  # noqa: F401
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.formats.images import write_rgb
 from fewshot_seg.model import load_model
-from fewshot_seg.model.import_mmseg import convert_mmseg_state_dict
+from fewshot_seg.model.mmseg_keys import convert_mmseg_state_dict
 from fewshot_seg.model.pth import read_pth
 from fewshot_seg.train import compose, load_train_config, train_run
 from fewshot_seg.train import loop as train_loop

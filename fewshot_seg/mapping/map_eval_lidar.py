@@ -40,6 +40,7 @@ from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER, class_index
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
+from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map, voxel_iou
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 
@@ -271,8 +272,6 @@ def score_lidar(
         truth: ``(keys, classes, boundary distance)`` of the truth voxels.
         classes: the ontology's class names.
     """
-    from fewshot_seg.mapping.map_eval import classes_at, voxel_iou
-
     t_keys, t_class, t_dist = truth
     classed = map_voxels[map_voxels["class"] >= 0]
     m_index = classed[["ix", "iy", "iz"]].to_numpy(np.int64)
@@ -337,7 +336,6 @@ def evaluate_lidar(
     scores.
     """
     from fewshot_seg.formats.logs import LogFolder
-    from fewshot_seg.mapping.map_eval import rebuild_map
 
     log = LogFolder(log_path)
     # log.yaml names its ontology or gives its path (a copy inside the log): compare names.

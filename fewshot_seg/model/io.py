@@ -34,8 +34,9 @@ import yaml
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology, ontology_from_dict
-from fewshot_seg.model.import_mmseg import is_mmseg_state_dict, load_mmseg
+from fewshot_seg.model.import_mmseg import load_mmseg
 from fewshot_seg.model.import_original import load_original
+from fewshot_seg.model.mmseg_keys import is_mmseg_state_dict
 from fewshot_seg.model.segmenter import Segmenter, SegmenterConfig
 from fewshot_seg.model.weights import (
     SUPPORTED_LAYOUTS,

@@ -20,6 +20,7 @@ from typing import Any
 import torch
 
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.model.mmseg_keys import convert_mmseg_state_dict, is_mmseg_state_dict
 from fewshot_seg.model.pth import read_pth
 from fewshot_seg.model.segmenter import Segmenter
 
@@ -124,8 +125,6 @@ def load_pretrained_encoder(model: Segmenter, pretrained: bool | str | os.PathLi
         raise FewshotError(
             path, f"unknown weights format (use one of {', '.join(WEIGHT_SUFFIXES)})"
         )
-    from fewshot_seg.model.import_mmseg import convert_mmseg_state_dict, is_mmseg_state_dict
-
     state = unwrap_state_dict(read_state_file(path))
     if is_mmseg_state_dict(state) or any(k.startswith("backbone.layers.") for k in state):
         state = {

@@ -1,7 +1,8 @@
 """A procedural multi-biome off-road world with ground truth (issue #7).
 
 - :mod:`~fewshot_seg.synth.biomes`: the biome presets (densities, per-class colours).
-- :mod:`~fewshot_seg.synth.world`: terrain, trails, grass, water, bushes, trees, logs, rocks.
+- :mod:`~fewshot_seg.synth.world`: terrain, trails, grass, water, bushes, trees, logs, rocks;
+  :mod:`~fewshot_seg.synth.generate` builds one from a biome and a seed.
 - :mod:`~fewshot_seg.synth.raycast`: vectorised ray casting shared by camera and LiDAR.
 - :mod:`~fewshot_seg.synth.camera`, :mod:`~fewshot_seg.synth.lidar`: the sensors.
 - :mod:`~fewshot_seg.synth.segmenter_sim`: a simulated segmenter (range-dependent errors).

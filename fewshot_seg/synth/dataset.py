@@ -25,8 +25,9 @@ from fewshot_seg.core.atomic import atomic_directory
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.synth.biomes import get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render
+from fewshot_seg.synth.generate import generate_world
 from fewshot_seg.synth.noise import stream
-from fewshot_seg.synth.world import World, generate_world
+from fewshot_seg.synth.world import World
 
 _R_VEHICLE_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 

@@ -8,18 +8,10 @@ comes from the stream it is given, in a fixed order: the same seed gives the sam
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from fewshot_seg.synth.biomes import DRY_VEG, LOG, LUSH_VEG, OBSTACLE
-
-if TYPE_CHECKING:
-    from fewshot_seg.synth.world import World
-
-#: The share of LiDAR rays that pass through a bush and through a tree canopy.
-BUSH_POROSITY = 0.3
-CANOPY_POROSITY = 0.25
+from fewshot_seg.synth.world import BUSH_POROSITY, World
 
 #: (x, y, radius) discs (m) kept free of random objects.
 Clear = list[tuple[float, float, float]]

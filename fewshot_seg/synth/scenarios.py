@@ -21,7 +21,8 @@ import numpy as np
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.synth.biomes import DRY_VEG, LUSH_VEG, Biome
-from fewshot_seg.synth.world import Trail, World, generate_world
+from fewshot_seg.synth.generate import generate_world
+from fewshot_seg.synth.world import Trail, World
 
 SCENARIOS = ("drive", "popup", "overhang", "water")
 

@@ -10,16 +10,13 @@ same seed gives the same terrain.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from fewshot_seg.synth.biomes import GRASS, GROUND, TRAIL, Biome
 from fewshot_seg.synth.noise import fractal_noise
-
-if TYPE_CHECKING:
-    from fewshot_seg.synth.world import Trail, World
+from fewshot_seg.synth.world import Trail, World
 
 
 @dataclass

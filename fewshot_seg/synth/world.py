@@ -2,7 +2,8 @@
 
 The terrain carries trails, grass and water (:mod:`fewshot_seg.synth.terrain`); on it stand
 solid or porous primitives (bushes, tree trunks and canopies, logs, rocks, fences:
-:mod:`fewshot_seg.synth.objects`).
+:mod:`fewshot_seg.synth.objects`). :func:`fewshot_seg.synth.generate.generate_world` builds
+a biome's world from a seed.
 
 Frames and units: the world frame is x east / y north / z up, in metres. The terrain is a
 regular grid of ``res`` metres starting at ``(x0, y0)``; every surface carries an ours10 class
@@ -24,18 +25,10 @@ import cv2
 import numpy as np
 
 from fewshot_seg.synth.biomes import GRASS, GROUND, LUSH_VEG, OBSTACLE, TRAIL, TRUNK, Biome
-from fewshot_seg.synth.noise import stream
-from fewshot_seg.synth.objects import (
-    BUSH_POROSITY,
-    CANOPY_POROSITY,
-    Scatter,
-    add_bushes,
-    add_fences,
-    add_logs,
-    add_rocks,
-    add_trees,
-)
-from fewshot_seg.synth.terrain import add_puddles, add_water_bodies, terrain_fields
+
+#: The share of LiDAR rays that pass through a bush and through a tree canopy.
+BUSH_POROSITY = 0.3
+CANOPY_POROSITY = 0.25
 
 
 @dataclass(frozen=True)
@@ -336,69 +329,3 @@ class World:
         x = (self.x0 + np.arange(cols) * self.res).astype(np.float32)
         y = (self.y0 + np.arange(rows) * self.res).astype(np.float32)
         return np.broadcast_to(x[None, :], (rows, cols)), np.broadcast_to(y[:, None], (rows, cols))
-
-
-def generate_world(
-    biome: Biome,
-    seed: int,
-    x_range: tuple[float, float] = (-30.0, 130.0),
-    half_width: float = 45.0,
-    trail: Trail | None = None,
-    res: float = 0.25,
-    clear: list[tuple[float, float, float]] | None = None,
-    density: float = 1.0,
-) -> World:
-    """Generate a world for a biome.
-
-    The terrain (:mod:`fewshot_seg.synth.terrain`), its puddles, the random objects
-    (:mod:`fewshot_seg.synth.objects`), then the paper biomes' water bodies and fences.
-
-    Args:
-        biome: the preset (object densities, grass cover, relief).
-        seed: everything is a function of it.
-        x_range: (x_min, x_max) of the terrain (m).
-        half_width: the terrain spans y in [-half_width, half_width] (m).
-        trail: the trail; by default a gently winding one of the biome's width.
-        res: terrain cell size (m).
-        clear: (x, y, radius) discs (m) kept free of random objects (scenario set pieces).
-        density: multiplies every object density.
-
-    Returns:
-        The world, with random bushes, trees, rocks, logs and trail puddles.
-    """
-    rng = stream(seed, "world")
-    if trail is None:
-        trail = Trail(
-            width=biome.trail_width,
-            amplitude=float(rng.uniform(2.0, 6.0)),
-            wavelength=float(rng.uniform(60.0, 120.0)),
-            phase=float(rng.uniform(0, 2 * np.pi)),
-        )
-    fields = terrain_fields(biome, rng, trail, x_range, half_width, res)
-    world = World(
-        biome=biome,
-        x0=fields.x0,
-        y0=fields.y0,
-        res=res,
-        height=fields.height,
-        water=np.full(fields.height.shape, np.nan, np.float32),
-        cls=fields.cls,
-        shade=fields.shade,
-        trail=trail,
-        cover=fields.cover,
-        edge=fields.edge,
-        grass_cut=fields.grass_cut,
-    )
-    add_puddles(world, rng, fields, x_range, density)
-    clear = list(clear or [])
-    scatter = Scatter(world, rng, x_range, half_width, density, clear)
-    # The order of the draws from the world's stream is part of the seed's meaning.
-    for add in (add_bushes, add_trees, add_rocks, add_logs):
-        add(world, rng, scatter)
-    # The paper biomes' water bodies and man-made obstacles draw from streams of their own,
-    # so the older presets (which have none) keep their exact worlds.
-    if biome.creeks > 0 or biome.flood > 0:
-        add_water_bodies(world, stream(seed, "world/water"), fields.gx, fields.gy, density, clear)
-    if biome.fences > 0:
-        add_fences(world, stream(seed, "world/fences"), scatter.area * density, clear)
-    return world

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.train.from_mmseg import _pair_wh, _Reader, is_url
+from fewshot_seg.train.mmseg_config import SectionReader, is_url, pair_wh
 
 #: Backbone options the encoder reproduces only at these values (mmseg's Segmenter's).
 _BACKBONE_FIXED = {
@@ -29,14 +29,14 @@ _BACKBONE_FIXED = {
 
 def loss_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str, Any]:
     """``loss``: the decode head's one ``CrossEntropyLoss``."""
-    model = _Reader(where, "model", cfg.get("model"))
-    head = _Reader(where, "model.decode_head", model.get("decode_head"))
+    model = SectionReader(where, "model", cfg.get("model"))
+    head = SectionReader(where, "model.decode_head", model.get("decode_head"))
     losses = head.get("loss_decode", {"type": "CrossEntropyLoss"})
     if isinstance(losses, list | tuple):
         if len(losses) != 1:
             raise head.refuse("loss_decode", f"{len(losses)} losses; one CrossEntropyLoss only")
         losses = losses[0]
-    loss = _Reader(where, "model.decode_head.loss_decode", losses)
+    loss = SectionReader(where, "model.decode_head.loss_decode", losses)
     loss.only("type", "CrossEntropyLoss")
     loss.only("use_sigmoid", False, default=False)
     loss.only("use_mask", False, default=False)
@@ -66,16 +66,16 @@ def loss_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str
 
 def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str, Any]:
     """The ``model:`` mapping (origin mmseg) from ``model`` and its data preprocessor."""
-    model = _Reader(where, "model", cfg.get("model"))
+    model = SectionReader(where, "model", cfg.get("model"))
     model.only("type", "EncoderDecoder", default="EncoderDecoder")
     if model.get("auxiliary_head"):
         raise model.refuse("auxiliary_head", "Segmenter's mask head only")
-    backbone = _Reader(where, "model.backbone", model.get("backbone"))
+    backbone = SectionReader(where, "model.backbone", model.get("backbone"))
     backbone.only("type", "VisionTransformer", default="VisionTransformer")
     for key, allowed in _BACKBONE_FIXED.items():
         if key in backbone.values:
             backbone.only(key, *allowed)
-    act = _Reader(where, "model.backbone.act_cfg", backbone.get("act_cfg"))
+    act = SectionReader(where, "model.backbone.act_cfg", backbone.get("act_cfg"))
     act.only("type", "GELU", default="GELU")
     layers = int(backbone.get("num_layers", 12))
     if backbone.get("out_indices", -1) not in (-1, layers - 1, [layers - 1], (layers - 1,)):
@@ -84,7 +84,7 @@ def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
     size = backbone.get("img_size", 224)
     out: dict[str, Any] = {
         "encoder": "vit_base_patch16_224",
-        "image_size": _pair_wh(size, where, "model.backbone.img_size")[::-1],
+        "image_size": pair_wh(size, where, "model.backbone.img_size")[::-1],
         "encoder_kwargs": {
             "embed_dim": width,
             "depth": layers,
@@ -96,14 +96,16 @@ def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
         "dropout": float(backbone.get("drop_rate", 0.0)),
         "drop_path_rate": float(backbone.get("drop_path_rate", 0.1)),
         "encoder_norm_eps": float(
-            _Reader(where, "model.backbone.norm_cfg", backbone.get("norm_cfg")).get("eps", 1e-6)
+            SectionReader(where, "model.backbone.norm_cfg", backbone.get("norm_cfg")).get(
+                "eps", 1e-6
+            )
         ),
         "pos_embed_interpolation": backbone.only(
             "interpolate_mode", "bicubic", "bilinear", default="bicubic"
         ),
         "origin": "mmseg",
     }
-    head = _Reader(where, "model.decode_head", model.get("decode_head"))
+    head = SectionReader(where, "model.decode_head", model.get("decode_head"))
     head.only("type", "SegmenterMaskTransformerHead")
     head.only("in_channels", width, default=width)
     head.only("attn_drop_rate", 0, 0.0, default=0.0)
@@ -111,7 +113,7 @@ def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
     head.only("ignore_index", 255, default=255)
     head.only("align_corners", False, default=False)
     head.only("sampler", None, default=None)
-    _Reader(where, "model.decode_head.act_cfg", head.get("act_cfg")).only(
+    SectionReader(where, "model.decode_head.act_cfg", head.get("act_cfg")).only(
         "type", "GELU", default="GELU"
     )
     decoder_width = int(head.get("embed_dims", width))
@@ -124,12 +126,14 @@ def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
         decoder_dropout=0.0,
         decoder_drop_path_rate=float(head.get("drop_path_rate", 0.1)),
         decoder_norm_eps=float(
-            _Reader(where, "model.decode_head.norm_cfg", head.get("norm_cfg")).get("eps", 1e-5)
+            SectionReader(where, "model.decode_head.norm_cfg", head.get("norm_cfg")).get(
+                "eps", 1e-5
+            )
         ),
     )
     if decoder_width != width:
         out["decoder_width"] = decoder_width
-    pre = _Reader(
+    pre = SectionReader(
         where, "data_preprocessor", model.get("data_preprocessor") or cfg.get("data_preprocessor")
     )
     if not pre.get("bgr_to_rgb", False):
@@ -138,11 +142,11 @@ def model_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
     pre.only("seg_pad_val", 255, default=255)
     out["mean"] = [float(v) / 255 for v in pre.get("mean", [127.5] * 3)]
     out["std"] = [float(v) / 255 for v in pre.get("std", [127.5] * 3)]
-    test = _Reader(where, "model.test_cfg", model.get("test_cfg"))
+    test = SectionReader(where, "model.test_cfg", model.get("test_cfg"))
     if test.get("mode", "whole") == "slide":
-        out["slide_window"] = list(_pair_wh(test.get("crop_size"), where, "crop_size")[::-1])
-        out["slide_stride"] = list(_pair_wh(test.get("stride"), where, "stride")[::-1])
-    init = _Reader(where, "model.backbone.init_cfg", backbone.get("init_cfg"))
+        out["slide_window"] = list(pair_wh(test.get("crop_size"), where, "crop_size")[::-1])
+        out["slide_stride"] = list(pair_wh(test.get("stride"), where, "stride")[::-1])
+    init = SectionReader(where, "model.backbone.init_cfg", backbone.get("init_cfg"))
     pretrained = model.get("pretrained") or init.get("checkpoint")
     out["pretrained"] = pretrained if isinstance(pretrained, str) else False
     if is_url(pretrained):
@@ -160,7 +164,7 @@ def _scheduler(cfg: dict[str, Any], where: Path, total: int | None) -> dict[str,
         raise FewshotError(
             where, "param_scheduler: only one PolyLR is supported by fewshot train (no warm-up)"
         )
-    poly = _Reader(where, "param_scheduler", schedulers[0])
+    poly = SectionReader(where, "param_scheduler", schedulers[0])
     poly.only("type", "PolyLR")
     poly.only("begin", 0, default=0)
     poly.only("by_epoch", False, default=True)  # mmengine's default decays per epoch
@@ -177,16 +181,16 @@ def optimiser_sections(
     cfg: dict[str, Any], where: Path, epochs: int | None, notes: list[str]
 ) -> dict[str, Any]:
     """``optimizer``, ``schedule``, ``epochs``, ``accumulate`` and ``amp``."""
-    wrapper = _Reader(where, "optim_wrapper", cfg.get("optim_wrapper"))
+    wrapper = SectionReader(where, "optim_wrapper", cfg.get("optim_wrapper"))
     kind = wrapper.only("type", "OptimWrapper", "AmpOptimWrapper", default="OptimWrapper")
     for key in ("paramwise_cfg", "constructor"):
         if wrapper.get(key):
             raise wrapper.refuse(key, "one lr and weight decay for every parameter")
-    optimizer = _Reader(where, "optim_wrapper.optimizer", wrapper.get("optimizer"))
+    optimizer = SectionReader(where, "optim_wrapper.optimizer", wrapper.get("optimizer"))
     optimizer.only("type", "SGD")
     optimizer.only("nesterov", False, default=False)
     optimizer.only("dampening", 0, 0.0, default=0)
-    clip = _Reader(where, "optim_wrapper.clip_grad", wrapper.get("clip_grad"))
+    clip = SectionReader(where, "optim_wrapper.clip_grad", wrapper.get("clip_grad"))
     if clip.values:
         clip.only("norm_type", 2, 2.0, default=2)
     out: dict[str, Any] = {
@@ -199,7 +203,7 @@ def optimiser_sections(
         "accumulate": int(wrapper.get("accumulative_counts", 1)),
         "amp": kind == "AmpOptimWrapper",
     }
-    loop = _Reader(where, "train_cfg", cfg.get("train_cfg"))
+    loop = SectionReader(where, "train_cfg", cfg.get("train_cfg"))
     loop_kind = loop.only(
         "type", "IterBasedTrainLoop", "EpochBasedTrainLoop", default="EpochBasedTrainLoop"
     )
@@ -222,15 +226,15 @@ def optimiser_sections(
 
 def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str, Any]:
     """``batch_size``, ``sampling`` and ``augment`` from ``train_dataloader``."""
-    loader = _Reader(where, "train_dataloader", cfg.get("train_dataloader"))
-    sampler = _Reader(where, "train_dataloader.sampler", loader.get("sampler"))
+    loader = SectionReader(where, "train_dataloader", cfg.get("train_dataloader"))
+    sampler = SectionReader(where, "train_dataloader.sampler", loader.get("sampler"))
     shuffle = sampler.get("shuffle", True)
-    dataset = _Reader(where, "train_dataloader.dataset", loader.get("dataset"))
+    dataset = SectionReader(where, "train_dataloader.dataset", loader.get("dataset"))
     if dataset.get("type") in ("RepeatDataset", "ConcatDataset", "MultiImageMixDataset"):
         raise dataset.refuse(f"type={dataset.get('type')!r}", "the data comes from --data")
     augment: dict[str, Any] = {"scale": None, "crop": None, "crop_prob": 0.0, "flip_prob": 0.0}
     for index, step in enumerate(dataset.get("pipeline") or []):
-        transform = _Reader(where, f"train_dataloader.dataset.pipeline[{index}]", step)
+        transform = SectionReader(where, f"train_dataloader.dataset.pipeline[{index}]", step)
         kind = transform.get("type")
         if kind in ("LoadImageFromFile", "PackSegInputs"):
             continue
@@ -247,7 +251,7 @@ def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
             ratio = transform.get("ratio_range") if kind == "RandomResize" else None
             augment["ratio_range"] = list(ratio) if ratio else [1.0, 1.0]
         elif kind == "RandomCrop":
-            augment["crop"] = _pair_wh(transform.get("crop_size"), where, "crop_size")
+            augment["crop"] = pair_wh(transform.get("crop_size"), where, "crop_size")
             augment["crop_prob"] = 1.0
             augment["cat_max_ratio"] = float(transform.get("cat_max_ratio", 1.0))
             transform.only("ignore_index", 255, default=255)
@@ -263,7 +267,7 @@ def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
         f"batch_size: mmseg's {batch} per GPU x accumulative_counts (one process); give "
         "--set batch_size=N for the GPUs it ran on"
     )
-    accumulate = _Reader(where, "optim_wrapper", cfg.get("optim_wrapper")).get(
+    accumulate = SectionReader(where, "optim_wrapper", cfg.get("optim_wrapper")).get(
         "accumulative_counts", 1
     )
     return {

@@ -35,6 +35,7 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.workflows.experiment_cell import checkpoint_of, train_cell
 from fewshot_seg.workflows.experiment_config import (
     Experiment,
     RunSpec,
@@ -42,7 +43,13 @@ from fewshot_seg.workflows.experiment_config import (
     eval_options,
     load_experiment,
 )
-from fewshot_seg.workflows.launch import LaunchOptions
+from fewshot_seg.workflows.launch import (
+    CellStatus,
+    LaunchOptions,
+    run_cell,
+    run_cells_locally,
+    submit_cells,
+)
 
 StepCallback = Callable[[str], None]
 
@@ -62,10 +69,6 @@ __all__ = [
     "train_cell",
 ]
 
-# The config's schema and loading live in experiment_config; launch.py imports _eval_options.
-_eval_options = eval_options
-
-
 # ----------------------------------------------------------------------------- running
 
 
@@ -79,37 +82,6 @@ class ExperimentResult:
     table_markdown: str
     table_path: Path
     plot_path: Path | None
-
-
-def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallback) -> None:
-    """Train one cell into ``run``, resuming what an interrupted attempt left there."""
-    from fewshot_seg.train import compose, load_train_config, train_run
-
-    config = composition = None
-    if (run / "config.yaml").is_file():
-        state = (run / "checkpoints" / "state.pt").is_file()
-        step(f"{spec.name}: {'resuming training' if state else 'restarting training'}")
-    else:
-        config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
-        config = load_train_config(experiment.train, config_overrides)
-        setting = spec.setting
-        composition = compose(
-            [experiment.datasets[n] for n in setting.out_of_biome],
-            in_biome=experiment.datasets[setting.in_biome] if spec.shots > 0 else None,
-            shots=spec.shots if spec.shots > 0 else None,
-            seed=spec.seed,
-            val_fraction=config.in_biome_val_fraction,
-        )
-        step(f"{spec.name}: training ({len(composition.of_role('train'))} train samples)")
-    train_run(run, config=config, composition=composition, resume=True)
-
-
-def checkpoint_of(run: Path, which: str) -> Path:
-    """The run's ``best`` (when it has one) or ``last`` checkpoint."""
-    best, last = run / "checkpoints" / "best.safetensors", run / "checkpoints" / "last.safetensors"
-    if which == "best" and best.is_file():
-        return best
-    return last
 
 
 def experiment_inputs(experiment: Experiment) -> list[Path]:
@@ -137,7 +109,6 @@ def run_experiment(
             submitit launcher, runs that failed (the others are kept: rerun to continue).
     """
     from fewshot_seg.core.atomic import refuse_output_inside_inputs
-    from fewshot_seg.workflows.launch import CellStatus, run_cell, run_cells_locally, submit_cells
 
     step = step or (lambda text: None)
     launch = launch or LaunchOptions()

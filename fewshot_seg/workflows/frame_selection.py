@@ -42,7 +42,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_write_text
@@ -51,6 +50,12 @@ from fewshot_seg.workflows.frame_selection_config import (
     load_selection_experiment,
     strategy_config,
 )
+from fewshot_seg.workflows.frame_selection_layout import (
+    picked_count,
+    run_dir,
+    zero_shot_dir,
+)
+from fewshot_seg.workflows.frame_selection_report import write_report
 
 __all__ = ["SelectionExperiment", "load_selection_experiment", "run_selection_experiment"]
 
@@ -195,28 +200,6 @@ def pick_strategy_frames(
     return out
 
 
-def run_dir(out: Path, strategy: str, budget: int, seed: int) -> Path:
-    """The training run folder of one cell."""
-    if strategy == "random":
-        return out / "few_shot" / f"seed{seed}" / "runs" / f"random_n{budget}_seed{seed}"
-    shots = _picked(out, strategy, budget, seed)
-    return out / "few_shot" / f"seed{seed}" / "runs" / f"{strategy}_b{budget}_n{shots}_seed{seed}"
-
-
-def zero_shot_dir(out: Path, seed: int) -> Path:
-    return out / "zero_shot" / "runs" / f"zero_shot_n0_seed{seed}"
-
-
-def selection_csv(out: Path, strategy: str, budget: int, seed: int) -> Path:
-    """The ``selection.csv`` of a ranked strategy's picks at ``budget`` for ``seed``."""
-    return out / "picks" / f"seed{seed}" / f"{strategy}_b{budget}" / "selection.csv"
-
-
-def _picked(out: Path, strategy: str, budget: int, seed: int) -> int:
-    """Frames actually picked (``fewshot select`` picks fewer when the gap leaves no more)."""
-    return len(pd.read_csv(selection_csv(out, strategy, budget, seed)))
-
-
 def hazard_response(out: Path, run: Path, popup: Path) -> dict[str, Any]:
     """The popup drive mapped with ``run``'s checkpoint and scored by ``fewshot map-eval``.
 
@@ -264,7 +247,6 @@ def run_selection_experiment(
 
     from fewshot_seg.workflows.demo import CHECKPOINT, choose_threads
     from fewshot_seg.workflows.experiment import checkpoint_of
-    from fewshot_seg.workflows.frame_selection_report import write_report
 
     step = step or (lambda text: None)
     out = Path(out)
@@ -318,7 +300,7 @@ def run_selection_experiment(
             for (strategy, budget), dataset in picks.items():
                 name = f"{strategy}_b{budget}"
                 datasets[name] = dataset
-                shots = _picked(out, strategy, budget, seed)
+                shots = picked_count(out, strategy, budget, seed)
                 settings.append(
                     {
                         "name": name,

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
+from fewshot_seg.workflows.frame_selection_layout import run_dir, selection_csv, zero_shot_dir
 
 #: The figures of the tables: (results column, heading).
 FIGURES = (("miou", "mIoU"), ("iou_obstacle", "obstacle IoU"), ("iou_water", "water IoU"))
@@ -36,8 +37,6 @@ def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFra
     The zero-shot runs (strategy ``zero-shot``, budget 0), then every few-shot cell of the
     experiment.
     """
-    from fewshot_seg.workflows.frame_selection import run_dir, selection_csv, zero_shot_dir
-
     cells = [("zero-shot", 0, seed) for seed in experiment.seeds] + experiment.cells()
     rows = []
     for strategy, budget, seed in cells:

@@ -30,13 +30,12 @@ import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from fewshot_seg.core.atomic import atomic_write_text
 from fewshot_seg.core.errors import FewshotError
-
-if TYPE_CHECKING:
-    from fewshot_seg.workflows.experiment import Experiment, RunSpec
+from fewshot_seg.workflows.experiment_cell import checkpoint_of, train_cell
+from fewshot_seg.workflows.experiment_config import Experiment, RunSpec, eval_options
 
 StepCallback = Callable[[str], None]
 LAUNCHERS = ("local", "submitit")
@@ -189,7 +188,6 @@ def grid_status(experiment: Experiment, out: str | os.PathLike[str]) -> list[dic
 def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallback) -> None:
     """Train (resuming whatever a killed attempt left) and evaluate one cell of the grid."""
     from fewshot_seg.evaluate.evaluate import evaluate_dataset
-    from fewshot_seg.workflows.experiment import _eval_options, checkpoint_of, train_cell
 
     run = out / "runs" / spec.name
     if not _is_main_process():  # another task of a multi-GPU job: rank 0 keeps the status
@@ -200,7 +198,7 @@ def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallbac
         train_cell(experiment, spec, run, step)
         trained = time.perf_counter()
         test = experiment.datasets[spec.setting.test]
-        options = _eval_options(experiment)
+        options = eval_options(experiment)
         evaluate_dataset(test, run / "eval", checkpoint_of(run, experiment.checkpoint), None,
                          options)  # fmt: skip
         seconds = {"train": trained - started, "eval": time.perf_counter() - trained}

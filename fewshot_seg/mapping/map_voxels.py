@@ -1,0 +1,97 @@
+"""The voxels of a map as arrays: look-ups by index, IoU over truth voxels, a map rebuilt.
+
+What both map scores use (``map-eval``'s synthetic truth voxels, :mod:`map_eval`, and its
+labelled LiDAR scans, :mod:`map_eval_lidar`).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fewshot_seg.formats import map_folder
+from fewshot_seg.mapping.hashing import pack_keys
+
+
+def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Class of each query voxel in a map given as arrays.
+
+    Args:
+        map_index: (V, 3) int voxel indices of the map.
+        map_class: (V,) int class of each map voxel.
+        query: (Q, 3) int voxel indices.
+
+    Returns:
+        (Q,) int16 class, -1 where the map has no such voxel.
+    """
+    keys = pack_keys(map_index)
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    q = pack_keys(query)
+    pos = np.clip(np.searchsorted(sorted_keys, q), 0, max(len(keys) - 1, 0))
+    found = (sorted_keys[pos] == q) if len(keys) else np.zeros(len(q), bool)
+    out = np.full(len(q), -1, dtype=np.int16)
+    out[found] = np.asarray(map_class)[order][pos[found]]
+    return out
+
+
+def voxel_iou(
+    pred: np.ndarray, truth: np.ndarray, num_classes: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-class IoU over ground-truth voxels.
+
+    Args:
+        pred: (G,) int predicted class of each ground-truth voxel (-1 = none / missing).
+        truth: (G,) int true class (0..C-1).
+        num_classes: C.
+
+    Returns:
+        ``(iou, union)``: (C,) float64 IoU in percent (NaN where the union is empty) and
+        (C,) int64 union sizes.
+    """
+    pred = np.asarray(pred, dtype=np.int64)
+    truth = np.asarray(truth, dtype=np.int64)
+    tp = np.bincount(truth[pred == truth], minlength=num_classes)[:num_classes]
+    true_count = np.bincount(truth, minlength=num_classes)[:num_classes]
+    assigned = pred >= 0
+    pred_count = np.bincount(pred[assigned], minlength=num_classes)[:num_classes]
+    union = true_count + pred_count - tp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        iou = np.where(union > 0, 100.0 * tp / union, np.nan)
+    return iou, union
+
+
+def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
+    """Rebuild the map of ``log`` with the settings of its ``map.yaml`` but another fusion.
+
+    ``meta`` is the ``map.yaml``, ``method`` the fusion rule; returns the voxels
+    (``ix, iy, iz, class``).
+
+    ``observer`` is passed to :func:`~fewshot_seg.mapping.build_map.build_map` (called after each
+    scan with the map so far).
+    """
+    from fewshot_seg.mapping.build_map import MapOptions, build_map
+
+    semantics = meta.get("semantics")
+    checkpoint = None if semantics in (None, "semantics/") else Path(str(semantics))
+    scale = meta.get("scale")  # the model's input size, as the map was made (map --scale)
+    options = MapOptions(
+        voxel_size=float(meta["voxel_size"]),
+        fusion=method,
+        window=0.0,  # keep every voxel in memory so the observer can see all of them
+        max_dt=float(meta.get("max_dt", 0.05)),
+        checkpoint=checkpoint,
+        scale=(int(scale[0]), int(scale[1])) if checkpoint is not None and scale else None,
+        semantic_range=(
+            float(meta["semantic_range"]) if meta.get("semantic_range") is not None else None
+        ),
+        occlusion=bool(meta.get("occlusion", False)),
+    )
+    with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
+        out = Path(tmp) / "map"
+        build_map(log, out, options, observer=observer)
+        return map_folder.read_voxels(out, columns=["ix", "iy", "iz", "class"])
