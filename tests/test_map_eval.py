@@ -176,3 +176,19 @@ def test_prealarm_is_the_rock_marked_before_the_camera_shows_it():
     replay.hazard_first_seen = None
     score = _score("range", truth, truth, classes, replay, first_close=4, hazard_class=OBS)
     assert score.hazard_prealarm_fraction is None
+
+
+def test_voxel_iou_is_the_pixel_metrics_iou():
+    """One IoU: voxels scored as map-eval scores them equal the ConfusionMatrix of eval."""
+    import torch
+
+    from fewshot_seg.core.metric import ConfusionMatrix
+
+    rng = np.random.default_rng(4)
+    truth = rng.integers(0, 5, 400)
+    pred = np.where(rng.random(400) < 0.7, truth, rng.integers(-1, 5, 400))  # -1: no voxel
+    matrix = ConfusionMatrix(5, threshold=0.0)
+    matrix.update_predictions(torch.from_numpy(pred), torch.from_numpy(truth))
+    iou, union = voxel_iou(pred, truth, 5)
+    np.testing.assert_allclose(iou, matrix.iou())
+    assert union.sum() > len(truth)  # false positives and negatives both counted

@@ -198,3 +198,15 @@ def test_every_fast_path_rejects_unknown_values(name, unknown):
         remap.apply(raw, "x.png")
     raw[17, 23] = 0
     assert remap.apply(raw, "x.png").shape == (40, 50)
+
+
+def test_class_index_by_name_and_the_index_of_a_class_an_ontology_may_lack():
+    """One lookup by name (core.classes): an error for a missing class, or -1 when asked."""
+    from fewshot_seg.core.classes import class_index, class_index_or_absent
+
+    ontology = load_ontology("offroad6")
+    water = ontology.classes.index("water")
+    assert class_index(ontology, "Water") == class_index_or_absent("offroad6", "water") == water
+    assert class_index_or_absent(ontology, "lava") == -1
+    with pytest.raises(FewshotError, match="lava"):
+        class_index(ontology, "lava")

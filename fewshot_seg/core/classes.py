@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 
-from fewshot_seg.core.ontology import Ontology, load_ontology
+from fewshot_seg.core.ontology import Ontology, load_ontology, normalise_class_name
 
 OntologyLike = Ontology | str | os.PathLike[str]
 """An :class:`Ontology`, or the name or YAML path :func:`load_ontology` reads."""
@@ -37,6 +37,18 @@ def class_index(ontology: OntologyLike, name: str) -> int:
             and lists its classes).
     """
     return _ontology(ontology).index(name)
+
+
+def class_index_or_absent(ontology: OntologyLike, name: str) -> int:
+    """Index of the class ``name`` in ``ontology``, or -1 when the ontology has none.
+
+    For a rule that an ontology may leave out (a map of a log whose ontology has no water
+    fuses every LiDAR return), where :func:`class_index` would be an error. -1 is what the
+    compiled map kernels take for "no such class".
+    """
+    onto = _ontology(ontology)
+    key = normalise_class_name(name)
+    return onto.classes.index(key) if key in onto.classes else -1
 
 
 def class_indices(ontology: OntologyLike, names: Iterable[str]) -> tuple[int, ...]:

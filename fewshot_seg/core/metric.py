@@ -29,6 +29,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
+from fewshot_seg.core.iou import iou_percent
 from fewshot_seg.core.ontology import IGNORE_INDEX
 
 #: The paper's confidence rule: the argmax class is kept when its probability is >= this.
@@ -182,10 +183,7 @@ class ConfusionMatrix:
 
     def iou(self) -> np.ndarray:
         """(C,) float64 IoU in percent; NaN for a class with empty union (TP + FP + FN = 0)."""
-        tp, fp, fn = self._counts()
-        union = tp + fp + fn
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(union > 0, 100.0 * tp / union, np.nan)
+        return iou_percent(*self._counts())[0]
 
     def miou(self) -> float:
         """Mean IoU in percent over the classes with a non-empty union (NaN if none)."""

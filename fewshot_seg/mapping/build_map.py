@@ -23,13 +23,14 @@ import numpy as np
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_write_text, refuse_output_inside_inputs
+from fewshot_seg.core.classes import class_index_or_absent
 from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.formats import map_folder
 from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
-from fewshot_seg.mapping.class_roles import WATER, class_index, keep_map_classes
+from fewshot_seg.mapping.class_roles import WATER, keep_map_classes
 from fewshot_seg.mapping.hashing import unpack_keys
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.scans import prepared_scans
@@ -257,7 +258,7 @@ def _open_build(log_path: str | os.PathLike[str], options: MapOptions) -> _Build
         source,
         summary,
         VoxelMap(options.voxel_size, len(ontology), options.fusion),
-        water=class_index(ontology, WATER),
+        water=class_index_or_absent(ontology, WATER),
         projector=None
         if source is None
         else CameraProjector(log, source, len(ontology), occlusion=options.occlusion),

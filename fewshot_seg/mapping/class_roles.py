@@ -2,29 +2,17 @@
 
 The ontology YAML (``docs/formats.md``, "Ontologies and remaps") gives the class indices;
 this module holds the name of the class the mapping rules single out, so that no
-mapping module writes a class index or a class name of its own.
+mapping module writes a class index or a class name of its own (its index:
+:func:`fewshot_seg.core.classes.class_index_or_absent`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from fewshot_seg.core.ontology import Ontology, normalise_class_name
-
 #: LiDAR returns of this class are reflections and are left out of the map; the class
 #: comes from stereo points fitted with a plane instead.
 WATER = "water"
-
-
-def class_index(ontology: Ontology, role: str) -> int:
-    """The index of the class named ``role`` in ``ontology``, or -1 when it has none.
-
-    An ontology without the class disables the rule (a map of a log whose ontology has no
-    water fuses every LiDAR return), which is why this is not an error as
-    :meth:`~fewshot_seg.core.ontology.Ontology.index` is.
-    """
-    key = normalise_class_name(role)
-    return ontology.classes.index(key) if key in ontology.classes else -1
 
 
 def keep_map_classes(probs: np.ndarray, map_classes: np.ndarray) -> tuple[np.ndarray, int]:

@@ -33,12 +33,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fewshot_seg.core.classes import class_index_or_absent
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
-from fewshot_seg.mapping.class_roles import WATER, class_index
+from fewshot_seg.mapping.class_roles import WATER
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
 from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map, voxel_iou
 from fewshot_seg.mapping.projection import CameraProjector
@@ -154,7 +155,7 @@ def collect_points(
                 stream.files[int(orphans[0])], f"no scan of lidar {lidar} with this stamp"
             )
     remap = label_remap(log.calibration.lidar_labels, ontology, where)
-    water = class_index(ontology, WATER)
+    water = class_index_or_absent(ontology, WATER)
     projector = (
         None if source is None else CameraProjector(log, source, len(ontology), occlusion=occlusion)
     )

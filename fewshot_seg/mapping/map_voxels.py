@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fewshot_seg.core.iou import label_iou
 from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.hashing import pack_keys
 
@@ -42,7 +43,7 @@ def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) 
 def voxel_iou(
     pred: np.ndarray, truth: np.ndarray, num_classes: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-class IoU over ground-truth voxels.
+    """Per-class IoU over ground-truth voxels (:func:`fewshot_seg.core.iou.label_iou`).
 
     Args:
         pred: (G,) int predicted class of each ground-truth voxel (-1 = none / missing).
@@ -53,16 +54,7 @@ def voxel_iou(
         ``(iou, union)``: (C,) float64 IoU in percent (NaN where the union is empty) and
         (C,) int64 union sizes.
     """
-    pred = np.asarray(pred, dtype=np.int64)
-    truth = np.asarray(truth, dtype=np.int64)
-    tp = np.bincount(truth[pred == truth], minlength=num_classes)[:num_classes]
-    true_count = np.bincount(truth, minlength=num_classes)[:num_classes]
-    assigned = pred >= 0
-    pred_count = np.bincount(pred[assigned], minlength=num_classes)[:num_classes]
-    union = true_count + pred_count - tp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        iou = np.where(union > 0, 100.0 * tp / union, np.nan)
-    return iou, union
+    return label_iou(pred, truth, num_classes)
 
 
 def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
