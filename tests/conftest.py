@@ -211,3 +211,18 @@ def assert_one_line_error(result: CliResult, *fragments: str) -> None:
 
 
 sys.path.insert(0, str(REPO / "tests"))
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for a test, restored afterwards (``pytest.mark.usefixtures``).
+
+    The tiny models of these tests run fastest on one thread (the CI machine has 2 cores,
+    shared).
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -14,10 +14,10 @@ import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
 from safetensors import safe_open
-from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.formats.images import read_label
 from fewshot_seg.model import CheckpointScale, checkpoint_scale, load_model
+from tests.support.evaluate import make_checkpoint, make_dataset
 from tests.support.world import write_synthetic_log
 
 #: Smaller than the test images (56x40, the log's 80x60), multiples of the tiny model's patch.
@@ -140,7 +140,7 @@ def test_a_bad_recorded_scale_is_one_line(setup, tmp_path):
 
 @pytest.mark.slow
 def test_train_records_the_training_and_validation_scale(tmp_path):
-    from test_train_data import make_color_dataset
+    from tests.support.datasets import make_color_dataset
 
     data = make_color_dataset(tmp_path / "toy", n=4)
     result = run_cli("train", "tiny", "--data", data, "--out", tmp_path / "run", "--epochs", "1",

@@ -14,11 +14,11 @@ import pandas as pd
 import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
-from test_evaluate_support import make_checkpoint, make_dataset, softmax
 
 from fewshot_seg.core.metric import ConfusionMatrix
 from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.formats.dataset import read_dataset
+from tests.support.evaluate import make_checkpoint, make_dataset, softmax
 
 METRICS_KEYS = {
     "ontology", "threshold", "classes", "iou", "miou", "pixels", "unassigned_fraction", "scale",
@@ -428,9 +428,8 @@ def test_bad_eval_arguments_are_one_line_errors(tmp_path, small):
 
 
 def test_checkpoint_of_other_classes_is_rejected(tmp_path):
-    from test_evaluate_support import tiny_model
-
     from fewshot_seg.model import save_checkpoint
+    from tests.support.evaluate import tiny_model
 
     dataset = make_dataset(tmp_path / "data", count=1)
     path = save_checkpoint(tiny_model(n_cls=4), tmp_path / "four.safetensors")

@@ -18,9 +18,9 @@ import pytest
 import torch
 import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
-from test_evaluate_support import make_dataset
 
 from fewshot_seg.workflows.experiment import load_experiment
+from tests.support.evaluate import make_dataset
 from tests.support.fewshot_process import run_fewshot
 
 
@@ -311,11 +311,10 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
 
     The 80 % of the N shots that were trained on, and 0 on a test set of another biome.
     """
-    from test_train_data import make_color_dataset
-
     from fewshot_seg.evaluate.evaluate import EvalOptions, evaluate_dataset
     from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
     from fewshot_seg.train import compose, load_train_config, train_run
+    from tests.support.datasets import make_color_dataset
 
     inside = make_color_dataset(tmp_path / "in", n=12, splits=("train", "train", "test"))
     outside = make_color_dataset(tmp_path / "out", n=6)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
-from test_evaluate_support import make_checkpoint
+
+from tests.support.evaluate import make_checkpoint
 
 
 @pytest.mark.slow

@@ -242,7 +242,7 @@ def test_sparsify_sample_is_what_fewshot_sparsify_writes(tmp_path):
 
     One sample's sparse label does not depend on the other samples of the dataset.
     """
-    from test_evaluate_support import make_dataset
+    from tests.support.evaluate import make_dataset
 
     make_dataset(tmp_path / "dense", count=3, split="train", seed=5)
     assert run_cli("sparsify", tmp_path / "dense", tmp_path / "sparse", "--seed", "9").code == 0

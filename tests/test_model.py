@@ -13,7 +13,6 @@ import pytest
 import torch
 import yaml
 from conftest import assert_one_line_error
-from test_train_data import one_torch_thread  # noqa: F401
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
@@ -22,6 +21,8 @@ from fewshot_seg.model import weights as weights_module
 from fewshot_seg.model.import_original import read_variant
 from fewshot_seg.model.segmenter import resize_pos_embed
 from fewshot_seg.model.weights import load_pretrained_encoder
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 CASES = ["native_48x48", "resized_80x64", "padded_50x70"]
 

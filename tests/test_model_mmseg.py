@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
-from test_train_data import one_torch_thread  # noqa: F401
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
@@ -25,6 +24,8 @@ from fewshot_seg.model import Segmenter, load_model, save_checkpoint
 from fewshot_seg.model.import_mmseg import read_config_text
 from fewshot_seg.model.pth import Placeholder, read_pth
 from tests.support.ties import assert_argmax_equal, top_two_margin
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 FIXTURE = Path(__file__).parent / "fixtures" / "mmseg_segmenter"
 CHECKPOINTS = ["plain_patch_bias", "plain_mmseg122", "iter_1"]

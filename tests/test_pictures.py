@@ -14,10 +14,10 @@ import numpy as np
 import yaml
 from conftest import REPO, run_cli
 from PIL import Image
-from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.evaluate import report
+from tests.support.evaluate import make_checkpoint, make_dataset
 
 ONTOLOGIES = sorted((REPO / "configs" / "ontologies").glob("*.yaml"))
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 from conftest import assert_one_line_error, run_cli
-from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.formats.images import read_label, read_rgb, write_rgb
+from tests.support.evaluate import make_checkpoint, make_dataset
 from tests.support.ties import assert_argmax_equal, assert_threshold_equal
 
 

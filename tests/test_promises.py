@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
-from test_evaluate_support import make_checkpoint, make_dataset
 
 from fewshot_seg.core import atomic
 from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.images import write_label
+from tests.support.evaluate import make_checkpoint, make_dataset
 from tests.support.toy import write_toy_yamaha
 from tests.support.world import write_synthetic_log
 

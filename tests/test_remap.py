@@ -8,27 +8,16 @@ import numpy as np
 import pytest
 from conftest import assert_one_line_error, tree_digest
 from PIL import Image
-from test_ontology import RELLIS_TABLE, YAMAHA_TABLE
 
 from fewshot_seg.formats.dataset import read_dataset
+from tests.support.remap_tables import (
+    RELLIS_LUT,
+    RELLIS_TABLE,
+    YAMAHA_LUT,
+    palette_indices,
+    table_lut,
+)
 from tests.support.toy import write_toy_yamaha
-
-
-def table_lut(table: dict[int, int]) -> np.ndarray:
-    lut = np.full(256, -1, dtype=np.int16)
-    for raw, value in table.items():
-        lut[raw] = value
-    return lut
-
-
-YAMAHA_LUT = table_lut(YAMAHA_TABLE)
-RELLIS_LUT = table_lut(RELLIS_TABLE)
-
-
-def palette_indices(path: Path) -> np.ndarray:
-    im = Image.open(path)
-    assert im.mode == "P"
-    return np.asarray(im)
 
 
 def no_leftovers(dst: Path) -> bool:
@@ -167,10 +156,9 @@ def test_bad_options_are_one_line_errors(cli, toy_source, tmp_path):
 
 @pytest.mark.slow
 def test_remap_ours10_dataset_folder(cli, tmp_path):
-    from test_ontology import OURS10_TABLE
-
     from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
     from fewshot_seg.formats.images import write_rgb
+    from tests.support.remap_tables import OURS10_TABLE
 
     rng = np.random.default_rng(0)
     src = tmp_path / "ours"

@@ -12,7 +12,6 @@ import pydantic
 import pytest
 import yaml
 from conftest import assert_one_line_error
-from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import (
@@ -25,6 +24,7 @@ from fewshot_seg.core.schema import (
     parse_override,
     validate,
 )
+from tests.support.datasets import make_color_dataset
 
 
 class Inner(Schema):

@@ -7,10 +7,10 @@ import pandas as pd
 import pytest
 from conftest import assert_one_line_error
 from PIL import Image
-from test_remap import YAMAHA_LUT, palette_indices
 
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.formats.images import write_rgb
+from tests.support.remap_tables import YAMAHA_LUT, palette_indices
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 
@@ -102,7 +102,7 @@ def test_a_jpeg_label_is_refused_whatever_its_extension(cli, tmp_path, name):
     Values that stay in range (0 and 3 only) do not make a lossy JPEG a label: stats and eval
     both refuse it, naming JPEG.
     """
-    from test_evaluate_support import make_checkpoint
+    from tests.support.evaluate import make_checkpoint
 
     label = np.zeros((32, 32), np.uint8)
     label[8:24, 8:24] = 3

@@ -18,14 +18,16 @@ import pytest
 import torch
 from conftest import REPO, assert_one_line_error
 from safetensors.torch import load_file
-from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
 from fewshot_seg.core.metric import ConfusionMatrix
 from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import read_label
 from fewshot_seg.model import load_model
 from fewshot_seg.train import compose, load_train_config, train_run
+from tests.support.datasets import make_color_dataset
 from tests.support.fewshot_process import start_fewshot
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # Dropout and drop-path on: resume must also restore the RNG streams they draw from.
 STOCHASTIC = ["model.decoder_dropout=0.1", "model.drop_path_rate=0.1", "workers=0"]

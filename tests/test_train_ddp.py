@@ -18,10 +18,11 @@ import torch
 import torch.multiprocessing as mp
 from conftest import REPO
 from safetensors.torch import load_file
-from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
+
+from tests.support.datasets import make_color_dataset
 
 # Every test here starts two or more training processes (gloo, torchrun): the slow lane.
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_torch_thread")]
 
 
 def _free_port() -> int:

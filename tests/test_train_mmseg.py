@@ -26,7 +26,6 @@ import pandas as pd
 import pytest
 import torch
 from conftest import assert_one_line_error
-from test_train_data import one_torch_thread  # noqa: F401
 
 from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter
 from fewshot_seg.formats.images import write_rgb
@@ -35,6 +34,8 @@ from fewshot_seg.model.mmseg_keys import convert_mmseg_state_dict
 from fewshot_seg.model.pth import read_pth
 from fewshot_seg.train import compose, load_train_config, train_run
 from fewshot_seg.train import loop as train_loop
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 FIXTURE = Path(__file__).parent / "fixtures" / "mmseg_train"
 TOLERANCE = 1e-4

@@ -21,11 +21,13 @@ import torch
 import yaml
 from conftest import REPO, assert_one_line_error, run_cli, tree_digest
 from safetensors.torch import load_file
-from test_train_data import make_color_dataset, one_torch_thread  # noqa: F401
 
 from fewshot_seg.formats.images import write_label, write_rgb
 from fewshot_seg.formats.run_folder import RunFolder
+from tests.support.datasets import make_color_dataset
 from tests.support.fewshot_process import run_fewshot
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # Dropout and drop-path on: a resumed run must restore the RNG streams they draw from.
 # 12 training images at batch 8: two optimizer steps per epoch (8 + 4 images).

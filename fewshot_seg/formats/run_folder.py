@@ -25,10 +25,7 @@ so a run killed at any moment resumes without duplicate rows.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import io
-import os
-import socket
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, TextIO
@@ -39,6 +36,7 @@ import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_path, atomic_write_text
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.locks import lock_holder, try_lock
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.formats.composition import COMPOSITION_COLUMNS, Composition, Item
 from fewshot_seg.formats.dataset import Sample
@@ -185,17 +183,8 @@ class RunFolder:
 
 
 def _lock_file(path: Path, run: Path) -> TextIO:
-    """Open and ``flock`` ``path``, writing this process's pid and host into it."""
-    handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - held for the run's lifetime
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.seek(0)
-        holder = handle.read().strip() or "unknown"
-        handle.close()
-        raise FewshotError(run, f"is being trained by another process ({holder})") from None
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
-    handle.flush()
+    """Hold the lock of ``path`` (:func:`fewshot_seg.core.locks.try_lock`) or refuse the run."""
+    handle = try_lock(path)
+    if handle is None:
+        raise FewshotError(run, f"is being trained by another process ({lock_holder(path)})")
     return handle

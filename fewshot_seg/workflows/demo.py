@@ -40,6 +40,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fewshot_seg.core.atomic import atomic_write_text
+from fewshot_seg.core.devices import choose_threads
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.workflows.demo_options import (
     BIOMES,
@@ -59,7 +60,6 @@ __all__ = [
     "DemoOptions",
     "DemoReport",
     "Step",
-    "choose_threads",
     "recipe_overrides",
     "run_demo",
     "segmentation_markdown",
@@ -67,35 +67,6 @@ __all__ = [
 
 Step = Callable[[int, int, str], None]
 """Called as ``step(stage, stages, text)``: stage ``stage`` of ``stages`` is running."""
-
-
-def choose_threads(requested: int = 0) -> int:
-    """The torch CPU threads to train with.
-
-    ``requested`` if > 0, else the faster of one thread and every core on a few steps of a
-    small model. OpenMP's worker threads spin while they wait for each other; on a machine
-    whose cores other programs also use, a descheduled thread stalls the rest, and two
-    threads can be several times slower than one. Timing both (about a second) is more
-    reliable than guessing from the load average.
-    """
-    import torch
-
-    if requested > 0:
-        return requested
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if not cores or cores <= 1:
-        return 1
-    layer = torch.nn.TransformerEncoderLayer(64, 2, 256, batch_first=True)
-    x = torch.randn(8, 144, 64)
-    seconds = {}
-    for threads in (1, cores):
-        torch.set_num_threads(threads)
-        layer(x).sum().backward()  # warm-up
-        start = time.perf_counter()
-        for _ in range(5):
-            layer(x).sum().backward()
-        seconds[threads] = time.perf_counter() - start
-    return min(seconds, key=seconds.get)
 
 
 class _Progress:

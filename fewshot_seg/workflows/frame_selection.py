@@ -245,7 +245,8 @@ def run_selection_experiment(
     """Run (or continue) the experiment into ``out``; returns the path of ``report.md``."""
     import torch
 
-    from fewshot_seg.workflows.demo import CHECKPOINT, choose_threads
+    from fewshot_seg.core.devices import choose_threads
+    from fewshot_seg.workflows.demo import CHECKPOINT
     from fewshot_seg.workflows.experiment import checkpoint_of
 
     step = step or (lambda text: None)

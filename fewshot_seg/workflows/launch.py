@@ -20,7 +20,6 @@ the job (:meth:`TaskJob.checkpoint` resubmits the same call) and the requeued jo
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import shutil
@@ -34,6 +33,7 @@ from typing import Any
 
 from fewshot_seg.core.atomic import atomic_write_text
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.locks import is_locked, try_lock
 from fewshot_seg.workflows.experiment_cell import checkpoint_of, train_cell
 from fewshot_seg.workflows.experiment_config import Experiment, RunSpec, eval_options
 
@@ -119,14 +119,7 @@ class CellStatus:
 
     def held(self) -> bool:
         """Whether a live process holds the cell's lock (it is running now)."""
-        if not self.lock.is_file():
-            return False
-        with open(self.lock, "a+", encoding="utf-8") as handle:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                return True
-            return False
+        return is_locked(self.lock)
 
     @contextlib.contextmanager
     def running(self) -> Iterator[None]:
@@ -135,12 +128,10 @@ class CellStatus:
         from fewshot_seg.train.preemption import Preempted
 
         self.lock.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(self.lock, "a+", encoding="utf-8")  # noqa: SIM115 - held while it runs
+        handle = try_lock(self.lock)
+        if handle is None:
+            raise FewshotError(self.path, "this run is being run by another process")
         try:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                raise FewshotError(self.path, "this run is being run by another process") from None
             job = os.environ.get("SLURM_JOB_ID") or os.environ.get("SUBMITIT_LOCAL_JOB_ID")
             self.write("running", pid=os.getpid(), host=socket.gethostname(), job=job)
             try:
