@@ -46,7 +46,7 @@ def parse_labelmap(text: str, where: str) -> dict[str, tuple[int, int, int]]:
             rgb = ()
         if len(fields) < 2 or len(rgb) != 3 or not all(0 <= v <= 255 for v in rgb):
             raise FewshotError(where, f"line {number}: expected 'name:r,g,b::', got {line!r}")
-        colours[fields[0]] = rgb  # type: ignore[assignment]
+        colours[fields[0]] = rgb
     if not colours:
         raise FewshotError(where, "no labels")
     return colours
@@ -118,7 +118,7 @@ def read_cvat_mask_zip(
             code = (
                 (bgr[..., 2].astype(np.int64) << 16)
                 | (bgr[..., 1].astype(np.int64) << 8)
-                | bgr[..., 0]
+                | bgr[..., 0].astype(np.int64)
             )
             label = lookup_codes(
                 code, codes, values, report, f"{path}:{member}", "colour", "labelmap.txt"

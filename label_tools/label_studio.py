@@ -127,7 +127,7 @@ def task_image_names(task: dict[str, Any]) -> list[str]:
     urls = url if isinstance(url, list) else [url]
     if not urls or not all(isinstance(u, str) and u for u in urls):
         raise ValueError("task has no data.image")
-    return [_url_path(u) for u in urls]
+    return [_url_path(str(u)) for u in urls]
 
 
 def _url_path(url: str) -> str:
@@ -227,7 +227,7 @@ def _regions(results: list[Any], path: str, where: str, report: ReadReport) -> l
         if kind in LABELLED or kind in TOOLS:
             if region.geometry is not None:
                 raise FewshotError(path, f"{r_where}: a second geometry for region {key}")
-            region.geometry, region.kind = result, LABELLED.get(kind, kind)
+            region.geometry, region.kind = result, str(LABELLED.get(kind, kind))
     kept = []
     for region in regions.values():
         r_where = f"{where}: result {region.key}"
@@ -333,6 +333,7 @@ def read_label_studio(
             except (KeyError, TypeError, ValueError) as exc:
                 detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
                 raise FewshotError(path, f"{r_where}: {detail}") from None
+            assert region.labels  # regions without labels were dropped above
             raster.paint(canvas, mask, classes.index(str(region.labels[0]), path))
             report.read[region.kind] += 1
         report.unwritten["images without a region"] += len(names) - len(canvases)

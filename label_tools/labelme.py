@@ -99,10 +99,10 @@ def _draw(
             draw.ellipse([cx - r, cy - r, cx + r, cy + r], outline=value, fill=value)
     elif kind == "mask":
         need(2)
-        box = _decode_mask(str(shape.get("mask") or ""), where)
+        patch = _decode_mask(str(shape.get("mask") or ""), where)
         (x1, y1), _ = points.astype(int)
         array = np.array(canvas)
-        raster.paste_box(array, box, int(x1), int(y1), value)
+        raster.paste_box(array, patch, int(x1), int(y1), value)
         return Image.fromarray(array, mode="L")
     elif kind == "oriented_rectangle":
         need(4)

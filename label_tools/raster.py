@@ -12,6 +12,7 @@ painted into it in order, later shapes winning (:func:`paint`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -229,7 +230,9 @@ def points_mask(points: np.ndarray, width_px: float, height: int, width: int) ->
     return out.astype(bool)
 
 
-def runs_to_mask(counts: np.ndarray, height: int, width: int, order: str = "C") -> np.ndarray:
+def runs_to_mask(
+    counts: np.ndarray, height: int, width: int, order: Literal["C", "F"] = "C"
+) -> np.ndarray:
     """Decode alternating run lengths (the first run counts zeros) into a mask.
 
     Args:

@@ -185,7 +185,9 @@ class ImageIndex:
         return height, width
 
 
-def _write_sample(root: Path, label_rel: str, label: np.ndarray, image: Path, image_rel: str):
+def _write_sample(
+    root: Path, label_rel: str, label: np.ndarray, image: Path, image_rel: str
+) -> None:
     write_label(root / label_rel, label)
     shutil.copyfile(image, root / image_rel)
 

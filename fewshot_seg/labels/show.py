@@ -33,7 +33,9 @@ CONTACT_SHEET = "contact_sheet.png"
 MIN_LEGEND_WIDTH = 340
 
 
-def overlay(rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float = 0.5):
+def overlay(
+    rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float = 0.5
+) -> np.ndarray:
     """Label colours over an image.
 
     Args:

@@ -120,7 +120,7 @@ def dataset_stats(
 
 def to_markdown(table: pd.DataFrame, digits: int = 1) -> str:
     """A GitHub-flavoured Markdown table (percentages rounded to ``digits``)."""
-    headers = [table.index.name or "", *table.columns]
+    headers = [str(table.index.name or ""), *map(str, table.columns)]
     lines = [
         "| " + " | ".join(headers) + " |",
         "|" + "|".join(["---"] + ["---:"] * len(table.columns)) + "|",
