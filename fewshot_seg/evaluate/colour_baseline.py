@@ -20,6 +20,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.ndimage import gaussian_filter
@@ -27,6 +28,9 @@ from scipy.ndimage import gaussian_filter
 from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.formats.images import read_label, read_rgb
 from fewshot_seg.train.class_weights import median_frequency_weights
+
+if TYPE_CHECKING:
+    from fewshot_seg.evaluate.evaluate import EvalOptions, EvalResult
 
 
 @dataclass(frozen=True)
@@ -98,8 +102,8 @@ def evaluate_colour_baseline(
     baseline: ColourBaseline,
     dataset_path: str | os.PathLike[str],
     out: str | os.PathLike[str],
-    options=None,
-):
+    options: EvalOptions | None = None,
+) -> EvalResult:
     """Score the baseline on a dataset folder with the project's evaluation.
 
     Writes the baseline's probabilities of the evaluated split as ``<id>.npy`` into a

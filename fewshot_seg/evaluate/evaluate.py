@@ -205,6 +205,7 @@ def evaluate_dataset(
     if checkpoint is not None:
         stream = _stream_model(samples, dataset, Path(checkpoint), options)
     else:
+        assert predictions is not None  # one of the two, checked above
         stream = _stream_saved(samples, dataset, Path(predictions), options.workers)
 
     c = ontology.num_classes

@@ -14,7 +14,7 @@ import concurrent.futures
 import contextlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import cv2
 import numpy as np
@@ -23,6 +23,9 @@ import torch.nn.functional as F
 
 from fewshot_seg.core.devices import select_device
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.model.segmenter import Segmenter
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -270,7 +273,7 @@ class Predictor:
         if self.options.mode != "whole":
             raise FewshotError("--mode", "image embeddings need whole-image inference")
         with self._autocast():
-            out, embedding = self.model.forward_with_embedding(self._normalise(images))
+            out, embedding = self._segmenter.forward_with_embedding(self._normalise(images))
         return self._resize(out.float(), size), embedding.float()
 
     @torch.inference_mode()
@@ -285,14 +288,20 @@ class Predictor:
         if self.options.mode != "whole":
             raise FewshotError("--mode", "image embeddings need whole-image inference")
         with self._autocast():
-            out, embedding, gradients = self.model.forward_for_selection(self._normalise(images))
+            model = self._segmenter
+            out, embedding, gradients = model.forward_for_selection(self._normalise(images))
         return self._resize(out.float(), size), embedding.float(), gradients.float()
+
+    @property
+    def _segmenter(self) -> Segmenter:
+        """The model as a Segmenter: the embeddings are its own methods."""
+        return cast("Segmenter", self.model)
 
     @torch.inference_mode()
     def embeddings(self, images: torch.Tensor) -> torch.Tensor:
         """(B, D) image embeddings from the encoder alone (``Segmenter.embed``)."""
         with self._autocast():
-            return self.model.embed(self._normalise(images)).float()
+            return self._segmenter.embed(self._normalise(images)).float()
 
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
         """Mmsegmentation's slide inference: logits averaged over overlapping windows."""

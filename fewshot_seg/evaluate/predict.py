@@ -168,9 +168,9 @@ def predict_images(
         raise FewshotError(out, "the model names no ontology: no overlay colours")
     predictor = Predictor(model, options.inference)
     rgbs: dict[str, np.ndarray] = {}
-    palette = None
+    palette: dict[int, tuple[int, int, int]] | None = None
     if ontology is not None:  # the class colours, unassigned magenta: a viewer shows the classes
-        palette = {i: tuple(int(v) for v in c) for i, c in enumerate(ontology.colors)}
+        palette = {i: (int(c[0]), int(c[1]), int(c[2])) for i, c in enumerate(ontology.colors)}
         palette[UNASSIGNED_VALUE] = UNASSIGNED_COLOUR
 
     def read(item: tuple[Path, str]) -> np.ndarray:
@@ -192,6 +192,7 @@ def predict_images(
             if probs is not None:
                 np.save(target.with_name(target.name + ".npy"), probs)
             if rgb is not None:
+                assert ontology is not None  # images are kept for --overlay, which needs one
                 picture = overlay_with_legend(prediction_picture(rgb, pred, ontology), ontology)
                 write_rgb(target.with_name(target.name + "_overlay.png"), picture)
 
