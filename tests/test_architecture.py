@@ -222,6 +222,34 @@ def test_the_cycle_and_private_checks_see_what_they_forbid() -> None:
     assert private_imports(a, "from fewshot_seg.mapping.b_ import public, __version__\n") == []
 
 
+def imports_of_test_modules(text: str) -> list[str]:
+    """``line: name`` of each import of a test module (``test_*``) in a file's text."""
+    found = []
+    for node in ast.walk(ast.parse(text)):
+        names = []
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        found += [f"{node.lineno}: {n}" for n in names if n.split(".")[-1].startswith("test_")]
+    return found
+
+
+def test_tests_share_helpers_through_tests_support_not_other_test_modules() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}:{hit}"
+        for path in sorted((ROOT / "tests").rglob("*.py"))
+        for hit in imports_of_test_modules(path.read_text(encoding="utf-8"))
+    ]
+    assert not found, "imports of other test modules (move the helper to tests/support):\n" + (
+        "\n".join(found)
+    )
+    assert imports_of_test_modules("from test_train_data import make_color_dataset\n") == [
+        "1: test_train_data"
+    ]
+    assert imports_of_test_modules("from tests.support.datasets import make\n") == []
+
+
 def test_no_module_is_over_500_lines() -> None:
     long = []
     for path in package_modules():

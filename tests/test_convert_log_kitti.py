@@ -22,7 +22,7 @@ from lidar_label_logs import (
 
 from fewshot_seg.core.geometry import invert_transform, transform_from_quaternion
 from fewshot_seg.formats.logs import LogFolder, read_scan
-from tests.test_ontology import OB, SEMANTIC_KITTI_TABLE, X
+from tests.support.remap_tables import OB, SEMANTIC_KITTI_TABLE, X
 
 
 @pytest.fixture

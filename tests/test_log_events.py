@@ -92,7 +92,7 @@ def test_log_folder_events_round_trip_through_the_writer(tmp_path: Path) -> None
 
 pytest.importorskip("rosbags")
 
-from test_convert_log_bag import BagBuilder, write_bag, write_messages  # noqa: E402
+from tests.support.bags import BagBuilder, write_bag, write_messages  # noqa: E402
 
 TOPICS = {
     "ontology": "offroad6",
