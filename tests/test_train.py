@@ -300,3 +300,21 @@ def test_unknown_encoder_is_a_one_line_error(tmp_path, cli):
     )  # fmt: skip
     assert_one_line_error(result, "no_such_vit")
     assert not (tmp_path / "run").exists()
+
+
+def test_tensorboard_event_files_hold_each_epochs_loss_lr_and_val_miou(tmp_path):
+    """Read back with TensorBoard's own reader (EventAccumulator), against metrics.csv."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    data = make_color_dataset(tmp_path / "toy", n=12, splits=("train", "train", "val"))
+    train_run(tmp_path / "run", load_train_config("tiny", ["epochs=2", "workers=0"]),
+              compose([data]))  # fmt: skip
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    events.Reload()
+    metrics = pd.read_csv(tmp_path / "run" / "metrics.csv")
+    for tag, column in (("train/loss", "train_loss"), ("train/lr", "lr"), ("val/miou", "val_miou")):
+        scalars = events.Scalars(tag)
+        assert [s.step for s in scalars] == metrics["epoch"].tolist(), tag
+        # metrics.csv keeps 6 significant digits, the event file float32.
+        np.testing.assert_allclose([s.value for s in scalars], metrics[column], rtol=1e-5)
