@@ -10,6 +10,7 @@ from the server.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 import pytest
@@ -17,13 +18,17 @@ import pytest
 from fewshot_seg.core.parallel import parallel_map, worker_context
 
 
-def _probe(_: int) -> tuple[str | None, int, bool, int]:
-    """In a worker: the probe variable, the umask, whether torch came preloaded, its threads."""
+def _probe(_: int) -> tuple[str | None, int, bool, int, bool]:
+    """In a worker: the probe variable, umask, preloaded torch, threads, SIGHUP blocked.
+
+    The fork server blocks SIGHUP; a worker must not.
+    """
     mask = os.umask(0)
     os.umask(mask)
     preloaded = "torch" in sys.modules
     threads = sys.modules["torch"].get_num_threads() if preloaded else 0
-    return os.environ.get("FEWSHOT_PROBE"), mask, preloaded, threads
+    hup_blocked = signal.SIGHUP in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    return os.environ.get("FEWSHOT_PROBE"), mask, preloaded, threads, hup_blocked
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="fork servers are Linux's here")
@@ -41,7 +46,7 @@ def test_a_fork_servers_worker_has_the_commands_environment_and_umask(monkeypatc
         seen = list(parallel_map(_probe, [0, 1], workers=2))
     finally:
         os.umask(before)
-    assert seen == [("set after the server started", 0o027, True, threads)] * 2
+    assert seen == [("set after the server started", 0o027, True, threads, False)] * 2
 
 
 def test_before_torch_a_pool_forks_the_command_itself():

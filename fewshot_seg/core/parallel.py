@@ -100,7 +100,13 @@ def worker_context() -> multiprocessing.context.BaseContext:
     once it is, the ``forkserver`` with :data:`FORK_SERVER_PRELOAD` (the server starts on
     the first worker, from a clean interpreter, and is shared by every pool of the process);
     ``spawn`` off Linux. A fork server's workers inherit the server's environment, not this
-    process's: :func:`process_pool` passes its environment and umask on.
+    process's: :func:`process_pool` passes its environment, umask and signal mask on.
+
+    The server and multiprocessing's resource tracker start with SIGHUP blocked: a dropped
+    terminal sends SIGHUP to the whole process group, and a tracker killed by it is
+    relaunched by the command's own clean-up, which then prints a warning and tracebacks of
+    the semaphores it no longer knows. The command alone decides on its stop; the two end
+    with it (they read EOF on its pipes).
     """
     if sys.platform != "linux":
         return multiprocessing.get_context("spawn")
@@ -109,6 +115,13 @@ def worker_context() -> multiprocessing.context.BaseContext:
     context = multiprocessing.get_context("forkserver")
     # Read when the server starts; a no-op once it runs.
     context.set_forkserver_preload([name for name in FORK_SERVER_PRELOAD if name in sys.modules])
+    from multiprocessing import forkserver
+
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+    try:
+        forkserver.ensure_running()  # the resource tracker first, then the server
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
     return context
 
 
@@ -124,25 +137,32 @@ def _umask() -> int:
     return mask
 
 
-def parent_state() -> tuple[dict[str, str], int]:
+ParentState = tuple[dict[str, str], int, frozenset[int]]
+"""A parent's environment, umask and blocked signals (:func:`parent_state`)."""
+
+
+def parent_state() -> ParentState:
     """What a spawned worker inherits from this process and a fork server's does not.
 
     Returns:
-        ``(environment, umask)``, for :func:`take_parent_state` in the worker.
+        ``(environment, umask, blocked signals)``, for :func:`take_parent_state`.
     """
-    return dict(os.environ), _umask()
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    return dict(os.environ), _umask(), frozenset(int(s) for s in blocked)
 
 
-def take_parent_state(state: tuple[dict[str, str], int]) -> None:
-    """A fork server's worker: the parent's environment and umask, as a spawned one has them.
+def take_parent_state(state: ParentState) -> None:
+    """A fork server's worker: the parent's environment, umask and signal mask, as spawn gives.
 
     (The working directory and ``sys.path`` are the parent's already: multiprocessing sends
-    them.) The thread count torch read from the server's environment is set again.
+    them. The server's own SIGHUP block, :func:`worker_context`, is not the parent's.) The
+    thread count torch read from the server's environment is set again.
     """
-    environ, mask = state
+    environ, mask, blocked = state
     os.environ.clear()
     os.environ.update(environ)
     os.umask(mask)
+    signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
     if "torch" in sys.modules and environ.get("OMP_NUM_THREADS", "").isdigit():
         import torch
 
@@ -152,7 +172,7 @@ def take_parent_state(state: tuple[dict[str, str], int]) -> None:
 def _worker_start(
     initializer: Callable[..., None] | None,
     initargs: tuple[Any, ...],
-    parent: tuple[dict[str, str], int] | None = None,
+    parent: ParentState | None = None,
 ) -> None:
     if parent is not None:
         take_parent_state(parent)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -332,5 +333,10 @@ def resolve_workers(setting: int | str, device: torch.device) -> int:
 
 
 def worker_init(_: int) -> None:
-    """DataLoader workers: one OpenCV thread each (the workers are the parallelism)."""
+    """DataLoader workers: one OpenCV thread each (the workers are the parallelism).
+
+    SIGHUP is unblocked: a fork server's worker inherits the server's block of it
+    (:func:`fewshot_seg.core.parallel.worker_context`).
+    """
     cv2.setNumThreads(1)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGHUP})

@@ -25,10 +25,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from fewshot_seg.core.parallel import parent_state, take_parent_state, worker_context
+from fewshot_seg.core.parallel import (
+    ParentState,
+    parent_state,
+    take_parent_state,
+    worker_context,
+)
 
 
-def _child(args: list[str], parent: tuple[dict[str, str], int], cwd: str, out: str,
+def _child(args: list[str], parent: ParentState, cwd: str, out: str,
            err: str) -> None:  # fmt: skip
     """The forked process: the given environment, umask and output files, then the CLI's main."""
     for path, fd in ((out, 1), (err, 2)):
@@ -58,7 +63,7 @@ class FewshotProcess:
             target=_child,
             args=(
                 self.args,
-                (dict(env), parent_state()[1]),
+                (dict(env), *parent_state()[1:]),
                 str(cwd),
                 str(self._out),
                 str(self._err),
