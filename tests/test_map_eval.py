@@ -9,13 +9,14 @@ import pytest
 import yaml
 from conftest import assert_one_line_error
 
-from fewshot_seg.mapping.map_voxels import classes_at, voxel_iou
+from fewshot_seg.core.iou import label_iou
+from fewshot_seg.mapping.map_voxels import classes_at
 
 
 def test_voxel_iou_by_hand():
     truth = np.array([0, 0, 0, 1, 1, 2])
     pred = np.array([0, 0, 1, 1, 2, 2])
-    iou, union = voxel_iou(pred, truth, 4)
+    iou, union = label_iou(pred, truth, 4)
     # class 0: tp 2, union 3; class 1: tp 1, union 3; class 2: tp 1, union 2; class 3: empty.
     np.testing.assert_allclose(iou[:3], [200 / 3, 100 / 3, 50])
     assert np.isnan(iou[3]) and union[3] == 0
@@ -189,6 +190,6 @@ def test_voxel_iou_is_the_pixel_metrics_iou():
     pred = np.where(rng.random(400) < 0.7, truth, rng.integers(-1, 5, 400))  # -1: no voxel
     matrix = ConfusionMatrix(5, threshold=0.0)
     matrix.update_predictions(torch.from_numpy(pred), torch.from_numpy(truth))
-    iou, union = voxel_iou(pred, truth, 5)
+    iou, union = label_iou(pred, truth, 5)
     np.testing.assert_allclose(iou, matrix.iou())
     assert union.sum() > len(truth)  # false positives and negatives both counted

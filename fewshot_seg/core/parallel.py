@@ -33,12 +33,13 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import signal
 import sys
 import threading
 import weakref
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, TypeVar
 
@@ -97,8 +98,8 @@ def worker_context() -> multiprocessing.context.BaseContext:
     """The start method for worker processes of this process (pools and data loaders).
 
     ``fork`` while torch is not imported (nothing to re-import, no thread pool to inherit);
-    once it is, the ``forkserver`` with :data:`FORK_SERVER_PRELOAD` (the server starts on
-    the first worker, from a clean interpreter, and is shared by every pool of the process);
+    once it is, the ``forkserver`` with :data:`FORK_SERVER_PRELOAD` (the server is started
+    here, once, from a clean interpreter, and is shared by every pool of the process);
     ``spawn`` off Linux. A fork server's workers inherit the server's environment, not this
     process's: :func:`process_pool` passes its environment, umask and signal mask on.
 
@@ -115,11 +116,9 @@ def worker_context() -> multiprocessing.context.BaseContext:
     context = multiprocessing.get_context("forkserver")
     # Read when the server starts; a no-op once it runs.
     context.set_forkserver_preload([name for name in FORK_SERVER_PRELOAD if name in sys.modules])
-    from multiprocessing import forkserver
-
     before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
     try:
-        forkserver.ensure_running()  # the resource tracker first, then the server
+        multiprocessing.forkserver.ensure_running()  # the resource tracker, then the server
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, before)
     return context
@@ -141,14 +140,18 @@ ParentState = tuple[dict[str, str], int, frozenset[int]]
 """A parent's environment, umask and blocked signals (:func:`parent_state`)."""
 
 
-def parent_state() -> ParentState:
+def parent_state(environ: Mapping[str, str] | None = None) -> ParentState:
     """What a spawned worker inherits from this process and a fork server's does not.
+
+    Args:
+        environ: the environment the worker is to have (default: this process's).
 
     Returns:
         ``(environment, umask, blocked signals)``, for :func:`take_parent_state`.
     """
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set())
-    return dict(os.environ), _umask(), frozenset(int(s) for s in blocked)
+    environ = os.environ if environ is None else environ
+    return dict(environ), _umask(), frozenset(int(s) for s in blocked)
 
 
 def take_parent_state(state: ParentState) -> None:

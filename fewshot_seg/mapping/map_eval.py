@@ -45,11 +45,12 @@ import pydantic
 from fewshot_seg.core.classes import class_index
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.core.iou import label_iou
 from fewshot_seg.core.ontology import load_ontology
 from fewshot_seg.core.schema import Float, Int, Schema, validate
 from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.map_eval_lidar import evaluate_lidar
-from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map, voxel_iou
+from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map
 
 #: A hazard counts as marked when this share of its close-seen voxels is of its class
 #: (``hazard.class`` in scenario.yaml: obstacle).
@@ -168,7 +169,7 @@ def _score(
     map_class = classed["class"].to_numpy(np.int64)
     pred = classes_at(map_index, map_class, gt_index)
     observed = pred >= 0
-    iou, _ = voxel_iou(pred[observed], gt_class[observed], len(classes))
+    iou, _ = label_iou(pred[observed], gt_class[observed], len(classes))
     valid = ~np.isnan(iou)
     in_truth = classes_at(gt_index, np.zeros(len(gt_index), np.int16), map_index) >= 0
     score = MapScore(

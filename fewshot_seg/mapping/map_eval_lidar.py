@@ -36,12 +36,13 @@ import pandas as pd
 from fewshot_seg.core.classes import class_index_or_absent
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
+from fewshot_seg.core.iou import label_iou
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
-from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map, voxel_iou
+from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 
@@ -279,7 +280,7 @@ def score_lidar(
     m_class = classed["class"].to_numpy(np.int64)
     pred = classes_at(m_index, m_class, unpack_keys(t_keys)).astype(np.int64)
     observed = pred >= 0
-    iou, _ = voxel_iou(pred[observed], t_class[observed], len(classes))
+    iou, _ = label_iou(pred[observed], t_class[observed], len(classes))
     valid = ~np.isnan(iou)
     table = points.table
     g_keys = table["key"].to_numpy(np.int64)

@@ -1,4 +1,4 @@
-"""The voxels of a map as arrays: look-ups by index, IoU over truth voxels, a map rebuilt.
+"""The voxels of a map as arrays: look-ups by index and a map rebuilt.
 
 What both map scores use (``map-eval``'s synthetic truth voxels, :mod:`map_eval`, and its
 labelled LiDAR scans, :mod:`map_eval_lidar`).
@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fewshot_seg.core.iou import label_iou
 from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.hashing import pack_keys
 
@@ -38,23 +37,6 @@ def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) 
     out = np.full(len(q), -1, dtype=np.int16)
     out[found] = np.asarray(map_class)[order][pos[found]]
     return out
-
-
-def voxel_iou(
-    pred: np.ndarray, truth: np.ndarray, num_classes: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-class IoU over ground-truth voxels (:func:`fewshot_seg.core.iou.label_iou`).
-
-    Args:
-        pred: (G,) int predicted class of each ground-truth voxel (-1 = none / missing).
-        truth: (G,) int true class (0..C-1).
-        num_classes: C.
-
-    Returns:
-        ``(iou, union)``: (C,) float64 IoU in percent (NaN where the union is empty) and
-        (C,) int64 union sizes.
-    """
-    return label_iou(pred, truth, num_classes)
 
 
 def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:

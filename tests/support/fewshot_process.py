@@ -61,13 +61,7 @@ class FewshotProcess:
         context = worker_context()
         self._process = context.Process(  # type: ignore[attr-defined]
             target=_child,
-            args=(
-                self.args,
-                (dict(env), *parent_state()[1:]),
-                str(cwd),
-                str(self._out),
-                str(self._err),
-            ),  # fmt: skip
+            args=(self.args, parent_state(env), str(cwd), str(self._out), str(self._err)),
         )
         self._process.start()
         self.pid: int = self._process.pid
