@@ -23,6 +23,7 @@ from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
+from fewshot_seg.formats.npy import read_npy
 
 #: ``progress(done, total, status)``: status is the running mIoU ("mIoU 41.2").
 ProgressCallback = Callable[[int, int, str], None]
@@ -114,10 +115,7 @@ def read_probabilities(path: Path, num_classes: int, size: tuple[int, int]) -> n
     """
     if not path.is_file():
         raise FewshotError(path, "no such file (expected one <id>.npy per test sample)")
-    try:
-        probs = np.load(path, mmap_mode="r", allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise FewshotError(path, f"not a readable .npy array: {exc}") from None
+    probs = read_npy(path, mmap=True)
     if not np.issubdtype(probs.dtype, np.floating):
         raise FewshotError(path, f"probabilities must be float, got {probs.dtype}")
     expected = (num_classes, *size)

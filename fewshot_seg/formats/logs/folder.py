@@ -55,6 +55,7 @@ from fewshot_seg.formats.logs.layout import (
 )
 from fewshot_seg.formats.logs.log_yaml import read_calibration
 from fewshot_seg.formats.logs.point_labels import LABEL_SUFFIX, LIDAR_LABELS_FOLDER
+from fewshot_seg.formats.npy import read_npy
 
 
 def read_poses(path: str | os.PathLike[str]) -> PoseTrack:
@@ -305,16 +306,6 @@ def read_scan(path: str | os.PathLike[str]) -> np.ndarray:
     if data.size != 4 * points:  # changed while being read
         raise FewshotError(path, f"read {data.size * 4} bytes, but the file has {points * 16}")
     return data.reshape(-1, 4)
-
-
-def read_npy(path: str | os.PathLike[str]) -> np.ndarray:
-    """``np.load`` without pickles; any failure is a :class:`FewshotError`."""
-    try:
-        return np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise FewshotError(path, "no such file") from None
-    except (OSError, ValueError, EOFError) as exc:
-        raise FewshotError(path, f"not a readable .npy file: {exc}") from None
 
 
 def read_semantics(path: str | os.PathLike[str], num_classes: int) -> np.ndarray:
