@@ -117,3 +117,34 @@ def test_bad_input_is_one_line(tmp_path, cli):
     result = cli("synth", "dataset", tmp_path / "exists", "--biome", "forest", "--images", "1")
     assert_one_line_error(result, "exists", "already exists")
     assert not (tmp_path / "x").exists()
+
+
+def _boundary_distance(dense: np.ndarray) -> np.ndarray:
+    """(H, W) float32: each pixel's Euclidean distance (px) to the nearest other-class pixel."""
+    import cv2
+
+    nearest = np.full(dense.shape, np.inf, np.float32)
+    for c in np.unique(dense):
+        inside = (dense == c).astype(np.uint8)
+        distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        nearest = np.where(dense == c, distance, nearest)
+    return nearest
+
+
+@pytest.mark.parametrize(("size", "margin"), [((320, 240), 4), ((160, 120), 2)])
+def test_the_sparse_labeller_keeps_its_margin_in_the_scene_at_any_size(tmp_path, size, margin):
+    """2 px at 160x120 scale with the render: 4 px at 320x240 (docs/synth.md, Table 2)."""
+    from fewshot_seg.synth.dataset import DatasetOptions, sparse_margin, write_synth_dataset
+
+    assert sparse_margin(size) == margin
+    write_synth_dataset(tmp_path / "d", "paso_robles", 2, 0, DatasetOptions(size=size, workers=1))
+    dense, sparse = read_dataset(tmp_path / "d" / "dense"), read_dataset(tmp_path / "d" / "sparse")
+    assert sparse.info.extra["sparsify"]["margin"] == margin
+    closest = []
+    for d, s in zip(dense.samples(), sparse.samples(), strict=True):
+        labelled = sparse.read_label(s) != 255
+        assert labelled.any()
+        closest.append(float(_boundary_distance(dense.read_label(d))[labelled].min()))
+    # A pixel at distance > margin from every other class: the disc of radius margin fits.
+    assert min(closest) > margin
+    assert min(closest) <= 2 * margin + 1  # the brush reaches the interior's edge somewhere

@@ -175,7 +175,10 @@ def write_synth_dataset(
         written["dense"] = images
         written["dense6"] = _remap(root / "dense", root / "dense6", options.workers)
         if options.sparse:
-            written["sparse"] = _sparsify(root / "dense", root / "sparse", seed, options.workers)
+            margin = sparse_margin(options.size)
+            written["sparse"] = _sparsify(
+                root / "dense", root / "sparse", seed, margin, options.workers
+            )
             written["sparse6"] = _remap(root / "sparse", root / "sparse6", options.workers)
     return written
 
@@ -194,8 +197,27 @@ def _remap(src: Path, dst: Path, workers: int) -> int:
     return remap_dataset("ours10", src, dst, RemapOptions(workers=workers))
 
 
-def _sparsify(src: Path, dst: Path, seed: int, workers: int) -> int:
+#: The sparse labeller's margin (px) at :data:`MARGIN_REFERENCE_HEIGHT` (``fewshot sparsify``'s
+#: default), and the image height it is defined at: the demo's 160x120.
+MARGIN_AT_REFERENCE = 2
+MARGIN_REFERENCE_HEIGHT = 120
+
+
+def sparse_margin(size: tuple[int, int]) -> int:
+    """The sparsify margin (px) of a synthetic dataset of ``size`` (width, height).
+
+    The labeller keeps the same distance from a class boundary in the scene at any render
+    size: 2 px at 160x120, 4 px at 320x240, scaled with the shorter side and never below
+    2 px. With 2 px at every size, a larger render kept more of each small region's interior,
+    so small classes took more of the budget and large ones less: paso_robles's grass fell to
+    33.8 % of the labelled pixels at 320x240 (Table 2: 42.4; docs/synth.md).
+    """
+    scaled = MARGIN_AT_REFERENCE * min(size) / MARGIN_REFERENCE_HEIGHT
+    return max(MARGIN_AT_REFERENCE, int(round(scaled)))
+
+
+def _sparsify(src: Path, dst: Path, seed: int, margin: int, workers: int) -> int:
     """Sparse coarse labels by the sparsify rules (the same code as `fewshot sparsify`)."""
     from fewshot_seg.labels.sparsify import SparsifyOptions, sparsify_dataset
 
-    return sparsify_dataset(src, dst, SparsifyOptions(seed=seed, workers=workers))
+    return sparsify_dataset(src, dst, SparsifyOptions(seed=seed, margin=margin, workers=workers))
