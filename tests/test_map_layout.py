@@ -37,7 +37,9 @@ def test_map_equals_the_version_1_map_voxel_for_voxel(
     log: Path, tmp_path: Path, variant: str, window: float
 ) -> None:
     out = tmp_path / variant
-    build_map(log, out, MapOptions(window=window))
+    # The fixture predates the surface rule (docs/mapping.md, "Surface classes"), which
+    # changes what the map holds, not how it is stored: compared without it.
+    build_map(log, out, MapOptions(window=window, surface_height=None))
     old, new = read_voxels(FIXTURE / variant), read_voxels(out)
     flushed = [
         yaml.safe_load((folder / "map.yaml").read_text())["tiles_flushed"]

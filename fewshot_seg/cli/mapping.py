@@ -62,6 +62,12 @@ def map_log(
         help="A point that a nearer point of its scan hides from a camera takes no class "
         "from it (docs/mapping.md).",
     ),
+    surface_height: float = typer.Option(
+        0.3,
+        help="A LiDAR return more than this (m) above the terrain under its scan (a slope "
+        "of up to 30° from the lowest returns around it) takes no surface class of the "
+        "ontology (ground, water: docs/mapping.md); 0: off.",
+    ),
     device: str | None = typer.Option(None, help="Torch device for --checkpoint."),
     rerun: Path | None = typer.Option(
         None, help="Also write a Rerun recording (FILE.rrd) of the map (needs rerun-sdk)."
@@ -118,6 +124,7 @@ def map_log(
         scale=choice.scale,
         semantic_range=semantic_range,
         occlusion=occlusion,
+        surface_height=surface_height or None,
         device=device,
         rerun=rerun,
     )

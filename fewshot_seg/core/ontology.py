@@ -51,6 +51,9 @@ class Ontology:
             ontologies; None for raw source ontologies, where every value is a class).
         off_map: the classes a semantic voxel map cannot hold (``map: false`` in the YAML):
             sky, which no LiDAR return comes from.
+        surface: the classes that lie on the terrain (``surface: true`` in the YAML: ground,
+            water): a LiDAR return standing well above the terrain is none of them
+            (docs/mapping.md, "Surface classes").
         unlabelled_id: the raw id that means "unlabelled" in the dataset's own label files
             (SemanticKITTI's 0 ``unlabeled``), which may be a class's id too; None when the
             dataset has none. Raw ids are 16-bit, so 255 is an ordinary id where
@@ -66,6 +69,7 @@ class Ontology:
     ignore_index: int | None = None
     off_map: tuple[str, ...] = ()
     unlabelled_id: int | None = None
+    surface: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.classes)
@@ -90,6 +94,11 @@ class Ontology:
     def map_classes(self) -> np.ndarray:
         """(C,) bool: the classes a voxel map may hold (every class but :attr:`off_map`)."""
         return np.array([c not in self.off_map for c in self.classes], dtype=bool)
+
+    @property
+    def surface_classes(self) -> np.ndarray:
+        """(C,) bool: the classes that lie on the terrain (:attr:`surface`)."""
+        return np.array([c in self.surface for c in self.classes], dtype=bool)
 
     def palette(self) -> np.ndarray:
         """(256, 3) uint8 colour per label value below 256; unknown values are black.
@@ -127,6 +136,7 @@ class Ontology:
                     "name": n,
                     "color": [int(v) for v in c],
                     **({"map": False} if n in self.off_map else {}),
+                    **({"surface": True} if n in self.surface else {}),
                 }
                 for i, n, c in zip(self.ids, self.classes, self.colors, strict=True)
             ],
@@ -155,13 +165,15 @@ class ClassEntry(Schema):
     """One entry of an ontology's ``classes:``; ``id`` left out is the entry's position.
 
     ``map: false`` marks a class a semantic voxel map cannot hold (sky: no LiDAR return
-    comes from it).
+    comes from it); ``surface: true`` a class that lies on the terrain (ground, water), which
+    a LiDAR return standing well above the terrain cannot be.
     """
 
     name: str
     color: Annotated[tuple[int, int, int], pydantic.BeforeValidator(_color)] = (0, 0, 0)
     id: Annotated[int | None, pydantic.BeforeValidator(_raw_id)] = None
     map: bool = True
+    surface: bool = False
 
 
 class OntologySchema(Schema):
@@ -218,6 +230,7 @@ def ontology_from_dict(data: dict[str, Any], path: str | os.PathLike[str] = "") 
         ignore_index=schema.ignore_index,
         off_map=tuple(normalise_class_name(c.name) for c in classes if not c.map),
         unlabelled_id=schema.unlabelled_id,
+        surface=tuple(normalise_class_name(c.name) for c in classes if c.surface),
     )
 
 

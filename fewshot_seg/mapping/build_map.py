@@ -36,6 +36,7 @@ from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.scans import prepared_scans
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.mapping.stereo_water import fuse_water_plane, stereo_water_points
+from fewshot_seg.mapping.terrain import SurfaceRule
 from fewshot_seg.mapping.tiles import TileStore
 from fewshot_seg.mapping.voxel_map import VoxelMap
 
@@ -66,6 +67,11 @@ class MapOptions:
             views out of every rule, the Bayesian one included.
         occlusion: a point takes no class from a camera that cannot see it (a nearer point
             of the scan hides it: :func:`fewshot_seg.mapping.projection.visible`).
+        surface_height: a LiDAR return more than this (m) above the terrain under the scan
+            (what a slope of up to 30° from the lowest returns around it allows) takes none
+            of the ontology's surface classes (ground, water): a boulder's face that the
+            camera calls ground keeps its next most likely class
+            (:mod:`fewshot_seg.mapping.terrain`); None: off.
         device: torch device for ``checkpoint`` (default: cuda when available).
         rerun: also write the map as a Rerun recording (``.rrd``) here (needs rerun-sdk).
     """
@@ -80,6 +86,7 @@ class MapOptions:
     water_threshold: float = 0.05
     semantic_range: float | None = None
     occlusion: bool = True
+    surface_height: float | None = 0.3
     device: str | None = None
     rerun: Path | None = None
 
@@ -97,6 +104,7 @@ class MapSummary:
     points_dropped: int = 0
     water_points_dropped: int = 0
     off_map_points: int = 0
+    surface_points_relabelled: int = 0
     per_lidar: dict[str, int] = field(default_factory=dict)
     camera_frames: int = 0
     stereo_frames: int = 0
@@ -193,6 +201,8 @@ def _check_options(options: MapOptions) -> None:
         raise FewshotError("--max-dt", "must be >= 0")
     if options.semantic_range is not None and not options.semantic_range > 0:
         raise FewshotError("--semantic-range", "must be a positive number of metres")
+    if options.surface_height is not None and not options.surface_height > 0:
+        raise FewshotError("--surface-height", "must be a positive number of metres")
     if options.semantics not in SEMANTICS_SOURCES:
         raise FewshotError(
             "--semantics", f"unknown {options.semantics!r} (known: {', '.join(SEMANTICS_SOURCES)})"
@@ -238,6 +248,12 @@ class _Build:
     def num_classes(self) -> int:
         return len(self.ontology)
 
+    def surface_rule(self) -> SurfaceRule | None:
+        """The map's rule for returns above the terrain (None: off or no surface class)."""
+        return SurfaceRule.of(
+            self.ontology.surface_classes, self.options.surface_height, self.options.semantic_range
+        )
+
 
 def _open_build(log_path: str | os.PathLike[str], options: MapOptions) -> _Build:
     """Read and check the log and choose the semantics, before the map folder is created.
@@ -277,13 +293,14 @@ def _fuse_scans(
     last_check: np.ndarray | None = None
     if progress is not None:  # the log is checked: the work starts (the first scan may be slow)
         progress(0, total, summary)
-    scans = prepared_scans(log, build.projector, LOOKAHEAD)
+    scans = prepared_scans(log, build.projector, LOOKAHEAD, build.surface_rule())
     for done, (scan, prepared) in enumerate(scans, start=1):
         if prepared is None:
             summary.scans_without_pose += 1
             continue
-        world, dropped, probs, T_world_vehicle = prepared
+        world, dropped, probs, T_world_vehicle, relabelled = prepared
         summary.points_dropped += dropped
+        summary.surface_points_relabelled += relabelled
         origin = T_world_vehicle[:3, 3]
         # LiDAR returns classed water are reflections: left out (water comes from stereo). A
         # LiDAR return is never sky: such points are hits without a class (map_classes).
@@ -430,6 +447,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
         "scale": list(options.scale) if options.scale else None,
         "semantic_range": options.semantic_range,
         "occlusion": options.occlusion,
+        "surface_height": options.surface_height,
         "frames": {
             "scans_fused": s.scans_fused,
             "scans_without_pose": s.scans_without_pose,
@@ -442,6 +460,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
             "dropped_invalid": s.points_dropped,
             "dropped_water_lidar": s.water_points_dropped,
             "off_map_class": s.off_map_points,
+            "surface_class_above_terrain": s.surface_points_relabelled,
         },
         "voxels": s.voxels,
         "semantic_voxels": s.semantic_voxels,

@@ -132,6 +132,8 @@ class MapYamlSettings(Schema):
     semantic_range: Annotated[Float, pydantic.Field(gt=0)] | None = None
     # A map written before the occlusion test had none: rebuilt as it was made.
     occlusion: bool = False
+    # Nor had one written before the surface rule (docs/mapping.md, "Surface classes").
+    surface_height: Annotated[Float, pydantic.Field(gt=0)] | None = None
 
 
 def _read_map(path: Path) -> tuple[dict[str, Any], pd.DataFrame]:

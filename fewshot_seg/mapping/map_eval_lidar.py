@@ -45,6 +45,7 @@ from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
 from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
+from fewshot_seg.mapping.terrain import SurfaceRule
 
 #: Range bands (m from the vehicle origin at the scan): lower edge, name.
 RANGE_BANDS = ((0.0, "0-10"), (10.0, "10-20"), (20.0, "20-40"), (40.0, "40+"))
@@ -127,7 +128,13 @@ def _merge(parts: list[pd.DataFrame]) -> pd.DataFrame:
 
 
 def collect_points(
-    log, voxel_size: float, ontology: Ontology, source, *, occlusion: bool = False
+    log,
+    voxel_size: float,
+    ontology: Ontology,
+    source,
+    *,
+    occlusion: bool = False,
+    surface: SurfaceRule | None = None,
 ) -> LabelledPoints:
     """Read every labelled scan of ``log`` and count its points by voxel, label and band.
 
@@ -138,6 +145,7 @@ def collect_points(
         source: the camera semantics the map was built from (to find water points), or None.
         occlusion: the map's occlusion test (a point a camera cannot see has no camera
             class there).
+        surface: the map's rule for returns above the terrain (None: the map had none).
 
     Raises:
         FewshotError: no labelled scans, a label file whose count differs from its scan's,
@@ -165,12 +173,20 @@ def collect_points(
     out = LabelledPoints(pd.DataFrame())
     parts: list[pd.DataFrame] = []
     rows = 0
+    terrain_only = surface is not None and projector is not None and water >= 0
     for scan_ref in log.iter_scans():
         stream = log.lidar_labels.get(scan_ref.lidar)
-        if stream is None or scan_ref.stamp not in stream.files:
+        labelled_scan = stream is not None and scan_ref.stamp in stream.files
+        if not labelled_scan and not terrain_only:
             continue
         if not log.poses.covers(scan_ref.stamp):
-            out.scans_without_pose += 1  # the map skips it too
+            out.scans_without_pose += labelled_scan  # the map skips it too
+            continue
+        if not labelled_scan:  # the map's terrain has every scan: so has this one's
+            assert surface is not None
+            vehicle = log.poses.at(scan_ref.stamp)
+            pose = vehicle @ log.calibration.lidars[scan_ref.lidar]
+            surface.observe(scan_to_world(read_scan(scan_ref.path), pose), vehicle[:3, 3])
             continue
         scan = read_scan(scan_ref.path)
         path = stream.files[scan_ref.stamp]
@@ -185,6 +201,8 @@ def collect_points(
         keep = labelled
         if projector is not None and water >= 0:
             probs = projector.probabilities(world, scan_ref.stamp, T_world_vehicle)
+            if surface is not None:
+                surface.apply(probs, world, T_world_vehicle[:3, 3])
             finite = np.isfinite(probs).all(axis=1)
             camera_water = finite & (np.argmax(np.nan_to_num(probs, nan=-1.0), axis=1) == water)
             out.water_excluded += int((camera_water & labelled).sum())
@@ -348,9 +366,18 @@ def evaluate_lidar(
             f"ontology {ontology.name} differs from the log's {log_ontology.name}",
         )
     source = semantics_source(log, meta, len(ontology))
-    # The camera classes exactly as the map gave them: its occlusion test included.
+    # The camera classes exactly as the map gave them: its occlusion test and surface rule
+    # included.
+    surface = SurfaceRule.of(
+        ontology.surface_classes, meta.get("surface_height"), meta.get("semantic_range")
+    )
     points = collect_points(
-        log, float(meta["voxel_size"]), ontology, source, occlusion=bool(meta.get("occlusion"))
+        log,
+        float(meta["voxel_size"]),
+        ontology,
+        source,
+        occlusion=bool(meta.get("occlusion")),
+        surface=surface,
     )
     keys, classes = truth_voxels(points)
     truth = (keys, classes, boundary_distance(keys, classes))

@@ -64,6 +64,9 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
             float(meta["semantic_range"]) if meta.get("semantic_range") is not None else None
         ),
         occlusion=bool(meta.get("occlusion", False)),
+        surface_height=(
+            float(meta["surface_height"]) if meta.get("surface_height") is not None else None
+        ),
     )
     with tempfile.TemporaryDirectory(prefix="fewshot-map-eval-") as tmp:
         out = Path(tmp) / "map"
