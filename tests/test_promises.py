@@ -27,6 +27,7 @@ from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.images import write_label
 from tests.support.evaluate import make_checkpoint, make_dataset
+from tests.support.terminal import sighup_as_from_a_terminal
 from tests.support.toy import write_toy_yamaha
 from tests.support.world import write_synthetic_log
 
@@ -257,7 +258,13 @@ def _stop_mid_run(args: list, out: Path, signum: int, group: bool, started) -> t
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "fewshot_seg", *map(str, args)]
     proc = subprocess.Popen(  # cwd: `python -m` puts it on sys.path before PYTHONPATH
-        command, env=env, cwd=REPO, stderr=subprocess.PIPE, text=True, start_new_session=True
+        command,
+        env=env,
+        cwd=REPO,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=sighup_as_from_a_terminal,  # also under `nohup make test`
     )
     workers: set[int] = set()
     deadline = time.monotonic() + 120

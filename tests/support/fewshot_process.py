@@ -31,6 +31,7 @@ from fewshot_seg.core.parallel import (
     take_parent_state,
     worker_context,
 )
+from tests.support.terminal import sighup_as_from_a_terminal
 
 
 def _child(args: list[str], parent: ParentState, cwd: str, out: str,
@@ -41,6 +42,7 @@ def _child(args: list[str], parent: ParentState, cwd: str, out: str,
         os.dup2(handle, fd)
         os.close(handle)
     take_parent_state(parent)
+    sighup_as_from_a_terminal()  # a command typed at a terminal, even under `nohup make test`
     os.chdir(cwd)
     sys.argv = ["fewshot", *args]
     from fewshot_seg.cli.main import main
