@@ -7,7 +7,9 @@ Reports the real-time factor (seconds of log per second of wall time, reading fi
 interpolating poses, projecting into every camera, fusing, flushing and writing the map
 folder all included) and the map's memory per voxel (allocated bytes of the voxel table at
 the map's largest, divided by its voxels). The reference is the log's own duration, i.e. real
-time. Goals: >= 10x real time, <= 24 bytes per voxel.
+time. Goals: >= 10x real time, <= 24 bytes per voxel. The same log is mapped again without
+the surface rule (docs/mapping.md, "Surface classes"), and the ratio of the two wall times is
+printed (not for logs over a minute: the long-drive run measures memory).
 
 Long drives (``--seconds 600 --light --yaw-rate 0``: 10 minutes straight on, 1.8 km, with a
 lighter log that this machine generates in minutes): the process's resident memory is sampled
@@ -106,6 +108,15 @@ def main() -> None:
         build_map(warm, Path(tmp) / "warm_map")
         summary = build_map(log, Path(tmp) / "map", MapOptions(), observer=trace)
         peak_rss = rss_bytes()
+        # The same log without the surface rule (docs/mapping.md, "Surface classes"): what
+        # the terrain and the rule cost, as a ratio in this run.
+        plain = (
+            build_map(  # with an observer as the first map has: the same per-scan work
+                log, Path(tmp) / "plain", MapOptions(surface_height=None), observer=MemoryTrace()
+            )
+            if seconds <= 60
+            else None
+        )
     per_voxel = summary.peak_map_bytes / max(summary.peak_map_voxels, 1)
     result = {
         "name": "map",
@@ -129,6 +140,9 @@ def main() -> None:
         if trace.flatness() is None
         else round(trace.flatness(), 3),  # type: ignore[arg-type]
         "rss_mib_after_merge": round(peak_rss / 2**20, 1),
+        "surface_rule_wall_ratio": None
+        if plain is None
+        else round(summary.wall_s / plain.wall_s, 3),
         "goals": {
             "real_time_factor": ">= 10",
             "bytes_per_voxel": "<= 24",
@@ -140,6 +154,11 @@ def main() -> None:
         f"{result['real_time_factor']}x real time (goal >= 10), "
         f"{result['bytes_per_voxel']} B/voxel (goal <= 24)"
     )
+    if plain is not None:
+        print(
+            f"  the surface rule: {result['surface_rule_wall_ratio']}x the time without it "
+            f"({plain.wall_s:.2f} s)"
+        )
     for minute, (rss, voxels) in sorted(trace.minutes.items()):
         print(f"  minute {minute + 1}: peak RSS {rss / 2**20:.0f} MiB, {voxels} voxels in memory")
     if trace.flatness() is not None:

@@ -9,10 +9,10 @@ keeps a ground height under every voxel column for the same reason.
 
 **The terrain** (:class:`TerrainMap`) is the lowest return seen so far in each
 ``TERRAIN_CELL`` square column, over every scan of the drive up to the current one. One scan
-is not enough: beside a boulder the ground is hidden from the scan that sees the boulder's
-face (by the boulder itself and whatever stands in front of it), while earlier scans saw it
-from elsewhere. The grid covers ``TERRAIN_KEEP`` around the vehicle and follows it, so its
-memory stays flat on long drives.
+sees less: beside a boulder the ground is hidden from the scan that sees the boulder's face
+(by the boulder itself and whatever stands in front of it), while earlier scans saw it from
+elsewhere (docs/mapping.md measures both). The grid covers ``TERRAIN_KEEP`` around the
+vehicle and follows it, so its memory stays flat on long drives.
 
 **Above the terrain** is the slope-based filter of Vosselman (2000, "Slope based filtering
 of laser altimetry data"): a return is terrain unless some lower return nearby lies below it
@@ -46,12 +46,16 @@ LOOK_REACH = 30.0
 
 
 @numba.njit(cache=True, nogil=True)
-def _window_floor(grid):  # pragma: no cover - compiled
-    """(R, R) float64: the lowest return's z in the 3 x 3 columns around each (+inf: none)."""
+def _window_floor(grid, lo_i, hi_i, lo_j, hi_j):  # pragma: no cover - compiled
+    """(R, R) float64: the lowest return's z in the 3 x 3 columns around each (+inf: none).
+
+    Only columns ``lo_i <= i < hi_i``, ``lo_j <= j < hi_j`` are read (the rest stay +inf
+    and bound nothing): the square the rule looks at, one column wider.
+    """
     size = grid.shape[0]
     floor = np.full((size, size), np.inf)
-    for i in range(size):
-        for j in range(size):
+    for i in range(max(lo_i, 0), min(hi_i, size)):
+        for j in range(max(lo_j, 0), min(hi_j, size)):
             z = grid[i, j, 2]
             if z == z:  # not NaN
                 for a in range(max(i - 1, 0), min(i + 2, size)):
@@ -109,6 +113,10 @@ def _strip_surface(
     relabelled = 0
     num_classes = probs.shape[1]
     for k in range(points.shape[0]):
+        x, y, z = points[k, 0], points[k, 1], points[k, 2]
+        d2 = (x - origin[0]) ** 2 + (y - origin[1]) ** 2 + (z - origin[2]) ** 2
+        if d2 > reach * reach:
+            continue
         best = 0
         measured = True
         for c in range(num_classes):
@@ -118,10 +126,6 @@ def _strip_surface(
             if probs[k, c] > probs[k, best]:
                 best = c
         if not measured:
-            continue
-        x, y, z = points[k, 0], points[k, 1], points[k, 2]
-        d2 = (x - origin[0]) ** 2 + (y - origin[1]) ** 2 + (z - origin[2]) ** 2
-        if d2 > reach * reach:
             continue
         # The window's lowest return bounds the cone height from above: most returns (the
         # ground) are answered by it, from an array a sixth of the grid's size.
@@ -259,8 +263,12 @@ class SurfaceRule:
         if not len(probs) or self.terrain.corner is None:
             return 0
         i0, j0 = int(self.terrain.corner[0]), int(self.terrain.corner[1])
-        floor = _window_floor(self.terrain.grid)
         reach = LOOK_REACH if self.reach is None else min(self.reach, LOOK_REACH)
+        # The columns within reach of the origin, and one more on each side for the window.
+        span = int(np.ceil(reach / self.terrain.cell)) + 2
+        ci = int(np.floor(origin[0] / self.terrain.cell)) - i0
+        cj = int(np.floor(origin[1] / self.terrain.cell)) - j0
+        floor = _window_floor(self.terrain.grid, ci - span, ci + span + 1, cj - span, cj + span + 1)
         return int(
             _strip_surface(
                 self.terrain.grid,
