@@ -173,27 +173,27 @@ def collect_points(
     out = LabelledPoints(pd.DataFrame())
     parts: list[pd.DataFrame] = []
     rows = 0
-    terrain_only = surface is not None and projector is not None and water >= 0
+    # The map's terrain has every scan, labelled or not: so must the surface rule's here.
+    every_scan = surface is not None and projector is not None and water >= 0
     for scan_ref in log.iter_scans():
         stream = log.lidar_labels.get(scan_ref.lidar)
         labelled_scan = stream is not None and scan_ref.stamp in stream.files
-        if not labelled_scan and not terrain_only:
+        if not labelled_scan and not every_scan:
             continue
         if not log.poses.covers(scan_ref.stamp):
-            out.scans_without_pose += labelled_scan  # the map skips it too
-            continue
-        if not labelled_scan:  # the map's terrain has every scan: so has this one's
-            assert surface is not None
-            vehicle = log.poses.at(scan_ref.stamp)
-            pose = vehicle @ log.calibration.lidars[scan_ref.lidar]
-            surface.observe(scan_to_world(read_scan(scan_ref.path), pose), vehicle[:3, 3])
+            out.scans_without_pose += int(labelled_scan)  # the map skips it too
             continue
         scan = read_scan(scan_ref.path)
+        T_world_vehicle = log.poses.at(scan_ref.stamp)
+        world = scan_to_world(scan, T_world_vehicle @ log.calibration.lidars[scan_ref.lidar])
+        if not labelled_scan:
+            assert surface is not None
+            surface.observe(world, T_world_vehicle[:3, 3])
+            continue
+        assert stream is not None
         path = stream.files[scan_ref.stamp]
         labels = remap.apply(read_point_labels(path, len(scan)), path)
         out.scans += 1
-        T_world_vehicle = log.poses.at(scan_ref.stamp)
-        world = scan_to_world(scan, T_world_vehicle @ log.calibration.lidars[scan_ref.lidar])
         labels = labels[_valid_rows(scan)]
         labelled = labels != IGNORE_INDEX
         out.unlabelled += int((~labelled).sum())
