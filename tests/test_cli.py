@@ -86,3 +86,30 @@ def test_version_is_the_installed_package_metadata(cli):
     assert result.code == 0, result.stderr
     assert result.stdout == f"fewshot {version('fewshot-seg')}\n"
     assert cli("--version", "stats").stdout == result.stdout  # eager: before any command
+
+
+#: Libraries only the commands that segment, train or map need; `fewshot --help` and the
+#: label and synthetic-data commands start without them (torch alone is ~2 s of start-up,
+#: and a command without it starts its worker pools by fork, not through a fork server).
+HEAVY = ("torch", "timm", "torchvision")
+
+
+def test_the_cli_and_its_label_commands_start_without_torch(tmp_path):
+    probe = (
+        "import sys, atexit\n"
+        f"atexit.register(lambda: print(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n"
+        "from fewshot_seg.cli.main import main\n"
+        "main(sys.argv[1:])\n"
+    )
+
+    def loaded(*args: str, first: str = "") -> str:
+        run = subprocess.run([sys.executable, "-c", first + probe, *args], capture_output=True,
+                             text=True, cwd=REPO)  # fmt: skip
+        return run.stdout.strip().splitlines()[-1]
+
+    assert loaded("--help") == "[]"
+    assert loaded("stats", str(tmp_path / "nothing")) == "[]"  # the error path too
+    assert loaded("synth", "dataset", str(tmp_path / "d"), "--biome", "mojave", "--images", "2",
+                  "--size", "32x24") == "[]"  # fmt: skip
+    # The control: the probe sees an import of torch.
+    assert loaded("--help", first="import torch\n") == "['torch']"

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
-from fewshot_seg.workflows.demo import DemoOptions
+from fewshot_seg.workflows.demo_options import DemoOptions
 
 _DEFAULTS = DemoOptions()
 
