@@ -92,6 +92,45 @@ def test_typiclust_counts_chosen_frames_as_covered_and_goes_round_again():
     assert 2 not in cluster[picks] and len(picks) == 3 and len(set(picks)) == 3
 
 
+def test_time_strata_are_consecutive_stretches_of_equal_count_in_time():
+    stamps = np.array([50, 10, 40, 20, 30, 60, 70])  # not in time order
+    strata = coverage.time_strata(stamps, 3)
+    by_time = strata[np.argsort(stamps)]
+    assert list(by_time) == [0, 0, 0, 1, 1, 2, 2]  # sizes 3, 2, 2: differ by at most one
+    assert list(coverage.time_strata(stamps, 20)) == list(np.argsort(np.argsort(stamps)))
+    assert set(coverage.time_strata(stamps, 1)) == {0}
+
+
+def test_stratified_takes_the_typical_frame_of_each_stretch_and_skips_covered_ones():
+    # Six stretches of 10 frames in time. In each, eight frames on a ring of radius 0.5 about
+    # the stretch's own scene, one on the scene itself and one a transient 7 away (a rock
+    # popping into view). The frame on the scene is nearest to all the others (0.5 to each
+    # ring frame against chords of 0.19 to 1.0 between them): the most typical by
+    # construction.
+    rng = np.random.default_rng(4)
+    frames, stretches = 60, 6
+    scene = 20.0 * rng.normal(size=(stretches, 3))
+    angle = np.arange(8) * np.pi / 4
+    offsets = np.zeros((10, 3))
+    offsets[:8, :2] = 0.5 * np.c_[np.cos(angle), np.sin(angle)]
+    offsets[9, 2] = 7.0
+    offsets = np.roll(offsets, -5, axis=0)  # frame 3 on the scene, frame 4 the transient
+    x = (scene[:, None, :] + offsets[None]).reshape(frames, 3)
+    centre = np.arange(stretches) * 10 + 3
+    order = rng.permutation(frames)  # the frames come in any order; the stamps say when
+    stamps = (np.arange(frames) * S // 2)[order]
+    xs = x[order]
+    picks = coverage.stratified(xs, stretches, stamps=stamps)
+    picked = sorted(order[picks])
+    assert picked == sorted(centre)  # one per stretch, its typical frame, never the transient
+    # An earlier pick (an event) in stretch 2 covers it: the budget goes to the other five.
+    event = int(np.flatnonzero(order == 25)[0])
+    more = coverage.stratified(xs, stretches - 1, stamps=stamps, chosen=[event])
+    assert sorted(order[more]) == sorted(set(centre) - {23})
+    # Without stamps the frames' own order is their time.
+    assert sorted(coverage.stratified(x, stretches)) == sorted(centre)
+
+
 def test_kmeans_plus_plus_spreads_over_clusters_and_starts_at_the_largest_gradient():
     x, cluster = _clusters([20, 20, 20, 20], spread=0.001)
     x[7] *= 1.01  # the largest norm (BADGE's first pick: the most uncertain frame), 0.1 out
@@ -110,7 +149,7 @@ def _drive(frames: int = 100, rate_hz: float = 2.0):
     return stamps, x, cluster
 
 
-@pytest.mark.parametrize("method", ["typiclust", "kcenter", "badge", "score"])
+@pytest.mark.parametrize("method", ["typiclust", "kcenter", "badge", "stratified", "score"])
 def test_events_get_one_pick_per_window_then_the_method_covers_the_rest(method):
     stamps, x, cluster = _drive()
     events = (Event("reverse", int(stamps[20])), Event("intervention", int(stamps[60])))
@@ -126,10 +165,11 @@ def test_events_get_one_pick_per_window_then_the_method_covers_the_rest(method):
     ]
     assert in_window == [1, 1]  # one pick per window, whatever the rest's method
     assert np.diff(np.sort(seconds)).min() >= 2.0
-    if method in ("typiclust", "kcenter", "badge"):
-        assert set(cluster[picks]) == {0, 1, 2, 3}  # the rest covers the other clusters
-        assert set(reasons[2:]) == {{"typiclust": "typical", "kcenter": "coverage"}.get(
-            method, "gradient")}  # fmt: skip
+    if method != "score":
+        # The rest covers the other clusters (the drive's clusters are its quarters in time).
+        assert set(cluster[picks]) == {0, 1, 2, 3}
+        expected = {"typiclust": "typical", "kcenter": "coverage", "stratified": "stretch"}
+        assert set(reasons[2:]) == {expected.get(method, "gradient")}
 
 
 def test_without_event_picks_windows_get_no_pick_of_their_own():

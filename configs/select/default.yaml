@@ -7,6 +7,8 @@
 #              (Hacohen et al., ICML 2022: what suits small budgets)
 #   kcenter    k-center greedy core-set (Sener & Savarese, ICLR 2018): the farthest frame
 #   badge      k-means++ over the gradient embeddings of the last layer (Ash et al., ICLR 2020)
+#   stratified the most typical frame of each stretch of the drive (equal frame counts in
+#              time) without a pick: stratified sampling of the drive
 #   score      the combined score of the signals below plus a diversity term
 # The default, badge with event_picks, measured best of the five on the label-efficiency
 # experiment (docs/results/select_vs_random.md), though not better than random frames there.

@@ -9,7 +9,7 @@ The order of work (``configs/select/default.yaml``, docs/select.md):
    until the budget is spent. Without ``event_picks`` the events only weigh in the ``score``
    method's combined score, as signals.
 2. **The rest of the budget** by ``method`` over the frames still eligible, with the event
-   picks as already chosen: ``typiclust``, ``kcenter`` or ``badge``
+   picks as already chosen: ``typiclust``, ``kcenter``, ``stratified`` or ``badge``
    (:mod:`fewshot_seg.select.coverage`), or ``score`` (the combined score plus a diversity
    term, :func:`fewshot_seg.select.ranking.pick`).
 
@@ -29,7 +29,12 @@ from fewshot_seg.select.ranking import SelectConfig, pick
 from fewshot_seg.select.signals import window_before
 
 #: The reason written for a pick of each method (selection.csv's ``reason``).
-METHOD_REASON = {"typiclust": "typical", "kcenter": "coverage", "badge": "gradient"}
+METHOD_REASON = {
+    "typiclust": "typical",
+    "kcenter": "coverage",
+    "badge": "gradient",
+    "stratified": "stretch",
+}
 
 
 @dataclass(frozen=True)
@@ -95,7 +100,8 @@ def choose_batch(
 
     Returns:
         (frame indices, reasons): fewer than ``budget`` when the gap leaves no more frames.
-        A reason is the event's kind, the method's (``typical``, ``coverage``, ``gradient``)
+        A reason is the event's kind, the method's (``typical``, ``coverage``, ``stretch``,
+        ``gradient``)
         or, for ``score``, ``""`` (the caller names the leading signal).
 
     Raises:
@@ -148,6 +154,10 @@ def choose_batch(
     if method == "kcenter":
         more = coverage.kcenter_greedy(
             x, rest, centres=x[picks] if picks else None, eligible=eligible, exclude=exclude
+        )
+    elif method == "stratified":
+        more = coverage.stratified(
+            x, rest, stamps=inputs.stamps, chosen=picks, eligible=eligible, exclude=exclude
         )
     elif method == "typiclust":
         more = coverage.typiclust(

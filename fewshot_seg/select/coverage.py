@@ -1,8 +1,8 @@
-"""Batch selection by coverage of the drive: core-set, TypiClust and BADGE's k-means++.
+"""Batch selection by coverage of the drive: core-set, TypiClust, time strata, k-means++.
 
-Three rules from the active-learning literature, each choosing a batch of frames from their
-(F, D) embeddings, with the frames that are already chosen (event picks, or a labelled set)
-as fixed centres:
+Four rules, three from the active-learning literature and one from survey sampling, each
+choosing a batch of frames from their (F, D) embeddings, with the frames that are already
+chosen (event picks, or a labelled set) as fixed centres:
 
 - **k-center greedy** (core-set; Sener & Savarese, "Active Learning for Convolutional Neural
   Networks: A Core-Set Approach", ICLR 2018): each pick is the frame farthest from every
@@ -14,6 +14,13 @@ as fixed centres:
   frame (the inverse of its mean distance to its nearest neighbours). On small budgets it beat
   random, core-set and uncertainty sampling in that paper, where those lost to random: what a
   few frames buy is the common case of the drive, not its outliers.
+- **Time-stratified typical frames**: the drive cut into as many stretches of equal frame
+  count as there will be picks, and from each stretch without a pick its most typical frame
+  (TypiClust's typicality within the stretch). Stratified sampling keeps what makes random
+  frames hard to beat on a survey (its picks follow the drive's own distribution of scenes)
+  while removing random's clumps and gaps in time (Cochran, "Sampling Techniques", 1977,
+  ch. 5: a stratified sample's variance is at most a simple random sample's); the typical
+  frame of a stretch is its common view rather than a passing transient.
 - **k-means++ seeding** (Arthur & Vassilvitskii, SODA 2007), BADGE's batch rule (Ash et al.,
   "Deep Batch Active Learning by Diverse, Uncertain Gradient Lower Bounds", ICLR 2020) over
   gradient embeddings (:func:`fewshot_seg.select.signals.gradient_embeddings`): each pick is
@@ -164,16 +171,84 @@ def typiclust(
     """
     x = np.asarray(embeddings, dtype=np.float64)
     chosen = list(chosen or [])
+    label = kmeans_clusters(x, len(chosen) + budget, seed)
+    return _typical_of_each_group(x, label, budget, chosen, eligible, exclude, neighbours)
+
+
+def time_strata(stamps: np.ndarray, strata: int) -> np.ndarray:
+    """(F,) int64 stratum of each frame: consecutive stretches of equal frame count in time.
+
+    Args:
+        stamps: (F,) frame times (any unit) or frame order; ties keep their input order.
+        strata: how many stretches (at most F; at least 1).
+
+    Returns:
+        0 for the earliest stretch, ``strata - 1`` for the latest; stretch sizes differ by at
+        most one frame.
+    """
+    count = len(stamps)
+    strata = max(1, min(int(strata), count))
+    rank = np.empty(count, np.int64)
+    rank[np.argsort(np.asarray(stamps), kind="stable")] = np.arange(count)
+    return (rank * strata) // max(count, 1)
+
+
+def stratified(
+    embeddings: np.ndarray,
+    budget: int,
+    *,
+    stamps: np.ndarray | None = None,
+    chosen: list[int] | None = None,
+    eligible: np.ndarray | None = None,
+    exclude: Exclude | None = None,
+    neighbours: int = TYPICALITY_NEIGHBOURS,
+) -> list[int]:
+    """The most typical frame of each stretch of the drive without a pick.
+
+    The frames are cut into ``len(chosen) + budget`` stretches of equal frame count in time
+    (:func:`time_strata`); a stretch holding an earlier pick (``chosen``) is covered. Picks
+    go to the uncovered stretches, the largest first (ties: the earlier), each taking its most
+    typical eligible frame, typicality measured within the stretch. As in :func:`typiclust`, a
+    second round starts only when the time gap leaves a stretch without an eligible frame.
+
+    Args:
+        embeddings: (F, D) frame embeddings.
+        budget: the most frames to pick.
+        stamps: (F,) frame times; None: the frames' order is their time.
+        chosen: indices already picked (event windows): their stretches count as covered.
+        eligible: (F,) bool, frames that may be picked.
+        exclude: as :func:`kcenter_greedy` (the time gap).
+        neighbours: the typicality neighbourhood.
+
+    Returns:
+        frame indices in pick order (fewer than ``budget`` when no frame is eligible).
+    """
+    x = np.asarray(embeddings, dtype=np.float64)
+    chosen = list(chosen or [])
+    order = np.arange(len(x)) if stamps is None else np.asarray(stamps)
+    label = time_strata(order, len(chosen) + budget)
+    return _typical_of_each_group(x, label, budget, chosen, eligible, exclude, neighbours)
+
+
+def _typical_of_each_group(
+    x: np.ndarray,
+    label: np.ndarray,
+    budget: int,
+    chosen: list[int],
+    eligible: np.ndarray | None,
+    exclude: Exclude | None,
+    neighbours: int,
+) -> list[int]:
+    """TypiClust's pick order over (F,) int groups ``label`` (k-means clusters, time strata)."""
     ok = _mask(eligible, len(x))
     ok[chosen] = False
-    label = kmeans_clusters(x, len(chosen) + budget, seed)
     typical = np.zeros(len(x))
     for c in np.unique(label):
         members = np.flatnonzero(label == c)
         typical[members] = typicality(x[members], neighbours)
-    # Picks per cluster (earlier picks count); the next pick comes from the cluster with the
-    # fewest, the largest first: every cluster gets one before any gets a second (which only
-    # happens when the time gap leaves some cluster without an eligible frame).
+    # Picks per group (earlier picks count); the next pick comes from the group with the
+    # fewest, the largest first: every group gets one before any gets a second (which only
+    # happens when the time gap leaves some group without an eligible frame).
     held = np.bincount(label[chosen], minlength=label.max() + 1) if chosen else None
     held = np.zeros(label.max() + 1, np.int64) if held is None else held
     sizes = np.bincount(label, minlength=label.max() + 1)

@@ -75,7 +75,7 @@ class Preannotation(Schema):
 
 
 #: How the batch is chosen after the event picks (:mod:`fewshot_seg.select.coverage`).
-METHODS = ("typiclust", "kcenter", "badge", "score")
+METHODS = ("typiclust", "kcenter", "badge", "stratified", "score")
 
 
 class SelectConfig(Schema):
@@ -84,7 +84,7 @@ class SelectConfig(Schema):
     The sections of the file are the nested schemas.
     """
 
-    method: Literal["typiclust", "kcenter", "badge", "score"] = "badge"
+    method: Literal["typiclust", "kcenter", "badge", "stratified", "score"] = "badge"
     embedding: Literal["tokens", "layout"] = "tokens"
     event_picks: bool = True
     seed: Annotated[Int, pydantic.Field(ge=0)] = 0

@@ -220,6 +220,8 @@ def why(reason: str, row: pd.Series, config: SelectConfig) -> str:
         return f"novelty {row['novelty']:.1f}x"
     if reason == "typical":
         return "typical of a part of the drive with no pick"
+    if reason == "stretch":
+        return "typical of a stretch of the drive with no pick"
     if reason == "coverage":
         return "farthest from the earlier picks"
     if reason == "gradient":
