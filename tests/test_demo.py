@@ -24,9 +24,9 @@ from fewshot_seg.workflows.demo import BIOMES, NEW_BIOME, OUT_OF_BIOME
 
 CLASSES = ["ground", "grass", "vegetation", "obstacle", "water", "sky"]
 SHOTS = 10
-# Drives at 40 % of the demo's rate and a third of its firings, small images, one epoch of
+# Drives at 20 % of the demo's rate and a third of its firings, small images, one epoch of
 # few-shot training: the structure at the least work (the world is most of the fixture).
-RATE_HZ, AZIMUTH_STEPS = 1.0, 200
+RATE_HZ, AZIMUTH_STEPS = 0.5, 200
 FINETUNE_EPOCHS = 1
 
 

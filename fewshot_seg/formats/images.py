@@ -22,8 +22,8 @@ from fewshot_seg.core.ontology import Ontology
 # and the files stay small (long runs of one class). libpng's default tries all five row
 # filters on every row, which cost 3/4 of a label's encoding: a label map is runs of one
 # value, which no filter shortens, so labels are written unfiltered (a YCOR label, 1024x544:
-# 4.0 ms instead of 16.7, and 2 % fewer bytes). Images take the Up filter alone (the synthetic
-# renders: 1.7x faster than the five-filter trial, 1 % more bytes).
+# 4.0 ms instead of 16.7, and 2 % fewer bytes). Images take libpng's fast filter set (None,
+# Sub, Up): a YCOR photo, 1024x544, in 49 ms instead of 91 and 0.4 % smaller.
 
 
 def _png_params(row_filter: str) -> list[int]:
@@ -38,7 +38,7 @@ def _png_params(row_filter: str) -> list[int]:
 
 
 _PNG_LABEL_PARAMS = _png_params("IMWRITE_PNG_FILTER_NONE")
-_PNG_IMAGE_PARAMS = _png_params("IMWRITE_PNG_FILTER_UP")
+_PNG_IMAGE_PARAMS = _png_params("IMWRITE_PNG_FAST_FILTERS")
 _JPEG_PARAMS = [cv2.IMWRITE_JPEG_QUALITY, 95]
 
 # Decoding errors PIL raises for corrupt or truncated files.
