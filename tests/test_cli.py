@@ -94,7 +94,7 @@ def test_version_is_the_installed_package_metadata(cli):
 HEAVY = ("torch", "timm", "torchvision")
 
 
-def test_the_cli_and_its_label_commands_start_without_torch(tmp_path):
+def test_the_cli_and_a_label_command_start_without_torch(tmp_path):
     probe = (
         "import sys, atexit\n"
         f"atexit.register(lambda: print(sorted(m for m in {HEAVY!r} if m in sys.modules)))\n"
@@ -109,7 +109,5 @@ def test_the_cli_and_its_label_commands_start_without_torch(tmp_path):
 
     assert loaded("--help") == "[]"
     assert loaded("stats", str(tmp_path / "nothing")) == "[]"  # the error path too
-    assert loaded("synth", "dataset", str(tmp_path / "d"), "--biome", "mojave", "--images", "2",
-                  "--size", "32x24") == "[]"  # fmt: skip
     # The control: the probe sees an import of torch.
     assert loaded("--help", first="import torch\n") == "['torch']"

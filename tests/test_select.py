@@ -255,7 +255,7 @@ def test_a_folder_of_images_with_an_interventions_csv(survey_log, seen, tmp_path
     out = tmp_path / "sel"
     result = run_cli(
         "select", tmp_path / "frames", "--checkpoint", checkpoint, "--out", out,
-        "--budget", "3", "--interventions", csv, "--min-gap", "0",
+        "--budget", "3", "--interventions", csv, "--min-gap", "0", "--set", "event_picks=true",
     )  # fmt: skip
     assert result.code == 0, result.stderr
     table = pd.read_parquet(out / "signals.parquet")
@@ -265,7 +265,7 @@ def test_a_folder_of_images_with_an_interventions_csv(survey_log, seen, tmp_path
     assert (table.loc[before, "intervention"] > 0).all()
     assert (table.loc[~before, "intervention"] == 0).all()
     picks = pd.read_csv(out / "selection.csv")
-    assert picks["frame"].iloc[0] == f"{event}.png"  # at the intervention: the top score
+    assert picks["frame"].iloc[0] == f"{event}.png"  # the event's window gets the first pick
     assert (out / "images" / f"{event}.png").is_file() and (out / "annotations.xml").is_file()
 
 

@@ -35,18 +35,20 @@ world:
   seed: 0                   # the world's seed: datasets seed + i, survey seed, held-out seed + 1
 strategies:
   - random
-  # the scoring rule of earlier releases: weighted signals plus a diversity bonus
-  - {name: score, set: [method=score, event_picks=false]}
-  - {name: kcenter, set: [method=kcenter, event_picks=false]}
-  - {name: typiclust, set: [method=typiclust, event_picks=false]}
-  - {name: badge, set: [method=badge, event_picks=false]}
-  # one pick per reverse / intervention window first, the rest by badge
+  # the default: the most typical frame of each stretch of the drive
+  - {name: stratified, set: [method=stratified, event_picks=false]}
+  # one pick per reverse / intervention window first, the rest by stretches
+  - {name: stratified-events, set: [method=stratified, event_picks=true]}
+  # the previous default: the rest by BADGE's k-means++ over gradient embeddings
   - {name: badge-events, set: [method=badge, event_picks=true]}
+  # measured once (3 seeds, docs/results/select_vs_random.md) and left out for the time:
+  # {name: score, set: [method=score, event_picks=false]}, and kcenter, typiclust, badge
 budgets: [5, 10, 25]
 ablation_budgets: []
-seeds: [0, 1, 2]
-# 15 few-shot epochs, not the demo's 30, so that the 90 few-shot runs (5 seeds) and their
-# maps fit a 2-core CPU in under an hour; with the demo's in-biome share (40 % of each
+seeds: [0, 1, 2, 3, 4]
+# 15 few-shot epochs, not the demo's 30, so that the 60 few-shot runs (4 strategies, 5 seeds)
+# and their maps take about 56 minutes on a 2-core CPU (the world and the five zero-shot
+# models about 22 more); with the demo's in-biome share (40 % of each
 # epoch's draws are the picks) each training pick is still drawn 5 (budget 25) to 25
 # (budget 5) times an epoch.
 finetune_epochs: 15

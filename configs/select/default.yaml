@@ -10,13 +10,15 @@
 #   stratified the most typical frame of each stretch of the drive (equal frame counts in
 #              time) without a pick: stratified sampling of the drive
 #   score      the combined score of the signals below plus a diversity term
-# The default, badge with event_picks, measured best of the five on the label-efficiency
-# experiment (docs/results/select_vs_random.md), though not better than random frames there.
-method: badge
+# The default, stratified without event picks, measured best of the variants on the
+# label-efficiency experiment (docs/results/select_vs_random.md: 5 seeds), though not better
+# than random frames there. event_picks: true gives each reverse / intervention window its
+# pick first.
+method: stratified
 # What the batch rules measure frames by: tokens (the mean encoder patch token, as novelty) or
 # layout (the mean class probabilities in a 2x2 grid of the image: what the model sees where).
 embedding: tokens
-event_picks: true
+event_picks: false
 seed: 0                 # k-means and k-means++ draws
 #
 # score = sum over signals of weight x scaled signal. reverse and intervention are already in

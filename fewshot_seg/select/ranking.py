@@ -84,9 +84,9 @@ class SelectConfig(Schema):
     The sections of the file are the nested schemas.
     """
 
-    method: Literal["typiclust", "kcenter", "badge", "stratified", "score"] = "badge"
+    method: Literal["typiclust", "kcenter", "badge", "stratified", "score"] = "stratified"
     embedding: Literal["tokens", "layout"] = "tokens"
-    event_picks: bool = True
+    event_picks: bool = False
     seed: Annotated[Int, pydantic.Field(ge=0)] = 0
     weights: Annotated[dict[str, _Number], pydantic.BeforeValidator(_weights)] = dict(
         DEFAULT_WEIGHTS
