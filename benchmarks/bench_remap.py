@@ -5,6 +5,10 @@ labels.png, encode it again as PNG with the same encoder, copy every rgb.jpg. Th
 the lookup table, the unknown-value check, the image-header check, the manifest and the
 atomic rename; the ratio remap / reference is the cost of all that (goal: <= 1.3).
 
+A second measure times the label encoder itself (``encode_label_png``: zlib level 1, no row
+filter) against libpng's own choice (the five filters tried on every row) on the same labels,
+in this process, and compares their sizes: the reason labels are written unfiltered.
+
 Usage: python benchmarks/bench_remap.py [--repeats 3] [--source DIR]
 Without the real YCOR in ../shared, a generated source of the same shape is used.
 Last line: a JSON object.
@@ -30,7 +34,7 @@ import numpy as np
 from PIL import Image
 
 from fewshot_seg.core.parallel import default_workers, process_pool
-from fewshot_seg.formats.images import write_label
+from fewshot_seg.formats.images import encode_label_png, write_label
 from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,6 +60,34 @@ def reference(source: Path, scratch: Path, workers: int) -> float:
     with process_pool(workers) as pool:
         list(pool.map(_reference_one, jobs, chunksize=max(1, min(16, len(jobs) // (workers * 8)))))
     return time.perf_counter() - start
+
+
+def label_encoder(source: Path, count: int = 100) -> dict[str, float]:
+    """Our label PNG encoder against libpng's all-filter default on ``count`` labels."""
+    import cv2
+
+    labels = []
+    for path in sorted(source.glob("*/iid*/labels.png"))[:count]:
+        with Image.open(path) as im:
+            labels.append(np.asarray(im))
+    all_filters = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        all_filters += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_ALL_FILTERS]
+    ours_s, theirs_s, ours_bytes, theirs_bytes = [], [], 0, 0
+    for label in labels:
+        start = time.perf_counter()
+        ours = encode_label_png(label)
+        ours_s.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        ok, theirs = cv2.imencode(".png", label, all_filters)
+        theirs_s.append(time.perf_counter() - start)
+        ours_bytes, theirs_bytes = ours_bytes + len(ours), theirs_bytes + theirs.size
+    return {
+        "label_encode_ms": round(1e3 * statistics.median(ours_s), 2),
+        "label_encode_all_filters_ms": round(1e3 * statistics.median(theirs_s), 2),
+        "label_encode_ratio": round(sum(ours_s) / sum(theirs_s), 3),
+        "label_bytes_ratio": round(ours_bytes / theirs_bytes, 3),
+    }
 
 
 def remap(source: Path, dst: Path, workers: int) -> tuple[float, int]:
@@ -92,6 +124,7 @@ def main() -> None:
                     remap_times.append(seconds)
             shutil.rmtree(tmp / f"ref{repeat}")
             shutil.rmtree(tmp / f"out{repeat}")
+        encoder = label_encoder(source)
     remap_s, reference_s = statistics.median(remap_times), statistics.median(reference_times)
     result = {
         "name": "remap",
@@ -103,6 +136,7 @@ def main() -> None:
         "samples_per_s": round(count / remap_s, 1),
         "ratio": round(remap_s / reference_s, 3),
         "goal_ratio_max": 1.3,
+        **encoder,
     }
     print(json.dumps(result))
 

@@ -21,9 +21,10 @@ from fewshot_seg.core.ontology import Ontology
 # Labels compress well at a low zlib level; level 1 is several times faster than the default
 # and the files stay small (long runs of one class). libpng's default tries all five row
 # filters on every row, which cost 3/4 of a label's encoding: a label map is runs of one
-# value, which no filter shortens, so labels are written unfiltered (a YCOR label, 1024x544:
-# 4.0 ms instead of 16.7, and 2 % fewer bytes). Images take libpng's fast filter set (None,
-# Sub, Up): a YCOR photo, 1024x544, in 49 ms instead of 91 and 0.4 % smaller.
+# value, which no filter shortens, so labels are written unfiltered (YCOR labels, 1024x544:
+# 0.26x the time, the same bytes; benchmarks/bench_remap.py measures it). Images take
+# libpng's fast filter set (None, Sub, Up): a YCOR photo, 1024x544, in 49 ms instead of 91
+# and 0.4 % smaller.
 
 
 def _png_params(row_filter: str) -> list[int]:
