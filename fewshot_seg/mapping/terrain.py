@@ -117,16 +117,6 @@ def _strip_surface(
         d2 = (x - origin[0]) ** 2 + (y - origin[1]) ** 2 + (z - origin[2]) ** 2
         if d2 > reach * reach:
             continue
-        best = 0
-        measured = True
-        for c in range(num_classes):
-            if not np.isfinite(probs[k, c]):
-                measured = False
-                break
-            if probs[k, c] > probs[k, best]:
-                best = c
-        if not measured:
-            continue
         # The window's lowest return bounds the cone height from above: most returns (the
         # ground) are answered by it, from an array a sixth of the grid's size.
         ci = int(np.floor(x * inv_cell)) - i0
@@ -136,6 +126,17 @@ def _strip_surface(
         if not z - floor[ci, cj] > height:
             continue
         if _cone_height(grid, i0, j0, inv_cell, slope, x, y, z) <= height:
+            continue
+        # Only the returns above the terrain need their most likely class (for the count).
+        best = 0
+        measured = True
+        for c in range(num_classes):
+            if not np.isfinite(probs[k, c]):
+                measured = False
+                break
+            if probs[k, c] > probs[k, best]:
+                best = c
+        if not measured:
             continue
         total = np.float32(0.0)
         for c in range(num_classes):

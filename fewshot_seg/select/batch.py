@@ -101,8 +101,7 @@ def choose_batch(
     Returns:
         (frame indices, reasons): fewer than ``budget`` when the gap leaves no more frames.
         A reason is the event's kind, the method's (``typical``, ``coverage``, ``stretch``,
-        ``gradient``)
-        or, for ``score``, ``""`` (the caller names the leading signal).
+        ``gradient``) or, for ``score``, ``""`` (the caller names the leading signal).
 
     Raises:
         ValueError: ``badge`` without gradient embeddings.
