@@ -24,12 +24,18 @@ $(STAMP): pyproject.toml Makefile
 # PYTEST_ARGS="-p no:randomly" for the files' own order, PYTEST_ARGS="-n 0" for one process.
 TEST_SEED ?= 1
 PYTEST_PLAN := -n auto --dist loadfile -p randomly --randomly-seed=$(TEST_SEED)
+# The tests run with byte-code caching on even where the environment turns it off
+# (PYTHONDONTWRITEBYTECODE=1 on this project's machines): without it pytest rewrites every
+# test module's asserts in each worker, and each command and worker process the tests start
+# compiles the package from source again. The caches go to the git-ignored __pycache__/.
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest
+
 test: setup
-	$(BIN)/python -m pytest -q $(PYTEST_PLAN) $(PYTEST_ARGS)
+	$(PYTEST) -q $(PYTEST_PLAN) $(PYTEST_ARGS)
 
 # The fast lane while developing: every test but those marked slow (about a minute).
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow" -q $(PYTEST_PLAN) $(PYTEST_ARGS)
+	$(PYTEST) -m "not slow" -q $(PYTEST_PLAN) $(PYTEST_ARGS)
 
 demo: setup
 	$(BIN)/fewshot demo --out runs/demo

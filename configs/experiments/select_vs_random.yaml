@@ -63,4 +63,4 @@ sparsify: {max_labeled: 0.3, margin: 2, seed: 0}
 eval: {threshold: 0.5, samples: 0}
 hazard_map: true            # map the popup drive with every model (range fusion)
 threads: 1                  # torch threads of this process (selection); runs take cores // jobs
-jobs: 0                     # runs and maps at once; 0 = one per core
+jobs: 0                     # runs, maps and world pieces at once; 0 = one per core

@@ -43,7 +43,7 @@ def demo(
     jobs: int = typer.Option(
         _DEFAULTS.jobs,
         min=0,
-        help="Few-shot runs trained at once, each in its own process (0 = one per core).",
+        help="Processes at once: few-shot runs trained, world pieces rendered (0 = one per core).",
     ),
     rate: float = typer.Option(
         _DEFAULTS.rate_hz, min=0.1, help="The drives' scan and camera rate (Hz)."

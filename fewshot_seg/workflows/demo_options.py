@@ -50,7 +50,8 @@ class DemoOptions:
         select_config: the ``fewshot select`` config that picks the shots
             (``configs/select/<name>.yaml`` or a path).
         jobs: few-shot runs trained at once, each in a process of its own with an even share
-            of the cores (``fewshot experiment --jobs``); 0 = one per core.
+            of the cores (``fewshot experiment --jobs``), and processes rendering the world;
+            0 = one per core, 1 = everything in this process.
         rate_hz: the drives' scan (and camera) rate; the survey's frames are its frames.
         azimuth_steps: the drives' LiDAR firings per revolution.
     """

@@ -53,7 +53,9 @@ def build_world(out: Path, options: DemoOptions, say: Say) -> dict[str, Path]:
         seed=options.seed,
         drive=options.drive_options(),
     )
-    return build(spec, out / "world", lambda text: say(text, advance=False))
+    # ``--jobs`` processes render the pieces as they train the runs (0 = one per core): 1
+    # keeps the demo in this process.
+    return build(spec, out / "world", lambda text: say(text, advance=False), workers=options.jobs)
 
 
 def _grid(

@@ -97,7 +97,9 @@ def build_world(experiment: SelectionExperiment, root: Path, step: Step) -> dict
         drives=("survey", "test_drive", *(("popup",) if experiment.hazard_map else ())),
         sparsify=experiment.sparsify,
     )
-    paths = build(spec, root, step)
+    # ``jobs`` processes render the pieces as they train the runs: 1 keeps the whole
+    # experiment in this process (at a toy size a pool's start is most of the world's time).
+    paths = build(spec, root, step, workers=experiment.jobs)
     return {
         "datasets": {b: paths[f"datasets/{b}"] for b in experiment.out_of_biome},
         **{k: v for k, v in paths.items() if not k.startswith("datasets/")},
