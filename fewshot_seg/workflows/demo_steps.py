@@ -161,6 +161,7 @@ def select_shots(
     Returns:
         shots -> the selection table of that batch.
     """
+    from fewshot_seg.labels.sparsify import SparsifyOptions
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, select_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
@@ -185,6 +186,7 @@ def select_shots(
             world["survey"],
             out / "labelled" / f"select_b{shots}",
             batches[shots]["stamp_ns"].astype(np.int64).to_numpy(),
+            sparsify=SparsifyOptions(workers=options.jobs),  # the labeller's default rules
         )
     return batches
 
