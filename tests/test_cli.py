@@ -9,7 +9,7 @@ from conftest import REPO
 
 COMMANDS = [
     "ingest", "sparsify", "remap", "stats", "train", "eval",
-    "predict", "map", "map-eval", "synth", "demo",
+    "predict", "pseudo-label", "map", "map-eval", "synth", "demo",
 ]  # fmt: skip
 
 

@@ -13,7 +13,17 @@ import warnings
 
 import typer
 
-from fewshot_seg.cli import data, demo, evaluate, labels, mapping, select, synth, train
+from fewshot_seg.cli import (
+    data,
+    demo,
+    evaluate,
+    labels,
+    mapping,
+    pseudo_label,
+    select,
+    synth,
+    train,
+)
 from fewshot_seg.cli.common import use_plain_usage
 from fewshot_seg.core.errors import FewshotError, FewshotWarning, Terminated
 from fewshot_seg.core.parallel import stop_on_signals, stop_under_way
@@ -63,7 +73,7 @@ def _global(
 
 
 # Registration order is the order of `fewshot --help`: the pipeline from labels to maps.
-for module in (labels, data, train, evaluate, mapping, select):
+for module in (labels, data, train, evaluate, pseudo_label, mapping, select):
     module.register(app)
 app.add_typer(
     synth.app, name="synth", help="Generate a synthetic multi-biome world with ground truth."
