@@ -7,9 +7,10 @@ other pixel is unlabelled (255, ignored by training and by the metrics), as a sp
 is. The output is an ordinary dataset folder (``docs/formats.md``), so it joins a
 composition as one more dataset beside the hand-labelled shots.
 
-Measured (docs/training.md, "self-training"): the 25 picked shots of the demo's seeds 0-2
+Measured (docs/training.md, "Self-training"): the 25 picked shots of the demo's seeds 0-2
 plus the survey's other 163 frames pseudo-labelled at 0.9 raised the held-out obstacle IoU
-from 27.7 / 33.1 / 25.1 to 31.5 / 34.5 / 28.6.
+from 27.7 / 33.1 / 25.1 to 31.5 / 34.5 / 28.6, but seed 2's popup map then never marked
+the rock: the confident errors it learns from are rocks called vegetation.
 """
 
 from __future__ import annotations
