@@ -29,6 +29,7 @@ from typing import Any, TypeVar
 import numpy as np
 import torch
 
+from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.iou import iou_percent
 from fewshot_seg.core.ontology import IGNORE_INDEX
 
@@ -38,6 +39,12 @@ CONFIDENCE_THRESHOLD = 0.5
 UNASSIGNED_VALUE = IGNORE_INDEX
 
 _Array = TypeVar("_Array", np.ndarray, torch.Tensor)
+
+
+def check_threshold(threshold: float) -> None:
+    """Raise :class:`FewshotError` naming ``--threshold`` unless it is a probability (0..1)."""
+    if not 0.0 <= threshold <= 1.0:
+        raise FewshotError("--threshold", f"must be within 0..1, got {threshold}")
 
 
 def unassigned_index(num_classes: int) -> int:

@@ -19,7 +19,7 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError, warn
-from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix
+from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, ConfusionMatrix, check_threshold
 from fewshot_seg.core.ontology import Ontology
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 from fewshot_seg.formats.dataset import Dataset, Sample, read_dataset
@@ -61,11 +61,6 @@ class EvalResult:
     ontology: Ontology
     metrics: dict[str, Any]
     per_image: list[dict[str, Any]]
-
-
-def _check_threshold(threshold: float) -> None:
-    if not 0.0 <= threshold <= 1.0:
-        raise FewshotError("--threshold", f"must be within 0..1, got {threshold}")
 
 
 def select_samples(dataset: Dataset, split: str | None) -> list[Sample]:
@@ -186,7 +181,7 @@ def evaluate_dataset(
     from fewshot_seg.evaluate import report
 
     options = options or EvalOptions()
-    _check_threshold(options.threshold)
+    check_threshold(options.threshold)
     if options.samples < 0:
         raise FewshotError("--samples", f"must be >= 0, got {options.samples}")
     if options.limit is not None and options.limit < 1:

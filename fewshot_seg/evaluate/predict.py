@@ -25,7 +25,12 @@ import torch
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import CONFIDENCE_THRESHOLD, UNASSIGNED_VALUE, threshold_predictions
+from fewshot_seg.core.metric import (
+    CONFIDENCE_THRESHOLD,
+    UNASSIGNED_VALUE,
+    check_threshold,
+    threshold_predictions,
+)
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, prefetch
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -125,8 +130,7 @@ def predict(
 
 
 def _check(options: PredictOptions) -> None:
-    if not 0.0 <= options.threshold <= 1.0:
-        raise FewshotError("--threshold", f"must be within 0..1, got {options.threshold}")
+    check_threshold(options.threshold)
     options.inference.check()
 
 

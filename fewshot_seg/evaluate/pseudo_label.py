@@ -25,7 +25,7 @@ import numpy as np
 
 from fewshot_seg.core.atomic import check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.core.metric import UNASSIGNED_VALUE
+from fewshot_seg.core.metric import UNASSIGNED_VALUE, check_threshold
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
 from fewshot_seg.evaluate.predict import class_map
 
@@ -110,8 +110,7 @@ def pseudo_label_dataset(
     from fewshot_seg.model import load_model
 
     options = options or PseudoLabelOptions()
-    if not 0.0 <= options.threshold <= 1.0:
-        raise FewshotError("--threshold", f"must be within 0..1, got {options.threshold}")
+    check_threshold(options.threshold)
     options.inference.check()
     refuse_output_inside_inputs(out, [checkpoint, source])
     dataset = read_dataset(source)
