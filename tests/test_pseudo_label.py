@@ -16,6 +16,8 @@ import yaml
 from conftest import assert_one_line_error, run_cli, tree_digest
 
 from fewshot_seg.core.ontology import IGNORE_INDEX, load_ontology
+from fewshot_seg.evaluate.inference import InferenceOptions
+from fewshot_seg.evaluate.pseudo_label import PseudoLabelOptions, pseudo_label_dataset
 from fewshot_seg.formats.dataset import read_dataset
 from tests.support.evaluate import make_checkpoint, make_dataset, tiny_model
 
@@ -72,7 +74,12 @@ def test_labels_are_the_models_confident_classes(tmp_path, source):
         assert np.array_equal(label[clear], expected[clear])
         labelled += int((label != IGNORE_INDEX).sum())
     # Some pixels got a class, some did not: the threshold really cut.
-    assert 0 < labelled < sum(pseudo.read_label(s).size for s in pseudo.samples())
+    pixels = sum(pseudo.read_label(s).size for s in pseudo.samples())
+    assert 0 < labelled < pixels
+    # The printed share is that of the written labels.
+    assert f", {100 * labelled / pixels:.1f}% of the pixels labelled at {THRESHOLD})" in (
+        result.stdout
+    )
     info = yaml.safe_load((out / "dataset.yaml").read_text())
     assert info["ontology"] == "offroad6" and info["pseudo_labels"]["threshold"] == THRESHOLD
     assert info["pseudo_labels"]["excluded"] == 2
@@ -88,8 +95,17 @@ def test_a_label_is_not_taken_from_the_source(tmp_path, source):
     for label in (data / "labels").iterdir():  # a copy whose labels are all unlabelled
         label.write_bytes((first / "labels" / label.name).read_bytes())
     second = tmp_path / "b"
-    assert run_cli("pseudo-label", checkpoint, data, "--out", second, "--threshold", "0.25",
-                   "--device", "cpu").code == 0  # fmt: skip
+    options = PseudoLabelOptions(threshold=0.25, inference=InferenceOptions(device="cpu"))
+    summary = pseudo_label_dataset(checkpoint, data, second, options)
+    # The summary counts what was written, class by class.
+    written = read_dataset(second)
+    counts = sum(
+        np.bincount(written.read_label(s).ravel(), minlength=256) for s in written.samples()
+    )
+    classes = load_ontology("offroad6").classes
+    assert summary.pixels_per_class == {c: int(counts[i]) for i, c in enumerate(classes)}
+    assert summary.images == 5 and summary.excluded == 0
+    assert summary.labelled_fraction == pytest.approx(1 - counts[IGNORE_INDEX] / counts.sum())
     digest = tree_digest(first)
     assert {k: v for k, v in digest.items() if k != "dataset.yaml"} == {
         k: v for k, v in tree_digest(second).items() if k != "dataset.yaml"
