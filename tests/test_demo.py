@@ -147,6 +147,34 @@ def test_every_drive_looks_through_the_forward_camera(small_demo):
 
 
 @pytest.mark.slow
+def test_the_model_sees_the_images_at_twice_their_size(small_demo):
+    """--model-scale (2): the checkpoints record it, and evaluation, select and the maps use it.
+
+    Training crops come from images at --size; the checkpoints' validation size is twice it,
+    and every stage that runs a model resizes to it, as the CLI commands would.
+    """
+    from fewshot_seg.model.io import checkpoint_scale
+
+    options = json.loads((small_demo / "summary.json").read_text())["options"]
+    assert options["model_scale"] == 2 and options["size"] == [96, 64]
+    model_size = [192, 128]
+    runs = sorted((small_demo / "experiment").glob("*/runs/*"))
+    assert len(runs) == 3  # zero-shot, select and random picks
+    for run in runs:
+        for checkpoint in (run / "checkpoints").glob("*.safetensors"):
+            recorded = checkpoint_scale(checkpoint)
+            assert list(recorded.train) == [96, 64], checkpoint
+            assert list(recorded.validation) == model_size, checkpoint
+        assert json.loads((run / "eval/metrics.json").read_text())["scale"] == model_size
+    picked = yaml.safe_load((small_demo / f"select/b{SHOTS}/select.yaml").read_text())
+    assert picked["scale"] == model_size
+    for drive in ("popup", "water_crossing"):
+        for fusion in ("range", "bayes"):
+            made = yaml.safe_load((small_demo / "maps" / drive / fusion / "map.yaml").read_text())
+            assert made["scale"] == model_size, (drive, fusion)
+
+
+@pytest.mark.slow
 def test_no_drive_shares_a_world(small_demo):
     """The shots' survey, the test split's survey and the mapped drives are other worlds."""
     logs = small_demo / "world" / "logs"

@@ -389,3 +389,32 @@ def test_local_jobs_run_the_cells_in_worker_processes(tmp_path, grid):
     for name in ("few_n2_seed0", "mixed_n2_seed0"):
         compositions = [pd.read_csv(o / "runs" / name / "composition.csv") for o in (out, serial)]
         assert compositions[0].equals(compositions[1])
+
+
+def test_eval_without_a_scale_runs_at_the_size_the_checkpoint_was_validated_at(tmp_path, grid):
+    """As `fewshot eval CHECKPOINT`: `eval.scale` when given, else the checkpoint's."""
+    from fewshot_seg import model as model_mod
+    from fewshot_seg.model.io import CheckpointScale
+    from fewshot_seg.workflows.experiment_config import eval_options
+
+    config, data = grid
+    tiny = model_mod.SegmenterConfig(
+        encoder="vit_tiny_patch16_224", n_cls=6, image_size=(32, 32),
+        encoder_kwargs={"embed_dim": 32, "depth": 1, "num_heads": 1, "patch_size": 16},
+        decoder_layers=1, decoder_heads=1,
+    )  # fmt: skip
+    recorded = model_mod.save_checkpoint(
+        model_mod.build_model(tiny), tmp_path / "recorded.safetensors",
+        scale=CheckpointScale(train=(32, 32), validation=(64, 48)),
+    )  # fmt: skip
+    bare = model_mod.save_checkpoint(
+        model_mod.build_model(tiny), tmp_path / "bare.safetensors", scale=CheckpointScale()
+    )
+    experiment = load_experiment(config, data)
+    assert eval_options(experiment, recorded).inference.scale == (64, 48)
+    assert eval_options(experiment, bare).inference.scale is None  # the images as stored
+    assert eval_options(experiment).inference.scale is None
+    given = load_experiment(
+        write_config(tmp_path / "given.yaml", eval={"threshold": 0.5, "scale": [40, 24]}), data
+    )
+    assert tuple(eval_options(given, recorded).inference.scale) == (40, 24)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -611,3 +612,47 @@ def test_the_cameras_of_one_scan_time_go_through_the_model_in_one_batch(
     assert run_cli("map", log, "--out", out, "--checkpoint", ckpt).code == 0
     # One forward of both cameras per scan time, whichever of the two lidars asks first.
     assert batches == [2, 2, 2]
+
+
+def test_a_second_map_of_a_log_by_the_same_model_segments_nothing_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The process keeps a model's frame probabilities for the next map of the same log.
+
+    map-eval rebuilds a map scan by scan and once per compared rule, the demo maps a drive by
+    two rules: the second build runs no forward pass and gets the same (read-only) arrays; a
+    checkpoint written again, or another size, is segmented anew.
+    """
+    from fewshot_seg.formats.logs.folder import LogFolder
+    from fewshot_seg.mapping import semantics
+    from fewshot_seg.mapping.semantics import ModelSemantics
+
+    monkeypatch.setattr(semantics, "_segmented", semantics.OrderedDict())
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.safetensors")
+    folder = LogFolder(write_synthetic_log(tmp_path / "log", scans=2, semantics=False))
+    frames = [("front", int(s)) for s in folder.cameras["front"].stamps[:2]]
+    forwards = []
+
+    def counted(scale, frames):
+        source = ModelSemantics(folder, ckpt, 6, 10**8, "cpu", scale)
+        source.model.register_forward_hook(lambda *_: forwards.append(1))
+        return source._load(frames)
+
+    first = counted(None, frames)
+    assert len(forwards) == 1  # the two frames in one batch
+    again = counted(None, frames)
+    assert len(forwards) == 1
+    assert all(a is b for a, b in zip(first, again, strict=True))
+    assert not first[0].flags.writeable
+    counted((32, 16), frames[:1])  # another size is another segmentation
+    assert len(forwards) == 2
+    before = ckpt.stat().st_mtime_ns
+    _tiny_checkpoint(ckpt)  # the same path written again
+    os.utime(ckpt, ns=(before + 10**9, before + 10**9))  # on a file system of coarse times too
+    again = counted(None, frames[:1])
+    assert len(forwards) == 3
+    # The same weights: the same probabilities, to float16 and to a batch of one's rounding.
+    np.testing.assert_allclose(again[0].astype(np.float32), first[0], atol=2e-3)
+    monkeypatch.setattr(semantics, "SEGMENTED_BYTES", first[0].nbytes)  # room for one frame
+    counted(None, frames)
+    assert len(semantics._segmented) == 1

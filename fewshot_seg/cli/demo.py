@@ -51,6 +51,11 @@ def demo(
     azimuth_steps: int = typer.Option(
         _DEFAULTS.azimuth_steps, min=90, help="The drives' LiDAR firings per revolution."
     ),
+    model_scale: int = typer.Option(
+        _DEFAULTS.model_scale,
+        min=1,
+        help="The model validates and segments the images at this multiple of --size.",
+    ),
     select_config: str = typer.Option(
         _DEFAULTS.select_config,
         "--select-config",
@@ -88,6 +93,7 @@ def demo(
         jobs=jobs,
         rate_hz=rate,
         azimuth_steps=azimuth_steps,
+        model_scale=model_scale,
     )
     with progress_bar("demo") as advance:
 

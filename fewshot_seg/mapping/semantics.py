@@ -8,6 +8,7 @@ lidars use the same camera frame.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -60,13 +61,39 @@ class PrecomputedSemantics(_CachedSource):
         ]
 
 
+#: Bytes of a model's frame probabilities a process keeps for the next map of the same log:
+#: ``fewshot map-eval`` rebuilds a map scan by scan and once more per compared fusion rule,
+#: and the demo maps each drive by two rules; each would segment every frame again.
+SEGMENTED_BYTES = 512 * 2**20
+_segmented: OrderedDict[tuple[object, ...], np.ndarray] = OrderedDict()
+
+
+def _remember(key: tuple[object, ...], probs: np.ndarray) -> None:
+    """Keep ``probs`` (read-only) under ``key``; the oldest go beyond :data:`SEGMENTED_BYTES`."""
+    probs.setflags(write=False)
+    _segmented[key] = probs
+    total = sum(p.nbytes for p in _segmented.values())
+    while total > SEGMENTED_BYTES and len(_segmented) > 1:
+        _, dropped = _segmented.popitem(last=False)
+        total -= dropped.nbytes
+
+
+def _file_key(path: Path) -> tuple[str, int, int]:
+    """A file's identity for the memo: its resolved path, modification time and size."""
+    stat = path.stat()
+    return (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
 class ModelSemantics(_CachedSource):
     """Segment the log's camera images with a checkpoint (``fewshot_seg.model.load_model``).
 
     Images are normalised with mean = std = 0.5, resized to ``scale`` (width, height) when
     given, batched over the cameras of a scan (one batch per image size) and run in half
     precision on a GPU when there is one; the output is the softmax over classes, (C, H, W)
-    float16 at the model's input size (projection scales pixel coordinates).
+    float16 at the model's input size (projection scales pixel coordinates). The process keeps
+    what it computed (read-only, up to :data:`SEGMENTED_BYTES`), keyed by the checkpoint
+    file, the size, the device and the image file, so that a second map of the same log by
+    the same model segments nothing again and gets the same probabilities.
     """
 
     def __init__(
@@ -91,6 +118,7 @@ class ModelSemantics(_CachedSource):
         self.scale = scale
         model = load_model(self.checkpoint).eval().to(self.device)
         self.model = model.half() if self.half else model
+        self._model_key = (*_file_key(self.checkpoint), scale, str(self.device), self.half)
 
     def prefetch(self, requests: list[tuple[str, int]]) -> None:
         """Load the probabilities of several (camera, stamp) frames at once into the cache."""
@@ -101,6 +129,16 @@ class ModelSemantics(_CachedSource):
                 self.frames_used.add((camera, stamp))
 
     def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
+        keys = [(*self._model_key, *_file_key(self.streams[c].files[s])) for c, s in requests]
+        found: list[np.ndarray | None] = [_segmented.get(key) for key in keys]
+        todo = [i for i, probs in enumerate(found) if probs is None]
+        if todo:
+            for i, probs in zip(todo, self._segment([requests[i] for i in todo]), strict=True):
+                _remember(keys[i], probs)
+                found[i] = probs
+        return found  # type: ignore[return-value]
+
+    def _segment(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         import torch
 
         from fewshot_seg.formats.images import read_rgb

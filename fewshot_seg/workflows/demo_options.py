@@ -54,6 +54,13 @@ class DemoOptions:
             0 = one per core, 1 = everything in this process.
         rate_hz: the drives' scan (and camera) rate; the survey's frames are its frames.
         azimuth_steps: the drives' LiDAR firings per revolution.
+        model_scale: the model validates and segments the images resized to this multiple
+            of :attr:`size` (``validation.scale``, which the checkpoints record and
+            evaluation, ``fewshot select`` and the maps follow); training crops are cut
+            from images at :attr:`size`. The decoder's masks are made on the patch grid
+            (20x15 patches of 8 px at 160x120, where a small rock is one or two): at twice
+            the size it has four times the patches. 2 raised every seed's scores and maps
+            (docs/training.md, "Inference size"), for about 5.5x the inference time.
     """
 
     images: int = 120
@@ -69,6 +76,7 @@ class DemoOptions:
     jobs: int = 0
     rate_hz: float = 2.5
     azimuth_steps: int = 600
+    model_scale: int = 2
 
     def parallel_runs(self) -> int:
         """:attr:`jobs`, 0 resolved to the cores this process may use."""
@@ -91,29 +99,39 @@ class DemoOptions:
     def map_options(self, fusion: str, checkpoint: Path | None = None) -> MapOptions:
         """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps.
 
-        ``fusion``, segmented by ``checkpoint`` (None: the log's semantics), classes from
+        ``fusion``, segmented by ``checkpoint`` (None: the log's semantics) at the size it
+        was validated at (as ``fewshot map --checkpoint`` resizes the images), classes from
         points within :attr:`semantic_range`.
         """
+        from fewshot_seg.evaluate.inference import choose_scale
         from fewshot_seg.mapping.build_map import MapOptions
 
         reach = self.semantic_range or None
-        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach)
+        scale = choose_scale(checkpoint, None).scale if checkpoint is not None else None
+        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach, scale=scale)
+
+    def model_size(self) -> tuple[int, int]:
+        """(width, height) the model validates and segments at: :attr:`size` x the scale."""
+        return (self.size[0] * self.model_scale, self.size[1] * self.model_scale)
 
 
 def recipe_overrides(options: DemoOptions, epochs: int, pretrained: Path | None) -> list[str]:
     """The ``--set`` overrides of ``configs/train/demo_cpu.yaml`` that the demo's runs use.
 
-    ``epochs``, the scale and crop that follow ``options.size``, ``options.overrides`` and,
+    ``epochs``, the scale and crop that follow ``options.size``, the validation size
+    (:meth:`DemoOptions.model_size`), ``options.overrides`` and,
     for a few-shot run, the encoder to start from (``pretrained``). Other experiments on
     the demo's world (``fewshot experiment`` of ``kind: frame_selection``) take them from
     here, so they follow the demo's recipe.
     """
     width, height = options.size
     crop = min(96, height)
+    model_width, model_height = options.model_size()
     overrides = [
         f"epochs={epochs}",
         f"augment.scale=[{width}, {height}]",
         f"augment.crop=[{crop}, {crop}]",
+        f"validation.scale=[{model_width}, {model_height}]",
         *options.overrides,
     ]
     if pretrained is not None:

@@ -301,5 +301,6 @@ def summary_json(
             "select_config": options.select_config,
             "jobs": options.parallel_runs(),
             "semantic_range_m": options.semantic_range or None,
+            "model_scale": options.model_scale,
         },
     }

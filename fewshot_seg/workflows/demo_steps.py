@@ -161,12 +161,15 @@ def select_shots(
     Returns:
         shots -> the selection table of that batch.
     """
+    from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.labels.sparsify import SparsifyOptions
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, select_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
 
     checkpoint = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
+    # The frames at the size the model was validated at, as `fewshot select` resizes them.
+    scale = choose_scale(checkpoint, None).scale
     config = load_select_config(options.select_config)
     batches: dict[int, pd.DataFrame] = {}
     for shots in sorted({n for n in options.shots if n > 0}):
@@ -179,6 +182,7 @@ def select_shots(
                 budget=shots,
                 min_gap_s=2.0,
                 against=tuple(world[f"datasets/{b}"] for b in OUT_OF_BIOME),
+                scale=scale,
             ),
             config,
         )

@@ -247,21 +247,28 @@ def load_experiment(
     return experiment
 
 
-def eval_options(experiment: Experiment) -> EvalOptions:
+def eval_options(experiment: Experiment, checkpoint: Path | None = None) -> EvalOptions:
     """The :class:`~fewshot_seg.evaluate.evaluate.EvalOptions` of the ``eval:`` block.
+
+    Without ``eval.scale`` the images are resized to the size ``checkpoint`` was validated at
+    (as ``fewshot eval CHECKPOINT`` does; their own size when it records none or no
+    checkpoint is given).
 
     Raises:
         FewshotError: at the experiment file, for options ``fewshot eval`` would refuse.
     """
     from fewshot_seg.evaluate.evaluate import EvalOptions
-    from fewshot_seg.evaluate.inference import InferenceOptions
+    from fewshot_seg.evaluate.inference import InferenceOptions, choose_scale
 
     section = validate(EvalSection, experiment.eval, experiment.path, prefix="eval")
+    scale = section.scale
+    if scale is None and checkpoint is not None:
+        scale = choose_scale(checkpoint, None).scale
     inference = InferenceOptions(
         mode=section.mode,
         window=section.window,
         stride=section.stride,
-        scale=section.scale,
+        scale=scale,
         batch=section.batch,
     )
     try:

@@ -189,9 +189,9 @@ def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallbac
         train_cell(experiment, spec, run, step)
         trained = time.perf_counter()
         test = experiment.datasets[spec.setting.test]
-        options = eval_options(experiment)
-        evaluate_dataset(test, run / "eval", checkpoint_of(run, experiment.checkpoint), None,
-                         options)  # fmt: skip
+        checkpoint = checkpoint_of(run, experiment.checkpoint)
+        options = eval_options(experiment, checkpoint)
+        evaluate_dataset(test, run / "eval", checkpoint, None, options)
         seconds = {"train": trained - started, "eval": time.perf_counter() - trained}
         atomic_write_text(run / "seconds.json", json.dumps(seconds))
 
