@@ -158,6 +158,8 @@ def test_the_model_sees_the_images_at_twice_their_size(small_demo):
     options = json.loads((small_demo / "summary.json").read_text())["options"]
     assert options["model_scale"] == 2 and options["size"] == [96, 64]
     model_size = [192, 128]
+    report = (small_demo / "report.md").read_text()
+    assert "resized to 192x128 for the model (2x their size" in report
     runs = sorted((small_demo / "experiment").glob("*/runs/*"))
     assert len(runs) == 3  # zero-shot, select and random picks
     for run in runs:

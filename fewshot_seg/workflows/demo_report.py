@@ -172,9 +172,12 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
     few_shot_run, zero_shot_run = runs.few_shot[best], runs.zero_shot
     plot = plot_rows(rows, out / "miou_vs_shots.png")
     shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
+    width, height = options.model_size()
     return (
         f"IoU (%) on the held-out {NEW_BIOME} survey (other worlds, forward camera, dense "
-        "labels) at the paper's 0.5 confidence rule (`fewshot eval`). *segmenter*: trained on "
+        "labels) at the paper's 0.5 confidence rule (`fewshot eval`), the images resized to "
+        f"{width}x{height} for the model ({options.model_scale}x their size, `--model-scale`; "
+        "the selection and the maps segment at that size too). *segmenter*: trained on "
         f"the three out-of-biome biomes' sparse labels ({options.epochs} epochs), then, from "
         f"that encoder, with {shots} sparse frames of the survey drive added "
         f"({options.finetune_epochs} epochs; `configs/train/demo_cpu.yaml`): *select*, the "
