@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fewshot_seg.core.configs import read_yaml_mapping, resolve_config  # noqa: E402
 from fewshot_seg.core.ontology import load_ontology  # noqa: E402
 from fewshot_seg.mapping.build_map import MapOptions, build_map  # noqa: E402
+from fewshot_seg.mapping.semantics import forget_segmented  # noqa: E402
 from fewshot_seg.model import build_model, save_checkpoint  # noqa: E402
 from tests.support.world import write_synthetic_log  # noqa: E402
 
@@ -59,6 +60,7 @@ def main() -> None:
             checkpoint = save_checkpoint(model, Path(tmp) / f"{name}.safetensors", ontology)
             options = MapOptions(checkpoint=checkpoint, device=args.device)
             build_map(log, Path(tmp) / f"warm_{name}", options)  # warm-up: kernels, threads
+            forget_segmented()  # else the timed map reads the warm-up's frames back
             summary = build_map(log, Path(tmp) / f"map_{name}", options)
             batch = torch.zeros(3, 3, height, width)
             with torch.inference_mode():

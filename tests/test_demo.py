@@ -159,11 +159,13 @@ def test_the_model_sees_the_images_at_twice_their_size(small_demo):
     assert options["model_scale"] == 2 and options["size"] == [96, 64]
     model_size = [192, 128]
     report = (small_demo / "report.md").read_text()
-    assert "resized to 192x128 for the model (2x their size" in report
+    assert "resized to 192x128 for the model (the size its checkpoints were validated" in report
     runs = sorted((small_demo / "experiment").glob("*/runs/*"))
     assert len(runs) == 3  # zero-shot, select and random picks
     for run in runs:
-        for checkpoint in (run / "checkpoints").glob("*.safetensors"):
+        checkpoints = sorted((run / "checkpoints").glob("*.safetensors"))
+        assert checkpoints, run
+        for checkpoint in checkpoints:
             recorded = checkpoint_scale(checkpoint)
             assert list(recorded.train) == [96, 64], checkpoint
             assert list(recorded.validation) == model_size, checkpoint

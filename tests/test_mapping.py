@@ -601,13 +601,13 @@ def test_the_cameras_of_one_scan_time_go_through_the_model_in_one_batch(
         semantics=False,
     )  # fmt: skip
     batches: list[int] = []
-    load = semantics.ModelSemantics._load
+    segment = semantics.ModelSemantics._segment  # the forward passes, past the kept frames
 
     def counted(self, requests):  # noqa: ANN001, ANN202
         batches.append(len(requests))
-        return load(self, requests)
+        return segment(self, requests)
 
-    monkeypatch.setattr(semantics.ModelSemantics, "_load", counted)
+    monkeypatch.setattr(semantics.ModelSemantics, "_segment", counted)
     out = tmp_path / "map"
     assert run_cli("map", log, "--out", out, "--checkpoint", ckpt).code == 0
     # One forward of both cameras per scan time, whichever of the two lidars asks first.
@@ -653,6 +653,23 @@ def test_a_second_map_of_a_log_by_the_same_model_segments_nothing_again(
     assert len(forwards) == 3
     # The same weights: the same probabilities, to float16 and to a batch of one's rounding.
     np.testing.assert_allclose(again[0].astype(np.float32), first[0], atol=2e-3)
-    monkeypatch.setattr(semantics, "SEGMENTED_BYTES", first[0].nbytes)  # room for one frame
+    # A run folder is keyed by the file load_model reads: replacing it is another model.
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    shutil.copy(ckpt, run / "checkpoints" / "best.safetensors")
+    shutil.copy(ckpt.with_suffix(".yaml"), run / "checkpoints" / "best.yaml")
+    by_run = ModelSemantics(folder, run, 6, 10**8, "cpu", [32, 16])  # a list as the size
+    by_run._load(frames[:1])
+    kept = len(semantics._segmented)
+    (run / "checkpoints" / "best.safetensors").unlink()
+    shutil.copy(ckpt, run / "checkpoints" / "best.safetensors")  # a new inode
+    ModelSemantics(folder, run, 6, 10**8, "cpu", (32, 16))._load(frames[:1])
+    assert len(semantics._segmented) == kept + 1
+    # The bound drops the least recently used: frame 0, read again, stays; frame 1 goes.
+    semantics.forget_segmented()
     counted(None, frames)
-    assert len(semantics._segmented) == 1
+    key0, key1 = list(semantics._segmented)
+    counted(None, frames[:1])  # a hit
+    monkeypatch.setattr(semantics, "SEGMENTED_BYTES", 2 * first[0].nbytes)  # two frames
+    semantics._remember(("another",), first[0].copy())
+    assert list(semantics._segmented) == [key0, ("another",)]

@@ -42,6 +42,8 @@ loss:
   lovasz_weight: 1.0
 validation:
   threshold: 0.5
+  # The demo sets it to --model-scale (2) times --size: 320x240 (docs/training.md,
+  # "Inference size"); null here: the images as stored, for other uses of this recipe.
   scale: null
 in_biome_val_fraction: 0.2
 workers: 0

@@ -8,6 +8,7 @@ lidars use the same camera frame.
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from pathlib import Path
 
@@ -66,22 +67,44 @@ class PrecomputedSemantics(_CachedSource):
 #: and the demo maps each drive by two rules; each would segment every frame again.
 SEGMENTED_BYTES = 512 * 2**20
 _segmented: OrderedDict[tuple[object, ...], np.ndarray] = OrderedDict()
+# Maps are built from one worker thread (mapping/scans.py), but callers may build several.
+_segmented_lock = threading.Lock()
+
+
+def forget_segmented() -> None:
+    """Drop every kept frame (a benchmark timing the model; a caller done with its logs)."""
+    with _segmented_lock:
+        _segmented.clear()
 
 
 def _remember(key: tuple[object, ...], probs: np.ndarray) -> None:
-    """Keep ``probs`` (read-only) under ``key``; the oldest go beyond :data:`SEGMENTED_BYTES`."""
+    """Keep ``probs`` (read-only) under ``key``; the least recently used go past the bound."""
     probs.setflags(write=False)
-    _segmented[key] = probs
-    total = sum(p.nbytes for p in _segmented.values())
-    while total > SEGMENTED_BYTES and len(_segmented) > 1:
-        _, dropped = _segmented.popitem(last=False)
-        total -= dropped.nbytes
+    with _segmented_lock:
+        _segmented[key] = probs
+        total = sum(p.nbytes for p in _segmented.values())
+        while total > SEGMENTED_BYTES and len(_segmented) > 1:
+            _, dropped = _segmented.popitem(last=False)
+            total -= dropped.nbytes
 
 
-def _file_key(path: Path) -> tuple[str, int, int]:
-    """A file's identity for the memo: its resolved path, modification time and size."""
+def _recall(key: tuple[object, ...]) -> np.ndarray | None:
+    """The kept frame of ``key`` (now the most recently used), or None."""
+    with _segmented_lock:
+        probs = _segmented.get(key)
+        if probs is not None:
+            _segmented.move_to_end(key)
+        return probs
+
+
+def _file_key(path: Path) -> tuple[object, ...]:
+    """A file's identity for the memo: resolved path, inode, change and modification times, size.
+
+    A file replaced (an atomic write is a new inode) or written again in place (a new
+    change time, even on a file system whose modification times are coarse) is another key.
+    """
     stat = path.stat()
-    return (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    return (str(path.resolve()), stat.st_ino, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_size)
 
 
 class ModelSemantics(_CachedSource):
@@ -108,6 +131,7 @@ class ModelSemantics(_CachedSource):
         # Imported here: mapping precomputed semantics needs no torch.
         from fewshot_seg.core.devices import select_device
         from fewshot_seg.model import load_model
+        from fewshot_seg.model.io import checkpoint_file
 
         super().__init__(log.cameras, max_dt_ns)
         self.num_classes = num_classes
@@ -115,10 +139,18 @@ class ModelSemantics(_CachedSource):
         self.device = select_device(device or "auto")
         self.half = self.device.type == "cuda"
         # Probabilities stay at the model's size: projection scales pixel coordinates.
-        self.scale = scale
+        self.scale = None if scale is None else (int(scale[0]), int(scale[1]))
         model = load_model(self.checkpoint).eval().to(self.device)
         self.model = model.half() if self.half else model
-        self._model_key = (*_file_key(self.checkpoint), scale, str(self.device), self.half)
+        # The file load_model read (a run folder gives its checkpoint), and what else makes
+        # its output differ: the size, the class count it is checked against, the device.
+        self._model_key = (
+            *_file_key(checkpoint_file(self.checkpoint)),
+            self.scale,
+            num_classes,
+            str(self.device),
+            self.half,
+        )
 
     def prefetch(self, requests: list[tuple[str, int]]) -> None:
         """Load the probabilities of several (camera, stamp) frames at once into the cache."""
@@ -130,7 +162,7 @@ class ModelSemantics(_CachedSource):
 
     def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         keys = [(*self._model_key, *_file_key(self.streams[c].files[s])) for c, s in requests]
-        found: list[np.ndarray | None] = [_segmented.get(key) for key in keys]
+        found: list[np.ndarray | None] = [_recall(key) for key in keys]
         todo = [i for i, probs in enumerate(found) if probs is None]
         if todo:
             for i, probs in zip(todo, self._segment([requests[i] for i in todo]), strict=True):

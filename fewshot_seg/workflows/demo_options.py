@@ -43,8 +43,8 @@ class DemoOptions:
             (on a loaded machine one thread can be several times faster than two).
         semantic_range: the maps' ``semantic_range`` (m; 0 = no limit): LiDAR points
             farther away add geometry but no class. 15 m doubled the learned-model maps'
-            voxel mIoU (12 to 24 on the popup drive, docs/synth.md): at 160x120 a far
-            object is a few pixels, and its label is mostly wrong.
+            voxel mIoU (12 to 24 on the popup drive, docs/synth.md): in a 160x120 image a
+            far object is a few pixels, and its label is mostly wrong.
         overrides: extra ``--set key=value`` for every training run (recipe experiments,
             e.g. ``sampling.mode=uniform``).
         select_config: the ``fewshot select`` config that picks the shots
@@ -59,8 +59,9 @@ class DemoOptions:
             evaluation, ``fewshot select`` and the maps follow); training crops are cut
             from images at :attr:`size`. The decoder's masks are made on the patch grid
             (20x15 patches of 8 px at 160x120, where a small rock is one or two): at twice
-            the size it has four times the patches. 2 raised every seed's scores and maps
-            (docs/training.md, "Inference size"), for about 5.5x the inference time.
+            the size it has four times the patches. 2 raised every seed's IoUs and its map
+            scores but seed 0's pre-alarm (docs/training.md, "Inference size"), for about
+            5.5x the inference time.
     """
 
     images: int = 120

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fewshot_seg.workflows.demo_options import NEW_BIOME, OUT_OF_BIOME, DemoOptions
+from fewshot_seg.workflows.demo_options import CHECKPOINT, NEW_BIOME, OUT_OF_BIOME, DemoOptions
 
 if TYPE_CHECKING:  # the demo's CLI imports this module; pandas is imported where used
     import pandas as pd
@@ -172,12 +172,17 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
     few_shot_run, zero_shot_run = runs.few_shot[best], runs.zero_shot
     plot = plot_rows(rows, out / "miou_vs_shots.png")
     shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
-    width, height = options.model_size()
+    from fewshot_seg.evaluate.inference import choose_scale
+
+    # The size the checkpoint records (a --set validation.scale=... would change it).
+    size = choose_scale(
+        few_shot_run / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors", None
+    )
     return (
         f"IoU (%) on the held-out {NEW_BIOME} survey (other worlds, forward camera, dense "
         "labels) at the paper's 0.5 confidence rule (`fewshot eval`), the images resized to "
-        f"{width}x{height} for the model ({options.model_scale}x their size, `--model-scale`; "
-        "the selection and the maps segment at that size too). *segmenter*: trained on "
+        f"{size.text} for the model (the size its checkpoints were validated at, `--model-scale` "
+        "times `--size`; the selection and the maps segment at it too). *segmenter*: trained on "
         f"the three out-of-biome biomes' sparse labels ({options.epochs} epochs), then, from "
         f"that encoder, with {shots} sparse frames of the survey drive added "
         f"({options.finetune_epochs} epochs; `configs/train/demo_cpu.yaml`): *select*, the "
