@@ -102,6 +102,13 @@ def test_select_strategy_picks_what_fewshot_select_picks(toy_run, tmp_path):
         "--against", out / "world/datasets/mojave/sparse6",
     )  # fmt: skip
     assert result.code == 0, result.stderr
+    # The CLI, hence the experiment, segments at the size the checkpoint was validated at:
+    # twice the world's (the demo's --model-scale), not the frames' own.
+    from fewshot_seg.model.io import checkpoint_scale
+
+    validated = checkpoint_scale(checkpoint).validation
+    assert validated is not None and validated[0] == 2 * checkpoint_scale(checkpoint).train[0]
+    assert yaml.safe_load((tmp_path / "p" / "select.yaml").read_text())["scale"] == list(validated)
     expected = pd.read_csv(tmp_path / "p" / "selection.csv")["stamp_ns"].tolist()
     cell = out / "picks" / "seed0" / "select_b3"
     assert pd.read_csv(cell / "selection.csv")["stamp_ns"].tolist() == expected
