@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import shutil
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -105,7 +105,7 @@ def pseudo_label_dataset(
         FewshotError: a bad threshold, another ontology, every sample excluded, an existing
             ``out`` without ``overwrite``, ``out`` inside an input.
     """
-    from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+    from fewshot_seg.formats.dataset import DatasetWriter, read_dataset
     from fewshot_seg.formats.images import read_rgb
     from fewshot_seg.model import load_model
 
@@ -126,12 +126,10 @@ def pseudo_label_dataset(
         raise FewshotError(
             checkpoint, f"the model has {named}, the dataset {dataset.ontology.name}"
         )
-    info = DatasetInfo(
+    # The source's own fields, another name, and this step's provenance as the only extra.
+    info = replace(
+        dataset.info,
         name=f"{dataset.info.name}_pseudo",
-        ontology=dataset.info.ontology,
-        source=dataset.info.source,
-        licence=dataset.info.licence,
-        biome=dataset.info.biome,
         extra={
             "pseudo_labels": {
                 "checkpoint": str(Path(checkpoint).resolve()),

@@ -32,7 +32,7 @@ import os
 import shutil
 import zlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -43,7 +43,7 @@ from fewshot_seg.core.atomic import refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.core.parallel import parallel_map
-from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+from fewshot_seg.formats.dataset import DatasetWriter, read_dataset
 from fewshot_seg.formats.images import read_label, write_label
 
 ProgressCallback = Callable[[int, int], None]
@@ -290,12 +290,10 @@ def sparsify_dataset(
     samples = [s for s in dataset.samples() if s.label is not None]
     if not samples:
         raise FewshotError(dense, "no labelled samples to sparsify")
-    info = DatasetInfo(
+    # The source's own fields, the output's name, its provenance added to the source's.
+    info = replace(
+        dataset.info,
         name=Path(dst).name,
-        ontology=dataset.info.ontology,
-        source=dataset.info.source,
-        licence=dataset.info.licence,
-        biome=dataset.info.biome,
         extra={
             **dataset.info.extra,
             "sparsify": {
