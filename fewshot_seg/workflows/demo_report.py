@@ -168,12 +168,12 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
 
     ``runs`` is the :class:`~fewshot_seg.workflows.demo_steps.Runs` of the demo.
     """
+    from fewshot_seg.evaluate.inference import choose_scale  # torch: not at the CLI's start
+
     best = runs.best()
     few_shot_run, zero_shot_run = runs.few_shot[best], runs.zero_shot
     plot = plot_rows(rows, out / "miou_vs_shots.png")
     shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
-    from fewshot_seg.evaluate.inference import choose_scale
-
     # The size the checkpoint records (a --set validation.scale=... would change it).
     size = choose_scale(
         few_shot_run / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors", None
