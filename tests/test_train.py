@@ -71,6 +71,24 @@ def test_tiny_training_learns_and_writes_the_run_folder(tmp_path):
     assert again.epochs == 6 and again.model["encoder_kwargs"]["embed_dim"] == 64
 
 
+def test_validation_interval_validates_every_nth_epoch_and_the_last(tmp_path):
+    data = make_color_dataset(tmp_path / "toy", n=16, splits=("train", "train", "train", "val"))
+    config = load_train_config("tiny", ["epochs=5", "workers=0", "validation.interval=2"])
+    result = train_run(tmp_path / "run", config, compose([data]))
+    metrics = pd.read_csv(tmp_path / "run" / "metrics.csv")
+    validated = metrics["val_miou"].notna()
+    assert validated.tolist() == [False, True, False, True, True]  # 2, 4 and the last
+    assert metrics.loc[~validated, "iou_sky"].isna().all()
+    # The best checkpoint is the best of the validated epochs: its weights are that epoch's.
+    best_epoch = int(metrics.loc[metrics["val_miou"].idxmax(), "epoch"])
+    assert result.best_miou == pytest.approx(metrics["val_miou"].max(), abs=1e-3)
+    again = train_run(tmp_path / "upto", config, compose([data]), stop_after_epoch=best_epoch)
+    assert again.epochs_done == best_epoch
+    best = load_file(tmp_path / "run" / "checkpoints" / "best.safetensors")
+    at_best = load_file(tmp_path / "upto" / "checkpoints" / "last.safetensors")
+    assert _same_tensors(best, at_best)
+
+
 def test_sparse_labels_train_without_nans(tmp_path):
     data = make_color_dataset(tmp_path / "sparse", n=16, sparsity=0.7)
     config = load_train_config("tiny", ["epochs=2", "workers=0"])

@@ -433,3 +433,43 @@ def test_load_from_of_another_architecture_is_a_one_line_error(tmp_path, cli):
     result = cli("train", "tiny", "--data", data, "--out", run, "--epochs", "1", *sets)
     assert_one_line_error(result, "initial.pth", "load_from: not the model section's architecture")
     assert not run.exists()
+
+
+def _poly(end: str) -> str:
+    return f"param_scheduler = [dict(type='PolyLR', power=0.9, eta_min=1e-5, {end})]\n"
+
+
+@pytest.mark.parametrize(
+    ("loop", "epochs", "interval"),
+    [
+        ("type='IterBasedTrainLoop', max_iters=160000, val_interval=16000", 110, 11),
+        ("type='IterBasedTrainLoop', max_iters=20, val_interval=10000", 4, 4),
+        ("type='EpochBasedTrainLoop', max_epochs=30, val_interval=5", None, 5),
+        ("type='EpochBasedTrainLoop', max_epochs=30", None, 1),
+    ],
+)
+def test_from_mmseg_reads_the_validation_interval(tmp_path, cli, loop, epochs, interval):
+    """``train_cfg.val_interval``: epochs, or an iteration loop's share of its iterations."""
+    if "IterBased" in loop:
+        iters = loop.split("max_iters=")[1].split(",")[0]
+        schedule = _poly(f"begin=0, end={iters}, by_epoch=False")
+    else:
+        schedule = "param_scheduler = None\n"  # a constant lr (a PolyLR goes by iterations)
+    source = tmp_path / "mine.py"
+    source.write_text(
+        f"_base_ = [{str(FIXTURE / 'config_mmseg122.py')!r}]\n"
+        f"train_cfg = dict(_delete_=True, {loop})\n{schedule}load_from = None\n"
+    )
+    args = [] if epochs is None else ["--epochs", str(epochs)]
+    config = load_train_config(_converted(tmp_path, cli, source, *args))
+    assert config.validation.interval == interval
+
+
+def test_from_mmseg_refuses_a_validation_interval_that_is_not_a_count(tmp_path, cli):
+    source = tmp_path / "mine.py"
+    source.write_text(
+        f"_base_ = [{str(FIXTURE / 'config_mmseg122.py')!r}]\n"
+        "train_cfg = dict(val_interval=0)\nload_from = None\n"
+    )
+    result = cli("train", "--from-mmseg", source, "--out", tmp_path / "o.yaml", "--epochs", "4")
+    assert_one_line_error(result, str(source), "val_interval=0")

@@ -45,6 +45,11 @@ validation:
   # The demo sets it to --model-scale (2) times --size: 320x240 (docs/training.md,
   # "Inference size"); null here: the images as stored, for other uses of this recipe.
   scale: null
+  # Every 5th epoch and the last (mmengine's val_interval): at 320x240 validating the
+  # zero-shot run's 36 images after each of its 40 epochs took about 30 s of a 6-minute
+  # demo; the zero-shot run's best checkpoint is chosen among 8 validations instead of 40.
+  # A few-shot run hands on its last checkpoint, so its validation is only a record.
+  interval: 5
 in_biome_val_fraction: 0.2
 workers: 0
 cache_mb: 256

@@ -412,6 +412,7 @@ def select_frames(
     *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
+    measured: MeasuredFrames | None = None,
 ) -> pd.DataFrame:
     """Rank the frames of ``source_path`` and write the selection folder ``out``.
 
@@ -423,6 +424,9 @@ def select_frames(
         config: scoring weights and rules (default: ``configs/select/default.yaml``).
         overwrite: replace an existing ``out``.
         progress: called as ``progress(stage, done, total)``.
+        measured: the frames as :func:`measure_frames` measured them for the same source,
+            checkpoint, options (but the budget and gap) and config, to pick batches of
+            several budgets from one forward pass per frame (None: measured here).
 
     Returns:
         the selection table (one row per pick, in pick order).
@@ -439,7 +443,8 @@ def select_frames(
         out, [source_path, checkpoint, options.interventions, *options.against]
     )
     check_destination(out, overwrite=overwrite)
-    measured = measure_frames(source_path, checkpoint, options, config, progress)
+    if measured is None:
+        measured = measure_frames(source_path, checkpoint, options, config, progress)
     selection, table, picks = rank_frames(measured, config, options.budget, options.min_gap_s)
     source, predictor = measured.source, measured.predictor
 

@@ -145,10 +145,16 @@ class LossConfig(Schema):
 
 
 class ValidationConfig(Schema):
-    """Validation mIoU with the paper's confidence rule, every epoch."""
+    """Validation mIoU with the paper's confidence rule.
+
+    ``interval``: validate after every ``interval``-th epoch and after the last one
+    (mmengine's ``val_interval``, counted in epochs); the best checkpoint is chosen among the
+    validated epochs.
+    """
 
     threshold: _Probability = 0.5
     scale: SizePair = None
+    interval: _PositiveInt = 1
 
 
 class TrainConfig(Schema):

@@ -243,8 +243,32 @@ def optimiser_sections(
         out["epochs"] = epochs
     else:
         out["epochs"] = epochs or int(loop.get("max_epochs", 0)) or None
+    interval = _val_interval(loop, total, out["epochs"], notes)
+    if interval is not None:
+        out["validation"] = {"interval": interval}
     out["schedule"] = _scheduler(cfg, where, total)
     return out
+
+
+def _val_interval(
+    loop: SectionReader, total: int | None, epochs: int | None, notes: list[str]
+) -> int | None:
+    """``validation.interval`` (epochs) from ``train_cfg.val_interval`` (None: not given).
+
+    An ``EpochBasedTrainLoop`` counts it in epochs (mmengine's default 1); an
+    ``IterBasedTrainLoop`` in iterations, which become the same share of the epochs
+    (16000 of 160000 iterations: every tenth epoch), at least 1 and at most all of them.
+    """
+    given = loop.get("val_interval")
+    if given is None:
+        return None
+    if not isinstance(given, int) or isinstance(given, bool) or given < 1:
+        raise loop.refuse(f"val_interval={given!r}", "a positive whole number")
+    if total is None:
+        return given
+    interval = given if epochs is None else min(epochs, max(1, round(given / total * epochs)))
+    notes.append(f"val_interval={given} of max_iters={total}: every {interval} epochs")
+    return interval
 
 
 def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str, Any]:

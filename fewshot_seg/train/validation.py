@@ -1,4 +1,7 @@
-"""Validation during training: the validation split's mIoU after each epoch.
+"""Validation during training: the validation split's mIoU after an epoch.
+
+Every ``validation.interval``-th epoch and the last are validated (:func:`validates`); the
+other epochs' rows of ``metrics.csv`` leave the validation columns empty.
 
 Each process scores its share of the validation images (whole images, one at a time, at the
 0.5 rule of docs/evaluation.md) and the confusion matrices are summed over processes; the
@@ -77,14 +80,22 @@ class EpochScore:
         matrix: the confusion matrix.
         has_val: whether there were labelled validation pixels.
         miou: the mIoU (NaN without validation).
+        validated: whether the epoch was validated at all (``validation.interval``).
     """
 
     matrix: ConfusionMatrix
     has_val: bool
     miou: float
+    validated: bool = True
 
     def improves(self, best: float | None) -> bool:
-        """Whether this epoch's checkpoint is the new best (always, without validation)."""
+        """Whether this epoch's checkpoint is the new best.
+
+        Never for an epoch that was not validated; always for a validated one without
+        validation pixels (a run with no validation split: the best is the last).
+        """
+        if not self.validated:
+            return False
         if not self.has_val:
             return True
         return math.isfinite(self.miou) and (best is None or self.miou > best)
@@ -95,6 +106,16 @@ class EpochScore:
             f"iou_{name}": None if (not self.has_val or np.isnan(value)) else float(value)
             for name, value in zip(classes, self.matrix.iou(), strict=True)
         }
+
+
+def validates(epoch: int, config: TrainConfig) -> bool:
+    """Whether epoch ``epoch`` (counting from 1) is validated: each ``interval``-th, the last."""
+    return epoch % config.validation.interval == 0 or epoch == config.epochs
+
+
+def not_validated(num_classes: int, device: torch.device) -> EpochScore:
+    """The score of an epoch that is not validated: empty columns, never the best."""
+    return EpochScore(ConfusionMatrix(num_classes, device=device), False, float("nan"), False)
 
 
 def score_epoch(

@@ -8,6 +8,7 @@ the report needs.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -164,7 +165,7 @@ def select_shots(
     from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.labels.sparsify import SparsifyOptions
     from fewshot_seg.select.ranking import load_select_config
-    from fewshot_seg.select.selection import SelectOptions, select_frames
+    from fewshot_seg.select.selection import SelectOptions, measure_frames, select_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
 
     checkpoint = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
@@ -172,19 +173,22 @@ def select_shots(
     scale = choose_scale(checkpoint, None).scale
     config = load_select_config(options.select_config)
     batches: dict[int, pd.DataFrame] = {}
-    for shots in sorted({n for n in options.shots if n > 0}):
+    budgets = sorted({n for n in options.shots if n > 0})
+    against = tuple(world[f"datasets/{b}"] for b in OUT_OF_BIOME)
+    select = SelectOptions(
+        budget=max(budgets, default=1), min_gap_s=2.0, against=against, scale=scale
+    )
+    # One forward pass per frame serves every budget: the measurement does not depend on it.
+    measured = measure_frames(world["survey"], checkpoint, select, config) if budgets else None
+    for shots in budgets:
         say(f"fewshot select: {shots} frames of the survey for the zero-shot model")
         batches[shots] = select_frames(
             world["survey"],
             checkpoint,
             out / "select" / f"b{shots}",
-            SelectOptions(
-                budget=shots,
-                min_gap_s=2.0,
-                against=tuple(world[f"datasets/{b}"] for b in OUT_OF_BIOME),
-                scale=scale,
-            ),
+            dataclasses.replace(select, budget=shots),
             config,
+            measured=measured,
         )
         frames_to_dataset(
             world["survey"],
