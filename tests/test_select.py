@@ -8,6 +8,7 @@ through `fewshot ingest`, and bad input.
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -337,3 +338,38 @@ def test_a_fleet_of_logs_selects_in_each_as_in_one(survey_log, seen, selection, 
     for name in ("day1", "day2"):
         pd.testing.assert_frame_equal(pd.read_csv(out / name / "selection.csv"), want)
     assert run_cli("select", "--status", out).stdout.splitlines() == ["day1: done", "day2: done"]
+
+
+def test_one_measurement_serves_several_budgets_as_each_measured_alone(
+    survey_log, seen, selection, tmp_path, monkeypatch
+):
+    """Each budget's picks from one measurement, as ``fewshot select`` picks them alone."""
+    from fewshot_seg.select import selection as module
+    from fewshot_seg.select.ranking import load_select_config
+
+    data, checkpoint = seen
+    alone = {10: selection / "selection.csv"}
+    result = run_cli(
+        "select", survey_log, "--checkpoint", checkpoint, "--out", tmp_path / "alone4",
+        "--budget", "4", "--against", data, "--min-gap", "2.0",
+        "--set", "method=score", "--set", "event_picks=false",
+    )  # fmt: skip
+    assert result.code == 0, result.stderr
+    alone[4] = tmp_path / "alone4" / "selection.csv"
+    config = load_select_config("default", ["method=score", "event_picks=false"])
+    options = module.SelectOptions(budget=10, min_gap_s=2.0, against=(data,))
+    measured = module.measure_frames(survey_log, checkpoint, options, config)
+
+    def measuring_again(*args, **kwargs):
+        raise AssertionError("the frames were measured again")
+
+    monkeypatch.setattr(module, "measure_frames", measuring_again)
+    for budget in (10, 4):
+        out = tmp_path / f"b{budget}"
+        picked = module.select_frames(
+            survey_log, checkpoint, out, replace(options, budget=budget), config, measured=measured
+        )
+        assert len(picked) == budget
+        pd.testing.assert_frame_equal(
+            pd.read_csv(out / "selection.csv"), pd.read_csv(alone[budget])
+        )

@@ -62,9 +62,7 @@ from fewshot_seg.train.validation import (
     autocast,
     metrics_columns,
     metrics_row,
-    not_validated,
     score_epoch,
-    validates,
 )
 
 ProgressCallback = Callable[[dict[str, Any]], None]
@@ -415,10 +413,9 @@ class Trainer:
         return float(loss_sum) / max(micro * self.env.world_size, 1)
 
     def _end_epoch(self, epoch: int, train_loss: float, val_indices: list[int], started: float):
-        """Validate (:func:`validates`), append the metrics row and save (every process takes part).
+        """Validate (if the interval says so), append the metrics row and save (every process).
 
-        Returns:
-            the epoch's metrics row and its validation score.
+        Returns: the epoch's metrics row and its validation score.
 
         Raises:
             FewshotError: the loss diverged.
@@ -428,18 +425,15 @@ class Trainer:
             raise FewshotError(
                 self.run.root, f"training diverged (loss {train_loss}) in epoch {epoch + 1}"
             )
-        score: EpochScore = (
-            score_epoch(
-                self.model,
-                self.val_set,
-                val_indices,
-                self.config,
-                self.device,
-                self.amp_dtype,
-                self.env,
-            )
-            if validates(epoch + 1, self.config)
-            else not_validated(len(self.ontology.classes), self.device)
+        score: EpochScore = score_epoch(
+            self.model,
+            self.val_set,
+            val_indices,
+            self.config,
+            self.device,
+            self.amp_dtype,
+            self.env,
+            epoch=epoch + 1,
         )
         improved = score.improves(self.best_miou)
         if score.has_val and improved:

@@ -113,11 +113,6 @@ def validates(epoch: int, config: TrainConfig) -> bool:
     return epoch % config.validation.interval == 0 or epoch == config.epochs
 
 
-def not_validated(num_classes: int, device: torch.device) -> EpochScore:
-    """The score of an epoch that is not validated: empty columns, never the best."""
-    return EpochScore(ConfusionMatrix(num_classes, device=device), False, float("nan"), False)
-
-
 def score_epoch(
     model: Segmenter,
     dataset: SegmentationSamples,
@@ -126,8 +121,18 @@ def score_epoch(
     device: torch.device,
     amp: torch.dtype | None,
     env: Distributed,
+    *,
+    epoch: int,
 ) -> EpochScore:
-    """Validate this process's ``indices`` and sum the confusion over processes."""
+    """Validate this process's ``indices`` and sum the confusion over processes.
+
+    An epoch that :func:`validates` skips (``epoch`` counts from 1) scores nothing: empty
+    columns, never the best. Every process decides alike, so none waits on the others.
+    """
+    if not validates(epoch, config):
+        return EpochScore(
+            ConfusionMatrix(dataset.num_classes, device=device), False, math.nan, False
+        )
     matrix = validate(model, dataset, indices, config.validation.threshold, device, amp)
     if env.enabled:
         dist.all_reduce(matrix.matrix)
