@@ -28,6 +28,7 @@ loss:
 validation:
   threshold: 0.5
   scale: null           # (width, height) to resize validation images to; null = as stored
+  interval: 1           # validate every N-th epoch and the last (mmengine's val_interval)
 in_biome_val_fraction: 0.2
 workers: auto           # DataLoader workers; auto = the cores the step leaves free
 cache_mb: 1024          # decoded training samples kept in memory, per process
