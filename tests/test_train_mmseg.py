@@ -465,11 +465,19 @@ def test_from_mmseg_reads_the_validation_interval(tmp_path, cli, loop, epochs, i
     assert config.validation.interval == interval
 
 
-def test_from_mmseg_refuses_a_validation_interval_that_is_not_a_count(tmp_path, cli):
+@pytest.mark.parametrize(
+    ("option", "named"),
+    [
+        ("val_interval=0", "val_interval=0"),
+        ("val_begin=8", "val_begin=8"),
+        ("dynamic_intervals=[(10, 2)]", "dynamic_intervals"),
+    ],
+)
+def test_from_mmseg_refuses_a_validation_schedule_it_cannot_keep(tmp_path, cli, option, named):
     source = tmp_path / "mine.py"
     source.write_text(
         f"_base_ = [{str(FIXTURE / 'config_mmseg122.py')!r}]\n"
-        "train_cfg = dict(val_interval=0)\nload_from = None\n"
+        f"train_cfg = dict({option})\nload_from = None\n"
     )
     result = cli("train", "--from-mmseg", source, "--out", tmp_path / "o.yaml", "--epochs", "4")
-    assert_one_line_error(result, str(source), "val_interval=0")
+    assert_one_line_error(result, str(source), named)

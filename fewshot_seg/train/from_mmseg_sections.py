@@ -259,6 +259,11 @@ def _val_interval(
     ``IterBasedTrainLoop`` in iterations, which become the same share of the epochs
     (16000 of 160000 iterations: every tenth epoch), at least 1 and at most all of them.
     """
+    # Validation from the start, at one interval: a later start or a changing interval
+    # would choose the best checkpoint among other epochs than the run validates here.
+    loop.only("val_begin", 1, default=1)
+    if loop.get("dynamic_intervals"):
+        raise loop.refuse("dynamic_intervals", "one val_interval for the whole run")
     given = loop.get("val_interval")
     if given is None:
         return None
