@@ -673,3 +673,21 @@ def test_a_second_map_of_a_log_by_the_same_model_segments_nothing_again(
     monkeypatch.setattr(semantics, "SEGMENTED_BYTES", 2 * first[0].nbytes)  # two frames
     semantics._remember(("another",), first[0].copy())
     assert list(semantics._segmented) == [key0, ("another",)]
+
+
+def test_the_library_maps_at_the_size_the_checkpoint_was_validated_at(tmp_path: Path) -> None:
+    """``MapOptions.scale`` None with a checkpoint: its validation size, as ``fewshot map``."""
+    from fewshot_seg.mapping.build_map import MapOptions, build_map
+    from fewshot_seg.model import load_model, save_checkpoint
+    from fewshot_seg.model.io import CheckpointScale
+
+    plain = _tiny_checkpoint(tmp_path / "tiny.safetensors")
+    recorded = save_checkpoint(
+        load_model(plain), tmp_path / "at32.safetensors", scale=CheckpointScale(None, (32, 16))
+    )
+    log = write_synthetic_log(tmp_path / "log", scans=2, semantics=False)
+    cases = [(plain, None, None), (recorded, None, [32, 16]), (recorded, (48, 24), [48, 24])]
+    for index, (checkpoint, scale, want) in enumerate(cases):
+        out = tmp_path / f"map{index}"
+        build_map(log, out, MapOptions(checkpoint=checkpoint, scale=scale, device="cpu"))
+        assert yaml.safe_load((out / "map.yaml").read_text())["scale"] == want, index

@@ -373,3 +373,23 @@ def test_one_measurement_serves_several_budgets_as_each_measured_alone(
         pd.testing.assert_frame_equal(
             pd.read_csv(out / "selection.csv"), pd.read_csv(alone[budget])
         )
+
+
+def test_the_library_selects_at_the_size_the_checkpoint_was_validated_at(
+    survey_log, seen, tmp_path
+):
+    """``SelectOptions.scale`` None: the checkpoint's validation size, as ``fewshot select``."""
+    from fewshot_seg.model import load_model
+    from fewshot_seg.model.io import CheckpointScale, save_checkpoint
+    from fewshot_seg.select.ranking import load_select_config
+    from fewshot_seg.select.selection import SelectOptions, select_frames
+
+    _, checkpoint = seen
+    recorded = save_checkpoint(
+        load_model(checkpoint), tmp_path / "at96.safetensors", scale=CheckpointScale(None, (96, 72))
+    )
+    config = load_select_config("default", ["method=score", "event_picks=false"])
+    for name, scale, want in (("checkpoint", None, [96, 72]), ("given", (64, 48), [64, 48])):
+        out = tmp_path / name
+        select_frames(survey_log, recorded, out, SelectOptions(budget=3, scale=scale), config)
+        assert yaml.safe_load((out / "select.yaml").read_text())["scale"] == want, name

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +58,9 @@ class MapOptions:
         semantics: where the class probabilities come from: ``auto`` (the model when a
             checkpoint is given, else the log's ``semantics/`` when it has one), ``log`` or
             ``model``. A choice that contradicts the other options is an error.
-        scale: (width, height) the images are resized to for the model (None: as they are).
+        scale: (width, height) the images are resized to for the model; None: the size the
+            checkpoint was validated at, as ``fewshot map --checkpoint`` resizes them (as they
+            are for a checkpoint that records none).
         water_threshold: RANSAC inlier distance (m) of the stereo water plane.
         semantic_range: points farther than this from the vehicle (m) add geometry but no
             class (None: no limit). A far object is a few pixels wide and its label is the
@@ -405,6 +407,11 @@ def build_map(
         FewshotError: bad input (missing / corrupt files, bad calibration, bad options).
     """
     _check_options(options)
+    if options.checkpoint is not None:
+        from fewshot_seg.evaluate.inference import choose_scale
+
+        # The size the checkpoint was validated at unless given, as `fewshot map` resizes.
+        options = replace(options, scale=choose_scale(options.checkpoint, options.scale).scale)
     keep_freed_memory()  # the scans' temporaries reuse the heap (core/memory.py)
     for output in (out, options.rerun):
         if output is not None:

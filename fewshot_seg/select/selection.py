@@ -57,7 +57,8 @@ class SelectOptions:
         interventions: a CSV with a ``stamp_ns`` column (added to the log's own events).
         min_gap_s: seconds between any two picks.
         against: dataset folders of the training images, for novelty (empty: no novelty).
-        scale: (width, height) the frames are resized to for inference; None = as stored.
+        scale: (width, height) the frames are resized to for inference; None: the size the
+            checkpoint was validated at, as ``fewshot select`` (as stored if it records none).
         batch: frames per forward pass.
         device: ``auto`` or a torch device name.
         workers: image-reading threads.
@@ -276,6 +277,7 @@ class MeasuredFrames:
         interventions: (I,) int64 ns of the interventions (None: no stamps to match).
         predictor: the model's predictor (for the pre-annotations).
         ontology: the model's ontology.
+        scale: (width, height) the frames were resized to (None: as stored).
     """
 
     source: FrameSource
@@ -287,6 +289,7 @@ class MeasuredFrames:
     interventions: np.ndarray | None
     predictor: object
     ontology: object
+    scale: tuple[int, int] | None = None
 
 
 def measure_frames(
@@ -296,15 +299,14 @@ def measure_frames(
     config: SelectConfig,
     progress: ProgressCallback | None = None,
 ) -> MeasuredFrames:
-    """The signals and embeddings of every frame.
+    """The signals and embeddings of every frame (at ``options.scale``, see :class:`SelectOptions`).
 
-    ``options.budget`` and ``min_gap_s`` and the config's weights, diversity and duplicate
-    distance are not used: they only rank.
+    The budget, ``min_gap_s`` and the config's weights, diversity and duplicates only rank.
 
     Raises:
         FewshotError: bad source, checkpoint, interventions CSV or dataset.
     """
-    from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
+    from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, choose_scale
     from fewshot_seg.formats.logs.events import read_events
     from fewshot_seg.model import load_model
 
@@ -322,9 +324,9 @@ def measure_frames(
     if ontology is None:
         raise FewshotError(checkpoint, "the checkpoint names no ontology (needed for labels)")
     minority = _minority_indices(config.rarity_classes, ontology, "rarity_classes")
-    predictor = Predictor(
-        model, InferenceOptions(scale=options.scale, batch=options.batch, device=options.device)
-    )
+    scale = choose_scale(checkpoint, options.scale).scale
+    inference = InferenceOptions(scale=scale, batch=options.batch, device=options.device)
+    predictor = Predictor(model, inference)
     report = None if progress is None else (lambda done, total: progress("frames", done, total))
     result = frame_signals(
         predictor, source, config, minority, options.batch, options.workers, report
@@ -358,6 +360,7 @@ def measure_frames(
         interventions,
         predictor,
         ontology,
+        scale,
     )
 
 
@@ -424,9 +427,8 @@ def select_frames(
         config: scoring weights and rules (default: ``configs/select/default.yaml``).
         overwrite: replace an existing ``out``.
         progress: called as ``progress(stage, done, total)``.
-        measured: the frames as :func:`measure_frames` measured them for the same source,
-            checkpoint, options (but the budget and gap) and config, to pick batches of
-            several budgets from one forward pass per frame (None: measured here).
+        measured: :func:`measure_frames` of the same source, checkpoint, options (budget and
+            gap aside) and config: several budgets from one pass per frame (None: measured).
 
     Returns:
         the selection table (one row per pick, in pick order).
@@ -491,7 +493,7 @@ def _select_yaml(
         "frames": len(measured.source),
         "min_gap_s": options.min_gap_s,
         "against": [str(dataset) for dataset in options.against],
-        "scale": None if options.scale is None else list(options.scale),
+        "scale": None if measured.scale is None else list(measured.scale),
         "reverses_ns": [int(s) for s in measured.reverses],
         "interventions_ns": [] if interventions is None else [int(s) for s in interventions],
         "config": config.to_dict(),

@@ -104,12 +104,10 @@ class DemoOptions:
         was validated at (as ``fewshot map --checkpoint`` resizes the images), classes from
         points within :attr:`semantic_range`.
         """
-        from fewshot_seg.evaluate.inference import choose_scale
         from fewshot_seg.mapping.build_map import MapOptions
 
-        reach = self.semantic_range or None
-        scale = choose_scale(checkpoint, None).scale if checkpoint is not None else None
-        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach, scale=scale)
+        reach = self.semantic_range or None  # scale None: the checkpoint's validation size
+        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach)
 
     def model_size(self) -> tuple[int, int]:
         """(width, height) the model validates and segments at: :attr:`size` x the scale."""

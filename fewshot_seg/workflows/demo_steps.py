@@ -162,22 +162,18 @@ def select_shots(
     Returns:
         shots -> the selection table of that batch.
     """
-    from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.labels.sparsify import SparsifyOptions
     from fewshot_seg.select.ranking import load_select_config
     from fewshot_seg.select.selection import SelectOptions, measure_frames, select_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
 
     checkpoint = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
-    # The frames at the size the model was validated at, as `fewshot select` resizes them.
-    scale = choose_scale(checkpoint, None).scale
     config = load_select_config(options.select_config)
     batches: dict[int, pd.DataFrame] = {}
     budgets = sorted({n for n in options.shots if n > 0})
     against = tuple(world[f"datasets/{b}"] for b in OUT_OF_BIOME)
-    select = SelectOptions(
-        budget=max(budgets, default=1), min_gap_s=2.0, against=against, scale=scale
-    )
+    # scale None: the frames at the size the model was validated at, as `fewshot select`.
+    select = SelectOptions(budget=max(budgets, default=1), min_gap_s=2.0, against=against)
     # One forward pass per frame serves every budget: the measurement does not depend on it.
     measured = measure_frames(world["survey"], checkpoint, select, config) if budgets else None
     for shots in budgets:

@@ -161,7 +161,6 @@ def pick_strategy_frames(
         (strategy, budget) -> the dataset folder of its picks (``folder/<s>_b<n>/dataset``,
         beside its ``selection.csv``).
     """
-    from fewshot_seg.evaluate.inference import choose_scale
     from fewshot_seg.select.frames import camera_truth
     from fewshot_seg.select.outputs import preannotation_scores
     from fewshot_seg.select.ranking import load_select_config
@@ -177,8 +176,7 @@ def pick_strategy_frames(
         budget=1,
         min_gap_s=experiment.min_gap_s,
         against=tuple(world["datasets"].values()),
-        scale=choose_scale(checkpoint, None).scale,  # as `fewshot select` resizes the frames
-    )
+    )  # scale None: the checkpoint's validation size, as `fewshot select` resizes the frames
     measured = measure_frames(world["survey"], checkpoint, options, base)
     truth = camera_truth(measured.source, measured.ontology)
     for strategy, budget in todo:
