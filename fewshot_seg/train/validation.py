@@ -130,9 +130,8 @@ def score_epoch(
     columns, never the best. Every process decides alike, so none waits on the others.
     """
     if not validates(epoch, config):
-        return EpochScore(
-            ConfusionMatrix(dataset.num_classes, device=device), False, math.nan, False
-        )
+        empty = ConfusionMatrix(dataset.num_classes, device=device)
+        return EpochScore(empty, has_val=False, miou=math.nan, validated=False)
     matrix = validate(model, dataset, indices, config.validation.threshold, device, amp)
     if env.enabled:
         dist.all_reduce(matrix.matrix)

@@ -8,10 +8,9 @@ the report needs.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -182,7 +181,7 @@ def select_shots(
             world["survey"],
             checkpoint,
             out / "select" / f"b{shots}",
-            dataclasses.replace(select, budget=shots),
+            replace(select, budget=shots),
             config,
             measured=measured,
         )
