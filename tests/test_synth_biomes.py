@@ -6,6 +6,8 @@ objects and views.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -18,10 +20,15 @@ from fewshot_seg.synth.biomes import (
     get_biome,
 )
 
-#: docs/synth.md states each biome within 5 points of its Table 2 row over 100+ images at
-#: 160x120 (measured there). The test renders 30 images per biome at 128x96, so the share
-#: of a class wanders more from image to image: bound 8 points.
-BOUND = 8.0
+#: docs/synth.md states each biome within 5 points of its Table 2 row over 100 images at
+#: 320x240. The spread between seeds is that of the views (one view's water share of the
+#: pixels ranges from 0 to 0.96), so it grows as 1 / sqrt(images): the test renders 30
+#: images per biome (at 128x96, to be fast) and allows 5 * sqrt(100 / 30) = 9.1 points.
+#: Measured over seeds 0-11 at the test's size, the largest deviation of any class was
+#: mojave 4.6, paso_robles 7.5, san_diego 6.5 and chaparral 11.7 points (chaparral over
+#: 9.1 on 2 of the 12 seeds, as it is over 5 at 100 images on some seeds: docs/synth.md).
+TEST_IMAGES = 30
+BOUND = 5.0 * math.sqrt(100 / TEST_IMAGES)
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +37,9 @@ def paper_biome_datasets(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("paper_biomes")
     for name in PAPER_BIOMES:
-        write_synth_dataset(root / name, name, 30, 3, DatasetOptions(size=(128, 96), workers=1))
+        write_synth_dataset(
+            root / name, name, TEST_IMAGES, 3, DatasetOptions(size=(128, 96), workers=1)
+        )
     return root
 
 
@@ -47,7 +56,7 @@ def test_sparse_composition_matches_table_2(paper_biome_datasets):
 
     table = dataset_stats([paper_biome_datasets / b / "sparse6" for b in PAPER_BIOMES])
     for biome, row in PAPER_COMPOSITION.items():
-        assert table.loc[biome, "images"] == 30
+        assert table.loc[biome, "images"] == TEST_IMAGES
         assert table.loc[biome, "labelled_pct"] < 30.5  # sparse: under 30% of the pixels
         for cls, share in row.items():
             measured = table.loc[biome, f"{cls}_pct"]

@@ -306,7 +306,9 @@ PAPER_BIOMES: dict[str, Biome] = {
         grass_cover=0.97,
         lush_share=0.5,
         relief=3.0,
-        trail_width=1.5,
+        # 1.2 m, not 1.5: at 1.5 the trail gave the sparse labels 4.1 points more ground and
+        # 3.6 less grass than Table 2 (mean of 9 seeds, 100 images at 320x240; docs/synth.md).
+        trail_width=1.2,
         sky_zenith=(85, 140, 225),
         sky_horizon=(195, 212, 235),
         haze=140.0,
