@@ -187,6 +187,7 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
         data = read_dataset(dst)
         by_name = {Path(s.image).name: s for s in data.samples()}
         agree, covered, confident, overlap, promised = 0, 0, 0, 0, 0
+        agree_far, covered_far = 0, 0
         for name in names:
             rgb = read_rgb(selection / "images" / name)
             with torch.inference_mode():
@@ -196,12 +197,21 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
             mask = got != 255
             covered += int(mask.sum())
             agree += int((got[mask] == expected[mask]).sum())
+            far = mask & _away_from_boundaries(expected, int(np.ceil(EPSILON_PX)) + 1)
+            covered_far += int(far.sum())
+            agree_far += int((got[far] == expected[far]).sum())
             kept, least = _large_regions(expected, MIN_AREA_PX, EPSILON_PX)
             confident += int(kept.sum())
             overlap += int((mask & kept).sum())
             promised += least
         assert confident > 0
-        assert agree / covered >= 0.97, (fmt, agree / covered)
+        # Away from the prediction's class boundaries (farther than the simplification's
+        # epsilon) every pre-annotated pixel is the model's class: measured 1.0, with 42 %
+        # of the covered pixels there; 0.995 leaves room for a near-tie's pixel. Nearer the
+        # boundaries the outlines move by up to epsilon_px, so there the share is not a
+        # property of the export but of the regions' sizes (0.966-0.97 on these frames).
+        assert covered_far > 0.2 * covered, (fmt, covered_far, covered)
+        assert agree_far / covered_far >= 0.995, (fmt, agree_far / covered_far)
         # Every confident region of at least min_area_px comes back, less what the outline's
         # simplification may cut (it moves by at most epsilon_px); smaller ones are dropped,
         # as documented. The bound is derived, not measured: this tiny model's regions are
@@ -211,6 +221,18 @@ def test_pre_annotations_come_back_through_ingest(selection, seen, tmp_path):
 
 #: ``preannotation.min_area_px`` and ``epsilon_px`` of configs/select/default.yaml.
 MIN_AREA_PX, EPSILON_PX = 64, 2.0
+
+
+def _away_from_boundaries(label: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool: pixels with one class in their (2 radius + 1)^2 square of ``label``."""
+    import cv2
+
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    inside = np.zeros(label.shape, bool)
+    for value in np.unique(label):
+        # Erosion's border default keeps pixels at the image edge: only class edges count.
+        inside |= cv2.erode((label == value).astype(np.uint8), kernel).astype(bool)
+    return inside
 
 
 def _large_regions(classes: np.ndarray, min_area: int, epsilon: float) -> tuple[np.ndarray, int]:

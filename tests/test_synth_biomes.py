@@ -6,8 +6,6 @@ objects and views.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -21,14 +19,15 @@ from fewshot_seg.synth.biomes import (
 )
 
 #: docs/synth.md states each biome within 5 points of its Table 2 row over 100 images at
-#: 320x240. The spread between seeds is that of the views (one view's water share of the
-#: pixels ranges from 0 to 0.96), so it grows as 1 / sqrt(images): the test renders 30
-#: images per biome (at 128x96, to be fast) and allows 5 * sqrt(100 / 30) = 9.1 points.
-#: Measured over seeds 0-11 at the test's size, the largest deviation of any class was
-#: mojave 4.6, paso_robles 7.5, san_diego 6.5 and chaparral 11.7 points (chaparral over
-#: 9.1 on 2 of the 12 seeds, as it is over 5 at 100 images on some seeds: docs/synth.md).
-TEST_IMAGES = 30
-BOUND = 5.0 * math.sqrt(100 / TEST_IMAGES)
+#: the default 320x240 for any seed (measured there on 9-12 seeds: at most 4.6). The test
+#: renders its 100 images at 160x120 (a quarter of the pixels: about 10 s for the four
+#: biomes) and keeps the documented bound: over seeds 0-11 at that size the largest
+#: deviation of any class was mojave 3.1, paso_robles 3.9, san_diego 2.9 and chaparral 4.1
+#: points (the test's seed 3: 2.4). At 30 images (three worlds) a biome's share still
+#: swings by up to 11.6 points between seeds, too loose a bound to catch much.
+TEST_IMAGES = 100
+TEST_SIZE = (160, 120)
+BOUND = 5.0
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +37,7 @@ def paper_biome_datasets(tmp_path_factory):
     root = tmp_path_factory.mktemp("paper_biomes")
     for name in PAPER_BIOMES:
         write_synth_dataset(
-            root / name, name, TEST_IMAGES, 3, DatasetOptions(size=(128, 96), workers=1)
+            root / name, name, TEST_IMAGES, 3, DatasetOptions(size=TEST_SIZE, workers=1)
         )
     return root
 
@@ -105,3 +104,26 @@ def test_objects_and_water_vary_in_colour(paper_biome_datasets):
         assert len(means) >= 5, cls
         # The spread of the mean colour between images is tens of grey levels.
         assert means.mean(axis=1).std() > 8, (cls, means.mean(axis=1).std())
+
+
+def test_a_flooding_biome_keeps_its_share_of_the_land_by_the_trail_under_water():
+    """Chaparral's flooded flats fill the low ground until ``flood`` of the trail's land is wet.
+
+    Flooding a fixed share of the whole field left the land within 3 m of the trail from 31 %
+    to 62 % wet between worlds; now every world's trail corridor holds about the same share.
+    """
+    from fewshot_seg.synth.generate import generate_world
+    from fewshot_seg.synth.terrain import FLOOD_CORRIDOR_M
+
+    biome = get_biome("chaparral")
+    shares = []
+    for seed in range(4):
+        world = generate_world(biome, seed)
+        wet = np.isfinite(world.water) & (world.water > world.height)
+        x, y = world.grid_xy()
+        shares.append(float(wet[world.trail.distance(x, y) < FLOOD_CORRIDOR_M].mean()))
+    # The flats' edge is soft (a carved basin fills where it is deeper than the water's
+    # level below the banks), so the share lands near the target, not on it.
+    # (measured 0.367-0.374 over seeds 0-7; within 3 m of the trail 0.37-0.42, before 0.31-0.62)
+    assert np.allclose(shares, biome.flood, atol=0.03), shares
+    assert max(shares) - min(shares) < 0.02, shares

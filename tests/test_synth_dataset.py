@@ -148,3 +148,26 @@ def test_the_sparse_labeller_keeps_its_margin_in_the_scene_at_any_size(tmp_path,
     # A pixel at distance > margin from every other class: the disc of radius margin fits.
     assert min(closest) > margin
     assert min(closest) <= 2 * margin + 1  # the brush reaches the interior's edge somewhere
+
+
+def test_a_worlds_views_stand_one_in_each_stretch_of_its_trail():
+    """With ``stretch=(k, n)`` a view stands in the k-th of n equal stretches of the trail.
+
+    A world's n views then spread along it (the composition's spread between seeds comes
+    from where the views fall); without a stretch they fall anywhere, here several into one.
+    """
+    from fewshot_seg.synth.biomes import get_biome
+    from fewshot_seg.synth.dataset import random_view
+    from fewshot_seg.synth.generate import generate_world
+    from fewshot_seg.synth.noise import stream
+
+    world = generate_world(get_biome("desert"), 5)
+    x_min, x_max, _, _ = world.extent
+    lo, hi = x_min + 25.0, x_max - 25.0  # the views' span along x (m)
+    n = 8
+    edges = lo + (hi - lo) * np.arange(n + 1) / n
+    for k in range(n):
+        x = random_view(world, stream(0, "test_stretch", k), stretch=(k, n))[0, 3]
+        assert edges[k] <= x <= edges[k + 1], (k, x, edges[k : k + 2])
+    anywhere = [random_view(world, stream(0, "test_stretch", k))[0, 3] for k in range(n)]
+    assert len(set(np.searchsorted(edges, anywhere).tolist())) < n

@@ -80,7 +80,9 @@ class Biome:
         fences: fence lines (man-made obstacles: posts and rails) per 100 m^2.
         creeks: creeks (winding water channels across the world) per 100 m of world length.
         creek_width: (min, max) creek width (m).
-        flood: share of the off-trail terrain under standing water (the low ground).
+        flood: share of the land near the trail (within ``terrain.FLOOD_CORRIDOR_M``) under
+            water, creeks and puddles included: flooded flats fill the lowest dry ground
+            (the whole world's) until it is reached.
         view_pitch: (mean, sd) downward pitch of the dataset's views (degrees).
         object_jitter: per-object colour variation (0..1): each object's brightness and hue
             shift by up to this share, so two rocks of one biome do not look alike.
@@ -389,7 +391,9 @@ PAPER_BIOMES: dict[str, Biome] = {
         fences=0.02,
         creeks=3.5,
         creek_width=(2.0, 6.0),
-        flood=0.22,
+        # 36 % of the land within 6 m of the trail wet: with the creeks and puddles, about
+        # Table 2's water share (before, 22 % of the whole field flooded, creeks aside).
+        flood=0.36,
         view_pitch=(36.0, 5.0),
         object_jitter=0.35,
         light_jitter=0.6,

@@ -8,7 +8,8 @@ OUT/
   sparse6/  # sparse remapped to offroad6 (the same pixels labelled)
 ```
 Views are taken along and beside the trail of a few worlds of the biome (a new world every
-``views_per_world`` images), looking roughly along the trail or across it. Splits are
+``views_per_world`` images, one view in each of that many equal stretches of the trail),
+looking roughly along the trail or across it. Splits are
 assigned by position: 70% train, 10% val, 20% test.
 """
 
@@ -60,23 +61,46 @@ def _inside_object(world: World, point: np.ndarray, margin: float = 0.4) -> bool
     return bool((dxy < world.cyl_radius + margin).any())
 
 
-def random_view(world: World, rng: np.random.Generator) -> np.ndarray:
+def random_view(
+    world: World, rng: np.random.Generator, *, stretch: tuple[int, int] | None = None
+) -> np.ndarray:
     """(4, 4) T_world_camera of a random view.
 
     On or beside the trail, about 1.2-2 m up, looking along the trail (either way) or across it,
     pitched slightly down; never inside a bush, canopy or trunk (up to 20 draws, then on the
     trail centre).
+
+    Args:
+        world: the world to look at.
+        rng: the view's stream.
+        stretch: ``(k, n)``: the view stands in the k-th of n equal stretches of the trail
+            (k in 0..n-1), so that n views of a world spread along it as a survey's frames
+            do; None: anywhere along it.
     """
     for _ in range(20):
-        T = _draw_view(world, rng)
+        T = _draw_view(world, rng, stretch=stretch)
         if not _inside_object(world, T[:3, 3]):
             return T
-    return _draw_view(world, rng, on_trail=True)
+    return _draw_view(world, rng, stretch=stretch, on_trail=True)
 
 
-def _draw_view(world: World, rng: np.random.Generator, *, on_trail: bool = False) -> np.ndarray:
+def _draw_view(
+    world: World,
+    rng: np.random.Generator,
+    *,
+    stretch: tuple[int, int] | None = None,
+    on_trail: bool = False,
+) -> np.ndarray:
     x_min, x_max, _, _ = world.extent
-    x = float(rng.uniform(x_min + 25.0, x_max - 25.0))
+    lo, hi = x_min + 25.0, x_max - 25.0
+    if stretch is not None:
+        # Stratified along the trail: where a world's creeks and flooded flats lie is
+        # spatially correlated, so views drawn anywhere saw it in clumps, and the water
+        # share of a 100-image chaparral dataset's sparse labels swung by up to 7.7 points
+        # of Table 2 between seeds (docs/synth.md, "The paper's biomes").
+        k, n = stretch
+        lo, hi = lo + (hi - lo) * k / n, lo + (hi - lo) * (k + 1) / n
+    x = float(rng.uniform(lo, hi))
     trail = world.trail
     heading = float(trail.heading(np.array([x]))[0])
     if on_trail:
@@ -157,12 +181,18 @@ def write_synth_dataset(
             },
         )
         world = None
+        order = np.arange(options.views_per_world)
         with DatasetWriter(root / "dense", info) as writer:
             for i in range(images):
-                if i % options.views_per_world == 0:
-                    world = generate_world(preset, _world_seed(seed, i // options.views_per_world))
+                per_world = options.views_per_world
+                if i % per_world == 0:
+                    world = generate_world(preset, _world_seed(seed, i // per_world))
+                    # The stretches in a shuffled order: the splits go by index (split_of),
+                    # and the test views should not all stand at the trail's far end.
+                    order = stream(seed, "dataset/stretches", i // per_world).permutation(per_world)
                 rng = stream(seed, f"dataset/{preset.name}/view", i)
-                view = render(world, camera, random_view(world, rng), rng)
+                stretch = (int(order[i % per_world]), per_world)
+                view = render(world, camera, random_view(world, rng, stretch=stretch), rng)
                 sample = f"{preset.name}_{seed}_{i:05d}"
                 image = writer.image_relpath(sample, ".jpg")
                 write_rgb(writer.root / image, view.rgb)

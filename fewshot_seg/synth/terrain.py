@@ -18,6 +18,10 @@ from fewshot_seg.synth.biomes import GRASS, GROUND, TRAIL, Biome
 from fewshot_seg.synth.noise import fractal_noise
 from fewshot_seg.synth.world import Trail, World
 
+#: A flooding biome keeps its ``flood`` share of the land within this distance (m) of the
+#: trail under water: the land its views (mostly on the trail, pitched down) and drives see.
+FLOOD_CORRIDOR_M = 6.0
+
 
 @dataclass
 class TerrainFields:
@@ -163,9 +167,18 @@ def add_water_bodies(
     if n_creeks:
         world.carve_water(mask * dry, 0.6, 0.15)
     if biome.flood > 0:
-        # Standing water over the lowest share ``flood`` of a smooth field: flooded flats
-        # that may reach over the trail (a water crossing).
+        # Flooded flats: standing water over the lowest dry land, until the biome's
+        # ``flood`` share of the land near the trail is under water, creeks and puddles
+        # included (a water crossing may reach over the trail). Flooding a fixed share of
+        # the whole field instead left the trail dry in one world and flooded in the next
+        # (from 31 % to 62 % of the land within 3 m of it), and a 100-image dataset's water
+        # share of the labels swung by 10 points between seeds (docs/synth.md).
         low = fractal_noise(rng, gx.shape, cell=8.0 / world.res, octaves=3)
-        cut = np.quantile(low, biome.flood)
-        flooded = np.clip((cut - low) * 4.0 + 0.5, 0, 1).astype(np.float32)
-        world.carve_water(flooded * dry, 0.3, 0.1)
+        near = world.trail.distance(gx, gy) < FLOOD_CORRIDOR_M
+        wet = np.isfinite(world.water) & (world.water > world.height)
+        wet_share = float(wet[near].mean()) if near.any() else 1.0
+        land = near & ~wet
+        if wet_share < biome.flood and land.any():
+            cut = np.quantile(low[land], (biome.flood - wet_share) / (1.0 - wet_share))
+            flooded = np.clip((cut - low) * 4.0 + 0.5, 0, 1).astype(np.float32)
+            world.carve_water(flooded * dry, 0.3, 0.1)
