@@ -118,7 +118,9 @@ def test_summary_holds_every_key_of_the_schema(small_demo):
         assert frames is None or (isinstance(frames, int) and frames >= 0)
         for key in ("reverse_degraded_fraction", "hazard_prealarm_fraction"):
             assert 0 <= entry[key] <= 1, key
-    assert summary["map_model"]["picks"] in ("select", "random")
+    # The maps' model is the most shots select picked (not chosen by the held-out mIoU).
+    picked = [r["shots"] for r in summary["segmentation"]["rows"] if r.get("picks") == "select"]
+    assert summary["map_model"] == {"picks": "select", "shots": max(picked)}
     # the creek crossing: the same model's map of the water drive, as its map-eval wrote it
     written = json.loads((small_demo / "maps/water_crossing/eval/map_metrics.json").read_text())
     assert set(written["methods"]) == set(summary["water_crossing_map"]) == {"range", "bayes"}

@@ -16,7 +16,8 @@
    data, and beside them the same counts of random survey frames (the control); mIoU at the
    0.5 confidence rule on the held-out survey, beside a colour-only baseline
    (:mod:`fewshot_seg.evaluate.colour_baseline`) fitted on the same labels.
-5. The popup drive and the creek crossing segmented by the best few-shot model itself and
+5. The popup drive and the creek crossing segmented by the few-shot model of the most
+   picked shots (the same-day loop's product) itself and
    fused into voxel maps with range-based and Bayesian fusion (``fewshot map``), scored
    against the ground truth (``fewshot map-eval``); the popup drive also from the log's
    simulated segmenter (the fusion rules' own behaviour).

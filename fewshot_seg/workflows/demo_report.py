@@ -170,8 +170,8 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
     """
     from fewshot_seg.evaluate.inference import choose_scale  # torch: not at the CLI's start
 
-    best = runs.best()
-    few_shot_run, zero_shot_run = runs.few_shot[best], runs.zero_shot
+    picked = runs.map_model()
+    few_shot_run, zero_shot_run = runs.few_shot[picked], runs.zero_shot
     plot = plot_rows(rows, out / "miou_vs_shots.png")
     shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
     # The size the checkpoint records (a --set validation.scale=... would change it).
@@ -194,7 +194,7 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
         + "\n"
         + figure("mIoU against in-biome shots", plot, out)
         + figure(
-            f"Confusion matrix, few-shot ({best[1]} {best[0]} picks, the best)",
+            f"Confusion matrix, few-shot ({picked[1]} {picked[0]} picks, the maps' model)",
             few_shot_run / "eval" / "confusion.png",
             out,
         )
@@ -219,7 +219,7 @@ def map_section(options: DemoOptions, maps: Any, out: Path) -> str:
     pitch = options.drive_options().camera_pitch_deg
     picks, shots = maps.picks
     return (
-        f"The popup drive in the {NEW_BIOME} biome, segmented by the best few-shot model "
+        f"The popup drive in the {NEW_BIOME} biome, segmented by the few-shot model "
         f"({shots} {picks} picks, `{maps.checkpoint.relative_to(out)}`; the forward camera, "
         f"{pitch:g}° down), fused at 0.2 m voxels"
         f"{_reach_text(options.map_options('range').semantic_range)}. Voxel IoU (%) over the "

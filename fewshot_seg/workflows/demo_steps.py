@@ -127,9 +127,17 @@ class Runs:
     few_shot: dict[tuple[str, int], Path] = field(default_factory=dict)
     rows: list[dict] = field(default_factory=list)
 
-    def best(self) -> tuple[str, int]:
-        """The few-shot run with the highest mIoU on the held-out survey (its key)."""
-        return max(self.few_shot, key=lambda key: (_metrics(self.few_shot[key])["miou"], key))
+    def map_model(self) -> tuple[str, int]:
+        """The run whose model maps the drives (its key): the most shots `fewshot select` picked.
+
+        It is the same-day loop's product (the frames select picked, labelled, trained on)
+        and the model the segmentation thresholds are stated for; the random runs are the
+        control. Not the run with the highest held-out mIoU: that chose a model by the test
+        split the demo reports, and between the 10- and 25-shot models by differences of
+        0.1-0.3 points, which on seed 2 decided whether the map marked the rock at all
+        (docs/results/demo_seeds.md).
+        """
+        return max(key for key in self.few_shot if key[0] == "select")
 
 
 def train_zero_shot(out: Path, options: DemoOptions, world: dict[str, Path], say: Say) -> Runs:
@@ -311,13 +319,13 @@ def _map_and_score(log: Path, folder: Path, options: DemoOptions, checkpoint: Pa
 
 
 def map_drives(out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say):
-    """Both drives mapped with the best few-shot model (``fewshot map``, ``fewshot map-eval``).
+    """Both drives mapped with the demo's few-shot model (``fewshot map``, ``fewshot map-eval``).
 
-    The best is the few-shot run with the highest mIoU on the held-out survey. With
+    The model is :meth:`Runs.map_model`'s: the most shots `fewshot select` picked. With
     ``--checkpoint`` the map segments the camera images itself, whatever ``semantics/`` the
     log holds; the popup drive is also mapped from those (the simulated segmenter).
     """
-    key = runs.best()
+    key = runs.map_model()
     checkpoint = runs.few_shot[key] / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors"
     say(f"mapping both drives with the {key[1]}-shot {key[0]} model, range and Bayesian fusion")
     popup = _map_and_score(world["popup"], out / "maps" / "popup", options, checkpoint)
