@@ -181,10 +181,10 @@ def write_synth_dataset(
             },
         )
         world = None
-        order = np.arange(options.views_per_world)
+        per_world = options.views_per_world
+        order = np.arange(per_world)
         with DatasetWriter(root / "dense", info) as writer:
             for i in range(images):
-                per_world = options.views_per_world
                 if i % per_world == 0:
                     world = generate_world(preset, _world_seed(seed, i // per_world))
                     # The stretches in a shuffled order: the splits go by index (split_of),
