@@ -171,3 +171,28 @@ def test_a_worlds_views_stand_one_in_each_stretch_of_its_trail():
         assert edges[k] <= x <= edges[k + 1], (k, x, edges[k : k + 2])
     anywhere = [random_view(world, stream(0, "test_stretch", k))[0, 3] for k in range(n)]
     assert len(set(np.searchsorted(edges, anywhere).tolist())) < n
+
+
+def test_the_dataset_gives_each_world_every_stretch_once_in_a_shuffled_order(tmp_path, monkeypatch):
+    """``write_synth_dataset`` spreads a world's views over its trail, not by index.
+
+    Each world's ``views_per_world`` views take the stretches 0..n-1 once each, and the order
+    differs from the index order (the splits go by index: the test views must not all stand
+    at the trail's far end).
+    """
+    from fewshot_seg.synth import dataset as module
+
+    asked: list[tuple[int, int] | None] = []
+    real = module.random_view
+
+    def recording(world, rng, *, stretch=None):
+        asked.append(stretch)
+        return real(world, rng, stretch=stretch)
+
+    monkeypatch.setattr(module, "random_view", recording)
+    options = module.DatasetOptions(size=(32, 24), views_per_world=4, sparse=False, workers=1)
+    module.write_synth_dataset(tmp_path / "d", "desert", 12, 0, options)
+    assert all(s is not None and s[1] == 4 for s in asked), asked
+    worlds = [[s[0] for s in asked[i : i + 4]] for i in range(0, 12, 4)]
+    assert all(sorted(w) == [0, 1, 2, 3] for w in worlds), worlds
+    assert any(w != [0, 1, 2, 3] for w in worlds), worlds
