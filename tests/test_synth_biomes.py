@@ -20,7 +20,7 @@ from fewshot_seg.synth.biomes import (
 
 #: docs/synth.md states each biome within 5 points of its Table 2 row over 100 images at
 #: the default 320x240 for any seed (measured there on 9-12 seeds: at most 4.6). The test
-#: renders its 100 images at 160x120 (a quarter of the pixels: about 10 s for the four
+#: renders its 100 images at 160x120 (a quarter of the pixels: about 15 s for the four
 #: biomes) and keeps the documented bound: over seeds 0-11 at that size the largest
 #: deviation of any class was mojave 3.1, paso_robles 3.9, san_diego 2.9 and chaparral 4.1
 #: points (the test's seed 3: 2.4). At 30 images (three worlds) a biome's share still
