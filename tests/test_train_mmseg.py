@@ -34,6 +34,7 @@ from fewshot_seg.model.mmseg_keys import convert_mmseg_state_dict
 from fewshot_seg.model.pth import read_pth
 from fewshot_seg.train import compose, load_train_config, train_run
 from fewshot_seg.train import loop as train_loop
+from fewshot_seg.train.config import PhotometricConfig, TrainConfig
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -347,9 +348,15 @@ REFUSED = {
         "param_scheduler = [dict(type='LinearLR', begin=0, end=5), dict(type='PolyLR')]",
         "only one PolyLR",
     ),
-    "photometric": (
-        "train_dataloader = dict(dataset=dict(pipeline=[dict(type='PhotoMetricDistortion')]))",
-        "PhotoMetricDistortion",
+    "another transform": (
+        "train_dataloader = dict(dataset=dict(pipeline=[dict(type='RandomRotate', prob=0.5, "
+        "degree=10)]))",
+        "RandomRotate",
+    ),
+    "photometric option": (
+        "train_dataloader = dict(dataset=dict(pipeline=[dict(type='PhotoMetricDistortion', "
+        "prob=0.5)]))",
+        "pipeline[0].prob",
     ),
     "auxiliary head": ("model = dict(auxiliary_head=dict(type='FCNHead'))", "auxiliary_head"),
     "ignore index": ("model = dict(decode_head=dict(ignore_index=254))", "ignore_index=254"),
@@ -383,6 +390,36 @@ def test_from_mmseg_refuses_what_it_cannot_honour(tmp_path, cli, name):
     result = cli("train", "--from-mmseg", source, "--out", out, *epochs)
     assert_one_line_error(result, str(source), named)
     assert not out.exists()
+
+
+def test_from_mmseg_reads_the_photometric_distortion_of_segmenters_pipeline(tmp_path, cli):
+    """The train pipeline of mmseg's Segmenter configs ends in ``PhotoMetricDistortion``."""
+    segmenters = (
+        "dict(type='LoadImageFromFile'), dict(type='LoadAnnotations'), "
+        "dict(type='RandomResize', scale=(2048, 512), ratio_range=(0.5, 2.0), keep_ratio=True), "
+        "dict(type='RandomCrop', crop_size=(512, 512), cat_max_ratio=0.75), "
+        "dict(type='RandomFlip', prob=0.5), "
+    )
+
+    def converted(steps: str, case: str) -> TrainConfig:
+        folder = tmp_path / case
+        folder.mkdir()
+        source = folder / "mine.py"
+        source.write_text(
+            f"_base_ = [{str(FIXTURE / 'config_mmseg122.py')!r}]\nload_from = None\n"
+            f"train_dataloader = dict(dataset=dict(pipeline=[{steps}]))\n"
+        )
+        return load_train_config(_converted(folder, cli, source, "--epochs", "4"))
+
+    config = converted(segmenters + "dict(type='PhotoMetricDistortion')", "defaults")
+    assert config.augment.photometric == PhotometricConfig()
+    assert (config.augment.crop, config.augment.flip_prob) == ((512, 512), 0.5)
+    given = "brightness_delta=10, contrast_range=(0.8, 1.2), hue_delta=4"
+    config = converted(segmenters + f"dict(type='PhotoMetricDistortion', {given})", "given")
+    assert config.augment.photometric == PhotometricConfig(
+        brightness_delta=10, contrast_range=(0.8, 1.2), hue_delta=4
+    )
+    assert converted(segmenters, "without").augment.photometric is None
 
 
 def test_from_mmseg_merges_base_files_as_mmengine(tmp_path, cli):

@@ -89,8 +89,29 @@ class ScheduleConfig(Schema):
     min_lr: _NonNegative = 1e-5
 
 
+class PhotometricConfig(Schema):
+    """mmseg's ``PhotoMetricDistortion`` (``fewshot_seg.train.photometric``); its defaults.
+
+    Each of brightness (a shift of up to ``brightness_delta`` grey levels), contrast and
+    saturation (scales drawn from their ranges) and hue (a rotation of up to ``hue_delta``
+    OpenCV hue units, 2 degrees each) is applied to an image with probability 1/2.
+    """
+
+    brightness_delta: Annotated[Int, pydantic.Field(ge=0, le=255)] = 32
+    contrast_range: Annotated[tuple[float, float], pydantic.BeforeValidator(_range)] = (0.5, 1.5)
+    saturation_range: Annotated[tuple[float, float], pydantic.BeforeValidator(_range)] = (
+        0.5,
+        1.5,
+    )
+    hue_delta: Annotated[Int, pydantic.Field(ge=0, le=90)] = 18
+
+
 class AugmentConfig(Schema):
-    """Random resize, crop and flip. Sizes are (width, height) in pixels, as in mmseg."""
+    """Random resize, crop, flip and photometric distortion; sizes (width, height) in pixels.
+
+    ``photometric``: mmseg's ``PhotoMetricDistortion`` after the crop and flip, None = off
+    (the paper's appendix lists none); ``{}`` gives mmseg's defaults.
+    """
 
     scale: SizePair = (1440, 900)
     ratio_range: Annotated[tuple[float, float], pydantic.BeforeValidator(_range)] = (0.5, 2.0)
@@ -100,6 +121,7 @@ class AugmentConfig(Schema):
     # mmseg's RandomCrop cat_max_ratio: re-draw a crop (up to 10 times) while one class holds
     # more than this share of its labelled pixels; 1.0 = off (the paper's appendix).
     cat_max_ratio: Annotated[Float, pydantic.Field(gt=0, le=1)] = 1.0
+    photometric: PhotometricConfig | None = None
 
 
 class SamplingConfig(Schema):

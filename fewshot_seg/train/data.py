@@ -1,4 +1,4 @@
-"""Training data: reading, augmentation (resize, crop, flip), seeded sampling, batching.
+"""Training data: reading, augmentation (resize, crop, flip, colour), seeded sampling, batching.
 
 Augmentation follows mmsegmentation's pipeline of the paper's appendix: random rescale to a
 target scale times a ratio (aspect kept), random crop (with a probability), horizontal flip.
@@ -27,6 +27,7 @@ from fewshot_seg.core.ontology import IGNORE_INDEX
 from fewshot_seg.formats.dataset import check_label_fits_image, check_label_values
 from fewshot_seg.formats.images import read_label, read_rgb
 from fewshot_seg.train.config import AugmentConfig
+from fewshot_seg.train.photometric import draw_photometric, photometric_distortion
 
 
 def rescale(
@@ -93,13 +94,27 @@ def random_crop(
 def augment(
     image: np.ndarray, label: np.ndarray, config: AugmentConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The training augmentation of one sample (shapes as in :func:`rescale`)."""
+    """The training augmentation of one sample (shapes as in :func:`rescale`).
+
+    Rescale, crop, flip and photometric distortion (mmseg's order). The distortion's random
+    numbers are drawn after the flip's, so turning it on or off leaves every crop and flip
+    of a run as it was. It is per pixel with one draw per image, so it is applied before
+    the flip, where a crop's padding is still at its bottom and right, and only to the
+    image's own pixels: mmseg pads after it.
+    """
     if config.scale is not None:
         ratio = rng.uniform(*config.ratio_range)
         image, label = rescale(image, label, (config.scale[0] * ratio, config.scale[1] * ratio))
+    height, width = label.shape
     if config.crop is not None and rng.random() < config.crop_prob:
         image, label = random_crop(image, label, config.crop, rng, config.cat_max_ratio)
-    if rng.random() < config.flip_prob:
+    flip = rng.random() < config.flip_prob
+    if config.photometric is not None:
+        inside = (slice(0, min(height, image.shape[0])), slice(0, min(width, image.shape[1])))
+        draw = draw_photometric(config.photometric, rng)
+        image = np.array(image, copy=True)
+        image[inside] = photometric_distortion(image[inside], draw)
+    if flip:
         image, label = image[:, ::-1], label[:, ::-1]
     return np.ascontiguousarray(image), np.ascontiguousarray(label)
 

@@ -276,6 +276,25 @@ def _val_interval(
     return interval
 
 
+#: ``PhotoMetricDistortion``'s arguments (mmseg 1.2.2), all of which ``augment.photometric`` has.
+_PHOTOMETRIC_KEYS = ("brightness_delta", "contrast_range", "saturation_range", "hue_delta")
+
+
+def _photometric(transform: SectionReader) -> dict[str, Any]:
+    """``augment.photometric`` from a ``PhotoMetricDistortion`` step (absent keys: defaults)."""
+    for key in transform.values:
+        if key not in ("type", *_PHOTOMETRIC_KEYS):
+            raise transform.refuse(
+                key, f"PhotoMetricDistortion takes {', '.join(_PHOTOMETRIC_KEYS)}"
+            )
+    out: dict[str, Any] = {}
+    for key in _PHOTOMETRIC_KEYS:
+        value = transform.get(key)
+        if value is not None:
+            out[key] = list(value) if isinstance(value, list | tuple) else value
+    return out
+
+
 def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str, Any]:
     """``batch_size``, ``sampling`` and ``augment`` from ``train_dataloader``."""
     loader = SectionReader(where, "train_dataloader", cfg.get("train_dataloader"))
@@ -310,8 +329,12 @@ def data_sections(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[st
         elif kind == "RandomFlip":
             transform.only("direction", "horizontal", default="horizontal")
             augment["flip_prob"] = float(transform.get("prob", 0.5))
+        elif kind == "PhotoMetricDistortion":
+            augment["photometric"] = _photometric(transform)
         else:
-            raise transform.refuse(f"type={kind!r}", "resize, crop and flip only")
+            raise transform.refuse(
+                f"type={kind!r}", "resize, crop, flip and PhotoMetricDistortion only"
+            )
     if augment["crop"] is not None:
         notes.append("RandomCrop crops every image (crop_prob 1.0; the paper's is 0.5)")
     batch = int(loader.get("batch_size", 1))
