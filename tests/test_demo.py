@@ -180,6 +180,25 @@ def test_the_model_sees_the_images_at_twice_their_size(small_demo):
             assert made["scale"] == model_size, (drive, fusion)
 
 
+def test_every_model_is_scored_and_maps_refined_by_the_guided_filter(small_demo):
+    """--refine guided (the default): every run's evaluation and both drives' model maps.
+
+    The simulated segmenter's map is of the log's own semantics: nothing to refine.
+    """
+    settings = {"eps": 1e-4, "radius_patches": 1.0}
+    assert json.loads((small_demo / "summary.json").read_text())["options"]["refine"] == "guided"
+    runs = sorted((small_demo / "experiment").glob("*/runs/*"))
+    assert len(runs) == 3
+    for run in runs:
+        assert json.loads((run / "eval/metrics.json").read_text())["refine"] == settings, run
+    for drive in ("popup", "water_crossing"):
+        for fusion in ("range", "bayes"):
+            made = yaml.safe_load((small_demo / "maps" / drive / fusion / "map.yaml").read_text())
+            assert made["refine"] == settings, (drive, fusion)
+    simulated = yaml.safe_load((small_demo / "maps/simulated/range/map.yaml").read_text())
+    assert simulated["refine"] is None
+
+
 @pytest.mark.slow
 def test_no_drive_shares_a_world(small_demo):
     """The shots' survey, the test split's survey and the mapped drives are other worlds."""

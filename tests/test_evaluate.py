@@ -22,6 +22,7 @@ from tests.support.evaluate import make_checkpoint, make_dataset, softmax
 
 METRICS_KEYS = {
     "ontology", "threshold", "classes", "iou", "miou", "pixels", "unassigned_fraction", "scale",
+    "refine",
 }  # fmt: skip
 
 

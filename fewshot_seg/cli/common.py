@@ -54,3 +54,13 @@ def use_plain_usage(app: typer.Typer) -> None:
     for group in app.registered_groups:
         if group.typer_instance is not None:
             use_plain_usage(group.typer_instance)
+
+
+def refine_option(name: str):
+    """``--refine``'s settings, or a one-line error naming the flag."""
+    from fewshot_seg.evaluate.refine import refinement
+
+    try:
+        return refinement(name)
+    except ValueError as exc:
+        raise FewshotError("--refine", str(exc)) from None

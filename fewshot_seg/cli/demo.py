@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.common import echo_written, parse_size, refine_option
 from fewshot_seg.workflows.demo_options import DemoOptions
 
 _DEFAULTS = DemoOptions()
@@ -56,6 +56,12 @@ def demo(
         min=1,
         help="The model validates and segments the images at this multiple of --size.",
     ),
+    refine: str = typer.Option(
+        _DEFAULTS.refine,
+        metavar="none|guided",
+        help="The models' probabilities guided-filtered by the image before they are scored "
+        "and mapped (fewshot eval / map --refine), or none.",
+    ),
     select_config: str = typer.Option(
         _DEFAULTS.select_config,
         "--select-config",
@@ -94,7 +100,9 @@ def demo(
         rate_hz=rate,
         azimuth_steps=azimuth_steps,
         model_scale=model_scale,
+        refine=refine,
     )
+    refine_option(refine)  # a bad name is a one-line error before anything is written
     with progress_bar("demo") as advance:
 
         def step(stage: int, stages: int, text: str) -> None:

@@ -10,13 +10,17 @@ from pathlib import Path
 
 import typer
 
-from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.common import echo_written, parse_size, refine_option
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.core.errors import FewshotError
 
 MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
 WINDOW_HELP = "Sliding window side, pixels [default: the checkpoint's mmseg test crop, else 512]."
 STRIDE_HELP = "Sliding window stride, pixels [default: the checkpoint's, else 480]."
+REFINE_HELP = (
+    "none: the model's probabilities; guided: guided-filtered by the image, a window of one "
+    "patch (docs/evaluation.md, Refinement)."
+)
 SCALE_HELP = (
     "Resize the images to WxH for the model [default: the size the checkpoint was validated "
     "at, else their own]."
@@ -30,11 +34,18 @@ def _inference_options(
     scale: tuple[int, int] | None,
     batch: int,
     device: str,
+    refine: str = "none",
 ):
     from fewshot_seg.evaluate.inference import InferenceOptions
 
     options = InferenceOptions(
-        mode=mode, window=window, stride=stride, scale=scale, batch=batch, device=device
+        mode=mode,
+        window=window,
+        stride=stride,
+        scale=scale,
+        batch=batch,
+        device=device,
+        refine=refine_option(refine),
     )
     options.check()
     return options
@@ -55,6 +66,7 @@ def evaluate(
     stride: int | None = typer.Option(None, help=STRIDE_HELP),
     scale: str | None = typer.Option(None, metavar="WxH", help=SCALE_HELP),
     batch: int = typer.Option(1, help="Images (or windows) per forward pass."),
+    refine: str = typer.Option("none", help=REFINE_HELP),
     samples: int = typer.Option(8, help="Qualitative pictures written to OUT/samples/."),
     limit: int | None = typer.Option(
         None, "--limit", metavar="N", help="Score only the first N samples of the split."
@@ -86,7 +98,7 @@ def evaluate(
     options = EvalOptions(
         threshold=threshold,
         split=split,
-        inference=_inference_options(mode, window, stride, choice.scale, batch, device),
+        inference=_inference_options(mode, window, stride, choice.scale, batch, device, refine),
         samples=samples,
         limit=limit,
         overwrite=overwrite,
@@ -115,6 +127,7 @@ def predict(
     window: int | None = typer.Option(None, help=WINDOW_HELP),
     stride: int | None = typer.Option(None, help=STRIDE_HELP),
     scale: str | None = typer.Option(None, metavar="WxH", help=SCALE_HELP),
+    refine: str = typer.Option("none", help=REFINE_HELP),
     device: str = typer.Option("auto", help="auto, cpu, cuda, cuda:1, mps (half on CUDA)."),
     overwrite: bool = typer.Option(False, help="Replace an existing --out folder."),
 ) -> None:
@@ -128,7 +141,7 @@ def predict(
         threshold=threshold,
         save_probs=save_probs,
         overlay=overlay,
-        inference=_inference_options(mode, window, stride, choice.scale, batch, device),
+        inference=_inference_options(mode, window, stride, choice.scale, batch, device, refine),
         overwrite=overwrite,
     )
     with progress_bar("predict", notice=choice.notice(checkpoint)) as advance:

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from fewshot_seg.cli import fleet as fleet_cli
-from fewshot_seg.cli.common import echo_written, parse_size
+from fewshot_seg.cli.common import echo_written, parse_size, refine_option
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.core.errors import FewshotError
 
@@ -47,6 +47,12 @@ def map_log(
         metavar="WxH",
         help="Resize the images to WxH for --checkpoint [default: the size the checkpoint "
         "was validated at, else their own] (as eval / predict).",
+    ),
+    refine: str = typer.Option(
+        "none",
+        metavar="none|guided",
+        help="--checkpoint's probabilities as they are, or guided-filtered by the image "
+        "(as eval --refine; docs/evaluation.md, Refinement).",
     ),
     window: float = typer.Option(
         100.0, help="Voxels farther than this from the vehicle (m) are flushed to disk."
@@ -122,6 +128,7 @@ def map_log(
         checkpoint=checkpoint,
         semantics=semantics,
         scale=choice.scale,
+        refine=refine_option(refine),
         semantic_range=semantic_range,
         occlusion=occlusion,
         surface_height=surface_height or None,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -229,10 +229,12 @@ def evaluate_dataset(
                 miou = total.miou()
                 progress(done, len(samples), "" if miou != miou else f"mIoU {miou:.1f}")
         scale = options.inference.scale if checkpoint is not None else None
-        metrics = report.report_metrics(total, ontology, scale)
+        settings = options.inference.refine if checkpoint is not None else None
+        refine = asdict(settings) if settings is not None else None
+        metrics = report.report_metrics(total, ontology, scale, refine)
         biomes = {sample.biome for sample in samples}
         counts = report.training_counts(Path(checkpoint), biomes) if checkpoint else None
-        report.write_report(tmp, total, ontology, rows, counts, scale)
+        report.write_report(tmp, total, ontology, rows, counts, scale, refine)
     source = Path(checkpoint) if checkpoint is not None else Path(predictions)  # type: ignore[arg-type]
     for text in report.result_warnings(total, ontology, Path(checkpoint) if checkpoint else None):
         warn(source, text)

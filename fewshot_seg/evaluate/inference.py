@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from fewshot_seg.core.devices import select_device
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.evaluate.refine import GuidedRefinement, refine_probabilities
 
 if TYPE_CHECKING:
     from fewshot_seg.model.segmenter import Segmenter
@@ -53,6 +54,9 @@ class InferenceOptions:
         batch: images (whole mode) or windows (slide mode) per forward pass.
         device: ``auto`` (cuda, then mps, then cpu) or a torch device name.
         half: float16 autocast; None = on CUDA only.
+        refine: the guided filter applied to the probabilities
+            (:mod:`fewshot_seg.evaluate.refine`), guided by the image at the probabilities'
+            size; None = the model's own. Logits and embeddings are never refined.
     """
 
     mode: str = "whole"
@@ -62,6 +66,7 @@ class InferenceOptions:
     batch: int = 1
     device: str = "auto"
     half: bool | None = None
+    refine: GuidedRefinement | None = None
 
     def check(self) -> None:
         """Raise :class:`FewshotError` naming the bad option."""
@@ -325,10 +330,26 @@ class Predictor:
         return total / count
 
     def probabilities(
-        self, images: torch.Tensor, size: tuple[int, int] | None = None
+        self,
+        images: torch.Tensor,
+        size: tuple[int, int] | None = None,
+        guides: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Softmax of :meth:`logits`: (B, C, height, width) float32 on the device."""
-        return torch.softmax(self.logits(images, size), dim=1)
+        """Softmax of :meth:`logits`: (B, C, height, width) float32 on the device.
+
+        With ``refine`` set, guided-filtered (:func:`refine_probabilities`) by ``guides``:
+        (B, 3, height, width) uint8, the images as stored when ``scale`` resized them
+        (:meth:`stream` passes them); None guides by ``images`` resized to ``size``.
+        """
+        probs = torch.softmax(self.logits(images, size), dim=1)
+        refine = self.options.refine
+        if refine is None:
+            return probs
+        if guides is None:
+            guides = self._resize(images.float(), size).round().clamp(0, 255).to(torch.uint8)
+        patch = int(getattr(self.model, "patch_size", (16, 16))[1])
+        radius = refine.radius(patch, images.shape[3], probs.shape[3])
+        return refine_probabilities(probs, guides.to(probs.device), radius, refine.eps)
 
     # ---------------------------------------------------------------- streams
 
@@ -350,15 +371,22 @@ class Predictor:
         """
         batch = self.options.batch if self.options.mode == "whole" else 1
 
-        def load(item: T) -> tuple[T, torch.Tensor, tuple[int, int]]:
-            rgb = read(item)
-            return item, self.prepare(rgb), (rgb.shape[0], rgb.shape[1])
+        refine = self.options.refine is not None
 
-        pending: list[tuple[T, torch.Tensor, tuple[int, int]]] = []
+        def load(item: T) -> tuple[T, torch.Tensor, tuple[int, int], torch.Tensor | None]:
+            rgb = read(item)
+            # The refinement's guide: the image as stored, at the probabilities' size.
+            guide = (
+                torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))) if refine else None
+            )
+            return item, self.prepare(rgb), (rgb.shape[0], rgb.shape[1]), guide
+
+        pending: list[tuple[T, torch.Tensor, tuple[int, int], torch.Tensor | None]] = []
 
         def flush() -> Iterator[tuple[T, torch.Tensor]]:
-            probs = self.probabilities(torch.stack([p[1] for p in pending]), pending[0][2])
-            for (item, _, _), p in zip(pending, probs, strict=True):
+            guides = torch.stack([p[3] for p in pending]) if refine else None  # type: ignore[misc]
+            probs = self.probabilities(torch.stack([p[1] for p in pending]), pending[0][2], guides)
+            for (item, _, _, _), p in zip(pending, probs, strict=True):
                 yield item, p
             pending.clear()
 

@@ -218,11 +218,15 @@ def _csv(frame: pd.DataFrame) -> str:
 
 
 def report_metrics(
-    matrix: ConfusionMatrix, ontology: Ontology, scale: tuple[int, int] | None
+    matrix: ConfusionMatrix,
+    ontology: Ontology,
+    scale: tuple[int, int] | None,
+    refine: dict[str, float] | None = None,
 ) -> dict[str, Any]:
-    """The ``metrics.json`` mapping: the matrix's figures and the inference size."""
+    """The ``metrics.json`` mapping: the matrix's figures, the inference size, the refinement."""
     metrics = matrix.to_dict(ontology.classes, ontology.name)
     metrics["scale"] = list(scale) if scale else None
+    metrics["refine"] = refine
     return metrics
 
 
@@ -233,14 +237,16 @@ def write_report(
     per_image: list[dict[str, Any]],
     counts: tuple[int, int] | None = None,
     scale: tuple[int, int] | None = None,
+    refine: dict[str, float] | None = None,
 ) -> None:
     """Write every file of the report folder except ``samples/`` into ``folder``.
 
     ``folder`` is the temporary folder of an atomic directory, so plain writes are safe.
     ``scale`` is the (width, height) the model saw the images at (None: as stored, or saved
-    probabilities), recorded in ``metrics.json``.
+    probabilities), recorded in ``metrics.json`` with ``refine``, the guided filter's
+    settings (None: the model's own probabilities).
     """
-    metrics = report_metrics(matrix, ontology, scale)
+    metrics = report_metrics(matrix, ontology, scale, refine)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
     columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from fewshot_seg.core.classes import class_index_or_absent
 from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
+from fewshot_seg.evaluate.refine import GuidedRefinement
 from fewshot_seg.formats import map_folder
 from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
@@ -74,6 +75,9 @@ class MapOptions:
             of the ontology's surface classes (ground, water): a boulder's face that the
             camera calls ground keeps its next most likely class
             (:mod:`fewshot_seg.mapping.terrain`); None: off.
+        refine: the guided filter applied to the checkpoint's probabilities
+            (:mod:`fewshot_seg.evaluate.refine`; ``fewshot map --refine guided``); None: the
+            model's own.
         device: torch device for ``checkpoint`` (default: cuda when available).
         rerun: also write the map as a Rerun recording (``.rrd``) here (needs rerun-sdk).
     """
@@ -89,6 +93,7 @@ class MapOptions:
     semantic_range: float | None = None
     occlusion: bool = True
     surface_height: float | None = 0.3
+    refine: GuidedRefinement | None = None
     device: str | None = None
     rerun: Path | None = None
 
@@ -211,6 +216,8 @@ def _check_options(options: MapOptions) -> None:
         )
     if options.scale is not None and options.checkpoint is None:
         raise FewshotError("--scale", "resizes the images for --checkpoint: give a checkpoint")
+    if options.refine is not None and options.checkpoint is None:
+        raise FewshotError("--refine", "refines a model's probabilities: give a checkpoint")
     if options.rerun is not None:
         try:
             import rerun  # noqa: F401
@@ -227,7 +234,13 @@ def _semantic_source(
         return PrecomputedSemantics(log, num_classes, max_dt_ns)
     if chosen == "model":
         return ModelSemantics(
-            log, options.checkpoint, num_classes, max_dt_ns, options.device, options.scale
+            log,
+            options.checkpoint,
+            num_classes,
+            max_dt_ns,
+            options.device,
+            options.scale,
+            options.refine,
         )
     return None
 
@@ -452,6 +465,7 @@ def _map_yaml(log: LogFolder, ontology: Ontology, options: MapOptions, s: MapSum
         ],
         "semantics_source": s.semantics,
         "scale": list(options.scale) if options.scale else None,
+        "refine": asdict(options.refine) if options.refine else None,
         "semantic_range": options.semantic_range,
         "occlusion": options.occlusion,
         "surface_height": options.surface_height,

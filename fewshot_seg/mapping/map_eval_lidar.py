@@ -38,6 +38,7 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.iou import label_iou
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
+from fewshot_seg.evaluate.refine import GuidedRefinement
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER
@@ -113,7 +114,11 @@ def semantics_source(log, meta: dict[str, Any], num_classes: int):
         return PrecomputedSemantics(log, num_classes, max_dt_ns)
     scale = meta.get("scale")  # the model's input size, as the map was made (map.yaml)
     size = (int(scale[0]), int(scale[1])) if scale else None
-    return ModelSemantics(log, Path(str(semantics)), num_classes, max_dt_ns, scale=size)
+    refine = meta.get("refine")  # the guided filter the map's probabilities went through
+    settings = GuidedRefinement(**refine) if refine else None
+    return ModelSemantics(
+        log, Path(str(semantics)), num_classes, max_dt_ns, scale=size, refine=settings
+    )
 
 
 def _valid_rows(scan: np.ndarray) -> np.ndarray:

@@ -11,11 +11,17 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.logs.folder import LogFolder, SensorStream, read_semantics
+
+if TYPE_CHECKING:
+    import torch
+
+    from fewshot_seg.evaluate.refine import GuidedRefinement
 
 
 class _CachedSource:
@@ -113,7 +119,9 @@ class ModelSemantics(_CachedSource):
     Images are normalised with mean = std = 0.5, resized to ``scale`` (width, height) when
     given, batched over the cameras of a scan (one batch per image size) and run in half
     precision on a GPU when there is one; the output is the softmax over classes, (C, H, W)
-    float16 at the model's input size (projection scales pixel coordinates). The process keeps
+    float16 at the model's input size (projection scales pixel coordinates); with ``refine``,
+    guided-filtered at the image's own size, with the image as stored for guide
+    (:mod:`fewshot_seg.evaluate.refine`), and kept at that size. The process keeps
     what it computed (read-only, up to :data:`SEGMENTED_BYTES`), keyed by the checkpoint
     file, the size, the device and the image file, so that a second map of the same log by
     the same model segments nothing again and gets the same probabilities.
@@ -127,6 +135,7 @@ class ModelSemantics(_CachedSource):
         max_dt_ns: int,
         device: str | None = None,
         scale: tuple[int, int] | None = None,
+        refine: GuidedRefinement | None = None,
     ) -> None:
         # Imported here: mapping precomputed semantics needs no torch.
         from fewshot_seg.core.devices import select_device
@@ -142,6 +151,7 @@ class ModelSemantics(_CachedSource):
         self.scale = None if scale is None else (int(scale[0]), int(scale[1]))
         model = load_model(self.checkpoint).eval().to(self.device)
         self.model = model.half() if self.half else model
+        self.refine = refine
         # The file load_model read (a run folder gives its checkpoint), and what else makes
         # its output differ: the size, the class count it is checked against, the device.
         self._model_key = (
@@ -150,6 +160,7 @@ class ModelSemantics(_CachedSource):
             num_classes,
             str(self.device),
             self.half,
+            refine,
         )
 
     def prefetch(self, requests: list[tuple[str, int]]) -> None:
@@ -169,6 +180,27 @@ class ModelSemantics(_CachedSource):
                 _remember(keys[i], probs)
                 found[i] = probs
         return found  # type: ignore[return-value]
+
+    def _refined(self, probs: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
+        """(B, C, h, w) probabilities at the model's size, refined at the images' own size.
+
+        The guide is each (B, H, W, 3) uint8 image as stored, not as resized for the model,
+        and the output is (B, C, H, W), as ``fewshot eval --refine`` scores it: the window
+        is one patch of the model's grid at that size.
+        """
+        import torch
+
+        from fewshot_seg.evaluate.refine import refine_probabilities
+
+        assert self.refine is not None
+        size = (images.shape[1], images.shape[2])
+        model_width = probs.shape[3]
+        if tuple(probs.shape[2:]) != size:
+            probs = torch.nn.functional.interpolate(
+                probs, size=size, mode="bilinear", align_corners=False
+            )
+        radius = self.refine.radius(int(self.model.patch_size[1]), model_width, size[1])
+        return refine_probabilities(probs, images.permute(0, 3, 1, 2), radius, self.refine.eps)
 
     def _segment(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         import torch
@@ -197,7 +229,10 @@ class ModelSemantics(_CachedSource):
                     f"model gives {tuple(logits.shape)} logits; the log's ontology has "
                     f"{self.num_classes} classes",
                 )
-            probs = torch.softmax(logits.float(), dim=1).to(torch.float16).cpu().numpy()
+            probs = torch.softmax(logits.float(), dim=1)
+            if self.refine is not None:
+                probs = self._refined(probs, batch)
+            probs = probs.to(torch.float16).cpu().numpy()
             for k, i in enumerate(members):
                 out[i] = probs[k]
         return out  # type: ignore[return-value]

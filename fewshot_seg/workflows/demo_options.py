@@ -62,6 +62,11 @@ class DemoOptions:
             the size it has four times the patches. 2 raised every seed's IoUs and its map
             scores but seed 0's pre-alarm (docs/training.md, "Inference size"), for about
             5.5x the inference time.
+        refine: how the few-shot models' probabilities are refined before they are scored
+            and mapped (``fewshot eval --refine``, ``fewshot map --refine``): ``guided``, the
+            guided filter with the image (:mod:`fewshot_seg.evaluate.refine`), or ``none``.
+            The guided filter raised every class's IoU on the held-out survey of each seed
+            measured, and the maps' voxel mIoU (docs/evaluation.md, "Refinement").
     """
 
     images: int = 120
@@ -78,6 +83,7 @@ class DemoOptions:
     rate_hz: float = 2.5
     azimuth_steps: int = 600
     model_scale: int = 2
+    refine: str = "guided"
 
     def parallel_runs(self) -> int:
         """:attr:`jobs`, 0 resolved to the cores this process may use."""
@@ -101,13 +107,15 @@ class DemoOptions:
         """The :class:`~fewshot_seg.mapping.build_map.MapOptions` of the demo's maps.
 
         ``fusion``, segmented by ``checkpoint`` (None: the log's semantics) at the size it
-        was validated at (as ``fewshot map --checkpoint`` resizes the images), classes from
-        points within :attr:`semantic_range`.
+        was validated at (as ``fewshot map --checkpoint`` resizes the images) and refined
+        as :attr:`refine` says, classes from points within :attr:`semantic_range`.
         """
+        from fewshot_seg.evaluate.refine import refinement
         from fewshot_seg.mapping.build_map import MapOptions
 
         reach = self.semantic_range or None  # scale None: the checkpoint's validation size
-        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach)
+        refine = refinement(self.refine) if checkpoint is not None else None
+        return MapOptions(fusion=fusion, checkpoint=checkpoint, semantic_range=reach, refine=refine)
 
     def model_size(self) -> tuple[int, int]:
         """(width, height) the model validates and segments at: :attr:`size` x the scale."""

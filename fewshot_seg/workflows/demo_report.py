@@ -310,5 +310,6 @@ def summary_json(
             "jobs": options.parallel_runs(),
             "semantic_range_m": options.semantic_range or None,
             "model_scale": options.model_scale,
+            "refine": options.refine,
         },
     }

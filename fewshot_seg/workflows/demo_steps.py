@@ -83,7 +83,13 @@ def _grid(
         ],
         "seeds": [options.seed],
         "checkpoint": checkpoint,
-        "eval": {"threshold": 0.5, "split": "test", "mode": "whole", "samples": 4},
+        "eval": {
+            "threshold": 0.5,
+            "split": "test",
+            "mode": "whole",
+            "samples": 4,
+            "refine": options.refine,
+        },
         "caption": (
             "Segmenter (configs/train/demo_cpu.yaml) trained from scratch on this CPU on "
             "synthetic biomes (no pretrained weights are downloaded); the few-shot runs start "

@@ -57,6 +57,7 @@ class EvalSection(Schema):
     scale: SizePair = None
     batch: _Count = 1
     samples: Annotated[Int, pydantic.Field(ge=0)] = 4
+    refine: Literal["none", "guided"] = "none"  # fewshot eval --refine
 
 
 def _non_empty_ints(minimum: int, what: str) -> pydantic.BeforeValidator:
@@ -259,6 +260,7 @@ def eval_options(experiment: Experiment, checkpoint: Path | None = None) -> Eval
     """
     from fewshot_seg.evaluate.evaluate import EvalOptions
     from fewshot_seg.evaluate.inference import InferenceOptions, choose_scale
+    from fewshot_seg.evaluate.refine import refinement
 
     section = validate(EvalSection, experiment.eval, experiment.path, prefix="eval")
     scale = section.scale
@@ -270,6 +272,7 @@ def eval_options(experiment: Experiment, checkpoint: Path | None = None) -> Eval
         stride=section.stride,
         scale=scale,
         batch=section.batch,
+        refine=refinement(section.refine),
     )
     try:
         inference.check()
