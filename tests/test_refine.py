@@ -1,12 +1,15 @@
 """The guided-filter refinement of a model's probabilities (``--refine guided``).
 
-The filter is checked against OpenCV's own ``cv2.ximgproc.guidedFilter`` (He et al.'s colour
-guided filter), through ``tests/fixtures/guided_filter/guided.npz`` made by its
-``make_fixture.py`` in a separate venv with opencv-contrib. OpenCV pads its box means another
-way at the image border (the fixture's first and last 2 x radius rows and columns differ by
-up to 0.005), and at eps <= 1e-3 its colour filter departs from the paper's equations (0.2 in
-the interior, measured against a float64 implementation of them, which kornia's equals to
-1e-13), so the fixture is at eps 1e-2 to 3e-2 and the comparison is of the interior.
+The filter (``fewshot_seg.evaluate.refine.guided_filter``, this project's own, for speed) is
+checked against two peers' implementations of He et al.'s colour guided filter, through
+fixtures made with their own code in separate venvs (``tests/fixtures/guided_filter/``):
+kornia's ``guided_blur`` (``make_kornia_fixture.py``) at the settings the demo uses, borders
+included, and OpenCV's ``cv2.ximgproc.guidedFilter`` (``make_fixture.py``, opencv-contrib)
+away from the border, where OpenCV pads its box means another way (its first and last
+2 x radius rows and columns differ by up to 0.005). At eps <= 1e-3 OpenCV's colour filter
+departs from the paper's equations (by 0.2 in the interior, measured against a float64
+implementation of them, which kornia's equals to 1e-13), so its fixture is at eps 1e-2 to
+3e-2.
 """
 
 from __future__ import annotations
@@ -21,7 +24,12 @@ import yaml
 from conftest import assert_one_line_error, run_cli
 
 from fewshot_seg.evaluate.inference import InferenceOptions, Predictor
-from fewshot_seg.evaluate.refine import GuidedRefinement, refine_probabilities, refinement
+from fewshot_seg.evaluate.refine import (
+    GuidedRefinement,
+    guided_filter,
+    refine_probabilities,
+    refinement,
+)
 from fewshot_seg.formats.images import read_rgb
 from fewshot_seg.model import load_model
 from tests.support.evaluate import make_checkpoint, make_dataset
@@ -30,8 +38,11 @@ from tests.support.world import write_synthetic_log
 FIXTURE = Path(__file__).parent / "fixtures" / "guided_filter" / "guided.npz"
 
 
-def _cases():
-    with np.load(FIXTURE) as data:
+KORNIA = FIXTURE.with_name("guided_kornia.npz")
+
+
+def _cases(fixture: Path = FIXTURE):
+    with np.load(fixture) as data:
         for index, (radius, eps) in enumerate(data["settings"]):
             yield (
                 data[f"guide_{index}"],
@@ -60,6 +71,15 @@ def test_the_filter_is_opencvs_guided_filter_away_from_the_border():
         # Negative control: a window one pixel narrower is not OpenCV's radius.
         narrower = _refine(guide, probs, radius - 1, eps)
         assert np.abs(narrower[inner] - reference[inner]).max() > 1e-3
+
+
+def test_the_filter_is_kornias_guided_filter_everywhere():
+    for guide, probs, expected, radius, eps in _cases(KORNIA):
+        colours = guide.astype(np.float32) / 255.0
+        out = guided_filter(colours, np.ascontiguousarray(probs.transpose(1, 2, 0)), radius, eps)
+        np.testing.assert_allclose(out.transpose(2, 0, 1), expected, atol=2e-5)
+    with np.load(KORNIA) as data:
+        assert str(data["kornia_version"]) == "0.9.2" and data["settings"][0].tolist() == [4, 1e-4]
 
 
 def test_the_refined_boundary_moves_onto_the_images_edge():

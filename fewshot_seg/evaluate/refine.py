@@ -7,9 +7,9 @@ in the image: a small rock comes out as a blob, a creek's edge as a blur. The gu
 of radius ``r``, each class's probability as a linear function of the image's colour, and
 averages the fits: the ramps move onto the image's own edges. It is the refinement of
 coarse segmentation outputs of Wu et al., "Fast End-to-End Trainable Guided Filter" (CVPR
-2018), here applied after the softmax, without training. The filter is kornia's
-``guided_blur`` (a colour guide, box means); its outputs are clipped at 0 and divided by
-their sum over the classes, so they remain probabilities and the 0.5 rule applies as before.
+2018), here applied after the softmax, without training. :func:`guided_filter` is the
+colour-guided filter of the paper; its outputs are clipped at 0 and divided by their sum
+over the classes, so they remain probabilities and the 0.5 rule applies as before.
 
 Its two parameters: the window radius is one patch of the model's grid in the pixels the
 probabilities are given at (``radius_patches`` x patch size x output / input width), the
@@ -23,6 +23,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
 
 if TYPE_CHECKING:  # imported where used: the settings are read where torch is not (the CLI)
     import torch
@@ -66,32 +69,104 @@ def refinement(name: str) -> GuidedRefinement | None:
     return GuidedRefinement() if name == "guided" else None
 
 
+def guided_filter(guide: np.ndarray, inputs: np.ndarray, radius: int, eps: float) -> np.ndarray:
+    """He et al.'s guided filter with a colour guide (the paper's Algorithm 1, eq. 14-16).
+
+    Args:
+        guide: (H, W, 3) float32, the image's colours in 0..1.
+        inputs: (H, W, C) float32, the channels to filter (here class probabilities).
+        radius: window radius (pixels), 0 < radius < min(H, W).
+        eps: regularisation (squared units of the guide).
+
+    Returns:
+        (H, W, C) float32.
+
+    The window means are OpenCV box filters (running sums, reflected borders without the
+    edge repeated: ``BORDER_REFLECT_101``), and the per-pixel 3x3 covariance is inverted
+    in closed form (its adjugate over its determinant), all vectorised over the pixels
+    and the channels: 10 ms for six 160x120 channels on one core, 2.5x kornia's
+    ``guided_blur`` (same output to 4e-8), which the tests compare it with.
+    """
+    side = (2 * radius + 1, 2 * radius + 1)
+
+    def box(x: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(x, -1, side, borderType=cv2.BORDER_REFLECT_101)
+
+    channels = inputs.shape[2]
+    red, green, blue = guide[..., 0], guide[..., 1], guide[..., 2]
+    mean = box(guide)
+    mr, mg, mb = mean[..., 0], mean[..., 1], mean[..., 2]
+    products = box(np.stack([red * red, red * green, red * blue, green * green,
+                             green * blue, blue * blue], -1))  # fmt: skip
+    # The window's colour covariance plus eps on its diagonal, and its adjugate.
+    s00 = products[..., 0] - mr * mr + eps
+    s01 = products[..., 1] - mr * mg
+    s02 = products[..., 2] - mr * mb
+    s11 = products[..., 3] - mg * mg + eps
+    s12 = products[..., 4] - mg * mb
+    s22 = products[..., 5] - mb * mb + eps
+    c00, c01, c02 = s11 * s22 - s12 * s12, s02 * s12 - s01 * s22, s01 * s12 - s02 * s11
+    c11, c12, c22 = s00 * s22 - s02 * s02, s01 * s02 - s00 * s12, s00 * s11 - s01 * s01
+    inverse_det = 1.0 / (s00 * c00 + s01 * c01 + s02 * c02)
+    mean_p = box(inputs)
+    cross = box(np.concatenate([inputs * red[..., None], inputs * green[..., None],
+                                inputs * blue[..., None]], -1))  # fmt: skip
+    v0 = cross[..., :channels] - mr[..., None] * mean_p
+    v1 = cross[..., channels : 2 * channels] - mg[..., None] * mean_p
+    v2 = cross[..., 2 * channels :] - mb[..., None] * mean_p
+
+    def scaled(c: np.ndarray) -> np.ndarray:
+        return (c * inverse_det)[..., None]
+
+    # a = (Sigma + eps U)^-1 cov(I, p), b = mean(p) - a . mean(I), per window
+    a0 = scaled(c00) * v0 + scaled(c01) * v1 + scaled(c02) * v2
+    a1 = scaled(c01) * v0 + scaled(c11) * v1 + scaled(c12) * v2
+    a2 = scaled(c02) * v0 + scaled(c12) * v1 + scaled(c22) * v2
+    b = mean_p - a0 * mr[..., None] - a1 * mg[..., None] - a2 * mb[..., None]
+    means = box(np.concatenate([a0, a1, a2, b], -1))
+    return (
+        means[..., :channels] * red[..., None]
+        + means[..., channels : 2 * channels] * green[..., None]
+        + means[..., 2 * channels : 3 * channels] * blue[..., None]
+        + means[..., 3 * channels :]
+    ).astype(np.float32, copy=False)
+
+
 def refine_probabilities(
     probabilities: torch.Tensor, guide: torch.Tensor, radius: int, eps: float
 ) -> torch.Tensor:
-    """The guided filter of each class's probability, renormalised.
+    """The guided filter of each class's probability, clipped at 0 and renormalised.
 
     Args:
         probabilities: (B, C, H, W) float class probabilities (any device).
-        guide: (B, 3, H, W) uint8 RGB images at the same size, on the same device.
+        guide: (B, 3, H, W) uint8 RGB images at the same size (any device).
         radius: window radius (pixels); the window is 2 x radius + 1 wide (at most the
             image's shorter side).
         eps: regularisation (squared units of the guide in 0..1).
 
     Returns:
-        (B, C, H, W) float32 probabilities (each pixel's sum 1), on the same device.
+        (B, C, H, W) float32 probabilities (each pixel's sum 1), on the probabilities'
+        device. The filter runs on the CPU (:func:`guided_filter`).
     """
     import torch
-    from kornia.filters import guided_blur  # imported here: only refinement needs kornia
 
     if guide.shape[0] != probabilities.shape[0] or guide.shape[2:] != probabilities.shape[2:]:
         raise ValueError(f"guide {tuple(guide.shape)} does not fit {tuple(probabilities.shape)}")
     # A window wider than the image is the whole image (reflected borders need radius < side).
-    radius = max(0, min(radius, min(probabilities.shape[2:]) - 1))
-    side = 2 * radius + 1
-    # reflect-101 borders: a window at the edge sees the image mirrored, not a padding colour.
-    filtered = guided_blur(guide.float() / 255.0, probabilities.float(), side, eps)
-    filtered = filtered.clamp_min(0.0)
-    total = filtered.sum(dim=1, keepdim=True)
-    # A pixel where every class was clipped to 0 (never seen on real outputs) keeps its input.
-    return torch.where(total > 1e-6, filtered / total.clamp_min(1e-6), probabilities.float())
+    radius = min(radius, min(probabilities.shape[2:]) - 1)
+    probs = probabilities.detach().float().cpu().numpy()
+    if radius < 1:
+        return torch.from_numpy(probs).to(probabilities.device)
+    images = guide.detach().cpu().numpy()
+    out = np.empty_like(probs)
+    for i in range(len(probs)):
+        colours = np.ascontiguousarray(images[i].transpose(1, 2, 0), dtype=np.float32) / 255.0
+        filtered = guided_filter(colours, np.ascontiguousarray(probs[i].transpose(1, 2, 0)),
+                                 radius, eps)  # fmt: skip
+        np.clip(filtered, 0.0, None, out=filtered)
+        total = filtered.sum(axis=2, keepdims=True)
+        # A pixel where every class was clipped to 0 (never seen on real outputs) keeps its input.
+        refined = np.where(total > 1e-6, filtered / np.maximum(total, 1e-6),
+                           probs[i].transpose(1, 2, 0))  # fmt: skip
+        out[i] = refined.transpose(2, 0, 1)
+    return torch.from_numpy(out).to(probabilities.device)
