@@ -18,25 +18,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
-from collections.abc import Callable
 from typing import Any
 
 import cv2
 import numpy as np
 import torch
+from bench_skimage import (
+    fastest,  # the fastest of N calls (run as a script: benchmarks/ is on the path)
+)
 
 from fewshot_seg.evaluate.refine import guided_filter
-
-
-def fastest(repeats: int, run: Callable[..., Any], *args: Any) -> tuple[float, Any]:
-    """(the fastest wall time of ``repeats`` calls ``run(*args)`` in seconds, the last result)."""
-    best, result = float("inf"), None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = run(*args)
-        best = min(best, time.perf_counter() - start)
-    return best, result
 
 
 def case(height: int, width: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
