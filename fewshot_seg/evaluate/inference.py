@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from fewshot_seg.core.devices import select_device
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.evaluate.refine import GuidedRefinement, refine_probabilities
+from fewshot_seg.evaluate.refine import GuidedRefinement
 
 if TYPE_CHECKING:
     from fewshot_seg.model.segmenter import Segmenter
@@ -337,7 +337,7 @@ class Predictor:
     ) -> torch.Tensor:
         """Softmax of :meth:`logits`: (B, C, height, width) float32 on the device.
 
-        With ``refine`` set, guided-filtered (:func:`refine_probabilities`) by ``guides``:
+        With ``refine`` set, guided-filtered (:meth:`GuidedRefinement.apply`) by ``guides``:
         (B, 3, height, width) uint8, the images as stored when ``scale`` resized them
         (:meth:`stream` passes them); None guides by ``images`` resized to ``size``.
         """
@@ -348,8 +348,7 @@ class Predictor:
         if guides is None:
             guides = self._resize(images.float(), size).round().clamp(0, 255).to(torch.uint8)
         patch = int(getattr(self.model, "patch_size", (16, 16))[1])
-        radius = refine.radius(patch, images.shape[3], probs.shape[3])
-        return refine_probabilities(probs, guides.to(probs.device), radius, refine.eps)
+        return refine.apply(probs, guides, patch, images.shape[3])
 
     # ---------------------------------------------------------------- streams
 

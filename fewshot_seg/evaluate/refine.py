@@ -57,6 +57,20 @@ class GuidedRefinement:
         """
         return max(1, round(self.radius_patches * patch * output_width / input_width))
 
+    def apply(
+        self, probabilities: torch.Tensor, guide: torch.Tensor, patch: int, input_width: int
+    ) -> torch.Tensor:
+        """:func:`refine_probabilities` with these settings, the window from :meth:`radius`.
+
+        Args:
+            probabilities: (B, C, H, W) float, at the size they are to be refined at.
+            guide: (B, 3, H, W) uint8 RGB images at that size.
+            patch: the model's patch size (pixels of its input).
+            input_width: width of the image the model ran on (pixels).
+        """
+        radius = self.radius(patch, input_width, probabilities.shape[3])
+        return refine_probabilities(probabilities, guide, radius, self.eps)
+
 
 def refinement(name: str) -> GuidedRefinement | None:
     """The settings a ``--refine`` choice names (:data:`REFINE_CHOICES`; None for ``none``).
@@ -161,12 +175,11 @@ def refine_probabilities(
     out = np.empty_like(probs)
     for i in range(len(probs)):
         colours = np.ascontiguousarray(images[i].transpose(1, 2, 0), dtype=np.float32) / 255.0
-        filtered = guided_filter(colours, np.ascontiguousarray(probs[i].transpose(1, 2, 0)),
-                                 radius, eps)  # fmt: skip
+        given = np.ascontiguousarray(probs[i].transpose(1, 2, 0))
+        filtered = guided_filter(colours, given, radius, eps)
         np.clip(filtered, 0.0, None, out=filtered)
         total = filtered.sum(axis=2, keepdims=True)
         # A pixel where every class was clipped to 0 (never seen on real outputs) keeps its input.
-        refined = np.where(total > 1e-6, filtered / np.maximum(total, 1e-6),
-                           probs[i].transpose(1, 2, 0))  # fmt: skip
+        refined = np.where(total > 1e-6, filtered / np.maximum(total, 1e-6), given)
         out[i] = refined.transpose(2, 0, 1)
     return torch.from_numpy(out).to(probabilities.device)

@@ -190,8 +190,6 @@ class ModelSemantics(_CachedSource):
         """
         import torch
 
-        from fewshot_seg.evaluate.refine import refine_probabilities
-
         assert self.refine is not None
         size = (images.shape[1], images.shape[2])
         model_width = probs.shape[3]
@@ -199,8 +197,8 @@ class ModelSemantics(_CachedSource):
             probs = torch.nn.functional.interpolate(
                 probs, size=size, mode="bilinear", align_corners=False
             )
-        radius = self.refine.radius(int(self.model.patch_size[1]), model_width, size[1])
-        return refine_probabilities(probs, images.permute(0, 3, 1, 2), radius, self.refine.eps)
+        patch = int(self.model.patch_size[1])
+        return self.refine.apply(probs, images.permute(0, 3, 1, 2), patch, model_width)
 
     def _segment(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         import torch
