@@ -103,6 +103,16 @@ def test_each_operation_is_drawn_half_the_time_within_its_range():
     assert 0.46 < np.mean([d.contrast_first for d in draws]) < 0.54
 
 
+def test_zero_deltas_turn_an_operation_off_instead_of_failing():
+    config = PhotometricConfig(brightness_delta=0, hue_delta=0)
+    rng = np.random.default_rng(0)
+    draws = [draw_photometric(config, rng) for _ in range(200)]
+    assert {d.hue for d in draws} == {None} and {d.brightness for d in draws} == {None, 0.0}
+    image = np.random.default_rng(1).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    shifted = photometric_distortion(image, PhotometricDraw(0.0, None, False, None, None))
+    np.testing.assert_array_equal(shifted, image)
+
+
 def _config(photometric: PhotometricConfig | None) -> AugmentConfig:
     return AugmentConfig(
         scale=(40, 30),

@@ -50,7 +50,8 @@ def draw_photometric(config: PhotometricConfig, rng: np.random.Generator) -> Pho
     """One image's choices, as mmseg draws them (each operation with probability 1/2).
 
     The hue shift is drawn from ``-hue_delta .. hue_delta - 1`` as mmseg's
-    ``numpy.random.randint(-hue_delta, hue_delta)`` does (its upper bound is exclusive).
+    ``numpy.random.randint(-hue_delta, hue_delta)`` does (its upper bound is exclusive);
+    with ``hue_delta`` 0, where mmseg's draw fails, the hue is left alone.
     """
     brightness = (
         float(rng.uniform(-config.brightness_delta, config.brightness_delta))
@@ -60,7 +61,12 @@ def draw_photometric(config: PhotometricConfig, rng: np.random.Generator) -> Pho
     contrast_first = bool(rng.integers(2))
     contrast = float(rng.uniform(*config.contrast_range)) if rng.integers(2) else None
     saturation = float(rng.uniform(*config.saturation_range)) if rng.integers(2) else None
-    hue = int(rng.integers(-config.hue_delta, config.hue_delta)) if rng.integers(2) else None
+    hue = None
+    if rng.integers(2):
+        # numpy (and mmseg) refuse randint(0, 0): a hue_delta of 0 leaves the hue alone
+        # (no round trip through 8-bit HSV, which is not exact).
+        delta = config.hue_delta
+        hue = int(rng.integers(-delta, delta)) if delta > 0 else None
     return PhotometricDraw(brightness, contrast, contrast_first, saturation, hue)
 
 
