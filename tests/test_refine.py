@@ -195,3 +195,19 @@ def test_the_map_refines_at_the_images_size_and_map_eval_follows(setup, tmp_path
     assert np.allclose(better.astype(np.float32).sum(0), 1, atol=2e-3)
     bad = run_cli("map", log, "--out", tmp_path / "bad", "--refine", "guided")
     assert_one_line_error(bad, "--refine", "give a checkpoint")
+    # map-eval's replay (hazard response, reverse) rebuilds each map as it was made.
+    from fewshot_seg.formats import map_folder
+    from fewshot_seg.mapping.map_voxels import rebuild_map
+
+    columns = ["ix", "iy", "iz", "class"]
+    for name in ("plain", "refined"):
+        made = map_folder.read_voxels(tmp_path / name, columns=columns)
+        rebuilt = rebuild_map(log, maps[name], "range")
+        key = columns[:3]
+        merged = made.merge(rebuilt, on=key, suffixes=("_made", "_rebuilt"))
+        assert len(merged) == len(made) == len(rebuilt), name
+        assert (merged["class_made"] == merged["class_rebuilt"]).all(), name
+    plain = map_folder.read_voxels(tmp_path / "plain", columns=columns)
+    refined = map_folder.read_voxels(tmp_path / "refined", columns=columns)
+    both = plain.merge(refined, on=columns[:3])
+    assert (both["class_x"] != both["class_y"]).any()  # so the check above can tell them apart

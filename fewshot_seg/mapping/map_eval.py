@@ -112,6 +112,13 @@ class _Replay:
             self.end = vmap.classes_of(self.gt_index)
 
 
+class RefineRecord(Schema):
+    """``map.yaml`` ``refine``: the guided filter's settings (``GuidedRefinement``)."""
+
+    eps: Annotated[Float, pydantic.Field(gt=0)]
+    radius_patches: Annotated[Float, pydantic.Field(gt=0)]
+
+
 class MapYamlSettings(Schema):
     """What map-eval reads back from a map folder's ``map.yaml`` to rebuild and score it.
 
@@ -129,6 +136,8 @@ class MapYamlSettings(Schema):
     max_dt: Annotated[Float, pydantic.Field(ge=0)] = 0.05
     semantics: str | None = None
     scale: tuple[Int, Int] | None = None
+    # A map written before refinement existed had none: rebuilt as it was made.
+    refine: RefineRecord | None = None
     semantic_range: Annotated[Float, pydantic.Field(gt=0)] | None = None
     # A map written before the occlusion test had none: rebuilt as it was made.
     occlusion: bool = False

@@ -38,12 +38,11 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.iou import label_iou
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
-from fewshot_seg.evaluate.refine import GuidedRefinement
 from fewshot_seg.formats.logs.folder import read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
-from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map
+from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map, recorded_refinement
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
 from fewshot_seg.mapping.terrain import SurfaceRule
@@ -114,10 +113,9 @@ def semantics_source(log, meta: dict[str, Any], num_classes: int):
         return PrecomputedSemantics(log, num_classes, max_dt_ns)
     scale = meta.get("scale")  # the model's input size, as the map was made (map.yaml)
     size = (int(scale[0]), int(scale[1])) if scale else None
-    refine = meta.get("refine")  # the guided filter the map's probabilities went through
-    settings = GuidedRefinement(**refine) if refine else None
+    refine = recorded_refinement(meta)  # the guided filter the map's probabilities went through
     return ModelSemantics(
-        log, Path(str(semantics)), num_classes, max_dt_ns, scale=size, refine=settings
+        log, Path(str(semantics)), num_classes, max_dt_ns, scale=size, refine=refine
     )
 
 

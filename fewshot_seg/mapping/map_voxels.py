@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.hashing import pack_keys
+
+if TYPE_CHECKING:
+    from fewshot_seg.evaluate.refine import GuidedRefinement
 
 
 def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -39,8 +42,23 @@ def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) 
     return out
 
 
+def recorded_refinement(meta: dict[str, Any]) -> GuidedRefinement | None:
+    """The guided filter a map's probabilities went through (``map.yaml`` ``refine``).
+
+    None for a map of the model's own probabilities, or one written before the key existed;
+    map-eval validates the record (``MapYamlSettings``) before it is read here.
+    """
+    from fewshot_seg.evaluate.refine import GuidedRefinement
+
+    record = meta.get("refine")
+    return GuidedRefinement(**record) if record else None
+
+
 def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
     """Rebuild the map of ``log`` with the settings of its ``map.yaml`` but another fusion.
+
+    The settings include the model's checkpoint, size and refinement, so the rebuilt map's
+    classes are those the map was made with.
 
     ``meta`` is the ``map.yaml``, ``method`` the fusion rule; returns the voxels
     (``ix, iy, iz, class``).
@@ -60,6 +78,7 @@ def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> 
         max_dt=float(meta.get("max_dt", 0.05)),
         checkpoint=checkpoint,
         scale=(int(scale[0]), int(scale[1])) if checkpoint is not None and scale else None,
+        refine=recorded_refinement(meta) if checkpoint is not None else None,
         semantic_range=(
             float(meta["semantic_range"]) if meta.get("semantic_range") is not None else None
         ),
