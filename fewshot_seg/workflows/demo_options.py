@@ -66,7 +66,8 @@ class DemoOptions:
             and mapped (``fewshot eval --refine``, ``fewshot map --refine``): ``guided``, the
             guided filter with the image (:mod:`fewshot_seg.evaluate.refine`), or ``none``.
             The guided filter raised every class's IoU on the held-out survey of each seed
-            measured, and the maps' voxel mIoU (docs/evaluation.md, "Refinement").
+            measured, and the maps' voxel mIoU, but delayed the range rule's hazard
+            response by a scan on seeds 0 and 1 (docs/results/demo_seeds.md).
     """
 
     images: int = 120
