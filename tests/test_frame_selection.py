@@ -233,6 +233,7 @@ def test_bad_selection_configs_are_one_line_errors(tmp_path):
         ({"budgets": [0, 5]}, "budgets"),
         ({"world": {**TOY["world"], "new_biome": "mojave"}}, "also an out-of-biome"),
         ({"world": {**TOY["world"], "out_of_biome": ["moon"]}}, "moon"),
+        ({"world": {**TOY["world"], "new_biome": "mine/canyon.yaml"}}, "a biome file"),
         ({"sparsify": {"max_labeled": 3}}, "sparsify"),
         ({"set": ["optimizer.nope=1"]}, "nope"),
         ({"set": ["seed=3"]}, "seeds"),

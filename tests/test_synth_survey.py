@@ -143,7 +143,7 @@ def test_intervention_is_an_event_of_the_log(survey):
 def test_novel_segment_is_rendered_in_the_novel_biome(survey):
     root, meta = survey
     log = LogFolder(root)
-    palette = {b: np.array(get_biome(b).appearance[TRAIL].colour, float) for b in (SEEN, NOVEL)}
+    palette = {b: np.array(get_biome(b).appearance["trail"].colour, float) for b in (SEEN, NOVEL)}
     assert {seg["biome"] for seg in meta["segments"]} == {SEEN, NOVEL}  # both are checked
     for seg in meta["segments"]:
         frames = frames_of(log, seg["first_stamp_ns"], seg["last_stamp_ns"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fewshot_seg.synth.biomes import BIOMES, LUSH_VEG, OBSTACLE, SKY, TRUNK, WATER, get_biome
+from fewshot_seg.synth.biomes import LUSH_VEG, OBSTACLE, SKY, TRUNK, WATER, get_biome
 from fewshot_seg.synth.camera import PinholeCamera, render, stereo_points
 from fewshot_seg.synth.generate import generate_world
 from fewshot_seg.synth.lidar import LidarModel, simulate_scan
@@ -101,7 +101,7 @@ def test_generated_world_is_deterministic_and_seed_dependent():
 def test_biomes_differ_in_colour_statistics(family):
     # Within a family of presets (the first three; the paper's four) each biome is a domain
     # shift for the others; across families a desert may look like the Mojave on purpose.
-    tables = {name: BIOMES[name].albedo_table() for name in family}
+    tables = {name: get_biome(name).albedo_table() for name in family}
     names = list(tables)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:

@@ -8,11 +8,17 @@ import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size
 from fewshot_seg.cli.progress import progress_bar
+from fewshot_seg.core.configs import list_configs
 from fewshot_seg.core.errors import FewshotError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
-_BIOMES = "mojave|paso_robles|san_diego|chaparral|desert|grassland|forest"
+_BIOMES = "NAME|FILE.yaml"
+# The shipped biomes, read from configs/biomes/ (no torch, no rendering code: --help stays fast).
+_BIOME_HELP = (
+    f"A biome of configs/biomes/ ({', '.join(list_configs('biomes'))}) or the path of a "
+    'biome YAML file (docs/synth.md, "Biomes").'
+)
 
 
 @app.command("dataset")
@@ -20,7 +26,7 @@ def dataset(
     out: Path = typer.Argument(
         ..., metavar="OUT", help="Folder to create (dense/, dense6/, sparse/, sparse6/ inside)."
     ),
-    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
+    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help=_BIOME_HELP),
     images: int = typer.Option(..., "--images", help="Number of rendered views."),
     seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same files."),
     size: str = typer.Option("320x240", "--size", metavar="WxH", help="Image size."),
@@ -49,7 +55,7 @@ def log(
         help="What happens (survey: two popups in --biome, then a drive in --novel-biome, "
         "or in --biome without one).",
     ),
-    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help="Biome preset."),
+    biome: str = typer.Option(..., "--biome", metavar=_BIOMES, help=_BIOME_HELP),
     novel_biome: str | None = typer.Option(
         None,
         "--novel-biome",

@@ -132,9 +132,9 @@ def shade(
     contrast = np.zeros(NUM_OURS10, np.float32)
     freq = np.ones(NUM_OURS10, np.float32)
     tint = np.zeros((NUM_OURS10, 3), np.float32)
-    for cls, look in biome.appearance.items():
-        contrast[cls], freq[cls] = look.contrast, look.frequency
-        tint[cls] = np.asarray(look.tint, np.float32) / 255.0
+    for index, look in biome.looks():
+        contrast[index], freq[index] = look.contrast, look.frequency
+        tint[index] = np.asarray(look.tint, np.float32) / 255.0
     hit = hits.hit
     cls = hits.cls
     pts = np.where(hit[:, None], hits.point, 0).astype(np.float32)

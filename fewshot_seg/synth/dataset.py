@@ -180,7 +180,7 @@ def write_synth_dataset(
                 "synth": {"seed": int(seed), "size": [width, height], "hfov_deg": options.hfov_deg}
             },
         )
-        world = None
+        world: World | None = None
         per_world = options.views_per_world
         order = np.arange(per_world)
         with DatasetWriter(root / "dense", info) as writer:
@@ -190,6 +190,7 @@ def write_synth_dataset(
                     # The stretches in a shuffled order: the splits go by index (split_of),
                     # and the test views should not all stand at the trail's far end.
                     order = stream(seed, "dataset/stretches", i // per_world).permutation(per_world)
+                assert world is not None  # made at i = 0 (and every per_world views)
                 rng = stream(seed, f"dataset/{preset.name}/view", i)
                 stretch = (int(order[i % per_world]), per_world)
                 view = render(world, camera, random_view(world, rng, stretch=stretch), rng)

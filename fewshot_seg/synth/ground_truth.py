@@ -65,7 +65,9 @@ def ground_truth_voxels(counts: list[pd.DataFrame], voxel_size: float) -> pd.Dat
     """
     keys = ["ix", "iy", "iz"]
     table = pd.concat(counts, ignore_index=True)
-    table = table.groupby(keys + ["class_ours10", "object_id"], as_index=False)["points"].sum()
+    table = table.groupby(keys + ["class_ours10", "object_id"], as_index=False).agg(
+        points=("points", "sum")
+    )
     total = table.groupby(keys)["points"].transform("sum")
     # Obstacles win ties: a hazard voxel shared with a bush must not vanish into it.
     table["rank"] = table["points"] * 4 + (table["class_ours10"] == OBSTACLE)

@@ -36,7 +36,7 @@ import yaml
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.logs.events import EVENTS_FOLDER
 from fewshot_seg.formats.logs.writer import LogWriter
-from fewshot_seg.synth.biomes import get_biome
+from fewshot_seg.synth.biomes import biome_reference, get_biome
 from fewshot_seg.synth.log import (
     POSE_DIGITS,
     START_NS,
@@ -84,21 +84,23 @@ def survey_segments(seen_biome: str, novel_biome: str | None, seed: int) -> list
 
 
 def _check_biomes(seen_biome: str, novel_biome: str | None) -> tuple[str, str | None]:
-    """The preset names of the two biomes.
+    """The two biomes' references (:func:`~fewshot_seg.synth.biomes.biome_reference`).
 
     Raises:
-        FewshotError: an unknown biome (``--novel-biome`` named for the novel one), or the
-            same biome twice.
+        FewshotError: an unknown biome or a bad biome file (``--novel-biome`` named for the
+            novel one), or the same biome twice (by name).
     """
-    seen = get_biome(seen_biome).name
+    seen = biome_reference(seen_biome)
+    seen_name = get_biome(seen).name
     if novel_biome is None:
         return seen, None
     try:
-        novel = get_biome(novel_biome).name
+        novel = biome_reference(novel_biome)
+        novel_name = get_biome(novel).name
     except FewshotError as exc:
         raise FewshotError("--novel-biome", exc.message) from None
-    if novel == seen:
-        raise FewshotError("--novel-biome", f"must differ from --biome ({seen})")
+    if novel_name == seen_name:
+        raise FewshotError("--novel-biome", f"must differ from --biome ({seen_name})")
     return seen, novel
 
 
@@ -152,7 +154,7 @@ def _drive_segment(
     log.add_poses(stamps, xyz + shift_m, quats)
     entry: dict[str, Any] = {
         "scenario": segment.scenario,
-        "biome": segment.biome,
+        "biome": get_biome(segment.biome).name,
         "seed": int(segment.seed),
         "novel": bool(segment.novel),
         "scans": int(len(stamps)),
@@ -234,8 +236,8 @@ def _survey_yaml(
     stamps = np.concatenate(survey.stamps)
     return {
         "scenario": "survey",
-        "seen_biome": seen,
-        "novel_biome": novel,
+        "seen_biome": get_biome(seen).name,
+        "novel_biome": None if novel is None else get_biome(novel).name,
         **drive_totals(seed, stamps, options),
         "segment_gap_ns": SEGMENT_GAP_NS,
         "segments": survey.entries,

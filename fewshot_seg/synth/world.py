@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from fewshot_seg.synth.biomes import GRASS, GROUND, LUSH_VEG, OBSTACLE, TRAIL, TRUNK, Biome
 
@@ -191,17 +192,18 @@ class World:
 
     def add_ellipsoids(
         self,
-        centre: np.ndarray,
-        radii: np.ndarray,
-        yaw: np.ndarray,
-        cls: np.ndarray,
-        porosity: np.ndarray,
+        centre: ArrayLike,
+        radii: ArrayLike,
+        yaw: ArrayLike,
+        cls: ArrayLike,
+        porosity: ArrayLike,
         kind: str,
     ) -> np.ndarray:
         """Add (K,) ellipsoids and return their (K,) int32 ids.
 
         Centres (K, 3) m, semi-axes (K, 3) m along the object's own x, y, z after a
-        rotation by ``yaw`` (rad) about z.
+        rotation by ``yaw`` (rad) about z; ``yaw``, ``cls`` (ours10 index) and ``porosity``
+        (0..1) are (K,) or one value for all.
         """
         centre = np.atleast_2d(np.asarray(centre, np.float64))
         radii = np.atleast_2d(np.asarray(radii, np.float64))
@@ -232,17 +234,17 @@ class World:
             }
         return ids
 
-    def add_trunks(self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray) -> np.ndarray:
+    def add_trunks(self, base_xy: ArrayLike, radius: ArrayLike, height: ArrayLike) -> np.ndarray:
         """Add (K,) vertical trunks standing on the terrain at (K, 2) x, y; returns ids."""
         return self.add_cylinders(base_xy, radius, height, TRUNK, "trunk")
 
     def add_cylinders(
-        self, base_xy: np.ndarray, radius: np.ndarray, height: np.ndarray, cls: int, kind: str
+        self, base_xy: ArrayLike, radius: ArrayLike, height: ArrayLike, cls: int, kind: str
     ) -> np.ndarray:
         """Add (K,) vertical solid cylinders (trunks, fence posts) and return their ids.
 
         Of ours10 class ``cls``, standing on the terrain at (K, 2) x, y, radius and height
-        in m.
+        in m ((K,) or one value for all).
         """
         base_xy = np.atleast_2d(np.asarray(base_xy, np.float64))
         k = len(base_xy)

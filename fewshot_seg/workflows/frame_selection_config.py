@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import pydantic
 
-from fewshot_seg.core.configs import read_yaml_mapping, resolve_config
+from fewshot_seg.core.configs import names_a_file, read_yaml_mapping, resolve_config
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Float, Int, Schema, apply_overrides, null_as, validate
 from fewshot_seg.labels.sparsify import SparsifyOptions
@@ -230,6 +230,16 @@ def _biomes(value: Any, default: tuple[str, ...], where: str, key: str) -> tuple
     if value in (None, "demo"):
         return default
     names = value if isinstance(value, list) else [value]
+    files = [str(n) for n in names if names_a_file(str(n))]
+    if files:
+        # The world's pieces are folders named after their biome (datasets/<name>), and the
+        # runs find them again by name: only the shipped biomes have one name everywhere.
+        raise FewshotError(
+            where,
+            f"world.{key}: {files[0]}: a biome file; name a biome of configs/biomes/ "
+            "(add the file there, or point $FEWSHOT_CONFIG_DIR at a copy of configs/ "
+            "holding it)",
+        )
     try:
         return tuple(get_biome(str(n)).name for n in names)
     except FewshotError as exc:
