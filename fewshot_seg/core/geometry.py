@@ -37,7 +37,8 @@ def transform_from_quaternion(quaternion_xyzw: np.ndarray, translation: np.ndarr
 
 def quaternion_from_transform(transform: np.ndarray) -> np.ndarray:
     """(4,) quaternion (qx, qy, qz, qw) of a 4x4 transform's rotation."""
-    return Rotation.from_matrix(np.asarray(transform)[:3, :3]).as_quat()
+    quaternion: np.ndarray = Rotation.from_matrix(np.asarray(transform)[:3, :3]).as_quat()
+    return quaternion
 
 
 def invert_transform(transform: np.ndarray) -> np.ndarray:
@@ -49,7 +50,8 @@ def invert_transform(transform: np.ndarray) -> np.ndarray:
 def apply_transform(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Map (N, 3) points through a 4x4 transform; returns (N, 3) float64."""
     points = np.asarray(points, dtype=np.float64)
-    return points @ transform[:3, :3].T + transform[:3, 3]
+    moved: np.ndarray = points @ transform[:3, :3].T + transform[:3, 3]
+    return moved
 
 
 def check_rigid(transform: object, where: str, what: str) -> np.ndarray:
@@ -140,7 +142,7 @@ class PoseTrack:
         The lidars of a vehicle scan at the same stamps and several scans use one camera
         frame, so the last poses asked for are kept (slerp costs ~0.3 ms a call).
         """
-        cache = self.__dict__.setdefault("_recent", {})
+        cache: dict[int, np.ndarray] = self.__dict__.setdefault("_recent", {})
         pose = cache.get(int(stamp))
         if pose is None:
             pose = self.interpolate(np.array([stamp]))[0]
@@ -238,8 +240,18 @@ def pixel_indices(
 
 @numba.njit(cache=True, nogil=True)
 def _project_pixels(
-    world, T_camera_world, K, dist, width, height, sem_width, sem_height, near, fov_margin, skip
-):
+    world: np.ndarray,
+    T_camera_world: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray,
+    width: int,
+    height: int,
+    sem_width: int,
+    sem_height: int,
+    near: float,
+    fov_margin: float,
+    skip: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     sx, sy = sem_width / width, sem_height / height
@@ -330,7 +342,7 @@ def project_to_pixels_depth(
     width, height = sem_size or (camera.width, camera.height)
     if skip is None:
         skip = np.zeros(len(world), dtype=np.bool_)
-    return compiled_call(
+    projected: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = compiled_call(
         _project_pixels,
         np.ascontiguousarray(world, dtype=np.float64),
         np.ascontiguousarray(T_camera_world),
@@ -344,10 +356,11 @@ def project_to_pixels_depth(
         fov_margin,
         skip,
     )
+    return projected
 
 
 @numba.njit(cache=True, nogil=True)
-def _scan_to_world(scan, T):
+def _scan_to_world(scan: np.ndarray, T: np.ndarray) -> np.ndarray:
     n = scan.shape[0]
     out = np.empty((n, 3), dtype=np.float64)
     m = 0
@@ -370,7 +383,8 @@ def scan_to_world(scan: np.ndarray, T_world_lidar: np.ndarray) -> np.ndarray:
     Zero-range (no-return) and non-finite points are dropped.
     """
     scan, T_world_lidar = np.ascontiguousarray(scan), np.ascontiguousarray(T_world_lidar)
-    return compiled_call(_scan_to_world, scan, T_world_lidar)
+    world: np.ndarray = compiled_call(_scan_to_world, scan, T_world_lidar)
+    return world
 
 
 # float16 bits -> float32 for every one of the 65536 patterns (256 KiB, stays in cache):
@@ -381,7 +395,15 @@ _HALF_TO_FLOAT = (
 
 
 @numba.njit(cache=True, nogil=True)
-def _sample_half(bits, lut, index, rows, cols, probs, measured):
+def _sample_half(
+    bits: np.ndarray,
+    lut: np.ndarray,
+    index: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    probs: np.ndarray,
+    measured: np.ndarray,
+) -> None:
     for k in range(index.shape[0]):
         i = index[k]
         ok = True
@@ -393,7 +415,14 @@ def _sample_half(bits, lut, index, rows, cols, probs, measured):
 
 
 @numba.njit(cache=True, nogil=True)
-def _sample_float(sem, index, rows, cols, probs, measured):
+def _sample_float(
+    sem: np.ndarray,
+    index: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    probs: np.ndarray,
+    measured: np.ndarray,
+) -> None:
     for k in range(index.shape[0]):
         i = index[k]
         ok = True

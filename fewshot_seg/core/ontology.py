@@ -118,7 +118,8 @@ class Ontology:
         Returns:
             (H, W, 3) uint8 RGB; unlabelled pixels are black.
         """
-        return self.palette()[label]
+        rgb: np.ndarray = self.palette()[label]
+        return rgb
 
     def unlabelled_values(self) -> list[int]:
         """The raw values that mean "unlabelled": ``ignore_index`` and ``unlabelled_id``."""

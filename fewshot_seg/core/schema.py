@@ -233,7 +233,8 @@ def validate(
     )
     full_context = {**(context or {}), "where": str(where), "prefix": prefix, _APPLIED: applied}
     try:
-        return _adapter(schema).validate_python(data, context=full_context)
+        typed: SchemaT = _adapter(schema).validate_python(data, context=full_context)
+        return typed
     except pydantic.ValidationError as exc:
         errors = exc.errors()
         message = describe_errors(errors, prefix=prefix, kind=kind)

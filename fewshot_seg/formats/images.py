@@ -56,7 +56,8 @@ def image_size(path: str | os.PathLike[str]) -> tuple[int, int]:
     """(width, height) of an image from its header, without decoding the pixels."""
     try:
         with Image.open(path) as im:
-            return im.size
+            width, height = im.size
+            return int(width), int(height)
     except FileNotFoundError:
         raise FewshotError(path, "no such file") from None
     except _DECODE_ERRORS as exc:
@@ -134,7 +135,8 @@ def colours_to_ids(
         found = ", ".join(f"({v >> 16},{(v >> 8) & 255},{v & 255})" for v in bad)
         raise FewshotError(where, f"colours that are no class of {ontology.name}: {found}")
     ids = ontology.ids[order][position]
-    return ids.astype(np.uint8 if ids.max() < 256 else np.uint16)
+    label: np.ndarray = ids.astype(np.uint8 if ids.max() < 256 else np.uint16)
+    return label
 
 
 _IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", 0)

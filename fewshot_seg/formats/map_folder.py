@@ -386,7 +386,7 @@ def draw_points(
     Returns:
         a new (H, W, 3) uint8 image.
     """
-    out = image.copy()
+    out: np.ndarray = image.copy()
     height, width = out.shape[:2]
     centre = np.round(uv).astype(np.int64)
     for du in range(-radius, radius + 1):

@@ -37,7 +37,8 @@ def read_npy(path: str | os.PathLike[str], *, mmap: bool = False) -> np.ndarray:
     """
     try:
         with _READ_LOCK:
-            return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+            array: np.ndarray = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+            return array
     except FileNotFoundError:
         raise FewshotError(path, "no such file") from None
     except (OSError, ValueError, EOFError) as exc:

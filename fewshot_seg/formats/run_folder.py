@@ -134,7 +134,8 @@ class RunFolder:
             return []
         frame = pd.read_csv(self.metrics, keep_default_na=False)
         frame = frame[frame["epoch"] <= up_to_epoch]
-        return frame.to_dict("records")
+        rows: list[dict[str, Any]] = frame.to_dict("records")
+        return rows
 
     def save_state(self, state: dict[str, Any]) -> None:
         """Write the training state that ``--resume`` continues from (atomically)."""
@@ -150,7 +151,9 @@ class RunFolder:
         if not self.state.is_file():
             raise FewshotError(self.state, "nothing to resume: no training state in this run")
         try:
-            return torch.load(self.state, map_location="cpu", weights_only=True)
+            # The pickle boundary: weights_only=True allows only tensors and plain containers.
+            state: dict[str, Any] = torch.load(self.state, map_location="cpu", weights_only=True)
+            return state
         except Exception as exc:  # a corrupt state file, whatever the unpickler says
             raise FewshotError(self.state, f"unreadable training state: {exc}") from None
 

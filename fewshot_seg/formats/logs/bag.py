@@ -152,7 +152,8 @@ class FrameTree:
                 if nxt in seen:
                     continue
                 if nxt == source:
-                    return T @ T_step
+                    found: np.ndarray = T @ T_step
+                    return found
                 seen.add(nxt)
                 queue.append((nxt, T @ T_step))
         return None
@@ -162,7 +163,7 @@ class FrameTree:
 class _Sensor:
     frame_id: str | None = None
     count: int = 0
-    info: tuple | None = None
+    info: tuple[Any, ...] | None = None
     extrinsic: np.ndarray | None = None
 
 
@@ -326,7 +327,7 @@ def _convert(
 
 
 def _calibration(
-    cfg: TopicsConfig, tree: FrameTree, sensors: dict, ontology: str
+    cfg: TopicsConfig, tree: FrameTree, sensors: dict[tuple[str, str], _Sensor], ontology: str
 ) -> LogCalibration:
     def extrinsic(kind: str, name: str, entry: LidarTopic | CameraTopics) -> np.ndarray:
         key = f"T_vehicle_{kind}"

@@ -164,7 +164,8 @@ def lidar_poses(poses: np.ndarray, calib: dict[str, np.ndarray], where: Path) ->
     if "Tr" not in calib:
         return poses
     Tr = check_rigid(np.vstack([calib["Tr"], [0, 0, 0, 1]]), str(where), "Tr")
-    return np.linalg.inv(Tr) @ poses @ Tr
+    in_lidar: np.ndarray = np.linalg.inv(Tr) @ poses @ Tr
+    return in_lidar
 
 
 def camera_from_projection(

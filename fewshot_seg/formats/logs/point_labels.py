@@ -96,7 +96,8 @@ def read_point_labels(path: str | os.PathLike[str], num_points: int | None = Non
         raise FewshotError(path, f"cannot read: {exc}") from None
     if len(raw) != count:  # changed while being read
         raise FewshotError(path, f"read {len(raw)} labels, but the file has {count}")
-    return (raw & 0xFFFF).astype(np.uint16)
+    semantic: np.ndarray = (raw & 0xFFFF).astype(np.uint16)
+    return semantic
 
 
 def check_label_file(label: Path, scan: Path) -> None:

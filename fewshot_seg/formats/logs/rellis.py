@@ -153,7 +153,7 @@ def label_semantics(label_ids: np.ndarray, remap: Remap, where: Path) -> np.ndar
     """(C, H, W) float16 one-hot probabilities of a raw label image; NaN where ignored."""
     target = remap.apply(label_ids, where)
     num = len(remap.target)
-    probs = (np.arange(num)[:, None, None] == target[None]).astype(np.float16)
+    probs: np.ndarray = (np.arange(num)[:, None, None] == target[None]).astype(np.float16)
     probs[:, target == 255] = np.nan
     return probs
 
