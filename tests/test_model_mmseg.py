@@ -302,3 +302,9 @@ def test_config_text_is_parsed_not_run(tmp_path):
         "model": {"backbone": {"num_heads": 3, "img_size": (64, 64)}, "x": [1, -2.5, (3,)]}
     }
     assert not marker.exists()
+
+
+def test_config_text_leaves_out_a_dict_unpacking():
+    """``{**base}`` is not a literal: its assignment is left out (it was a TypeError)."""
+    text = "base = dict(num_heads=3)\nmodel = {**base, 'x': 1}\nhead = {'k': 2}\n"
+    assert read_config_text(text) == {"base": {"num_heads": 3}, "head": {"k": 2}}

@@ -51,7 +51,10 @@ def _literal(node: ast.AST) -> Any:
             raise _NotLiteral(ast.dump(node)[:60])
         return {k.arg: _literal(k.value) for k in node.keywords}
     if isinstance(node, ast.Dict):
-        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values, strict=True)}
+        keys = [k for k in node.keys if k is not None]
+        if len(keys) != len(node.keys):  # ``{**other}``: an unpacking, not a literal
+            raise _NotLiteral(ast.dump(node)[:60])
+        return {_literal(k): _literal(v) for k, v in zip(keys, node.values, strict=True)}
     if isinstance(node, (ast.List, ast.Tuple)):
         items = [_literal(e) for e in node.elts]
         return items if isinstance(node, ast.List) else tuple(items)
@@ -86,6 +89,12 @@ def read_config_text(text: str, where: str | os.PathLike[str] = "meta.cfg") -> d
             except _NotLiteral:
                 continue
     return values
+
+
+def _section(parent: dict[str, Any], key: str) -> dict[str, Any]:
+    """``parent[key]`` when it is a mapping, else an empty one."""
+    value = parent.get(key)
+    return value if isinstance(value, dict) else {}
 
 
 def _stored_config(meta: dict[str, Any], where: str | os.PathLike[str]) -> dict[str, Any]:
@@ -174,9 +183,9 @@ def config_from_mmseg(
         FewshotError: a missing tensor, or options the model cannot reproduce, named.
     """
     cfg = _stored_config(meta or {}, where)
-    model = cfg.get("model") if isinstance(cfg.get("model"), dict) else {}
-    backbone = model.get("backbone") if isinstance(model.get("backbone"), dict) else {}
-    head = model.get("decode_head") if isinstance(model.get("decode_head"), dict) else {}
+    model = _section(cfg, "model")
+    backbone = _section(model, "backbone")
+    head = _section(model, "decode_head")
     try:
         width = int(state["backbone.cls_token"].shape[-1])
         patch = int(state["backbone.patch_embed.projection.weight"].shape[-1])
@@ -253,7 +262,7 @@ def load_mmseg(path: Path, data: dict[str, Any], state: dict[str, torch.Tensor])
     embedding's input channels and mean / std are reversed, which is exact (the embedding is
     linear in the channels), so every caller keeps feeding RGB.
     """
-    meta = data.get("meta") if isinstance(data.get("meta"), dict) else {}
+    meta = _section(data, "meta")
     config, bgr = config_from_mmseg(state, meta, path)
     converted = convert_mmseg_state_dict(state, path)
     if bgr:
@@ -262,7 +271,7 @@ def load_mmseg(path: Path, data: dict[str, Any], state: dict[str, torch.Tensor])
         config.mean, config.std = config.mean[::-1], config.std[::-1]
     model = Segmenter(config)
     load_segmenter_state(model, converted, path)
-    dataset_meta = meta.get("dataset_meta") if isinstance(meta.get("dataset_meta"), dict) else {}
+    dataset_meta = _section(meta, "dataset_meta")
     classes = dataset_meta.get("classes") or meta.get("CLASSES")
     if classes and len(classes) == model.n_cls:
         model.ontology = ontology_from_dict(

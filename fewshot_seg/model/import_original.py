@@ -27,7 +27,9 @@ class _TupleSafeLoader(yaml.SafeLoader):
 
 _TupleSafeLoader.add_constructor(
     "tag:yaml.org,2002:python/tuple",
-    lambda loader, node: tuple(loader.construct_sequence(node, deep=True)),
+    # The stubs take only a SequenceNode; PyYAML checks the node itself (a ConstructorError,
+    # a YAMLError, for a tagged scalar or mapping).
+    lambda loader, node: tuple(loader.construct_sequence(node, deep=True)),  # type: ignore[arg-type]
 )
 
 

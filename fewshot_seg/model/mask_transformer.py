@@ -69,7 +69,9 @@ class MaskTransformer(nn.Module):
                 proj_drop=dropout,
                 attn_drop=dropout,
                 drop_path=drop_paths[i],
-                norm_layer=layer_norm(norm_eps),
+                # timm annotates norm_layer as a class but only calls it (its own ViTs pass
+                # a partial of LayerNorm too).
+                norm_layer=layer_norm(norm_eps),  # type: ignore[arg-type]
             )
             for i in range(n_layers)
         )

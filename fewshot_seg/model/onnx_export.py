@@ -23,6 +23,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -31,6 +32,9 @@ import torch.nn.functional as F
 from fewshot_seg.core.atomic import atomic_path
 from fewshot_seg.core.errors import FewshotError
 
+if TYPE_CHECKING:
+    from fewshot_seg.model.segmenter import Segmenter
+
 TOLERANCE = 1e-4
 """Largest accepted |logits(onnxruntime) - logits(torch)| (float32)."""
 
@@ -38,7 +42,7 @@ TOLERANCE = 1e-4
 class PaddedSegmenter(torch.nn.Module):
     """``model`` with the padding to the patch size done in traceable tensor arithmetic."""
 
-    def __init__(self, model: torch.nn.Module) -> None:
+    def __init__(self, model: Segmenter) -> None:
         super().__init__()
         self.model = model
         self.patch = tuple(int(p) for p in model.patch_size)
@@ -68,14 +72,14 @@ class ExportResult:
         return max(self.checked.values()) if self.checked else None
 
 
-def example_size(model: torch.nn.Module) -> tuple[int, int]:
+def example_size(model: Segmenter) -> tuple[int, int]:
     """An input (H, W), multiple of the patch, whose grid differs from the native grid."""
     ph, pw = (int(p) for p in model.patch_size)
     gh, gw = (int(g) for g in model.grid_size)
     return ph * (gh + 1), pw * (gw + 2)
 
 
-def check_sizes(model: torch.nn.Module) -> list[tuple[int, int]]:
+def check_sizes(model: Segmenter) -> list[tuple[int, int]]:
     """(H, W) sizes the export is checked on: native grid, padded odd sizes, wide."""
     ph, pw = (int(p) for p in model.patch_size)
     gh, gw = (int(g) for g in model.grid_size)
@@ -159,9 +163,9 @@ def export_onnx(
     return ExportResult(dst, checked, notes)
 
 
-def _check_with_onnxruntime(model: torch.nn.Module, path: Path) -> dict[str, float]:
+def _check_with_onnxruntime(model: Segmenter, path: Path) -> dict[str, float]:
     try:
-        import onnxruntime
+        import onnxruntime  # type: ignore[import-untyped]  # ships no type information
     except ImportError:
         return {}
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])

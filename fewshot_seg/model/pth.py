@@ -45,6 +45,8 @@ class Placeholder:
     """
 
     pickled_name = "?"
+    args: tuple[Any, ...]
+    state: Any  # whatever the pickle's BUILD passed
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Placeholder:
         """Record the pickle's constructor arguments instead of building the object."""
@@ -235,7 +237,9 @@ def _pickle_globals(path: Path, limit: int = 1 << 20) -> list[str]:
         data = path.read_bytes()[:limit]
     except OSError:
         return []
-    names, strings, memo = [], [], {}
+    names: list[str] = []
+    strings: list[str] = []
+    memo: dict[int, str] = {}
     try:
         for op, arg, _ in pickletools.genops(data):
             if op.name == "GLOBAL":

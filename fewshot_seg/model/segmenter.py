@@ -28,8 +28,9 @@ and :mod:`fewshot_seg.model.io`; this module is the architecture only.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import field
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Protocol, cast
 
 import pydantic
 import torch
@@ -39,6 +40,10 @@ from torch import nn
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.schema import Float, Int, null_as, validate
 from fewshot_seg.model.mask_transformer import MaskTransformer, layer_norm
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Ontology
+    from fewshot_seg.model.io import CheckpointScale
 
 VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 """Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
@@ -189,6 +194,34 @@ def resize_pos_embed(
     )
 
 
+class _PatchEmbed(Protocol):
+    """The parts of a timm ``PatchEmbed`` that :class:`Segmenter` reads."""
+
+    patch_size: tuple[int, int]
+    grid_size: tuple[int, int]
+    proj: nn.Module
+    norm: nn.Module
+
+
+class _TimmViT(Protocol):
+    """The attributes of a timm Vision Transformer that :class:`Segmenter` reads."""
+
+    embed_dim: int
+    patch_embed: _PatchEmbed
+    pos_embed: torch.Tensor | None
+    pos_drop: nn.Module
+    norm_pre: nn.Module
+    blocks: Iterable[nn.Module]
+    norm: nn.Module
+
+
+def _timm_vit(encoder: nn.Module) -> _TimmViT:
+    # timm.create_model is typed as returning nn.Module, whose attributes mypy sees as
+    # Tensor | Module; the encoder is the timm ViT that config.encoder names (Segmenter
+    # checks for patch_embed and blocks), with the attributes _TimmViT lists.
+    return cast(_TimmViT, encoder)
+
+
 class Segmenter(nn.Module):
     """Segmenter = timm ViT encoder + :class:`MaskTransformer`.
 
@@ -220,9 +253,11 @@ class Segmenter(nn.Module):
             ) from None
         if not hasattr(self.encoder, "patch_embed") or not hasattr(self.encoder, "blocks"):
             raise FewshotError(config.encoder, "not a timm Vision Transformer")
-        self.patch_size = tuple(self.encoder.patch_embed.patch_size)
-        self.grid_size = tuple(self.encoder.patch_embed.grid_size)
-        width = int(self.encoder.embed_dim)
+        vit = _timm_vit(self.encoder)
+        self.patch_size = tuple(vit.patch_embed.patch_size)
+        rows, columns = vit.patch_embed.grid_size
+        self.grid_size = (rows, columns)
+        width = int(vit.embed_dim)
         decoder_width = config.decoder_width or width
         heads = config.decoder_heads or max(1, decoder_width // 64)
         self.decoder = MaskTransformer(
@@ -236,9 +271,9 @@ class Segmenter(nn.Module):
             drop_path_rate=config.decoder_drop_path_rate,
             norm_eps=config.decoder_norm_eps,
         )
-        self.ontology = None  # set by the loaders when the checkpoint names one
+        self.ontology: Ontology | None = None  # set by the loaders when the checkpoint names one
         # The sizes it was trained and validated at (model.io.CheckpointScale), when known.
-        self.scale = None
+        self.scale: CheckpointScale | None = None
 
     @property
     def n_cls(self) -> int:
@@ -264,7 +299,7 @@ class Segmenter(nn.Module):
         Returns:
             tokens (B, gh * gw, D) without prefix tokens, and the grid (gh, gw).
         """
-        vit = self.encoder
+        vit = _timm_vit(self.encoder)
         grid = (x.shape[2] // self.patch_size[0], x.shape[3] // self.patch_size[1])
         tokens = vit.patch_embed.proj(x).flatten(2).transpose(1, 2)
         tokens = vit.patch_embed.norm(tokens)

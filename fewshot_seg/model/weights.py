@@ -171,7 +171,9 @@ def _load_encoder_state(model: Segmenter, state: dict[str, torch.Tensor], where:
     }
     try:
         # timm's filter resizes position embeddings and patch kernels to this model's grid.
-        state = checkpoint_filter_fn(state, model.encoder)
+        # It is annotated for a VisionTransformer but reads only the attributes a timm ViT-like
+        # encoder has (pos_embed, patch_embed, ...); the encoder is typed nn.Module.
+        state = checkpoint_filter_fn(state, model.encoder)  # type: ignore[arg-type]
     except (KeyError, RuntimeError, ValueError) as exc:
         raise FewshotError(
             where, f"weights do not fit encoder {model.config.encoder}: {exc}"
