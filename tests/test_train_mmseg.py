@@ -375,6 +375,12 @@ REFUSED = {
         "dict(type='LovaszLoss', reduction='none'), dict(type='DiceLoss')]))",
         "3 losses",
     ),
+    # A loss without a type beside a named one: the two kinds are not sortable (was a TypeError).
+    "a loss without a type": (
+        "model = dict(decode_head=dict(loss_decode=[dict(type='CrossEntropyLoss'), "
+        "dict(loss_weight=0.4)]))",
+        "2 losses",
+    ),
     "iterations": ("", "max_iters=20"),
     "download": ("load_from = None\nmodel = dict(pretrained='https://x.org/vit.pth')", "--set"),
 }

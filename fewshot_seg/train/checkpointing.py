@@ -21,7 +21,11 @@ def rng_state(device: torch.device) -> dict[str, Any]:
 
     In tensors and plain values, which ``torch.load(weights_only=True)`` reads back.
     """
-    kind, keys, position, has_gauss, gauss = np.random.get_state()
+    legacy = np.random.get_state()
+    # numpy's global RandomState is an MT19937, whose legacy state is a tuple (a dict only for
+    # other bit generators).
+    assert isinstance(legacy, tuple)
+    kind, keys, position, has_gauss, gauss = legacy
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
         "python": random.getstate(),

@@ -75,6 +75,7 @@ def compose(
         if in_biome is None:
             items += [Item("val", "out_of_biome", name, s) for s in _labelled(dataset, "val")]
     if in_biome is not None:
+        assert shots is not None  # --shots goes with --in-biome (checked above)
         dataset = read_dataset(in_biome)
         ontology = _check_ontology(ontology, dataset)
         pool = _training_pool(dataset)
@@ -93,5 +94,7 @@ def compose(
     assert ontology is not None
     composition = Composition(ontology=ontology, items=items)
     if not composition.of_role("train"):
-        raise FewshotError(datasets[0] if datasets else in_biome, "no labelled training samples")
+        where = datasets[0] if datasets else in_biome
+        assert where is not None  # no --data means --in-biome was given (checked above)
+        raise FewshotError(where, "no labelled training samples")
     return composition

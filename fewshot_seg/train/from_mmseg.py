@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.train.from_mmseg_sections import (
@@ -24,6 +24,9 @@ from fewshot_seg.train.from_mmseg_sections import (
     optimiser_sections,
 )
 from fewshot_seg.train.mmseg_config import SectionReader, is_url, read_mmseg_config
+
+if TYPE_CHECKING:
+    from fewshot_seg.train.config import TrainConfig
 
 
 def convert_mmseg_config(
@@ -75,7 +78,7 @@ def mmseg_train_config(
     path: str | os.PathLike[str],
     overrides: list[str] | tuple[str, ...] = (),
     epochs: int | None = None,
-):
+) -> tuple[TrainConfig, list[str]]:
     """The validated :class:`~fewshot_seg.train.config.TrainConfig` of an mmseg config.
 
     ``overrides`` (``--set``) apply to the converted mapping first, so that one command can

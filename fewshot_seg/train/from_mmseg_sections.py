@@ -35,7 +35,8 @@ def loss_section(cfg: dict[str, Any], where: Path, notes: list[str]) -> dict[str
     lovasz_weight = 0.0
     if isinstance(losses, list | tuple):
         kinds = [item.get("type") if isinstance(item, dict) else None for item in losses]
-        if sorted(kinds) == ["CrossEntropyLoss", "LovaszLoss"]:
+        # key=str: a loss without a type (None) beside a named one sorts too.
+        if sorted(kinds, key=str) == ["CrossEntropyLoss", "LovaszLoss"]:
             lovasz_weight = _lovasz_weight(where, losses[kinds.index("LovaszLoss")])
             losses = losses[kinds.index("CrossEntropyLoss")]
         elif len(losses) != 1:

@@ -157,7 +157,8 @@ class Trainer:
         self.last_images_per_s = 0.0
         # Where the run continues; a mid-epoch state also says how far into the epoch.
         self.resumed = ResumePoint()
-        self.start_epoch, self.iteration, self.best_miou = 0, 0, None
+        self.start_epoch, self.iteration = 0, 0
+        self.best_miou: float | None = None
         if resume:
             self._restore()
         else:
@@ -245,10 +246,11 @@ class Trainer:
 
     def _stop_requested(self) -> bool:
         """Whether a signal asked the run to stop (on any process: all stop together)."""
-        asked = self.stop is not None and self.stop.signum is not None
+        signum = self.stop.signum if self.stop is not None else None
+        asked = signum is not None
         if not self.env.enabled:
             return asked
-        flag = torch.tensor([self.stop.signum if asked else 0])
+        flag = torch.tensor([signum if signum is not None else 0])
         dist.all_reduce(flag, op=dist.ReduceOp.MAX, group=self._control_group)
         if flag.item() and self.stop is not None and self.stop.signum is None:
             self.stop.signum = int(flag.item())  # another rank's signal
@@ -279,7 +281,9 @@ class Trainer:
         if self.progress is not None and self.env.main:
             self.progress(event)
 
-    def _start_epoch(self, loader, epoch: int) -> tuple[int, int, torch.Tensor, Any]:
+    def _start_epoch(
+        self, loader: torch.utils.data.DataLoader, epoch: int
+    ) -> tuple[int, int, torch.Tensor, Any]:
         """Where the epoch starts and its batches.
 
         Returns:
@@ -359,7 +363,7 @@ class Trainer:
         self.iteration += 1
         return lr
 
-    def train_epoch(self, loader, epoch: int) -> float:
+    def train_epoch(self, loader: torch.utils.data.DataLoader, epoch: int) -> float:
         """One epoch (or the rest of one a mid-epoch state stopped).
 
         Returns:
@@ -412,7 +416,9 @@ class Trainer:
         self.last_images_per_s = images / max(time.perf_counter() - started, 1e-9)
         return float(loss_sum) / max(micro * self.env.world_size, 1)
 
-    def _end_epoch(self, epoch: int, train_loss: float, val_indices: list[int], started: float):
+    def _end_epoch(
+        self, epoch: int, train_loss: float, val_indices: list[int], started: float
+    ) -> tuple[dict[str, Any], EpochScore]:
         """Validate (if the interval says so), append the metrics row and save (every process).
 
         Returns: the epoch's metrics row and its validation score.
@@ -446,7 +452,10 @@ class Trainer:
         self.env.barrier()
         if self._stop_requested():  # a signal during validation: the epoch is saved
             self._emit(kind="notice", text=f"stopped after epoch {epoch + 1}; state saved")
-            raise Preempted(self.stop.signum, str(self.run.root))  # type: ignore[union-attr]
+            # Every process has a StopRequests (start.py), and a True answer leaves the signal
+            # in it (another rank's copied in).
+            assert self.stop is not None and self.stop.signum is not None
+            raise Preempted(self.stop.signum, str(self.run.root))
         return row, score
 
     def fit(self, stop_after_epoch: int | None, stop: StopRequests | None = None) -> TrainResult:

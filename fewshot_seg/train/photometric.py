@@ -86,7 +86,7 @@ def photometric_distortion(image: np.ndarray, draw: PhotometricDraw) -> np.ndarr
     Returns:
         (H, W, 3) uint8 RGB, a new array.
     """
-    out = np.array(image, dtype=np.uint8, copy=True)
+    out: np.ndarray = np.array(image, dtype=np.uint8, copy=True)
     if draw.brightness is not None:
         out = _convert(out, beta=draw.brightness)
     if draw.contrast is not None and draw.contrast_first:

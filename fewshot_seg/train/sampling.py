@@ -118,11 +118,11 @@ class InBiomeShareSampler(EpochSampler):
         """The epoch's ``len(dataset)`` image indices, the same on every process."""
         generator = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
         passes = -(-self.n_inside // max(len(self.inside), 1))
-        inside = [
+        draws = [
             self.inside[torch.randperm(len(self.inside), generator=generator).numpy()]
             for _ in range(passes)
         ]
-        inside = np.concatenate(inside)[: self.n_inside] if inside else np.zeros(0, np.int64)
+        inside = np.concatenate(draws)[: self.n_inside] if draws else np.zeros(0, np.int64)
         n_outside = self.size - self.n_inside
         outside = self.outside[torch.randperm(len(self.outside), generator=generator).numpy()]
         order = np.concatenate([inside, outside[:n_outside]])

@@ -308,7 +308,7 @@ def train_run(
         Preempted: SIGTERM / SIGINT / SIGUSR1 / SIGUSR2 stopped the run; its mid-epoch state
             is written.
     """
-    run = RunFolder(out)
+    run = RunFolder(Path(out))  # RunFolder takes str | Path
     emit = _emitter(progress)
     existing = resume and run.config.is_file()
     if resume and overwrite:
