@@ -12,11 +12,15 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import PoseTrack
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Ontology
 
 
 @dataclass(frozen=True)
@@ -108,7 +112,9 @@ def _read_log(root: Path, camera: str | None) -> FrameSource:
     )
 
 
-def camera_truth(source: FrameSource, ontology) -> Callable[[int], np.ndarray | None] | None:
+def camera_truth(
+    source: FrameSource, ontology: Ontology
+) -> Callable[[int], np.ndarray | None] | None:
     """The true classes of a frame, where the log has camera labels in the model's ontology.
 
     A log's ``labels/<camera>/<stamp>.png`` (``fewshot synth log --labels``, or a person's),

@@ -6,6 +6,7 @@ import math
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -15,6 +16,10 @@ from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
 from fewshot_seg.select.frames import FrameSource
 from fewshot_seg.select.ranking import SelectConfig
+
+if TYPE_CHECKING:
+    from fewshot_seg.evaluate.inference import Predictor
+    from fewshot_seg.select.preannotate import Polygon
 
 THUMB_WIDTH = 256  # preview thumbnail width (pixels)
 CAPTION_HEIGHT = 40  # two text lines under each thumbnail (pixels)
@@ -97,7 +102,9 @@ def _outline_colour(class_index: int, ontology: Ontology) -> np.ndarray:
     return np.array([255, 0, 255], np.uint8)
 
 
-def frame_polygons(predictor, rgb: np.ndarray, ontology: Ontology, config: SelectConfig) -> list:
+def frame_polygons(
+    predictor: Predictor, rgb: np.ndarray, ontology: Ontology, config: SelectConfig
+) -> list[Polygon]:
     """The pre-annotation polygons of one (H, W, 3) uint8 RGB frame, at its stored size.
 
     The model's confident prediction (the config's threshold) as simplified polygons
@@ -116,7 +123,7 @@ def frame_polygons(predictor, rgb: np.ndarray, ontology: Ontology, config: Selec
     )
 
 
-def score_polygons(polygons: list, truth: np.ndarray | None) -> tuple[float, float]:
+def score_polygons(polygons: list[Polygon], truth: np.ndarray | None) -> tuple[float, float]:
     """``(preannotated_share, preannotation_accuracy)`` of a frame; NaN without a truth."""
     from fewshot_seg.select import preannotate
 
@@ -127,7 +134,7 @@ def score_polygons(polygons: list, truth: np.ndarray | None) -> tuple[float, flo
 
 
 def preannotation_scores(
-    predictor,
+    predictor: Predictor,
     source: FrameSource,
     picks: list[int],
     ontology: Ontology,
@@ -147,7 +154,7 @@ def preannotation_scores(
 
 def write_selection(
     root: Path,
-    predictor,
+    predictor: Predictor,
     source: FrameSource,
     picks: list[int],
     selection: pd.DataFrame,

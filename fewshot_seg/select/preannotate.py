@@ -70,7 +70,7 @@ def _upsample2(mask: np.ndarray) -> np.ndarray:
     return np.repeat(np.repeat(mask, 2, axis=0), 2, axis=1)
 
 
-def _regions(mask: np.ndarray, min_area_px: int) -> list[tuple[int, np.ndarray]]:
+def _regions(mask: np.ndarray, min_area_px: float) -> list[tuple[int, np.ndarray]]:
     """(pixels, exact outline) of each 4-connected region of a mask.
 
     ``mask`` is (H, W) uint8; regions of fewer than ``min_area_px`` pixels are left out;
@@ -105,7 +105,7 @@ def confident_polygons(
     classes: np.ndarray,
     num_classes: int,
     epsilon_px: float = 1.0,
-    min_area_px: int = 64,
+    min_area_px: float = 64,
     *,
     unsure_holes: bool = True,
 ) -> list[Polygon]:

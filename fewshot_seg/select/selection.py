@@ -20,9 +20,10 @@ Output folder (written atomically)::
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -43,6 +44,10 @@ from fewshot_seg.select.signals import (
     strided_softmax,
     window_before,
 )
+
+if TYPE_CHECKING:
+    from fewshot_seg.core.ontology import Ontology
+    from fewshot_seg.evaluate.inference import Predictor
 
 ProgressCallback = Callable[[str, int, int], None]
 
@@ -92,7 +97,7 @@ class FrameSignals:
     layout: np.ndarray
 
 
-def _read_prepared(predictor, path: Path) -> torch.Tensor:
+def _read_prepared(predictor: Predictor, path: Path) -> torch.Tensor:
     from fewshot_seg.formats.images import read_rgb
 
     return predictor.prepare(read_rgb(path))
@@ -106,7 +111,9 @@ def _read_prepared(predictor, path: Path) -> torch.Tensor:
 READ_CHUNK = 32
 
 
-def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int = READ_CHUNK):
+def _batches(
+    predictor: Predictor, paths: list[Path], batch: int, workers: int, chunk: int = READ_CHUNK
+) -> Iterator[tuple[list[int], torch.Tensor]]:
     """Batches of same-sized prepared frames, in order.
 
     Frames are decoded ``chunk`` at a time in ``workers`` threads (memory stays at one
@@ -119,7 +126,9 @@ def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int 
     import concurrent.futures
     import functools
 
-    def batches_of(indices: list[int], images: list[torch.Tensor]):
+    def batches_of(
+        indices: list[int], images: list[torch.Tensor]
+    ) -> Iterator[tuple[list[int], torch.Tensor]]:
         # Consecutive frames of one size form a batch (a log camera's frames all do).
         group: list[int] = []  # positions in this chunk
         for j, image in enumerate(images):
@@ -143,7 +152,7 @@ def _batches(predictor, paths: list[Path], batch: int, workers: int, chunk: int 
 
 
 def frame_signals(
-    predictor,
+    predictor: Predictor,
     source: FrameSource,
     config: SelectConfig,
     minority: list[int],
@@ -194,7 +203,7 @@ def frame_signals(
 
 
 def training_embeddings(
-    predictor, dataset: str | os.PathLike[str], workers: int, batch: int
+    predictor: Predictor, dataset: str | os.PathLike[str], workers: int, batch: int
 ) -> np.ndarray:
     """(N, D) embeddings of a dataset's training images, from the encoder alone.
 
@@ -253,7 +262,7 @@ def _check_options(options: SelectOptions) -> None:
         raise FewshotError("--batch", f"must be >= 1, got {options.batch}")
 
 
-def _minority_indices(classes: tuple[str, ...], ontology, where: str) -> list[int]:
+def _minority_indices(classes: tuple[str, ...], ontology: Ontology, where: str) -> list[int]:
     known = list(ontology.classes)
     unknown = [c for c in classes if c not in known]
     if unknown:
@@ -287,8 +296,8 @@ class MeasuredFrames:
     layout: np.ndarray
     reverses: np.ndarray
     interventions: np.ndarray | None
-    predictor: object
-    ontology: object
+    predictor: Predictor
+    ontology: Ontology
     scale: tuple[int, int] | None = None
 
 
