@@ -233,6 +233,7 @@ def _semantic_source(
     if chosen == "log":
         return PrecomputedSemantics(log, num_classes, max_dt_ns)
     if chosen == "model":
+        assert options.checkpoint is not None  # semantics_source chooses "model" only with one
         return ModelSemantics(
             log,
             options.checkpoint,
@@ -438,7 +439,7 @@ def build_map(
         _fuse_stereo_water(build)
         summary.tiles = len(tiles)
         state = tiles.merge(build.vmap.state())
-        build.vmap = None  # type: ignore[assignment]  # its voxels are in ``state`` now
+        del build.vmap  # its voxels are in ``state`` now
         _write_map_files(tmp, build, state)
         summary.camera_frames = len(build.source.frames_used) if build.source is not None else 0
         summary.wall_s = time.perf_counter() - started

@@ -287,6 +287,7 @@ def merge_states(
     elif method == "vote":
         out_conf = np.add.reduceat(conf, starts).astype(np.float32)
     else:
+        assert count is not None, "the average rule's state has a count"
         weights = count.astype(np.float64)[:, None]
         total = np.add.reduceat(weights, starts)
         mean = np.add.reduceat(conf * weights, starts) / np.where(total > 0, total, 1)

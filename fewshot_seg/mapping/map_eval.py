@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import pandas as pd
@@ -51,6 +51,9 @@ from fewshot_seg.core.schema import Float, Int, Schema, validate
 from fewshot_seg.formats import map_folder
 from fewshot_seg.mapping.map_eval_lidar import evaluate_lidar
 from fewshot_seg.mapping.map_voxels import classes_at, rebuild_map
+
+if TYPE_CHECKING:
+    from fewshot_seg.mapping.voxel_map import VoxelMap
 
 #: A hazard counts as marked when this share of its close-seen voxels is of its class
 #: (``hazard.class`` in scenario.yaml: obstacle).
@@ -103,7 +106,7 @@ class _Replay:
     snapshot: np.ndarray | None = None  # (G,) int16 classes at snapshot_scan
     end: np.ndarray | None = None  # (G,) int16 classes after the latest scan since then
 
-    def __call__(self, scan: int, stamp_ns: int, vmap) -> None:
+    def __call__(self, scan: int, stamp_ns: int, vmap: VoxelMap) -> None:
         if len(self.hazard_index):
             self.hazard_classes[scan] = vmap.classes_of(self.hazard_index)
         if scan == self.snapshot_scan:
@@ -291,7 +294,6 @@ def evaluate_map(
         ontology = load_ontology(str(meta.get("ontology", "offroad6")))
         return evaluate_lidar(map_path, log_path, meta, map_voxels, ontology, compare)
     scenario, truth_voxels = _read_truth(log_path)
-    truth = truth_voxels
     gt_size = (scenario.get("gt_voxels") or {}).get("voxel_size")
     if gt_size is not None and abs(float(gt_size) - float(meta["voxel_size"])) > 1e-9:
         raise FewshotError(
@@ -311,17 +313,19 @@ def evaluate_map(
     hazard = scenario.get("hazard") or {}
     hazard_class = class_index(ontology, str(hazard["class"])) if "class" in hazard else None
     scores = []
-    replay = _replay(log_path, meta, method, scenario, truth)[0] if timed else None
+    replay = _replay(log_path, meta, method, scenario, truth_voxels)[0] if timed else None
     scores.append(
-        _score(method, map_voxels, truth, ontology.classes, replay, first_close, hazard_class)
+        _score(
+            method, map_voxels, truth_voxels, ontology.classes, replay, first_close, hazard_class
+        )
     )
     for other in compare:
-        replay, voxels = _replay(log_path, meta, other, scenario, truth)
+        replay, voxels = _replay(log_path, meta, other, scenario, truth_voxels)
         scores.append(
             _score(
                 other,
                 voxels,
-                truth,
+                truth_voxels,
                 ontology.classes,
                 replay if timed else None,
                 first_close,

@@ -26,6 +26,7 @@ Memory is bounded by the map's size, not the log's length: labelled points are c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.geometry import scan_to_world
 from fewshot_seg.core.iou import label_iou
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology
-from fewshot_seg.formats.logs.folder import read_scan
+from fewshot_seg.formats.logs.folder import LogFolder, read_scan
 from fewshot_seg.formats.logs.point_labels import label_remap, read_point_labels
 from fewshot_seg.mapping.class_roles import WATER
 from fewshot_seg.mapping.hashing import pack_keys, unpack_keys
@@ -100,7 +101,9 @@ class LidarScore:
     truth: str = "lidar-labels"
 
 
-def semantics_source(log, meta: dict[str, Any], num_classes: int):
+def semantics_source(
+    log: LogFolder, meta: dict[str, Any], num_classes: int
+) -> PrecomputedSemantics | ModelSemantics | None:
     """The camera semantics a map was built from (its ``map.yaml``), opened on ``log``.
 
     The log's ``semantics/``, the checkpoint it names, or None.
@@ -127,14 +130,14 @@ def _valid_rows(scan: np.ndarray) -> np.ndarray:
 
 def _merge(parts: list[pd.DataFrame]) -> pd.DataFrame:
     table = pd.concat(parts, ignore_index=True)
-    return table.groupby(["key", "label", "band"], as_index=False, sort=False)["count"].sum()
+    return table.groupby(["key", "label", "band"], as_index=False, sort=False)[["count"]].sum()
 
 
 def collect_points(
-    log,
+    log: LogFolder,
     voxel_size: float,
     ontology: Ontology,
-    source,
+    source: PrecomputedSemantics | ModelSemantics | None,
     *,
     occlusion: bool = False,
     surface: SurfaceRule | None = None,
@@ -160,12 +163,14 @@ def collect_points(
             log.root / "lidar_labels",
             "no labelled scans: --truth lidar-labels needs lidar_labels/<lidar>/<stamp>.label",
         )
-    for lidar, stream in log.lidar_labels.items():
-        orphans = np.setdiff1d(stream.stamps, log.scans[lidar].stamps)
+    for lidar, label_files in log.lidar_labels.items():
+        orphans = np.setdiff1d(label_files.stamps, log.scans[lidar].stamps)
         if len(orphans):
             raise FewshotError(
-                stream.files[int(orphans[0])], f"no scan of lidar {lidar} with this stamp"
+                label_files.files[int(orphans[0])], f"no scan of lidar {lidar} with this stamp"
             )
+    # LogFolder refuses a lidar_labels/ folder that log.yaml names no ontology for.
+    assert log.calibration.lidar_labels is not None
     remap = label_remap(log.calibration.lidar_labels, ontology, where)
     water = class_index_or_absent(ontology, WATER)
     projector = (
@@ -241,7 +246,7 @@ def truth_voxels(points: LabelledPoints) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``(keys, classes)``: (V,) int64 sorted voxel keys and (V,) int64 classes.
     """
-    votes = points.table.groupby(["key", "label"], as_index=False)["count"].sum()
+    votes = points.table.groupby(["key", "label"], as_index=False)[["count"]].sum()
     votes = votes.sort_values(["key", "count", "label"], ascending=[True, False, True])
     best = votes.drop_duplicates("key", keep="first")
     return best["key"].to_numpy(np.int64), best["label"].to_numpy(np.int64)
@@ -270,7 +275,7 @@ def boundary_distance(keys: np.ndarray, classes: np.ndarray) -> np.ndarray:
     return out
 
 
-def _band_index(values: np.ndarray, bands) -> np.ndarray:
+def _band_index(values: np.ndarray, bands: Sequence[tuple[float, str]]) -> np.ndarray:
     return np.searchsorted(np.array([b[0] for b in bands[1:]]), values, side="right")
 
 
@@ -315,7 +320,7 @@ def score_lidar(
     g_dist = t_dist[np.searchsorted(t_keys, g_keys)]
     g_dist_band = _band_index(g_dist, BOUNDARY_BANDS)
 
-    def bands(band_of: np.ndarray, names) -> dict[str, dict[str, Any]]:
+    def bands(band_of: np.ndarray, names: Sequence[tuple[float, str]]) -> dict[str, dict[str, Any]]:
         return {
             name: {
                 "point_agreement": _agreement(agree[band_of == i], compared[band_of == i]),
@@ -358,8 +363,6 @@ def evaluate_lidar(
     The maps of ``compare`` are rebuilt from the log; see the module docstring for the
     scores.
     """
-    from fewshot_seg.formats.logs import LogFolder
-
     log = LogFolder(log_path)
     # log.yaml names its ontology or gives its path (a copy inside the log): compare names.
     log_ontology = load_ontology(log.calibration.ontology)

@@ -7,6 +7,7 @@ labelled LiDAR scans, :mod:`map_eval_lidar`).
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -18,6 +19,7 @@ from fewshot_seg.mapping.hashing import pack_keys
 
 if TYPE_CHECKING:
     from fewshot_seg.evaluate.refine import GuidedRefinement
+    from fewshot_seg.mapping.voxel_map import VoxelMap
 
 
 def classes_at(map_index: np.ndarray, map_class: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -54,7 +56,12 @@ def recorded_refinement(meta: dict[str, Any]) -> GuidedRefinement | None:
     return GuidedRefinement(**record) if record else None
 
 
-def rebuild_map(log: Path, meta: dict[str, Any], method: str, observer=None) -> pd.DataFrame:
+def rebuild_map(
+    log: Path,
+    meta: dict[str, Any],
+    method: str,
+    observer: Callable[[int, int, VoxelMap], None] | None = None,
+) -> pd.DataFrame:
     """Rebuild the map of ``log`` with the settings of its ``map.yaml`` but another fusion.
 
     The settings include the model's checkpoint, size and refinement, so the rebuilt map's

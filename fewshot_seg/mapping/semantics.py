@@ -173,13 +173,14 @@ class ModelSemantics(_CachedSource):
 
     def _load(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         keys = [(*self._model_key, *_file_key(self.streams[c].files[s])) for c, s in requests]
-        found: list[np.ndarray | None] = [_recall(key) for key in keys]
+        found = [_recall(key) for key in keys]
         todo = [i for i, probs in enumerate(found) if probs is None]
+        segmented: dict[int, np.ndarray] = {}
         if todo:
             for i, probs in zip(todo, self._segment([requests[i] for i in todo]), strict=True):
                 _remember(keys[i], probs)
-                found[i] = probs
-        return found  # type: ignore[return-value]
+                segmented[i] = probs
+        return [segmented[i] if probs is None else probs for i, probs in enumerate(found)]
 
     def _refined(self, probs: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
         """(B, C, h, w) probabilities at the model's size, refined at the images' own size.
@@ -206,7 +207,7 @@ class ModelSemantics(_CachedSource):
         from fewshot_seg.formats.images import read_rgb
 
         images = [read_rgb(self.streams[c].files[s]) for c, s in requests]
-        out: list[np.ndarray | None] = [None] * len(images)
+        out: dict[int, np.ndarray] = {}  # image index -> its probabilities
         by_size: dict[tuple[int, int], list[int]] = {}
         for i, image in enumerate(images):
             by_size.setdefault(image.shape[:2], []).append(i)
@@ -230,7 +231,7 @@ class ModelSemantics(_CachedSource):
             probs = torch.softmax(logits.float(), dim=1)
             if self.refine is not None:
                 probs = self._refined(probs, batch)
-            probs = probs.to(torch.float16).cpu().numpy()
+            arrays = probs.to(torch.float16).cpu().numpy()
             for k, i in enumerate(members):
-                out[i] = probs[k]
-        return out  # type: ignore[return-value]
+                out[i] = arrays[k]
+        return [out[i] for i in range(len(images))]  # by_size holds every image once

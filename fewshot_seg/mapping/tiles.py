@@ -92,7 +92,7 @@ class TileStore:
             np.concatenate([s.hits for s in states]),
             np.concatenate([s.range for s in states]),
             np.concatenate([s.conf for s in states]),
-            np.concatenate([s.count for s in states]) if average else None,  # type: ignore[misc]
+            np.concatenate([s.count for s in states]) if average else None,
         )
         del states
         for path in self.paths:

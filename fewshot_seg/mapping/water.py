@@ -101,6 +101,7 @@ class PlaneModel:
 
     def residuals(self, points: np.ndarray) -> np.ndarray:
         """(N,) float64 absolute distances (m) of (N, 3) points to the plane."""
+        assert self.plane is not None, "scikit-image scores only a fitted (truthy) model"
         return np.abs(self.plane.distance(points))
 
 
