@@ -8,12 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, SupportsFloat
 
 from fewshot_seg.workflows.demo_options import CHECKPOINT, NEW_BIOME, OUT_OF_BIOME, DemoOptions
 
 if TYPE_CHECKING:  # the demo's CLI imports this module; pandas is imported where used
     import pandas as pd
+
+    from fewshot_seg.mapping.map_eval import MapScore
 
 
 @dataclass
@@ -34,7 +36,7 @@ class DemoReport:
         return "\n".join(parts)
 
 
-def _round(value, digits: int = 2):
+def _round(value: SupportsFloat | None, digits: int = 2) -> float | None:
     """A JSON number (None for NaN / None)."""
     if value is None:
         return None
@@ -42,11 +44,11 @@ def _round(value, digits: int = 2):
     return None if value != value else round(value, digits)
 
 
-def composition_summary(table: pd.DataFrame) -> dict[str, dict[str, float]]:
+def composition_summary(table: pd.DataFrame) -> dict[str, dict[str, float | None]]:
     """The ``composition`` section of summary.json from a ``fewshot stats`` table."""
     out = {}
     for biome, row in table.drop(index="Total").iterrows():
-        entry = {"images": int(row["images"])}
+        entry: dict[str, float | None] = {"images": int(row["images"])}
         entry.update({k: _round(v) for k, v in row.items() if k != "images"})
         out[str(biome)] = entry
     return out
@@ -62,7 +64,7 @@ def iou_row(model: str, shots: int, metrics: dict) -> dict:
     }
 
 
-def map_summary(score) -> dict:
+def map_summary(score: MapScore) -> dict[str, Any]:
     """A map's entry in summary.json from its :class:`~fewshot_seg.mapping.map_eval.MapScore`."""
     return {
         "hazard_response_frames": score.hazard_response_frames,

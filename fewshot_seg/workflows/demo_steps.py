@@ -266,7 +266,7 @@ def colour_baseline_rows(out: Path, world: dict[str, Path], runs: Runs) -> list[
     from fewshot_seg.evaluate.evaluate import EvalOptions
 
     num_classes = len(runs.rows[0]["iou"])
-    cells = [(None, 0, runs.zero_shot)]
+    cells: list[tuple[str | None, int, Path]] = [(None, 0, runs.zero_shot)]
     cells += [(picks, n, run) for (picks, n), run in runs.few_shot.items()]
     rows = []
     for picks, n, run in cells:
@@ -324,7 +324,9 @@ def _map_and_score(log: Path, folder: Path, options: DemoOptions, checkpoint: Pa
     return scores
 
 
-def map_drives(out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say):
+def map_drives(
+    out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
+) -> DriveMaps:
     """Both drives mapped with the demo's few-shot model (``fewshot map``, ``fewshot map-eval``).
 
     The model is :meth:`Runs.map_model`'s: the most shots `fewshot select` picked. With

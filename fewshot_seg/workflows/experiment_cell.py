@@ -26,9 +26,14 @@ def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallb
         config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
         config = load_train_config(experiment.train, config_overrides)
         setting = spec.setting
+        in_biome = None
+        if spec.shots > 0:
+            # The config's validation: shots > 0 need an in_biome dataset.
+            assert setting.in_biome is not None
+            in_biome = experiment.datasets[setting.in_biome]
         composition = compose(
             [experiment.datasets[n] for n in setting.out_of_biome],
-            in_biome=experiment.datasets[setting.in_biome] if spec.shots > 0 else None,
+            in_biome=in_biome,
             shots=spec.shots if spec.shots > 0 else None,
             seed=spec.seed,
             val_fraction=config.in_biome_val_fraction,

@@ -16,13 +16,16 @@ import io
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
 from fewshot_seg.workflows.frame_selection_layout import run_dir, selection_csv, zero_shot_dir
+
+if TYPE_CHECKING:
+    from fewshot_seg.workflows.frame_selection_config import SelectionExperiment
 
 #: The figures of the tables: (results column, heading).
 FIGURES = (("miou", "mIoU"), ("iou_obstacle", "obstacle IoU"), ("iou_water", "water IoU"))
@@ -31,7 +34,9 @@ HAZARD = "hazard_response_frames"
 PREANNOTATION = ("preannotated_share", "preannotation_accuracy")
 
 
-def results_table(experiment, out: Path, hazards: dict[str, dict]) -> pd.DataFrame:
+def results_table(
+    experiment: SelectionExperiment, out: Path, hazards: dict[str, dict]
+) -> pd.DataFrame:
     """One row per run.
 
     The zero-shot runs (strategy ``zero-shot``, budget 0), then every few-shot cell of the
@@ -145,7 +150,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def report_markdown(
-    experiment,
+    experiment: SelectionExperiment,
     results: pd.DataFrame,
     summary: pd.DataFrame,
     seconds: dict[str, float],
@@ -298,7 +303,11 @@ def _write_csv(path: Path, frame: pd.DataFrame) -> None:
 
 
 def write_report(
-    experiment, out: Path, hazards: dict[str, dict], seconds: dict[str, float], threads: int
+    experiment: SelectionExperiment,
+    out: Path,
+    hazards: dict[str, dict],
+    seconds: dict[str, float],
+    threads: int,
 ) -> Path:
     """Write the experiment's tables, plot and report into ``out``; return the report's path.
 
