@@ -2,11 +2,26 @@
 
 from __future__ import annotations
 
-import click
+from typing import TYPE_CHECKING, overload
+
 import typer
 import typer.core
 
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    # The click that Typer vendors (typer._click): TyperCommand's methods take its Context.
+    from typer._click import Context
+
+    from fewshot_seg.evaluate.refine import GuidedRefinement
+
+
+@overload
+def parse_size(text: str, option: str) -> tuple[int, int]: ...
+@overload
+def parse_size(text: None, option: str) -> None: ...
+@overload
+def parse_size(text: str | None, option: str) -> tuple[int, int] | None: ...
 
 
 def parse_size(text: str | None, option: str) -> tuple[int, int] | None:
@@ -32,7 +47,7 @@ class UsageCommand(typer.core.TyperCommand):
     instead, ``[NAME]`` for an optional argument and ``NAME...`` for a repeated one.
     """
 
-    def collect_usage_pieces(self, ctx: click.Context) -> list[str]:
+    def collect_usage_pieces(self, ctx: Context) -> list[str]:
         """The usage line's pieces: options metavar, then each argument's plain metavar."""
         pieces = [self.options_metavar] if self.options_metavar else []
         for param in self.get_params(ctx):
@@ -56,7 +71,7 @@ def use_plain_usage(app: typer.Typer) -> None:
             use_plain_usage(group.typer_instance)
 
 
-def refine_option(name: str):
+def refine_option(name: str) -> GuidedRefinement | None:
     """``--refine``'s settings, or a one-line error naming the flag."""
     from fewshot_seg.evaluate.refine import refinement
 

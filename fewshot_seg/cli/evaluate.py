@@ -7,12 +7,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from fewshot_seg.cli.common import echo_written, parse_size, refine_option
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.evaluate.inference import InferenceOptions
 
 MODE_HELP = "whole: one forward per image; slide: windows averaged (mmseg slide inference)."
 WINDOW_HELP = "Sliding window side, pixels [default: the checkpoint's mmseg test crop, else 512]."
@@ -35,7 +39,7 @@ def _inference_options(
     batch: int,
     device: str,
     refine: str = "none",
-):
+) -> InferenceOptions:
     from fewshot_seg.evaluate.inference import InferenceOptions
 
     options = InferenceOptions(

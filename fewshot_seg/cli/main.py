@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import sys
 import warnings
+from typing import TextIO
 
 import typer
 
@@ -92,7 +93,14 @@ def main(argv: list[str] | None = None) -> None:
         _run(args)
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
     """A FewshotWarning is one ``warning: <path>: <what>`` line; others keep Python's form."""
     if issubclass(category, FewshotWarning):
         print(f"warning: {message}", file=sys.stderr)
@@ -108,9 +116,9 @@ def _run(args: list[str]) -> None:
     except Exception as exc:
         if _state["debug"]:
             raise
-        stop = stop_under_way()
-        if stop is not None:  # the stop, turned into another error by C code it interrupted
-            _report_stop(f"error: stopped by {stop}", stop.exit_code)
+        pending = stop_under_way()
+        if pending is not None:  # the stop, turned into another error by C code it interrupted
+            _report_stop(f"error: stopped by {pending}", pending.exit_code)
         if isinstance(exc, FewshotError):
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(2)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -11,6 +13,9 @@ from fewshot_seg.cli import fleet as fleet_cli
 from fewshot_seg.cli.common import echo_written, parse_size, refine_option
 from fewshot_seg.cli.progress import progress_bar
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.mapping.build_map import MapSummary
 
 convert_app = typer.Typer(no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
@@ -184,7 +189,9 @@ def map_rate_text(scans: int, wall_s: float, log_duration_s: float, share: float
 
 
 @contextlib.contextmanager
-def _map_progress(notice: str | None = None):
+def _map_progress(
+    notice: str | None = None,
+) -> Iterator[Callable[[int, int, MapSummary], None]]:
     """The progress bar of `fewshot map`: scans/s (s/scan when slow), the real-time factor.
 
     ``build_map`` reports 0 scans done once the log is checked, so the bar (or, off a
@@ -196,7 +203,7 @@ def _map_progress(notice: str | None = None):
     with progress_bar("map", notice=notice) as advance:
         start = time.perf_counter()
 
-        def report(done: int, total: int, summary) -> None:
+        def report(done: int, total: int, summary: MapSummary) -> None:
             wall = time.perf_counter() - start
             share = done / total if total else 0.0
             status = map_rate_text(done, wall, summary.log_duration_s, share) if done else ""

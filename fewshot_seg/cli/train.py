@@ -9,12 +9,15 @@ import contextlib
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from fewshot_seg.cli.common import echo_written
 from fewshot_seg.core.errors import FewshotError
+
+if TYPE_CHECKING:
+    from fewshot_seg.train.composition import Composition
 
 
 def _duration(seconds: float) -> str:
@@ -205,7 +208,7 @@ def train(
             out, "nothing to resume: no run here (give the run's CONFIG and --data to start it)"
         )
 
-    def composed(seed: int, val_fraction: float):
+    def composed(seed: int, val_fraction: float) -> Composition:
         return compose(
             [str(d) for d in data],
             in_biome=in_biome,
@@ -222,10 +225,10 @@ def train(
             command = command.model_copy(update={"epochs": epochs})
         named = {".".join(parse_override(text)[0]) for text in overrides}
         named |= {"epochs"} if epochs is not None else set()
-        given = None
+        stated = None
         if data or in_biome is not None or shots is not None:
-            given = composed(command.seed, command.in_biome_val_fraction)
-        changes = resume_changes(RunFolder(out), command, named, given, config_name=config)
+            stated = composed(command.seed, command.in_biome_val_fraction)
+        changes = resume_changes(RunFolder(out), command, named, stated, config_name=config)
     else:
         resolved = load_train_config(config, overrides)
         composition = composed(resolved.seed, resolved.in_biome_val_fraction)
