@@ -12,6 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 from conftest import assert_one_line_error, run_cli
+from plyfile import PlyData
 
 from fewshot_seg.core.geometry import (
     CameraModel,
@@ -20,7 +21,7 @@ from fewshot_seg.core.geometry import (
     make_transform,
     project_points,
 )
-from fewshot_seg.formats.map_folder import read_ply_vertices
+from fewshot_seg.core.ontology import load_ontology
 from tests.support.world import OBSTACLE, WATER, Scene, write_synthetic_log
 
 VOXEL = 0.2
@@ -119,9 +120,6 @@ def test_map_yaml_ply_and_bev(two_sensor_map: Path) -> None:
     assert meta["frames"]["camera_frames"] == 12
     df = voxels(two_sensor_map)
     assert meta["voxels"] == len(df)
-    vertices = read_ply_vertices(two_sensor_map / "map.ply")
-    assert len(vertices) == len(df)
-    np.testing.assert_array_equal(vertices["class"], df["class"])
     from PIL import Image
 
     with Image.open(two_sensor_map / "bev.png") as im:
@@ -129,6 +127,38 @@ def test_map_yaml_ply_and_bev(two_sensor_map: Path) -> None:
     o3d = pytest.importorskip("open3d")
     cloud = o3d.io.read_point_cloud(str(two_sensor_map / "map.ply"))
     assert len(cloud.points) == len(df) and cloud.has_colors()
+
+
+def test_map_ply_as_plyfile_reads_it(two_sensor_map: Path) -> None:
+    # map.ply read by plyfile (not the project's reader), against voxels.parquet read by
+    # pandas: docs/formats.md's properties, one vertex per voxel row in the table's order.
+    path = two_sensor_map / "map.ply"
+    ply = PlyData.read(str(path))
+    assert not ply.text and ply.byte_order == "<"  # format binary_little_endian 1.0
+    offroad6 = load_ontology("offroad6")
+    assert ply.comments == [
+        f"fewshot-seg semantic voxel map, ontology offroad6, classes {' '.join(offroad6.classes)}"
+    ]
+    assert [e.name for e in ply.elements] == ["vertex"]
+    vertex = ply["vertex"]
+    properties = [(p.name, p.val_dtype) for p in vertex.properties]
+    assert properties == [  # float x y z, uchar red green blue, short class
+        ("x", "f4"), ("y", "f4"), ("z", "f4"),
+        ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+        ("class", "i2"),
+    ]  # fmt: skip
+    df = voxels(two_sensor_map)
+    assert vertex.count == len(df) > 1000
+    header = path.read_bytes().index(b"end_header\n") + len(b"end_header\n")
+    assert path.stat().st_size == header + len(df) * (3 * 4 + 3 + 2)  # nothing after them
+    for axis in "xyz":
+        np.testing.assert_array_equal(vertex[axis], df[axis].to_numpy(np.float32))
+    np.testing.assert_array_equal(vertex["class"], df["class"].to_numpy(np.int16))
+    colours = np.stack([vertex[c] for c in ("red", "green", "blue")], axis=1)
+    cls = df["class"].to_numpy()
+    assert (cls == -1).any() and (cls >= 0).any()
+    np.testing.assert_array_equal(colours[cls == -1], 128)  # grey without semantics
+    np.testing.assert_array_equal(colours[cls >= 0], np.asarray(offroad6.colors)[cls[cls >= 0]])
 
 
 def test_pose_interpolation_slerp() -> None:
