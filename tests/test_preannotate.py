@@ -1,7 +1,7 @@
 """Pre-annotations (`fewshot_seg.select.preannotate`).
 
 Class map -> polygons -> CVAT / LabelMe files -> the project's own readers and `fewshot ingest`
--> the class map again.
+-> the class map again. Polygons are rasterised for comparison by pycocotools (``paint``).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import xml.etree.ElementTree as ET
 
 import cv2
 import numpy as np
+import pycocotools.mask as coco_mask
 import pytest
 import torch
 
@@ -19,7 +20,7 @@ from fewshot_seg.evaluate.predict import class_map
 from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import read_label, write_rgb
 from fewshot_seg.select.preannotate import confident_polygons
-from label_tools import load_class_map, raster, read_cvat_xml, read_labelme
+from label_tools import load_class_map, read_cvat_xml, read_labelme
 from label_tools.labelme import render_labelme
 from label_tools.names import IGNORE_NAME as IGNORE_LABEL
 from label_tools.writers import (
@@ -33,13 +34,19 @@ from label_tools.writers import (
 OFFROAD6 = load_ontology("offroad6")
 CLASSES = load_class_map(OFFROAD6)
 GROUND, GRASS, VEGETATION, OBSTACLE, WATER, SKY = range(6)
+# pycocotools 2.0.x trips numpy 2's legacy __array__ check on every decode; values are fine.
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
 def paint(polygons, height: int, width: int) -> np.ndarray:
-    """Rasterise polygons as the CVAT reader does (ascending z_order, later wins)."""
-    canvas = raster.blank_canvas(height, width)
+    """Rasterise polygons as CVAT does, by ascending z_order, later wins.
+
+    Each polygon through pycocotools' own frPyObjects + decode, not `label_tools.raster`.
+    """
+    canvas = np.full((height, width), IGNORE_INDEX, np.uint8)
     for p in sorted(polygons, key=lambda p: p.z_order):
-        raster.paint_rle(canvas, raster.polygon_rle([p.points], height, width), p.class_index)
+        rles = coco_mask.frPyObjects([p.points.astype(np.float64).ravel().tolist()], height, width)
+        canvas[coco_mask.decode(coco_mask.merge(rles)).astype(bool)] = p.class_index
     return canvas
 
 
