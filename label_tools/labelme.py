@@ -5,8 +5,11 @@ and a point on the circle), ``line``, ``linestrip``, ``point``, ``points`` and `
 base64 PNG covering the box of its two points). They are drawn with the same PIL calls as
 ``labelme.utils.shape_to_mask`` (labelme 6.3), straight into one canvas, later shapes
 winning as in ``labelme.utils.shapes_to_label``. Lines are ``stroke_width`` pixels wide
-(labelme's ``line_width``, flat ends as PIL draws them) and points are discs of radius
-``stroke_width / 2`` (labelme's ``point_size``). ``imagePath`` may be a Windows path.
+(flat ends as PIL draws them) and points are discs of radius ``stroke_width / 2``: where
+labelme's own ``shape_to_mask`` takes ``line_width`` (10) and ``point_size`` (5, a radius),
+so at the default ``stroke_width`` of 5 these scribbles are half labelme's width and
+radius, on purpose (a scribble marks a class, and a thin one crosses fewer boundaries;
+docs/labels.md). ``imagePath`` may be a Windows path.
 """
 
 from __future__ import annotations

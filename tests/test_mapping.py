@@ -22,6 +22,7 @@ from fewshot_seg.core.geometry import (
     project_points,
 )
 from fewshot_seg.core.ontology import load_ontology
+from fewshot_seg.formats.map_folder import read_ply_vertices
 from tests.support.world import OBSTACLE, WATER, Scene, write_synthetic_log
 
 VOXEL = 0.2
@@ -159,6 +160,11 @@ def test_map_ply_as_plyfile_reads_it(two_sensor_map: Path) -> None:
     assert (cls == -1).any() and (cls >= 0).any()
     np.testing.assert_array_equal(colours[cls == -1], 128)  # grey without semantics
     np.testing.assert_array_equal(colours[cls >= 0], np.asarray(offroad6.colors)[cls[cls >= 0]])
+    # The project's own PLY reader (public API) reads what plyfile reads.
+    ours = read_ply_vertices(path)
+    assert ours.dtype.names == tuple(p.name for p in vertex.properties)
+    for name in ours.dtype.names:
+        np.testing.assert_array_equal(ours[name], vertex[name])
 
 
 def test_pose_interpolation_slerp() -> None:
