@@ -18,7 +18,6 @@ qualitative samples are drawn with OpenCV, which is always there.
 from __future__ import annotations
 
 import io
-import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,6 +30,7 @@ import pandas as pd
 from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
 from fewshot_seg.core.metric import ConfusionMatrix, is_unassigned
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.formats.eval_report import write_eval_metrics
 from fewshot_seg.formats.images import write_rgb
 
 UNASSIGNED_COLOUR = (255, 0, 255)
@@ -247,7 +247,7 @@ def write_report(
     settings (None: the model's own probabilities).
     """
     metrics = report_metrics(matrix, ontology, scale, refine)
-    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    write_eval_metrics(folder, metrics)
     (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
     columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]
     columns += [f"iou_{c}" for c in ontology.classes]

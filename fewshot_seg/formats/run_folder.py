@@ -60,6 +60,18 @@ class RunFolder:
 
     lock = property(lambda self: self.root / "train.lock")
 
+    def checkpoint(self, which: str, *, fallback: bool = False) -> Path:
+        """``checkpoints/<which>.safetensors`` (``which``: ``best`` or ``last``).
+
+        With ``fallback``, ``best`` of a run that has none (no validation set) is ``last``.
+        """
+        if which not in ("best", "last"):
+            raise ValueError(f"a run keeps its best and last checkpoints, not {which!r}")
+        chosen = self.checkpoints / f"{which}.safetensors"
+        if fallback and which == "best" and not chosen.is_file():
+            return self.checkpoints / "last.safetensors"
+        return chosen
+
     def check_new(self, *, overwrite: bool) -> None:
         """Refuse to start a new run over an existing one, unless ``overwrite``.
 

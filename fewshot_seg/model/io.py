@@ -34,6 +34,7 @@ import yaml
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology, ontology_from_dict
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.model.import_mmseg import load_mmseg
 from fewshot_seg.model.import_original import load_original
 from fewshot_seg.model.mmseg_keys import is_mmseg_state_dict
@@ -205,11 +206,12 @@ def checkpoint_file(path: str | os.PathLike[str]) -> Path:
     """
     path = Path(path)
     if path.is_dir():
+        run = RunFolder(path)
         candidates = [
-            path / "checkpoint.pth",
-            path / "checkpoints" / "best.safetensors",
-            path / "checkpoints" / "last.safetensors",
-            path / "best.safetensors",
+            path / "checkpoint.pth",  # the original Segmenter release's folder
+            run.best,
+            run.last,
+            path / "best.safetensors",  # a run's checkpoints/ folder itself
             path / "last.safetensors",
         ]
         found = next((c for c in candidates if c.is_file()), None)

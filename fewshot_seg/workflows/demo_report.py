@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, SupportsFloat
 
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.workflows.demo_options import CHECKPOINT, NEW_BIOME, OUT_OF_BIOME, DemoOptions
 
 if TYPE_CHECKING:  # the demo's CLI imports this module; pandas is imported where used
@@ -177,9 +178,7 @@ def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out:
     plot = plot_rows(rows, out / "miou_vs_shots.png")
     shots = " / ".join(str(n) for n in sorted({n for _, n in runs.few_shot}))
     # The size the checkpoint records (a --set validation.scale=... would change it).
-    size = choose_scale(
-        few_shot_run / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors", None
-    )
+    size = choose_scale(RunFolder(few_shot_run).checkpoint(CHECKPOINT["few_shot"]), None)
     return (
         f"IoU (%) on the held-out {NEW_BIOME} survey (other worlds, forward camera, dense "
         "labels) at the paper's 0.5 confidence rule (`fewshot eval`), the images resized to "

@@ -8,16 +8,18 @@ the report needs.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_write_text
+from fewshot_seg.formats.eval_report import read_eval_metrics
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.workflows.demo_options import (
     CHECKPOINT,
     NEW_BIOME,
@@ -115,8 +117,8 @@ def _run_grid(out: Path, name: str, document: dict, say: Say, jobs: int = 1) -> 
     return out / "experiment" / name / "runs"
 
 
-def _metrics(run: Path) -> dict:
-    return json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
+def _metrics(run: Path) -> dict[str, Any]:
+    return read_eval_metrics(run / "eval")
 
 
 @dataclass
@@ -180,7 +182,7 @@ def select_shots(
     from fewshot_seg.select.selection import SelectOptions, measure_frames, select_frames
     from fewshot_seg.synth.labeller import frames_to_dataset
 
-    checkpoint = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
+    checkpoint = RunFolder(runs.zero_shot).checkpoint(CHECKPOINT["zero_shot"])
     config = load_select_config(options.select_config)
     batches: dict[int, pd.DataFrame] = {}
     budgets = sorted({n for n in options.shots if n > 0})
@@ -224,7 +226,7 @@ def train_few_shot(
     """
     shots = sorted(batches)
     say(f"training the few-shot runs: select and random picks, {', '.join(map(str, shots))} shots")
-    pretrained = runs.zero_shot / "checkpoints" / f"{CHECKPOINT['zero_shot']}.safetensors"
+    pretrained = RunFolder(runs.zero_shot).checkpoint(CHECKPOINT["zero_shot"])
     datasets = {f"select_b{n}": out / "labelled" / f"select_b{n}" for n in shots}
     settings = [
         {"name": f"select_b{n}", "in_biome": f"select_b{n}", "shots": [len(batches[n])]}
@@ -334,7 +336,7 @@ def map_drives(
     log holds; the popup drive is also mapped from those (the simulated segmenter).
     """
     key = runs.map_model()
-    checkpoint = runs.few_shot[key] / "checkpoints" / f"{CHECKPOINT['few_shot']}.safetensors"
+    checkpoint = RunFolder(runs.few_shot[key]).checkpoint(CHECKPOINT["few_shot"])
     say(f"mapping both drives with the {key[1]}-shot {key[0]} model, range and Bayesian fusion")
     popup = _map_and_score(world["popup"], out / "maps" / "popup", options, checkpoint)
     crossing = _map_and_score(world["water"], out / "maps" / "water_crossing", options, checkpoint)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.workflows.experiment_config import Experiment, RunSpec
 
 StepCallback = Callable[[str], None]
@@ -20,7 +21,7 @@ def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallb
 
     config = composition = None
     if (run / "config.yaml").is_file():
-        state = (run / "checkpoints" / "state.pt").is_file()
+        state = RunFolder(run).state.is_file()
         step(f"{spec.name}: {'resuming training' if state else 'restarting training'}")
     else:
         config_overrides = [*experiment.overrides, f"seed={spec.seed}"]
@@ -44,7 +45,4 @@ def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallb
 
 def checkpoint_of(run: Path, which: str) -> Path:
     """The run's ``best`` (when it has one) or ``last`` checkpoint."""
-    best, last = run / "checkpoints" / "best.safetensors", run / "checkpoints" / "last.safetensors"
-    if which == "best" and best.is_file():
-        return best
-    return last
+    return RunFolder(run).checkpoint(which, fallback=True)

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from fewshot_seg.core.atomic import atomic_path, atomic_write_text
+from fewshot_seg.formats.eval_report import read_eval_metrics
 from fewshot_seg.workflows.frame_selection_layout import run_dir, selection_csv, zero_shot_dir
 
 if TYPE_CHECKING:
@@ -54,7 +55,7 @@ def results_table(
             run = run_dir(out, strategy, budget, seed)
             chosen = pd.read_csv(selection_csv(out, strategy, budget, seed))
             picked = len(chosen)  # fewshot select picks fewer when the gap leaves no more
-        metrics = json.loads((run / "eval" / "metrics.json").read_text(encoding="utf-8"))
+        metrics = read_eval_metrics(run / "eval")
         hazard = hazards.get(run.name, {})
         rows.append(
             {

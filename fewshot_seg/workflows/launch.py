@@ -34,6 +34,7 @@ from typing import Any
 from fewshot_seg.core.atomic import atomic_write_text
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.locks import is_locked, try_lock
+from fewshot_seg.formats.eval_report import metrics_path, read_eval_metrics
 from fewshot_seg.workflows.experiment_cell import checkpoint_of, train_cell
 from fewshot_seg.workflows.experiment_config import Experiment, RunSpec, eval_options
 
@@ -162,10 +163,10 @@ def grid_status(experiment: Experiment, out: str | os.PathLike[str]) -> list[dic
     rows = []
     for spec in experiment.runs():
         status = CellStatus(out, spec.name).read()
-        metrics = out / "runs" / spec.name / "eval" / "metrics.json"
-        if metrics.is_file():
+        report = out / "runs" / spec.name / "eval"
+        if metrics_path(report).is_file():
             status["state"] = "done"
-            status["miou"] = json.loads(metrics.read_text(encoding="utf-8"))["miou"]
+            status["miou"] = read_eval_metrics(report)["miou"]
         elif status["state"] == "done":
             status["state"] = "failed"
             status["error"] = "eval/metrics.json is missing"
