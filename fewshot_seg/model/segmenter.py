@@ -43,7 +43,7 @@ from fewshot_seg.model.mask_transformer import MaskTransformer, layer_norm
 
 if TYPE_CHECKING:
     from fewshot_seg.core.ontology import Ontology
-    from fewshot_seg.model.io import CheckpointScale
+    from fewshot_seg.model.scale import CheckpointScale
 
 VIT_MEAN_STD = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 """Input normalisation of the ImageNet-21k (augreg) ViTs and of the original Segmenter."""
@@ -272,7 +272,7 @@ class Segmenter(nn.Module):
             norm_eps=config.decoder_norm_eps,
         )
         self.ontology: Ontology | None = None  # set by the loaders when the checkpoint names one
-        # The sizes it was trained and validated at (model.io.CheckpointScale), when known.
+        # The sizes it was trained and validated at (model.scale.CheckpointScale), when known.
         self.scale: CheckpointScale | None = None
 
     @property

@@ -241,3 +241,31 @@ def pick(
         picks.append(best)
         taken(best)
     return picks
+
+
+def why(reason: str, row: pd.Series, config: SelectConfig) -> str:
+    """A short human reason for a pick, e.g. ``reverse in 1.2 s`` or ``novelty 0.31``."""
+    if reason in ("reverse", "intervention"):
+        window = config.windows.reverse_s if reason == "reverse" else config.windows.intervention_s
+        # window_before's value is 1 - 0.5 dt / window: invert it for the time to the event.
+        dt = 2.0 * (1.0 - row[reason]) * window
+        return f"{reason} in {dt:.1f} s" if dt >= 0.05 else f"at the {reason}"
+    if reason == "uncertainty":
+        return f"{100 * row['uncertainty']:.0f}% below {config.threshold:g}"
+    if reason == "entropy":
+        return f"entropy {row['entropy']:.2f}"
+    if reason == "rarity":
+        return f"{100 * row['rarity']:.1f}% {'/'.join(config.rarity_classes)}"
+    if reason == "novelty":
+        return f"novelty {row['novelty']:.1f}x"
+    if reason == "typical":
+        return "typical of a part of the drive with no pick"
+    if reason == "stretch":
+        return "typical of a stretch of the drive with no pick"
+    if reason == "coverage":
+        return "farthest from the earlier picks"
+    if reason == "gradient":
+        return "uncertain, unlike the earlier picks"
+    if reason == "balanced-entropy":
+        return f"most unsure of its stretch on rare classes ({row['balanced_entropy']:.2f})"
+    return "diversity"

@@ -34,7 +34,7 @@ from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.select.frames import FrameSource, camera_truth, read_source
 from fewshot_seg.select.novelty import novelty
-from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score
+from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score, why
 from fewshot_seg.select.signals import (
     balanced_entropy,
     entropy_by_class,
@@ -223,34 +223,6 @@ def training_embeddings(
         order += indices
     embeddings = np.concatenate(out)
     return embeddings[np.argsort(order)]
-
-
-def why(reason: str, row: pd.Series, config: SelectConfig) -> str:
-    """A short human reason for a pick, e.g. ``reverse in 1.2 s`` or ``novelty 0.31``."""
-    if reason in ("reverse", "intervention"):
-        window = config.windows.reverse_s if reason == "reverse" else config.windows.intervention_s
-        # window_before's value is 1 - 0.5 dt / window: invert it for the time to the event.
-        dt = 2.0 * (1.0 - row[reason]) * window
-        return f"{reason} in {dt:.1f} s" if dt >= 0.05 else f"at the {reason}"
-    if reason == "uncertainty":
-        return f"{100 * row['uncertainty']:.0f}% below {config.threshold:g}"
-    if reason == "entropy":
-        return f"entropy {row['entropy']:.2f}"
-    if reason == "rarity":
-        return f"{100 * row['rarity']:.1f}% {'/'.join(config.rarity_classes)}"
-    if reason == "novelty":
-        return f"novelty {row['novelty']:.1f}x"
-    if reason == "typical":
-        return "typical of a part of the drive with no pick"
-    if reason == "stretch":
-        return "typical of a stretch of the drive with no pick"
-    if reason == "coverage":
-        return "farthest from the earlier picks"
-    if reason == "gradient":
-        return "uncertain, unlike the earlier picks"
-    if reason == "balanced-entropy":
-        return f"most unsure of its stretch on rare classes ({row['balanced_entropy']:.2f})"
-    return "diversity"
 
 
 def _check_options(options: SelectOptions) -> None:

@@ -82,7 +82,7 @@ class OptimizerConfig(Schema):
 class ScheduleConfig(Schema):
     """Mmengine's PolyLR per iteration: (lr - min_lr) * (1 - it / (total - 1)) ** power + min_lr.
 
-    The first iteration runs at ``lr``, the last at ``min_lr`` (``fewshot_seg.train.loop.poly_lr``).
+    The first iteration runs at ``lr``, the last at ``min_lr`` (``train.schedule.poly_lr``).
     """
 
     power: _NonNegative = 0.9

@@ -49,6 +49,7 @@ from fewshot_seg.train.distributed import Distributed, gather, global_denominato
 from fewshot_seg.train.loss import loss_denominator, training_loss
 from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
 from fewshot_seg.train.sampling import make_sampler
+from fewshot_seg.train.schedule import poly_lr
 from fewshot_seg.train.trainer_setup import (
     build_model,
     micro_batch_size,
@@ -77,19 +78,6 @@ class TrainResult:
     metrics: list[dict[str, Any]]
     best_miou: float | None
     state_dict: dict[str, torch.Tensor] = field(repr=False, default_factory=dict)
-
-
-def poly_lr(base: float, min_lr: float, power: float, iteration: int, total: int) -> float:
-    """Mmengine's ``PolyLR`` per iteration: ``(base - min) * (1 - it / T) ** power + min``.
-
-    ``iteration``: the optimizer steps done before this one, of ``total``. The horizon
-    ``T = total - 1`` is mmengine's ``end - begin - 1``: the first step runs at ``base``, the
-    last at ``min`` (mmengine's recursion gives the same to float64 rounding).
-    """
-    if total <= 1:
-        return base
-    progress = min(iteration / (total - 1), 1.0)
-    return (base - min_lr) * (1.0 - progress) ** power + min_lr
 
 
 class Trainer:
