@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,46 +18,23 @@ H, W = 30, 40
 CLASSES = load_class_map(load_ontology("offroad6"))
 
 
-def encode_brush_rle(values: np.ndarray) -> list[int]:
-    """Label Studio's brush encoder, written after label_studio_converter.brush.encode_rle.
-
-    Word size 8, run size classes 3, 4, 8, 16 bits; single values as 1-long literal blocks.
-    """
-    values = np.asarray(values, dtype=np.uint8)
-    bits = [f"{values.size:032b}", f"{8 - 1:05b}", "".join(f"{s - 1:04b}" for s in (3, 4, 8, 16))]
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(values)) + 1])
-    lengths = np.diff(np.concatenate([starts, [values.size]]))
-    for start, length in zip(starts, lengths, strict=True):
-        value = f"{values[start]:08b}"
-        while length > 0:
-            chunk = min(length, 2**16)
-            if chunk == 1:
-                bits.append("0" + "00" + "000" + value)
-            else:
-                for index, size in enumerate((3, 4, 8, 16)):
-                    if chunk <= 2**size:
-                        bits.append("1" + f"{index:02b}" + f"{chunk - 1:0{size}b}" + value)
-                        break
-            length -= chunk
-    stream = "".join(bits)
-    stream += "0" * (-len(stream) % 8)
-    return [int(stream[i : i + 8], 2) for i in range(0, len(stream), 8)]
+# Brush RLEs written by Label Studio's own encoders and decoded by its converter
+# (label-studio-converter's encode_rle / decode_rle and @thi.ng/rle-pack's encode, the front
+# end's): see fixtures/label_studio_brush/make_fixture.py. Nothing here encodes an RLE.
+with np.load(Path(__file__).parent / "fixtures" / "label_studio_brush" / "brush.npz") as _npz:
+    BRUSH = dict(_npz)
+CASES = sorted({key.split(".")[0] for key in BRUSH if key != "versions"})
+ENCODERS = ("lsc", "rle_pack")
 
 
-def brush_mask(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    mask = np.zeros((H, W), bool)
-    mask[5:25, 8:30] = True
-    mask[rng.random((H, W)) < 0.03] ^= True
-    return mask
+def brush_rle(case: str, encoder: str = "lsc") -> list[int]:
+    """The fixture's RLE of ``case`` as a JSON export holds it: a list of ints."""
+    return BRUSH[f"{case}.{encoder}"].tolist()
 
 
-def rgba_values(mask: np.ndarray, alpha: np.ndarray | None = None) -> np.ndarray:
-    rgba = np.zeros((H, W, 4), np.uint8)
-    rgba[mask] = 255
-    if alpha is not None:
-        rgba[..., 3] = alpha
-    return rgba.ravel()
+def brush_rgba(case: str) -> np.ndarray:
+    """label-studio-converter's decoding of ``case``: (H, W, 4) uint8 (or flat)."""
+    return BRUSH[f"{case}.values"].reshape(BRUSH[f"{case}.shape"])
 
 
 def task(results, image="/data/upload/3/8f2e1c3a-frame_0001.jpg", **extra):
@@ -81,21 +59,42 @@ def write(tmp_path, tasks):
     return path
 
 
-def test_brush_rle_round_trip_and_alpha_threshold():
-    mask = brush_mask(0)
-    alpha = np.where(mask, 200, 100).astype(np.uint8)
-    alpha[0, :5] = [127, 128, 129, 0, 255]
-    values = rgba_values(mask, alpha)
-    decoded = decode_brush_rle(encode_brush_rle(values), values.size)
-    np.testing.assert_array_equal(decoded, values)
+@pytest.mark.parametrize("encoder", ENCODERS)
+@pytest.mark.parametrize("case", CASES)
+def test_brush_rle_decodes_as_label_studios_converter(case, encoder):
+    # Runs past 2**16, one value throughout, literal blocks of one value (the converter's
+    # encoder) and of hundreds (rle-pack's), the stream's zero padding: all as decode_rle.
+    expected = BRUSH[f"{case}.values"]
+    decoded = decode_brush_rle(brush_rle(case, encoder), expected.size)
+    assert decoded.dtype == np.uint8
+    np.testing.assert_array_equal(decoded, expected)
+
+
+@pytest.mark.parametrize("encoder", ENCODERS)
+@pytest.mark.parametrize("case", [c for c in CASES if BRUSH[f"{c}.shape"].size == 3])
+def test_brush_export_gives_the_converters_alpha_thresholded(tmp_path, case, encoder):
+    rgba = brush_rgba(case)
+    height, width = rgba.shape[:2]
+    res = {
+        **result("brushlabels", {"format": "rle", "rle": brush_rle(case, encoder)}, ["Grass"]),
+        "original_width": width,
+        "original_height": height,
+    }
+    [(_, label)] = list(read_label_studio(write(tmp_path, [task([res])]), CLASSES))
+    # Labelled where the converter's decoded alpha is at least BRUSH_ALPHA (128).
+    np.testing.assert_array_equal(label, np.where(rgba[..., 3] >= 128, 1, 255))
+    if case == "random_alpha":  # the row written around the threshold: 127, 128, 129, 0, 255
+        np.testing.assert_array_equal(rgba[0, :5, 3], [127, 128, 129, 0, 255])
+        np.testing.assert_array_equal(label[0, :5], [255, 1, 1, 255, 1])
 
 
 def test_brush_and_percent_polygon(tmp_path):
-    mask = brush_mask(1)
+    mask = brush_rgba("brush_1")[..., 3] == 255
+    assert mask.shape == (H, W) and 0 < mask.sum() < H * W
     polygon = [[50.0, 10.0], [95.0, 10.0], [95.0, 90.0], [50.0, 90.0]]  # percent
     results = [
         result(
-            "brushlabels", {"format": "rle", "rle": encode_brush_rle(rgba_values(mask))}, ["Grass"]
+            "brushlabels", {"format": "rle", "rle": brush_rle("brush_1", "rle_pack")}, ["Grass"]
         ),
         result("polygonlabels", {"points": polygon, "closed": True}, ["water"]),
         {"type": "choices", "value": {"choices": ["sunny"]}},
@@ -136,9 +135,7 @@ def test_latest_uncancelled_annotation_and_local_files(tmp_path):
     [
         (result("brushlabels", {"format": "rle", "rle": [1, 2, 3]}, ["grass"]), "truncated"),
         (
-            result(
-                "brushlabels", {"format": "rle", "rle": encode_brush_rle(np.zeros(8))}, ["grass"]
-            ),
+            result("brushlabels", {"format": "rle", "rle": brush_rle("zeros_8")}, ["grass"]),
             "holds 8 values",
         ),
         (result("polygonlabels", {"points": [[1, 1]]}, ["lava"]), "'lava'"),
@@ -164,8 +161,8 @@ def test_malformed_json(tmp_path):
 def test_tool_region_joined_to_its_labels_by_id(tmp_path):
     # A <Brush> + <Labels> config: the brush result and the labels result share an id; a
     # task holding only such a region is labelled (it used to vanish).
-    mask = brush_mask(3)
-    rle = {"format": "rle", "rle": encode_brush_rle(rgba_values(mask))}
+    mask = brush_rgba("brush_3")[..., 3] == 255
+    rle = {"format": "rle", "rle": brush_rle("brush_3")}
     size = {"original_width": W, "original_height": H}
     results = [
         {"id": "b1", "type": "brush", "from_name": "brush", **size, "value": rle},
