@@ -1,6 +1,15 @@
-"""CVAT for images / video 1.1 XML: hand-written exports against independent geometry."""
+"""CVAT for images / video 1.1 XML: hand-written exports against independent geometry.
+
+Rotated boxes, ellipses, polygons and <mask> RLE are checked against CVAT's own export
+(fixtures/cvat_datumaro/: CVAT's transforms on CVAT's datumaro, and PyPI datumaro's own CVAT
+importer; see its make_fixture.py).
+"""
 
 from __future__ import annotations
+
+import functools
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,10 +19,19 @@ from skimage.measure import points_in_poly
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import load_ontology
 from label_tools import ReadReport, load_class_map, read_cvat_xml
-from label_tools.raster import ellipse_polygon, rotated_box_polygon
 
 H, W = 60, 80
 OFFROAD6 = load_ontology("offroad6")
+PEER = Path(__file__).parent / "fixtures" / "cvat_datumaro"
+with np.load(PEER / "cvat.npz") as _npz:
+    CVAT = dict(_npz)  # CVAT's "Segmentation mask 1.1" export of each shape
+with np.load(PEER / "datumaro.npz") as _npz:
+    DATUMARO = dict(_npz)  # PyPI datumaro's own reading of the boxes, polygons, an ellipse
+PEER_SHAPES = [
+    (Path(image.get("name")).stem, k, shape)
+    for image in ET.parse(PEER / "annotations.xml").getroot().iter("image")
+    for k, shape in enumerate(image)
+]
 
 
 def centres_inside(vertices: np.ndarray, height: int = H, width: int = W) -> np.ndarray:
@@ -90,51 +108,144 @@ def test_z_order_then_document_order(tmp_path):
     assert label[55, 5] == 255
 
 
-def test_rotated_box_and_ellipse(tmp_path):
-    body = (
-        '<box label="obstacle" xtl="10" ytl="10" xbr="50" ybr="30" rotation="30"/>'
-        '<ellipse label="water" cx="60" cy="40" rx="12" ry="6" rotation="45"/>'
+@functools.cache
+def peer_labels() -> dict[str, np.ndarray]:
+    """The package's class masks of the peer fixture's images, by image stem."""
+    items = read_cvat_xml(PEER / "annotations.xml", load_class_map(OFFROAD6))
+    return {Path(name).stem: label for name, label in items}
+
+
+def package_mask(image: str, shape: ET.Element) -> np.ndarray:
+    """The pixels the package gives the shape's class (no two fixture shapes overlap)."""
+    return peer_labels()[image] == load_class_map(OFFROAD6).index(shape.get("label"), "x")
+
+
+def close_to_outline(ours: np.ndarray, theirs: np.ndarray, max_dist: float, max_frac: float):
+    """Whether two masks differ only near ``theirs``' outline, and in few pixels.
+
+    Every pixel labelled by one mask only must lie within ``max_dist`` pixels (centre to
+    centre) of a pixel on the other side of ``theirs``' outline, and there must be at most
+    ``max_frac`` of ``theirs``' pixels of them. Everywhere else the masks agree exactly.
+    """
+    differ = ours ^ theirs
+    to_outline = np.where(
+        theirs, ndimage.distance_transform_edt(theirs), ndimage.distance_transform_edt(~theirs)
     )
-    _, label = read_one(tmp_path, cvat_xml(body))
-    box = centres_inside(rotated_box_polygon(10, 10, 50, 30, 30))
-    ell = centres_inside(ellipse_polygon(60, 40, 12, 6, 45))
-    assert not (box & ell).any()
-    expected = np.full((H, W), 255, np.uint8)
-    expected[box], expected[ell] = 3, 4
-    far = far_from_border(box) & far_from_border(ell)
-    np.testing.assert_array_equal(label[far], expected[far])
-    # Rotation is clockwise on screen (y down): the box's top-right corner moves down.
-    corners = rotated_box_polygon(10, 10, 50, 30, 30)
-    assert corners[1, 1] > 10 and corners[0, 1] < 10
+    return bool((to_outline[differ] <= max_dist).all() and differ.sum() <= max_frac * theirs.sum())
 
 
-def row_major_runs(box: np.ndarray) -> list[int]:
-    """CVAT's mask RLE of a box, written here: alternating runs, the first counting zeros."""
-    flat = box.ravel().astype(np.int8)
-    change = np.flatnonzero(np.diff(flat)) + 1
-    runs = np.diff(np.concatenate([[0], change, [flat.size]])).tolist()
-    return [0, *runs] if flat[0] else runs
+def cvat_ellipse_slack(shape: ET.Element) -> float:
+    """How far (px) CVAT's exported ellipse may stray from the exact one, from CVAT's code.
+
+    CVAT's EllipsesToMasks draws cv2.ellipse(centre=(round(cx), round(cy)), axes=(round(rx),
+    round(ry))): on pixel indices, so its centre is at round(c) + 0.5 in the corner
+    convention (off by up to 1 px), its axes are whole pixels (off by up to 0.5), and the
+    fill takes every pixel its outline touches (up to 1 px beyond the exact ellipse).
+    """
+    cx, cy, rx, ry = (float(shape.get(k)) for k in ("cx", "cy", "rx", "ry"))
+    centre = np.hypot(round(cx) + 0.5 - cx, round(cy) + 0.5 - cy)
+    return 1.0 + centre + max(abs(round(rx) - rx), abs(round(ry) - ry))
 
 
-@pytest.mark.parametrize("first_pixel", [False, True])
-def test_mask_rle_with_leading_zero_run(tmp_path, first_pixel):
-    box = np.zeros((4, 6), bool)
-    box[1, 2:5] = True
-    box[2:4, 0] = True
-    box[3, 5] = True
-    box[0, 0] = first_pixel
-    runs = row_major_runs(box)
+# CVAT's cv2 fill is larger than the exact ellipse by about one pixel of outline: 21, 41
+# and 34 pixels differ, 9 %, 11 % and 16 % of CVAT's 237, 390 and 217 (the smallest the
+# most); the negative controls differ in 28 % or more.
+ELLIPSE_MAX_FRAC = 0.2
+
+
+@pytest.mark.parametrize(
+    ("image", "k", "shape"),
+    [s for s in PEER_SHAPES if s[2].tag in ("box", "polygon", "mask")],
+    ids=lambda v: v.tag if isinstance(v, ET.Element) else str(v),
+)
+def test_boxes_polygons_and_masks_as_cvats_export(image, k, shape):
+    # CVAT's own geometry (RotatedBoxesToPolygons: clockwise on screen about the centre;
+    # its <mask> RLE), rasterised by pycocotools as the package does: exactly equal.
+    ours = package_mask(image, shape)
+    assert ours.any()
+    np.testing.assert_array_equal(ours, CVAT[f"{image}.{k}.cvat"])
+    if shape.tag == "box":  # PyPI datumaro's importer: RotatedBbox.as_polygon, the same
+        np.testing.assert_array_equal(ours, DATUMARO[f"{image}.{k}.datumaro"])
+    if shape.tag == "polygon":
+        # PyPI datumaro 1.x keeps polygon points as float32 (CVAT's datumaro fork, above,
+        # as float64): pycocotools then flips 3 of the 463 pixels, on the outline.
+        theirs = DATUMARO[f"{image}.{k}.datumaro"]
+        assert close_to_outline(ours, theirs, max_dist=1.0, max_frac=0.01)
+
+
+@pytest.mark.parametrize(
+    ("image", "k", "shape"),
+    [s for s in PEER_SHAPES if s[2].tag == "ellipse"],
+    ids=lambda v: v.get("rotation", "0") if isinstance(v, ET.Element) else str(v),
+)
+def test_ellipses_as_cvats_export_up_to_its_rounding(image, k, shape):
+    ours = package_mask(image, shape)
+    theirs = CVAT[f"{image}.{k}.cvat"]
+    # The package draws the exact ellipse (a polygon with sub-pixel vertices); CVAT rounds
+    # it to whole pixels (cvat_ellipse_slack): they may differ only that close to CVAT's
+    # outline, and in at most ELLIPSE_MAX_FRAC of its pixels.
+    assert close_to_outline(ours, theirs, cvat_ellipse_slack(shape), ELLIPSE_MAX_FRAC)
+    if not float(shape.get("rotation", 0)):  # datumaro's Ellipse: a 720-point polygon
+        np.testing.assert_array_equal(ours, DATUMARO[f"{image}.{k}.datumaro"])
+
+
+CONTROLS = [
+    (image, k, shape, what)
+    for image, k, shape in PEER_SHAPES
+    for what in ("mirrored", "about_corner", "swapped", "shifted")
+    if f"{image}.{k}.{what}" in CVAT
+]
+
+
+@pytest.mark.parametrize(
+    ("image", "k", "shape", "what"),
+    CONTROLS,
+    ids=[f"{i}-{k}-{s.tag}-{w}" for i, k, s, w in CONTROLS],
+)
+def test_wrong_geometry_is_told_apart(image, k, shape, what):
+    # Negative controls, made by CVAT's own code from a wrong reading of the shape (rotation
+    # the other way, a box turned about its corner, an ellipse's radii swapped or its centre
+    # 2 px off): the checks above must reject each, even with the ellipses' slack for boxes.
+    ours = package_mask(image, shape)
+    slack = cvat_ellipse_slack(shape) if shape.tag == "ellipse" else 1.0
+    assert close_to_outline(ours, CVAT[f"{image}.{k}.cvat"], slack, ELLIPSE_MAX_FRAC)
+    assert not close_to_outline(ours, CVAT[f"{image}.{k}.{what}"], slack, ELLIPSE_MAX_FRAC)
+
+
+def test_class_masks_as_cvats_export():
+    # CVAT's whole export (merge_instance_segments, voc_segmentation): equal but for the
+    # ellipses' outlines, checked above.
+    classes = load_class_map(OFFROAD6)
+    for image, label in peer_labels().items():
+        names = CVAT[f"{image}.labels"]
+        expected = np.full((H, W), 255, np.uint8)
+        for index, name in enumerate(names):
+            expected[CVAT[f"{image}.class_mask"] == index] = classes.index(str(name), "x")
+        ellipses = np.zeros((H, W), bool)
+        for i, k, shape in PEER_SHAPES:
+            if i == image and shape.tag == "ellipse":
+                ellipses |= CVAT[f"{image}.{k}.cvat"] | package_mask(image, shape)
+        np.testing.assert_array_equal(label[~ellipses], expected[~ellipses], err_msg=image)
+
+
+@pytest.mark.parametrize("k", [0, 1])
+def test_mask_rle_with_leading_zero_run(tmp_path, k):
+    # CVAT's own <mask> RLE (MaskConverter.dm_mask_to_cvat_rle) and its decoding of it.
+    [(_, _, shape)] = [s for s in PEER_SHAPES if s[:2] == ("c", k)]
+    tight = CVAT[f"c.{k}.tight"]
+    rle, width, height = shape.get("rle"), int(shape.get("width")), int(shape.get("height"))
+    assert tight.shape == (height, width)
     # Either a real run of zeros first, or a zero-length one when the box starts labelled.
-    assert (runs[0] == 0) == first_pixel
-    rle = ", ".join(str(v) for v in runs)
+    assert (rle.split(",")[0].strip() == "0") == tight[0, 0] == (k == 0)
     body = (
         '<box label="grass" xtl="70" ytl="5" xbr="80" ybr="20" z_order="0"/>'
-        f'<mask label="sky" rle="{rle}" left="77" top="10" width="6" height="4" z_order="1"/>'
+        f'<mask label="sky" rle="{rle}" left="77" top="10" width="{width}" height="{height}"'
+        ' z_order="1"/>'
     )
     _, label = read_one(tmp_path, cvat_xml(body))
     expected = np.full((H, W), 255, np.uint8)
     expected[5:20, 70:80] = 1
-    expected[10:14, 77:80][box[:, :3]] = 5  # clipped at the right border; zeros leave grass
+    expected[10 : 10 + height, 77:80][tight[:, :3]] = 5  # clipped at the right border
     np.testing.assert_array_equal(label, expected)
 
 
