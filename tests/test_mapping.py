@@ -594,7 +594,7 @@ def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -
     from PIL import Image
 
     from fewshot_seg.core.ontology import load_ontology
-    from fewshot_seg.formats import map_folder as export
+    from fewshot_seg.formats import top_view as export
 
     ontology = load_ontology("offroad6")
     voxel = 0.5

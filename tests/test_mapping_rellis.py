@@ -118,7 +118,7 @@ def write_figure(log: Path, good: dict, bad: dict) -> None:
     import cv2
 
     from fewshot_seg.formats.images import read_rgb, write_rgb
-    from fewshot_seg.formats.map_folder import draw_points, range_colours
+    from fewshot_seg.formats.top_view import draw_points, range_colours
 
     image = read_rgb(next((log / "camera" / "pylon_camera_node").iterdir()))
     panels = []

@@ -88,17 +88,17 @@ def test_the_select_preview_says_unassigned():
 
 def test_the_top_view_has_a_title(tmp_path: Path):
     """On main the band above the view was blank."""
-    from fewshot_seg.formats import map_folder
+    from fewshot_seg.formats import top_view
 
     ontology = load_ontology("offroad6")
     ix, iy = np.meshgrid(np.arange(0, 40), np.arange(0, 30), indexing="ij")
     index = np.stack([ix.ravel(), iy.ravel(), np.zeros(ix.size, int)], axis=1)
     cls = np.zeros(len(index), np.int16)
     path = tmp_path / "bev.png"
-    map_folder.write_bev(path, index, cls, ontology, 0.5)
+    top_view.write_bev(path, index, cls, ontology, 0.5)
     picture = np.asarray(Image.open(path).convert("RGB"))
     band = picture[:20, 56 : 56 + 256]  # above the view, left of the legend
     assert (band < 100).all(-1).sum() > 100  # black text
-    assert map_folder.bev_title(len(index), 0.5).startswith(
+    assert top_view.bev_title(len(index), 0.5).startswith(
         "top view: class of the highest voxel (1200 voxels of 0.5 m)"
     )

@@ -18,6 +18,8 @@ from fewshot_seg.cli import (
     data,
     demo,
     evaluate,
+    experiment,
+    export,
     labels,
     mapping,
     pseudo_label,
@@ -74,7 +76,7 @@ def _global(
 
 
 # Registration order is the order of `fewshot --help`: the pipeline from labels to maps.
-for module in (labels, data, train, evaluate, pseudo_label, mapping, select):
+for module in (labels, data, train, evaluate, experiment, export, pseudo_label, mapping, select):
     module.register(app)
 app.add_typer(
     synth.app, name="synth", help="Generate a synthetic multi-biome world with ground truth."

@@ -28,7 +28,7 @@ from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.evaluate.refine import GuidedRefinement
-from fewshot_seg.formats import map_folder
+from fewshot_seg.formats import map_folder, top_view
 from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.class_roles import WATER, keep_map_classes
@@ -387,11 +387,13 @@ def _write_map_files(
     )
     centres = (index + 0.5) * options.voxel_size
     map_folder.write_ply(folder / "map.ply", centres, cls, ontology)
-    map_folder.write_bev(
+    top_view.write_bev(
         folder / "bev.png", index, cls, ontology, options.voxel_size, build.log.poses.translations
     )
     if options.rerun is not None:
-        map_folder.write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
+        from fewshot_seg.formats.rerun_recording import write_rerun  # rerun-sdk is optional
+
+        write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
     build.summary.voxels = len(keys)
     build.summary.semantic_voxels = int((cls >= 0).sum())
 
