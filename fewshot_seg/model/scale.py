@@ -1,8 +1,8 @@
 """The image sizes a checkpoint was trained and validated at (its document's ``scale``).
 
-Its own module (``model.scale``), below both :mod:`fewshot_seg.model.io` (which reads and writes it) and
-:mod:`fewshot_seg.model.segmenter` (whose ``scale`` attribute holds it), so neither imports
-the other.
+A module of its own, below both :mod:`fewshot_seg.model.io` (which reads and writes it)
+and :mod:`fewshot_seg.model.segmenter` (whose ``scale`` attribute holds it), so neither
+imports the other.
 """
 
 from __future__ import annotations
