@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet $(TORCH_PIN)
-	$(BIN)/python -m pip install --quiet -e '.[dev,ros,export,tensorboard]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,ros,export,tensorboard,viz]'
 	touch $(STAMP)
 
 # One pytest-xdist worker per core; a test file stays on one worker (its module fixtures are

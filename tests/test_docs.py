@@ -171,9 +171,13 @@ def test_the_readme_example_outputs_are_git_ignored() -> None:
     assert kept.stdout == ""  # only the top-level folders are ignored
 
 
-def test_make_setup_installs_the_tensorboard_extra() -> None:
-    """Issue 31 item 8: the TensorBoard logging docs/training.md describes works after setup."""
+def test_make_setup_installs_the_tensorboard_and_viz_extras() -> None:
+    """The TensorBoard log (docs/training.md) and `fewshot map --rerun` are tested after setup.
+
+    Issue 31 item 8 and issue 30 item 6: an optional feature whose extra setup leaves out is
+    never tested on a fresh clone (its test skips).
+    """
     makefile = (ROOT / "Makefile").read_text(encoding="utf-8")
     extras = re.search(r"pip install --quiet -e '\.\[([a-z,]+)\]'", makefile)
     assert extras is not None
-    assert "tensorboard" in extras.group(1).split(",")
+    assert {"tensorboard", "viz"} <= set(extras.group(1).split(","))

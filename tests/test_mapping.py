@@ -577,12 +577,41 @@ def test_sample_semantics_reads_float16_bits_exactly(dtype) -> None:
 
 
 def test_rerun_recording(small_log: Path, tmp_path: Path) -> None:
+    """The .rrd read back by Rerun's own reader: the map's voxels, classes and colours."""
     pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
     rrd = tmp_path / "map.rrd"
     result = run_cli("map", small_log, "--out", tmp_path / "map", "--rerun", rrd)
     assert result.code == 0, result.stderr
-    assert rrd.stat().st_size > 1000
-    assert rrd.read_bytes()[:4] == b"RRF2"  # Rerun's file header
+    reader = RrdReader(rrd)
+    assert [entry.application_id for entry in reader.recordings()] == ["fewshot_map"]
+    columns = {}
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            columns[(chunk.entity_path, name)] = batch.column(name).to_pylist()[0]
+    df = voxels(tmp_path / "map")
+    positions = np.asarray(columns[("/map/voxels", "Points3D:positions")], np.float32)
+    np.testing.assert_array_equal(positions, df[["x", "y", "z"]].to_numpy(np.float32))
+    cls = df["class"].to_numpy()
+    ids = np.asarray(columns[("/map/voxels", "Points3D:class_ids")])
+    assert (cls == -1).any() and (cls >= 0).any()
+    np.testing.assert_array_equal(ids[cls >= 0], cls[cls >= 0])
+    assert (ids[cls < 0] == 65535).all()  # no wrapped -1: the "no semantics" id
+    # Colours as 0xRRGGBBAA, the ontology's (grey without semantics), opaque.
+    rgba = np.asarray(columns[("/map/voxels", "Points3D:colors")], np.uint64)
+    rgb = np.stack([(rgba >> s) & 0xFF for s in (24, 16, 8)], axis=1)
+    ontology = load_ontology("offroad6")
+    np.testing.assert_array_equal(rgb[cls >= 0], np.asarray(ontology.colors)[cls[cls >= 0]])
+    np.testing.assert_array_equal(rgb[cls < 0], 128)
+    assert ((rgba & 0xFF) == 255).all()
+    labels = {
+        entry["class_id"]: entry["class_description"]["info"]["label"]
+        for entry in columns[("/map", "AnnotationContext:context")][0]  # one context of a batch
+    }
+    assert labels == {**dict(enumerate(ontology.classes)), 65535: "no semantics"}
+    assert columns[("/map/voxels", "Points3D:radii")] == [pytest.approx(0.1)]  # half a voxel
 
 
 def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -> None:

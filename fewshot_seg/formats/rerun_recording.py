@@ -1,4 +1,10 @@
-"""``fewshot map --rerun``: the map's voxels as a Rerun recording (``.rrd``)."""
+"""``fewshot map --rerun``: the map's voxels as a Rerun recording (``.rrd``).
+
+One static entity ``map/voxels`` (``Points3D``: the voxel centres, radius half a voxel, each
+with its class id and colour) under ``map``'s ``AnnotationContext`` (each class id's name and
+colour, as in the ontology). Rerun's class ids are uint16: a voxel without semantics gets
+:data:`NO_SEMANTICS_ID`, annotated "no semantics" in grey, not a wrapped -1.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,10 @@ import numpy as np
 from fewshot_seg.core.atomic import atomic_path
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import Ontology
-from fewshot_seg.formats.map_folder import class_colours
+from fewshot_seg.formats.map_folder import UNSEEN_COLOUR, class_colours
+
+#: The class id of a voxel without semantics (Rerun's class ids are uint16; -1 has none).
+NO_SEMANTICS_ID = 65535
 
 
 def write_rerun(
@@ -40,6 +49,7 @@ def write_rerun(
                         zip(ontology.classes, ontology.colors, strict=True)
                     )
                 ]
+                + [(NO_SEMANTICS_ID, "no semantics", tuple(int(v) for v in UNSEEN_COLOUR))]
             ),
             static=True,
         )
@@ -48,7 +58,7 @@ def write_rerun(
             rr.Points3D(
                 np.asarray(centres, np.float32),
                 colors=class_colours(cls, ontology),
-                class_ids=np.asarray(cls, np.int32),
+                class_ids=np.where(np.asarray(cls) >= 0, cls, NO_SEMANTICS_ID).astype(np.uint16),
                 radii=voxel_size / 2,
             ),
             static=True,
