@@ -188,20 +188,31 @@ def test_in_biome_shots_split_80_20_with_a_seed(tmp_path):
     assert "role,origin,dataset,id,image,label,biome" in comp.to_csv().splitlines()[0]
 
 
-def test_palette_label_pngs_read_as_indices(tmp_path):
+def test_palette_grey_16_bit_and_disguised_label_pngs_read_as_pil_reads_them(tmp_path):
+    """The one label reader (formats.images.read_label, OpenCV's fast path for grey PNGs).
+
+    Written by PIL, the values PIL reads back: palette indices (not their colours), grey, 16
+    bit; a JPEG named .png is refused whatever its name (as before the fast path).
+    """
     from PIL import Image
 
-    from fewshot_seg.train.data import _read_index_png
+    from fewshot_seg.core.errors import FewshotError
+    from fewshot_seg.formats.images import read_label
 
     values = np.array([[0, 1], [2, 255]], dtype=np.uint8)
     image = Image.fromarray(values, mode="P")
     image.putpalette([200, 0, 0, 0, 200, 0, 0, 0, 200] + [7, 7, 7] * 253)
     image.save(tmp_path / "p.png")
-    assert np.array_equal(_read_index_png(tmp_path / "p.png"), values)
-    from fewshot_seg.formats.images import write_label
-
-    write_label(tmp_path / "l.png", values)
-    assert np.array_equal(_read_index_png(tmp_path / "l.png"), values)
+    assert np.array_equal(read_label(tmp_path / "p.png"), values)
+    Image.fromarray(values, mode="L").save(tmp_path / "l.png")
+    grey = read_label(tmp_path / "l.png")
+    assert grey.dtype == np.uint8 and np.array_equal(grey, values)
+    wide = np.array([[0, 300], [65535, 7]], dtype=np.uint16)
+    Image.fromarray(wide).save(tmp_path / "w.png")
+    assert np.array_equal(read_label(tmp_path / "w.png"), wide)
+    Image.fromarray(values, mode="L").save(tmp_path / "j.png", format="JPEG")
+    with pytest.raises(FewshotError, match="JPEG"):
+        read_label(tmp_path / "j.png")
 
 
 def test_resolve_workers_uses_the_cores_the_step_leaves_free(monkeypatch):

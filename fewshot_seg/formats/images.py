@@ -64,6 +64,30 @@ def image_size(path: str | os.PathLike[str]) -> tuple[int, int]:
         raise FewshotError(path, f"not a readable image: {exc}") from None
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _grey_png(path: str | os.PathLike[str]) -> np.ndarray | None:
+    """An 8-bit grey PNG's values by OpenCV (about 4x faster than PIL), else None.
+
+    Training reads every label once per sample and epoch. The file must carry the PNG
+    signature (a JPEG named ``.png`` goes to PIL, which refuses it); palette, 16-bit, colour
+    and grey-with-alpha PNGs decode to something else here and go to PIL too (OpenCV would
+    turn a palette's indices into colours).
+    """
+    try:
+        with open(path, "rb") as handle:
+            if handle.read(8) != _PNG_SIGNATURE:
+                return None
+    except OSError:
+        return None  # PIL reports it
+    label = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
+    if label is None or label.ndim != 2 or label.dtype != np.uint8:
+        return None
+    grey: np.ndarray = label
+    return grey
+
+
 def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -> np.ndarray:
     """Raw label values of a label image.
 
@@ -81,6 +105,9 @@ def read_label(path: str | os.PathLike[str], ontology: Ontology | None = None) -
         FewshotError: missing, undecodable or non-PNG file, a colour PNG without ontology, or a
             colour that is no class's colour.
     """
+    fast = _grey_png(path)
+    if fast is not None:
+        return fast
     try:
         with Image.open(path) as im:
             # Pillow names the format from the file's signature, whatever its extension: a

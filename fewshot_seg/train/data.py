@@ -119,19 +119,6 @@ def augment(
     return np.ascontiguousarray(image), np.ascontiguousarray(label)
 
 
-def _read_index_png(path: Path) -> np.ndarray:
-    """A label PNG's values.
-
-    OpenCV for the usual 8-bit grey PNG (about 4x faster than PIL, this runs once per sample and
-    epoch), the foundation reader for everything else (palette PNGs, whose indices OpenCV would
-    turn into colours).
-    """
-    label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.suffix == ".png" else None
-    if label is not None and label.ndim == 2 and label.dtype == np.uint8:
-        return label
-    return read_label(path)
-
-
 class SegmentationSamples(torch.utils.data.Dataset):
     """Image / label pairs, augmented per (epoch, index) key.
 
@@ -184,7 +171,7 @@ class SegmentationSamples(torch.utils.data.Dataset):
         if cached is not None:
             return cached
         image = read_rgb(self.images[index])
-        label = _read_index_png(self.labels[index])
+        label = read_label(self.labels[index])
         if label.dtype != np.uint8:
             raise FewshotError(self.labels[index], "label PNG must be 8-bit")
         check_label_fits_image(label, image, self.labels[index])
