@@ -7,7 +7,7 @@ import pytest
 
 from fewshot_seg.core.atomic import atomic_directory, atomic_path, atomic_write_text
 from fewshot_seg.core.errors import FewshotError
-from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, read_dataset
+from fewshot_seg.formats.dataset import DatasetInfo, DatasetWriter, amend_dataset, read_dataset
 from fewshot_seg.formats.images import write_rgb
 
 
@@ -120,3 +120,16 @@ def test_read_pair_refuses_a_label_of_another_size(tmp_path):
     write_rgb(root / "images" / "b.png", np.zeros((4, 6, 3), np.uint8))
     with pytest.raises(FewshotError, match=r"b.png: label is 5x4, its image 6x4"):
         dataset.read_pair(dataset.samples()[1])
+
+
+def test_amend_dataset_renames_adds_provenance_and_source_labels(tmp_path):
+    root = make(tmp_path / "d")
+    amend_dataset(root, name="renamed", extra={"frames": {"log": "L"}}, source_labels=["x", "y"])
+    dataset = read_dataset(root)
+    assert dataset.info.name == "renamed" and dataset.info.extra == {"frames": {"log": "L"}}
+    assert (dataset.info.source, dataset.info.biome) == ("test", "desert")  # the rest kept
+    assert dataset.manifest["source_label"].tolist() == ["x", "y"]
+    before = (root / "manifest.csv").read_bytes()
+    with pytest.raises(FewshotError, match="1 source labels for 2 samples"):
+        amend_dataset(root, source_labels=["x"])
+    assert (root / "manifest.csv").read_bytes() == before

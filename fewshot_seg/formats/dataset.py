@@ -22,6 +22,7 @@ import os
 import re
 import types
 import unicodedata
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ import pandas as pd
 import pydantic
 import yaml
 
-from fewshot_seg.core.atomic import atomic_directory
+from fewshot_seg.core.atomic import atomic_directory, atomic_write_text
 from fewshot_seg.core.configs import read_yaml_mapping
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology, load_ontology, ontology_from_dict
@@ -257,6 +258,56 @@ def read_dataset(path: str | os.PathLike[str], *, check_files: bool = True) -> D
                 if not (root / name).is_file():
                     raise FewshotError(root / name, f"no such file (named in {manifest_path})")
     return Dataset(root=root, info=info, ontology=ontology, manifest=manifest)
+
+
+def amend_dataset(
+    path: str | os.PathLike[str],
+    *,
+    name: str | None = None,
+    extra: Mapping[str, Any] | None = None,
+    source_labels: Sequence[str] | None = None,
+) -> None:
+    """Rename a written dataset folder, add provenance to it, or say where its labels came from.
+
+    For a dataset made in stages (``fewshot synth frames-to-dataset``: copied, sparsified,
+    remapped, each stage naming the one before as its ``source_label``), whose last stage
+    knows its true origin only at the end.
+
+    Args:
+        path: the dataset folder (read and validated first).
+        name: its new ``name`` in ``dataset.yaml``.
+        extra: keys added to ``dataset.yaml`` (replacing ones of the same name).
+        source_labels: the manifest's ``source_label`` column, one per sample in its order.
+
+    Each of the two files is replaced atomically.
+
+    Raises:
+        FewshotError: not a dataset folder, or ``source_labels`` of another length.
+    """
+    dataset = read_dataset(path, check_files=False)
+    info = dataset.info
+    if name is not None or extra:
+        info = DatasetInfo(
+            name=info.name if name is None else name,
+            ontology=info.ontology,
+            source=info.source,
+            licence=info.licence,
+            biome=info.biome,
+            extra={**info.extra, **(extra or {})},
+        )
+        text = yaml.safe_dump(info.to_dict(), sort_keys=False, allow_unicode=True)
+        atomic_write_text(dataset.root / "dataset.yaml", text)
+    if source_labels is not None:
+        manifest = dataset.manifest.copy()
+        if len(source_labels) != len(manifest):
+            raise FewshotError(
+                dataset.root / "manifest.csv",
+                f"{len(source_labels)} source labels for {len(manifest)} samples",
+            )
+        manifest["source_label"] = list(source_labels)
+        buffer = io.StringIO()
+        manifest.to_csv(buffer, index=False)
+        atomic_write_text(dataset.root / "manifest.csv", buffer.getvalue())
 
 
 class DatasetWriter:

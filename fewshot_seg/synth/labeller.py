@@ -258,18 +258,19 @@ def _record_provenance(
     root: Path, log: Path, camera: str, *, dense: bool, sparsify: SparsifyOptions, name: str
 ) -> None:
     """Name the dataset and say in its ``dataset.yaml`` which log and rules made it."""
-    path = root / "dataset.yaml"
-    data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    data["name"] = name
+    from fewshot_seg.formats.dataset import amend_dataset, read_dataset
+
     rules = {k: v for k, v in asdict(sparsify).items() if k != "workers"}
-    data["frames"] = {
+    frames = {
         "log": str(log),
         "camera": camera,
         "labels": "dense" if dense else {"sparsify": rules},
     }
-    path.write_text(yaml.safe_dump(data, sort_keys=False, allow_unicode=True), encoding="utf-8")
     # The stages' manifests name each other's files as the source label: name the log's.
-    manifest = pd.read_csv(root / "manifest.csv", dtype=str, keep_default_na=False)
-    stamps = manifest["id"].str.rsplit("_", n=1).str[1]
-    manifest["source_label"] = f"{CAMERA_LABELS_FOLDER}/{camera}/" + stamps + ".png"
-    manifest.to_csv(root / "manifest.csv", index=False)
+    stamps = read_dataset(root, check_files=False).manifest["id"].str.rsplit("_", n=1).str[1]
+    amend_dataset(
+        root,
+        name=name,
+        extra={"frames": frames},
+        source_labels=[f"{CAMERA_LABELS_FOLDER}/{camera}/{stamp}.png" for stamp in stamps],
+    )
