@@ -92,7 +92,7 @@ def label_encoder(source: Path, count: int = 100) -> dict[str, float]:
 
 def remap(source: Path, dst: Path, workers: int) -> tuple[float, int]:
     start = time.perf_counter()
-    count = remap_dataset("yamaha", source, dst, RemapOptions(workers=workers))
+    count = remap_dataset("yamaha", source, dst, options=RemapOptions(workers=workers))
     return time.perf_counter() - start, count
 
 

@@ -136,12 +136,12 @@ def main() -> None:
             budget=20, min_gap_s=2.0, against=(seen,), batch=args.batch, device=str(device)
         )
         # Warm-up on a short log of its own: kernels chosen, allocator and caches primed.
-        select_frames(write_log(root / "warm_log", 24), checkpoint, root / "warm", options)
+        select_frames(write_log(root / "warm_log", 24), checkpoint, root / "warm", options=options)
         x = premade_batch(log, model, args.batch, device)
         bare_frames = min(frames, args.bare_frames)
         before = bare_forward(model, x, bare_frames, device) * frames / bare_frames
         started = time.perf_counter()
-        selection = select_frames(log, checkpoint, root / "out", options)
+        selection = select_frames(log, checkpoint, root / "out", options=options)
         total = time.perf_counter() - started
         after = bare_forward(model, x, bare_frames, device) * frames / bare_frames
     bare = (before + after) / 2

@@ -90,7 +90,7 @@ def main() -> None:
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     repeats = 3 if args.quick else 7
-    world = generate_world(get_biome("san_diego"), 0)
+    world = generate_world(get_biome("san_diego"), seed=0)
     camera = PinholeCamera.from_fov(width, height, 90)
     lidar = LidarModel(azimuth_steps=args.azimuth_steps)
     T = trail_pose(world)
@@ -99,15 +99,15 @@ def main() -> None:
     beam_dirs = lidar.directions() @ R.T
     surface = world.surface()
     # Warm-up: the world's cached surface and slope bound, first-touch page faults.
-    render(world, camera, T, np.random.default_rng(0))
-    simulate_scan(world, lidar, T, np.random.default_rng(0))
+    render(world, camera, T, rng=np.random.default_rng(0))
+    simulate_scan(world, lidar, T, rng=np.random.default_rng(0))
 
     # Each of ours is timed between two reference timings of its own rays, so that a change
     # in the machine's load during the run moves both sides alike.
     seconds: dict[str, float] = {}
     for name, rays, ours in [
-        ("render", pixel_dirs, lambda: render(world, camera, T, np.random.default_rng(0))),
-        ("scan", beam_dirs, lambda: simulate_scan(world, lidar, T, np.random.default_rng(0))),
+        ("render", pixel_dirs, lambda: render(world, camera, T, rng=np.random.default_rng(0))),
+        ("scan", beam_dirs, lambda: simulate_scan(world, lidar, T, rng=np.random.default_rng(0))),
     ]:
 
         def reference(rays: np.ndarray = rays) -> float:

@@ -51,6 +51,7 @@ def read_export(
     fmt: str,
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     stroke_width: float = 5.0,
     background: str = "ignore",
     colours: str | os.PathLike[str] | None = None,
@@ -78,15 +79,17 @@ def read_export(
         raise FewshotError("--stroke-width", "must be positive")
     report = ReadReport() if report is None else report
     if fmt == "cvat-xml":
-        return read_cvat_xml(export, classes, stroke_width, report)
+        return read_cvat_xml(export, classes, stroke_width=stroke_width, report=report)
     if fmt == "cvat-mask":
-        return read_cvat_mask_zip(export, classes, background, report)
+        return read_cvat_mask_zip(export, classes, background=background, report=report)
     if fmt == "coco":
         return read_coco(export, classes, report)
     if fmt == "labelme":
-        return read_labelme(export, classes, stroke_width, report)
+        return read_labelme(export, classes, stroke_width=stroke_width, report=report)
     if fmt == "label-studio":
-        return read_label_studio(export, classes, stroke_width, report, image_size)
+        return read_label_studio(
+            export, classes, stroke_width=stroke_width, report=report, image_size=image_size
+        )
     if fmt == "masks":
-        return read_masks(export, classes, colours, report)
+        return read_masks(export, classes, colours=colours, report=report)
     raise FewshotError(fmt, f"unknown format (known: {', '.join(FORMATS)})")

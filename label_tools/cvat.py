@@ -101,11 +101,11 @@ def decode_cvat_rle(rle: str, width: int, height: int) -> np.ndarray:
         counts = np.array(fields, dtype=np.int64)
     except ValueError:
         raise ValueError(f"malformed rle {rle[:60]!r}") from None
-    return raster.runs_to_mask(counts, height, width, order="C")
+    return raster.runs_to_mask(counts, height=height, width=width, order="C")
 
 
 def shape_mask(
-    kind: str, attrs: dict[str, str], height: int, width: int, stroke_width: float, where: str
+    kind: str, attrs: dict[str, str], *, height: int, width: int, stroke_width: float, where: str
 ) -> tuple[Any, Any]:
     """Rasterise one CVAT shape.
 
@@ -121,16 +121,20 @@ def shape_mask(
     if kind == "polygon":
         return raster.polygon_rle([_points(attrs, where)], height, width), "rle"
     if kind == "polyline":
-        return raster.stroke_mask(_points(attrs, where), stroke_width, height, width), None
+        return raster.stroke_mask(
+            _points(attrs, where), width_px=stroke_width, height=height, width=width
+        ), None
     if kind == "points":
-        return raster.points_mask(_points(attrs, where), stroke_width, height, width), None
+        return raster.points_mask(
+            _points(attrs, where), width_px=stroke_width, height=height, width=width
+        ), None
     if kind == "box":
         corners = raster.rotated_box_polygon(
             _float(attrs, "xtl", where),
             _float(attrs, "ytl", where),
             _float(attrs, "xbr", where),
             _float(attrs, "ybr", where),
-            float(attrs.get("rotation", 0.0) or 0.0),
+            rotation_deg=float(attrs.get("rotation", 0.0) or 0.0),
         )
         return raster.polygon_rle([corners], height, width), "rle"
     if kind == "ellipse":
@@ -139,7 +143,7 @@ def shape_mask(
             _float(attrs, "cy", where),
             _float(attrs, "rx", where),
             _float(attrs, "ry", where),
-            float(attrs.get("rotation", 0.0) or 0.0),
+            rotation_deg=float(attrs.get("rotation", 0.0) or 0.0),
         )
         return raster.polygon_rle([poly], height, width), "rle"
     if kind == "mask":
@@ -172,6 +176,7 @@ def _area(mask: Any, offset: Any) -> int:
 
 def render_shapes(
     shapes: list[_Shape],
+    *,
     height: int,
     width: int,
     classes: ClassMap,
@@ -195,7 +200,14 @@ def render_shapes(
             return cached
         where = f"image {image}: <{shape.kind}>"
         try:
-            return shape_mask(shape.kind, shape.attrs, height, width, stroke_width, where)
+            return shape_mask(
+                shape.kind,
+                shape.attrs,
+                height=height,
+                width=width,
+                stroke_width=stroke_width,
+                where=where,
+            )
         except ValueError as exc:
             raise FewshotError(path, str(exc)) from None
 
@@ -228,7 +240,7 @@ def render_shapes(
         elif offset == "rle":
             raster.paint_rle(canvas, mask, value)
         else:
-            raster.paste_box(canvas, mask, offset[0], offset[1], value)
+            raster.paste_box(canvas, mask, left=offset[0], top=offset[1], value=value)
     return canvas
 
 
@@ -252,6 +264,7 @@ def _image_size(attrs: dict[str, str], path: str, where: str) -> tuple[int, int]
 def read_cvat_xml(
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     stroke_width: float = 5.0,
     report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
@@ -336,7 +349,19 @@ def _read_xml(
                 if subset:  # a project export: images/<subset>/<name>
                     name = f"{subset}/{name}"
                     report.subsets[name] = subset
-                yield name, render_shapes(shapes, *size, classes, stroke_width, path, name)
+                height, width = size
+                yield (
+                    name,
+                    render_shapes(
+                        shapes,
+                        height=height,
+                        width=width,
+                        classes=classes,
+                        stroke_width=stroke_width,
+                        path=path,
+                        image=name,
+                    ),
+                )
             elif tag == "track":
                 position = _track_shapes(element, path, report, tracks, outside_frames, position)
             elif tag == "tag":  # a video frame's tag: no pixels
@@ -354,9 +379,21 @@ def _read_xml(
     if tracks:
         if video_size is None:
             raise FewshotError(path, "video export without <meta><task><original_size>")
+        video_height, video_width = video_size
         for frame in sorted(tracks):
             name = f"frame_{frame:06d}"
-            yield name, render_shapes(tracks[frame], *video_size, classes, stroke_width, path, name)
+            yield (
+                name,
+                render_shapes(
+                    tracks[frame],
+                    height=video_height,
+                    width=video_width,
+                    classes=classes,
+                    stroke_width=stroke_width,
+                    path=path,
+                    image=name,
+                ),
+            )
 
 
 def _track_shapes(

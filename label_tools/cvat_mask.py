@@ -55,6 +55,7 @@ def parse_labelmap(text: str, where: str) -> dict[str, tuple[int, int, int]]:
 def read_cvat_mask_zip(
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     background: str = "ignore",
     report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
@@ -121,7 +122,13 @@ def read_cvat_mask_zip(
                 | bgr[..., 0].astype(np.int64)
             )
             label = lookup_codes(
-                code, codes, values, report, f"{path}:{member}", "colour", "labelmap.txt"
+                code,
+                codes,
+                values,
+                report=report,
+                path=f"{path}:{member}",
+                what="colour",
+                table="labelmap.txt",
             )
             report.read["mask PNG"] += 1
             yield member[len(folder) : -len(".png")], label

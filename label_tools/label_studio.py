@@ -139,7 +139,7 @@ def _url_path(url: str) -> str:
 
 
 def region_mask(
-    kind: str, value: dict[str, Any], height: int, width: int, stroke: float
+    kind: str, value: dict[str, Any], *, height: int, width: int, stroke: float
 ) -> np.ndarray:
     """Rasterise one region's geometry.
 
@@ -178,12 +178,12 @@ def region_mask(
             float(value["y"]) * scale[1],
             float(value["radiusX"]) * scale[0],
             float(value["radiusY"]) * scale[1],
-            float(value.get("rotation", 0.0) or 0.0),
+            rotation_deg=float(value.get("rotation", 0.0) or 0.0),
         )
         return raster.polygon_mask([poly], height, width)
     if kind == "keypoint":
         point = np.array([[float(value["x"]), float(value["y"])]]) * scale
-        return raster.points_mask(point, stroke, height, width)
+        return raster.points_mask(point, width_px=stroke, height=height, width=width)
     raise ValueError(f"unsupported region kind {kind!r}")
 
 
@@ -265,6 +265,7 @@ def _region_size(
 def read_label_studio(
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     stroke_width: float = 5.0,
     report: ReadReport | None = None,
     image_size: ImageSize | None = None,
@@ -329,7 +330,9 @@ def read_label_studio(
                     canvas = canvases[item] = raster.blank_canvas(height, width)
                 if canvas.shape != (height, width):
                     raise ValueError("original size differs from the image's other results")
-                mask = region_mask(region.kind, result["value"], height, width, stroke_width)
+                mask = region_mask(
+                    region.kind, result["value"], height=height, width=width, stroke=stroke_width
+                )
             except (KeyError, TypeError, ValueError) as exc:
                 detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
                 raise FewshotError(path, f"{r_where}: {detail}") from None

@@ -105,7 +105,7 @@ def _draw(
         patch = _decode_mask(str(shape.get("mask") or ""), where)
         (x1, y1), _ = points.astype(int)
         array = np.array(canvas)
-        raster.paste_box(array, patch, int(x1), int(y1), value)
+        raster.paste_box(array, patch, left=int(x1), top=int(y1), value=value)
         return Image.fromarray(array, mode="L")
     elif kind == "oriented_rectangle":
         need(4)
@@ -128,6 +128,7 @@ SHAPE_TYPES = (
 def render_labelme(
     document: dict,
     classes: ClassMap,
+    *,
     stroke_width: float,
     path: str,
     report: ReadReport | None = None,
@@ -172,6 +173,7 @@ def render_labelme(
 def read_labelme(
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     stroke_width: float = 5.0,
     report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
@@ -190,4 +192,6 @@ def read_labelme(
         document = read_json(path)
         if not isinstance(document, dict):
             raise FewshotError(path, "not a LabelMe file (top level is not an object)")
-        yield render_labelme(document, classes, stroke_width, str(path), report)
+        yield render_labelme(
+            document, classes, stroke_width=stroke_width, path=str(path), report=report
+        )

@@ -146,6 +146,7 @@ def lookup_codes(
     keys: np.ndarray,
     codes: np.ndarray,
     values: np.ndarray,
+    *,
     report: ReadReport,
     path: str | os.PathLike[str],
     what: str,
@@ -184,11 +185,13 @@ def _lookup(
 ) -> np.ndarray:
     codes = np.array(sorted(table), dtype=np.int64)
     values = np.array([table[c] for c in codes], dtype=np.uint8)
-    return lookup_codes(keys, codes, values, report, path, what, "the colour table")
+    return lookup_codes(
+        keys, codes, values, report=report, path=path, what=what, table="the colour table"
+    )
 
 
 def decode_mask(
-    path: Path, classes: ClassMap, table: ColourTable, report: ReadReport | None = None
+    path: Path, classes: ClassMap, table: ColourTable, *, report: ReadReport | None = None
 ) -> np.ndarray:
     """One mask file -> (H, W) uint8 class indices (255 unlabelled).
 
@@ -238,6 +241,7 @@ def decode_mask(
 def read_masks(
     export: str | os.PathLike[str],
     classes: ClassMap,
+    *,
     colours: str | os.PathLike[str] | None = None,
     report: ReadReport | None = None,
 ) -> Iterator[tuple[str, np.ndarray]]:
@@ -259,6 +263,6 @@ def read_masks(
     report = ReadReport() if report is None else report
     root, files = mask_files(export)
     for path in files:
-        label = decode_mask(path, classes, table, report)
+        label = decode_mask(path, classes, table, report=report)
         report.read["mask PNG"] += 1
         yield path.relative_to(root).with_suffix("").as_posix(), label

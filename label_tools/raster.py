@@ -154,7 +154,7 @@ def polygon_mask(rings: Sequence[np.ndarray], height: int, width: int) -> np.nda
 
 
 def rotated_box_polygon(
-    xtl: float, ytl: float, xbr: float, ybr: float, rotation_deg: float = 0.0
+    xtl: float, ytl: float, xbr: float, ybr: float, *, rotation_deg: float = 0.0
 ) -> np.ndarray:
     """(4, 2) float corners of a box rotated clockwise (image axes, y down) about its centre."""
     corners = np.array([[xtl, ytl], [xbr, ytl], [xbr, ybr], [xtl, ybr]], dtype=np.float64)
@@ -168,7 +168,7 @@ def rotated_box_polygon(
 
 
 def ellipse_polygon(
-    cx: float, cy: float, rx: float, ry: float, rotation_deg: float = 0.0
+    cx: float, cy: float, rx: float, ry: float, *, rotation_deg: float = 0.0
 ) -> np.ndarray:
     """(N, 2) float polygon approximating an ellipse finely enough that no pixel changes.
 
@@ -189,7 +189,7 @@ def _fixed(points: np.ndarray) -> np.ndarray:
 
 
 def stroke_mask(
-    points: np.ndarray, width_px: float, height: int, width: int, *, closed: bool = False
+    points: np.ndarray, *, width_px: float, height: int, width: int, closed: bool = False
 ) -> np.ndarray:
     """A scribble: a polyline drawn ``width_px`` pixels thick (round joins and caps).
 
@@ -220,7 +220,7 @@ def stroke_mask(
     return out.astype(bool)
 
 
-def points_mask(points: np.ndarray, width_px: float, height: int, width: int) -> np.ndarray:
+def points_mask(points: np.ndarray, *, width_px: float, height: int, width: int) -> np.ndarray:
     """Separate dots of diameter ``width_px`` at (N, 2) x, y points: (height, width) bool."""
     out = np.zeros((height, width), dtype=np.uint8)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -231,7 +231,7 @@ def points_mask(points: np.ndarray, width_px: float, height: int, width: int) ->
 
 
 def runs_to_mask(
-    counts: np.ndarray, height: int, width: int, order: Literal["C", "F"] = "C"
+    counts: np.ndarray, *, height: int, width: int, order: Literal["C", "F"] = "C"
 ) -> np.ndarray:
     """Decode alternating run lengths (the first run counts zeros) into a mask.
 
@@ -257,7 +257,7 @@ def runs_to_mask(
     return flat.reshape((height, width), order=order)
 
 
-def paste_box(canvas: np.ndarray, box_mask: np.ndarray, left: int, top: int, value: int) -> None:
+def paste_box(canvas: np.ndarray, box_mask: np.ndarray, *, left: int, top: int, value: int) -> None:
     """Paint a (h, w) bool mask whose top-left pixel is (left, top) into ``canvas``, clipped."""
     height, width = canvas.shape
     h, w = box_mask.shape

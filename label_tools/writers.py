@@ -152,6 +152,7 @@ def write_cvat_xml(
 
 def labelme_document(
     image_name: str,
+    *,
     width: int,
     height: int,
     polygons: Sequence[ClassPolygon],
@@ -184,6 +185,7 @@ def labelme_document(
 def write_labelme_json(
     path: str | os.PathLike[str],
     image_name: str,
+    *,
     width: int,
     height: int,
     polygons: Sequence[ClassPolygon],
@@ -199,5 +201,7 @@ def write_labelme_json(
         polygons: its annotations.
         ontology: gives the label names.
     """
-    document = labelme_document(image_name, width, height, polygons, ontology)
+    document = labelme_document(
+        image_name, width=width, height=height, polygons=polygons, ontology=ontology
+    )
     atomic_write_text(path, json.dumps(document, indent=2) + "\n")

@@ -125,7 +125,8 @@ def ycor_remapped(tmp_path_factory) -> tuple[Path, Path]:
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
     root = shared_path("datasets", "ycor", "yamaha_v0")
-    remap = lambda dst: remap_dataset("yamaha", root, dst, RemapOptions(keep_splits=("train",)))  # noqa: E731
+    options = RemapOptions(keep_splits=("train",))
+    remap = lambda dst: remap_dataset("yamaha", root, dst, options=options)  # noqa: E731
     return root, made_once(tmp_path_factory, "ycor_offroad6", remap)
 
 

@@ -334,7 +334,7 @@ def test_eval_real_ycor_samples(tmp_path, ycor_root):
         "yamaha",
         ycor_root,
         dataset,
-        RemapOptions(sample=4, keep_splits=("test",), crop_bottom=32, workers=1),
+        options=RemapOptions(sample=4, keep_splits=("test",), crop_bottom=32, workers=1),
     )
     checkpoint = make_checkpoint(tmp_path / "m.safetensors")
     out = tmp_path / "report"

@@ -179,14 +179,14 @@ def test_ycor_cpu_config_smoke(tmp_path, ycor_root):
         "yamaha",
         ycor_root,
         data / "ycor_train",
-        RemapOptions(sample=3, keep_splits=("train",), crop_bottom=32, workers=1),
+        options=RemapOptions(sample=3, keep_splits=("train",), crop_bottom=32, workers=1),
     )
     sparsify_dataset(data / "ycor_train", data / "ycor_train_sparse", SparsifyOptions(workers=1))
     remap_dataset(
         "yamaha",
         ycor_root,
         data / "ycor_test",
-        RemapOptions(sample=2, keep_splits=("test",), crop_bottom=32, workers=1),
+        options=RemapOptions(sample=2, keep_splits=("test",), crop_bottom=32, workers=1),
     )
 
     experiment = load_experiment("ycor_cpu", data_root=tmp_path)

@@ -64,7 +64,7 @@ def read_one(tmp_path, xml: str, stroke: float = 5.0, label_map: dict | None = N
         map_path = tmp_path / "map.yaml"
         map_path.write_text("\n".join(f"{k}: {v}" for k, v in label_map.items()))
     classes = load_class_map(OFFROAD6, map_path)
-    items = list(read_cvat_xml(path, classes, stroke))
+    items = list(read_cvat_xml(path, classes, stroke_width=stroke))
     assert len(items) == 1
     return items[0]
 

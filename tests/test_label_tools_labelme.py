@@ -60,7 +60,7 @@ def test_circle_linestrip_rectangle_point_and_polygon(tmp_path):
         ("obstacle", "polygon", [[45, 2], [55, 2], [50, 15]], {}),
         ("vegetation", "oriented_rectangle", [[2, 2], [8, 2], [8, 6], [2, 6]], {}),
     ]
-    [(name, label)] = list(read_labelme(write(tmp_path, doc(shapes)), CLASSES, 5))
+    [(name, label)] = list(read_labelme(write(tmp_path, doc(shapes)), CLASSES, stroke_width=5))
     assert name == "a.jpg" and label.shape == (H, W)
     inside = lambda d, r: d <= r - 1  # noqa: E731 - well inside
     outside = lambda d, r: d >= r + 1  # noqa: E731
@@ -97,7 +97,7 @@ def test_mask_shape_and_windows_image_path(tmp_path):
         ),
     ]
     path = write(tmp_path, doc(shapes, image_path="..\\photos\\day 1\\b.jpg"))
-    [(name, label)] = list(read_labelme(path, CLASSES, 5))
+    [(name, label)] = list(read_labelme(path, CLASSES, stroke_width=5))
     assert name == "../photos/day 1/b.jpg"
     np.testing.assert_array_equal(label[12:18, 10:18] == 4, box.astype(bool))
     assert label[12, 10] == 5  # mask pixels that are 0 leave what was under them

@@ -52,7 +52,7 @@ def test_colour_png_default_and_table(tmp_path):
         for n, (r, g, b) in zip(OFFROAD6.classes, OFFROAD6.colors, strict=True)
     ]
     table.write_text("\n".join([*lines, "ignore: [[0, 0, 0], [1, 2, 3]]"]))
-    [(name, label)] = list(read_masks(tmp_path, CLASSES, table))
+    [(name, label)] = list(read_masks(tmp_path, CLASSES, colours=table))
     assert name == "a"
     np.testing.assert_array_equal(label, INDEX)
 
@@ -80,7 +80,7 @@ def test_index_values_through_a_table(tmp_path):
     map_yaml = tmp_path / "m.yaml"
     map_yaml.write_text("rock: obstacle\n")
     classes = load_class_map(OFFROAD6, map_yaml)
-    [(_, label)] = list(read_masks(tmp_path / "a.png", classes, table))
+    [(_, label)] = list(read_masks(tmp_path / "a.png", classes, colours=table))
     np.testing.assert_array_equal(label, [[3, 3, 5], [5, 255, 255]])
 
 

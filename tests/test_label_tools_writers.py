@@ -138,7 +138,9 @@ def read_cvat(tmp_path: Path) -> np.ndarray:
 
 def read_written_labelme(tmp_path: Path) -> np.ndarray:
     path = tmp_path / "a.json"
-    write_labelme_json(path, "a.png", WIDTH, HEIGHT, SHAPES, OFFROAD6)
+    write_labelme_json(
+        path, "a.png", width=WIDTH, height=HEIGHT, polygons=SHAPES, ontology=OFFROAD6
+    )
     document = json.loads(path.read_text())
     names = ["grass", "water", "obstacle", "ignore", "vegetation"]
     assert [s["label"] for s in document["shapes"]] == names

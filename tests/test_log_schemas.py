@@ -71,7 +71,7 @@ def test_synth_labels_log_declares_camera_labels(tmp_path: Path) -> None:
     from fewshot_seg.synth.log import LogOptions, write_synth_log
 
     options = LogOptions(size=(32, 24), rate_hz=1.0, azimuth_steps=16, labels=True)
-    write_synth_log(tmp_path / "log", "drive", "forest", 1, options)
+    write_synth_log(tmp_path / "log", scenario="drive", biome="forest", seed=1, options=options)
     data = yaml.safe_load((tmp_path / "log" / "log.yaml").read_text())
     assert data["camera_labels"] == {"ontology": "ours10", "remap": "ours10"}
     log = LogFolder(tmp_path / "log")

@@ -91,19 +91,28 @@ def agreement(pred: np.ndarray, back: np.ndarray, min_pixels: int = 2000) -> dic
 @pytest.mark.parametrize("seed", range(8))
 def test_exact_outlines_give_back_the_map_pixel_for_pixel(seed):
     classes = blob_map(seed)
-    polygons = confident_polygons(classes, 6, epsilon_px=0, min_area_px=0)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=0, min_area_px=0)
     np.testing.assert_array_equal(paint(polygons, *classes.shape), classes)
     for p in polygons:
         assert p.points.dtype == np.float32 and p.points.shape[1] == 2 and len(p.points) >= 3
         # Quarter-pixel grid: no vertex on a pixel edge or centre (module docstring).
         assert np.allclose(np.modf(p.points)[0] % 0.5, 0.25)
     # LabelMe's rasterisation (PIL, as labelme's own) gives it back exactly as well.
-    document = labelme_document("a.png", classes.shape[1], classes.shape[0], polygons, OFFROAD6)
-    _, back = render_labelme(document, CLASSES, 5.0, "a.json")
+    document = labelme_document(
+        "a.png",
+        width=classes.shape[1],
+        height=classes.shape[0],
+        polygons=polygons,
+        ontology=OFFROAD6,
+    )
+    _, back = render_labelme(document, CLASSES, stroke_width=5.0, path="a.json")
     np.testing.assert_array_equal(back, classes)
     # The same map without the `ignore` polygons: unassigned holes take the container's
     # class, nothing else changes.
-    filled = paint(confident_polygons(classes, 6, 0, 0, unsure_holes=False), *classes.shape)
+    filled = paint(
+        confident_polygons(classes, num_classes=6, epsilon_px=0, min_area_px=0, unsure_holes=False),
+        *classes.shape,
+    )
     changed = filled != classes
     assert (classes[changed] == IGNORE_INDEX).all()
 
@@ -116,7 +125,7 @@ def test_nested_regions_come_back_with_rising_z_order():
     cv2.circle(classes, (50, 50), 34, OBSTACLE, -1)
     cv2.circle(classes, (50, 50), 20, WATER, -1)
     cv2.rectangle(classes, (45, 45), (54, 54), GROUND, -1)
-    polygons = confident_polygons(classes, 6, epsilon_px=0.5, min_area_px=20)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=0.5, min_area_px=20)
     assert [(p.class_index, p.z_order) for p in polygons] == [
         (GRASS, 0),
         (IGNORE_INDEX, 1),
@@ -129,7 +138,13 @@ def test_nested_regions_come_back_with_rising_z_order():
     assert (back == classes).mean() > 0.99
     # Without `ignore` polygons the ring becomes grass, and only the ring changes (exact
     # outlines, so that simplification does not blur what changed).
-    filled = paint(confident_polygons(classes, 6, 0, 20, unsure_holes=False), 100, 100)
+    filled = paint(
+        confident_polygons(
+            classes, num_classes=6, epsilon_px=0, min_area_px=20, unsure_holes=False
+        ),
+        100,
+        100,
+    )
     ring = classes == IGNORE_INDEX
     assert (filled[ring] == GRASS).all()
     np.testing.assert_array_equal(filled[~ring], classes[~ring])
@@ -140,9 +155,9 @@ def test_small_regions_dropped_and_area_in_pixels():
     classes[10:30, 10:30] = OBSTACLE  # 400 px
     classes[40:45, 50:55] = WATER  # 25 px: dropped
     classes[5:12, 60:67] = SKY  # 49 px: dropped at 50, kept at 49
-    polygons = confident_polygons(classes, 6, epsilon_px=1.0, min_area_px=50)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=1.0, min_area_px=50)
     assert [(p.class_index, p.area_px) for p in polygons] == [(OBSTACLE, 400)]
-    kept = confident_polygons(classes, 6, epsilon_px=1.0, min_area_px=49)
+    kept = confident_polygons(classes, num_classes=6, epsilon_px=1.0, min_area_px=49)
     assert sorted(p.class_index for p in kept) == [OBSTACLE, SKY]
     # A square's simplified outline is its 4 corners, a quarter pixel inside its edges.
     square = polygons[0].points
@@ -153,9 +168,9 @@ def test_small_regions_dropped_and_area_in_pixels():
 
 def test_bad_class_maps_are_refused():
     with pytest.raises(ValueError, match="values >= 6"):
-        confident_polygons(np.full((4, 4), 7, np.uint8), 6)
+        confident_polygons(np.full((4, 4), 7, np.uint8), num_classes=6)
     with pytest.raises(ValueError, match="uint8"):
-        confident_polygons(np.zeros((4, 4), np.int64), 6)
+        confident_polygons(np.zeros((4, 4), np.int64), num_classes=6)
 
 
 def synthetic_views(count: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -170,13 +185,13 @@ def synthetic_views(count: int = 2) -> list[tuple[np.ndarray, np.ndarray]]:
     from fewshot_seg.synth.noise import stream
     from fewshot_seg.synth.segmenter_sim import ours10_to_offroad6, simulate_semantics
 
-    world = generate_world(get_biome("forest"), 3)
+    world = generate_world(get_biome("forest"), seed=3)
     camera = PinholeCamera.from_fov(320, 240, 90.0)
     views = []
     for i in range(count):
         rng = stream(0, "test_preannotate", i)
-        view = render(world, camera, random_view(world, rng), rng)
-        probs = simulate_semantics(ours10_to_offroad6(view.label), view.distance, rng)
+        view = render(world, camera, random_view(world, rng), rng=rng)
+        probs = simulate_semantics(ours10_to_offroad6(view.label), view.distance, rng=rng)
         views.append((view.rgb, class_map(torch.from_numpy(probs.astype(np.float32)), 0.5)))
     return views
 
@@ -191,11 +206,18 @@ def test_round_trip_through_fewshot_ingest_cvat_and_labelme(tmp_path, cli):
         assert 0.01 < (classes == IGNORE_INDEX).mean() < 0.5  # a realistic unsure share
         name = f"view_{i}.png"
         write_rgb(images_dir / name, rgb)
-        polygons = confident_polygons(classes, 6, epsilon_px=eps, min_area_px=min_area)
+        polygons = confident_polygons(classes, num_classes=6, epsilon_px=eps, min_area_px=min_area)
         entries.append(PreannotatedImage(name, classes.shape[1], classes.shape[0], polygons))
         height, width = classes.shape
         json_path = labelme_dir / f"view_{i}.json"
-        write_labelme_json(json_path, f"../images/{name}", width, height, polygons, OFFROAD6)
+        write_labelme_json(
+            json_path,
+            f"../images/{name}",
+            width=width,
+            height=height,
+            polygons=polygons,
+            ontology=OFFROAD6,
+        )
     write_cvat_xml(tmp_path / "annotations.xml", entries, OFFROAD6)
     assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temporary sibling
     for fmt, export in (("cvat-xml", tmp_path / "annotations.xml"), ("labelme", labelme_dir)):
@@ -223,7 +245,7 @@ def test_simplification_trades_points_for_agreement():
     (_, classes), *_ = synthetic_views(1)
     previous_points, previous_agree = None, None
     for eps in (0.0, 1.0, 2.0, 4.0):
-        polygons = confident_polygons(classes, 6, epsilon_px=eps, min_area_px=0)
+        polygons = confident_polygons(classes, num_classes=6, epsilon_px=eps, min_area_px=0)
         points = sum(len(p.points) for p in polygons)
         agree = agreement(classes, paint(polygons, *classes.shape))["agree_covered"]
         print(f"epsilon_px={eps}: {len(polygons)} polygons, {points} points, agree {agree:.4f}")
@@ -237,8 +259,15 @@ def test_simplification_trades_points_for_agreement():
 
 def test_hole_cost_without_ignore_polygons_is_measured_and_small():
     for _, classes in synthetic_views():
-        exact = paint(confident_polygons(classes, 6, 0, 0), *classes.shape)
-        filled = paint(confident_polygons(classes, 6, 0, 0, unsure_holes=False), *classes.shape)
+        exact = paint(
+            confident_polygons(classes, num_classes=6, epsilon_px=0, min_area_px=0), *classes.shape
+        )
+        filled = paint(
+            confident_polygons(
+                classes, num_classes=6, epsilon_px=0, min_area_px=0, unsure_holes=False
+            ),
+            *classes.shape,
+        )
         np.testing.assert_array_equal(exact, classes)
         cost = agreement(classes, filled)["unassigned_labelled"]
         print(f"unassigned holes filled by their container: {cost:.4f} of the covered pixels")
@@ -253,9 +282,9 @@ def test_real_ycor_labels_round_trip_through_the_cvat_reader(tmp_path, ycor_root
         classes = remap.apply(read_label(folder / "labels.png", remap.source))
         name = f"{folder.name}.jpg"
         maps[name] = classes
-        polygons = confident_polygons(classes, 6, epsilon_px=1.0, min_area_px=64)
+        polygons = confident_polygons(classes, num_classes=6, epsilon_px=1.0, min_area_px=64)
         images.append(PreannotatedImage(name, classes.shape[1], classes.shape[0], polygons))
-        exact = confident_polygons(classes, 6, epsilon_px=0, min_area_px=0)
+        exact = confident_polygons(classes, num_classes=6, epsilon_px=0, min_area_px=0)
         np.testing.assert_array_equal(paint(exact, *classes.shape), classes)
     write_cvat_xml(tmp_path / "annotations.xml", images, OFFROAD6)
     read = dict(read_cvat_xml(tmp_path / "annotations.xml", CLASSES))
@@ -270,7 +299,7 @@ def test_real_ycor_labels_round_trip_through_the_cvat_reader(tmp_path, ycor_root
 
 def test_cvat_xml_carries_the_ontology_labels_and_polygon_attributes(tmp_path):
     classes = blob_map(2)  # has an unassigned hole
-    polygons = confident_polygons(classes, 6, 1.0, 20)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=1.0, min_area_px=20)
     image = PreannotatedImage("a.jpg", classes.shape[1], classes.shape[0], polygons)
     write_cvat_xml(tmp_path / "annotations.xml", [image], OFFROAD6)
     root = ET.parse(tmp_path / "annotations.xml").getroot()
@@ -305,9 +334,16 @@ def test_cvat_xml_carries_the_ontology_labels_and_polygon_attributes(tmp_path):
 
 def test_labelme_json_has_labelme_5_keys(tmp_path):
     classes = blob_map(2)
-    polygons = confident_polygons(classes, 6, 1.0, 20)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=1.0, min_area_px=20)
     path = tmp_path / "json" / "b.json"
-    write_labelme_json(path, "../img/b.png", classes.shape[1], classes.shape[0], polygons, OFFROAD6)
+    write_labelme_json(
+        path,
+        "../img/b.png",
+        width=classes.shape[1],
+        height=classes.shape[0],
+        polygons=polygons,
+        ontology=OFFROAD6,
+    )
     document = json.loads(path.read_text())
     assert set(document) == {
         "version", "flags", "shapes", "imagePath", "imageData", "imageHeight", "imageWidth",
@@ -329,9 +365,11 @@ def test_labelme_json_has_labelme_5_keys(tmp_path):
 
 def test_all_unassigned_map_gives_no_shapes_and_valid_files(tmp_path):
     classes = np.full((30, 40), IGNORE_INDEX, np.uint8)
-    assert confident_polygons(classes, 6) == []
+    assert confident_polygons(classes, num_classes=6) == []
     write_cvat_xml(tmp_path / "annotations.xml", [PreannotatedImage("c.png", 40, 30, [])], OFFROAD6)
-    write_labelme_json(tmp_path / "c.json", "c.png", 40, 30, [], OFFROAD6)
+    write_labelme_json(
+        tmp_path / "c.json", "c.png", width=40, height=30, polygons=[], ontology=OFFROAD6
+    )
     for name, label in (
         *read_cvat_xml(tmp_path / "annotations.xml", CLASSES),
         *read_labelme(tmp_path / "c.json", CLASSES),

@@ -15,7 +15,7 @@ def test_rasterise_paints_by_z_order_as_pycocotools_does():
     classes = np.full((20, 30), 1, np.uint8)
     classes[5:12, 8:20] = 3
     classes[:, 26:] = 255
-    polygons = confident_polygons(classes, 6, epsilon_px=0.0, min_area_px=1)
+    polygons = confident_polygons(classes, num_classes=6, epsilon_px=0.0, min_area_px=1)
     painted = rasterise(polygons, 20, 30)
     # The reference: each polygon through pycocotools' own frPyObjects/decode, in z order.
     expected = np.full((20, 30), 255, np.uint8)

@@ -380,7 +380,7 @@ def test_one_measurement_serves_several_budgets_as_each_measured_alone(
     alone[4] = tmp_path / "alone4" / "selection.csv"
     config = load_select_config("default", ["method=score", "event_picks=false"])
     options = module.SelectOptions(budget=10, min_gap_s=2.0, against=(data,))
-    measured = module.measure_frames(survey_log, checkpoint, options, config)
+    measured = module.measure_frames(survey_log, checkpoint, options=options, config=config)
 
     def measuring_again(*args, **kwargs):
         raise AssertionError("the frames were measured again")
@@ -389,7 +389,12 @@ def test_one_measurement_serves_several_budgets_as_each_measured_alone(
     for budget in (10, 4):
         out = tmp_path / f"b{budget}"
         picked = module.select_frames(
-            survey_log, checkpoint, out, replace(options, budget=budget), config, measured=measured
+            survey_log,
+            checkpoint,
+            out,
+            options=replace(options, budget=budget),
+            config=config,
+            measured=measured,
         )
         assert len(picked) == budget
         pd.testing.assert_frame_equal(
@@ -413,5 +418,7 @@ def test_the_library_selects_at_the_size_the_checkpoint_was_validated_at(
     config = load_select_config("default", ["method=score", "event_picks=false"])
     for name, scale, want in (("checkpoint", None, [96, 72]), ("given", (64, 48), [64, 48])):
         out = tmp_path / name
-        select_frames(survey_log, recorded, out, SelectOptions(budget=3, scale=scale), config)
+        select_frames(
+            survey_log, recorded, out, options=SelectOptions(budget=3, scale=scale), config=config
+        )
         assert yaml.safe_load((out / "select.yaml").read_text())["scale"] == want, name

@@ -157,7 +157,7 @@ def test_events_get_one_pick_per_window_then_the_method_covers_the_rest(method):
     rng = np.random.default_rng(0)
     inputs = BatchInputs(rng.uniform(0, 1, len(x)), x.astype(np.float32), x, stamps, events)
     config = SelectConfig(method=method, event_picks=True)
-    picks, reasons = choose_batch(inputs, config, 6, min_gap_s=2.0)
+    picks, reasons = choose_batch(inputs, config=config, budget=6, min_gap_s=2.0)
     # The intervention first, at the frame closest before it; then the reverse's.
     assert picks[:2] == [60, 20] and reasons[:2] == ["intervention", "reverse"]
     seconds = stamps[picks] / S
@@ -178,7 +178,7 @@ def test_without_event_picks_windows_get_no_pick_of_their_own():
     events = (Event("reverse", int(stamps[20])),)
     inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, events)
     config = SelectConfig(method="kcenter", event_picks=False)
-    picks, reasons = choose_batch(inputs, config, 4, 0.0)
+    picks, reasons = choose_batch(inputs, config=config, budget=4, min_gap_s=0.0)
     assert "reverse" not in reasons and len(picks) == 4
 
 
@@ -187,7 +187,9 @@ def test_a_budget_smaller_than_the_events_takes_interventions_first():
     events = tuple(Event("reverse", int(stamps[i])) for i in (10, 30, 50))
     events += (Event("intervention", int(stamps[80])),)
     inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, events)
-    picks, reasons = choose_batch(inputs, SelectConfig(method="typiclust", event_picks=True), 2, 0)
+    picks, reasons = choose_batch(
+        inputs, config=SelectConfig(method="typiclust", event_picks=True), budget=2, min_gap_s=0
+    )
     assert reasons == ["intervention", "reverse"] and picks == [80, 10]
 
 
@@ -195,7 +197,7 @@ def test_badge_without_gradients_is_refused():
     stamps, x, _ = _drive()
     inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, ())
     with pytest.raises(ValueError, match="gradient"):
-        choose_batch(inputs, SelectConfig(method="badge"), 3, 0.0)
+        choose_batch(inputs, config=SelectConfig(method="badge"), budget=3, min_gap_s=0.0)
 
 
 def _tiny_model():
@@ -301,14 +303,16 @@ def test_balanced_takes_each_stretchs_frame_most_unsure_of_rare_classes():
     peaks = [7, 31, 62, 90]
     value[peaks] = [0.5, 0.9, 0.4, 0.7]
     inputs = BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, (), balanced=value)
-    picks, reasons = choose_batch(inputs, SelectConfig(method="balanced"), 4, min_gap_s=2.0)
+    picks, reasons = choose_batch(
+        inputs, config=SelectConfig(method="balanced"), budget=4, min_gap_s=2.0
+    )
     assert sorted(picks) == peaks and set(reasons) == {"balanced-entropy"}
     assert sorted(cluster[picks]) == [0, 1, 2, 3]  # one per stretch: not the top four overall
     value[8] = 1.0  # a higher frame 0.5 s from the first peak, in the same stretch
-    picks, _ = choose_batch(inputs, SelectConfig(method="balanced"), 4, min_gap_s=2.0)
+    picks, _ = choose_batch(inputs, config=SelectConfig(method="balanced"), budget=4, min_gap_s=2.0)
     assert sorted(picks) == [8, 31, 62, 90]
     with pytest.raises(ValueError, match="balanced"):
         choose_batch(
             BatchInputs(np.zeros(len(x)), x.astype(np.float32), None, stamps, ()),
-            SelectConfig(method="balanced"), 3, 0.0,
+            config=SelectConfig(method="balanced"), budget=3, min_gap_s=0.0,
         )  # fmt: skip

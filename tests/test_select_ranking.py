@@ -160,14 +160,22 @@ def test_pick_keeps_the_gap_and_spreads_over_clusters():
     embeddings = np.r_[a, b]
     score = np.r_[np.full(40, 1.0), np.full(10, 0.8)] + rng.uniform(0, 0.01, 50)
     stamps = np.arange(50, dtype=np.int64) * S // 5  # 5 Hz
-    by_score = pick(score, embeddings, None, 6, 0.0, diversity=0.0)
+    by_score = pick(score, embeddings, None, budget=6, min_gap_s=0.0, diversity=0.0)
     assert all(i < 40 for i in by_score)  # without diversity: all from the first scene
-    diverse = pick(score, embeddings, None, 6, 0.0, diversity=0.5)
+    diverse = pick(score, embeddings, None, budget=6, min_gap_s=0.0, diversity=0.5)
     assert any(i >= 40 for i in diverse)
     twin_score = np.r_[score, score[:1]]
-    twins = pick(twin_score, np.r_[embeddings, embeddings[:1]], None, 3, 0.0, 0.0, 0.0)
+    twins = pick(
+        twin_score,
+        np.r_[embeddings, embeddings[:1]],
+        None,
+        budget=3,
+        min_gap_s=0.0,
+        diversity=0.0,
+        duplicate_distance=0.0,
+    )
     assert not {0, 50} <= set(twins)  # frame 50 is frame 0 seen again
-    gapped = pick(score, embeddings, stamps, 50, 2.0, diversity=0.5)
+    gapped = pick(score, embeddings, stamps, budget=50, min_gap_s=2.0, diversity=0.5)
     times = np.sort(stamps[gapped]) / S
     assert np.diff(times).min() >= 2.0 and len(gapped) <= 10 / 2 + 1
     assert len(set(gapped)) == len(gapped)

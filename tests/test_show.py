@@ -34,7 +34,7 @@ def test_overlay_leaves_unlabelled_pixels_clear():
     rgb = rng.integers(0, 255, (20, 30, 3), dtype=np.uint8)
     label = np.full((20, 30), 255, np.uint8)
     label[4:16, 6:20] = 3
-    out = overlay(rgb, label, OFFROAD6, alpha=0.5)
+    out = overlay(rgb, label, ontology=OFFROAD6, alpha=0.5)
     np.testing.assert_array_equal(out[label == 255], rgb[label == 255])
     inner = np.zeros_like(label, bool)
     inner[5:15, 7:19] = True
@@ -53,7 +53,7 @@ def test_show_writes_overlays_and_contact_sheet(tmp_path, cli):
         rgb, label = pictures[name]
         written = read_rgb(tmp_path / "view" / f"{name}.png")
         # The overlay pixel for pixel on the image, the legend under it (issue 31 item 7).
-        np.testing.assert_array_equal(written[:30, :40], overlay(rgb, label, OFFROAD6))
+        np.testing.assert_array_equal(written[:30, :40], overlay(rgb, label, ontology=OFFROAD6))
         assert written.shape[0] > 30 and written.shape[1] == MIN_LEGEND_WIDTH
         legend = written[30:]
         for colour in OFFROAD6.colors:  # a swatch of every class colour

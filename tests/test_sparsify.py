@@ -182,7 +182,7 @@ def test_cli_bad_input(tmp_path, cli):
 def test_sparsify_real_ycor(tmp_path, ycor_root, cli):
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
-    remap_dataset("yamaha", ycor_root, tmp_path / "dense", RemapOptions(sample=4, seed=3))
+    remap_dataset("yamaha", ycor_root, tmp_path / "dense", options=RemapOptions(sample=4, seed=3))
     result = cli(
         "sparsify",
         tmp_path / "dense",

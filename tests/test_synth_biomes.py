@@ -37,7 +37,11 @@ def paper_biome_datasets(tmp_path_factory):
     root = tmp_path_factory.mktemp("paper_biomes")
     for name in PAPER_BIOMES:
         write_synth_dataset(
-            root / name, name, TEST_IMAGES, 3, DatasetOptions(size=TEST_SIZE, workers=1)
+            root / name,
+            biome=name,
+            images=TEST_IMAGES,
+            seed=3,
+            options=DatasetOptions(size=TEST_SIZE, workers=1),
         )
     return root
 
@@ -69,7 +73,7 @@ def test_sparse_composition_matches_table_2(paper_biome_datasets):
 def test_chaparral_has_several_kinds_of_obstacle_and_water():
     from fewshot_seg.synth.generate import generate_world
 
-    world = generate_world(get_biome("chaparral"), 1)
+    world = generate_world(get_biome("chaparral"), seed=1)
     kinds = {o["kind"] for o in world.objects.values() if o["class"] in (OBSTACLE, LOG)}
     assert {"rock", "log", "post", "rail"} <= kinds
     wet = np.isfinite(world.water) & (world.water > world.height)
@@ -118,7 +122,7 @@ def test_a_flooding_biome_keeps_its_share_of_the_land_by_the_trail_under_water()
     biome = get_biome("chaparral")
     shares = []
     for seed in range(4):
-        world = generate_world(biome, seed)
+        world = generate_world(biome, seed=seed)
         wet = np.isfinite(world.water) & (world.water > world.height)
         x, y = world.grid_xy()
         shares.append(float(wet[world.trail.distance(x, y) < FLOOD_CORRIDOR_M].mean()))

@@ -137,7 +137,13 @@ def test_the_sparse_labeller_keeps_its_margin_in_the_scene_at_any_size(tmp_path,
     from fewshot_seg.synth.dataset import DatasetOptions, sparse_margin, write_synth_dataset
 
     assert sparse_margin(size) == margin
-    write_synth_dataset(tmp_path / "d", "paso_robles", 2, 0, DatasetOptions(size=size, workers=1))
+    write_synth_dataset(
+        tmp_path / "d",
+        biome="paso_robles",
+        images=2,
+        seed=0,
+        options=DatasetOptions(size=size, workers=1),
+    )
     dense, sparse = read_dataset(tmp_path / "d" / "dense"), read_dataset(tmp_path / "d" / "sparse")
     assert sparse.info.extra["sparsify"]["margin"] == margin
     closest = []
@@ -161,7 +167,7 @@ def test_a_worlds_views_stand_one_in_each_stretch_of_its_trail():
     from fewshot_seg.synth.generate import generate_world
     from fewshot_seg.synth.noise import stream
 
-    world = generate_world(get_biome("desert"), 5)
+    world = generate_world(get_biome("desert"), seed=5)
     x_min, x_max, _, _ = world.extent
     lo, hi = x_min + 25.0, x_max - 25.0  # the views' span along x (m)
     n = 8
@@ -191,7 +197,7 @@ def test_the_dataset_gives_each_world_every_stretch_once_in_a_shuffled_order(tmp
 
     monkeypatch.setattr(module, "random_view", recording)
     options = module.DatasetOptions(size=(32, 24), views_per_world=4, sparse=False, workers=1)
-    module.write_synth_dataset(tmp_path / "d", "desert", 12, 0, options)
+    module.write_synth_dataset(tmp_path / "d", biome="desert", images=12, seed=0, options=options)
     assert all(s is not None and s[1] == 4 for s in asked), asked
     worlds = [[s[0] for s in asked[i : i + 4]] for i in range(0, 12, 4)]
     assert all(sorted(w) == [0, 1, 2, 3] for w in worlds), worlds

@@ -260,10 +260,10 @@ def test_overhang_canopies_reach_over_the_trail_above_the_vehicle(tmp_path):
 
     meta = write_synth_log(
         tmp_path / "log",
-        "overhang",
-        "forest",
-        3,
-        LogOptions(size=(96, 64), rate_hz=1.0, azimuth_steps=450),
+        scenario="overhang",
+        biome="forest",
+        seed=3,
+        options=LogOptions(size=(96, 64), rate_hz=1.0, azimuth_steps=450),
     )
     gt = pd.read_parquet(tmp_path / "log" / "gt_voxels.parquet")
     poses = pd.read_csv(tmp_path / "log" / "poses.csv")

@@ -163,7 +163,12 @@ def test_survey_is_deterministic(tmp_path: Path):
     tiny = LogOptions(size=(48, 32), rate_hz=1.0, azimuth_steps=64)
     calls: list[tuple[int, int]] = []
     meta = write_survey_log(
-        tmp_path / "a", SEEN, NOVEL, 7, tiny, progress=lambda *a: calls.append(a)
+        tmp_path / "a",
+        seen_biome=SEEN,
+        novel_biome=NOVEL,
+        seed=7,
+        options=tiny,
+        progress=lambda *a: calls.append(a),
     )
     assert calls[-1] == (meta["scans"], meta["scans"])
     assert [d for d, _ in calls] == list(range(1, meta["scans"] + 1))

@@ -52,7 +52,9 @@ def test_flat_terrain_hit_distance_is_exact():
 
 def test_ellipsoid_and_trunk_are_hit_where_geometry_says():
     world = flat_world(-5.0)
-    world.add_ellipsoids([[10.0, 0.0, 0.0]], [[1.0, 2.0, 0.5]], 0.0, OBSTACLE, 0.0, "rock")
+    world.add_ellipsoids(
+        [[10.0, 0.0, 0.0]], [[1.0, 2.0, 0.5]], yaw=0.0, cls=OBSTACLE, porosity=0.0, kind="rock"
+    )
     world.add_trunks([[0.0, 6.0]], 0.3, 10.0)
     hits = cast_rays(world, np.zeros(3), unit([[1, 0, 0], [0, 1, 0], [1, 0.15, 0]]))
     assert hits.t[0] == pytest.approx(9.0, abs=1e-4)  # front of the x semi-axis
@@ -71,7 +73,9 @@ def test_ellipsoid_and_trunk_are_hit_where_geometry_says():
 
 def test_porous_objects_pass_the_porosity_share_of_lidar_rays():
     world = flat_world(-50.0)
-    world.add_ellipsoids([[5.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]], 0.0, LUSH_VEG, 0.4, "bush")
+    world.add_ellipsoids(
+        [[5.0, 0.0, 0.0]], [[1.0, 1.0, 1.0]], yaw=0.0, cls=LUSH_VEG, porosity=0.4, kind="bush"
+    )
     dirs = unit(
         np.tile([1.0, 0.0, 0.0], (20000, 1)) + np.random.default_rng(0).normal(0, 0.01, (20000, 3))
     )
@@ -83,9 +87,9 @@ def test_porous_objects_pass_the_porosity_share_of_lidar_rays():
 
 
 def test_generated_world_is_deterministic_and_seed_dependent():
-    a = generate_world(get_biome("forest"), 5)
-    b = generate_world(get_biome("forest"), 5)
-    c = generate_world(get_biome("forest"), 6)
+    a = generate_world(get_biome("forest"), seed=5)
+    b = generate_world(get_biome("forest"), seed=5)
+    c = generate_world(get_biome("forest"), seed=6)
     np.testing.assert_array_equal(a.height, b.height)
     np.testing.assert_array_equal(a.ell_centre, b.ell_centre)
     assert not np.array_equal(a.height, c.height)
@@ -114,20 +118,20 @@ def test_biomes_differ_in_colour_statistics(family):
 def test_render_and_scan_are_deterministic():
     # Its speed is benchmarks/bench_synth.py's claim (same scene), not a timed test's.
     # The densest vegetation (chaparral's water returns little LiDAR: fewer points).
-    world = generate_world(get_biome("san_diego"), 0)
+    world = generate_world(get_biome("san_diego"), seed=0)
     camera = PinholeCamera.from_fov(320, 240, 90)
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
     T[:3, 3] = (20.0, float(world.trail.centre_y(np.array([20.0]))[0]), 2.0)
-    view = render(world, camera, T, np.random.default_rng(0))
-    scan = simulate_scan(world, LidarModel(), T, np.random.default_rng(0))
-    again = render(world, camera, T, np.random.default_rng(0))
+    view = render(world, camera, T, rng=np.random.default_rng(0))
+    scan = simulate_scan(world, LidarModel(), T, rng=np.random.default_rng(0))
+    again = render(world, camera, T, rng=np.random.default_rng(0))
     np.testing.assert_array_equal(view.rgb, again.rgb)
     np.testing.assert_array_equal(view.label, again.label)
-    scan_again = simulate_scan(world, LidarModel(), T, np.random.default_rng(0))
+    scan_again = simulate_scan(world, LidarModel(), T, rng=np.random.default_rng(0))
     np.testing.assert_array_equal(scan.points, scan_again.points)
     # Another stream draws other noise: the sameness above is the seed's, not a constant's.
-    other = render(world, camera, T, np.random.default_rng(1))
+    other = render(world, camera, T, rng=np.random.default_rng(1))
     assert not np.array_equal(view.rgb, other.rgb)
     np.testing.assert_array_equal(view.label, other.label)
     assert view.rgb.shape == (240, 320, 3) and view.label.shape == (240, 320)
@@ -140,7 +144,7 @@ def test_lidar_points_lie_on_the_surfaces_they_report():
     world = flat_world(0.0)
     T = np.eye(4)
     T[2, 3] = 1.9
-    scan = simulate_scan(world, LidarModel(azimuth_steps=360), T, np.random.default_rng(0))
+    scan = simulate_scan(world, LidarModel(azimuth_steps=360), T, rng=np.random.default_rng(0))
     # Only the downward beams hit a flat world, at z = 0 in the world (1.9 below the lidar).
     assert len(scan.points) > 0
     np.testing.assert_allclose(scan.points[:, 2], -1.9, atol=0.08)
@@ -155,7 +159,7 @@ def test_stereo_has_holes_and_more_noise_on_water():
     label = np.zeros((120, 160), np.uint8)
     label[:, 80:] = WATER
     camera = PinholeCamera.from_fov(160, 120, 90)
-    pts = stereo_points(depth, label, camera, np.random.default_rng(0), stride=2)
+    pts = stereo_points(depth, label, camera, rng=np.random.default_rng(0), stride=2)
     left = pts[:, 0] < 0  # the dry half (x < 0 in the camera frame)
     assert left.sum() > 2 * (~left).sum()  # holes on water
     assert pts[~left, 2].std() > 2 * pts[left, 2].std()  # and noisier
@@ -166,8 +170,8 @@ def test_simulated_segmenter_errs_more_far_away():
     label = np.zeros((96, 128), np.uint8)
     label[:, ::16] = 2  # thin vegetation stripes: boundaries everywhere
     label[40:60, 30:90] = 3
-    near = simulate_semantics(label, np.full(label.shape, 3.0, np.float32), rng)
-    far = simulate_semantics(label, np.full(label.shape, 40.0, np.float32), rng)
+    near = simulate_semantics(label, np.full(label.shape, 3.0, np.float32), rng=rng)
+    far = simulate_semantics(label, np.full(label.shape, 40.0, np.float32), rng=rng)
     assert near.dtype == np.float16 and near.shape == (6, 96, 128)
     np.testing.assert_allclose(near.astype(np.float32).sum(0), 1.0, atol=5e-3)
     acc_near = (near.argmax(0) == label).mean()
@@ -180,8 +184,12 @@ def test_rays_that_miss_every_candidate_object_fall_through_to_terrain():
     world = flat_world(0.0)
     # Bounding-sphere candidates that the exact test rejects (the ray passes beside a thin
     # ellipsoid), and an object behind the origin.
-    world.add_ellipsoids([[10.0, 0.9, 1.0]], [[1.0, 0.05, 1.0]], 0.0, OBSTACLE, 0.0, "rock")
-    world.add_ellipsoids([[-10.0, 0.0, 1.0]], [[1.0, 1.0, 1.0]], 0.0, OBSTACLE, 0.0, "rock")
+    world.add_ellipsoids(
+        [[10.0, 0.9, 1.0]], [[1.0, 0.05, 1.0]], yaw=0.0, cls=OBSTACLE, porosity=0.0, kind="rock"
+    )
+    world.add_ellipsoids(
+        [[-10.0, 0.0, 1.0]], [[1.0, 1.0, 1.0]], yaw=0.0, cls=OBSTACLE, porosity=0.0, kind="rock"
+    )
     hits = cast_rays(world, np.array([0.0, 0.0, 1.0]), unit([[1, 0, -0.05]]))
     assert hits.obj[0] == -1
     assert hits.t[0] == pytest.approx(1 / np.sin(np.arctan(0.05)), rel=2e-3)
@@ -193,15 +201,15 @@ def test_foliage_marks_shrub_surfaces_only():
 
     from fewshot_seg.synth.biomes import DRY_VEG
 
-    world = generate_world(get_biome("san_diego"), 0)
+    world = generate_world(get_biome("san_diego"), seed=0)
     assert world.biome.foliage > 0
     camera = PinholeCamera.from_fov(160, 120, 90)
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
     T[:3, 3] = (20.0, float(world.trail.centre_y(np.array([20.0]))[0]), 2.0)
-    leafy = render(world, camera, T, np.random.default_rng(0))
+    leafy = render(world, camera, T, rng=np.random.default_rng(0))
     world.biome = dataclasses.replace(world.biome, foliage=0.0)
-    plain = render(world, camera, T, np.random.default_rng(0))
+    plain = render(world, camera, T, rng=np.random.default_rng(0))
     shrub = np.isin(leafy.label, [DRY_VEG, LUSH_VEG]) & (leafy.obj >= 0)
     assert shrub.mean() > 0.05
     np.testing.assert_array_equal(leafy.rgb[~shrub], plain.rgb[~shrub])
@@ -230,7 +238,7 @@ def test_terrain_march_finds_the_first_crossing_of_a_dense_walk():
     """
     from fewshot_seg.synth.raycast import march_terrain
 
-    world = generate_world(get_biome("mojave"), 3)
+    world = generate_world(get_biome("mojave"), seed=3)
     rng = np.random.default_rng(0)
     x, y = 10.0, float(world.trail.centre_y(np.array([10.0]))[0])
     origin = np.array([x, y, float(world.surface_height(np.array([x]), np.array([y]))[0]) + 1.5])
@@ -243,11 +251,11 @@ def test_terrain_march_finds_the_first_crossing_of_a_dense_walk():
     below = points[..., 2] <= world.surface_height(points[..., 0], points[..., 1])
     walked = np.where(below.any(1), steps[below.argmax(1)], np.inf)
     assert np.isfinite(walked).mean() > 0.7  # most rays meet the ground within 40 m
-    uncapped = march_terrain(world, origin, dirs, np.full(len(dirs), 40.0), max_steps=4000)
+    uncapped = march_terrain(world, origin, dirs, t_max=np.full(len(dirs), 40.0), max_steps=4000)
     assert np.array_equal(np.isfinite(uncapped), np.isfinite(walked))
     hit = np.isfinite(uncapped)
     assert np.abs(uncapped[hit] - walked[hit]).max() < 0.02
-    capped = march_terrain(world, origin, dirs, np.full(len(dirs), 40.0))
+    capped = march_terrain(world, origin, dirs, t_max=np.full(len(dirs), 40.0))
     hit = np.isfinite(capped)
     assert np.array_equal(capped[hit], uncapped[hit])
     assert hit.sum() >= 0.95 * np.isfinite(walked).sum()

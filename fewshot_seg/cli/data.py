@@ -60,7 +60,13 @@ def remap(
         options = protocol_options(table, protocol, options)
     with progress_bar("remap") as advance:
         count = remap_dataset(
-            table, src, dst, options, list_file, overwrite=overwrite, progress=advance
+            table,
+            src,
+            dst,
+            options=options,
+            list_file=list_file,
+            overwrite=overwrite,
+            progress=advance,
         )
     echo_written(f"{dst} ({count} samples, {table.target.name})")
 

@@ -65,7 +65,9 @@ def ingest(
         splits=tuple(split),
     )
     with progress_bar("ingest") as advance:
-        summary = ingest_export(fmt, export, dst, images, ontology, options, advance)
+        summary = ingest_export(
+            fmt, export, dst, images=images, ontology=ontology, options=options, progress=advance
+        )
     echo_written(f"{dst}: {summary.line()}")
 
 

@@ -123,7 +123,13 @@ def select(
             advance(done, total, stage)
 
         selection = select_frames(
-            source, checkpoint, out, options, settings, overwrite=overwrite, progress=step
+            source,
+            checkpoint,
+            out,
+            options=options,
+            config=settings,
+            overwrite=overwrite,
+            progress=step,
         )
     reasons = selection["reason"].value_counts()
     summary = ", ".join(f"{count} {reason}" for reason, count in reasons.items())

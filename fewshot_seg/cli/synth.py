@@ -40,7 +40,13 @@ def dataset(
     options = DatasetOptions(size=parse_size(size, "--size"), sparse=sparse, workers=workers)
     with progress_bar(f"synth {biome}") as advance:
         written = write_synth_dataset(
-            out, biome, images, seed, options, overwrite=overwrite, progress=advance
+            out,
+            biome=biome,
+            images=images,
+            seed=seed,
+            options=options,
+            overwrite=overwrite,
+            progress=advance,
         )
     echo_written(f"{out} ({', '.join(f'{k}: {v}' for k, v in written.items())} samples)")
 
@@ -92,7 +98,13 @@ def log(
 
         with progress_bar("synth survey") as advance:
             meta = write_survey_log(
-                out, biome, novel_biome, seed, options, overwrite=overwrite, progress=advance
+                out,
+                seen_biome=biome,
+                novel_biome=novel_biome,
+                seed=seed,
+                options=options,
+                overwrite=overwrite,
+                progress=advance,
             )
         echo_written(
             f"{out} ({meta['scans']} scans, {len(meta['segments'])} segments, "
@@ -103,7 +115,13 @@ def log(
         raise FewshotError("--novel-biome", "only for --scenario survey")
     with progress_bar(f"synth {scenario}") as advance:
         meta = write_synth_log(
-            out, scenario, biome, seed, options, overwrite=overwrite, progress=advance
+            out,
+            scenario=scenario,
+            biome=biome,
+            seed=seed,
+            options=options,
+            overwrite=overwrite,
+            progress=advance,
         )
     echo_written(
         f"{out} ({meta['scans']} scans, {meta['gt_voxels']['voxels']} ground-truth voxels)"
@@ -138,7 +156,14 @@ def frames_to_dataset(
     camera = camera or (None if picked is None else picked.camera)
     rules = SparsifyOptions(max_labeled=max_labeled, margin=margin, seed=seed, workers=workers)
     written = frames_to_dataset(
-        log, out, stamps, camera, dense=dense, split=split, sparsify=rules, overwrite=overwrite
+        log,
+        out,
+        stamps=stamps,
+        camera=camera,
+        dense=dense,
+        split=split,
+        sparsify=rules,
+        overwrite=overwrite,
     )
     labels = "dense" if dense else f"sparse, at most {max_labeled:.0%} of each image"
     echo_written(f"{out} ({written} frames, {labels})")

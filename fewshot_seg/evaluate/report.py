@@ -365,7 +365,7 @@ def prediction_picture(rgb: np.ndarray, pred: np.ndarray, ontology: Ontology) ->
 
     unassigned = is_unassigned(pred, ontology.num_classes)
     assigned = np.where(unassigned, IGNORE_INDEX, pred).astype(np.uint8)
-    out = overlay(rgb, assigned, ontology)
+    out = overlay(rgb, assigned, ontology=ontology)
     hatch = hatch_mask(*pred.shape)
     out[unassigned & hatch] = UNASSIGNED_COLOUR
     out[unassigned & ~hatch] = (out[unassigned & ~hatch] // 3).astype(np.uint8)
@@ -470,7 +470,7 @@ def sample_picture(
         pred = cv2.resize(pred.astype(np.int32), size, interpolation=cv2.INTER_NEAREST)
     panels = [
         (rgb, "image"),
-        (overlay(rgb, label, ontology), "ground truth"),
+        (overlay(rgb, label, ontology=ontology), "ground truth"),
         (prediction_picture(rgb, pred, ontology), f"prediction (p >= {threshold:g})"),
         (error_picture(label, pred, ontology.num_classes), "errors: green right, orange wrong"),
     ]

@@ -267,6 +267,7 @@ def ingest_export(
     fmt: str,
     export: str | os.PathLike[str],
     dst: str | os.PathLike[str],
+    *,
     images: str | os.PathLike[str],
     ontology: str | os.PathLike[str],
     options: IngestOptions = IngestOptions(),
@@ -307,11 +308,11 @@ def ingest_export(
         fmt,
         export,
         classes,
-        options.stroke_width,
-        options.background,
-        options.colours,
-        report,
-        index.size,
+        stroke_width=options.stroke_width,
+        background=options.background,
+        colours=options.colours,
+        report=report,
+        image_size=index.size,
     )
     missing: list[str] = []
     claims = _Claims(export, index.root)

@@ -166,6 +166,7 @@ def _remap_one(pair: SourcePair) -> dict[str, str]:
 def map_samples(
     pairs: list[SourcePair],
     remap: Remap,
+    *,
     options: RemapOptions,
     root: Path,
     progress: ProgressCallback | None = None,
@@ -185,9 +186,9 @@ def remap_dataset(
     remap: Remap | str,
     src: str | os.PathLike[str],
     dst: str | os.PathLike[str],
+    *,
     options: RemapOptions = RemapOptions(),
     list_file: str | os.PathLike[str] | None = None,
-    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
 ) -> int:
@@ -226,7 +227,7 @@ def remap_dataset(
             "dataset_source": source_info.source or defaults["dataset_source"],
         }
     elif kind == "paired_files":
-        pairs = find_pairs(layout, src, remap.path, list_file)
+        pairs = find_pairs(layout, src, where=remap.path, list_file=list_file)
     else:
         raise FewshotError(remap.path, f"unknown layout kind {kind!r}")
     if options.crop_bottom < 0:
@@ -246,6 +247,6 @@ def remap_dataset(
         extra={"remap": remap.name},
     )
     with DatasetWriter(dst, info, overwrite=overwrite) as writer:
-        for row in map_samples(pairs, remap, options, writer.root, progress):
+        for row in map_samples(pairs, remap, options=options, root=writer.root, progress=progress):
             writer.add(**row)
     return len(pairs)

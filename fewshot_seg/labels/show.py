@@ -34,7 +34,7 @@ MIN_LEGEND_WIDTH = 340
 
 
 def overlay(
-    rgb: np.ndarray, label: np.ndarray, ontology: Ontology, alpha: float = 0.5
+    rgb: np.ndarray, label: np.ndarray, *, ontology: Ontology, alpha: float = 0.5
 ) -> np.ndarray:
     """Label colours over an image.
 
@@ -147,7 +147,7 @@ def show_dataset(
         for done, i in enumerate(picks, 1):
             sample = samples[int(i)]
             rgb, label = data.read_pair(sample)
-            picture = overlay(rgb, label, data.ontology)
+            picture = overlay(rgb, label, ontology=data.ontology)
             write_rgb(Path(root) / f"{sample.id}.png", overlay_with_legend(picture, data.ontology))
             share = float((label != IGNORE_INDEX).mean()) * 100
             tiles.append((f"{sample.id} ({share:.0f}% labelled)", picture))

@@ -118,6 +118,7 @@ def _read_list(src: Path, list_file: Path) -> list[tuple[str, str]]:
 def find_pairs(
     layout: dict[str, Any],
     src: str | os.PathLike[str],
+    *,
     where: str = "layout",
     list_file: str | os.PathLike[str] | None = None,
 ) -> list[SourcePair]:

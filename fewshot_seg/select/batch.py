@@ -93,7 +93,7 @@ def event_windows(inputs: BatchInputs, config: SelectConfig) -> list[tuple[str, 
 
 
 def choose_batch(
-    inputs: BatchInputs, config: SelectConfig, budget: int, min_gap_s: float
+    inputs: BatchInputs, *, config: SelectConfig, budget: int, min_gap_s: float
 ) -> tuple[list[int], list[str]]:
     """The picks and the reason of each, in pick order.
 
@@ -148,10 +148,10 @@ def choose_batch(
             inputs.score,
             x,
             inputs.stamps,
-            rest,
-            min_gap_s,
-            config.diversity,
-            config.duplicate_distance,
+            budget=rest,
+            min_gap_s=min_gap_s,
+            diversity=config.diversity,
+            duplicate_distance=config.duplicate_distance,
             chosen=picks,
             eligible=eligible,
         )

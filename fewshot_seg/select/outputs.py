@@ -103,7 +103,7 @@ def _outline_colour(class_index: int, ontology: Ontology) -> np.ndarray:
 
 
 def frame_polygons(
-    predictor: Predictor, rgb: np.ndarray, ontology: Ontology, config: SelectConfig
+    predictor: Predictor, rgb: np.ndarray, *, ontology: Ontology, config: SelectConfig
 ) -> list[Polygon]:
     """The pre-annotation polygons of one (H, W, 3) uint8 RGB frame, at its stored size.
 
@@ -117,7 +117,7 @@ def frame_polygons(
     probs = predictor.probabilities(predictor.prepare(rgb)[None], (height, width))[0]
     return preannotate.confident_polygons(
         class_map(probs, config.threshold),
-        ontology.num_classes,
+        num_classes=ontology.num_classes,
         epsilon_px=config.preannotation.epsilon_px,
         min_area_px=config.preannotation.min_area_px,
     )
@@ -137,6 +137,7 @@ def preannotation_scores(
     predictor: Predictor,
     source: FrameSource,
     picks: list[int],
+    *,
     ontology: Ontology,
     config: SelectConfig,
     truth: Callable[[int], np.ndarray | None],
@@ -146,7 +147,8 @@ def preannotation_scores(
 
     return [
         score_polygons(
-            frame_polygons(predictor, read_rgb(source.paths[i]), ontology, config), truth(i)
+            frame_polygons(predictor, read_rgb(source.paths[i]), ontology=ontology, config=config),
+            truth(i),
         )
         for i in picks
     ]
@@ -156,6 +158,7 @@ def write_selection(
     root: Path,
     predictor: Predictor,
     source: FrameSource,
+    *,
     picks: list[int],
     selection: pd.DataFrame,
     table: pd.DataFrame,
@@ -183,11 +186,16 @@ def write_selection(
         shutil.copyfile(path, images_dir / name)
         rgb = read_rgb(path)
         height, width = rgb.shape[:2]
-        polygons = frame_polygons(predictor, rgb, ontology, config)
+        polygons = frame_polygons(predictor, rgb, ontology=ontology, config=config)
         annotated.append(PreannotatedImage(name, width, height, polygons))
         scores.append(score_polygons(polygons, truth(index) if truth is not None else None))
         write_labelme_json(
-            images_dir / f"{Path(name).stem}.json", name, width, height, polygons, ontology
+            images_dir / f"{Path(name).stem}.json",
+            name,
+            width=width,
+            height=height,
+            polygons=polygons,
+            ontology=ontology,
         )
         thumbs.append(rgb)
         captions.append((f"#{int(row['rank'])} {row['why']}", _where(source, index, row)))

@@ -103,10 +103,10 @@ def _regions(mask: np.ndarray, min_area_px: float) -> list[tuple[int, np.ndarray
 
 def confident_polygons(
     classes: np.ndarray,
+    *,
     num_classes: int,
     epsilon_px: float = 1.0,
     min_area_px: float = 64,
-    *,
     unsure_holes: bool = True,
 ) -> list[Polygon]:
     """Polygons of the confident regions of a class map.

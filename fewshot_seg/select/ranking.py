@@ -177,11 +177,11 @@ def pick(
     score: np.ndarray,
     embeddings: np.ndarray,
     stamps: np.ndarray | None,
+    *,
     budget: int,
     min_gap_s: float,
     diversity: float,
     duplicate_distance: float = 0.0,
-    *,
     chosen: Sequence[int] = (),
     eligible: np.ndarray | None = None,
 ) -> list[int]:

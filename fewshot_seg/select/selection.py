@@ -154,6 +154,7 @@ def _batches(
 def frame_signals(
     predictor: Predictor,
     source: FrameSource,
+    *,
     config: SelectConfig,
     minority: list[int],
     batch: int,
@@ -203,7 +204,7 @@ def frame_signals(
 
 
 def training_embeddings(
-    predictor: Predictor, dataset: str | os.PathLike[str], workers: int, batch: int
+    predictor: Predictor, dataset: str | os.PathLike[str], *, workers: int, batch: int
 ) -> np.ndarray:
     """(N, D) embeddings of a dataset's training images, from the encoder alone.
 
@@ -276,6 +277,7 @@ class MeasuredFrames:
 def measure_frames(
     source_path: str | os.PathLike[str],
     checkpoint: str | os.PathLike[str],
+    *,
     options: SelectOptions,
     config: SelectConfig,
     progress: ProgressCallback | None = None,
@@ -310,7 +312,13 @@ def measure_frames(
     predictor = Predictor(model, inference)
     report = None if progress is None else (lambda done, total: progress("frames", done, total))
     result = frame_signals(
-        predictor, source, config, minority, options.batch, options.workers, report
+        predictor,
+        source,
+        config=config,
+        minority=minority,
+        batch=options.batch,
+        workers=options.workers,
+        progress=report,
     )
     table = result.table
     reverses = np.zeros(0, np.int64)
@@ -326,7 +334,9 @@ def measure_frames(
     if options.against:
         reference = np.concatenate(
             [
-                training_embeddings(predictor, dataset, options.workers, options.batch)
+                training_embeddings(
+                    predictor, dataset, workers=options.workers, batch=options.batch
+                )
                 for dataset in options.against
             ]
         )
@@ -346,7 +356,7 @@ def measure_frames(
 
 
 def rank_frames(
-    measured: MeasuredFrames, config: SelectConfig, budget: int, min_gap_s: float
+    measured: MeasuredFrames, *, config: SelectConfig, budget: int, min_gap_s: float
 ) -> tuple[pd.DataFrame, pd.DataFrame, list[int]]:
     """Score and pick (:func:`fewshot_seg.select.batch.choose_batch`).
 
@@ -372,7 +382,7 @@ def rank_frames(
         tuple(events),
         balanced=table["balanced_entropy"].to_numpy(np.float64),
     )
-    picks, why_picked = choose_batch(inputs, config, budget, min_gap_s)
+    picks, why_picked = choose_batch(inputs, config=config, budget=budget, min_gap_s=min_gap_s)
     selection = table.iloc[picks].copy()
     selection.insert(0, "rank", np.arange(1, len(picks) + 1))
     # The score method's picks are named by their leading signal, and one whose every
@@ -391,9 +401,9 @@ def select_frames(
     source_path: str | os.PathLike[str],
     checkpoint: str | os.PathLike[str],
     out: str | os.PathLike[str],
+    *,
     options: SelectOptions,
     config: SelectConfig | None = None,
-    *,
     overwrite: bool = False,
     progress: ProgressCallback | None = None,
     measured: MeasuredFrames | None = None,
@@ -427,8 +437,12 @@ def select_frames(
     )
     check_destination(out, overwrite=overwrite)
     if measured is None:
-        measured = measure_frames(source_path, checkpoint, options, config, progress)
-    selection, table, picks = rank_frames(measured, config, options.budget, options.min_gap_s)
+        measured = measure_frames(
+            source_path, checkpoint, options=options, config=config, progress=progress
+        )
+    selection, table, picks = rank_frames(
+        measured, config=config, budget=options.budget, min_gap_s=options.min_gap_s
+    )
     source, predictor = measured.source, measured.predictor
 
     def stage(name: str) -> Callable[[int, int], None] | None:
@@ -441,12 +455,12 @@ def select_frames(
             root,
             predictor,
             source,
-            picks,
-            selection,
-            table,
-            measured.ontology,
-            config,
-            stage("annotate"),
+            picks=picks,
+            selection=selection,
+            table=table,
+            ontology=measured.ontology,
+            config=config,
+            progress=stage("annotate"),
             truth=camera_truth(source, measured.ontology),
         )
         meta = _select_yaml(source_path, checkpoint, options, config, measured, len(picks))

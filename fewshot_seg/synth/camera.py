@@ -118,6 +118,7 @@ def shade(
     world: World,
     hits: RayHits,
     dirs_world: np.ndarray,
+    *,
     biome: Biome,
     exposure: float = 1.0,
     light: Light | None = None,
@@ -219,6 +220,7 @@ def render(
     world: World,
     camera: PinholeCamera,
     T_world_camera: np.ndarray,
+    *,
     rng: np.random.Generator,
     max_range: float = 150.0,
 ) -> Render:
@@ -241,7 +243,7 @@ def render(
     corner = np.array([camera.cx / camera.fx, camera.cy / camera.fy, 1.0])
     half_angle = float(np.arctan(np.linalg.norm(corner[:2]))) + 0.02
     view = (np.asarray(T_world_camera[:3, 2], np.float64), half_angle)
-    hits = cast_rays(world, T_world_camera[:3, 3], dirs, max_range, view=view)
+    hits = cast_rays(world, T_world_camera[:3, 3], dirs, max_range=max_range, view=view)
     exposure = float(rng.uniform(0.85, 1.15))
     biome = world.biome
     light = Light(exposure=exposure)
@@ -255,7 +257,7 @@ def render(
             white_balance=(1 + 0.25 * j * cast, 1.0, 1 - 0.25 * j * cast),
             sun_elevation=float(np.clip(biome.sun_elevation + 30 * j * rng.uniform(-1, 1), 10, 85)),
         )
-    colour = shade(world, hits, dirs, biome, light=light)
+    colour = shade(world, hits, dirs, biome=biome, light=light)
     shape = (camera.height, camera.width)
     rgb = colour.reshape(*shape, 3) * 255 + rng.normal(0, 2.5, (*shape, 3))
     rgb = np.clip(rgb, 0, 255).astype(np.uint8)
@@ -273,6 +275,7 @@ def stereo_points(
     depth: np.ndarray,
     label: np.ndarray,
     camera: PinholeCamera,
+    *,
     rng: np.random.Generator,
     stride: int = 4,
     baseline: float = 0.3,

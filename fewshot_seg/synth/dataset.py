@@ -132,11 +132,11 @@ def split_of(index: int, total: int) -> str:
 
 def write_synth_dataset(
     out: str | os.PathLike[str],
+    *,
     biome: str,
     images: int,
     seed: int,
     options: DatasetOptions = DatasetOptions(),
-    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, int]:
@@ -186,14 +186,14 @@ def write_synth_dataset(
         with DatasetWriter(root / "dense", info) as writer:
             for i in range(images):
                 if i % per_world == 0:
-                    world = generate_world(preset, _world_seed(seed, i // per_world))
+                    world = generate_world(preset, seed=_world_seed(seed, i // per_world))
                     # The stretches in a shuffled order: the splits go by index (split_of),
                     # and the test views should not all stand at the trail's far end.
                     order = stream(seed, "dataset/stretches", i // per_world).permutation(per_world)
                 assert world is not None  # made at i = 0 (and every per_world views)
                 rng = stream(seed, f"dataset/{preset.name}/view", i)
                 stretch = (int(order[i % per_world]), per_world)
-                view = render(world, camera, random_view(world, rng, stretch=stretch), rng)
+                view = render(world, camera, random_view(world, rng, stretch=stretch), rng=rng)
                 sample = f"{preset.name}_{seed}_{i:05d}"
                 image = writer.image_relpath(sample, ".jpg")
                 write_rgb(writer.root / image, view.rgb)
@@ -225,7 +225,7 @@ def _remap(src: Path, dst: Path, workers: int) -> int:
     """
     from fewshot_seg.labels.remap import RemapOptions, remap_dataset
 
-    return remap_dataset("ours10", src, dst, RemapOptions(workers=workers))
+    return remap_dataset("ours10", src, dst, options=RemapOptions(workers=workers))
 
 
 #: The sparse labeller's margin (px) at :data:`MARGIN_REFERENCE_HEIGHT` (``fewshot sparsify``'s

@@ -25,6 +25,7 @@ from fewshot_seg.synth.world import Trail, World
 
 def generate_world(
     biome: Biome,
+    *,
     seed: int,
     x_range: tuple[float, float] = (-30.0, 130.0),
     half_width: float = 45.0,
@@ -59,7 +60,9 @@ def generate_world(
             wavelength=float(rng.uniform(60.0, 120.0)),
             phase=float(rng.uniform(0, 2 * np.pi)),
         )
-    fields = terrain_fields(biome, rng, trail, x_range, half_width, res)
+    fields = terrain_fields(
+        biome, rng=rng, trail=trail, x_range=x_range, half_width=half_width, res=res
+    )
     world = World(
         biome=biome,
         x0=fields.x0,
@@ -74,7 +77,7 @@ def generate_world(
         edge=fields.edge,
         grass_cut=fields.grass_cut,
     )
-    add_puddles(world, rng, fields, x_range, density)
+    add_puddles(world, rng=rng, fields=fields, x_range=x_range, density=density)
     clear = list(clear or [])
     scatter = Scatter(world, rng, x_range, half_width, density, clear)
     # The order of the draws from the world's stream is part of the seed's meaning.
@@ -83,7 +86,16 @@ def generate_world(
     # The paper biomes' water bodies and man-made obstacles draw from streams of their own,
     # so the older presets (which have none) keep their exact worlds.
     if biome.creeks > 0 or biome.flood > 0:
-        add_water_bodies(world, stream(seed, "world/water"), fields.gx, fields.gy, density, clear)
+        add_water_bodies(
+            world,
+            rng=stream(seed, "world/water"),
+            gx=fields.gx,
+            gy=fields.gy,
+            density=density,
+            clear=clear,
+        )
     if biome.fences > 0:
-        add_fences(world, stream(seed, "world/fences"), scatter.area * density, clear)
+        add_fences(
+            world, rng=stream(seed, "world/fences"), area=scatter.area * density, clear=clear
+        )
     return world

@@ -21,7 +21,7 @@ __all__ = ["close_voxels", "ground_truth_voxels", "voxel_counts", "water_surface
 
 
 def water_surface_points(
-    view: Render, camera: PinholeCamera, T_world_camera: np.ndarray, stride: int
+    view: Render, camera: PinholeCamera, T_world_camera: np.ndarray, *, stride: int
 ) -> np.ndarray:
     """(M, 3) float32 world points (m) of the water the camera sees, noise free.
 
@@ -38,7 +38,9 @@ def water_surface_points(
     return (t + (rays * view.distance[sel][:, None]) @ R.T).astype(np.float32)
 
 
-def voxel_counts(points: np.ndarray, cls: np.ndarray, obj: np.ndarray, size: float) -> pd.DataFrame:
+def voxel_counts(
+    points: np.ndarray, cls: np.ndarray, obj: np.ndarray, *, size: float
+) -> pd.DataFrame:
     """Points per (voxel, ours10 class, object) of one frame."""
     keys = np.floor(points / size).astype(np.int32)
     frame = pd.DataFrame(
@@ -92,6 +94,7 @@ def ground_truth_voxels(counts: list[pd.DataFrame], voxel_size: float) -> pd.Dat
 
 def close_voxels(
     points: np.ndarray,
+    *,
     view: Render,
     camera: PinholeCamera,
     T_world_camera: np.ndarray,

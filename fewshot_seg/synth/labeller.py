@@ -107,9 +107,9 @@ def _biome_of(log_root: Path, stamps: np.ndarray) -> list[str]:
 def frames_to_dataset(
     log: str | os.PathLike[str],
     out: str | os.PathLike[str],
+    *,
     stamps: np.ndarray | None = None,
     camera: str | None = None,
-    *,
     dense: bool = False,
     split: str = "train",
     sparsify: SparsifyOptions = SparsifyOptions(),
@@ -176,7 +176,10 @@ def frames_to_dataset(
             stage = root / ".sparse"
         if spec is not None and spec.remap is not None:
             remap_dataset(
-                spec.remap, stage, root / ".remapped", RemapOptions(workers=sparsify.workers)
+                spec.remap,
+                stage,
+                root / ".remapped",
+                options=RemapOptions(workers=sparsify.workers),
             )
             stage = root / ".remapped"
         for entry in os.listdir(stage):

@@ -111,13 +111,13 @@ class Scan:
 
 
 def simulate_scan(
-    world: World, model: LidarModel, T_world_lidar: np.ndarray, rng: np.random.Generator
+    world: World, model: LidarModel, T_world_lidar: np.ndarray, *, rng: np.random.Generator
 ) -> Scan:
     """Cast one revolution of the LiDAR from ``T_world_lidar`` (4x4, lidar pose in the world)."""
     dirs_lidar = model.directions()
     R = np.asarray(T_world_lidar[:3, :3], np.float32)
     dirs = dirs_lidar @ R.T
-    hits = cast_rays(world, T_world_lidar[:3, 3], dirs, model.max_range, porous=rng)
+    hits = cast_rays(world, T_world_lidar[:3, 3], dirs, max_range=model.max_range, porous=rng)
     hit = hits.hit
     truth_world = hits.point[hit]
     truth_cls = hits.cls[hit]

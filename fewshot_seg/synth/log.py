@@ -197,7 +197,7 @@ def check_options(options: LogOptions) -> None:
         raise FewshotError("--camera-pitch", "must be between -10 and 60 degrees (down)")
 
 
-def plan_drive(scenario: str, biome: str, seed: int, options: LogOptions) -> Drive:
+def plan_drive(scenario: str, biome: str, *, seed: int, options: LogOptions) -> Drive:
     """Build the world and the track of a drive (nothing rendered yet).
 
     Raises:
@@ -205,7 +205,7 @@ def plan_drive(scenario: str, biome: str, seed: int, options: LogOptions) -> Dri
     """
     preset = get_biome(biome)
     check_options(options)
-    scene = make_scenario(scenario, preset, seed, options.rate_hz)
+    scene = make_scenario(scenario, preset, seed=seed, rate_hz=options.rate_hz)
     poses = scene.poses()
     dt_ns = int(round(1e9 / options.rate_hz))
     return Drive(
@@ -239,17 +239,21 @@ class Frame:
 
 
 def simulate_frame(
-    drive: Drive, scenario: str, seed: int, T_world_vehicle: np.ndarray, options: LogOptions
+    drive: Drive, *, scenario: str, seed: int, T_world_vehicle: np.ndarray, options: LogOptions
 ) -> Frame:
     """Measure one pose: the random stream is a function of the seed and the pose."""
     rng = stream(seed, f"log/{scenario}/pose", _pose_key(T_world_vehicle))
     scan = simulate_scan(
-        drive.scene.world, drive.lidar, T_world_vehicle @ drive.T_vehicle_lidar, rng
+        drive.scene.world, drive.lidar, T_world_vehicle @ drive.T_vehicle_lidar, rng=rng
     )
     T_wc = T_world_vehicle @ drive.T_vehicle_camera
-    view = render(drive.scene.world, drive.camera, T_wc, rng)
-    probs = simulate_semantics(ours10_to_offroad6(view.label), view.distance, rng, SegmenterNoise())
-    stereo = stereo_points(view.depth, view.label, drive.camera, rng, options.stereo_stride)
+    view = render(drive.scene.world, drive.camera, T_wc, rng=rng)
+    probs = simulate_semantics(
+        ours10_to_offroad6(view.label), view.distance, rng=rng, noise=SegmenterNoise()
+    )
+    stereo = stereo_points(
+        view.depth, view.label, drive.camera, rng=rng, stride=options.stereo_stride
+    )
     return Frame(scan, view, probs, stereo, T_wc)
 
 
@@ -271,12 +275,14 @@ def frame_voxel_counts(frame: Frame, camera: PinholeCamera, options: LogOptions)
     surface.
     """
     scan = frame.scan
-    water = water_surface_points(frame.view, camera, frame.T_world_camera, options.stereo_stride)
+    water = water_surface_points(
+        frame.view, camera, frame.T_world_camera, stride=options.stereo_stride
+    )
     return voxel_counts(
         np.concatenate([scan.truth_world, water]),
         np.concatenate([scan.truth_cls, np.full(len(water), WATER, np.uint8)]),
         np.concatenate([scan.truth_obj, np.full(len(water), -1, np.int32)]),
-        options.voxel_size,
+        size=options.voxel_size,
     )
 
 
@@ -295,7 +301,7 @@ class DriveRecord:
     close_first: dict[tuple[int, int, int], int] = field(default_factory=dict)
 
     def track_hazard(
-        self, frame: Frame, index: int, hazard: int, drive: Drive, voxel: float
+        self, frame: Frame, index: int, *, hazard: int, drive: Drive, voxel: float
     ) -> None:
         """Record how much of the hazard scan ``index`` shows, and how close."""
         view, scan = frame.view, frame.scan
@@ -304,12 +310,12 @@ class DriveRecord:
         on_hazard = scan.truth_obj == hazard
         for key in close_voxels(
             scan.truth_world[on_hazard],
-            view,
-            drive.camera,
-            frame.T_world_camera,
-            hazard,
-            voxel,
-            CLOSE_RANGE_M,
+            view=view,
+            camera=drive.camera,
+            T_world_camera=frame.T_world_camera,
+            hazard=hazard,
+            voxel_size=voxel,
+            max_range=CLOSE_RANGE_M,
         ):
             self.close_first.setdefault(key, index)
 
@@ -317,10 +323,10 @@ class DriveRecord:
 def drive_into(
     log: LogWriter,
     drive: Drive,
+    *,
     scenario: str,
     seed: int,
     options: LogOptions,
-    *,
     stamps: np.ndarray,
     ground_truth: bool = True,
     progress: Callable[[int, int], None] | None = None,
@@ -342,12 +348,14 @@ def drive_into(
     hazard = drive.scene.meta.get("hazard", {}).get("object_id")
     record = DriveRecord()
     for k, (stamp, T_wv) in enumerate(zip(stamps, drive.poses, strict=True)):
-        frame = simulate_frame(drive, scenario, seed, T_wv, options)
+        frame = simulate_frame(
+            drive, scenario=scenario, seed=seed, T_world_vehicle=T_wv, options=options
+        )
         write_frame(log, frame, int(stamp), labels=options.labels)
         if ground_truth:
             record.counts.append(frame_voxel_counts(frame, drive.camera, options))
         if hazard is not None:
-            record.track_hazard(frame, k, hazard, drive, options.voxel_size)
+            record.track_hazard(frame, k, hazard=hazard, drive=drive, voxel=options.voxel_size)
         if progress is not None:
             progress(k + 1, len(drive.poses))
     return record
@@ -355,11 +363,11 @@ def drive_into(
 
 def write_synth_log(
     out: str | os.PathLike[str],
+    *,
     scenario: str,
     biome: str,
     seed: int,
     options: LogOptions = LogOptions(),
-    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
@@ -380,11 +388,17 @@ def write_synth_log(
     Raises:
         FewshotError: unknown scenario or biome, bad options, ``out`` exists.
     """
-    drive = plan_drive(scenario, biome, seed, options)
+    drive = plan_drive(scenario, biome, seed=seed, options=options)
     with LogWriter(out, overwrite=overwrite, pose_digits=POSE_DIGITS) as log:
         log.calibration = drive.calibration(labels=options.labels)
         record = drive_into(
-            log, drive, scenario, seed, options, stamps=drive.stamps, progress=progress
+            log,
+            drive,
+            scenario=scenario,
+            seed=seed,
+            options=options,
+            stamps=drive.stamps,
+            progress=progress,
         )
         log.add_poses(drive.stamps, *drive.track())
         gt = ground_truth_voxels(record.counts, options.voxel_size)

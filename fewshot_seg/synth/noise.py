@@ -19,7 +19,7 @@ def stream(seed: int, purpose: str, index: int = 0) -> np.random.Generator:
 
 
 def fractal_noise(
-    rng: np.random.Generator, shape: tuple[int, int], cell: float, octaves: int = 4
+    rng: np.random.Generator, shape: tuple[int, int], *, cell: float, octaves: int = 4
 ) -> np.ndarray:
     """Smooth value noise on a grid (fractal sum of bicubically upsampled random lattices).
 

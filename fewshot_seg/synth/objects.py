@@ -73,10 +73,10 @@ def add_bushes(world: World, rng: np.random.Generator, scatter: Scatter) -> None
         world.add_ellipsoids(
             np.c_[bushes, z + 0.6 * hz],
             np.c_[r, r * rng.uniform(0.8, 1.2, len(r)), hz],
-            rng.uniform(0, np.pi, len(r)),
-            bush_cls,
-            BUSH_POROSITY,
-            "bush",
+            yaw=rng.uniform(0, np.pi, len(r)),
+            cls=bush_cls,
+            porosity=BUSH_POROSITY,
+            kind="bush",
         )
 
 
@@ -89,11 +89,11 @@ def add_trees(world: World, rng: np.random.Generator, scatter: Scatter) -> None:
         world.add_tree(
             float(x),
             float(y),
-            th,
-            rng.uniform(0.15, 0.35),
-            rng.uniform(1.5, 3.2),
-            (rng.normal(0, 0.4), rng.normal(0, 0.4)),
-            LUSH_VEG if rng.random() < biome.lush_share else DRY_VEG,
+            trunk_height=th,
+            trunk_radius=rng.uniform(0.15, 0.35),
+            canopy_radius=rng.uniform(1.5, 3.2),
+            canopy_offset=(rng.normal(0, 0.4), rng.normal(0, 0.4)),
+            cls=LUSH_VEG if rng.random() < biome.lush_share else DRY_VEG,
         )
 
 
@@ -109,10 +109,10 @@ def add_rocks(world: World, rng: np.random.Generator, scatter: Scatter) -> None:
         world.add_ellipsoids(
             np.c_[rocks, z + 0.35 * rr[:, 2]],
             rr,
-            rng.uniform(0, np.pi, len(rr)),
-            OBSTACLE,
-            0.0,
-            "rock",
+            yaw=rng.uniform(0, np.pi, len(rr)),
+            cls=OBSTACLE,
+            porosity=0.0,
+            kind="rock",
         )
 
 
@@ -126,15 +126,15 @@ def add_logs(world: World, rng: np.random.Generator, scatter: Scatter) -> None:
         world.add_ellipsoids(
             np.c_[logs, z + 0.6 * rad],
             np.c_[half, rad, rad],
-            rng.uniform(0, np.pi, len(logs)),
-            LOG,
-            0.0,
-            "log",
+            yaw=rng.uniform(0, np.pi, len(logs)),
+            cls=LOG,
+            porosity=0.0,
+            kind="log",
         )
 
 
 def add_fences(
-    world: World, rng: np.random.Generator, area: float, clear: list[tuple[float, float, float]]
+    world: World, *, rng: np.random.Generator, area: float, clear: list[tuple[float, float, float]]
 ) -> None:
     """Fence lines beside the trail (man-made obstacles).
 
@@ -158,7 +158,9 @@ def add_fences(
         if any(((px - cx) ** 2 + (py - cy) ** 2 < cr * cr).any() for cx, cy, cr in clear):
             continue
         height = rng.uniform(0.9, 1.5)
-        world.add_cylinders(np.c_[px, py], rng.uniform(0.06, 0.12), height, OBSTACLE, "post")
+        world.add_cylinders(
+            np.c_[px, py], rng.uniform(0.06, 0.12), height, cls=OBSTACLE, kind="post"
+        )
         mid_x, mid_y = (px[1:] + px[:-1]) / 2, (py[1:] + py[:-1]) / 2
         yaw = np.arctan2(py[1:] - py[:-1], px[1:] - px[:-1])
         half = np.hypot(px[1:] - px[:-1], py[1:] - py[:-1]) / 2
@@ -167,8 +169,8 @@ def add_fences(
             world.add_ellipsoids(
                 np.c_[mid_x, mid_y, ground + level * height],
                 np.c_[half, np.full_like(half, 0.05), np.full_like(half, 0.06)],
-                yaw,
-                OBSTACLE,
-                0.0,
-                "rail",
+                yaw=yaw,
+                cls=OBSTACLE,
+                porosity=0.0,
+                kind="rail",
             )

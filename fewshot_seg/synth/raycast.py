@@ -186,6 +186,7 @@ def march_terrain(
     world: World,
     origin: np.ndarray,
     dirs: np.ndarray,
+    *,
     t_max: np.ndarray,
     max_steps: int = 96,
 ) -> np.ndarray:
@@ -270,6 +271,7 @@ def cast_rays(
     world: World,
     origin: np.ndarray,
     dirs: np.ndarray,
+    *,
     max_range: float = 80.0,
     porous: np.random.Generator | None = None,
     view: tuple[np.ndarray, float] | None = None,
@@ -354,7 +356,7 @@ def cast_rays(
         best_group[ray] = g
         best_index[ray] = obj
 
-    t_terrain = march_terrain(world, origin, dirs, np.minimum(best_t, max_range))
+    t_terrain = march_terrain(world, origin, dirs, t_max=np.minimum(best_t, max_range))
     terrain = t_terrain < best_t
     best_t = np.where(terrain, t_terrain, best_t)
     point = (origin[None, :] + best_t[:, None] * dirs).astype(np.float32)

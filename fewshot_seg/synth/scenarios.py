@@ -73,7 +73,7 @@ def _profile(segments: list[tuple[float, float, float]], rate_hz: float) -> np.n
     return np.concatenate(out)
 
 
-def make_scenario(name: str, biome: Biome, seed: int, rate_hz: float = 5.0) -> Scenario:
+def make_scenario(name: str, biome: Biome, *, seed: int, rate_hz: float = 5.0) -> Scenario:
     """Build a scenario.
 
     Args:
@@ -96,12 +96,12 @@ def make_scenario(name: str, biome: Biome, seed: int, rate_hz: float = 5.0) -> S
 def _trail_world(biome: Biome, seed: int, clear: list[tuple[float, float, float]]) -> World:
     """The world of a set-piece scenario: a straight trail, ``clear`` (x, y, radius) kept free."""
     trail = Trail(width=biome.trail_width)
-    return generate_world(biome, seed, x_range=(-30.0, 80.0), trail=trail, clear=clear)
+    return generate_world(biome, seed=seed, x_range=(-30.0, 80.0), trail=trail, clear=clear)
 
 
 def _drive(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     """60 m along the trail at 3 m/s."""
-    world = generate_world(biome, seed, x_range=(-30.0, 110.0))
+    world = generate_world(biome, seed=seed, x_range=(-30.0, 110.0))
     x = _profile([(0.0, 60.0, 3.0)], rate_hz)
     return Scenario("drive", world, x, meta={"distance_m": 60.0})
 
@@ -115,8 +115,10 @@ def _popup(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     bush_x = rock_x - 2.5
     clear = [(rock_x - 3.0 * i, rock_y - 0.5, 3.0) for i in range(5)] + [(rock_x, rock_y, 4)]
     world = _trail_world(biome, seed, clear)
-    bush = world.add_bush(bush_x, rock_y, (1.0, 1.5, 1.2), _bush_class(biome), 0.45)
-    rock = world.add_rock(rock_x, rock_y, (0.7, 0.7, 0.95), 0.3)
+    bush = world.add_bush(
+        bush_x, rock_y, radii=(1.0, 1.5, 1.2), cls=_bush_class(biome), porosity=0.45
+    )
+    rock = world.add_rock(rock_x, rock_y, radii=(0.7, 0.7, 0.95), yaw=0.3)
     stop = rock_x - 3.5
     forward = _profile([(0.0, rock_x - 10.0, 3.0), (rock_x - 10.0, stop, 1.0)], rate_hz)
     forward = np.r_[forward, stop]
@@ -148,7 +150,14 @@ def _overhang(biome: Biome, seed: int, rate_hz: float) -> Scenario:
     for i, tx in enumerate((20.0, 26.0, 32.0)):
         side = 1.0 if i % 2 == 0 else -1.0
         ty = side * (biome.trail_width / 2 + 0.9)
-        _, canopy = world.add_tree(tx, ty, 4.4, 0.25, 3.0, (0.0, -side * 1.8))
+        _, canopy = world.add_tree(
+            tx,
+            ty,
+            trunk_height=4.4,
+            trunk_radius=0.25,
+            canopy_radius=3.0,
+            canopy_offset=(0.0, -side * 1.8),
+        )
         canopies.append(canopy)
     x = _profile([(0.0, 50.0, 3.0)], rate_hz)
     meta = {

@@ -76,6 +76,7 @@ def ours10_to_offroad6(label: np.ndarray) -> np.ndarray:
 def simulate_semantics(
     label6: np.ndarray,
     distance: np.ndarray,
+    *,
     rng: np.random.Generator,
     noise: SegmenterNoise = SegmenterNoise(),
     num_classes: int = 6,
@@ -113,7 +114,7 @@ def simulate_semantics(
     sigma = noise.logit_noise_near + (noise.logit_noise_far - noise.logit_noise_near) * w
     cell = max(4.0, width / 8)
     field = np.stack(
-        [fractal_noise(rng, (height, width), cell, octaves=2) for _ in range(num_classes)], -1
+        [fractal_noise(rng, (height, width), cell=cell, octaves=2) for _ in range(num_classes)], -1
     )
     logits = noise.sharpness * np.log(probs + 1e-3) + sigma[..., None] * field
     logits -= logits.max(axis=-1, keepdims=True)

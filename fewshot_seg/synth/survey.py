@@ -130,7 +130,7 @@ def _drive_segment(
     progress: Callable[[int, int], None] | None,
 ) -> None:
     """Simulate one segment into ``log``, after the segments before it (``survey``)."""
-    drive = plan_drive(segment.scenario, segment.biome, segment.seed, options)
+    drive = plan_drive(segment.scenario, segment.biome, seed=segment.seed, options=options)
     calibration = drive.calibration(labels=options.labels)
     if log.calibration is None:
         log.calibration = calibration
@@ -141,9 +141,9 @@ def _drive_segment(
     record = drive_into(
         log,
         drive,
-        segment.scenario,
-        segment.seed,
-        options,
+        scenario=segment.scenario,
+        seed=segment.seed,
+        options=options,
         stamps=stamps,
         ground_truth=False,
         progress=progress,
@@ -178,11 +178,11 @@ def _drive_segment(
 
 def write_survey_log(
     out: str | os.PathLike[str],
+    *,
     seen_biome: str,
     novel_biome: str | None,
     seed: int,
     options: LogOptions = LogOptions(),
-    *,
     overwrite: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
@@ -214,7 +214,7 @@ def write_survey_log(
     # World generation is cheap next to rendering: build each scenario once here only to
     # know the scans of the whole survey for the progress report.
     counts = [
-        len(make_scenario(s.scenario, get_biome(s.biome), s.seed, options.rate_hz).x)
+        len(make_scenario(s.scenario, get_biome(s.biome), seed=s.seed, rate_hz=options.rate_hz).x)
         for s in segments
     ]
     survey = _Survey()

@@ -54,6 +54,7 @@ class TerrainFields:
 
 def terrain_fields(
     biome: Biome,
+    *,
     rng: np.random.Generator,
     trail: Trail,
     x_range: tuple[float, float],
@@ -99,6 +100,7 @@ def terrain_fields(
 
 def add_puddles(
     world: World,
+    *,
     rng: np.random.Generator,
     fields: TerrainFields,
     x_range: tuple[float, float],
@@ -129,6 +131,7 @@ def add_puddles(
 
 def add_water_bodies(
     world: World,
+    *,
     rng: np.random.Generator,
     gx: np.ndarray,
     gy: np.ndarray,

@@ -194,6 +194,7 @@ class World:
         self,
         centre: ArrayLike,
         radii: ArrayLike,
+        *,
         yaw: ArrayLike,
         cls: ArrayLike,
         porosity: ArrayLike,
@@ -236,10 +237,10 @@ class World:
 
     def add_trunks(self, base_xy: ArrayLike, radius: ArrayLike, height: ArrayLike) -> np.ndarray:
         """Add (K,) vertical trunks standing on the terrain at (K, 2) x, y; returns ids."""
-        return self.add_cylinders(base_xy, radius, height, TRUNK, "trunk")
+        return self.add_cylinders(base_xy, radius, height, cls=TRUNK, kind="trunk")
 
     def add_cylinders(
-        self, base_xy: ArrayLike, radius: ArrayLike, height: ArrayLike, cls: int, kind: str
+        self, base_xy: ArrayLike, radius: ArrayLike, height: ArrayLike, *, cls: int, kind: str
     ) -> np.ndarray:
         """Add (K,) vertical solid cylinders (trunks, fence posts) and return their ids.
 
@@ -267,6 +268,7 @@ class World:
         self,
         x: float,
         y: float,
+        *,
         radii: tuple[float, float, float],
         cls: int,
         porosity: float = BUSH_POROSITY,
@@ -274,24 +276,35 @@ class World:
         """One porous bush on the terrain at (x, y), semi-axes ``radii`` (m); returns its id."""
         z = float(self.ground_height(np.array([x]), np.array([y]))[0])
         return int(
-            self.add_ellipsoids([[x, y, z + 0.6 * radii[2]]], [radii], 0.0, cls, porosity, "bush")[
-                0
-            ]
+            self.add_ellipsoids(
+                [[x, y, z + 0.6 * radii[2]]],
+                [radii],
+                yaw=0.0,
+                cls=cls,
+                porosity=porosity,
+                kind="bush",
+            )[0]
         )
 
-    def add_rock(self, x: float, y: float, radii: tuple[float, float, float], yaw: float) -> int:
+    def add_rock(self, x: float, y: float, *, radii: tuple[float, float, float], yaw: float) -> int:
         """One rock (solid, class obstacle), a third buried; returns its id."""
         z = float(self.ground_height(np.array([x]), np.array([y]))[0])
         return int(
-            self.add_ellipsoids([[x, y, z + 0.35 * radii[2]]], [radii], yaw, OBSTACLE, 0.0, "rock")[
-                0
-            ]
+            self.add_ellipsoids(
+                [[x, y, z + 0.35 * radii[2]]],
+                [radii],
+                yaw=yaw,
+                cls=OBSTACLE,
+                porosity=0.0,
+                kind="rock",
+            )[0]
         )
 
     def add_tree(
         self,
         x: float,
         y: float,
+        *,
         trunk_height: float,
         trunk_radius: float,
         canopy_radius: float,
@@ -305,10 +318,10 @@ class World:
             self.add_ellipsoids(
                 [[x + canopy_offset[0], y + canopy_offset[1], z]],
                 [[canopy_radius, canopy_radius, canopy_radius * 0.6]],
-                0.0,
-                cls,
-                CANOPY_POROSITY,
-                "canopy",
+                yaw=0.0,
+                cls=cls,
+                porosity=CANOPY_POROSITY,
+                kind="canopy",
             )[0]
         )
         return trunk, canopy

@@ -190,21 +190,25 @@ def select_shots(
     # scale None: the frames at the size the model was validated at, as `fewshot select`.
     select = SelectOptions(budget=max(budgets, default=1), min_gap_s=2.0, against=against)
     # One forward pass per frame serves every budget: the measurement does not depend on it.
-    measured = measure_frames(world["survey"], checkpoint, select, config) if budgets else None
+    measured = (
+        measure_frames(world["survey"], checkpoint, options=select, config=config)
+        if budgets
+        else None
+    )
     for shots in budgets:
         say(f"fewshot select: {shots} frames of the survey for the zero-shot model")
         batches[shots] = select_frames(
             world["survey"],
             checkpoint,
             out / "select" / f"b{shots}",
-            replace(select, budget=shots),
-            config,
+            options=replace(select, budget=shots),
+            config=config,
             measured=measured,
         )
         frames_to_dataset(
             world["survey"],
             out / "labelled" / f"select_b{shots}",
-            batches[shots]["stamp_ns"].astype(np.int64).to_numpy(),
+            stamps=batches[shots]["stamp_ns"].astype(np.int64).to_numpy(),
             sparsify=SparsifyOptions(workers=options.jobs),  # the labeller's default rules
         )
     return batches

@@ -183,4 +183,4 @@ def select_log(
     """``fewshot select`` of one log of a fleet (``select_frames``'s arguments reordered)."""
     from fewshot_seg.select.selection import select_frames
 
-    select_frames(log, checkpoint, out, options, settings, overwrite=overwrite)
+    select_frames(log, checkpoint, out, options=options, config=settings, overwrite=overwrite)

@@ -177,14 +177,21 @@ def pick_strategy_frames(
         min_gap_s=experiment.min_gap_s,
         against=tuple(world["datasets"].values()),
     )  # scale None: the checkpoint's validation size, as `fewshot select` resizes the frames
-    measured = measure_frames(world["survey"], checkpoint, options, base)
+    measured = measure_frames(world["survey"], checkpoint, options=options, config=base)
     truth = camera_truth(measured.source, measured.ontology)
     for strategy, budget in todo:
         config = strategy_config(strategy, base, experiment.variants)
-        selection, _, picks = rank_frames(measured, config, budget, experiment.min_gap_s)
+        selection, _, picks = rank_frames(
+            measured, config=config, budget=budget, min_gap_s=experiment.min_gap_s
+        )
         if truth is not None:  # what the pre-annotations of the picks would save
             scores = preannotation_scores(
-                measured.predictor, measured.source, picks, measured.ontology, config, truth
+                measured.predictor,
+                measured.source,
+                picks,
+                ontology=measured.ontology,
+                config=config,
+                truth=truth,
             )
             selection["preannotated_share"] = [share for share, _ in scores]
             selection["preannotation_accuracy"] = [accuracy for _, accuracy in scores]
@@ -195,8 +202,8 @@ def pick_strategy_frames(
         frames_to_dataset(
             world["survey"],
             out[(strategy, budget)],
-            selection["stamp_ns"].astype(np.int64).to_numpy(),
-            measured.source.camera,
+            stamps=selection["stamp_ns"].astype(np.int64).to_numpy(),
+            camera=measured.source.camera,
             sparsify=experiment.sparsify,
         )
     return out

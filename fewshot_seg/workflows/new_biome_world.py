@@ -92,13 +92,23 @@ def _build_piece(piece: _Piece) -> str:
     if piece.kind == "dataset":
         # workers=1: a pool worker may not start a pool of its own.
         options = DatasetOptions(size=piece.size, workers=1)
-        write_synth_dataset(piece.folder, piece.biome, piece.images, piece.seed, options)
+        write_synth_dataset(
+            piece.folder, biome=piece.biome, images=piece.images, seed=piece.seed, options=options
+        )
     elif piece.kind in ("survey", "test_drive"):
         labelled = dataclasses.replace(piece.drive, labels=True)
-        write_survey_log(piece.folder, piece.biome, None, piece.seed, labelled)
+        write_survey_log(
+            piece.folder,
+            seen_biome=piece.biome,
+            novel_biome=None,
+            seed=piece.seed,
+            options=labelled,
+        )
     else:
         scenario = {"popup": "popup", "water": "water"}[piece.kind]
-        write_synth_log(piece.folder, scenario, piece.biome, piece.seed, piece.drive)
+        write_synth_log(
+            piece.folder, scenario=scenario, biome=piece.biome, seed=piece.seed, options=piece.drive
+        )
     return piece.folder.name
 
 
