@@ -145,9 +145,7 @@ def test_chain_synth_log_select_dataset_train_eval(labelled_log, tmp_path):
     assert dataset.info.name == "picked"
     assert dataset.info.extra["frames"]["log"] == str(labelled_log)
     assert dataset.info.extra["frames"]["labels"]["sparsify"]["seed"] == 3
-    assert dataset.manifest["source_label"].tolist() == [
-        f"labels/front/{s}.png" for s in stamps
-    ]
+    assert dataset.manifest["source_label"].tolist() == [f"labels/front/{s}.png" for s in stamps]
     options = SparsifyOptions(seed=3)
     labelled = 0
     for sample, stamp in zip(samples, stamps, strict=True):
