@@ -57,7 +57,9 @@ def main() -> None:
             config["n_cls"] = ontology.num_classes
             torch.manual_seed(0)
             model = build_model(config).eval()
-            checkpoint = save_checkpoint(model, Path(tmp) / f"{name}.safetensors", ontology)
+            checkpoint = save_checkpoint(
+                model, Path(tmp) / f"{name}.safetensors", ontology=ontology
+            )
             options = MapOptions(checkpoint=checkpoint, device=args.device)
             build_map(log, Path(tmp) / f"warm_{name}", options)  # warm-up: kernels, threads
             forget_segmented()  # else the timed map reads the warm-up's frames back

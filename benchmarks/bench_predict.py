@@ -112,7 +112,7 @@ def main() -> None:
     model = build_model(config).eval()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        checkpoint = save_checkpoint(model, tmp / "model.safetensors", ontology)
+        checkpoint = save_checkpoint(model, tmp / "model.safetensors", ontology=ontology)
         paths = make_images(tmp / "images", args.images, (width, height))
         mean = torch.tensor(model.config.mean).view(3, 1, 1)
         std = torch.tensor(model.config.std).view(3, 1, 1)

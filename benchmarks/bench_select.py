@@ -66,7 +66,7 @@ def write_log(root: Path, frames: int) -> Path:
         for stamp, position in zip(stamps, x, strict=True):
             log.add_pose(int(stamp), [position, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
             ok, data = cv2.imencode(".jpg", textured(rng)[:, :, ::-1])
-            log.write_image_bytes("front", int(stamp), data.tobytes(), ".jpg")
+            log.write_image_bytes("front", int(stamp), data.tobytes(), suffix=".jpg")
     return root
 
 
@@ -131,7 +131,7 @@ def main() -> None:
         log = write_log(root / "log", frames)
         seen = write_dataset(root / "seen", 50)
         model.ontology = ontology
-        checkpoint = save_checkpoint(model, root / "model.safetensors", ontology)
+        checkpoint = save_checkpoint(model, root / "model.safetensors", ontology=ontology)
         options = SelectOptions(
             budget=20, min_gap_s=2.0, against=(seen,), batch=args.batch, device=str(device)
         )

@@ -370,7 +370,7 @@ def test_an_ontology_and_remap_given_by_path_travel_with_the_log(
     log = LogFolder(dst)
     target = load_ontology(log.calibration.ontology)
     assert target.name == "offroad6"
-    remap_read = label_remap(log.calibration.lidar_labels, target, dst / "log.yaml")
+    remap_read = label_remap(log.calibration.lidar_labels, target, where=dst / "log.yaml")
     assert remap_read.lut[255] == OB and remap_read.lut[0] == X
     result = run_cli("map", dst, "--out", tmp_path / "map", "--voxel-size", "0.5")
     assert result.code == 0, result.stderr

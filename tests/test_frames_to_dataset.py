@@ -272,7 +272,10 @@ def test_log_writer_camera_labels_in_the_logs_own_ontology(labelled_log, tmp_pat
         for stamp in stamps:
             writer.write_scan("velodyne", stamp, np.zeros((1, 4), np.float32))
             writer.write_image_bytes(
-                "front", stamp, (labelled_log / f"camera/front/{stamp}.png").read_bytes(), ".png"
+                "front",
+                stamp,
+                (labelled_log / f"camera/front/{stamp}.png").read_bytes(),
+                suffix=".png",
             )
             dense = read_label(src.camera_label_path("front", stamp))
             labels[stamp] = load_remap("ours10").apply(dense)  # offroad6

@@ -30,7 +30,7 @@ def observe(vmap: VoxelMap, point, origin, probs) -> None:
 
 def final(vmap: VoxelMap):
     s = vmap.state()
-    probs, cls, confidence, rng = fusion.finalize(vmap.method, s.range, s.conf, C)
+    probs, cls, confidence, rng = fusion.finalize(vmap.method, s.range, s.conf, num_classes=C)
     return s, probs if probs is not None else confidence, cls, rng
 
 
@@ -150,18 +150,18 @@ def test_flushed_tiles_merge_to_the_unflushed_map(method: str) -> None:
     parts = [*popped, windowed.state()]  # in the order measured
     merged = fusion.merge_states(
         method,
-        *(
-            np.concatenate([getattr(p, f) for p in parts])
-            for f in ("keys", "hits", "range", "conf")
-        ),
-        np.concatenate([p.count for p in parts]) if method == "average" else None,
+        np.concatenate([p.keys for p in parts]),
+        hits=np.concatenate([p.hits for p in parts]),
+        ranges=np.concatenate([p.range for p in parts]),
+        conf=np.concatenate([p.conf for p in parts]),
+        count=np.concatenate([p.count for p in parts]) if method == "average" else None,
     )
     ref = whole.state()
     order = np.argsort(ref.keys)
     np.testing.assert_array_equal(merged[0], ref.keys[order])
     np.testing.assert_array_equal(merged[1], ref.hits[order])
-    got = fusion.finalize(method, merged[2], merged[3], C)
-    want = fusion.finalize(method, ref.range[order], ref.conf[order], C)
+    got = fusion.finalize(method, merged[2], merged[3], num_classes=C)
+    want = fusion.finalize(method, ref.range[order], ref.conf[order], num_classes=C)
     seen = want[1] >= 0
     np.testing.assert_array_equal(got[1] >= 0, seen)  # measured at all: counts, exact
     np.testing.assert_array_equal(merged[2], ref.range[order])

@@ -350,7 +350,7 @@ def test_scale_resizes_the_images_for_the_checkpoint(tmp_path: Path) -> None:
     from fewshot_seg.mapping.map_voxels import rebuild_map
 
     meta = yaml.safe_load((small / "map.yaml").read_text())
-    rebuilt = rebuild_map(log, meta, meta["fusion"]).sort_values(["ix", "iy", "iz"])
+    rebuilt = rebuild_map(log, meta, method=meta["fusion"]).sort_values(["ix", "iy", "iz"])
     made = voxels(small)[["ix", "iy", "iz", "class"]].sort_values(["ix", "iy", "iz"])
     assert (
         rebuilt[["ix", "iy", "iz", "class"]]
@@ -489,8 +489,9 @@ def test_compiled_projection_matches_opencv() -> None:
     T = make_transform(np.eye(3), [0.3, -0.2, 0.1])
     in_camera = points @ T[:3, :3].T + T[:3, 3]
     index, uv = project_points(in_camera, camera)
-    rows, cols = pixel_indices(uv, 320, 200, 0.5, 0.5)  # semantics at half size
-    got = project_to_pixels(points, T, camera, (320, 200))
+    # The semantics at half size.
+    rows, cols = pixel_indices(uv, width=320, height=200, scale_x=0.5, scale_y=0.5)
+    got = project_to_pixels(points, T, camera, sem_size=(320, 200))
     assert len(index) > 1000
     assert (np.diff(got[0]) > 0).all()  # in the points' order, as project_points gives them
 
@@ -603,7 +604,7 @@ def test_bev_has_metric_axes_a_scale_bar_and_the_vehicle_track(tmp_path: Path) -
     cls = np.where(index[:, 0] < 0, 0, 1).astype(np.int16)  # ground west of x = 0, grass east
     track = np.array([[-15.0, -5.0], [0.0, 0.0], [20.0, 10.0]])
     path = tmp_path / "bev.png"
-    export.write_bev(path, index, cls, ontology, voxel, track)
+    export.write_bev(path, index, cls, ontology=ontology, voxel_size=voxel, track=track)
     picture = np.asarray(Image.open(path).convert("RGB"))
     grid = export.bev_grid(index, voxel)
     zoom = max(1, 256 // max(grid.height, grid.width))

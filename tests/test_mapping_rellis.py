@@ -52,7 +52,7 @@ def projection_stats(log: Path, T_camera_lidar: np.ndarray) -> dict:
     points = read_scan(scan.path)[:, :3]
     points = points[np.abs(points).sum(axis=1) > 0]
     index, uv = project_points(apply_transform(T_camera_lidar, points), camera)
-    rows, cols = pixel_indices(uv, camera.width, camera.height, 1, 1)
+    rows, cols = pixel_indices(uv, width=camera.width, height=camera.height, scale_x=1, scale_y=1)
     label = read_label(rellis_label_path())[rows, cols]
     rng = np.linalg.norm(points[index], axis=1)
     person = rng[label == PERSON]
@@ -161,7 +161,7 @@ def generated_point_labels(frame: Path, log: Path) -> np.ndarray:
     index, uv = project_points(
         apply_transform(invert_transform(camera.T_vehicle_camera), scan[valid, :3]), camera
     )
-    rows, cols = pixel_indices(uv, camera.width, camera.height, 1, 1)
+    rows, cols = pixel_indices(uv, width=camera.width, height=camera.height, scale_x=1, scale_y=1)
     labels = np.zeros(len(scan), dtype=np.uint32)
     labels[np.flatnonzero(valid)[index]] = read_label(rellis_label_path())[rows, cols]
     return labels | (np.uint32(1) << 16)  # an instance id in the high bits, to be ignored

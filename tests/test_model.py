@@ -78,9 +78,9 @@ def test_original_release_folder_and_variant(segmenter_fixture):
 def test_checkpoint_roundtrip_keeps_logits_and_ontology(tmp_path):
     ontology = load_ontology("offroad6")
     model = randomised(build_model(tiny_config(n_cls=ontology.num_classes)))
-    path = save_checkpoint(model, tmp_path / "model.safetensors", ontology)
+    path = save_checkpoint(model, tmp_path / "model.safetensors", ontology=ontology)
     assert (tmp_path / "model.yaml").is_file()
-    again = save_checkpoint(model, tmp_path / "again.safetensors", ontology)
+    again = save_checkpoint(model, tmp_path / "again.safetensors", ontology=ontology)
     assert path.read_bytes() == again.read_bytes()  # deterministic bytes (resume compares them)
     (tmp_path / "model.yaml").unlink()  # the metadata alone is enough
     loaded = load_model(path)
@@ -219,7 +219,7 @@ def test_position_embeddings_resize_by_the_peers_rule(mode, new_grid):
     grid shrinks and, for bicubic, when it grows.
     """
     grid = torch.randn(1, 4 * 4, 8, generator=torch.Generator().manual_seed(0))
-    resized = resize_pos_embed(grid, (4, 4), new_grid, mode)
+    resized = resize_pos_embed(grid, (4, 4), new_grid, mode=mode)
     image = grid.reshape(1, 4, 4, 8).permute(0, 3, 1, 2)
     peer = torch.nn.functional.interpolate(image, size=new_grid, mode=mode, align_corners=False)
     expected = peer.permute(0, 2, 3, 1).reshape(1, -1, 8)

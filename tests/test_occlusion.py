@@ -21,13 +21,13 @@ def test_a_nearer_point_beside_it_on_the_same_row_hides_a_point():
     rows = np.r_[np.full(len(bush_cols), 8), 8, 9, 8, 10]
     cols = np.r_[bush_cols, 13, 17, 30, 15]
     depth = np.r_[np.full(len(bush_cols), 10.0), 12.5, 12.5, 12.5, 12.5]
-    seen = visible(rows, cols, depth, size)
+    seen = visible(rows, cols, depth, size=size)
     n = len(bush_cols)
     assert seen[:n].all()  # the bush itself
     assert not seen[n] and not seen[n + 1]  # behind it
     assert seen[n + 2] and seen[n + 3]  # nothing in front of them
     # A nearer point in the row below hides nothing (that is where open ground lies).
-    assert visible(np.r_[9, 8], np.r_[15, 15], np.r_[5.0, 12.0], size).all()
+    assert visible(np.r_[9, 8], np.r_[15, 15], np.r_[5.0, 12.0], size=size).all()
 
 
 def test_open_ground_is_not_hidden_by_its_nearer_neighbours():
@@ -38,10 +38,10 @@ def test_open_ground_is_not_hidden_by_its_nearer_neighbours():
     # rows of a 60-pixel tall image with 1.45 px per degree below the horizon at row 10
     rows = (10 + np.degrees(np.arctan(height / distance)) * 1.45).round().astype(int)
     cols = np.full(len(rows), 30)
-    assert visible(rows, cols, distance, size).all()
+    assert visible(rows, cols, distance, size=size).all()
     # ... while a point a metre past the margin behind its neighbour is hidden.
     deeper = distance[-1] + OCCLUSION_MARGIN_M + OCCLUSION_MARGIN_REL * distance[-1] + 1.0
-    seen = visible(np.r_[rows, rows[-1]], np.r_[cols, 31], np.r_[distance, deeper], size)
+    seen = visible(np.r_[rows, rows[-1]], np.r_[cols, 31], np.r_[distance, deeper], size=size)
     assert not seen[-1]
 
 
@@ -98,7 +98,7 @@ def test_the_compiled_occlusion_test_equals_visible() -> None:
     depth[::5] = np.round(depth[::5])
     index = rng.permutation(m * 2)[:m]
     measured = rng.random(m * 2) < 0.3
-    want = visible(rows, cols, depth, (width, height)) & ~measured[index]
+    want = visible(rows, cols, depth, size=(width, height)) & ~measured[index]
     got = compiled_call(_seen_unmeasured, index, rows, cols, depth, measured, width, height, True)
     assert 0.2 < want.mean() < 0.8
     np.testing.assert_array_equal(got, want)

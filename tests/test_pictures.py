@@ -95,7 +95,7 @@ def test_the_top_view_has_a_title(tmp_path: Path):
     index = np.stack([ix.ravel(), iy.ravel(), np.zeros(ix.size, int)], axis=1)
     cls = np.zeros(len(index), np.int16)
     path = tmp_path / "bev.png"
-    top_view.write_bev(path, index, cls, ontology, 0.5)
+    top_view.write_bev(path, index, cls, ontology=ontology, voxel_size=0.5)
     picture = np.asarray(Image.open(path).convert("RGB"))
     band = picture[:20, 56 : 56 + 256]  # above the view, left of the legend
     assert (band < 100).all(-1).sum() > 100  # black text

@@ -127,7 +127,9 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, source):
         str(data), "every one of its 5 samples is excluded",
     )  # fmt: skip
     ours10 = load_ontology("ours10")
-    other = save_checkpoint(tiny_model(ours10.num_classes), tmp_path / "ours10.safetensors", ours10)
+    other = save_checkpoint(
+        tiny_model(ours10.num_classes), tmp_path / "ours10.safetensors", ontology=ours10
+    )
     assert_one_line_error(
         run_cli("pseudo-label", other, data, "--out", out, "--device", "cpu"),
         str(other), "ontology ours10", "offroad6",

@@ -202,7 +202,7 @@ def test_the_map_refines_at_the_images_size_and_map_eval_follows(setup, tmp_path
     columns = ["ix", "iy", "iz", "class"]
     for name in ("plain", "refined"):
         made = map_folder.read_voxels(tmp_path / name, columns=columns)
-        rebuilt = rebuild_map(log, maps[name], "range")
+        rebuilt = rebuild_map(log, maps[name], method="range")
         key = columns[:3]
         merged = made.merge(rebuilt, on=key, suffixes=("_made", "_rebuilt"))
         assert len(merged) == len(made) == len(rebuilt), name

@@ -170,5 +170,5 @@ def test_the_map_records_the_rule_and_map_eval_rebuilds_it(popup_log: Path, tmp_
         assert meta["surface_height"] == height
         assert (meta["points"]["surface_class_above_terrain"] > 0) == (height is not None)
         made = read_voxels(out, columns=columns).reset_index(drop=True)
-        rebuilt = rebuild_map(popup_log, meta, "range").reset_index(drop=True)
+        rebuilt = rebuild_map(popup_log, meta, method="range").reset_index(drop=True)
         assert made.equals(rebuilt), json.dumps(meta["points"])

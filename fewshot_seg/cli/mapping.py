@@ -247,8 +247,8 @@ def map_eval(
     refuse_eval_output_over_inputs(out, map_dir, log)
     check_destination(out, overwrite=overwrite)
     chosen = () if no_compare else (tuple(dict.fromkeys(methods)) if methods else None)
-    scores = evaluate_map(map_dir, log, chosen, truth=truth)
-    write_map_eval(scores, out, map_dir, log, overwrite=overwrite)
+    scores = evaluate_map(map_dir, log, compare=chosen, truth=truth)
+    write_map_eval(scores, out, map_path=map_dir, log_path=log, overwrite=overwrite)
     if isinstance(scores[0], LidarScore):
         typer.echo(lidar_markdown(scores), nl=False)
     else:

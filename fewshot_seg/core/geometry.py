@@ -176,6 +176,7 @@ class CameraModel:
 def project_points(
     points_camera: np.ndarray,
     camera: CameraModel,
+    *,
     near: float = 0.1,
     fov_margin: float = 0.25,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -226,7 +227,7 @@ def project_points(
 
 
 def pixel_indices(
-    uv: np.ndarray, width: int, height: int, scale_x: float, scale_y: float
+    uv: np.ndarray, *, width: int, height: int, scale_x: float, scale_y: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest pixel (row, column) of (M, 2) pixel coordinates in an image of another size.
 
@@ -302,6 +303,7 @@ def project_to_pixels(
     world: np.ndarray,
     T_camera_world: np.ndarray,
     camera: CameraModel,
+    *,
     sem_size: tuple[int, int] | None = None,
     skip: np.ndarray | None = None,
     near: float = 0.1,
@@ -324,15 +326,22 @@ def project_to_pixels(
         ``(index, row, col)``: (M,) int64 point indices that land in the image and their
         pixel row / column in the ``sem_size`` image.
     """
-    return project_to_pixels_depth(world, T_camera_world, camera, sem_size, skip, near, fov_margin)[
-        :3
-    ]
+    return project_to_pixels_depth(
+        world,
+        T_camera_world,
+        camera,
+        sem_size=sem_size,
+        skip=skip,
+        near=near,
+        fov_margin=fov_margin,
+    )[:3]
 
 
 def project_to_pixels_depth(
     world: np.ndarray,
     T_camera_world: np.ndarray,
     camera: CameraModel,
+    *,
     sem_size: tuple[int, int] | None = None,
     skip: np.ndarray | None = None,
     near: float = 0.1,

@@ -380,6 +380,7 @@ def stop_on_signals() -> Iterator[None]:
 def parallel_map(
     function: Callable[[T], R],
     items: Iterable[T],
+    *,
     workers: int = 0,
     initializer: Callable[..., None] | None = None,
     initargs: tuple[Any, ...] = (),

@@ -40,6 +40,7 @@ FORMAT_VERSION = 2
 
 def voxel_table(
     index: np.ndarray,
+    *,
     hits: np.ndarray,
     ranges: np.ndarray,
     cls: np.ndarray,
@@ -148,7 +149,7 @@ _PLY_VERTEX = np.dtype(
 
 
 def write_ply(
-    path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, ontology: Ontology
+    path: str | os.PathLike[str], centres: np.ndarray, cls: np.ndarray, *, ontology: Ontology
 ) -> None:
     """Binary little-endian PLY of voxel centres.
 

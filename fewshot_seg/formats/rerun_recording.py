@@ -16,6 +16,7 @@ def write_rerun(
     path: str | os.PathLike[str],
     centres: np.ndarray,
     cls: np.ndarray,
+    *,
     ontology: Ontology,
     voxel_size: float,
 ) -> None:

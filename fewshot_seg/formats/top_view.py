@@ -59,6 +59,7 @@ def bev_grid(index: np.ndarray, voxel_size: float, max_pixels: int = 2048) -> Be
 def bev_image(
     index: np.ndarray,
     cls: np.ndarray,
+    *,
     ontology: Ontology,
     max_pixels: int = 2048,
     voxel_size: float = 1.0,
@@ -110,6 +111,7 @@ def write_bev(
     path: str | os.PathLike[str],
     index: np.ndarray,
     cls: np.ndarray,
+    *,
     ontology: Ontology,
     voxel_size: float = 1.0,
     track: np.ndarray | None = None,
@@ -136,7 +138,7 @@ def write_bev(
         title = bev_title(len(index), voxel_size)
 
     index = np.asarray(index, dtype=np.int64)
-    top = bev_image(index, cls, ontology, voxel_size=voxel_size)
+    top = bev_image(index, cls, ontology=ontology, voxel_size=voxel_size)
     zoom = max(1, 256 // max(top.shape[:2]))  # tiny maps are enlarged to stay legible
     view = Image.fromarray(top).resize(
         (top.shape[1] * zoom, top.shape[0] * zoom), Image.Resampling.NEAREST
@@ -213,7 +215,7 @@ def _draw_axes(
 
 
 def draw_points(
-    image: np.ndarray, uv: np.ndarray, colours: np.ndarray, radius: int = 1
+    image: np.ndarray, uv: np.ndarray, colours: np.ndarray, *, radius: int = 1
 ) -> np.ndarray:
     """Points drawn over an image (a figure of a projection).
 

@@ -173,7 +173,11 @@ def map_samples(
     """Remap every pair into ``root``, yielding manifest rows in input order."""
     total = len(pairs)
     rows = parallel_map(
-        _remap_one, pairs, options.workers, _init_worker, (remap, options, str(root))
+        _remap_one,
+        pairs,
+        workers=options.workers,
+        initializer=_init_worker,
+        initargs=(remap, options, str(root)),
     )
     for done, row in enumerate(rows, 1):
         if progress:

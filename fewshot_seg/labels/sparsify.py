@@ -320,7 +320,7 @@ def sparsify_dataset(
         rows = parallel_map(
             _sparsify_one,
             jobs,
-            options.workers,
+            workers=options.workers,
             initializer=_init_worker,
             initargs=(options, str(writer.root)),
         )

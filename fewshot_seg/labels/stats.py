@@ -50,7 +50,7 @@ def label_counts(dataset: Dataset, workers: int = 0) -> pd.DataFrame:
     """
     samples = [s for s in dataset.samples() if s.label is not None]
     jobs = [(str(s.label), str(s.image), dataset.ontology.num_classes) for s in samples]
-    rows = list(parallel_map(_count_one, jobs, workers if len(jobs) > 8 else 1))
+    rows = list(parallel_map(_count_one, jobs, workers=workers if len(jobs) > 8 else 1))
     columns = ["pixels", *dataset.ontology.classes]
     counts = np.asarray(rows, dtype=np.int64).reshape(len(rows), len(columns))
     frame = pd.DataFrame(counts, columns=columns)

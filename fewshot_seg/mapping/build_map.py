@@ -309,7 +309,7 @@ def _fuse_scans(
     last_check: np.ndarray | None = None
     if progress is not None:  # the log is checked: the work starts (the first scan may be slow)
         progress(0, total, summary)
-    scans = prepared_scans(log, build.projector, LOOKAHEAD, build.surface_rule())
+    scans = prepared_scans(log, build.projector, lookahead=LOOKAHEAD, surface=build.surface_rule())
     for done, (scan, prepared) in enumerate(scans, start=1):
         if prepared is None:
             summary.scans_without_pose += 1
@@ -353,20 +353,18 @@ def _fuse_stereo_water(build: _Build) -> None:
     if build.projector is None or build.water < 0 or not build.log.stereo:
         return
     frames = stereo_water_points(
-        build.log,
-        build.projector,
-        build.water,
-        build.options.voxel_size,
-        build.options.semantic_range,
-    )
+        build.log, build.projector, water=build.water, voxel_size=build.options.voxel_size,
+        reach=build.options.semantic_range,
+    )  # fmt: skip
     build.summary.stereo_frames += len(frames)
     # Water pixels' probabilities lose the share of classes a map cannot hold, as the LiDAR
     # points' do (their argmax is water: none loses its class).
     map_classes = build.ontology.map_classes
     frames = [(w, keep_map_classes(p, map_classes)[0], o, c) for w, p, o, c in frames]
     build.summary.water_plane = fuse_water_plane(
-        build.vmap, frames, build.options.water_threshold, build.options.semantic_range
-    )
+        build.vmap, frames, threshold=build.options.water_threshold,
+        reach=build.options.semantic_range,
+    )  # fmt: skip
 
 
 def _write_map_files(
@@ -375,25 +373,27 @@ def _write_map_files(
     state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     """The map folder's voxel table, point cloud and top view (and the Rerun recording)."""
-    options, ontology = build.options, build.ontology
+    options, ontology, voxel = build.options, build.ontology, build.options.voxel_size
     keys, hits, ranges, conf = state
-    probs, cls, confidence, metres = fusion.finalize(options.fusion, ranges, conf, len(ontology))
+    probs, cls, confidence, metres = fusion.finalize(
+        options.fusion, ranges, conf, num_classes=len(ontology)
+    )
     index = unpack_keys(keys)
-    map_folder.write_parquet(
-        map_folder.voxel_table(
-            index, hits, metres, cls, confidence, probs, options.voxel_size, ontology
-        ),
-        folder / "voxels.parquet",
-    )
-    centres = (index + 0.5) * options.voxel_size
-    map_folder.write_ply(folder / "map.ply", centres, cls, ontology)
+    table = map_folder.voxel_table(
+        index, hits=hits, ranges=metres, cls=cls, confidence=confidence, probs=probs,
+        voxel_size=voxel, ontology=ontology,
+    )  # fmt: skip
+    map_folder.write_parquet(table, folder / "voxels.parquet")
+    centres = (index + 0.5) * voxel
+    map_folder.write_ply(folder / "map.ply", centres, cls, ontology=ontology)
     top_view.write_bev(
-        folder / "bev.png", index, cls, ontology, options.voxel_size, build.log.poses.translations
-    )
+        folder / "bev.png", index, cls, ontology=ontology, voxel_size=voxel,
+        track=build.log.poses.translations,
+    )  # fmt: skip
     if options.rerun is not None:
         from fewshot_seg.formats.rerun_recording import write_rerun  # rerun-sdk is optional
 
-        write_rerun(options.rerun, centres, cls, ontology, options.voxel_size)
+        write_rerun(options.rerun, centres, cls, ontology=ontology, voxel_size=voxel)
     build.summary.voxels = len(keys)
     build.summary.semantic_voxels = int((cls >= 0).sum())
 

@@ -204,7 +204,7 @@ def method_code(method: str) -> int:
 
 
 def finalize(
-    method: str, ranges: np.ndarray, state: np.ndarray, num_classes: int
+    method: str, ranges: np.ndarray, state: np.ndarray, *, num_classes: int
 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
     """Classes, confidences and ranges of voxels from their raw state.
 
@@ -250,6 +250,7 @@ def finalize(
 def merge_states(
     method: str,
     keys: np.ndarray,
+    *,
     hits: np.ndarray,
     ranges: np.ndarray,
     conf: np.ndarray,

@@ -243,7 +243,7 @@ def _replay(
         snapshot_scan=int(reverse["index"]) - 1 if reverse else None,
         gt_index=truth[["ix", "iy", "iz"]].to_numpy(np.int64),
     )
-    return recorder, rebuild_map(log, meta, method, observer=recorder)
+    return recorder, rebuild_map(log, meta, method=method, observer=recorder)
 
 
 TRUTHS = ("auto", "voxels", "lidar-labels")
@@ -252,6 +252,7 @@ TRUTHS = ("auto", "voxels", "lidar-labels")
 def evaluate_map(
     map_path: str | os.PathLike[str],
     log_path: str | os.PathLike[str],
+    *,
     compare: tuple[str, ...] | None = None,
     truth: str = "auto",
 ) -> list:
@@ -292,7 +293,14 @@ def evaluate_map(
         compare = tuple(m for m in ("range", "bayes") if m != method)
     if truth == "lidar-labels":
         ontology = load_ontology(str(meta.get("ontology", "offroad6")))
-        return evaluate_lidar(map_path, log_path, meta, map_voxels, ontology, compare)
+        return evaluate_lidar(
+            map_path,
+            log_path,
+            meta=meta,
+            map_voxels=map_voxels,
+            ontology=ontology,
+            compare=compare,
+        )
     scenario, truth_voxels = _read_truth(log_path)
     gt_size = (scenario.get("gt_voxels") or {}).get("voxel_size")
     if gt_size is not None and abs(float(gt_size) - float(meta["voxel_size"])) > 1e-9:

@@ -135,10 +135,10 @@ def _merge(parts: list[pd.DataFrame]) -> pd.DataFrame:
 
 def collect_points(
     log: LogFolder,
+    *,
     voxel_size: float,
     ontology: Ontology,
     source: PrecomputedSemantics | ModelSemantics | None,
-    *,
     occlusion: bool = False,
     surface: SurfaceRule | None = None,
 ) -> LabelledPoints:
@@ -171,7 +171,7 @@ def collect_points(
             )
     # LogFolder refuses a lidar_labels/ folder that log.yaml names no ontology for.
     assert log.calibration.lidar_labels is not None
-    remap = label_remap(log.calibration.lidar_labels, ontology, where)
+    remap = label_remap(log.calibration.lidar_labels, ontology, where=where)
     water = class_index_or_absent(ontology, WATER)
     projector = (
         None if source is None else CameraProjector(log, source, len(ontology), occlusion=occlusion)
@@ -288,6 +288,7 @@ def score_lidar(
     method: str,
     map_voxels: pd.DataFrame,
     points: LabelledPoints,
+    *,
     truth: tuple[np.ndarray, np.ndarray, np.ndarray],
     classes: tuple[str, ...],
 ) -> LidarScore:
@@ -353,6 +354,7 @@ def score_lidar(
 def evaluate_lidar(
     map_path: Path,
     log_path: Path,
+    *,
     meta: dict[str, Any],
     map_voxels: pd.DataFrame,
     ontology: Ontology,
@@ -379,19 +381,19 @@ def evaluate_lidar(
     )
     points = collect_points(
         log,
-        float(meta["voxel_size"]),
-        ontology,
-        source,
+        voxel_size=float(meta["voxel_size"]),
+        ontology=ontology,
+        source=source,
         occlusion=bool(meta.get("occlusion")),
         surface=surface,
     )
     keys, classes = truth_voxels(points)
     truth = (keys, classes, boundary_distance(keys, classes))
     method = str(meta.get("fusion", "range"))
-    scores = [score_lidar(method, map_voxels, points, truth, ontology.classes)]
+    scores = [score_lidar(method, map_voxels, points, truth=truth, classes=ontology.classes)]
     for other in compare:
-        voxels = rebuild_map(log_path, meta, other)
-        scores.append(score_lidar(other, voxels, points, truth, ontology.classes))
+        voxels = rebuild_map(log_path, meta, method=other)
+        scores.append(score_lidar(other, voxels, points, truth=truth, classes=ontology.classes))
     return scores
 
 

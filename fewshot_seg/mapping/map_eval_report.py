@@ -77,9 +77,9 @@ def refuse_eval_output_over_inputs(
 def write_map_eval(
     scores: list,
     out: str | os.PathLike[str],
+    *,
     map_path: str | os.PathLike[str],
     log_path: str | os.PathLike[str],
-    *,
     overwrite: bool = False,
 ) -> Path:
     """Write ``map_metrics.json`` and ``map_metrics.md`` into the folder ``out``, atomically.

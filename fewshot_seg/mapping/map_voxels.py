@@ -59,6 +59,7 @@ def recorded_refinement(meta: dict[str, Any]) -> GuidedRefinement | None:
 def rebuild_map(
     log: Path,
     meta: dict[str, Any],
+    *,
     method: str,
     observer: Callable[[int, int, VoxelMap], None] | None = None,
 ) -> pd.DataFrame:

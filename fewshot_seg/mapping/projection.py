@@ -55,7 +55,7 @@ OCCLUSION_MARGIN_REL = 0.15
 
 
 def visible(
-    rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, size: tuple[int, int]
+    rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, *, size: tuple[int, int]
 ) -> np.ndarray:
     """Which projected points the camera sees: no nearer point hides them.
 
@@ -198,7 +198,7 @@ class CameraProjector:
             if self.occlusion:
                 # Every point of the scan in this camera can hide another, measured or not.
                 index, rows, cols, depth = project_to_pixels_depth(
-                    world, T_camera_world, camera, size
+                    world, T_camera_world, camera, sem_size=size
                 )
                 keep = compiled_call(
                     _seen_unmeasured, index, rows, cols, depth, measured, *size, True
@@ -206,7 +206,7 @@ class CameraProjector:
                 index, rows, cols = index[keep], rows[keep], cols[keep]
             else:
                 index, rows, cols = project_to_pixels(
-                    world, T_camera_world, camera, size, skip=measured
+                    world, T_camera_world, camera, sem_size=size, skip=measured
                 )
             if len(index) == 0:
                 continue

@@ -30,6 +30,7 @@ def prepare_scan(
     log: LogFolder,
     projector: CameraProjector | None,
     scan: ScanRef,
+    *,
     surface: SurfaceRule | None = None,
 ) -> Prepared | None:
     """One scan ready to fuse; None when the pose track does not cover its stamp.
@@ -53,6 +54,7 @@ def prepare_scan(
 def prepared_scans(
     log: LogFolder,
     projector: CameraProjector | None,
+    *,
     lookahead: int,
     surface: SurfaceRule | None = None,
 ) -> Iterator[tuple[ScanRef, Prepared | None]]:
@@ -69,13 +71,15 @@ def prepared_scans(
     """
     if lookahead <= 0:
         for scan in log.iter_scans():
-            yield scan, prepare_scan(log, projector, scan, surface)
+            yield scan, prepare_scan(log, projector, scan, surface=surface)
         return
     pending: deque[tuple[ScanRef, Future[Prepared | None]]] = deque()
     with ThreadPoolExecutor(1, thread_name_prefix="fewshot-map") as pool:
         try:
             for scan in log.iter_scans():
-                pending.append((scan, pool.submit(prepare_scan, log, projector, scan, surface)))
+                pending.append(
+                    (scan, pool.submit(prepare_scan, log, projector, scan, surface=surface))
+                )
                 if len(pending) > lookahead:
                     ref, future = pending.popleft()
                     yield ref, future.result()

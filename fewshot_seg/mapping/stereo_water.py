@@ -38,6 +38,7 @@ RAY_FACTOR = 2.0
 def stereo_water_points(
     log: LogFolder,
     projector: CameraProjector,
+    *,
     water: int,
     voxel_size: float,
     reach: float | None = None,
@@ -76,7 +77,7 @@ def stereo_water_points(
             sem = projector.source.get(name, frame)
             # Stereo points are in the camera's own frame: project with the identity.
             inside, rows, cols = project_to_pixels(
-                points, np.eye(4), camera, (sem.shape[2], sem.shape[1])
+                points, np.eye(4), camera, sem_size=(sem.shape[2], sem.shape[1])
             )
             probs = sem[:, rows, cols].T.astype(np.float32)
             valid = np.isfinite(probs).all(axis=1)
@@ -105,7 +106,7 @@ def stereo_water_points(
 
 
 def fuse_water_plane(
-    vmap: VoxelMap, frames: list[WaterFrame], threshold: float, reach: float | None = None
+    vmap: VoxelMap, frames: list[WaterFrame], *, threshold: float, reach: float | None = None
 ) -> dict[str, Any] | None:
     """Fit one plane through the water points of ``frames`` and fuse them onto it.
 

@@ -89,10 +89,10 @@ class TileStore:
         keys, hits, ranges, conf, _ = fusion.merge_states(
             self.method,
             np.concatenate([s.keys for s in states]),
-            np.concatenate([s.hits for s in states]),
-            np.concatenate([s.range for s in states]),
-            np.concatenate([s.conf for s in states]),
-            np.concatenate([s.count for s in states]) if average else None,
+            hits=np.concatenate([s.hits for s in states]),
+            ranges=np.concatenate([s.range for s in states]),
+            conf=np.concatenate([s.conf for s in states]),
+            count=np.concatenate([s.count for s in states]) if average else None,
         )
         del states
         for path in self.paths:

@@ -151,6 +151,7 @@ class VoxelMap:
         points: np.ndarray,
         origin: np.ndarray,
         probs: np.ndarray | None = None,
+        *,
         skip_class: int = -1,
         max_range: float | None = None,
         map_classes: np.ndarray | None = None,
@@ -255,7 +256,7 @@ class VoxelMap:
             hit = slots[found]
             state = self._table["label"][hit] if self.method == "range" else self._conf[hit]
             out[found] = fusion.finalize(
-                self.method, self._table["range"][hit], state, self.num_classes
+                self.method, self._table["range"][hit], state, num_classes=self.num_classes
             )[1]
         return out
 

@@ -107,6 +107,7 @@ class PlaneModel:
 
 def fit_plane_ransac(
     points: np.ndarray,
+    *,
     threshold: float = 0.05,
     hypotheses: int = 256,
     max_score_points: int = 10000,

@@ -66,6 +66,7 @@ def checkpoint_document(
 def save_checkpoint(
     model: torch.nn.Module,
     path: str | os.PathLike[str],
+    *,
     ontology: Ontology | None = None,
     scale: CheckpointScale | None = None,
 ) -> Path:

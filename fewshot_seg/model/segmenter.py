@@ -158,7 +158,7 @@ class SegmenterConfig:
 
 
 def resize_pos_embed(
-    grid_embed: torch.Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int], mode: str
+    grid_embed: torch.Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int], *, mode: str
 ) -> torch.Tensor:
     """Resample grid position embeddings to another patch grid.
 
@@ -314,7 +314,7 @@ class Segmenter(nn.Module):
             same_count = grid[0] * grid[1] == pos_grid.shape[1]
             if not (self.config.origin == "mmseg" and same_count):
                 pos_grid = resize_pos_embed(
-                    pos_grid, self.grid_size, grid, self.config.pos_embed_interpolation
+                    pos_grid, self.grid_size, grid, mode=self.config.pos_embed_interpolation
                 )
             if embedded_prefix:
                 tokens = torch.cat(prefix + [tokens], dim=1)

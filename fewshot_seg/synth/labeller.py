@@ -158,7 +158,7 @@ def frames_to_dataset(
     spec = folder.calibration.camera_labels
     target = load_ontology(folder.calibration.ontology)
     # Checks the ontologies before any work: labels in another ontology need a remap.
-    label_remap(spec or _as_is(folder), target, log_root / "log.yaml", CAMERA_LABELS_KEY)
+    label_remap(spec or _as_is(folder), target, where=log_root / "log.yaml", key=CAMERA_LABELS_KEY)
     pairs = _labelled_frames(folder, camera, stamps)
     biomes = _biome_of(log_root, np.asarray(stamps, np.int64))
     info = DatasetInfo(

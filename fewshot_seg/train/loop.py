@@ -195,8 +195,8 @@ class Trainer:
         # The sizes the weights see: inference resizes to the validation one by default.
         scale = CheckpointScale(self.config.augment.scale, self.config.validation.scale)
         if improved:
-            save_checkpoint(self.model, self.run.best, self.ontology, scale)
-        save_checkpoint(self.model, self.run.last, self.ontology, scale)
+            save_checkpoint(self.model, self.run.best, ontology=self.ontology, scale=scale)
+        save_checkpoint(self.model, self.run.last, ontology=self.ontology, scale=scale)
         kill_point_for_tests("checkpoint", run=self.run.root)
         self._write_state(epoch, rng)
         kill_point_for_tests("state", run=self.run.root)

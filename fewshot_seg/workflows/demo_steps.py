@@ -322,7 +322,7 @@ def _map_and_score(log: Path, folder: Path, options: DemoOptions, checkpoint: Pa
     for fusion in ("range", "bayes"):
         build_map(log, folder / fusion, options.map_options(fusion, checkpoint))
         scores += evaluate_map(folder / fusion, log, compare=())
-    write_map_eval(scores, folder / "eval", folder / "range", log)
+    write_map_eval(scores, folder / "eval", map_path=folder / "range", log_path=log)
     return scores
 
 

@@ -229,7 +229,7 @@ def run_cells_locally(
     threads = threads_per_worker(workers)
     step(f"{len(specs)} runs, {workers} at a time ({threads} torch thread(s) each)")
     work = [(experiment, spec.name, str(out), threads) for spec in specs]
-    for name in parallel_map(_local_job, work, workers):
+    for name in parallel_map(_local_job, work, workers=workers):
         step(f"{name}: done")
 
 
@@ -298,7 +298,7 @@ def run_tasks_locally(tasks: list[Task], jobs: int, step: StepCallback) -> list[
     from fewshot_seg.core.parallel import parallel_map
 
     failures = []
-    for name, error in parallel_map(_call_task, tasks, max(1, min(jobs, len(tasks)))):
+    for name, error in parallel_map(_call_task, tasks, workers=max(1, min(jobs, len(tasks)))):
         step(f"{name}: done" if error is None else f"{name}: failed: {error}")
         if error is not None:
             failures.append((name, error))

@@ -148,7 +148,7 @@ def build_world(spec: WorldSpec, root: Path, step: Step, workers: int = 0) -> di
     if todo:
         names = ", ".join(f"{p.biome} {p.kind}" if p.kind == "dataset" else p.kind for p in todo)
         step(f"world: rendering {names}")
-        for _ in parallel_map(_build_piece, todo, workers):
+        for _ in parallel_map(_build_piece, todo, workers=workers):
             pass
     rules = dataclasses.replace(spec.sparsify, workers=workers)
     logs = {p.kind: p.folder for p in pieces if p.kind != "dataset"}

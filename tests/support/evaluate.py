@@ -83,7 +83,7 @@ def make_checkpoint(path: Path, seed: int = 0, scale=None) -> Path:
     ontology = load_ontology("offroad6")
     model = tiny_model(ontology.num_classes, seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return save_checkpoint(model, path, ontology, scale)
+    return save_checkpoint(model, path, ontology=ontology, scale=scale)
 
 
 def softmax(logits: np.ndarray, axis: int = 0) -> np.ndarray:

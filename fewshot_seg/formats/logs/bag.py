@@ -253,7 +253,7 @@ class _Conversion:
         stamp = stamp_ns(msg.header)
         if msgtype.endswith("CompressedImage"):
             suffix = ".png" if "png" in msg.format.lower() else ".jpg"
-            self.log.write_image_bytes(name, stamp, bytes(msg.data), suffix)
+            self.log.write_image_bytes(name, stamp, bytes(msg.data), suffix=suffix)
         else:
             self.log.write_image(name, stamp, image_to_rgb(msg))
         sensor.count += 1

@@ -169,7 +169,7 @@ def lidar_poses(poses: np.ndarray, calib: dict[str, np.ndarray], where: Path) ->
 
 
 def camera_from_projection(
-    P: np.ndarray, Tr: np.ndarray, where: Path, key: str
+    P: np.ndarray, Tr: np.ndarray, *, where: Path, key: str
 ) -> tuple[np.ndarray, np.ndarray]:
     """(K (3, 3), T_lidar_camera (4, 4)) of a rectified camera from its ``P`` and ``Tr``.
 
@@ -230,6 +230,7 @@ def check_sequence_files(
 
 def copy_point_labels(
     log: LogWriter,
+    *,
     lidar: str,
     labels: dict[int, Path],
     scans: dict[int, Path],
@@ -262,6 +263,7 @@ def open_sequence(
     seq: str | os.PathLike[str],
     dst: str | os.PathLike[str],
     config: str | os.PathLike[str],
+    *,
     schema: type[SchemaT],
 ) -> tuple[Path, Path, SchemaT]:
     """Check a release sequence folder and read its converter config.
@@ -298,7 +300,7 @@ def _camera(
             states.
     """
     key = cam_cfg.projection_key
-    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], calib_path, key)
+    K, T_lidar_camera = camera_from_projection(calib[key], calib["Tr"], where=calib_path, key=key)
     width, height = size
     stated = (cam_cfg.width, cam_cfg.height)
     if stated != (None, None) and stated != (width, height):
@@ -336,7 +338,7 @@ def convert_kitti(
     """
     from fewshot_seg.core.ontology import load_ontology
 
-    seq, cfg_path, cfg = open_sequence(seq, dst, config, KittiConfig)
+    seq, cfg_path, cfg = open_sequence(seq, dst, config, schema=KittiConfig)
     cam_cfg = cfg.camera
     folder, key = cam_cfg.folder, cam_cfg.projection_key
     scans_dir, labels_dir, images_dir = seq / "velodyne", seq / "labels", seq / folder
@@ -352,7 +354,9 @@ def convert_kitti(
             cfg_path, f"{labels_dir} has labels, but no 'lidar_labels: {{ontology: ...}}' names "
             "the ontology of their ids",
         )  # fmt: skip
-    remap = label_remap(spec.beside(cfg_path), ontology, cfg_path) if labels and spec else None
+    remap = (
+        label_remap(spec.beside(cfg_path), ontology, where=cfg_path) if labels and spec else None
+    )
     if not images:
         raise FewshotError(images_dir, "no images (<frame>.png or .jpg)")
     size = check_sequence_files(scans, labels, [images[f] for f in sorted(images)])
@@ -384,8 +388,15 @@ def convert_kitti(
             log.add_pose(int(stamps[frame]), T[:3, 3], quaternion_from_transform(T))
         for frame, path in sorted(images.items()):
             log.write_image_bytes(
-                camera_name, int(stamps[frame]), path.read_bytes(), path.suffix.lower()
+                camera_name, int(stamps[frame]), path.read_bytes(), suffix=path.suffix.lower()
             )
         if remap is not None:
-            copy_point_labels(log, lidar_name, labels, scans, lambda f: int(stamps[f]), remap)
+            copy_point_labels(
+                log,
+                lidar=lidar_name,
+                labels=labels,
+                scans=scans,
+                stamp_of=lambda f: int(stamps[f]),
+                remap=remap,
+            )
     return len(frames)

@@ -116,6 +116,7 @@ def check_label_file(label: Path, scan: Path) -> None:
 def label_remap(
     spec: PointLabelSpec,
     target: Ontology,
+    *,
     where: str | os.PathLike[str],
     key: str = "lidar_labels",
 ) -> Remap:

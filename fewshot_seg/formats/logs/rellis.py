@@ -265,7 +265,7 @@ def convert_rellis(
     from fewshot_seg.core.ontology import load_ontology, load_remap
     from fewshot_seg.formats.images import read_label
 
-    seq, cfg_path, cfg = open_sequence(seq, dst, config, RellisConfig)
+    seq, cfg_path, cfg = open_sequence(seq, dst, config, schema=RellisConfig)
     layout = find_layout(seq)
     scans, images = layout.scans, layout.images
     size = check_sequence_files(scans, layout.point_labels, [images[f][1] for f in sorted(images)])
@@ -298,7 +298,7 @@ def convert_rellis(
             cfg_path, "the sequence has point labels, but no 'lidar_labels: {ontology: ...}' "
             "names the ontology of their ids",
         )  # fmt: skip
-    point_remap = label_remap(spec.beside(cfg_path), ontology, cfg_path) if spec else None
+    point_remap = label_remap(spec.beside(cfg_path), ontology, where=cfg_path) if spec else None
     with LogWriter(dst, overwrite=overwrite) as log:
         log.calibration = LogCalibration(
             log.config_reference("ontologies", cfg.ontology, cfg_path),
@@ -312,7 +312,7 @@ def convert_rellis(
             T = poses[frame]
             log.add_pose(stamp, T[:3, 3], quaternion_from_transform(T))
         for _, (stamp, path) in sorted(images.items()):
-            log.write_image_bytes(camera_name, stamp, path.read_bytes(), path.suffix.lower())
+            log.write_image_bytes(camera_name, stamp, path.read_bytes(), suffix=path.suffix.lower())
             if remap is not None:
                 label_path = label_dir / f"{path.stem}.png"
                 if label_path.is_file():
@@ -322,5 +322,12 @@ def convert_rellis(
                         label_semantics(read_label(label_path), remap, label_path),
                     )
         if point_remap is not None:
-            copy_point_labels(log, lidar_name, layout.point_labels, scans, scan_stamp, point_remap)
+            copy_point_labels(
+                log,
+                lidar=lidar_name,
+                labels=layout.point_labels,
+                scans=scans,
+                stamp_of=scan_stamp,
+                remap=point_remap,
+            )
     return len(scans)

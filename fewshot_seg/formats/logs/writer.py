@@ -149,13 +149,15 @@ class LogWriter:
             self._file(LIDAR_FOLDER, lidar, stamp, ".bin")
         )
 
-    def write_image(self, camera: str, stamp: int, rgb: np.ndarray, suffix: str = ".png") -> None:
+    def write_image(
+        self, camera: str, stamp: int, rgb: np.ndarray, *, suffix: str = ".png"
+    ) -> None:
         """Write an (H, W, 3) uint8 RGB image (``suffix`` .png or .jpg)."""
         from fewshot_seg.formats.images import write_rgb
 
         write_rgb(self._file(CAMERA_FOLDER, camera, stamp, suffix), rgb)
 
-    def write_image_bytes(self, camera: str, stamp: int, data: bytes, suffix: str) -> None:
+    def write_image_bytes(self, camera: str, stamp: int, data: bytes, *, suffix: str) -> None:
         """Write an already encoded image (a JPEG from a CompressedImage) unchanged."""
         self._file(CAMERA_FOLDER, camera, stamp, suffix).write_bytes(data)
 
