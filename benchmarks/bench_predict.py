@@ -65,7 +65,7 @@ def pipeline(model: torch.nn.Module, folder: Path, out: Path, batch: int) -> flo
     """Everything ``fewshot predict`` does per image, from the file list to the PNGs."""
     options = PredictOptions(inference=InferenceOptions(batch=batch, device="cpu"), overwrite=True)
     start = time.perf_counter()
-    predict_images(model, collect_images([folder]), out, options)
+    predict_images(model, collect_images([folder]), out, options=options)
     return time.perf_counter() - start
 
 

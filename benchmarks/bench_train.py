@@ -100,7 +100,9 @@ def measure(
         raw, labels, sizes = pad_collate(
             [trainer.train_set[(0, i)] for i in range(trainer.micro_batch)]
         )
-        x = normalise_batch(raw.to(dev), sizes, trainer.model.config.mean, trainer.model.config.std)
+        x = normalise_batch(
+            raw.to(dev), sizes, mean=trainer.model.config.mean, std=trainer.model.config.std
+        )
         y = labels.to(dev).long()
         model, optimizer = trainer.model, trainer.optimizer
         images = len(trainer.sampler)

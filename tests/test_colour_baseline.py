@@ -64,7 +64,7 @@ def test_fits_colour_and_cannot_split_classes_of_one_colour(toy, tmp_path):
 
     train, test = toy
     pairs = [(s.image, s.label) for s in read_dataset(train).samples()]
-    baseline = fit_colour_baseline(pairs, 6)
+    baseline = fit_colour_baseline(pairs, num_classes=6)
     result = evaluate_colour_baseline(baseline, test, tmp_path / "eval")
     iou = result.metrics["iou"]
     # Red and green are unmistakable; obstacle and water share their grey, so each grey
@@ -90,7 +90,7 @@ def test_probabilities_sum_to_one_and_unseen_colours_borrow_from_neighbours(toy,
     from fewshot_seg.formats.dataset import read_dataset
 
     pairs = [(s.image, s.label) for s in read_dataset(toy[0]).samples()]
-    baseline = fit_colour_baseline(pairs, 6, levels=32, smoothing=1.0)
+    baseline = fit_colour_baseline(pairs, num_classes=6, levels=32, smoothing=1.0)
     rgb = np.array([[RED, (210, 48, 36), (0, 0, 255)]], np.uint8)  # seen, near, far away
     probs = baseline.probabilities(rgb)
     assert probs.shape == (6, 1, 3) and probs.dtype == np.float32

@@ -446,13 +446,13 @@ def test_sliding_windows_cover_the_image_and_stitch_exactly():
     """
     from fewshot_seg.evaluate.inference import InferenceOptions, Predictor, window_boxes
 
-    boxes = window_boxes(37, 53, 16, 10)
+    boxes = window_boxes(37, 53, window=16, stride=10)
     covered = np.zeros((37, 53), int)
     for top, left in boxes:
         covered[top : top + 16, left : left + 16] += 1
     assert covered.min() >= 1
     assert max(t for t, _ in boxes) == 37 - 16 and max(left for _, left in boxes) == 53 - 16
-    assert window_boxes(8, 8, 16, 10) == [(0, 0)]
+    assert window_boxes(8, 8, window=16, stride=10) == [(0, 0)]
 
     torch.manual_seed(0)
     pointwise = torch.nn.Conv2d(3, 6, kernel_size=1)

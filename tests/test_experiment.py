@@ -326,7 +326,7 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
     run = tmp_path / "run"
     train_run(run, load_train_config("tiny", ["epochs=1", "workers=0"]), composition)
     checkpoint = run / "checkpoints" / "last.safetensors"
-    evaluate_dataset(inside, tmp_path / "same", checkpoint, None, EvalOptions(samples=0))
+    evaluate_dataset(inside, tmp_path / "same", checkpoint, options=EvalOptions(samples=0))
     assert _table_counts(tmp_path / "same") == ["6", "4"]
     # The same images as a dataset of another biome: the model saw none of that biome.
     dataset = read_dataset(inside)
@@ -337,8 +337,9 @@ def test_eval_table_counts_the_in_biome_images_trained_on(tmp_path):
             (w.root / rel).write_bytes(sample.image.read_bytes())
             label = w.write_label(sample.id, dataset.read_label(sample))
             w.add(id=sample.id, image=rel, label=label, split="test")
-    evaluate_dataset(tmp_path / "desert", tmp_path / "other", checkpoint, None,
-                     EvalOptions(samples=0))  # fmt: skip
+    evaluate_dataset(
+        tmp_path / "desert", tmp_path / "other", checkpoint, options=EvalOptions(samples=0)
+    )
     assert _table_counts(tmp_path / "other") == ["6", "0"]
 
 

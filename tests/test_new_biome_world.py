@@ -29,8 +29,8 @@ SPEC = WorldSpec(
 @pytest.mark.slow
 def test_one_worker_builds_the_world_a_pool_builds(tmp_path):
     steps: list[str] = []
-    here = build_world(SPEC, tmp_path / "here", steps.append, workers=1)
-    pooled = build_world(SPEC, tmp_path / "pool", steps.append, workers=2)
+    here = build_world(SPEC, tmp_path / "here", step=steps.append, workers=1)
+    pooled = build_world(SPEC, tmp_path / "pool", step=steps.append, workers=2)
     assert set(here) == set(pooled) == {"datasets/mojave", "survey", "test_drive",
                                          "survey_frames", "test"}  # fmt: skip
     digest = tree_digest(tmp_path / "here")
@@ -53,5 +53,5 @@ def test_one_worker_builds_the_world_a_pool_builds(tmp_path):
     assert sum(name.startswith("test/") and name.endswith(".png") for name in digest) > 2
     # A second build keeps every piece: nothing is rendered again.
     before = len(steps)
-    build_world(SPEC, tmp_path / "here", steps.append, workers=1)
+    build_world(SPEC, tmp_path / "here", step=steps.append, workers=1)
     assert not any("rendering" in step for step in steps[before:])

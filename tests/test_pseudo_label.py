@@ -96,7 +96,7 @@ def test_a_label_is_not_taken_from_the_source(tmp_path, source):
         label.write_bytes((first / "labels" / label.name).read_bytes())
     second = tmp_path / "b"
     options = PseudoLabelOptions(threshold=0.25, inference=InferenceOptions(device="cpu"))
-    summary = pseudo_label_dataset(checkpoint, data, second, options)
+    summary = pseudo_label_dataset(checkpoint, data, second, options=options)
     # The summary counts what was written, class by class.
     written = read_dataset(second)
     counts = sum(

@@ -55,7 +55,10 @@ def _cases(fixture: Path = FIXTURE):
 
 def _refine(guide: np.ndarray, probs: np.ndarray, radius: int, eps: float) -> np.ndarray:
     out = refine_probabilities(
-        torch.from_numpy(probs)[None], torch.from_numpy(guide).permute(2, 0, 1)[None], radius, eps
+        torch.from_numpy(probs)[None],
+        torch.from_numpy(guide).permute(2, 0, 1)[None],
+        radius=radius,
+        eps=eps,
     )
     return out[0].numpy()
 
@@ -76,7 +79,9 @@ def test_the_filter_is_opencvs_guided_filter_away_from_the_border():
 def test_the_filter_is_kornias_guided_filter_everywhere():
     for guide, probs, expected, radius, eps in _cases(KORNIA):
         colours = guide.astype(np.float32) / 255.0
-        out = guided_filter(colours, np.ascontiguousarray(probs.transpose(1, 2, 0)), radius, eps)
+        out = guided_filter(
+            colours, np.ascontiguousarray(probs.transpose(1, 2, 0)), radius=radius, eps=eps
+        )
         np.testing.assert_allclose(out.transpose(2, 0, 1), expected, atol=2e-5)
     with np.load(KORNIA) as data:
         assert str(data["kornia_version"]) == "0.9.2" and data["settings"][0].tolist() == [4, 1e-4]
@@ -99,15 +104,15 @@ def test_refined_probabilities_are_probabilities_and_the_input_is_kept():
     probs = torch.softmax(torch.from_numpy(rng.normal(size=(2, 5, 30, 41)).astype(np.float32)), 1)
     guide = torch.from_numpy(rng.integers(0, 256, (2, 3, 30, 41), dtype=np.uint8))
     before = probs.clone()
-    out = refine_probabilities(probs, guide, 4, 1e-4)
+    out = refine_probabilities(probs, guide, radius=4, eps=1e-4)
     assert out.shape == probs.shape and out.dtype == torch.float32
     assert (out >= 0).all() and torch.allclose(out.sum(1), torch.ones(2, 30, 41), atol=1e-5)
     assert torch.equal(probs, before)
     # A window wider than the image is the whole image, not an error.
-    tiny = refine_probabilities(probs[:, :, :3, :3], guide[:, :, :3, :3], 8, 1e-4)
+    tiny = refine_probabilities(probs[:, :, :3, :3], guide[:, :, :3, :3], radius=8, eps=1e-4)
     assert torch.allclose(tiny.sum(1), torch.ones(2, 3, 3), atol=1e-5)
     with pytest.raises(ValueError, match="does not fit"):
-        refine_probabilities(probs, guide[:, :, :10], 4, 1e-4)
+        refine_probabilities(probs, guide[:, :, :10], radius=4, eps=1e-4)
 
 
 def test_the_window_is_one_patch_of_the_models_grid_at_the_outputs_size():
@@ -143,7 +148,7 @@ def test_the_predictor_guides_by_the_image_as_stored(setup):
         raw = plain.probabilities(plain.prepare(rgb)[None], rgb.shape[:2])
         guide = torch.from_numpy(rgb.transpose(2, 0, 1).copy())[None]
         radius = GuidedRefinement().radius(8, scale[0], rgb.shape[1])  # 8 px patches: 14 px
-        expected = refine_probabilities(raw, guide, radius, GuidedRefinement().eps)[0]
+        expected = refine_probabilities(raw, guide, radius=radius, eps=GuidedRefinement().eps)[0]
         torch.testing.assert_close(probs, expected, atol=1e-6, rtol=0)
         assert (probs - raw[0]).abs().max() > 1e-3  # refinement changed something
 

@@ -22,7 +22,7 @@ def test_crop_padding_and_resize_keep_labels_honest():
 
     image = np.full((10, 12, 3), 200, dtype=np.uint8)
     label = np.tile(np.arange(4, dtype=np.uint8), (10, 3))
-    out_image, out_label = random_crop(image, label, (16, 14), np.random.default_rng(0))
+    out_image, out_label = random_crop(image, label, crop=(16, 14), rng=np.random.default_rng(0))
     assert out_label.shape == (14, 16) and out_image.shape == (14, 16, 3)
     # Padding adds 255 labels and black pixels, nothing else.
     assert (out_label == IGNORE_INDEX).sum() == 16 * 14 - 10 * 12
@@ -31,8 +31,8 @@ def test_crop_padding_and_resize_keep_labels_honest():
     assert big_label.shape == (30, 36)
     assert set(np.unique(big_label)) <= set(range(4))  # nearest neighbour: no new values
     config = AugmentConfig(scale=(24, 20), ratio_range=(0.5, 2.0), crop=(8, 8), crop_prob=1.0)
-    first = augment(image, label, config, np.random.default_rng([0, 1, 2]))
-    again = augment(image, label, config, np.random.default_rng([0, 1, 2]))
+    first = augment(image, label, config=config, rng=np.random.default_rng([0, 1, 2]))
+    again = augment(image, label, config=config, rng=np.random.default_rng([0, 1, 2]))
     assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
     assert first[1].shape == (8, 8)
 
@@ -81,7 +81,7 @@ def test_pad_collate_and_normalise():
     assert images.shape == (2, 3, 6, 5) and labels.shape == (2, 6, 5)
     assert sizes.tolist() == [[4, 5], [6, 3]]
     assert (labels[0, 4:] == IGNORE_INDEX).all() and (labels[1, :, 3:] == IGNORE_INDEX).all()
-    x = normalise_batch(images, sizes, (0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
+    x = normalise_batch(images, sizes, mean=(0.5, 0.5, 0.5), std=(0.5, 0.5, 0.5))
     assert x.is_contiguous() and x.dtype == torch.float32
     assert torch.allclose(x[0, :, :4, :5], torch.ones(3, 4, 5))  # (1 - 0.5) / 0.5
     assert (x[0, :, 4:] == 0).all() and (x[1, :, :, 3:] == 0).all()  # padding is 0
@@ -104,7 +104,7 @@ def test_pad_collate_same_size_keeps_channels_and_pixels():
         assert torch.equal(images[i], image.permute(2, 0, 1))
         assert torch.equal(labels[i], label)
     mean, std = (0.2, 0.4, 0.6), (0.1, 0.2, 0.3)
-    x = normalise_batch(images, sizes, mean, std)
+    x = normalise_batch(images, sizes, mean=mean, std=std)
     expected = torch.stack([image.permute(2, 0, 1).float() / 255 for image, _ in pairs])
     expected = (expected - torch.tensor(mean).view(1, 3, 1, 1)) / torch.tensor(std).view(1, 3, 1, 1)
     assert x.is_contiguous() and torch.allclose(x, expected, atol=1e-5)

@@ -207,7 +207,7 @@ def test_labelled_pixels_normalisation_is_mmseg_112(tmp_path):
     assert not differences(trained, "mmseg122").within()
 
 
-def _old_poly_lr(base: float, min_lr: float, power: float, iteration: int, total: int) -> float:
+def _old_poly_lr(base: float, *, min_lr: float, power: float, iteration: int, total: int) -> float:
     """The schedule before issue 28: horizon ``total`` instead of mmengine's ``total - 1``."""
     return (base - min_lr) * (1.0 - min(iteration / total, 1.0)) ** power + min_lr
 

@@ -130,9 +130,11 @@ def test_augment_distorts_the_image_but_keeps_every_crop_and_flip():
     label = rng.integers(0, 6, (30, 40), dtype=np.uint8)
     changed = 0
     for key in range(40):
-        off_image, off_label = augment(image, label, _config(None), np.random.default_rng(key))
+        off_image, off_label = augment(
+            image, label, config=_config(None), rng=np.random.default_rng(key)
+        )
         on_image, on_label = augment(
-            image, label, _config(PhotometricConfig()), np.random.default_rng(key)
+            image, label, config=_config(PhotometricConfig()), rng=np.random.default_rng(key)
         )
         np.testing.assert_array_equal(on_label, off_label)  # the same crop and flip
         changed += not np.array_equal(on_image, off_image)
@@ -152,7 +154,7 @@ def test_augment_leaves_a_crops_padding_black():
     )
     brightened = 0
     for key in range(30):
-        out, out_label = augment(image, label, config, np.random.default_rng(key))
+        out, out_label = augment(image, label, config=config, rng=np.random.default_rng(key))
         pad = out_label == 255
         assert pad.sum() == 12 * 32
         assert (out[pad] == 0).all()

@@ -40,7 +40,9 @@ def test_cat_max_ratio_redraws_crops_dominated_by_one_class():
     image, label = _open_ground_with_a_rock()
     crops = {
         ratio: [
-            random_crop(image, label, (32, 32), np.random.default_rng(i), ratio)[1]
+            random_crop(
+                image, label, crop=(32, 32), rng=np.random.default_rng(i), cat_max_ratio=ratio
+            )[1]
             for i in range(400)
         ]
         for ratio in (1.0, 0.75)
@@ -56,7 +58,7 @@ def test_cat_max_ratio_off_is_the_plain_crop_bit_for_bit():
     image, label = _open_ground_with_a_rock()
     image = np.random.default_rng(0).integers(0, 255, (100, 100, 3), dtype=np.uint8)
     for seed in range(20):
-        a = random_crop(image, label, (40, 30), np.random.default_rng(seed))
+        a = random_crop(image, label, crop=(40, 30), rng=np.random.default_rng(seed))
         rng = np.random.default_rng(seed)
         top, left = int(rng.integers(0, 71)), int(rng.integers(0, 61))
         np.testing.assert_array_equal(a[0], image[top : top + 30, left : left + 40])
@@ -67,7 +69,7 @@ def test_cat_max_ratio_gives_up_after_ten_draws():
     image = np.zeros((50, 50, 3), np.uint8)
     label = np.zeros((50, 50), np.uint8)  # one class everywhere: no crop can pass
     rng = np.random.default_rng(3)
-    random_crop(image, label, (20, 20), rng, 0.5)
+    random_crop(image, label, crop=(20, 20), rng=rng, cat_max_ratio=0.5)
     reference = np.random.default_rng(3)
     reference.integers(0, 31, 2 * CROP_TRIES)  # ten (top, left) pairs were drawn
     assert rng.integers(0, 1 << 30) == reference.integers(0, 1 << 30)
@@ -164,11 +166,11 @@ def test_make_sampler_reads_the_labels(tmp_path):
         paths.append(tmp_path / f"{i}.png")
         write_label(paths[-1], label)
     config = load_train_config("tiny", ["sampling.mode=rare_class", "sampling.temperature=0.05"])
-    sampler = make_sampler(config.sampling, paths, 3, seed=0)
+    sampler = make_sampler(config.sampling, paths, num_classes=3, seed=0)
     assert isinstance(sampler, RareClassSampler)
     np.testing.assert_array_equal(sampler.holders[1], [5])
     assert [i for _, i in sampler].count(5) >= 4
-    uniform = make_sampler(load_train_config("tiny").sampling, paths, 3, seed=0)
+    uniform = make_sampler(load_train_config("tiny").sampling, paths, num_classes=3, seed=0)
     assert sorted(i for _, i in uniform) == list(range(6))
 
 
@@ -216,18 +218,18 @@ def test_make_sampler_in_biome_share(tmp_path):
     paths = [tmp_path / f"{i}.png" for i in range(10)]
     mask = [False] * 8 + [True] * 2
     config = load_train_config("tiny", ["sampling.in_biome_share=0.5"])
-    sampler = make_sampler(config.sampling, paths, 3, seed=0, in_biome=mask)
+    sampler = make_sampler(config.sampling, paths, num_classes=3, seed=0, in_biome=mask)
     assert isinstance(sampler, InBiomeShareSampler)
     assert sum(i >= 8 for _, i in sampler) == 5
     # A zero-shot run of the same recipe has no shots: every sample once.
-    plain = make_sampler(config.sampling, paths, 3, seed=0, in_biome=[False] * 10)
+    plain = make_sampler(config.sampling, paths, num_classes=3, seed=0, in_biome=[False] * 10)
     assert not isinstance(plain, InBiomeShareSampler)
     assert sorted(i for _, i in plain) == list(range(10))
     both = load_train_config(
         "tiny", ["sampling.in_biome_share=0.5", "sampling.mode=rare_class"]
     ).sampling
     with pytest.raises(FewshotError, match="in_biome_share"):
-        make_sampler(both, paths, 3, seed=0, in_biome=mask)
+        make_sampler(both, paths, num_classes=3, seed=0, in_biome=mask)
     for bad in ("0", "1", "1.5"):
         with pytest.raises(FewshotError, match="in_biome_share"):
             load_train_config("tiny", [f"sampling.in_biome_share={bad}"])

@@ -108,7 +108,9 @@ def evaluate(
         overwrite=overwrite,
     )
     with progress_bar("eval", notice=choice.notice(checkpoint)) as advance:
-        result = evaluate_dataset(dataset, out, checkpoint, predictions, options, advance)
+        result = evaluate_dataset(
+            dataset, out, checkpoint, predictions=predictions, options=options, progress=advance
+        )
     miou = result.metrics["miou"]
     at = f"; images at {choice.text}" if checkpoint is not None else ""
     typer.echo(
@@ -149,7 +151,7 @@ def predict(
         overwrite=overwrite,
     )
     with progress_bar("predict", notice=choice.notice(checkpoint)) as advance:
-        count = run_predict(checkpoint, inputs, out, options, advance)
+        count = run_predict(checkpoint, inputs, out, options=options, progress=advance)
     echo_written(f"{out} ({count} images, segmented at {choice.text})")
 
 

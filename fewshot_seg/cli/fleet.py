@@ -105,7 +105,15 @@ def run_fleet_command(
         print(line, file=sys.stderr, flush=True)
 
     failures = run_fleet(
-        command, logs, out, function, args, launch, step, overwrite=overwrite, record=record
+        command,
+        logs,
+        out,
+        function=function,
+        args=args,
+        launch=launch,
+        step=step,
+        overwrite=overwrite,
+        record=record,
     )
     for name, error in failures:
         typer.echo(f"error: {out / name}: {error}", err=True)

@@ -50,7 +50,7 @@ def pseudo_label(
         overwrite=overwrite,
     )
     with progress_bar("pseudo-label", notice=choice.notice(checkpoint)) as advance:
-        result = pseudo_label_dataset(checkpoint, dataset, out, options, advance)
+        result = pseudo_label_dataset(checkpoint, dataset, out, options=options, progress=advance)
     echo_written(
         f"{out} ({result.images} images, {result.excluded} excluded, "
         f"{100 * result.labelled_fraction:.1f}% of the pixels labelled at {threshold})"

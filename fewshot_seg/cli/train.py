@@ -228,7 +228,9 @@ def train(
         stated = None
         if data or in_biome is not None or shots is not None:
             stated = composed(command.seed, command.in_biome_val_fraction)
-        changes = resume_changes(RunFolder(out), command, named, stated, config_name=config)
+        changes = resume_changes(
+            RunFolder(out), command, named, composition=stated, config_name=config
+        )
     else:
         resolved = load_train_config(config, overrides)
         composition = composed(resolved.seed, resolved.in_biome_val_fraction)

@@ -62,6 +62,7 @@ def _cells(rgb: np.ndarray, levels: int) -> np.ndarray:
 
 def fit_colour_baseline(
     pairs: Sequence[tuple[Path, Path]],
+    *,
     num_classes: int,
     levels: int = 32,
     smoothing: float = 1.0,
@@ -102,6 +103,7 @@ def evaluate_colour_baseline(
     baseline: ColourBaseline,
     dataset_path: str | os.PathLike[str],
     out: str | os.PathLike[str],
+    *,
     options: EvalOptions | None = None,
 ) -> EvalResult:
     """Score the baseline on a dataset folder with the project's evaluation.

@@ -133,7 +133,7 @@ def _stream_saved(
         probs = read_probabilities(folder / f"{sample.id}.npy", c, label.shape)
         return sample, label, torch.from_numpy(probs)
 
-    yield from prefetch(load, samples, workers)
+    yield from prefetch(load, samples, workers=workers)
 
 
 def _stream_model(
@@ -159,6 +159,7 @@ def evaluate_dataset(
     dataset_path: str | os.PathLike[str],
     out: str | os.PathLike[str],
     checkpoint: str | os.PathLike[str] | None = None,
+    *,
     predictions: str | os.PathLike[str] | None = None,
     options: EvalOptions | None = None,
     progress: ProgressCallback | None = None,
@@ -221,9 +222,9 @@ def evaluate_dataset(
                     tmp / "samples" / f"{sample.id}.png",
                     read_rgb(sample.image),
                     label,
-                    pred.cpu().numpy(),
-                    ontology,
-                    options.threshold,
+                    pred=pred.cpu().numpy(),
+                    ontology=ontology,
+                    threshold=options.threshold,
                 )
             if progress is not None:
                 miou = total.miou()
@@ -231,10 +232,12 @@ def evaluate_dataset(
         scale = options.inference.scale if checkpoint is not None else None
         settings = options.inference.refine if checkpoint is not None else None
         refine = asdict(settings) if settings is not None else None
-        metrics = report.report_metrics(total, ontology, scale, refine)
+        metrics = report.report_metrics(total, ontology, scale=scale, refine=refine)
         biomes = {sample.biome for sample in samples}
         counts = report.training_counts(Path(checkpoint), biomes) if checkpoint else None
-        report.write_report(tmp, total, ontology, rows, counts, scale, refine)
+        report.write_report(
+            tmp, total, ontology, per_image=rows, counts=counts, scale=scale, refine=refine
+        )
     source = Path(checkpoint) if checkpoint is not None else Path(predictions)  # type: ignore[arg-type]
     for text in report.result_warnings(total, ontology, Path(checkpoint) if checkpoint else None):
         warn(source, text)

@@ -166,7 +166,7 @@ def slide_settings(
 
 
 def window_boxes(
-    height: int, width: int, window: int | tuple[int, int], stride: int | tuple[int, int]
+    height: int, width: int, *, window: int | tuple[int, int], stride: int | tuple[int, int]
 ) -> list[tuple[int, int]]:
     """Top-left corners of mmsegmentation's sliding windows over an image.
 
@@ -311,7 +311,7 @@ class Predictor:
     def _slide(self, x: torch.Tensor) -> torch.Tensor:
         """Mmsegmentation's slide inference: logits averaged over overlapping windows."""
         batch, _, height, width = x.shape
-        boxes = window_boxes(height, width, self.window, self.stride)
+        boxes = window_boxes(height, width, window=self.window, stride=self.stride)
         win_h, win_w = min(self.window[0], height), min(self.window[1], width)
         total: torch.Tensor | None = None
         count = torch.zeros((1, 1, height, width), device=x.device)
@@ -348,7 +348,7 @@ class Predictor:
         if guides is None:
             guides = self._resize(images.float(), size).round().clamp(0, 255).to(torch.uint8)
         patch = int(getattr(self.model, "patch_size", (16, 16))[1])
-        return refine.apply(probs, guides, patch, images.shape[3])
+        return refine.apply(probs, guides, patch=patch, input_width=images.shape[3])
 
     # ---------------------------------------------------------------- streams
 
@@ -389,7 +389,7 @@ class Predictor:
                 yield item, p
             pending.clear()
 
-        for loaded in prefetch(load, items, workers):
+        for loaded in prefetch(load, items, workers=workers):
             if pending and (loaded[2] != pending[0][2] or loaded[1].shape != pending[0][1].shape):
                 yield from flush()
             pending.append(loaded)
@@ -400,7 +400,7 @@ class Predictor:
 
 
 def prefetch(
-    function: Callable[[T], R], items: Iterable[T], workers: int = 2, depth: int | None = None
+    function: Callable[[T], R], items: Iterable[T], *, workers: int = 2, depth: int | None = None
 ) -> Iterator[R]:
     """``map(function, items)`` in ``workers`` threads, in order, at most ``depth`` ahead.
 

@@ -101,6 +101,7 @@ def predict(
     checkpoint: str | os.PathLike[str],
     inputs: Iterable[str | os.PathLike[str]],
     out: str | os.PathLike[str],
+    *,
     options: PredictOptions | None = None,
     progress: ProgressCallback | None = None,
 ) -> int:
@@ -126,7 +127,7 @@ def predict(
     model = load_model(checkpoint)
     if options.overlay and getattr(model, "ontology", None) is None:
         raise FewshotError(checkpoint, "the checkpoint names no ontology: no overlay colours")
-    return predict_images(model, images, out, options, progress)
+    return predict_images(model, images, out, options=options, progress=progress)
 
 
 def _check(options: PredictOptions) -> None:
@@ -138,6 +139,7 @@ def predict_images(
     model: torch.nn.Module,
     images: list[tuple[Path, str]],
     out: str | os.PathLike[str],
+    *,
     options: PredictOptions | None = None,
     progress: ProgressCallback | None = None,
 ) -> int:
@@ -208,7 +210,7 @@ def predict_images(
 
         # Encoding and writing run in threads too, overlapping the next forward passes.
         done = 0
-        for _ in prefetch(write, jobs(), options.workers):
+        for _ in prefetch(write, jobs(), workers=options.workers):
             done += 1
             if progress is not None:
                 progress(done, len(images))

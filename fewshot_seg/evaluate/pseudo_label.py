@@ -84,6 +84,7 @@ def pseudo_label_dataset(
     checkpoint: str | os.PathLike[str],
     source: str | os.PathLike[str],
     out: str | os.PathLike[str],
+    *,
     options: PseudoLabelOptions | None = None,
     progress: ProgressCallback | None = None,
 ) -> PseudoLabels:

@@ -58,7 +58,7 @@ class GuidedRefinement:
         return max(1, round(self.radius_patches * patch * output_width / input_width))
 
     def apply(
-        self, probabilities: torch.Tensor, guide: torch.Tensor, patch: int, input_width: int
+        self, probabilities: torch.Tensor, guide: torch.Tensor, *, patch: int, input_width: int
     ) -> torch.Tensor:
         """:func:`refine_probabilities` with these settings, the window from :meth:`radius`.
 
@@ -69,7 +69,7 @@ class GuidedRefinement:
             input_width: width of the image the model ran on (pixels).
         """
         radius = self.radius(patch, input_width, probabilities.shape[3])
-        return refine_probabilities(probabilities, guide, radius, self.eps)
+        return refine_probabilities(probabilities, guide, radius=radius, eps=self.eps)
 
 
 def refinement(name: str) -> GuidedRefinement | None:
@@ -83,7 +83,7 @@ def refinement(name: str) -> GuidedRefinement | None:
     return GuidedRefinement() if name == "guided" else None
 
 
-def guided_filter(guide: np.ndarray, inputs: np.ndarray, radius: int, eps: float) -> np.ndarray:
+def guided_filter(guide: np.ndarray, inputs: np.ndarray, *, radius: int, eps: float) -> np.ndarray:
     """He et al.'s guided filter with a colour guide (the paper's Algorithm 1, eq. 14-16).
 
     Args:
@@ -147,7 +147,7 @@ def guided_filter(guide: np.ndarray, inputs: np.ndarray, radius: int, eps: float
 
 
 def refine_probabilities(
-    probabilities: torch.Tensor, guide: torch.Tensor, radius: int, eps: float
+    probabilities: torch.Tensor, guide: torch.Tensor, *, radius: int, eps: float
 ) -> torch.Tensor:
     """The guided filter of each class's probability, clipped at 0 and renormalised.
 
@@ -176,7 +176,7 @@ def refine_probabilities(
     for i in range(len(probs)):
         colours = np.ascontiguousarray(images[i].transpose(1, 2, 0), dtype=np.float32) / 255.0
         given = np.ascontiguousarray(probs[i].transpose(1, 2, 0))
-        filtered = guided_filter(colours, given, radius, eps)
+        filtered = guided_filter(colours, given, radius=radius, eps=eps)
         np.clip(filtered, 0.0, None, out=filtered)
         total = filtered.sum(axis=2, keepdims=True)
         # A pixel where every class was clipped to 0 (never seen on real outputs) keeps its input.

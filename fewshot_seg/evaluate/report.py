@@ -220,6 +220,7 @@ def _csv(frame: pd.DataFrame) -> str:
 def report_metrics(
     matrix: ConfusionMatrix,
     ontology: Ontology,
+    *,
     scale: tuple[int, int] | None,
     refine: dict[str, float] | None = None,
 ) -> dict[str, Any]:
@@ -234,6 +235,7 @@ def write_report(
     folder: Path,
     matrix: ConfusionMatrix,
     ontology: Ontology,
+    *,
     per_image: list[dict[str, Any]],
     counts: tuple[int, int] | None = None,
     scale: tuple[int, int] | None = None,
@@ -246,7 +248,7 @@ def write_report(
     probabilities), recorded in ``metrics.json`` with ``refine``, the guided filter's
     settings (None: the model's own probabilities).
     """
-    metrics = report_metrics(matrix, ontology, scale, refine)
+    metrics = report_metrics(matrix, ontology, scale=scale, refine=refine)
     write_eval_metrics(folder, metrics)
     (folder / "per_class.csv").write_text(_csv(per_class_frame(matrix, ontology)), "utf-8")
     columns = ["id", "pixels", "miou", "accuracy", "unassigned_fraction"]
@@ -440,6 +442,7 @@ def sample_picture(
     rgb: np.ndarray,
     label: np.ndarray,
     pred: np.ndarray,
+    *,
     ontology: Ontology,
     threshold: float,
     panel_width: int = 640,
@@ -485,10 +488,11 @@ def write_sample(
     path: Path,
     rgb: np.ndarray,
     label: np.ndarray,
+    *,
     pred: np.ndarray,
     ontology: Ontology,
     threshold: float,
 ) -> None:
     """Write :func:`sample_picture` as a PNG (the parent folder is created)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_rgb(path, sample_picture(rgb, label, pred, ontology, threshold))
+    write_rgb(path, sample_picture(rgb, label, pred, ontology=ontology, threshold=threshold))

@@ -199,7 +199,9 @@ class ModelSemantics(_CachedSource):
                 probs, size=size, mode="bilinear", align_corners=False
             )
         patch = int(self.model.patch_size[1])
-        return self.refine.apply(probs, images.permute(0, 3, 1, 2), patch, model_width)
+        return self.refine.apply(
+            probs, images.permute(0, 3, 1, 2), patch=patch, input_width=model_width
+        )
 
     def _segment(self, requests: list[tuple[str, int]]) -> list[np.ndarray]:
         import torch

@@ -75,7 +75,7 @@ def median_frequency_weights(counts: np.ndarray, presence: np.ndarray) -> np.nda
 
 
 def resolve_class_weights(
-    spec: Any, ontology: Ontology, counts: np.ndarray, presence: np.ndarray
+    spec: Any, *, ontology: Ontology, counts: np.ndarray, presence: np.ndarray
 ) -> np.ndarray:
     """The (C,) float64 weights a config asks for.
 
@@ -110,7 +110,7 @@ def resolve_class_weights(
 
 
 def class_weights_json(
-    weights: np.ndarray, ontology: Ontology, counts: np.ndarray, method: Any
+    weights: np.ndarray, ontology: Ontology, counts: np.ndarray, *, method: Any
 ) -> str:
     """``class_weights.json`` of a run: method, per-class weight and labelled-pixel count."""
     document = {

@@ -43,6 +43,7 @@ def _check_ontology(reference: Ontology | None, dataset: Dataset) -> Ontology:
 def compose(
     datasets: list[str | os.PathLike[str]],
     in_biome: str | os.PathLike[str] | None = None,
+    *,
     shots: int | None = None,
     seed: int = 0,
     val_fraction: float = 0.2,

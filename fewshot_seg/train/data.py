@@ -61,6 +61,7 @@ CROP_TRIES = 10
 def random_crop(
     image: np.ndarray,
     label: np.ndarray,
+    *,
     crop: tuple[int, int],
     rng: np.random.Generator,
     cat_max_ratio: float = 1.0,
@@ -92,7 +93,7 @@ def random_crop(
 
 
 def augment(
-    image: np.ndarray, label: np.ndarray, config: AugmentConfig, rng: np.random.Generator
+    image: np.ndarray, label: np.ndarray, *, config: AugmentConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """The training augmentation of one sample (shapes as in :func:`rescale`).
 
@@ -107,7 +108,9 @@ def augment(
         image, label = rescale(image, label, (config.scale[0] * ratio, config.scale[1] * ratio))
     height, width = label.shape
     if config.crop is not None and rng.random() < config.crop_prob:
-        image, label = random_crop(image, label, config.crop, rng, config.cat_max_ratio)
+        image, label = random_crop(
+            image, label, crop=config.crop, rng=rng, cat_max_ratio=config.cat_max_ratio
+        )
     flip = rng.random() < config.flip_prob
     if config.photometric is not None:
         inside = (slice(0, min(height, image.shape[0])), slice(0, min(width, image.shape[1])))
@@ -200,7 +203,7 @@ class SegmentationSamples(torch.utils.data.Dataset):
         image, label = self.load(index)
         if self.augment is not None:
             rng = np.random.default_rng([self.seed, epoch, index])
-            image, label = augment(image, label, self.augment, rng)
+            image, label = augment(image, label, config=self.augment, rng=rng)
         elif self.scale is not None:
             image = cv2.resize(image, self.scale, interpolation=cv2.INTER_LINEAR)
             label = cv2.resize(label, self.scale, interpolation=cv2.INTER_NEAREST)
@@ -302,6 +305,7 @@ def pad_collate(
 def normalise_batch(
     images: torch.Tensor,
     sizes: torch.Tensor,
+    *,
     mean: Sequence[float],
     std: Sequence[float],
 ) -> torch.Tensor:

@@ -52,7 +52,7 @@ def convert_mmseg_config(
     try:
         out: dict[str, Any] = {"model": model_section(cfg, where, notes)}
         out["loss"] = loss_section(cfg, where, notes)
-        out.update(optimiser_sections(cfg, where, epochs, notes))
+        out.update(optimiser_sections(cfg, where, epochs=epochs, notes=notes))
         out.update(data_sections(cfg, where, notes))
     except (TypeError, ValueError, KeyError, IndexError) as exc:
         # A value of another type than mmseg's (a string for a number, a list for a dict).

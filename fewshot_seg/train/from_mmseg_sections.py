@@ -202,7 +202,7 @@ def _scheduler(cfg: dict[str, Any], where: Path, total: int | None) -> dict[str,
 
 
 def optimiser_sections(
-    cfg: dict[str, Any], where: Path, epochs: int | None, notes: list[str]
+    cfg: dict[str, Any], where: Path, *, epochs: int | None, notes: list[str]
 ) -> dict[str, Any]:
     """``optimizer``, ``schedule``, ``epochs``, ``accumulate`` and ``amp``."""
     wrapper = SectionReader(where, "optim_wrapper", cfg.get("optim_wrapper"))

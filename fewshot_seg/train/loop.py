@@ -30,21 +30,11 @@ import torch.distributed as dist
 from fewshot_seg.core.errors import FewshotError
 from fewshot_seg.formats.run_folder import RunFolder
 from fewshot_seg.model.io import CheckpointScale, save_checkpoint
-from fewshot_seg.train.checkpointing import (
-    ResumePoint,
-    resume_point,
-    rng_state,
-    set_rng_state,
-)
-from fewshot_seg.train.class_weights import (
-    class_weights_json,
-)
+from fewshot_seg.train.checkpointing import ResumePoint, resume_point, rng_state, set_rng_state
+from fewshot_seg.train.class_weights import class_weights_json
 from fewshot_seg.train.composition import Composition
 from fewshot_seg.train.config import TrainConfig
-from fewshot_seg.train.data import (
-    normalise_batch,
-    resolve_workers,
-)
+from fewshot_seg.train.data import normalise_batch, resolve_workers
 from fewshot_seg.train.distributed import Distributed, gather, global_denominator
 from fewshot_seg.train.loss import loss_denominator, training_loss
 from fewshot_seg.train.preemption import Preempted, StopRequests, kill_point_for_tests
@@ -125,15 +115,15 @@ class Trainer:
         self.weights = data.weights
         self.amp_dtype = amp_dtype(config, device)
         self.model, self.optimizer, self.scaler = build_model(
-            config, self.ontology, device, self.amp_dtype, pretrained=not resume
+            config, self.ontology, device=device, amp=self.amp_dtype, pretrained=not resume
         )
         self.sampler = make_sampler(
             config.sampling,
             self.train_set.labels,
-            self.ontology.num_classes,
-            config.seed,
-            env.rank,
-            env.world_size,
+            num_classes=self.ontology.num_classes,
+            seed=config.seed,
+            rank=env.rank,
+            world_size=env.world_size,
             in_biome=[it.origin == "in_biome" for it in train_items],
         )
         micro_steps = math.ceil(len(self.sampler) / self.micro_batch)
@@ -181,8 +171,9 @@ class Trainer:
 
     def class_weights_json(self) -> str:
         """``class_weights.json`` of this run."""
+        method = self.config.loss.class_weights
         return class_weights_json(
-            self.class_weights, self.ontology, self.class_counts, self.config.loss.class_weights
+            self.class_weights, self.ontology, self.class_counts, method=method
         )
 
     def _save(self, epoch: int, *, improved: bool) -> None:
@@ -262,7 +253,12 @@ class Trainer:
     def loader(self) -> torch.utils.data.DataLoader:
         """The training loader: micro-batches in the sampler's order."""
         return training_loader(
-            self.train_set, self.sampler, self.micro_batch, self.workers, self.device, self.config
+            self.train_set,
+            self.sampler,
+            micro_batch=self.micro_batch,
+            workers=self.workers,
+            device=self.device,
+            config=self.config,
         )
 
     def _emit(self, **event: Any) -> None:
@@ -308,7 +304,7 @@ class Trainer:
         """
         batch_images, batch_labels, sizes = batch
         x = batch_images.to(self.device, non_blocking=True)
-        x = normalise_batch(x, sizes, self.model.config.mean, self.model.config.std)
+        x = normalise_batch(x, sizes, mean=self.model.config.mean, std=self.model.config.std)
         y = batch_labels.to(self.device, non_blocking=True).long()
         normalise_by = self.config.loss.normalise_by
         denominator = loss_denominator(y, self.weights, normalise_by)
@@ -323,7 +319,12 @@ class Trainer:
                 pending.wait()
                 denominator = summed / self.env.world_size
             loss = training_loss(
-                logits, y, self.weights, denominator, normalise_by, self.config.loss.lovasz_weight
+                logits,
+                y,
+                self.weights,
+                denominator=denominator,
+                normalise_by=normalise_by,
+                lovasz_weight=self.config.loss.lovasz_weight,
             )
             self.scaler.scale(loss / self.config.accumulate).backward()
         return loss, x.shape[0] * self.env.world_size
@@ -333,10 +334,10 @@ class Trainer:
         config = self.config
         lr = poly_lr(
             config.optimizer.lr,
-            config.schedule.min_lr,
-            config.schedule.power,
-            self.iteration,
-            self.total_steps,
+            min_lr=config.schedule.min_lr,
+            power=config.schedule.power,
+            iteration=self.iteration,
+            total=self.total_steps,
         )
         for group in self.optimizer.param_groups:
             group["lr"] = lr
@@ -423,10 +424,10 @@ class Trainer:
             self.model,
             self.val_set,
             val_indices,
-            self.config,
-            self.device,
-            self.amp_dtype,
-            self.env,
+            config=self.config,
+            device=self.device,
+            amp=self.amp_dtype,
+            env=self.env,
             epoch=epoch + 1,
         )
         improved = score.improves(self.best_miou)

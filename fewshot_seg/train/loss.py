@@ -67,6 +67,7 @@ def weighted_cross_entropy(
     logits: torch.Tensor,
     target: torch.Tensor,
     weights: torch.Tensor | None,
+    *,
     denominator: torch.Tensor | float | None = None,
     normalise_by: Normalisation = "class_weights",
 ) -> torch.Tensor:
@@ -147,12 +148,15 @@ def training_loss(
     logits: torch.Tensor,
     target: torch.Tensor,
     weights: torch.Tensor | None,
+    *,
     denominator: torch.Tensor | float | None = None,
     normalise_by: Normalisation = "class_weights",
     lovasz_weight: float = 0.0,
 ) -> torch.Tensor:
     """:func:`weighted_cross_entropy` + ``lovasz_weight`` * :func:`lovasz_softmax` (0-d)."""
-    loss = weighted_cross_entropy(logits, target, weights, denominator, normalise_by)
+    loss = weighted_cross_entropy(
+        logits, target, weights, denominator=denominator, normalise_by=normalise_by
+    )
     if lovasz_weight:
         loss = loss + lovasz_weight * lovasz_softmax(logits, target)
     return loss

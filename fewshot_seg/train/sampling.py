@@ -132,6 +132,7 @@ class InBiomeShareSampler(EpochSampler):
 def make_sampler(
     config: SamplingConfig,
     label_paths: Sequence[Path],
+    *,
     num_classes: int,
     seed: int,
     rank: int = 0,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 
-def poly_lr(base: float, min_lr: float, power: float, iteration: int, total: int) -> float:
+def poly_lr(base: float, *, min_lr: float, power: float, iteration: int, total: int) -> float:
     """Mmengine's ``PolyLR`` per iteration: ``(base - min) * (1 - it / T) ** power + min``.
 
     ``iteration``: the optimizer steps done before this one, of ``total``. The horizon

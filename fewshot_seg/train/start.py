@@ -115,8 +115,8 @@ def resume_changes(
     run: RunFolder,
     command: TrainConfig,
     named: set[str],
-    composition: Composition | None = None,
     *,
+    composition: Composition | None = None,
     config_name: str = "CONFIG",
 ) -> dict[str, Any]:
     """Check a resumed command against the run it continues; the changes it may make.

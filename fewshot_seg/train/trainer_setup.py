@@ -88,7 +88,7 @@ def read_training_data(
     counts, presence = label_statistics(train_set.labels, n_cls, train_set.images)
     label_statistics(val_set.labels, n_cls, val_set.images)
     weights = resolve_class_weights(
-        config.loss.class_weights, composition.ontology, counts, presence
+        config.loss.class_weights, ontology=composition.ontology, counts=counts, presence=presence
     )
     tensor = torch.tensor(weights, dtype=torch.float32, device=device)
     return TrainingData(train_set, val_set, counts, weights, tensor)
@@ -97,9 +97,9 @@ def read_training_data(
 def build_model(
     config: TrainConfig,
     ontology: Ontology,
+    *,
     device: torch.device,
     amp: torch.dtype | None,
-    *,
     pretrained: bool,
 ) -> tuple[Segmenter, torch.optim.SGD, torch.amp.GradScaler]:
     """The Segmenter, its SGD optimizer and the AMP loss scaler.
@@ -173,6 +173,7 @@ def wrap_for_processes(
 def training_loader(
     samples: SegmentationSamples,
     sampler: Any,
+    *,
     micro_batch: int,
     workers: int,
     device: torch.device,

@@ -45,6 +45,7 @@ def validate(
     model: Segmenter,
     dataset: SegmentationSamples,
     indices: list[int],
+    *,
     threshold: float,
     device: torch.device,
     amp: torch.dtype | None,
@@ -64,7 +65,7 @@ def validate(
     model.eval()
     for index in indices:
         images, labels, sizes = pad_collate([dataset[index]])
-        x = normalise_batch(images.to(device), sizes, model.config.mean, model.config.std)
+        x = normalise_batch(images.to(device), sizes, mean=model.config.mean, std=model.config.std)
         with autocast(device, amp):
             logits = model(x)
         matrix.update_logits(logits.float(), labels.to(device).long())
@@ -117,11 +118,11 @@ def score_epoch(
     model: Segmenter,
     dataset: SegmentationSamples,
     indices: list[int],
+    *,
     config: TrainConfig,
     device: torch.device,
     amp: torch.dtype | None,
     env: Distributed,
-    *,
     epoch: int,
 ) -> EpochScore:
     """Validate this process's ``indices`` and sum the confusion over processes.
@@ -132,7 +133,9 @@ def score_epoch(
     if not validates(epoch, config):
         empty = ConfusionMatrix(dataset.num_classes, device=device)
         return EpochScore(empty, has_val=False, miou=math.nan, validated=False)
-    matrix = validate(model, dataset, indices, config.validation.threshold, device, amp)
+    matrix = validate(
+        model, dataset, indices, threshold=config.validation.threshold, device=device, amp=amp
+    )
     if env.enabled:
         dist.all_reduce(matrix.matrix)
     has_val = len(dataset) > 0 and matrix.pixels > 0

@@ -138,11 +138,13 @@ def run_demo(
 
     world = stage.build_world(out, options, say)
     clock.lap("world: datasets and drives")
-    runs = stage.train_zero_shot(out, options, world, say)
+    runs = stage.train_zero_shot(out, options=options, world=world, say=say)
     clock.lap("zero-shot training")
-    batches = stage.select_shots(out, options, world, runs, say)
+    batches = stage.select_shots(out, options=options, world=world, runs=runs, say=say)
     clock.lap("frame selection and labelling")
-    runs = stage.train_few_shot(out, options, world, runs, batches, say)
+    runs = stage.train_few_shot(
+        out, options=options, world=world, runs=runs, batches=batches, say=say
+    )
     clock.lap("few-shot training")
     say("fitting and evaluating the colour-only baseline on the same sparse labels")
     rows = runs.rows + stage.colour_baseline_rows(out, world, runs)
@@ -152,13 +154,13 @@ def run_demo(
     report.add("Datasets", section.datasets_section(options, composition, largest))
     report.add(
         "What to label: `fewshot select` on the survey drive",
-        section.selection_section(batches[largest], runs.zero_shot, out, largest),
+        section.selection_section(batches[largest], runs.zero_shot, out, shots=largest),
     )
     report.add(
         "Segmentation: zero-shot vs few-shot (select and random picks) vs colour only",
-        section.segmentation_section(options, rows, runs, out),
+        section.segmentation_section(options, rows, runs, out=out),
     )
-    maps = stage.map_drives(out, options, world, runs, say)
+    maps = stage.map_drives(out, options=options, world=world, runs=runs, say=say)
     clock.lap("mapping and map evaluation")
     report.add(
         "Semantic voxel map: range-based vs Bayesian fusion (`fewshot map`, `fewshot map-eval`)",
@@ -168,7 +170,9 @@ def run_demo(
     timings = clock.total()
     torch.set_num_threads(threads_before)
     report.add("Time", section.time_section(threads, timings))
-    summary = section.summary_json(options, composition, rows, maps, timings, threads)
+    summary = section.summary_json(
+        options, composition, rows, maps=maps, timings=timings, threads=threads
+    )
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     path = out / "report.md"
     atomic_write_text(path, report.markdown())

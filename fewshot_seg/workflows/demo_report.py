@@ -166,7 +166,7 @@ def datasets_section(options: DemoOptions, composition: pd.DataFrame, shots: int
     )
 
 
-def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, out: Path) -> str:
+def segmentation_section(options: DemoOptions, rows: list[dict], runs: Any, *, out: Path) -> str:
     """The segmentation section: the table, mIoU against shots, confusions, predictions.
 
     ``runs`` is the :class:`~fewshot_seg.workflows.demo_steps.Runs` of the demo.
@@ -248,7 +248,7 @@ def map_section(options: DemoOptions, maps: Any, out: Path) -> str:
     )
 
 
-def selection_section(selection: pd.DataFrame, zero_shot: Path, out: Path, shots: int) -> str:
+def selection_section(selection: pd.DataFrame, zero_shot: Path, out: Path, *, shots: int) -> str:
     """The "What to label" section: the survey frames ``fewshot select`` picked, and why."""
     picks = "".join(
         f"| {int(r['rank'])} | {r['frame']} | {r['reason']} | {r['why']} |\n"
@@ -282,6 +282,7 @@ def summary_json(
     options: DemoOptions,
     composition: pd.DataFrame,
     rows: list[dict],
+    *,
     maps: Any,
     timings: list[tuple[str, float]],
     threads: int,

@@ -57,7 +57,9 @@ def build_world(out: Path, options: DemoOptions, say: Say) -> dict[str, Path]:
     )
     # ``--jobs`` processes render the pieces as they train the runs (0 = one per core): 1
     # keeps the demo in this process.
-    return build(spec, out / "world", lambda text: say(text, advance=False), workers=options.jobs)
+    return build(
+        spec, out / "world", step=lambda text: say(text, advance=False), workers=options.jobs
+    )
 
 
 def _grid(
@@ -148,7 +150,7 @@ class Runs:
         return max(key for key in self.few_shot if key[0] == "select")
 
 
-def train_zero_shot(out: Path, options: DemoOptions, world: dict[str, Path], say: Say) -> Runs:
+def train_zero_shot(out: Path, *, options: DemoOptions, world: dict[str, Path], say: Say) -> Runs:
     """The zero-shot model: the out-of-biome datasets only, scored on the held-out survey."""
     say(f"training the zero-shot Segmenter on {', '.join(OUT_OF_BIOME)} ({options.epochs} epochs)")
     document = _grid(
@@ -166,7 +168,7 @@ def train_zero_shot(out: Path, options: DemoOptions, world: dict[str, Path], say
 
 
 def select_shots(
-    out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
+    out: Path, *, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
 ) -> dict[int, pd.DataFrame]:
     """``fewshot select`` on the survey for the zero-shot model, one batch per shot count.
 
@@ -212,6 +214,7 @@ def select_shots(
 
 def train_few_shot(
     out: Path,
+    *,
     options: DemoOptions,
     world: dict[str, Path],
     runs: Runs,
@@ -272,10 +275,10 @@ def colour_baseline_rows(out: Path, world: dict[str, Path], runs: Runs) -> list[
     cells += [(picks, n, run) for (picks, n), run in runs.few_shot.items()]
     rows = []
     for picks, n, run in cells:
-        baseline = fit_colour_baseline(_training_pairs(run), num_classes)
+        baseline = fit_colour_baseline(_training_pairs(run), num_classes=num_classes)
         name = f"n{n}" if picks is None else f"{picks}_n{n}"
         result = evaluate_colour_baseline(
-            baseline, world["test"], out / "colour_baseline" / name, EvalOptions(samples=0)
+            baseline, world["test"], out / "colour_baseline" / name, options=EvalOptions(samples=0)
         )
         rows.append({**iou_row("colour_baseline", n, result.metrics), "picks": picks})
     return rows
@@ -327,7 +330,7 @@ def _map_and_score(log: Path, folder: Path, options: DemoOptions, checkpoint: Pa
 
 
 def map_drives(
-    out: Path, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
+    out: Path, *, options: DemoOptions, world: dict[str, Path], runs: Runs, say: Say
 ) -> DriveMaps:
     """Both drives mapped with the demo's few-shot model (``fewshot map``, ``fewshot map-eval``).
 

@@ -92,6 +92,7 @@ def experiment_inputs(experiment: Experiment) -> list[Path]:
 def run_experiment(
     experiment: Experiment,
     out: str | os.PathLike[str],
+    *,
     step: StepCallback | None = None,
     launch: LaunchOptions | None = None,
 ) -> ExperimentResult:
@@ -123,15 +124,15 @@ def run_experiment(
     elsewhere = [s.name for s in todo if CellStatus(out, s.name).held()]
     todo = [s for s in todo if s.name not in elsewhere]
     if launch.launcher == "local" and launch.jobs > 1:
-        run_cells_locally(experiment, todo, out, launch.jobs, step)
+        run_cells_locally(experiment, todo, out, jobs=launch.jobs, step=step)
         for spec in todo:
             step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")
     elif launch.launcher == "local":
         for spec in todo:
-            run_cell(experiment, spec, out, step)
+            run_cell(experiment, spec, out, step=step)
             step(f"{spec.name}: mIoU {_fmt(_metrics(out, spec)['miou'])}")
     elif todo:
-        failures = submit_cells(experiment, todo, out, launch, step)
+        failures = submit_cells(experiment, todo, out, options=launch, step=step)
         if failures:
             first = f"{failures[0][0]}: {failures[0][1]}"
             raise FewshotError(

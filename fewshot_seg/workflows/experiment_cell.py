@@ -15,7 +15,7 @@ from fewshot_seg.workflows.experiment_config import Experiment, RunSpec
 StepCallback = Callable[[str], None]
 
 
-def train_cell(experiment: Experiment, spec: RunSpec, run: Path, step: StepCallback) -> None:
+def train_cell(experiment: Experiment, spec: RunSpec, run: Path, *, step: StepCallback) -> None:
     """Train one cell into ``run``, resuming what an interrupted attempt left there."""
     from fewshot_seg.train import compose, load_train_config, train_run
 

@@ -79,11 +79,11 @@ def run_fleet(
     command: str,
     logs: dict[str, Path],
     out: Path,
+    *,
     function: Callable[..., Any],
     args: tuple[Any, ...],
     launch: LaunchOptions,
     step: Callable[[str], None],
-    *,
     overwrite: bool = False,
     record: dict[str, Any] | None = None,
 ) -> list[tuple[str, str]]:
@@ -126,7 +126,7 @@ def run_fleet(
         return []
     step(f"{len(todo)} of {len(logs)} logs to run ({launch.launcher})")
     if launch.launcher == "submitit":
-        return submit_tasks(todo, out, launch, step, f"fewshot_{command}")
+        return submit_tasks(todo, out, options=launch, step=step, job_name=f"fewshot_{command}")
     return run_tasks_locally(todo, launch.jobs, step)
 
 
@@ -183,4 +183,4 @@ def select_log(
     """``fewshot select`` of one log of a fleet (``select_frames``'s arguments reordered)."""
     from fewshot_seg.select.selection import select_frames
 
-    select_frames(log, checkpoint, out, options, settings, overwrite=overwrite)
+    select_frames(log, checkpoint, out, options=options, config=settings, overwrite=overwrite)

@@ -99,7 +99,7 @@ def build_world(experiment: SelectionExperiment, root: Path, step: Step) -> dict
     )
     # ``jobs`` processes render the pieces as they train the runs: 1 keeps the whole
     # experiment in this process (at a toy size a pool's start is most of the world's time).
-    paths = build(spec, root, step, workers=experiment.jobs)
+    paths = build(spec, root, step=step, workers=experiment.jobs)
     return {
         "datasets": {b: paths[f"datasets/{b}"] for b in experiment.out_of_biome},
         **{k: v for k, v in paths.items() if not k.startswith("datasets/")},
@@ -152,6 +152,7 @@ def pick_strategy_frames(
     experiment: SelectionExperiment,
     world: dict,
     checkpoint: Path,
+    *,
     folder: Path,
     budgets: dict[str, tuple[int, ...]],
 ) -> dict[tuple[str, int], Path]:
@@ -295,15 +296,15 @@ def run_selection_experiment(
                 experiment,
                 world,
                 checkpoint,
-                out / "picks" / f"seed{seed}",
-                {s: tuple(b) for s, b in ranked.items()},
+                folder=out / "picks" / f"seed{seed}",
+                budgets={s: tuple(b) for s, b in ranked.items()},
             )
             t = _timed(seconds, "selection and labelling", t)
             settings, datasets = [], {}
             for (strategy, budget), dataset in picks.items():
                 name = f"{strategy}_b{budget}"
                 datasets[name] = dataset
-                shots = picked_count(out, strategy, budget, seed)
+                shots = picked_count(out, strategy=strategy, budget=budget, seed=seed)
                 settings.append(
                     {
                         "name": name,
@@ -340,7 +341,10 @@ def run_selection_experiment(
         hazards = {}
         if experiment.hazard_map:
             runs = [zero_shot_dir(out, s) for s in experiment.seeds]
-            runs += [run_dir(out, *cell) for cell in experiment.cells()]
+            runs += [
+                run_dir(out, strategy=strategy, budget=budget, seed=seed)
+                for strategy, budget, seed in experiment.cells()
+            ]
             step(f"mapping the popup drive with each of {len(runs)} models ({jobs} at a time)")
             share = threads_per_worker(jobs)  # torch threads per map, as the trainings
             jobs_args = [(out, run, world["popup"], share) for run in runs]
@@ -348,6 +352,6 @@ def run_selection_experiment(
             hazards = {run.name: result for run, result in zip(runs, results, strict=True)}
             t = _timed(seconds, "maps", t)
         seconds["total"] = time.perf_counter() - started
-        return write_report(experiment, out, hazards, seconds, threads)
+        return write_report(experiment, out, hazards, seconds=seconds, threads=threads)
     finally:
         torch.set_num_threads(threads_before)

@@ -50,10 +50,10 @@ def results_table(
         if strategy == "zero-shot":
             run, picked = zero_shot_dir(out, seed), 0
         elif strategy == "random":
-            run, picked = run_dir(out, strategy, budget, seed), budget
+            run, picked = run_dir(out, strategy=strategy, budget=budget, seed=seed), budget
         else:
-            run = run_dir(out, strategy, budget, seed)
-            chosen = pd.read_csv(selection_csv(out, strategy, budget, seed))
+            run = run_dir(out, strategy=strategy, budget=budget, seed=seed)
+            chosen = pd.read_csv(selection_csv(out, strategy=strategy, budget=budget, seed=seed))
             picked = len(chosen)  # fewshot select picks fewer when the gap leaves no more
         metrics = read_eval_metrics(run / "eval")
         hazard = hazards.get(run.name, {})
@@ -154,6 +154,7 @@ def report_markdown(
     experiment: SelectionExperiment,
     results: pd.DataFrame,
     summary: pd.DataFrame,
+    *,
     seconds: dict[str, float],
     threads: int,
     plot: Path | None,
@@ -256,7 +257,7 @@ def report_markdown(
 
 
 def plot_against_budget(
-    summary: pd.DataFrame, strategies: tuple[str, ...], path: Path, title: str
+    summary: pd.DataFrame, *, strategies: tuple[str, ...], path: Path, title: str
 ) -> Path | None:
     """MIoU and obstacle IoU (mean, sd error bars) against the budget.
 
@@ -307,6 +308,7 @@ def write_report(
     experiment: SelectionExperiment,
     out: Path,
     hazards: dict[str, dict],
+    *,
     seconds: dict[str, float],
     threads: int,
 ) -> Path:
@@ -322,10 +324,13 @@ def write_report(
     atomic_write_text(out / "seconds.json", json.dumps(seconds, indent=1) + "\n")
     plot = plot_against_budget(
         summary,
-        experiment.strategies,
-        out / "miou_vs_budget.png",
-        f"{experiment.name}: new biome {experiment.new_biome}",
+        strategies=experiment.strategies,
+        path=out / "miou_vs_budget.png",
+        title=f"{experiment.name}: new biome {experiment.new_biome}",
     )
     path = out / "report.md"
-    atomic_write_text(path, report_markdown(experiment, results, summary, seconds, threads, plot))
+    atomic_write_text(
+        path,
+        report_markdown(experiment, results, summary, seconds=seconds, threads=threads, plot=plot),
+    )
     return path

@@ -177,22 +177,22 @@ def grid_status(experiment: Experiment, out: str | os.PathLike[str]) -> list[dic
 # ----------------------------------------------------------------------------- one cell
 
 
-def run_cell(experiment: Experiment, spec: RunSpec, out: Path, step: StepCallback) -> None:
+def run_cell(experiment: Experiment, spec: RunSpec, out: Path, *, step: StepCallback) -> None:
     """Train (resuming whatever a killed attempt left) and evaluate one cell of the grid."""
     from fewshot_seg.evaluate.evaluate import evaluate_dataset
 
     run = out / "runs" / spec.name
     if not _is_main_process():  # another task of a multi-GPU job: rank 0 keeps the status
-        train_cell(experiment, spec, run, step)
+        train_cell(experiment, spec, run, step=step)
         return
     with CellStatus(out, spec.name).running():
         started = time.perf_counter()
-        train_cell(experiment, spec, run, step)
+        train_cell(experiment, spec, run, step=step)
         trained = time.perf_counter()
         test = experiment.datasets[spec.setting.test]
         checkpoint = checkpoint_of(run, experiment.checkpoint)
         options = eval_options(experiment, checkpoint)
-        evaluate_dataset(test, run / "eval", checkpoint, None, options)
+        evaluate_dataset(test, run / "eval", checkpoint, options=options)
         seconds = {"train": trained - started, "eval": time.perf_counter() - trained}
         atomic_write_text(run / "seconds.json", json.dumps(seconds))
 
@@ -204,12 +204,12 @@ def _local_job(job: tuple[Experiment, str, str, int]) -> str:
     experiment, name, out, threads = job
     torch.set_num_threads(threads)
     spec = next(s for s in experiment.runs() if s.name == name)
-    run_cell(experiment, spec, Path(out), lambda text: None)
+    run_cell(experiment, spec, Path(out), step=lambda text: None)
     return name
 
 
 def run_cells_locally(
-    experiment: Experiment, specs: list[RunSpec], out: Path, jobs: int, step: StepCallback
+    experiment: Experiment, specs: list[RunSpec], out: Path, *, jobs: int, step: StepCallback
 ) -> None:
     """Run ``specs`` here, ``jobs`` at a time in worker processes, in grid order.
 
@@ -223,7 +223,7 @@ def run_cells_locally(
 
     if jobs <= 1 or len(specs) <= 1:
         for spec in specs:
-            run_cell(experiment, spec, out, step)
+            run_cell(experiment, spec, out, step=step)
         return
     workers = min(jobs, len(specs))
     threads = threads_per_worker(workers)
@@ -276,7 +276,7 @@ class TaskJob:
 def _grid_cell(experiment: Experiment, name: str, out: str) -> str:
     """The cell ``name`` of ``experiment`` into ``out`` (a submitted job); its name back."""
     spec = next(s for s in experiment.runs() if s.name == name)
-    run_cell(experiment, spec, Path(out), lambda text: print(text, flush=True))
+    run_cell(experiment, spec, Path(out), step=lambda text: print(text, flush=True))
     return name
 
 
@@ -309,6 +309,7 @@ def submit_cells(
     experiment: Experiment,
     specs: list[RunSpec],
     out: Path,
+    *,
     options: LaunchOptions,
     step: StepCallback,
 ) -> list[tuple[str, str]]:
@@ -318,11 +319,13 @@ def submit_cells(
         (run, last error line) of every job that did not finish.
     """
     tasks = [Task(s.name, _grid_cell, (experiment, s.name, str(out))) for s in specs]
-    return submit_tasks(tasks, out, options, step, f"fewshot_{experiment.name}")
+    return submit_tasks(
+        tasks, out, options=options, step=step, job_name=f"fewshot_{experiment.name}"
+    )
 
 
 def submit_tasks(
-    tasks: list[Task], out: Path, options: LaunchOptions, step: StepCallback, job_name: str
+    tasks: list[Task], out: Path, *, options: LaunchOptions, step: StepCallback, job_name: str
 ) -> list[tuple[str, str]]:
     """Send each task to the cluster as a job of one array (SLURM or submitit's local), wait.
 

@@ -127,7 +127,7 @@ def _pieces(spec: WorldSpec, root: Path) -> list[_Piece]:
     return pieces
 
 
-def build_world(spec: WorldSpec, root: Path, step: Step, workers: int = 0) -> dict[str, Path]:
+def build_world(spec: WorldSpec, root: Path, *, step: Step, workers: int = 0) -> dict[str, Path]:
     """Build every missing piece under ``root`` and return where each one is.
 
     Args:
