@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from typing import Any
 
 import cv2
@@ -57,7 +58,9 @@ def main() -> None:
     results: dict[str, Any] = {"benchmark": "refine", "repeats": args.repeats}
     for (height, width), radius in (((120, 160), 4), ((240, 320), 8)):
         guide, probs = case(height, width)
-        ours_s, ours = fastest(args.repeats, guided_filter, guide, probs, radius, 1e-4)
+        ours_s, ours = fastest(
+            args.repeats, partial(guided_filter, radius=radius, eps=1e-4), guide, probs
+        )
         row: dict[str, Any] = {"ours_ms": round(1000 * ours_s, 2)}
         if guided_blur is not None:
             g = torch.from_numpy(guide).permute(2, 0, 1)[None]

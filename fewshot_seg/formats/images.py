@@ -70,17 +70,21 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 def _grey_png(path: str | os.PathLike[str]) -> np.ndarray | None:
     """An 8-bit grey PNG's values by OpenCV (about 4x faster than PIL), else None.
 
-    Training reads every label once per sample and epoch. The file must carry the PNG
-    signature (a JPEG named ``.png`` goes to PIL, which refuses it); palette, 16-bit, colour
-    and grey-with-alpha PNGs decode to something else here and go to PIL too (OpenCV would
-    turn a palette's indices into colours).
+    Training reads every label once per sample and epoch. Decided from the file's first 26
+    bytes, before decoding: the PNG signature (a JPEG named ``.png`` goes to PIL, which refuses
+    it) and the IHDR chunk's bit depth 8 and colour type 0 (grey). Palette, 16-bit, colour and
+    grey-with-alpha PNGs go to PIL without a first decode here (OpenCV would turn a palette's
+    indices into colours).
     """
     try:
         with open(path, "rb") as handle:
-            if handle.read(8) != _PNG_SIGNATURE:
-                return None
+            head = handle.read(26)
     except OSError:
         return None  # PIL reports it
+    if len(head) < 26 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    if head[24] != 8 or head[25] != 0:  # bit depth, colour type
+        return None
     label = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
     if label is None or label.ndim != 2 or label.dtype != np.uint8:
         return None
