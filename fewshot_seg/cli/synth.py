@@ -148,8 +148,9 @@ def frames_to_dataset(
     overwrite: bool = typer.Option(False, help="Replace an existing OUT."),
 ) -> None:
     """Label picked frames of a log from its camera labels, as `fewshot sparsify` would."""
+    from fewshot_seg.formats.selection_folder import read_frame_list
     from fewshot_seg.labels.sparsify import SparsifyOptions
-    from fewshot_seg.synth.labeller import frames_to_dataset, read_frame_list
+    from fewshot_seg.synth.labeller import frames_to_dataset
 
     picked = read_frame_list(frames) if frames is not None else None
     stamps = None if picked is None else picked.stamps

@@ -14,6 +14,7 @@ import pandas as pd
 
 from fewshot_seg.core.figures import SWATCH, class_swatches, legend_strip
 from fewshot_seg.core.ontology import IGNORE_INDEX, Ontology
+from fewshot_seg.formats.selection_folder import write_selection_csv
 from fewshot_seg.select.frames import FrameSource
 from fewshot_seg.select.ranking import SelectConfig
 
@@ -208,7 +209,7 @@ def write_selection(
             preannotated_share=[s for s, _ in scores],
             preannotation_accuracy=[a for _, a in scores],
         )
-    selection.to_csv(root / "selection.csv", index=False, float_format="%.6g")
+    write_selection_csv(root, selection)
     table.to_parquet(root / "signals.parquet", index=False)
     sheet = contact_sheet(thumbs, captions, outlines)
     write_rgb(

@@ -28,10 +28,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 import torch
-import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, check_destination, refuse_output_inside_inputs
 from fewshot_seg.core.errors import FewshotError
+from fewshot_seg.formats.selection_folder import write_select_yaml
 from fewshot_seg.select.frames import FrameSource, camera_truth, read_source
 from fewshot_seg.select.novelty import novelty
 from fewshot_seg.select.ranking import SIGNALS, SelectConfig, combined_score, why
@@ -464,7 +464,7 @@ def select_frames(
             truth=camera_truth(source, measured.ontology),
         )
         meta = _select_yaml(source_path, checkpoint, options, config, measured, len(picks))
-        (root / "select.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+        write_select_yaml(root, meta)
     return selection
 
 

@@ -25,12 +25,11 @@ from __future__ import annotations
 
 import os
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import yaml
 
 from fewshot_seg.core.atomic import atomic_directory, refuse_output_inside_inputs
@@ -42,50 +41,6 @@ from fewshot_seg.labels.sparsify import SparsifyOptions
 if TYPE_CHECKING:
     from fewshot_seg.formats.dataset import DatasetInfo
     from fewshot_seg.formats.logs.folder import LogFolder
-
-
-@dataclass(frozen=True)
-class FrameList:
-    """Frames of one log camera, by stamp.
-
-    Attributes:
-        stamps: (N,) int64 ns, in the list's order.
-        camera: the camera they belong to (None: the log's first camera).
-    """
-
-    stamps: np.ndarray
-    camera: str | None = None
-
-
-def read_frame_list(path: str | os.PathLike[str]) -> FrameList:
-    """The frames of a ``fewshot select`` output folder or of any CSV with ``stamp_ns``.
-
-    Of a folder: its ``selection.csv``, and the camera of its ``select.yaml``.
-
-    Raises:
-        FewshotError: no such file, no ``stamp_ns`` column, a stamp that is not a
-            non-negative integer, a stamp listed twice.
-    """
-    from fewshot_seg.formats.logs.events import read_events
-
-    path = Path(path)
-    camera = None
-    if path.is_dir():
-        meta = path / "select.yaml"
-        if meta.is_file():
-            camera = (yaml.safe_load(meta.read_text(encoding="utf-8")) or {}).get("camera")
-        path = path / "selection.csv"
-    if not path.is_file():
-        raise FewshotError(path, "no such file (expected a select output folder or a CSV)")
-    # read_events validates every stamp (and names the row); it also sorts and drops
-    # duplicates, so the order and the count are taken from the raw column here.
-    checked = read_events(path)
-    raw = pd.read_csv(path, dtype=str, keep_default_na=False)["stamp_ns"].str.strip()
-    stamps = raw.astype(np.int64).to_numpy()
-    if len(checked) != len(stamps):
-        twice = raw[raw.duplicated()].iloc[0]
-        raise FewshotError(path, f"stamp_ns {twice} is listed twice")
-    return FrameList(stamps, camera)
 
 
 def _biome_of(log_root: Path, stamps: np.ndarray) -> list[str]:
