@@ -15,11 +15,11 @@ from fewshot_seg.formats.dataset import read_dataset
 from fewshot_seg.formats.images import read_rgb
 from fewshot_seg.synth.biomes import (
     PAPER_BIOMES,
-    PAPER_COMPOSITION,
     TEXTURED_CLASSES,
     Biome,
     get_biome,
     load_biome,
+    paper_composition,
     shipped_biomes,
 )
 
@@ -44,8 +44,8 @@ def test_every_shipped_biome_is_a_file_listing_every_key():
         expected = keys if name in PAPER_BIOMES else keys - {"paper_composition"}
         assert set(data) == expected, name
         assert list(data["appearance"]) == list(TEXTURED_CLASSES), name
-    assert list(PAPER_COMPOSITION) == list(PAPER_BIOMES)
-    for row in PAPER_COMPOSITION.values():
+    assert list(paper_composition()) == list(PAPER_BIOMES)
+    for row in paper_composition().values():
         assert set(row) == {"ground", "grass", "vegetation", "obstacle", "water", "sky"}
         assert sum(row.values()) == pytest.approx(100.0, abs=0.5)
     # A name is found whatever its case; a path is read as a file.
@@ -154,3 +154,12 @@ def test_the_example_of_docs_synth_md_is_a_valid_biome(tmp_path):
     biome = load_biome(path)
     assert biome.name == "canyon" and biome.appearance["obstacle"].colour == (190, 90, 60)
     assert biome.trail_width == 3.0  # a key left out takes the schema's default
+
+
+def test_a_biome_file_is_read_once_and_again_when_it_changes(tmp_path):
+    path = tmp_path / "canyon.yaml"
+    path.write_text(_shipped_text("chaparral").replace("name: chaparral", "name: canyon"))
+    first = load_biome(path)
+    assert load_biome(path) is first  # parsed once: a Biome is frozen, callers share it
+    path.write_text(_shipped_text("chaparral").replace("name: chaparral", "name: canyon_b"))
+    assert load_biome(path).name == "canyon_b"  # an edited file is read again

@@ -13,9 +13,9 @@ from fewshot_seg.synth.biomes import (
     LOG,
     OBSTACLE,
     PAPER_BIOMES,
-    PAPER_COMPOSITION,
     WATER,
     get_biome,
+    paper_composition,
 )
 
 #: docs/synth.md states each biome within 5 points of its Table 2 row over 100 images at
@@ -48,7 +48,7 @@ def paper_biome_datasets(tmp_path_factory):
 
 def test_the_four_paper_biomes_are_presets():
     assert set(PAPER_BIOMES) == {"mojave", "paso_robles", "san_diego", "chaparral"}
-    assert set(PAPER_COMPOSITION) == set(PAPER_BIOMES)
+    assert set(paper_composition()) == set(PAPER_BIOMES)
     for name in PAPER_BIOMES:
         assert get_biome(name).name == name
 
@@ -58,7 +58,7 @@ def test_sparse_composition_matches_table_2(paper_biome_datasets):
     from fewshot_seg.labels.stats import dataset_stats
 
     table = dataset_stats([paper_biome_datasets / b / "sparse6" for b in PAPER_BIOMES])
-    for biome, row in PAPER_COMPOSITION.items():
+    for biome, row in paper_composition().items():
         assert table.loc[biome, "images"] == TEST_IMAGES
         assert table.loc[biome, "labelled_pct"] < 30.5  # sparse: under 30% of the pixels
         for cls, share in row.items():

@@ -213,6 +213,9 @@ def shipped_biomes() -> list[str]:
     return list_configs("biomes")
 
 
+_LOADED: dict[tuple[str, int, int], Biome] = {}
+
+
 def load_biome(path: str | os.PathLike[str]) -> Biome:
     """A biome file, checked against :class:`Biome`.
 
@@ -220,7 +223,17 @@ def load_biome(path: str | os.PathLike[str]) -> Biome:
         FewshotError: at ``path``: unreadable, malformed, or a key that is unknown, missing
             or out of range (named by its dotted path).
     """
-    return validate(Biome, read_yaml_mapping(path), path, kind="biome")
+    # Parsed and validated once per file version: PyYAML in pure Python took ~20 ms a
+    # biome, and a survey or a demo world asks for the same few biomes tens of times. A
+    # Biome is frozen, so every caller may share one (as the presets dict of before did).
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return validate(Biome, read_yaml_mapping(path), path, kind="biome")  # says what
+    key = (os.path.realpath(path), stat.st_mtime_ns, stat.st_size)
+    if key not in _LOADED:
+        _LOADED[key] = validate(Biome, read_yaml_mapping(path), path, kind="biome")
+    return _LOADED[key]
 
 
 def biome_reference(name_or_path: str | os.PathLike[str]) -> str:
@@ -256,7 +269,15 @@ def get_biome(name_or_path: str | os.PathLike[str]) -> Biome:
     return load_biome(resolve_config("biomes", biome_reference(name_or_path)))
 
 
-def _paper_composition() -> dict[str, dict[str, float]]:
+def paper_composition() -> dict[str, dict[str, float]]:
+    """The paper's Table 2: % of the labelled pixels in each offroad6 class, per biome.
+
+    Read from the paper biomes' files (``paper_composition``), in :data:`PAPER_BIOMES` order;
+    a function, not a constant, so that importing this module reads no file.
+
+    Raises:
+        FewshotError: a paper biome's file without its row.
+    """
     table: dict[str, dict[str, float]] = {}
     for name in PAPER_BIOMES:
         row = get_biome(name).paper_composition
@@ -264,8 +285,3 @@ def _paper_composition() -> dict[str, dict[str, float]]:
             raise FewshotError(f"configs/biomes/{name}.yaml", "paper_composition is missing")
         table[name] = row
     return table
-
-
-#: The paper's Table 2: % of the labelled pixels in each offroad6 class, per biome (from the
-#: biomes' files, ``paper_composition``).
-PAPER_COMPOSITION: dict[str, dict[str, float]] = _paper_composition()

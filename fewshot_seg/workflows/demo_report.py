@@ -135,11 +135,13 @@ def datasets_section(options: DemoOptions, composition: pd.DataFrame, shots: int
     picked, labelled sparsely.
     """
     from fewshot_seg.labels.stats import to_markdown
-    from fewshot_seg.synth.biomes import PAPER_COMPOSITION
+    from fewshot_seg.synth.biomes import paper_composition
+
+    table2 = paper_composition()
 
     paper = "\n".join(
         f"| {b} | " + " | ".join(f"{v:.1f}" for v in row.values()) + " |"
-        for b, row in PAPER_COMPOSITION.items()
+        for b, row in table2.items()
     )
     pitch = options.drive_options().camera_pitch_deg
     return (
@@ -157,7 +159,7 @@ def datasets_section(options: DemoOptions, composition: pd.DataFrame, shots: int
         + to_markdown(composition)
         + "\nThe paper's Table 2 rows (% of labelled pixels):\n\n"
         + "| biome | "
-        + " | ".join(next(iter(PAPER_COMPOSITION.values())))
+        + " | ".join(next(iter(table2.values())))
         + " |\n|---"
         + "|---:" * 6
         + "|\n"
