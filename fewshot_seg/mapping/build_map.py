@@ -28,11 +28,11 @@ from fewshot_seg.core.errors import FewshotError, warn
 from fewshot_seg.core.memory import keep_freed_memory
 from fewshot_seg.core.ontology import Ontology, load_ontology
 from fewshot_seg.evaluate.refine import GuidedRefinement
-from fewshot_seg.formats import map_folder, top_view
+from fewshot_seg.formats import map_folder
 from fewshot_seg.formats.logs.folder import LogFolder
 from fewshot_seg.mapping import fusion
 from fewshot_seg.mapping.class_roles import WATER, keep_map_classes
-from fewshot_seg.mapping.hashing import unpack_keys
+from fewshot_seg.mapping.map_files import write_map_files
 from fewshot_seg.mapping.projection import CameraProjector
 from fewshot_seg.mapping.scans import prepared_scans
 from fewshot_seg.mapping.semantics import ModelSemantics, PrecomputedSemantics
@@ -353,49 +353,23 @@ def _fuse_stereo_water(build: _Build) -> None:
     if build.projector is None or build.water < 0 or not build.log.stereo:
         return
     frames = stereo_water_points(
-        build.log, build.projector, water=build.water, voxel_size=build.options.voxel_size,
+        build.log,
+        build.projector,
+        water=build.water,
+        voxel_size=build.options.voxel_size,
         reach=build.options.semantic_range,
-    )  # fmt: skip
+    )
     build.summary.stereo_frames += len(frames)
     # Water pixels' probabilities lose the share of classes a map cannot hold, as the LiDAR
     # points' do (their argmax is water: none loses its class).
     map_classes = build.ontology.map_classes
     frames = [(w, keep_map_classes(p, map_classes)[0], o, c) for w, p, o, c in frames]
     build.summary.water_plane = fuse_water_plane(
-        build.vmap, frames, threshold=build.options.water_threshold,
+        build.vmap,
+        frames,
+        threshold=build.options.water_threshold,
         reach=build.options.semantic_range,
-    )  # fmt: skip
-
-
-def _write_map_files(
-    folder: Path,
-    build: _Build,
-    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-) -> None:
-    """The map folder's voxel table, point cloud and top view (and the Rerun recording)."""
-    options, ontology, voxel = build.options, build.ontology, build.options.voxel_size
-    keys, hits, ranges, conf = state
-    probs, cls, confidence, metres = fusion.finalize(
-        options.fusion, ranges, conf, num_classes=len(ontology)
     )
-    index = unpack_keys(keys)
-    table = map_folder.voxel_table(
-        index, hits=hits, ranges=metres, cls=cls, confidence=confidence, probs=probs,
-        voxel_size=voxel, ontology=ontology,
-    )  # fmt: skip
-    map_folder.write_parquet(table, folder / "voxels.parquet")
-    centres = (index + 0.5) * voxel
-    map_folder.write_ply(folder / "map.ply", centres, cls, ontology=ontology)
-    top_view.write_bev(
-        folder / "bev.png", index, cls, ontology=ontology, voxel_size=voxel,
-        track=build.log.poses.translations,
-    )  # fmt: skip
-    if options.rerun is not None:
-        from fewshot_seg.formats.rerun_recording import write_rerun  # rerun-sdk is optional
-
-        write_rerun(options.rerun, centres, cls, ontology=ontology, voxel_size=voxel)
-    build.summary.voxels = len(keys)
-    build.summary.semantic_voxels = int((cls >= 0).sum())
 
 
 def build_map(
@@ -442,7 +416,15 @@ def build_map(
         summary.tiles = len(tiles)
         state = tiles.merge(build.vmap.state())
         del build.vmap  # its voxels are in ``state`` now
-        _write_map_files(tmp, build, state)
+        summary.voxels, summary.semantic_voxels = write_map_files(
+            tmp,
+            state,
+            fusion_method=options.fusion,
+            voxel_size=options.voxel_size,
+            ontology=build.ontology,
+            track=build.log.poses.translations,
+            rerun=options.rerun,
+        )
         summary.camera_frames = len(build.source.frames_used) if build.source is not None else 0
         summary.wall_s = time.perf_counter() - started
         atomic_write_text(
