@@ -202,6 +202,12 @@ def test_frames_to_dataset_bad_input(labelled_log, tmp_path):
     twice.write_text(f"stamp_ns\n{int(stamps[1])}\n{int(stamps[1])}\n")
     result = run_cli("synth", "frames-to-dataset", labelled_log, out, "--frames", twice)
     assert_one_line_error(result, "twice.csv", "twice")
+    picks = tmp_path / "picks"  # a select folder whose select.yaml is not YAML
+    picks.mkdir()
+    (picks / "selection.csv").write_text(f"stamp_ns\n{int(stamps[1])}\n")
+    (picks / "select.yaml").write_text("camera: [front\n")
+    result = run_cli("synth", "frames-to-dataset", labelled_log, out, "--frames", picks)
+    assert_one_line_error(result, "select.yaml", "malformed YAML")
     bad = tmp_path / "bad.csv"
     bad.write_text("stamp_ns\n12x\n")
     assert_one_line_error(
@@ -237,7 +243,7 @@ def test_frames_to_dataset_bad_input(labelled_log, tmp_path):
     assert run_cli("synth", "frames-to-dataset", labelled_log, labelled_log / "ds").code == 2
     assert not out.exists() and not (labelled_log / "ds").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "bad.csv", "missing.csv", "twice.csv", "unlabelled",
+        "bad.csv", "missing.csv", "picks", "twice.csv", "unlabelled",
     ]  # fmt: skip
 
 
